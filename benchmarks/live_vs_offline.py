@@ -112,7 +112,7 @@ def main(argv=None):
         part = AnomalyDetector(str(onnx_path), threads=1)         # model's window, threshold, min_frames
         index = tub.index
         live_pcc = np.full(len(index), np.nan)
-        live_sharp = np.full(len(index), np.nan)
+        live_signals = {}                                             # the part's image signals per frame
         live_tag = np.full(len(index), -1)
         for i, path in enumerate(index.images):                      # every frame, in recording order
             try:
@@ -121,8 +121,10 @@ def main(argv=None):
                 frame = None                                          # a frame the camera did not give
             pcc, anomaly = part.run(frame)
             live_pcc[i] = np.nan if pcc is None else pcc
-            if pcc is not None and part.last_sharpness is not None:
-                live_sharp[i] = part.last_sharpness
+            if pcc is not None:
+                for name, v in part.last_signals.items():
+                    if name != "pcc":
+                        live_signals.setdefault(name, np.full(len(index), np.nan))[i] = v
             live_tag[i] = -1 if anomaly is None else int(anomaly)
         fit_s = time.time() - t0
 
@@ -135,8 +137,9 @@ def main(argv=None):
     # (b) the same frames as offline: live records only, the trailing filter restarted at every gap
     same = np.full(len(live_rows), -1)
     for seg in segments(index.indexes[live_rows]):
-        same[seg] = causal_tags(live_pcc[live_rows][seg], window, part.threshold, part.min_frames,
-                                sharpness=live_sharp[live_rows][seg], signal=part.signal,
+        signals = {name: v[live_rows][seg] for name, v in live_signals.items()}
+        signals["pcc"] = live_pcc[live_rows][seg]
+        same[seg] = causal_tags(signals, window, part.threshold, part.min_frames, signal=part.signal,
                                 calibration=part.calibration)[1]
     filt = compare(off, same, window)
     pcc_diff = np.abs(live_pcc[live_rows] - res.pcc)

@@ -66,19 +66,26 @@ def load_frames(tub, n):
 
 
 def quick_detector(frames, epochs=2):
-    """A CAE fitted for a few epochs, with a threshold from its own training frames."""
+    """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default)."""
     from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.features import image_signals, static_baseline
+    from donkey_latref.offline.pipeline import calibration
+    from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.training import TrainConfig
     det = LatrefDetector(train=TrainConfig(epochs=epochs, threads=1))
     small = np.stack([det.contract.resize(f) for f in frames])
     det.fit(small, progress=False)
-    pcc = det.score_samples(small)
-    det.threshold_ = float(np.median(pcc)) - det.thresholds.margin
-    from donkey_latref.offline.features import sharpness
-    sharp = sharpness(small)
-    det.calibration_ = {"signal": det.thresholds.signal, "z": det.thresholds.z, "window": det.thresholds.window,
-                        "pcc": {"median": float(np.median(pcc)), "sigma": max(float(np.std(pcc)), 1e-3)},
-                        "sharpness": {"median": float(np.median(sharp)), "sigma": max(float(np.std(sharp)), 1e-3)}}
+    cfg = det.thresholds
+    everything, one_segment = np.arange(len(small)), [slice(0, len(small))]
+    det.static_baseline_ = static_baseline(small, everything, one_segment, cfg.static_window)
+    raw = image_signals(small, everything, one_segment, det.static_baseline_, cfg.static_window)
+    raw["pcc"] = det.score_samples(small).astype(np.float64)
+    d = decide(raw, one_segment, cfg)
+
+    class Result(object):   # what pipeline.calibration reads from a scored tub
+        smoothed, signals, short = d["smoothed"]["pcc"], d["smoothed"], d["short"]
+    det.threshold_ = float(d["threshold"])
+    det.calibration_ = calibration([Result], cfg)
     return det
 
 
@@ -112,11 +119,13 @@ def torch_frame_fn(det, part):
     """The same per-frame work as AnomalyDetector.run (same decision), with torch eager doing inference + PCC."""
     import torch
     from donkey_latref.offline.model import batch_pcc
-    from donkey_latref.onboard.detector import LiveDecision, frame_sharpness
+    from donkey_latref.onboard.detector import LiveDecision
+    from donkey_latref.onboard.image_signals import FrameSignals
     model = det.model_.eval()
     contract = det.contract
     decision = LiveDecision(part.window, signal=part.signal, threshold=part.threshold,
                             calibration=part.calibration, min_frames=part.min_frames)
+    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.thresholds.static_window)
 
     def run(frame):
         small = contract.resize(frame)
@@ -125,7 +134,9 @@ def torch_frame_fn(det, part):
             t = torch.from_numpy(x)
             rec, _ = model(t)
             pcc = float(batch_pcc(t, rec)[0])
-        return pcc, decision.push(pcc, frame_sharpness(small) if decision.uses_sharpness else None)
+        values = signals(small) if decision.image_signals else {}
+        values["pcc"] = pcc
+        return pcc, decision.push(values)
     return run
 
 

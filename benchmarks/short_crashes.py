@@ -11,22 +11,23 @@ import logging
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from donkey_latref.evaluation.sim.recorder import record_session
 from donkey_latref.offline import pipeline
 from donkey_latref.offline.detector import LatrefDetector
-from donkey_latref.offline.features import sharpness
 from donkey_latref.offline.thresholds import ThresholdConfig, decide
 from donkey_latref.offline.training import TrainConfig
 from donkey_latref.offline.tubs import segments
 
+TWO = ("pcc", "sharpness")
 DECISIONS = [("PCC, margin 0.05 (paper)", ThresholdConfig(rule="margin", signal="pcc")),
              ("PCC, robust z=4", ThresholdConfig(signal="pcc")),
-             ("fused, window 100 only", ThresholdConfig(short_window=0)),
-             ("fused, 100 + 20-frame scale (default)", ThresholdConfig()),
-             ("fused, 100 + 10-frame scale z=5", ThresholdConfig(short_window=10))]
+             ("fused PCC + sharpness, window 100 only", ThresholdConfig(signals=TWO, short_window=0)),
+             ("fused PCC + sharpness, 100 + 20-frame scale", ThresholdConfig(signals=TWO)),
+             ("fused, all signals, window 100 only", ThresholdConfig(short_window=0)),
+             ("fused, all signals, 100 + 20-frame scale (default)", ThresholdConfig()),
+             ("fused, all signals, 100 + 10-frame scale z=5", ThresholdConfig(short_window=10))]
 
 
 def main():
@@ -42,8 +43,8 @@ def main():
         det = LatrefDetector(train=TrainConfig(epochs=args.epochs, seed=args.seed))
         _, tubs, results = pipeline.fit([tub], det, progress=False)
         truth = pd.read_csv(tub / "latref" / "truth.csv").set_index("_index")
-        r, t = results[0], tubs[0]
-        sharp = sharpness(np.asarray(t.cache.frames[np.flatnonzero(t.index.live)]))
+        r = results[0]
+        raw = dict(r.raw, pcc=r.pcc)     # the default computed every image signal; each rule picks its own
     lab = truth.loc[r.indexes]
     bad, kind = lab["label"].values == 1, lab["kind"].values
     kinds = [k for k in ("collision", "plastic", "raindrop") if (kind == k).any()]
@@ -51,7 +52,7 @@ def main():
           + " | recall | precision |")
     print("|---" * (len(kinds) + 3) + "|")
     for name, cfg in DECISIONS:
-        pred = decide(r.pcc, sharp, segments(r.indexes), cfg)["anomaly"] == 1
+        pred = decide(raw, segments(r.indexes), cfg)["anomaly"] == 1
         tp = (pred & bad).sum()
         cells = ["%.2f" % ((pred & (kind == k)).sum() / (kind == k).sum()) for k in kinds]
         print("| %s | %s | %.2f | %.2f |" % (name, " | ".join(cells), tp / bad.sum(), tp / max(pred.sum(), 1)))

@@ -1,4 +1,4 @@
-"""PCC alone vs PCC fused with sharpness, on real office frames with each lens/crash corruption.
+"""PCC alone vs PCC fused with the image signals, on real office frames with each lens/crash corruption.
 
     python benchmarks/signal_fusion.py [--start 4000] [--frames 3000] [--epochs 10] [--seeds 0]
 
@@ -18,8 +18,9 @@ from sklearn.metrics import roc_auc_score
 from donkey_latref.evaluation.corruptions import random_lens
 from donkey_latref.evaluation.tub_subset import occlusion
 from donkey_latref.offline.detector import LatrefDetector
-from donkey_latref.offline.features import sharpness
-from donkey_latref.offline.thresholds import ThresholdConfig, centred_median, fused_decision, threshold
+from donkey_latref.offline.features import image_signals, static_baseline
+from donkey_latref.offline.thresholds import ThresholdConfig, decide
+from donkey_latref.onboard.image_signals import DIRECTIONS, IMAGE_SIGNALS, signed_z
 from donkey_latref.offline.training import TrainConfig
 from donkey_latref.offline.tubs import open_tub
 
@@ -56,25 +57,30 @@ def main():
     logging.basicConfig(level=logging.WARNING)
     tub = open_tub(OFFICE)
     raw = [cv2.cvtColor(cv2.imread(tub.images[p]), cv2.COLOR_BGR2RGB) for p in range(args.start, args.start + args.frames)]
-    rules = [("pcc, margin 0.05 (paper)", ThresholdConfig(rule="margin", window=args.window)),
-             ("pcc, robust z=4", ThresholdConfig(window=args.window)),
-             ("fused, z=4", ThresholdConfig(signal="fused", window=args.window)),
-             ("fused, z=3.5", ThresholdConfig(signal="fused", z=3.5, window=args.window))]
-    print("| corruption | seed | AUROC pcc | AUROC sharpness | " + " | ".join(n + " R / P" for n, _ in rules) + " |")
-    print("|---" * (4 + len(rules)) + "|")
+    w = args.window
+    rules = [("pcc, margin 0.05 (paper)", ThresholdConfig(rule="margin", signal="pcc", window=w)),
+             ("pcc, robust z=4", ThresholdConfig(signal="pcc", window=w)),
+             ("pcc+sharpness", ThresholdConfig(signals=("pcc", "sharpness"), window=w)),
+             ("pcc+sharpness+brightness", ThresholdConfig(signals=("pcc", "sharpness", "brightness"), window=w)),
+             ("pcc+sharpness+static", ThresholdConfig(signals=("pcc", "sharpness", "static"), window=w)),
+             ("all four (default)", ThresholdConfig(window=w)),
+             ("all four, z=3.5", ThresholdConfig(z=3.5, window=w))]
+    names = ("pcc",) + IMAGE_SIGNALS
+    print("| corruption | seed | " + " | ".join("AUROC %s" % n for n in names) + " | "
+          + " | ".join(n + " R / P" for n, _ in rules) + " |")
+    print("|---" * (2 + len(names) + len(rules)) + "|")
     for kind in STRETCHES:
         for seed in args.seeds:
             frames, truth = corrupted(raw, kind, seed)
             det = LatrefDetector(train=TrainConfig(epochs=args.epochs, seed=seed, references=args.references)).fit(frames, progress=False)
-            pcc = det.score_samples(frames).astype(np.float64)
-            sharp = sharpness(frames)
-            sp, ss = centred_median(pcc, args.window), centred_median(sharp, args.window)
-            cells = []
-            for _, cfg in rules:
-                pred = fused_decision(sp, ss, cfg) < -cfg.z if cfg.signal == "fused" else sp < threshold(sp, cfg)
-                cells.append("%.2f / %.2f" % rp(pred, truth))
-            print("| %s | %d | %.3f | %.3f | %s |" % (kind, seed, roc_auc_score(truth, -pcc), roc_auc_score(truth, -sharp),
-                                                   " | ".join(cells)))
+            everything, one_segment = np.arange(len(frames)), [slice(0, len(frames))]
+            baseline = static_baseline(frames, everything, one_segment)
+            raw = image_signals(frames, everything, one_segment, baseline)
+            raw["pcc"] = det.score_samples(frames).astype(np.float64)
+            cells = ["%.2f / %.2f" % rp(decide(raw, one_segment, cfg)["anomaly"] == 1, truth) for _, cfg in rules]
+            aucs = ["%.3f" % roc_auc_score(truth, -signed_z(raw[n], np.median(raw[n]), 1.0, DIRECTIONS[n]))
+                    for n in names]
+            print("| %s | %d | %s | %s |" % (kind, seed, " | ".join(aucs), " | ".join(cells)))
 
 
 if __name__ == "__main__":

@@ -31,7 +31,9 @@ def _add_threshold_args(p):
     g.add_argument("--margin", type=float, default=None, help="margin below the median (default 0.05)")
     g.add_argument("--z", type=float, default=None, help="robust rule: z (default 4)")
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
-                   help="pcc: reconstruction PCC alone (paper); fused: PCC or image sharpness, robust z each")
+                   help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
+    g.add_argument("--signals", default=None, metavar="LIST",
+                   help="fused: comma-separated signals (default pcc,sharpness,brightness,static)")
     g.add_argument("--short-window", type=int, default=None,
                    help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
 
@@ -45,8 +47,10 @@ def _add_io_args(p):
 def _thresholds(args, base=None):
     from donkey_latref.offline.thresholds import ThresholdConfig
     cfg = base.to_dict() if base is not None else ThresholdConfig().to_dict()
-    for key in ("window", "rule", "margin", "z", "signal", "short_window"):
+    for key in ("window", "rule", "margin", "z", "signal", "signals", "short_window"):
         v = getattr(args, key, None)
+        if key == "signals" and v is not None:
+            v = tuple(n.strip() for n in v.split(",") if n.strip())
         if v is None and getattr(args, "paper", False):
             v = PAPER_MODE.get(key)
         if v is not None:

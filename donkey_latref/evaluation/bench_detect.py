@@ -362,7 +362,7 @@ def method_config(method, epochs, seed):
     if method == "cleanvision":
         import cleanvision
         return {"cleanvision": cleanvision.__version__, "thresholds": default_thresholds().to_dict()}
-    return {"stats": ["laplacian_var", "contrast", "brightness"], "thresholds": default_thresholds().to_dict()}
+    return {"stats": ["laplacian_var", "contrast", "brightness", "static"], "thresholds": default_thresholds().to_dict()}
 
 
 def default_thresholds():
@@ -426,6 +426,8 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
     flagged = res.anomaly == 1
     variants = {method: metrics.detection(truth, flagged, res.pcc, res.smoothed)}
     variants[method]["threshold"] = float(res.threshold)
+    if method == "latref" and res.raw:
+        variants.update(_signal_ablations(det, res, truth))
     curves = {method: _curves(res.pcc, res.smoothed, res.threshold, flagged)}
     if method == "gcl":
         p = det.discriminator_scores(np.asarray(frames))
@@ -438,6 +440,27 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
     if snaps:
         np.savez_compressed(snapshot_path, **snaps)
     return variants, curves, extra
+
+
+#: the default's fused decision with one signal left out, or the previous default (PCC + sharpness)
+SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
+                    "latref-no-brightness": ("pcc", "sharpness", "static"),
+                    "latref-no-static": ("pcc", "sharpness", "brightness")}
+
+
+def _signal_ablations(det, res, truth):
+    """The same cell's scores under fused decisions with fewer signals: which signal earns its place."""
+    from donkey_latref.offline.thresholds import decide
+    from donkey_latref.offline.tubs import segments
+    out = {}
+    raw = dict(res.raw, pcc=res.pcc)
+    for name, signals in SIGNAL_ABLATIONS.items():
+        if not set(signals) <= set(raw) or set(signals) == set(det.thresholds.signals):
+            continue
+        cfg = dataclasses.replace(det.thresholds, signals=signals)
+        d = decide(raw, segments(res.indexes), cfg)
+        out[name] = metrics.detection(truth, d["anomaly"] == 1, res.pcc, res.smoothed)
+    return out
 
 
 def _wrap_fit_for_snapshots(det, truth, epochs, seed):
@@ -494,6 +517,7 @@ def run_stats_cell(ds: Dataset):
     from donkey_latref.evaluation.baselines.cleanvision_baseline import frame_statistics
     from donkey_latref.offline.tubs import open_tub
     stats = frame_statistics(open_tub(ds.tub).images)
+    stats["static"] = _still_structure(ds)
     thr_cfg = default_thresholds()
     variants, curves = {}, {}
     for name, v in stats.items():
@@ -504,6 +528,22 @@ def run_stats_cell(ds: Dataset):
         m["threshold"] = float(thr)
         variants["stat:" + name] = m
     return variants, curves, {}
+
+
+def _still_structure(ds: Dataset):
+    """The still-structure signal of every record, baseline from the tub itself (no CAE needed)."""
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.features import image_signals
+    from donkey_latref.offline.tubs import segments
+    tub = pipeline.load_tubs([ds.tub], FrameContract(), None, progress=False)[0]
+    window = default_thresholds().static_window
+    baseline = pipeline.fit_static_baseline([tub], window)
+    usable = tub.usable
+    out = np.full(len(tub.index), np.nan)
+    out[usable] = image_signals(tub.cache.frames, usable, segments(tub.index.indexes[usable]), baseline,
+                                window)["static"]
+    return out
 
 
 # -- the grid -------------------------------------------------------------------------------
@@ -613,11 +653,14 @@ def default_tubs_root():
 
 
 # -- the report -----------------------------------------------------------------------------
-VARIANT_ORDER = ["paper", "latref", "ablation", "gcl", "gcl-D", "cleanvision", "cleanvision-props",
-                 "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness"]
+VARIANT_ORDER = ["paper", "latref", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "ablation",
+                 "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static"]
 VARIANT_LABEL = {
     "paper": "CAE with L_refer, paper recipe (ours, faithful)",
     "latref": "latref default detector (`LatrefDetector()`)",
+    "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
+    "latref-no-brightness": "latref without the brightness signal",
+    "latref-no-static": "latref without the still-structure signal",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL (generator PCC, paper threshold)",
     "gcl-D": "GCL (discriminator score, p > 0.5)",
@@ -627,6 +670,7 @@ VARIANT_LABEL = {
     "stat:laplacian_var": "diag: Laplacian variance, abs. deviation + label-free threshold",
     "stat:contrast": "diag: contrast, abs. deviation + label-free threshold",
     "stat:brightness": "diag: brightness, abs. deviation + label-free threshold",
+    "stat:static": "diag: still structure (lens), abs. deviation + label-free threshold",
 }
 
 

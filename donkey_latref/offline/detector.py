@@ -29,6 +29,8 @@ logger = logging.getLogger(__name__)
 
 MODEL_FORMAT = "latref-cae"
 MODEL_FORMAT_VERSION = 1
+STATIC_BASELINE_FILE = "static_baseline.npy"
+LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
 
 
 class LatrefDetector:
@@ -51,6 +53,7 @@ class LatrefDetector:
                                                          progress=progress, on_epoch=on_epoch)
         self.threshold_ = None
         self.calibration_ = None
+        self.static_baseline_ = None   # the still-structure map of the training tubs (pipeline.fit)
         self.trained_on_ = []
         return self
 
@@ -102,6 +105,11 @@ class LatrefDetector:
         model_dir.mkdir(parents=True, exist_ok=True)
         torch.save({"state_dict": self.model_.state_dict(), "cae": self.cae.to_dict()}, model_dir / "model.pt")
         (model_dir / "config.json").write_text(json.dumps(self.config_dict(), indent=2))
+        baseline = getattr(self, "static_baseline_", None)
+        if baseline is not None:
+            np.save(model_dir / STATIC_BASELINE_FILE, np.asarray(baseline, np.float32))
+        elif (model_dir / STATIC_BASELINE_FILE).exists():
+            (model_dir / STATIC_BASELINE_FILE).unlink()   # a refit into the same folder: no stale map
         return model_dir.resolve()
 
     @classmethod
@@ -125,7 +133,10 @@ class LatrefDetector:
             if (cae.width, cae.height) != (contract.width, contract.height):
                 raise LatrefError("%s: architecture is %dx%d but its frame contract says %dx%d"
                                   % (model_dir, cae.width, cae.height, contract.width, contract.height))
-            det = cls(cae=cae, train=TrainConfig(**cfg["train"]), thresholds=ThresholdConfig(**cfg["thresholds"]))
+            thr = dict(cfg["thresholds"])
+            # models saved before brightness and still structure joined the fused decision
+            thr.setdefault("signals", LEGACY_FUSED_SIGNALS)
+            det = cls(cae=cae, train=TrainConfig(**cfg["train"]), thresholds=ThresholdConfig(**thr))
             state = torch.load(weights, map_location="cpu", weights_only=True)
             det.model_ = CAE(cae)
             det.model_.load_state_dict(state["state_dict"])
@@ -138,6 +149,15 @@ class LatrefDetector:
         det.history_ = cfg.get("history", [])
         det.threshold_ = cfg.get("threshold")
         det.calibration_ = cfg.get("calibration")
+        det.static_baseline_ = None
+        if (model_dir / STATIC_BASELINE_FILE).is_file():
+            try:
+                det.static_baseline_ = np.load(model_dir / STATIC_BASELINE_FILE).astype(np.float32)
+            except (OSError, ValueError) as exc:
+                raise LatrefError("%s/%s is unreadable (%s); refit the model" % (model_dir, STATIC_BASELINE_FILE, exc))
+            if det.static_baseline_.shape != (cae.height, cae.width):
+                raise LatrefError("%s/%s is %s, the model input %dx%d; refit the model"
+                                  % (model_dir, STATIC_BASELINE_FILE, det.static_baseline_.shape, cae.height, cae.width))
         det.trained_on_ = cfg.get("trained_on", [])
         det.reference_index_ = None
         det.model_dir_ = model_dir.resolve()

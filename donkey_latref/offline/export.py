@@ -25,6 +25,8 @@ from donkey_latref import __version__
 from donkey_latref.contract import CONTRACT_VERSION, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.model import batch_pcc
+from donkey_latref.offline.detector import STATIC_BASELINE_FILE
+from donkey_latref.onboard.image_signals import encode_map
 from donkey_latref.onboard import runner as meta
 
 logger = logging.getLogger(__name__)
@@ -97,7 +99,7 @@ def live_signal(detector, threshold=None):
     """The decision the car makes: the model's offline signal, where its calibration allows it.
 
     An explicit threshold means "median PCC < threshold" (signal pcc). The fused signal
-    (PCC or sharpness) needs the calibration that `latref fit` stores with the model.
+    (PCC or the image signals) needs the calibration that `latref fit` stores with the model.
     """
     wanted = getattr(detector.thresholds, "signal", "pcc")
     if threshold is not None:
@@ -128,6 +130,12 @@ def export_detector(detector, out, threshold=None, source_size=None):
                 "latref.thresholds": json.dumps(detector.thresholds.to_dict(), sort_keys=True)}
     if signal == "fused":
         metadata[meta.META_CALIBRATION] = json.dumps(detector.calibration_, sort_keys=True)
+        if "static" in detector.calibration_:
+            baseline = getattr(detector, "static_baseline_", None)
+            if baseline is None:
+                raise LatrefError("the model's calibration uses the still-structure signal but the model folder has "
+                                  "no %s; refit it" % STATIC_BASELINE_FILE)
+            metadata[meta.META_STATIC_BASELINE] = encode_map(baseline)
     if size:
         metadata[meta.META_SOURCE_SIZE] = size
     graph = ScoringGraph(detector.model_).eval()

@@ -1,15 +1,59 @@
-"""Cheap per-frame image statistics that complement the reconstruction score.
+"""The image signals beside the PCC (sharpness, brightness, still structure), over whole tubs.
 
-Blur-like corruptions (plastic film, haze, a wall close-up) reconstruct as well
-as or better than clean frames - blur is easy to reconstruct - so PCC alone
-cannot flag them; their loss of sharpness can (docs/method.md has the numbers).
-The car computes the very same number: both call ``onboard.detector.frame_sharpness``.
+The car computes the very same numbers: both run ``onboard.image_signals``,
+frame by frame in driving order, one extractor per gap-free segment (the
+still-structure signal remembers the last frames, and a gap in ``_index`` is
+a cut in time). docs/method.md says what each signal catches.
 """
 import numpy as np
 
-from donkey_latref.onboard.detector import frame_sharpness
+from donkey_latref.onboard.image_signals import IMAGE_SIGNALS, STATIC_WINDOW, FrameSignals, frame_sharpness
+
+#: at most this many still-structure maps go into the baseline's per-pixel median (32 MB at 64x64)
+BASELINE_MAPS = 2000
 
 
 def sharpness(frames_u8):
     """log variance of the Laplacian of each frame's gray image, at model size."""
     return np.array([frame_sharpness(f) for f in frames_u8], dtype=np.float64)
+
+
+def image_signals(frames, positions, segments, static_baseline=None, static_window=STATIC_WINDOW, chunk=4096):
+    """{signal: array over ``positions``} for frames read in order from ``frames`` (a memory map is fine).
+
+    ``segments``: slices of ``positions`` that are gap-free in time; the still-structure
+    memory restarts at each. NaN where a signal is unknown (no baseline yet).
+    """
+    out = {name: np.full(len(positions), np.nan) for name in IMAGE_SIGNALS}
+    for seg in segments:
+        extract = FrameSignals(static_baseline=static_baseline, static_window=static_window)
+        idx = np.arange(len(positions))[seg]
+        for s in range(0, len(idx), chunk):
+            rows = idx[s:s + chunk]
+            block = np.asarray(frames[positions[rows]])
+            for i, frame in zip(rows, block):
+                for name, value in extract(frame).items():
+                    out[name][i] = value
+    return out
+
+
+def static_baseline(frames, positions, segments, static_window=STATIC_WINDOW, max_maps=BASELINE_MAPS):
+    """The track's usual still-structure map: per-pixel median over (a regular sample of) the frames.
+
+    The horizon, the car's bumper and slow far-away scenery are always still; the
+    static signal is the excess over this map. A median, so a lens stretch of a few
+    percent of the tub does not become part of "usual".
+    """
+    step = max(1, int(np.ceil(len(positions) / float(max_maps))))
+    maps = []
+    k = 0
+    for seg in segments:
+        extract = FrameSignals(static_window=static_window)
+        for p in positions[seg]:
+            extract(np.asarray(frames[p]))
+            if k % step == 0:
+                maps.append(extract.last_ratio_map.copy())
+            k += 1
+    if not maps:
+        return None
+    return np.median(np.stack(maps), axis=0).astype(np.float32)

@@ -16,7 +16,7 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.offline import tagging
 from donkey_latref.offline.detector import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
-from donkey_latref.offline.features import sharpness
+from donkey_latref.offline.features import image_signals, static_baseline
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tubs import TubIndex, open_tub, segments, sidecar_dir
 
@@ -44,10 +44,15 @@ class TubResult:
     smoothed: np.ndarray
     anomaly: np.ndarray       # 1 / 0, -1 unscored
     threshold: float          # on the smoothed PCC (the rule's threshold)
-    sharpness: np.ndarray = None      # smoothed log Laplacian variance per live record
-    decision: np.ndarray = None       # fused signal: min robust z of PCC and sharpness
-    short: dict = None                # fused signal: the short-window curves {"pcc", "sharpness"}
+    signals: dict = None              # fused signal: smoothed image signals {name: curve} per live record
+    decision: np.ndarray = None       # fused signal: lowest oriented robust z of all signals
+    short: dict = None                # fused signal: the short-window curves {name: curve}
+    raw: dict = None                  # fused signal: the raw per-frame image signals {name: values}
     summary: dict = field(default_factory=dict)
+
+    @property
+    def sharpness(self):
+        return (self.signals or {}).get("sharpness")
 
     @property
     def flagged(self):
@@ -87,6 +92,8 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
     detector.fit(frames, progress=progress)
     detector.trained_on_ = [str(t.index.path) for t in tubs]
+    if "static" in detector.thresholds.image_signals:
+        detector.static_baseline_ = fit_static_baseline(tubs, detector.thresholds.static_window)
     # The offline threshold that travels with the model to the car: the median of the
     # per-tub thresholds of the training tubs.
     results = [score_tub(t, detector) for t in tubs]
@@ -105,31 +112,57 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     if n_scored < cfg.window:
         raise LatrefError("%s has %d scorable frames, fewer than the filter window %d; pass a smaller --window"
                           % (tub.index.path, n_scored, cfg.window))
-    pcc, sharp = np.full(len(live), np.nan), np.full(len(live), np.nan)
-    pcc[usable_mask], sharp[usable_mask] = _signals(tub.cache.frames, live[usable_mask], detector)
-    d = decide(pcc, sharp, segments(indexes), cfg)
+    usable = live[usable_mask]
+    segs = segments(indexes)
+    raw = {"pcc": np.full(len(live), np.nan)}
+    raw["pcc"][usable_mask] = _pcc(tub.cache.frames, usable, detector)
+    raw_images = {}
+    if cfg.image_signals:
+        baseline = getattr(detector, "static_baseline_", None) if "static" in cfg.image_signals else None
+        if "static" in cfg.image_signals and baseline is None:
+            raise LatrefError("this model has no still-structure baseline (fitted before the static signal, or "
+                              "saved without it); refit it, or score with --signals without static")
+        # per segment of the *usable* frames, so the still-structure memory never bridges a gap
+        values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
+                               cfg.static_window)
+        for name in cfg.image_signals:
+            raw[name] = raw_images[name] = np.full(len(live), np.nan)
+            raw[name][usable_mask] = values[name]
+    d = decide(raw, segs, cfg)
     anomaly = d["anomaly"]
     anomaly[~usable_mask] = -1
-    return TubResult(tub.index.path, tub.sidecar, indexes, pcc, d["pcc"], anomaly, d["threshold"],
-                     sharpness=d["sharpness"], decision=d["decision"], short=d["short"])
+    smoothed = d["smoothed"]
+    return TubResult(tub.index.path, tub.sidecar, indexes, raw["pcc"], smoothed.pop("pcc"), anomaly, d["threshold"],
+                     signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None)
 
 
-def _signals(frames, positions, detector, chunk=8192):
-    """PCC and sharpness of the frames at ``positions``, read from the memory-mapped cache in
-    chunks so a long tub is never copied into RAM whole."""
-    pcc, sharp = [], []
-    for s in range(0, len(positions), chunk):
-        block = np.asarray(frames[positions[s:s + chunk]])
-        pcc.append(detector.score_samples(block))
-        sharp.append(sharpness(block))
-    return np.concatenate(pcc), np.concatenate(sharp)
+def fit_static_baseline(tubs: List[LoadedTub], static_window):
+    """The still-structure baseline over the usable frames of the training tubs, in driving order."""
+    maps = []
+    for t in tubs:
+        usable = t.usable
+        b = static_baseline(t.cache.frames, usable, segments(t.index.indexes[usable]), static_window)
+        if b is not None:
+            maps.append(b)
+    if not maps:
+        return None
+    # one tub: its own median; several: the per-pixel median of the tubs' medians (each tub one vote)
+    return maps[0] if len(maps) == 1 else np.median(np.stack(maps), axis=0).astype(np.float32)
+
+
+def _pcc(frames, positions, detector, chunk=8192):
+    """PCC of the frames at ``positions``, read from the memory-mapped cache in chunks so a
+    long tub is never copied into RAM whole."""
+    out = [detector.score_samples(np.asarray(frames[positions[s:s + chunk]]))
+           for s in range(0, len(positions), chunk)]
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
 def describe_decision(cfg):
     if cfg.signal != "fused":
         return "median-filtered PCC (window %d) < threshold" % cfg.window
-    text = "PCC or sharpness, median-filtered over %d frames, more than %g robust sigmas below the tub's median" % (
-        cfg.window, cfg.z)
+    text = "%s, median-filtered over %d frames, more than %g robust sigmas off the tub's median" % (
+        " or ".join(cfg.signals), cfg.window, cfg.z)
     if cfg.short_window:
         text += "; or over %d frames, more than %g sigmas" % (cfg.short_window, cfg.short_z)
     return text
@@ -143,22 +176,24 @@ def calibration(results, cfg):
     """
     def stats(curves, name, z):
         med, sigma = robust_stats(np.concatenate(curves))
-        floor = (cfg.margin_floor if name == "pcc" else cfg.sharpness_floor) / z
-        return {"median": med, "sigma": max(sigma, floor)}
+        return {"median": med, "sigma": max(sigma, cfg.floor(name) / z)}
 
     out = {"signal": cfg.signal, "z": cfg.z, "window": cfg.window,
-           "pcc": stats([r.smoothed for r in results], "pcc", cfg.z),
-           "sharpness": stats([r.sharpness for r in results], "sharpness", cfg.z)}
+           "pcc": stats([r.smoothed for r in results], "pcc", cfg.z)}
+    for name in cfg.image_signals:
+        out[name] = stats([r.signals[name] for r in results], name, cfg.z)
+    if "static" in out:
+        out["static"]["window"] = cfg.static_window
     if cfg.short_window and all(r.short for r in results):
-        out["short"] = {"window": cfg.short_window, "z": cfg.short_z,
-                        "pcc": stats([r.short["pcc"] for r in results], "pcc", cfg.short_z),
-                        "sharpness": stats([r.short["sharpness"] for r in results], "sharpness", cfg.short_z)}
+        out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
+        for name in cfg.short_signals:
+            out["short"][name] = stats([r.short[name] for r in results], name, cfg.short_z)
     return out
 
 
 def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, seconds: float):
     tagging.write_scores(result.sidecar, result.indexes, result.pcc, result.smoothed, result.anomaly)
-    tagging.write_signals(result.sidecar, result.indexes, result.sharpness, result.decision)
+    tagging.write_signals(result.sidecar, result.indexes, result.signals or {}, result.decision)
     live = np.flatnonzero(tub.index.live)
     unscored = [{"_index": int(tub.index.indexes[p]), "reason": tub.cache.problems.get(int(p), "unusable")}
                 for p in live if not tub.cache.valid[p]]

@@ -40,7 +40,8 @@ def _plot_curve(scores, summary, out_png, signals=None):
     if fused:
         z = summary["threshold_rule"]["z"]
         ax2.plot(signals["_index"], signals["decision_z"], lw=1.2, color="#2b7a3d",
-                 label="fused decision: lower robust z of PCC and sharpness")
+                 label="fused decision: lowest robust z of %s" % ", ".join(
+                     summary["threshold_rule"].get("signals", ("pcc", "sharpness"))))
         ax2.axhline(-z, color="#d62728", ls="--", lw=1.2, label="flag below -%g" % z)
         for a, b in summary["flagged_spans"]:
             ax2.axvspan(a - 0.5, b + 0.5, color="#d62728", alpha=0.18, lw=0)

@@ -61,11 +61,19 @@ def write_scores(sidecar: Path, indexes, pcc, smoothed, anomaly):
 SIGNALS_CSV = "signals.csv"
 
 
-def write_signals(sidecar: Path, indexes, sharpness, decision):
-    """The fused signal's other half, beside scores.csv (whose columns are a contract)."""
-    rows = ["_index,sharpness_smoothed,decision_z\n"]
-    rows += ["%d,%s,%s\n" % (i, _fmt(a), _fmt(b)) for i, a, b in zip(indexes, sharpness, decision)]
-    atomic_write_text(sidecar / SIGNALS_CSV, "".join(rows))
+def write_signals(sidecar: Path, indexes, signals, decision):
+    """The fused decision's image signals (smoothed) and its z, beside scores.csv (whose columns are a
+    contract): ``_index,<signal>_smoothed...,decision_z``. A PCC-only decision has none: no file."""
+    path = sidecar / SIGNALS_CSV
+    if not signals or decision is None:
+        if path.exists():
+            path.unlink()   # ours, from an earlier fused run: it would describe another decision
+        return
+    names = list(signals)
+    rows = [",".join(["_index"] + ["%s_smoothed" % n for n in names] + ["decision_z"]) + "\n"]
+    cols = [signals[n] for n in names] + [decision]
+    rows += ["%d,%s\n" % (i, ",".join(_fmt(c[k]) for c in cols)) for k, i in enumerate(indexes)]
+    atomic_write_text(path, "".join(rows))
 
 
 def read_signals(sidecar: Path):

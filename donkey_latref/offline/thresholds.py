@@ -12,7 +12,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_WINDOW
+
 MAD_TO_SIGMA = 1.4826
+#: the fused decision's signals, by default (docs/method.md: what each one catches)
+FUSED_SIGNALS = ("pcc", "sharpness", "brightness", "static")
+#: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
+SHORT_SIGNALS = ("pcc", "sharpness", "brightness")
 
 
 @dataclass
@@ -22,14 +28,25 @@ class ThresholdConfig:
     margin: float = 0.05
     z: float = 4.0
     margin_floor: float = 0.01
-    signal: str = "fused"      # "fused": PCC or image sharpness, each as a robust z (default); "pcc": PCC alone (paper)
+    signal: str = "fused"      # "fused": PCC or any image signal, each as a robust z (default); "pcc": PCC alone (paper)
+    signals: tuple = FUSED_SIGNALS   # fused: which signals (onboard.image_signals.DIRECTIONS)
     sharpness_floor: float = 0.1   # fused: smallest drop of log Laplacian variance that can flag (x1.1 blur)
+    brightness_floor: float = 2.0  # fused: smallest change of mean gray level (0-255) that can flag
+    static_floor: float = 0.02     # fused: smallest rise of the still-structure signal that can flag
+    static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 5.0       # fused: the stricter z the short window must cross
 
     def __post_init__(self):
         if self.signal not in ("pcc", "fused"):
             raise ValueError("signal must be 'pcc' or 'fused', got %r" % self.signal)
+        self.signals = tuple(self.signals)
+        unknown = [n for n in self.signals if n not in DIRECTIONS]
+        if unknown or "pcc" not in self.signals or len(self.signals) < 2:
+            raise ValueError("fused signals must include pcc and at least one of %s, got %s"
+                             % (", ".join(n for n in DIRECTIONS if n != "pcc"), ",".join(self.signals)))
+        if self.static_window < 2:
+            raise ValueError("static_window must be >= 2")
         if self.rule not in ("margin", "robust"):
             raise ValueError("threshold rule must be 'margin' or 'robust', got %r" % self.rule)
         if self.short_window < 0 or (self.short_window and self.short_z <= 0):
@@ -38,7 +55,23 @@ class ThresholdConfig:
             raise ValueError("window must be >= 1")
 
     def to_dict(self):
-        return asdict(self)
+        d = asdict(self)
+        d["signals"] = list(self.signals)
+        return d
+
+    @property
+    def image_signals(self):
+        """The image signals the decision needs (none for the paper's PCC-only decision)."""
+        return tuple(n for n in self.signals if n != "pcc") if self.signal == "fused" else ()
+
+    @property
+    def short_signals(self):
+        return tuple(n for n in self.signals if n in SHORT_SIGNALS) if self.signal == "fused" else ()
+
+    def floor(self, name):
+        """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
+        return {"pcc": self.margin_floor, "sharpness": self.sharpness_floor, "brightness": self.brightness_floor,
+                "static": self.static_floor}[name]
 
 
 def centred_median(values, window):
@@ -77,27 +110,32 @@ def robust_stats(values):
     return med, MAD_TO_SIGMA * float(np.median(np.abs(v - med)))
 
 
-def robust_z(smoothed, floor):
-    """(x - median) / max(1.4826 * MAD, floor): how many robust sigmas below (negative) the tub's typical value."""
+def robust_z(smoothed, floor, direction="low"):
+    """(x - median) / max(1.4826 * MAD, floor) over the tub: how many robust sigmas a frame is off
+    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative."""
     s = np.asarray(smoothed, dtype=np.float64)
     med, sigma = robust_stats(s)
     if not np.isfinite(med):
         med, sigma = 0.0, 0.0
-    return (s - med) / max(sigma, floor)
+    z = (s - med) / max(sigma, floor)
+    return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_decision(pcc_smoothed, sharp_smoothed, cfg: ThresholdConfig, z=None):
-    """Per-frame decision value of the fused signal: the lower of the two robust z-scores.
+def fused_decision(curves, cfg: ThresholdConfig, z=None):
+    """Per-frame decision value of the fused signal: the lowest oriented robust z of ``curves``.
 
-    A frame is flagged when either its reconstruction (PCC) or its sharpness drops
-    more than ``cfg.z`` robust sigmas below the tub's typical value. Sharpness catches
-    what reconstructs *too well* (film, haze, blur, a wall close-up); PCC catches what
-    the CAE cannot reconstruct.
+    ``curves`` = {signal name: smoothed curve}. A frame is flagged when any signal is more
+    than ``cfg.z`` robust sigmas off the tub's typical value, the way corruption moves it:
+    sharpness catches what reconstructs *too well* (film, haze, blur, a wall close-up),
+    brightness a view filled by a wall or a hand, still structure drops on the lens, PCC
+    what the CAE cannot reconstruct.
     """
-    z = z or cfg.z  # the z this curve is judged at: the floors keep the smallest drop that can flag
-    zp = robust_z(pcc_smoothed, cfg.margin_floor / z)
-    zs = robust_z(sharp_smoothed, cfg.sharpness_floor / z)
-    return np.fmin(zp, zs)
+    z = z or cfg.z  # the z this curve is judged at: the floors keep the smallest change that can flag
+    out = None
+    for name, curve in curves.items():
+        v = robust_z(curve, cfg.floor(name) / z, DIRECTIONS[name])
+        out = v if out is None else np.fmin(out, v)
+    return out
 
 
 def threshold(smoothed, cfg: ThresholdConfig):
@@ -110,25 +148,24 @@ def threshold(smoothed, cfg: ThresholdConfig):
     return med - max(cfg.margin_floor, cfg.z * sigma)
 
 
-def decide(pcc, sharp, segments, cfg: ThresholdConfig):
+def decide(raw, segments, cfg: ThresholdConfig):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
-    Returns the smoothed curves, the threshold on the smoothed PCC, the fused
-    decision value (robust z; flag below -cfg.z) and the 0/1 flags.
+    ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}. Returns the smoothed
+    curves {name: curve}, the threshold on the smoothed PCC, the fused decision value
+    (robust z; flag below -cfg.z), the short-scale curves and the 0/1 flags.
     """
-    pcc_s = smooth_segments(pcc, segments, cfg.window)
-    sharp_s = smooth_segments(sharp, segments, cfg.window)
-    thr = threshold(pcc_s, cfg)
-    decision = fused_decision(pcc_s, sharp_s, cfg)
+    smoothed = {name: smooth_segments(raw[name], segments, cfg.window)
+                for name in ("pcc",) + cfg.image_signals}
+    thr = threshold(smoothed["pcc"], cfg)
+    decision = fused_decision(smoothed, cfg) if cfg.signal == "fused" else None
     short = None
-    if cfg.short_window:
+    if cfg.signal == "fused" and cfg.short_window:
         # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
         # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
-        short = {"pcc": smooth_segments(pcc, segments, cfg.short_window),
-                 "sharpness": smooth_segments(sharp, segments, cfg.short_window)}
-        decision = np.fmin(decision, fused_decision(short["pcc"], short["sharpness"], cfg, cfg.short_z)
-                              * (cfg.z / cfg.short_z))
+        short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
+        decision = np.fmin(decision, fused_decision(short, cfg, cfg.short_z) * (cfg.z / cfg.short_z))
     with np.errstate(invalid="ignore"):
-        flags = decision < -cfg.z if cfg.signal == "fused" else pcc_s < thr
-    return {"pcc": pcc_s, "sharpness": sharp_s, "threshold": thr, "decision": decision, "short": short,
+        flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
+    return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,
             "anomaly": flags.astype(np.int64)}

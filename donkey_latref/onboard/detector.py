@@ -6,9 +6,11 @@ median of the last W scored frames (this one included), with the calibration
 stored in the model - the same decision as offline (``signal``):
 
 * ``"pcc"``: median PCC < the offline threshold;
-* ``"fused"`` (latref's offline default): the median PCC or the median image
-  sharpness (log variance of the Laplacian of the gray frame at model size)
-  is more than z robust sigmas below its median over the training tubs.
+* ``"fused"`` (latref's offline default): the median PCC, or the median of
+  any image signal the model was calibrated with (sharpness, brightness,
+  still structure on the lens; ``image_signals``), is more than z robust
+  sigmas off its median over the training tubs, in the direction that
+  corruption moves it; plus a 1-second scale for short crashes.
 
 Offline, latref smooths with a *centred* window (W/2 frames before and after);
 live, the future is unknown, so the trailing median reacts about W/2 frames
@@ -27,13 +29,15 @@ import bisect
 import collections
 import json
 import logging
+import math
 import threading
 import time
 
 import numpy as np
 
+from donkey_latref.onboard.image_signals import DIRECTIONS, FrameSignals, decode_map, signed_z
 from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
-                                          META_WINDOW, OnboardModelError, OnnxRunner)
+                                          META_STATIC_BASELINE, META_WINDOW, OnboardModelError, OnnxRunner)
 
 logger = logging.getLogger(__name__)
 
@@ -78,14 +82,66 @@ class TrailingMedian(object):
         self._sorted = []
 
 
-def frame_sharpness(small_u8):
-    """log variance of the Laplacian of the gray frame, at model size (= offline.features.sharpness)."""
-    import cv2
-    gray = cv2.cvtColor(np.asarray(small_u8), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    return float(np.log(cv2.Laplacian(gray, cv2.CV_32F).var() + 1e-3))
-
-
 SIGNALS = ("pcc", "fused")
+
+
+def _scale_signals(calibration, names):
+    """{name: (median, sigma, direction)} for the signals of ``names`` that ``calibration`` has."""
+    out = {}
+    for name in names:
+        if name not in calibration:
+            continue
+        try:
+            med, sigma = float(calibration[name]["median"]), float(calibration[name]["sigma"])
+        except (TypeError, KeyError, ValueError):
+            raise ValueError("calibration of %r needs a median and a sigma" % name)
+        if not sigma > 0:
+            raise ValueError("calibration sigmas must be > 0")
+        out[name] = (med, sigma, DIRECTIONS[name])
+    return out
+
+
+def _parse_signals(signals):
+    """None -> every known signal; "pcc,static" or a list -> those, checked, always with the PCC."""
+    if signals is None:
+        return tuple(DIRECTIONS)
+    names = [n.strip() for n in signals.split(",")] if isinstance(signals, str) else [str(n) for n in signals]
+    names = [n for n in names if n]
+    unknown = [n for n in names if n not in DIRECTIONS]
+    if unknown:
+        raise ValueError("unknown signal(s) %s; choose from %s" % (", ".join(unknown), ", ".join(DIRECTIONS)))
+    return tuple(n for n in DIRECTIONS if n in names or n == "pcc")
+
+
+class _Scale(object):
+    """Trailing medians of several signals, each judged as a robust z against its calibration."""
+
+    def __init__(self, window, signals, z, pcc_threshold=None):
+        self.z = float(z)
+        self.signals = signals                        # {name: (median, sigma, direction)}
+        self.medians = dict((name, TrailingMedian(window)) for name in signals)
+        self.pcc_threshold = pcc_threshold            # a fixed threshold on the median PCC replaces its z
+
+    def push(self, values):
+        """Add one frame's values; True when any signal's trailing median is more than z sigmas off.
+
+        Non-finite values (a signal the frame could not give) are skipped, as offline."""
+        bad = False
+        for name, (med, sigma, direction) in self.signals.items():
+            value = values.get(name)
+            trailing = self.medians[name]
+            if value is not None and math.isfinite(value):
+                trailing.push(value)
+            m = trailing.median()
+            if name != "pcc" or self.pcc_threshold is None:
+                bad = bad or (math.isfinite(m) and signed_z(m, med, sigma, direction) < -self.z)
+            else:
+                bad = bad or m < self.pcc_threshold
+        return bad
+
+    def clear(self):
+        for m in self.medians.values():
+            m.clear()
 
 
 class LiveDecision(object):
@@ -96,109 +152,93 @@ class LiveDecision(object):
         signal: "pcc" or "fused" (see the module docstring).
         threshold: "pcc": the threshold on the median PCC (required). "fused": None
             uses the calibration for the PCC side too; a number replaces that side.
-        calibration: "fused": {"z": z, "pcc": {"median", "sigma"}, "sharpness": {"median", "sigma"}}.
+        calibration: "fused": {"z": z, "pcc": {"median", "sigma"}, and any of
+            "sharpness", "brightness", "static" the same way; optionally "short":
+            {"window", "z", and the same per signal}} - what ``latref fit`` stores.
         min_frames: frames pushed before the first decision (until then None).
+
+    ``push(values)`` takes one frame's {"pcc": ..., "sharpness": ..., ...}.
     """
 
-    def __init__(self, window, signal="pcc", threshold=None, calibration=None, min_frames=1):
+    def __init__(self, window, signal="pcc", threshold=None, calibration=None, min_frames=1, signals=None):
         if signal not in SIGNALS:
             raise ValueError("signal must be one of %s, got %r" % (", ".join(SIGNALS), signal))
         self.signal = signal
         self.window = int(window)
         self.min_frames = int(min_frames)
-        self._pcc = TrailingMedian(self.window)
-        self._sharp = TrailingMedian(self.window) if signal == "fused" else None
+        self._short = None
         if signal == "fused":
+            wanted = _parse_signals(signals)
             try:
                 self.z = float(calibration["z"])
-                self._sharp_med = float(calibration["sharpness"]["median"])
-                self._sharp_sigma = float(calibration["sharpness"]["sigma"])
-                pcc_med, pcc_sigma = float(calibration["pcc"]["median"]), float(calibration["pcc"]["sigma"])
-            except (TypeError, KeyError, ValueError):
-                raise ValueError("the fused signal needs a calibration with z, pcc and sharpness medians and sigmas")
-            if self._sharp_sigma <= 0 or pcc_sigma <= 0:
-                raise ValueError("calibration sigmas must be > 0")
+                names = _scale_signals(calibration, wanted)
+            except (TypeError, KeyError, ValueError) as exc:
+                raise ValueError("the fused signal needs a calibration with z and per-signal medians and sigmas (%s)"
+                                 % exc)
+            if "pcc" not in names or len(names) < 2:
+                raise ValueError("the fused signal needs a calibration with z, pcc and at least one image signal of "
+                                 "%s (it has %s)" % (", ".join(wanted), ", ".join(sorted(set(calibration) & set(DIRECTIONS)))))
+            pcc_med, pcc_sigma, _ = names["pcc"]
             self.threshold = float(threshold) if threshold is not None else pcc_med - self.z * pcc_sigma
-            self._short = _ShortScale(calibration["short"]) if calibration.get("short") else None
+            self._long = _Scale(self.window, names, self.z, None if threshold is None else self.threshold)
+            short = calibration.get("short")
+            if short:
+                try:
+                    self._short = _Scale(int(short["window"]), _scale_signals(short, wanted), float(short["z"]))
+                except (TypeError, KeyError, ValueError) as exc:
+                    raise ValueError("the short scale of the calibration needs window, z and signals (%s)" % exc)
         else:
-            self._short = None
             if threshold is None:
                 raise ValueError("the pcc signal needs a threshold")
             self.threshold = float(threshold)
+            self.z = None
+            self._long = _Scale(self.window, {"pcc": (0.0, 1.0, "low")}, 0.0, self.threshold)
+        self.names = tuple(n for n in DIRECTIONS if n in self._long.signals)
 
     @property
-    def uses_sharpness(self):
-        return self._sharp is not None
+    def image_signals(self):
+        """The image signals this decision needs besides the PCC."""
+        return tuple(n for n in self.names if n != "pcc")
 
-    def push(self, pcc, sharpness=None):
-        """Add one scored frame; returns the decision (bool) or None before ``min_frames``."""
-        bad = self._pcc.push(pcc) < self.threshold
-        if self._sharp is not None:
-            z_sharp = (self._sharp.push(sharpness) - self._sharp_med) / self._sharp_sigma
-            bad = bad or z_sharp < -self.z
+    def push(self, values):
+        """Add one scored frame's signals; returns the decision (bool) or None before ``min_frames``."""
+        bad = self._long.push(values)
         if self._short is not None:
-            bad = self._short.push(pcc, sharpness) or bad
-        if len(self._pcc) < self.min_frames:
+            bad = self._short.push(values) or bad
+        if len(self) < self.min_frames:
             return None
         return bool(bad)
 
+    def median(self, name="pcc"):
+        return self._long.medians[name].median()
+
     def __len__(self):
-        return len(self._pcc)
+        return len(self._long.medians["pcc"])
 
     def clear(self):
-        self._pcc.clear()
-        if self._sharp is not None:
-            self._sharp.clear()
+        self._long.clear()
         if self._short is not None:
             self._short.clear()
 
 
-class _ShortScale(object):
-    """The fused decision's second scale: a short trailing median with a stricter z.
-
-    Offline, latref also judges a 1-second median so that 2-5 s crashes, which a
-    100-frame median erases, are caught; this is its causal twin.
-    """
-
-    def __init__(self, cal):
-        try:
-            self.z = float(cal["z"])
-            self._pcc = TrailingMedian(int(cal["window"]))
-            self._sharp = TrailingMedian(int(cal["window"]))
-            self._pcc_cal = (float(cal["pcc"]["median"]), float(cal["pcc"]["sigma"]))
-            self._sharp_cal = (float(cal["sharpness"]["median"]), float(cal["sharpness"]["sigma"]))
-        except (TypeError, KeyError, ValueError):
-            raise ValueError("the short scale of the calibration needs window, z, pcc and sharpness")
-        if self._pcc_cal[1] <= 0 or self._sharp_cal[1] <= 0:
-            raise ValueError("calibration sigmas must be > 0")
-
-    def push(self, pcc, sharpness):
-        zp = (self._pcc.push(pcc) - self._pcc_cal[0]) / self._pcc_cal[1]
-        zs = (self._sharp.push(sharpness) - self._sharp_cal[0]) / self._sharp_cal[1]
-        return zp < -self.z or zs < -self.z
-
-    def clear(self):
-        self._pcc.clear()
-        self._sharp.clear()
-
-
-def causal_tags(pcc, window, threshold=None, min_frames=1, sharpness=None, signal="pcc", calibration=None):
+def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", calibration=None):
     """Live tags for a whole sequence, as AnomalyDetector gives them frame by frame.
 
-    NaN PCC entries are skipped (unknown) exactly as the part skips unusable frames.
+    ``signals``: {"pcc": array, and the image signals the decision uses}. Frames with a
+    NaN PCC are skipped (unknown) exactly as the part skips unusable frames.
     Returns (trailing median PCC, tags) with tags 1 / 0, and -1 for unknown.
     """
     decision = LiveDecision(window, signal=signal, threshold=threshold, calibration=calibration,
                             min_frames=min_frames)
-    pcc = np.asarray(pcc, dtype=np.float64)
-    sharp = np.zeros(len(pcc)) if sharpness is None else np.asarray(sharpness, dtype=np.float64)
+    arrays = dict((k, np.asarray(v, dtype=np.float64)) for k, v in signals.items())
+    pcc = arrays["pcc"]
     smoothed = np.full(len(pcc), np.nan)
     tags = np.full(len(pcc), -1, dtype=np.int64)
     for i in range(len(pcc)):
         if not np.isfinite(pcc[i]):
             continue
-        tag = decision.push(pcc[i], sharp[i])
-        smoothed[i] = decision._pcc.median()
+        tag = decision.push(dict((k, float(v[i])) for k, v in arrays.items()))
+        smoothed[i] = decision.median()
         if tag is not None:
             tags[i] = int(tag)
     return smoothed, tags
@@ -213,6 +253,8 @@ class AnomalyDetector(object):
         threshold: threshold on the median PCC; None = from the model (its offline
             threshold, or for the fused signal its calibration).
         signal: "pcc" or "fused"; None = the model's offline decision.
+        signals: fused: the signals to judge ("pcc,sharpness,static" or a list);
+            None = every signal the model was calibrated with.
         min_frames: frames scored before the part decides (until then latref/anomaly
             is None); None = W // 2, the fewest frames the offline centred filter
             ever sees.
@@ -228,7 +270,7 @@ class AnomalyDetector(object):
     """
 
     def __init__(self, model_path, window=None, threshold=None, signal=None, min_frames=None, providers=None,
-                 threads=1, camera_size=None, poll_s=0.002):
+                 threads=1, camera_size=None, poll_s=0.002, signals=None):
         self._runner = OnnxRunner(model_path, kind=KIND_DETECTOR, providers=providers, threads=threads,
                                   camera_size=camera_size, warmup=True)
         self.contract = self._runner.contract
@@ -258,17 +300,18 @@ class AnomalyDetector(object):
         self.min_frames = int(min_frames) if min_frames is not None else max(1, self.window // 2)
         try:
             self._decision = LiveDecision(self.window, signal=self.signal, threshold=threshold,
-                                          calibration=self.calibration, min_frames=self.min_frames)
+                                          calibration=self.calibration, min_frames=self.min_frames, signals=signals)
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
         self.threshold = self._decision.threshold
+        self._signals = self._frame_signals(model_path, meta) if self._decision.image_signals else None
         self.model_id = self._runner.model_id
         self.providers = self._runner.providers
         self._warned = set()
         self.frames = 0            # frames scored
         self.failures = 0          # frames that gave no result
         self.last_ms = None        # last per-frame time (preprocess + inference + decision)
-        self.last_sharpness = None
+        self.last_signals = {}     # the last frame's image signals
         # threaded mode
         self._poll_s = float(poll_s)
         self._lock = threading.Lock()
@@ -278,8 +321,28 @@ class AnomalyDetector(object):
         self._on = True
         logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
                     self.signal, self.window, self.threshold,
-                    ", sharpness below -%g sigma" % self._decision.z if self._decision.uses_sharpness else "",
-                    self.min_frames)
+                    ", %s beyond %g sigma" % ("/".join(self._decision.image_signals), self._decision.z)
+                    if self._decision.image_signals else "", self.min_frames)
+
+    def _frame_signals(self, model_path, meta):
+        """The image-signal extractor, with the still-structure baseline the model was fitted with."""
+        wanted = self._decision.image_signals
+        baseline, window = None, None
+        if "static" in wanted:
+            try:
+                baseline = decode_map(meta.get(META_STATIC_BASELINE, ""))
+                window = int(self.calibration["static"]["window"])
+            except (ValueError, KeyError, TypeError):
+                raise OnboardModelError("%s: its calibration uses the static signal but the model has no readable "
+                                        "%s / static window; re-export it" % (model_path, META_STATIC_BASELINE))
+            if baseline.shape != (self.contract.height, self.contract.width):
+                raise OnboardModelError("%s: static baseline is %dx%d, the model input %dx%d; re-export it"
+                                        % ((model_path,) + baseline.shape + (self.contract.height,
+                                                                             self.contract.width)))
+        try:
+            return FrameSignals(static_baseline=baseline, **({"static_window": window} if window else {}))
+        except ValueError as exc:
+            raise OnboardModelError("%s: %s" % (model_path, exc))
 
     # -- the part --------------------------------------------------------
     def run(self, image):
@@ -321,33 +384,39 @@ class AnomalyDetector(object):
 
     # -- the maths ---------------------------------------------------------
     def score(self, image):
-        """(PCC, sharpness or None) of this frame, or (None, None) when unusable. May raise."""
+        """This frame's signals {"pcc", and the image signals the decision uses}, or None when unusable.
+
+        May raise."""
         if image is None:
             self._warn_once("none", "latref: no camera frame yet (camera warming up); outputs None")
-            return None, None
+            return None
         small = self.contract.resize(image)
         x = self.contract.to_tensor(small[None])
         pcc = float(self._runner.run(x, ["pcc"])[0][0])
         if not np.isfinite(pcc):
             self._warn_once("nan", "latref: the model returned a non-finite PCC; outputs None for such frames")
-            return None, None
-        return pcc, frame_sharpness(small) if self._decision.uses_sharpness else None
+            return None
+        values = self._signals(small) if self._signals is not None else {}
+        values["pcc"] = pcc
+        return values
 
     def _score(self, image):
         t0 = time.perf_counter()
-        pcc, sharp = self.score(image)
-        if pcc is None:
+        values = self.score(image)
+        if values is None:
             self.failures += 1
             return None, None
-        anomaly = self._decision.push(pcc, sharp)
+        anomaly = self._decision.push(values)
         self.frames += 1
-        self.last_sharpness = sharp
+        self.last_signals = values
         self.last_ms = (time.perf_counter() - t0) * 1000.0
-        return pcc, anomaly
+        return values["pcc"], anomaly
 
     def reset(self):
         """Forget past frames (e.g. when a new tub starts)."""
         self._decision.clear()
+        if self._signals is not None:
+            self._signals.clear()
 
     def _warn_once(self, key, message):
         if key not in self._warned and len(self._warned) < 32:

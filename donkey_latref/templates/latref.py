@@ -75,6 +75,7 @@ def latref_parts(cfg):
             from donkey_latref.onboard.detector import AnomalyDetector
             detector = AnomalyDetector(os.path.expanduser(cfg.LATREF_MODEL_PATH), window=cfg.LATREF_WINDOW or None,
                                        threshold=cfg.LATREF_THRESHOLD, signal=cfg.LATREF_SIGNAL,
+                                       signals=getattr(cfg, "LATREF_SIGNALS", None),  # a car made by latref <= 0.1
                                        min_frames=cfg.LATREF_MIN_FRAMES,
                                        providers=cfg.LATREF_PROVIDERS, threads=cfg.LATREF_THREADS,
                                        camera_size=camera_size)

@@ -55,10 +55,46 @@ def test_fused_decision_catches_blur_and_short_crashes_that_pcc_alone_misses():
     sharp[500:700] -= 1.5        # a film: sharper loss, PCC unchanged (blur reconstructs well)
     pcc[1500:1540] -= 0.4        # a 2-second crash: shorter than half the 100-frame window
     segs = [slice(0, n)]
-    fused = decide(pcc, sharp, segs, ThresholdConfig())["anomaly"]
+    raw = {"pcc": pcc, "sharpness": sharp}
+    two = ("pcc", "sharpness")
+    fused = decide(raw, segs, ThresholdConfig(signals=two))["anomaly"]
     assert fused[510:690].all() and fused[1505:1535].all()
     assert fused[:480].sum() + fused[720:1480].sum() + fused[1560:].sum() == 0
-    long_only = decide(pcc, sharp, segs, ThresholdConfig(short_window=0))["anomaly"]
+    long_only = decide(raw, segs, ThresholdConfig(signals=two, short_window=0))["anomaly"]
     assert long_only[1500:1540].sum() == 0          # the 100-frame median erases the crash
-    pcc_only = decide(pcc, sharp, segs, ThresholdConfig(signal="pcc"))["anomaly"]
+    pcc_only = decide(raw, segs, ThresholdConfig(signal="pcc"))["anomaly"]
     assert pcc_only[510:690].sum() == 0              # PCC alone cannot see the film
+
+
+def test_fused_signals_are_judged_the_way_corruption_moves_them():
+    """brightness flags either way (a dark wall, a bright glare); still structure only when it rises."""
+    from donkey_latref.offline.thresholds import decide
+    rng = np.random.RandomState(1)
+    n = 3000
+    raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n),
+           "brightness": 120 + 3 * rng.randn(n), "static": 0.6 + 0.02 * rng.randn(n)}
+    raw["brightness"][400:600] -= 40     # a dark wall fills the view
+    raw["brightness"][1000:1200] += 40   # glare
+    raw["static"][1600:1800] += 0.3      # drops sit on the lens
+    raw["static"][2200:2400] -= 0.3      # *less* still structure than usual is not a lens problem
+    flags = decide(raw, [slice(0, n)], ThresholdConfig())["anomaly"].astype(bool)
+    truth = np.zeros(n, bool)
+    for a, b in ((400, 600), (1000, 1200), (1600, 1800)):
+        truth[a:b] = True
+    inner = truth & ~np.isin(np.arange(n), np.r_[395:410, 590:605, 995:1010, 1190:1205, 1595:1610, 1790:1805])
+    assert flags[inner].all()
+    assert not flags[2200:2400].any()
+    near = np.zeros(n, bool)                     # a median spills a few frames past a stretch's ends
+    for a, b in ((400, 600), (1000, 1200), (1600, 1800)):
+        near[a - 15:b + 15] = True
+    assert not (flags & ~near).any()
+    without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness")))["anomaly"]
+    assert without.sum() == 0                    # nothing else in the data could have flagged them
+
+
+def test_fused_signal_names_are_checked():
+    with pytest.raises(ValueError, match="fused signals"):
+        ThresholdConfig(signals=("pcc", "colour"))
+    with pytest.raises(ValueError, match="fused signals"):
+        ThresholdConfig(signals=("sharpness", "static"))     # the PCC is always part of it
+    assert ThresholdConfig(signals=["pcc", "static"]).to_dict()["signals"] == ["pcc", "static"]

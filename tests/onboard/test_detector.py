@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from donkey_latref.onboard.detector import AnomalyDetector, LiveDecision, TrailingMedian, causal_tags, frame_sharpness
+from donkey_latref.offline.export import read_metadata
+from donkey_latref.onboard.detector import AnomalyDetector, LiveDecision, TrailingMedian, causal_tags
+from donkey_latref.onboard.image_signals import FrameSignals, decode_map, frame_sharpness
 from donkey_latref.onboard.runner import OnboardModelError
 
 
@@ -30,13 +32,13 @@ def test_trailing_median_matches_numpy():
 
 def test_causal_tags_only_use_the_past():
     pcc = np.array([0.9] * 20 + [0.1] * 20 + [0.9] * 20)
-    med, tags = causal_tags(pcc, window=10, threshold=0.5, min_frames=5)
+    med, tags = causal_tags({"pcc": pcc}, window=10, threshold=0.5, min_frames=5)
     assert (tags[:4] == -1).all() and (tags[4:25] == 0).all()
     assert tags[25] == 1            # the trailing median flips W/2 frames after the onset
     assert (tags[25:44] == 1).all() and (tags[44:] == 0).all()   # and clears W/2 frames after the end
     changed = pcc.copy()
     changed[30:] = 0.0              # the future does not change the past
-    assert (causal_tags(changed, 10, 0.5, 5)[1][:30] == tags[:30]).all()
+    assert (causal_tags({"pcc": changed}, 10, 0.5, 5)[1][:30] == tags[:30]).all()
 
 
 def test_outputs_on_real_frames(detector, real_frames):
@@ -44,10 +46,14 @@ def test_outputs_on_real_frames(detector, real_frames):
     assert all(isinstance(p, float) and -1.0 <= p <= 1.0 for p, _ in out)
     assert [a for _, a in out[:4]] == [None] * 4                  # fewer than min_frames scored
     assert all(isinstance(a, bool) for _, a in out[4:])
-    pcc = np.array([p for p, _ in out])
-    sharp = [frame_sharpness(detector.contract.resize(f)) for f in real_frames[:20]]
-    _, tags = causal_tags(pcc, 10, None, 5, sharpness=sharp, signal=detector.signal,
-                          calibration=detector.calibration)
+    signals = {"pcc": np.array([p for p, _ in out])}
+    offline = FrameSignals(static_baseline=decode_map(read_metadata(detector._runner.model_path)[
+        "latref.static_baseline"]))
+    for f in real_frames[:20]:                      # the offline extractor, frame by frame
+        for name, v in offline(detector.contract.resize(f)).items():
+            signals.setdefault(name, []).append(v)
+    assert detector.last_signals["static"] == signals["static"][-1]
+    _, tags = causal_tags(signals, 10, None, 5, signal=detector.signal, calibration=detector.calibration)
     assert [bool(t) for t in tags[4:]] == [a for _, a in out[4:]]
     assert detector.frames == 20 and detector.last_ms is not None
 
@@ -60,7 +66,6 @@ def test_defaults_come_from_the_model(detector_onnx, model_dir):
     assert d.signal == "fused" and d.calibration == cal               # latref's offline default decision
     assert d.threshold == pytest.approx(cal["pcc"]["median"] - cal["z"] * cal["pcc"]["sigma"])
     p = AnomalyDetector(str(detector_onnx), signal="pcc")             # the PCC threshold alone
-    from donkey_latref.offline.export import read_metadata
     assert p.threshold == pytest.approx(float(read_metadata(detector_onnx)["latref.threshold"]))
 
 
@@ -78,16 +83,25 @@ def test_fused_signal_flags_a_blurred_view(detector, real_frames):
     clear = [detector.run(f)[1] for f in real_frames[:10]]
     tags = [detector.run(f)[1] for f in blurred]
     assert clear[4:] == [False] * 6
-    assert tags[-1] is True and detector.last_sharpness < detector.calibration["sharpness"]["median"]
+    assert tags[-1] is True and detector.last_signals["sharpness"] < detector.calibration["sharpness"]["median"]
 
 
 def test_live_decision_rules():
     cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1}}
     d = LiveDecision(3, signal="fused", calibration=cal)
     assert d.threshold == pytest.approx(0.76)
-    assert [d.push(0.8, 5.0), d.push(0.8, 4.5), d.push(0.8, 4.5)] == [False, False, True]   # sharpness side
+    push = lambda d, p, s: d.push({"pcc": p, "sharpness": s})  # noqa: E731
+    assert [push(d, 0.8, 5.0), push(d, 0.8, 4.5), push(d, 0.8, 4.5)] == [False, False, True]   # sharpness side
     d = LiveDecision(1, signal="fused", calibration=cal, threshold=0.9)
-    assert d.push(0.85, 5.0) is True                                                        # explicit PCC threshold
+    assert push(d, 0.85, 5.0) is True                                                        # explicit PCC threshold
+    both = dict(cal, brightness={"median": 120.0, "sigma": 2.0}, static={"median": 0.6, "sigma": 0.02, "window": 20})
+    d = LiveDecision(1, signal="fused", calibration=both)
+    assert d.image_signals == ("sharpness", "brightness", "static")
+    frame = {"pcc": 0.8, "sharpness": 5.0, "brightness": 120.0, "static": 0.6}
+    assert d.push(frame) is False
+    assert d.push(dict(frame, brightness=60.0)) is True and d.push(dict(frame, brightness=180.0)) is True
+    assert d.push(dict(frame, static=0.8)) is True and d.push(dict(frame, static=0.3)) is False
+    assert d.push(dict(frame, static=float("nan"))) is False        # unknown: the last known median stands
     with pytest.raises(ValueError, match="calibration"):
         LiveDecision(3, signal="fused", calibration={"z": 4})
     with pytest.raises(ValueError, match="needs a threshold"):
@@ -223,7 +237,25 @@ def test_live_short_scale_catches_a_two_second_crash():
                              "sharpness": {"median": 5.0, "sigma": 0.2}})
     pcc = [0.8] * 200 + [0.3] * 40 + [0.8] * 200
     long_only, both = LiveDecision(100, "fused", calibration=cal), LiveDecision(100, "fused", calibration=short)
-    tags_long = [long_only.push(p, 5.0) for p in pcc]
-    tags_both = [both.push(p, 5.0) for p in pcc]
+    tags_long = [long_only.push({"pcc": p, "sharpness": 5.0}) for p in pcc]
+    tags_both = [both.push({"pcc": p, "sharpness": 5.0}) for p in pcc]
     assert not any(tags_long)                     # a 100-frame median never sees a 40-frame crash
     assert all(tags_both[215:240]) and not any(tags_both[:200]) and not any(tags_both[260:])
+
+
+def test_live_signals_can_be_restricted_for_another_light(detector_onnx):
+    """LATREF_SIGNALS: an owner whose car drives in other light than the training tubs drops brightness."""
+    full = AnomalyDetector(str(detector_onnx), window=10, min_frames=5)
+    assert full._decision.image_signals == ("sharpness", "brightness", "static")
+    part = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, signals="pcc,sharpness,static")
+    assert part._decision.image_signals == ("sharpness", "static")
+    assert isinstance(part.run(np.zeros((120, 160, 3), np.uint8) + 90)[0], float)
+    with pytest.raises(OnboardModelError, match="unknown signal"):
+        AnomalyDetector(str(detector_onnx), signals="pcc,colour")
+    with pytest.raises(OnboardModelError, match="at least one image signal"):
+        AnomalyDetector(str(detector_onnx), signals="pcc")
+    cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1},
+           "brightness": {"median": 120.0, "sigma": 3.0}}
+    lit = {"pcc": 0.8, "sharpness": 5.0, "brightness": 160.0}    # the same view, in brighter light
+    assert LiveDecision(1, "fused", calibration=cal).push(lit) is True
+    assert LiveDecision(1, "fused", calibration=cal, signals=["pcc", "sharpness"]).push(lit) is False

@@ -83,7 +83,7 @@ class GCLDetector:
     def __init__(self, cae: CAEConfig = None, config: GCLConfig = None, thresholds: ThresholdConfig = None):
         self.cae = cae or CAEConfig()
         self.config = config or GCLConfig()
-        self.thresholds = thresholds or ThresholdConfig(rule="margin", margin=0.05)
+        self.thresholds = thresholds or ThresholdConfig(rule="margin", margin=0.05, signal="pcc")
 
     @property
     def contract(self):
