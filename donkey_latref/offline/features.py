@@ -18,11 +18,19 @@ def sharpness(frames_u8):
     return np.array([frame_sharpness(f) for f in frames_u8], dtype=np.float64)
 
 
-def image_signals(frames, positions, segments, static_baseline=None, static_window=STATIC_WINDOW, chunk=4096):
+def image_signals(frames, positions, segments, static_baseline=None, static_window=STATIC_WINDOW, chunk=4096,
+                  centred=True):
     """{signal: array over ``positions``} for frames read in order from ``frames`` (a memory map is fine).
 
     ``segments``: slices of ``positions`` that are gap-free in time; the still-structure
     memory restarts at each. NaN where a signal is unknown (no baseline yet).
+
+    ``centred``: the still-structure value of a window of frames belongs to the frame at
+    its centre, as the offline median filter is centred: offline, frame t gets the value
+    the car computes at t + window // 2 (the last frames of a segment keep its last
+    value). False gives the car's own trailing values. Measured on the detection grid:
+    the same recall, and the flags no longer trail a drop stretch by half a window
+    (precision 0.96 -> 1.00 office, 0.89 -> 0.96 tlz; docs/method.md).
     """
     out = {name: np.full(len(positions), np.nan) for name in IMAGE_SIGNALS}
     for seg in segments:
@@ -34,6 +42,10 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
             for i, frame in zip(rows, block):
                 for name, value in extract(frame).items():
                     out[name][i] = value
+        lag = static_window // 2
+        if centred and len(idx) > lag:
+            static = out["static"][idx]
+            out["static"][idx] = np.concatenate([static[lag:], np.full(lag, static[-1])])
     return out
 
 

@@ -34,6 +34,7 @@ class ThresholdConfig:
     brightness_floor: float = 2.0  # fused: smallest change of mean gray level (0-255) that can flag
     static_floor: float = 0.02     # fused: smallest rise of the still-structure signal that can flag
     static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
+    static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 5.0       # fused: the stricter z the short window must cross
 

@@ -40,3 +40,29 @@ def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
     tp = (truth & pred).sum()
     print("fused film recall %.3f precision %.3f" % (tp / truth.sum(), tp / max(pred.sum(), 1)))
     assert tp / truth.sum() >= 0.9 and tp / max(pred.sum(), 1) >= 0.9
+
+
+@needs_shared
+def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
+    """Drops barely move the PCC or the sharpness of a frame; they stay put while the scene moves."""
+    from donkey_latref.evaluation.corruptions import Raindrops
+    drops = Raindrops(count=12, seed=1)
+    a, b = 400, 530
+    tub = tmp_path / "rain"
+    copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: drops.apply(f, k - a) if a <= k < b else f)
+
+    def recall_precision(*options):
+        rc, out, err = latref("clean", tub, "--epochs", "2", "--quiet", *options)
+        assert rc == 0, err
+        rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
+        truth = (rows["_index"] >= a) & (rows["_index"] < b)
+        pred = rows["anomaly"] == 1
+        tp = (truth & pred).sum()
+        return tp / truth.sum(), tp / max(pred.sum(), 1)
+    r, p = recall_precision()
+    print("default: raindrop recall %.3f precision %.3f" % (r, p))
+    assert r >= 0.85 and p >= 0.9
+    signals = np.genfromtxt(tub / "latref" / "signals.csv", delimiter=",", names=True)
+    assert "static_smoothed" in signals.dtype.names
+    r_without, _ = recall_precision("--signals", "pcc,sharpness,brightness")
+    assert r_without < 0.1

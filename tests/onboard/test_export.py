@@ -49,6 +49,10 @@ def test_opset_ir_and_metadata(model_dir, detector_onnx):
     assert meta["latref.kind"] == "detector"
     assert meta["latref.signal"] == cfg["thresholds"]["signal"] == "fused"
     assert json.loads(meta["latref.calibration"]) == cfg["calibration"]
+    from donkey_latref.onboard.image_signals import decode_map
+    assert set(cfg["calibration"]) >= {"pcc", "sharpness", "brightness", "static", "short"}
+    np.testing.assert_array_equal(decode_map(meta["latref.static_baseline"]),
+                                  np.load(model_dir / "static_baseline.npy"))
     assert meta["latref.source_size"] == "160x120"
     assert [o.name for o in model.graph.output] == ["reconstruction", "pcc"]
 
@@ -87,3 +91,50 @@ def test_export_refuses_a_model_without_threshold(small_tub, tmp_path):
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["latref.threshold"] == "0.5" and meta["latref.signal"] == "pcc"   # and means the PCC alone
     assert "latref.calibration" not in meta
+
+
+def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
+    """A model folder keeps its still-structure baseline; one saved before it (PCC + sharpness) still
+    loads, scores and exports with the decision it was fitted with."""
+    import shutil
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.export import export_detector, read_metadata
+    from donkey_latref.onboard.detector import AnomalyDetector
+    det = LatrefDetector.load(model_dir)
+    assert det.static_baseline_.shape == (64, 64) and det.thresholds.signals[-1] == "static"
+    old = tmp_path / "old"
+    shutil.copytree(str(model_dir), str(old))
+    (old / "static_baseline.npy").unlink()
+    cfg = json.loads((old / "config.json").read_text())
+    del cfg["thresholds"]["signals"]
+    for key in ("brightness", "static"):
+        del cfg["calibration"][key]
+        cfg["calibration"]["short"].pop(key, None)
+    (old / "config.json").write_text(json.dumps(cfg))
+    legacy = LatrefDetector.load(old)
+    assert legacy.thresholds.signals == ("pcc", "sharpness") and legacy.static_baseline_ is None
+    path = export_detector(legacy, tmp_path / "old.onnx")
+    assert "latref.static_baseline" not in read_metadata(path)
+    part = AnomalyDetector(str(path))
+    assert part._decision.image_signals == ("sharpness",)
+
+
+def test_part_refuses_a_static_calibration_without_its_baseline(model_dir, tmp_path):
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.export import export_detector
+    from donkey_latref.onboard.detector import AnomalyDetector
+    from donkey_latref.onboard.runner import OnboardModelError
+    det = LatrefDetector.load(model_dir)
+    det.static_baseline_ = None
+    with pytest.raises(LatrefError, match="static_baseline.npy"):
+        export_detector(det, tmp_path / "x.onnx")
+    det = LatrefDetector.load(model_dir)
+    path = export_detector(det, tmp_path / "ok.onnx")
+    model = onnx.load(str(path))
+    for p in model.metadata_props:
+        if p.key == "latref.static_baseline":
+            p.value = "8x8:" + p.value.split(":", 1)[1][:40]            # damaged in transit
+    onnx.save(model, str(tmp_path / "bad.onnx"))
+    with pytest.raises(OnboardModelError, match="static"):
+        AnomalyDetector(str(tmp_path / "bad.onnx"))
+    assert AnomalyDetector(str(tmp_path / "bad.onnx"), signals="pcc,sharpness,brightness").frames == 0

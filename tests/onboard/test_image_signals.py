@@ -1,0 +1,81 @@
+"""The image signals beside the PCC: what each one reacts to, exactness of the running sums, the metadata codec."""
+import cv2
+import numpy as np
+import pytest
+
+from donkey_latref.contract import FrameContract
+from donkey_latref.onboard.image_signals import (FrameSignals, StaticStructure, decode_map, encode_map,
+                                                 frame_sharpness)
+
+
+def _drive(real_frames, n=60):
+    """Frames at model size in driving order (the real tub's first seconds)."""
+    c = FrameContract()
+    return [c.resize(f) for f in real_frames[:n]]
+
+
+def _ratio_maps(frames, window=20):
+    s = StaticStructure(window)
+    out = []
+    for f in frames:
+        gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
+        out.append(s.push(gray, cv2.Laplacian(gray, cv2.CV_32F)))
+    return out
+
+
+def test_running_sums_equal_a_recomputation_from_scratch(real_frames):
+    frames = _drive(real_frames, 64) * 4             # 256 frames: the ring wraps many times
+    window = 20
+    last = _ratio_maps(frames, window)[-1]
+    gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames[-window:]]).astype(np.float64)
+    lap = np.stack([np.abs(cv2.Laplacian(g.astype(np.uint8), cv2.CV_32F)) for g in gray]).astype(np.float64)
+    expect = np.abs(cv2.Laplacian(gray.mean(0).astype(np.float32), cv2.CV_32F)) / (lap.mean(0) + 2.0)
+    np.testing.assert_allclose(last, expect, atol=1e-4)
+
+
+def test_still_structure_rises_where_something_sits_on_the_lens(real_frames):
+    frames = _drive(real_frames)
+    dirty = []
+    for f in frames:                                 # a fixed dark ring with a glint: a drop's outline
+        g = f.copy()
+        cv2.circle(g, (40, 40), 6, (20, 20, 20), 1)
+        cv2.circle(g, (38, 38), 1, (255, 255, 255), -1)
+        dirty.append(g)
+    clean_maps, dirty_maps = _ratio_maps(frames), _ratio_maps(dirty)
+    baseline = np.median(np.stack(clean_maps), axis=0)
+    s = StaticStructure(baseline=baseline)
+    clean_score = [s.score(m) for m in clean_maps[20:]]
+    dirty_score = [s.score(m) for m in dirty_maps[20:]]
+    assert min(dirty_score) > max(clean_score)
+    excess = cv2.blur(np.maximum(dirty_maps[-1] - baseline, 0), (3, 3))
+    y, x = np.unravel_index(np.argmax(excess), excess.shape)
+    assert abs(x - 40) <= 8 and abs(y - 40) <= 8                        # the signal points at the drop
+    assert np.isnan(StaticStructure().score(clean_maps[-1]))           # no baseline: unknown
+
+
+def test_a_still_camera_reads_as_still_everywhere(real_frames):
+    frozen = _drive(real_frames, 1) * 25
+    assert np.median(_ratio_maps(frozen)[-1]) > 0.5
+    moving = _ratio_maps(_drive(real_frames, 25))[-1]
+    assert np.median(moving) < np.median(_ratio_maps(frozen)[-1])
+
+
+def test_frame_signals_sharpness_and_brightness(real_frames):
+    f = _drive(real_frames, 1)[0]
+    out = FrameSignals()(f)
+    assert out["sharpness"] == frame_sharpness(f)
+    assert out["brightness"] == pytest.approx(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY).mean(), abs=1e-6)
+    assert np.isnan(out["static"])
+    assert FrameSignals()(cv2.GaussianBlur(f, (0, 0), 2))["sharpness"] < out["sharpness"]
+    assert FrameSignals()((f * 0.5).astype(np.uint8))["brightness"] < out["brightness"]
+
+
+def test_map_codec_round_trips_and_refuses_junk():
+    m = np.random.RandomState(0).rand(64, 48).astype(np.float32)
+    text = encode_map(m)
+    assert text.startswith("64x48:") and np.array_equal(decode_map(text), m)
+    for junk in ("", "64x64", "64x64:!!!", "2x2:" + encode_map(m).split(":", 1)[1]):
+        with pytest.raises(ValueError):
+            decode_map(junk)
+    with pytest.raises(ValueError):
+        StaticStructure(window=1)
