@@ -206,11 +206,17 @@ def main(argv=None):
         agree = int(np.sum(np.abs(np.asarray(p_ort) - np.asarray(p_torch)) < 1e-5))
         # inference alone, for the Nano estimate
         x = det.contract.preprocess(frames[0])
-        infer = []
+        infer, infer_torch = [], []
+        from donkey_latref.offline.model import batch_pcc
+        xt = torch.from_numpy(x)
         for _ in range(500):
             t0 = time.perf_counter()
             part._runner.run(x, ["pcc"])
             infer.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                batch_pcc(xt, det.model_(xt)[0])
+            infer_torch.append(time.perf_counter() - t0)
         rss = measure_rss(onnx_path, paths)
     flops = count_flops(det.model_, det.contract)
     result = {
@@ -223,6 +229,8 @@ def main(argv=None):
         "ort_cpu_ms_median": percentile(ort_cpu, 50), "torch_cpu_ms_median": percentile(torch_cpu, 50),
         "speedup_cpu_median": percentile(torch_cpu, 50) / percentile(ort_cpu, 50),
         "ort_infer_only_ms_median": percentile(infer, 50),
+        "torch_infer_only_ms_median": percentile(infer_torch, 50),
+        "speedup_infer_only": percentile(infer_torch, 50) / percentile(infer, 50),
         "pcc_agree_1e-5": agree / float(len(frames)),
         "rss_added_mb": rss["after_mb"] - rss["before_mb"], "rss_part_process_torch_loaded": rss["torch_loaded"],
         "model_mflops": flops / 1e6,
@@ -241,6 +249,8 @@ def main(argv=None):
     print("%-22s %10.3f %10.3f" % ("torch eager", result["torch_ms_median"], result["torch_ms_p99"]))
     print("%-22s %10.3f %10.3f   (CPU time of the calling thread, median)" % (
         "CPU ms ort / torch", result["ort_cpu_ms_median"], result["torch_cpu_ms_median"]))
+    print("inference + PCC alone: onnxruntime %.3f ms, torch %.3f ms (%.2fx)" % (
+        result["ort_infer_only_ms_median"], result["torch_infer_only_ms_median"], result["speedup_infer_only"]))
     print("speed-up %.2fx; inference alone %.3f ms; model %.1f MFLOPs (%.1f GFLOP/s achieved); "
           "part RSS +%.1f MB; load avg %.2f; %s"
           % (result["speedup_median"], result["ort_infer_only_ms_median"], result["model_mflops"],

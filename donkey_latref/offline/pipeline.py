@@ -181,9 +181,9 @@ def calibration(results, cfg):
     out = {"signal": cfg.signal, "z": cfg.z, "window": cfg.window,
            "pcc": stats([r.smoothed for r in results], "pcc", cfg.z)}
     for name in cfg.image_signals:
-        out[name] = stats([r.signals[name] for r in results], name, cfg.z)
+        out[name] = stats([r.signals[name] for r in results], name, cfg.z_for(name))
     if "static" in out:
-        out["static"]["window"] = cfg.static_window
+        out["static"].update(window=cfg.static_window, z=cfg.static_z)
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:

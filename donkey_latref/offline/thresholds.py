@@ -35,6 +35,7 @@ class ThresholdConfig:
     static_floor: float = 0.02     # fused: smallest rise of the still-structure signal that can flag
     static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
     static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
+    static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 5.0       # fused: the stricter z the short window must cross
 
@@ -48,6 +49,8 @@ class ThresholdConfig:
                              % (", ".join(n for n in DIRECTIONS if n != "pcc"), ",".join(self.signals)))
         if self.static_window < 2:
             raise ValueError("static_window must be >= 2")
+        if self.static_z <= 0:
+            raise ValueError("static_z must be > 0")
         if self.rule not in ("margin", "robust"):
             raise ValueError("threshold rule must be 'margin' or 'robust', got %r" % self.rule)
         if self.short_window < 0 or (self.short_window and self.short_z <= 0):
@@ -68,6 +71,10 @@ class ThresholdConfig:
     @property
     def short_signals(self):
         return tuple(n for n in self.signals if n in SHORT_SIGNALS) if self.signal == "fused" else ()
+
+    def z_for(self, name):
+        """The z signal ``name`` must cross on the long scale."""
+        return self.static_z if name == "static" else self.z
 
     def floor(self, name):
         """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
@@ -123,7 +130,8 @@ def robust_z(smoothed, floor, direction="low"):
 
 
 def fused_decision(curves, cfg: ThresholdConfig, z=None):
-    """Per-frame decision value of the fused signal: the lowest oriented robust z of ``curves``.
+    """Per-frame decision value of the fused signal: the lowest oriented robust z of ``curves``,
+    each scaled so that -cfg.z is its threshold (``z`` given: every curve judged at that z).
 
     ``curves`` = {signal name: smoothed curve}. A frame is flagged when any signal is more
     than ``cfg.z`` robust sigmas off the tub's typical value, the way corruption moves it:
@@ -131,10 +139,10 @@ def fused_decision(curves, cfg: ThresholdConfig, z=None):
     brightness a view filled by a wall or a hand, still structure drops on the lens, PCC
     what the CAE cannot reconstruct.
     """
-    z = z or cfg.z  # the z this curve is judged at: the floors keep the smallest change that can flag
     out = None
     for name, curve in curves.items():
-        v = robust_z(curve, cfg.floor(name) / z, DIRECTIONS[name])
+        zn = z or cfg.z_for(name)   # the z this curve is judged at; the floor keeps the smallest change that can flag
+        v = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)   # scaled: one threshold, -cfg.z
         out = v if out is None else np.fmin(out, v)
     return out
 
@@ -165,7 +173,7 @@ def decide(raw, segments, cfg: ThresholdConfig):
         # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
         # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
         short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
-        decision = np.fmin(decision, fused_decision(short, cfg, cfg.short_z) * (cfg.z / cfg.short_z))
+        decision = np.fmin(decision, fused_decision(short, cfg, cfg.short_z))
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,

@@ -85,19 +85,22 @@ class TrailingMedian(object):
 SIGNALS = ("pcc", "fused")
 
 
-def _scale_signals(calibration, names):
-    """{name: (median, sigma, direction)} for the signals of ``names`` that ``calibration`` has."""
+def _scale_signals(calibration, names, z):
+    """{name: (median, sigma, direction, z)} for the signals of ``names`` that ``calibration`` has;
+    a signal's own "z" (still structure has one) replaces the scale's."""
     out = {}
     for name in names:
         if name not in calibration:
             continue
         try:
-            med, sigma = float(calibration[name]["median"]), float(calibration[name]["sigma"])
-        except (TypeError, KeyError, ValueError):
+            cal = calibration[name]
+            med, sigma = float(cal["median"]), float(cal["sigma"])
+            zn = float(cal.get("z", z))
+        except (TypeError, KeyError, ValueError, AttributeError):
             raise ValueError("calibration of %r needs a median and a sigma" % name)
-        if not sigma > 0:
-            raise ValueError("calibration sigmas must be > 0")
-        out[name] = (med, sigma, DIRECTIONS[name])
+        if not sigma > 0 or not zn > 0:
+            raise ValueError("calibration sigmas and z must be > 0")
+        out[name] = (med, sigma, DIRECTIONS[name], zn)
     return out
 
 
@@ -116,9 +119,8 @@ def _parse_signals(signals):
 class _Scale(object):
     """Trailing medians of several signals, each judged as a robust z against its calibration."""
 
-    def __init__(self, window, signals, z, pcc_threshold=None):
-        self.z = float(z)
-        self.signals = signals                        # {name: (median, sigma, direction)}
+    def __init__(self, window, signals, pcc_threshold=None):
+        self.signals = signals                        # {name: (median, sigma, direction, z)}
         self.medians = dict((name, TrailingMedian(window)) for name in signals)
         self.pcc_threshold = pcc_threshold            # a fixed threshold on the median PCC replaces its z
 
@@ -127,14 +129,14 @@ class _Scale(object):
 
         Non-finite values (a signal the frame could not give) are skipped, as offline."""
         bad = False
-        for name, (med, sigma, direction) in self.signals.items():
+        for name, (med, sigma, direction, z) in self.signals.items():
             value = values.get(name)
             trailing = self.medians[name]
             if value is not None and math.isfinite(value):
                 trailing.push(value)
             m = trailing.median()
             if name != "pcc" or self.pcc_threshold is None:
-                bad = bad or (math.isfinite(m) and signed_z(m, med, sigma, direction) < -self.z)
+                bad = bad or (math.isfinite(m) and signed_z(m, med, sigma, direction) < -z)
             else:
                 bad = bad or m < self.pcc_threshold
         return bad
@@ -171,20 +173,20 @@ class LiveDecision(object):
             wanted = _parse_signals(signals)
             try:
                 self.z = float(calibration["z"])
-                names = _scale_signals(calibration, wanted)
+                names = _scale_signals(calibration, wanted, self.z)
             except (TypeError, KeyError, ValueError) as exc:
                 raise ValueError("the fused signal needs a calibration with z and per-signal medians and sigmas (%s)"
                                  % exc)
             if "pcc" not in names or len(names) < 2:
                 raise ValueError("the fused signal needs a calibration with z, pcc and at least one image signal of "
                                  "%s (it has %s)" % (", ".join(wanted), ", ".join(sorted(set(calibration) & set(DIRECTIONS)))))
-            pcc_med, pcc_sigma, _ = names["pcc"]
-            self.threshold = float(threshold) if threshold is not None else pcc_med - self.z * pcc_sigma
-            self._long = _Scale(self.window, names, self.z, None if threshold is None else self.threshold)
+            pcc_med, pcc_sigma, _, pcc_z = names["pcc"]
+            self.threshold = float(threshold) if threshold is not None else pcc_med - pcc_z * pcc_sigma
+            self._long = _Scale(self.window, names, None if threshold is None else self.threshold)
             short = calibration.get("short")
             if short:
                 try:
-                    self._short = _Scale(int(short["window"]), _scale_signals(short, wanted), float(short["z"]))
+                    self._short = _Scale(int(short["window"]), _scale_signals(short, wanted, float(short["z"])))
                 except (TypeError, KeyError, ValueError) as exc:
                     raise ValueError("the short scale of the calibration needs window, z and signals (%s)" % exc)
         else:
@@ -192,7 +194,7 @@ class LiveDecision(object):
                 raise ValueError("the pcc signal needs a threshold")
             self.threshold = float(threshold)
             self.z = None
-            self._long = _Scale(self.window, {"pcc": (0.0, 1.0, "low")}, 0.0, self.threshold)
+            self._long = _Scale(self.window, {"pcc": (0.0, 1.0, "low", 1.0)}, self.threshold)
         self.names = tuple(n for n in DIRECTIONS if n in self._long.signals)
 
     @property

@@ -102,6 +102,9 @@ def test_live_decision_rules():
     assert d.push(dict(frame, brightness=60.0)) is True and d.push(dict(frame, brightness=180.0)) is True
     assert d.push(dict(frame, static=0.8)) is True and d.push(dict(frame, static=0.3)) is False
     assert d.push(dict(frame, static=float("nan"))) is False        # unknown: the last known median stands
+    d = LiveDecision(1, signal="fused", calibration=dict(both, static={"median": 0.6, "sigma": 0.02, "z": 3.5}))
+    assert d.push(dict(frame, static=0.6 + 3.7 * 0.02)) is True      # its own z (3.5), not the scale's 4
+    assert d.push(dict(frame, static=0.6 + 3.3 * 0.02)) is False
     with pytest.raises(ValueError, match="calibration"):
         LiveDecision(3, signal="fused", calibration={"z": 4})
     with pytest.raises(ValueError, match="needs a threshold"):
