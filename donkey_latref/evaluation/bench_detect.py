@@ -353,16 +353,31 @@ def make_detector(method, epochs, seed):
     raise LatrefError("unknown method %r" % method)
 
 
+#: what a label-free rule on one curve depends on (the rest of ThresholdConfig is the fused decision's)
+CURVE_RULE_KEYS = ("window", "rule", "margin", "z", "margin_floor", "signal")
+
+
+def _rule_config(thresholds, fused_too=False):
+    """The threshold settings a cell's numbers depend on, so that growing the fused decision does not
+    invalidate the cells of methods that never use it."""
+    d = thresholds.to_dict()
+    return d if fused_too else {k: d[k] for k in CURVE_RULE_KEYS}
+
+
 def method_config(method, epochs, seed):
     if method in CAE_METHODS:
         det = make_detector(method, epochs, seed)
+        thr = _rule_config(det.thresholds, fused_too=det.thresholds.signal == "fused")
         if method == "gcl":
-            return {"cae": det.cae.to_dict(), "gcl": det.config.to_dict(), "thresholds": det.thresholds.to_dict()}
-        return {"cae": det.cae.to_dict(), "train": det.train.to_dict(), "thresholds": det.thresholds.to_dict()}
+            return {"cae": det.cae.to_dict(), "gcl": det.config.to_dict(), "thresholds": thr}
+        return {"cae": det.cae.to_dict(), "train": det.train.to_dict(), "thresholds": thr}
     if method == "cleanvision":
         import cleanvision
-        return {"cleanvision": cleanvision.__version__, "thresholds": default_thresholds().to_dict()}
-    return {"stats": ["laplacian_var", "contrast", "brightness", "static"], "thresholds": default_thresholds().to_dict()}
+        return {"cleanvision": cleanvision.__version__, "thresholds": _rule_config(default_thresholds())}
+    # the still-structure statistic uses the fused decision's static window and centring
+    return {"stats": ["laplacian_var", "contrast", "brightness", "static"],
+            "thresholds": _rule_config(default_thresholds()),
+            "static": {k: default_thresholds().to_dict()[k] for k in ("static_window", "static_centred")}}
 
 
 def default_thresholds():
