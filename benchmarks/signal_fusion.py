@@ -64,7 +64,7 @@ def main():
              ("pcc+sharpness+brightness", ThresholdConfig(signals=("pcc", "sharpness", "brightness"), window=w)),
              ("pcc+sharpness+static", ThresholdConfig(signals=("pcc", "sharpness", "static"), window=w)),
              ("all four (default)", ThresholdConfig(window=w)),
-             ("all four, z=3.5", ThresholdConfig(z=3.5, window=w))]
+             ("all four, still structure at z=4", ThresholdConfig(static_z=4.0, window=w))]
     names = ("pcc",) + IMAGE_SIGNALS
     print("| corruption | seed | " + " | ".join("AUROC %s" % n for n in names) + " | "
           + " | ".join(n + " R / P" for n, _ in rules) + " |")
@@ -75,10 +75,10 @@ def main():
             det = LatrefDetector(train=TrainConfig(epochs=args.epochs, seed=seed, references=args.references)).fit(frames, progress=False)
             everything, one_segment = np.arange(len(frames)), [slice(0, len(frames))]
             baseline = static_baseline(frames, everything, one_segment)
-            raw = image_signals(frames, everything, one_segment, baseline)
-            raw["pcc"] = det.score_samples(frames).astype(np.float64)
-            cells = ["%.2f / %.2f" % rp(decide(raw, one_segment, cfg)["anomaly"] == 1, truth) for _, cfg in rules]
-            aucs = ["%.3f" % roc_auc_score(truth, -signed_z(raw[n], np.median(raw[n]), 1.0, DIRECTIONS[n]))
+            signals = image_signals(frames, everything, one_segment, baseline)
+            signals["pcc"] = det.score_samples(frames).astype(np.float64)
+            cells = ["%.2f / %.2f" % rp(decide(signals, one_segment, cfg)["anomaly"] == 1, truth) for _, cfg in rules]
+            aucs = ["%.3f" % roc_auc_score(truth, -signed_z(signals[n], np.median(signals[n]), 1.0, DIRECTIONS[n]))
                     for n in names]
             print("| %s | %d | %s | %s |" % (kind, seed, " | ".join(aucs), " | ".join(cells)))
 

@@ -58,11 +58,14 @@ def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
         truth = (rows["_index"] >= a) & (rows["_index"] < b)
         pred = rows["anomaly"] == 1
         tp = (truth & pred).sum()
-        return tp / truth.sum(), tp / max(pred.sum(), 1)
-    r, p = recall_precision()
-    print("default: raindrop recall %.3f precision %.3f" % (r, p))
-    assert r >= 0.85 and p >= 0.9
+        far = (rows["_index"] < a - 40) | (rows["_index"] >= b + 40)
+        return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
+    r, p, far_flags = recall_precision()
+    print("default: raindrop recall %.3f precision %.3f, %d flags far from the stretch" % (r, p, far_flags))
+    # the flags run on past the stretch for up to ~30 frames (the 100-frame median's edge on a
+    # 130-frame stretch; measured 403-561 for 400-529), hence the precision bound; none elsewhere
+    assert r >= 0.9 and p >= 0.75 and far_flags == 0
     signals = np.genfromtxt(tub / "latref" / "signals.csv", delimiter=",", names=True)
     assert "static_smoothed" in signals.dtype.names
-    r_without, _ = recall_precision("--signals", "pcc,sharpness,brightness")
+    r_without, _, _ = recall_precision("--signals", "pcc,sharpness,brightness")
     assert r_without < 0.1
