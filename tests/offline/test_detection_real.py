@@ -1,4 +1,4 @@
-"""The detector on a real tub: 1,500 office frames with a contiguous 10% occlusion (a wall close-up)."""
+"""The detector on real tubs: office frames with a wall close-up, a plastic film or raindrops on the lens."""
 import numpy as np
 
 from shared_tubs import OFFICE, needs_shared
@@ -8,20 +8,26 @@ from shared_tubs import latref
 START, N, A, B = 4000, 1500, 700, 850
 
 
+def clean_and_count(tub, a, b, *options):
+    """`latref clean TUB OPTIONS` -> (recall, precision, flags more than 40 frames from the stretch a..b-1)."""
+    rc, out, err = latref("clean", tub, "--quiet", *options)
+    assert rc == 0, err
+    assert "flagged" in out
+    rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
+    truth = (rows["_index"] >= a) & (rows["_index"] < b)
+    pred = rows["anomaly"] == 1
+    tp = (truth & pred).sum()
+    far = (rows["_index"] < a - 40) | (rows["_index"] >= b + 40)
+    return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
+
+
 @needs_shared
 def test_clean_flags_a_contiguous_occlusion_with_high_recall_and_precision(tmp_path):
     tub = tmp_path / "tub"
     copy_subset(OFFICE, tub, START, N, transform=lambda k, f: occlusion(f, k) if A <= k < B else f)
-    rc, out, err = latref("clean", tub, "--epochs", "15", "--quiet")
-    assert rc == 0, err
-    rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
-    truth = (rows["_index"] >= A) & (rows["_index"] < B)
-    pred = rows["anomaly"] == 1
-    recall = (truth & pred).sum() / truth.sum()
-    precision = (truth & pred).sum() / max(pred.sum(), 1)
+    recall, precision, _ = clean_and_count(tub, A, B, "--epochs", "15")
     print("recall %.3f precision %.3f" % (recall, precision))
     assert recall >= 0.9 and precision >= 0.9
-    assert "flagged" in out
 
 
 @needs_shared
@@ -32,14 +38,9 @@ def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
     a, b = 400, 520
     tub = tmp_path / "film"
     copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: film.apply(f, k - a) if a <= k < b else f)
-    rc, out, err = latref("clean", tub, "--epochs", "10", "--signal", "fused", "--quiet")
-    assert rc == 0, err
-    rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
-    truth = (rows["_index"] >= a) & (rows["_index"] < b)
-    pred = rows["anomaly"] == 1
-    tp = (truth & pred).sum()
-    print("fused film recall %.3f precision %.3f" % (tp / truth.sum(), tp / max(pred.sum(), 1)))
-    assert tp / truth.sum() >= 0.9 and tp / max(pred.sum(), 1) >= 0.9
+    recall, precision, _ = clean_and_count(tub, a, b, "--epochs", "10", "--signal", "fused")
+    print("fused film recall %.3f precision %.3f" % (recall, precision))
+    assert recall >= 0.9 and precision >= 0.9
 
 
 @needs_shared
@@ -50,22 +51,12 @@ def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     a, b = 400, 530
     tub = tmp_path / "rain"
     copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: drops.apply(f, k - a) if a <= k < b else f)
-
-    def recall_precision(*options):
-        rc, out, err = latref("clean", tub, "--epochs", "2", "--quiet", *options)
-        assert rc == 0, err
-        rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
-        truth = (rows["_index"] >= a) & (rows["_index"] < b)
-        pred = rows["anomaly"] == 1
-        tp = (truth & pred).sum()
-        far = (rows["_index"] < a - 40) | (rows["_index"] >= b + 40)
-        return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
-    r, p, far_flags = recall_precision()
+    r, p, far_flags = clean_and_count(tub, a, b, "--epochs", "2")
     print("default: raindrop recall %.3f precision %.3f, %d flags far from the stretch" % (r, p, far_flags))
     # the flags run on past the stretch for up to ~30 frames (the 100-frame median's edge on a
     # 130-frame stretch; measured 403-561 for 400-529), hence the precision bound; none elsewhere
     assert r >= 0.9 and p >= 0.75 and far_flags == 0
     signals = np.genfromtxt(tub / "latref" / "signals.csv", delimiter=",", names=True)
     assert "static_smoothed" in signals.dtype.names
-    r_without, _, _ = recall_precision("--signals", "pcc,sharpness,brightness")
+    r_without, _, _ = clean_and_count(tub, a, b, "--epochs", "2", "--signals", "pcc,sharpness,brightness")
     assert r_without < 0.1
