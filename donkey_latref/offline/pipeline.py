@@ -51,10 +51,6 @@ class TubResult:
     summary: dict = field(default_factory=dict)
 
     @property
-    def sharpness(self):
-        return (self.signals or {}).get("sharpness")
-
-    @property
     def flagged(self):
         return self.indexes[self.anomaly == 1]
 
