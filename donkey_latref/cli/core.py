@@ -84,6 +84,9 @@ def _print_results(results):
         s = r.summary
         line = "%s: %d/%d live frames flagged (threshold %.4f, median PCC %.4f)" % (
             r.path.name, s["flagged"], s["live"], s["threshold"], s["pcc_median"])
+        by = (s.get("flagged_by") or {}).get("frames")
+        if by:
+            line += ", by " + ", ".join("%s %d" % kv for kv in sorted(by.items(), key=lambda kv: -kv[1]))
         if s["unscored"]:
             line += ", %d unscored" % len(s["unscored"])
         if s.get("applied"):

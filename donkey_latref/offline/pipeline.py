@@ -48,6 +48,7 @@ class TubResult:
     decision: np.ndarray = None       # fused signal: lowest oriented robust z of all signals
     short: dict = None                # fused signal: the short-window curves {name: curve}
     raw: dict = None                  # fused signal: the raw per-frame image signals {name: values}
+    decided_by: np.ndarray = None     # fused signal: which signal (e.g. "static", "pcc@20") decided each frame
     summary: dict = field(default_factory=dict)
 
     @property
@@ -129,7 +130,8 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     anomaly[~usable_mask] = -1
     smoothed = d["smoothed"]
     return TubResult(tub.index.path, tub.sidecar, indexes, raw["pcc"], smoothed.pop("pcc"), anomaly, d["threshold"],
-                     signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None)
+                     signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None,
+                     decided_by=d["decided_by"])
 
 
 def fit_static_baseline(tubs: List[LoadedTub], static_window):
@@ -152,6 +154,20 @@ def _pcc(frames, positions, detector, chunk=8192):
     out = [detector.score_samples(np.asarray(frames[positions[s:s + chunk]]))
            for s in range(0, len(positions), chunk)]
     return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def flagged_by(result: TubResult):
+    """{signal: flagged frames it decided}, and per flagged span the signal that decided most of it."""
+    if result.decided_by is None:
+        return {}
+    flagged = result.anomaly == 1
+    names, counts = np.unique(result.decided_by[flagged].astype(str), return_counts=True)
+    per_span = []
+    for a, b in tagging.spans(result.indexes, result.anomaly):
+        inside = flagged & (result.indexes >= a) & (result.indexes <= b)
+        span_names, span_counts = np.unique(result.decided_by[inside].astype(str), return_counts=True)
+        per_span.append(str(span_names[np.argmax(span_counts)]))
+    return {"frames": {str(n): int(c) for n, c in zip(names, counts)}, "spans": per_span}
 
 
 def describe_decision(cfg):
@@ -200,6 +216,7 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         "records": int(len(tub.index)), "live": int(len(live)), "owner_deleted": len(tub.index.deleted),
         "scored": int((result.anomaly >= 0).sum()), "unscored": unscored,
         "flagged": int((result.anomaly == 1).sum()), "flagged_spans": tagging.spans(result.indexes, result.anomaly),
+        "flagged_by": flagged_by(result),
         "pcc_median": float(np.nanmedian(result.pcc)), "seconds": round(seconds, 2),
         "segments": len(segments(result.indexes)), "applied": False,
         "model_dir": str(getattr(detector, "model_dir_", "") or ""),

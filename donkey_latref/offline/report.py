@@ -108,10 +108,15 @@ def write_report(tub, workdir=None, model_dir=None, detector=None):
     detector = detector or _find_model(summary, model_dir)
     picks = _gallery(path, scores, detector, gallery_png, workdir) if detector is not None else None
     spans = summary["flagged_spans"]
-    span_text = ", ".join("%d-%d" % (a, b) for a, b in spans[:30]) + (" ..." if len(spans) > 30 else "")
+    by = summary.get("flagged_by") or {}
+    span_by = by.get("spans") or [None] * len(spans)
+    span_text = ", ".join("%d-%d" % (a, b) + (" (%s)" % who if who else "")
+                          for (a, b), who in zip(spans[:30], span_by)) + (" ..." if len(spans) > 30 else "")
     rows = [("tub", summary["tub"]), ("model", summary["model_id"]),
             ("live / scored / unscored", "%d / %d / %d" % (summary["live"], summary["scored"], len(summary["unscored"]))),
             ("flagged", "%d frames in %d spans: %s" % (summary["flagged"], len(spans), span_text or "none")),
+            ("flagged by", ", ".join("%s: %d frames" % kv for kv in sorted(by.get("frames", {}).items(),
+                                                                          key=lambda kv: -kv[1])) or "-"),
             ("decision", summary.get("decision", "smoothed PCC < threshold")),
             ("threshold", "%.4f on the smoothed PCC (%s)" % (summary["threshold"], json.dumps(summary["threshold_rule"]))),
             ("soft-deleted by latref", "yes (undo: latref restore %s)" % path if summary.get("applied") else "no (tags only)")]

@@ -129,22 +129,25 @@ def robust_z(smoothed, floor, direction="low"):
     return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_decision(curves, cfg: ThresholdConfig, z=None):
-    """Per-frame decision value of the fused signal: the lowest oriented robust z of ``curves``,
-    each scaled so that -cfg.z is its threshold (``z`` given: every curve judged at that z).
+def fused_terms(curves, cfg: ThresholdConfig, z=None):
+    """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
-    ``curves`` = {signal name: smoothed curve}. A frame is flagged when any signal is more
-    than ``cfg.z`` robust sigmas off the tub's typical value, the way corruption moves it:
-    sharpness catches what reconstructs *too well* (film, haze, blur, a wall close-up),
-    brightness a view filled by a wall or a hand, still structure drops on the lens, PCC
-    what the CAE cannot reconstruct.
+    ``curves`` = {signal name: smoothed curve}; ``z`` given: every curve judged at that z,
+    else each at its own (``cfg.z_for``). A frame is flagged when any signal is more than its
+    z robust sigmas off the tub's typical value, the way corruption moves it: sharpness catches
+    what reconstructs *too well* (film, haze, blur, a wall close-up), brightness a view filled
+    by a wall or a hand, still structure drops on the lens, PCC what the CAE cannot reconstruct.
     """
-    out = None
+    out = {}
     for name, curve in curves.items():
-        zn = z or cfg.z_for(name)   # the z this curve is judged at; the floor keeps the smallest change that can flag
-        v = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)   # scaled: one threshold, -cfg.z
-        out = v if out is None else np.fmin(out, v)
+        zn = z or cfg.z_for(name)   # the floor keeps the smallest change that can flag at this z
+        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)
     return out
+
+
+def fused_decision(curves, cfg: ThresholdConfig, z=None):
+    """Per-frame decision value of the fused signal: the lowest of ``fused_terms``."""
+    return np.fmin.reduce(list(fused_terms(curves, cfg, z).values()))
 
 
 def threshold(smoothed, cfg: ThresholdConfig):
@@ -162,19 +165,27 @@ def decide(raw, segments, cfg: ThresholdConfig):
 
     ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}. Returns the smoothed
     curves {name: curve}, the threshold on the smoothed PCC, the fused decision value
-    (robust z; flag below -cfg.z), the short-scale curves and the 0/1 flags.
+    (robust z; flag below -cfg.z), the short-scale curves, the signal that decided each
+    frame (e.g. "static", or "pcc@20" for the 20-frame scale) and the 0/1 flags.
     """
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
-    decision = fused_decision(smoothed, cfg) if cfg.signal == "fused" else None
-    short = None
-    if cfg.signal == "fused" and cfg.short_window:
-        # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
-        # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
-        short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
-        decision = np.fmin(decision, fused_decision(short, cfg, cfg.short_z))
+    decision, decided_by, short = None, None, None
+    if cfg.signal == "fused":
+        terms = fused_terms(smoothed, cfg)
+        if cfg.short_window:
+            # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
+            # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
+            short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
+            terms.update(("%s@%d" % (k, cfg.short_window), v)     # "pcc@20": the 20-frame scale
+                         for k, v in fused_terms(short, cfg, cfg.short_z).items())
+        names = list(terms)
+        stacked = np.vstack([terms[n] for n in names])
+        decision = np.fmin.reduce(stacked, axis=0)
+        # which signal decided each frame (the one furthest past its threshold), for the report
+        decided_by = np.array(names, dtype=object)[np.argmin(np.where(np.isnan(stacked), np.inf, stacked), axis=0)]
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,
-            "anomaly": flags.astype(np.int64)}
+            "decided_by": decided_by, "anomaly": flags.astype(np.int64)}

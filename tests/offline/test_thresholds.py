@@ -77,7 +77,10 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     raw["brightness"][1000:1200] += 40   # glare
     raw["static"][1600:1800] += 0.3      # drops sit on the lens
     raw["static"][2200:2400] -= 0.3      # *less* still structure than usual is not a lens problem
-    flags = decide(raw, [slice(0, n)], ThresholdConfig())["anomaly"].astype(bool)
+    d = decide(raw, [slice(0, n)], ThresholdConfig())
+    flags = d["anomaly"].astype(bool)
+    assert set(d["decided_by"][450:550]) <= {"brightness", "brightness@20"}     # the report says why
+    assert set(d["decided_by"][1650:1750]) == {"static"}
     truth = np.zeros(n, bool)
     for a, b in ((400, 600), (1000, 1200), (1600, 1800)):
         truth[a:b] = True
