@@ -29,7 +29,7 @@ out = [det.run(None)] + [det.run(f) for f in frames]
 pilot = OnnxPilot(sys.argv[2], camera_size=(160, 120, 3))
 guard = AnomalyGuard(mode="stop", trigger_frames=1)
 print(json.dumps({"python": sys.version.split()[0], "numpy": np.__version__, "ort": onnxruntime.__version__,
-                  "out": out, "steer": pilot.run(frames[0]), "guard": guard.run("local", 0.5, True),
+                  "out": out, "signals": det.last_signals, "steer": pilot.run(frames[0]), "guard": guard.run("local", 0.5, True),
                   "keep": latref_train_filter()({"_index": 0, "latref/anomaly": False}),
                   "torch": "torch" in sys.modules}))
 '''
@@ -65,6 +65,10 @@ def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, re
     # the same PCC as onnxruntime here
     from donkey_latref.onboard.detector import AnomalyDetector
     here = AnomalyDetector(str(detector_onnx), window=4, min_frames=2)
-    want = [here.run(f)[0] for f in frames]
-    assert np.allclose([p for p, _ in r["out"][1:]], want, atol=1e-5)
+    want = [here.run(f) for f in frames]
+    assert np.allclose([p for p, _ in r["out"][1:]], [p for p, _ in want], atol=1e-5)
+    assert [a for _, a in r["out"][1:]] == [a for _, a in want]        # the same live tags
+    assert set(r["signals"]) == {"pcc", "sharpness", "brightness", "static"}
+    for name, value in here.last_signals.items():                       # the image signals too
+        assert r["signals"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
     assert all(-1 <= v <= 1 for v in r["steer"]) and r["guard"] == [0.0, True] and r["keep"] is True
