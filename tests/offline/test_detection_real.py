@@ -63,3 +63,24 @@ def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     assert by["spans"] == ["static"] and max(by["frames"], key=by["frames"].get) == "static"
     r_without, _, _ = clean_and_count(tub, a, b, "--epochs", "2", "--signals", "pcc,sharpness,brightness")
     assert r_without < 0.1
+
+
+@needs_shared
+def test_a_frozen_camera_is_caught_as_still_structure(tmp_path):
+    """A camera that keeps sending its last frame reconstructs like any other frame; it is all still."""
+    a, b = 400, 550
+    held = {}
+
+    def freeze(k, frame):
+        if k == a:
+            held["frame"] = frame
+        return held["frame"] if a <= k < b else frame
+    tub = tmp_path / "frozen"
+    copy_subset(OFFICE, tub, 6000, 1000, transform=freeze)
+    r, p, _ = clean_and_count(tub, a, b, "--epochs", "2")
+    import json
+    by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
+    print("frozen camera: recall %.3f precision %.3f, by %s" % (r, p, by))
+    assert r >= 0.9 and by["frames"].get("static", 0) >= 0.9 * (b - a)
+    r_without, _, _ = clean_and_count(tub, a, b, "--epochs", "2", "--signals", "pcc,sharpness,brightness")
+    assert r_without < 0.1
