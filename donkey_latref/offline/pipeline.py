@@ -115,13 +115,14 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     raw["pcc"][usable_mask] = _pcc(tub.cache.frames, usable, detector)
     raw_images = {}
     if cfg.image_signals:
-        baseline = getattr(detector, "static_baseline_", None) if "static" in cfg.image_signals else None
-        if "static" in cfg.image_signals and baseline is None:
+        use_static = "static" in cfg.image_signals
+        baseline = getattr(detector, "static_baseline_", None) if use_static else None
+        if use_static and baseline is None:
             raise LatrefError("this model has no still-structure baseline (fitted before the static signal, or "
                               "saved without it); refit it, or score with --signals without static")
         # per segment of the *usable* frames, so the still-structure memory never bridges a gap
         values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
-                               cfg.static_window, centred=cfg.static_centred)
+                               cfg.static_window, centred=cfg.static_centred, static=use_static)
         for name in cfg.image_signals:
             raw[name] = raw_images[name] = np.full(len(live), np.nan)
             raw[name][usable_mask] = values[name]

@@ -35,7 +35,7 @@ import time
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import DIRECTIONS, FrameSignals, decode_map, signed_z
+from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_WINDOW, FrameSignals, decode_map, signed_z
 from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
                                           META_STATIC_BASELINE, META_WINDOW, OnboardModelError, OnnxRunner)
 
@@ -342,7 +342,8 @@ class AnomalyDetector(object):
                                         % ((model_path,) + baseline.shape + (self.contract.height,
                                                                              self.contract.width)))
         try:
-            return FrameSignals(static_baseline=baseline, **({"static_window": window} if window else {}))
+            return FrameSignals(static_baseline=baseline, static_window=window or STATIC_WINDOW,
+                                static="static" in wanted)
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
 

@@ -122,22 +122,27 @@ class FrameSignals(object):
         static_baseline: the track's usual still-structure map (from ``latref fit``);
             None leaves ``static`` NaN (unknown).
         static_window: frames in the static signal's running mean.
+        static: False skips the still-structure maps (``static`` is then NaN), for a
+            decision that does not use them - they are most of the per-frame cost.
     """
 
-    def __init__(self, static_baseline=None, static_window=STATIC_WINDOW):
-        self.static = StaticStructure(static_window, baseline=static_baseline)
+    def __init__(self, static_baseline=None, static_window=STATIC_WINDOW, static=True):
+        self.static = StaticStructure(static_window, baseline=static_baseline) if static else None
         self.last_ratio_map = None
 
     def __call__(self, small_u8):
         """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static"}."""
         import cv2
         gray, lap = _gray_and_laplacian(small_u8)
-        self.last_ratio_map = self.static.push(gray, lap)
-        return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]),
-                "static": self.static.score(self.last_ratio_map)}
+        static = float("nan")
+        if self.static is not None:
+            self.last_ratio_map = self.static.push(gray, lap)
+            static = self.static.score(self.last_ratio_map)
+        return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]), "static": static}
 
     def clear(self):
-        self.static.clear()
+        if self.static is not None:
+            self.static.clear()
         self.last_ratio_map = None
 
 
