@@ -21,6 +21,12 @@ def clean_and_count(tub, a, b, *options):
     return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
 
 
+def lens_subset(tub, lens, a, b):
+    """1,000 office frames from record 6000 with ``lens`` over subset positions a..b-1."""
+    copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: lens.apply(f, k - a) if a <= k < b else f)
+    return tub
+
+
 @needs_shared
 def test_clean_flags_a_contiguous_occlusion_with_high_recall_and_precision(tmp_path):
     tub = tmp_path / "tub"
@@ -34,10 +40,8 @@ def test_clean_flags_a_contiguous_occlusion_with_high_recall_and_precision(tmp_p
 def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
     """Film reconstructs as well as clean frames; its loss of sharpness is what gives it away."""
     from donkey_latref.evaluation.corruptions import PlasticFilm
-    film = PlasticFilm(strength=0.8, seed=1)
     a, b = 400, 520
-    tub = tmp_path / "film"
-    copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: film.apply(f, k - a) if a <= k < b else f)
+    tub = lens_subset(tmp_path / "film", PlasticFilm(strength=0.8, seed=1), a, b)
     recall, precision, _ = clean_and_count(tub, a, b, "--epochs", "10", "--signal", "fused")
     print("fused film recall %.3f precision %.3f" % (recall, precision))
     assert recall >= 0.9 and precision >= 0.9
@@ -47,10 +51,8 @@ def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
 def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     """Drops barely move the PCC or the sharpness of a frame; they stay put while the scene moves."""
     from donkey_latref.evaluation.corruptions import Raindrops
-    drops = Raindrops(count=12, seed=1)
     a, b = 400, 530
-    tub = tmp_path / "rain"
-    copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: drops.apply(f, k - a) if a <= k < b else f)
+    tub = lens_subset(tmp_path / "rain", Raindrops(count=12, seed=1), a, b)
     r, p, far_flags = clean_and_count(tub, a, b, "--epochs", "2")
     print("default: raindrop recall %.3f precision %.3f, %d flags far from the stretch" % (r, p, far_flags))
     # the flags run on past the stretch for up to ~30 frames (the 100-frame median's edge on a
