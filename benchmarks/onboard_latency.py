@@ -128,8 +128,7 @@ def torch_frame_fn(det, part):
     signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.thresholds.static_window)
 
     def run(frame):
-        small = contract.resize(frame)
-        x = contract.to_tensor(small[None])
+        small, x = contract.prepare(frame)
         with torch.inference_mode():
             t = torch.from_numpy(x)
             rec, _ = model(t)

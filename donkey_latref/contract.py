@@ -9,6 +9,7 @@ camera and a model can never silently disagree.
 Python 3.6-safe (no dataclasses, no f-strings with '=', no walrus).
 """
 import json
+import math
 
 import numpy as np
 
@@ -44,6 +45,7 @@ class FrameContract(object):
                 % (self.version, CONTRACT_VERSION))
         if self.width < 8 or self.height < 8:
             raise ContractError("model input %dx%d is too small" % (self.width, self.height))
+        self._resizers = {}   # (camera height, width) -> AreaResize
 
     # -- serialisation -------------------------------------------------
     def to_dict(self):
@@ -92,8 +94,31 @@ class FrameContract(object):
         self.check_frame(frame)
         if frame.shape[0] == self.height and frame.shape[1] == self.width:
             return frame
-        import cv2  # lazy: keeps `import contract` cheap
-        return cv2.resize(frame, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        return self._resizer(frame)(frame)
+
+    def prepare(self, frame):
+        """One camera frame -> (uint8 frame at model size, float32 1x3xHxW model input), in one pass.
+
+        The same values as ``resize`` then ``to_tensor``; the car needs both (the
+        image signals read the small frame) and this skips a round trip through uint8."""
+        self.check_frame(frame)
+        resizer = None
+        if frame.shape[0] != self.height or frame.shape[1] != self.width:
+            resizer = self._resizer(frame)
+        if resizer is None or not resizer.fast:
+            small = resizer(frame) if resizer is not None else frame
+            return small, self.to_tensor(small[None])
+        rounded = resizer.rounded(frame)                       # integer values, float32 HxWx3
+        x = np.empty((1, 3, self.height, self.width), np.float32)
+        np.multiply(rounded.transpose(2, 0, 1), np.float32(SCALE), out=x[0])
+        return rounded.astype(np.uint8), x
+
+    def _resizer(self, frame):
+        key = frame.shape[:2]
+        resizer = self._resizers.get(key)
+        if resizer is None:
+            resizer = self._resizers[key] = AreaResize(frame.shape[0], frame.shape[1], self.height, self.width)
+        return resizer
 
     def to_tensor(self, frames_u8):
         """uint8 NxHxWx3 (already at model size) -> float32 Nx3xHxW in [0, 1]."""
@@ -108,4 +133,60 @@ class FrameContract(object):
 
     def preprocess(self, frame):
         """One camera frame (any size) -> float32 1x3xHxW, the model's input."""
-        return self.to_tensor(self.resize(frame)[None])
+        return self.prepare(frame)[1]
+
+
+def _area_weights(n_in, n_out):
+    """Row j: the share of input pixel k in output pixel j under area averaging (n_in >= n_out)."""
+    scale = float(n_in) / n_out
+    weights = np.zeros((n_out, n_in))
+    for j in range(n_out):
+        lo, hi = j * scale, (j + 1) * scale
+        for k in range(int(math.floor(lo)), min(n_in, int(math.ceil(hi)))):
+            weights[j, k] = (min(hi, k + 1) - max(lo, k)) / scale
+    return weights
+
+
+class AreaResize(object):
+    """``cv2.resize(..., INTER_AREA)`` of uint8 HxWx3 frames to one size, about twice as fast on the car.
+
+    Area averaging is linear and separable, and its weights repeat every
+    in/gcd(in, out) input pixels: 160 -> 64 is 32 copies of a 5 -> 2 block,
+    120 -> 64 is 8 copies of 15 -> 8. Two small float32 matrix products do
+    the work cv2's general fractional path does pixel by pixel (70 us for a
+    160x120 frame on the bench machine; 35-45 us here - docs/speed.md).
+    The result is cv2's: same weights, same round-half-even; the summation
+    order differs, so a pixel that sits exactly on a rounding tie can come
+    out one level apart (none in 700 frames of the shared tubs; 2 of 4,608
+    values of uniform noise at 160x120 -> 48x32). Offline and the car both
+    resize here, so they always agree with each other. Shapes whose blocks
+    are large, or that would grow, go to cv2 itself.
+    """
+
+    MAX_BLOCK = 64   # input pixels per repeating block; beyond it cv2's own path is as fast
+
+    def __init__(self, in_h, in_w, out_h, out_w):
+        self.in_h, self.in_w, self.out_h, self.out_w = int(in_h), int(in_w), int(out_h), int(out_w)
+        gy, gx = math.gcd(self.in_h, self.out_h), math.gcd(self.in_w, self.out_w)
+        self._gy, self._gx = gy, gx
+        self.fast = (self.in_h >= self.out_h and self.in_w >= self.out_w
+                     and (self.in_h, self.in_w) != (self.out_h, self.out_w)
+                     and self.in_h // gy <= self.MAX_BLOCK and self.in_w // gx <= self.MAX_BLOCK)
+        if self.fast:
+            wx = _area_weights(self.in_w // gx, self.out_w // gx)            # (out block, in block)
+            self._kx = np.kron(wx.T, np.eye(3)).astype(np.float32)           # RGB interleaved: (3 in, 3 out)
+            self._wy = _area_weights(self.in_h // gy, self.out_h // gy).astype(np.float32)
+
+    def __call__(self, frame):
+        """uint8 in_h x in_w x 3 -> uint8 out_h x out_w x 3."""
+        if not self.fast:
+            import cv2  # lazy: keeps `import contract` cheap
+            return cv2.resize(frame, (self.out_w, self.out_h), interpolation=cv2.INTER_AREA)
+        return self.rounded(frame).astype(np.uint8)
+
+    def rounded(self, frame):
+        """The fast path before the cast: float32 out_h x out_w x 3 holding the uint8 values."""
+        x = np.ascontiguousarray(frame).reshape(self.in_h * self._gx, -1).astype(np.float32)
+        x = np.dot(x, self._kx).reshape(self._gy, self.in_h // self._gy, self.out_w * 3)
+        x = np.matmul(self._wy, x).reshape(self.out_h, self.out_w, 3)
+        return np.rint(x, out=x)

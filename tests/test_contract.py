@@ -1,9 +1,11 @@
 import json
 
+import cv2
 import numpy as np
 import pytest
 
-from donkey_latref.contract import CONTRACT_VERSION, ContractError, FrameContract
+from donkey_latref.contract import CONTRACT_VERSION, AreaResize, ContractError, FrameContract
+from shared_tubs import CUPS, OFFICE, VINYL, needs_shared
 from donkey_latref.onboard.pcc import pcc
 
 
@@ -44,3 +46,32 @@ def test_pcc_matches_numpy_corrcoef_and_handles_constant_frames():
     assert got[1] == pytest.approx(1.0, abs=1e-6)
     assert pcc(np.ones((1, 3, 8, 8)), a[:1])[0] == 0.0  # a frozen grey frame is not "perfect"
     json.dumps(float(got[0]))
+
+
+@needs_shared
+def test_fast_area_resize_gives_cv2s_bytes_on_real_frames_of_every_shared_tub():
+    c = FrameContract(64, 64)
+    frames = []
+    for tub in (OFFICE, VINYL, CUPS):
+        paths = sorted((tub / "images").glob("*.jpg"))[::150][:40]
+        frames += [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in paths]
+    assert len(frames) >= 100
+    assert AreaResize(120, 160, 64, 64).fast                    # the shared tubs' camera takes the fast path
+    for f in frames:
+        want = cv2.resize(f, (64, 64), interpolation=cv2.INTER_AREA)
+        small, x = c.prepare(f)
+        assert np.array_equal(c.resize(f), want) and np.array_equal(small, want)
+        assert np.array_equal(x, c.to_tensor(want[None])) and x.flags.c_contiguous
+
+
+@pytest.mark.parametrize("shape,out", [((224, 224), (64, 64)), ((240, 320), (64, 64)), ((120, 160), (48, 32)),
+                                       ((121, 161), (64, 64)), ((64, 64), (64, 64))])
+def test_area_resize_of_other_camera_shapes_is_cv2s_up_to_rounding_ties(shape, out):
+    rng = np.random.RandomState(1)
+    frame = rng.randint(0, 256, shape + (3,)).astype(np.uint8)
+    c = FrameContract(*out)
+    want = cv2.resize(frame, out, interpolation=cv2.INTER_AREA)
+    got, x = c.prepare(frame)
+    diff = np.abs(got.astype(int) - want)
+    assert diff.max() <= 1 and (diff > 0).mean() < 1e-3          # ties at .5 may round the other way
+    assert np.array_equal(c.resize(frame), got) and np.array_equal(x, c.to_tensor(got[None]))

@@ -129,7 +129,7 @@ def _decode_all(tub, contract, data_path, shape, progress):
             continue
         raw_shapes[i] = img.shape[:2]
         sizes[img.shape[:2]] += 1
-        out[i] = cv2.resize(img, (contract.width, contract.height), interpolation=cv2.INTER_AREA)
+        out[i] = contract.resize(img)   # the car's resize, so offline and live frames are the same bytes
         valid[i] = True
     # The tub's camera size is the most common one; other sizes are a different camera.
     (h, w), _ = sizes.most_common(1)[0] if sizes else ((0, 0), 0)

@@ -393,8 +393,7 @@ class AnomalyDetector(object):
         if image is None:
             self._warn_once("none", "latref: no camera frame yet (camera warming up); outputs None")
             return None
-        small = self.contract.resize(image)
-        x = self.contract.to_tensor(small[None])
+        small, x = self.contract.prepare(image)
         pcc = float(self._runner.run(x, ["pcc"])[0][0])
         if not np.isfinite(pcc):
             self._warn_once("nan", "latref: the model returned a non-finite PCC; outputs None for such frames")

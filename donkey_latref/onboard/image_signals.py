@@ -67,8 +67,12 @@ def signed_z(value, median, sigma, direction):
 class StaticStructure(object):
     """Running ratio map of still structure over the last ``window`` frames (see the module docstring).
 
-    The running sums hold integers (uint8 gray values, integer Laplacians) far below
-    2**24, so float32 keeps them exact: they never drift however long the car drives.
+    The Laplacian is linear, so the Laplacian of the mean frame is the mean of
+    the frames' Laplacians: the ring keeps each frame's signed and absolute
+    Laplacian and the map is |sum lap| / (sum |lap| + n * eps) - one running
+    sum per term and no second filter per frame. The sums hold integers (a
+    uint8 frame's Laplacian is an integer in [-1020, 1020]) far below 2**24,
+    so float32 keeps them exact: they never drift however long the car drives.
     """
 
     def __init__(self, window=STATIC_WINDOW, eps=STATIC_EPS, baseline=None):
@@ -80,36 +84,37 @@ class StaticStructure(object):
         self.clear()
 
     def clear(self):
-        self._ring = None          # (window, 2, H, W): gray and |Laplacian| of the last frames
+        self._ring = None          # (window, 2, H, W): signed and absolute Laplacian of the last frames
         self._sums = None          # (2, H, W)
         self._count = 0
         self._next = 0
 
-    def push(self, gray_u8, laplacian):
-        """Add one frame; returns the current ratio map (float32, frame size)."""
-        import cv2
-        shape = np.shape(gray_u8)
+    def push(self, laplacian):
+        """Add one frame's Laplacian (float32, of the uint8 gray frame); returns the current ratio map."""
+        shape = np.shape(laplacian)
         if self._ring is None or self._ring.shape[2:] != shape:
             self._ring = np.zeros((self.window, 2) + tuple(shape), np.float32)
             self._sums = np.zeros((2,) + tuple(shape), np.float32)
             self._count = self._next = 0
         slot = self._ring[self._next]
         self._sums -= slot                       # the frame leaving the window (zeros while filling)
-        slot[0] = gray_u8
+        slot[0] = laplacian
         np.abs(laplacian, out=slot[1])
         self._sums += slot
         self._next = (self._next + 1) % self.window
         self._count = min(self._count + 1, self.window)
-        inv = np.float32(1.0 / self._count)
-        still = np.abs(cv2.Laplacian(self._sums[0] * inv, cv2.CV_32F))
-        return still / (self._sums[1] * inv + np.float32(self.eps))
+        ratio = np.abs(self._sums[0])
+        ratio /= self._sums[1] + np.float32(self.eps * self._count)
+        return ratio
 
     def score(self, ratio_map):
         """The frame's static signal: max of the 3x3-blurred excess over the baseline (NaN without one)."""
         import cv2
         if self.baseline is None or self.baseline.shape != ratio_map.shape:
             return float("nan")
-        return float(cv2.blur(np.maximum(ratio_map - self.baseline, 0.0), (3, 3)).max())
+        excess = np.subtract(ratio_map, self.baseline)
+        np.maximum(excess, np.float32(0.0), out=excess)
+        return float(cv2.minMaxLoc(cv2.blur(excess, (3, 3)))[1])
 
     def __len__(self):
         return self._count
@@ -136,7 +141,7 @@ class FrameSignals(object):
         gray, lap = _gray_and_laplacian(small_u8)
         static = float("nan")
         if self.static is not None:
-            self.last_ratio_map = self.static.push(gray, lap)
+            self.last_ratio_map = self.static.push(lap)
             static = self.static.score(self.last_ratio_map)
         return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]), "static": static}
 

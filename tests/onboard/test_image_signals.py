@@ -19,7 +19,7 @@ def _ratio_maps(frames, window=20):
     out = []
     for f in frames:
         gray = cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)
-        out.append(s.push(gray, cv2.Laplacian(gray, cv2.CV_32F)))
+        out.append(s.push(cv2.Laplacian(gray, cv2.CV_32F)))
     return out
 
 
