@@ -667,6 +667,62 @@ def default_tubs_root():
     return here.resolve() if here.is_dir() else Path("../shared/tubs").resolve()
 
 
+#: a pixel counts as changed by a corruption when its gray level at model size moves more than this
+VISIBLE_LEVELS = 12
+
+
+def stretch_visibility(home: Path, step=5):
+    """How much of the frame each corrupted stretch changes: the median over its frames (every ``step``-th)
+    of the fraction of pixels whose gray level at model size moved > VISIBLE_LEVELS from the clean frame.
+
+    Real-tub datasets only (the clean frame is the source tub's same record); cached in
+    ``visibility.json`` beside the dataset. It tells an invisible corruption from a missed one.
+    """
+    import cv2
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline.tubs import open_tub
+    cache = home / "visibility.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    meta = json.loads((home / "dataset.json").read_text())
+    if not meta.get("stretches") or not meta.get("source") or not Path(meta["source"]).is_dir():
+        return None
+    contract = FrameContract()
+    src, dst = open_tub(meta["source"]), open_tub(home / "tub")
+    src_images = [src.images[i] for i in np.flatnonzero(src.live)][meta["start"]:meta["start"] + meta["n"]]
+
+    def gray(path):
+        return cv2.cvtColor(contract.resize(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)),
+                            cv2.COLOR_RGB2GRAY).astype(np.int16)
+    out = []
+    for st in meta["stretches"]:
+        fractions = [float(np.mean(np.abs(gray(dst.images[k]) - gray(src_images[k])) > VISIBLE_LEVELS))
+                     for k in range(st["start"], st["end"], step)]
+        out.append(float(np.median(fractions)))
+    _write_json(cache, out)
+    return out
+
+
+def stretches_markdown(agg, out: Path, variant="latref"):
+    """Per corrupted stretch: its look, how much of the frame it changes, and the default's recall on it."""
+    lines = ["| Dataset | stretch (frames) | look | frame changed | recall per seed |", "|---|---|---|---|---|"]
+    for (d, v), a in sorted(agg.items()):
+        if v != variant or not all("stretch_recall" in r for r in a["runs"]):
+            continue
+        meta = json.loads((out / "data" / d / "dataset.json").read_text())
+        vis = stretch_visibility(out / "data" / d) if not d.startswith("sim") else None
+        looks = meta.get("stretches") or []
+        per_seed = list(zip(*[r["stretch_recall"] for r in a["runs"]]))
+        edges = _spans(np.asarray(meta["truth"], bool))
+        for i, recalls in enumerate(per_seed):
+            a_, b_ = edges[i]
+            look = looks[i]["look"] if i < len(looks) else "–"
+            lines.append("| %s | %d-%d (%d) | `%s` | %s | %s |" % (
+                d, a_, b_, b_ - a_, look, "%.1f%%" % (100 * vis[i]) if vis else "–",
+                " / ".join("%.2f" % r for r in recalls)))
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 # -- the report -----------------------------------------------------------------------------
 VARIANT_ORDER = ["paper", "latref", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "ablation",
                  "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static"]
@@ -811,6 +867,11 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
     nat = natural_markdown(agg)
     if nat:
         parts += ["## cups-natural (owner soft-deletions as weak labels; report only)", "", nat, ""]
+    per_stretch = stretches_markdown(agg, out)
+    if per_stretch:
+        parts += ["## the default per corrupted stretch", "",
+                  "Frame changed: the median fraction of the frame (gray, at model size) the corruption moves by "
+                  "more than %d levels; real tubs only." % VISIBLE_LEVELS, "", per_stretch, ""]
     parts += ["## diagnostics", "", diagnostics_markdown(agg, cells), ""]
     if skipped:
         parts += ["## skipped", ""] + ["- %s: %s" % kv for kv in sorted(skipped.items())] + [""]

@@ -30,6 +30,12 @@ def near_anomaly(truth, distance):
     return np.convolve(truth.astype(float), k, mode="same") > 0
 
 
+def stretch_recall(truth, flagged):
+    """Fraction flagged of each contiguous corrupted stretch, in order: which stretch a miss is in."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(truth, int), [0]])))
+    return [float(np.mean(flagged[a:b])) for a, b in zip(edges[::2], edges[1::2])]
+
+
 def detection(truth, flagged, score=None, smoothed=None, bleed=50):
     """Recall, precision, false-flag rates and AUROCs of one run on one tub.
 
@@ -53,6 +59,7 @@ def detection(truth, flagged, score=None, smoothed=None, bleed=50):
         "ff_rate": float((flagged & clean).sum() / max(clean.sum(), 1)),
         "ff_far": float((flagged & far).sum() / max(far.sum(), 1)),
         "n": int(len(truth)), "n_corrupt": n_pos, "n_flagged": n_flag, "tp": tp,
+        "stretch_recall": stretch_recall(truth, flagged),
     }
     if score is not None:
         out["auroc"] = auroc(truth, -np.asarray(score, dtype=np.float64))

@@ -46,8 +46,8 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
                     out[name][i] = value
         lag = static_window // 2
         if centred and len(idx) > lag:
-            static = out["static"][idx]
-            out["static"][idx] = np.concatenate([static[lag:], np.full(lag, static[-1])])
+            trailing = out["static"][idx]
+            out["static"][idx] = np.concatenate([trailing[lag:], np.full(lag, trailing[-1])])
     return out
 
 

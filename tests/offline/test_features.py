@@ -1,0 +1,35 @@
+"""Offline image signals over whole tubs: the same numbers as the car's part, segment by segment."""
+import cv2
+import numpy as np
+
+from donkey_latref.contract import FrameContract
+from donkey_latref.offline.features import image_signals, static_baseline
+from donkey_latref.onboard.image_signals import FrameSignals
+from shared_tubs import OFFICE, needs_shared
+
+
+def _frames(n):
+    c = FrameContract()
+    paths = sorted((OFFICE / "images").glob("*.jpg"), key=lambda p: int(p.name.split("_")[0]))[:n]
+    return np.stack([c.resize(cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)) for p in paths])
+
+
+@needs_shared
+def test_each_gap_free_segment_restarts_the_still_structure_memory_as_the_car_does():
+    frames = _frames(120)
+    positions = np.arange(len(frames))
+    segs = [slice(0, 70), slice(70, 120)]                    # a cut in time (deleted records) after frame 69
+    window = 20
+    base = static_baseline(frames, positions, segs, window)
+    got = image_signals(frames, positions, segs, base, window, centred=False)
+    for seg in segs:                                         # a fresh part per segment, frame by frame
+        part = FrameSignals(static_baseline=base, static_window=window)
+        want = [part(f) for f in frames[seg]]
+        for name in ("sharpness", "brightness", "static"):
+            np.testing.assert_allclose(got[name][seg], [w[name] for w in want], rtol=1e-6)
+    centred = image_signals(frames, positions, segs, base, window)
+    np.testing.assert_array_equal(centred["static"][:60], got["static"][10:70])     # value moves to the centre
+    assert np.all(centred["static"][60:70] == got["static"][69])                     # segment end keeps its last
+    skipped = image_signals(frames, positions, segs, base, window, static=False)
+    assert np.isnan(skipped["static"]).all()
+    np.testing.assert_array_equal(skipped["sharpness"], got["sharpness"])
