@@ -37,7 +37,7 @@ class ThresholdConfig:
     static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
-    short_z: float = 5.0       # fused: the stricter z the short window must cross
+    short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
 
     def __post_init__(self):
         if self.signal not in ("pcc", "fused"):

@@ -24,6 +24,8 @@ def test_metrics_on_a_known_case():
     assert m["ff_rate"] == pytest.approx(10 / 250) and m["ff_far"] == 0.0
     assert m["auroc"] == 1.0
     assert metrics.detection(truth, np.zeros(300, bool))["precision"] == 0.0
+    truth[200:220] = True                                  # a second stretch, wholly missed
+    assert metrics.detection(truth, flags)["stretch_recall"] == [pytest.approx(40 / 50), 0.0]
     assert metrics.fmt(metrics.summarize([0.5, 0.7])) == "0.600 ± 0.100"
 
 
@@ -76,6 +78,12 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
     assert 0.0 <= m["auroc"] <= 1.0
     meta = json.loads((out / "data" / "office-wallhit" / "dataset.json").read_text())
     assert sum(meta["truth"]) == m["n_corrupt"]
+    # per stretch: its recall and how much of the frame it changes (a close-up wall: most of it)
+    agg = bench_detect.aggregate([json.loads(c.read_text()) for c in cells])
+    rows = bench_detect.stretches_markdown(agg, out, variant="paper").splitlines()[2:]
+    visible = bench_detect.stretch_visibility(out / "data" / "office-wallhit")
+    assert len(rows) == len(m["stretch_recall"]) == len(meta["stretches"]) == len(visible) >= 1
+    assert all(v > 0.3 for v in visible) and (out / "data" / "office-wallhit" / "visibility.json").is_file()
     mtimes = [c.stat().st_mtime_ns for c in cells]
     # a second run computes nothing: every cell comes from the cache
     assert main(argv + ["--no-figures"]) == 0

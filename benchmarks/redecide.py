@@ -1,0 +1,135 @@
+"""Re-decide finished detection-grid cells under other decision settings, without refitting a CAE.
+
+    python benchmarks/redecide.py --out /tmp/latref-bench/quick --set short_z=4.5 --set short_z=4.0
+    python benchmarks/redecide.py --out /tmp/latref-bench/quick --set z=3.5 --clean-tubs
+
+The decision (``ThresholdConfig``: z, short_z, static_z, floors, signals...) only reads per-frame
+signals, so a setting can be tried on the grid's datasets in seconds: each dataset's seed-0 PCC comes
+from its finished default (``latref``) cell - run ``latref bench detect`` first - and the image signals
+are recomputed from the dataset's tub (they do not depend on the CAE). One row per setting, the current
+default first: recall / precision per dataset. ``--clean-tubs`` also fits the default once on each full
+shared tub (14,135 + 7,002 + 3,765 frames, a few minutes; cached under --out) and counts the frames each
+setting flags there: on the clean office and tlz tubs every flag is a false one. A setting that helps
+here is a candidate only: the grid has two or three stretches per dataset, so confirm with a full
+`latref bench detect` run (3 seeds) before making it the default.
+"""
+import argparse
+import contextlib
+import dataclasses
+import io
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+CLEAN_TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home")
+
+
+def parse_setting(text):
+    """'short_z=4.5,z=3.5' -> {"short_z": 4.5, "z": 3.5} (values parsed as JSON where they can be)."""
+    out = {}
+    for part in filter(None, text.split(",")):
+        key, _, value = part.partition("=")
+        try:
+            out[key.strip()] = json.loads(value)
+        except ValueError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def dataset_signals(out, name, bd):
+    """{truth, indexes, pcc, sharpness, brightness, static} of one grid dataset (cached beside it)."""
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.features import image_signals
+    from donkey_latref.offline.tubs import segments
+    cache = out / "data" / name / "redecide_signals.npz"
+    prof = bd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
+    ds = bd.build_dataset(name, prof, out, bd.default_tubs_root())
+    key, _, _ = bd.cell_key(ds, "latref", 0, prof)
+    cell_path = out / "cells" / name / (key + ".json")
+    if not cell_path.is_file():
+        return None
+    if cache.is_file() and cache.stat().st_mtime >= cell_path.stat().st_mtime:
+        return dict(np.load(cache))
+    pcc = np.asarray(json.loads(cell_path.read_text())["curves"]["latref"]["score"], float)
+    tub = pipeline.load_tubs([ds.tub], FrameContract(), None, progress=False)[0]
+    usable = tub.usable
+    seg = segments(tub.index.indexes[usable])
+    window = bd.default_thresholds().static_window
+    raw = image_signals(tub.cache.frames, usable, seg, pipeline.fit_static_baseline([tub], window), window)
+    data = dict(raw, truth=ds.truth[usable], indexes=tub.index.indexes[usable], pcc=pcc[:len(usable)])
+    np.savez(cache, **data)
+    return data
+
+
+def clean_tub_signals(out, name, tubs_root):
+    """The default fitted on one full shared tub: its raw signals (cached under out/redecide)."""
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.detector import LatrefDetector
+    cache = out / "redecide" / ("clean-%s.npz" % name)
+    if cache.is_file():
+        return dict(np.load(cache))
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    _, _, results = pipeline.fit([Path(tubs_root) / name], LatrefDetector(), workdir=out / "redecide" / "work",
+                                 progress=False)
+    res = results[0]
+    data = dict(res.raw, indexes=res.indexes, pcc=res.pcc)
+    np.savez(cache, **data)
+    return data
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
+                    help="a ThresholdConfig setting to try (repeatable; each is one row)")
+    ap.add_argument("--clean-tubs", action="store_true", help="also count flags on the full shared tubs")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    with contextlib.redirect_stdout(io.StringIO()):
+        import donkeycar  # noqa: F401  (banner)
+    from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.offline.thresholds import decide
+    from donkey_latref.offline.tubs import segments
+    out = Path(args.out).expanduser().resolve()
+    settings = [{}] + [parse_setting(s) for s in args.set]
+    data = {}
+    for name in bd.dataset_names():
+        if (out / "data" / name / "dataset.json").is_file():
+            d = dataset_signals(out, name, bd)
+            if d is not None:
+                data[name] = d
+    if args.clean_tubs:
+        for name in CLEAN_TUBS:
+            if (bd.default_tubs_root() / name).is_dir():
+                data["full:" + name] = clean_tub_signals(out, name, bd.default_tubs_root())
+    if not data:
+        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+    names = list(data)
+    print("| setting | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for setting in settings:
+        try:
+            cfg = dataclasses.replace(bd.default_thresholds(), **setting)
+        except (TypeError, ValueError) as exc:
+            sys.exit("bad --set %s: %s" % (setting, exc))
+        row = []
+        for name in names:
+            d = data[name]
+            raw = {k: d[k] for k in ("pcc",) + cfg.image_signals}
+            flags = decide(raw, segments(d["indexes"]), cfg)["anomaly"] == 1
+            truth = d.get("truth")
+            if truth is not None and truth.any():
+                tp = int((flags & truth.astype(bool)).sum())
+                row.append("%.3f / %.3f" % (tp / float(truth.sum()), tp / float(max(flags.sum(), 1))))
+            else:
+                row.append("%d flagged" % int(flags.sum()))
+        print("| %s | %s |" % (json.dumps(setting) if setting else "default", " | ".join(row)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
