@@ -46,7 +46,7 @@ logger = logging.getLogger(__name__)
 BENCH_VERSION = 1
 TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home"}
 CORRUPTIONS = ("wallhit", "plastic", "raindrop")
-CAE_METHODS = ("paper", "latref", "ablation", "gcl")
+CAE_METHODS = ("paper", "latref", "latref-central", "ablation", "gcl")
 METHODS = CAE_METHODS + ("cleanvision", "stats")
 DETERMINISTIC = ("cleanvision", "stats")    # run once (seed 0): no randomness to average over
 TSNE_METHODS = ("paper", "ablation")
@@ -339,9 +339,12 @@ def make_detector(method, epochs, seed):
     pcc_only = {"signal": "pcc"} if "signal" in {f.name for f in dataclasses.fields(ThresholdConfig)} else {}
     paper_thr = ThresholdConfig(window=WINDOW, rule="margin", margin=0.05, **pcc_only)
     table1 = CAEConfig(width=64, height=64, latent_dim=256, channels=(16, 32, 64))
-    if method == "latref":
+    if method in ("latref", "latref-central"):
         det = LatrefDetector()
-        det.train = dataclasses.replace(det.train, epochs=epochs, seed=seed)
+        # latref-central: the default with its references re-drawn among typical frames
+        # (TrainConfig.references), against the contamination the diagnostics table shows
+        refs = {"references": "central"} if method == "latref-central" else {}
+        det.train = dataclasses.replace(det.train, epochs=epochs, seed=seed, **refs)
         return det
     if method in ("paper", "ablation"):
         lam = 1.0 if method == "paper" else 0.0
@@ -716,7 +719,7 @@ def stretches_markdown(agg, out: Path, variant="latref"):
         edges = _spans(np.asarray(meta["truth"], bool))
         for i, recalls in enumerate(per_seed):
             a_, b_ = edges[i]
-            look = looks[i]["look"] if i < len(looks) else "–"
+            look = looks[i].get("look", "–") if i < len(looks) and isinstance(looks[i], dict) else "–"
             lines.append("| %s | %d-%d (%d) | `%s` | %s | %s |" % (
                 d, a_, b_, b_ - a_, look, "%.1f%%" % (100 * vis[i]) if vis else "–",
                 " / ".join("%.2f" % r for r in recalls)))
@@ -724,11 +727,12 @@ def stretches_markdown(agg, out: Path, variant="latref"):
 
 
 # -- the report -----------------------------------------------------------------------------
-VARIANT_ORDER = ["paper", "latref", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "ablation",
+VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "ablation",
                  "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static"]
 VARIANT_LABEL = {
     "paper": "CAE with L_refer, paper recipe (ours, faithful)",
     "latref": "latref default detector (`LatrefDetector()`)",
+    "latref-central": "latref default, references among typical frames (`--ref-policy central`)",
     "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
     "latref-no-brightness": "latref without the brightness signal",
     "latref-no-static": "latref without the still-structure signal",

@@ -75,3 +75,19 @@ def test_model_with_wrong_input_size_is_refused(tub_copy, fitted_model, tmp_path
     (bad / "config.json").write_text(json.dumps(cfg))
     rc, _, err = latref("score", tub_copy, "--model", bad)
     assert_one_line_error(rc, err, "96x96")
+
+
+def test_a_tub_with_deleted_records_in_the_middle_scores_around_the_gap(tub_copy, fitted_model):
+    from shared_tubs import import_donkeycar_tub
+    tub = import_donkeycar_tub()(str(tub_copy))
+    tub.delete_records(list(range(120, 160)))                   # the owner deleted a crash: a cut in time
+    tub.close()
+    rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--quiet")
+    assert rc == 0, err
+    rows = (tub_copy / "latref" / "scores.csv").read_text().splitlines()
+    scored = {int(r.split(",")[0]) for r in rows[1:]}
+    assert len(rows) == 301 - 40 and not scored & set(range(120, 160))   # deleted records stay as they were
+    signals = (tub_copy / "latref" / "signals.csv").read_text().splitlines()
+    assert signals[0].startswith("_index,") and "static_smoothed" in signals[0] and len(signals) == 301 - 40
+    deleted = json.loads((tub_copy / "manifest.json").read_text().splitlines()[4])["deleted_indexes"]
+    assert sorted(deleted) == list(range(120, 160))            # score never applies anything by itself
