@@ -73,6 +73,8 @@ def _read_jpeg(path):
         return None, "undecodable image"
     if img.ndim == 2 or img.shape[2] == 1:
         return None, "grayscale frame"
+    if img.dtype != np.uint8:
+        return None, "%s image (cameras give 8-bit frames)" % img.dtype
     if img.shape[2] == 4:
         img = img[:, :, :3]
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), None

@@ -47,16 +47,17 @@ def _break_frames(tub):
     open(imgs[3], "wb").write(data[: len(data) // 2])         # truncated
     cv2.imwrite(imgs[4], np.full((120, 160), 128, np.uint8))  # grayscale JPEG
     cv2.imwrite(imgs[5], np.zeros((60, 80, 3), np.uint8))     # another camera's size
+    open(imgs[6], "wb").write(cv2.imencode(".png", np.full((120, 160, 3), 999, np.uint16))[1].tobytes())  # 16-bit
 
 
 def test_bad_frames_are_skipped_and_reported_unscored(tub_copy, caplog):
     tub = open_tub(tub_copy)
     _break_frames(tub)
     cache = build_or_load(tub, FrameContract(), sidecar_dir(tub_copy), progress=False)
-    assert cache.valid.tolist()[:7] == [True, False, False, False, False, False, True]
-    reasons = [cache.problems[i] for i in range(1, 6)]
+    assert cache.valid.tolist()[:8] == [True, False, False, False, False, False, False, True]
+    reasons = [cache.problems[i] for i in range(1, 7)]
     assert "missing" in reasons[0] and "zero-byte" in reasons[1] and "truncated" in reasons[2]
-    assert "grayscale" in reasons[3] and "80x60" in reasons[4]
+    assert "grayscale" in reasons[3] and "80x60" in reasons[4] and "uint16" in reasons[5]
     assert "skipped" in caplog.text
 
 
