@@ -5,7 +5,7 @@
 
 The decision (``ThresholdConfig``: z, short_z, static_z, floors, signals...) only reads per-frame
 signals, so a setting can be tried on the grid's datasets in seconds: each dataset's seed-0 PCC comes
-from its finished default (``latref``) cell - run ``latref bench detect`` first - and the image signals
+from its newest finished default (``latref``) cell - run ``latref bench detect`` first - and the image signals
 are recomputed from the dataset's tub (they do not depend on the CAE). One row per setting, the current
 default first: recall / precision per dataset. ``--clean-tubs`` also fits the default once on each full
 shared tub (14,135 + 7,002 + 3,765 frames, a few minutes; cached under --out) and counts the frames each
@@ -48,10 +48,11 @@ def dataset_signals(out, name, bd):
     cache = out / "data" / name / "redecide_signals.npz"
     prof = bd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
     ds = bd.build_dataset(name, prof, out, bd.default_tubs_root())
-    key, _, _ = bd.cell_key(ds, "latref", 0, prof)
-    cell_path = out / "cells" / name / (key + ".json")
-    if not cell_path.is_file():
+    # the newest finished seed-0 default cell (any config: the PCC barely depends on the decision)
+    cells = sorted((out / "cells" / name).glob("latref-*-s0.json"), key=lambda p: p.stat().st_mtime)
+    if not cells:
         return None
+    cell_path = cells[-1]
     if cache.is_file() and cache.stat().st_mtime >= cell_path.stat().st_mtime:
         return dict(np.load(cache))
     pcc = np.asarray(json.loads(cell_path.read_text())["curves"]["latref"]["score"], float)

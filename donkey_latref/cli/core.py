@@ -36,6 +36,9 @@ def _add_threshold_args(p):
                    help="fused: comma-separated signals (default pcc,sharpness,brightness,static)")
     g.add_argument("--short-window", type=int, default=None,
                    help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
+    g.add_argument("--extend-z", type=float, default=None,
+                   help="fused, offline: grow each flagged run while the decision stays beyond this z - more "
+                        "of each stretch's edges, at some precision (default 0 = off; docs/method.md)")
 
 
 def _add_io_args(p):
@@ -47,7 +50,7 @@ def _add_io_args(p):
 def _thresholds(args, base=None):
     from donkey_latref.offline.thresholds import ThresholdConfig
     cfg = base.to_dict() if base is not None else ThresholdConfig().to_dict()
-    for key in ("window", "rule", "margin", "z", "signal", "signals", "short_window"):
+    for key in ("window", "rule", "margin", "z", "signal", "signals", "short_window", "extend_z"):
         v = getattr(args, key, None)
         if key == "signals" and v is not None:
             v = tuple(n.strip() for n in v.split(",") if n.strip())

@@ -38,6 +38,7 @@ class ThresholdConfig:
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
+    extend_z: float = 0.0      # fused: a flagged run extends while the decision stays beyond this z (0 = off)
 
     def __post_init__(self):
         if self.signal not in ("pcc", "fused"):
@@ -57,6 +58,8 @@ class ThresholdConfig:
             raise ValueError("short_window must be >= 0 and short_z > 0")
         if self.window < 1:
             raise ValueError("window must be >= 1")
+        if self.extend_z < 0 or self.extend_z > self.z:
+            raise ValueError("extend_z must be between 0 (off) and z (%g), got %g" % (self.z, self.extend_z))
 
     def to_dict(self):
         d = asdict(self)
@@ -150,6 +153,27 @@ def fused_decision(curves, cfg: ThresholdConfig, z=None):
     return np.fmin.reduce(list(fused_terms(curves, cfg, z).values()))
 
 
+def extend_runs(flags, weaker, segments):
+    """Hysteresis: each run of ``weaker`` frames that holds a flagged frame becomes flagged whole.
+
+    A corrupted stretch whose signal is only a little past the threshold crosses it late and
+    leaves it early (a centred median sees half clean frames at the stretch's ends); the run
+    of frames where the signal is still clearly abnormal marks its extent. A run with no
+    flagged frame stays unflagged, so no flag appears where there was none. Runs stop at the
+    edges of segments."""
+    out = np.asarray(flags, dtype=bool).copy()
+    weaker = np.asarray(weaker, dtype=bool) | out
+    for seg in segments:
+        w = weaker[seg]
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], w.astype(np.int8), [0]])))
+        part = out[seg]
+        for a, b in zip(edges[::2], edges[1::2]):
+            if part[a:b].any():
+                part[a:b] = True
+        out[seg] = part
+    return out
+
+
 def threshold(smoothed, cfg: ThresholdConfig):
     """The label-free threshold for one tub's smoothed curve."""
     med, sigma = robust_stats(smoothed)
@@ -187,5 +211,7 @@ def decide(raw, segments, cfg: ThresholdConfig):
         decided_by = np.array(names, dtype=object)[np.argmin(np.where(np.isnan(stacked), np.inf, stacked), axis=0)]
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
+        if cfg.signal == "fused" and cfg.extend_z:
+            flags = extend_runs(flags, decision < -cfg.extend_z, segments)
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,
             "decided_by": decided_by, "anomaly": flags.astype(np.int64)}

@@ -101,3 +101,28 @@ def test_fused_signal_names_are_checked():
     with pytest.raises(ValueError, match="fused signals"):
         ThresholdConfig(signals=("sharpness", "static"))     # the PCC is always part of it
     assert ThresholdConfig(signals=["pcc", "static"]).to_dict()["signals"] == ["pcc", "static"]
+
+
+def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs():
+    from donkey_latref.offline.thresholds import decide, extend_runs
+    rng = np.random.RandomState(1)
+    n = 2000
+    raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n)}
+    raw["sharpness"][800:910] -= 0.12     # a faint film, a little past the threshold: crossed late, left early
+    raw["sharpness"][1500:1520] -= 0.08   # a wobble that never crosses: no run to extend
+    segs = [slice(0, n)]
+    cfg = ThresholdConfig(signals=("pcc", "sharpness"), short_window=0)
+    plain = decide(raw, segs, cfg)
+    grown = decide(raw, segs, ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=2.0))
+    inside = slice(800, 910)
+    assert plain["anomaly"][inside].mean() < grown["anomaly"][inside].mean()          # more of the stretch
+    assert grown["anomaly"][1400:1700].sum() == plain["anomaly"][1400:1700].sum() == 0
+    assert (grown["anomaly"] >= plain["anomaly"]).all()                                # only ever adds
+    assert not set(np.flatnonzero(grown["anomaly"])) - set(range(700, 1010))         # next to the stretch
+    # runs stop at a segment's edge
+    flags = np.zeros(10, bool)
+    flags[4] = True
+    weaker = np.ones(10, bool)
+    assert extend_runs(flags, weaker, [slice(0, 6), slice(6, 10)]).tolist() == [True] * 6 + [False] * 4
+    with pytest.raises(ValueError):
+        ThresholdConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
