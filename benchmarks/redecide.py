@@ -5,7 +5,8 @@
 
 The decision (``ThresholdConfig``: z, short_z, static_z, floors, signals...) only reads per-frame
 signals, so a setting can be tried on the grid's datasets in seconds: each dataset's seed-0 PCC comes
-from its newest finished default (``latref``) cell - run ``latref bench detect`` first - and the image signals
+from its newest finished default (``latref``) cell - run ``latref bench detect`` first; the cell keeps it
+to 5 decimals, so a "default" row can differ from the cell's own flags by a frame - and the image signals
 are recomputed from the dataset's tub (they do not depend on the CAE). One row per setting, the current
 default first: recall / precision per dataset. ``--clean-tubs`` also fits the default once on each full
 shared tub (14,135 + 7,002 + 3,765 frames, a few minutes; cached under --out) and counts the frames each
@@ -19,6 +20,7 @@ import dataclasses
 import io
 import json
 import logging
+import re
 import sys
 from pathlib import Path
 
@@ -28,14 +30,20 @@ CLEAN_TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home")
 
 
 def parse_setting(text):
-    """'short_z=4.5,z=3.5' -> {"short_z": 4.5, "z": 3.5} (values parsed as JSON where they can be)."""
+    """'short_z=4.5,z=3.5' -> {"short_z": 4.5, "z": 3.5}; 'signals=pcc,static' -> {"signals": ("pcc", "static")}.
+
+    A comma starts a new key only when a ``key=`` follows it; values are parsed as JSON where they can be."""
     out = {}
-    for part in filter(None, text.split(",")):
+    for part in filter(None, re.split(r",(?=\s*\w+\s*=)", text)):
         key, _, value = part.partition("=")
+        key, value = key.strip(), value.strip()
+        if key == "signals":
+            out[key] = tuple(n.strip() for n in value.split(",") if n.strip())
+            continue
         try:
-            out[key.strip()] = json.loads(value)
+            out[key] = json.loads(value)
         except ValueError:
-            out[key.strip()] = value.strip()
+            out[key] = value
     return out
 
 
@@ -49,7 +57,8 @@ def dataset_signals(out, name, bd):
     prof = bd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
     ds = bd.build_dataset(name, prof, out, bd.default_tubs_root())
     # the newest finished seed-0 default cell (any config: the PCC barely depends on the decision)
-    cells = sorted((out / "cells" / name).glob("latref-*-s0.json"), key=lambda p: p.stat().st_mtime)
+    cells = sorted((p for p in (out / "cells" / name).glob("latref-*-s0.json")
+                    if re.match(r"^latref-[0-9a-f]{8}-s0\.json$", p.name)), key=lambda p: p.stat().st_mtime)
     if not cells:
         return None
     cell_path = cells[-1]

@@ -153,14 +153,16 @@ class AreaResize(object):
     Area averaging is linear and separable, and its weights repeat every
     in/gcd(in, out) input pixels: 160 -> 64 is 32 copies of a 5 -> 2 block,
     120 -> 64 is 8 copies of 15 -> 8. Two small float32 matrix products do
-    the work cv2's general fractional path does pixel by pixel (70 us for a
-    160x120 frame on the bench machine; 35-45 us here - docs/speed.md).
-    The result is cv2's: same weights, same round-half-even; the summation
-    order differs, so a pixel that sits exactly on a rounding tie can come
-    out one level apart (none in 700 frames of the shared tubs; 2 of 4,608
-    values of uniform noise at 160x120 -> 48x32). Offline and the car both
-    resize here, so they always agree with each other. Shapes whose blocks
-    are large, or that would grow, go to cv2 itself.
+    the work cv2's general fractional path does pixel by pixel (70-100 us for
+    a 160x120 frame on the bench machine; 40-55 us here - docs/speed.md).
+    Same weights and round-half-even as cv2, in another summation order: a
+    value that sits on a rounding tie can come out one level apart. None did
+    in 700 frames of the shared tubs or in uniform noise at 160x120 -> 64x64,
+    224x224 or 320x240 -> 64x64; 0.08% of noise values at 160x120 -> 48x32.
+    Offline and the car both resize here, so they always agree with each
+    other. cv2 itself takes the rest: an axis that shrinks by a whole factor
+    (cv2 has a fast path there, with its own rounding of halves), blocks
+    longer than MAX_BLOCK, and frames that would grow.
     """
 
     MAX_BLOCK = 64   # input pixels per repeating block; beyond it cv2's own path is as fast
@@ -169,8 +171,8 @@ class AreaResize(object):
         self.in_h, self.in_w, self.out_h, self.out_w = int(in_h), int(in_w), int(out_h), int(out_w)
         gy, gx = math.gcd(self.in_h, self.out_h), math.gcd(self.in_w, self.out_w)
         self._gy, self._gx = gy, gx
-        self.fast = (self.in_h >= self.out_h and self.in_w >= self.out_w
-                     and (self.in_h, self.in_w) != (self.out_h, self.out_w)
+        self.fast = (self.in_h > self.out_h and self.in_w > self.out_w
+                     and self.in_h % self.out_h != 0 and self.in_w % self.out_w != 0
                      and self.in_h // gy <= self.MAX_BLOCK and self.in_w // gx <= self.MAX_BLOCK)
         if self.fast:
             wx = _area_weights(self.in_w // gx, self.out_w // gx)            # (out block, in block)

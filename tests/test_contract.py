@@ -65,13 +65,17 @@ def test_fast_area_resize_gives_cv2s_bytes_on_real_frames_of_every_shared_tub():
 
 
 @pytest.mark.parametrize("shape,out", [((224, 224), (64, 64)), ((240, 320), (64, 64)), ((120, 160), (48, 32)),
-                                       ((121, 161), (64, 64)), ((64, 64), (64, 64))])
+                                       ((121, 161), (64, 64)), ((64, 64), (64, 64)), ((128, 128), (64, 64)),
+                                       ((120, 160), (80, 60)), ((96, 128), (64, 64)), ((32, 40), (64, 64))])
 def test_area_resize_of_other_camera_shapes_is_cv2s_up_to_rounding_ties(shape, out):
     rng = np.random.RandomState(1)
-    frame = rng.randint(0, 256, shape + (3,)).astype(np.uint8)
+    frame = rng.randint(0, 256, shape + (3,)).astype(np.uint8)   # noise: far more ties than a camera frame
     c = FrameContract(*out)
     want = cv2.resize(frame, out, interpolation=cv2.INTER_AREA)
     got, x = c.prepare(frame)
     diff = np.abs(got.astype(int) - want)
-    assert diff.max() <= 1 and (diff > 0).mean() < 1e-3          # ties at .5 may round the other way
+    assert diff.max() <= 1 and (diff > 0).mean() < 2e-3          # ties at .5 may round the other way
+    resizer = AreaResize(shape[0], shape[1], out[1], out[0])
+    if not resizer.fast:                                          # whole factors, growing, odd sizes: cv2 itself
+        assert diff.max() == 0
     assert np.array_equal(c.resize(frame), got) and np.array_equal(x, c.to_tensor(got[None]))

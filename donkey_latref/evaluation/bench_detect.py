@@ -695,13 +695,18 @@ def stretch_visibility(home: Path, step=5):
     src_images = [src.images[i] for i in np.flatnonzero(src.live)][meta["start"]:meta["start"] + meta["n"]]
 
     def gray(path):
-        return cv2.cvtColor(contract.resize(cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)),
-                            cv2.COLOR_RGB2GRAY).astype(np.int16)
+        img = cv2.imread(str(path))
+        if img is None:
+            return None
+        return cv2.cvtColor(contract.resize(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)), cv2.COLOR_RGB2GRAY).astype(np.int16)
     out = []
     for st in meta["stretches"]:
-        fractions = [float(np.mean(np.abs(gray(dst.images[k]) - gray(src_images[k])) > VISIBLE_LEVELS))
-                     for k in range(st["start"], st["end"], step)]
-        out.append(float(np.median(fractions)))
+        fractions = []
+        for k in range(st["start"], st["end"], step):
+            dirty, clean = gray(dst.images[k]), gray(src_images[k])
+            if dirty is not None and clean is not None:     # an unreadable frame is left out, not fatal
+                fractions.append(float(np.mean(np.abs(dirty - clean) > VISIBLE_LEVELS)))
+        out.append(float(np.median(fractions)) if fractions else float("nan"))
     _write_json(cache, out)
     return out
 
@@ -713,15 +718,19 @@ def stretches_markdown(agg, out: Path, variant="latref"):
         if v != variant or not all("stretch_recall" in r for r in a["runs"]):
             continue
         meta = json.loads((out / "data" / d / "dataset.json").read_text())
-        vis = stretch_visibility(out / "data" / d) if not d.startswith("sim") else None
+        if meta.get("kind") not in CORRUPTIONS:
+            continue                                  # natural: weak labels, not injected stretches
         looks = meta.get("stretches") or []
-        per_seed = list(zip(*[r["stretch_recall"] for r in a["runs"]]))
         edges = _spans(np.asarray(meta["truth"], bool))
+        per_seed = list(zip(*[r["stretch_recall"] for r in a["runs"]]))
+        if len(per_seed) != len(edges) or (looks and len(looks) != len(edges)):
+            continue  # stretches that touch, or one left unscored: recall per span would not line up
+        vis = stretch_visibility(out / "data" / d) if not d.startswith("sim") else None
         for i, recalls in enumerate(per_seed):
             a_, b_ = edges[i]
             look = looks[i].get("look", "–") if i < len(looks) and isinstance(looks[i], dict) else "–"
             lines.append("| %s | %d-%d (%d) | `%s` | %s | %s |" % (
-                d, a_, b_, b_ - a_, look, "%.1f%%" % (100 * vis[i]) if vis else "–",
+                d, a_, b_, b_ - a_, look, "%.1f%%" % (100 * vis[i]) if vis and np.isfinite(vis[i]) else "–",
                 " / ".join("%.2f" % r for r in recalls)))
     return "\n".join(lines) if len(lines) > 2 else ""
 

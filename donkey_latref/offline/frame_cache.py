@@ -23,7 +23,7 @@ from donkey_latref.offline.tubs import TubIndex
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties)
 
 
 @dataclass
