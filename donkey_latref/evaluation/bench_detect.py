@@ -105,7 +105,8 @@ def select(names, wanted, what):
         return list(names)
     out = []
     for w in wanted:
-        hit = [n for n in names if n == w or n.startswith(w + "-") or n.endswith("-" + w)]
+        # an exact name means that one ("latref", not also "latref-central"); else a prefix or suffix
+        hit = [n for n in names if n == w] or [n for n in names if n.startswith(w + "-") or n.endswith("-" + w)]
         if not hit:
             raise LatrefError("unknown %s %r; choose from %s" % (what, w, ", ".join(names)))
         out += [n for n in hit if n not in out]

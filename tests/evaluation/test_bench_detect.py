@@ -89,3 +89,13 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
     assert main(argv + ["--no-figures"]) == 0
     assert "0 computed, 2 from cache" in capsys.readouterr().out
     assert [c.stat().st_mtime_ns for c in cells] == mtimes
+
+
+def test_an_exact_method_name_selects_that_method_only_and_prefixes_select_families():
+    methods = list(bench_detect.METHODS)
+    assert bench_detect.select(methods, ["latref"], "method") == ["latref"]
+    assert bench_detect.select(methods, ["latref-central"], "method") == ["latref-central"]
+    names = bench_detect.select(bench_detect.dataset_names(), ["office", "raindrop"], "dataset")
+    assert names == ["office-wallhit", "office-plastic", "office-raindrop", "tlz-raindrop", "sim-raindrop"]
+    with pytest.raises(LatrefError):
+        bench_detect.select(methods, ["nope"], "method")
