@@ -178,6 +178,8 @@ def describe_decision(cfg):
         " or ".join(cfg.signals), cfg.window, cfg.z)
     if cfg.short_window:
         text += "; or over %d frames, more than %g sigmas" % (cfg.short_window, cfg.short_z)
+    if cfg.extend_z:
+        text += "; each flagged run extended while beyond %g sigmas" % cfg.extend_z
     return text
 
 
