@@ -37,8 +37,8 @@ def _add_threshold_args(p):
     g.add_argument("--short-window", type=int, default=None,
                    help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
     g.add_argument("--extend-z", type=float, default=None,
-                   help="fused, offline: grow each flagged run while the decision stays beyond this z - more "
-                        "of each stretch's edges, at some precision (default 0 = off; docs/method.md)")
+                   help="fused, offline: grow each flagged run to its stretch's edges on 40-frame medians of the "
+                        "signal that decided it, never within this z of normal (default 2.5; 0 = off; docs/method.md)")
 
 
 def _add_io_args(p):

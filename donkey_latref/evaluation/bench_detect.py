@@ -465,18 +465,22 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
 SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
                     "latref-no-brightness": ("pcc", "sharpness", "static"),
                     "latref-no-static": ("pcc", "sharpness", "brightness")}
+#: the default's decision without one of its options, on the same cells (docs/method.md)
+DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}}
 
 
 def _signal_ablations(det, res, truth):
-    """The same cell's scores under fused decisions with fewer signals: which signal earns its place."""
+    """The same cell's scores under other fused decisions: fewer signals (which signal earns its
+    place) and the decision options."""
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.tubs import segments
     out = {}
     raw = dict(res.raw, pcc=res.pcc)
-    for name, signals in SIGNAL_ABLATIONS.items():
-        if not set(signals) <= set(raw) or set(signals) == set(det.thresholds.signals):
-            continue
-        cfg = dataclasses.replace(det.thresholds, signals=signals)
+    changes = {name: {"signals": signals} for name, signals in SIGNAL_ABLATIONS.items()
+               if set(signals) <= set(raw) and set(signals) != set(det.thresholds.signals)}
+    changes.update(DECISION_OPTIONS)
+    for name, change in changes.items():
+        cfg = dataclasses.replace(det.thresholds, **change)
         d = decide(raw, segments(res.indexes), cfg)
         out[name] = metrics.detection(truth, d["anomaly"] == 1, res.pcc, res.smoothed)
     return out
@@ -737,7 +741,7 @@ def stretches_markdown(agg, out: Path, variant="latref"):
 
 
 # -- the report -----------------------------------------------------------------------------
-VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "ablation",
+VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-extend", "ablation",
                  "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static"]
 VARIANT_LABEL = {
     "paper": "CAE with L_refer, paper recipe (ours, faithful)",
@@ -746,6 +750,7 @@ VARIANT_LABEL = {
     "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
     "latref-no-brightness": "latref without the brightness signal",
     "latref-no-static": "latref without the still-structure signal",
+    "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL (generator PCC, paper threshold)",
     "gcl-D": "GCL (discriminator score, p > 0.5)",

@@ -38,7 +38,8 @@ class ThresholdConfig:
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
-    extend_z: float = 0.0      # fused: a flagged run extends while the decision stays beyond this z (0 = off)
+    extend_z: float = 2.5      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
+    extend_window: int = 40    # fused, offline: ... read off medians over this many frames (less smear than window)
 
     def __post_init__(self):
         if self.signal not in ("pcc", "fused"):
@@ -58,8 +59,10 @@ class ThresholdConfig:
             raise ValueError("short_window must be >= 0 and short_z > 0")
         if self.window < 1:
             raise ValueError("window must be >= 1")
-        if self.extend_z < 0 or self.extend_z > self.z:
+        if not 0 <= self.extend_z <= self.z:
             raise ValueError("extend_z must be between 0 (off) and z (%g), got %g" % (self.z, self.extend_z))
+        if self.extend_window < 1:
+            raise ValueError("extend_window must be >= 1")
 
     def to_dict(self):
         d = asdict(self)
@@ -153,23 +156,42 @@ def fused_decision(curves, cfg: ThresholdConfig, z=None):
     return np.fmin.reduce(list(fused_terms(curves, cfg, z).values()))
 
 
-def extend_runs(flags, weaker, segments):
-    """Hysteresis: each run of ``weaker`` frames that holds a flagged frame becomes flagged whole.
+def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
+    """Grow each flagged run to its stretch's edges: while ``near`` stays beyond half the run's level.
 
     A corrupted stretch whose signal is only a little past the threshold crosses it late and
-    leaves it early (a centred median sees half clean frames at the stretch's ends); the run
-    of frames where the signal is still clearly abnormal marks its extent. A run with no
-    flagged frame stays unflagged, so no flag appears where there was none. Runs stop at the
-    edges of segments."""
+    leaves it early (a centred median of W frames sees half clean frames at its ends). ``near``
+    is {signal: its term on shorter medians} (less smear), or one such array; a run grows on the
+    term of the signal that decided most of it (``decided_by``; "pcc@20" counts as "pcc"), so a
+    drop stretch does not run on into a dark patch of clean track. A smoothed step is halfway
+    between its two levels at the step, so the run grows while that term is below half its median
+    over the run (full width at half maximum) - and never where it is within ``floor_z`` of
+    normal, so a faint run does not spread into noise. Only flagged runs grow: no flag appears
+    where there was none. Runs stop at the edges of segments."""
     out = np.asarray(flags, dtype=bool).copy()
-    weaker = np.asarray(weaker, dtype=bool) | out
+    terms = near if isinstance(near, dict) else {None: near}
+    terms = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}
     for seg in segments:
-        w = weaker[seg]
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], w.astype(np.int8), [0]])))
-        part = out[seg]
+        f, part = out[seg].copy(), out[seg]
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(np.int8), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):
-            if part[a:b].any():
-                part[a:b] = True
+            name = None
+            if decided_by is not None and None not in terms:
+                names, counts = np.unique([str(n).split("@")[0] for n in decided_by[seg][a:b]], return_counts=True)
+                name = str(names[np.argmax(counts)])
+            nr = terms.get(name)
+            if nr is None:
+                continue
+            nr = nr[seg]
+            inside = nr[a:b][np.isfinite(nr[a:b])]
+            level = min(half * float(np.median(inside)), -floor_z) if inside.size else -floor_z
+            with np.errstate(invalid="ignore"):
+                beyond = nr < level
+            while a > 0 and beyond[a - 1]:
+                a -= 1
+            while b < len(beyond) and beyond[b]:
+                b += 1
+            part[a:b] = True
         out[seg] = part
     return out
 
@@ -212,6 +234,8 @@ def decide(raw, segments, cfg: ThresholdConfig):
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
         if cfg.signal == "fused" and cfg.extend_z:
-            flags = extend_runs(flags, decision < -cfg.extend_z, segments)
+            # the run's extent is read off shorter medians (less smear) at a weaker z
+            near = {name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}
+            flags = extend_runs(flags, fused_terms(near, cfg), segments, cfg.extend_z, decided_by)
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,
             "decided_by": decided_by, "anomaly": flags.astype(np.int64)}

@@ -111,18 +111,24 @@ def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs(
     raw["sharpness"][800:910] -= 0.12     # a faint film, a little past the threshold: crossed late, left early
     raw["sharpness"][1500:1520] -= 0.08   # a wobble that never crosses: no run to extend
     segs = [slice(0, n)]
-    cfg = ThresholdConfig(signals=("pcc", "sharpness"), short_window=0)
-    plain = decide(raw, segs, cfg)
-    grown = decide(raw, segs, ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=2.0))
+    plain = decide(raw, segs, ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0))
+    grown = decide(raw, segs, ThresholdConfig(signals=("pcc", "sharpness"), short_window=0))   # the default grows
     inside = slice(800, 910)
     assert plain["anomaly"][inside].mean() < grown["anomaly"][inside].mean()          # more of the stretch
     assert grown["anomaly"][1400:1700].sum() == plain["anomaly"][1400:1700].sum() == 0
     assert (grown["anomaly"] >= plain["anomaly"]).all()                                # only ever adds
     assert not set(np.flatnonzero(grown["anomaly"])) - set(range(700, 1010))         # next to the stretch
-    # runs stop at a segment's edge
+    # half maximum: a strong run grows to where its signal is half its level, not into the tails
+    flags = np.zeros(12, bool)
+    flags[4:7] = True
+    near = np.array([-1, -3, -6, -9, -20, -20, -20, -9, -3, -1, -30, -30], float)
+    assert np.flatnonzero(extend_runs(flags, near, [slice(0, 12)], 2.5)).tolist() == [4, 5, 6]
+    near[[3, 7]] = -11                                     # beyond half of -20: part of the stretch
+    assert np.flatnonzero(extend_runs(flags, near, [slice(0, 12)], 2.5)).tolist() == [3, 4, 5, 6, 7]
+    # a faint run grows while beyond the floor z; runs stop at a segment's edge
+    near = np.full(10, -3.0)
     flags = np.zeros(10, bool)
     flags[4] = True
-    weaker = np.ones(10, bool)
-    assert extend_runs(flags, weaker, [slice(0, 6), slice(6, 10)]).tolist() == [True] * 6 + [False] * 4
+    assert extend_runs(flags, near, [slice(0, 6), slice(6, 10)], 2.5).tolist() == [True] * 6 + [False] * 4
     with pytest.raises(ValueError):
         ThresholdConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
