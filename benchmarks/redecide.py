@@ -49,10 +49,6 @@ def parse_setting(text):
 
 def dataset_signals(out, name, bd):
     """{truth, indexes, pcc, sharpness, brightness, static} of one grid dataset (cached beside it)."""
-    from donkey_latref.contract import FrameContract
-    from donkey_latref.offline import pipeline
-    from donkey_latref.offline.features import image_signals
-    from donkey_latref.offline.tubs import segments
     cache = out / "data" / name / "redecide_signals.npz"
     prof = bd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
     ds = bd.build_dataset(name, prof, out, bd.default_tubs_root())
@@ -65,12 +61,8 @@ def dataset_signals(out, name, bd):
     if cache.is_file() and cache.stat().st_mtime >= cell_path.stat().st_mtime:
         return dict(np.load(cache))
     pcc = np.asarray(json.loads(cell_path.read_text())["curves"]["latref"]["score"], float)
-    tub = pipeline.load_tubs([ds.tub], FrameContract(), None, progress=False)[0]
-    usable = tub.usable
-    seg = segments(tub.index.indexes[usable])
-    window = bd.default_thresholds().static_window
-    raw = image_signals(tub.cache.frames, usable, seg, pipeline.fit_static_baseline([tub], window), window)
-    data = dict(raw, truth=ds.truth[usable], indexes=tub.index.indexes[usable], pcc=pcc[:len(usable)])
+    usable, indexes, raw = bd.tub_image_signals(ds.tub)
+    data = dict(raw, truth=ds.truth[usable], indexes=indexes, pcc=pcc[:len(usable)])
     np.savez(cache, **data)
     return data
 

@@ -553,19 +553,27 @@ def run_stats_cell(ds: Dataset):
     return variants, curves, {}
 
 
-def _still_structure(ds: Dataset):
-    """The still-structure signal of every record, baseline from the tub itself (no CAE needed)."""
+def tub_image_signals(tub_path):
+    """(usable positions, their _index, {sharpness, brightness, static}) of a tub, the still-structure
+    baseline fitted on the tub itself: the CAE-free half of the default's signals."""
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import image_signals
     from donkey_latref.offline.tubs import segments
-    tub = pipeline.load_tubs([ds.tub], FrameContract(), None, progress=False)[0]
+    tub = pipeline.load_tubs([tub_path], FrameContract(), None, progress=False)[0]
     window = default_thresholds().static_window
     baseline = pipeline.fit_static_baseline([tub], window)
     usable = tub.usable
-    out = np.full(len(tub.index), np.nan)
-    out[usable] = image_signals(tub.cache.frames, usable, segments(tub.index.indexes[usable]), baseline,
-                                window)["static"]
+    indexes = tub.index.indexes[usable]
+    return usable, indexes, image_signals(tub.cache.frames, usable, segments(indexes), baseline, window)
+
+
+def _still_structure(ds: Dataset):
+    """The still-structure signal of every record, baseline from the tub itself (no CAE needed)."""
+    from donkey_latref.offline.tubs import open_tub
+    usable, _, signals = tub_image_signals(ds.tub)
+    out = np.full(len(open_tub(ds.tub)), np.nan)
+    out[usable] = signals["static"]
     return out
 
 

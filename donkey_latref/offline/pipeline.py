@@ -179,7 +179,8 @@ def describe_decision(cfg):
     if cfg.short_window:
         text += "; or over %d frames, more than %g sigmas" % (cfg.short_window, cfg.short_z)
     if cfg.extend_z:
-        text += "; each flagged run extended while beyond %g sigmas" % cfg.extend_z
+        text += ("; each flagged run grown to its stretch's edges on %d-frame medians (never within %g sigmas)"
+                 % (cfg.extend_window, cfg.extend_z))
     return text
 
 

@@ -172,7 +172,7 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
     terms = near if isinstance(near, dict) else {None: near}
     terms = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}
     for seg in segments:
-        f, part = out[seg].copy(), out[seg]
+        f, part = out[seg].copy(), out[seg]          # part: a view, so growing it grows ``out``
         edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(np.int8), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):
             name = None
@@ -192,7 +192,6 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
             while b < len(beyond) and beyond[b]:
                 b += 1
             part[a:b] = True
-        out[seg] = part
     return out
 
 
@@ -234,7 +233,7 @@ def decide(raw, segments, cfg: ThresholdConfig):
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
         if cfg.signal == "fused" and cfg.extend_z:
-            # the run's extent is read off shorter medians (less smear) at a weaker z
+            # each run's extent is read off shorter medians (less smear) of the signal that decided it
             near = {name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}
             flags = extend_runs(flags, fused_terms(near, cfg), segments, cfg.extend_z, decided_by)
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,
