@@ -73,11 +73,14 @@ class CAE(nn.Module):
 
 
 def batch_pcc(x, x_rec, eps=1e-8):
-    """Per-sample Pearson correlation (paper eq. 8) in torch; same maths as onboard.pcc."""
+    """Per-sample Pearson correlation (paper eq. 8) in torch; same maths as onboard.pcc.
+
+    num / sqrt(|a|^2 |b|^2 + eps^2): a constant frame (no variance) gets 0, and
+    the exported graph has no branch (five ONNX nodes fewer than a where() on
+    the denominator, ~20 us per frame on the car; docs/onboard.md)."""
     a = torch.flatten(x, 1)
     b = torch.flatten(x_rec, 1)
     a = a - a.mean(dim=1, keepdim=True)
     b = b - b.mean(dim=1, keepdim=True)
     num = (a * b).sum(dim=1)
-    den = a.norm(dim=1) * b.norm(dim=1)
-    return torch.where(den > eps, num / den.clamp_min(eps), torch.zeros_like(num))
+    return num / torch.sqrt((a * a).sum(dim=1) * (b * b).sum(dim=1) + eps * eps)

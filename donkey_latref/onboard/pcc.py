@@ -20,6 +20,5 @@ def pcc(x, x_rec):
     a = a - a.mean(axis=1, keepdims=True)
     b = b - b.mean(axis=1, keepdims=True)
     num = (a * b).sum(axis=1)
-    den = np.sqrt((a * a).sum(axis=1)) * np.sqrt((b * b).sum(axis=1))
-    out = np.where(den > EPS, num / np.maximum(den, EPS), 0.0)
+    out = num / np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1) + EPS * EPS)
     return out.astype(np.float32)

@@ -64,6 +64,15 @@ def test_batch_axis_is_dynamic(detector_onnx):
         assert rec.shape == (n, 3, 64, 64) and pcc.shape == (n,)
 
 
+def test_a_constant_frame_scores_zero_in_the_graph_as_in_torch(detector_onnx):
+    """A frozen black or grey camera has no correlation to give: 0 (never NaN, never "perfect")."""
+    from donkey_latref.offline.model import batch_pcc
+    frames = np.stack([np.zeros((3, 64, 64), np.float32), np.full((3, 64, 64), 0.5, np.float32)])
+    rec, pcc = _session(detector_onnx).run(None, {"image": frames})
+    assert pcc.tolist() == [0.0, 0.0]
+    assert batch_pcc(torch.from_numpy(frames), torch.from_numpy(rec)).tolist() == [0.0, 0.0]
+
+
 def test_cli_export(model_dir, tmp_path, capsys):
     from donkey_latref.cli import main
     out = tmp_path / "d.onnx"
