@@ -6,7 +6,7 @@ def cmd_detect(args):
     cells, table = bench_detect.run(profile=args.profile, out=args.out, methods=args.methods,
                                     datasets=args.datasets, seeds=args.seeds, tubs_root=args.tubs,
                                     threads=args.threads, figures=not args.no_figures,
-                                    report_only=args.report_only)
+                                    report_only=args.report_only, draws=args.draws)
     fresh = sum(1 for c in cells if not c.get("cached"))
     print("%d cells (%d computed, %d from cache); table: %s" % (len(cells), fresh, len(cells) - fresh, table))
     return 0
@@ -25,6 +25,8 @@ def register(subparsers):
     d.add_argument("--datasets", nargs="+", default=None, metavar="D",
                    help="names or prefixes: office, tlz, cups, sim, office-raindrop, raindrop ... (default: all)")
     d.add_argument("--seeds", type=int, default=3, help="seeds per trained method (default 3)")
+    d.add_argument("--draws", type=int, default=1, metavar="N",
+                   help="draw each real-tub corruption N times (other stretches, looks, part of the tub; default 1)")
     d.add_argument("--tubs", default=None, metavar="DIR", help="folder of the source tubs (default ../shared/tubs)")
     d.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")

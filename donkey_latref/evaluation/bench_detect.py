@@ -16,6 +16,9 @@ Datasets (built once under ``OUT/data/``, from read-only source tubs via
 * ``cups-natural``: every record of cl3m3nt_cups_home (soft-deleted ones
   included) with the owner's deletions as weak labels (reported, not tuned to);
 * ``sim-*``: the simulator's corruption sessions, when its recording API exists.
+* ``<tub>-<corruption>-d<k>`` (``--draws N`` adds k = 1 .. N-1): the same
+  corruption drawn again - other stretches, other looks, another part of the
+  source tub - so a result is not one look's luck (the draws table pools them).
 
 Methods: ``paper`` (Table I CAE, lambda 1, M 200, PCC, median 100, median -
 0.05), ``latref`` (``LatrefDetector()`` as it is at run time, only epochs and
@@ -94,19 +97,45 @@ class Dataset:
     info: dict
 
 
-def dataset_names(tubs_root=None):
-    names = ["%s-%s" % (t, c) for t in ("office", "tlz") for c in CORRUPTIONS]
-    return names + ["cups-natural"] + ["sim-%s" % c for c in CORRUPTIONS]
+REAL_TUB_KEYS = ("office", "tlz")
 
 
-def select(names, wanted, what):
-    """Names matching ``wanted`` (exact names or prefixes like 'office'); LatrefError on an unknown one."""
+def dataset_names(tubs_root=None, draws=1):
+    """The grid's datasets; ``draws`` > 1 adds each real-tub corruption drawn again (``<name>-d<k>``)."""
+    names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
+    extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
+    return names + ["cups-natural"] + ["sim-%s" % c for c in CORRUPTIONS] + extra
+
+
+def split_name(name):
+    """'office-raindrop-d2' -> ('office', 'raindrop', 2); a name without a draw suffix is draw 0."""
+    parts = name.split("-")
+    draw = 0
+    if len(parts) == 3 and parts[2][:1] == "d" and parts[2][1:].isdigit():
+        draw = int(parts[2][1:])
+        parts = parts[:2]
+    return parts[0], "-".join(parts[1:]), draw
+
+
+def base_name(name):
+    """The dataset a draw was drawn from: 'office-raindrop-d2' -> 'office-raindrop'."""
+    src, kind, _ = split_name(name)
+    return "%s-%s" % (src, kind)
+
+
+def select(names, wanted, what, key=None):
+    """Names matching ``wanted`` (exact names or prefixes like 'office'); LatrefError on an unknown one.
+
+    ``key`` maps a name to what prefixes and suffixes are matched against (datasets: the name
+    without its draw, so 'raindrop' or 'office-raindrop' also select every draw of it)."""
     if not wanted:
         return list(names)
+    key = key or (lambda n: n)
     out = []
     for w in wanted:
         # an exact name means that one ("latref", not also "latref-central"); else a prefix or suffix
-        hit = [n for n in names if n == w] or [n for n in names if n.startswith(w + "-") or n.endswith("-" + w)]
+        hit = [n for n in names if n == w or key(n) == w] or \
+            [n for n in names if key(n).startswith(w + "-") or key(n).endswith("-" + w)]
         if not hit:
             raise LatrefError("unknown %s %r; choose from %s" % (what, w, ", ".join(names)))
         out += [n for n in hit if n not in out]
@@ -264,7 +293,7 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         return Dataset(name, meta["kind"], home / "tub", np.asarray(meta["truth"], bool), meta)
     if home.exists():
         shutil.rmtree(home)  # a half-built dataset from an interrupted run
-    src_key, kind = name.split("-", 1)
+    src_key, kind, draw = split_name(name)
     if src_key == "sim":
         return _build_sim(name, kind, profile, home)
     src = Path(tubs_root) / TUBS[src_key]
@@ -289,15 +318,17 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         if n_total > n_live - profile.start:   # keep 10:1 on what the tub has
             n_total = n_live - profile.start
         n_corrupt = int(round(n_total / 11.0))
+        # a draw reads another part of the tub (wrapping round it) with its own stretches and looks
+        start = profile.start if not draw else (profile.start + draw * n_total) % max(n_live - n_total, 1)
         rng = _rng(profile.name, name)
         lengths = stretch_lengths(kind, n_corrupt, rng)
         stretches = place_stretches(n_total, lengths, rng)
         transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
-        copy_subset(src, home / "tub", start=profile.start, count=n_total, transform=transform)
+        copy_subset(src, home / "tub", start=start, count=n_total, transform=transform)
         truth = np.zeros(n_total, bool)
         for a, b in stretches:
             truth[a:b] = True
-        meta = {"kind": kind, "source": str(src), "start": profile.start, "n": n_total,
+        meta = {"kind": kind, "source": str(src), "start": int(start), "n": n_total, "draw": draw,
                 "truth": truth.astype(int).tolist(), "stretches": looks}
     meta.update(name=name, profile=profile.name, seconds=round(time.perf_counter() - t0, 1),
                 bench_version=BENCH_VERSION)
@@ -616,8 +647,10 @@ def run_cell(ds, method, seed, profile, out: Path):
 
 
 def run(profile="quick", out=None, methods=None, datasets=None, seeds=3, tubs_root=None, threads=0,
-        figures=True, report_only=False):
+        figures=True, report_only=False, draws=1):
     """Run (or resume) the grid and write the table and figures; returns (cells, table_path).
+
+    ``draws``: how many times each real-tub corruption is drawn (1 = the standard grid).
 
     ``report_only``: compute nothing; tabulate the finished cells already under ``out`` (for each
     dataset, method and seed the newest cell, whatever config it ran with - the config is in it).
@@ -626,9 +659,11 @@ def run(profile="quick", out=None, methods=None, datasets=None, seeds=3, tubs_ro
         raise LatrefError("unknown profile %r; choose %s" % (profile, ", ".join(PROFILES)))
     if int(seeds) < 1:
         raise LatrefError("--seeds must be >= 1, got %s" % seeds)
+    if int(draws) < 1:
+        raise LatrefError("--draws must be >= 1, got %s" % draws)
     prof = PROFILES[profile]
     methods = select(list(METHODS), methods, "method")
-    names = select(dataset_names(), datasets, "dataset")
+    names = select(dataset_names(draws=draws), datasets, "dataset", key=base_name)
     out = Path(out or ("latref-bench/detect-" + profile)).expanduser().resolve()
     tubs_root = Path(tubs_root or default_tubs_root())
     out.mkdir(parents=True, exist_ok=True)
@@ -746,6 +781,66 @@ def stretches_markdown(agg, out: Path, variant="latref"):
                 d, a_, b_, b_ - a_, look, "%.1f%%" % (100 * vis[i]) if vis and np.isfinite(vis[i]) else "–",
                 " / ".join("%.2f" % r for r in recalls)))
     return "\n".join(lines) if len(lines) > 2 else ""
+
+
+def stretch_rows(agg, out: Path, variant="latref"):
+    """One row per corrupted stretch of the real-tub datasets: dataset, kind, frame changed, mean recall over seeds."""
+    rows = []
+    for (d, v), a in sorted(agg.items()):
+        if v != variant or d.split("-", 1)[0] not in REAL_TUB_KEYS or \
+                not all("stretch_recall" in r for r in a["runs"]):
+            continue
+        meta = json.loads((out / "data" / d / "dataset.json").read_text())
+        if meta.get("kind") not in CORRUPTIONS:
+            continue
+        recalls = np.asarray([r["stretch_recall"] for r in a["runs"]], dtype=np.float64)
+        vis = stretch_visibility(out / "data" / d)
+        if not vis or recalls.shape[1] != len(vis):
+            continue
+        for i, frac in enumerate(vis):
+            rows.append((d, meta["kind"], float(frac), float(np.nanmean(recalls[:, i]))))
+    return rows
+
+
+#: the frame-changed bins of the detection-limit table (fractions of the frame)
+VISIBILITY_BINS = (0.0, 0.03, 0.10, 0.30, 1.01)
+
+
+def visibility_markdown(agg, out: Path, variant="latref"):
+    """The detection limit: the default's recall per stretch, binned by how much of the frame it changes."""
+    rows = stretch_rows(agg, out, variant)
+    if not rows:
+        return ""
+    lines = ["| Corruption | frame changed | stretches | mean recall | caught whole (>= 0.98) | missed (< 0.5) |",
+             "|---|---|---|---|---|---|"]
+    for kind in CORRUPTIONS:
+        for lo, hi in zip(VISIBILITY_BINS[:-1], VISIBILITY_BINS[1:]):
+            r = np.asarray([rec for _, k, frac, rec in rows if k == kind and lo <= frac < hi])
+            if r.size:
+                lines.append("| %s | %d-%d%% | %d | %.3f | %d | %d |" % (
+                    LABELS[kind], round(100 * lo), min(100, round(100 * hi)), r.size, r.mean(),
+                    int((r >= 0.98).sum()), int((r < 0.5).sum())))
+    return "\n".join(lines)
+
+
+def draws_markdown(agg, variants=("latref", "paper", "ablation")):
+    """Each real-tub corruption pooled over its draws: mean ± sd over every (draw, seed) run."""
+    pooled = {}
+    for (d, v), a in agg.items():
+        src = d.split("-", 1)[0]
+        if src in REAL_TUB_KEYS and v in variants:
+            pooled.setdefault((base_name(d), v), []).append(a)
+    if not any(len(g) > 1 for g in pooled.values()):
+        return ""
+    lines = ["| Dataset | Method | draws | runs | R | P | FF | lowest R of a draw |", "|---|---|---|---|---|---|---|---|"]
+    for (d, v) in sorted(pooled, key=lambda k: (k[0], variants.index(k[1]))):
+        group = pooled[(d, v)]
+        runs = [r for a in group for r in a["runs"]]
+        s = lambda k: metrics.summarize([r.get(k) for r in runs])
+        lines.append("| %s | %s | %d | %d | %s | %s | %s | %.3f |" % (
+            d, v, len(group), len(runs), metrics.fmt(s("recall")), metrics.fmt(s("precision")),
+            metrics.fmt(s("ff_rate"), 4), min(a["recall"]["mean"] for a in group)))
+    return "\n".join(lines)
 
 
 # -- the report -----------------------------------------------------------------------------
@@ -899,6 +994,16 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
         parts += ["## the default per corrupted stretch", "",
                   "Frame changed: the median fraction of the frame (gray, at model size) the corruption moves by "
                   "more than %d levels; real tubs only." % VISIBLE_LEVELS, "", per_stretch, ""]
+    pooled = draws_markdown(agg)
+    if pooled:
+        parts += ["## every draw pooled (real tubs)", "",
+                  "Each corruption drawn several times (`--draws`): other stretches, looks and parts of the tub; "
+                  "mean ± sd over every draw and seed.", "", pooled, ""]
+    limit = visibility_markdown(agg, out)
+    if limit:
+        parts += ["## the default's detection limit (real tubs, every draw)", "",
+                  "Stretches binned by how much of the frame they change; recall is the mean over seeds.", "",
+                  limit, ""]
     parts += ["## diagnostics", "", diagnostics_markdown(agg, cells), ""]
     if skipped:
         parts += ["## skipped", ""] + ["- %s: %s" % kv for kv in sorted(skipped.items())] + [""]
@@ -914,7 +1019,7 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
     if figures:
         img = out / "img"
         img.mkdir(exist_ok=True)
-        for d in sorted({c["dataset"] for c in cells}):
+        for d in sorted({c["dataset"] for c in cells if split_name(c["dataset"])[2] == 0}):   # draw 0 only
             truth = np.asarray(json.loads((out / "data" / d / "dataset.json").read_text())["truth"], bool)
             plot_fig4(d, [c for c in cells if c["dataset"] == d], truth, img / ("bench_fig4_%s.png" % d))
             plot_tsne(d, out / "cells" / d, img / ("bench_tsne_%s.png" % d))

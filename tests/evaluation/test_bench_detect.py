@@ -99,3 +99,38 @@ def test_an_exact_method_name_selects_that_method_only_and_prefixes_select_famil
     assert names == ["office-wallhit", "office-plastic", "office-raindrop", "tlz-raindrop", "sim-raindrop"]
     with pytest.raises(LatrefError):
         bench_detect.select(methods, ["nope"], "method")
+
+
+def test_draw_names_parse_and_select_every_draw_of_a_dataset():
+    assert bench_detect.split_name("office-raindrop-d2") == ("office", "raindrop", 2)
+    assert bench_detect.split_name("office-raindrop") == ("office", "raindrop", 0)
+    assert bench_detect.split_name("cups-natural") == ("cups", "natural", 0)
+    names = bench_detect.dataset_names(draws=3)
+    assert names[:len(bench_detect.dataset_names())] == bench_detect.dataset_names()
+    assert "tlz-wallhit-d2" in names and not any(n.startswith(("sim-", "cups-")) and "-d" in n for n in names)
+    key = bench_detect.base_name
+    assert bench_detect.select(names, ["office-raindrop"], "dataset", key=key) == \
+        ["office-raindrop", "office-raindrop-d1", "office-raindrop-d2"]
+    assert bench_detect.select(names, ["office-raindrop-d2"], "dataset", key=key) == ["office-raindrop-d2"]
+    assert bench_detect.select(names, ["raindrop"], "dataset", key=key) == \
+        ["office-raindrop", "tlz-raindrop", "sim-raindrop", "office-raindrop-d1", "tlz-raindrop-d1",
+         "office-raindrop-d2", "tlz-raindrop-d2"]
+
+
+def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_pooled(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "latref",
+            "--datasets", "office-raindrop", "--draws", "2", "--seeds", "1", "--tubs", str(SHARED_TUBS),
+            "--threads", "1", "--no-figures"]
+    assert main(argv) == 0
+    assert "2 computed" in capsys.readouterr().out
+    d0, d1 = [json.loads((out / "data" / n / "dataset.json").read_text()) for n in ("office-raindrop",
+                                                                                       "office-raindrop-d1")]
+    assert d0["draw"] == 0 and d1["draw"] == 1 and d1["start"] == d0["start"] + d0["n"]
+    assert [s["look"] for s in d0["stretches"]] != [s["look"] for s in d1["stretches"]]
+    assert d0["truth"] != d1["truth"]
+    table = (out / "table.md").read_text()
+    pooled = table.split("## every draw pooled")[1].split("\n## ")[0]
+    row = next(line for line in pooled.splitlines() if line.startswith("| office-raindrop | latref |"))
+    assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
+    assert "detection limit" in table and "| Raindrop |" in table
