@@ -184,16 +184,21 @@ def main(argv=None):
         model_source = "quick fit (2 epochs, 300 frames of %s)" % Path(args.tub).name
     with tempfile.TemporaryDirectory() as tmp:
         onnx_path = export_detector(det, Path(tmp) / "detector.onnx")
-        part = AnomalyDetector(str(onnx_path), threads=1,
-                               camera_size=(frames[0].shape[1], frames[0].shape[0], 3))
+        camera = (frames[0].shape[1], frames[0].shape[0], 3)
+        part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera)
         torch_run = torch_frame_fn(det, part)
+        # the scope, resize + normalise + inference + PCC: the same part deciding on the PCC alone
+        pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, signal="pcc")
+        torch_pcc_run = torch_frame_fn(det, pcc_part)
         for f in frames[:args.warmup]:
-            part.run(f)
-            torch_run(f)
+            for fn in (part.run, torch_run, pcc_part.run, torch_pcc_run):
+                fn(f)
         ort_t, torch_t, p_ort, p_torch, ort_cpu, torch_cpu = [], [], [], [], [], []
+        pcc_ort_t, pcc_torch_t = [], []
         for b, start in enumerate(range(0, len(frames), args.block)):
             block = frames[start:start + args.block]
-            runs = [(part.run, ort_t, ort_cpu, p_ort), (torch_run, torch_t, torch_cpu, p_torch)]
+            runs = [(part.run, ort_t, ort_cpu, p_ort), (torch_run, torch_t, torch_cpu, p_torch),
+                    (pcc_part.run, pcc_ort_t, [], []), (torch_pcc_run, pcc_torch_t, [], [])]
             for fn, times, cpu, scores in (runs if b % 2 == 0 else runs[::-1]):   # alternate who goes first
                 for f in block:
                     c0 = time.thread_time()
@@ -231,6 +236,9 @@ def main(argv=None):
         "torch_infer_only_ms_median": percentile(infer_torch, 50),
         "speedup_infer_only": percentile(infer_torch, 50) / percentile(infer, 50),
         "pcc_agree_1e-5": agree / float(len(frames)),
+        "pcc_signal": {"ort_ms_median": percentile(pcc_ort_t, 50), "ort_ms_p99": percentile(pcc_ort_t, 99),
+                       "torch_ms_median": percentile(pcc_torch_t, 50),
+                       "speedup_median": percentile(pcc_torch_t, 50) / percentile(pcc_ort_t, 50)},
         "rss_added_mb": rss["after_mb"] - rss["before_mb"], "rss_part_process_torch_loaded": rss["torch_loaded"],
         "model_mflops": flops / 1e6,
         "achieved_gflops_ort_1thread": flops / (percentile(infer, 50) / 1000.0) / 1e9,
@@ -248,6 +256,9 @@ def main(argv=None):
     print("%-22s %10.3f %10.3f" % ("torch eager", result["torch_ms_median"], result["torch_ms_p99"]))
     print("%-22s %10.3f %10.3f   (CPU time of the calling thread, median)" % (
         "CPU ms ort / torch", result["ort_cpu_ms_median"], result["torch_cpu_ms_median"]))
+    print("%-22s %10.3f %10.3f   (the part deciding on the PCC alone: resize + normalise + inference + PCC)" % (
+        "ort / torch, pcc", result["pcc_signal"]["ort_ms_median"], result["pcc_signal"]["torch_ms_median"]))
+    print("speed-up deciding on the PCC alone %.2fx" % result["pcc_signal"]["speedup_median"])
     print("inference + PCC alone: onnxruntime %.3f ms, torch %.3f ms (%.2fx)" % (
         result["ort_infer_only_ms_median"], result["torch_infer_only_ms_median"], result["speedup_infer_only"]))
     print("speed-up %.2fx; inference alone %.3f ms; model %.1f MFLOPs (%.1f GFLOP/s achieved); "

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 CLEAN_TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home")
+MAX_DRAWS = 64
 
 
 def parse_setting(text):
@@ -89,6 +90,8 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
                     help="a ThresholdConfig setting to try (repeatable; each is one row)")
     ap.add_argument("--clean-tubs", action="store_true", help="also count flags on the full shared tubs")
+    ap.add_argument("--per-dataset", action="store_true",
+                    help="one column per dataset and draw (default: the draws of a dataset pooled, mean R / P)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
@@ -99,7 +102,7 @@ def main(argv=None):
     out = Path(args.out).expanduser().resolve()
     settings = [{}] + [parse_setting(s) for s in args.set]
     data = {}
-    for name in bd.dataset_names():
+    for name in bd.dataset_names(draws=MAX_DRAWS):     # every draw that `--draws` built
         if (out / "data" / name / "dataset.json").is_file():
             d = dataset_signals(out, name, bd)
             if d is not None:
@@ -111,14 +114,18 @@ def main(argv=None):
     if not data:
         sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
     names = list(data)
-    print("| setting | " + " | ".join(names) + " |")
-    print("|---|" + "---|" * len(names))
+    columns = names if args.per_dataset else list(dict.fromkeys(bd.base_name(n) if ":" not in n else n
+                                                               for n in names))
+    draws = {c: [n for n in names if n == c or (":" not in n and bd.base_name(n) == c)] for c in columns}
+    print("| setting | " + " | ".join("%s (%d)" % (c, len(draws[c])) if len(draws[c]) > 1 else c
+                                      for c in columns) + " |")
+    print("|---|" + "---|" * len(columns))
     for setting in settings:
         try:
             cfg = dataclasses.replace(bd.default_thresholds(), **setting)
         except (TypeError, ValueError) as exc:
             sys.exit("bad --set %s: %s" % (setting, exc))
-        row = []
+        result = {}
         for name in names:
             d = data[name]
             raw = {k: d[k] for k in ("pcc",) + cfg.image_signals}
@@ -126,9 +133,16 @@ def main(argv=None):
             truth = d.get("truth")
             if truth is not None and truth.any():
                 tp = int((flags & truth.astype(bool)).sum())
-                row.append("%.3f / %.3f" % (tp / float(truth.sum()), tp / float(max(flags.sum(), 1))))
+                result[name] = (tp / float(truth.sum()), tp / float(max(flags.sum(), 1)))
             else:
-                row.append("%d flagged" % int(flags.sum()))
+                result[name] = int(flags.sum())
+        row = []
+        for c in columns:
+            got = [result[n] for n in draws[c]]
+            if isinstance(got[0], int):
+                row.append("%d flagged" % sum(got))
+            else:
+                row.append("%.3f / %.3f" % tuple(np.mean(got, axis=0)))
         print("| %s | %s |" % (json.dumps(setting) if setting else "default", " | ".join(row)))
     return 0
 

@@ -30,6 +30,9 @@ def _add_threshold_args(p):
                    help="margin: median - margin (paper); robust: median - max(floor, z * MAD-sigma)")
     g.add_argument("--margin", type=float, default=None, help="margin below the median (default 0.05)")
     g.add_argument("--z", type=float, default=None, help="robust rule: z (default 4)")
+    g.add_argument("--pcc-z", type=float, default=None,
+                   help="fused: the z the PCC must cross (default 5, stricter than --z: a rare clean scene also "
+                        "reconstructs badly; 0 = the same as --z; docs/method.md)")
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signals", default=None, metavar="LIST",
@@ -50,7 +53,7 @@ def _add_io_args(p):
 def _thresholds(args, base=None):
     from donkey_latref.offline.thresholds import ThresholdConfig
     cfg = base.to_dict() if base is not None else ThresholdConfig().to_dict()
-    for key in ("window", "rule", "margin", "z", "signal", "signals", "short_window", "extend_z"):
+    for key in ("window", "rule", "margin", "z", "pcc_z", "signal", "signals", "short_window", "extend_z"):
         v = getattr(args, key, None)
         if key == "signals" and v is not None:
             v = tuple(n.strip() for n in v.split(",") if n.strip())

@@ -174,8 +174,9 @@ def flagged_by(result: TubResult):
 def describe_decision(cfg):
     if cfg.signal != "fused":
         return "median-filtered PCC (window %d) < threshold" % cfg.window
-    text = "%s, median-filtered over %d frames, more than %g robust sigmas off the tub's median" % (
-        " or ".join(cfg.signals), cfg.window, cfg.z)
+    own = ["%s %g" % (n, cfg.z_for(n)) for n in cfg.signals if cfg.z_for(n) != cfg.z]
+    text = "%s, median-filtered over %d frames, more than %g robust sigmas off the tub's median%s" % (
+        " or ".join(cfg.signals), cfg.window, cfg.z, " (%s)" % ", ".join(own) if own else "")
     if cfg.short_window:
         text += "; or over %d frames, more than %g sigmas" % (cfg.short_window, cfg.short_z)
     if cfg.extend_z:
@@ -195,7 +196,9 @@ def calibration(results, cfg):
         return {"median": med, "sigma": max(sigma, cfg.floor(name) / z)}
 
     out = {"signal": cfg.signal, "z": cfg.z, "window": cfg.window,
-           "pcc": stats([r.smoothed for r in results], "pcc", cfg.z)}
+           "pcc": stats([r.smoothed for r in results], "pcc", cfg.z_for("pcc"))}
+    if cfg.signal == "fused" and cfg.z_for("pcc") != cfg.z:
+        out["pcc"]["z"] = cfg.z_for("pcc")
     for name in cfg.image_signals:
         out[name] = stats([r.signals[name] for r in results], name, cfg.z_for(name))
     if "static" in out:

@@ -36,6 +36,7 @@ class ThresholdConfig:
     static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
     static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
+    pcc_z: float = 5.0             # fused: the z the PCC must cross (0 = z): a rare clean scene reconstructs badly too
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
     extend_z: float = 2.5      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
@@ -53,6 +54,8 @@ class ThresholdConfig:
             raise ValueError("static_window must be >= 2")
         if self.static_z <= 0:
             raise ValueError("static_z must be > 0")
+        if self.pcc_z < 0:
+            raise ValueError("pcc_z must be >= 0 (0 = the same as z)")
         if self.rule not in ("margin", "robust"):
             raise ValueError("threshold rule must be 'margin' or 'robust', got %r" % self.rule)
         if self.short_window < 0 or (self.short_window and self.short_z <= 0):
@@ -80,7 +83,11 @@ class ThresholdConfig:
 
     def z_for(self, name):
         """The z signal ``name`` must cross on the long scale."""
-        return self.static_z if name == "static" else self.z
+        if name == "static":
+            return self.static_z
+        if name == "pcc" and self.signal == "fused" and self.pcc_z:
+            return self.pcc_z
+        return self.z
 
     def floor(self, name):
         """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
@@ -202,7 +209,7 @@ def threshold(smoothed, cfg: ThresholdConfig):
         return float("nan")
     if cfg.rule == "margin":
         return med - cfg.margin
-    return med - max(cfg.margin_floor, cfg.z * sigma)
+    return med - max(cfg.margin_floor, cfg.z_for("pcc") * sigma)
 
 
 def decide(raw, segments, cfg: ThresholdConfig):

@@ -1,3 +1,4 @@
+import dataclasses
 import numpy as np
 import pytest
 
@@ -39,8 +40,10 @@ def test_threshold_rules():
     rng = np.random.RandomState(0)
     s = 0.8 + 0.01 * rng.randn(1000)
     assert threshold(s, ThresholdConfig(rule="margin")) == pytest.approx(np.median(s) - 0.05)
-    robust = threshold(s, ThresholdConfig(rule="robust", z=4))
+    robust = threshold(s, ThresholdConfig(rule="robust", z=4, signal="pcc"))
     assert np.median(s) - robust == pytest.approx(0.04, abs=0.005)  # 4 sigma of 0.01
+    fused = threshold(s, ThresholdConfig(rule="robust", z=4))     # the fused decision's PCC side: pcc_z 5
+    assert np.median(s) - fused == pytest.approx(0.05, abs=0.006)
     with pytest.raises(ValueError):
         ThresholdConfig(rule="magic")
 
@@ -93,6 +96,34 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     assert not (flags & ~near).any()
     without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness")))["anomaly"]
     assert without.sum() == 0                    # nothing else in the data could have flagged them
+
+
+def test_the_pcc_has_its_own_stricter_z():
+    """A rare clean scene reconstructs badly: the PCC must fall further (pcc_z 5) than the image signals (z 4)."""
+    from donkey_latref.offline.thresholds import decide, robust_stats, smooth_segments
+    rng = np.random.RandomState(2)
+    n = 2000
+    raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n)}
+    sigma = {k: robust_stats(smooth_segments(v, [slice(0, n)], 100))[1] for k, v in raw.items()}
+    # flat dips of 5.5 clean sigmas: about 4.5 robust sigmas of the curve they are part of
+    raw["pcc"][400:600] = 0.8 - 5.5 * sigma["pcc"]
+    raw["sharpness"][1200:1400] = 5.0 - 6.5 * sigma["sharpness"]
+    smoothed = {k: smooth_segments(v, [slice(0, n)], 100) for k, v in raw.items()}
+    z = {}
+    for k, mid in (("pcc", 500), ("sharpness", 1300)):
+        med, sig = robust_stats(smoothed[k])
+        z[k] = (smoothed[k][mid] - med) / sig
+    assert -4.9 < z["pcc"] < -4.1 and -4.9 < z["sharpness"] < -4.1       # both dips between z 4 and 5
+    cfg = ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0, margin_floor=1e-4,
+                          sharpness_floor=1e-4)
+    assert cfg.pcc_z == 5.0 and cfg.z_for("pcc") == 5.0 and cfg.z_for("sharpness") == cfg.z == 4.0
+    assert ThresholdConfig(signal="pcc").z_for("pcc") == 4.0      # the PCC-only decision keeps z
+    flags = decide(raw, [slice(0, n)], cfg)["anomaly"].astype(bool)
+    assert not flags[400:600].any() and flags[1300]
+    same = decide(raw, [slice(0, n)], dataclasses.replace(cfg, pcc_z=0))["anomaly"].astype(bool)
+    assert same[500] and same[1300]                                # pcc_z 0: the PCC at z like the rest
+    with pytest.raises(ValueError, match="pcc_z"):
+        ThresholdConfig(pcc_z=-1)
 
 
 def test_fused_signal_names_are_checked():

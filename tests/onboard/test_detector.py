@@ -64,7 +64,8 @@ def test_defaults_come_from_the_model(detector_onnx, model_dir):
     assert d.window == 100 and d.min_frames == 50
     cal = json.loads((model_dir / "config.json").read_text())["calibration"]
     assert d.signal == "fused" and d.calibration == cal               # latref's offline default decision
-    assert d.threshold == pytest.approx(cal["pcc"]["median"] - cal["z"] * cal["pcc"]["sigma"])
+    assert cal["pcc"]["z"] == 5.0 and cal["z"] == 4.0                   # the PCC has its own, stricter z
+    assert d.threshold == pytest.approx(cal["pcc"]["median"] - cal["pcc"]["z"] * cal["pcc"]["sigma"])
     p = AnomalyDetector(str(detector_onnx), signal="pcc")             # the PCC threshold alone
     assert p.threshold == pytest.approx(float(read_metadata(detector_onnx)["latref.threshold"]))
 
@@ -105,6 +106,9 @@ def test_live_decision_rules():
     d = LiveDecision(1, signal="fused", calibration=dict(both, static={"median": 0.6, "sigma": 0.02, "z": 3.5}))
     assert d.push(dict(frame, static=0.6 + 3.7 * 0.02)) is True      # its own z (3.5), not the scale's 4
     assert d.push(dict(frame, static=0.6 + 3.3 * 0.02)) is False
+    d = LiveDecision(1, signal="fused", calibration=dict(both, pcc={"median": 0.8, "sigma": 0.01, "z": 5.0}))
+    assert d.threshold == pytest.approx(0.75)
+    assert d.push(dict(frame, pcc=0.8 - 4.5 * 0.01)) is False and d.push(dict(frame, pcc=0.8 - 5.5 * 0.01)) is True
     with pytest.raises(ValueError, match="calibration"):
         LiveDecision(3, signal="fused", calibration={"z": 4})
     with pytest.raises(ValueError, match="needs a threshold"):
