@@ -6,8 +6,11 @@ weights in cache as a car loop would. Each timing covers what the
 car does per frame: resize + normalise (the frame contract) + inference +
 PCC + the trailing-median decision; wall-clock time, and beside it the CPU
 time of the calling thread (what the work costs when other processes share
-the cores). The part's resident memory is measured in
-a fresh subprocess that never imports torch.
+the cores). A second pass of its own times the same part deciding on
+the PCC alone (``signal="pcc"``: the issue's scope, resize + normalise +
+inference + PCC) against torch doing the same (JSON key ``pcc_signal``).
+The part's resident memory is measured in a fresh subprocess that never
+imports torch.
 
     python benchmarks/onboard_latency.py                 # a table
     python benchmarks/onboard_latency.py --json          # one JSON object
@@ -190,23 +193,27 @@ def main(argv=None):
         # the issue's scope, resize + normalise + inference + PCC: the same part deciding on the PCC alone
         pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, signal="pcc")
         torch_pcc_run = torch_frame_fn(det, pcc_part)
-        for f in frames[:args.warmup]:
-            for fn in (part.run, torch_run, pcc_part.run, torch_pcc_run):
-                fn(f)
-        ort_t, torch_t, p_ort, p_torch, ort_cpu, torch_cpu = [], [], [], [], [], []
-        pcc_ort_t, pcc_torch_t = [], []
-        for b, start in enumerate(range(0, len(frames), args.block)):
-            block = frames[start:start + args.block]
-            runs = [(part.run, ort_t, ort_cpu, p_ort), (torch_run, torch_t, torch_cpu, p_torch),
-                    (pcc_part.run, pcc_ort_t, [], []), (torch_pcc_run, pcc_torch_t, [], [])]
-            for fn, times, cpu, scores in (runs if b % 2 == 0 else runs[::-1]):   # alternate who goes first
-                for f in block:
-                    c0 = time.thread_time()
-                    t0 = time.perf_counter()
-                    pcc, _ = fn(f)
-                    times.append(time.perf_counter() - t0)
-                    cpu.append(time.thread_time() - c0)
-                    scores.append(pcc)
+        def timed(pair):
+            """Alternating blocks of the two runners of ``pair``: (times, cpu times, scores) of each."""
+            out = [([], [], []), ([], [], [])]
+            for f in frames[:args.warmup]:
+                for fn in pair:
+                    fn(f)
+            for b, start in enumerate(range(0, len(frames), args.block)):
+                block = frames[start:start + args.block]
+                order = (0, 1) if b % 2 == 0 else (1, 0)                  # alternate who goes first
+                for i in order:
+                    times, cpu, scores = out[i]
+                    for f in block:
+                        c0 = time.thread_time()
+                        t0 = time.perf_counter()
+                        pcc, _ = pair[i](f)
+                        times.append(time.perf_counter() - t0)
+                        cpu.append(time.thread_time() - c0)
+                        scores.append(pcc)
+            return out
+        (ort_t, ort_cpu, p_ort), (torch_t, torch_cpu, p_torch) = timed((part.run, torch_run))
+        (pcc_ort_t, _, _), (pcc_torch_t, _, _) = timed((pcc_part.run, torch_pcc_run))   # a pass of its own
         agree = int(np.sum(np.abs(np.asarray(p_ort) - np.asarray(p_torch)) < 1e-5))
         # inference alone, for the Nano estimate
         x = det.contract.preprocess(frames[0])
