@@ -44,6 +44,7 @@ def test_stretches_are_apart_and_crashes_are_2_to_5_s():
     (["--profile", "tiny", "--methods", "nonsense"], "unknown method"),
     (["--profile", "tiny", "--datasets", "mars"], "unknown dataset"),
     (["--profile", "tiny", "--seeds", "0"], "--seeds"),
+    (["--profile", "tiny", "--draws", "0"], "--draws"),
 ])
 def test_bad_input_is_one_line_error(tmp_path, capsys, argv, msg):
     rc = main(["bench", "detect", "--out", str(tmp_path / "o")] + argv)
@@ -117,6 +118,7 @@ def test_draw_names_parse_and_select_every_draw_of_a_dataset():
          "office-raindrop-d2", "tlz-raindrop-d2"]
 
 
+@needs_shared
 def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_pooled(tmp_path, capsys):
     out = tmp_path / "bench"
     argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "latref",
@@ -134,3 +136,13 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     row = next(line for line in pooled.splitlines() if line.startswith("| office-raindrop | latref |"))
     assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
     assert "detection limit" in table and "| Raindrop |" in table
+    # benchmarks/redecide.py re-decides the finished cells, the draws of a dataset pooled in one column
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("redecide", str(Path(__file__).resolve().parents[2] /
+                                                                  "benchmarks" / "redecide.py"))
+    redecide = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(redecide)
+    assert redecide.main(["--out", str(out), "--set", "pcc_z=0"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
+    assert "office-raindrop (2)" in rows[0] and len(rows) == 4          # header, rule, default, pcc_z=0
+    assert rows[2].startswith("| default |") and rows[3].startswith('| {"pcc_z": 0} |')
