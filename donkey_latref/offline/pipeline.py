@@ -179,6 +179,8 @@ def describe_decision(cfg):
         " or ".join(cfg.signals), cfg.window, cfg.z, " (%s)" % ", ".join(own) if own else "")
     if cfg.short_window:
         text += "; or over %d frames, more than %g sigmas" % (cfg.short_window, cfg.short_z)
+        if "pcc" in cfg.short_signals and cfg.short_z_for("pcc") != cfg.short_z:
+            text += " (pcc %g)" % cfg.short_z_for("pcc")
     if cfg.extend_z:
         text += ("; each flagged run grown to its stretch's edges on %d-frame medians (never within %g sigmas)"
                  % (cfg.extend_window, cfg.extend_z))
@@ -206,7 +208,9 @@ def calibration(results, cfg):
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:
-            out["short"][name] = stats([r.short[name] for r in results], name, cfg.short_z)
+            out["short"][name] = stats([r.short[name] for r in results], name, cfg.short_z_for(name))
+            if cfg.short_z_for(name) != cfg.short_z:
+                out["short"][name]["z"] = cfg.short_z_for(name)
     return out
 
 

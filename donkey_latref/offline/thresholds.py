@@ -39,6 +39,7 @@ class ThresholdConfig:
     pcc_z: float = 5.0             # fused: the z the PCC must cross (0 = z): a rare clean scene reconstructs badly too
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
+    short_pcc_z: float = 0.0   # fused: ... the PCC's z there (0 = short_z * pcc_z / z: 5.625, as strict as on the long scale)
     extend_z: float = 2.5      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
     extend_window: int = 40    # fused, offline: ... read off medians over this many frames (less smear than window)
 
@@ -54,8 +55,8 @@ class ThresholdConfig:
             raise ValueError("static_window must be >= 2")
         if self.static_z <= 0:
             raise ValueError("static_z must be > 0")
-        if self.pcc_z < 0:
-            raise ValueError("pcc_z must be >= 0 (0 = the same as z)")
+        if self.pcc_z < 0 or self.short_pcc_z < 0:
+            raise ValueError("pcc_z and short_pcc_z must be >= 0 (0 = derived from z and short_z)")
         if self.rule not in ("margin", "robust"):
             raise ValueError("threshold rule must be 'margin' or 'robust', got %r" % self.rule)
         if self.short_window < 0 or (self.short_window and self.short_z <= 0):
@@ -88,6 +89,12 @@ class ThresholdConfig:
         if name == "pcc" and self.signal == "fused" and self.pcc_z:
             return self.pcc_z
         return self.z
+
+    def short_z_for(self, name):
+        """The z signal ``name`` must cross on the 1-second scale: short_z, the PCC's scaled as on the long scale."""
+        if name != "pcc":
+            return self.short_z
+        return self.short_pcc_z or self.short_z * self.z_for("pcc") / self.z
 
     def floor(self, name):
         """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
@@ -145,15 +152,15 @@ def robust_z(smoothed, floor, direction="low"):
 def fused_terms(curves, cfg: ThresholdConfig, z=None):
     """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
-    ``curves`` = {signal name: smoothed curve}; ``z`` given: every curve judged at that z,
-    else each at its own (``cfg.z_for``). A frame is flagged when any signal is more than its
+    ``curves`` = {signal name: smoothed curve}; ``z``: None judges each curve at its own
+    (``cfg.z_for``), a number every curve at that z, a function ``name -> z`` each at its z. A frame is flagged when any signal is more than its
     z robust sigmas off the tub's typical value, the way corruption moves it: sharpness catches
     what reconstructs *too well* (film, haze, blur, a wall close-up), brightness a view filled
     by a wall or a hand, still structure drops on the lens, PCC what the CAE cannot reconstruct.
     """
     out = {}
     for name, curve in curves.items():
-        zn = z or cfg.z_for(name)   # the floor keeps the smallest change that can flag at this z
+        zn = z(name) if callable(z) else (z or cfg.z_for(name))   # the floor: the smallest change that flags at zn
         out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)
     return out
 
@@ -231,7 +238,7 @@ def decide(raw, segments, cfg: ThresholdConfig):
             # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
             short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
             terms.update(("%s@%d" % (k, cfg.short_window), v)     # "pcc@20": the 20-frame scale
-                         for k, v in fused_terms(short, cfg, cfg.short_z).items())
+                         for k, v in fused_terms(short, cfg, cfg.short_z_for).items())
         names = list(terms)
         stacked = np.vstack([terms[n] for n in names])
         decision = np.fmin.reduce(stacked, axis=0)

@@ -122,8 +122,13 @@ def test_the_pcc_has_its_own_stricter_z():
     assert not flags[400:600].any() and flags[1300]
     same = decide(raw, [slice(0, n)], dataclasses.replace(cfg, pcc_z=0))["anomaly"].astype(bool)
     assert same[500] and same[1300]                                # pcc_z 0: the PCC at z like the rest
-    with pytest.raises(ValueError, match="pcc_z"):
-        ThresholdConfig(pcc_z=-1)
+    # the 1-second scale keeps the PCC as much stricter: 4.5 * 5 / 4, unless set
+    assert cfg.short_z_for("pcc") == 5.625 and cfg.short_z_for("sharpness") == 4.5
+    assert ThresholdConfig(short_pcc_z=6.0).short_z_for("pcc") == 6.0
+    assert ThresholdConfig(signal="pcc").short_z_for("pcc") == 4.5
+    for bad in ({"pcc_z": -1}, {"short_pcc_z": -1}):
+        with pytest.raises(ValueError, match="pcc_z"):
+            ThresholdConfig(**bad)
 
 
 def test_fused_signal_names_are_checked():
