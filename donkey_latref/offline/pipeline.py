@@ -193,24 +193,20 @@ def calibration(results, cfg):
     They travel with the model (config.json, ONNX metadata) so the car can make the
     fused decision live without seeing the whole tub.
     """
-    def stats(curves, name, z):
+    def stats(curves, name, z):   # each signal's own z travels with it (the car reads it)
         med, sigma = robust_stats(np.concatenate(curves))
-        return {"median": med, "sigma": max(sigma, cfg.floor(name) / z)}
+        return {"median": med, "sigma": max(sigma, cfg.floor(name) / z), "z": z}
 
     out = {"signal": cfg.signal, "z": cfg.z, "window": cfg.window,
            "pcc": stats([r.smoothed for r in results], "pcc", cfg.z_for("pcc"))}
-    if cfg.signal == "fused" and cfg.z_for("pcc") != cfg.z:
-        out["pcc"]["z"] = cfg.z_for("pcc")
     for name in cfg.image_signals:
         out[name] = stats([r.signals[name] for r in results], name, cfg.z_for(name))
     if "static" in out:
-        out["static"].update(window=cfg.static_window, z=cfg.static_z)
+        out["static"]["window"] = cfg.static_window
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:
             out["short"][name] = stats([r.short[name] for r in results], name, cfg.short_z_for(name))
-            if cfg.short_z_for(name) != cfg.short_z:
-                out["short"][name]["z"] = cfg.short_z_for(name)
     return out
 
 

@@ -149,25 +149,25 @@ def robust_z(smoothed, floor, direction="low"):
     return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_terms(curves, cfg: ThresholdConfig, z=None):
+def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
     """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
-    ``curves`` = {signal name: smoothed curve}; ``z``: None judges each curve at its own
-    (``cfg.z_for``), a number every curve at that z, a function ``name -> z`` each at its z. A frame is flagged when any signal is more than its
+    ``curves`` = {signal name: smoothed curve}, each judged at ``z_for(name)`` (default
+    ``cfg.z_for``, the long scale). A frame is flagged when any signal is more than its
     z robust sigmas off the tub's typical value, the way corruption moves it: sharpness catches
     what reconstructs *too well* (film, haze, blur, a wall close-up), brightness a view filled
     by a wall or a hand, still structure drops on the lens, PCC what the CAE cannot reconstruct.
     """
     out = {}
     for name, curve in curves.items():
-        zn = z(name) if callable(z) else (z or cfg.z_for(name))   # the floor: the smallest change that flags at zn
+        zn = (z_for or cfg.z_for)(name)   # the floor keeps the smallest change that can flag at this z
         out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)
     return out
 
 
-def fused_decision(curves, cfg: ThresholdConfig, z=None):
+def fused_decision(curves, cfg: ThresholdConfig, z_for=None):
     """Per-frame decision value of the fused signal: the lowest of ``fused_terms``."""
-    return np.fmin.reduce(list(fused_terms(curves, cfg, z).values()))
+    return np.fmin.reduce(list(fused_terms(curves, cfg, z_for).values()))
 
 
 def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):

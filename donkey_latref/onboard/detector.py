@@ -87,7 +87,8 @@ SIGNALS = ("pcc", "fused")
 
 def _scale_signals(calibration, names, z):
     """{name: (median, sigma, direction, z)} for the signals of ``names`` that ``calibration`` has;
-    a signal's own "z" (still structure has one) replaces the scale's."""
+    a signal's own "z" replaces the scale's (`latref fit` stores one per signal; older models only
+    for still structure)."""
     out = {}
     for name in names:
         if name not in calibration:
