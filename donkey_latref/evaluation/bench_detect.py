@@ -759,9 +759,9 @@ def stretch_visibility(home: Path, step=5):
     return out
 
 
-def stretches_markdown(agg, out: Path, variant="latref"):
-    """Per corrupted stretch: its look, how much of the frame it changes, and the default's recall on it."""
-    lines = ["| Dataset | stretch (frames) | look | frame changed | recall per seed |", "|---|---|---|---|---|"]
+def _stretches(agg, out: Path, variant):
+    """Each injected-corruption dataset of ``variant``'s cells: (name, kind, edges, looks, frame changed
+    per stretch or None, recall per stretch per seed); datasets whose spans do not line up are left out."""
     for (d, v), a in sorted(agg.items()):
         if v != variant or not all("stretch_recall" in r for r in a["runs"]):
             continue
@@ -774,6 +774,13 @@ def stretches_markdown(agg, out: Path, variant="latref"):
         if len(per_seed) != len(edges) or (looks and len(looks) != len(edges)):
             continue  # stretches that touch, or one left unscored: recall per span would not line up
         vis = stretch_visibility(out / "data" / d) if not d.startswith("sim") else None
+        yield d, meta["kind"], edges, looks, vis, per_seed
+
+
+def stretches_markdown(agg, out: Path, variant="latref"):
+    """Per corrupted stretch: its look, how much of the frame it changes, and the default's recall on it."""
+    lines = ["| Dataset | stretch (frames) | look | frame changed | recall per seed |", "|---|---|---|---|---|"]
+    for d, _, edges, looks, vis, per_seed in _stretches(agg, out, variant):
         for i, recalls in enumerate(per_seed):
             a_, b_ = edges[i]
             look = looks[i].get("look", "–") if i < len(looks) and isinstance(looks[i], dict) else "–"
@@ -786,19 +793,11 @@ def stretches_markdown(agg, out: Path, variant="latref"):
 def stretch_rows(agg, out: Path, variant="latref"):
     """One row per corrupted stretch of the real-tub datasets: dataset, kind, frame changed, mean recall over seeds."""
     rows = []
-    for (d, v), a in sorted(agg.items()):
-        if v != variant or d.split("-", 1)[0] not in REAL_TUB_KEYS or \
-                not all("stretch_recall" in r for r in a["runs"]):
+    for d, kind, _, _, vis, per_seed in _stretches(agg, out, variant):
+        if d.split("-", 1)[0] not in REAL_TUB_KEYS or not vis or len(vis) != len(per_seed):
             continue
-        meta = json.loads((out / "data" / d / "dataset.json").read_text())
-        if meta.get("kind") not in CORRUPTIONS:
-            continue
-        recalls = np.asarray([r["stretch_recall"] for r in a["runs"]], dtype=np.float64)
-        vis = stretch_visibility(out / "data" / d)
-        if not vis or recalls.shape[1] != len(vis):
-            continue
-        for i, frac in enumerate(vis):
-            rows.append((d, meta["kind"], float(frac), float(np.nanmean(recalls[:, i]))))
+        for frac, recalls in zip(vis, per_seed):
+            rows.append((d, kind, float(frac), float(np.nanmean(np.asarray(recalls, dtype=np.float64)))))
     return rows
 
 
