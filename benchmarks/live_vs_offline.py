@@ -10,6 +10,7 @@ donkeycar's ImageListCamera replays them) and with OpenCV offline.
 
     python benchmarks/live_vs_offline.py --tub ../shared/tubs/cl3m3nt_cups_home --epochs 15 [--json]
     python benchmarks/live_vs_offline.py --tub ../shared/tubs/ccloud_office_wood --subset 4000:1500 --occlude 700:850
+    ... --int8     # the car on the int8 export (latref export --int8) of the same model
 
 Nothing is written into the tub: the frame cache and scores go to a temp dir.
 """
@@ -71,6 +72,7 @@ def main(argv=None):
                     help="with --subset: corrupt subset positions A..B-1 (a known corruption)")
     ap.add_argument("--corruption", default="wall", choices=["wall", "plastic", "raindrop"],
                     help="what --occlude puts there: a close-up wall, plastic film or raindrops on the lens")
+    ap.add_argument("--int8", action="store_true", help="the car runs the `latref export --int8` file")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -108,7 +110,7 @@ def main(argv=None):
         det, tubs, results = pipeline.fit([tub_path], det, workdir=work, progress=False)
         tub, res = tubs[0], results[0]
         window = det.thresholds.window
-        onnx_path = export_detector(det, Path(work) / "detector.onnx")
+        onnx_path = export_detector(det, Path(work) / "detector.onnx", int8=args.int8)
         part = AnomalyDetector(str(onnx_path), threads=1)         # model's window, threshold, min_frames
         index = tub.index
         live_pcc = np.full(len(index), np.nan)
@@ -159,7 +161,7 @@ def main(argv=None):
         "as_driven": car, "same_frames": filt, "agreement": car["agreement"],
         "pcc_abs_diff_median": float(np.nanmedian(pcc_diff)), "pcc_abs_diff_max": float(np.nanmax(pcc_diff)),
         "seconds": round(fit_s, 1), "subset": args.subset, "occlude": args.occlude, "onsets": onsets,
-        "corruption": args.corruption if args.occlude else None,
+        "corruption": args.corruption if args.occlude else None, "int8": bool(args.int8),
     }
     if args.json:
         print(json.dumps(result, sort_keys=True))

@@ -8,7 +8,11 @@ PCC + the trailing-median decision; wall-clock time, and beside it the CPU
 time of the calling thread (what the work costs when other processes share
 the cores). A second pass of its own times the same part deciding on
 the PCC alone (``signal="pcc"``: the issue's scope, resize + normalise +
-inference + PCC) against torch doing the same (JSON key ``pcc_signal``).
+inference + PCC) against torch doing the same (JSON key ``pcc_signal``),
+and a third the part on the ``latref export --int8`` file of the same model
+(int8 fully connected weights; JSON key ``int8``, with how far its PCC is
+from torch's - pass --model for a trained one, the 2-epoch fit hardly uses
+its FC layers).
 The part's resident memory is measured in a fresh subprocess that never
 imports torch.
 
@@ -214,10 +218,14 @@ def main(argv=None):
             return out
         (ort_t, ort_cpu, p_ort), (torch_t, torch_cpu, p_torch) = timed((part.run, torch_run))
         (pcc_ort_t, _, _), (pcc_torch_t, _, _) = timed((pcc_part.run, torch_pcc_run))   # a pass of its own
+        int8_path = export_detector(det, Path(tmp) / "detector-int8.onnx", int8=True)
+        part8 = AnomalyDetector(str(int8_path), threads=1, camera_size=camera)
+        (int8_t, _, p_int8), (int8_torch_t, _, _) = timed((part8.run, torch_run))
+        int8_diff = np.abs(np.asarray(p_int8, float) - np.asarray(p_torch, float))
         agree = int(np.sum(np.abs(np.asarray(p_ort) - np.asarray(p_torch)) < 1e-5))
         # inference alone, for the Nano estimate
         x = det.contract.preprocess(frames[0])
-        infer, infer_torch = [], []
+        infer, infer_torch, infer8 = [], [], []
         from donkey_latref.offline.model import batch_pcc
         xt = torch.from_numpy(x)
         for _ in range(500):
@@ -228,6 +236,9 @@ def main(argv=None):
             with torch.inference_mode():
                 batch_pcc(xt, det.model_(xt)[0])
             infer_torch.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            part8._runner.run(x, ["pcc"])
+            infer8.append(time.perf_counter() - t0)
         rss = measure_rss(onnx_path, paths)
     flops = count_flops(det.model_, det.contract)
     result = {
@@ -246,6 +257,11 @@ def main(argv=None):
         "pcc_signal": {"ort_ms_median": percentile(pcc_ort_t, 50), "ort_ms_p99": percentile(pcc_ort_t, 99),
                        "torch_ms_median": percentile(pcc_torch_t, 50),
                        "speedup_median": percentile(pcc_torch_t, 50) / percentile(pcc_ort_t, 50)},
+        "int8": {"ort_ms_median": percentile(int8_t, 50), "ort_ms_p99": percentile(int8_t, 99),
+                 "torch_ms_median": percentile(int8_torch_t, 50),
+                 "speedup_median": percentile(int8_torch_t, 50) / percentile(int8_t, 50),
+                 "infer_only_ms_median": percentile(infer8, 50),
+                 "pcc_max_abs_diff": float(int8_diff.max()), "pcc_mean_abs_diff": float(int8_diff.mean())},
         "rss_added_mb": rss["after_mb"] - rss["before_mb"], "rss_part_process_torch_loaded": rss["torch_loaded"],
         "model_mflops": flops / 1e6,
         "achieved_gflops_ort_1thread": flops / (percentile(infer, 50) / 1000.0) / 1e9,
@@ -266,6 +282,10 @@ def main(argv=None):
     print("%-22s %10.3f %10.3f   (the part deciding on the PCC alone: resize + normalise + inference + PCC)" % (
         "ort / torch, pcc", result["pcc_signal"]["ort_ms_median"], result["pcc_signal"]["torch_ms_median"]))
     print("speed-up deciding on the PCC alone %.2fx" % result["pcc_signal"]["speedup_median"])
+    i8 = result["int8"]
+    print("%-22s %10.3f %10.3f   (the part on the --int8 export; torch %.3f ms: %.2fx; its PCC within %.1e of "
+          "torch, mean %.1e)" % ("onnxruntime, int8", i8["ort_ms_median"], i8["ort_ms_p99"], i8["torch_ms_median"],
+                                 i8["speedup_median"], i8["pcc_max_abs_diff"], i8["pcc_mean_abs_diff"]))
     print("inference + PCC alone: onnxruntime %.3f ms, torch %.3f ms (%.2fx)" % (
         result["ort_infer_only_ms_median"], result["torch_infer_only_ms_median"], result["speedup_infer_only"]))
     print("speed-up %.2fx; inference alone %.3f ms; model %.1f MFLOPs (%.1f GFLOP/s achieved); "

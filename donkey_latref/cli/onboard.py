@@ -14,7 +14,7 @@ def cmd_export(args):
     from donkey_latref.offline import export
     from donkey_latref.onboard import runner as meta
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
-                                        source_size=args.source_size)
+                                        source_size=args.source_size, int8=args.int8)
     info = export.read_metadata(path)
     rec_diff, pcc_diff = _parity(det, path)
     import onnx
@@ -25,8 +25,8 @@ def cmd_export(args):
     print("  model %s, threshold %s, window %s, trained on %s frames" % (
         info[meta.META_MODEL_ID], info[meta.META_THRESHOLD], info[meta.META_WINDOW],
         info.get(meta.META_SOURCE_SIZE, "unknown-size")))
-    print("  onnxruntime vs torch on 8 random frames: max |diff| reconstruction %.2e, pcc %.2e"
-          % (rec_diff, pcc_diff))
+    print("  onnxruntime vs torch on 8 random frames: max |diff| reconstruction %.2e, pcc %.2e%s"
+          % (rec_diff, pcc_diff, " (int8 fully connected weights)" if args.int8 else ""))
     return 0
 
 
@@ -167,6 +167,9 @@ def register(subparsers):
                    help="decision threshold on the median PCC (default: the model's offline threshold)")
     p.add_argument("--source-size", default=None, metavar="WxH",
                    help="camera frame size it was trained on (default: read from its training tubs)")
+    p.add_argument("--int8", action="store_true",
+                   help="int8 weights for the fully connected layers: faster on a CPU-only car, PCC within about "
+                        "1e-3 (docs/onboard.md)")
     p.set_defaults(handler=cmd_export)
 
     p = subparsers.add_parser("install-template", help="add the latref car template to donkeycar (createcar)")

@@ -9,6 +9,13 @@ and refuses a model that does not fit the camera.
 The file targets the oldest runtime a car has: onnxruntime 1.10 on a Jetson
 Nano (JetPack 4.6, Python 3.6) reads ONNX opset <= 15 and IR <= 8; we write
 opset 13 and IR 7.
+
+``int8=True`` (``latref export --int8``) stores the two fully connected layers'
+weights as int8 (onnxruntime's dynamic quantization): they are 8 MB of the
+model's 8.4 and the car reads them once per frame, so a memory-bound CPU
+(a Pi, a Nano without CUDA) runs them faster. Still opset 13 / IR 7 with
+standard operators (DynamicQuantizeLinear, MatMulInteger); the PCC moves by
+about 1e-3, which docs/onboard.md measures against the decision.
 """
 import contextlib
 import io
@@ -111,8 +118,37 @@ def live_signal(detector, threshold=None):
     return wanted
 
 
-def export_detector(detector, out, threshold=None, source_size=None):
-    """A fitted LatrefDetector -> detector .onnx (reconstruction + pcc)."""
+def quantize_int8(path):
+    """Rewrite an exported model in place with int8 fully connected weights, metadata kept."""
+    import onnx
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".int8.tmp.onnx")
+    quiet = logging.getLogger()
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)     # "consider pre-processing": not needed for two Gemms
+    try:
+        quantize_dynamic(str(path), str(tmp), op_types_to_quantize=["Gemm", "MatMul"], weight_type=QuantType.QInt8)
+    finally:
+        quiet.setLevel(level)
+    model = onnx.load(str(tmp))
+    tmp.unlink()
+    opsets = {o.domain or "ai.onnx": o.version for o in model.opset_import}
+    if opsets.get("ai.onnx", 0) > OPSET or any(d != "ai.onnx" for d in opsets):
+        raise LatrefError("int8 quantization wrote opsets %s; the car needs ai.onnx <= %d only" % (opsets, OPSET))
+    model.ir_version = min(int(model.ir_version), IR_VERSION)
+    kept = [(p.key, p.value) for p in model.metadata_props if p.key != "onnx.infer"]   # the quantizer's own note
+    del model.metadata_props[:]
+    for key, value in sorted(kept + [(meta.META_WEIGHTS, "int8")]):
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path
+
+
+def export_detector(detector, out, threshold=None, source_size=None, int8=False):
+    """A fitted LatrefDetector -> detector .onnx (reconstruction + pcc); ``int8``: see the module docstring."""
     detector._check_fitted()
     thr = threshold if threshold is not None else detector.threshold_
     if thr is None or not np.isfinite(thr):
@@ -139,14 +175,15 @@ def export_detector(detector, out, threshold=None, source_size=None):
     if size:
         metadata[meta.META_SOURCE_SIZE] = size
     graph = ScoringGraph(detector.model_).eval()
-    return export_module(graph, contract, out, ["reconstruction", "pcc"], metadata)
+    path = export_module(graph, contract, out, ["reconstruction", "pcc"], metadata)
+    return quantize_int8(path) if int8 else path
 
 
-def export_model_dir(model_dir, out, threshold=None, source_size=None):
-    """`latref export MODEL_DIR --out detector.onnx`."""
+def export_model_dir(model_dir, out, threshold=None, source_size=None, int8=False):
+    """`latref export MODEL_DIR --out detector.onnx [--int8]`."""
     from donkey_latref.offline.detector import LatrefDetector
     det = LatrefDetector.load(model_dir)
-    return det, export_detector(det, out, threshold=threshold, source_size=source_size)
+    return det, export_detector(det, out, threshold=threshold, source_size=source_size, int8=int8)
 
 
 def read_metadata(path):

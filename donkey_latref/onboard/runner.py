@@ -33,6 +33,7 @@ META_MODEL_ID = "latref.model_id"
 META_SOURCE_SIZE = "latref.source_size"    # "WxH" of the camera frames it was trained on (optional)
 META_OUTPUTS = "latref.outputs"            # comma-separated output names, in order
 META_PACKAGE_VERSION = "latref.package_version"
+META_WEIGHTS = "latref.weights"            # "int8" when `latref export --int8` quantized the FC layers
 
 KIND_DETECTOR = "detector"
 KIND_PILOT = "pilot"
@@ -142,9 +143,10 @@ class OnnxRunner(object):
             t0 = time.perf_counter()
             self.run(np.zeros(self.input_shape, dtype=np.float32))
             self.warmup_ms = (time.perf_counter() - t0) * 1000.0
-        logger.info("latref: %s model %s on %s, %d thread(s), contract %s, warm-up %s ms",
-                    self.kind, self.model_id or os.path.basename(self.model_path), self.providers[0], self.threads,
-                    self.contract, "%.1f" % self.warmup_ms if self.warmup_ms is not None else "skipped")
+        self.weights = self.metadata.get(META_WEIGHTS, "float32")
+        logger.info("latref: %s model %s (%s weights) on %s, %d thread(s), contract %s, warm-up %s ms",
+                    self.kind, self.model_id or os.path.basename(self.model_path), self.weights, self.providers[0],
+                    self.threads, self.contract, "%.1f" % self.warmup_ms if self.warmup_ms is not None else "skipped")
 
     # -- start-up checks -------------------------------------------------
     def _read_contract(self):

@@ -147,3 +147,32 @@ def test_part_refuses_a_static_calibration_without_its_baseline(model_dir, tmp_p
     with pytest.raises(OnboardModelError, match="static"):
         AnomalyDetector(str(tmp_path / "bad.onnx"))
     assert AnomalyDetector(str(tmp_path / "bad.onnx"), signals="pcc,sharpness,brightness").frames == 0
+
+
+def test_int8_export_keeps_the_car_contract_and_stays_close_to_torch(model_dir, real_frames, tmp_path):
+    """`--int8`: standard ops at opset 13 / IR 7, every metadata key kept, the part loads it, and on real
+    frames the PCC stays within 1e-2 of torch (fp32: 1e-5) - the FC weights are all that changed."""
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.export import export_model_dir, read_metadata
+    from donkey_latref.onboard.runner import OnnxRunner
+    det, fp32 = export_model_dir(model_dir, tmp_path / "fp32.onnx")
+    _, int8 = export_model_dir(model_dir, tmp_path / "int8.onnx", int8=True)
+    model = onnx.load(str(int8))
+    assert model.ir_version <= 7 and [(o.domain, o.version) for o in model.opset_import] == [("", 13)]
+    ops = {n.op_type for n in model.graph.node}
+    assert "MatMulInteger" in ops and "Gemm" not in ops
+    assert int8.stat().st_size < fp32.stat().st_size / 2.5
+    m32, m8 = read_metadata(fp32), read_metadata(int8)
+    assert m8.pop("latref.weights") == "int8" and m8 == m32
+    assert OnnxRunner(int8, kind="detector", camera_size=(160, 120, 3)).weights == "int8"
+    det = LatrefDetector.load(model_dir)
+    batch = np.concatenate([det.contract.preprocess(f) for f in real_frames])
+    pcc8 = _session(int8).run(["pcc"], {"image": batch})[0]
+    t_pcc = det.score_samples(np.stack([det.contract.resize(f) for f in real_frames]))
+    assert np.abs(pcc8 - t_pcc).max() < 1e-2
+
+
+def test_cli_export_int8(model_dir, tmp_path, capsys):
+    from donkey_latref.cli import main
+    assert main(["export", str(model_dir), "--out", str(tmp_path / "d8.onnx"), "--int8"]) == 0
+    assert "int8 fully connected weights" in capsys.readouterr().out
