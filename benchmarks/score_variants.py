@@ -1,0 +1,126 @@
+"""Which reconstruction score should stand beside the image signals? The issue's list, measured.
+
+    python benchmarks/score_variants.py --out /tmp/latref-bench/quick [--epochs 10] [--seeds 3]
+
+On every dataset of a finished `latref bench detect --draws N` run (real tubs and the simulator's
+sessions; run that first, it builds them), fits the default CAE for ``--epochs`` (the default's own
+10, not the quick profile's 4-5) per seed and scores every frame with each variant of
+``donkey_latref.evaluation.score_variants``: the global PCC (paper eq. 8), MSE, patch-wise PCC (4x4
+and 8x8 tiles, their mean or minimum), gradient correlation, SSIM (mean, lowest tile), latent rarity
+(distance to the nearest latent of another lap), plus "none" (the image signals alone) and the PCC
+averaged over the seeds (an ensemble). Prints per dataset (draws and seeds pooled, mean +- sd):
+the AUROC of the raw score, and recall / precision of the default fused decision with that score in
+the PCC's place. Scores are cached under OUT/score_variants/ (resumable); about 25 s per fit here.
+"""
+import argparse
+import contextlib
+import io
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ENSEMBLE = "pcc, mean of the seeds"
+
+
+def fit_and_score(ds, epochs, seed, bd):
+    from donkey_latref.evaluation.score_variants import score_frames
+    from donkey_latref.offline import pipeline
+    det = bd.make_detector("latref", epochs, seed)
+    det, tubs, _ = pipeline.fit([ds.tub], det, workdir=None, progress=False)
+    frames = np.asarray(pipeline.training_frames(tubs))
+    if len(frames) != len(ds.truth):
+        raise SystemExit("%s: %d frames but %d labels (deleted records?)" % (ds.name, len(frames), len(ds.truth)))
+    return score_frames(det, frames)
+
+
+def dataset_scores(out, name, epochs, seed, bd):
+    cache = out / "score_variants" / ("%s-e%d-s%d.npz" % (name, epochs, seed))
+    if cache.is_file():
+        return dict(np.load(cache))
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    profile = json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")
+    ds = bd.build_dataset(name, bd.PROFILES[profile], out, bd.default_tubs_root())
+    scores = fit_and_score(ds, epochs, seed, bd)
+    signals = out / "data" / name / "redecide_signals.npz"     # benchmarks/redecide.py's, the same function
+    if signals.is_file():
+        signals = {k: v for k, v in np.load(signals).items() if k != "pcc"}
+    else:
+        usable, indexes, raw = bd.tub_image_signals(ds.tub)
+        signals = dict(raw, truth=ds.truth[usable], indexes=indexes)
+    n = len(signals["truth"])
+    np.savez(cache, **signals, **{"score:" + k: v[:n] for k, v in scores.items()})
+    print("  %s seed %d: %.0f s" % (name, seed, time.time() - t0), file=sys.stderr, flush=True)
+    return dict(np.load(cache))
+
+
+def evaluate(d, score, cfg):
+    """(AUROC of the raw score, recall, precision of the fused decision with it as the PCC)."""
+    from sklearn.metrics import roc_auc_score
+    from donkey_latref.offline.thresholds import decide
+    from donkey_latref.offline.tubs import segments
+    truth = d["truth"].astype(bool)
+    auroc = roc_auc_score(truth, -np.nan_to_num(score)) if np.ptp(score) > 0 else 0.5
+    raw = {"pcc": score}
+    raw.update({k: d[k] for k in cfg.image_signals})
+    flags = decide(raw, segments(d["indexes"]), cfg)["anomaly"] == 1
+    tp = int((flags & truth).sum())
+    return auroc, tp / max(int(truth.sum()), 1), tp / max(int(flags.sum()), 1)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--datasets", nargs="*", help="dataset names (default: every one built under --out but cups)")
+    ap.add_argument("--pcc-z", type=float, nargs="*", default=[7.0],
+                    help="extra rows: the global PCC at these z's (the default's pcc_z is the plain row)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    with contextlib.redirect_stdout(io.StringIO()):
+        import donkeycar  # noqa: F401  (banner)
+    import torch
+    from donkey_latref.evaluation import bench_detect as bd
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    out = Path(args.out).expanduser().resolve()
+    names = args.datasets or [n for n in bd.dataset_names(draws=64)
+                              if (out / "data" / n / "dataset.json").is_file() and not n.startswith("cups")]
+    if not names:
+        sys.exit("no datasets under %s; run `latref bench detect --out %s --draws 6` first" % (out, out))
+    import dataclasses
+    cfg = bd.default_thresholds()
+    stricter = {"pcc, pcc_z %g" % z: dataclasses.replace(cfg, pcc_z=z) for z in args.pcc_z}
+    rows = {}        # variant -> base dataset -> [(auroc, R, P)]
+    for name in names:
+        runs = [dataset_scores(out, name, args.epochs, s, bd) for s in range(args.seeds)]
+        variants = [k[len("score:"):] for k in runs[0] if k.startswith("score:")]
+        for d in runs:
+            for v in variants + ["none"]:
+                score = d["score:" + v] if v != "none" else np.zeros(len(d["truth"]))
+                rows.setdefault(v, {}).setdefault(bd.base_name(name), []).append(evaluate(d, score, cfg))
+            for label, c in stricter.items():
+                rows.setdefault(label, {}).setdefault(bd.base_name(name), []).append(evaluate(d, d["score:pcc"], c))
+        if len(runs) > 1:
+            mean = np.mean([d["score:pcc"] for d in runs], axis=0)
+            rows.setdefault(ENSEMBLE, {}).setdefault(bd.base_name(name), []).append(evaluate(runs[0], mean, cfg))
+    bases = list(dict.fromkeys(bd.base_name(n) for n in names))
+    print("Raw AUROC · recall / precision of the default fused decision with the score in the PCC's place")
+    print("(%d epochs, %d seeds; mean over draws and seeds, +- sd of the recall)\n" % (args.epochs, args.seeds))
+    print("| score | " + " | ".join("%s (%d)" % (b, len(rows["pcc"][b])) for b in bases) + " |")
+    print("|---|" + "---|" * len(bases))
+    for v, per in rows.items():
+        cells = []
+        for b in bases:
+            a = np.asarray(per[b], float)
+            cells.append("%.2f · %.3f ± %.3f / %.3f" % (a[:, 0].mean(), a[:, 1].mean(), a[:, 1].std(), a[:, 2].mean()))
+        print("| %s | %s |" % (v, " | ".join(cells)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
