@@ -78,8 +78,10 @@ def main(argv=None):
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--datasets", nargs="*", help="dataset names (default: every one built under --out but cups)")
-    ap.add_argument("--pcc-z", type=float, nargs="*", default=[7.0],
-                    help="extra rows: the global PCC at these z's (the default's pcc_z is the plain row)")
+    ap.add_argument("--z", type=float, default=None,
+                    help="the z every score is judged at in the PCC's place (default: the default's pcc_z, 7)")
+    ap.add_argument("--pcc-z", type=float, nargs="*", default=[5.0],
+                    help="extra rows: the global PCC at these z's (default 5, session 4's; the plain row is pcc_z 7)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
@@ -94,7 +96,9 @@ def main(argv=None):
         sys.exit("no datasets under %s; run `latref bench detect --out %s --draws 6` first" % (out, out))
     import dataclasses
     cfg = bd.default_thresholds()
-    stricter = {"pcc, pcc_z %g" % z: dataclasses.replace(cfg, pcc_z=z) for z in args.pcc_z}
+    if args.z is not None:
+        cfg = dataclasses.replace(cfg, pcc_z=args.z)
+    stricter = {"pcc, pcc_z %g" % z: dataclasses.replace(cfg, pcc_z=z) for z in args.pcc_z if z != cfg.pcc_z}
     rows = {}        # variant -> base dataset -> [(auroc, R, P)]
     for name in names:
         runs = [dataset_scores(out, name, args.epochs, s, bd) for s in range(args.seeds)]
@@ -110,7 +114,8 @@ def main(argv=None):
             rows.setdefault(ENSEMBLE, {}).setdefault(bd.base_name(name), []).append(evaluate(runs[0], mean, cfg))
     bases = list(dict.fromkeys(bd.base_name(n) for n in names))
     print("Raw AUROC · recall / precision of the default fused decision with the score in the PCC's place")
-    print("(%d epochs, %d seeds; mean over draws and seeds, +- sd of the recall)\n" % (args.epochs, args.seeds))
+    print("(each score at z %g / %g on the 1-s scale; %d epochs, %d seeds; mean over draws and seeds, +- sd of "
+          "the recall)\n" % (cfg.pcc_z, cfg.short_z_for("pcc"), args.epochs, args.seeds))
     print("| score | " + " | ".join("%s (%d)" % (b, len(rows["pcc"][b])) for b in bases) + " |")
     print("|---|" + "---|" * len(bases))
     for v, per in rows.items():

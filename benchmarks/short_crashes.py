@@ -27,6 +27,7 @@ DECISIONS = [("PCC, margin 0.05 (paper)", ThresholdConfig(rule="margin", signal=
              ("fused PCC + sharpness, 100 + 20-frame scale", ThresholdConfig(signals=TWO)),
              ("fused, all signals, window 100 only", ThresholdConfig(short_window=0)),
              ("fused, all signals, 100 + 20-frame scale (default)", ThresholdConfig()),
+             ("... the PCC at z 5 / 5.625 (the default before session 5)", ThresholdConfig(pcc_z=5.0)),
              ("fused, all signals, 100 + 10-frame scale z=5", ThresholdConfig(short_window=10))]
 
 

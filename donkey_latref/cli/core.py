@@ -31,8 +31,8 @@ def _add_threshold_args(p):
     g.add_argument("--margin", type=float, default=None, help="margin below the median (default 0.05)")
     g.add_argument("--z", type=float, default=None, help="robust rule: z (default 4)")
     g.add_argument("--pcc-z", type=float, default=None,
-                   help="fused: the z the PCC must cross (default 5, stricter than --z: a rare clean scene also "
-                        "reconstructs badly; 0 = the same as --z; docs/method.md)")
+                   help="fused: the z the PCC must cross (default 7, stricter than --z: a rare clean scene also "
+                        "reconstructs badly; 5 flags more of them; 0 = the same as --z; docs/method.md)")
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signals", default=None, metavar="LIST",

@@ -157,7 +157,7 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert captured.err.count("office-raindrop-d1 seed") == 2
     rows = {line.split("|")[1].strip(): line for line in captured.out.splitlines() if line.startswith("| ")}
     assert {"pcc", "none", "ssim", "patch8_min", "grad_pcc", "latent_rarity", "pcc, mean of the seeds",
-            "pcc, pcc_z 7"} <= set(rows)
+            "pcc, pcc_z 5"} <= set(rows)
     assert "office-raindrop (2)" in rows["score"]                       # 1 draw x 2 seeds
     assert " 0.50 · " in rows["none"]                                   # no score: chance AUROC
     assert variants.main(argv) == 0 and "seed" not in capsys.readouterr().err   # cached, nothing refitted

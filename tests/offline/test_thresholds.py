@@ -42,8 +42,8 @@ def test_threshold_rules():
     assert threshold(s, ThresholdConfig(rule="margin")) == pytest.approx(np.median(s) - 0.05)
     robust = threshold(s, ThresholdConfig(rule="robust", z=4, signal="pcc"))
     assert np.median(s) - robust == pytest.approx(0.04, abs=0.005)  # 4 sigma of 0.01
-    fused = threshold(s, ThresholdConfig(rule="robust", z=4))     # the fused decision's PCC side: pcc_z 5
-    assert np.median(s) - fused == pytest.approx(0.05, abs=0.006)
+    fused = threshold(s, ThresholdConfig(rule="robust", z=4))     # the fused decision's PCC side: pcc_z 7
+    assert np.median(s) - fused == pytest.approx(0.07, abs=0.008)
     with pytest.raises(ValueError):
         ThresholdConfig(rule="magic")
 
@@ -56,7 +56,7 @@ def test_fused_decision_catches_blur_and_short_crashes_that_pcc_alone_misses():
     pcc = 0.8 + 0.05 * np.sin(2 * np.pi * t / 700) + 0.02 * rng.randn(n)   # turns vs straights
     sharp = 5.0 + 0.1 * np.sin(2 * np.pi * t / 900) + 0.05 * rng.randn(n)
     sharp[500:700] -= 1.5        # a film: sharper loss, PCC unchanged (blur reconstructs well)
-    pcc[1500:1540] -= 0.4        # a 2-second crash: shorter than half the 100-frame window
+    pcc[1500:1540] -= 0.6        # a 2-second crash: shorter than half the 100-frame window (PCC z < -7.875 at 1 s)
     segs = [slice(0, n)]
     raw = {"pcc": pcc, "sharpness": sharp}
     two = ("pcc", "sharpness")
@@ -99,7 +99,7 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
 
 
 def test_the_pcc_has_its_own_stricter_z():
-    """A rare clean scene reconstructs badly: the PCC must fall further (pcc_z 5) than the image signals (z 4)."""
+    """A rare clean scene reconstructs badly: the PCC must fall further (pcc_z 7) than the image signals (z 4)."""
     from donkey_latref.offline.thresholds import decide, robust_stats, smooth_segments
     rng = np.random.RandomState(2)
     n = 2000
@@ -116,14 +116,14 @@ def test_the_pcc_has_its_own_stricter_z():
     assert -4.9 < z["pcc"] < -4.1 and -4.9 < z["sharpness"] < -4.1       # both dips between z 4 and 5
     cfg = ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0, margin_floor=1e-4,
                           sharpness_floor=1e-4)
-    assert cfg.pcc_z == 5.0 and cfg.z_for("pcc") == 5.0 and cfg.z_for("sharpness") == cfg.z == 4.0
+    assert cfg.pcc_z == 7.0 and cfg.z_for("pcc") == 7.0 and cfg.z_for("sharpness") == cfg.z == 4.0
     assert ThresholdConfig(signal="pcc").z_for("pcc") == 4.0      # the PCC-only decision keeps z
     flags = decide(raw, [slice(0, n)], cfg)["anomaly"].astype(bool)
     assert not flags[400:600].any() and flags[1300]
     same = decide(raw, [slice(0, n)], dataclasses.replace(cfg, pcc_z=0))["anomaly"].astype(bool)
     assert same[500] and same[1300]                                # pcc_z 0: the PCC at z like the rest
-    # the 1-second scale keeps the PCC as much stricter: 4.5 * 5 / 4, unless set
-    assert cfg.short_z_for("pcc") == 5.625 and cfg.short_z_for("sharpness") == 4.5
+    # the 1-second scale keeps the PCC as much stricter: 4.5 * 7 / 4, unless set
+    assert cfg.short_z_for("pcc") == 7.875 and cfg.short_z_for("sharpness") == 4.5
     assert ThresholdConfig(short_pcc_z=6.0).short_z_for("pcc") == 6.0
     assert ThresholdConfig(signal="pcc").short_z_for("pcc") == 4.5
     for bad in ({"pcc_z": -1}, {"short_pcc_z": -1}):

@@ -64,9 +64,9 @@ def test_defaults_come_from_the_model(detector_onnx, model_dir):
     assert d.window == 100 and d.min_frames == 50
     cal = json.loads((model_dir / "config.json").read_text())["calibration"]
     assert d.signal == "fused" and d.calibration == cal               # latref's offline default decision
-    assert cal["pcc"]["z"] == 5.0 and cal["z"] == 4.0                   # the PCC has its own, stricter z
-    assert cal["short"]["pcc"]["z"] == 5.625 and cal["short"]["z"] == 4.5   # on both scales
-    assert d._decision._short.signals["pcc"][3] == 5.625 and d._decision._short.signals["sharpness"][3] == 4.5
+    assert cal["pcc"]["z"] == 7.0 and cal["z"] == 4.0                   # the PCC has its own, stricter z
+    assert cal["short"]["pcc"]["z"] == 7.875 and cal["short"]["z"] == 4.5   # on both scales
+    assert d._decision._short.signals["pcc"][3] == 7.875 and d._decision._short.signals["sharpness"][3] == 4.5
     assert d.threshold == pytest.approx(cal["pcc"]["median"] - cal["pcc"]["z"] * cal["pcc"]["sigma"])
     p = AnomalyDetector(str(detector_onnx), signal="pcc")             # the PCC threshold alone
     assert p.threshold == pytest.approx(float(read_metadata(detector_onnx)["latref.threshold"]))
