@@ -32,10 +32,9 @@ def _gaussian(size=7, sigma=1.5):
 _GAUSS7 = _gaussian()
 
 
-def _rows_pcc(a, b, eps=1e-8):
-    a = a - a.mean(-1, keepdim=True)
-    b = b - b.mean(-1, keepdim=True)
-    return (a * b).sum(-1) / torch.sqrt((a * a).sum(-1) * (b * b).sum(-1) + eps * eps)
+def _rows_pcc(a, b):
+    """batch_pcc along the last axis of N x ... x P arrays (one PCC per row)."""
+    return batch_pcc(a.reshape(-1, a.shape[-1]), b.reshape(-1, b.shape[-1])).reshape(a.shape[:-1])
 
 
 def _gray(x):
@@ -60,7 +59,7 @@ def gradient_pcc(x, rec):
         gx = F.conv2d(g, _SOBEL, padding=1)
         gy = F.conv2d(g, _SOBEL.transpose(2, 3), padding=1)
         return torch.sqrt(gx * gx + gy * gy + 1e-12)
-    return _rows_pcc(magnitude(_gray(x)).flatten(1), magnitude(_gray(rec)).flatten(1))
+    return batch_pcc(magnitude(_gray(x)), magnitude(_gray(rec)))
 
 
 def ssim_map(x, rec, c1=0.01 ** 2, c2=0.03 ** 2):
