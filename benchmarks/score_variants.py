@@ -86,9 +86,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
-    import torch
     from donkey_latref.evaluation import bench_detect as bd
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     out = Path(args.out).expanduser().resolve()
     names = args.datasets or [n for n in bd.dataset_names(draws=64)
                               if (out / "data" / n / "dataset.json").is_file() and not n.startswith("cups")]

@@ -69,19 +69,25 @@ def export_module(module, contract: FrameContract, out, output_names, metadata):
         torch.onnx.export(module, (dummy,), str(out), input_names=[INPUT_NAME], output_names=list(output_names),
                           opset_version=OPSET, dynamic_axes=dynamic, do_constant_folding=True, dynamo=False)
     model = onnx.load(str(out))
-    opsets = {o.domain or "ai.onnx": o.version for o in model.opset_import}
-    if opsets.get("ai.onnx", 0) > OPSET or any(d != "ai.onnx" for d in opsets):
-        raise LatrefError("exporter wrote opsets %s; the car needs ai.onnx <= %d only" % (opsets, OPSET))
-    model.ir_version = min(int(model.ir_version), IR_VERSION)
     model.producer_name = "donkey-latref"
     model.producer_version = __version__
     base = {meta.META_CONTRACT: contract.to_json(), meta.META_CONTRACT_VERSION: str(contract.version),
             meta.META_OUTPUTS: ",".join(output_names), meta.META_PACKAGE_VERSION: __version__}
     base.update(metadata)
+    return _save_for_the_car(model, base, out, "exporter")
+
+
+def _save_for_the_car(model, metadata, out, writer):
+    """Refuse opsets the car cannot read, clamp the IR version, set the metadata, check and save."""
+    import onnx
+    opsets = {o.domain or "ai.onnx": o.version for o in model.opset_import}
+    if opsets.get("ai.onnx", 0) > OPSET or any(d != "ai.onnx" for d in opsets):
+        raise LatrefError("%s wrote opsets %s; the car needs ai.onnx <= %d only" % (writer, opsets, OPSET))
+    model.ir_version = min(int(model.ir_version), IR_VERSION)
     del model.metadata_props[:]
-    for key in sorted(base):
+    for key in sorted(metadata):
         entry = model.metadata_props.add()
-        entry.key, entry.value = key, str(base[key])
+        entry.key, entry.value = key, str(metadata[key])
     onnx.checker.check_model(model)
     onnx.save(model, str(out))
     return out
@@ -133,18 +139,9 @@ def quantize_int8(path):
         quiet.setLevel(level)
     model = onnx.load(str(tmp))
     tmp.unlink()
-    opsets = {o.domain or "ai.onnx": o.version for o in model.opset_import}
-    if opsets.get("ai.onnx", 0) > OPSET or any(d != "ai.onnx" for d in opsets):
-        raise LatrefError("int8 quantization wrote opsets %s; the car needs ai.onnx <= %d only" % (opsets, OPSET))
-    model.ir_version = min(int(model.ir_version), IR_VERSION)
-    kept = [(p.key, p.value) for p in model.metadata_props if p.key != "onnx.infer"]   # the quantizer's own note
-    del model.metadata_props[:]
-    for key, value in sorted(kept + [(meta.META_WEIGHTS, "int8")]):
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    return path
+    kept = {p.key: p.value for p in model.metadata_props if p.key != "onnx.infer"}   # not the quantizer's own note
+    kept[meta.META_WEIGHTS] = "int8"
+    return _save_for_the_car(model, kept, path, "int8 quantization")
 
 
 def export_detector(detector, out, threshold=None, source_size=None, int8=False):
