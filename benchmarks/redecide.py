@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from donkey_latref.onboard.image_signals import IMAGE_SIGNALS  # noqa: E402  (numpy + opencv only)
+
 CLEAN_TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home")
 MAX_DRAWS = 64
 
@@ -49,7 +51,7 @@ def parse_setting(text):
 
 
 def dataset_signals(out, name, bd):
-    """{truth, indexes, pcc, sharpness, brightness, static} of one grid dataset (cached beside it)."""
+    """{truth, indexes, pcc, and every image signal} of one grid dataset (cached beside it)."""
     cache = out / "data" / name / "redecide_signals.npz"
     prof = bd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
     ds = bd.build_dataset(name, prof, out, bd.default_tubs_root())
@@ -60,7 +62,9 @@ def dataset_signals(out, name, bd):
         return None
     cell_path = cells[-1]
     if cache.is_file() and cache.stat().st_mtime >= cell_path.stat().st_mtime:
-        return dict(np.load(cache))
+        data = dict(np.load(cache))
+        if all(k in data for k in IMAGE_SIGNALS):       # a cache from before a signal joined is recomputed
+            return data
     pcc = np.asarray(json.loads(cell_path.read_text())["curves"]["latref"]["score"], float)
     usable, indexes, raw = bd.tub_image_signals(ds.tub)
     data = dict(raw, truth=ds.truth[usable], indexes=indexes, pcc=pcc[:len(usable)])
@@ -74,7 +78,9 @@ def clean_tub_signals(out, name, tubs_root):
     from donkey_latref.offline.detector import LatrefDetector
     cache = out / "redecide" / ("clean-%s.npz" % name)
     if cache.is_file():
-        return dict(np.load(cache))
+        data = dict(np.load(cache))
+        if all(k in data for k in IMAGE_SIGNALS):
+            return data
     cache.parent.mkdir(parents=True, exist_ok=True)
     _, _, results = pipeline.fit([Path(tubs_root) / name], LatrefDetector(), workdir=out / "redecide" / "work",
                                  progress=False)

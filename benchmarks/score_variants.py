@@ -37,21 +37,36 @@ def fit_and_score(ds, epochs, seed, bd):
     return score_frames(det, frames)
 
 
-def dataset_scores(out, name, epochs, seed, bd):
-    cache = out / "score_variants" / ("%s-e%d-s%d.npz" % (name, epochs, seed))
+def image_signals_of(out, name, ds, bd):
+    """{truth, indexes, every image signal} of a grid dataset: benchmarks/redecide.py's cache when it has them all."""
+    from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
+    cache = out / "data" / name / "redecide_signals.npz"
     if cache.is_file():
-        return dict(np.load(cache))
+        signals = {k: v for k, v in np.load(cache).items() if k != "pcc"}
+        if all(k in signals for k in IMAGE_SIGNALS):
+            return signals
+    usable, indexes, raw = bd.tub_image_signals(ds.tub)      # the CAE-free signals: no refit needed
+    return dict(raw, truth=ds.truth[usable], indexes=indexes)
+
+
+def dataset_scores(out, name, epochs, seed, bd):
+    from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
+    cache = out / "score_variants" / ("%s-e%d-s%d.npz" % (name, epochs, seed))
+    profile = json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")
+    if cache.is_file():
+        data = dict(np.load(cache))
+        if all(k in data for k in IMAGE_SIGNALS):
+            return data
+        # scored before a signal joined the default: add the image signals, keep the CAE's scores
+        ds = bd.build_dataset(name, bd.PROFILES[profile], out, bd.default_tubs_root())
+        data.update(image_signals_of(out, name, ds, bd))
+        np.savez(cache, **data)
+        return data
     cache.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    profile = json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")
     ds = bd.build_dataset(name, bd.PROFILES[profile], out, bd.default_tubs_root())
     scores = fit_and_score(ds, epochs, seed, bd)
-    signals = out / "data" / name / "redecide_signals.npz"     # benchmarks/redecide.py's, the same function
-    if signals.is_file():
-        signals = {k: v for k, v in np.load(signals).items() if k != "pcc"}
-    else:
-        usable, indexes, raw = bd.tub_image_signals(ds.tub)
-        signals = dict(raw, truth=ds.truth[usable], indexes=indexes)
+    signals = image_signals_of(out, name, ds, bd)
     n = len(signals["truth"])
     np.savez(cache, **signals, **{"score:" + k: v[:n] for k, v in scores.items()})
     print("  %s seed %d: %.0f s" % (name, seed, time.time() - t0), file=sys.stderr, flush=True)

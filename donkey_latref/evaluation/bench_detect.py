@@ -71,6 +71,7 @@ class Profile:
     epochs_wall: int
     start: int               # first live record of the source tub that is used
     natural_count: int       # records of cups_home (0 = all)
+    data: str = ""           # the profile whose datasets (stretches, looks) it draws; "" = its own
 
     def epochs(self, kind):
         return self.epochs_wall if kind == "wallhit" else self.epochs_lens
@@ -81,6 +82,9 @@ PROFILES = {
     "tiny": Profile("tiny", 360, 40, 1, 1, 2000, 400),
     # a 2-core CPU: about 2,400 frames per dataset, a few epochs
     "quick": Profile("quick", 2200, 220, 5, 4, 1000, 2420),
+    # the quick profile's very datasets, trained longer: the paper's 10 wall-hit epochs, 30 lens epochs
+    # (a third of its 100); checks that what the quick grid shows is not an under-training artefact
+    "long": Profile("long", 2200, 220, 30, 10, 1000, 2420, data="quick"),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -320,7 +324,7 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         n_corrupt = int(round(n_total / 11.0))
         # a draw reads another part of the tub (wrapping round it) with its own stretches and looks
         start = profile.start if not draw else (profile.start + draw * n_total) % max(n_live - n_total, 1)
-        rng = _rng(profile.name, name)
+        rng = _rng(profile.data or profile.name, name)
         lengths = stretch_lengths(kind, n_corrupt, rng)
         stretches = place_stretches(n_total, lengths, rng)
         transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
@@ -493,9 +497,15 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
 
 
 #: the default's fused decision with one signal left out, or the previous default (PCC + sharpness)
+def _default_without(*names):
+    from donkey_latref.offline.thresholds import FUSED_SIGNALS
+    return tuple(n for n in FUSED_SIGNALS if n not in names)
+
+
 SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
-                    "latref-no-brightness": ("pcc", "sharpness", "static"),
-                    "latref-no-static": ("pcc", "sharpness", "brightness")}
+                    "latref-no-brightness": _default_without("brightness"),
+                    "latref-no-static": _default_without("static"),
+                    "latref-no-colour": _default_without("warmth", "tint")}
 #: the default's decision without one of its options, on the same cells (docs/method.md)
 DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}}
 
@@ -822,7 +832,10 @@ def visibility_markdown(agg, out: Path, variant="latref"):
     return "\n".join(lines)
 
 
-def draws_markdown(agg, variants=("latref", "paper", "ablation")):
+POOLED_VARIANTS = ("latref", "paper", "ablation", "gcl", "gcl-D", "cleanvision", "cleanvision-best")
+
+
+def draws_markdown(agg, variants=POOLED_VARIANTS):
     """Each real-tub corruption pooled over its draws: mean ± sd over every (draw, seed) run."""
     pooled = {}
     for (d, v), a in agg.items():
@@ -843,7 +856,7 @@ def draws_markdown(agg, variants=("latref", "paper", "ablation")):
 
 
 # -- the report -----------------------------------------------------------------------------
-VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-extend", "ablation",
+VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-colour", "latref-no-extend", "ablation",
                  "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static"]
 VARIANT_LABEL = {
     "paper": "CAE with L_refer, paper recipe (ours, faithful)",
@@ -852,6 +865,7 @@ VARIANT_LABEL = {
     "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
     "latref-no-brightness": "latref without the brightness signal",
     "latref-no-static": "latref without the still-structure signal",
+    "latref-no-colour": "latref without the mean-colour signals (warmth, tint)",
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL (generator PCC, paper threshold)",

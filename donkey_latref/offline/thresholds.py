@@ -16,9 +16,11 @@ from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_WINDOW
 
 MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals, by default (docs/method.md: what each one catches)
-FUSED_SIGNALS = ("pcc", "sharpness", "brightness", "static")
+FUSED_SIGNALS = ("pcc", "sharpness", "brightness", "static", "warmth", "tint")
+#: the mean-colour signals: judged at their own z (ThresholdConfig.colour_z)
+COLOUR_SIGNALS = ("warmth", "tint")
 #: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
-SHORT_SIGNALS = ("pcc", "sharpness", "brightness")
+SHORT_SIGNALS = ("pcc", "sharpness", "brightness", "warmth", "tint")
 
 
 @dataclass
@@ -33,6 +35,8 @@ class ThresholdConfig:
     sharpness_floor: float = 0.1   # fused: smallest drop of log Laplacian variance that can flag (x1.1 blur)
     brightness_floor: float = 2.0  # fused: smallest change of mean gray level (0-255) that can flag
     static_floor: float = 0.02     # fused: smallest rise of the still-structure signal that can flag
+    colour_floor: float = 2.0      # fused: smallest change of warmth or tint (0-255 levels) that can flag
+    colour_z: float = 5.0          # fused: the z warmth and tint must cross (a track's colours drift with light)
     static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
     static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
@@ -55,6 +59,8 @@ class ThresholdConfig:
             raise ValueError("static_window must be >= 2")
         if self.static_z <= 0:
             raise ValueError("static_z must be > 0")
+        if self.colour_z <= 0:
+            raise ValueError("colour_z must be > 0")
         if self.pcc_z < 0 or self.short_pcc_z < 0:
             raise ValueError("pcc_z and short_pcc_z must be >= 0 (0 = derived from z and short_z)")
         if self.rule not in ("margin", "robust"):
@@ -86,20 +92,25 @@ class ThresholdConfig:
         """The z signal ``name`` must cross on the long scale."""
         if name == "static":
             return self.static_z
+        if name in COLOUR_SIGNALS:
+            return self.colour_z
         if name == "pcc" and self.signal == "fused" and self.pcc_z:
             return self.pcc_z
         return self.z
 
     def short_z_for(self, name):
-        """The z signal ``name`` must cross on the 1-second scale: short_z, the PCC's scaled as on the long scale."""
-        if name != "pcc":
-            return self.short_z
-        return self.short_pcc_z or self.short_z * self.z_for("pcc") / self.z
+        """The z signal ``name`` must cross on the 1-second scale: short_z, the PCC's and the colours' scaled
+        as on the long scale."""
+        if name == "pcc":
+            return self.short_pcc_z or self.short_z * self.z_for("pcc") / self.z
+        if name in COLOUR_SIGNALS:
+            return self.short_z * self.colour_z / self.z
+        return self.short_z
 
     def floor(self, name):
         """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
         return {"pcc": self.margin_floor, "sharpness": self.sharpness_floor, "brightness": self.brightness_floor,
-                "static": self.static_floor}[name]
+                "static": self.static_floor, "warmth": self.colour_floor, "tint": self.colour_floor}[name]
 
 
 def centred_median(values, window):
@@ -156,7 +167,8 @@ def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
     ``cfg.z_for``, the long scale). A frame is flagged when any signal is more than its
     z robust sigmas off the tub's typical value, the way corruption moves it: sharpness catches
     what reconstructs *too well* (film, haze, blur, a wall close-up), brightness a view filled
-    by a wall or a hand, still structure drops on the lens, PCC what the CAE cannot reconstruct.
+    by a wall or a hand, warmth and tint a view of another colour (a wooden or brick wall as bright as
+    the floor), still structure drops on the lens, PCC what the CAE cannot reconstruct.
     """
     out = {}
     for name, curve in curves.items():

@@ -7,6 +7,12 @@ Three things the autoencoder's PCC misses (docs/method.md has the numbers):
   better than clean frames; their loss of sharpness does not hide.
 * ``brightness`` - mean gray level. A wall filling the view, a hand or a foot
   over the lens moves it far from what the track looks like, either way.
+* ``warmth`` and ``tint`` - the frame's mean colour beside its gray level:
+  mean red minus mean blue, and mean green minus the mean of red and blue
+  (a photo editor's temperature and tint). A wooden, brick or painted wall
+  close up can be as bright as the floor it hides, never the same colour
+  mix as the track's view; with ``brightness`` they are the three axes of
+  the frame's mean colour.
 * ``static`` - structure that stays put while the scene moves. Drops and dirt
   sit on the lens: over the last ``window`` frames the scene's edges smear out
   but theirs do not. Per pixel, |Laplacian of the mean frame| / mean
@@ -31,8 +37,9 @@ import math
 import numpy as np
 
 #: which way each signal goes when a frame is corrupted: "low", "high" or "both" (either way)
-DIRECTIONS = {"pcc": "low", "sharpness": "low", "brightness": "both", "static": "high"}
-IMAGE_SIGNALS = ("sharpness", "brightness", "static")
+DIRECTIONS = {"pcc": "low", "sharpness": "low", "brightness": "both", "static": "high", "warmth": "both",
+              "tint": "both"}
+IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint")
 STATIC_WINDOW = 20   # frames (1 s at 20 Hz): long enough for the scene to move, short enough to react
 STATIC_EPS = 2.0     # gray levels per pixel: keeps flat, textureless regions from reading as "still"
 
@@ -121,7 +128,7 @@ class StaticStructure(object):
 
 
 class FrameSignals(object):
-    """sharpness, brightness and static of each frame of one camera stream, in order.
+    """sharpness, brightness, static, warmth and tint of each frame of one camera stream, in order.
 
     Args:
         static_baseline: the track's usual still-structure map (from ``latref fit``);
@@ -136,14 +143,16 @@ class FrameSignals(object):
         self.last_ratio_map = None
 
     def __call__(self, small_u8):
-        """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static"}."""
+        """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static", "warmth", "tint"}."""
         import cv2
         gray, lap = _gray_and_laplacian(small_u8)
         static = float("nan")
         if self.static is not None:
             self.last_ratio_map = self.static.push(lap)
             static = self.static.score(self.last_ratio_map)
-        return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]), "static": static}
+        red, green, blue = cv2.mean(np.asarray(small_u8))[:3]
+        return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]), "static": static,
+                "warmth": float(red - blue), "tint": float(green - 0.5 * (red + blue))}
 
     def clear(self):
         if self.static is not None:

@@ -121,11 +121,11 @@ def test_draw_names_parse_and_select_every_draw_of_a_dataset():
 @needs_shared
 def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_pooled(tmp_path, capsys):
     out = tmp_path / "bench"
-    argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "latref",
+    argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "latref", "cleanvision",
             "--datasets", "office-raindrop", "--draws", "2", "--seeds", "1", "--tubs", str(SHARED_TUBS),
             "--threads", "1", "--no-figures"]
     assert main(argv) == 0
-    assert "2 computed" in capsys.readouterr().out
+    assert "4 computed" in capsys.readouterr().out
     d0, d1 = [json.loads((out / "data" / n / "dataset.json").read_text()) for n in ("office-raindrop",
                                                                                        "office-raindrop-d1")]
     assert d0["draw"] == 0 and d1["draw"] == 1 and d1["start"] == d0["start"] + d0["n"]
@@ -133,8 +133,9 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert d0["truth"] != d1["truth"]
     table = (out / "table.md").read_text()
     pooled = table.split("## every draw pooled")[1].split("\n## ")[0]
-    row = next(line for line in pooled.splitlines() if line.startswith("| office-raindrop | latref |"))
-    assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
+    for method in ("latref", "cleanvision", "cleanvision-best"):     # every compared method is pooled
+        row = next(line for line in pooled.splitlines() if line.startswith("| office-raindrop | %s |" % method))
+        assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
     assert "detection limit" in table and "| Raindrop |" in table
     # benchmarks/redecide.py re-decides the finished cells, the draws of a dataset pooled in one column
     import importlib.util
@@ -161,3 +162,21 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert "office-raindrop (2)" in rows["score"]                       # 1 draw x 2 seeds
     assert " 0.50 · " in rows["none"]                                   # no score: chance AUROC
     assert variants.main(argv) == 0 and "seed" not in capsys.readouterr().err   # cached, nothing refitted
+
+
+@needs_shared
+def test_a_profile_can_train_longer_on_another_profiles_very_datasets(tmp_path):
+    """`--profile long` draws the quick profile's datasets, so its cells compare with quick's frame for frame."""
+    assert bench_detect.PROFILES["long"].data == "quick"
+    assert bench_detect.PROFILES["long"].epochs("wallhit") > bench_detect.PROFILES["quick"].epochs("wallhit")
+    tiny = bench_detect.PROFILES["tiny"]
+    longer = bench_detect.Profile("tiny-long", tiny.n_clean, tiny.n_corrupt, 3, 3, tiny.start, tiny.natural_count,
+                                  data="tiny")
+    own = bench_detect.Profile("other", tiny.n_clean, tiny.n_corrupt, 3, 3, tiny.start, tiny.natural_count)
+    built = [bench_detect.build_dataset("office-wallhit", prof, tmp_path / prof.name, SHARED_TUBS)
+             for prof in (tiny, longer, own)]
+    meta = [json.loads((tmp_path / prof.name / "data" / "office-wallhit" / "dataset.json").read_text())
+            for prof in (tiny, longer, own)]
+    assert built[0].truth.tolist() == built[1].truth.tolist() and meta[0]["stretches"] == meta[1]["stretches"]
+    assert meta[0]["stretches"] != meta[2]["stretches"]                # a profile of its own draws its own
+    assert bench_detect.cell_key(built[1], "ablation", 0, longer)[1] == 3

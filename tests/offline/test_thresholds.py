@@ -70,28 +70,35 @@ def test_fused_decision_catches_blur_and_short_crashes_that_pcc_alone_misses():
 
 
 def test_fused_signals_are_judged_the_way_corruption_moves_them():
-    """brightness flags either way (a dark wall, a bright glare); still structure only when it rises."""
+    """brightness flags either way (a dark wall, a bright glare); still structure only when it rises;
+    a wall as bright as the floor but of another colour on warmth or tint."""
     from donkey_latref.offline.thresholds import decide
     rng = np.random.RandomState(1)
     n = 3000
     raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n),
-           "brightness": 120 + 3 * rng.randn(n), "static": 0.6 + 0.02 * rng.randn(n)}
+           "brightness": 120 + 3 * rng.randn(n), "static": 0.6 + 0.02 * rng.randn(n),
+           "warmth": 8 + 1.5 * rng.randn(n), "tint": 1 + 1.5 * rng.randn(n)}
     raw["brightness"][400:600] -= 40     # a dark wall fills the view
     raw["brightness"][1000:1200] += 40   # glare
     raw["static"][1600:1800] += 0.3      # drops sit on the lens
     raw["static"][2200:2400] -= 0.3      # *less* still structure than usual is not a lens problem
+    raw["warmth"][2500:2700] += 30       # a wooden wall, as bright as the floor
+    raw["warmth"][2850:2950] += 1.0      # a little warmer light, half colour_floor: does not flag
     d = decide(raw, [slice(0, n)], ThresholdConfig())
     flags = d["anomaly"].astype(bool)
     assert set(d["decided_by"][450:550]) <= {"brightness", "brightness@20"}     # the report says why
     assert set(d["decided_by"][1650:1750]) == {"static"}
+    assert set(d["decided_by"][2550:2650]) <= {"warmth", "warmth@20"}
     truth = np.zeros(n, bool)
-    for a, b in ((400, 600), (1000, 1200), (1600, 1800)):
+    stretches = ((400, 600), (1000, 1200), (1600, 1800), (2500, 2700))
+    for a, b in stretches:
         truth[a:b] = True
-    inner = truth & ~np.isin(np.arange(n), np.r_[395:410, 590:605, 995:1010, 1190:1205, 1595:1610, 1790:1805])
+    edges = np.concatenate([np.r_[a - 5:a + 10, b - 10:b + 5] for a, b in stretches])
+    inner = truth & ~np.isin(np.arange(n), edges)
     assert flags[inner].all()
-    assert not flags[2200:2400].any()
+    assert not flags[2200:2400].any() and not flags[2850:2950].any()
     near = np.zeros(n, bool)                     # a median spills a few frames past a stretch's ends
-    for a, b in ((400, 600), (1000, 1200), (1600, 1800)):
+    for a, b in stretches:
         near[a - 15:b + 15] = True
     assert not (flags & ~near).any()
     without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness")))["anomaly"]

@@ -110,13 +110,13 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     from donkey_latref.offline.export import export_detector, read_metadata
     from donkey_latref.onboard.detector import AnomalyDetector
     det = LatrefDetector.load(model_dir)
-    assert det.static_baseline_.shape == (64, 64) and det.thresholds.signals[-1] == "static"
+    assert det.static_baseline_.shape == (64, 64) and "static" in det.thresholds.signals
     old = tmp_path / "old"
     shutil.copytree(str(model_dir), str(old))
     (old / "static_baseline.npy").unlink()
     cfg = json.loads((old / "config.json").read_text())
     del cfg["thresholds"]["signals"]
-    for key in ("brightness", "static"):
+    for key in ("brightness", "static", "warmth", "tint"):
         del cfg["calibration"][key]
         cfg["calibration"]["short"].pop(key, None)
     (old / "config.json").write_text(json.dumps(cfg))
