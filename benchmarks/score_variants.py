@@ -97,6 +97,9 @@ def main(argv=None):
                     help="the z every score is judged at in the PCC's place (default: the default's pcc_z, 7)")
     ap.add_argument("--pcc-z", type=float, nargs="*", default=[5.0],
                     help="extra rows: the global PCC at these z's (default 5, session 4's; the plain row is pcc_z 7)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
+                    help="extra rows: the global PCC under another decision setting, as in benchmarks/redecide.py "
+                         "(e.g. signals=pcc,sharpness,brightness,static)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
@@ -112,6 +115,11 @@ def main(argv=None):
     if args.z is not None:
         cfg = dataclasses.replace(cfg, pcc_z=args.z)
     stricter = {"pcc, pcc_z %g" % z: dataclasses.replace(cfg, pcc_z=z) for z in args.pcc_z if z != cfg.pcc_z}
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from redecide import parse_setting      # benchmarks/redecide.py, beside this script
+    for text in args.set:
+        setting = parse_setting(text)
+        stricter["pcc, %s" % json.dumps(setting)] = dataclasses.replace(cfg, **setting)
     rows = {}        # variant -> base dataset -> [(auroc, R, P)]
     for name in names:
         runs = [dataset_scores(out, name, args.epochs, s, bd) for s in range(args.seeds)]

@@ -215,6 +215,10 @@ class LiveDecision(object):
     def median(self, name="pcc"):
         return self._long.medians[name].median()
 
+    def z_of(self, name):
+        """The z signal ``name`` must cross on the long scale (its own, from the calibration)."""
+        return self._long.signals[name][3]
+
     def __len__(self):
         return len(self._long.medians["pcc"])
 
@@ -324,7 +328,8 @@ class AnomalyDetector(object):
         self._on = True
         logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
                     self.signal, self.window, self.threshold,
-                    ", %s beyond %g sigma" % ("/".join(self._decision.image_signals), self._decision.z)
+                    ", beyond %s sigma" % ", ".join("%s %g" % (n, self._decision.z_of(n))
+                                                    for n in self._decision.image_signals)
                     if self._decision.image_signals else "", self.min_frames)
 
     def _frame_signals(self, model_path, meta):

@@ -152,13 +152,14 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
                                                                         "benchmarks" / "score_variants.py"))
     variants = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(variants)
-    argv = ["--out", str(out), "--epochs", "1", "--seeds", "2", "--datasets", "office-raindrop-d1"]
+    argv = ["--out", str(out), "--epochs", "1", "--seeds", "2", "--datasets", "office-raindrop-d1",
+            "--set", "signals=pcc,sharpness,brightness,static"]
     assert variants.main(argv) == 0
     captured = capsys.readouterr()
     assert captured.err.count("office-raindrop-d1 seed") == 2
     rows = {line.split("|")[1].strip(): line for line in captured.out.splitlines() if line.startswith("| ")}
     assert {"pcc", "none", "ssim", "patch8_min", "grad_pcc", "latent_rarity", "pcc, mean of the seeds",
-            "pcc, pcc_z 5"} <= set(rows)
+            "pcc, pcc_z 5", 'pcc, {"signals": ["pcc", "sharpness", "brightness", "static"]}'} <= set(rows)
     assert "office-raindrop (2)" in rows["score"]                       # 1 draw x 2 seeds
     assert " 0.50 · " in rows["none"]                                   # no score: chance AUROC
     assert variants.main(argv) == 0 and "seed" not in capsys.readouterr().err   # cached, nothing refitted
