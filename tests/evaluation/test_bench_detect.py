@@ -121,7 +121,7 @@ def test_draw_names_parse_and_select_every_draw_of_a_dataset():
 @needs_shared
 def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_pooled(tmp_path, capsys):
     out = tmp_path / "bench"
-    argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "latref", "cleanvision",
+    argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "latref", "gcl",
             "--datasets", "office-raindrop", "--draws", "2", "--seeds", "1", "--tubs", str(SHARED_TUBS),
             "--threads", "1", "--no-figures"]
     assert main(argv) == 0
@@ -133,7 +133,7 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert d0["truth"] != d1["truth"]
     table = (out / "table.md").read_text()
     pooled = table.split("## every draw pooled")[1].split("\n## ")[0]
-    for method in ("latref", "cleanvision", "cleanvision-best"):     # every compared method is pooled
+    for method in ("latref", "gcl", "gcl-D"):                        # every compared method is pooled
         row = next(line for line in pooled.splitlines() if line.startswith("| office-raindrop | %s |" % method))
         assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
     assert "detection limit" in table and "| Raindrop |" in table
