@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import IMAGE_SIGNALS  # noqa: E402  (numpy + opencv only)
+from donkey_latref.onboard.image_signals import IMAGE_SIGNALS  # numpy only: keeps --help fast
 
 CLEAN_TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home")
 MAX_DRAWS = 64

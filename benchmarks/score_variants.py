@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
+
 ENSEMBLE = "pcc, mean of the seeds"
 
 
@@ -39,7 +41,6 @@ def fit_and_score(ds, epochs, seed, bd):
 
 def image_signals_of(out, name, ds, bd):
     """{truth, indexes, every image signal} of a grid dataset: benchmarks/redecide.py's cache when it has them all."""
-    from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
     cache = out / "data" / name / "redecide_signals.npz"
     if cache.is_file():
         signals = {k: v for k, v in np.load(cache).items() if k != "pcc"}
@@ -50,7 +51,6 @@ def image_signals_of(out, name, ds, bd):
 
 
 def dataset_scores(out, name, epochs, seed, bd):
-    from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
     cache = out / "score_variants" / ("%s-e%d-s%d.npz" % (name, epochs, seed))
     profile = json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")
     if cache.is_file():

@@ -496,12 +496,12 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
     return variants, curves, extra
 
 
-#: the default's fused decision with one signal left out, or the previous default (PCC + sharpness)
 def _default_without(*names):
     from donkey_latref.offline.thresholds import FUSED_SIGNALS
     return tuple(n for n in FUSED_SIGNALS if n not in names)
 
 
+#: the default's fused decision with one signal left out, or the previous default (PCC + sharpness)
 SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
                     "latref-no-brightness": _default_without("brightness"),
                     "latref-no-static": _default_without("static"),

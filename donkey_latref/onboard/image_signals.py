@@ -1,6 +1,6 @@
 """Cheap image signals that complement the reconstruction PCC, computed the same way on the car and offline.
 
-Three things the autoencoder's PCC misses (docs/method.md has the numbers):
+What the autoencoder's PCC misses (docs/method.md has the numbers):
 
 * ``sharpness`` - log variance of the Laplacian of the gray frame. Blur-like
   corruptions (plastic film, haze, a wall close-up) reconstruct as well as or
