@@ -99,13 +99,11 @@ class ThresholdConfig:
         return self.z
 
     def short_z_for(self, name):
-        """The z signal ``name`` must cross on the 1-second scale: short_z, the PCC's and the colours' scaled
-        as on the long scale."""
-        if name == "pcc":
-            return self.short_pcc_z or self.short_z * self.z_for("pcc") / self.z
-        if name in COLOUR_SIGNALS:
-            return self.short_z * self.colour_z / self.z
-        return self.short_z
+        """The z signal ``name`` must cross on the 1-second scale: its long-scale z times short_z / z
+        (short_z itself for the signals at z; the PCC's may be set on its own, ``short_pcc_z``)."""
+        if name == "pcc" and self.short_pcc_z:
+            return self.short_pcc_z
+        return self.short_z * self.z_for(name) / self.z
 
     def floor(self, name):
         """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
