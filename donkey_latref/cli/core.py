@@ -35,10 +35,12 @@ def _add_threshold_args(p):
                         "reconstructs badly; 5 flags more of them; 0 = the same as --z; docs/method.md)")
     g.add_argument("--colour-z", type=float, default=None,
                    help="fused: the z the mean-colour signals (warmth, tint) must cross (default 5; docs/method.md)")
+    g.add_argument("--spots-z", type=float, default=None,
+                   help="fused: the z the round still spots (drops on the lens) must cross (default 4; docs/method.md)")
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signals", default=None, metavar="LIST",
-                   help="fused: comma-separated signals (default pcc,sharpness,brightness,static,warmth,tint)")
+                   help="fused: comma-separated signals (default pcc,sharpness,brightness,static,warmth,tint,spots)")
     g.add_argument("--short-window", type=int, default=None,
                    help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
     g.add_argument("--extend-z", type=float, default=None,
@@ -55,7 +57,7 @@ def _add_io_args(p):
 def _thresholds(args, base=None):
     from donkey_latref.offline.thresholds import ThresholdConfig
     cfg = base.to_dict() if base is not None else ThresholdConfig().to_dict()
-    for key in ("window", "rule", "margin", "z", "pcc_z", "colour_z", "signal", "signals", "short_window", "extend_z"):
+    for key in ("window", "rule", "margin", "z", "pcc_z", "colour_z", "spots_z", "signal", "signals", "short_window", "extend_z"):
         v = getattr(args, key, None)
         if key == "signals" and v is not None:
             v = tuple(n.strip() for n in v.split(",") if n.strip())

@@ -414,7 +414,7 @@ def method_config(method, epochs, seed):
         import cleanvision
         return {"cleanvision": cleanvision.__version__, "thresholds": _rule_config(default_thresholds())}
     # the still-structure statistic uses the fused decision's static window and centring
-    return {"stats": ["laplacian_var", "contrast", "brightness", "static"],
+    return {"stats": ["laplacian_var", "contrast", "brightness", "static", "spots"],
             "thresholds": _rule_config(default_thresholds()),
             "static": {k: default_thresholds().to_dict()[k] for k in ("static_window", "static_centred")}}
 
@@ -505,7 +505,8 @@ def _default_without(*names):
 SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
                     "latref-no-brightness": _default_without("brightness"),
                     "latref-no-static": _default_without("static"),
-                    "latref-no-colour": _default_without("warmth", "tint")}
+                    "latref-no-colour": _default_without("warmth", "tint"),
+                    "latref-no-spots": _default_without("spots")}
 #: the default's decision without one of its options, on the same cells (docs/method.md)
 DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}}
 
@@ -581,7 +582,7 @@ def run_stats_cell(ds: Dataset):
     from donkey_latref.evaluation.baselines.cleanvision_baseline import frame_statistics
     from donkey_latref.offline.tubs import open_tub
     stats = frame_statistics(open_tub(ds.tub).images)
-    stats["static"] = _still_structure(ds)
+    stats.update(_still_structure(ds))
     thr_cfg = default_thresholds()
     variants, curves = {}, {}
     for name, v in stats.items():
@@ -610,11 +611,14 @@ def tub_image_signals(tub_path):
 
 
 def _still_structure(ds: Dataset):
-    """The still-structure signal of every record, baseline from the tub itself (no CAE needed)."""
+    """{static, spots} of every record, baseline from the tub itself (no CAE needed)."""
     from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.onboard.image_signals import STILL_SIGNALS
     usable, _, signals = tub_image_signals(ds.tub)
-    out = np.full(len(open_tub(ds.tub)), np.nan)
-    out[usable] = signals["static"]
+    out = {}
+    for name in STILL_SIGNALS:
+        out[name] = np.full(len(open_tub(ds.tub)), np.nan)
+        out[name][usable] = signals[name]
     return out
 
 
@@ -856,8 +860,10 @@ def draws_markdown(agg, variants=POOLED_VARIANTS):
 
 
 # -- the report -----------------------------------------------------------------------------
-VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-colour", "latref-no-extend", "ablation",
-                 "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static"]
+VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-colour", "latref-no-spots",
+                 "latref-no-extend", "ablation",
+                 "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static",
+                 "stat:spots"]
 VARIANT_LABEL = {
     "paper": "CAE with L_refer, paper recipe (ours, faithful)",
     "latref": "latref default detector (`LatrefDetector()`)",
@@ -866,6 +872,7 @@ VARIANT_LABEL = {
     "latref-no-brightness": "latref without the brightness signal",
     "latref-no-static": "latref without the still-structure signal",
     "latref-no-colour": "latref without the mean-colour signals (warmth, tint)",
+    "latref-no-spots": "latref without the round-spots signal (drops on the lens)",
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL (generator PCC, paper threshold)",
@@ -877,6 +884,7 @@ VARIANT_LABEL = {
     "stat:contrast": "diag: contrast, abs. deviation + label-free threshold",
     "stat:brightness": "diag: brightness, abs. deviation + label-free threshold",
     "stat:static": "diag: still structure (lens), abs. deviation + label-free threshold",
+    "stat:spots": "diag: round still spots (drops), abs. deviation + label-free threshold",
 }
 
 

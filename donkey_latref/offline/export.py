@@ -33,7 +33,7 @@ from donkey_latref.contract import CONTRACT_VERSION, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.model import batch_pcc
 from donkey_latref.offline.detector import STATIC_BASELINE_FILE
-from donkey_latref.onboard.image_signals import encode_map
+from donkey_latref.onboard.image_signals import encode_map, uses_still_maps
 from donkey_latref.onboard import runner as meta
 
 logger = logging.getLogger(__name__)
@@ -163,7 +163,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                 "latref.thresholds": json.dumps(detector.thresholds.to_dict(), sort_keys=True)}
     if signal == "fused":
         metadata[meta.META_CALIBRATION] = json.dumps(detector.calibration_, sort_keys=True)
-        if "static" in detector.calibration_:
+        if uses_still_maps(detector.calibration_):
             baseline = getattr(detector, "static_baseline_", None)
             if baseline is None:
                 raise LatrefError("the model's calibration uses the still-structure signal but the model folder has "

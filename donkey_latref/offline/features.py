@@ -7,7 +7,8 @@ a cut in time). docs/method.md says what each signal catches.
 """
 import numpy as np
 
-from donkey_latref.onboard.image_signals import IMAGE_SIGNALS, STATIC_WINDOW, FrameSignals, frame_sharpness
+from donkey_latref.onboard.image_signals import (IMAGE_SIGNALS, STATIC_WINDOW, STILL_SIGNALS, FrameSignals,
+                                                 frame_sharpness)
 
 #: at most this many still-structure maps go into the baseline's per-pixel median (32 MB at 64x64)
 BASELINE_MAPS = 2000
@@ -46,8 +47,9 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
                     out[name][i] = value
         lag = static_window // 2
         if centred and len(idx) > lag:
-            trailing = out["static"][idx]
-            out["static"][idx] = np.concatenate([trailing[lag:], np.full(lag, trailing[-1])])
+            for name in STILL_SIGNALS:
+                trailing = out[name][idx]
+                out[name][idx] = np.concatenate([trailing[lag:], np.full(lag, trailing[-1])])
     return out
 
 

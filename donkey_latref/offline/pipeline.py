@@ -17,6 +17,7 @@ from donkey_latref.offline import tagging
 from donkey_latref.offline.detector import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
 from donkey_latref.offline.features import image_signals, static_baseline
+from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tubs import TubIndex, open_tub, segments, sidecar_dir
 
@@ -89,7 +90,7 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
     detector.fit(frames, progress=progress)
     detector.trained_on_ = [str(t.index.path) for t in tubs]
-    if "static" in detector.thresholds.image_signals:
+    if uses_still_maps(detector.thresholds.image_signals):
         detector.static_baseline_ = fit_static_baseline(tubs, detector.thresholds.static_window)
     # The offline threshold that travels with the model to the car: the median of the
     # per-tub thresholds of the training tubs.
@@ -115,11 +116,11 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     raw["pcc"][usable_mask] = _pcc(tub.cache.frames, usable, detector)
     raw_images = {}
     if cfg.image_signals:
-        use_static = "static" in cfg.image_signals
+        use_static = uses_still_maps(cfg.image_signals)
         baseline = getattr(detector, "static_baseline_", None) if use_static else None
         if use_static and baseline is None:
             raise LatrefError("this model has no still-structure baseline (fitted before the static signal, or "
-                              "saved without it); refit it, or score with --signals without static")
+                              "saved without it); refit it, or score with --signals without static and spots")
         # per segment of the *usable* frames, so the still-structure memory never bridges a gap
         values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
                                cfg.static_window, centred=cfg.static_centred, static=use_static)
@@ -201,8 +202,9 @@ def calibration(results, cfg):
            "pcc": stats([r.smoothed for r in results], "pcc", cfg.z_for("pcc"))}
     for name in cfg.image_signals:
         out[name] = stats([r.signals[name] for r in results], name, cfg.z_for(name))
-    if "static" in out:
-        out["static"]["window"] = cfg.static_window
+    for name in STILL_SIGNALS:
+        if name in out:
+            out[name]["window"] = cfg.static_window
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:

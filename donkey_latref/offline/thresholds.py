@@ -16,7 +16,7 @@ from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_WINDOW
 
 MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals, by default (docs/method.md: what each one catches)
-FUSED_SIGNALS = ("pcc", "sharpness", "brightness", "static", "warmth", "tint")
+FUSED_SIGNALS = ("pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots")
 #: the mean-colour signals: judged at their own z (ThresholdConfig.colour_z)
 COLOUR_SIGNALS = ("warmth", "tint")
 #: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
@@ -40,6 +40,8 @@ class ThresholdConfig:
     static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
     static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
+    spots_z: float = 4.0           # fused: the z the round still spots (drops on the lens) must cross
+    spots_floor: float = 0.01      # fused: smallest rise of the spots signal that can flag (clean MAD ~0.02)
     pcc_z: float = 7.0             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
@@ -57,8 +59,8 @@ class ThresholdConfig:
                              % (", ".join(n for n in DIRECTIONS if n != "pcc"), ",".join(self.signals)))
         if self.static_window < 2:
             raise ValueError("static_window must be >= 2")
-        if self.static_z <= 0:
-            raise ValueError("static_z must be > 0")
+        if self.static_z <= 0 or self.spots_z <= 0:
+            raise ValueError("static_z and spots_z must be > 0")
         if self.colour_z <= 0:
             raise ValueError("colour_z must be > 0")
         if self.pcc_z < 0 or self.short_pcc_z < 0:
@@ -92,6 +94,8 @@ class ThresholdConfig:
         """The z signal ``name`` must cross on the long scale."""
         if name == "static":
             return self.static_z
+        if name == "spots":
+            return self.spots_z
         if name in COLOUR_SIGNALS:
             return self.colour_z
         if name == "pcc" and self.signal == "fused" and self.pcc_z:
@@ -108,7 +112,8 @@ class ThresholdConfig:
     def floor(self, name):
         """The smallest change of signal ``name`` that can flag, whatever its spread on a calm tub."""
         return {"pcc": self.margin_floor, "sharpness": self.sharpness_floor, "brightness": self.brightness_floor,
-                "static": self.static_floor, "warmth": self.colour_floor, "tint": self.colour_floor}[name]
+                "static": self.static_floor, "warmth": self.colour_floor, "tint": self.colour_floor,
+                "spots": self.spots_floor}[name]
 
 
 def centred_median(values, window):

@@ -35,7 +35,8 @@ import time
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_WINDOW, FrameSignals, decode_map, signed_z
+from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STILL_SIGNALS, FrameSignals, decode_map,
+                                                 signed_z, uses_still_maps)
 from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
                                           META_STATIC_BASELINE, META_WINDOW, OnboardModelError, OnnxRunner)
 
@@ -156,7 +157,7 @@ class LiveDecision(object):
         threshold: "pcc": the threshold on the median PCC (required). "fused": None
             uses the calibration for the PCC side too; a number replaces that side.
         calibration: "fused": {"z": z, "pcc": {"median", "sigma"}, and any of
-            "sharpness", "brightness", "static" the same way; optionally "short":
+            the image signals ("sharpness", "static", "spots", ...) the same way; optionally "short":
             {"window", "z", and the same per signal}} - what ``latref fit`` stores.
         min_frames: frames pushed before the first decision (until then None).
 
@@ -336,20 +337,20 @@ class AnomalyDetector(object):
         """The image-signal extractor, with the still-structure baseline the model was fitted with."""
         wanted = self._decision.image_signals
         baseline, window = None, None
-        if "static" in wanted:
+        if uses_still_maps(wanted):
             try:
                 baseline = decode_map(meta.get(META_STATIC_BASELINE, ""))
-                window = int(self.calibration["static"]["window"])
+                window = int(next(self.calibration[n]["window"] for n in STILL_SIGNALS if n in wanted))
             except (ValueError, KeyError, TypeError):
-                raise OnboardModelError("%s: its calibration uses the static signal but the model has no readable "
-                                        "%s / static window; re-export it" % (model_path, META_STATIC_BASELINE))
+                raise OnboardModelError("%s: its calibration uses the still-structure signals but the model has no "
+                                        "readable %s / static window; re-export it" % (model_path, META_STATIC_BASELINE))
             if baseline.shape != (self.contract.height, self.contract.width):
                 raise OnboardModelError("%s: static baseline is %dx%d, the model input %dx%d; re-export it"
                                         % ((model_path,) + baseline.shape + (self.contract.height,
                                                                              self.contract.width)))
         try:
             return FrameSignals(static_baseline=baseline, static_window=window or STATIC_WINDOW,
-                                static="static" in wanted)
+                                static=uses_still_maps(wanted), spots="spots" in wanted)
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
 

@@ -22,6 +22,15 @@ What the autoencoder's PCC misses (docs/method.md has the numbers):
   frame's maximum is the signal. Raindrops that barely change the global PCC
   raise it (Gu et al., "Removing image artifacts due to dirty camera lenses
   and thin occluders", SIGGRAPH Asia 2009, use the same temporal-average idea).
+* ``spots`` - how much of that excess comes in round spots. Its maximum also
+  rises for still *lines* (tape edges on a straight, a door frame while the
+  car turns slowly) and misses a shower of small drops none of which is the
+  frame's brightest; a drop is a disc. The blob measure of the excess (minus
+  the larger eigenvalue of its Hessian at sigma 2.5 pixels, scale-normalised:
+  large only where the map peaks in every direction, about 0 along a line),
+  averaged over the frame's top 2% of pixels, counts several drops at once.
+  It lifts the still-structure z of faint or fast-sliding drops from 1.7-3.4
+  to 8-14 on the detection grid (docs/method.md).
 
 All work on the frame at model size (the frame contract's resize), so they
 cost tens of microseconds per frame. ``FrameSignals`` is stateful (the static
@@ -38,10 +47,19 @@ import numpy as np
 
 #: which way each signal goes when a frame is corrupted: "low", "high" or "both" (either way)
 DIRECTIONS = {"pcc": "low", "sharpness": "low", "brightness": "both", "static": "high", "warmth": "both",
-              "tint": "both"}
-IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint")
+              "tint": "both", "spots": "high"}
+IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint", "spots")
+#: the signals read off the still-structure map: they need its baseline and window
+STILL_SIGNALS = ("static", "spots")
 STATIC_WINDOW = 20   # frames (1 s at 20 Hz): long enough for the scene to move, short enough to react
 STATIC_EPS = 2.0     # gray levels per pixel: keeps flat, textureless regions from reading as "still"
+SPOT_SIGMA = 2.5     # pixels at model size: the scale of the blob measure (drops 1-6 px in radius at 64x64)
+SPOT_SHARE = 0.02    # the share of the frame's pixels whose blob measure is averaged
+
+
+def uses_still_maps(names):
+    """Whether a decision on ``names`` needs the still-structure maps (and so a baseline)."""
+    return any(n in STILL_SIGNALS for n in names)
 
 
 def _gray_and_laplacian(small_u8):
@@ -116,43 +134,79 @@ class StaticStructure(object):
 
     def score(self, ratio_map):
         """The frame's static signal: max of the 3x3-blurred excess over the baseline (NaN without one)."""
+        return self.scores(ratio_map)[0]
+
+    def scores(self, ratio_map, spots=True):
+        """(static, spots) of one ratio map (see the module docstring); NaN without a baseline.
+
+        ``spots`` is NaN until the window is full: over a few frames everything is still, and
+        a map of round peaks everywhere would read as a shower of drops at every start."""
         import cv2
         if self.baseline is None or self.baseline.shape != ratio_map.shape:
-            return float("nan")
+            return float("nan"), float("nan")
         excess = np.subtract(ratio_map, self.baseline)
         np.maximum(excess, np.float32(0.0), out=excess)
-        return float(cv2.minMaxLoc(cv2.blur(excess, (3, 3)))[1])
+        static = float(cv2.minMaxLoc(cv2.blur(excess, (3, 3)))[1])
+        return static, (spot_measure(excess) if spots and self._count >= self.window else float("nan"))
 
     def __len__(self):
         return self._count
 
 
+def spot_measure(excess, sigma=SPOT_SIGMA, share=SPOT_SHARE):
+    """Mean over the top ``share`` of pixels of max(0, -larger Hessian eigenvalue) x scale^2 of the
+    smoothed ``excess`` map: large where the map has round peaks, about 0 along lines.
+
+    Computed on the half-size map (one pyrDown, then sigma / 2): the same scale at a
+    quarter of the pixels, 40 instead of 100 us a frame here."""
+    import cv2
+    half = cv2.pyrDown(np.asarray(excess, np.float32))
+    scale = 0.5 * sigma
+    g = cv2.GaussianBlur(half, (0, 0), scale)
+    hxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
+    hyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
+    hxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3)
+    half_diff = np.subtract(hxx, hyy)
+    half_diff *= np.float32(0.5)
+    spread = np.sqrt(half_diff * half_diff + hxy * hxy)
+    blob = np.add(hxx, hyy)
+    blob *= np.float32(-0.5)
+    blob -= spread                              # minus the larger eigenvalue
+    np.maximum(blob, np.float32(0.0), out=blob)
+    flat = blob.ravel()
+    k = max(1, int(round(share * flat.size)))
+    return float(np.partition(flat, flat.size - k)[flat.size - k:].mean()) * scale * scale
+
+
 class FrameSignals(object):
-    """sharpness, brightness, static, warmth and tint of each frame of one camera stream, in order.
+    """sharpness, brightness, static, warmth, tint and spots of each frame of one camera stream, in order.
 
     Args:
         static_baseline: the track's usual still-structure map (from ``latref fit``);
-            None leaves ``static`` NaN (unknown).
+            None leaves ``static`` and ``spots`` NaN (unknown).
         static_window: frames in the static signal's running mean.
-        static: False skips the still-structure maps (``static`` is then NaN), for a
-            decision that does not use them - they are most of the per-frame cost.
+        static: False skips the still-structure maps (``static`` and ``spots`` are then
+            NaN), for a decision that does not use them - they are most of the per-frame cost.
+        spots: False skips the blob measure alone (``spots`` NaN), for a model calibrated
+            before it existed.
     """
 
-    def __init__(self, static_baseline=None, static_window=STATIC_WINDOW, static=True):
+    def __init__(self, static_baseline=None, static_window=STATIC_WINDOW, static=True, spots=True):
         self.static = StaticStructure(static_window, baseline=static_baseline) if static else None
+        self.spots = bool(spots)
         self.last_ratio_map = None
 
     def __call__(self, small_u8):
-        """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static", "warmth", "tint"}."""
+        """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static", "warmth", "tint", "spots"}."""
         import cv2
         gray, lap = _gray_and_laplacian(small_u8)
-        static = float("nan")
+        static = spots = float("nan")
         if self.static is not None:
             self.last_ratio_map = self.static.push(lap)
-            static = self.static.score(self.last_ratio_map)
+            static, spots = self.static.scores(self.last_ratio_map, self.spots)
         red, green, blue = cv2.mean(np.asarray(small_u8))[:3]
         return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]), "static": static,
-                "warmth": float(red - blue), "tint": float(green - 0.5 * (red + blue))}
+                "warmth": float(red - blue), "tint": float(green - 0.5 * (red + blue)), "spots": spots}
 
     def clear(self):
         if self.static is not None:

@@ -62,7 +62,8 @@ def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     assert "static_smoothed" in signals.dtype.names
     import json
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
-    assert by["spans"] == ["static"] and max(by["frames"], key=by["frames"].get) == "static"
+    still = {"static", "spots"}                    # the two signals read off the still-structure map
+    assert set(by["spans"]) <= still and max(by["frames"], key=by["frames"].get) in still
     r_without, _, _ = clean_and_count(tub, a, b, "--epochs", "2", "--signals", "pcc,sharpness,brightness")
     assert r_without < 0.1
 

@@ -77,17 +77,18 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     n = 3000
     raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n),
            "brightness": 120 + 3 * rng.randn(n), "static": 0.6 + 0.02 * rng.randn(n),
-           "warmth": 8 + 1.5 * rng.randn(n), "tint": 1 + 1.5 * rng.randn(n)}
+           "warmth": 8 + 1.5 * rng.randn(n), "tint": 1 + 1.5 * rng.randn(n), "spots": 0.16 + 0.02 * rng.randn(n)}
     raw["brightness"][400:600] -= 40     # a dark wall fills the view
     raw["brightness"][1000:1200] += 40   # glare
     raw["static"][1600:1800] += 0.3      # drops sit on the lens
     raw["static"][2200:2400] -= 0.3      # *less* still structure than usual is not a lens problem
+    raw["spots"][2200:2400] -= 0.1       # nor fewer round spots
     raw["warmth"][2500:2700] += 30       # a wooden wall, as bright as the floor
     raw["warmth"][2850:2950] += 1.0      # a little warmer light, half colour_floor: does not flag
     d = decide(raw, [slice(0, n)], ThresholdConfig())
     flags = d["anomaly"].astype(bool)
     assert set(d["decided_by"][450:550]) <= {"brightness", "brightness@20"}     # the report says why
-    assert set(d["decided_by"][1650:1750]) == {"static"}
+    assert set(d["decided_by"][1650:1750]) == {"static"}       # the spots stay as usual here
     assert set(d["decided_by"][2550:2650]) <= {"warmth", "warmth@20"}
     truth = np.zeros(n, bool)
     stretches = ((400, 600), (1000, 1200), (1600, 1800), (2500, 2700))
@@ -175,3 +176,20 @@ def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs(
     assert extend_runs(flags, near, [slice(0, 6), slice(6, 10)], 2.5).tolist() == [True] * 6 + [False] * 4
     with pytest.raises(ValueError):
         ThresholdConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
+
+
+def test_round_spots_flag_a_shower_the_still_maximum_does_not_see():
+    """A shower of small drops: the still-structure maximum hardly moves, the round spots do."""
+    from donkey_latref.offline.thresholds import decide
+    rng = np.random.RandomState(2)
+    n = 2000
+    raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n),
+           "static": 0.56 + 0.045 * rng.randn(n), "spots": 0.16 + 0.018 * rng.randn(n)}
+    raw["spots"][800:910] += 0.15        # the drops; the maximum stays with the tape lines
+    cfg = ThresholdConfig(signals=("pcc", "sharpness", "static", "spots"))
+    d = decide(raw, [slice(0, n)], cfg)
+    flags = d["anomaly"].astype(bool)
+    assert flags[810:900].all() and not flags[:760].any() and not flags[950:].any()
+    assert set(d["decided_by"][820:890]) == {"spots"}
+    without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness", "static")))
+    assert not without["anomaly"].any()

@@ -116,7 +116,7 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     (old / "static_baseline.npy").unlink()
     cfg = json.loads((old / "config.json").read_text())
     del cfg["thresholds"]["signals"]
-    for key in ("brightness", "static", "warmth", "tint"):
+    for key in ("brightness", "static", "warmth", "tint", "spots"):
         del cfg["calibration"][key]
         cfg["calibration"]["short"].pop(key, None)
     (old / "config.json").write_text(json.dumps(cfg))

@@ -79,3 +79,28 @@ def test_map_codec_round_trips_and_refuses_junk():
             decode_map(junk)
     with pytest.raises(ValueError):
         StaticStructure(window=1)
+
+
+def test_spot_measure_sees_round_spots_not_lines():
+    """The blob measure behind ``spots``: a few discs of still structure count, a line as bright does not."""
+    from donkey_latref.onboard.image_signals import spot_measure
+    empty = np.zeros((64, 64), np.float32)
+    line, spots = empty.copy(), empty.copy()
+    cv2.line(line, (4, 50), (60, 10), 0.6, 2)
+    for x, y in ((15, 15), (45, 20), (30, 45), (50, 50)):
+        cv2.circle(spots, (x, y), 3, 0.6, -1)
+    assert spot_measure(empty) == 0.0
+    assert spot_measure(spots) > 5 * spot_measure(line)
+    assert spot_measure(line + spots) > 0.9 * spot_measure(spots)   # lines around do not hide them
+
+
+def test_frame_signals_spots_need_the_baseline_and_can_be_left_out(real_frames):
+    frames = _drive(real_frames, 30)
+    baseline = np.median(np.stack(_ratio_maps(frames)), axis=0)
+    with_spots = FrameSignals(static_baseline=baseline)
+    without = FrameSignals(static_baseline=baseline, spots=False)
+    for f in frames:
+        a, b = with_spots(f), without(f)
+    assert np.isfinite(a["spots"]) and a["spots"] >= 0 and np.isnan(b["spots"])
+    assert a["static"] == b["static"]
+    assert np.isnan(FrameSignals()(frames[0])["spots"])            # no baseline: unknown

@@ -50,7 +50,7 @@ def _python36():
 
 def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, real_frames, tmp_path):
     exe = _python36()
-    frames = np.stack(real_frames[:6])
+    frames = np.stack(real_frames[:24])         # > the 20-frame still window: spots is a number
     np.save(str(tmp_path / "frames.npy"), frames)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.run([exe, "-c", SCRIPT, str(detector_onnx), str(pilot_onnx), str(tmp_path / "frames.npy")],
@@ -68,7 +68,7 @@ def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, re
     want = [here.run(f) for f in frames]
     assert np.allclose([p for p, _ in r["out"][1:]], [p for p, _ in want], atol=1e-5)
     assert [a for _, a in r["out"][1:]] == [a for _, a in want]        # the same live tags
-    assert set(r["signals"]) == {"pcc", "sharpness", "brightness", "static", "warmth", "tint"}
+    assert set(r["signals"]) == {"pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots"}
     for name, value in here.last_signals.items():                       # the image signals too
-        assert r["signals"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
+        assert np.isfinite(value) and r["signals"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
     assert all(-1 <= v <= 1 for v in r["steer"]) and r["guard"] == [0.0, True] and r["keep"] is True
