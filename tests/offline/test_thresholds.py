@@ -193,3 +193,16 @@ def test_round_spots_flag_a_shower_the_still_maximum_does_not_see():
     assert set(d["decided_by"][820:890]) == {"spots"}
     without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness", "static")))
     assert not without["anomaly"].any()
+
+
+def test_each_signal_z_is_a_command_line_option():
+    import argparse
+    from donkey_latref.cli.core import _add_threshold_args, _thresholds
+    from donkey_latref.errors import LatrefError
+    parser = argparse.ArgumentParser()
+    _add_threshold_args(parser)
+    cfg = _thresholds(parser.parse_args(["--spots-z", "5", "--colour-z", "6", "--pcc-z", "6.5"]))
+    assert (cfg.z_for("spots"), cfg.z_for("warmth"), cfg.z_for("pcc"), cfg.z_for("static")) == (5, 6, 6.5, 3.5)
+    assert "spots" in ThresholdConfig().signals and ThresholdConfig().z_for("spots") == 4.0
+    with pytest.raises(LatrefError, match="spots_z"):
+        _thresholds(parser.parse_args(["--spots-z", "0"]))
