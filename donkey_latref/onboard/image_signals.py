@@ -157,25 +157,25 @@ def spot_measure(excess, sigma=SPOT_SIGMA, share=SPOT_SHARE):
     """Mean over the top ``share`` of pixels of max(0, -larger Hessian eigenvalue) x scale^2 of the
     smoothed ``excess`` map: large where the map has round peaks, about 0 along lines.
 
-    Computed on the half-size map (one pyrDown, then sigma / 2): the same scale at a
-    quarter of the pixels, 40 instead of 100 us a frame here."""
+    Computed on the half-size map (one pyrDown, then sigma / 2): the same scale at a quarter
+    of the pixels. Twice minus the larger eigenvalue is -(hxx + hyy) - |(hxx - hyy, 2 hxy)|,
+    one ``cv2.magnitude``; few calls, because on the car each runs with caches the
+    inference has just flushed."""
     import cv2
     half = cv2.pyrDown(np.asarray(excess, np.float32))
     scale = 0.5 * sigma
     g = cv2.GaussianBlur(half, (0, 0), scale)
     hxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
     hyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
-    hxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3)
-    half_diff = np.subtract(hxx, hyy)
-    half_diff *= np.float32(0.5)
-    spread = np.sqrt(half_diff * half_diff + hxy * hxy)
-    blob = np.add(hxx, hyy)
-    blob *= np.float32(-0.5)
-    blob -= spread                              # minus the larger eigenvalue
-    np.maximum(blob, np.float32(0.0), out=blob)
+    hxy2 = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=2.0)
+    spread = cv2.magnitude(hxx - hyy, hxy2)
+    blob = cv2.add(hxx, hyy)
+    blob += spread                               # 2 x the larger eigenvalue: < 0 at round peaks only
+    np.minimum(blob, np.float32(0.0), out=blob)
     flat = blob.ravel()
     k = max(1, int(round(share * flat.size)))
-    return float(np.partition(flat, flat.size - k)[flat.size - k:].mean()) * scale * scale
+    lowest = np.partition(flat, k - 1)[:k]       # the most negative: the roundest peaks
+    return -0.5 * float(lowest.mean()) * scale * scale
 
 
 class FrameSignals(object):
