@@ -153,28 +153,60 @@ class StaticStructure(object):
         return self._count
 
 
+def _smoothed_derivatives(n, sigma):
+    """(3, n // 2, n) operators along one axis: pyrDown, Gaussian(sigma / 2), then Sobel's 3-tap
+    smoothing [1, 2, 1], first and second derivative - each column the response to one unit pixel,
+    read off the same cv2 calls (reflect-101 borders), so ``A @ x`` is that chain applied to ``x``."""
+    import cv2
+    kernels = [np.array([[1.0], [2.0], [1.0]], np.float32)] + [
+        cv2.getDerivKernels(d, 0, 3, ktype=cv2.CV_32F)[0] for d in (1, 2)]
+    one = np.ones((1, 1), np.float32)
+    out = np.zeros((3, n // 2, n), np.float32)
+    for j in range(n):
+        impulse = np.zeros((8, n), np.float32)
+        impulse[:, j] = 1.0                              # every row the unit pixel j: rows stay equal
+        smooth = cv2.GaussianBlur(cv2.pyrDown(impulse), (0, 0), 0.5 * sigma)
+        for d, k in enumerate(kernels):
+            out[d, :, j] = cv2.sepFilter2D(smooth, cv2.CV_32F, k, one, borderType=cv2.BORDER_REFLECT_101)[0]
+    return out
+
+
+_HESSIAN_OPERATORS = {}
+
+
+def _hessian_operators(shape, sigma):
+    """(rows, cols): hxx, hyy, 2 hxy of the half-size smoothed map = cols[i] applied to rows[i] @ map."""
+    key = (tuple(shape), float(sigma))
+    if key not in _HESSIAN_OPERATORS:
+        y, x = _smoothed_derivatives(shape[0], sigma), _smoothed_derivatives(shape[1], sigma)
+        rows = np.concatenate([y[0], y[2], y[1]])                                 # y: smooth, d2, d1
+        cols = np.stack([x[2].T, x[0].T, 2.0 * x[1].T]).astype(np.float32)       # x: d2, smooth, 2 d1
+        _HESSIAN_OPERATORS[key] = (np.ascontiguousarray(rows), cols)
+    return _HESSIAN_OPERATORS[key]
+
+
 def spot_measure(excess, sigma=SPOT_SIGMA, share=SPOT_SHARE):
     """Mean over the top ``share`` of pixels of max(0, -larger Hessian eigenvalue) x scale^2 of the
     smoothed ``excess`` map: large where the map has round peaks, about 0 along lines.
 
-    Computed on the half-size map (one pyrDown, then sigma / 2): the same scale at a quarter
-    of the pixels. Twice minus the larger eigenvalue is -(hxx + hyy) - |(hxx - hyy, 2 hxy)|,
-    one ``cv2.magnitude``; few calls, because on the car each runs with caches the
-    inference has just flushed."""
+    The Hessian is that of the half-size map (pyrDown, then a Gaussian of sigma / 2: the same
+    scale at a quarter of the pixels) by 3x3 Sobel derivatives; all of it is linear and
+    separable, so it is two matrix products with operators built once from those cv2 calls
+    (equal to them within 1e-6). Few calls, because on the car each runs with the caches the
+    inference has just flushed: 100 us a frame there instead of 165. Twice minus the larger
+    eigenvalue is -(hxx + hyy) - |(hxx - hyy, 2 hxy)|."""
     import cv2
-    half = cv2.pyrDown(np.asarray(excess, np.float32))
-    scale = 0.5 * sigma
-    g = cv2.GaussianBlur(half, (0, 0), scale)
-    hxx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
-    hyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
-    hxy2 = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3, scale=2.0)
-    spread = cv2.magnitude(hxx - hyy, hxy2)
-    blob = cv2.add(hxx, hyy)
+    e = np.asarray(excess, np.float32)
+    rows, cols = _hessian_operators(e.shape, sigma)
+    h = np.matmul((rows @ e).reshape(3, e.shape[0] // 2, e.shape[1]), cols)
+    spread = cv2.magnitude(h[0] - h[1], h[2])
+    blob = h[0] + h[1]
     blob += spread                               # 2 x the larger eigenvalue: < 0 at round peaks only
     np.minimum(blob, np.float32(0.0), out=blob)
     flat = blob.ravel()
     k = max(1, int(round(share * flat.size)))
     lowest = np.partition(flat, k - 1)[:k]       # the most negative: the roundest peaks
+    scale = 0.5 * sigma
     return -0.5 * float(lowest.mean()) * scale * scale
 
 

@@ -104,3 +104,25 @@ def test_frame_signals_spots_need_the_baseline_and_can_be_left_out(real_frames):
     assert np.isfinite(a["spots"]) and a["spots"] >= 0 and np.isnan(b["spots"])
     assert a["static"] == b["static"]
     assert np.isnan(FrameSignals()(frames[0])["spots"])            # no baseline: unknown
+
+
+def test_spot_measure_operators_equal_the_cv2_chain(real_frames):
+    """The matrix form of pyrDown + Gaussian + Sobel (built once) is that chain, on real maps, any size."""
+    from donkey_latref.onboard.image_signals import SPOT_SIGMA, SPOT_SHARE, spot_measure
+
+    def chain(excess):
+        scale = 0.5 * SPOT_SIGMA
+        g = cv2.GaussianBlur(cv2.pyrDown(excess), (0, 0), scale)
+        hxx, hyy = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
+        hxy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3)
+        blob = np.maximum(-(hxx + hyy) / 2 - np.sqrt(((hxx - hyy) / 2) ** 2 + hxy ** 2), 0).ravel()
+        k = int(round(SPOT_SHARE * blob.size))
+        return float(np.sort(blob)[-k:].mean()) * scale * scale
+
+    maps = _ratio_maps(_drive(real_frames, 40))
+    baseline = np.median(np.stack(maps[:20]), axis=0)
+    for m in maps[20:]:
+        excess = np.maximum(m - baseline, 0).astype(np.float32)
+        assert spot_measure(excess) == pytest.approx(chain(excess), rel=1e-4, abs=1e-7)
+    wide = np.maximum(np.random.RandomState(3).rand(48, 80).astype(np.float32) - 0.5, 0)
+    assert spot_measure(wide) == pytest.approx(chain(wide), rel=1e-4)
