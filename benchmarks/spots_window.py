@@ -1,0 +1,100 @@
+"""The round-spots signal read off a shorter still-structure window: does it cut the spill beside showers?
+
+    python benchmarks/spots_window.py --out /tmp/latref-bench/quick --window 10 --spots-z 4 4.5 5
+
+The default reads ``spots`` off the 20-frame still map, whose +-10-frame time resolution flags the
+frames just before and after a shower (docs/method.md). This recomputes ``spots`` on each grid
+dataset and full shared tub with another window (and a baseline of that window, fitted on the tub
+itself), re-decides the grid's seed-0 cells with it in place of the default's (everything else as
+``benchmarks/redecide.py`` does) and prints recall / precision per dataset, draws pooled. A candidate
+only: the package would need a second ring sum and a second stored baseline map for it.
+"""
+import argparse
+import contextlib
+import dataclasses
+import io
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import redecide  # noqa: E402  (the grid's per-dataset signals and clean-tub fits, cached)
+
+
+def spots_with_window(tub_path, window, cache_dir, workdir=None):
+    """``spots`` of every usable frame of a tub with a ``window``-frame still map (cached)."""
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.features import image_signals, static_baseline
+    from donkey_latref.offline.tubs import segments
+    cache = cache_dir / ("%s-%s.npy" % (tub_path.parent.name, tub_path.name))
+    if cache.is_file():
+        return np.load(cache)
+    tub = pipeline.load_tubs([tub_path], FrameContract(), workdir, progress=False)[0]
+    usable = tub.usable
+    segs = segments(tub.index.indexes[usable])
+    baseline = static_baseline(tub.cache.frames, usable, segs, window)
+    values = image_signals(tub.cache.frames, usable, segs, baseline, window)["spots"]
+    np.save(cache, values)
+    return values
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
+    ap.add_argument("--window", type=int, default=10, help="frames in the still map the spots are read off")
+    ap.add_argument("--spots-z", type=float, nargs="+", default=[4.0, 4.5, 5.0])
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    with contextlib.redirect_stdout(io.StringIO()):
+        import donkeycar  # noqa: F401  (banner)
+    from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.offline.thresholds import decide
+    from donkey_latref.offline.tubs import segments
+    out = Path(args.out).expanduser().resolve()
+    cache_dir = out / "spots_window" / ("w%d" % args.window)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    data = {}
+    for name in bd.dataset_names(draws=redecide.MAX_DRAWS):
+        if (out / "data" / name / "dataset.json").is_file():
+            d = redecide.dataset_signals(out, name, bd)
+            if d is not None:
+                data[name] = dict(d, spots_w=spots_with_window(out / "data" / name / "tub", args.window, cache_dir))
+    for name in redecide.CLEAN_TUBS:
+        if (bd.default_tubs_root() / name).is_dir():
+            d = redecide.clean_tub_signals(out, name, bd.default_tubs_root())
+            data["full:" + name] = dict(d, spots_w=spots_with_window(bd.default_tubs_root() / name, args.window,
+                                                                       cache_dir, out / "redecide" / "work"))
+    if not data:
+        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+    columns = list(dict.fromkeys(n if ":" in n else bd.base_name(n) for n in data))
+    print("| decision | " + " | ".join(columns) + " |")
+    print("|---|" + "---|" * len(columns))
+    base = bd.default_thresholds()
+    rows = [("default (20-frame spots, z %g)" % base.spots_z, base, False)]
+    rows += [("%d-frame spots, z %g" % (args.window, z), dataclasses.replace(base, spots_z=z), True)
+             for z in args.spots_z]
+    for label, cfg, use_window in rows:
+        got = {}
+        for name, d in data.items():
+            raw = {k: d[k] for k in ("pcc",) + cfg.image_signals}
+            if use_window:
+                raw["spots"] = d["spots_w"]
+            flags = decide(raw, segments(d["indexes"]), cfg)["anomaly"] == 1
+            truth = d.get("truth")
+            column = name if ":" in name else bd.base_name(name)
+            if truth is not None and truth.any():
+                tp = int((flags & truth.astype(bool)).sum())
+                got.setdefault(column, []).append((tp / float(truth.sum()), tp / float(max(flags.sum(), 1))))
+            else:
+                got.setdefault(column, []).append(int(flags.sum()))
+        cells = ["%d flagged" % sum(v) if isinstance(v[0], int) else "%.3f / %.3f" % tuple(np.mean(v, axis=0))
+                 for v in (got[c] for c in columns)]
+        print("| %s | %s |" % (label, " | ".join(cells)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
