@@ -20,7 +20,7 @@ def sharpness(frames_u8):
 
 
 def image_signals(frames, positions, segments, static_baseline=None, static_window=STATIC_WINDOW, chunk=4096,
-                  centred=True, static=True):
+                  centred=True, static=True, spots=True):
     """{signal: array over ``positions``} for frames read in order from ``frames`` (a memory map is fine).
 
     ``segments``: slices of ``positions`` that are gap-free in time; the still-structure
@@ -33,11 +33,13 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
     the same recall, and the flags no longer trail a drop stretch by half a window
     (precision 0.96 -> 1.00 office, 0.89 -> 0.96 tlz; docs/method.md).
 
-    ``static``: False skips the still-structure maps (``static`` all NaN).
+    ``static``: False skips the still-structure maps (``static`` and ``spots`` all NaN);
+    ``spots``: False skips only the spots (a model calibrated before they existed).
     """
     out = {name: np.full(len(positions), np.nan) for name in IMAGE_SIGNALS}
     for seg in segments:
-        extract = FrameSignals(static_baseline=static_baseline, static_window=static_window, static=static)
+        extract = FrameSignals(static_baseline=static_baseline, static_window=static_window, static=static,
+                               spots=spots)
         idx = np.arange(len(positions))[seg]
         for s in range(0, len(idx), chunk):
             rows = idx[s:s + chunk]

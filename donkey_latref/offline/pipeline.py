@@ -123,7 +123,8 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
                               "saved without it); refit it, or score with --signals without static and spots")
         # per segment of the *usable* frames, so the still-structure memory never bridges a gap
         values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
-                               cfg.static_window, centred=cfg.static_centred, static=use_static)
+                               cfg.static_window, centred=cfg.static_centred, static=use_static,
+                               spots="spots" in cfg.image_signals)
         for name in cfg.image_signals:
             raw[name] = raw_images[name] = np.full(len(live), np.nan)
             raw[name][usable_mask] = values[name]
