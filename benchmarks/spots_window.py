@@ -23,20 +23,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import redecide  # noqa: E402  (the grid's per-dataset signals and clean-tub fits, cached)
 
 
-def spots_with_window(tub_path, window, cache_dir, workdir=None):
-    """``spots`` of every usable frame of a tub with a ``window``-frame still map (cached)."""
+def spots_with_window(tub_path, window, cache_dir, workdir=None, live_length=False):
+    """``spots`` of a tub with a ``window``-frame still map, over its usable frames - or over all its
+    live records with NaN where a frame is unusable (``live_length``, the layout of the full-tub fits)."""
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import image_signals, static_baseline
     from donkey_latref.offline.tubs import segments
-    cache = cache_dir / ("%s-%s.npy" % (tub_path.parent.name, tub_path.name))
-    if cache.is_file():
+    cache = cache_dir / ("%s-%s-%s.npy" % (tub_path.parent.name, tub_path.name, "live" if live_length else "usable"))
+    if cache.is_file() and cache.stat().st_mtime >= Path(__file__).stat().st_mtime:
         return np.load(cache)
     tub = pipeline.load_tubs([tub_path], FrameContract(), workdir, progress=False)[0]
     usable = tub.usable
     segs = segments(tub.index.indexes[usable])
     baseline = static_baseline(tub.cache.frames, usable, segs, window)
     values = image_signals(tub.cache.frames, usable, segs, baseline, window)["spots"]
+    if live_length:                     # as pipeline.score_tub lays out a full tub's raw signals
+        live = np.flatnonzero(tub.index.live)
+        out = np.full(len(live), np.nan)
+        out[tub.cache.valid[live]] = values
+        values = out
     np.save(cache, values)
     return values
 
@@ -66,7 +72,8 @@ def main(argv=None):
         if (bd.default_tubs_root() / name).is_dir():
             d = redecide.clean_tub_signals(out, name, bd.default_tubs_root())
             data["full:" + name] = dict(d, spots_w=spots_with_window(bd.default_tubs_root() / name, args.window,
-                                                                       cache_dir, out / "redecide" / "work"))
+                                                                       cache_dir, out / "redecide" / "work",
+                                                                       live_length=True))
     if not data:
         sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
     columns = list(dict.fromkeys(n if ":" in n else bd.base_name(n) for n in data))

@@ -870,7 +870,7 @@ VARIANT_LABEL = {
     "latref-central": "latref default, references among typical frames (`--ref-policy central`)",
     "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
     "latref-no-brightness": "latref without the brightness signal",
-    "latref-no-static": "latref without the still-structure signal",
+    "latref-no-static": "latref without the still-structure maximum (`static`; the spots stay)",
     "latref-no-colour": "latref without the mean-colour signals (warmth, tint)",
     "latref-no-spots": "latref without the round-spots signal (drops on the lens)",
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",

@@ -202,7 +202,11 @@ def calibration(results, cfg):
     out = {"signal": cfg.signal, "z": cfg.z, "window": cfg.window,
            "pcc": stats([r.smoothed for r in results], "pcc", cfg.z_for("pcc"))}
     for name in cfg.image_signals:
-        out[name] = stats([r.signals[name] for r in results], name, cfg.z_for(name))
+        st = stats([r.signals[name] for r in results], name, cfg.z_for(name))
+        if not np.isfinite(st["median"]):   # e.g. spots on tubs whose segments never fill the still window
+            logger.warning("no %s value on the training tubs: the model's calibration leaves it out", name)
+            continue
+        out[name] = st
     for name in STILL_SIGNALS:
         if name in out:
             out[name]["window"] = cfg.static_window

@@ -134,7 +134,7 @@ class StaticStructure(object):
 
     def score(self, ratio_map):
         """The frame's static signal: max of the 3x3-blurred excess over the baseline (NaN without one)."""
-        return self.scores(ratio_map)[0]
+        return self.scores(ratio_map, spots=False)[0]
 
     def scores(self, ratio_map, spots=True):
         """(static, spots) of one ratio map (see the module docstring); NaN without a baseline.
@@ -161,7 +161,7 @@ def _smoothed_derivatives(n, sigma):
     kernels = [np.array([[1.0], [2.0], [1.0]], np.float32)] + [
         cv2.getDerivKernels(d, 0, 3, ktype=cv2.CV_32F)[0] for d in (1, 2)]
     one = np.ones((1, 1), np.float32)
-    out = np.zeros((3, n // 2, n), np.float32)
+    out = np.zeros((3, (n + 1) // 2, n), np.float32)      # pyrDown rounds up
     for j in range(n):
         impulse = np.zeros((8, n), np.float32)
         impulse[:, j] = 1.0                              # every row the unit pixel j: rows stay equal
@@ -179,9 +179,11 @@ def _hessian_operators(shape, sigma):
     key = (tuple(shape), float(sigma))
     if key not in _HESSIAN_OPERATORS:
         y, x = _smoothed_derivatives(shape[0], sigma), _smoothed_derivatives(shape[1], sigma)
-        rows = np.concatenate([y[0], y[2], y[1]])                                 # y: smooth, d2, d1
+        rows = np.ascontiguousarray(np.concatenate([y[0], y[2], y[1]]))          # y: smooth, d2, d1
         cols = np.stack([x[2].T, x[0].T, 2.0 * x[1].T]).astype(np.float32)       # x: d2, smooth, 2 d1
-        _HESSIAN_OPERATORS[key] = (np.ascontiguousarray(rows), cols)
+        rows.setflags(write=False)
+        cols.setflags(write=False)
+        _HESSIAN_OPERATORS[key] = (rows, cols)
     return _HESSIAN_OPERATORS[key]
 
 
@@ -198,7 +200,7 @@ def spot_measure(excess, sigma=SPOT_SIGMA, share=SPOT_SHARE):
     import cv2
     e = np.asarray(excess, np.float32)
     rows, cols = _hessian_operators(e.shape, sigma)
-    h = np.matmul((rows @ e).reshape(3, e.shape[0] // 2, e.shape[1]), cols)
+    h = np.matmul((rows @ e).reshape(3, (e.shape[0] + 1) // 2, e.shape[1]), cols)
     spread = cv2.magnitude(h[0] - h[1], h[2])
     blob = h[0] + h[1]
     blob += spread                               # 2 x the larger eigenvalue: < 0 at round peaks only
@@ -227,6 +229,8 @@ class FrameSignals(object):
         self.static = StaticStructure(static_window, baseline=static_baseline) if static else None
         self.spots = bool(spots)
         self.last_ratio_map = None
+        if self.static is not None and self.spots and self.static.baseline is not None:
+            _hessian_operators(self.static.baseline.shape, SPOT_SIGMA)   # at start-up, not mid-drive
 
     def __call__(self, small_u8):
         """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static", "warmth", "tint", "spots"}."""

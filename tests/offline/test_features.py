@@ -25,11 +25,17 @@ def test_each_gap_free_segment_restarts_the_still_structure_memory_as_the_car_do
     for seg in segs:                                         # a fresh part per segment, frame by frame
         part = FrameSignals(static_baseline=base, static_window=window)
         want = [part(f) for f in frames[seg]]
-        for name in ("sharpness", "brightness", "static"):
+        for name in ("sharpness", "brightness", "static", "warmth", "tint", "spots"):
             np.testing.assert_allclose(got[name][seg], [w[name] for w in want], rtol=1e-6)
+        spots = got["spots"][seg]
+        assert np.isnan(spots[:window - 1]).all() and np.isfinite(spots[window - 1:]).all()   # full window only
     centred = image_signals(frames, positions, segs, base, window)
-    np.testing.assert_array_equal(centred["static"][:60], got["static"][10:70])     # value moves to the centre
-    assert np.all(centred["static"][60:70] == got["static"][69])                     # segment end keeps its last
+    for name in ("static", "spots"):                                                 # both read the still map
+        np.testing.assert_array_equal(centred[name][:60], got[name][10:70])          # value moves to the centre
+        assert np.all(centred[name][60:70] == got[name][69])                         # segment end keeps its last
+    no_spots = image_signals(frames, positions, segs, base, window, spots=False)
+    assert np.isnan(no_spots["spots"]).all()
+    np.testing.assert_array_equal(no_spots["static"], centred["static"])
     skipped = image_signals(frames, positions, segs, base, window, static=False)
     assert np.isnan(skipped["static"]).all()
     np.testing.assert_array_equal(skipped["sharpness"], got["sharpness"])

@@ -124,5 +124,7 @@ def test_spot_measure_operators_equal_the_cv2_chain(real_frames):
     for m in maps[20:]:
         excess = np.maximum(m - baseline, 0).astype(np.float32)
         assert spot_measure(excess) == pytest.approx(chain(excess), rel=1e-4, abs=1e-7)
-    wide = np.maximum(np.random.RandomState(3).rand(48, 80).astype(np.float32) - 0.5, 0)
-    assert spot_measure(wide) == pytest.approx(chain(wide), rel=1e-4)
+    rng = np.random.RandomState(3)
+    for shape in ((48, 80), (45, 64), (64, 9)):                      # odd sizes: pyrDown rounds up
+        other = np.maximum(rng.rand(*shape).astype(np.float32) - 0.5, 0)
+        assert spot_measure(other) == pytest.approx(chain(other), rel=1e-4), shape

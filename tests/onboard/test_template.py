@@ -148,7 +148,7 @@ def test_end_to_end_drive_tags_live_and_train_filter_drops_them(car_template, tm
                       LATREF_WINDOW=20, LATREF_MIN_FRAMES=10, LATREF_GUARD_MODE="cap", LATREF_GUARD_FRAMES=5,
                       # fitted on the first 15 s only, the model has not seen the replay's lighting: leave
                       # brightness out, as docs/onboard.md tells an owner whose light changed
-                      LATREF_SIGNALS="pcc,sharpness,static",
+                      LATREF_SIGNALS="pcc,sharpness,static,spots",
                       WEB_INIT_MODE="local", RECORD_DURING_AI=True)
     proc = _drive(car)
     assert proc.returncode == 0, proc.stdout[-4000:]
