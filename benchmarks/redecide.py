@@ -90,6 +90,35 @@ def clean_tub_signals(out, name, tubs_root):
     return data
 
 
+def decide_all(data, cfg, signal=None):
+    """{dataset: (recall, precision)}, or {full tub: frames flagged}, of one decision setting.
+
+    ``signal``: {dataset: array} to judge in place of that dataset's own values of a signal
+    (e.g. ``{"spots": ...}``, another way to compute it)."""
+    from donkey_latref.offline.thresholds import decide
+    from donkey_latref.offline.tubs import segments
+    result = {}
+    for name, d in data.items():
+        raw = {k: d[k] for k in ("pcc",) + cfg.image_signals}
+        for key, values in (signal or {}).items():
+            raw[key] = values[name]
+        flags = decide(raw, segments(d["indexes"]), cfg)["anomaly"] == 1
+        truth = d.get("truth")
+        if truth is not None and truth.any():
+            tp = int((flags & truth.astype(bool)).sum())
+            result[name] = (tp / float(truth.sum()), tp / float(max(flags.sum(), 1)))
+        else:
+            result[name] = int(flags.sum())
+    return result
+
+
+def pooled_cell(got):
+    """One table cell: mean recall / precision over draws, or the frames flagged on full tubs."""
+    if isinstance(got[0], int):
+        return "%d flagged" % sum(got)
+    return "%.3f / %.3f" % tuple(np.mean(got, axis=0))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
@@ -103,8 +132,6 @@ def main(argv=None):
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
     from donkey_latref.evaluation import bench_detect as bd
-    from donkey_latref.offline.thresholds import decide
-    from donkey_latref.offline.tubs import segments
     out = Path(args.out).expanduser().resolve()
     settings = [{}] + [parse_setting(s) for s in args.set]
     data = {}
@@ -131,24 +158,8 @@ def main(argv=None):
             cfg = dataclasses.replace(bd.default_thresholds(), **setting)
         except (TypeError, ValueError) as exc:
             sys.exit("bad --set %s: %s" % (setting, exc))
-        result = {}
-        for name in names:
-            d = data[name]
-            raw = {k: d[k] for k in ("pcc",) + cfg.image_signals}
-            flags = decide(raw, segments(d["indexes"]), cfg)["anomaly"] == 1
-            truth = d.get("truth")
-            if truth is not None and truth.any():
-                tp = int((flags & truth.astype(bool)).sum())
-                result[name] = (tp / float(truth.sum()), tp / float(max(flags.sum(), 1)))
-            else:
-                result[name] = int(flags.sum())
-        row = []
-        for c in columns:
-            got = [result[n] for n in draws[c]]
-            if isinstance(got[0], int):
-                row.append("%d flagged" % sum(got))
-            else:
-                row.append("%.3f / %.3f" % tuple(np.mean(got, axis=0)))
+        result = decide_all(data, cfg)
+        row = [pooled_cell([result[n] for n in draws[c]]) for c in columns]
         print("| %s | %s |" % (json.dumps(setting) if setting else "default", " | ".join(row)))
     return 0
 

@@ -57,48 +57,34 @@ def main(argv=None):
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
     from donkey_latref.evaluation import bench_detect as bd
-    from donkey_latref.offline.thresholds import decide
-    from donkey_latref.offline.tubs import segments
     out = Path(args.out).expanduser().resolve()
     cache_dir = out / "spots_window" / ("w%d" % args.window)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    data = {}
+    data, spots = {}, {}
     for name in bd.dataset_names(draws=redecide.MAX_DRAWS):
         if (out / "data" / name / "dataset.json").is_file():
             d = redecide.dataset_signals(out, name, bd)
             if d is not None:
-                data[name] = dict(d, spots_w=spots_with_window(out / "data" / name / "tub", args.window, cache_dir))
+                data[name] = d
+                spots[name] = spots_with_window(out / "data" / name / "tub", args.window, cache_dir)
     for name in redecide.CLEAN_TUBS:
         if (bd.default_tubs_root() / name).is_dir():
-            d = redecide.clean_tub_signals(out, name, bd.default_tubs_root())
-            data["full:" + name] = dict(d, spots_w=spots_with_window(bd.default_tubs_root() / name, args.window,
-                                                                       cache_dir, out / "redecide" / "work",
-                                                                       live_length=True))
+            data["full:" + name] = redecide.clean_tub_signals(out, name, bd.default_tubs_root())
+            spots["full:" + name] = spots_with_window(bd.default_tubs_root() / name, args.window, cache_dir,
+                                                      out / "redecide" / "work", live_length=True)
     if not data:
         sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
     columns = list(dict.fromkeys(n if ":" in n else bd.base_name(n) for n in data))
     print("| decision | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
     base = bd.default_thresholds()
-    rows = [("default (20-frame spots, z %g)" % base.spots_z, base, False)]
-    rows += [("%d-frame spots, z %g" % (args.window, z), dataclasses.replace(base, spots_z=z), True)
+    rows = [("default (20-frame spots, z %g)" % base.spots_z, base, None)]
+    rows += [("%d-frame spots, z %g" % (args.window, z), dataclasses.replace(base, spots_z=z), {"spots": spots})
              for z in args.spots_z]
-    for label, cfg, use_window in rows:
-        got = {}
-        for name, d in data.items():
-            raw = {k: d[k] for k in ("pcc",) + cfg.image_signals}
-            if use_window:
-                raw["spots"] = d["spots_w"]
-            flags = decide(raw, segments(d["indexes"]), cfg)["anomaly"] == 1
-            truth = d.get("truth")
-            column = name if ":" in name else bd.base_name(name)
-            if truth is not None and truth.any():
-                tp = int((flags & truth.astype(bool)).sum())
-                got.setdefault(column, []).append((tp / float(truth.sum()), tp / float(max(flags.sum(), 1))))
-            else:
-                got.setdefault(column, []).append(int(flags.sum()))
-        cells = ["%d flagged" % sum(v) if isinstance(v[0], int) else "%.3f / %.3f" % tuple(np.mean(v, axis=0))
-                 for v in (got[c] for c in columns)]
+    for label, cfg, signal in rows:
+        result = redecide.decide_all(data, cfg, signal)
+        cells = [redecide.pooled_cell([v for n, v in result.items() if (n if ":" in n else bd.base_name(n)) == c])
+                 for c in columns]
         print("| %s | %s |" % (label, " | ".join(cells)))
     return 0
 

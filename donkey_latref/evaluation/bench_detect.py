@@ -615,9 +615,10 @@ def _still_structure(ds: Dataset):
     from donkey_latref.offline.tubs import open_tub
     from donkey_latref.onboard.image_signals import STILL_SIGNALS
     usable, _, signals = tub_image_signals(ds.tub)
+    records = len(open_tub(ds.tub))
     out = {}
     for name in STILL_SIGNALS:
-        out[name] = np.full(len(open_tub(ds.tub)), np.nan)
+        out[name] = np.full(records, np.nan)
         out[name][usable] = signals[name]
     return out
 
