@@ -41,7 +41,7 @@ class ThresholdConfig:
     static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
     spots_z: float = 4.0           # fused: the z the round still spots (drops on the lens) must cross
-    spots_floor: float = 0.01      # fused: smallest rise of the spots signal that can flag (clean MAD ~0.02)
+    spots_floor: float = 0.04      # fused: smallest rise of the spots signal that can flag (clean tubs: <= 0.04)
     pcc_z: float = 7.0             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
