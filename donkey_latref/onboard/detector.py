@@ -8,7 +8,7 @@ stored in the model - the same decision as offline (``signal``):
 * ``"pcc"``: median PCC < the offline threshold;
 * ``"fused"`` (latref's offline default): the median PCC, or the median of
   any image signal the model was calibrated with (sharpness, brightness,
-  still structure on the lens, warmth and tint; ``image_signals``), is more than z robust
+  still structure on the lens and its round spots, warmth and tint; ``image_signals``), is more than z robust
   sigmas off its median over the training tubs, in the direction that
   corruption moves it; plus a 1-second scale for short crashes.
 

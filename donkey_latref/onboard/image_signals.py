@@ -154,7 +154,7 @@ class StaticStructure(object):
 
 
 def _smoothed_derivatives(n, sigma):
-    """(3, n // 2, n) operators along one axis: pyrDown, Gaussian(sigma / 2), then Sobel's 3-tap
+    """(3, (n + 1) // 2, n) operators along one axis: pyrDown, Gaussian(sigma / 2), then Sobel's 3-tap
     smoothing [1, 2, 1], first and second derivative - each column the response to one unit pixel,
     read off the same cv2 calls (reflect-101 borders), so ``A @ x`` is that chain applied to ``x``."""
     import cv2
