@@ -75,7 +75,7 @@ def load_frames(tub, n):
 def quick_detector(frames, epochs=2):
     """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default)."""
     from donkey_latref.offline.detector import LatrefDetector
-    from donkey_latref.offline.features import image_signals, static_baseline
+    from donkey_latref.offline.features import image_signals, still_baselines
     from donkey_latref.offline.pipeline import calibration
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.training import TrainConfig
@@ -84,8 +84,10 @@ def quick_detector(frames, epochs=2):
     det.fit(small, progress=False)
     cfg = det.thresholds
     everything, one_segment = np.arange(len(small)), [slice(0, len(small))]
-    det.static_baseline_ = static_baseline(small, everything, one_segment, cfg.static_window)
-    raw = image_signals(small, everything, one_segment, det.static_baseline_, cfg.static_window)
+    det.static_baseline_, det.spots_baseline_ = still_baselines(small, everything, one_segment, cfg.static_window,
+                                                                cfg.spots_window)
+    raw = image_signals(small, everything, one_segment, det.static_baseline_, cfg.static_window,
+                        spots_window=cfg.spots_window, spots_baseline=det.spots_baseline_)
     raw["pcc"] = det.score_samples(small).astype(np.float64)
     d = decide(raw, one_segment, cfg)
 
@@ -132,7 +134,8 @@ def torch_frame_fn(det, part):
     contract = det.contract
     decision = LiveDecision(part.window, signal=part.signal, threshold=part.threshold,
                             calibration=part.calibration, min_frames=part.min_frames)
-    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.thresholds.static_window)
+    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.thresholds.static_window,
+                           spots_window=det.thresholds.spots_window, spots_baseline=det.spots_baseline_)
 
     def run(frame):
         small, x = contract.prepare(frame)

@@ -18,7 +18,7 @@ from sklearn.metrics import roc_auc_score
 from donkey_latref.evaluation.corruptions import random_lens
 from donkey_latref.evaluation.tub_subset import occlusion
 from donkey_latref.offline.detector import LatrefDetector
-from donkey_latref.offline.features import image_signals, static_baseline
+from donkey_latref.offline.features import image_signals, still_baselines
 from donkey_latref.offline.thresholds import ThresholdConfig, decide
 from donkey_latref.onboard.image_signals import DIRECTIONS, IMAGE_SIGNALS, signed_z
 from donkey_latref.offline.training import TrainConfig
@@ -74,8 +74,11 @@ def main():
             frames, truth = corrupted(raw, kind, seed)
             det = LatrefDetector(train=TrainConfig(epochs=args.epochs, seed=seed, references=args.references)).fit(frames, progress=False)
             everything, one_segment = np.arange(len(frames)), [slice(0, len(frames))]
-            baseline = static_baseline(frames, everything, one_segment)
-            signals = image_signals(frames, everything, one_segment, baseline)
+            base = ThresholdConfig()
+            baseline, spots_baseline = still_baselines(frames, everything, one_segment, base.static_window,
+                                                       base.spots_window)
+            signals = image_signals(frames, everything, one_segment, baseline, base.static_window,
+                                    spots_window=base.spots_window, spots_baseline=spots_baseline)
             signals["pcc"] = det.score_samples(frames).astype(np.float64)
             cells = ["%.2f / %.2f" % rp(decide(signals, one_segment, cfg)["anomaly"] == 1, truth) for _, cfg in rules]
             aucs = ["%.3f" % roc_auc_score(truth, -signed_z(signals[n], np.median(signals[n]), 1.0, DIRECTIONS[n]))

@@ -1,13 +1,13 @@
-"""The round-spots signal read off a shorter still-structure window: does it cut the spill beside showers?
+"""The round-spots signal read off still maps of other lengths: what the spots' window trades.
 
-    python benchmarks/spots_window.py --out /tmp/latref-bench/quick --window 10 --spots-z 4 4.5 5
+    python benchmarks/spots_window.py --out /tmp/latref-bench/quick --window 20 --spots-z 4 4.5 5
 
-The default reads ``spots`` off the 20-frame still map, whose +-10-frame time resolution flags the
-frames just before and after a shower (docs/method.md). This recomputes ``spots`` on each grid
-dataset and full shared tub with another window (and a baseline of that window, fitted on the tub
-itself), re-decides the grid's seed-0 cells with it in place of the default's (everything else as
-``benchmarks/redecide.py`` does) and prints recall / precision per dataset, draws pooled. A candidate
-only: the package would need a second ring sum and a second stored baseline map for it.
+The default reads ``spots`` off a 10-frame still map with a baseline of its own (``spots_window``;
+the 20-frame static map's +-10-frame time resolution flagged the frames just before and after a
+shower, docs/method.md). This recomputes ``spots`` on each grid dataset and full shared tub with
+another window (and a baseline of that window, fitted on the tub itself), re-decides the grid's
+seed-0 cells with it in place of the default's (everything else as ``benchmarks/redecide.py``
+does) and prints recall / precision per dataset, draws pooled.
 """
 import argparse
 import contextlib
@@ -78,8 +78,9 @@ def main(argv=None):
     print("| decision | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
     base = bd.default_thresholds()
-    rows = [("default (20-frame spots, z %g)" % base.spots_z, base, None)]
-    rows += [("%d-frame spots, z %g" % (args.window, z), dataclasses.replace(base, spots_z=z), {"spots": spots})
+    rows = [("default (%d-frame spots, z %g)" % (base.spots_window, base.spots_z), base, None)]
+    rows += [("%d-frame spots, z %g" % (args.window, z), dataclasses.replace(base, spots_z=z, spots_window=args.window),
+              {"spots": spots})
              for z in args.spots_z]
     for label, cfg, signal in rows:
         result = redecide.decide_all(data, cfg, signal)

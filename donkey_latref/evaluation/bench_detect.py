@@ -596,18 +596,19 @@ def run_stats_cell(ds: Dataset):
 
 
 def tub_image_signals(tub_path):
-    """(usable positions, their _index, {sharpness, brightness, static}) of a tub, the still-structure
-    baseline fitted on the tub itself: the CAE-free half of the default's signals."""
+    """(usable positions, their _index, {every image signal}) of a tub, the still-structure
+    baselines fitted on the tub itself: the CAE-free half of the default's signals."""
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import image_signals
     from donkey_latref.offline.tubs import segments
     tub = pipeline.load_tubs([tub_path], FrameContract(), None, progress=False)[0]
-    window = default_thresholds().static_window
-    baseline = pipeline.fit_static_baseline([tub], window)
+    cfg = default_thresholds()
+    baseline, spots_baseline = pipeline.fit_still_baselines([tub], cfg.static_window, cfg.spots_window)
     usable = tub.usable
     indexes = tub.index.indexes[usable]
-    return usable, indexes, image_signals(tub.cache.frames, usable, segments(indexes), baseline, window)
+    return usable, indexes, image_signals(tub.cache.frames, usable, segments(indexes), baseline, cfg.static_window,
+                                          spots_window=cfg.spots_window, spots_baseline=spots_baseline)
 
 
 def _still_structure(ds: Dataset):

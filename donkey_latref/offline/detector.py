@@ -8,7 +8,9 @@ frames' order within a tub.
 
 A saved model is a folder: ``model.pt`` (weights) and ``config.json`` (every
 parameter, the frame contract, the offline threshold, a model id), so any
-model folder can be rebuilt and checked.
+model folder can be rebuilt and checked. Beside them, the still-structure
+baselines the image signals are judged against (``static_baseline.npy``, and
+``spots_baseline.npy`` for the spots' own shorter window).
 """
 import hashlib
 import json
@@ -24,12 +26,14 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.offline.model import CAE, CAEConfig
 from donkey_latref.offline.thresholds import ThresholdConfig
 from donkey_latref.offline.training import TrainConfig, reconstruction_pcc, to_batch, train_cae
+from donkey_latref.onboard.image_signals import STATIC_WINDOW
 
 logger = logging.getLogger(__name__)
 
 MODEL_FORMAT = "latref-cae"
 MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
+SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own still window's usual map (ThresholdConfig.spots_window)
 LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
 
 
@@ -54,6 +58,7 @@ class LatrefDetector:
         self.threshold_ = None
         self.calibration_ = None
         self.static_baseline_ = None   # the still-structure map of the training tubs (pipeline.fit)
+        self.spots_baseline_ = None    # ... of the spots' own window (None when it is the static window's)
         self.trained_on_ = []
         return self
 
@@ -105,11 +110,12 @@ class LatrefDetector:
         model_dir.mkdir(parents=True, exist_ok=True)
         torch.save({"state_dict": self.model_.state_dict(), "cae": self.cae.to_dict()}, model_dir / "model.pt")
         (model_dir / "config.json").write_text(json.dumps(self.config_dict(), indent=2))
-        baseline = getattr(self, "static_baseline_", None)
-        if baseline is not None:
-            np.save(model_dir / STATIC_BASELINE_FILE, np.asarray(baseline, np.float32))
-        elif (model_dir / STATIC_BASELINE_FILE).exists():
-            (model_dir / STATIC_BASELINE_FILE).unlink()   # a refit into the same folder: no stale map
+        for name, attr in ((STATIC_BASELINE_FILE, "static_baseline_"), (SPOTS_BASELINE_FILE, "spots_baseline_")):
+            baseline = getattr(self, attr, None)
+            if baseline is not None:
+                np.save(model_dir / name, np.asarray(baseline, np.float32))
+            elif (model_dir / name).exists():
+                (model_dir / name).unlink()   # a refit into the same folder: no stale map
         return model_dir.resolve()
 
     @classmethod
@@ -136,6 +142,9 @@ class LatrefDetector:
             thr = dict(cfg["thresholds"])
             # models saved before brightness and still structure joined the fused decision
             thr.setdefault("signals", LEGACY_FUSED_SIGNALS)
+            # ... and before the spots had a still window of their own and the static median held its edges
+            thr.setdefault("spots_window", thr.get("static_window", STATIC_WINDOW))
+            thr.setdefault("hold_edges", [])
             det = cls(cae=cae, train=TrainConfig(**cfg["train"]), thresholds=ThresholdConfig(**thr))
             state = torch.load(weights, map_location="cpu", weights_only=True)
             det.model_ = CAE(cae)
@@ -149,15 +158,8 @@ class LatrefDetector:
         det.history_ = cfg.get("history", [])
         det.threshold_ = cfg.get("threshold")
         det.calibration_ = cfg.get("calibration")
-        det.static_baseline_ = None
-        if (model_dir / STATIC_BASELINE_FILE).is_file():
-            try:
-                det.static_baseline_ = np.load(model_dir / STATIC_BASELINE_FILE).astype(np.float32)
-            except (OSError, ValueError) as exc:
-                raise LatrefError("%s/%s is unreadable (%s); refit the model" % (model_dir, STATIC_BASELINE_FILE, exc))
-            if det.static_baseline_.shape != (cae.height, cae.width):
-                raise LatrefError("%s/%s is %s, the model input %dx%d; refit the model"
-                                  % (model_dir, STATIC_BASELINE_FILE, det.static_baseline_.shape, cae.height, cae.width))
+        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae)
+        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae)
         det.trained_on_ = cfg.get("trained_on", [])
         det.reference_index_ = None
         det.model_dir_ = model_dir.resolve()
@@ -173,3 +175,18 @@ class LatrefDetector:
         want = (self.cae.height, self.cae.width, 3)
         if shape != want:
             raise LatrefError("frames are %s but the model takes %s (input size mismatch)" % (shape, want))
+
+
+def _load_map(model_dir, name, cae):
+    """A still-structure baseline saved beside the model, or None; LatrefError if unreadable or mis-sized."""
+    path = Path(model_dir) / name
+    if not path.is_file():
+        return None
+    try:
+        baseline = np.load(path).astype(np.float32)
+    except (OSError, ValueError) as exc:
+        raise LatrefError("%s/%s is unreadable (%s); refit the model" % (model_dir, name, exc))
+    if baseline.shape != (cae.height, cae.width):
+        raise LatrefError("%s/%s is %s, the model input %dx%d; refit the model"
+                          % (model_dir, name, baseline.shape, cae.height, cae.width))
+    return baseline

@@ -32,7 +32,7 @@ from donkey_latref import __version__
 from donkey_latref.contract import CONTRACT_VERSION, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.model import batch_pcc
-from donkey_latref.offline.detector import STATIC_BASELINE_FILE
+from donkey_latref.offline.detector import SPOTS_BASELINE_FILE, STATIC_BASELINE_FILE
 from donkey_latref.onboard.image_signals import encode_map, uses_still_maps
 from donkey_latref.onboard import runner as meta
 
@@ -169,6 +169,13 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                 raise LatrefError("the model's calibration uses the still-structure signal but the model folder has "
                                   "no %s; refit it" % STATIC_BASELINE_FILE)
             metadata[meta.META_STATIC_BASELINE] = encode_map(baseline)
+            spots_window = (detector.calibration_.get("spots") or {}).get("window")
+            if spots_window is not None and int(spots_window) != int(detector.thresholds.static_window):
+                spots_baseline = getattr(detector, "spots_baseline_", None)
+                if spots_baseline is None:
+                    raise LatrefError("the model's calibration reads the spots off a still window of their own but "
+                                      "the model folder has no %s; refit it" % SPOTS_BASELINE_FILE)
+                metadata[meta.META_SPOTS_BASELINE] = encode_map(spots_baseline)
     if size:
         metadata[meta.META_SOURCE_SIZE] = size
     graph = ScoringGraph(detector.model_).eval()

@@ -20,7 +20,7 @@ def sharpness(frames_u8):
 
 
 def image_signals(frames, positions, segments, static_baseline=None, static_window=STATIC_WINDOW, chunk=4096,
-                  centred=True, static=True, spots=True):
+                  centred=True, static=True, spots=True, spots_window=None, spots_baseline=None):
     """{signal: array over ``positions``} for frames read in order from ``frames`` (a memory map is fine).
 
     ``segments``: slices of ``positions`` that are gap-free in time; the still-structure
@@ -34,12 +34,14 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
     (precision 0.96 -> 1.00 office, 0.89 -> 0.96 tlz; docs/method.md).
 
     ``static``: False skips the still-structure maps (``static`` and ``spots`` all NaN);
-    ``spots``: False skips only the spots (a model calibrated before they existed).
+    ``spots``: False skips only the spots (a model calibrated before they existed);
+    ``spots_window`` / ``spots_baseline``: the spots' own still map (``FrameSignals``), each
+    centred on its own window.
     """
     out = {name: np.full(len(positions), np.nan) for name in IMAGE_SIGNALS}
     for seg in segments:
         extract = FrameSignals(static_baseline=static_baseline, static_window=static_window, static=static,
-                               spots=spots)
+                               spots=spots, spots_window=spots_window, spots_baseline=spots_baseline)
         idx = np.arange(len(positions))[seg]
         for s in range(0, len(idx), chunk):
             rows = idx[s:s + chunk]
@@ -47,11 +49,13 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
             for i, frame in zip(rows, block):
                 for name, value in extract(frame).items():
                     out[name][i] = value
-        lag = static_window // 2
-        if centred and len(idx) > lag:
+        if centred:
+            windows = {"static": static_window, "spots": spots_window or static_window}
             for name in STILL_SIGNALS:
-                trailing = out[name][idx]
-                out[name][idx] = np.concatenate([trailing[lag:], np.full(lag, trailing[-1])])
+                lag = windows[name] // 2
+                if len(idx) > lag:
+                    trailing = out[name][idx]
+                    out[name][idx] = np.concatenate([trailing[lag:], np.full(lag, trailing[-1])])
     return out
 
 
@@ -62,16 +66,27 @@ def static_baseline(frames, positions, segments, static_window=STATIC_WINDOW, ma
     static signal is the excess over this map. A median, so a lens stretch of a few
     percent of the tub does not become part of "usual".
     """
+    return still_baselines(frames, positions, segments, static_window, None, max_maps)[0]
+
+
+def still_baselines(frames, positions, segments, static_window=STATIC_WINDOW, spots_window=None,
+                    max_maps=BASELINE_MAPS):
+    """(static baseline, spots baseline) in one pass: ``static_baseline`` for each of the two
+    still windows; the second is None when ``spots_window`` is None or ``static_window``."""
     step = max(1, int(np.ceil(len(positions) / float(max_maps))))
-    maps = []
+    own = spots_window is not None and int(spots_window) != int(static_window)
+    maps, spot_maps = [], []
     k = 0
     for seg in segments:
-        extract = FrameSignals(static_window=static_window)
+        extract = FrameSignals(static_window=static_window, spots_window=spots_window if own else None)
         for p in positions[seg]:
             extract(np.asarray(frames[p]))
             if k % step == 0:
                 maps.append(extract.last_ratio_map.copy())
+                if own:
+                    spot_maps.append(extract.last_spots_map.copy())
             k += 1
     if not maps:
-        return None
-    return np.median(np.stack(maps), axis=0).astype(np.float32)
+        return None, None
+    median = lambda m: np.median(np.stack(m), axis=0).astype(np.float32)
+    return median(maps), (median(spot_maps) if own else None)

@@ -16,7 +16,7 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.offline import tagging
 from donkey_latref.offline.detector import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
-from donkey_latref.offline.features import image_signals, static_baseline
+from donkey_latref.offline.features import image_signals, still_baselines
 from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tubs import TubIndex, open_tub, segments, sidecar_dir
@@ -90,8 +90,10 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
     detector.fit(frames, progress=progress)
     detector.trained_on_ = [str(t.index.path) for t in tubs]
-    if uses_still_maps(detector.thresholds.image_signals):
-        detector.static_baseline_ = fit_static_baseline(tubs, detector.thresholds.static_window)
+    cfg = detector.thresholds
+    if uses_still_maps(cfg.image_signals):
+        detector.static_baseline_, detector.spots_baseline_ = fit_still_baselines(
+            tubs, cfg.static_window, cfg.spots_window if "spots" in cfg.image_signals else None)
     # The offline threshold that travels with the model to the car: the median of the
     # per-tub thresholds of the training tubs.
     results = [score_tub(t, detector) for t in tubs]
@@ -118,13 +120,17 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     if cfg.image_signals:
         use_static = uses_still_maps(cfg.image_signals)
         baseline = getattr(detector, "static_baseline_", None) if use_static else None
-        if use_static and baseline is None:
-            raise LatrefError("this model has no still-structure baseline (fitted before the static signal, or "
-                              "saved without it); refit it, or score with --signals without static and spots")
+        spots = "spots" in cfg.image_signals
+        own_spots = spots and cfg.spots_window != cfg.static_window
+        spots_baseline = getattr(detector, "spots_baseline_", None) if own_spots else None
+        if use_static and (baseline is None or (own_spots and spots_baseline is None)):
+            raise LatrefError("this model has no still-structure baseline (fitted before the static signal or the "
+                              "spots' own window, or saved without it); refit it, or score with --signals without "
+                              "static and spots")
         # per segment of the *usable* frames, so the still-structure memory never bridges a gap
         values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
-                               cfg.static_window, centred=cfg.static_centred, static=use_static,
-                               spots="spots" in cfg.image_signals)
+                               cfg.static_window, centred=cfg.static_centred, static=use_static, spots=spots,
+                               spots_window=cfg.spots_window if own_spots else None, spots_baseline=spots_baseline)
         for name in cfg.image_signals:
             raw[name] = raw_images[name] = np.full(len(live), np.nan)
             raw[name][usable_mask] = values[name]
@@ -137,18 +143,23 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
                      decided_by=d["decided_by"])
 
 
-def fit_static_baseline(tubs: List[LoadedTub], static_window):
-    """The still-structure baseline over the usable frames of the training tubs, in driving order."""
-    maps = []
+def fit_still_baselines(tubs: List[LoadedTub], static_window, spots_window=None):
+    """(static, spots) still-structure baselines over the usable frames of the training tubs, in
+    driving order; the spots' is None when they share the static window (``features.still_baselines``)."""
+    pairs = []
     for t in tubs:
         usable = t.usable
-        b = static_baseline(t.cache.frames, usable, segments(t.index.indexes[usable]), static_window)
-        if b is not None:
-            maps.append(b)
-    if not maps:
-        return None
-    # one tub: its own median; several: the per-pixel median of the tubs' medians (each tub one vote)
-    return maps[0] if len(maps) == 1 else np.median(np.stack(maps), axis=0).astype(np.float32)
+        pair = still_baselines(t.cache.frames, usable, segments(t.index.indexes[usable]), static_window, spots_window)
+        if pair[0] is not None:
+            pairs.append(pair)
+    if not pairs:
+        return None, None
+
+    def vote(maps):   # one tub: its own median; several: the per-pixel median of the tubs' medians
+        if maps[0] is None:
+            return None
+        return maps[0] if len(maps) == 1 else np.median(np.stack(maps), axis=0).astype(np.float32)
+    return vote([p[0] for p in pairs]), vote([p[1] for p in pairs])
 
 
 def _pcc(frames, positions, detector, chunk=8192):
@@ -209,7 +220,7 @@ def calibration(results, cfg):
         out[name] = st
     for name in STILL_SIGNALS:
         if name in out:
-            out[name]["window"] = cfg.static_window
+            out[name]["window"] = cfg.still_window(name)
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:

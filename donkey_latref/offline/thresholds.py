@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_WINDOW
+from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW
 
 MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals, by default (docs/method.md: what each one catches)
@@ -42,6 +42,9 @@ class ThresholdConfig:
     static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
     spots_z: float = 4.0           # fused: the z the round still spots (drops on the lens) must cross
     spots_floor: float = 0.04      # fused: smallest rise of the spots signal that can flag (clean tubs: <= 0.04)
+    spots_window: int = SPOTS_WINDOW  # fused: frames in the still map the spots are read off (its own baseline)
+    hold_edges: tuple = ("static",)   # fused, offline: these signals' median holds its nearest full window at a
+                                      # segment's edges (docs/method.md: a cut window weighs a bump there double)
     pcc_z: float = 7.0             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
@@ -57,8 +60,12 @@ class ThresholdConfig:
         if unknown or "pcc" not in self.signals or len(self.signals) < 2:
             raise ValueError("fused signals must include pcc and at least one of %s, got %s"
                              % (", ".join(n for n in DIRECTIONS if n != "pcc"), ",".join(self.signals)))
-        if self.static_window < 2:
-            raise ValueError("static_window must be >= 2")
+        if self.static_window < 2 or self.spots_window < 2:
+            raise ValueError("static_window and spots_window must be >= 2")
+        self.hold_edges = tuple(self.hold_edges)
+        if any(n not in DIRECTIONS for n in self.hold_edges):
+            raise ValueError("hold_edges must name signals of %s, got %s" % (", ".join(DIRECTIONS),
+                                                                             ",".join(self.hold_edges)))
         if self.static_z <= 0 or self.spots_z <= 0:
             raise ValueError("static_z and spots_z must be > 0")
         if self.colour_z <= 0:
@@ -79,6 +86,7 @@ class ThresholdConfig:
     def to_dict(self):
         d = asdict(self)
         d["signals"] = list(self.signals)
+        d["hold_edges"] = list(self.hold_edges)
         return d
 
     @property
@@ -101,6 +109,10 @@ class ThresholdConfig:
         if name == "pcc" and self.signal == "fused" and self.pcc_z:
             return self.pcc_z
         return self.z
+
+    def still_window(self, name):
+        """Frames in the still map signal ``name`` ("static" or "spots") is read off."""
+        return {"static": self.static_window, "spots": self.spots_window}[name]
 
     def short_z_for(self, name):
         """The z signal ``name`` must cross on the 1-second scale: its long-scale z times short_z / z
@@ -133,11 +145,22 @@ def centred_median(values, window):
             return np.nanmedian(windows, axis=1)
 
 
-def smooth_segments(values, segments, window):
-    """Apply centred_median to each segment (list of slices) separately."""
+def smooth_segments(values, segments, window, hold=False):
+    """Apply centred_median to each segment (list of slices) separately.
+
+    ``hold``: in a segment of at least ``window`` frames, the frames whose centred window the
+    segment's edge cuts take the median of the nearest full window (else the cut window's
+    median, over as few as half the frames: a natural bump at a tub's end weighs double)."""
     out = np.full(len(values), np.nan)
     for seg in segments:
-        out[seg] = centred_median(values[seg], window)
+        part = centred_median(values[seg], window)
+        n = len(part)
+        if hold and window > 1 and n >= window:
+            before = window // 2
+            after = window - before - 1
+            part[:before] = part[before]
+            part[n - after:] = part[n - after - 1]
+        out[seg] = part
     return out
 
 
@@ -242,7 +265,7 @@ def decide(raw, segments, cfg: ThresholdConfig):
     (robust z; flag below -cfg.z), the short-scale curves, the signal that decided each
     frame (e.g. "static", or "pcc@20" for the 20-frame scale) and the 0/1 flags.
     """
-    smoothed = {name: smooth_segments(raw[name], segments, cfg.window)
+    smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
     decision, decided_by, short = None, None, None

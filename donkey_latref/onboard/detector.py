@@ -35,10 +35,11 @@ import time
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STILL_SIGNALS, FrameSignals, decode_map,
+from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, FrameSignals, decode_map,
                                                  signed_z, uses_still_maps)
 from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
-                                          META_STATIC_BASELINE, META_WINDOW, OnboardModelError, OnnxRunner)
+                                          META_SPOTS_BASELINE, META_STATIC_BASELINE, META_WINDOW, OnboardModelError,
+                                          OnnxRunner)
 
 logger = logging.getLogger(__name__)
 
@@ -334,23 +335,34 @@ class AnomalyDetector(object):
                     if self._decision.image_signals else "", self.min_frames)
 
     def _frame_signals(self, model_path, meta):
-        """The image-signal extractor, with the still-structure baseline the model was fitted with."""
+        """The image-signal extractor, with the still-structure baselines the model was fitted with.
+
+        The spots have a still window and baseline of their own when the export carries one
+        (``latref.spots_baseline``); models exported before read them off the static map."""
         wanted = self._decision.image_signals
-        baseline, window = None, None
-        if uses_still_maps(wanted):
+        still = uses_still_maps(wanted)
+        baseline = spots_baseline = spots_window = None
+        static_window = STATIC_WINDOW
+        if still:
             try:
+                cal = self.calibration
+                spots_window = int(cal["spots"]["window"]) if "spots" in wanted else None
+                own = spots_window is not None and bool(meta.get(META_SPOTS_BASELINE))
+                static_window = int(cal["static"]["window"]) if "static" in cal else (
+                    STATIC_WINDOW if own or spots_window is None else spots_window)
                 baseline = decode_map(meta.get(META_STATIC_BASELINE, ""))
-                window = int(next(self.calibration[n]["window"] for n in STILL_SIGNALS if n in wanted))
+                spots_baseline = decode_map(meta[META_SPOTS_BASELINE]) if own else None
             except (ValueError, KeyError, TypeError):
                 raise OnboardModelError("%s: its calibration uses the still-structure signals but the model has no "
-                                        "readable %s / static window; re-export it" % (model_path, META_STATIC_BASELINE))
-            if baseline.shape != (self.contract.height, self.contract.width):
-                raise OnboardModelError("%s: static baseline is %dx%d, the model input %dx%d; re-export it"
-                                        % ((model_path,) + baseline.shape + (self.contract.height,
-                                                                             self.contract.width)))
+                                        "readable %s / still windows; re-export it" % (model_path, META_STATIC_BASELINE))
+            for name, m in ((META_STATIC_BASELINE, baseline), (META_SPOTS_BASELINE, spots_baseline)):
+                if m is not None and m.shape != (self.contract.height, self.contract.width):
+                    raise OnboardModelError("%s: %s is %dx%d, the model input %dx%d; re-export it"
+                                            % ((model_path, name) + m.shape + (self.contract.height,
+                                                                               self.contract.width)))
         try:
-            return FrameSignals(static_baseline=baseline, static_window=window or STATIC_WINDOW,
-                                static=uses_still_maps(wanted), spots="spots" in wanted)
+            return FrameSignals(static_baseline=baseline, static_window=static_window, static=still,
+                                spots="spots" in wanted, spots_window=spots_window, spots_baseline=spots_baseline)
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
 

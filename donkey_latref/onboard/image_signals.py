@@ -30,7 +30,10 @@ What the autoencoder's PCC misses (docs/method.md has the numbers):
   large only where the map peaks in every direction, about 0 along a line),
   averaged over the frame's top 2% of pixels, counts several drops at once.
   It lifts the still-structure z of faint or fast-sliding drops from 1.7-3.4
-  to 8-14 on the detection grid (docs/method.md).
+  to 8-14 on the detection grid (docs/method.md). It is read off a map of its
+  own over the last ``SPOTS_WINDOW`` (10) frames, with a baseline of that
+  window: half the 20-frame map's time resolution, so the frames beside a
+  shower are not flagged with it (the same ring of Laplacians, a second sum).
 
 All work on the frame at model size (the frame contract's resize), so they
 cost tens of microseconds per frame. ``FrameSignals`` is stateful (the static
@@ -52,6 +55,7 @@ IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint", "spots")
 #: the signals read off the still-structure map: they need its baseline and window
 STILL_SIGNALS = ("static", "spots")
 STATIC_WINDOW = 20   # frames (1 s at 20 Hz): long enough for the scene to move, short enough to react
+SPOTS_WINDOW = 10    # frames in the map the spots are read off: drops are round in half a second too
 STATIC_EPS = 2.0     # gray levels per pixel: keeps flat, textureless regions from reading as "still"
 SPOT_SIGMA = 2.5     # pixels at model size: the scale of the blob measure (drops 1-6 px in radius at 64x64)
 SPOT_SHARE = 0.02    # the share of the frame's pixels whose blob measure is averaged
@@ -98,38 +102,59 @@ class StaticStructure(object):
     sum per term and no second filter per frame. The sums hold integers (a
     uint8 frame's Laplacian is an integer in [-1020, 1020]) far below 2**24,
     so float32 keeps them exact: they never drift however long the car drives.
+
+    ``spots_window`` (default ``window``): the spots are read off the map of the last
+    that many frames, against ``spots_baseline`` (that window's usual map; ``baseline``
+    when the two windows are the same) - a second running sum over the same ring.
     """
 
-    def __init__(self, window=STATIC_WINDOW, eps=STATIC_EPS, baseline=None):
-        if int(window) < 2:
-            raise ValueError("the static signal needs a window of >= 2 frames, got %r" % (window,))
+    def __init__(self, window=STATIC_WINDOW, eps=STATIC_EPS, baseline=None, spots_window=None, spots_baseline=None):
+        spots_window = window if spots_window is None else spots_window
+        if int(window) < 2 or int(spots_window) < 2:
+            raise ValueError("the still-structure maps need windows of >= 2 frames, got %r and %r"
+                             % (window, spots_window))
         self.window = int(window)
+        self.spots_window = int(spots_window)
         self.eps = float(eps)
         self.baseline = None if baseline is None else np.asarray(baseline, dtype=np.float32)
+        if spots_baseline is None and self.spots_window == self.window:
+            spots_baseline = self.baseline
+        self.spots_baseline = None if spots_baseline is None else np.asarray(spots_baseline, dtype=np.float32)
         self.clear()
 
     def clear(self):
-        self._ring = None          # (window, 2, H, W): signed and absolute Laplacian of the last frames
-        self._sums = None          # (2, H, W)
+        self._ring = None          # (max window, 2, H, W): signed and absolute Laplacian of the last frames
+        self._sums = None          # {window: (2, H, W)}
         self._count = 0
         self._next = 0
+        self.spots_map = None      # the ratio map the spots are read off (the last push)
 
     def push(self, laplacian):
         """Add one frame's Laplacian (float32, of the uint8 gray frame); returns the current ratio map."""
         shape = np.shape(laplacian)
+        size = max(self.window, self.spots_window)
         if self._ring is None or self._ring.shape[2:] != shape:
-            self._ring = np.zeros((self.window, 2) + tuple(shape), np.float32)
-            self._sums = np.zeros((2,) + tuple(shape), np.float32)
+            self._ring = np.zeros((size, 2) + tuple(shape), np.float32)
+            self._sums = {w: np.zeros((2,) + tuple(shape), np.float32) for w in {self.window, self.spots_window}}
             self._count = self._next = 0
+        for w, sums in self._sums.items():
+            if self._count >= w:
+                sums -= self._ring[(self._next - w) % size]      # the frame leaving this window
         slot = self._ring[self._next]
-        self._sums -= slot                       # the frame leaving the window (zeros while filling)
         slot[0] = laplacian
         np.abs(laplacian, out=slot[1])
-        self._sums += slot
-        self._next = (self._next + 1) % self.window
-        self._count = min(self._count + 1, self.window)
-        ratio = np.abs(self._sums[0])
-        ratio /= self._sums[1] + np.float32(self.eps * self._count)
+        for sums in self._sums.values():
+            sums += slot
+        self._next = (self._next + 1) % size
+        self._count = min(self._count + 1, size)
+        ratio = self._ratio(self.window)
+        self.spots_map = ratio if self.spots_window == self.window else self._ratio(self.spots_window)
+        return ratio
+
+    def _ratio(self, window):
+        sums = self._sums[window]
+        ratio = np.abs(sums[0])
+        ratio /= sums[1] + np.float32(self.eps * min(self._count, window))
         return ratio
 
     def score(self, ratio_map):
@@ -139,15 +164,23 @@ class StaticStructure(object):
     def scores(self, ratio_map, spots=True):
         """(static, spots) of one ratio map (see the module docstring); NaN without a baseline.
 
-        ``spots`` is NaN until the window is full: over a few frames everything is still, and
-        a map of round peaks everywhere would read as a shower of drops at every start."""
+        The spots are read off ``spots_map`` (the last push's map of ``spots_window``
+        frames; ``ratio_map`` itself when the windows are the same). They are NaN until
+        that window is full: over a few frames everything is still, and a map of round
+        peaks everywhere would read as a shower of drops at every start."""
         import cv2
-        if self.baseline is None or self.baseline.shape != ratio_map.shape:
-            return float("nan"), float("nan")
-        excess = np.subtract(ratio_map, self.baseline)
-        np.maximum(excess, np.float32(0.0), out=excess)
-        static = float(cv2.minMaxLoc(cv2.blur(excess, (3, 3)))[1])
-        return static, (spot_measure(excess) if spots and self._count >= self.window else float("nan"))
+        static = spot = float("nan")
+        if self.baseline is not None and self.baseline.shape == ratio_map.shape:
+            excess = np.subtract(ratio_map, self.baseline)
+            np.maximum(excess, np.float32(0.0), out=excess)
+            static = float(cv2.minMaxLoc(cv2.blur(excess, (3, 3)))[1])
+        if spots and self._count >= self.spots_window:
+            source = ratio_map if self.spots_window == self.window or self.spots_map is None else self.spots_map
+            if self.spots_baseline is not None and self.spots_baseline.shape == source.shape:
+                excess = np.subtract(source, self.spots_baseline)
+                np.maximum(excess, np.float32(0.0), out=excess)
+                spot = spot_measure(excess)
+        return static, spot
 
     def __len__(self):
         return self._count
@@ -217,20 +250,30 @@ class FrameSignals(object):
 
     Args:
         static_baseline: the track's usual still-structure map (from ``latref fit``);
-            None leaves ``static`` and ``spots`` NaN (unknown).
+            None leaves ``static`` NaN (unknown), and ``spots`` too when they share a window.
         static_window: frames in the static signal's running mean.
         static: False skips the still-structure maps (``static`` and ``spots`` are then
             NaN), for a decision that does not use them - they are most of the per-frame cost.
         spots: False skips the blob measure alone (``spots`` NaN), for a model calibrated
             before it existed.
+        spots_window, spots_baseline: the map the spots are read off and its usual map
+            (default: the static signal's own; models fitted before the spots had a window
+            of their own).
     """
 
-    def __init__(self, static_baseline=None, static_window=STATIC_WINDOW, static=True, spots=True):
-        self.static = StaticStructure(static_window, baseline=static_baseline) if static else None
+    def __init__(self, static_baseline=None, static_window=STATIC_WINDOW, static=True, spots=True,
+                 spots_window=None, spots_baseline=None):
+        self.static = StaticStructure(static_window, baseline=static_baseline, spots_window=spots_window,
+                                      spots_baseline=spots_baseline) if static else None
         self.spots = bool(spots)
         self.last_ratio_map = None
-        if self.static is not None and self.spots and self.static.baseline is not None:
-            _hessian_operators(self.static.baseline.shape, SPOT_SIGMA)   # at start-up, not mid-drive
+        if self.static is not None and self.spots and self.static.spots_baseline is not None:
+            _hessian_operators(self.static.spots_baseline.shape, SPOT_SIGMA)   # at start-up, not mid-drive
+
+    @property
+    def last_spots_map(self):
+        """The last frame's map of the spots window (the still map itself when the windows are the same)."""
+        return None if self.static is None or self.last_ratio_map is None else self.static.spots_map
 
     def __call__(self, small_u8):
         """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static", "warmth", "tint", "spots"}."""

@@ -29,6 +29,7 @@ META_WINDOW = "latref.window"              # offline median filter window (frame
 META_SIGNAL = "latref.signal"              # offline decision: "pcc" or "fused" (PCC or sharpness)
 META_CALIBRATION = "latref.calibration"    # JSON: z, medians and robust sigmas of the smoothed signals
 META_STATIC_BASELINE = "latref.static_baseline"  # image_signals.encode_map of the still-structure baseline
+META_SPOTS_BASELINE = "latref.spots_baseline"    # ... of the spots' own still window (when it is not the static's)
 META_MODEL_ID = "latref.model_id"
 META_SOURCE_SIZE = "latref.source_size"    # "WxH" of the camera frames it was trained on (optional)
 META_OUTPUTS = "latref.outputs"            # comma-separated output names, in order

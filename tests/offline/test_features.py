@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 
 from donkey_latref.contract import FrameContract
-from donkey_latref.offline.features import image_signals, static_baseline
+from donkey_latref.offline.features import image_signals, static_baseline, still_baselines
 from donkey_latref.onboard.image_signals import FrameSignals
 from shared_tubs import OFFICE, needs_shared
 
@@ -39,3 +39,25 @@ def test_each_gap_free_segment_restarts_the_still_structure_memory_as_the_car_do
     skipped = image_signals(frames, positions, segs, base, window, static=False)
     assert np.isnan(skipped["static"]).all()
     np.testing.assert_array_equal(skipped["sharpness"], got["sharpness"])
+
+
+@needs_shared
+def test_the_spots_own_window_has_its_own_baseline_and_centre():
+    """still_baselines fits both maps in one pass (each equal to a pass of its own); the spots of a
+    10-frame map are centred by 5 frames, the static signal by 10, each as the car computes it."""
+    frames = _frames(120)
+    positions, segs = np.arange(len(frames)), [slice(0, 70), slice(70, 120)]
+    base20, base10 = still_baselines(frames, positions, segs, 20, 10)
+    np.testing.assert_array_equal(base20, static_baseline(frames, positions, segs, 20))
+    np.testing.assert_array_equal(base10, static_baseline(frames, positions, segs, 10))
+    assert still_baselines(frames, positions, segs, 20, 20)[1] is None      # one window: one map
+    trailing = image_signals(frames, positions, segs, base20, 20, centred=False, spots_window=10,
+                             spots_baseline=base10)
+    for seg in segs:
+        part = FrameSignals(static_baseline=base20, static_window=20, spots_window=10, spots_baseline=base10)
+        want = [part(f)["spots"] for f in frames[seg]]
+        np.testing.assert_allclose(trailing["spots"][seg], want, rtol=1e-6)
+        assert np.isnan(trailing["spots"][seg][:9]).all() and np.isfinite(trailing["spots"][seg][9:]).all()
+    centred = image_signals(frames, positions, segs, base20, 20, spots_window=10, spots_baseline=base10)
+    np.testing.assert_array_equal(centred["spots"][:65], trailing["spots"][5:70])
+    np.testing.assert_array_equal(centred["static"][:60], trailing["static"][10:70])

@@ -34,3 +34,29 @@ def test_round_spots_catch_a_faint_shower_the_still_maximum_misses():
     assert z["static"][inside].max() < cfg.static_z                 # the maximum never crosses its z here
     assert z["spots"][inside].min() > cfg.spots_z                   # the spots do, on every frame
     assert z["spots"][clean].max() < 2.0                            # and stay calm on the clean frames around
+
+
+@needs_shared
+def test_the_static_median_holds_its_last_full_window_where_a_tub_is_cut():
+    """The office tub cut at live frame 10,680 (the end of a detection-grid subset): the still structure
+    rises naturally over its last two seconds. The shrinking median there sees them as half its window and
+    flags 27 clean frames; held at the last full window (the default), it flags none."""
+    import cv2
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline.features import image_signals, static_baseline
+    from donkey_latref.offline.thresholds import ThresholdConfig, fused_terms, smooth_segments
+    from donkey_latref.offline.tubs import open_tub
+    index = open_tub(OFFICE)
+    live = np.flatnonzero(index.live)
+    contract = FrameContract()
+    frames = np.stack([contract.resize(cv2.cvtColor(cv2.imread(index.images[i]), cv2.COLOR_BGR2RGB))
+                       for i in live[9680:10680]])
+    positions, segment = np.arange(len(frames)), [slice(0, len(frames))]
+    static = image_signals(frames, positions, segment, static_baseline(frames, positions, segment), spots=False)
+    cfg = ThresholdConfig()
+    assert cfg.hold_edges == ("static",)
+    terms = {hold: fused_terms({"static": smooth_segments(static["static"], segment, cfg.window, hold=hold)},
+                               cfg)["static"] for hold in (False, True)}
+    assert (terms[False][-50:] < -cfg.z).sum() > 10 and not (terms[False][:-50] < -cfg.z).any()
+    assert not (terms[True] < -cfg.z).any()
+    np.testing.assert_array_equal(terms[True][50:-49], terms[False][50:-49])    # inside: the same median

@@ -14,6 +14,17 @@ def test_centred_median_is_centred_and_shrinks_at_edges():
     assert s[9] == np.median(v[7:10])
 
 
+def test_held_edges_take_the_nearest_full_window():
+    v = np.arange(300, dtype=float)
+    held, cut = smooth_segments(v, [slice(0, 300)], 100, hold=True), smooth_segments(v, [slice(0, 300)], 100)
+    assert (held[:50] == cut[50]).all() and (held[251:] == cut[250]).all()    # offsets -50..+49
+    np.testing.assert_array_equal(held[50:251], cut[50:251])
+    short = np.arange(60, dtype=float)                                         # shorter than the window: as before
+    np.testing.assert_array_equal(smooth_segments(short, [slice(0, 60)], 100, hold=True), centred_median(short, 100))
+    with pytest.raises(ValueError, match="hold_edges"):
+        ThresholdConfig(hold_edges=("nonsense",))
+
+
 def test_median_filter_erases_short_dips_and_keeps_long_ones():
     v = np.ones(400)
     v[100:130] = 0.0   # 30-frame dip: shorter than half the window

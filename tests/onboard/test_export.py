@@ -128,6 +128,44 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     assert part._decision.image_signals == ("sharpness",)
 
 
+def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(model_dir, real_frames, tmp_path):
+    """The spots' 10-frame map has a baseline of its own in the folder and the export, and the car reads
+    the spots off it as offline; a session-7 model (spots off the 20-frame map, no held edges) keeps that."""
+    import shutil
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.export import export_detector, read_metadata
+    from donkey_latref.onboard.detector import AnomalyDetector
+    from donkey_latref.onboard.image_signals import decode_map
+    det = LatrefDetector.load(model_dir)
+    assert det.thresholds.spots_window == 10 and det.calibration_["spots"]["window"] == 10
+    assert det.spots_baseline_.shape == (64, 64) and not np.array_equal(det.spots_baseline_, det.static_baseline_)
+    meta = read_metadata(export_detector(det, tmp_path / "new.onnx"))
+    np.testing.assert_array_equal(decode_map(meta["latref.spots_baseline"]), det.spots_baseline_)
+    part = AnomalyDetector(str(tmp_path / "new.onnx"))
+    assert part._signals.static.spots_window == 10 and part._signals.static.window == 20
+    old = tmp_path / "old"
+    shutil.copytree(str(model_dir), str(old))
+    (old / "spots_baseline.npy").unlink()
+    cfg = json.loads((old / "config.json").read_text())
+    for key in ("spots_window", "hold_edges"):
+        del cfg["thresholds"][key]
+    cfg["calibration"]["spots"]["window"] = 20
+    (old / "config.json").write_text(json.dumps(cfg))
+    legacy = LatrefDetector.load(old)
+    assert legacy.thresholds.spots_window == 20 and legacy.thresholds.hold_edges == ()
+    assert legacy.spots_baseline_ is None
+    path = export_detector(legacy, tmp_path / "old.onnx")
+    assert "latref.spots_baseline" not in read_metadata(path)
+    part = AnomalyDetector(str(path))
+    static = part._signals.static
+    assert static.spots_window == 20 and static.spots_baseline is static.baseline
+    values = [part.score(f) for f in real_frames[:25]]
+    assert np.isnan(values[18]["spots"]) and np.isfinite(values[19]["spots"])     # a full 20-frame window
+    det.spots_baseline_ = None
+    with pytest.raises(LatrefError, match="spots_baseline.npy"):
+        export_detector(det, tmp_path / "x.onnx")
+
+
 def test_part_refuses_a_static_calibration_without_its_baseline(model_dir, tmp_path):
     from donkey_latref.offline.detector import LatrefDetector
     from donkey_latref.offline.export import export_detector

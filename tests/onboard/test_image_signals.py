@@ -128,3 +128,31 @@ def test_spot_measure_operators_equal_the_cv2_chain(real_frames):
     for shape in ((48, 80), (45, 64), (64, 9)):                      # odd sizes: pyrDown rounds up
         other = np.maximum(rng.rand(*shape).astype(np.float32) - 0.5, 0)
         assert spot_measure(other) == pytest.approx(chain(other), rel=1e-4), shape
+
+
+def test_the_spots_own_shorter_window_is_a_second_sum_over_the_same_ring(real_frames):
+    """spots_window 10 beside a 20-frame static map: its map is exactly a 10-frame structure's, the static
+    map is untouched, and the spots stay unknown until the 10 frames are there (the ring wraps many times)."""
+    frames = _drive(real_frames, 64) * 3
+    laps = [cv2.Laplacian(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY), cv2.CV_32F) for f in frames]
+    both, alone20, alone10 = StaticStructure(20, spots_window=10), StaticStructure(20), StaticStructure(10)
+    for lap in laps:
+        m = both.push(lap)
+        np.testing.assert_array_equal(m, alone20.push(lap))
+        np.testing.assert_array_equal(both.spots_map, alone10.push(lap))
+    base20 = np.median(np.stack(_ratio_maps(frames[:40], 20)), axis=0)
+    base10 = np.median(np.stack(_ratio_maps(frames[:40], 10)), axis=0)
+    own = FrameSignals(static_baseline=base20, spots_window=10, spots_baseline=base10)
+    shared10 = FrameSignals(static_baseline=base10, static_window=10)      # the spots of a plain 10-frame map
+    plain = FrameSignals(static_baseline=base20)
+    for k, f in enumerate(frames[:40]):
+        a, b, c = own(f), shared10(f), plain(f)
+        assert a["static"] == c["static"]                                   # the static signal does not move
+        if k < 9:
+            assert np.isnan(a["spots"])
+        else:
+            assert a["spots"] == pytest.approx(b["spots"], rel=1e-6, abs=1e-9)
+    np.testing.assert_array_equal(own.last_spots_map, shared10.last_ratio_map)
+    assert np.isnan(FrameSignals(static_baseline=base20, spots_window=10)(frames[0])["spots"])  # no own baseline
+    with pytest.raises(ValueError, match=">= 2"):
+        StaticStructure(20, spots_window=1)
