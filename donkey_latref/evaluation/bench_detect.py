@@ -508,7 +508,7 @@ SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
                     "latref-no-colour": _default_without("warmth", "tint"),
                     "latref-no-spots": _default_without("spots")}
 #: the default's decision without one of its options, on the same cells (docs/method.md)
-DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}}
+DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}, "latref-no-hold": {"hold_edges": ()}}
 
 
 def _signal_ablations(det, res, truth):
@@ -863,7 +863,7 @@ def draws_markdown(agg, variants=POOLED_VARIANTS):
 
 # -- the report -----------------------------------------------------------------------------
 VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-colour", "latref-no-spots",
-                 "latref-no-extend", "ablation",
+                 "latref-no-extend", "latref-no-hold", "ablation",
                  "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static",
                  "stat:spots"]
 VARIANT_LABEL = {
@@ -876,6 +876,7 @@ VARIANT_LABEL = {
     "latref-no-colour": "latref without the mean-colour signals (warmth, tint)",
     "latref-no-spots": "latref without the round-spots signal (drops on the lens)",
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
+    "latref-no-hold": "latref with the still-structure median shrinking at a tub's edges (`hold_edges=()`)",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL (generator PCC, paper threshold)",
     "gcl-D": "GCL (discriminator score, p > 0.5)",
