@@ -50,14 +50,14 @@ def parse_setting(text):
     return out
 
 
-def _spots_window():
+def spots_window_now():
     from donkey_latref.offline.thresholds import ThresholdConfig
     return ThresholdConfig().spots_window
 
 
-def _current(cached):
+def signals_current(cached):
     """Whether a cache holds every image signal, the spots read off today's default window."""
-    return all(k in cached for k in IMAGE_SIGNALS) and int(cached.get("spots_window", -1)) == _spots_window()
+    return all(k in cached for k in IMAGE_SIGNALS) and int(cached.get("spots_window", -1)) == spots_window_now()
 
 
 def dataset_signals(out, name, bd):
@@ -73,11 +73,11 @@ def dataset_signals(out, name, bd):
     cell_path = cells[-1]
     if cache.is_file() and cache.stat().st_mtime >= cell_path.stat().st_mtime:
         data = dict(np.load(cache))
-        if _current(data):                              # a cache from before a signal changed is recomputed
+        if signals_current(data):                              # a cache from before a signal changed is recomputed
             return data
     pcc = np.asarray(json.loads(cell_path.read_text())["curves"]["latref"]["score"], float)
     usable, indexes, raw = bd.tub_image_signals(ds.tub)
-    data = dict(raw, truth=ds.truth[usable], indexes=indexes, pcc=pcc[:len(usable)], spots_window=_spots_window())
+    data = dict(raw, truth=ds.truth[usable], indexes=indexes, pcc=pcc[:len(usable)], spots_window=spots_window_now())
     np.savez(cache, **data)
     return data
 
@@ -89,13 +89,13 @@ def clean_tub_signals(out, name, tubs_root):
     cache = out / "redecide" / ("clean-%s.npz" % name)
     if cache.is_file():
         data = dict(np.load(cache))
-        if _current(data):
+        if signals_current(data):
             return data
     cache.parent.mkdir(parents=True, exist_ok=True)
     _, _, results = pipeline.fit([Path(tubs_root) / name], LatrefDetector(), workdir=out / "redecide" / "work",
                                  progress=False)
     res = results[0]
-    data = dict(res.raw, indexes=res.indexes, pcc=res.pcc, spots_window=_spots_window())
+    data = dict(res.raw, indexes=res.indexes, pcc=res.pcc, spots_window=spots_window_now())
     np.savez(cache, **data)
     return data
 

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from redecide import signals_current, spots_window_now  # noqa: E402  (the image signals' cache version)
 
 ENSEMBLE = "pcc, mean of the seeds"
 
@@ -44,10 +45,10 @@ def image_signals_of(out, name, ds, bd):
     cache = out / "data" / name / "redecide_signals.npz"
     if cache.is_file():
         signals = {k: v for k, v in np.load(cache).items() if k != "pcc"}
-        if all(k in signals for k in IMAGE_SIGNALS):
+        if signals_current(signals):
             return signals
     usable, indexes, raw = bd.tub_image_signals(ds.tub)      # the CAE-free signals: no refit needed
-    return dict(raw, truth=ds.truth[usable], indexes=indexes)
+    return dict(raw, truth=ds.truth[usable], indexes=indexes, spots_window=spots_window_now())
 
 
 def dataset_scores(out, name, epochs, seed, bd):
@@ -55,9 +56,9 @@ def dataset_scores(out, name, epochs, seed, bd):
     profile = json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")
     if cache.is_file():
         data = dict(np.load(cache))
-        if all(k in data for k in IMAGE_SIGNALS):
+        if signals_current(data):
             return data
-        # scored before a signal joined the default: add the image signals, keep the CAE's scores
+        # scored before a signal joined or changed: new image signals, the CAE's scores kept
         ds = bd.build_dataset(name, bd.PROFILES[profile], out, bd.default_tubs_root())
         data.update(image_signals_of(out, name, ds, bd))
         np.savez(cache, **data)

@@ -88,5 +88,8 @@ def still_baselines(frames, positions, segments, static_window=STATIC_WINDOW, sp
             k += 1
     if not maps:
         return None, None
-    median = lambda m: np.median(np.stack(m), axis=0).astype(np.float32)
-    return median(maps), (median(spot_maps) if own else None)
+    return _pixel_median(maps), (_pixel_median(spot_maps) if own else None)
+
+
+def _pixel_median(maps):
+    return np.median(np.stack(maps), axis=0).astype(np.float32)

@@ -4,8 +4,10 @@ The paper smooths PCC with a median filter of window 100 (5 s at 20 Hz) and
 flags frames whose smoothed PCC is below median(smoothed) - 0.05. The filter
 here is centred (offsets -W/2 .. W/2-1) and shrinks at the edges of a segment
 (the median of the frames that exist), so the first and last seconds of a tub
-are judged on real frames, not on padding. Segments never mix: two tubs, or
-two sides of a gap in ``_index``, are smoothed apart.
+are judged on real frames, not on padding - except for the signals in
+``ThresholdConfig.hold_edges`` (the still structure), whose edge frames take
+the median of the nearest full window. Segments never mix: two tubs, or two
+sides of a gap in ``_index``, are smoothed apart.
 """
 from dataclasses import asdict, dataclass
 
