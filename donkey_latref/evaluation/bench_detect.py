@@ -413,10 +413,10 @@ def method_config(method, epochs, seed):
     if method == "cleanvision":
         import cleanvision
         return {"cleanvision": cleanvision.__version__, "thresholds": _rule_config(default_thresholds())}
-    # the still-structure statistic uses the fused decision's static window and centring
+    # the still-structure statistics use the fused decision's still windows and centring
     return {"stats": ["laplacian_var", "contrast", "brightness", "static", "spots"],
             "thresholds": _rule_config(default_thresholds()),
-            "static": {k: default_thresholds().to_dict()[k] for k in ("static_window", "static_centred")}}
+            "static": {k: default_thresholds().to_dict()[k] for k in ("static_window", "static_centred", "spots_window")}}
 
 
 def default_thresholds():
