@@ -355,6 +355,10 @@ class AnomalyDetector(object):
             except (ValueError, KeyError, TypeError):
                 raise OnboardModelError("%s: its calibration uses the still-structure signals but the model has no "
                                         "readable %s / still windows; re-export it" % (model_path, META_STATIC_BASELINE))
+            if spots_window is not None and not own and spots_window != static_window:
+                raise OnboardModelError("%s: its spots are calibrated on a %d-frame still map of their own but the "
+                                        "model has no %s; re-export it, or leave spots out of LATREF_SIGNALS"
+                                        % (model_path, spots_window, META_SPOTS_BASELINE))
             for name, m in ((META_STATIC_BASELINE, baseline), (META_SPOTS_BASELINE, spots_baseline)):
                 if m is not None and m.shape != (self.contract.height, self.contract.width):
                     raise OnboardModelError("%s: %s is %dx%d, the model input %dx%d; re-export it"

@@ -11,7 +11,7 @@ def test_round_spots_catch_a_faint_shower_the_still_maximum_misses():
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.evaluation.corruptions import Raindrops
-    from donkey_latref.offline.features import image_signals, static_baseline
+    from donkey_latref.offline.features import image_signals, still_baselines
     from donkey_latref.offline.thresholds import ThresholdConfig, centred_median, robust_z
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(OFFICE)
@@ -25,8 +25,10 @@ def test_round_spots_catch_a_faint_shower_the_still_maximum_misses():
         frames.append(contract.resize(lens.apply(f, k - a) if a <= k < b else f))
     frames = np.stack(frames)
     positions, segment = np.arange(n), [slice(0, n)]
-    signals = image_signals(frames, positions, segment, static_baseline(frames, positions, segment))
-    cfg = ThresholdConfig()
+    cfg = ThresholdConfig()                                           # the default: spots off their own 10 frames
+    baseline, spots_baseline = still_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
+    signals = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
+                            spots_baseline=spots_baseline)
     z = {name: -robust_z(centred_median(signals[name], cfg.window), 0.0, "high") for name in ("static", "spots")}
     inside, clean = slice(a + 20, b - 20), np.r_[0:a - 60, b + 60:n]
     print("stretch z: static %.1f, spots %.1f; clean max %.1f / %.1f" % (

@@ -136,6 +136,7 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
     from donkey_latref.offline.export import export_detector, read_metadata
     from donkey_latref.onboard.detector import AnomalyDetector
     from donkey_latref.onboard.image_signals import decode_map
+    from donkey_latref.onboard.runner import OnboardModelError
     det = LatrefDetector.load(model_dir)
     assert det.thresholds.spots_window == 10 and det.calibration_["spots"]["window"] == 10
     assert det.spots_baseline_.shape == (64, 64) and not np.array_equal(det.spots_baseline_, det.static_baseline_)
@@ -164,6 +165,14 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
     det.spots_baseline_ = None
     with pytest.raises(LatrefError, match="spots_baseline.npy"):
         export_detector(det, tmp_path / "x.onnx")
+    stripped = onnx.load(str(tmp_path / "new.onnx"))                     # the key lost in transit
+    kept = [p for p in stripped.metadata_props if p.key != "latref.spots_baseline"]
+    del stripped.metadata_props[:]
+    stripped.metadata_props.extend(kept)
+    onnx.save(stripped, str(tmp_path / "stripped.onnx"))
+    with pytest.raises(OnboardModelError, match="spots_baseline"):
+        AnomalyDetector(str(tmp_path / "stripped.onnx"))
+    assert AnomalyDetector(str(tmp_path / "stripped.onnx"), signals="pcc,sharpness,static").frames == 0
 
 
 def test_part_refuses_a_static_calibration_without_its_baseline(model_dir, tmp_path):
