@@ -170,20 +170,29 @@ class StaticStructure(object):
         peaks everywhere would read as a shower of drops at every start."""
         import cv2
         static = spot = float("nan")
-        if self.baseline is not None and self.baseline.shape == ratio_map.shape:
-            excess = np.subtract(ratio_map, self.baseline)
-            np.maximum(excess, np.float32(0.0), out=excess)
+        excess = _excess(ratio_map, self.baseline)
+        if excess is not None:
             static = float(cv2.minMaxLoc(cv2.blur(excess, (3, 3)))[1])
         if spots and self._count >= self.spots_window:
-            source = ratio_map if self.spots_window == self.window or self.spots_map is None else self.spots_map
-            if self.spots_baseline is not None and self.spots_baseline.shape == source.shape:
-                excess = np.subtract(source, self.spots_baseline)
-                np.maximum(excess, np.float32(0.0), out=excess)
+            if self.spots_window != self.window:          # the spots' own map (else the static excess serves)
+                excess = None if self.spots_map is None else _excess(self.spots_map, self.spots_baseline)
+            elif self.spots_baseline is not self.baseline:
+                excess = _excess(ratio_map, self.spots_baseline)
+            if excess is not None:
                 spot = spot_measure(excess)
         return static, spot
 
     def __len__(self):
         return self._count
+
+
+def _excess(ratio_map, baseline):
+    """max(0, map - baseline), or None without a baseline of the map's shape."""
+    if baseline is None or baseline.shape != ratio_map.shape:
+        return None
+    excess = np.subtract(ratio_map, baseline)
+    np.maximum(excess, np.float32(0.0), out=excess)
+    return excess
 
 
 def _smoothed_derivatives(n, sigma):
