@@ -169,8 +169,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                 raise LatrefError("the model's calibration uses the still-structure signal but the model folder has "
                                   "no %s; refit it" % STATIC_BASELINE_FILE)
             metadata[meta.META_STATIC_BASELINE] = encode_map(baseline)
-            spots_window = (detector.calibration_.get("spots") or {}).get("window")
-            if spots_window is not None and int(spots_window) != int(detector.thresholds.static_window):
+            if "spots" in detector.calibration_ and detector.thresholds.spots_own_window is not None:
                 spots_baseline = getattr(detector, "spots_baseline_", None)
                 if spots_baseline is None:
                     raise LatrefError("the model's calibration reads the spots off a still window of their own but "

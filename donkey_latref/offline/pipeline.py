@@ -93,7 +93,7 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     cfg = detector.thresholds
     if uses_still_maps(cfg.image_signals):
         detector.static_baseline_, detector.spots_baseline_ = fit_still_baselines(
-            tubs, cfg.static_window, cfg.spots_window if "spots" in cfg.image_signals else None)
+            tubs, cfg.static_window, cfg.spots_own_window)
     # The offline threshold that travels with the model to the car: the median of the
     # per-tub thresholds of the training tubs.
     results = [score_tub(t, detector) for t in tubs]
@@ -120,8 +120,7 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     if cfg.image_signals:
         use_static = uses_still_maps(cfg.image_signals)
         baseline = getattr(detector, "static_baseline_", None) if use_static else None
-        spots = "spots" in cfg.image_signals
-        own_spots = spots and cfg.spots_window != cfg.static_window
+        own_spots = cfg.spots_own_window is not None
         spots_baseline = getattr(detector, "spots_baseline_", None) if own_spots else None
         if use_static and (baseline is None or (own_spots and spots_baseline is None)):
             raise LatrefError("this model has no still-structure baseline (fitted before the static signal or the "
@@ -129,8 +128,9 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
                               "static and spots")
         # per segment of the *usable* frames, so the still-structure memory never bridges a gap
         values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
-                               cfg.static_window, centred=cfg.static_centred, static=use_static, spots=spots,
-                               spots_window=cfg.spots_window if own_spots else None, spots_baseline=spots_baseline)
+                               cfg.static_window, centred=cfg.static_centred, static=use_static,
+                               spots="spots" in cfg.image_signals, spots_window=cfg.spots_own_window,
+                               spots_baseline=spots_baseline)
         for name in cfg.image_signals:
             raw[name] = raw_images[name] = np.full(len(live), np.nan)
             raw[name][usable_mask] = values[name]

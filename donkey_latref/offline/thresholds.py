@@ -112,6 +112,14 @@ class ThresholdConfig:
             return self.pcc_z
         return self.z
 
+    @property
+    def spots_own_window(self):
+        """The spots' own still window when the decision reads them off a map of their own
+        (with a baseline of its own), else None (no spots, or they share the static map)."""
+        if "spots" in self.image_signals and self.spots_window != self.static_window:
+            return self.spots_window
+        return None
+
     def still_window(self, name):
         """Frames in the still map signal ``name`` ("static" or "spots") is read off."""
         return {"static": self.static_window, "spots": self.spots_window}[name]
