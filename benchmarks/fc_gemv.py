@@ -7,7 +7,7 @@ For one frame the Table I CAE's FC layers are matrix-vector products (4096 -> 25
 4 MB of float32 weights each: half the model's multiply-adds, all of its weights). This times each
 layer alone, side by side in alternating blocks: onnxruntime (the export's own Gemm node, and the
 other standard forms of the same product: MatMul, a 1x1 Conv) against torch's ``nn.Linear`` and
-numpy's BLAS ``W @ x``, with the caches flushed between calls (on the car the convolutions and the
+numpy's BLAS ``W @ x`` (also held to one thread), with the caches flushed between calls (on the car the convolutions and the
 other layer run in between) and warm. When onnxruntime and torch spend the same time here, the
 part's speed-up over torch comes from the rest of the graph alone (docs/onboard.md, latency).
 """
@@ -55,6 +55,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     import onnxruntime
+    import threadpoolctl
     import torch
     from donkey_latref.offline.model import CAE, CAEConfig
     torch.set_num_threads(1)
@@ -62,6 +63,8 @@ def main(argv=None):
     cae = CAE(CAEConfig()).eval()
     flush = np.ones(16 * 1024 * 1024 // 4, np.float32)       # 16 MB: more than this machine's L2
     results = {}
+    # numpy's OpenBLAS would use every core for a 4096 x 256 product: one thread, like the other two
+    blas_limit = threadpoolctl.threadpool_limits(1)
     for layer_name, linear in (("encoder_fc", cae.encoder_fc[0]), ("decoder_fc", cae.decoder_fc[0])):
         weight = linear.weight.detach().numpy().astype(np.float32)
         bias = linear.bias.detach().numpy().astype(np.float32)
@@ -80,7 +83,7 @@ def main(argv=None):
             with torch.inference_mode():
                 linear(xt).relu_()
         runners["torch nn.Linear"] = torch_linear
-        runners["numpy W @ x (BLAS)"] = lambda: np.maximum(weight @ x[0] + bias, 0)
+        runners["numpy W @ x (BLAS)"] = lambda: np.maximum(weight @ x[0] + bias, 0)   # 1 thread: see main
         times = {(name, cold): [] for name in runners for cold in (True, False)}
         for fn in runners.values():
             fn()
@@ -98,8 +101,9 @@ def main(argv=None):
                                "runners": {name: {"cold_us": float(np.median(times[(name, True)]) * 1e6),
                                                   "warm_us": float(np.median(times[(name, False)]) * 1e6)}
                                            for name in runners}}
+    blas_limit.restore_original_limits()
     out = {"layers": results, "onnxruntime": onnxruntime.__version__, "torch": torch.__version__,
-           "numpy": np.__version__, "threads": 1}
+           "numpy": np.__version__, "threads": 1, "numpy_blas_threads": 1}
     if args.json:
         print(json.dumps(out, sort_keys=True))
         return 0
