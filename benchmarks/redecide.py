@@ -62,9 +62,10 @@ def signals_current(cached):
 
 def dataset_signals(out, name, bd):
     """{truth, indexes, pcc, and every image signal} of one grid dataset (cached beside it)."""
+    from donkey_latref.evaluation import detect_datasets as dd
     cache = out / "data" / name / "redecide_signals.npz"
-    prof = bd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
-    ds = bd.build_dataset(name, prof, out, bd.default_tubs_root())
+    prof = dd.PROFILES[json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")]
+    ds = dd.build_dataset(name, prof, out, dd.default_tubs_root())
     # the newest finished seed-0 default cell (any config: the PCC barely depends on the decision)
     cells = sorted((p for p in (out / "cells" / name).glob("latref-*-s0.json")
                     if re.match(r"^latref-[0-9a-f]{8}-s0\.json$", p.name)), key=lambda p: p.stat().st_mtime)
@@ -142,24 +143,25 @@ def main(argv=None):
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
     from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.evaluation import detect_datasets as dd
     out = Path(args.out).expanduser().resolve()
     settings = [{}] + [parse_setting(s) for s in args.set]
     data = {}
-    for name in bd.dataset_names(draws=MAX_DRAWS):     # every draw that `--draws` built
+    for name in dd.dataset_names(draws=MAX_DRAWS):     # every draw that `--draws` built
         if (out / "data" / name / "dataset.json").is_file():
             d = dataset_signals(out, name, bd)
             if d is not None:
                 data[name] = d
     if args.clean_tubs:
         for name in CLEAN_TUBS:
-            if (bd.default_tubs_root() / name).is_dir():
-                data["full:" + name] = clean_tub_signals(out, name, bd.default_tubs_root())
+            if (dd.default_tubs_root() / name).is_dir():
+                data["full:" + name] = clean_tub_signals(out, name, dd.default_tubs_root())
     if not data:
         sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
     names = list(data)
-    columns = names if args.per_dataset else list(dict.fromkeys(bd.base_name(n) if ":" not in n else n
+    columns = names if args.per_dataset else list(dict.fromkeys(dd.base_name(n) if ":" not in n else n
                                                                for n in names))
-    draws = {c: [n for n in names if n == c or (":" not in n and bd.base_name(n) == c)] for c in columns}
+    draws = {c: [n for n in names if n == c or (":" not in n and dd.base_name(n) == c)] for c in columns}
     print("| setting | " + " | ".join("%s (%d)" % (c, len(draws[c])) if len(draws[c]) > 1 else c
                                       for c in columns) + " |")
     print("|---|" + "---|" * len(columns))

@@ -52,6 +52,7 @@ def image_signals_of(out, name, ds, bd):
 
 
 def dataset_scores(out, name, epochs, seed, bd):
+    from donkey_latref.evaluation import detect_datasets as dd
     cache = out / "score_variants" / ("%s-e%d-s%d.npz" % (name, epochs, seed))
     profile = json.loads((out / "data" / name / "dataset.json").read_text()).get("profile", "quick")
     if cache.is_file():
@@ -59,13 +60,13 @@ def dataset_scores(out, name, epochs, seed, bd):
         if signals_current(data):
             return data
         # scored before a signal joined or changed: new image signals, the CAE's scores kept
-        ds = bd.build_dataset(name, bd.PROFILES[profile], out, bd.default_tubs_root())
+        ds = dd.build_dataset(name, dd.PROFILES[profile], out, dd.default_tubs_root())
         data.update(image_signals_of(out, name, ds, bd))
         np.savez(cache, **data)
         return data
     cache.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    ds = bd.build_dataset(name, bd.PROFILES[profile], out, bd.default_tubs_root())
+    ds = dd.build_dataset(name, dd.PROFILES[profile], out, dd.default_tubs_root())
     scores = fit_and_score(ds, epochs, seed, bd)
     signals = image_signals_of(out, name, ds, bd)
     n = len(signals["truth"])
@@ -106,8 +107,9 @@ def main(argv=None):
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
     from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.evaluation import detect_datasets as dd
     out = Path(args.out).expanduser().resolve()
-    names = args.datasets or [n for n in bd.dataset_names(draws=64)
+    names = args.datasets or [n for n in dd.dataset_names(draws=64)
                               if (out / "data" / n / "dataset.json").is_file() and not n.startswith("cups")]
     if not names:
         sys.exit("no datasets under %s; run `latref bench detect --out %s --draws 6` first" % (out, out))
@@ -128,13 +130,13 @@ def main(argv=None):
         for d in runs:
             for v in variants + ["none"]:
                 score = d["score:" + v] if v != "none" else np.zeros(len(d["truth"]))
-                rows.setdefault(v, {}).setdefault(bd.base_name(name), []).append(evaluate(d, score, cfg))
+                rows.setdefault(v, {}).setdefault(dd.base_name(name), []).append(evaluate(d, score, cfg))
             for label, c in stricter.items():
-                rows.setdefault(label, {}).setdefault(bd.base_name(name), []).append(evaluate(d, d["score:pcc"], c))
+                rows.setdefault(label, {}).setdefault(dd.base_name(name), []).append(evaluate(d, d["score:pcc"], c))
         if len(runs) > 1:
             mean = np.mean([d["score:pcc"] for d in runs], axis=0)
-            rows.setdefault(ENSEMBLE, {}).setdefault(bd.base_name(name), []).append(evaluate(runs[0], mean, cfg))
-    bases = list(dict.fromkeys(bd.base_name(n) for n in names))
+            rows.setdefault(ENSEMBLE, {}).setdefault(dd.base_name(name), []).append(evaluate(runs[0], mean, cfg))
+    bases = list(dict.fromkeys(dd.base_name(n) for n in names))
     print("Raw AUROC · recall / precision of the default fused decision with the score in the PCC's place")
     print("(each score at z %g / %g on the 1-s scale; %d epochs, %d seeds; mean over draws and seeds, +- sd of "
           "the recall)\n" % (cfg.pcc_z, cfg.short_z_for("pcc"), args.epochs, args.seeds))

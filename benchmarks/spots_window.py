@@ -57,24 +57,25 @@ def main(argv=None):
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
     from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.evaluation import detect_datasets as dd
     out = Path(args.out).expanduser().resolve()
     cache_dir = out / "spots_window" / ("w%d" % args.window)
     cache_dir.mkdir(parents=True, exist_ok=True)
     data, spots = {}, {}
-    for name in bd.dataset_names(draws=redecide.MAX_DRAWS):
+    for name in dd.dataset_names(draws=redecide.MAX_DRAWS):
         if (out / "data" / name / "dataset.json").is_file():
             d = redecide.dataset_signals(out, name, bd)
             if d is not None:
                 data[name] = d
                 spots[name] = spots_with_window(out / "data" / name / "tub", args.window, cache_dir)
     for name in redecide.CLEAN_TUBS:
-        if (bd.default_tubs_root() / name).is_dir():
-            data["full:" + name] = redecide.clean_tub_signals(out, name, bd.default_tubs_root())
-            spots["full:" + name] = spots_with_window(bd.default_tubs_root() / name, args.window, cache_dir,
+        if (dd.default_tubs_root() / name).is_dir():
+            data["full:" + name] = redecide.clean_tub_signals(out, name, dd.default_tubs_root())
+            spots["full:" + name] = spots_with_window(dd.default_tubs_root() / name, args.window, cache_dir,
                                                       out / "redecide" / "work", live_length=True)
     if not data:
         sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
-    columns = list(dict.fromkeys(n if ":" in n else bd.base_name(n) for n in data))
+    columns = list(dict.fromkeys(n if ":" in n else dd.base_name(n) for n in data))
     print("| decision | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
     base = bd.default_thresholds()
@@ -84,7 +85,7 @@ def main(argv=None):
              for z in args.spots_z]
     for label, cfg, signal in rows:
         result = redecide.decide_all(data, cfg, signal)
-        cells = [redecide.pooled_cell([v for n, v in result.items() if (n if ":" in n else bd.base_name(n)) == c])
+        cells = [redecide.pooled_cell([v for n, v in result.items() if (n if ":" in n else dd.base_name(n)) == c])
                  for c in columns]
         print("| %s | %s |" % (label, " | ".join(cells)))
     return 0

@@ -11,7 +11,7 @@ from shared_tubs import SHARED_TUBS, needs_shared  # noqa: E402
 
 from donkey_latref.cli import main  # noqa: E402
 from donkey_latref.errors import LatrefError  # noqa: E402
-from donkey_latref.evaluation import bench_detect, metrics  # noqa: E402
+from donkey_latref.evaluation import bench_detect, detect_datasets, detect_report, metrics  # noqa: E402
 
 
 def test_metrics_on_a_known_case():
@@ -31,11 +31,11 @@ def test_metrics_on_a_known_case():
 
 def test_stretches_are_apart_and_crashes_are_2_to_5_s():
     rng = np.random.default_rng(0)
-    lengths = bench_detect.stretch_lengths("wallhit", 220, rng)
+    lengths = detect_datasets.stretch_lengths("wallhit", 220, rng)
     assert sum(lengths) == 220 and all(40 <= n <= 100 for n in lengths)
-    lens = bench_detect.stretch_lengths("raindrop", 220, rng)
+    lens = detect_datasets.stretch_lengths("raindrop", 220, rng)
     assert sum(lens) == 220 and all(n > 100 for n in lens)
-    spans = bench_detect.place_stretches(2420, lengths, rng)
+    spans = detect_datasets.place_stretches(2420, lengths, rng)
     assert spans[0][0] >= 100 and spans[-1][1] <= 2420 - 100
     assert all(b2 - a2 > 0 and a2 - b1 >= 100 for (a1, b1), (a2, b2) in zip(spans, spans[1:]))
 
@@ -80,9 +80,9 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
     meta = json.loads((out / "data" / "office-wallhit" / "dataset.json").read_text())
     assert sum(meta["truth"]) == m["n_corrupt"]
     # per stretch: its recall and how much of the frame it changes (a close-up wall: most of it)
-    agg = bench_detect.aggregate([json.loads(c.read_text()) for c in cells])
-    rows = bench_detect.stretches_markdown(agg, out, variant="paper").splitlines()[2:]
-    visible = bench_detect.stretch_visibility(out / "data" / "office-wallhit")
+    agg = detect_report.aggregate([json.loads(c.read_text()) for c in cells])
+    rows = detect_report.stretches_markdown(agg, out, variant="paper").splitlines()[2:]
+    visible = detect_datasets.stretch_visibility(out / "data" / "office-wallhit")
     assert len(rows) == len(m["stretch_recall"]) == len(meta["stretches"]) == len(visible) >= 1
     assert all(v > 0.3 for v in visible) and (out / "data" / "office-wallhit" / "visibility.json").is_file()
     mtimes = [c.stat().st_mtime_ns for c in cells]
@@ -94,26 +94,26 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
 
 def test_an_exact_method_name_selects_that_method_only_and_prefixes_select_families():
     methods = list(bench_detect.METHODS)
-    assert bench_detect.select(methods, ["latref"], "method") == ["latref"]
-    assert bench_detect.select(methods, ["latref-central"], "method") == ["latref-central"]
-    names = bench_detect.select(bench_detect.dataset_names(), ["office", "raindrop"], "dataset")
+    assert detect_datasets.select(methods, ["latref"], "method") == ["latref"]
+    assert detect_datasets.select(methods, ["latref-central"], "method") == ["latref-central"]
+    names = detect_datasets.select(detect_datasets.dataset_names(), ["office", "raindrop"], "dataset")
     assert names == ["office-wallhit", "office-plastic", "office-raindrop", "tlz-raindrop", "sim-raindrop"]
     with pytest.raises(LatrefError):
-        bench_detect.select(methods, ["nope"], "method")
+        detect_datasets.select(methods, ["nope"], "method")
 
 
 def test_draw_names_parse_and_select_every_draw_of_a_dataset():
-    assert bench_detect.split_name("office-raindrop-d2") == ("office", "raindrop", 2)
-    assert bench_detect.split_name("office-raindrop") == ("office", "raindrop", 0)
-    assert bench_detect.split_name("cups-natural") == ("cups", "natural", 0)
-    names = bench_detect.dataset_names(draws=3)
-    assert names[:len(bench_detect.dataset_names())] == bench_detect.dataset_names()
+    assert detect_datasets.split_name("office-raindrop-d2") == ("office", "raindrop", 2)
+    assert detect_datasets.split_name("office-raindrop") == ("office", "raindrop", 0)
+    assert detect_datasets.split_name("cups-natural") == ("cups", "natural", 0)
+    names = detect_datasets.dataset_names(draws=3)
+    assert names[:len(detect_datasets.dataset_names())] == detect_datasets.dataset_names()
     assert "tlz-wallhit-d2" in names and not any(n.startswith(("sim-", "cups-")) and "-d" in n for n in names)
-    key = bench_detect.base_name
-    assert bench_detect.select(names, ["office-raindrop"], "dataset", key=key) == \
+    key = detect_datasets.base_name
+    assert detect_datasets.select(names, ["office-raindrop"], "dataset", key=key) == \
         ["office-raindrop", "office-raindrop-d1", "office-raindrop-d2"]
-    assert bench_detect.select(names, ["office-raindrop-d2"], "dataset", key=key) == ["office-raindrop-d2"]
-    assert bench_detect.select(names, ["raindrop"], "dataset", key=key) == \
+    assert detect_datasets.select(names, ["office-raindrop-d2"], "dataset", key=key) == ["office-raindrop-d2"]
+    assert detect_datasets.select(names, ["raindrop"], "dataset", key=key) == \
         ["office-raindrop", "tlz-raindrop", "sim-raindrop", "office-raindrop-d1", "tlz-raindrop-d1",
          "office-raindrop-d2", "tlz-raindrop-d2"]
 
@@ -168,13 +168,13 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
 @needs_shared
 def test_a_profile_can_train_longer_on_another_profiles_very_datasets(tmp_path):
     """`--profile long` draws the quick profile's datasets, so its cells compare with quick's frame for frame."""
-    assert bench_detect.PROFILES["long"].data == "quick"
-    assert bench_detect.PROFILES["long"].epochs("wallhit") > bench_detect.PROFILES["quick"].epochs("wallhit")
-    tiny = bench_detect.PROFILES["tiny"]
-    longer = bench_detect.Profile("tiny-long", tiny.n_clean, tiny.n_corrupt, 3, 3, tiny.start, tiny.natural_count,
+    assert detect_datasets.PROFILES["long"].data == "quick"
+    assert detect_datasets.PROFILES["long"].epochs("wallhit") > detect_datasets.PROFILES["quick"].epochs("wallhit")
+    tiny = detect_datasets.PROFILES["tiny"]
+    longer = detect_datasets.Profile("tiny-long", tiny.n_clean, tiny.n_corrupt, 3, 3, tiny.start, tiny.natural_count,
                                   data="tiny")
-    own = bench_detect.Profile("other", tiny.n_clean, tiny.n_corrupt, 3, 3, tiny.start, tiny.natural_count)
-    built = [bench_detect.build_dataset("office-wallhit", prof, tmp_path / prof.name, SHARED_TUBS)
+    own = detect_datasets.Profile("other", tiny.n_clean, tiny.n_corrupt, 3, 3, tiny.start, tiny.natural_count)
+    built = [detect_datasets.build_dataset("office-wallhit", prof, tmp_path / prof.name, SHARED_TUBS)
              for prof in (tiny, longer, own)]
     meta = [json.loads((tmp_path / prof.name / "data" / "office-wallhit" / "dataset.json").read_text())
             for prof in (tiny, longer, own)]

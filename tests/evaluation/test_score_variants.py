@@ -1,7 +1,6 @@
 """The benchmark's reconstruction-score variants: each reads what it claims on real frames."""
 import cv2
 import numpy as np
-import pytest
 import torch
 
 from donkey_latref.evaluation.corruptions import Raindrops

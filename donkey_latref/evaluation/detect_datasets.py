@@ -1,0 +1,392 @@
+"""The detection grid's datasets: real tubs with corruptions injected 10:1 in contiguous stretches.
+
+Built once under ``OUT/data/<name>/`` from read-only source tubs via
+``tub_subset.copy_subset`` (a ``dataset.json`` beside the tub copy holds the truth per
+record and each stretch's look), so every method and seed reads the same frames:
+
+* ``<tub>-plastic`` / ``<tub>-raindrop``: lens stretches longer than the
+  filter window, each stretch its own ``corruptions.random_lens`` look;
+* ``<tub>-wallhit``: several short crashes of 40-100 frames (2-5 s at 20 Hz):
+  the view freezes and a blurred close-up wall of varied colour, texture, tilt
+  and coverage fills it, approaching and backing off (``WallHit``);
+* ``cups-natural``: every record of cl3m3nt_cups_home (soft-deleted ones
+  included) with the owner's deletions as weak labels (reported, not tuned to);
+* ``sim-*``: the simulator's corruption sessions, when its recording API exists;
+* ``<tub>-<corruption>-d<k>`` (``draws`` > 1 adds k = 1 .. N-1): the same
+  corruption drawn again - other stretches, other looks, another part of the
+  source tub - so a result is not one look's luck.
+"""
+import json
+import os
+import shutil
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from donkey_latref.errors import LatrefError
+
+BENCH_VERSION = 1
+TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home"}
+CORRUPTIONS = ("wallhit", "plastic", "raindrop")
+WINDOW = 100                                # the paper's median filter (5 s at 20 Hz)
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    n_clean: int
+    n_corrupt: int
+    epochs_lens: int
+    epochs_wall: int
+    start: int               # first live record of the source tub that is used
+    natural_count: int       # records of cups_home (0 = all)
+    data: str = ""           # the profile whose datasets (stretches, looks) it draws; "" = its own
+
+    def epochs(self, kind):
+        return self.epochs_wall if kind == "wallhit" else self.epochs_lens
+
+
+PROFILES = {
+    # tests: one short stretch, one epoch
+    "tiny": Profile("tiny", 360, 40, 1, 1, 2000, 400),
+    # a 2-core CPU: about 2,400 frames per dataset, a few epochs
+    "quick": Profile("quick", 2200, 220, 5, 4, 1000, 2420),
+    # the quick profile's very datasets, trained longer: the paper's 10 wall-hit epochs, 30 lens epochs
+    # (a third of its 100); checks that what the quick grid shows is not an under-training artefact
+    "long": Profile("long", 2200, 220, 30, 10, 1000, 2420, data="quick"),
+    # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
+    # frames use all they have at the same 10:1 ratio
+    "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
+}
+
+
+
+@dataclass
+class Dataset:
+    name: str
+    kind: str                 # wallhit / plastic / raindrop / natural
+    tub: Path
+    truth: np.ndarray         # bool per record position of the tub copy
+    info: dict
+
+
+REAL_TUB_KEYS = ("office", "tlz")
+
+
+def dataset_names(tubs_root=None, draws=1):
+    """The grid's datasets; ``draws`` > 1 adds each real-tub corruption drawn again (``<name>-d<k>``)."""
+    names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
+    extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
+    return names + ["cups-natural"] + ["sim-%s" % c for c in CORRUPTIONS] + extra
+
+
+def split_name(name):
+    """'office-raindrop-d2' -> ('office', 'raindrop', 2); a name without a draw suffix is draw 0."""
+    parts = name.split("-")
+    draw = 0
+    if len(parts) == 3 and parts[2][:1] == "d" and parts[2][1:].isdigit():
+        draw = int(parts[2][1:])
+        parts = parts[:2]
+    return parts[0], "-".join(parts[1:]), draw
+
+
+def base_name(name):
+    """The dataset a draw was drawn from: 'office-raindrop-d2' -> 'office-raindrop'."""
+    src, kind, _ = split_name(name)
+    return "%s-%s" % (src, kind)
+
+
+def select(names, wanted, what, key=None):
+    """Names matching ``wanted`` (exact names or prefixes like 'office'); LatrefError on an unknown one.
+
+    ``key`` maps a name to what prefixes and suffixes are matched against (datasets: the name
+    without its draw, so 'raindrop' or 'office-raindrop' also select every draw of it)."""
+    if not wanted:
+        return list(names)
+    key = key or (lambda n: n)
+    out = []
+    for w in wanted:
+        # an exact name means that one ("latref", not also "latref-central"); else a prefix or suffix
+        hit = [n for n in names if n == w or key(n) == w] or \
+            [n for n in names if key(n).startswith(w + "-") or key(n).endswith("-" + w)]
+        if not hit:
+            raise LatrefError("unknown %s %r; choose from %s" % (what, w, ", ".join(names)))
+        out += [n for n in hit if n not in out]
+    return [n for n in names if n in out]
+
+
+def _rng(*keys):
+    return np.random.default_rng([zlib.crc32(str(k).encode()) for k in keys])
+
+
+def stretch_lengths(kind, n_corrupt, rng):
+    """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames."""
+    if kind in ("plastic", "raindrop"):
+        k = max(1, n_corrupt // (WINDOW + 10))
+        base = [n_corrupt // k] * k
+        for i in range(n_corrupt - sum(base)):
+            base[i] += 1
+        return base
+    k = max(1, int(round(n_corrupt / 65.0)))
+    lengths = [n_corrupt // k] * k
+    for i in range(n_corrupt - sum(lengths)):
+        lengths[i] += 1
+    lo, hi = 40, 100
+    for _ in range(20 * k):  # jitter while keeping the total and the 2-5 s bounds
+        i, j = rng.integers(0, k, 2)
+        d = int(rng.integers(1, 30))
+        if i != j and lengths[i] - d >= lo and lengths[j] + d <= hi:
+            lengths[i] -= d
+            lengths[j] += d
+    return lengths
+
+
+def place_stretches(n, lengths, rng, gap=WINDOW):
+    """Start positions of non-overlapping stretches, at least ``gap`` clean frames apart and from the ends."""
+    free = n - sum(lengths)
+    k = len(lengths)
+    gap = min(gap, free // (k + 1))
+    w = rng.uniform(0.2, 1.0, k + 1)
+    gaps = gap + np.floor(w / w.sum() * (free - (k + 1) * gap)).astype(int)
+    order = rng.permutation(k)
+    starts, pos = [], 0
+    for i in range(k):
+        pos += int(gaps[i])
+        starts.append(pos)
+        pos += lengths[order[i]]
+    return [(s, s + lengths[order[i]]) for i, s in enumerate(starts)]
+
+
+class WallHit(object):
+    """One crash: the car stops against a wall; a blurred close-up wall fills most of the view.
+
+    Varied per crash (``seed``): wall colour and texture, edge tilt, how much of the view it
+    covers, how fast the car closes in and backs off, camera shake and auto-exposure.
+    """
+    PALETTE = [(205, 195, 175), (235, 235, 230), (120, 120, 125), (95, 70, 50), (40, 40, 45),
+               (170, 140, 100), (150, 170, 185), (190, 80, 60)]
+
+    def __init__(self, length, seed=0):
+        rng = np.random.default_rng([int(seed), 4242])
+        self.length = int(length)
+        self.colour = np.array(self.PALETTE[int(rng.integers(len(self.PALETTE)))], np.float32)
+        self.colour += rng.uniform(-15, 15, 3).astype(np.float32)
+        self.tilt = float(rng.uniform(-0.35, 0.35))            # edge slope
+        self.cover = float(rng.uniform(0.7, 1.0))              # final fraction of the height covered
+        self.ramp_in = int(rng.integers(2, 8))
+        self.ramp_out = int(rng.integers(3, 12))
+        self.grain = float(rng.uniform(4, 18))
+        self.texture_seed = int(rng.integers(1 << 30))
+        self.gain = float(rng.uniform(0.85, 1.25))
+        self.shake = float(rng.uniform(0.3, 2.0))
+        self._tex = {}
+
+    def _texture(self, h, w):
+        if (h, w) not in self._tex:
+            rng = np.random.default_rng(self.texture_seed)
+            coarse = cv2.resize(rng.standard_normal((6, 8)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+            fine = rng.standard_normal((h, w)).astype(np.float32)
+            tex = self.colour[None, None, :] * (1 + 0.08 * coarse[..., None]) + self.grain * fine[..., None]
+            shade = np.linspace(0.85, 1.1, h, dtype=np.float32)[:, None, None]   # the car's shadow at the bottom
+            self._tex[(h, w)] = cv2.GaussianBlur(tex * shade, (0, 0), max(1.0, w / 80.0))
+        return self._tex[(h, w)]
+
+    def apply(self, frozen, t):
+        """Frame ``t`` (0..length-1) of the crash, ``frozen`` = the last frame before impact."""
+        h, w = frozen.shape[:2]
+        rng = np.random.default_rng([self.texture_seed, t])
+        progress = min(1.0, (t + 1) / self.ramp_in, (self.length - t) / self.ramp_out)
+        cover = self.cover * (0.35 + 0.65 * max(progress, 0.0))
+        dx, dy = rng.normal(0, self.shake, 2)
+        M = np.float32([[1, 0, dx], [0, 1, dy]])
+        scene = cv2.warpAffine(frozen, M, (w, h), borderMode=cv2.BORDER_REFLECT).astype(np.float32)
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        edge = h * (1 - cover) + self.tilt * (xx - w / 2)
+        alpha = np.clip((yy - edge) / max(2.0, h / 30.0), 0, 1)[..., None]
+        out = scene * (1 - alpha) + self._texture(h, w) * alpha
+        out = out * self.gain * (1 + rng.normal(0, 0.02)) + rng.normal(0, 2.0, out.shape)
+        return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _corrupting_transform(kind, stretches, seed):
+    """``copy_subset`` transform that corrupts the frames inside ``stretches``."""
+    from donkey_latref.evaluation.corruptions import random_lens
+    starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
+    state = {"cur": None}
+    looks = []
+
+    def transform(k, frame):
+        if k in starts:
+            i, a, b = starts[k]
+            sseed = seed * 1000 + i
+            if kind == "wallhit":
+                state["cur"] = (a, b, WallHit(b - a, sseed), frame.copy())
+            else:
+                state["cur"] = (a, b, random_lens(kind, sseed), None)
+            looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"
+                          else "WallHit(seed=%d, cover=%.2f, tilt=%.2f)" % (sseed, state["cur"][2].cover,
+                                                                           state["cur"][2].tilt)})
+        cur = state["cur"]
+        if cur is None or not (cur[0] <= k < cur[1]):
+            return frame
+        a, b, effect, frozen = cur
+        return effect.apply(frozen, k - a) if kind == "wallhit" else effect.apply(frame, k - a)
+    return transform, looks
+
+
+def write_json(path, obj):
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=_jsonable))
+    os.replace(tmp, path)
+
+
+def _jsonable(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o).__name__)
+
+
+def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
+    """Build (or reuse) one dataset; returns a Dataset, or a dict {'skipped': reason}."""
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline.tubs import open_tub
+    home = out / "data" / name
+    meta_path = home / "dataset.json"
+    if meta_path.is_file():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("skipped"):
+            return meta
+        return Dataset(name, meta["kind"], home / "tub", np.asarray(meta["truth"], bool), meta)
+    if home.exists():
+        shutil.rmtree(home)  # a half-built dataset from an interrupted run
+    src_key, kind, draw = split_name(name)
+    if src_key == "sim":
+        return _build_sim(name, kind, profile, home)
+    src = Path(tubs_root) / TUBS[src_key]
+    if not src.is_dir():
+        raise LatrefError("source tub %s is missing; pass --tubs DIR (the folder holding %s)" % (src, TUBS[src_key]))
+    index = open_tub(src)
+    home.mkdir(parents=True)
+    t0 = time.perf_counter()
+    if kind == "natural":
+        positions = np.arange(len(index))
+        count = profile.natural_count or len(positions)
+        start = min(profile.start, max(len(positions) - count, 0))
+        sel = positions[start:start + count]
+        deleted = np.fromiter(index.deleted, dtype=np.int64) if index.deleted else np.zeros(0, np.int64)
+        truth = np.isin(index.indexes[sel], deleted)
+        copy_subset(src, home / "tub", start=start, count=len(sel), live_only=False)
+        meta = {"kind": kind, "source": str(src), "start": int(start), "n": int(len(sel)),
+                "truth": truth.astype(int).tolist(), "stretches": [], "weak_labels": "owner soft-deletions"}
+    else:
+        n_live = int(index.live.sum())
+        n_total = profile.n_clean + profile.n_corrupt
+        if n_total > n_live - profile.start:   # keep 10:1 on what the tub has
+            n_total = n_live - profile.start
+        n_corrupt = int(round(n_total / 11.0))
+        # a draw reads another part of the tub (wrapping round it) with its own stretches and looks
+        start = profile.start if not draw else (profile.start + draw * n_total) % max(n_live - n_total, 1)
+        rng = _rng(profile.data or profile.name, name)
+        lengths = stretch_lengths(kind, n_corrupt, rng)
+        stretches = place_stretches(n_total, lengths, rng)
+        transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
+        copy_subset(src, home / "tub", start=start, count=n_total, transform=transform)
+        truth = np.zeros(n_total, bool)
+        for a, b in stretches:
+            truth[a:b] = True
+        meta = {"kind": kind, "source": str(src), "start": int(start), "n": n_total, "draw": draw,
+                "truth": truth.astype(int).tolist(), "stretches": looks}
+    meta.update(name=name, profile=profile.name, seconds=round(time.perf_counter() - t0, 1),
+                bench_version=BENCH_VERSION)
+    write_json(meta_path, meta)
+    return Dataset(name, kind, home / "tub", truth, meta)
+
+
+def _build_sim(name, kind, profile, home):
+    """The simulator's corruption session (``sim.recorder.record_session``), if it is in this tree."""
+    try:
+        from donkey_latref.evaluation.sim.recorder import read_truth, record_session
+    except ImportError as exc:
+        return {"skipped": "the simulator's record_session API is not importable here (%s)" % exc}
+    from donkey_latref.offline.tubs import open_tub
+    t0 = time.perf_counter()
+    n_total = profile.n_clean + profile.n_corrupt
+    home.mkdir(parents=True)
+    record_session(str(home / "tub"), frames=int(n_total), corruption={"wallhit": "collision"}.get(kind, kind),
+                   ratio=profile.n_corrupt / float(n_total), seed=0)
+    table = read_truth(home / "tub")
+    index = open_tub(home / "tub")
+    label = dict(zip(table["_index"].astype(int), table["label"].astype(int)))
+    truth = np.array([label.get(int(i), 0) == 1 for i in index.indexes], bool)
+    meta = {"kind": kind, "source": "simulator record_session(seed=0)", "start": 0, "n": int(len(truth)),
+            "truth": truth.astype(int).tolist(), "stretches": [[int(a), int(b)] for a, b in spans(truth)],
+            "name": name, "profile": profile.name, "seconds": round(time.perf_counter() - t0, 1),
+            "bench_version": BENCH_VERSION}
+    write_json(home / "dataset.json", meta)
+    return Dataset(name, kind, home / "tub", truth, meta)
+
+
+def default_tubs_root():
+    env = os.environ.get("LATREF_SHARED_TUBS")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parents[2] / ".." / "shared" / "tubs"
+    return here.resolve() if here.is_dir() else Path("../shared/tubs").resolve()
+
+
+#: a pixel counts as changed by a corruption when its gray level at model size moves more than this
+VISIBLE_LEVELS = 12
+
+
+def stretch_visibility(home: Path, step=5):
+    """How much of the frame each corrupted stretch changes: the median over its frames (every ``step``-th)
+    of the fraction of pixels whose gray level at model size moved > VISIBLE_LEVELS from the clean frame.
+
+    Real-tub datasets only (the clean frame is the source tub's same record); cached in
+    ``visibility.json`` beside the dataset. It tells an invisible corruption from a missed one.
+    """
+    import cv2
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline.tubs import open_tub
+    cache = home / "visibility.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    meta = json.loads((home / "dataset.json").read_text())
+    if not meta.get("stretches") or not meta.get("source") or not Path(meta["source"]).is_dir():
+        return None
+    contract = FrameContract()
+    src, dst = open_tub(meta["source"]), open_tub(home / "tub")
+    src_images = [src.images[i] for i in np.flatnonzero(src.live)][meta["start"]:meta["start"] + meta["n"]]
+
+    def gray(path):
+        img = cv2.imread(str(path))
+        if img is None:
+            return None
+        return cv2.cvtColor(contract.resize(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)), cv2.COLOR_RGB2GRAY).astype(np.int16)
+    out = []
+    for st in meta["stretches"]:
+        fractions = []
+        for k in range(st["start"], st["end"], step):
+            dirty, clean = gray(dst.images[k]), gray(src_images[k])
+            if dirty is not None and clean is not None:     # an unreadable frame is left out, not fatal
+                fractions.append(float(np.mean(np.abs(dirty - clean) > VISIBLE_LEVELS)))
+        out.append(float(np.median(fractions)) if fractions else float("nan"))
+    write_json(cache, out)
+    return out
+
+
+def spans(mask):
+    m = np.concatenate([[0], np.asarray(mask, int), [0]])
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))

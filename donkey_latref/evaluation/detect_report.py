@@ -1,0 +1,375 @@
+"""The detection grid's report: Table II-style markdown, the per-stretch and pooled tables, Figs 4-6.
+
+Reads finished cells (``bench_detect.run_cell``'s JSON) and the datasets beside them and
+computes only summaries and plots, so ``latref bench detect --report-only`` re-tabulates
+a finished grid without training anything.
+"""
+import json
+from pathlib import Path
+
+import numpy as np
+
+from donkey_latref.evaluation import metrics
+from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, REAL_TUB_KEYS, VISIBLE_LEVELS, WINDOW, Profile,
+                                                      base_name, spans, split_name, stretch_visibility, write_json)
+
+TSNE_METHODS = ("paper", "ablation")        # the methods whose latents are snapshotted for Figs 5/6
+PAPER_TABLE2 = {  # recall, precision (paper, Table II)
+    "paper": {"wallhit": (1.0, 0.964), "raindrop": (1.0, 1.0), "plastic": (1.0, 0.924)},
+    "gcl": {"wallhit": (1.0, 0.972), "raindrop": (0.188, 0.108), "plastic": (0.067, 0.035)},
+    "ablation": {"wallhit": (0.0, 0.0), "raindrop": (0.0, 0.0), "plastic": (0.0, 0.0)},
+}
+LABELS = {"wallhit": "Wall hit", "plastic": "Plastic film", "raindrop": "Raindrop"}
+
+
+def _stretches(agg, out: Path, variant):
+    """Each injected-corruption dataset of ``variant``'s cells: (name, kind, edges, looks, frame changed
+    per stretch or None, recall per stretch per seed); datasets whose spans do not line up are left out."""
+    for (d, v), a in sorted(agg.items()):
+        if v != variant or not all("stretch_recall" in r for r in a["runs"]):
+            continue
+        meta = json.loads((out / "data" / d / "dataset.json").read_text())
+        if meta.get("kind") not in CORRUPTIONS:
+            continue                                  # natural: weak labels, not injected stretches
+        looks = meta.get("stretches") or []
+        edges = spans(np.asarray(meta["truth"], bool))
+        per_seed = list(zip(*[r["stretch_recall"] for r in a["runs"]]))
+        if len(per_seed) != len(edges) or (looks and len(looks) != len(edges)):
+            continue  # stretches that touch, or one left unscored: recall per span would not line up
+        vis = stretch_visibility(out / "data" / d) if not d.startswith("sim") else None
+        yield d, meta["kind"], edges, looks, vis, per_seed
+
+
+def stretches_markdown(agg, out: Path, variant="latref"):
+    """Per corrupted stretch: its look, how much of the frame it changes, and the default's recall on it."""
+    lines = ["| Dataset | stretch (frames) | look | frame changed | recall per seed |", "|---|---|---|---|---|"]
+    for d, _, edges, looks, vis, per_seed in _stretches(agg, out, variant):
+        for i, recalls in enumerate(per_seed):
+            a_, b_ = edges[i]
+            look = looks[i].get("look", "–") if i < len(looks) and isinstance(looks[i], dict) else "–"
+            lines.append("| %s | %d-%d (%d) | `%s` | %s | %s |" % (
+                d, a_, b_, b_ - a_, look, "%.1f%%" % (100 * vis[i]) if vis and np.isfinite(vis[i]) else "–",
+                " / ".join("%.2f" % r for r in recalls)))
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
+def stretch_rows(agg, out: Path, variant="latref"):
+    """One row per corrupted stretch of the real-tub datasets: dataset, kind, frame changed, mean recall over seeds."""
+    rows = []
+    for d, kind, _, _, vis, per_seed in _stretches(agg, out, variant):
+        if d.split("-", 1)[0] not in REAL_TUB_KEYS or not vis or len(vis) != len(per_seed):
+            continue
+        for frac, recalls in zip(vis, per_seed):
+            rows.append((d, kind, float(frac), float(np.nanmean(np.asarray(recalls, dtype=np.float64)))))
+    return rows
+
+
+#: the frame-changed bins of the detection-limit table (fractions of the frame)
+VISIBILITY_BINS = (0.0, 0.03, 0.10, 0.30, 1.01)
+
+
+def visibility_markdown(agg, out: Path, variant="latref"):
+    """The detection limit: the default's recall per stretch, binned by how much of the frame it changes."""
+    rows = stretch_rows(agg, out, variant)
+    if not rows:
+        return ""
+    lines = ["| Corruption | frame changed | stretches | mean recall | caught whole (>= 0.98) | missed (< 0.5) |",
+             "|---|---|---|---|---|---|"]
+    for kind in CORRUPTIONS:
+        for lo, hi in zip(VISIBILITY_BINS[:-1], VISIBILITY_BINS[1:]):
+            r = np.asarray([rec for _, k, frac, rec in rows if k == kind and lo <= frac < hi])
+            if r.size:
+                lines.append("| %s | %d-%d%% | %d | %.3f | %d | %d |" % (
+                    LABELS[kind], round(100 * lo), min(100, round(100 * hi)), r.size, r.mean(),
+                    int((r >= 0.98).sum()), int((r < 0.5).sum())))
+    return "\n".join(lines)
+
+
+POOLED_VARIANTS = ("latref", "paper", "ablation", "gcl", "gcl-D", "cleanvision", "cleanvision-best")
+
+
+def draws_markdown(agg, variants=POOLED_VARIANTS):
+    """Each real-tub corruption pooled over its draws: mean ± sd over every (draw, seed) run."""
+    pooled = {}
+    for (d, v), a in agg.items():
+        src = d.split("-", 1)[0]
+        if src in REAL_TUB_KEYS and v in variants:
+            pooled.setdefault((base_name(d), v), []).append(a)
+    if not any(len(g) > 1 for g in pooled.values()):
+        return ""
+    lines = ["| Dataset | Method | draws | runs | R | P | FF | lowest R of a draw |", "|---|---|---|---|---|---|---|---|"]
+    for (d, v) in sorted(pooled, key=lambda k: (k[0], variants.index(k[1]))):
+        group = pooled[(d, v)]
+        runs = [r for a in group for r in a["runs"]]
+        s = lambda k: metrics.summarize([r.get(k) for r in runs])
+        lines.append("| %s | %s | %d | %d | %s | %s | %s | %.3f |" % (
+            d, v, len(group), len(runs), metrics.fmt(s("recall")), metrics.fmt(s("precision")),
+            metrics.fmt(s("ff_rate"), 4), min(a["recall"]["mean"] for a in group)))
+    return "\n".join(lines)
+
+
+# -- the report -----------------------------------------------------------------------------
+VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-colour", "latref-no-spots",
+                 "latref-no-extend", "latref-no-hold", "ablation",
+                 "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static",
+                 "stat:spots"]
+VARIANT_LABEL = {
+    "paper": "CAE with L_refer, paper recipe (ours, faithful)",
+    "latref": "latref default detector (`LatrefDetector()`)",
+    "latref-central": "latref default, references among typical frames (`--ref-policy central`)",
+    "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
+    "latref-no-brightness": "latref without the brightness signal",
+    "latref-no-static": "latref without the still-structure maximum (`static`; the spots stay)",
+    "latref-no-colour": "latref without the mean-colour signals (warmth, tint)",
+    "latref-no-spots": "latref without the round-spots signal (drops on the lens)",
+    "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
+    "latref-no-hold": "latref with the still-structure median shrinking at a tub's edges (`hold_edges=()`)",
+    "ablation": "CAE without L_refer (ablation)",
+    "gcl": "GCL (generator PCC, paper threshold)",
+    "gcl-D": "GCL (discriminator score, p > 0.5)",
+    "cleanvision": "CleanVision defaults, any issue",
+    "cleanvision-props": "CleanVision defaults, property issues (no duplicates)",
+    "cleanvision-best": "CleanVision best score (oracle pick) + label-free threshold",
+    "stat:laplacian_var": "diag: Laplacian variance, abs. deviation + label-free threshold",
+    "stat:contrast": "diag: contrast, abs. deviation + label-free threshold",
+    "stat:brightness": "diag: brightness, abs. deviation + label-free threshold",
+    "stat:static": "diag: still structure (lens), abs. deviation + label-free threshold",
+    "stat:spots": "diag: round still spots (drops), abs. deviation + label-free threshold",
+}
+
+
+def aggregate(cells):
+    """{(dataset, variant): {metric: summary over seeds}, plus 'seeds' and 'extra' lists}."""
+    groups = {}
+    for c in cells:
+        for v, m in c["variants"].items():
+            g = groups.setdefault((c["dataset"], v), {"runs": [], "cells": []})
+            g["runs"].append(m)
+            g["cells"].append(c)
+    out = {}
+    for key, g in groups.items():
+        keys = [k for k, val in g["runs"][0].items() if isinstance(val, (int, float)) and not isinstance(val, bool)]
+        summ = {k: metrics.summarize([r.get(k) for r in g["runs"]]) for k in keys}
+        summ["seeds"] = len(g["runs"])
+        summ["runs"] = g["runs"]
+        summ["cells"] = g["cells"]
+        out[key] = summ
+    return out
+
+
+def _variants_present(agg, datasets):
+    present = {v for (d, v) in agg if d in datasets}
+    return [v for v in VARIANT_ORDER if v in present] + sorted(present - set(VARIANT_ORDER))
+
+
+def table_markdown(agg, tub, kinds=CORRUPTIONS):
+    datasets = ["%s-%s" % (tub, k) for k in kinds]
+    present = [d for d in datasets if any(key[0] == d for key in agg)]
+    if not present:
+        return ""
+    lines = []
+    head = "| Method |" + "".join(" %s R | P | AUROC | FF |" % LABELS[d.split("-", 1)[1]] for d in present)
+    lines.append(head)
+    lines.append("|---|" + "---|---|---|---|" * len(present))
+    for v in _variants_present(agg, present):
+        row = "| %s |" % VARIANT_LABEL.get(v, v)
+        for d in present:
+            a = agg.get((d, v))
+            if a is None:
+                row += " – | – | – | – |"
+                continue
+            row += " %s | %s | %s | %s |" % (metrics.fmt(a["recall"]), metrics.fmt(a["precision"]),
+                                             metrics.fmt(a["auroc"]) if "auroc" in a else "–",
+                                             metrics.fmt(a["ff_rate"]))
+        lines.append(row)
+    return "\n".join(lines)
+
+
+def natural_markdown(agg, dataset="cups-natural"):
+    rows = [(v, a) for (d, v), a in agg.items() if d == dataset]
+    if not rows:
+        return ""
+    lines = ["| Method | R | P | AUROC | flagged | deleted by owner |", "|---|---|---|---|---|---|"]
+    for v in _variants_present(agg, [dataset]):
+        a = agg[(dataset, v)]
+        frac = {"mean": a["n_flagged"]["mean"] / max(a["n"]["mean"], 1), "n": 1}
+        lines.append("| %s | %s | %s | %s | %.1f%% | %.1f%% |" % (
+            VARIANT_LABEL.get(v, v), metrics.fmt(a["recall"]), metrics.fmt(a["precision"]),
+            metrics.fmt(a["auroc"]) if "auroc" in a else "–", 100 * frac["mean"],
+            100 * a["n_corrupt"]["mean"] / max(a["n"]["mean"], 1)))
+    return "\n".join(lines)
+
+
+def diagnostics_markdown(agg, cells):
+    """Extra per-dataset numbers: smoothed AUROC, far false flags, stats AUROC, reference contamination."""
+    lines = ["| Dataset | Method | AUROC smoothed | FF far from stretches | n flagged / n corrupt | seeds |",
+             "|---|---|---|---|---|---|"]
+    for (d, v), a in sorted(agg.items()):
+        lines.append("| %s | %s | %s | %s | %.0f / %.0f | %d |" % (
+            d, v, metrics.fmt(a["auroc_smoothed"]) if "auroc_smoothed" in a else "–", metrics.fmt(a["ff_far"]),
+            a["n_flagged"]["mean"], a["n_corrupt"]["mean"], a["seeds"]))
+    stats = ["", "| Dataset | statistic | AUROC (low = corrupted) | AUROC (abs. deviation from median) |", "|---|---|---|---|"]
+    for (d, v), a in sorted(agg.items()):
+        if v.startswith("stat:"):
+            stats.append("| %s | %s | %s | %s |" % (d, v[5:], metrics.fmt(a["auroc_low"]), metrics.fmt(a["auroc"])))
+    best = ["", "| Dataset | CleanVision score picked (oracle) | its AUROC | all score AUROCs |", "|---|---|---|---|"]
+    for (d, v), a in sorted(agg.items()):
+        if v == "cleanvision-best":
+            r = a["runs"][0]
+            allv = ", ".join("%s %.2f" % (k.replace("_score", ""), x) for k, x in sorted(r["all_auroc"].items())
+                             if x is not None and np.isfinite(x))
+            best.append("| %s | %s | %.3f | %s |" % (d, r["score_name"], r["auroc"], allv))
+    refs = ["", "| Dataset | Method | refs corrupted (of M) | corrupted frames whose nearest ref is corrupted | "
+            "clean frames whose nearest ref is corrupted | latent norm clean / corrupted |", "|---|---|---|---|---|---|"]
+    rgroups = {}
+    for c in cells:
+        r = c.get("extra", {}).get("references")
+        if r and "refs" in r:
+            rgroups.setdefault((c["dataset"], c["method"]), []).append(r)
+    for (d, m), rs in sorted(rgroups.items()):
+        s = lambda k: metrics.fmt(metrics.summarize([r[k] for r in rs]), 2)
+        refs.append("| %s | %s | %s of %d | %s | %s | %s / %s |" % (
+            d, m, s("refs_corrupt"), rs[0]["refs"], s("corrupt_nearest_ref_corrupt"), s("clean_nearest_ref_corrupt"),
+            s("latent_norm_clean"), s("latent_norm_corrupt")))
+    return "\n".join(lines + stats + best + refs)
+
+
+def paper_beside_ours(agg, tub):
+    lines = ["| Method | | " + " | ".join("%s R | %s P" % (LABELS[k], LABELS[k]) for k in CORRUPTIONS) + " |",
+             "|---|---|" + "---|---|" * len(CORRUPTIONS)]
+    for v in ("paper", "gcl", "ablation"):
+        lines.append("| %s | paper Table II | " % v + " | ".join("%.3f | %.3f" % PAPER_TABLE2[v][k] for k in CORRUPTIONS) + " |")
+        cells = []
+        for k in CORRUPTIONS:
+            a = agg.get(("%s-%s" % (tub, k), v))
+            cells.append("%s | %s" % ((metrics.fmt(a["recall"]), metrics.fmt(a["precision"])) if a else ("–", "–")))
+        lines.append("| %s | measured (%s) | " % (v, tub) + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
+    agg = aggregate(cells)
+    parts = ["# latref bench detect: profile %s" % profile.name, "",
+             "Recall (R), precision (P), AUROC of the raw per-frame score and false-flag rate on clean frames (FF); "
+             "mean ± sd over seeds (deterministic methods: one run). Written by `latref bench detect`.", ""]
+    for tub in ("office", "tlz", "sim"):
+        t = table_markdown(agg, tub)
+        if t:
+            parts += ["## %s" % tub, "", t, "", "### paper's Table II beside ours (%s)" % tub, "",
+                      paper_beside_ours(agg, tub), ""]
+    nat = natural_markdown(agg)
+    if nat:
+        parts += ["## cups-natural (owner soft-deletions as weak labels; report only)", "", nat, ""]
+    per_stretch = stretches_markdown(agg, out)
+    if per_stretch:
+        parts += ["## the default per corrupted stretch", "",
+                  "Frame changed: the median fraction of the frame (gray, at model size) the corruption moves by "
+                  "more than %d levels; real tubs only." % VISIBLE_LEVELS, "", per_stretch, ""]
+    pooled = draws_markdown(agg)
+    if pooled:
+        parts += ["## every draw pooled (real tubs)", "",
+                  "Each corruption drawn several times (`--draws`): other stretches, looks and parts of the tub; "
+                  "mean ± sd over every draw and seed.", "", pooled, ""]
+    limit = visibility_markdown(agg, out)
+    if limit:
+        parts += ["## the default's detection limit (real tubs, every draw)", "",
+                  "Stretches binned by how much of the frame they change; recall is the mean over seeds.", "",
+                  limit, ""]
+    parts += ["## diagnostics", "", diagnostics_markdown(agg, cells), ""]
+    if skipped:
+        parts += ["## skipped", ""] + ["- %s: %s" % kv for kv in sorted(skipped.items())] + [""]
+    timing = {}
+    for c in cells:
+        timing.setdefault(c["method"], []).append(c["seconds"])
+    parts += ["## time per cell (s)", ""] + ["- %s: mean %.0f, total %.0f over %d cells" % (
+        m, np.mean(t), np.sum(t), len(t)) for m, t in sorted(timing.items())] + [""]
+    table = out / "table.md"
+    table.write_text("\n".join(parts))
+    write_json(out / "summary.json", {"profile": profile.name, "skipped": skipped, "aggregate": {
+        "%s|%s" % k: {m: s for m, s in a.items() if m not in ("runs", "cells")} for k, a in agg.items()}})
+    if figures:
+        img = out / "img"
+        img.mkdir(exist_ok=True)
+        for d in sorted({c["dataset"] for c in cells if split_name(c["dataset"])[2] == 0}):   # draw 0 only
+            truth = np.asarray(json.loads((out / "data" / d / "dataset.json").read_text())["truth"], bool)
+            plot_fig4(d, [c for c in cells if c["dataset"] == d], truth, img / ("bench_fig4_%s.png" % d))
+            plot_tsne(d, out / "cells" / d, img / ("bench_tsne_%s.png" % d))
+    return table
+
+
+def plot_fig4(dataset, cells, truth, path):
+    """Figure 4 style: raw and median-filtered score per method, corrupted frames shaded, threshold drawn."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = [(v, c) for v in ("paper", "gcl", "ablation", "latref", "cleanvision-best")
+            for c in cells if c["seed"] == 0 and v in c.get("curves", {})]
+    if not rows:
+        return None
+    stretches = spans(truth)
+    fig, axes = plt.subplots(len(rows), 1, figsize=(11, 2.1 * len(rows)), sharex=True, squeeze=False)
+    for ax, (v, c) in zip(axes[:, 0], rows):
+        cu = c["curves"][v]
+        score = np.array([np.nan if x is None else x for x in cu["score"]], float)
+        sm = np.array([np.nan if x is None else x for x in cu["smoothed"]], float)
+        x = np.arange(len(score))
+        ax.plot(x, score, lw=0.4, color="0.6", label="raw")
+        ax.plot(x, sm, lw=1.2, color="C0", label="median %d" % WINDOW)
+        ax.axhline(cu["threshold"], color="C3", lw=0.9, ls="--", label="threshold")
+        for a, b in stretches:
+            ax.axvspan(a, b, color="C3", alpha=0.15, lw=0)
+        fl = np.asarray(cu["flagged"], int)
+        if fl.size:
+            lo = np.nanmin(score) if np.isfinite(score).any() else 0
+            ax.plot(fl, np.full(fl.size, lo), "|", color="C1", ms=6, label="flagged")
+        m = c["variants"][v]
+        ax.set_title("%s — %s: R %.3f P %.3f AUROC %.3f" % (dataset, VARIANT_LABEL.get(v, v), m["recall"],
+                                                             m["precision"], m.get("auroc", float("nan"))),
+                     fontsize=8, loc="left")
+        ax.set_ylabel("PCC" if v != "cleanvision-best" else m.get("score_name", "score"), fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].legend(fontsize=7, loc="lower left", ncol=4)
+    axes[-1, 0].set_xlabel("frame (record order); shaded = corrupted", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_tsne(dataset, cdir, path):
+    """Figures 5/6 style: t-SNE of latents early and late in training, paper (L_refer) vs ablation."""
+    snaps = {}
+    for m in TSNE_METHODS:
+        found = sorted(Path(cdir).glob("%s-*-s0.tsne.npz" % m))
+        if found:
+            snaps[m] = found[-1]
+    if not snaps:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.manifold import TSNE
+    fig, axes = plt.subplots(len(snaps), 2, figsize=(8, 3.8 * len(snaps)), squeeze=False)
+    for row, (m, f) in enumerate(sorted(snaps.items(), key=lambda kv: TSNE_METHODS.index(kv[0]))):
+        z = np.load(f)
+        epochs = sorted(int(k.split("_")[1]) for k in z.files if k.startswith("epoch_"))
+        truth = z["truth"].astype(bool)
+        for col, ep in enumerate([epochs[0], epochs[-1]]):
+            emb_path = f.with_name(f.name.replace(".tsne.npz", ".tsne-e%d.npy" % ep))
+            if emb_path.is_file():
+                emb = np.load(emb_path)
+            else:
+                lat = z["epoch_%d" % ep]
+                emb = TSNE(n_components=2, perplexity=30, init="pca", random_state=0).fit_transform(lat)
+                np.save(emb_path, emb)
+            ax = axes[row, col]
+            ax.scatter(emb[~truth, 0], emb[~truth, 1], s=4, c="C0", label="normal")
+            ax.scatter(emb[truth, 0], emb[truth, 1], s=4, c="C3", label="corrupted")
+            ax.set_title("%s, %s, epoch %d" % (dataset, "with L_refer (paper)" if m == "paper" else
+                                                "without L_refer (ablation)", ep), fontsize=8)
+            ax.set_xticks([]), ax.set_yticks([])
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
