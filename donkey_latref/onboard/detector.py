@@ -271,15 +271,19 @@ class AnomalyDetector(object):
         camera_size: (IMAGE_W, IMAGE_H, IMAGE_DEPTH) so a mismatching model is
             refused at start-up.
         poll_s: how long the run_threaded worker sleeps when no new frame came.
+        max_lag: run_threaded mode: a result more than this many loop frames older than
+            the newest frame is not served (None instead, one warning): a stalled
+            inference must not stamp an old tag on every record.
 
     run(image) -> (pcc, anomaly). In ``run_threaded`` mode the inference runs
     in ``update()``'s thread and the loop gets the latest finished result, so a
     slow board never stalls the drive loop (the result may then be a frame
-    or two old).
+    or two old, never more than ``max_lag``). Every frame handed over counts, the same
+    array again included: a frozen camera is scored every time, as in ``run``.
     """
 
     def __init__(self, model_path, window=None, threshold=None, signal=None, min_frames=None, providers=None,
-                 threads=1, camera_size=None, poll_s=0.002, signals=None):
+                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10):
         self._runner = OnnxRunner(model_path, kind=KIND_DETECTOR, providers=providers, threads=threads,
                                   camera_size=camera_size, warmup=True)
         self.contract = self._runner.contract
@@ -307,6 +311,10 @@ class AnomalyDetector(object):
         if self.window < 1:
             raise OnboardModelError("window must be >= 1, got %d" % self.window)
         self.min_frames = int(min_frames) if min_frames is not None else max(1, self.window // 2)
+        if self.min_frames > self.window:      # the trailing window never holds more: it would never decide
+            logger.warning("latref: min_frames %d is more than the %d-frame window (LATREF_MIN_FRAMES > "
+                           "LATREF_WINDOW); deciding after %d frames", self.min_frames, self.window, self.window)
+            self.min_frames = self.window
         try:
             self._decision = LiveDecision(self.window, signal=self.signal, threshold=threshold,
                                           calibration=self.calibration, min_frames=self.min_frames, signals=signals)
@@ -324,9 +332,11 @@ class AnomalyDetector(object):
         # threaded mode
         self._poll_s = float(poll_s)
         self._lock = threading.Lock()
-        self._pending = None
-        self._last_seen = None
+        self.max_lag = max(0, int(max_lag))
+        self._pending = None       # (loop frame number, image) the worker has not scored yet
+        self._submitted = 0        # frames handed over by run_threaded
         self._result = (None, None)
+        self._result_frame = 0     # the loop frame number the result belongs to
         self._on = True
         logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
                     self.signal, self.window, self.threshold,
@@ -383,26 +393,31 @@ class AnomalyDetector(object):
             return None, None
 
     def run_threaded(self, image=None):
-        """Hand the newest frame to the worker; return the latest finished result."""
+        """Hand the newest frame to the worker; return the latest finished result, or (None, None)
+        when it is more than ``max_lag`` frames old (inference stalled or far slower than the loop)."""
         with self._lock:
             if image is not None:
-                self._pending = image
-            return self._result
+                self._submitted += 1
+                self._pending = (self._submitted, image)
+            result, lag = self._result, self._submitted - self._result_frame
+        if lag > self.max_lag and self._result_frame:
+            self._warn_once("lag", "latref: the detector's last result is %d frames old (inference stalled or "
+                                   "slower than the loop); outputs None until it catches up" % lag)
+            return None, None
+        return result
 
     def update(self):
         """Worker loop for run_threaded mode (started by the Vehicle)."""
         while self._on:
             with self._lock:
-                image = self._pending
-                fresh = image is not None and image is not self._last_seen
-                if fresh:
-                    self._last_seen = image
-            if not fresh:
+                pending, self._pending = self._pending, None
+            if pending is None:
                 time.sleep(self._poll_s)
                 continue
+            number, image = pending
             result = self.run(image)
             with self._lock:
-                self._result = result
+                self._result, self._result_frame = result, number
 
     def shutdown(self):
         self._on = False
@@ -416,6 +431,7 @@ class AnomalyDetector(object):
         if image is None:
             self._warn_once("none", "latref: no camera frame yet (camera warming up); outputs None")
             return None
+        self._runner.check_frame(image)
         small, x = self.contract.prepare(image)
         pcc = float(self._runner.run(x, ["pcc"])[0][0])
         if not np.isfinite(pcc):

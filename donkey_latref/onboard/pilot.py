@@ -50,6 +50,7 @@ class OnnxPilot(object):
             if image is None:
                 self._warn_once("none", "latref: pilot has no camera frame yet; outputs None")
                 return None, None
+            self._runner.check_frame(image)
             out = self._runner.run(self.contract.preprocess(image))
             angle = float(np.ravel(out[self._angle_pos])[0])
             if self._throttle_pos is None:

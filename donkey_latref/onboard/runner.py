@@ -96,7 +96,7 @@ class OnnxRunner(object):
 
     def __init__(self, model_path, kind=None, providers=None, threads=1, camera_size=None, warmup=True):
         import onnxruntime
-        self.model_path = str(model_path or "")
+        self.model_path = os.path.expanduser(str(model_path or ""))
         if not self.model_path:
             raise OnboardModelError("no model file given")
         if not os.path.isfile(self.model_path):
@@ -137,6 +137,7 @@ class OnnxRunner(object):
         self.output_names = [o.name for o in self.session.get_outputs()]
         self.model_id = self.metadata.get(META_MODEL_ID, "")
         self.source_size = parse_size(self.metadata.get(META_SOURCE_SIZE, ""))
+        self._frame_shapes = {}    # (height, width) -> None (usable) or why not: checked once per shape
         if camera_size is not None:
             self.check_camera(*camera_size)
         self.warmup_ms = None
@@ -185,7 +186,7 @@ class OnnxRunner(object):
         self.input_shape = (1, 3, c.height, c.width)
 
     def check_camera(self, width, height, depth=3):
-        """Refuse a camera whose frames this model cannot take (start-up, not per frame)."""
+        """Refuse a camera whose frames this model cannot take (at start-up; each frame: check_frame)."""
         depth = int(depth)
         if depth != self.contract.channels:
             raise OnboardModelError("the camera gives %d-channel frames (IMAGE_DEPTH = %d) but %s takes %d-channel RGB; "
@@ -205,6 +206,25 @@ class OnnxRunner(object):
             if (width, height) != (sw, sh):
                 logger.warning("latref: %s was trained on %dx%d frames, the camera gives %dx%d (same aspect; resized)",
                                os.path.basename(self.model_path), sw, sh, width, height)
+
+    def check_frame(self, frame):
+        """Per frame: raise ContractError when this model cannot take ``frame``'s size - smaller than
+        the model input, or another aspect ratio than the training camera's (resizing would distort
+        it). The same test as ``check_camera``, made once per distinct frame size: a camera that
+        gives other frames than IMAGE_W x IMAGE_H said (a USB webcam's own size) is caught too."""
+        self.contract.check_frame(frame)
+        shape = frame.shape[:2]
+        why = self._frame_shapes.get(shape, False)
+        if why is False:
+            try:
+                self.check_camera(shape[1], shape[0], frame.shape[2])
+                why = None
+            except OnboardModelError as exc:
+                why = str(exc)
+            if len(self._frame_shapes) < 16:       # a camera has one or two sizes; never grow without bound
+                self._frame_shapes[shape] = why
+        if why is not None:
+            raise ContractError(why)
 
     # -- inference -------------------------------------------------------
     def run(self, x, outputs=None):

@@ -12,6 +12,11 @@ which it returns True. ``latref_train_filter()`` builds such a function:
   (True drops); a record without it (detector off, another template) is kept;
 * a filter the user already had is applied as well (both must keep a record).
 
+Read-only tubs keep their scores under ``latref score --workdir``: the filter looks there
+too, at the ``LATREF_WORKDIR`` of the config donkey train runs with (``record.config``:
+config.py *and* myconfig.py, which donkeycar reads after config.py has built the filter),
+else at the ``workdir`` it was built with.
+
 Set it in the car's config.py (``donkey ui`` rewrites myconfig.py as plain
 ``KEY = value`` lines and would drop a function)::
 
@@ -69,7 +74,8 @@ class LatrefTrainFilter(object):
         user_filter: another ``record -> bool`` filter to apply as well.
         live: use the live ``latref/anomaly`` tag recorded by the car.
         offline: use ``scores.csv`` (offline tags win where present).
-        workdir: where ``latref score --workdir`` put scores for read-only tubs.
+        workdir: where ``latref score --workdir`` put scores for read-only tubs, when the
+            record's config sets no ``LATREF_WORKDIR``.
     """
 
     def __init__(self, user_filter=None, live=True, offline=True, workdir=None):
@@ -101,7 +107,8 @@ class LatrefTrainFilter(object):
         if not isinstance(underlying, dict):
             return True
         if self.offline and base_path:
-            tags = self._offline_tags(base_path)
+            workdir = getattr(getattr(record, "config", None), "LATREF_WORKDIR", None) or self.workdir
+            tags = self._offline_tags(base_path, workdir)
             if tags is not None:
                 index = underlying.get("_index")
                 if index is not None and int(index) in tags:
@@ -110,15 +117,16 @@ class LatrefTrainFilter(object):
             tag = underlying.get(ANOMALY_KEY)
             if tag is not None:
                 return not _truthy(tag)
-            self._tell_once(base_path, "latref: %s has records with no latref tag and no offline score (recorded "
-                                       "without the detector, or by another template); they are kept" % base_path)
+            self._tell_once(base_path, "latref: %s has records with no latref tag and no offline score (the "
+                                       "detector's first frames of a drive, the detector off, or another template); "
+                                       "they are kept" % base_path)
         return True
 
-    def _offline_tags(self, base_path):
+    def _offline_tags(self, base_path, workdir=None):
         """{_index: tag} from the tub's scores.csv, cached per tub and re-read when it changes."""
-        key = str(base_path)
+        key = (str(base_path), str(workdir))
         path = None
-        for folder in sidecar_candidates(base_path, self.workdir):
+        for folder in sidecar_candidates(base_path, workdir):
             candidate = os.path.join(folder, SCORES_CSV)
             if os.path.isfile(candidate):
                 path = candidate

@@ -200,10 +200,21 @@ def drive(cfg, use_joystick=False):
     car.start(rate_hz=cfg.DRIVE_LOOP_HZ, max_loop_count=cfg.MAX_LOOPS)
 
 
+def setup_logging(cfg):
+    """LOGGING_LEVEL and LOGGING_FORMAT for every logger. ``import donkeycar`` has already
+    configured the root logger, so ``logging.basicConfig`` would do nothing (and its
+    ``force=`` needs Python 3.8; a Nano has 3.6): set the root's level and its handlers' format."""
+    root = logging.getLogger()
+    if not root.handlers:
+        logging.basicConfig()
+    root.setLevel(getattr(logging, str(cfg.LOGGING_LEVEL).upper(), logging.INFO))
+    for handler in root.handlers:
+        handler.setFormatter(logging.Formatter(cfg.LOGGING_FORMAT))
+
+
 if __name__ == "__main__":
     args = docopt(__doc__)
     cfg = dk.load_config(myconfig=args["--myconfig"])
-    logging.basicConfig(level=getattr(logging, str(cfg.LOGGING_LEVEL).upper(), logging.INFO),
-                        format=cfg.LOGGING_FORMAT)
+    setup_logging(cfg)
     if args["drive"]:
         drive(cfg, use_joystick=args["--js"])

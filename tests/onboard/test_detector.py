@@ -134,6 +134,45 @@ def test_unusable_frames_give_none(detector, frame):
     assert detector.run(frame) == (None, None)
 
 
+def test_frames_of_another_size_are_checked_like_the_camera(detector, real_frames, caplog):
+    """A camera giving other frames than IMAGE_W x IMAGE_H said: same aspect is resized, another
+    aspect (it would distort every frame) or smaller than the model input gives None, one warning each."""
+    frame = real_frames[0]                                           # 160x120, the training camera's
+    big = np.ascontiguousarray(np.repeat(np.repeat(frame, 4, axis=0), 4, axis=1))      # 640x480, same aspect
+    with caplog.at_level(logging.WARNING):
+        assert isinstance(detector.run(big)[0], float)
+        for _ in range(3):
+            assert detector.run(np.ascontiguousarray(frame.transpose(1, 0, 2))) == (None, None)   # 120x160
+            assert detector.run(np.zeros((1080, 1920, 3), np.uint8)) == (None, None)            # 16:9
+            assert detector.run(np.zeros((48, 64, 3), np.uint8)) == (None, None)                # too small
+    messages = [r.message for r in caplog.records]
+    assert sum("gives 120x160" in m and "aspect" in m for m in messages) == 1
+    assert sum("gives 1920x1080" in m for m in messages) == 1
+    assert sum("smaller than the model input" in m for m in messages) == 1
+    assert sum("640x480 (same aspect; resized)" in m for m in messages) == 1
+    assert detector.frames == 1 and isinstance(detector.run(frame)[0], float)
+
+
+def test_pilot_refuses_frames_of_another_aspect(pilot_onnx, real_frames):
+    from donkey_latref.onboard.pilot import OnnxPilot
+    pilot = OnnxPilot(str(pilot_onnx), camera_size=(160, 120, 3))
+    assert isinstance(pilot.run(real_frames[0])[0], float)
+    assert pilot.run(np.ascontiguousarray(real_frames[0].transpose(1, 0, 2))) == (None, None)
+
+
+def test_min_frames_above_the_window_still_decides(detector_onnx, real_frames, caplog):
+    with caplog.at_level(logging.WARNING):
+        det = AnomalyDetector(str(detector_onnx), window=8, min_frames=30)
+    assert det.min_frames == 8 and any("more than the 8-frame window" in r.message for r in caplog.records)
+    tags = [det.run(real_frames[i % len(real_frames)])[1] for i in range(12)]
+    assert tags[:7] == [None] * 7 and all(isinstance(t, bool) for t in tags[7:])
+
+
+def test_model_path_may_start_with_a_tilde(detector_onnx, monkeypatch):
+    monkeypatch.setenv("HOME", str(detector_onnx.parent))
+    assert AnomalyDetector("~/" + detector_onnx.name).model_id
+
+
 def test_inference_failure_and_nan_give_none_and_log_once(detector, real_frames, caplog):
     calls = {"n": 0}
     real = detector._runner.run
@@ -208,6 +247,49 @@ def test_run_threaded_never_stalls_a_slow_board(detector, real_frames):
         detector.shutdown()
         worker.join(1.0)
     assert not worker.is_alive()
+
+
+def test_run_threaded_stops_serving_a_stalled_result(detector, real_frames, caplog):
+    """Inference hangs mid-drive: after max_lag loop frames the part says unknown, not the old tag."""
+    real = detector._runner.run
+    hang = threading.Event()
+
+    def maybe_hang(x, outputs=None):
+        if detector.frames >= 3:
+            hang.wait(5.0)
+        return real(x, outputs)
+    detector._runner.run = maybe_hang
+    worker = threading.Thread(target=detector.update, daemon=True)
+    worker.start()
+    try:
+        results = []
+        with caplog.at_level(logging.WARNING):
+            for i in range(60):
+                results.append(detector.run_threaded(real_frames[i % len(real_frames)]))
+                time.sleep(0.01)
+        served = [r for r in results if r[0] is not None]
+        assert served and results[-1] == (None, None)
+        assert sum("frames old" in r.message for r in caplog.records) == 1
+    finally:
+        hang.set()
+        detector.shutdown()
+        worker.join(1.0)
+
+
+def test_run_threaded_scores_a_frozen_camera_every_time(detector, real_frames):
+    """A driver returning the same array each loop: scored every loop, as in run (not once)."""
+    worker = threading.Thread(target=detector.update, daemon=True)
+    worker.start()
+    try:
+        frame = real_frames[0]
+        for _ in range(20):
+            detector.run_threaded(frame)
+            time.sleep(0.02)
+        time.sleep(0.1)
+        assert detector.frames >= 15
+    finally:
+        detector.shutdown()
+        worker.join(1.0)
 
 
 def test_in_a_real_donkeycar_vehicle(detector_onnx, real_frames):

@@ -196,6 +196,19 @@ def test_detector_off_records_none_fields(car_template, tmp_path, pilot_onnx):
     assert all("latref/pcc" not in r and "latref/anomaly" not in r for r in records)
 
 
+def test_logging_level_and_format_apply_to_every_logger(car_template, tmp_path):
+    """`import donkeycar` configures logging first: the template's LOGGING_* must still apply."""
+    car = _create_car(tmp_path / "car", LOGGING_FORMAT="LVL %(levelname)s %(name)s: %(message)s")
+    proc = _drive(car)
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    assert "LVL INFO latref.manage: latref: LATREF_MODEL_PATH is empty: detector off" in proc.stdout
+    assert "LVL INFO donkeycar" in proc.stdout                       # donkeycar's own loggers too
+    quiet = _create_car(tmp_path / "quiet", LOGGING_LEVEL="WARNING", LOGGING_FORMAT="LVL %(levelname)s %(message)s")
+    proc = _drive(quiet)
+    assert proc.returncode == 0 and "LVL INFO" not in proc.stdout and "detector off" not in proc.stdout, \
+        proc.stdout[-3000:]
+
+
 @pytest.mark.parametrize("overrides, message", [
     ({"LATREF_GUARD_MODE": "stop"}, "the guard needs the detector"),
     ({"LATREF_MODEL_PATH": "/nonexistent/detector.onnx"}, "does not exist"),

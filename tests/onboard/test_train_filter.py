@@ -49,9 +49,11 @@ def write_scores(folder, rows):
             f.write("%d,0.5,0.5,%s\n" % (i, a))
 
 
-def kept(tub_path, train_filter):
+def kept(tub_path, train_filter, **settings):
     cfg = Config()
     cfg.TRAIN_FILTER = train_filter
+    for key, value in settings.items():
+        setattr(cfg, key, value)
     ds = TubDataset(cfg, [str(tub_path)])
     try:
         return [r.underlying["_index"] for r in ds.get_records()]
@@ -139,6 +141,18 @@ def test_workdir_scores(tmp_path):
     assert str(folder) == tf.sidecar_candidates(tub, work)[0]
     write_scores(folder, [(i, "1" if i == 3 else "0") for i in range(N)])
     assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i != 3]
+
+
+def test_workdir_set_in_myconfig_reaches_the_filter(tmp_path):
+    """donkeycar reads myconfig.py after config.py built the filter: the filter reads
+    LATREF_WORKDIR off the config donkey train runs with (TubRecord.config)."""
+    from donkey_latref.offline.tubs import sidecar_dir
+    tub = make_tub(tmp_path / "tub")
+    work = tmp_path / "work"
+    write_scores(sidecar_dir(tub, work), [(i, "1" if i == 7 else "0") for i in range(N)])
+    built_in_config_py = latref_train_filter(workdir=None)          # config.py's LATREF_WORKDIR = None
+    assert kept(tub, built_in_config_py, LATREF_WORKDIR=str(work)) == [i for i in range(N) if i != 7]
+    assert 7 in kept(tub, latref_train_filter(workdir=None), LATREF_WORKDIR=None)     # live tags only
 
 
 def test_plain_dicts_and_pickling():
