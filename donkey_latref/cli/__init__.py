@@ -52,6 +52,10 @@ def dispatch(parser, args):
     except LatrefError as exc:
         print("latref: error: %s" % exc, file=sys.stderr)
         return 2
+    except OSError as exc:      # a disk full, a permission, a path that vanished: one line (-v: the traceback)
+        logging.getLogger(__name__).debug("I/O error", exc_info=True)
+        print("latref: error: %s" % exc, file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("latref: interrupted", file=sys.stderr)
         return 130

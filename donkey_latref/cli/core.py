@@ -1,4 +1,6 @@
 """`latref fit | score | clean | restore | report`: the core cleaning commands."""
+from donkey_latref.cli.checks import (check_output_dir, non_negative_float, non_negative_int,
+                                      positive_float, positive_int)
 
 
 PAPER_MODE = {"epochs": 100, "rule": "margin", "margin": 0.05, "signal": "pcc"}
@@ -9,41 +11,41 @@ def _add_detector_args(p):
     g.add_argument("--paper", action="store_true",
                    help="faithful mode: the paper's recipe (100 epochs, threshold median - 0.05); "
                         "explicit options still override")
-    g.add_argument("--epochs", type=int, default=None, help="training epochs (default 10; 100 with --paper)")
+    g.add_argument("--epochs", type=positive_int, default=None, help="training epochs (default 10; 100 with --paper)")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--size", type=int, default=64, help="model input width = height in pixels (multiple of 8)")
-    g.add_argument("--latent", type=int, default=256, help="latent dimension (Table I: 256)")
-    g.add_argument("--lam", type=float, default=1.0, help="weight of the latent reference loss (0 = ablation)")
-    g.add_argument("--references", type=int, default=200, help="reference set size M")
+    g.add_argument("--size", type=positive_int, default=64, help="model input width = height in pixels (multiple of 8)")
+    g.add_argument("--latent", type=positive_int, default=256, help="latent dimension (Table I: 256)")
+    g.add_argument("--lam", type=non_negative_float, default=1.0, help="weight of the latent reference loss (0 = ablation)")
+    g.add_argument("--references", type=positive_int, default=200, help="reference set size M")
     g.add_argument("--ref-policy", choices=["random", "central"], default="random",
                    help="random: drawn once (paper); central: re-drawn after warm-up among typical frames")
     g.add_argument("--loss", choices=["l2", "mse"], default="l2", help="epsilon: per-sample L2 norm (paper) or MSE")
-    g.add_argument("--batch-size", type=int, default=256)
-    g.add_argument("--lr", type=float, default=5e-4)
-    g.add_argument("--threads", type=int, default=0, help="torch threads (0 = all cores)")
+    g.add_argument("--batch-size", type=positive_int, default=256)
+    g.add_argument("--lr", type=positive_float, default=5e-4)
+    g.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
 
 
 def _add_threshold_args(p):
     g = p.add_argument_group("threshold")
-    g.add_argument("--window", type=int, default=None, help="median filter window in frames (default 100)")
+    g.add_argument("--window", type=positive_int, default=None, help="median filter window in frames (default 100)")
     g.add_argument("--rule", choices=["margin", "robust"], default=None,
                    help="margin: median - margin (paper); robust: median - max(floor, z * MAD-sigma)")
-    g.add_argument("--margin", type=float, default=None, help="margin below the median (default 0.05)")
-    g.add_argument("--z", type=float, default=None, help="robust rule: z (default 4)")
-    g.add_argument("--pcc-z", type=float, default=None,
+    g.add_argument("--margin", type=non_negative_float, default=None, help="margin below the median (default 0.05)")
+    g.add_argument("--z", type=positive_float, default=None, help="robust rule: z (default 4)")
+    g.add_argument("--pcc-z", type=non_negative_float, default=None,
                    help="fused: the z the PCC must cross (default 7, stricter than --z: a rare clean scene also "
                         "reconstructs badly; 5 flags more of them; 0 = the same as --z; docs/method.md)")
-    g.add_argument("--colour-z", type=float, default=None,
+    g.add_argument("--colour-z", type=positive_float, default=None,
                    help="fused: the z the mean-colour signals (warmth, tint) must cross (default 5; docs/method.md)")
-    g.add_argument("--spots-z", type=float, default=None,
+    g.add_argument("--spots-z", type=positive_float, default=None,
                    help="fused: the z the round still spots (drops on the lens) must cross (default 4; docs/method.md)")
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signals", default=None, metavar="LIST",
                    help="fused: comma-separated signals (default pcc,sharpness,brightness,static,warmth,tint,spots)")
-    g.add_argument("--short-window", type=int, default=None,
+    g.add_argument("--short-window", type=non_negative_int, default=None,
                    help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
-    g.add_argument("--extend-z", type=float, default=None,
+    g.add_argument("--extend-z", type=non_negative_float, default=None,
                    help="fused, offline: grow each flagged run to its stretch's edges on 40-frame medians of the "
                         "signal that decided it, never within this z of normal (default 2.5; 0 = off; docs/method.md)")
 
@@ -107,6 +109,7 @@ def _print_results(results):
 
 def cmd_fit(args):
     from donkey_latref.offline import pipeline
+    check_output_dir(args.out)                  # before minutes of training, not after
     det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
     det.save(args.out)
     print("model %s saved to %s (offline threshold %.4f)" % (det.model_id, args.out, det.threshold_))
@@ -124,6 +127,8 @@ def cmd_score(args):
 
 def cmd_clean(args):
     from donkey_latref.offline import pipeline
+    if args.model_out:
+        check_output_dir(args.model_out, "--model-out")
     det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
                                   progress=not args.quiet, model_out=args.model_out)
     _print_results(results)

@@ -5,6 +5,8 @@ and install-template stay Python 3.6-safe: they run on a Jetson Nano.
 """
 import os
 
+from donkey_latref.cli.checks import check_output_file, finite_float, non_negative_int, positive_float, positive_int
+
 TEMPLATE_FILES = ("latref.py", "cfg_latref.py")
 TEMPLATE_MARKER = "donkey-latref-template"
 
@@ -13,6 +15,7 @@ TEMPLATE_MARKER = "donkey-latref-template"
 def cmd_export(args):
     from donkey_latref.offline import export
     from donkey_latref.onboard import runner as meta
+    check_output_file(args.out)
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
                                         source_size=args.source_size, int8=args.int8)
     info = export.read_metadata(path)
@@ -147,6 +150,7 @@ def cmd_train_pilot(args):
                           patience=args.patience)
     except ValueError as exc:
         raise LatrefError(str(exc))
+    check_output_file(args.out)                 # before training, not after
     path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
                                      keep_tagged=args.keep_tagged, progress=not args.quiet)
     for t in summary["tubs"]:
@@ -163,7 +167,7 @@ def register(subparsers):
     p = subparsers.add_parser("export", help="export a fitted detector to ONNX for the car (CAE + PCC)")
     p.add_argument("model_dir", metavar="MODEL_DIR")
     p.add_argument("--out", required=True, metavar="DETECTOR.onnx")
-    p.add_argument("--threshold", type=float, default=None,
+    p.add_argument("--threshold", type=finite_float, default=None,
                    help="decision threshold on the median PCC (default: the model's offline threshold)")
     p.add_argument("--source-size", default=None, metavar="WxH",
                    help="camera frame size it was trained on (default: read from its training tubs)")
@@ -184,18 +188,18 @@ def register(subparsers):
     p.add_argument("--arch", default="small", choices=["small", "paper"],
                    help="small: 4-conv CNN, 64x64, steering+throttle (defaults 10 epochs, batch 128, lr 1e-3); "
                         "paper: Table I controller, 160x120, steering only (100 epochs, batch 512, lr 5e-5)")
-    p.add_argument("--epochs", type=int, default=None, help="default: by --arch")
-    p.add_argument("--size", type=int, default=None, help="model input width = height (default: by --arch)")
-    p.add_argument("--width", type=int, default=None)
-    p.add_argument("--height", type=int, default=None)
+    p.add_argument("--epochs", type=positive_int, default=None, help="default: by --arch")
+    p.add_argument("--size", type=positive_int, default=None, help="model input width = height (default: by --arch)")
+    p.add_argument("--width", type=positive_int, default=None)
+    p.add_argument("--height", type=positive_int, default=None)
     p.add_argument("--steering-only", action="store_true", help="small arch: learn steering only (throttle from config)")
     p.add_argument("--throttle-head", action="store_true", help="paper arch: add a second (throttle) head")
-    p.add_argument("--patience", type=int, default=0,
+    p.add_argument("--patience", type=non_negative_int, default=0,
                    help="early stopping on the held-out last 10%% of records: epochs without improvement (0 = off)")
-    p.add_argument("--batch-size", type=int, default=None, help="default: by --arch")
-    p.add_argument("--lr", type=float, default=None, help="default: by --arch")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="default: by --arch")
+    p.add_argument("--lr", type=positive_float, default=None, help="default: by --arch")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = all cores)")
+    p.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
     p.add_argument("--keep-tagged", action="store_true", help="also train on records latref tagged anomalous")
     p.add_argument("--workdir", default=None, help="frame cache / scores folder for read-only tubs")
     p.add_argument("--quiet", action="store_true")

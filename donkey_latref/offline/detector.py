@@ -60,6 +60,7 @@ class LatrefDetector:
         self.static_baseline_ = None   # the still-structure map of the training tubs (pipeline.fit)
         self.spots_baseline_ = None    # ... of the spots' own window (None when it is the static window's)
         self.trained_on_ = []
+        self.source_size_ = None       # 'WxH' of the training tubs' camera frames (pipeline.fit)
         return self
 
     # -- score --------------------------------------------------------------
@@ -101,7 +102,7 @@ class LatrefDetector:
                 "contract": self.contract.to_dict(), "cae": self.cae.to_dict(),
                 "train": self.train.to_dict(), "thresholds": self.thresholds.to_dict(),
                 "threshold": self.threshold_, "calibration": getattr(self, "calibration_", None),
-                "trained_on": self.trained_on_,
+                "trained_on": self.trained_on_, "source_size": getattr(self, "source_size_", None),
                 "history": self.history_}
 
     def save(self, model_dir):
@@ -128,6 +129,8 @@ class LatrefDetector:
             cfg = json.loads(cfg_path.read_text())
         except ValueError as exc:
             raise LatrefError("%s/config.json is not valid JSON: %s" % (model_dir, exc))
+        if not isinstance(cfg, dict):
+            raise LatrefError("%s is not a latref CAE model (config.json is not a JSON object)" % model_dir)
         if cfg.get("format") != MODEL_FORMAT:
             raise LatrefError("%s is not a latref CAE model (format %r)" % (model_dir, cfg.get("format")))
         if cfg.get("format_version") != MODEL_FORMAT_VERSION:
@@ -151,7 +154,7 @@ class LatrefDetector:
             det.model_.load_state_dict(state["state_dict"])
         except LatrefError:
             raise
-        except (ContractError, KeyError, TypeError, ValueError, RuntimeError) as exc:
+        except (ContractError, KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise LatrefError("%s does not match its config (%s)" % (model_dir, first))
         det.model_.eval()
@@ -161,6 +164,7 @@ class LatrefDetector:
         det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae)
         det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae)
         det.trained_on_ = cfg.get("trained_on", [])
+        det.source_size_ = cfg.get("source_size")
         det.reference_index_ = None
         det.model_dir_ = model_dir.resolve()
         return det

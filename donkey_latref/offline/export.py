@@ -93,19 +93,27 @@ def _save_for_the_car(model, metadata, out, writer):
     return out
 
 
-def source_size_of(tub_paths):
-    """'WxH' of the camera frames in the first readable tub of ``tub_paths``, or None."""
+def source_size_of(tub_paths, sample=25):
+    """'WxH' of the camera frames of ``tub_paths``: the most common size of up to ``sample``
+    readable jpgs of each tub, or None. For models fitted before the fit recorded it
+    (``source_size`` in config.json); an odd or broken first frame does not decide it."""
     import cv2
+    sizes = {}
     for tub in tub_paths or []:
         folder = Path(tub, "images")
         if not folder.is_dir():
             continue
-        for img in folder.glob("*.jpg"):
+        seen = 0
+        for img in sorted(folder.glob("*.jpg"))[:4 * sample]:
             frame = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
-            if frame is not None and frame.ndim == 3:
-                return "%dx%d" % (frame.shape[1], frame.shape[0])
-            break
-    return None
+            if frame is None or frame.ndim != 3:
+                continue
+            key = "%dx%d" % (frame.shape[1], frame.shape[0])
+            sizes[key] = sizes.get(key, 0) + 1
+            seen += 1
+            if seen >= sample:
+                break
+    return max(sizes, key=sizes.get) if sizes else None
 
 
 def live_signal(detector, threshold=None):
@@ -156,7 +164,9 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
     if contract.version != CONTRACT_VERSION:
         raise LatrefError("model uses contract v%d; this donkey-latref exports v%d" % (contract.version,
                                                                                      CONTRACT_VERSION))
-    size = source_size or source_size_of(getattr(detector, "trained_on_", None))
+    if source_size is not None and meta.parse_size(source_size) is None:
+        raise LatrefError("source size must be WIDTHxHEIGHT in pixels, e.g. 160x120; got %r" % (source_size,))
+    size = source_size or getattr(detector, "source_size_", None) or source_size_of(getattr(detector, "trained_on_", None))
     metadata = {meta.META_KIND: meta.KIND_DETECTOR, meta.META_THRESHOLD: "%.9g" % float(thr),
                 meta.META_WINDOW: str(int(detector.thresholds.window)), meta.META_MODEL_ID: detector.model_id,
                 meta.META_SIGNAL: signal,

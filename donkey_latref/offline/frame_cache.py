@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from donkey_latref.contract import FrameContract
+from donkey_latref.errors import LatrefError
 from donkey_latref.offline.tubs import TubIndex
 
 logger = logging.getLogger(__name__)
@@ -83,7 +84,13 @@ def _read_jpeg(path):
 def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progress=True) -> FrameCache:
     """Return the tub's frame cache, decoding only when the tub has changed."""
     cache_dir = sidecar / "cache"
-    cache_dir.mkdir(parents=True, exist_ok=True)
+    if cache_dir.exists() and not cache_dir.is_dir():
+        raise LatrefError("%s is a file, not latref's frame-cache folder; move it away" % cache_dir)
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LatrefError("cannot create the frame cache %s: %s (pass --workdir DIR for a read-only tub)"
+                          % (cache_dir, exc.strerror or exc))
     stem = "frames_%dx%d" % (contract.width, contract.height)
     data_path, key_path = cache_dir / (stem + ".u8"), cache_dir / (stem + ".json")
     fp = fingerprint(tub, contract)
@@ -94,7 +101,8 @@ def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progres
             key = json.loads(key_path.read_text())
         except ValueError:
             key = {}
-        if key.get("fingerprint") == fp and key.get("n") == n:
+        whole = data_path.stat().st_size == int(np.prod(shape))     # a truncated cache is decoded again
+        if key.get("fingerprint") == fp and key.get("n") == n and whole:
             frames = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
             valid = np.zeros(n, dtype=bool)
             valid[np.asarray(key["valid"], dtype=np.int64)] = True

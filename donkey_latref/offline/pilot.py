@@ -187,6 +187,7 @@ def _live_tags(tub_path):
 def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=False, progress=True) -> PilotData:
     """Frames and controls of the live, untagged records of ``paths``."""
     from donkey_latref.offline.frame_cache import build_or_load
+    from donkey_latref.offline.pipeline import check_source_size
     from donkey_latref.offline.tubs import open_tub, sidecar_dir
     from donkey_latref.onboard.train_filter import LatrefTrainFilter
     if not paths:
@@ -196,6 +197,7 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
         index = open_tub(p)
         sidecar = sidecar_dir(index.path, workdir)
         cache = build_or_load(index, contract, sidecar, progress=progress)
+        check_source_size(index.path, cache.source_size, contract)
         keep = index.live & cache.valid
         dropped_tags = 0
         if not keep_tagged:
@@ -213,7 +215,8 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
         pos = np.flatnonzero(keep)
         per_tub.append({"tub": str(index.path), "records": len(index), "used": int(len(pos)),
                         "deleted": int((~index.live).sum()), "tagged_dropped": dropped_tags,
-                        "unusable": int((index.live & ~cache.valid).sum())})
+                        "unusable": int((index.live & ~cache.valid).sum()),
+                        "source_size": "%dx%d" % tuple(cache.source_size[:2]) if cache.source_size else None})
         if len(pos):
             frames.append(np.asarray(cache.frames[pos]))
             angles.append(index.angles[pos])
@@ -335,6 +338,7 @@ def train_pilot_tubs(paths, out, cfg: PilotConfig, workdir=None, keep_tagged=Fal
     data = load_pilot_data(paths, contract, workdir=workdir, keep_tagged=keep_tagged, progress=progress)
     logger.info("training the pilot on %d records from %d tub(s)", len(data.frames), len(paths))
     model, history = train_pilot(data, cfg, progress=progress)
-    from donkey_latref.offline.export import source_size_of
-    path = export_pilot(model, cfg, out, history, source_size=source_size_of([t["tub"] for t in data.per_tub]))
+    sizes = [t["source_size"] for t in data.per_tub if t.get("source_size") and t["used"]]
+    size = max(set(sizes), key=sizes.count) if sizes else None          # what the car checks its camera against
+    path = export_pilot(model, cfg, out, history, source_size=size)
     return Path(path), {"records": int(len(data.frames)), "tubs": data.per_tub, "history": history}

@@ -65,14 +65,45 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         index = open_tub(p)
         if len(index) == 0:
             raise LatrefError("%s is empty (no records)" % index.path)
+        sidecar = sidecar_dir(index.path, workdir)
+        ours = tagging.latref_deletions(sidecar) & index.deleted
+        if ours:
+            # latref's own soft-deletions are scored again, with the rest: scores.csv keeps covering
+            # them, so after `latref restore` the filter hook still knows they were tagged
+            index.deleted = index.deleted - ours
+            logger.info("%s: %d record(s) latref soft-deleted earlier are scored again (the owner's %d "
+                        "deletions stay out)", index.path.name, len(ours), len(index.deleted))
         if not index.live.any():
             raise LatrefError("%s: all %d records are deleted; nothing to score" % (index.path, len(index)))
-        sidecar = sidecar_dir(index.path, workdir)
         cache = build_or_load(index, contract, sidecar, progress=progress)
         if not (index.live & cache.valid).any():
             raise LatrefError("%s: none of its live frames could be decoded" % index.path)
+        check_source_size(index.path, cache.source_size, contract)
         out.append(LoadedTub(index, cache, sidecar))
     return out
+
+
+def check_source_size(tub_path, source_size, contract):
+    """Refuse a model input larger than the tub's camera frames: the frame contract only shrinks
+    (the car refuses such a model at start-up), and an upscaled frame carries nothing more."""
+    if not source_size:
+        return
+    width, height = int(source_size[0]), int(source_size[1])
+    if width and height and (width < contract.width or height < contract.height):
+        raise LatrefError("%s: its camera frames are %dx%d, smaller than the model input %dx%d; frames are only "
+                          "ever shrunk (the car refuses such a model): choose a size of at most %dx%d"
+                          % (tub_path, width, height, contract.width, contract.height, width, height))
+
+
+def camera_size(tubs: List[LoadedTub]):
+    """'WxH' of the tubs' camera frames (the most common size over their usable frames), or None:
+    what the car checks its camera against."""
+    sizes = {}
+    for t in tubs:
+        if t.cache.source_size and all(t.cache.source_size):
+            key = "%dx%d" % tuple(t.cache.source_size[:2])
+            sizes[key] = sizes.get(key, 0) + len(t.usable)
+    return max(sizes, key=sizes.get) if sizes else None
 
 
 def training_frames(tubs: List[LoadedTub]):
@@ -90,6 +121,7 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
     detector.fit(frames, progress=progress)
     detector.trained_on_ = [str(t.index.path) for t in tubs]
+    detector.source_size_ = camera_size(tubs)
     cfg = detector.thresholds
     if uses_still_maps(cfg.image_signals):
         detector.static_baseline_, detector.spots_baseline_ = fit_still_baselines(

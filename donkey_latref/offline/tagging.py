@@ -9,9 +9,11 @@ leaves either the old or the new manifest, never a torn one. The ledger is
 written before the manifest, so it always covers every latref deletion.
 Nothing is removed from disk.
 """
+import contextlib
 import csv
 import json
 import os
+import stat
 import time
 from pathlib import Path
 
@@ -27,14 +29,30 @@ SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
 
 
 def atomic_write_text(path: Path, text: str):
-    """Write-then-rename, with fsync of the file and of its folder."""
+    """Write-then-rename, with fsync of the file and of its folder. A file it replaces keeps its
+    permissions and (where allowed) its owner: `sudo latref clean --apply` must not leave the
+    car's user unable to write its own manifest. LatrefError (one line) when it cannot write."""
     path = Path(path)
     tmp = path.with_name(".%s.latref-tmp" % path.name)
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        before = os.stat(str(path))
+    except OSError:
+        before = None
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        if before is not None:
+            os.chmod(str(tmp), stat.S_IMODE(before.st_mode))
+            with contextlib.suppress(OSError, AttributeError):     # only root may give a file away
+                if (before.st_uid, before.st_gid) != (os.getuid(), os.getgid()):
+                    os.chown(str(tmp), before.st_uid, before.st_gid)
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
     try:
         fd = os.open(str(path.parent), os.O_RDONLY)
         try:
@@ -95,10 +113,13 @@ def read_scores(sidecar: Path):
             raise LatrefError("%s has columns %s, expected %s" % (path, reader.fieldnames, SCORE_COLUMNS))
         rows = list(reader)
     num = lambda s: float(s) if s != "" else np.nan  # noqa: E731
-    return {"_index": np.array([int(r["_index"]) for r in rows], dtype=np.int64),
-            "pcc": np.array([num(r["pcc"]) for r in rows]),
-            "pcc_smoothed": np.array([num(r["pcc_smoothed"]) for r in rows]),
-            "anomaly": np.array([int(r["anomaly"]) if r["anomaly"] != "" else -1 for r in rows], dtype=np.int64)}
+    try:
+        return {"_index": np.array([int(r["_index"]) for r in rows], dtype=np.int64),
+                "pcc": np.array([num(r["pcc"]) for r in rows]),
+                "pcc_smoothed": np.array([num(r["pcc_smoothed"]) for r in rows]),
+                "anomaly": np.array([int(r["anomaly"]) if r["anomaly"] != "" else -1 for r in rows], dtype=np.int64)}
+    except (TypeError, ValueError) as exc:        # a short or edited row
+        raise LatrefError("%s is damaged (%s); score the tub again" % (path, exc))
 
 
 def write_summary(sidecar: Path, summary: dict):
@@ -109,7 +130,13 @@ def read_summary(sidecar: Path):
     path = Path(sidecar) / SUMMARY_JSON
     if not path.is_file():
         raise LatrefError("no summary at %s; run `latref score` or `latref clean` first" % path)
-    return json.loads(path.read_text())
+    try:
+        summary = json.loads(path.read_text())
+    except ValueError as exc:
+        raise LatrefError("%s is damaged (%s); score the tub again" % (path, exc))
+    if not isinstance(summary, dict):
+        raise LatrefError("%s is damaged (not a JSON object); score the tub again" % path)
+    return summary
 
 
 def spans(indexes, flags):
@@ -132,10 +159,31 @@ def _write_deleted(tub_path: Path, deleted):
 
 
 def read_ledger(sidecar: Path):
+    """{"deleted_by_latref": [_index...], "history": [...]}; empty when latref never applied here.
+    A damaged ledger is an error, not an empty one: it is the only record of which deletions are ours."""
     path = Path(sidecar) / LEDGER_JSON
     if not path.is_file():
         return {"deleted_by_latref": [], "history": []}
-    return json.loads(path.read_text())
+    try:
+        ledger = json.loads(path.read_text())
+        ledger["deleted_by_latref"] = [int(i) for i in ledger["deleted_by_latref"]]
+        ledger.setdefault("history", [])
+        if not isinstance(ledger["history"], list):
+            raise TypeError("history is not a list")
+    except (ValueError, TypeError, KeyError, IndexError) as exc:
+        raise LatrefError("%s is damaged (%s): it records which soft-deletions latref made, so nothing is "
+                          "changed; repair it from its history or a backup" % (path, exc))
+    return ledger
+
+
+def latref_deletions(sidecar: Path):
+    """The _index values latref soft-deleted in this tub (its ledger), as a set."""
+    return set(read_ledger(sidecar)["deleted_by_latref"])
+
+
+def check_writable(tub_path: Path, what):
+    if not is_writable(Path(tub_path) / "manifest.json") or not is_writable(tub_path):
+        raise LatrefError("%s is read-only; cannot %s" % (tub_path, what))
 
 
 def check_can_apply(tub: TubIndex):
@@ -145,8 +193,7 @@ def check_can_apply(tub: TubIndex):
             "%s: record _index values do not match their positions (catalogs do not start at _index 0 or have "
             "holes); donkeycar 5.3 would skip the wrong records, so --apply is refused (run without --apply to get the "
             "scores)" % tub.path)
-    if not is_writable(tub.path / "manifest.json") or not is_writable(tub.path):
-        raise LatrefError("%s is read-only; cannot --apply (scores are still written)" % tub.path)
+    check_writable(tub.path, "--apply (score it without --apply, with --workdir, to get the tags)")
 
 
 def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
@@ -165,11 +212,18 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
 
 
 def restore(tub_path: Path, sidecar: Path):
-    """Undo every latref deletion, leaving the owner's deletions untouched; returns count restored."""
+    """Undo every latref deletion, leaving the owner's deletions untouched; returns count restored.
+
+    No ledger in ``sidecar`` is an error: latref never applied there - or applied with another
+    ``--workdir`` - and "restored 0" would hide the deletions still in place."""
+    if not (Path(sidecar) / LEDGER_JSON).is_file():
+        raise LatrefError("no latref ledger at %s: latref has soft-deleted nothing there (if --apply ran with "
+                          "--workdir, pass the same --workdir to restore)" % (Path(sidecar) / LEDGER_JSON))
     ledger = read_ledger(sidecar)
     ours = set(ledger["deleted_by_latref"])
     if not ours:
         return 0
+    check_writable(tub_path, "restore")
     current = set(int(i) for i in read_manifest_lines(tub_path)[4].get("deleted_indexes", []))
     restored = current & ours
     _write_deleted(tub_path, current - ours)                # manifest first, then the ledger

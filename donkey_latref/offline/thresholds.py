@@ -55,6 +55,10 @@ class ThresholdConfig:
     extend_window: int = 40    # fused, offline: ... read off medians over this many frames (less smear than window)
 
     def __post_init__(self):
+        for name in ("z", "margin", "margin_floor"):            # first: the checks below are relative to them
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0 or (name == "z" and value == 0):
+                raise ValueError("%s must be a finite number %s 0, got %r" % (name, ">" if name == "z" else ">=", value))
         if self.signal not in ("pcc", "fused"):
             raise ValueError("signal must be 'pcc' or 'fused', got %r" % self.signal)
         self.signals = tuple(self.signals)

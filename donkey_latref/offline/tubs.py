@@ -65,6 +65,16 @@ class TubIndex:
         return len(self.indexes)
 
 
+def _control(value):
+    """A recorded steering or throttle as a float; NaN when absent, null or not a number (such
+    a record is left out of pilot training, never trained on as 0.0)."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+    return out if np.isfinite(out) else float("nan")
+
+
 def check_is_tub(path) -> Path:
     path = Path(path).expanduser()
     if not path.exists():
@@ -116,8 +126,8 @@ def open_tub(path) -> TubIndex:
             indexes.append(int(record.get("_index", it.current_index - 1)))
             name = record.get(IMAGE_KEY)
             images.append(str(img_dir / name) if name else "")
-            angles.append(float(record.get("user/angle", np.nan) or 0.0))
-            throttles.append(float(record.get("user/throttle", np.nan) or 0.0))
+            angles.append(_control(record.get("user/angle")))
+            throttles.append(_control(record.get("user/throttle")))
         broken = int(manifest.current_index) - len(indexes)
     finally:
         with contextlib.suppress(Exception):

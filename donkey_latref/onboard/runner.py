@@ -70,12 +70,13 @@ def _provider_entry(name, model_path):
 
 
 def parse_size(text):
-    """'160x120' -> (160, 120); None for an empty or unreadable value."""
+    """'160x120' -> (160, 120); None for an empty, unreadable or non-positive value."""
     try:
         w, h = str(text).lower().split("x")
-        return int(w), int(h)
+        w, h = int(w), int(h)
     except (ValueError, AttributeError):
         return None
+    return (w, h) if w > 0 and h > 0 else None
 
 
 class OnnxRunner(object):

@@ -91,3 +91,73 @@ def test_a_tub_with_deleted_records_in_the_middle_scores_around_the_gap(tub_copy
     assert signals[0].startswith("_index,") and "static_smoothed" in signals[0] and len(signals) == 301 - 40
     deleted = json.loads((tub_copy / "manifest.json").read_text().splitlines()[4])["deleted_indexes"]
     assert sorted(deleted) == list(range(120, 160))            # score never applies anything by itself
+
+
+def _manifest_deleted(tub):
+    return json.loads((tub / "manifest.json").read_text().splitlines()[4])["deleted_indexes"]
+
+
+def test_a_second_apply_rescores_latrefs_own_deletions_so_restore_keeps_their_tags(tub_copy, fitted_model):
+    """Re-running --apply must not drop the records it soft-deleted from scores.csv: after
+    `latref restore` the filter hook would train on them (review finding)."""
+    import os
+    import stat
+    os.chmod(str(tub_copy / "manifest.json"), 0o664)
+    manifest_before = (tub_copy / "manifest.json").read_text()
+    args = ("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin", "--margin", "0.0",
+            "--signal", "pcc", "--apply", "--quiet")
+    rc, _, err = latref(*args)
+    assert rc == 0, err
+    first = (tub_copy / "latref" / "scores.csv").read_text()
+    flagged = {int(r.split(",")[0]) for r in first.splitlines()[1:] if r.endswith(",1")}
+    assert flagged and set(_manifest_deleted(tub_copy)) == flagged
+    rc, _, err = latref(*args)                                   # again, on the cleaned tub
+    assert rc == 0, err
+    assert (tub_copy / "latref" / "scores.csv").read_text() == first      # every record, the same tags
+    assert stat.S_IMODE(os.stat(str(tub_copy / "manifest.json")).st_mode) == 0o664   # permissions kept
+    rc, out, err = latref("restore", tub_copy)
+    assert rc == 0 and "restored %d" % len(flagged) in out, err
+    assert (tub_copy / "manifest.json").read_text() == manifest_before
+    assert stat.S_IMODE(os.stat(str(tub_copy / "manifest.json")).st_mode) == 0o664
+
+
+def test_restore_refuses_where_latref_never_applied_and_a_damaged_ledger(tub_copy, fitted_model, tmp_path):
+    work = tmp_path / "work"
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
+                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet", "--workdir", work)
+    assert rc == 0, err
+    deleted = _manifest_deleted(tub_copy)
+    assert deleted
+    rc, _, err = latref("restore", tub_copy)                     # without the --workdir used at --apply
+    assert_one_line_error(rc, err, "pass the same --workdir")
+    assert _manifest_deleted(tub_copy) == deleted
+    ledger = next(work.glob("*/ledger.json"))
+    ledger.write_text(ledger.read_text()[:20])                   # truncated
+    rc, _, err = latref("restore", tub_copy, "--workdir", work)
+    assert_one_line_error(rc, err, "is damaged")
+    assert _manifest_deleted(tub_copy) == deleted               # nothing changed
+
+
+def test_bad_outputs_and_options_are_refused_before_training(tub_copy, fitted_model, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    rc, _, err = latref("fit", tub_copy, "--out", afile, "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "is a file")
+    assert not (tub_copy / "latref" / "cache").exists()          # refused before reading any frame
+    rc, _, err = latref("export", fitted_model, "--out", tmp_path)
+    assert_one_line_error(rc, err, "is a folder")
+    rc, _, err = latref("export", fitted_model, "--out", tmp_path / "d.onnx", "--source-size", "160x0")
+    assert_one_line_error(rc, err, "WIDTHxHEIGHT")
+    for bad in (("--epochs", "0"), ("--lr", "-1"), ("--threads", "-2"), ("--margin", "nan"), ("--z", "-3")):
+        rc, _, err = latref("fit", tub_copy, "--out", tmp_path / "m", *bad)
+        assert rc == 2 and bad[0] in err and "Traceback" not in err, err
+    rc, _, err = latref("fit", tub_copy, "--out", tmp_path / "m", "--size", "128", "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "smaller than the model input 128x128")
+
+
+def test_export_records_the_camera_size_the_model_was_fitted_on(fitted_model, tmp_path):
+    from donkey_latref.offline.export import read_metadata
+    assert json.loads((fitted_model / "config.json").read_text())["source_size"] == "160x120"
+    rc, out, err = latref("export", fitted_model, "--out", tmp_path / "d.onnx")
+    assert rc == 0, err
+    assert read_metadata(tmp_path / "d.onnx")["latref.source_size"] == "160x120"

@@ -215,8 +215,12 @@ def test_each_signal_z_is_a_command_line_option():
     cfg = _thresholds(parser.parse_args(["--spots-z", "5", "--colour-z", "6", "--pcc-z", "6.5"]))
     assert (cfg.z_for("spots"), cfg.z_for("warmth"), cfg.z_for("pcc"), cfg.z_for("static")) == (5, 6, 6.5, 3.5)
     assert "spots" in ThresholdConfig().signals and ThresholdConfig().z_for("spots") == 4.0
+    with pytest.raises(SystemExit):                             # argparse: one line, exit 2
+        parser.parse_args(["--spots-z", "0"])
+    args = parser.parse_args([])
+    args.spots_z = 0.0                                           # what argparse no longer lets through
     with pytest.raises(LatrefError, match="spots_z"):
-        _thresholds(parser.parse_args(["--spots-z", "0"]))
+        _thresholds(args)
 
 
 def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibration(caplog):

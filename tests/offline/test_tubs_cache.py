@@ -39,6 +39,35 @@ def test_cache_is_built_once_and_rebuilt_when_a_frame_changes(tub_copy):
     assert (sc / "cache" / "frames_64x64.u8").stat().st_size == 300 * 64 * 64 * 3  # memory-mapped file
 
 
+def test_a_truncated_cache_is_decoded_again_and_a_file_in_its_place_is_a_clear_error(tub_copy, tmp_path):
+    contract = FrameContract()
+    sc = sidecar_dir(tub_copy)
+    build_or_load(open_tub(tub_copy), contract, sc, progress=False)
+    data = sc / "cache" / "frames_64x64.u8"
+    with open(str(data), "r+b") as f:
+        f.truncate(1000)                                      # a disk that filled up mid-write
+    again = build_or_load(open_tub(tub_copy), contract, sc, progress=False)
+    assert not again.reused and data.stat().st_size == 300 * 64 * 64 * 3 and again.valid.all()
+    other = tmp_path / "side"
+    other.mkdir()
+    (other / "cache").write_text("someone's notes")
+    with pytest.raises(LatrefError, match="is a file"):
+        build_or_load(open_tub(tub_copy), contract, other, progress=False)
+
+
+def test_steering_that_is_null_or_not_a_number_is_nan_not_zero(tub_copy):
+    cat = tub_copy / "catalog_0.catalog"
+    lines = cat.read_text().split("\n")
+    for k, value in ((3, "null"), (4, '"left"')):
+        rec = json.loads(lines[k])
+        line = json.dumps(dict(rec, **{"user/angle": "__V__"})).replace('"__V__"', value)
+        lines[k] = line
+    cat.write_text("\n".join(lines))
+    tub = open_tub(tub_copy)
+    assert len(tub) == 300 and np.isnan(tub.angles[3]) and np.isnan(tub.angles[4])
+    assert np.isfinite(np.delete(tub.angles, [3, 4])).all()
+
+
 def _break_frames(tub):
     imgs = tub.images
     os.remove(imgs[1])                                        # missing
