@@ -60,7 +60,7 @@ def register(subparsers):
 
     p = subparsers.add_parser("demo", help="record a simulated session with corruptions, clean it, score it")
     p.add_argument("--quick", action="store_true",
-                   help="a 1-2 minute smoke run (1,500 frames, one plastic-film stretch) instead of 7-8 minutes")
+                   help="a smoke run under a minute (1,500 frames, one plastic-film stretch) instead of about 2.5 minutes")
     p.add_argument("--out", default="latref-demo", metavar="DIR", help="where the tub and report go")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=None, help="override the session length")

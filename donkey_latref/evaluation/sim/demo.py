@@ -8,11 +8,12 @@
    recall and precision, overall and per corruption, then write the report;
 4. (``pilots=True``, on in ``latref demo`` unless ``--no-pilots``) the short Table III: three Table I
    pilots trained on all / latref-filtered / truly clean records, each driven one
-   lap in the same world (``latref bench drive`` is the full grid). Off by default:
-   it doubles the run time, and the default run must stay within ten minutes.
+   lap in the same world (``latref bench drive`` is the full grid); about a third
+   of the run time (``run_demo``'s own default is off).
 
-The default (6,000 frames, mixed corruptions, 16 epochs) takes 7-8 minutes on
-2 CPU cores; ``--quick`` (1,500 frames, one plastic-film stretch) 1-2.
+The default (6,000 frames, mixed corruptions) takes about 2.5 minutes on 2 CPU
+cores (148 s measured in session 8, the pilots about 55 s of it); ``--quick``
+(1,500 frames, one plastic-film stretch) under one.
 """
 import json
 import os
