@@ -13,13 +13,15 @@ import math
 
 import numpy as np
 
+from donkey_latref.errors import LatrefError
+
 CONTRACT_VERSION = 1
 CHANNEL_ORDER = "RGB"
 SCALE = 1.0 / 255.0
 INTERPOLATION = "INTER_AREA"
 
 
-class ContractError(ValueError):
+class ContractError(LatrefError, ValueError):
     """A frame or model does not match the pre-processing contract."""
 
 

@@ -1,4 +1,5 @@
 """`latref bench detect`: the detection benchmark (paper Table II, Figs 4-6) on real tubs; `latref bench drive`: Table III."""
+from donkey_latref.cli.checks import non_negative_int
 
 
 def cmd_detect(args):
@@ -29,7 +30,7 @@ def register(subparsers):
     d.add_argument("--draws", type=int, default=1, metavar="N",
                    help="draw each real-tub corruption N times (other stretches, looks, part of the tub; default 1)")
     d.add_argument("--tubs", default=None, metavar="DIR", help="folder of the source tubs (default ../shared/tubs)")
-    d.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    d.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = torch's default)")
     d.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     d.add_argument("--report-only", action="store_true",
                    help="compute nothing: tabulate the finished cells already under --out")
@@ -42,7 +43,7 @@ def register(subparsers):
     r.add_argument("--corruptions", nargs="+", default=None, metavar="C", help="collision plastic raindrop (default: all)")
     r.add_argument("--pilots", nargs="+", default=None, metavar="P", help="h_hat_clean h h_clean (default: all)")
     r.add_argument("--seeds", type=int, default=None, help="seeds per pilot (default: the profile's, 3)")
-    r.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    r.add_argument("--threads", type=non_negative_int, default=1, help="torch threads (default 1)")
     r.add_argument("--report-only", action="store_true", help="compute nothing: tabulate the finished cells")
     r.set_defaults(handler=cmd_drive)
 

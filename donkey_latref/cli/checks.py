@@ -8,6 +8,7 @@ import math
 import os
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import is_writable
 
 
 def _number(kind, text, lowest, strict):
@@ -46,8 +47,8 @@ def _writable_parent(path):
     parent = os.path.dirname(os.path.abspath(path)) or "."
     while not os.path.exists(parent):              # the folders that will be created
         parent = os.path.dirname(parent)
-    if not os.access(parent, os.W_OK):
-        raise LatrefError("cannot write %s: %s is not writable" % (path, parent))
+    if not is_writable(parent):
+        raise LatrefError("cannot write %s: %s is read-only" % (path, parent))
 
 
 def check_output_dir(path, what="--out"):
@@ -56,8 +57,8 @@ def check_output_dir(path, what="--out"):
     if os.path.exists(path) and not os.path.isdir(path):
         raise LatrefError("%s %s is a file; give a folder for the model" % (what, path))
     if os.path.isdir(path):
-        if not os.access(path, os.W_OK):
-            raise LatrefError("cannot write %s: the folder is not writable" % path)
+        if not is_writable(path):
+            raise LatrefError("cannot write %s: the folder is read-only" % path)
     else:
         _writable_parent(path)
     return path
@@ -69,7 +70,7 @@ def check_output_file(path, what="--out"):
     if os.path.isdir(path):
         raise LatrefError("%s %s is a folder; give a file name such as %s" % (
             what, path, os.path.join(path, "model.onnx")))
-    if os.path.exists(path) and not os.access(path, os.W_OK):
+    if os.path.exists(path) and not is_writable(path):
         raise LatrefError("cannot write %s: the file is read-only" % path)
     _writable_parent(path)
     return path

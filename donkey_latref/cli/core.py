@@ -1,4 +1,6 @@
 """`latref fit | score | clean | restore | report`: the core cleaning commands."""
+import sys
+
 from donkey_latref.cli.checks import (check_output_dir, non_negative_float, non_negative_int,
                                       positive_float, positive_int)
 
@@ -12,7 +14,7 @@ def _add_detector_args(p):
                    help="faithful mode: the paper's recipe (100 epochs, threshold median - 0.05); "
                         "explicit options still override")
     g.add_argument("--epochs", type=positive_int, default=None, help="training epochs (default 10; 100 with --paper)")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--seed", type=non_negative_int, default=0)
     g.add_argument("--size", type=positive_int, default=64, help="model input width = height in pixels (multiple of 8)")
     g.add_argument("--latent", type=positive_int, default=256, help="latent dimension (Table I: 256)")
     g.add_argument("--lam", type=non_negative_float, default=1.0, help="weight of the latent reference loss (0 = ablation)")
@@ -103,6 +105,8 @@ def _print_results(results):
             line += ", %d unscored" % len(s["unscored"])
         if s.get("applied"):
             line += ", %d newly soft-deleted" % s.get("newly_deleted", 0)
+            if s.get("undeleted"):
+                line += ", %d of latref's earlier deletions restored (no longer flagged)" % s["undeleted"]
         print(line)
         print("  scores: %s" % (r.sidecar / "scores.csv"))
 
@@ -142,11 +146,18 @@ def cmd_clean(args):
 def cmd_restore(args):
     from donkey_latref.offline import tagging
     from donkey_latref.offline.tubs import check_is_tub, sidecar_dir
-    for tub in args.tubs:
-        path = check_is_tub(tub)
-        n = tagging.restore(path, sidecar_dir(path, args.workdir, create=False))
+    from donkey_latref.errors import LatrefError
+    failed = 0
+    for tub in args.tubs:               # each tub on its own: one without a ledger stops no other
+        try:
+            path = check_is_tub(tub)
+            n = tagging.restore(path, sidecar_dir(path, args.workdir, create=False))
+        except LatrefError as exc:
+            print("latref: error: %s" % exc, file=sys.stderr)
+            failed += 1
+            continue
         print("%s: restored %d record(s) latref had soft-deleted" % (path.name, n))
-    return 0
+    return 2 if failed else 0
 
 
 def cmd_report(args):

@@ -1,4 +1,5 @@
 """`latref cte VIDEO --calib CALIB.json` and `latref cte calibrate FRAME --points ... --out CALIB.json`."""
+from donkey_latref.cli.checks import non_negative_float
 
 
 def _hsv(text):
@@ -96,7 +97,7 @@ def register(subparsers):
                    help="calibrate: >= 4 pixel = floor-metre pairs")
     p.add_argument("--camera", default=None, metavar="X,Y,Z",
                    help="calibrate: camera lens position in floor metres (needed with --marker-height; write --camera=X,Y,Z when X is negative)")
-    p.add_argument("--marker-height", type=float, default=None,
+    p.add_argument("--marker-height", type=non_negative_float, default=None,
                    help="height of the green tape above the floor (m); projects it down to the floor")
     for name, default in (("orange-lo", "4,110,120"), ("orange-hi", "24,255,255"),
                           ("green-lo", "40,90,60"), ("green-hi", "90,255,255")):

@@ -198,7 +198,7 @@ def register(subparsers):
                    help="early stopping on the held-out last 10%% of records: epochs without improvement (0 = off)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="default: by --arch")
     p.add_argument("--lr", type=positive_float, default=None, help="default: by --arch")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
     p.add_argument("--keep-tagged", action="store_true", help="also train on records latref tagged anomalous")
     p.add_argument("--workdir", default=None, help="frame cache / scores folder for read-only tubs")

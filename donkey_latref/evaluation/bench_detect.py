@@ -311,9 +311,12 @@ def run_cell(ds, method, seed, profile, out: Path):
     cdir = out / "cells" / ds.name
     path = cdir / (key + ".json")
     if path.is_file():
-        cell = json.loads(path.read_text())
-        cell["cached"] = True
-        return cell
+        try:
+            cell = json.loads(path.read_text())
+            cell["cached"] = True
+            return cell
+        except ValueError as exc:
+            logger.warning("cell %s is damaged (%s); computing it again", path, exc)
     cdir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     logger.info("cell %s / %s / seed %d (%d epochs) ...", ds.name, method, seed, epochs)
@@ -384,7 +387,11 @@ def finished_cells(out, names, methods, seeds):
     newest = {}
     for name in names:
         for f in sorted((Path(out) / "cells" / name).glob("*.json")):
-            c = json.loads(f.read_text())
+            try:
+                c = json.loads(f.read_text())
+            except ValueError as exc:             # an interrupted write: that cell is computed again
+                logger.warning("skipping damaged cell %s (%s)", f, exc)
+                continue
             if c["method"] not in methods or c["seed"] >= seeds:
                 continue
             if c["method"] in ("paper", "ablation", "gcl") and \

@@ -239,12 +239,22 @@ def run(profile="quick", out=None, corruptions=None, pilots=None, seeds=None, th
 
 
 def _read_cells(out):
+    """Every finished cell under ``out``; a damaged one is skipped with a warning (an interrupted
+    write), and none at all is an error, as for `bench detect --report-only`."""
     cells = []
     for root, _, files in os.walk(os.path.join(str(out), "cells")):
         if "cell.json" in files:
-            cell = json.load(open(os.path.join(root, "cell.json")))
+            path = os.path.join(root, "cell.json")
+            try:
+                with open(path) as f:
+                    cell = json.load(f)
+            except (OSError, ValueError) as exc:
+                logger.warning("skipping damaged cell %s (%s)", path, exc)
+                continue
             cell["cached"] = True
             cells.append(cell)
+    if not cells:
+        raise LatrefError("no finished cells under %s; run `latref bench drive` without --report-only first" % out)
     return cells
 
 

@@ -164,8 +164,16 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
     if contract.version != CONTRACT_VERSION:
         raise LatrefError("model uses contract v%d; this donkey-latref exports v%d" % (contract.version,
                                                                                      CONTRACT_VERSION))
-    if source_size is not None and meta.parse_size(source_size) is None:
-        raise LatrefError("source size must be WIDTHxHEIGHT in pixels, e.g. 160x120; got %r" % (source_size,))
+    if source_size is not None:
+        parsed = meta.parse_size(source_size)
+        if parsed is None:
+            raise LatrefError("source size must be WIDTHxHEIGHT in pixels, e.g. 160x120; got %r" % (source_size,))
+        if parsed[0] < detector.contract.width or parsed[1] < detector.contract.height:
+            raise LatrefError("source size %s is smaller than the model input %dx%d: frames are only ever shrunk "
+                              "(the car would refuse this model)" % (source_size, detector.contract.width,
+                                                                     detector.contract.height))
+    if threshold is not None and not -1.0 <= float(threshold) <= 1.0:
+        raise LatrefError("threshold %g is not a PCC: a Pearson correlation lies in [-1, 1]" % float(threshold))
     size = source_size or getattr(detector, "source_size_", None) or source_size_of(getattr(detector, "trained_on_", None))
     metadata = {meta.META_KIND: meta.KIND_DETECTOR, meta.META_THRESHOLD: "%.9g" % float(thr),
                 meta.META_WINDOW: str(int(detector.thresholds.window)), meta.META_MODEL_ID: detector.model_id,

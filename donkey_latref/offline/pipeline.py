@@ -19,7 +19,7 @@ from donkey_latref.offline.frame_cache import FrameCache, build_or_load
 from donkey_latref.offline.features import image_signals, still_baselines
 from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
-from donkey_latref.offline.tubs import TubIndex, open_tub, segments, sidecar_dir
+from donkey_latref.offline.tubs import SIDECAR, TubIndex, open_tub, segments, sidecar_dir
 
 logger = logging.getLogger(__name__)
 
@@ -66,7 +66,8 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         if len(index) == 0:
             raise LatrefError("%s is empty (no records)" % index.path)
         sidecar = sidecar_dir(index.path, workdir)
-        ours = tagging.latref_deletions(sidecar) & index.deleted
+        ours = (tagging.latref_deletions(sidecar, index.path)
+                | tagging.latref_deletions(index.path / SIDECAR, index.path)) & index.deleted   # either ledger
         if ours:
             # latref's own soft-deletions are scored again, with the rest: scores.csv keeps covering
             # them, so after `latref restore` the filter hook still knows they were tagged
@@ -275,7 +276,7 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         "flagged": int((result.anomaly == 1).sum()), "flagged_spans": tagging.spans(result.indexes, result.anomaly),
         "flagged_by": flagged_by(result),
         "pcc_median": float(np.nanmedian(result.pcc)), "seconds": round(seconds, 2),
-        "segments": len(segments(result.indexes)), "applied": False,
+        "segments": len(segments(result.indexes)), "applied": False, "tub_id": tagging.tub_identity(tub.index.path),
         "model_dir": str(getattr(detector, "model_dir_", "") or ""),
     }
     result.summary = summary
@@ -299,9 +300,10 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
         res = precomputed[i] if precomputed else score_tub(t, detector)
         write_result(res, t, detector, time.perf_counter() - t0)
         if apply:
-            added = tagging.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
+            added, undone = tagging.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
             res.summary["applied"] = True
             res.summary["newly_deleted"] = added
+            res.summary["undeleted"] = undone      # latref's earlier deletions this run calls clean
             tagging.write_summary(t.sidecar, res.summary)
         results.append(res)
     return results

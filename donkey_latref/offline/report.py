@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from donkey_latref.errors import LatrefError
 from donkey_latref.offline import tagging
 from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
 
@@ -67,7 +68,8 @@ def _gallery(tub_path, scores, detector, out_png, workdir=None):
     cache = build_or_load(index, detector.contract, sidecar_dir(index.path, workdir), progress=False)
     pos_of = {int(i): p for p, i in enumerate(index.indexes)}
     order = np.argsort(np.where(np.isfinite(scores["pcc"]), scores["pcc"], np.inf))
-    picks = [int(scores["_index"][k]) for k in order[:GALLERY_SIZE] if np.isfinite(scores["pcc"][k])]
+    picks = [int(scores["_index"][k]) for k in order if np.isfinite(scores["pcc"][k])
+             and int(scores["_index"][k]) in pos_of][:GALLERY_SIZE]      # scores of records the tub still has
     if not picks:
         return None
     frames = np.stack([cache.frames[pos_of[i]] for i in picks])
@@ -98,11 +100,35 @@ def _find_model(summary, model_dir):
     return None
 
 
+def _deleted_line(path, sidecar, workdir):
+    """What latref has soft-deleted in the tub now (its ledger against the manifest), and the undo."""
+    try:
+        ours = tagging.latref_deletions(sidecar, path) & tagging._manifest_deleted(path)
+    except LatrefError as exc:
+        return "unknown (%s)" % exc
+    if not ours:
+        return "none (tags only)"
+    return "%d records (undo: latref restore %s%s)" % (len(ours), path, " --workdir %s" % workdir if workdir else "")
+
+
 def write_report(tub, workdir=None, model_dir=None, detector=None):
-    """Write the report files for a scored tub; returns the HTML path."""
+    """Write the report files for a scored tub; returns the HTML path. LatrefError (one line) when
+    the scores beside it are damaged or from another version."""
+    try:
+        return _write_report(tub, workdir, model_dir, detector)
+    except (KeyError, TypeError, IndexError, ValueError) as exc:
+        raise LatrefError("the scores of %s are damaged or from another version of latref (%s: %s); score the "
+                          "tub again" % (tub, type(exc).__name__, exc))
+
+
+def _write_report(tub, workdir=None, model_dir=None, detector=None):
     path = check_is_tub(tub)
     sidecar = sidecar_dir(path, workdir, create=False)
     scores, summary = tagging.read_scores(sidecar), tagging.read_summary(sidecar)
+    scored, mine = summary.get("tub_id"), tagging.tub_identity(path)
+    if scored and mine and scored != mine:
+        raise LatrefError("the scores at %s are of another tub that was at %s before; score this one again"
+                          % (sidecar, path))
     curve_png, gallery_png = sidecar / "report_pcc.png", sidecar / "report_gallery.png"
     _plot_curve(scores, summary, curve_png, tagging.read_signals(sidecar))
     detector = detector or _find_model(summary, model_dir)
@@ -119,7 +145,7 @@ def write_report(tub, workdir=None, model_dir=None, detector=None):
                                                                           key=lambda kv: -kv[1])) or "-"),
             ("decision", summary.get("decision", "smoothed PCC < threshold")),
             ("threshold", "%.4f on the smoothed PCC (%s)" % (summary["threshold"], json.dumps(summary["threshold_rule"]))),
-            ("soft-deleted by latref", "yes (undo: latref restore %s)" % path if summary.get("applied") else "no (tags only)")]
+            ("soft-deleted by latref", _deleted_line(path, sidecar, workdir))]
     table = "\n".join("<tr><th>%s</th><td>%s</td></tr>" % (html.escape(k), html.escape(str(v))) for k, v in rows)
     gallery = ('<h2>Most anomalous frames (top) and their reconstructions (bottom)</h2><img src="%s">'
                % gallery_png.name) if picks else "<p>No model available for the reconstruction gallery.</p>"

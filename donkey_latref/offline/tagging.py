@@ -14,13 +14,18 @@ import csv
 import json
 import os
 import stat
+import logging
 import time
 from pathlib import Path
 
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.offline.tubs import TubIndex, is_writable, read_manifest_lines
+from donkey_latref.fsutil import is_writable
+from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
+from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
+
+logger = logging.getLogger(__name__)
 
 SCORES_CSV = "scores.csv"
 SUMMARY_JSON = "summary.json"
@@ -158,9 +163,19 @@ def _write_deleted(tub_path: Path, deleted):
     atomic_write_text(tub_path / "manifest.json", "".join(json.dumps(x) + "\n" for x in lines))
 
 
-def read_ledger(sidecar: Path):
-    """{"deleted_by_latref": [_index...], "history": [...]}; empty when latref never applied here.
-    A damaged ledger is an error, not an empty one: it is the only record of which deletions are ours."""
+def tub_identity(tub_path: Path):
+    """The tub's manifest ``created_at``, as text ('' when absent): tells this tub from another one
+    recorded later at the same path (a `--workdir` sidecar is keyed by the path only)."""
+    try:
+        return repr(float(read_manifest_lines(Path(tub_path))[3].get("created_at")))
+    except (LatrefError, TypeError, ValueError, AttributeError, IndexError, OSError):
+        return ""
+
+
+def read_ledger(sidecar: Path, tub_path: Path = None):
+    """{"deleted_by_latref": [_index...], "history": [...], "tub_id": ...}; empty when latref never
+    applied here. A damaged ledger is an error, not an empty one: it is the only record of which
+    deletions are ours; so is a ledger of another tub that was at ``tub_path`` before."""
     path = Path(sidecar) / LEDGER_JSON
     if not path.is_file():
         return {"deleted_by_latref": [], "history": []}
@@ -173,12 +188,25 @@ def read_ledger(sidecar: Path):
     except (ValueError, TypeError, KeyError, IndexError) as exc:
         raise LatrefError("%s is damaged (%s): it records which soft-deletions latref made, so nothing is "
                           "changed; repair it from its history or a backup" % (path, exc))
+    if tub_path is not None:
+        mine, theirs = tub_identity(tub_path), ledger.get("tub_id")
+        if mine and theirs and mine != theirs:
+            raise LatrefError("%s belongs to another tub that was at %s (created at %s; this one at %s), so it "
+                              "cannot tell which deletions here are latref's; move that folder away"
+                              % (path, tub_path, theirs, mine))
     return ledger
 
 
-def latref_deletions(sidecar: Path):
-    """The _index values latref soft-deleted in this tub (its ledger), as a set."""
-    return set(read_ledger(sidecar)["deleted_by_latref"])
+def latref_deletions(sidecar: Path, tub_path: Path = None):
+    """The _index values latref soft-deleted in this tub (its ledger), as a set; a ledger of
+    another tub counts as none (logged)."""
+    try:
+        return set(read_ledger(sidecar, tub_path)["deleted_by_latref"])
+    except LatrefError as exc:
+        if "belongs to another tub" not in str(exc):
+            raise
+        logger.warning("latref: %s; its deletions are treated as the owner's", exc)
+        return set()
 
 
 def check_writable(tub_path: Path, what):
@@ -197,18 +225,37 @@ def check_can_apply(tub: TubIndex):
 
 
 def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
-    """Soft-delete ``flagged_indexes`` in the tub's manifest; returns how many were added."""
+    """Make latref's soft-deletions in the tub's manifest exactly ``flagged_indexes``; returns
+    (how many were added, how many of latref's earlier deletions were undone).
+
+    The owner's deletions are never touched. latref's earlier ones that this run no longer flags
+    come back (the tags say why: scores.csv covers them, ``pipeline.load_tubs``); those the owner
+    has undone in donkey ui since are forgotten, not redone."""
     check_can_apply(tub)
-    current = set(int(i) for i in read_manifest_lines(tub.path)[4].get("deleted_indexes", []))
-    ledger = read_ledger(sidecar)
-    ours = set(ledger["deleted_by_latref"])
-    new = set(int(i) for i in flagged_indexes) - current
-    ledger["deleted_by_latref"] = sorted(ours | new)
+    other = tub.path / SIDECAR_NAME
+    if Path(sidecar) != other and latref_deletions(other, tub.path) & _manifest_deleted(tub.path):
+        raise LatrefError("%s records soft-deletions latref made without --workdir; undo them first "
+                          "(`latref restore %s`) or --apply without --workdir" % (other / LEDGER_JSON, tub.path))
+    current = _manifest_deleted(tub.path)
+    ledger = read_ledger(sidecar, tub.path)
+    ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
+    owner = current - ours
+    flagged = set(int(i) for i in flagged_indexes) - owner
+    added, undone = flagged - current, ours - flagged
+    ledger["tub_id"] = tub_identity(tub.path)
     ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "action": "apply",
-                              "added": len(new), "model_id": model_id})
-    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))   # ledger first
-    _write_deleted(tub.path, current | new)
-    return len(new)
+                              "added": len(added), "undone": len(undone), "model_id": model_id})
+    # the ledger always covers every latref deletion in the manifest: old and new first, then the new
+    ledger["deleted_by_latref"] = sorted(ours | flagged)
+    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    _write_deleted(tub.path, owner | flagged)
+    ledger["deleted_by_latref"] = sorted(flagged)
+    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    return len(added), len(undone)
+
+
+def _manifest_deleted(tub_path: Path):
+    return set(int(i) for i in read_manifest_lines(Path(tub_path))[4].get("deleted_indexes", []))
 
 
 def restore(tub_path: Path, sidecar: Path):
@@ -219,16 +266,22 @@ def restore(tub_path: Path, sidecar: Path):
     if not (Path(sidecar) / LEDGER_JSON).is_file():
         raise LatrefError("no latref ledger at %s: latref has soft-deleted nothing there (if --apply ran with "
                           "--workdir, pass the same --workdir to restore)" % (Path(sidecar) / LEDGER_JSON))
-    ledger = read_ledger(sidecar)
+    ledger = read_ledger(sidecar, tub_path)
     ours = set(ledger["deleted_by_latref"])
     if not ours:
         return 0
     check_writable(tub_path, "restore")
-    current = set(int(i) for i in read_manifest_lines(tub_path)[4].get("deleted_indexes", []))
+    current = _manifest_deleted(tub_path)
     restored = current & ours
     _write_deleted(tub_path, current - ours)                # manifest first, then the ledger
     ledger["deleted_by_latref"] = []
     ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "action": "restore",
                               "restored": len(restored)})
     atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    if (Path(sidecar) / SUMMARY_JSON).is_file():              # the report must not say "soft-deleted" any more
+        with contextlib.suppress(LatrefError):
+            summary = read_summary(sidecar)
+            summary["applied"] = False
+            summary["newly_deleted"] = 0
+            write_summary(sidecar, summary)
     return len(restored)

@@ -16,7 +16,6 @@ import io
 import json
 import logging
 import os
-import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List
@@ -24,6 +23,7 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import is_writable
 
 logger = logging.getLogger(__name__)
 
@@ -151,15 +151,6 @@ def segments(indexes: np.ndarray) -> List[slice]:
     breaks = np.flatnonzero(np.diff(indexes) != 1) + 1
     bounds = [0] + breaks.tolist() + [len(indexes)]
     return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-
-
-def is_writable(path) -> bool:
-    """Writable for us *and* meant to be: a folder without write bits is read-only even for root."""
-    try:
-        mode = os.stat(str(path)).st_mode
-    except OSError:
-        return False
-    return os.access(str(path), os.W_OK) and bool(mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
 
 
 def sidecar_dir(tub_path, workdir=None, create=True) -> Path:

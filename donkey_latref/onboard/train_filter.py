@@ -28,6 +28,7 @@ Python 3.6-safe, standard library only.
 """
 import csv
 import hashlib
+import json
 import logging
 import os
 
@@ -147,8 +148,14 @@ class LatrefTrainFilter(object):
             self._tell_once(path, "latref: ignoring %s (%s); using live tags for that tub" % (path, exc))
             tags = None
         else:
-            flagged = sum(1 for v in tags.values() if v == 1)
-            logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
+            scored, mine = _scored_tub_id(os.path.dirname(path)), _tub_id(base_path)
+            if scored and mine and scored != mine:      # a --workdir sidecar of an older tub at this path
+                self._tell_once(path, "latref: ignoring %s: it scored another tub that was at %s before; using "
+                                      "live tags for that tub" % (path, base_path))
+                tags = None
+            else:
+                flagged = sum(1 for v in tags.values() if v == 1)
+                logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
         self._scores[key] = (path, mtime, tags)
         return tags
 
@@ -161,6 +168,25 @@ class LatrefTrainFilter(object):
         state = dict(self.__dict__)
         state["_scores"] = {}
         return state
+
+
+def _tub_id(tub_path):
+    """The tub's manifest created_at as text (``tagging.tub_identity``), '' when unreadable."""
+    try:
+        with open(os.path.join(str(tub_path), "manifest.json")) as f:
+            lines = [ln for ln in f.read().split("\n") if ln.strip()]
+        return repr(float(json.loads(lines[3])["created_at"]))
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return ""
+
+
+def _scored_tub_id(sidecar):
+    """The tub id the scores in ``sidecar`` were written for (summary.json), '' when unknown."""
+    try:
+        with open(os.path.join(sidecar, "summary.json")) as f:
+            return str(json.load(f).get("tub_id") or "")
+    except (OSError, ValueError, AttributeError):
+        return ""
 
 
 def _truthy(value):

@@ -138,6 +138,22 @@ def test_restore_refuses_where_latref_never_applied_and_a_damaged_ledger(tub_cop
     assert _manifest_deleted(tub_copy) == deleted               # nothing changed
 
 
+def test_restore_goes_on_past_a_tub_it_cannot_restore_and_the_report_follows(tub_copy, fitted_model, tmp_path):
+    import shutil
+    other = tmp_path / "never_applied"
+    shutil.copytree(tub_copy, other)
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
+                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+    assert rc == 0, err
+    rc, _, _ = latref("report", tub_copy)
+    assert rc == 0 and "records (undo: latref restore" in (tub_copy / "latref" / "report.html").read_text()
+    rc, out, err = latref("restore", other, tub_copy)             # the first has no ledger
+    assert rc == 2 and "no latref ledger" in err and "tub: restored" in out
+    assert _manifest_deleted(tub_copy) == []
+    rc, _, _ = latref("report", tub_copy)
+    assert rc == 0 and "none (tags only)" in (tub_copy / "latref" / "report.html").read_text()
+
+
 def test_bad_outputs_and_options_are_refused_before_training(tub_copy, fitted_model, tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("not a folder")

@@ -32,8 +32,8 @@ def test_apply_soft_deletes_and_restore_undoes_only_latref(tub_copy):
     tagging._write_deleted(tub_copy, owner)                  # the owner deleted these in donkey ui
     sc = sidecar_dir(tub_copy)
     images_before = sorted(p.name for p in (tub_copy / "images").iterdir())
-    added = tagging.apply_tags(open_tub(tub_copy), sc, [4, 10, 11, 12])
-    assert added == 3                                         # 4 was already the owner's
+    added, undone = tagging.apply_tags(open_tub(tub_copy), sc, [4, 10, 11, 12])
+    assert (added, undone) == (3, 0)                          # 4 was already the owner's
     assert _deleted(tub_copy) == owner | {10, 11, 12}
     live = _donkey_live_indexes(tub_copy)                     # what donkey train / donkey ui will see
     assert len(live) == 300 - 6 and not set(live) & (owner | {10, 11, 12})
@@ -41,6 +41,56 @@ def test_apply_soft_deletes_and_restore_undoes_only_latref(tub_copy):
     assert _deleted(tub_copy) == owner                        # the owner's deletions survive, 4 included
     assert tagging.restore(tub_copy, sc) == 0                 # idempotent
     assert sorted(p.name for p in (tub_copy / "images").iterdir()) == images_before  # nothing removed
+
+
+def test_apply_again_leaves_exactly_this_runs_flags_deleted_and_never_the_owners(tub_copy):
+    owner = {3, 50}
+    tagging._write_deleted(tub_copy, owner)
+    sc = sidecar_dir(tub_copy)
+    assert tagging.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 13]) == (4, 0)
+    # a second run with other settings calls 12 and 13 clean, and flags 20 and the owner's 3
+    assert tagging.apply_tags(open_tub(tub_copy), sc, [3, 10, 11, 20]) == (1, 2)
+    assert _deleted(tub_copy) == owner | {10, 11, 20}
+    assert tagging.restore(tub_copy, sc) == 3
+    assert _deleted(tub_copy) == owner
+
+
+def test_deletions_the_owner_undid_in_donkey_ui_leave_the_ledger(tub_copy):
+    sc = sidecar_dir(tub_copy)
+    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11, 12])
+    tagging._write_deleted(tub_copy, {10, 11})                 # the owner restored 12 in donkey ui
+    assert tagging.apply_tags(open_tub(tub_copy), sc, [10, 11]) == (0, 0)
+    assert tagging.read_ledger(sc)["deleted_by_latref"] == [10, 11]    # 12 forgotten, not redone
+    tagging._write_deleted(tub_copy, {10, 11, 12})             # ... and later deleted it himself
+    assert tagging.restore(tub_copy, sc) == 2
+    assert _deleted(tub_copy) == {12}                          # his deletion stays
+
+
+def test_a_ledger_of_another_tub_at_the_same_path_is_refused(tub_copy, tmp_path):
+    """`--workdir` sidecars are keyed by the path: a new tub recorded where an old one was must
+    not have the old ledger undo the new owner's deletions."""
+    work = tmp_path / "work"
+    sc = sidecar_dir(tub_copy, work)
+    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    lines = (tub_copy / "manifest.json").read_text().splitlines()
+    meta = json.loads(lines[3])
+    meta["created_at"] = meta["created_at"] + 1000.0           # another tub, recorded later, same path
+    lines[3] = json.dumps(meta)
+    (tub_copy / "manifest.json").write_text("\n".join(lines) + "\n")
+    before = _deleted(tub_copy)
+    with pytest.raises(LatrefError, match="belongs to another tub"):
+        tagging.restore(tub_copy, sc)
+    with pytest.raises(LatrefError, match="belongs to another tub"):
+        tagging.apply_tags(open_tub(tub_copy), sc, [12])
+    assert _deleted(tub_copy) == before
+    assert tagging.latref_deletions(sc, tub_copy) == set()     # scoring treats them as the owner's
+
+
+def test_apply_refuses_a_workdir_while_the_tub_has_its_own_latref_deletions(tub_copy, tmp_path):
+    tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11])
+    with pytest.raises(LatrefError, match="without --workdir"):
+        tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy, tmp_path / "work"), [12])
+    assert _deleted(tub_copy) == {10, 11}
 
 
 def test_apply_refuses_tubs_whose_index_does_not_match_position(tub_copy):

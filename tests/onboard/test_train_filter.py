@@ -155,6 +155,19 @@ def test_workdir_set_in_myconfig_reaches_the_filter(tmp_path):
     assert 7 in kept(tub, latref_train_filter(workdir=None), LATREF_WORKDIR=None)     # live tags only
 
 
+def test_workdir_scores_of_an_older_tub_at_the_same_path_are_ignored(tmp_path, caplog):
+    import json
+    from donkey_latref.offline.tubs import sidecar_dir
+    tub = make_tub(tmp_path / "tub")
+    work = tmp_path / "work"
+    folder = sidecar_dir(tub, work)
+    write_scores(folder, [(i, "1") for i in range(N)])          # an older tub's: everything flagged
+    (folder / "summary.json").write_text(json.dumps({"tub_id": "123.0"}))
+    with caplog.at_level(logging.WARNING):
+        assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i not in LIVE_TAGGED]
+    assert "scored another tub" in caplog.text
+
+
 def test_plain_dicts_and_pickling():
     f = latref_train_filter()
     assert f({"_index": 1, "latref/anomaly": True}) is False

@@ -17,7 +17,8 @@ CAR_MODULES = ["donkey_latref/__init__.py", "donkey_latref/errors.py", "donkey_l
                "donkey_latref/onboard/train_filter.py"]
 # what else runs on the car: its manage.py / config.py and `latref install-template`
 CAR_SCRIPTS = ["donkey_latref/templates/latref.py", "donkey_latref/templates/cfg_latref.py",
-               "donkey_latref/cli/__init__.py", "donkey_latref/cli/onboard.py", "donkey_latref/cli/checks.py"]
+               "donkey_latref/cli/__init__.py", "donkey_latref/cli/onboard.py", "donkey_latref/cli/checks.py",
+               "donkey_latref/fsutil.py"]
 
 
 def vermin(paths):

@@ -20,6 +20,7 @@ from donkey_latref.evaluation.sim import schedule
 from donkey_latref.evaluation.sim.driver import ExpertDriver
 from donkey_latref.evaluation.sim.simulator import Simulator
 from donkey_latref.evaluation.sim.track import LAYOUTS
+from donkey_latref.fsutil import is_writable
 
 TUB_INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TUB_TYPES = ["image_array", "float", "float", "str"]
@@ -47,6 +48,9 @@ def check_args(out, frames, corruption, ratio, layout=None, overwrite=False):
     if os.path.isdir(out) and os.listdir(out):
         if not os.path.exists(os.path.join(out, "manifest.json")):
             raise LatrefError("%s is not empty and holds no tub; refusing to write into it" % out)
+        if not is_sim_recording(out):      # never delete a car's tub: only a recording of ours is replaced
+            raise LatrefError("%s holds a tub that is not a simulator recording; refusing to replace it "
+                              "(--overwrite only replaces `latref sim record` / `latref demo` tubs)" % out)
         if not overwrite:
             raise LatrefError("%s already holds a tub; pass --overwrite to replace it" % out)
     parent = out
@@ -54,13 +58,26 @@ def check_args(out, frames, corruption, ratio, layout=None, overwrite=False):
         parent = os.path.dirname(parent)
     if not os.path.isdir(parent):
         raise LatrefError("cannot write to %s (%s is not a directory)" % (out, parent))
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise LatrefError("cannot write to %s (no write permission in %s)" % (out, parent))
+    if not is_writable(parent) or not os.access(parent, os.X_OK):
+        raise LatrefError("cannot write to %s (%s is read-only)" % (out, parent))
     return out, ratio
 
 
+def is_sim_recording(out):
+    """Whether the tub at ``out`` was recorded by this simulator (its manifest metadata says so,
+    from the moment the recording starts): the only kind of tub --overwrite may replace."""
+    try:
+        with open(os.path.join(out, "manifest.json")) as f:
+            lines = [ln for ln in f.read().split("\n") if ln.strip()]
+        metadata = json.loads(lines[2])
+    except (OSError, ValueError, IndexError):
+        return False
+    return isinstance(metadata, dict) and metadata.get("source") == "donkey-latref-sim"
+
+
 def _prepare(out, overwrite):
-    if os.path.isdir(out) and os.path.exists(os.path.join(out, "manifest.json")) and overwrite:
+    if os.path.isdir(out) and os.path.exists(os.path.join(out, "manifest.json")) and overwrite \
+            and is_sim_recording(out):
         shutil.rmtree(out)
     try:
         os.makedirs(os.path.join(out, "latref"), exist_ok=True)
