@@ -140,6 +140,27 @@ def test_unwritable_or_foreign_output_is_refused(tmp_path):
         record_session(tmp_path / "notes", 10, "none", overwrite=True)
 
 
+def test_overwrite_never_replaces_a_cars_tub_nor_writes_a_read_only_folder(tmp_path, office_300):
+    """--overwrite replaces only a simulator recording: a tub from a car is data (review finding)."""
+    import os
+    import shutil
+    car_tub = tmp_path / "car_tub"
+    shutil.copytree(office_300, car_tub)
+    before = sorted(p.name for p in (car_tub / "images").iterdir())
+    with pytest.raises(LatrefError, match="not a simulator recording"):
+        record_session(car_tub, 10, "none", overwrite=True)
+    assert sorted(p.name for p in (car_tub / "images").iterdir()) == before
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    os.chmod(str(locked), 0o555)                   # no write bits: read-only even for root
+    try:
+        with pytest.raises(LatrefError, match="read-only"):
+            record_session(locked / "t", 10, "none")
+        assert not (locked / "t").exists()
+    finally:
+        os.chmod(str(locked), 0o755)
+
+
 def test_cli_record_and_errors(tmp_path, capsys):
     from donkey_latref.cli import main
     rc = main(["sim", "record", "--out", str(tmp_path / "t"), "--frames", "60", "--corruption", "plastic",
