@@ -222,6 +222,19 @@ def test_pilot_model_is_not_a_detector(pilot_onnx):
         AnomalyDetector(str(pilot_onnx))
 
 
+@contextlib.contextmanager
+def worker_of(detector):
+    """The Vehicle's side of run_threaded mode: update() in its own thread, stopped at the end."""
+    worker = threading.Thread(target=detector.update, daemon=True)
+    worker.start()
+    try:
+        yield worker
+    finally:
+        detector.shutdown()
+        worker.join(1.0)
+    assert not worker.is_alive()
+
+
 def test_run_threaded_never_stalls_a_slow_board(detector, real_frames):
     real = detector._runner.run
 
@@ -229,9 +242,8 @@ def test_run_threaded_never_stalls_a_slow_board(detector, real_frames):
         time.sleep(0.05)                        # a board 50x slower than this machine
         return real(x, outputs)
     detector._runner.run = slow
-    worker = threading.Thread(target=detector.update, daemon=True)
-    worker.start()
-    try:
+    detector.max_lag = 40                       # 0.4 s at this 100 Hz loop: slow, not stalled
+    with worker_of(detector):
         waits = []
         results = []
         for i in range(40):
@@ -243,10 +255,6 @@ def test_run_threaded_never_stalls_a_slow_board(detector, real_frames):
         assert results[0] == (None, None)       # nothing finished yet
         assert isinstance(results[-1][0], float)
         assert 3 <= detector.frames < 40        # it skipped frames instead of queueing them
-    finally:
-        detector.shutdown()
-        worker.join(1.0)
-    assert not worker.is_alive()
 
 
 def test_run_threaded_stops_serving_a_stalled_result(detector, real_frames, caplog):
@@ -259,37 +267,30 @@ def test_run_threaded_stops_serving_a_stalled_result(detector, real_frames, capl
             hang.wait(5.0)
         return real(x, outputs)
     detector._runner.run = maybe_hang
-    worker = threading.Thread(target=detector.update, daemon=True)
-    worker.start()
     try:
-        results = []
-        with caplog.at_level(logging.WARNING):
-            for i in range(60):
-                results.append(detector.run_threaded(real_frames[i % len(real_frames)]))
-                time.sleep(0.01)
-        served = [r for r in results if r[0] is not None]
-        assert served and results[-1] == (None, None)
-        assert sum("frames old" in r.message for r in caplog.records) == 1
+        with worker_of(detector):
+            results = []
+            with caplog.at_level(logging.WARNING):
+                for i in range(60):
+                    results.append(detector.run_threaded(real_frames[i % len(real_frames)]))
+                    time.sleep(0.01)
+            served = [r for r in results if r[0] is not None]
+            assert served and results[-1] == (None, None)
+            assert sum("frames old" in r.message for r in caplog.records) == 1
+            hang.set()
     finally:
         hang.set()
-        detector.shutdown()
-        worker.join(1.0)
 
 
 def test_run_threaded_scores_a_frozen_camera_every_time(detector, real_frames):
     """A driver returning the same array each loop: scored every loop, as in run (not once)."""
-    worker = threading.Thread(target=detector.update, daemon=True)
-    worker.start()
-    try:
+    with worker_of(detector):
         frame = real_frames[0]
         for _ in range(20):
             detector.run_threaded(frame)
             time.sleep(0.02)
         time.sleep(0.1)
         assert detector.frames >= 15
-    finally:
-        detector.shutdown()
-        worker.join(1.0)
 
 
 def test_in_a_real_donkeycar_vehicle(detector_onnx, real_frames):
