@@ -64,44 +64,43 @@ def main(argv=None):
     flush = np.ones(16 * 1024 * 1024 // 4, np.float32)       # 16 MB: more than this machine's L2
     results = {}
     # numpy's OpenBLAS would use every core for a 4096 x 256 product: one thread, like the other two
-    blas_limit = threadpoolctl.threadpool_limits(1)
-    for layer_name, linear in (("encoder_fc", cae.encoder_fc[0]), ("decoder_fc", cae.decoder_fc[0])):
-        weight = linear.weight.detach().numpy().astype(np.float32)
-        bias = linear.bias.detach().numpy().astype(np.float32)
-        x = np.random.default_rng(0).standard_normal((1, weight.shape[1])).astype(np.float32)
-        runners = {}
-        for kind in ("Gemm (the export's)", "MatMul + Add", "1x1 Conv"):
-            model, x_shape = _onnx_layer(kind, weight, bias)
-            opts = onnxruntime.SessionOptions()
-            opts.intra_op_num_threads = opts.inter_op_num_threads = 1
-            sess = onnxruntime.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
-            feed = {"x": x.reshape(x_shape)}
-            runners["onnxruntime " + kind] = (lambda s=sess, f=feed: s.run(None, f))
-        xt = torch.from_numpy(x)
+    with threadpoolctl.threadpool_limits(1):
+        for layer_name, linear in (("encoder_fc", cae.encoder_fc[0]), ("decoder_fc", cae.decoder_fc[0])):
+            weight = linear.weight.detach().numpy().astype(np.float32)
+            bias = linear.bias.detach().numpy().astype(np.float32)
+            x = np.random.default_rng(0).standard_normal((1, weight.shape[1])).astype(np.float32)
+            runners = {}
+            for kind in ("Gemm (the export's)", "MatMul + Add", "1x1 Conv"):
+                model, x_shape = _onnx_layer(kind, weight, bias)
+                opts = onnxruntime.SessionOptions()
+                opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+                sess = onnxruntime.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+                feed = {"x": x.reshape(x_shape)}
+                runners["onnxruntime " + kind] = (lambda s=sess, f=feed: s.run(None, f))
+            xt = torch.from_numpy(x)
 
-        def torch_linear():
-            with torch.inference_mode():
-                linear(xt).relu_()
-        runners["torch nn.Linear"] = torch_linear
-        runners["numpy W @ x (BLAS)"] = lambda: np.maximum(weight @ x[0] + bias, 0)   # 1 thread: see main
-        times = {(name, cold): [] for name in runners for cold in (True, False)}
-        for fn in runners.values():
-            fn()
-        for b in range(0, args.calls, args.block):
-            order = list(runners) if (b // args.block) % 2 == 0 else list(runners)[::-1]
-            for name in order:
-                for cold in (True, False):
-                    for _ in range(args.block):
-                        if cold:
-                            flush.sum()
-                        t0 = time.perf_counter()
-                        runners[name]()
-                        times[(name, cold)].append(time.perf_counter() - t0)
-        results[layer_name] = {"shape": "%d -> %d" % (weight.shape[1], weight.shape[0]),
-                               "runners": {name: {"cold_us": float(np.median(times[(name, True)]) * 1e6),
-                                                  "warm_us": float(np.median(times[(name, False)]) * 1e6)}
-                                           for name in runners}}
-    blas_limit.restore_original_limits()
+            def torch_linear():
+                with torch.inference_mode():
+                    linear(xt).relu_()
+            runners["torch nn.Linear"] = torch_linear
+            runners["numpy W @ x (BLAS)"] = lambda: np.maximum(weight @ x[0] + bias, 0)   # 1 thread: see main
+            times = {(name, cold): [] for name in runners for cold in (True, False)}
+            for fn in runners.values():
+                fn()
+            for b in range(0, args.calls, args.block):
+                order = list(runners) if (b // args.block) % 2 == 0 else list(runners)[::-1]
+                for name in order:
+                    for cold in (True, False):
+                        for _ in range(args.block):
+                            if cold:
+                                flush.sum()
+                            t0 = time.perf_counter()
+                            runners[name]()
+                            times[(name, cold)].append(time.perf_counter() - t0)
+            results[layer_name] = {"shape": "%d -> %d" % (weight.shape[1], weight.shape[0]),
+                                   "runners": {name: {"cold_us": float(np.median(times[(name, True)]) * 1e6),
+                                                      "warm_us": float(np.median(times[(name, False)]) * 1e6)}
+                                               for name in runners}}
     out = {"layers": results, "onnxruntime": onnxruntime.__version__, "torch": torch.__version__,
            "numpy": np.__version__, "threads": 1, "numpy_blas_threads": 1}
     if args.json:

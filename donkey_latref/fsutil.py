@@ -11,3 +11,15 @@ def is_writable(path) -> bool:
     except OSError:
         return False
     return os.access(str(path), os.W_OK) and bool(mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+
+
+def tub_identity(tub_path):
+    """The tub's manifest ``created_at`` as text ('' when unreadable): tells a tub from another one
+    recorded later at the same path (a ``--workdir`` sidecar is named after the path only)."""
+    import json
+    try:
+        with open(os.path.join(str(tub_path), "manifest.json")) as f:
+            lines = [ln for ln in f.read().split("\n") if ln.strip()]
+        return repr(float(json.loads(lines[3])["created_at"]))
+    except (OSError, ValueError, KeyError, IndexError, TypeError, AttributeError):
+        return ""

@@ -330,7 +330,7 @@ def _build_sim(name, kind, profile, home):
     label = dict(zip(table["_index"].astype(int), table["label"].astype(int)))
     truth = np.array([label.get(int(i), 0) == 1 for i in index.indexes], bool)
     meta = {"kind": kind, "source": "simulator record_session(seed=0)", "start": 0, "n": int(len(truth)),
-            "truth": truth.astype(int).tolist(), "stretches": [[int(a), int(b)] for a, b in spans(truth)],
+            "truth": truth.astype(int).tolist(), "stretches": [[int(a), int(b)] for a, b in runs_of(truth)],
             "name": name, "profile": profile.name, "seconds": round(time.perf_counter() - t0, 1),
             "bench_version": BENCH_VERSION}
     write_json(home / "dataset.json", meta)
@@ -386,7 +386,8 @@ def stretch_visibility(home: Path, step=5):
     return out
 
 
-def spans(mask):
+def runs_of(mask):
+    """[(start, end)] of the True runs of a boolean mask, end exclusive."""
     m = np.concatenate([[0], np.asarray(mask, int), [0]])
     d = np.diff(m)
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))

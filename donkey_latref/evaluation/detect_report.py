@@ -11,7 +11,7 @@ import numpy as np
 
 from donkey_latref.evaluation import metrics
 from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, REAL_TUB_KEYS, VISIBLE_LEVELS, WINDOW, Profile,
-                                                      base_name, spans, split_name, stretch_visibility, write_json)
+                                                      base_name, runs_of, split_name, stretch_visibility, write_json)
 
 TSNE_METHODS = ("paper", "ablation")        # the methods whose latents are snapshotted for Figs 5/6
 PAPER_TABLE2 = {  # recall, precision (paper, Table II)
@@ -32,7 +32,7 @@ def _stretches(agg, out: Path, variant):
         if meta.get("kind") not in CORRUPTIONS:
             continue                                  # natural: weak labels, not injected stretches
         looks = meta.get("stretches") or []
-        edges = spans(np.asarray(meta["truth"], bool))
+        edges = runs_of(np.asarray(meta["truth"], bool))
         per_seed = list(zip(*[r["stretch_recall"] for r in a["runs"]]))
         if len(per_seed) != len(edges) or (looks and len(looks) != len(edges)):
             continue  # stretches that touch, or one left unscored: recall per span would not line up
@@ -306,7 +306,7 @@ def plot_fig4(dataset, cells, truth, path):
             for c in cells if c["seed"] == 0 and v in c.get("curves", {})]
     if not rows:
         return None
-    stretches = spans(truth)
+    stretches = runs_of(truth)
     fig, axes = plt.subplots(len(rows), 1, figsize=(11, 2.1 * len(rows)), sharex=True, squeeze=False)
     for ax, (v, c) in zip(axes[:, 0], rows):
         cu = c["curves"][v]

@@ -13,6 +13,7 @@ from typing import List, Optional
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import tagging
 from donkey_latref.offline.detector import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
@@ -29,11 +30,16 @@ class LoadedTub:
     index: TubIndex
     cache: FrameCache
     sidecar: Path
+    rescored: frozenset = frozenset()   # _index of latref's own earlier soft-deletions: scored, never trained on
 
     @property
     def usable(self):
-        """Positions of records that are live and have a usable frame."""
-        return np.flatnonzero(self.index.live & self.cache.valid)
+        """Positions of the records to train and fit baselines on: live, with a usable frame, and not
+        one latref soft-deleted before (a second `clean` must not learn the frames it removed)."""
+        keep = self.index.live & self.cache.valid
+        if self.rescored:
+            keep &= ~np.isin(self.index.indexes, np.fromiter(self.rescored, dtype=np.int64))
+        return np.flatnonzero(keep)
 
 
 @dataclass
@@ -69,8 +75,8 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         ours = (tagging.latref_deletions(sidecar, index.path)
                 | tagging.latref_deletions(index.path / SIDECAR, index.path)) & index.deleted   # either ledger
         if ours:
-            # latref's own soft-deletions are scored again, with the rest: scores.csv keeps covering
-            # them, so after `latref restore` the filter hook still knows they were tagged
+            # latref's own soft-deletions are scored again, with the rest (not trained on: ``usable``):
+            # scores.csv keeps covering them, so after `latref restore` the filter hook still knows them
             index.deleted = index.deleted - ours
             logger.info("%s: %d record(s) latref soft-deleted earlier are scored again (the owner's %d "
                         "deletions stay out)", index.path.name, len(ours), len(index.deleted))
@@ -80,7 +86,7 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         if not (index.live & cache.valid).any():
             raise LatrefError("%s: none of its live frames could be decoded" % index.path)
         check_source_size(index.path, cache.source_size, contract)
-        out.append(LoadedTub(index, cache, sidecar))
+        out.append(LoadedTub(index, cache, sidecar, frozenset(ours)))
     return out
 
 
@@ -276,7 +282,7 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         "flagged": int((result.anomaly == 1).sum()), "flagged_spans": tagging.spans(result.indexes, result.anomaly),
         "flagged_by": flagged_by(result),
         "pcc_median": float(np.nanmedian(result.pcc)), "seconds": round(seconds, 2),
-        "segments": len(segments(result.indexes)), "applied": False, "tub_id": tagging.tub_identity(tub.index.path),
+        "segments": len(segments(result.indexes)), "applied": False, "tub_id": tub_identity(tub.index.path),
         "model_dir": str(getattr(detector, "model_dir_", "") or ""),
     }
     result.summary = summary
@@ -293,7 +299,7 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
     tubs = tubs or load_tubs(paths, detector.contract, workdir, progress)
     if apply:
         for t in tubs:  # refuse before writing anything
-            tagging.check_can_apply(t.index)
+            tagging.check_can_apply(t.index, t.sidecar)
     results = []
     for i, t in enumerate(tubs):
         t0 = time.perf_counter()
@@ -315,7 +321,8 @@ def clean(paths, detector: Optional[LatrefDetector] = None, workdir=None, apply=
     detector = detector or LatrefDetector()
     if apply:
         for p in paths:  # refuse a tub --apply cannot serve before spending minutes on training
-            tagging.check_can_apply(open_tub(p))
+            index = open_tub(p)
+            tagging.check_can_apply(index, sidecar_dir(index.path, workdir, create=False))
     detector, tubs, results = fit(paths, detector, workdir, progress)
     # The report's reconstruction gallery needs the model: keep it beside the scores.
     detector.model_dir_ = detector.save(model_out or tubs[0].sidecar / "model")

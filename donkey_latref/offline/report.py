@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import tagging
 from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
 
@@ -125,7 +126,7 @@ def _write_report(tub, workdir=None, model_dir=None, detector=None):
     path = check_is_tub(tub)
     sidecar = sidecar_dir(path, workdir, create=False)
     scores, summary = tagging.read_scores(sidecar), tagging.read_summary(sidecar)
-    scored, mine = summary.get("tub_id"), tagging.tub_identity(path)
+    scored, mine = summary.get("tub_id"), tub_identity(path)
     if scored and mine and scored != mine:
         raise LatrefError("the scores at %s are of another tub that was at %s before; score this one again"
                           % (sidecar, path))

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable
+from donkey_latref.fsutil import is_writable, tub_identity
 from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
 from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
 
@@ -163,15 +163,6 @@ def _write_deleted(tub_path: Path, deleted):
     atomic_write_text(tub_path / "manifest.json", "".join(json.dumps(x) + "\n" for x in lines))
 
 
-def tub_identity(tub_path: Path):
-    """The tub's manifest ``created_at``, as text ('' when absent): tells this tub from another one
-    recorded later at the same path (a `--workdir` sidecar is keyed by the path only)."""
-    try:
-        return repr(float(read_manifest_lines(Path(tub_path))[3].get("created_at")))
-    except (LatrefError, TypeError, ValueError, AttributeError, IndexError, OSError):
-        return ""
-
-
 def read_ledger(sidecar: Path, tub_path: Path = None):
     """{"deleted_by_latref": [_index...], "history": [...], "tub_id": ...}; empty when latref never
     applied here. A damaged ledger is an error, not an empty one: it is the only record of which
@@ -190,11 +181,60 @@ def read_ledger(sidecar: Path, tub_path: Path = None):
                           "changed; repair it from its history or a backup" % (path, exc))
     if tub_path is not None:
         mine, theirs = tub_identity(tub_path), ledger.get("tub_id")
+        if mine and not theirs:         # a ledger from before tub ids: older than the tub means another tub's
+            theirs = _older_than(ledger, float(mine))
         if mine and theirs and mine != theirs:
-            raise LatrefError("%s belongs to another tub that was at %s (created at %s; this one at %s), so it "
-                              "cannot tell which deletions here are latref's; move that folder away"
-                              % (path, tub_path, theirs, mine))
+            raise ForeignLedger("%s belongs to another tub that was at %s (created at %s; this one at %s), so it "
+                                "cannot tell which deletions here are latref's; move that folder away"
+                                % (path, tub_path, theirs, mine))
+        if ledger.get("pending"):
+            _settle(ledger, _manifest_deleted(tub_path), path)
     return ledger
+
+
+def _older_than(ledger, created_at):
+    """For a ledger without a tub id: "before <its first entry>" when that entry predates the
+    tub (a minute's slack), else None."""
+    try:
+        first = time.mktime(time.strptime(ledger["history"][0]["time"], "%Y-%m-%dT%H:%M:%S"))
+    except (IndexError, KeyError, TypeError, ValueError, OverflowError):
+        return None
+    return "before %s" % ledger["history"][0]["time"] if first < created_at - 60 else None
+
+
+class ForeignLedger(LatrefError):
+    """A ledger written for another tub that was at the same path."""
+
+
+def _settle(ledger, deleted_now, path):
+    """A ledger whose last change was cut off between its journal write and the manifest write:
+    settle which deletions are latref's by what the manifest holds now. Exactly the state before
+    or after: that one. Anything else (the owner changed deletions since): only indexes latref had
+    deleted in both states count as latref's - restore then never undoes an owner's deletion."""
+    pending = ledger.pop("pending")
+    before, after = set(pending["before"]), set(pending["after"])
+    ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
+    if deleted_now == after:
+        ours = ours_after
+    elif deleted_now == before:
+        ours = ours_before
+    else:
+        ours = ours_before & ours_after & deleted_now
+        logger.warning("latref: %s: the last apply/restore was interrupted and the tub changed since; counting "
+                       "%d deletion(s) as latref's (the others stay as they are)", path, len(ours))
+    ledger["deleted_by_latref"] = sorted(ours)
+
+
+def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours_after):
+    """Journal, manifest, ledger: a kill at any moment leaves a ledger that ``_settle`` reads right."""
+    ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
+                         "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after)}
+    ledger["deleted_by_latref"] = sorted(set(ledger["deleted_by_latref"]) | set(ours_after))  # old readers: covers all
+    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    _write_deleted(Path(tub_path), deleted_after)
+    del ledger["pending"]
+    ledger["deleted_by_latref"] = sorted(ours_after)
+    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
 
 
 def latref_deletions(sidecar: Path, tub_path: Path = None):
@@ -202,9 +242,7 @@ def latref_deletions(sidecar: Path, tub_path: Path = None):
     another tub counts as none (logged)."""
     try:
         return set(read_ledger(sidecar, tub_path)["deleted_by_latref"])
-    except LatrefError as exc:
-        if "belongs to another tub" not in str(exc):
-            raise
+    except ForeignLedger as exc:
         logger.warning("latref: %s; its deletions are treated as the owner's", exc)
         return set()
 
@@ -214,14 +252,20 @@ def check_writable(tub_path: Path, what):
         raise LatrefError("%s is read-only; cannot %s" % (tub_path, what))
 
 
-def check_can_apply(tub: TubIndex):
-    """Refuse --apply where donkeycar would skip other records than the flagged ones."""
+def check_can_apply(tub: TubIndex, sidecar: Path = None):
+    """Refuse --apply where donkeycar would skip other records than the flagged ones, where the
+    tub is read-only, and (``sidecar`` a --workdir one) while the tub's own ledger holds deletions:
+    before any training and before the first tub of several is changed."""
     if not tub.positions_match_indexes:
         raise LatrefError(
             "%s: record _index values do not match their positions (catalogs do not start at _index 0 or have "
             "holes); donkeycar 5.3 would skip the wrong records, so --apply is refused (run without --apply to get the "
             "scores)" % tub.path)
     check_writable(tub.path, "--apply (score it without --apply, with --workdir, to get the tags)")
+    own = tub.path / SIDECAR_NAME
+    if sidecar is not None and Path(sidecar) != own and latref_deletions(own, tub.path) & _manifest_deleted(tub.path):
+        raise LatrefError("%s records soft-deletions latref made without --workdir; undo them first "
+                          "(`latref restore %s`) or --apply without --workdir" % (own / LEDGER_JSON, tub.path))
 
 
 def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
@@ -231,26 +275,18 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     The owner's deletions are never touched. latref's earlier ones that this run no longer flags
     come back (the tags say why: scores.csv covers them, ``pipeline.load_tubs``); those the owner
     has undone in donkey ui since are forgotten, not redone."""
-    check_can_apply(tub)
-    other = tub.path / SIDECAR_NAME
-    if Path(sidecar) != other and latref_deletions(other, tub.path) & _manifest_deleted(tub.path):
-        raise LatrefError("%s records soft-deletions latref made without --workdir; undo them first "
-                          "(`latref restore %s`) or --apply without --workdir" % (other / LEDGER_JSON, tub.path))
-    current = _manifest_deleted(tub.path)
+    check_can_apply(tub, sidecar)
     ledger = read_ledger(sidecar, tub.path)
+    current = _manifest_deleted(tub.path)
     ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
+    ledger["deleted_by_latref"] = sorted(ours)
     owner = current - ours
     flagged = set(int(i) for i in flagged_indexes) - owner
     added, undone = flagged - current, ours - flagged
     ledger["tub_id"] = tub_identity(tub.path)
     ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "action": "apply",
                               "added": len(added), "undone": len(undone), "model_id": model_id})
-    # the ledger always covers every latref deletion in the manifest: old and new first, then the new
-    ledger["deleted_by_latref"] = sorted(ours | flagged)
-    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
-    _write_deleted(tub.path, owner | flagged)
-    ledger["deleted_by_latref"] = sorted(flagged)
-    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    _write_change(sidecar, ledger, tub.path, current, owner | flagged, flagged)
     return len(added), len(undone)
 
 
@@ -269,19 +305,23 @@ def restore(tub_path: Path, sidecar: Path):
     ledger = read_ledger(sidecar, tub_path)
     ours = set(ledger["deleted_by_latref"])
     if not ours:
+        _mark_restored(sidecar)
         return 0
     check_writable(tub_path, "restore")
     current = _manifest_deleted(tub_path)
     restored = current & ours
-    _write_deleted(tub_path, current - ours)                # manifest first, then the ledger
-    ledger["deleted_by_latref"] = []
+    ledger["deleted_by_latref"] = sorted(restored)
     ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "action": "restore",
                               "restored": len(restored)})
-    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
-    if (Path(sidecar) / SUMMARY_JSON).is_file():              # the report must not say "soft-deleted" any more
+    _write_change(sidecar, ledger, tub_path, current, current - ours, set())
+    _mark_restored(sidecar)
+    return len(restored)
+
+
+def _mark_restored(sidecar):
+    """The report must not say "soft-deleted" any more."""
+    if (Path(sidecar) / SUMMARY_JSON).is_file():
         with contextlib.suppress(LatrefError):
             summary = read_summary(sidecar)
-            summary["applied"] = False
-            summary["newly_deleted"] = 0
+            summary.update(applied=False, newly_deleted=0, undeleted=0)
             write_summary(sidecar, summary)
-    return len(restored)

@@ -332,11 +332,14 @@ class AnomalyDetector(object):
         # threaded mode
         self._poll_s = float(poll_s)
         self._lock = threading.Lock()
-        self.max_lag = max(0, int(max_lag))
+        self.max_lag = max(1, int(max_lag))   # a result is always at least one loop frame old
         self._pending = None       # (loop frame number, image) the worker has not scored yet
         self._submitted = 0        # frames handed over by run_threaded
         self._result = (None, None)
         self._result_frame = 0     # the loop frame number the result belongs to
+        self._worker = False       # update() is running (run_threaded mode)
+        self._reset_asked = False  # reset() while the worker runs: it clears the state itself
+        self._reset_frame = 0      # results of frames handed over before the last reset() are dropped
         self._on = True
         logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
                     self.signal, self.window, self.threshold,
@@ -396,28 +399,34 @@ class AnomalyDetector(object):
         """Hand the newest frame to the worker; return the latest finished result, or (None, None)
         when it is more than ``max_lag`` frames old (inference stalled or far slower than the loop)."""
         with self._lock:
+            self._submitted += 1           # every loop counts: a camera giving None ages the result too
             if image is not None:
-                self._submitted += 1
                 self._pending = (self._submitted, image)
             result, lag = self._result, self._submitted - self._result_frame
         if lag > self.max_lag and self._result_frame:
-            self._warn_once("lag", "latref: the detector's last result is %d frames old (inference stalled or "
-                                   "slower than the loop); outputs None until it catches up" % lag)
+            self._warn_once("lag", "latref: the detector's last result is %d frames old (inference stalled, "
+                                   "no camera frames, or slower than the loop); outputs None until it catches up"
+                            % lag)
             return None, None
         return result
 
     def update(self):
         """Worker loop for run_threaded mode (started by the Vehicle)."""
+        self._worker = True
         while self._on:
             with self._lock:
                 pending, self._pending = self._pending, None
+                if self._reset_asked:      # only this thread touches the decision while it runs
+                    self._reset_asked = False
+                    self._clear_state()
             if pending is None:
                 time.sleep(self._poll_s)
                 continue
             number, image = pending
             result = self.run(image)
             with self._lock:
-                self._result, self._result_frame = result, number
+                if number > self._reset_frame:
+                    self._result, self._result_frame = result, number
 
     def shutdown(self):
         self._on = False
@@ -454,7 +463,18 @@ class AnomalyDetector(object):
         return values["pcc"], anomaly
 
     def reset(self):
-        """Forget past frames (e.g. when a new tub starts)."""
+        """Forget past frames (e.g. when a new tub starts). In run_threaded mode the worker clears
+        its state before the next frame, and no result or frame from before is served again."""
+        with self._lock:
+            self._pending = None
+            self._result, self._result_frame = (None, None), self._submitted
+            self._reset_frame = self._submitted
+            if self._worker:
+                self._reset_asked = True
+                return
+        self._clear_state()
+
+    def _clear_state(self):
         self._decision.clear()
         if self._signals is not None:
             self._signals.clear()

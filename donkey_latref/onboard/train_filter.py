@@ -24,13 +24,15 @@ Set it in the car's config.py (``donkey ui`` rewrites myconfig.py as plain
     TRAIN_FILTER = latref_train_filter(user_filter=globals().get("TRAIN_FILTER"))
 
 scores.csv is read once per tub and re-read only when the file changes.
-Python 3.6-safe, standard library only.
+Python 3.6-safe: the standard library and donkey_latref.fsutil only.
 """
 import csv
 import hashlib
 import json
 import logging
 import os
+
+from donkey_latref.fsutil import tub_identity
 
 logger = logging.getLogger(__name__)
 
@@ -124,40 +126,36 @@ class LatrefTrainFilter(object):
         return True
 
     def _offline_tags(self, base_path, workdir=None):
-        """{_index: tag} from the tub's scores.csv, cached per tub and re-read when it changes."""
+        """{_index: tag} from the tub's scores.csv (the workdir's first, then TUB/latref/), cached per
+        tub and re-read when it changes; scores written for another tub once at this path are passed over."""
         key = (str(base_path), str(workdir))
-        path = None
+        mine = tub_identity(base_path)
         for folder in sidecar_candidates(base_path, workdir):
-            candidate = os.path.join(folder, SCORES_CSV)
-            if os.path.isfile(candidate):
-                path = candidate
-                break
-        if path is None:
-            self._scores[key] = (None, None, None)
-            return None
-        try:
-            mtime = os.stat(path).st_mtime_ns
-        except OSError:
-            return None
-        cached = self._scores.get(key)
-        if cached is not None and cached[0] == path and cached[1] == mtime:
-            return cached[2]
-        try:
-            tags = read_offline_tags(path)
-        except (OSError, ValueError, KeyError) as exc:
-            self._tell_once(path, "latref: ignoring %s (%s); using live tags for that tub" % (path, exc))
-            tags = None
-        else:
-            scored, mine = _scored_tub_id(os.path.dirname(path)), _tub_id(base_path)
+            path = os.path.join(folder, SCORES_CSV)
+            try:
+                mtime = os.stat(path).st_mtime_ns
+            except OSError:
+                continue
+            scored = _scored_tub_id(folder)
             if scored and mine and scored != mine:      # a --workdir sidecar of an older tub at this path
-                self._tell_once(path, "latref: ignoring %s: it scored another tub that was at %s before; using "
-                                      "live tags for that tub" % (path, base_path))
+                self._tell_once(path, "latref: ignoring %s: it scored another tub that was at %s before"
+                                % (path, base_path))
+                continue
+            cached = self._scores.get(key)
+            if cached is not None and cached[0] == path and cached[1] == mtime:
+                return cached[2]
+            try:
+                tags = read_offline_tags(path)
+            except (OSError, ValueError, KeyError) as exc:
+                self._tell_once(path, "latref: ignoring %s (%s); using live tags for that tub" % (path, exc))
                 tags = None
             else:
                 flagged = sum(1 for v in tags.values() if v == 1)
                 logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
-        self._scores[key] = (path, mtime, tags)
-        return tags
+            self._scores[key] = (path, mtime, tags)
+            return tags
+        self._scores[key] = (None, None, None)
+        return None
 
     def _tell_once(self, key, message):
         if key not in self._told:
@@ -168,16 +166,6 @@ class LatrefTrainFilter(object):
         state = dict(self.__dict__)
         state["_scores"] = {}
         return state
-
-
-def _tub_id(tub_path):
-    """The tub's manifest created_at as text (``tagging.tub_identity``), '' when unreadable."""
-    try:
-        with open(os.path.join(str(tub_path), "manifest.json")) as f:
-            lines = [ln for ln in f.read().split("\n") if ln.strip()]
-        return repr(float(json.loads(lines[3])["created_at"]))
-    except (OSError, ValueError, KeyError, IndexError, TypeError):
-        return ""
 
 
 def _scored_tub_id(sidecar):

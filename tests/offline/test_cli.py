@@ -177,3 +177,15 @@ def test_export_records_the_camera_size_the_model_was_fitted_on(fitted_model, tm
     rc, out, err = latref("export", fitted_model, "--out", tmp_path / "d.onnx")
     assert rc == 0, err
     assert read_metadata(tmp_path / "d.onnx")["latref.source_size"] == "160x120"
+
+
+def test_apply_under_a_workdir_is_refused_before_training_while_the_tub_has_its_own_deletions(
+        tub_copy, fitted_model, tmp_path):
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
+                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+    assert rc == 0, err
+    deleted = _manifest_deleted(tub_copy)
+    rc, _, err = latref("clean", tub_copy, "--apply", "--workdir", tmp_path / "work", "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "without --workdir")
+    assert not (tmp_path / "work").exists()                       # refused before any file or training
+    assert _manifest_deleted(tub_copy) == deleted

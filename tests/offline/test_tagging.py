@@ -93,6 +93,63 @@ def test_apply_refuses_a_workdir_while_the_tub_has_its_own_latref_deletions(tub_
     assert _deleted(tub_copy) == {10, 11}
 
 
+def _interrupted(tub_copy, sc, flagged):
+    """An apply cut off right after its journal write (the manifest not yet changed)."""
+    real = tagging._write_deleted
+
+    def killed(*a, **k):
+        raise KeyboardInterrupt
+    tagging._write_deleted = killed
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            tagging.apply_tags(open_tub(tub_copy), sc, flagged)
+    finally:
+        tagging._write_deleted = real
+
+
+def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(tub_copy):
+    sc = sidecar_dir(tub_copy)
+    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    _interrupted(tub_copy, sc, [10, 11, 20, 21])
+    assert "pending" in json.loads((sc / "ledger.json").read_text())
+    assert tagging.read_ledger(sc, tub_copy)["deleted_by_latref"] == [10, 11]    # the manifest says: not applied
+    tagging._write_deleted(tub_copy, _deleted(tub_copy) | {20})     # then the owner deletes 20 himself
+    assert tagging.restore(tub_copy, sc) == 2
+    assert _deleted(tub_copy) == {20}                                # his deletion survives
+
+
+def test_an_apply_cut_off_after_the_manifest_counts_as_done(tub_copy):
+    sc = sidecar_dir(tub_copy)
+    ledger_writes = []
+    real = tagging.atomic_write_text
+
+    def second_write_killed(path, text):
+        if path.name == "ledger.json":
+            ledger_writes.append(path)
+            if len(ledger_writes) == 2:
+                raise KeyboardInterrupt
+        return real(path, text)
+    tagging.atomic_write_text = second_write_killed
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    finally:
+        tagging.atomic_write_text = real
+    assert _deleted(tub_copy) == {10, 11}
+    assert tagging.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == set()
+
+
+def test_a_ledger_from_before_tub_ids_older_than_the_tub_is_another_tubs(tub_copy, tmp_path):
+    sc = sidecar_dir(tub_copy, tmp_path / "work")
+    sc.mkdir(parents=True, exist_ok=True)
+    (sc / "ledger.json").write_text(json.dumps({"deleted_by_latref": [10], "history": [
+        {"time": "2001-01-01T00:00:00", "action": "apply", "added": 1}]}))
+    tagging._write_deleted(tub_copy, {10})                            # the new owner's own deletion
+    with pytest.raises(LatrefError, match="belongs to another tub"):
+        tagging.restore(tub_copy, sc)
+    assert _deleted(tub_copy) == {10}
+
+
 def test_apply_refuses_tubs_whose_index_does_not_match_position(tub_copy):
     # A tub whose catalogs start at _index 100: donkeycar 5.3 would delete by running position.
     for cat in sorted(tub_copy.glob("catalog_*.catalog")):
@@ -114,10 +171,11 @@ from pathlib import Path
 from donkey_latref.offline import tagging
 from donkey_latref.offline.tubs import open_tub, sidecar_dir
 tub_path = Path(sys.argv[1]); sc = sidecar_dir(tub_path)
-flagged = list(range(0, 300, 2))
+flagged = [list(range(0, 300, 2)), list(range(0, 300, 3))]
 print("ready", flush=True)
-while True:
-    tagging.apply_tags(open_tub(tub_path), sc, flagged)
+while True:                    # apply, apply other flags (some undone, some added), restore
+    tagging.apply_tags(open_tub(tub_path), sc, flagged[0])
+    tagging.apply_tags(open_tub(tub_path), sc, flagged[1])
     tagging.restore(tub_path, sc)
 """
 
@@ -126,7 +184,7 @@ def test_manifest_survives_kill_at_any_moment(tub_copy):
     """SIGKILL a process that applies and restores in a loop; the tub must always open intact."""
     owner = {7}
     tagging._write_deleted(tub_copy, owner)
-    flagged = set(range(0, 300, 2))
+    flagged = [set(range(0, 300, 2)) - owner, set(range(0, 300, 3)) - owner]
     rng = np.random.RandomState(0)
     for trial in range(12):
         proc = subprocess.Popen([sys.executable, "-c", KILL_LOOP, str(tub_copy)], cwd=str(ROOT),
@@ -136,10 +194,10 @@ def test_manifest_survives_kill_at_any_moment(tub_copy):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         deleted = _deleted(tub_copy)                          # parses: never a torn manifest
-        assert deleted in (owner, owner | flagged)
+        assert deleted in (owner, owner | flagged[0], owner | flagged[1])
         assert len(_donkey_live_indexes(tub_copy)) == 300 - len(deleted)
-        ledger = tagging.read_ledger(sidecar_dir(tub_copy))
-        assert deleted - owner <= set(ledger["deleted_by_latref"])  # the ledger covers every latref deletion
+        ledger = tagging.read_ledger(sidecar_dir(tub_copy), tub_copy)       # settled against the manifest
+        assert set(ledger["deleted_by_latref"]) == deleted - owner          # exactly latref's deletions
     tagging.restore(tub_copy, sidecar_dir(tub_copy))
     assert _deleted(tub_copy) == owner
 
@@ -152,3 +210,16 @@ def test_scores_csv_roundtrip_keeps_unscored_frames_apart(tmp_path):
     back = tagging.read_scores(tmp_path)
     assert back["anomaly"].tolist() == [0, -1, 1, 0] and back["_index"].tolist() == [0, 1, 2, 5]
     assert tagging.spans([0, 1, 2, 3, 7, 8], [1, 1, 0, 1, 1, 1]) == [[0, 1], [3, 3], [7, 8]]
+
+
+def test_a_second_clean_scores_latrefs_deletions_but_never_trains_on_them(tub_copy):
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    tagging._write_deleted(tub_copy, {5})                              # the owner's
+    tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11, 12])
+    tub = pipeline.load_tubs([tub_copy], FrameContract(), progress=False)[0]
+    live = set(tub.index.indexes[tub.index.live].tolist())
+    assert {10, 11, 12} <= live and 5 not in live                        # scored again; the owner's stay out
+    trained = set(tub.index.indexes[tub.usable].tolist())
+    assert not trained & {5, 10, 11, 12} and len(trained) == 296
+    assert len(pipeline.training_frames([tub])) == 296

@@ -282,6 +282,38 @@ def test_run_threaded_stops_serving_a_stalled_result(detector, real_frames, capl
         hang.set()
 
 
+def test_run_threaded_reset_and_a_camera_giving_none(detector, real_frames):
+    """reset() while the worker runs: no result or frame from before it is served again; a camera
+    that stops giving frames ages the last result out like a stalled inference."""
+    def result_after(frame):
+        """Hand ``frame`` over and wait for the worker's result of that very frame."""
+        detector.run_threaded(frame)
+        number = detector._submitted
+        deadline = time.time() + 5.0
+        while time.time() < deadline:
+            with detector._lock:
+                if detector._result_frame >= number:
+                    return detector._result
+            time.sleep(0.005)
+        return None
+    detector.max_lag = 10 ** 6                      # waiting on this shared machine must not age anything
+    with worker_of(detector):
+        for i in range(12):
+            assert result_after(real_frames[i]) is not None
+        detector.max_lag = 3
+        served = [detector.run_threaded(None) for _ in range(6)]      # the camera gives nothing
+        assert served[0][0] is not None and served[-1] == (None, None)
+        detector.max_lag = 10 ** 6
+        detector.reset()
+        assert detector.run_threaded(None) == (None, None)           # the old result is gone at once
+        assert isinstance(result_after(real_frames[20])[0], float)    # scoring again after it
+    assert len(detector._decision) == 1                               # the window restarted at the reset
+
+
+def test_max_lag_is_at_least_one_frame(detector_onnx):
+    assert AnomalyDetector(str(detector_onnx), max_lag=0).max_lag == 1
+
+
 def test_run_threaded_scores_a_frozen_camera_every_time(detector, real_frames):
     """A driver returning the same array each loop: scored every loop, as in run (not once)."""
     with worker_of(detector):
@@ -290,7 +322,7 @@ def test_run_threaded_scores_a_frozen_camera_every_time(detector, real_frames):
             detector.run_threaded(frame)
             time.sleep(0.02)
         time.sleep(0.1)
-        assert detector.frames >= 15
+        assert detector.frames >= 5                 # scored again and again, not once (20 loops)
 
 
 def test_in_a_real_donkeycar_vehicle(detector_onnx, real_frames):

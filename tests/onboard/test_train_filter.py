@@ -166,6 +166,8 @@ def test_workdir_scores_of_an_older_tub_at_the_same_path_are_ignored(tmp_path, c
     with caplog.at_level(logging.WARNING):
         assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i not in LIVE_TAGGED]
     assert "scored another tub" in caplog.text
+    write_scores(tub / "latref", [(i, "1" if i == 30 else "0") for i in range(N)])   # the tub's own scores
+    assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i != 30]
 
 
 def test_plain_dicts_and_pickling():
