@@ -137,7 +137,9 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     # per-tub thresholds of the training tubs.
     results = [score_tub(t, detector) for t in tubs]
     detector.threshold_ = float(np.median([r.threshold for r in results]))
-    detector.calibration_ = calibration(results, detector.thresholds)
+    # the car's calibration: what the training frames look like (latref's earlier deletions left out)
+    kept = [~np.isin(r.indexes, np.fromiter(t.rescored, dtype=np.int64)) for r, t in zip(results, tubs)]
+    detector.calibration_ = calibration(results, detector.thresholds, kept)
     return detector, tubs, results
 
 
@@ -239,14 +241,17 @@ def describe_decision(cfg):
     return text
 
 
-def calibration(results, cfg):
+def calibration(results, cfg, kept=None):
     """Medians and robust sigmas of the smoothed signals over the training tubs.
 
     They travel with the model (config.json, ONNX metadata) so the car can make the
-    fused decision live without seeing the whole tub.
+    fused decision live without seeing the whole tub. ``kept``: per result, a mask of the
+    records to count (default all).
     """
+    kept = kept or [np.ones(len(r.smoothed), bool) for r in results]
+
     def stats(curves, name, z):   # each signal's own z travels with it (the car reads it)
-        med, sigma = robust_stats(np.concatenate(curves))
+        med, sigma = robust_stats(np.concatenate([c[k] for c, k in zip(curves, kept)]))
         return {"median": med, "sigma": max(sigma, cfg.floor(name) / z), "z": z}
 
     out = {"signal": cfg.signal, "z": cfg.z, "window": cfg.window,

@@ -37,6 +37,11 @@ def atomic_write_text(path: Path, text: str):
     """Write-then-rename, with fsync of the file and of its folder. A file it replaces keeps its
     permissions and (where allowed) its owner: `sudo latref clean --apply` must not leave the
     car's user unable to write its own manifest. LatrefError (one line) when it cannot write."""
+    _commit(_stage(path, text), path)
+
+
+def _stage(path: Path, text: str):
+    """The temp file beside ``path`` holding ``text`` (fsynced, mode and owner of ``path``)."""
     path = Path(path)
     tmp = path.with_name(".%s.latref-tmp" % path.name)
     try:
@@ -53,10 +58,20 @@ def atomic_write_text(path: Path, text: str):
             with contextlib.suppress(OSError, AttributeError):     # only root may give a file away
                 if (before.st_uid, before.st_gid) != (os.getuid(), os.getgid()):
                     os.chown(str(tmp), before.st_uid, before.st_gid)
-        os.replace(tmp, path)
     except OSError as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
+    return tmp
+
+
+def _commit(tmp: Path, path: Path):
+    path = Path(path)
+    try:
+        os.replace(str(tmp), str(path))
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            Path(tmp).unlink()
         raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
     try:
         fd = os.open(str(path.parent), os.O_RDONLY)
@@ -66,6 +81,16 @@ def atomic_write_text(path: Path, text: str):
             os.close(fd)
     except OSError:
         pass
+
+
+def _file_id(path):
+    """(device, inode) of a file, or None. donkeycar (and donkey ui) rewrite a manifest in place,
+    keeping its inode; latref replaces it with a new file: the inode tells whose write it holds."""
+    try:
+        st = os.stat(str(path))
+    except OSError:
+        return None
+    return [int(st.st_dev), int(st.st_ino)]
 
 
 def _fmt(v):
@@ -158,9 +183,13 @@ def spans(indexes, flags):
 # -- manifest ------------------------------------------------------------------
 def _write_deleted(tub_path: Path, deleted):
     """Rewrite manifest line 5 (catalog metadata) with a new deleted_indexes, atomically."""
-    lines = read_manifest_lines(tub_path)
+    _commit(_stage_deleted(tub_path, deleted), Path(tub_path) / "manifest.json")
+
+
+def _stage_deleted(tub_path: Path, deleted):
+    lines = read_manifest_lines(Path(tub_path))
     lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted)
-    atomic_write_text(tub_path / "manifest.json", "".join(json.dumps(x) + "\n" for x in lines))
+    return _stage(Path(tub_path) / "manifest.json", "".join(json.dumps(x) + "\n" for x in lines))
 
 
 def read_ledger(sidecar: Path, tub_path: Path = None):
@@ -188,50 +217,69 @@ def read_ledger(sidecar: Path, tub_path: Path = None):
                                 "cannot tell which deletions here are latref's; move that folder away"
                                 % (path, tub_path, theirs, mine))
         if ledger.get("pending"):
-            _settle(ledger, _manifest_deleted(tub_path), path)
+            _settle(ledger, tub_path, path)
+            with contextlib.suppress(LatrefError):    # best effort: a read-only workdir settles again next time
+                atomic_write_text(path, json.dumps(ledger, indent=1))
     return ledger
 
 
 def _older_than(ledger, created_at):
     """For a ledger without a tub id: "before <its first entry>" when that entry predates the
-    tub (a minute's slack), else None."""
+    tub by more than a day, else None. Its times are local and zone-less (written on whichever
+    machine ran latref), so anything within UTC-12 .. UTC+14 plus DST of the tub is its own."""
     try:
-        first = time.mktime(time.strptime(ledger["history"][0]["time"], "%Y-%m-%dT%H:%M:%S"))
+        first = time.mktime(time.strptime(ledger["history"][0]["time"][:19], "%Y-%m-%dT%H:%M:%S"))
     except (IndexError, KeyError, TypeError, ValueError, OverflowError):
         return None
-    return "before %s" % ledger["history"][0]["time"] if first < created_at - 60 else None
+    return "before %s" % ledger["history"][0]["time"] if first < created_at - 27 * 3600 else None
 
 
 class ForeignLedger(LatrefError):
     """A ledger written for another tub that was at the same path."""
 
 
-def _settle(ledger, deleted_now, path):
-    """A ledger whose last change was cut off between its journal write and the manifest write:
-    settle which deletions are latref's by what the manifest holds now. Exactly the state before
-    or after: that one. Anything else (the owner changed deletions since): only indexes latref had
-    deleted in both states count as latref's - restore then never undoes an owner's deletion."""
+def _settle(ledger, tub_path, path):
+    """A ledger whose last change was cut off (journal written, manifest maybe, ledger not):
+    which deletions are latref's now. The manifest's inode says whether latref's manifest write
+    happened (donkey ui edits keep the inode; latref's write makes a new file), so owner edits
+    since do not confuse it: latref's are its deletions of that state still in the manifest. A
+    copied tub (another inode): by the deletions themselves - exactly the state before or after,
+    that one; else only indexes latref had deleted in both (never an owner's deletion undone)."""
     pending = ledger.pop("pending")
-    before, after = set(pending["before"]), set(pending["after"])
+    now = _manifest_deleted(tub_path)
     ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
-    if deleted_now == after:
+    inode = _file_id(Path(tub_path) / "manifest.json")
+    if inode is not None and inode == pending.get("file_after"):
+        ours = ours_after & now
+    elif inode is not None and inode == pending.get("file_before"):
+        ours = ours_before & now
+    elif now == set(pending["after"]):
         ours = ours_after
-    elif deleted_now == before:
+    elif now == set(pending["before"]):
         ours = ours_before
     else:
-        ours = ours_before & ours_after & deleted_now
-        logger.warning("latref: %s: the last apply/restore was interrupted and the tub changed since; counting "
-                       "%d deletion(s) as latref's (the others stay as they are)", path, len(ours))
+        ours = ours_before & ours_after & now
+        logger.warning("latref: %s: the last apply/restore was interrupted and the tub was copied and changed "
+                       "since; counting %d deletion(s) as latref's (the others stay as they are)", path, len(ours))
     ledger["deleted_by_latref"] = sorted(ours)
 
 
 def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours_after):
-    """Journal, manifest, ledger: a kill at any moment leaves a ledger that ``_settle`` reads right."""
-    ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
-                         "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after)}
-    ledger["deleted_by_latref"] = sorted(set(ledger["deleted_by_latref"]) | set(ours_after))  # old readers: covers all
-    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
-    _write_deleted(Path(tub_path), deleted_after)
+    """Journal, manifest, ledger: a kill at any moment leaves a ledger that ``_settle`` reads right.
+    The new manifest is staged first, so the journal can name both files (their inodes)."""
+    manifest = Path(tub_path) / "manifest.json"
+    staged = _stage_deleted(tub_path, deleted_after)
+    try:
+        ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
+                             "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after),
+                             "file_before": _file_id(manifest), "file_after": _file_id(staged)}
+        ledger["deleted_by_latref"] = sorted(set(ledger["deleted_by_latref"]) | set(ours_after))  # old readers
+        atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    except BaseException:
+        with contextlib.suppress(OSError):
+            staged.unlink()
+        raise
+    _commit(staged, manifest)
     del ledger["pending"]
     ledger["deleted_by_latref"] = sorted(ours_after)
     atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
@@ -284,7 +332,7 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     flagged = set(int(i) for i in flagged_indexes) - owner
     added, undone = flagged - current, ours - flagged
     ledger["tub_id"] = tub_identity(tub.path)
-    ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "action": "apply",
+    ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "apply",
                               "added": len(added), "undone": len(undone), "model_id": model_id})
     _write_change(sidecar, ledger, tub.path, current, owner | flagged, flagged)
     return len(added), len(undone)
@@ -311,7 +359,7 @@ def restore(tub_path: Path, sidecar: Path):
     current = _manifest_deleted(tub_path)
     restored = current & ours
     ledger["deleted_by_latref"] = sorted(restored)
-    ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S"), "action": "restore",
+    ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
                               "restored": len(restored)})
     _write_change(sidecar, ledger, tub_path, current, current - ours, set())
     _mark_restored(sidecar)

@@ -412,23 +412,32 @@ class AnomalyDetector(object):
 
     def update(self):
         """Worker loop for run_threaded mode (started by the Vehicle)."""
-        self._worker = True
-        while self._on:
+        with self._lock:
+            self._worker = True
+        try:
+            while self._on:
+                with self._lock:
+                    pending, self._pending = self._pending, None
+                    if self._reset_asked:      # only this thread touches the decision while it runs
+                        self._reset_asked = False
+                        self._clear_state()
+                if pending is None:
+                    time.sleep(self._poll_s)
+                    continue
+                number, image = pending
+                result = self.run(image)
+                with self._lock:
+                    if number > self._reset_frame:
+                        self._result, self._result_frame = result, number
+        finally:                           # stopped (shutdown): a reset asked meanwhile still applies
             with self._lock:
-                pending, self._pending = self._pending, None
-                if self._reset_asked:      # only this thread touches the decision while it runs
+                self._worker = False
+                if self._reset_asked:
                     self._reset_asked = False
                     self._clear_state()
-            if pending is None:
-                time.sleep(self._poll_s)
-                continue
-            number, image = pending
-            result = self.run(image)
-            with self._lock:
-                if number > self._reset_frame:
-                    self._result, self._result_frame = result, number
 
     def shutdown(self):
+        """Stop the worker (run_threaded mode); donkeycar never restarts a part, nor does this one."""
         self._on = False
         logger.info("latref: AnomalyDetector scored %d frames, %d without result", self.frames, self.failures)
 
@@ -467,12 +476,12 @@ class AnomalyDetector(object):
         its state before the next frame, and no result or frame from before is served again."""
         with self._lock:
             self._pending = None
-            self._result, self._result_frame = (None, None), self._submitted
+            self._result, self._result_frame = (None, None), 0     # 0: no result yet, nothing to age
             self._reset_frame = self._submitted
             if self._worker:
                 self._reset_asked = True
-                return
-        self._clear_state()
+            else:
+                self._clear_state()
 
     def _clear_state(self):
         self._decision.clear()

@@ -89,6 +89,7 @@ class LatrefTrainFilter(object):
         self.offline = bool(offline)
         self.workdir = workdir
         self._scores = {}      # tub path -> (scores.csv path, mtime_ns, tags) or (None, None, None)
+        self._passed_over = {}  # scores.csv path -> mtime_ns of a version that is another tub's or damaged
         self._told = set()
         self.kept = 0
         self.dropped = 0
@@ -127,35 +128,41 @@ class LatrefTrainFilter(object):
 
     def _offline_tags(self, base_path, workdir=None):
         """{_index: tag} from the tub's scores.csv (the workdir's first, then TUB/latref/), cached per
-        tub and re-read when it changes; scores written for another tub once at this path are passed over."""
+        tub and re-read when it changes. Scores written for another tub once at this path, or
+        damaged, are passed over (checked once per version of the file: this runs per record)."""
         key = (str(base_path), str(workdir))
-        mine = tub_identity(base_path)
+        cached = self._scores.get(key)
         for folder in sidecar_candidates(base_path, workdir):
             path = os.path.join(folder, SCORES_CSV)
             try:
                 mtime = os.stat(path).st_mtime_ns
             except OSError:
                 continue
-            scored = _scored_tub_id(folder)
-            if scored and mine and scored != mine:      # a --workdir sidecar of an older tub at this path
-                self._tell_once(path, "latref: ignoring %s: it scored another tub that was at %s before"
-                                % (path, base_path))
-                continue
-            cached = self._scores.get(key)
             if cached is not None and cached[0] == path and cached[1] == mtime:
                 return cached[2]
+            if self._passed_over.get(path) == mtime:
+                continue
+            scored, mine = _scored_tub_id(folder), tub_identity(base_path)
+            if scored and mine and scored != mine:      # a --workdir sidecar of an older tub at this path
+                self._pass_over(path, mtime, "latref: ignoring %s: it scored another tub that was at %s before"
+                                % (path, base_path))
+                continue
             try:
                 tags = read_offline_tags(path)
             except (OSError, ValueError, KeyError) as exc:
-                self._tell_once(path, "latref: ignoring %s (%s); using live tags for that tub" % (path, exc))
-                tags = None
-            else:
-                flagged = sum(1 for v in tags.values() if v == 1)
-                logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
+                self._pass_over(path, mtime, "latref: ignoring %s (%s)" % (path, exc))
+                continue
+            flagged = sum(1 for v in tags.values() if v == 1)
+            logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
             self._scores[key] = (path, mtime, tags)
             return tags
-        self._scores[key] = (None, None, None)
+        if cached is None or cached[0] is not None:
+            self._scores[key] = (None, None, None)
         return None
+
+    def _pass_over(self, path, mtime, message):
+        self._passed_over[path] = mtime
+        self._tell_once(path, message)
 
     def _tell_once(self, key, message):
         if key not in self._told:
@@ -165,6 +172,7 @@ class LatrefTrainFilter(object):
     def __getstate__(self):  # the scores cache is rebuilt where the filter is unpickled
         state = dict(self.__dict__)
         state["_scores"] = {}
+        state["_passed_over"] = {}
         return state
 
 

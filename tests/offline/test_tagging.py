@@ -1,6 +1,7 @@
 """Reversible cleaning through donkeycar's own manifest, and its crash safety."""
 import json
 import signal
+from pathlib import Path
 import subprocess
 import sys
 import time
@@ -95,16 +96,29 @@ def test_apply_refuses_a_workdir_while_the_tub_has_its_own_latref_deletions(tub_
 
 def _interrupted(tub_copy, sc, flagged):
     """An apply cut off right after its journal write (the manifest not yet changed)."""
-    real = tagging._write_deleted
+    real = tagging._commit
 
-    def killed(*a, **k):
-        raise KeyboardInterrupt
-    tagging._write_deleted = killed
+    def killed(tmp, path):
+        if Path(path).name == "manifest.json":
+            raise KeyboardInterrupt
+        return real(tmp, path)
+    tagging._commit = killed
     try:
         with pytest.raises(KeyboardInterrupt):
             tagging.apply_tags(open_tub(tub_copy), sc, flagged)
     finally:
-        tagging._write_deleted = real
+        tagging._commit = real
+
+
+def _donkey_ui_deletes(tub_path, deleted):
+    """What donkey ui does: donkeycar's own Manifest rewrites manifest.json in place (same inode)."""
+    Tub = import_donkeycar_tub()
+    tub = Tub(str(tub_path))
+    try:
+        tub.manifest.deleted_indexes = set(int(i) for i in deleted)
+        tub.manifest._update_catalog_metadata(update=True)
+    finally:
+        tub.close()
 
 
 def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(tub_copy):
@@ -113,9 +127,9 @@ def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(t
     _interrupted(tub_copy, sc, [10, 11, 20, 21])
     assert "pending" in json.loads((sc / "ledger.json").read_text())
     assert tagging.read_ledger(sc, tub_copy)["deleted_by_latref"] == [10, 11]    # the manifest says: not applied
-    tagging._write_deleted(tub_copy, _deleted(tub_copy) | {20})     # then the owner deletes 20 himself
+    _donkey_ui_deletes(tub_copy, _deleted(tub_copy) | {20, 50})      # then the owner deletes 20 and 50
     assert tagging.restore(tub_copy, sc) == 2
-    assert _deleted(tub_copy) == {20}                                # his deletion survives
+    assert _deleted(tub_copy) == {20, 50}                            # his deletions survive
 
 
 def test_an_apply_cut_off_after_the_manifest_counts_as_done(tub_copy):
@@ -136,7 +150,34 @@ def test_an_apply_cut_off_after_the_manifest_counts_as_done(tub_copy):
     finally:
         tagging.atomic_write_text = real
     assert _deleted(tub_copy) == {10, 11}
-    assert tagging.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == set()
+    _donkey_ui_deletes(tub_copy, {10, 11, 50})                       # the owner deletes 50 since
+    assert tagging.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == {50}
+
+
+def test_an_interrupted_apply_that_gave_a_record_back_never_takes_the_owners_later_deletion(tub_copy):
+    """apply {10, 11}; apply {10} cut off after the manifest (11 came back); the owner then deletes
+    11 himself: restore must leave his 11 (the deletions alone cannot tell; the inode does)."""
+    sc = sidecar_dir(tub_copy)
+    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    real = tagging.atomic_write_text
+    writes = []
+
+    def last_ledger_write_killed(path, text):
+        if Path(path).name == "ledger.json":
+            writes.append(path)
+            if len(writes) == 2:
+                raise KeyboardInterrupt
+        return real(path, text)
+    tagging.atomic_write_text = last_ledger_write_killed
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            tagging.apply_tags(open_tub(tub_copy), sc, [10])
+    finally:
+        tagging.atomic_write_text = real
+    assert _deleted(tub_copy) == {10}
+    _donkey_ui_deletes(tub_copy, {10, 11})
+    assert tagging.restore(tub_copy, sc) == 1
+    assert _deleted(tub_copy) == {11}
 
 
 def test_a_ledger_from_before_tub_ids_older_than_the_tub_is_another_tubs(tub_copy, tmp_path):
