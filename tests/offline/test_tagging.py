@@ -94,20 +94,34 @@ def test_apply_refuses_a_workdir_while_the_tub_has_its_own_latref_deletions(tub_
     assert _deleted(tub_copy) == {10, 11}
 
 
-def _interrupted(tub_copy, sc, flagged):
-    """An apply cut off right after its journal write (the manifest not yet changed)."""
-    real = tagging._commit
+def _cut_off(monkeypatch, where):
+    """Make the next apply/restore stop as a kill would: "before manifest" (after the journal write)
+    or "after manifest" (before the last ledger write)."""
+    if where == "before manifest":
+        real = tagging._commit
 
-    def killed(tmp, path):
-        if Path(path).name == "manifest.json":
-            raise KeyboardInterrupt
-        return real(tmp, path)
-    tagging._commit = killed
-    try:
+        def commit(tmp, path):
+            if Path(path).name == "manifest.json":
+                raise KeyboardInterrupt
+            return real(tmp, path)
+        monkeypatch.setattr(tagging, "_commit", commit)
+    else:
+        real, writes = tagging.atomic_write_text, []
+
+        def write(path, text):
+            if Path(path).name == "ledger.json":
+                writes.append(path)
+                if len(writes) == 2:
+                    raise KeyboardInterrupt
+            return real(path, text)
+        monkeypatch.setattr(tagging, "atomic_write_text", write)
+
+
+def _interrupted_apply(monkeypatch, tub_copy, sc, flagged, where):
+    with monkeypatch.context() as m:
+        _cut_off(m, where)
         with pytest.raises(KeyboardInterrupt):
             tagging.apply_tags(open_tub(tub_copy), sc, flagged)
-    finally:
-        tagging._commit = real
 
 
 def _donkey_ui_deletes(tub_path, deleted):
@@ -121,10 +135,10 @@ def _donkey_ui_deletes(tub_path, deleted):
         tub.close()
 
 
-def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(tub_copy):
+def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(tub_copy, monkeypatch):
     sc = sidecar_dir(tub_copy)
     tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
-    _interrupted(tub_copy, sc, [10, 11, 20, 21])
+    _interrupted_apply(monkeypatch, tub_copy, sc, [10, 11, 20, 21], "before manifest")
     assert "pending" in json.loads((sc / "ledger.json").read_text())
     assert tagging.read_ledger(sc, tub_copy)["deleted_by_latref"] == [10, 11]    # the manifest says: not applied
     _donkey_ui_deletes(tub_copy, _deleted(tub_copy) | {20, 50})      # then the owner deletes 20 and 50
@@ -132,48 +146,20 @@ def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(t
     assert _deleted(tub_copy) == {20, 50}                            # his deletions survive
 
 
-def test_an_apply_cut_off_after_the_manifest_counts_as_done(tub_copy):
+def test_an_apply_cut_off_after_the_manifest_counts_as_done(tub_copy, monkeypatch):
     sc = sidecar_dir(tub_copy)
-    ledger_writes = []
-    real = tagging.atomic_write_text
-
-    def second_write_killed(path, text):
-        if path.name == "ledger.json":
-            ledger_writes.append(path)
-            if len(ledger_writes) == 2:
-                raise KeyboardInterrupt
-        return real(path, text)
-    tagging.atomic_write_text = second_write_killed
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
-    finally:
-        tagging.atomic_write_text = real
+    _interrupted_apply(monkeypatch, tub_copy, sc, [10, 11], "after manifest")
     assert _deleted(tub_copy) == {10, 11}
     _donkey_ui_deletes(tub_copy, {10, 11, 50})                       # the owner deletes 50 since
     assert tagging.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == {50}
 
 
-def test_an_interrupted_apply_that_gave_a_record_back_never_takes_the_owners_later_deletion(tub_copy):
+def test_an_interrupted_apply_that_gave_a_record_back_never_takes_the_owners_later_deletion(tub_copy, monkeypatch):
     """apply {10, 11}; apply {10} cut off after the manifest (11 came back); the owner then deletes
     11 himself: restore must leave his 11 (the deletions alone cannot tell; the inode does)."""
     sc = sidecar_dir(tub_copy)
     tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
-    real = tagging.atomic_write_text
-    writes = []
-
-    def last_ledger_write_killed(path, text):
-        if Path(path).name == "ledger.json":
-            writes.append(path)
-            if len(writes) == 2:
-                raise KeyboardInterrupt
-        return real(path, text)
-    tagging.atomic_write_text = last_ledger_write_killed
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            tagging.apply_tags(open_tub(tub_copy), sc, [10])
-    finally:
-        tagging.atomic_write_text = real
+    _interrupted_apply(monkeypatch, tub_copy, sc, [10], "after manifest")
     assert _deleted(tub_copy) == {10}
     _donkey_ui_deletes(tub_copy, {10, 11})
     assert tagging.restore(tub_copy, sc) == 1
