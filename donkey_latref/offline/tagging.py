@@ -12,10 +12,11 @@ Nothing is removed from disk.
 import contextlib
 import csv
 import json
+import logging
 import os
 import stat
-import logging
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -81,16 +82,6 @@ def _commit(tmp: Path, path: Path):
             os.close(fd)
     except OSError:
         pass
-
-
-def _file_id(path):
-    """(device, inode) of a file, or None. donkeycar (and donkey ui) rewrite a manifest in place,
-    keeping its inode; latref replaces it with a new file: the inode tells whose write it holds."""
-    try:
-        st = os.stat(str(path))
-    except OSError:
-        return None
-    return [int(st.st_dev), int(st.st_ino)]
 
 
 def _fmt(v):
@@ -205,6 +196,10 @@ def read_ledger(sidecar: Path, tub_path: Path = None):
         ledger.setdefault("history", [])
         if not isinstance(ledger["history"], list):
             raise TypeError("history is not a list")
+        pending = ledger.get("pending")
+        if pending:
+            for key in ("before", "after", "ours_before", "ours_after"):
+                pending[key] = [int(i) for i in pending[key]]
     except (ValueError, TypeError, KeyError, IndexError) as exc:
         raise LatrefError("%s is damaged (%s): it records which soft-deletions latref made, so nothing is "
                           "changed; repair it from its history or a backup" % (path, exc))
@@ -217,9 +212,7 @@ def read_ledger(sidecar: Path, tub_path: Path = None):
                                 "cannot tell which deletions here are latref's; move that folder away"
                                 % (path, tub_path, theirs, mine))
         if ledger.get("pending"):
-            _settle(ledger, tub_path, path)
-            with contextlib.suppress(LatrefError):    # best effort: a read-only workdir settles again next time
-                atomic_write_text(path, json.dumps(ledger, indent=1))
+            _settle(ledger, tub_path, path)      # in memory only: the next apply / restore writes it
     return ledger
 
 
@@ -240,18 +233,21 @@ class ForeignLedger(LatrefError):
 
 def _settle(ledger, tub_path, path):
     """A ledger whose last change was cut off (journal written, manifest maybe, ledger not):
-    which deletions are latref's now. The manifest's inode says whether latref's manifest write
-    happened (donkey ui edits keep the inode; latref's write makes a new file), so owner edits
-    since do not confuse it: latref's are its deletions of that state still in the manifest. A
-    copied tub (another inode): by the deletions themselves - exactly the state before or after,
-    that one; else only indexes latref had deleted in both (never an owner's deletion undone)."""
+    which deletions are latref's now. Each latref manifest write stamps a fresh id into the
+    manifest's session line (``WRITE_KEY``), which donkeycar and donkey ui keep through their own
+    edits and every copy of the tub carries: the id there says whether latref's write happened,
+    so owner edits since do not confuse it - latref's are its deletions of that state still in the
+    manifest. A manifest with neither id (edited by something that dropped it): by the deletions
+    themselves - exactly the state before or after, that one; else only indexes latref had
+    deleted in both, so an owner's deletion is never undone."""
     pending = ledger.pop("pending")
-    now = _manifest_deleted(tub_path)
+    lines = read_manifest_lines(Path(tub_path))
+    now = set(int(i) for i in lines[4].get("deleted_indexes", []))
+    stamp = lines[3].get(WRITE_KEY)
     ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
-    inode = _file_id(Path(tub_path) / "manifest.json")
-    if inode is not None and inode == pending.get("file_after"):
+    if stamp is not None and stamp == pending.get("write_after"):
         ours = ours_after & now
-    elif inode is not None and inode == pending.get("file_before"):
+    elif stamp == pending.get("write_before"):
         ours = ours_before & now
     elif now == set(pending["after"]):
         ours = ours_after
@@ -259,22 +255,88 @@ def _settle(ledger, tub_path, path):
         ours = ours_before
     else:
         ours = ours_before & ours_after & now
-        logger.warning("latref: %s: the last apply/restore was interrupted and the tub was copied and changed "
-                       "since; counting %d deletion(s) as latref's (the others stay as they are)", path, len(ours))
+        logger.warning("latref: %s: the last apply/restore was interrupted and the manifest lost latref's write "
+                       "stamp since; counting %d deletion(s) as latref's (the others stay as they are)",
+                       path, len(ours))
     ledger["deleted_by_latref"] = sorted(ours)
 
 
-def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours_after):
+#: the manifest session-line key where each latref manifest write leaves its id (see ``_settle``)
+WRITE_KEY = "latref_write"
+
+
+@contextlib.contextmanager
+def _ledger_lock(sidecar: Path):
+    """One latref process at a time changes a tub's deletions (POSIX advisory lock beside the
+    ledger; where there is none, e.g. Windows, nothing)."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    Path(sidecar).mkdir(parents=True, exist_ok=True)
+    with open(str(Path(sidecar) / ".ledger.lock"), "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def _holders_elsewhere(path):
+    """PIDs of other processes that have ``path`` open (Linux /proc; elsewhere, or where /proc
+    hides them, none). donkey ui and a driving car keep their tub's manifest open and rewrite it in
+    place: a manifest latref replaced under them would take their next edit into a deleted file."""
+    target = os.path.realpath(str(path))
+    pids = []
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return pids
+    for pid in entries:
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        fd_dir = os.path.join("/proc", pid, "fd")
+        try:
+            if any(os.readlink(os.path.join(fd_dir, fd)) == target for fd in os.listdir(fd_dir)):
+                pids.append(int(pid))
+        except OSError:
+            continue
+    return pids
+
+
+def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours_after, stamp=True):
     """Journal, manifest, ledger: a kill at any moment leaves a ledger that ``_settle`` reads right.
-    The new manifest is staged first, so the journal can name both files (their inodes)."""
+    The manifest is staged first with a fresh write id, so the journal can name both states; if the
+    manifest changed meanwhile (donkey ui saving), nothing is committed and the journal settles to
+    the state before. ``stamp=False`` (restore) takes the stamp out instead: its after-state has no
+    latref deletion to tell, and a restored tub's manifest is byte for byte the one before latref."""
     manifest = Path(tub_path) / "manifest.json"
-    staged = _stage_deleted(tub_path, deleted_after)
+    holders = _holders_elsewhere(manifest)
+    if holders:
+        raise LatrefError("%s is open in another program (pid %s: donkey ui, or the car recording?); close the "
+                          "tub there first - its next save would undo this change" % (
+                              manifest, ", ".join(str(p) for p in holders)))
+    original = read_manifest_lines(Path(tub_path))
+    lines = json.loads(json.dumps(original))                      # a copy to change
+    if set(int(i) for i in lines[4].get("deleted_indexes", [])) != set(deleted_before):
+        raise LatrefError("%s changed while latref was deciding (is donkey ui saving it?); run again" % manifest)
+    write_before, write_after = lines[3].get(WRITE_KEY), (uuid.uuid4().hex if stamp else None)
+    if stamp:
+        lines[3][WRITE_KEY] = write_after
+    else:
+        lines[3].pop(WRITE_KEY, None)
+    lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted_after)
+    staged = _stage(manifest, "".join(json.dumps(x) + "\n" for x in lines))
     try:
         ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
                              "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after),
-                             "file_before": _file_id(manifest), "file_after": _file_id(staged)}
+                             "write_before": write_before, "write_after": write_after}
         ledger["deleted_by_latref"] = sorted(set(ledger["deleted_by_latref"]) | set(ours_after))  # old readers
         atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+        if read_manifest_lines(Path(tub_path)) != original:
+            raise LatrefError("%s changed while latref was writing (is donkey ui saving it?); nothing was changed, "
+                              "run again" % manifest)
     except BaseException:
         with contextlib.suppress(OSError):
             staged.unlink()
@@ -324,17 +386,22 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     come back (the tags say why: scores.csv covers them, ``pipeline.load_tubs``); those the owner
     has undone in donkey ui since are forgotten, not redone."""
     check_can_apply(tub, sidecar)
-    ledger = read_ledger(sidecar, tub.path)
-    current = _manifest_deleted(tub.path)
-    ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
-    ledger["deleted_by_latref"] = sorted(ours)
-    owner = current - ours
-    flagged = set(int(i) for i in flagged_indexes) - owner
-    added, undone = flagged - current, ours - flagged
-    ledger["tub_id"] = tub_identity(tub.path)
-    ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "apply",
-                              "added": len(added), "undone": len(undone), "model_id": model_id})
-    _write_change(sidecar, ledger, tub.path, current, owner | flagged, flagged)
+    with _ledger_lock(sidecar):
+        ledger = read_ledger(sidecar, tub.path)
+        current = _manifest_deleted(tub.path)
+        ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
+        ledger["deleted_by_latref"] = sorted(ours)
+        owner = current - ours
+        flagged = set(int(i) for i in flagged_indexes) - owner
+        added, undone = flagged - current, ours - flagged
+        ledger["tub_id"] = tub_identity(tub.path)
+        ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "apply",
+                                  "added": len(added), "undone": len(undone), "model_id": model_id})
+        if owner | flagged == current:          # nothing to change in the manifest: the ledger alone
+            ledger["deleted_by_latref"] = sorted(flagged)
+            atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+        else:
+            _write_change(sidecar, ledger, tub.path, current, owner | flagged, flagged)
     return len(added), len(undone)
 
 
@@ -350,19 +417,20 @@ def restore(tub_path: Path, sidecar: Path):
     if not (Path(sidecar) / LEDGER_JSON).is_file():
         raise LatrefError("no latref ledger at %s: latref has soft-deleted nothing there (if --apply ran with "
                           "--workdir, pass the same --workdir to restore)" % (Path(sidecar) / LEDGER_JSON))
-    ledger = read_ledger(sidecar, tub_path)
-    ours = set(ledger["deleted_by_latref"])
-    if not ours:
+    with _ledger_lock(sidecar):
+        ledger = read_ledger(sidecar, tub_path)
+        ours = set(ledger["deleted_by_latref"])
+        if not ours:
+            _mark_restored(sidecar)
+            return 0
+        check_writable(tub_path, "restore")
+        current = _manifest_deleted(tub_path)
+        restored = current & ours
+        ledger["deleted_by_latref"] = sorted(restored)
+        ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
+                                  "restored": len(restored)})
+        _write_change(sidecar, ledger, tub_path, current, current - ours, set(), stamp=False)
         _mark_restored(sidecar)
-        return 0
-    check_writable(tub_path, "restore")
-    current = _manifest_deleted(tub_path)
-    restored = current & ours
-    ledger["deleted_by_latref"] = sorted(restored)
-    ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
-                              "restored": len(restored)})
-    _write_change(sidecar, ledger, tub_path, current, current - ours, set())
-    _mark_restored(sidecar)
     return len(restored)
 
 

@@ -88,8 +88,8 @@ class LatrefTrainFilter(object):
         self.live = bool(live)
         self.offline = bool(offline)
         self.workdir = workdir
-        self._scores = {}      # tub path -> (scores.csv path, mtime_ns, tags) or (None, None, None)
-        self._passed_over = {}  # scores.csv path -> mtime_ns of a version that is another tub's or damaged
+        self._scores = {}      # tub -> (scores.csv path, its version, tags) or (None, None, None)
+        self._passed_over = {}  # scores.csv path -> a version of it that is another tub's or damaged
         self._told = set()
         self.kept = 0
         self.dropped = 0
@@ -129,39 +129,40 @@ class LatrefTrainFilter(object):
     def _offline_tags(self, base_path, workdir=None):
         """{_index: tag} from the tub's scores.csv (the workdir's first, then TUB/latref/), cached per
         tub and re-read when it changes. Scores written for another tub once at this path, or
-        damaged, are passed over (checked once per version of the file: this runs per record)."""
+        damaged, are passed over. This runs per record: two stats, and the files are read again only
+        when a stat (inode, size, mtime; of the scores or of the tub's manifest) changes."""
         key = (str(base_path), str(workdir))
         cached = self._scores.get(key)
+        manifest = _stat_key(os.path.join(str(base_path), "manifest.json"))
         for folder in sidecar_candidates(base_path, workdir):
             path = os.path.join(folder, SCORES_CSV)
-            try:
-                mtime = os.stat(path).st_mtime_ns
-            except OSError:
+            version = _stat_key(path)
+            if version is None:
                 continue
-            if cached is not None and cached[0] == path and cached[1] == mtime:
+            version = (version, manifest)
+            if cached is not None and cached[0] == path and cached[1] == version:
                 return cached[2]
-            if self._passed_over.get(path) == mtime:
+            if self._passed_over.get(path) == version:
                 continue
             scored, mine = _scored_tub_id(folder), tub_identity(base_path)
             if scored and mine and scored != mine:      # a --workdir sidecar of an older tub at this path
-                self._pass_over(path, mtime, "latref: ignoring %s: it scored another tub that was at %s before"
+                self._pass_over(path, version, "latref: ignoring %s: it scored another tub that was at %s before"
                                 % (path, base_path))
                 continue
             try:
                 tags = read_offline_tags(path)
             except (OSError, ValueError, KeyError) as exc:
-                self._pass_over(path, mtime, "latref: ignoring %s (%s)" % (path, exc))
+                self._pass_over(path, version, "latref: ignoring %s (%s)" % (path, exc))
                 continue
             flagged = sum(1 for v in tags.values() if v == 1)
             logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
-            self._scores[key] = (path, mtime, tags)
+            self._scores[key] = (path, version, tags)
             return tags
-        if cached is None or cached[0] is not None:
-            self._scores[key] = (None, None, None)
+        self._scores[key] = (None, None, None)
         return None
 
-    def _pass_over(self, path, mtime, message):
-        self._passed_over[path] = mtime
+    def _pass_over(self, path, version, message):
+        self._passed_over[path] = version
         self._tell_once(path, message)
 
     def _tell_once(self, key, message):
@@ -174,6 +175,16 @@ class LatrefTrainFilter(object):
         state["_scores"] = {}
         state["_passed_over"] = {}
         return state
+
+
+def _stat_key(path):
+    """(inode, size, mtime_ns) of a file, None when absent: a rewrite within one mtime tick of a
+    coarse file system still changes the inode (latref writes by rename) or the size."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def _scored_tub_id(sidecar):

@@ -166,6 +166,40 @@ def test_an_interrupted_apply_that_gave_a_record_back_never_takes_the_owners_lat
     assert _deleted(tub_copy) == {11}
 
 
+def test_a_cut_off_apply_settles_exactly_in_a_copy_of_the_tub_too(tub_copy, monkeypatch, tmp_path):
+    """The write stamp travels with the manifest: `cp -a` (a backup, rsync from the car) after a
+    kill, then owner edits, still tell latref's deletions from the owner's."""
+    import shutil
+    sc = sidecar_dir(tub_copy)
+    _interrupted_apply(monkeypatch, tub_copy, sc, [22, 24], "after manifest")
+    copy = tmp_path / "copy"
+    shutil.copytree(tub_copy, copy)                                    # latref/ comes along
+    _donkey_ui_deletes(copy, {22})                                     # the owner restores 24 there
+    assert tagging.restore(copy, sidecar_dir(copy)) == 1
+    assert _deleted(copy) == set()
+
+
+def test_a_damaged_journal_is_one_clear_error(tub_copy, monkeypatch):
+    sc = sidecar_dir(tub_copy)
+    _interrupted_apply(monkeypatch, tub_copy, sc, [10], "before manifest")
+    ledger = json.loads((sc / "ledger.json").read_text())
+    del ledger["pending"]["ours_before"]
+    (sc / "ledger.json").write_text(json.dumps(ledger))
+    with pytest.raises(LatrefError, match="is damaged"):
+        tagging.restore(tub_copy, sc)
+
+
+def test_a_full_apply_and_restore_leave_the_manifest_byte_for_byte(tub_copy):
+    before = (tub_copy / "manifest.json").read_text()
+    sc = sidecar_dir(tub_copy)
+    tagging.apply_tags(open_tub(tub_copy), sc, [])
+    assert (tub_copy / "manifest.json").read_text() == before          # nothing to change: not rewritten
+    tagging.apply_tags(open_tub(tub_copy), sc, [3, 4])
+    assert tagging.WRITE_KEY in (tub_copy / "manifest.json").read_text()
+    tagging.restore(tub_copy, sc)
+    assert (tub_copy / "manifest.json").read_text() == before
+
+
 def test_a_ledger_from_before_tub_ids_older_than_the_tub_is_another_tubs(tub_copy, tmp_path):
     sc = sidecar_dir(tub_copy, tmp_path / "work")
     sc.mkdir(parents=True, exist_ok=True)
@@ -250,3 +284,31 @@ def test_a_second_clean_scores_latrefs_deletions_but_never_trains_on_them(tub_co
     trained = set(tub.index.indexes[tub.usable].tolist())
     assert not trained & {5, 10, 11, 12} and len(trained) == 296
     assert len(pipeline.training_frames([tub])) == 296
+
+
+HOLD_OPEN = r"""
+import contextlib, io, sys, time
+with contextlib.redirect_stdout(io.StringIO()):
+    from donkeycar.parts.tub_v2 import Tub
+tub = Tub(sys.argv[1])          # what donkey ui does while it shows the tub
+print("open", flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs Linux /proc to see open files")
+def test_apply_refuses_while_donkey_ui_has_the_tub_open(tub_copy):
+    """donkey ui rewrites the manifest in place from its open file: a manifest latref replaced under
+    it would take the owner's next edit into a deleted file (review finding)."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD_OPEN, str(tub_copy)], cwd=str(ROOT),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert proc.stdout.readline().strip() == b"open"
+        before = (tub_copy / "manifest.json").read_text()
+        with pytest.raises(LatrefError, match="open in another program"):
+            tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10])
+        assert (tub_copy / "manifest.json").read_text() == before
+    finally:
+        proc.kill()
+        proc.wait()
+    assert tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10]) == (1, 0)

@@ -170,6 +170,26 @@ def test_workdir_scores_of_an_older_tub_at_the_same_path_are_ignored(tmp_path, c
     assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i != 30]
 
 
+def test_one_filter_notices_a_new_tub_recorded_at_the_same_path(tmp_path):
+    """donkey ui keeps one filter for a session: its cache must not outlive the tub it read."""
+    import json
+    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.fsutil import tub_identity
+    tub = make_tub(tmp_path / "tub")
+    work = tmp_path / "work"
+    folder = sidecar_dir(tub, work)
+    write_scores(folder, [(i, "1" if i == 30 else "0") for i in range(N)])
+    (folder / "summary.json").write_text(json.dumps({"tub_id": tub_identity(tub)}))
+    f = latref_train_filter(workdir=str(work))
+    assert 30 not in kept(tub, f)
+    lines = (tub / "manifest.json").read_text().splitlines()
+    meta = json.loads(lines[3])
+    meta["created_at"] += 1000.0                                      # another tub now lives here
+    lines[3] = json.dumps(meta)
+    (tub / "manifest.json").write_text("\n".join(lines) + "\n")
+    assert 30 in kept(tub, f)                                         # the old tub's tags no longer apply
+
+
 def test_plain_dicts_and_pickling():
     f = latref_train_filter()
     assert f({"_index": 1, "latref/anomaly": True}) is False
