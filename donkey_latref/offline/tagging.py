@@ -245,10 +245,14 @@ def _settle(ledger, tub_path, path):
     now = set(int(i) for i in lines[4].get("deleted_indexes", []))
     stamp = lines[3].get(WRITE_KEY)
     ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
-    if stamp is not None and stamp == pending.get("write_after"):
+    stamped = "write_after" in pending
+    write_before, write_after = pending.get("write_before"), pending.get("write_after")
+    if stamped and write_after is not None and stamp == write_after:
         ours = ours_after & now
-    elif stamp == pending.get("write_before"):
+    elif stamped and write_before is not None and stamp == write_before:
         ours = ours_before & now
+    elif stamped and write_after is None and write_before is not None and stamp is None:
+        ours = ours_after & now          # a restore's write, which takes the stamp out, happened
     elif now == set(pending["after"]):
         ours = ours_after
     elif now == set(pending["before"]):
@@ -267,41 +271,65 @@ WRITE_KEY = "latref_write"
 
 @contextlib.contextmanager
 def _ledger_lock(sidecar: Path):
-    """One latref process at a time changes a tub's deletions (POSIX advisory lock beside the
-    ledger; where there is none, e.g. Windows, nothing)."""
+    """One latref process at a time changes a tub's deletions: a POSIX advisory lock on a file
+    beside the ledger, opened read-only (so a lock file root left behind locks nobody out). Where
+    there is none - Windows, a read-only or lock-less (NFS) folder - it goes on unlocked, warned."""
     try:
         import fcntl
     except ImportError:
         yield
         return
-    Path(sidecar).mkdir(parents=True, exist_ok=True)
-    with open(str(Path(sidecar) / ".ledger.lock"), "a") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    fd = None
+    try:
+        Path(sidecar).mkdir(parents=True, exist_ok=True)
+        fd = os.open(str(Path(sidecar) / ".ledger.lock"), os.O_RDONLY | os.O_CREAT, 0o666)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+    except OSError as exc:
+        if fd is not None:
+            os.close(fd)
+            fd = None
+        logger.warning("latref: cannot lock %s (%s); going on without the lock", sidecar, exc.strerror or exc)
+    try:
+        yield
+    finally:
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
 
 
 def _holders_elsewhere(path):
-    """PIDs of other processes that have ``path`` open (Linux /proc; elsewhere, or where /proc
-    hides them, none). donkey ui and a driving car keep their tub's manifest open and rewrite it in
-    place: a manifest latref replaced under them would take their next edit into a deleted file."""
-    target = os.path.realpath(str(path))
-    pids = []
+    """PIDs of other processes that have ``path`` open for writing (Linux /proc, the file itself
+    compared, so bind mounts and container paths count; elsewhere, or where /proc hides other
+    users' processes, none). donkey ui and a recording car keep their tub's manifest open and
+    rewrite it in place: a manifest latref replaced under them would take their next save into a
+    deleted file. Readers (donkey train) do not matter."""
     try:
+        st = os.stat(str(path))
         entries = os.listdir("/proc")
     except OSError:
-        return pids
+        return []
+    target, pids = (st.st_dev, st.st_ino), []
     for pid in entries:
         if not pid.isdigit() or int(pid) == os.getpid():
             continue
         fd_dir = os.path.join("/proc", pid, "fd")
         try:
-            if any(os.readlink(os.path.join(fd_dir, fd)) == target for fd in os.listdir(fd_dir)):
-                pids.append(int(pid))
+            fds = os.listdir(fd_dir)
         except OSError:
             continue
+        for fd in fds:
+            try:
+                fst = os.stat(os.path.join(fd_dir, fd))
+                if (fst.st_dev, fst.st_ino) != target:
+                    continue
+                with open(os.path.join("/proc", pid, "fdinfo", fd)) as f:
+                    flags = next((int(ln.split()[1], 8) for ln in f if ln.startswith("flags:")), os.O_RDWR)
+            except (OSError, ValueError, IndexError):
+                continue
+            if flags & os.O_ACCMODE != os.O_RDONLY:
+                pids.append(int(pid))
+                break
     return pids
 
 
@@ -314,14 +342,16 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
     manifest = Path(tub_path) / "manifest.json"
     holders = _holders_elsewhere(manifest)
     if holders:
-        raise LatrefError("%s is open in another program (pid %s: donkey ui, or the car recording?); close the "
-                          "tub there first - its next save would undo this change" % (
+        raise LatrefError("%s is open for writing in another program (pid %s: donkey ui, or the car recording?); "
+                          "close the tub there first - its next save would undo this change" % (
                               manifest, ", ".join(str(p) for p in holders)))
     original = read_manifest_lines(Path(tub_path))
     lines = json.loads(json.dumps(original))                      # a copy to change
     if set(int(i) for i in lines[4].get("deleted_indexes", [])) != set(deleted_before):
         raise LatrefError("%s changed while latref was deciding (is donkey ui saving it?); run again" % manifest)
-    write_before, write_after = lines[3].get(WRITE_KEY), (uuid.uuid4().hex if stamp else None)
+    write_before = lines[3].get(WRITE_KEY)
+    stamp = stamp or write_before is None      # an unstamped manifest (from before stamps) gets one: else
+    write_after = uuid.uuid4().hex if stamp else None    # before and after would both read "no stamp"
     if stamp:
         lines[3][WRITE_KEY] = write_after
     else:

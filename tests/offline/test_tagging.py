@@ -305,10 +305,48 @@ def test_apply_refuses_while_donkey_ui_has_the_tub_open(tub_copy):
     try:
         assert proc.stdout.readline().strip() == b"open"
         before = (tub_copy / "manifest.json").read_text()
-        with pytest.raises(LatrefError, match="open in another program"):
+        with pytest.raises(LatrefError, match="open for writing in another program"):
             tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10])
         assert (tub_copy / "manifest.json").read_text() == before
     finally:
         proc.kill()
         proc.wait()
     assert tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10]) == (1, 0)
+
+
+def test_a_restore_cut_off_on_a_manifest_from_before_stamps_never_costs_the_owner(tub_copy, monkeypatch):
+    """A tub latref applied before write stamps existed: the restore stamps it, so a kill after its
+    manifest write and an owner's later deletion are still told apart (review finding)."""
+    sc = sidecar_dir(tub_copy)
+    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    lines = (tub_copy / "manifest.json").read_text().splitlines()
+    session = json.loads(lines[3])
+    session.pop(tagging.WRITE_KEY)                                 # as an older latref left it
+    lines[3] = json.dumps(session)
+    (tub_copy / "manifest.json").write_text("\n".join(lines) + "\n")
+    with monkeypatch.context() as m:
+        _cut_off(m, "after manifest")
+        with pytest.raises(KeyboardInterrupt):
+            tagging.restore(tub_copy, sc)
+    assert _deleted(tub_copy) == set()
+    _donkey_ui_deletes(tub_copy, {10})                             # the owner deletes 10 himself
+    assert tagging.restore(tub_copy, sc) == 0
+    assert _deleted(tub_copy) == {10}
+
+
+def test_no_lock_file_possible_is_a_warning_not_a_failure(tub_copy, monkeypatch, caplog):
+    """A lock file root left behind, a read-only or lock-less (NFS) sidecar: restore still works."""
+    import logging
+    import os
+    sc = sidecar_dir(tub_copy)
+    tagging.apply_tags(open_tub(tub_copy), sc, [10])
+    real_open = os.open
+
+    def refuse_lock(path, *a, **k):
+        if str(path).endswith(".ledger.lock"):
+            raise PermissionError(13, "Permission denied")
+        return real_open(path, *a, **k)
+    monkeypatch.setattr(tagging.os, "open", refuse_lock)
+    with caplog.at_level(logging.WARNING):
+        assert tagging.restore(tub_copy, sc) == 1
+    assert "without the lock" in caplog.text
