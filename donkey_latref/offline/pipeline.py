@@ -72,8 +72,8 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         if len(index) == 0:
             raise LatrefError("%s is empty (no records)" % index.path)
         sidecar = sidecar_dir(index.path, workdir)
-        ours = (tagging.latref_deletions(sidecar, index.path)
-                | tagging.latref_deletions(index.path / SIDECAR, index.path)) & index.deleted   # either ledger
+        ledgers = {Path(sidecar), index.path / SIDECAR}             # the workdir's and the tub's own
+        ours = set().union(*(tagging.latref_deletions(lg, index.path) for lg in ledgers)) & index.deleted
         if ours:
             # latref's own soft-deletions are scored again, with the rest (not trained on: ``usable``):
             # scores.csv keeps covering them, so after `latref restore` the filter hook still knows them

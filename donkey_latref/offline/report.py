@@ -104,7 +104,7 @@ def _find_model(summary, model_dir):
 def _deleted_line(path, sidecar, workdir):
     """What latref has soft-deleted in the tub now (its ledger against the manifest), and the undo."""
     try:
-        ours = tagging.latref_deletions(sidecar, path) & tagging._manifest_deleted(path)
+        ours = tagging.latref_deletions(sidecar, path) & tagging.manifest_deleted(path)
     except LatrefError as exc:
         return "unknown (%s)" % exc
     if not ours:

@@ -171,18 +171,7 @@ def spans(indexes, flags):
     return [[int(idx[a]), int(idx[b])] for a, b in zip(starts, ends)]
 
 
-# -- manifest ------------------------------------------------------------------
-def _write_deleted(tub_path: Path, deleted):
-    """Rewrite manifest line 5 (catalog metadata) with a new deleted_indexes, atomically."""
-    _commit(_stage_deleted(tub_path, deleted), Path(tub_path) / "manifest.json")
-
-
-def _stage_deleted(tub_path: Path, deleted):
-    lines = read_manifest_lines(Path(tub_path))
-    lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted)
-    return _stage(Path(tub_path) / "manifest.json", "".join(json.dumps(x) + "\n" for x in lines))
-
-
+# -- the ledger of latref's deletions, and the manifest -------------------------
 def read_ledger(sidecar: Path, tub_path: Path = None):
     """{"deleted_by_latref": [_index...], "history": [...], "tub_id": ...}; empty when latref never
     applied here. A damaged ledger is an error, not an empty one: it is the only record of which
@@ -242,7 +231,7 @@ def _settle(ledger, tub_path, path):
     deleted in both, so an owner's deletion is never undone."""
     pending = ledger.pop("pending")
     lines = read_manifest_lines(Path(tub_path))
-    now = set(int(i) for i in lines[4].get("deleted_indexes", []))
+    now = _deleted_of(lines)
     stamp = lines[3].get(WRITE_KEY)
     ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
     stamped = "write_after" in pending
@@ -347,7 +336,7 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
                               manifest, ", ".join(str(p) for p in holders)))
     original = read_manifest_lines(Path(tub_path))
     lines = json.loads(json.dumps(original))                      # a copy to change
-    if set(int(i) for i in lines[4].get("deleted_indexes", [])) != set(deleted_before):
+    if _deleted_of(lines) != set(deleted_before):
         raise LatrefError("%s changed while latref was deciding (is donkey ui saving it?); run again" % manifest)
     write_before = lines[3].get(WRITE_KEY)
     stamp = stamp or write_before is None      # an unstamped manifest (from before stamps) gets one: else
@@ -403,7 +392,7 @@ def check_can_apply(tub: TubIndex, sidecar: Path = None):
             "scores)" % tub.path)
     check_writable(tub.path, "--apply (score it without --apply, with --workdir, to get the tags)")
     own = tub.path / SIDECAR_NAME
-    if sidecar is not None and Path(sidecar) != own and latref_deletions(own, tub.path) & _manifest_deleted(tub.path):
+    if sidecar is not None and Path(sidecar) != own and latref_deletions(own, tub.path) & manifest_deleted(tub.path):
         raise LatrefError("%s records soft-deletions latref made without --workdir; undo them first "
                           "(`latref restore %s`) or --apply without --workdir" % (own / LEDGER_JSON, tub.path))
 
@@ -418,7 +407,7 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     check_can_apply(tub, sidecar)
     with _ledger_lock(sidecar):
         ledger = read_ledger(sidecar, tub.path)
-        current = _manifest_deleted(tub.path)
+        current = manifest_deleted(tub.path)
         ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
         ledger["deleted_by_latref"] = sorted(ours)
         owner = current - ours
@@ -435,8 +424,13 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     return len(added), len(undone)
 
 
-def _manifest_deleted(tub_path: Path):
-    return set(int(i) for i in read_manifest_lines(Path(tub_path))[4].get("deleted_indexes", []))
+def manifest_deleted(tub_path: Path):
+    """The tub's soft-deleted _index values now (the manifest's deleted_indexes), as a set."""
+    return _deleted_of(read_manifest_lines(Path(tub_path)))
+
+
+def _deleted_of(lines):
+    return set(int(i) for i in lines[4].get("deleted_indexes", []))
 
 
 def restore(tub_path: Path, sidecar: Path):
@@ -454,7 +448,7 @@ def restore(tub_path: Path, sidecar: Path):
             _mark_restored(sidecar)
             return 0
         check_writable(tub_path, "restore")
-        current = _manifest_deleted(tub_path)
+        current = manifest_deleted(tub_path)
         restored = current & ours
         ledger["deleted_by_latref"] = sorted(restored)
         ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",

@@ -19,6 +19,17 @@ def _deleted(tub_path):
     return set(json.loads((tub_path / "manifest.json").read_text().splitlines()[4])["deleted_indexes"])
 
 
+def _donkey_ui_deletes(tub_path, deleted):
+    """What donkey ui does: donkeycar's own Manifest rewrites manifest.json in place (same inode)."""
+    Tub = import_donkeycar_tub()
+    tub = Tub(str(tub_path))
+    try:
+        tub.manifest.deleted_indexes = set(int(i) for i in deleted)
+        tub.manifest._update_catalog_metadata(update=True)
+    finally:
+        tub.close()
+
+
 def _donkey_live_indexes(tub_path):
     Tub = import_donkeycar_tub()
     tub = Tub(str(tub_path), read_only=True)
@@ -30,7 +41,7 @@ def _donkey_live_indexes(tub_path):
 
 def test_apply_soft_deletes_and_restore_undoes_only_latref(tub_copy):
     owner = {3, 4, 50}
-    tagging._write_deleted(tub_copy, owner)                  # the owner deleted these in donkey ui
+    _donkey_ui_deletes(tub_copy, owner)                  # the owner deleted these in donkey ui
     sc = sidecar_dir(tub_copy)
     images_before = sorted(p.name for p in (tub_copy / "images").iterdir())
     added, undone = tagging.apply_tags(open_tub(tub_copy), sc, [4, 10, 11, 12])
@@ -46,7 +57,7 @@ def test_apply_soft_deletes_and_restore_undoes_only_latref(tub_copy):
 
 def test_apply_again_leaves_exactly_this_runs_flags_deleted_and_never_the_owners(tub_copy):
     owner = {3, 50}
-    tagging._write_deleted(tub_copy, owner)
+    _donkey_ui_deletes(tub_copy, owner)
     sc = sidecar_dir(tub_copy)
     assert tagging.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 13]) == (4, 0)
     # a second run with other settings calls 12 and 13 clean, and flags 20 and the owner's 3
@@ -59,10 +70,10 @@ def test_apply_again_leaves_exactly_this_runs_flags_deleted_and_never_the_owners
 def test_deletions_the_owner_undid_in_donkey_ui_leave_the_ledger(tub_copy):
     sc = sidecar_dir(tub_copy)
     tagging.apply_tags(open_tub(tub_copy), sc, [10, 11, 12])
-    tagging._write_deleted(tub_copy, {10, 11})                 # the owner restored 12 in donkey ui
+    _donkey_ui_deletes(tub_copy, {10, 11})                 # the owner restored 12 in donkey ui
     assert tagging.apply_tags(open_tub(tub_copy), sc, [10, 11]) == (0, 0)
     assert tagging.read_ledger(sc)["deleted_by_latref"] == [10, 11]    # 12 forgotten, not redone
-    tagging._write_deleted(tub_copy, {10, 11, 12})             # ... and later deleted it himself
+    _donkey_ui_deletes(tub_copy, {10, 11, 12})             # ... and later deleted it himself
     assert tagging.restore(tub_copy, sc) == 2
     assert _deleted(tub_copy) == {12}                          # his deletion stays
 
@@ -122,17 +133,6 @@ def _interrupted_apply(monkeypatch, tub_copy, sc, flagged, where):
         _cut_off(m, where)
         with pytest.raises(KeyboardInterrupt):
             tagging.apply_tags(open_tub(tub_copy), sc, flagged)
-
-
-def _donkey_ui_deletes(tub_path, deleted):
-    """What donkey ui does: donkeycar's own Manifest rewrites manifest.json in place (same inode)."""
-    Tub = import_donkeycar_tub()
-    tub = Tub(str(tub_path))
-    try:
-        tub.manifest.deleted_indexes = set(int(i) for i in deleted)
-        tub.manifest._update_catalog_metadata(update=True)
-    finally:
-        tub.close()
 
 
 def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(tub_copy, monkeypatch):
@@ -205,7 +205,7 @@ def test_a_ledger_from_before_tub_ids_older_than_the_tub_is_another_tubs(tub_cop
     sc.mkdir(parents=True, exist_ok=True)
     (sc / "ledger.json").write_text(json.dumps({"deleted_by_latref": [10], "history": [
         {"time": "2001-01-01T00:00:00", "action": "apply", "added": 1}]}))
-    tagging._write_deleted(tub_copy, {10})                            # the new owner's own deletion
+    _donkey_ui_deletes(tub_copy, {10})                            # the new owner's own deletion
     with pytest.raises(LatrefError, match="belongs to another tub"):
         tagging.restore(tub_copy, sc)
     assert _deleted(tub_copy) == {10}
@@ -244,7 +244,7 @@ while True:                    # apply, apply other flags (some undone, some add
 def test_manifest_survives_kill_at_any_moment(tub_copy):
     """SIGKILL a process that applies and restores in a loop; the tub must always open intact."""
     owner = {7}
-    tagging._write_deleted(tub_copy, owner)
+    _donkey_ui_deletes(tub_copy, owner)
     flagged = [set(range(0, 300, 2)) - owner, set(range(0, 300, 3)) - owner]
     rng = np.random.RandomState(0)
     for trial in range(12):
@@ -276,7 +276,7 @@ def test_scores_csv_roundtrip_keeps_unscored_frames_apart(tmp_path):
 def test_a_second_clean_scores_latrefs_deletions_but_never_trains_on_them(tub_copy):
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
-    tagging._write_deleted(tub_copy, {5})                              # the owner's
+    _donkey_ui_deletes(tub_copy, {5})                              # the owner's
     tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11, 12])
     tub = pipeline.load_tubs([tub_copy], FrameContract(), progress=False)[0]
     live = set(tub.index.indexes[tub.index.live].tolist())
