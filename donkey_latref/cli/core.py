@@ -144,14 +144,14 @@ def cmd_clean(args):
 
 
 def cmd_restore(args):
-    from donkey_latref.offline import tagging
+    from donkey_latref.offline import ledger
     from donkey_latref.offline.tubs import check_is_tub, sidecar_dir
     from donkey_latref.errors import LatrefError
     failed = 0
     for tub in args.tubs:               # each tub on its own: one without a ledger stops no other
         try:
             path = check_is_tub(tub)
-            n = tagging.restore(path, sidecar_dir(path, args.workdir, create=False))
+            n = ledger.restore(path, sidecar_dir(path, args.workdir, create=False))
         except LatrefError as exc:
             print("latref: error: %s" % exc, file=sys.stderr)
             failed += 1

@@ -14,7 +14,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import tub_identity
-from donkey_latref.offline import tagging
+from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.detector import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
 from donkey_latref.offline.features import image_signals, still_baselines
@@ -72,8 +72,8 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         if len(index) == 0:
             raise LatrefError("%s is empty (no records)" % index.path)
         sidecar = sidecar_dir(index.path, workdir)
-        ledgers = {Path(sidecar), index.path / SIDECAR}             # the workdir's and the tub's own
-        ours = set().union(*(tagging.latref_deletions(lg, index.path) for lg in ledgers)) & index.deleted
+        sidecars = {Path(sidecar), index.path / SIDECAR}            # the workdir's ledger and the tub's own
+        ours = set().union(*(ledger.latref_deletions(sc, index.path) for sc in sidecars)) & index.deleted
         if ours:
             # latref's own soft-deletions are scored again, with the rest (not trained on: ``usable``):
             # scores.csv keeps covering them, so after `latref restore` the filter hook still knows them
@@ -304,14 +304,14 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
     tubs = tubs or load_tubs(paths, detector.contract, workdir, progress)
     if apply:
         for t in tubs:  # refuse before writing anything
-            tagging.check_can_apply(t.index, t.sidecar)
+            ledger.check_can_apply(t.index, t.sidecar)
     results = []
     for i, t in enumerate(tubs):
         t0 = time.perf_counter()
         res = precomputed[i] if precomputed else score_tub(t, detector)
         write_result(res, t, detector, time.perf_counter() - t0)
         if apply:
-            added, undone = tagging.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
+            added, undone = ledger.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
             res.summary["applied"] = True
             res.summary["newly_deleted"] = added
             res.summary["undeleted"] = undone      # latref's earlier deletions this run calls clean
@@ -327,7 +327,7 @@ def clean(paths, detector: Optional[LatrefDetector] = None, workdir=None, apply=
     if apply:
         for p in paths:  # refuse a tub --apply cannot serve before spending minutes on training
             index = open_tub(p)
-            tagging.check_can_apply(index, sidecar_dir(index.path, workdir, create=False))
+            ledger.check_can_apply(index, sidecar_dir(index.path, workdir, create=False))
     detector, tubs, results = fit(paths, detector, workdir, progress)
     # The report's reconstruction gallery needs the model: keep it beside the scores.
     detector.model_dir_ = detector.save(model_out or tubs[0].sidecar / "model")

@@ -13,7 +13,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import tub_identity
-from donkey_latref.offline import tagging
+from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
 
 GALLERY_SIZE = 8
@@ -104,7 +104,7 @@ def _find_model(summary, model_dir):
 def _deleted_line(path, sidecar, workdir):
     """What latref has soft-deleted in the tub now (its ledger against the manifest), and the undo."""
     try:
-        ours = tagging.latref_deletions(sidecar, path) & tagging.manifest_deleted(path)
+        ours = ledger.latref_deletions(sidecar, path) & ledger.manifest_deleted(path)
     except LatrefError as exc:
         return "unknown (%s)" % exc
     if not ours:

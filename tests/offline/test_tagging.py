@@ -11,7 +11,7 @@ import pytest
 
 from shared_tubs import ROOT, import_donkeycar_tub
 from donkey_latref.errors import LatrefError
-from donkey_latref.offline import tagging
+from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.tubs import open_tub, sidecar_dir
 
 
@@ -44,14 +44,14 @@ def test_apply_soft_deletes_and_restore_undoes_only_latref(tub_copy):
     _donkey_ui_deletes(tub_copy, owner)                  # the owner deleted these in donkey ui
     sc = sidecar_dir(tub_copy)
     images_before = sorted(p.name for p in (tub_copy / "images").iterdir())
-    added, undone = tagging.apply_tags(open_tub(tub_copy), sc, [4, 10, 11, 12])
+    added, undone = ledger.apply_tags(open_tub(tub_copy), sc, [4, 10, 11, 12])
     assert (added, undone) == (3, 0)                          # 4 was already the owner's
     assert _deleted(tub_copy) == owner | {10, 11, 12}
     live = _donkey_live_indexes(tub_copy)                     # what donkey train / donkey ui will see
     assert len(live) == 300 - 6 and not set(live) & (owner | {10, 11, 12})
-    assert tagging.restore(tub_copy, sc) == 3
+    assert ledger.restore(tub_copy, sc) == 3
     assert _deleted(tub_copy) == owner                        # the owner's deletions survive, 4 included
-    assert tagging.restore(tub_copy, sc) == 0                 # idempotent
+    assert ledger.restore(tub_copy, sc) == 0                 # idempotent
     assert sorted(p.name for p in (tub_copy / "images").iterdir()) == images_before  # nothing removed
 
 
@@ -59,22 +59,22 @@ def test_apply_again_leaves_exactly_this_runs_flags_deleted_and_never_the_owners
     owner = {3, 50}
     _donkey_ui_deletes(tub_copy, owner)
     sc = sidecar_dir(tub_copy)
-    assert tagging.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 13]) == (4, 0)
+    assert ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 13]) == (4, 0)
     # a second run with other settings calls 12 and 13 clean, and flags 20 and the owner's 3
-    assert tagging.apply_tags(open_tub(tub_copy), sc, [3, 10, 11, 20]) == (1, 2)
+    assert ledger.apply_tags(open_tub(tub_copy), sc, [3, 10, 11, 20]) == (1, 2)
     assert _deleted(tub_copy) == owner | {10, 11, 20}
-    assert tagging.restore(tub_copy, sc) == 3
+    assert ledger.restore(tub_copy, sc) == 3
     assert _deleted(tub_copy) == owner
 
 
 def test_deletions_the_owner_undid_in_donkey_ui_leave_the_ledger(tub_copy):
     sc = sidecar_dir(tub_copy)
-    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11, 12])
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12])
     _donkey_ui_deletes(tub_copy, {10, 11})                 # the owner restored 12 in donkey ui
-    assert tagging.apply_tags(open_tub(tub_copy), sc, [10, 11]) == (0, 0)
-    assert tagging.read_ledger(sc)["deleted_by_latref"] == [10, 11]    # 12 forgotten, not redone
+    assert ledger.apply_tags(open_tub(tub_copy), sc, [10, 11]) == (0, 0)
+    assert ledger.read_ledger(sc)["deleted_by_latref"] == [10, 11]    # 12 forgotten, not redone
     _donkey_ui_deletes(tub_copy, {10, 11, 12})             # ... and later deleted it himself
-    assert tagging.restore(tub_copy, sc) == 2
+    assert ledger.restore(tub_copy, sc) == 2
     assert _deleted(tub_copy) == {12}                          # his deletion stays
 
 
@@ -83,7 +83,7 @@ def test_a_ledger_of_another_tub_at_the_same_path_is_refused(tub_copy, tmp_path)
     not have the old ledger undo the new owner's deletions."""
     work = tmp_path / "work"
     sc = sidecar_dir(tub_copy, work)
-    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11])
     lines = (tub_copy / "manifest.json").read_text().splitlines()
     meta = json.loads(lines[3])
     meta["created_at"] = meta["created_at"] + 1000.0           # another tub, recorded later, same path
@@ -91,17 +91,17 @@ def test_a_ledger_of_another_tub_at_the_same_path_is_refused(tub_copy, tmp_path)
     (tub_copy / "manifest.json").write_text("\n".join(lines) + "\n")
     before = _deleted(tub_copy)
     with pytest.raises(LatrefError, match="belongs to another tub"):
-        tagging.restore(tub_copy, sc)
+        ledger.restore(tub_copy, sc)
     with pytest.raises(LatrefError, match="belongs to another tub"):
-        tagging.apply_tags(open_tub(tub_copy), sc, [12])
+        ledger.apply_tags(open_tub(tub_copy), sc, [12])
     assert _deleted(tub_copy) == before
-    assert tagging.latref_deletions(sc, tub_copy) == set()     # scoring treats them as the owner's
+    assert ledger.latref_deletions(sc, tub_copy) == set()     # scoring treats them as the owner's
 
 
 def test_apply_refuses_a_workdir_while_the_tub_has_its_own_latref_deletions(tub_copy, tmp_path):
-    tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11])
+    ledger.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11])
     with pytest.raises(LatrefError, match="without --workdir"):
-        tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy, tmp_path / "work"), [12])
+        ledger.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy, tmp_path / "work"), [12])
     assert _deleted(tub_copy) == {10, 11}
 
 
@@ -109,15 +109,15 @@ def _cut_off(monkeypatch, where):
     """Make the next apply/restore stop as a kill would: "before manifest" (after the journal write)
     or "after manifest" (before the last ledger write)."""
     if where == "before manifest":
-        real = tagging._commit
+        real = ledger.commit_write
 
         def commit(tmp, path):
             if Path(path).name == "manifest.json":
                 raise KeyboardInterrupt
             return real(tmp, path)
-        monkeypatch.setattr(tagging, "_commit", commit)
+        monkeypatch.setattr(ledger, "commit_write", commit)
     else:
-        real, writes = tagging.atomic_write_text, []
+        real, writes = ledger.atomic_write_text, []
 
         def write(path, text):
             if Path(path).name == "ledger.json":
@@ -125,24 +125,24 @@ def _cut_off(monkeypatch, where):
                 if len(writes) == 2:
                     raise KeyboardInterrupt
             return real(path, text)
-        monkeypatch.setattr(tagging, "atomic_write_text", write)
+        monkeypatch.setattr(ledger, "atomic_write_text", write)
 
 
 def _interrupted_apply(monkeypatch, tub_copy, sc, flagged, where):
     with monkeypatch.context() as m:
         _cut_off(m, where)
         with pytest.raises(KeyboardInterrupt):
-            tagging.apply_tags(open_tub(tub_copy), sc, flagged)
+            ledger.apply_tags(open_tub(tub_copy), sc, flagged)
 
 
 def test_an_apply_cut_off_before_the_manifest_never_costs_the_owner_a_deletion(tub_copy, monkeypatch):
     sc = sidecar_dir(tub_copy)
-    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11])
     _interrupted_apply(monkeypatch, tub_copy, sc, [10, 11, 20, 21], "before manifest")
     assert "pending" in json.loads((sc / "ledger.json").read_text())
-    assert tagging.read_ledger(sc, tub_copy)["deleted_by_latref"] == [10, 11]    # the manifest says: not applied
+    assert ledger.read_ledger(sc, tub_copy)["deleted_by_latref"] == [10, 11]    # the manifest says: not applied
     _donkey_ui_deletes(tub_copy, _deleted(tub_copy) | {20, 50})      # then the owner deletes 20 and 50
-    assert tagging.restore(tub_copy, sc) == 2
+    assert ledger.restore(tub_copy, sc) == 2
     assert _deleted(tub_copy) == {20, 50}                            # his deletions survive
 
 
@@ -151,18 +151,18 @@ def test_an_apply_cut_off_after_the_manifest_counts_as_done(tub_copy, monkeypatc
     _interrupted_apply(monkeypatch, tub_copy, sc, [10, 11], "after manifest")
     assert _deleted(tub_copy) == {10, 11}
     _donkey_ui_deletes(tub_copy, {10, 11, 50})                       # the owner deletes 50 since
-    assert tagging.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == {50}
+    assert ledger.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == {50}
 
 
 def test_an_interrupted_apply_that_gave_a_record_back_never_takes_the_owners_later_deletion(tub_copy, monkeypatch):
     """apply {10, 11}; apply {10} cut off after the manifest (11 came back); the owner then deletes
     11 himself: restore must leave his 11 (the deletions alone cannot tell; the inode does)."""
     sc = sidecar_dir(tub_copy)
-    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11])
     _interrupted_apply(monkeypatch, tub_copy, sc, [10], "after manifest")
     assert _deleted(tub_copy) == {10}
     _donkey_ui_deletes(tub_copy, {10, 11})
-    assert tagging.restore(tub_copy, sc) == 1
+    assert ledger.restore(tub_copy, sc) == 1
     assert _deleted(tub_copy) == {11}
 
 
@@ -175,28 +175,28 @@ def test_a_cut_off_apply_settles_exactly_in_a_copy_of_the_tub_too(tub_copy, monk
     copy = tmp_path / "copy"
     shutil.copytree(tub_copy, copy)                                    # latref/ comes along
     _donkey_ui_deletes(copy, {22})                                     # the owner restores 24 there
-    assert tagging.restore(copy, sidecar_dir(copy)) == 1
+    assert ledger.restore(copy, sidecar_dir(copy)) == 1
     assert _deleted(copy) == set()
 
 
 def test_a_damaged_journal_is_one_clear_error(tub_copy, monkeypatch):
     sc = sidecar_dir(tub_copy)
     _interrupted_apply(monkeypatch, tub_copy, sc, [10], "before manifest")
-    ledger = json.loads((sc / "ledger.json").read_text())
-    del ledger["pending"]["ours_before"]
-    (sc / "ledger.json").write_text(json.dumps(ledger))
+    book = json.loads((sc / "ledger.json").read_text())
+    del book["pending"]["ours_before"]
+    (sc / "ledger.json").write_text(json.dumps(book))
     with pytest.raises(LatrefError, match="is damaged"):
-        tagging.restore(tub_copy, sc)
+        ledger.restore(tub_copy, sc)
 
 
 def test_a_full_apply_and_restore_leave_the_manifest_byte_for_byte(tub_copy):
     before = (tub_copy / "manifest.json").read_text()
     sc = sidecar_dir(tub_copy)
-    tagging.apply_tags(open_tub(tub_copy), sc, [])
+    ledger.apply_tags(open_tub(tub_copy), sc, [])
     assert (tub_copy / "manifest.json").read_text() == before          # nothing to change: not rewritten
-    tagging.apply_tags(open_tub(tub_copy), sc, [3, 4])
-    assert tagging.WRITE_KEY in (tub_copy / "manifest.json").read_text()
-    tagging.restore(tub_copy, sc)
+    ledger.apply_tags(open_tub(tub_copy), sc, [3, 4])
+    assert ledger.WRITE_KEY in (tub_copy / "manifest.json").read_text()
+    ledger.restore(tub_copy, sc)
     assert (tub_copy / "manifest.json").read_text() == before
 
 
@@ -207,7 +207,7 @@ def test_a_ledger_from_before_tub_ids_older_than_the_tub_is_another_tubs(tub_cop
         {"time": "2001-01-01T00:00:00", "action": "apply", "added": 1}]}))
     _donkey_ui_deletes(tub_copy, {10})                            # the new owner's own deletion
     with pytest.raises(LatrefError, match="belongs to another tub"):
-        tagging.restore(tub_copy, sc)
+        ledger.restore(tub_copy, sc)
     assert _deleted(tub_copy) == {10}
 
 
@@ -222,22 +222,22 @@ def test_apply_refuses_tubs_whose_index_does_not_match_position(tub_copy):
     assert not tub.positions_match_indexes
     before = (tub_copy / "manifest.json").read_text()
     with pytest.raises(LatrefError, match="would skip the wrong records"):
-        tagging.apply_tags(tub, sidecar_dir(tub_copy), [150])
+        ledger.apply_tags(tub, sidecar_dir(tub_copy), [150])
     assert (tub_copy / "manifest.json").read_text() == before
 
 
 KILL_LOOP = r"""
 import sys
 from pathlib import Path
-from donkey_latref.offline import tagging
+from donkey_latref.offline import ledger
 from donkey_latref.offline.tubs import open_tub, sidecar_dir
 tub_path = Path(sys.argv[1]); sc = sidecar_dir(tub_path)
 flagged = [list(range(0, 300, 2)), list(range(0, 300, 3))]
 print("ready", flush=True)
 while True:                    # apply, apply other flags (some undone, some added), restore
-    tagging.apply_tags(open_tub(tub_path), sc, flagged[0])
-    tagging.apply_tags(open_tub(tub_path), sc, flagged[1])
-    tagging.restore(tub_path, sc)
+    ledger.apply_tags(open_tub(tub_path), sc, flagged[0])
+    ledger.apply_tags(open_tub(tub_path), sc, flagged[1])
+    ledger.restore(tub_path, sc)
 """
 
 
@@ -252,14 +252,15 @@ def test_manifest_survives_kill_at_any_moment(tub_copy):
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         assert proc.stdout.readline().strip() == b"ready"
         time.sleep(rng.uniform(0.02, 0.4))
+        assert proc.poll() is None, proc.stderr.read().decode()   # still writing when killed: not a crash
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         deleted = _deleted(tub_copy)                          # parses: never a torn manifest
         assert deleted in (owner, owner | flagged[0], owner | flagged[1])
         assert len(_donkey_live_indexes(tub_copy)) == 300 - len(deleted)
-        ledger = tagging.read_ledger(sidecar_dir(tub_copy), tub_copy)       # settled against the manifest
-        assert set(ledger["deleted_by_latref"]) == deleted - owner          # exactly latref's deletions
-    tagging.restore(tub_copy, sidecar_dir(tub_copy))
+        book = ledger.read_ledger(sidecar_dir(tub_copy), tub_copy)         # settled against the manifest
+        assert set(book["deleted_by_latref"]) == deleted - owner            # exactly latref's deletions
+    ledger.restore(tub_copy, sidecar_dir(tub_copy))
     assert _deleted(tub_copy) == owner
 
 
@@ -277,7 +278,7 @@ def test_a_second_clean_scores_latrefs_deletions_but_never_trains_on_them(tub_co
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     _donkey_ui_deletes(tub_copy, {5})                              # the owner's
-    tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11, 12])
+    ledger.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10, 11, 12])
     tub = pipeline.load_tubs([tub_copy], FrameContract(), progress=False)[0]
     live = set(tub.index.indexes[tub.index.live].tolist())
     assert {10, 11, 12} <= live and 5 not in live                        # scored again; the owner's stay out
@@ -306,31 +307,31 @@ def test_apply_refuses_while_donkey_ui_has_the_tub_open(tub_copy):
         assert proc.stdout.readline().strip() == b"open"
         before = (tub_copy / "manifest.json").read_text()
         with pytest.raises(LatrefError, match="open for writing in another program"):
-            tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10])
+            ledger.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10])
         assert (tub_copy / "manifest.json").read_text() == before
     finally:
         proc.kill()
         proc.wait()
-    assert tagging.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10]) == (1, 0)
+    assert ledger.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy), [10]) == (1, 0)
 
 
 def test_a_restore_cut_off_on_a_manifest_from_before_stamps_never_costs_the_owner(tub_copy, monkeypatch):
     """A tub latref applied before write stamps existed: the restore stamps it, so a kill after its
     manifest write and an owner's later deletion are still told apart (review finding)."""
     sc = sidecar_dir(tub_copy)
-    tagging.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11])
     lines = (tub_copy / "manifest.json").read_text().splitlines()
     session = json.loads(lines[3])
-    session.pop(tagging.WRITE_KEY)                                 # as an older latref left it
+    session.pop(ledger.WRITE_KEY)                                 # as an older latref left it
     lines[3] = json.dumps(session)
     (tub_copy / "manifest.json").write_text("\n".join(lines) + "\n")
     with monkeypatch.context() as m:
         _cut_off(m, "after manifest")
         with pytest.raises(KeyboardInterrupt):
-            tagging.restore(tub_copy, sc)
+            ledger.restore(tub_copy, sc)
     assert _deleted(tub_copy) == set()
     _donkey_ui_deletes(tub_copy, {10})                             # the owner deletes 10 himself
-    assert tagging.restore(tub_copy, sc) == 0
+    assert ledger.restore(tub_copy, sc) == 0
     assert _deleted(tub_copy) == {10}
 
 
@@ -339,14 +340,14 @@ def test_no_lock_file_possible_is_a_warning_not_a_failure(tub_copy, monkeypatch,
     import logging
     import os
     sc = sidecar_dir(tub_copy)
-    tagging.apply_tags(open_tub(tub_copy), sc, [10])
+    ledger.apply_tags(open_tub(tub_copy), sc, [10])
     real_open = os.open
 
     def refuse_lock(path, *a, **k):
         if str(path).endswith(".ledger.lock"):
             raise PermissionError(13, "Permission denied")
         return real_open(path, *a, **k)
-    monkeypatch.setattr(tagging.os, "open", refuse_lock)
+    monkeypatch.setattr(ledger.os, "open", refuse_lock)
     with caplog.at_level(logging.WARNING):
-        assert tagging.restore(tub_copy, sc) == 1
+        assert ledger.restore(tub_copy, sc) == 1
     assert "without the lock" in caplog.text

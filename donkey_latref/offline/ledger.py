@@ -1,0 +1,323 @@
+"""Reversible cleaning: --apply soft-deletes flagged records, restore undoes exactly that.
+
+``--apply`` works through the manifest's own ``deleted_indexes`` (what ``donkey train`` and
+``donkey ui`` honour). Which indexes latref deleted is kept in ``SIDECAR/ledger.json``, so
+``restore`` removes exactly those and never an index the owner deleted. Every change is
+journalled (``_write_change``: the ledger with the change pending, the manifest, the ledger)
+and each manifest write stamps an id the journal names, so a kill at any moment - and owner
+edits in donkey ui after it, and copies of the tub - settle to exactly latref's deletions
+(``_settle``). Nothing is removed from disk. docs/method.md has the rules.
+"""
+import contextlib
+import json
+import logging
+import os
+import time
+import uuid
+from pathlib import Path
+
+from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import is_writable, tub_identity
+from donkey_latref.offline.tagging import (SUMMARY_JSON, atomic_write_text, commit_write, read_summary,
+                                          stage_write, write_summary)
+from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
+from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
+
+logger = logging.getLogger(__name__)
+
+LEDGER_JSON = "ledger.json"
+
+
+def read_ledger(sidecar: Path, tub_path: Path = None):
+    """{"deleted_by_latref": [_index...], "history": [...], "tub_id": ...}; empty when latref never
+    applied here. A damaged ledger is an error, not an empty one: it is the only record of which
+    deletions are ours; so is a ledger of another tub that was at ``tub_path`` before."""
+    path = Path(sidecar) / LEDGER_JSON
+    if not path.is_file():
+        return {"deleted_by_latref": [], "history": []}
+    try:
+        ledger = json.loads(path.read_text())
+        ledger["deleted_by_latref"] = [int(i) for i in ledger["deleted_by_latref"]]
+        ledger.setdefault("history", [])
+        if not isinstance(ledger["history"], list):
+            raise TypeError("history is not a list")
+        pending = ledger.get("pending")
+        if pending:
+            for key in ("before", "after", "ours_before", "ours_after"):
+                pending[key] = [int(i) for i in pending[key]]
+    except (ValueError, TypeError, KeyError, IndexError) as exc:
+        raise LatrefError("%s is damaged (%s): it records which soft-deletions latref made, so nothing is "
+                          "changed; repair it from its history or a backup" % (path, exc))
+    if tub_path is not None:
+        mine, theirs = tub_identity(tub_path), ledger.get("tub_id")
+        if mine and not theirs:         # a ledger from before tub ids: older than the tub means another tub's
+            theirs = _older_than(ledger, float(mine))
+        if mine and theirs and mine != theirs:
+            raise ForeignLedger("%s belongs to another tub that was at %s (created at %s; this one at %s), so it "
+                                "cannot tell which deletions here are latref's; move that folder away"
+                                % (path, tub_path, theirs, mine))
+        if ledger.get("pending"):
+            _settle(ledger, tub_path, path)      # in memory only: the next apply / restore writes it
+    return ledger
+
+
+def _older_than(ledger, created_at):
+    """For a ledger without a tub id: "before <its first entry>" when that entry predates the
+    tub by more than a day, else None. Its times are local and zone-less (written on whichever
+    machine ran latref), so anything within UTC-12 .. UTC+14 plus DST of the tub is its own."""
+    try:
+        first = time.mktime(time.strptime(ledger["history"][0]["time"][:19], "%Y-%m-%dT%H:%M:%S"))
+    except (IndexError, KeyError, TypeError, ValueError, OverflowError):
+        return None
+    return "before %s" % ledger["history"][0]["time"] if first < created_at - 27 * 3600 else None
+
+
+class ForeignLedger(LatrefError):
+    """A ledger written for another tub that was at the same path."""
+
+
+def _settle(ledger, tub_path, path):
+    """A ledger whose last change was cut off (journal written, manifest maybe, ledger not):
+    which deletions are latref's now. Each latref manifest write stamps a fresh id into the
+    manifest's session line (``WRITE_KEY``), which donkeycar and donkey ui keep through their own
+    edits and every copy of the tub carries: the id there says whether latref's write happened,
+    so owner edits since do not confuse it - latref's are its deletions of that state still in the
+    manifest. A manifest with neither id (edited by something that dropped it): by the deletions
+    themselves - exactly the state before or after, that one; else only indexes latref had
+    deleted in both, so an owner's deletion is never undone."""
+    pending = ledger.pop("pending")
+    lines = read_manifest_lines(Path(tub_path))
+    now = _deleted_of(lines)
+    stamp = lines[3].get(WRITE_KEY)
+    ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
+    stamped = "write_after" in pending
+    write_before, write_after = pending.get("write_before"), pending.get("write_after")
+    if stamped and write_after is not None and stamp == write_after:
+        ours = ours_after & now
+    elif stamped and write_before is not None and stamp == write_before:
+        ours = ours_before & now
+    elif stamped and write_after is None and write_before is not None and stamp is None:
+        ours = ours_after & now          # a restore's write, which takes the stamp out, happened
+    elif now == set(pending["after"]):
+        ours = ours_after
+    elif now == set(pending["before"]):
+        ours = ours_before
+    else:
+        ours = ours_before & ours_after & now
+        logger.warning("latref: %s: the last apply/restore was interrupted and the manifest lost latref's write "
+                       "stamp since; counting %d deletion(s) as latref's (the others stay as they are)",
+                       path, len(ours))
+    ledger["deleted_by_latref"] = sorted(ours)
+
+
+#: the manifest session-line key where each latref manifest write leaves its id (see ``_settle``)
+WRITE_KEY = "latref_write"
+
+
+@contextlib.contextmanager
+def _ledger_lock(sidecar: Path):
+    """One latref process at a time changes a tub's deletions: a POSIX advisory lock on a file
+    beside the ledger, opened read-only (so a lock file root left behind locks nobody out). Where
+    there is none - Windows, a read-only or lock-less (NFS) folder - it goes on unlocked, warned."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    fd = None
+    try:
+        Path(sidecar).mkdir(parents=True, exist_ok=True)
+        fd = os.open(str(Path(sidecar) / ".ledger.lock"), os.O_RDONLY | os.O_CREAT, 0o666)
+        fcntl.flock(fd, fcntl.LOCK_EX)
+    except OSError as exc:
+        if fd is not None:
+            os.close(fd)
+            fd = None
+        logger.warning("latref: cannot lock %s (%s); going on without the lock", sidecar, exc.strerror or exc)
+    try:
+        yield
+    finally:
+        if fd is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+
+def _holders_elsewhere(path):
+    """PIDs of other processes that have ``path`` open for writing (Linux /proc, the file itself
+    compared, so bind mounts and container paths count; elsewhere, or where /proc hides other
+    users' processes, none). donkey ui and a recording car keep their tub's manifest open and
+    rewrite it in place: a manifest latref replaced under them would take their next save into a
+    deleted file. Readers (donkey train) do not matter."""
+    try:
+        st = os.stat(str(path))
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    target, pids = (st.st_dev, st.st_ino), []
+    for pid in entries:
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        fd_dir = os.path.join("/proc", pid, "fd")
+        try:
+            fds = os.listdir(fd_dir)
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                fst = os.stat(os.path.join(fd_dir, fd))
+                if (fst.st_dev, fst.st_ino) != target:
+                    continue
+                with open(os.path.join("/proc", pid, "fdinfo", fd)) as f:
+                    flags = next((int(ln.split()[1], 8) for ln in f if ln.startswith("flags:")), os.O_RDWR)
+            except (OSError, ValueError, IndexError):
+                continue
+            if flags & os.O_ACCMODE != os.O_RDONLY:
+                pids.append(int(pid))
+                break
+    return pids
+
+
+def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours_after, stamp=True):
+    """Journal, manifest, ledger: a kill at any moment leaves a ledger that ``_settle`` reads right.
+    The manifest is staged first with a fresh write id, so the journal can name both states; if the
+    manifest changed meanwhile (donkey ui saving), nothing is committed and the journal settles to
+    the state before. ``stamp=False`` (restore) takes the stamp out instead: its after-state has no
+    latref deletion to tell, and a restored tub's manifest is byte for byte the one before latref."""
+    manifest = Path(tub_path) / "manifest.json"
+    holders = _holders_elsewhere(manifest)
+    if holders:
+        raise LatrefError("%s is open for writing in another program (pid %s: donkey ui, or the car recording?); "
+                          "close the tub there first - its next save would undo this change" % (
+                              manifest, ", ".join(str(p) for p in holders)))
+    original = read_manifest_lines(Path(tub_path))
+    lines = json.loads(json.dumps(original))                      # a copy to change
+    if _deleted_of(lines) != set(deleted_before):
+        raise LatrefError("%s changed while latref was deciding (is donkey ui saving it?); run again" % manifest)
+    write_before = lines[3].get(WRITE_KEY)
+    stamp = stamp or write_before is None      # an unstamped manifest (from before stamps) gets one: else
+    write_after = uuid.uuid4().hex if stamp else None    # before and after would both read "no stamp"
+    if stamp:
+        lines[3][WRITE_KEY] = write_after
+    else:
+        lines[3].pop(WRITE_KEY, None)
+    lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted_after)
+    staged = stage_write(manifest, "".join(json.dumps(x) + "\n" for x in lines))
+    try:
+        ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
+                             "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after),
+                             "write_before": write_before, "write_after": write_after}
+        ledger["deleted_by_latref"] = sorted(set(ledger["deleted_by_latref"]) | set(ours_after))  # old readers
+        atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+        if read_manifest_lines(Path(tub_path)) != original:
+            raise LatrefError("%s changed while latref was writing (is donkey ui saving it?); nothing was changed, "
+                              "run again" % manifest)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            staged.unlink()
+        raise
+    commit_write(staged, manifest)
+    del ledger["pending"]
+    ledger["deleted_by_latref"] = sorted(ours_after)
+    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+
+
+def latref_deletions(sidecar: Path, tub_path: Path = None):
+    """The _index values latref soft-deleted in this tub (its ledger), as a set; a ledger of
+    another tub counts as none (logged)."""
+    try:
+        return set(read_ledger(sidecar, tub_path)["deleted_by_latref"])
+    except ForeignLedger as exc:
+        logger.warning("latref: %s; its deletions are treated as the owner's", exc)
+        return set()
+
+
+def check_writable(tub_path: Path, what):
+    if not is_writable(Path(tub_path) / "manifest.json") or not is_writable(tub_path):
+        raise LatrefError("%s is read-only; cannot %s" % (tub_path, what))
+
+
+def check_can_apply(tub: TubIndex, sidecar: Path = None):
+    """Refuse --apply where donkeycar would skip other records than the flagged ones, where the
+    tub is read-only, and (``sidecar`` a --workdir one) while the tub's own ledger holds deletions:
+    before any training and before the first tub of several is changed."""
+    if not tub.positions_match_indexes:
+        raise LatrefError(
+            "%s: record _index values do not match their positions (catalogs do not start at _index 0 or have "
+            "holes); donkeycar 5.3 would skip the wrong records, so --apply is refused (run without --apply to get the "
+            "scores)" % tub.path)
+    check_writable(tub.path, "--apply (score it without --apply, with --workdir, to get the tags)")
+    own = tub.path / SIDECAR_NAME
+    if sidecar is not None and Path(sidecar) != own and latref_deletions(own, tub.path) & manifest_deleted(tub.path):
+        raise LatrefError("%s records soft-deletions latref made without --workdir; undo them first "
+                          "(`latref restore %s`) or --apply without --workdir" % (own / LEDGER_JSON, tub.path))
+
+
+def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
+    """Make latref's soft-deletions in the tub's manifest exactly ``flagged_indexes``; returns
+    (how many were added, how many of latref's earlier deletions were undone).
+
+    The owner's deletions are never touched. latref's earlier ones that this run no longer flags
+    come back (the tags say why: scores.csv covers them, ``pipeline.load_tubs``); those the owner
+    has undone in donkey ui since are forgotten, not redone."""
+    check_can_apply(tub, sidecar)
+    with _ledger_lock(sidecar):
+        ledger = read_ledger(sidecar, tub.path)
+        current = manifest_deleted(tub.path)
+        ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
+        ledger["deleted_by_latref"] = sorted(ours)
+        owner = current - ours
+        flagged = set(int(i) for i in flagged_indexes) - owner
+        added, undone = flagged - current, ours - flagged
+        ledger["tub_id"] = tub_identity(tub.path)
+        ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "apply",
+                                  "added": len(added), "undone": len(undone), "model_id": model_id})
+        if owner | flagged == current:          # nothing to change in the manifest: the ledger alone
+            ledger["deleted_by_latref"] = sorted(flagged)
+            atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+        else:
+            _write_change(sidecar, ledger, tub.path, current, owner | flagged, flagged)
+    return len(added), len(undone)
+
+
+def manifest_deleted(tub_path: Path):
+    """The tub's soft-deleted _index values now (the manifest's deleted_indexes), as a set."""
+    return _deleted_of(read_manifest_lines(Path(tub_path)))
+
+
+def _deleted_of(lines):
+    return set(int(i) for i in lines[4].get("deleted_indexes", []))
+
+
+def restore(tub_path: Path, sidecar: Path):
+    """Undo every latref deletion, leaving the owner's deletions untouched; returns count restored.
+
+    No ledger in ``sidecar`` is an error: latref never applied there - or applied with another
+    ``--workdir`` - and "restored 0" would hide the deletions still in place."""
+    if not (Path(sidecar) / LEDGER_JSON).is_file():
+        raise LatrefError("no latref ledger at %s: latref has soft-deleted nothing there (if --apply ran with "
+                          "--workdir, pass the same --workdir to restore)" % (Path(sidecar) / LEDGER_JSON))
+    with _ledger_lock(sidecar):
+        ledger = read_ledger(sidecar, tub_path)
+        ours = set(ledger["deleted_by_latref"])
+        if not ours:
+            _mark_restored(sidecar)
+            return 0
+        check_writable(tub_path, "restore")
+        current = manifest_deleted(tub_path)
+        restored = current & ours
+        ledger["deleted_by_latref"] = sorted(restored)
+        ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
+                                  "restored": len(restored)})
+        _write_change(sidecar, ledger, tub_path, current, current - ours, set(), stamp=False)
+        _mark_restored(sidecar)
+    return len(restored)
+
+
+def _mark_restored(sidecar):
+    """The report must not say "soft-deleted" any more."""
+    if (Path(sidecar) / SUMMARY_JSON).is_file():
+        with contextlib.suppress(LatrefError):
+            summary = read_summary(sidecar)
+            summary.update(applied=False, newly_deleted=0, undeleted=0)
+            write_summary(sidecar, summary)
