@@ -23,3 +23,11 @@ def tub_identity(tub_path):
         return repr(float(json.loads(lines[3])["created_at"]))
     except (OSError, ValueError, KeyError, IndexError, TypeError, AttributeError):
         return ""
+
+
+def nearest_existing(path):
+    """``path`` itself or its closest ancestor that exists: where creating ``path`` would write."""
+    parent = os.path.abspath(str(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    return parent

@@ -8,7 +8,7 @@ import math
 import os
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable
+from donkey_latref.fsutil import is_writable, nearest_existing
 
 
 def _number(kind, text, lowest, strict):
@@ -44,9 +44,7 @@ def finite_float(text):
 
 
 def _writable_parent(path):
-    parent = os.path.dirname(os.path.abspath(path)) or "."
-    while not os.path.exists(parent):              # the folders that will be created
-        parent = os.path.dirname(parent)
+    parent = nearest_existing(os.path.dirname(os.path.abspath(path)))   # below it, the folders to create
     if not is_writable(parent):
         raise LatrefError("cannot write %s: %s is read-only" % (path, parent))
 

@@ -20,7 +20,7 @@ from donkey_latref.evaluation.sim import schedule
 from donkey_latref.evaluation.sim.driver import ExpertDriver
 from donkey_latref.evaluation.sim.simulator import Simulator
 from donkey_latref.evaluation.sim.track import LAYOUTS
-from donkey_latref.fsutil import is_writable
+from donkey_latref.fsutil import is_writable, nearest_existing
 
 TUB_INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TUB_TYPES = ["image_array", "float", "float", "str"]
@@ -53,9 +53,7 @@ def check_args(out, frames, corruption, ratio, layout=None, overwrite=False):
                               "(--overwrite only replaces `latref sim record` / `latref demo` tubs)" % out)
         if not overwrite:
             raise LatrefError("%s already holds a tub; pass --overwrite to replace it" % out)
-    parent = out
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
+    parent = nearest_existing(out)
     if not os.path.isdir(parent):
         raise LatrefError("cannot write to %s (%s is not a directory)" % (out, parent))
     if not is_writable(parent) or not os.access(parent, os.X_OK):
