@@ -59,17 +59,7 @@ def main(argv=None):
     from donkey_latref.offline import thresholds
     from donkey_latref.offline.tubs import segments
     out = Path(args.out).expanduser().resolve()
-    data = {}
-    for name in dd.dataset_names(draws=redecide.MAX_DRAWS):
-        if (out / "data" / name / "dataset.json").is_file():
-            d = redecide.dataset_signals(out, name, bd)
-            if d is not None:
-                data[name] = d
-    for name in redecide.CLEAN_TUBS:
-        if (dd.default_tubs_root() / name).is_dir():
-            data["full:" + name] = redecide.clean_tub_signals(out, name, dd.default_tubs_root())
-    if not data:
-        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+    data, _ = redecide.load_grid(out)
     names = list(data)
     columns = list(dict.fromkeys(dd.base_name(n) if ":" not in n else n for n in names))
     draws = {c: [n for n in names if n == c or (":" not in n and dd.base_name(n) == c)] for c in columns}

@@ -101,6 +101,29 @@ def clean_tub_signals(out, name, tubs_root):
     return data
 
 
+def load_grid(out, clean_tubs=True):
+    """({name: signals}, {name: (tub path, workdir, live_length)}) of every finished grid dataset (every
+    draw ``--draws`` built) and, with ``clean_tubs``, of each full shared tub ("full:NAME"): the data the
+    decision scripts re-decide, and where to recompute a signal another way. ``live_length``: a full
+    tub's signals cover its live records (NaN where a frame is unusable), a dataset's its usable ones.
+    Exits with one line when nothing is finished."""
+    from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.evaluation import detect_datasets as dd
+    data, tubs = {}, {}
+    for name in dd.dataset_names(draws=MAX_DRAWS):
+        if (out / "data" / name / "dataset.json").is_file():
+            d = dataset_signals(out, name, bd)
+            if d is not None:
+                data[name], tubs[name] = d, (out / "data" / name / "tub", None, False)
+    for name in CLEAN_TUBS if clean_tubs else ():
+        if (dd.default_tubs_root() / name).is_dir():
+            data["full:" + name] = clean_tub_signals(out, name, dd.default_tubs_root())
+            tubs["full:" + name] = (dd.default_tubs_root() / name, out / "redecide" / "work", True)
+    if not data:
+        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+    return data, tubs
+
+
 def decide_all(data, cfg, signal=None):
     """{dataset: (recall, precision)}, or {full tub: frames flagged}, of one decision setting.
 
@@ -146,18 +169,7 @@ def main(argv=None):
     from donkey_latref.evaluation import detect_datasets as dd
     out = Path(args.out).expanduser().resolve()
     settings = [{}] + [parse_setting(s) for s in args.set]
-    data = {}
-    for name in dd.dataset_names(draws=MAX_DRAWS):     # every draw that `--draws` built
-        if (out / "data" / name / "dataset.json").is_file():
-            d = dataset_signals(out, name, bd)
-            if d is not None:
-                data[name] = d
-    if args.clean_tubs:
-        for name in CLEAN_TUBS:
-            if (dd.default_tubs_root() / name).is_dir():
-                data["full:" + name] = clean_tub_signals(out, name, dd.default_tubs_root())
-    if not data:
-        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+    data, _ = load_grid(out, clean_tubs=args.clean_tubs)
     names = list(data)
     columns = names if args.per_dataset else list(dict.fromkeys(dd.base_name(n) if ":" not in n else n
                                                                for n in names))

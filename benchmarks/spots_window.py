@@ -61,20 +61,9 @@ def main(argv=None):
     out = Path(args.out).expanduser().resolve()
     cache_dir = out / "spots_window" / ("w%d" % args.window)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    data, spots = {}, {}
-    for name in dd.dataset_names(draws=redecide.MAX_DRAWS):
-        if (out / "data" / name / "dataset.json").is_file():
-            d = redecide.dataset_signals(out, name, bd)
-            if d is not None:
-                data[name] = d
-                spots[name] = spots_with_window(out / "data" / name / "tub", args.window, cache_dir)
-    for name in redecide.CLEAN_TUBS:
-        if (dd.default_tubs_root() / name).is_dir():
-            data["full:" + name] = redecide.clean_tub_signals(out, name, dd.default_tubs_root())
-            spots["full:" + name] = spots_with_window(dd.default_tubs_root() / name, args.window, cache_dir,
-                                                      out / "redecide" / "work", live_length=True)
-    if not data:
-        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+    data, tubs = redecide.load_grid(out)
+    spots = {name: spots_with_window(path, args.window, cache_dir, workdir, live_length)
+             for name, (path, workdir, live_length) in tubs.items()}
     columns = list(dict.fromkeys(n if ":" in n else dd.base_name(n) for n in data))
     print("| decision | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
