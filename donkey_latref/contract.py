@@ -25,6 +25,15 @@ class ContractError(LatrefError, ValueError):
     """A frame or model does not match the pre-processing contract."""
 
 
+#: two camera sizes within 2% of one aspect ratio are one camera, resized (the car refuses others)
+ASPECT_TOLERANCE = 0.02
+
+
+def same_aspect(size, other):
+    """Whether two (width, height) camera sizes share one aspect ratio within ``ASPECT_TOLERANCE``."""
+    return abs(float(size[0]) / size[1] - float(other[0]) / other[1]) <= ASPECT_TOLERANCE * float(other[0]) / other[1]
+
+
 class FrameContract(object):
     """Resize + scale + layout of one frame, versioned.
 

@@ -48,10 +48,16 @@ def dispatch(parser, args):
         parser.print_help()
         return 2
     try:
-        return int(args.handler(args) or 0)
+        rc = int(args.handler(args) or 0)
+        sys.stdout.flush()      # a closed pipe shows here, inside the try, not as an error at exit
+        return rc
     except LatrefError as exc:
         print("latref: error: %s" % exc, file=sys.stderr)
         return 2
+    except BrokenPipeError:     # `latref ... | head`: the reader has all it wanted; no error, no traceback at exit
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:      # a disk full, a permission, a path that vanished: one line (-v: the traceback)
         logging.getLogger(__name__).debug("I/O error", exc_info=True)
         print("latref: error: %s" % exc, file=sys.stderr)

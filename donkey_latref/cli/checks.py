@@ -4,6 +4,7 @@ argparse or before any training starts, with one line - never minutes later as a
 Python 3.6-safe, standard library only (``latref export`` / ``install-template`` run on a Nano).
 """
 import argparse
+import json
 import math
 import os
 
@@ -49,26 +50,88 @@ def _writable_parent(path):
         raise LatrefError("cannot write %s: %s is read-only" % (path, parent))
 
 
-def check_output_dir(path, what="--out"):
-    """A folder latref will (re)write: refused when it is a file or cannot be created."""
+def _tub_holding(path):
+    """The tub whose own files ``path`` would be (the tub folder itself, a file at its top level or
+    in its images/), or None. latref writes into a tub only through its ``latref/`` sidecar."""
+    path = os.path.abspath(path)
+    parent = os.path.dirname(path)
+    folders = [path, parent] + ([os.path.dirname(parent)] if os.path.basename(parent) == "images" else [])
+    for folder in folders:
+        if os.path.isfile(os.path.join(folder, "manifest.json")):
+            return folder
+    return None
+
+
+def _refuse_tub_path(path, what):
+    tub = _tub_holding(path)
+    if tub is not None:
+        raise LatrefError("%s %s is %s tub %s; give a path outside it (latref never writes a tub's own files)"
+                          % (what, path, "the" if os.path.abspath(path) == tub else "inside the", tub))
+
+
+def _check_path_text(path, what):
     path = os.path.expanduser(str(path))
+    if not path.strip():
+        raise LatrefError("%s is empty; give a path" % what)
+    return path
+
+
+def json_holds(path, key, value=None):
+    """Whether ``path`` is a JSON object with ``key`` (equal to ``value`` when given): how an output
+    check tells a file latref wrote (a model's config.json, a CTE summary or calibration) from
+    someone else's file of the same name."""
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and key in data and (value is None or data[key] == value)
+
+
+def is_onnx_name(path):
+    return str(path).lower().endswith(".onnx")
+
+
+def check_output_dir(path, what="--out", ours=None, purpose="the model"):
+    """A folder latref will (re)write: refused when it is a file, a tub, cannot be created, or when
+    ``ours`` (a predicate on the folder) says it holds a file of the names latref writes that latref
+    did not write - someone's data is never written over."""
+    path = _check_path_text(path, what)
     if os.path.exists(path) and not os.path.isdir(path):
-        raise LatrefError("%s %s is a file; give a folder for the model" % (what, path))
+        raise LatrefError("%s %s is a file; give a folder for %s" % (what, path, purpose))
+    _refuse_tub_path(path, what)
     if os.path.isdir(path):
         if not is_writable(path):
             raise LatrefError("cannot write %s: the folder is read-only" % path)
+        if ours is not None and not ours(path):
+            raise LatrefError("%s %s holds files of the names %s is written to, not written by latref; "
+                              "give a new or empty folder" % (what, path, purpose))
     else:
         _writable_parent(path)
     return path
 
 
-def check_output_file(path, what="--out"):
-    """A file latref will (re)write: refused when it is a folder or cannot be written."""
-    path = os.path.expanduser(str(path))
+def check_output_file(path, what="--out", kind="an ONNX model", ours=is_onnx_name, inputs=()):
+    """A file latref will (re)write: refused when empty, a folder, read-only, one of the command's own
+    ``inputs`` (or inside an input folder), a tub's own file, or an existing file that ``ours`` (a
+    predicate on the path) does not take for a previous output of the same ``kind`` - an existing
+    file of another kind is someone's data, never replaced."""
+    path = _check_path_text(path, what)
     if os.path.isdir(path):
         raise LatrefError("%s %s is a folder; give a file name such as %s" % (
-            what, path, os.path.join(path, "model.onnx")))
-    if os.path.exists(path) and not is_writable(path):
-        raise LatrefError("cannot write %s: the file is read-only" % path)
+            what, path, os.path.join(path, "model.onnx" if ours is is_onnx_name else "out.json")))
+    _refuse_tub_path(path, what)
+    real = os.path.realpath(path)
+    for given in inputs:
+        given = os.path.realpath(os.path.expanduser(str(given)))
+        if real == given or (os.path.isdir(given) and os.path.commonpath([real, given]) == given):
+            raise LatrefError("%s %s is %sthis command's input %s; give another path"
+                              % (what, path, "" if real == given else "inside ", given))
+    if os.path.exists(path):
+        if ours is not None and not ours(path):
+            raise LatrefError("%s %s exists and is not %s; it is left as it is - give another name"
+                              % (what, path, kind))
+        if not is_writable(path):
+            raise LatrefError("cannot write %s: the file is read-only" % path)
     _writable_parent(path)
     return path

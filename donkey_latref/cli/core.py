@@ -1,7 +1,8 @@
 """`latref fit | score | clean | restore | report`: the core cleaning commands."""
+import os
 import sys
 
-from donkey_latref.cli.checks import (check_output_dir, non_negative_float, non_negative_int,
+from donkey_latref.cli.checks import (check_output_dir, json_holds, non_negative_float, non_negative_int,
                                       positive_float, positive_int)
 
 
@@ -111,9 +112,17 @@ def _print_results(results):
         print("  scores: %s" % (r.sidecar / "scores.csv"))
 
 
+def _model_folder_ours(path):
+    """False when the folder holds a config.json or model.pt that a latref fit did not write
+    (a refit replaces its own model files, never someone else's)."""
+    from donkey_latref.offline.detector import MODEL_FORMAT
+    files = [os.path.join(path, n) for n in ("config.json", "model.pt")]
+    return not any(os.path.exists(f) for f in files) or json_holds(files[0], "format", MODEL_FORMAT)
+
+
 def cmd_fit(args):
     from donkey_latref.offline import pipeline
-    check_output_dir(args.out)                  # before minutes of training, not after
+    check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training, not after
     det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
     det.save(args.out)
     print("model %s saved to %s (offline threshold %.4f)" % (det.model_id, args.out, det.threshold_))
@@ -132,7 +141,7 @@ def cmd_score(args):
 def cmd_clean(args):
     from donkey_latref.offline import pipeline
     if args.model_out:
-        check_output_dir(args.model_out, "--model-out")
+        check_output_dir(args.model_out, "--model-out", ours=_model_folder_ours, purpose="a latref model")
     det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
                                   progress=not args.quiet, model_out=args.model_out)
     _print_results(results)

@@ -1,5 +1,7 @@
 """`latref cte VIDEO --calib CALIB.json` and `latref cte calibrate FRAME --points ... --out CALIB.json`."""
-from donkey_latref.cli.checks import non_negative_float
+import os
+
+from donkey_latref.cli.checks import check_output_dir, check_output_file, json_holds, non_negative_float
 
 
 def _hsv(text):
@@ -13,8 +15,16 @@ def _hsv(text):
     return vals
 
 
+def _cte_folder_ours(path):
+    """False when the folder holds a cte.csv / summary.json / trajectory.png that `latref cte` did not
+    write (its summary.json is the mark: TUB/latref/ has a summary.json of another kind)."""
+    summary = os.path.join(path, "summary.json")
+    if json_holds(summary, "cte_mean_m"):
+        return True
+    return not any(os.path.exists(os.path.join(path, n)) for n in ("cte.csv", "summary.json", "trajectory.png"))
+
+
 def cmd_cte(args):
-    import os
     from donkey_latref.errors import LatrefError
     if args.video == "calibrate":
         return cmd_calibrate(args)
@@ -22,6 +32,8 @@ def cmd_cte(args):
         raise LatrefError("unexpected argument %r (usage: latref cte VIDEO --calib CALIB.json)" % args.frame)
     if not args.calib:
         raise LatrefError("--calib CALIB.json is required (make one with `latref cte calibrate`)")
+    out = check_output_dir(args.out or os.path.splitext(args.video)[0] + "_cte", ours=_cte_folder_ours,
+                           purpose="the CTE outputs (cte.csv, summary.json, trajectory.png)")
     from donkey_latref.evaluation import cte
     cfg = cte.CteConfig(marker_height_m=args.marker_height)
     for name in ("orange_lo", "orange_hi", "green_lo", "green_hi"):
@@ -32,7 +44,6 @@ def cmd_cte(args):
     if args.track_image:
         track = _read_rgb(args.track_image)
     res = cte.measure(args.video, calib, cfg, track_image=track)
-    out = args.out or os.path.splitext(args.video)[0] + "_cte"
     csv_path, js, png = cte.write_outputs(res, out)
     s = res.summary()
     print("car found in %d of %d frames (%.1f%%)%s" % (s["found"], s["frames"], 100 * s["detection_rate"],
@@ -60,6 +71,8 @@ def cmd_calibrate(args):
         raise LatrefError("usage: latref cte calibrate FRAME --points u,v=x,y ... --out CALIB.json")
     if not args.out:
         raise LatrefError("--out CALIB.json is required")
+    check_output_file(args.out, kind="a latref CTE calibration", inputs=[args.frame],
+                      ours=lambda path: json_holds(path, "floor_px_to_m"))
     if not args.points:
         raise LatrefError("--points needs at least 4 pairs u,v=x,y (pixel = floor metres)")
     img = _read_rgb(args.frame)

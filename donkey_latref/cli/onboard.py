@@ -15,7 +15,7 @@ TEMPLATE_MARKER = "donkey-latref-template"
 def cmd_export(args):
     from donkey_latref.offline import export
     from donkey_latref.onboard import runner as meta
-    check_output_file(args.out)
+    check_output_file(args.out)                 # an existing file only if it is an .onnx: never model.pt
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
                                         source_size=args.source_size, int8=args.int8)
     info = export.read_metadata(path)
@@ -150,16 +150,18 @@ def cmd_train_pilot(args):
                           patience=args.patience)
     except ValueError as exc:
         raise LatrefError(str(exc))
-    check_output_file(args.out)                 # before training, not after
+    check_output_file(args.out, inputs=args.tubs)   # before training, not after
     path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
                                      keep_tagged=args.keep_tagged, progress=not args.quiet)
     for t in summary["tubs"]:
         print("%s: %d records used (%d soft-deleted, %d tagged anomalous, %d unusable left out)"
               % (os.path.basename(t["tub"]), t["used"], t["deleted"], t["tagged_dropped"], t["unusable"]))
-    last = summary["history"][-1]
-    print("pilot (%s, %s arch, %d epochs) saved to %s: train MSE %.4f%s" % (
-        "+".join(cfg.outputs), cfg.arch, len(summary["history"]), path, last["train_mse"],
-        ", validation MSE %.4f" % last["val_mse"] if "val_mse" in last else ""))
+    history = summary["history"]
+    kept = next((k for k, rec in enumerate(history) if rec.get("best")), len(history) - 1)   # early stopping's pick
+    rec = history[kept]
+    print("pilot (%s, %s arch, epoch %d of %d kept) saved to %s: train MSE %.4f%s" % (
+        "+".join(cfg.outputs), cfg.arch, kept + 1, len(history), path, rec["train_mse"],
+        ", validation MSE %.4f" % rec["val_mse"] if "val_mse" in rec else ""))
     return 0
 
 

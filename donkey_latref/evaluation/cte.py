@@ -26,6 +26,7 @@ std, percentiles; frames found / missing, the missing frame numbers) and ``traje
 """
 import csv
 import json
+import logging
 import os
 from dataclasses import asdict, dataclass, field
 from typing import Optional, Tuple
@@ -33,6 +34,8 @@ from typing import Optional, Tuple
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -46,6 +49,9 @@ class CteConfig:
     marker_min_px: int = 4
     marker_max_px: int = 2000
     line_min_px: int = 30               # smaller orange blobs are not the tape
+    line_share: float = 0.1             # nor are blobs under this share of the largest one: the tape is one
+                                        # long piece (or a few, where glare breaks it); an orange-brown floor's
+                                        # planks pass the colour test in dozens of short pieces
     background_frames: int = 31
     k_nearest: int = 8
     marker_height_m: Optional[float] = None   # override the calibration's
@@ -144,17 +150,41 @@ def _in_range(hsv, lo, hi):
 
 
 def orange_mask(rgb, cfg: CteConfig):
-    """Boolean mask of the orange centre-line tape in an RGB image."""
+    """Boolean mask of the orange centre-line tape in an RGB image.
+
+    Two passes. The colour test (orange hue, beating the local floor median by ``orange_contrast``
+    in saturation or value) also passes an orange-brown floor's planks, in dozens of short pieces and
+    in spurs on the tape's flanks where a plank touches it. So the second pass measures the tape's
+    own excess over the floor on the large pieces of the first (``line_share``) and keeps only the
+    pixels at least half way from the floor to the tape: the tape's soft edges stay, the planks go.
+    """
     import cv2
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-    m = _in_range(hsv, cfg.orange_lo, cfg.orange_hi)
+    hue = _in_range(hsv, cfg.orange_lo, cfg.orange_hi)
     s, v = hsv[..., 1].astype(np.int16), hsv[..., 2].astype(np.int16)
-    s_bg = cv2.medianBlur(hsv[..., 1], 15).astype(np.int16)
-    v_bg = cv2.medianBlur(hsv[..., 2], 15).astype(np.int16)
-    m &= (s - s_bg >= cfg.orange_contrast) | (v - v_bg >= cfg.orange_contrast)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
-    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= cfg.line_min_px)
-    big = big[big != 0]
+    ds = s - cv2.medianBlur(hsv[..., 1], 15).astype(np.int16)
+    dv = v - cv2.medianBlur(hsv[..., 2], 15).astype(np.int16)
+    first = _line_pieces(hue & ((ds >= cfg.orange_contrast) | (dv >= cfg.orange_contrast)), cfg)
+    if not first.any():
+        return first
+    half_s, half_v = 0.5 * float(np.median(ds[first])), 0.5 * float(np.median(dv[first]))
+    strong = (ds >= max(cfg.orange_contrast, half_s)) | (dv >= max(cfg.orange_contrast, half_v))
+    return _line_pieces(hue & strong, cfg)
+
+
+def _line_pieces(mask, cfg: CteConfig):
+    """The connected pieces of ``mask`` large enough to be tape: at least ``line_min_px`` pixels and
+    ``line_share`` of the largest piece."""
+    import cv2
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    area = stats[:, cv2.CC_STAT_AREA].copy()
+    area[0] = 0                                             # the background label
+    floor = max(cfg.line_min_px, cfg.line_share * float(area.max()) if n > 1 else 0.0)
+    big = np.flatnonzero(area >= floor)
+    left_out = int(((area > 0) & (area < floor)).sum())
+    if left_out:
+        logger.debug("centre line: %d orange piece(s) kept, %d smaller one(s) left out (floor texture, glints)",
+                     len(big), left_out)
     return np.isin(lab, big)
 
 

@@ -14,6 +14,7 @@ baselines the image signals are judged against (``static_baseline.npy``, and
 """
 import hashlib
 import json
+import os
 import logging
 from pathlib import Path
 
@@ -35,6 +36,20 @@ MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
 SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own still window's usual map (ThresholdConfig.spots_window)
 LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
+
+
+def _read_weights(path):
+    """The state dict in a model.pt, or one line on what is wrong with the file: torch raises
+    pickle, zip, EOF and OS errors of its own for a truncated, emptied or foreign file."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise LatrefError("%s is not a readable latref weights file (%s: %s); refit the model"
+                          % (path, type(exc).__name__, first[:200]))
+    if not isinstance(state, dict) or not isinstance(state.get("state_dict"), dict):
+        raise LatrefError("%s is not a latref weights file (no state_dict in it); refit the model" % path)
+    return state["state_dict"]
 
 
 class LatrefDetector:
@@ -106,17 +121,36 @@ class LatrefDetector:
                 "history": self.history_}
 
     def save(self, model_dir):
+        """Write the model folder so that a kill at any moment leaves either the old model or the new
+        one: every file is staged beside its final name and renamed in, config.json last (the commit
+        point); config.json records the model id and each baseline's checksum, which ``load`` checks."""
         self._check_fitted()
         model_dir = Path(model_dir)
         model_dir.mkdir(parents=True, exist_ok=True)
-        torch.save({"state_dict": self.model_.state_dict(), "cae": self.cae.to_dict()}, model_dir / "model.pt")
-        (model_dir / "config.json").write_text(json.dumps(self.config_dict(), indent=2))
+        staged = []
+
+        def stage(name, write):
+            tmp = model_dir / (".%s.partial" % name)
+            with open(tmp, "wb") as fh:
+                write(fh)
+            staged.append((tmp, model_dir / name))
+            return hashlib.sha1(tmp.read_bytes()).hexdigest()
+
+        stage("model.pt", lambda fh: torch.save({"state_dict": self.model_.state_dict(), "cae": self.cae.to_dict()}, fh))
+        cfg = self.config_dict()
+        cfg["files"], stale = {}, []
         for name, attr in ((STATIC_BASELINE_FILE, "static_baseline_"), (SPOTS_BASELINE_FILE, "spots_baseline_")):
             baseline = getattr(self, attr, None)
             if baseline is not None:
-                np.save(model_dir / name, np.asarray(baseline, np.float32))
+                cfg["files"][name] = stage(name, lambda fh, b=baseline: np.save(fh, np.asarray(b, np.float32)))
             elif (model_dir / name).exists():
-                (model_dir / name).unlink()   # a refit into the same folder: no stale map
+                stale.append(model_dir / name)   # a refit into the same folder: no stale map
+        stage("config.json", lambda fh: fh.write(json.dumps(cfg, indent=2).encode()))
+        for tmp, final in staged[:-1]:
+            os.replace(str(tmp), str(final))
+        for path in stale:
+            path.unlink()
+        os.replace(str(staged[-1][0]), str(staged[-1][1]))
         return model_dir.resolve()
 
     @classmethod
@@ -149,9 +183,9 @@ class LatrefDetector:
             thr.setdefault("spots_window", thr.get("static_window", STATIC_WINDOW))
             thr.setdefault("hold_edges", [])
             det = cls(cae=cae, train=TrainConfig(**cfg["train"]), thresholds=ThresholdConfig(**thr))
-            state = torch.load(weights, map_location="cpu", weights_only=True)
+            state_dict = _read_weights(weights)
             det.model_ = CAE(cae)
-            det.model_.load_state_dict(state["state_dict"])
+            det.model_.load_state_dict(state_dict)
         except LatrefError:
             raise
         except (ContractError, KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
@@ -161,8 +195,13 @@ class LatrefDetector:
         det.history_ = cfg.get("history", [])
         det.threshold_ = cfg.get("threshold")
         det.calibration_ = cfg.get("calibration")
-        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae)
-        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae)
+        if cfg.get("model_id") and cfg["model_id"] != det.model_id:
+            raise LatrefError("%s: model.pt and config.json come from different fits (model %s, config %s: a save "
+                              "cut off, or files copied by hand); refit the model" % (model_dir, det.model_id,
+                                                                                     cfg["model_id"]))
+        files = cfg.get("files")            # None: a model saved before checksums, every map present is its own
+        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae, files)
+        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae, files)
         det.trained_on_ = cfg.get("trained_on", [])
         det.source_size_ = cfg.get("source_size")
         det.reference_index_ = None
@@ -181,11 +220,20 @@ class LatrefDetector:
             raise LatrefError("frames are %s but the model takes %s (input size mismatch)" % (shape, want))
 
 
-def _load_map(model_dir, name, cae):
-    """A still-structure baseline saved beside the model, or None; LatrefError if unreadable or mis-sized."""
+def _load_map(model_dir, name, cae, files=None):
+    """A still-structure baseline saved beside the model, or None; LatrefError if unreadable, mis-sized
+    or not the one its config.json recorded (``files``: {name: sha1}; a map it does not list is not
+    this model's)."""
     path = Path(model_dir) / name
-    if not path.is_file():
+    if files is not None and name not in files:
         return None
+    if not path.is_file():
+        if files is not None:
+            raise LatrefError("%s/%s is missing; refit the model" % (model_dir, name))
+        return None
+    if files is not None and hashlib.sha1(path.read_bytes()).hexdigest() != files[name]:
+        raise LatrefError("%s/%s is not the one saved with this model (a save cut off, or files copied by hand); "
+                          "refit the model" % (model_dir, name))
     try:
         baseline = np.load(path).astype(np.float32)
     except (OSError, ValueError) as exc:

@@ -29,7 +29,7 @@ LEDGER_JSON = "ledger.json"
 
 
 def read_ledger(sidecar: Path, tub_path: Path = None):
-    """{"deleted_by_latref": [_index...], "history": [...], "tub_id": ...}; empty when latref never
+    """{"deleted_by_latref": [_index...], "kept_by_owner": [...], "history": [...], "tub_id": ...}; empty when latref never
     applied here. A damaged ledger is an error, not an empty one: it is the only record of which
     deletions are ours; so is a ledger of another tub that was at ``tub_path`` before."""
     path = Path(sidecar) / LEDGER_JSON
@@ -38,6 +38,7 @@ def read_ledger(sidecar: Path, tub_path: Path = None):
     try:
         ledger = json.loads(path.read_text())
         ledger["deleted_by_latref"] = [int(i) for i in ledger["deleted_by_latref"]]
+        ledger["kept_by_owner"] = [int(i) for i in ledger.get("kept_by_owner", [])]
         ledger.setdefault("history", [])
         if not isinstance(ledger["history"], list):
             raise TypeError("history is not a list")
@@ -253,21 +254,33 @@ def check_can_apply(tub: TubIndex, sidecar: Path = None):
                           "(`latref restore %s`) or --apply without --workdir" % (own / LEDGER_JSON, tub.path))
 
 
+def _kept_by_owner(ledger):
+    """latref's deletions the owner undid in donkey ui (the ledger's ``kept_by_owner``), as a set."""
+    return set(ledger.get("kept_by_owner", []))
+
+
 def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     """Make latref's soft-deletions in the tub's manifest exactly ``flagged_indexes``; returns
     (how many were added, how many of latref's earlier deletions were undone).
 
     The owner's deletions are never touched. latref's earlier ones that this run no longer flags
     come back (the tags say why: scores.csv covers them, ``pipeline.load_tubs``); those the owner
-    has undone in donkey ui since are forgotten, not redone."""
+    has undone in donkey ui since are the owner's word on those frames: remembered in the ledger
+    (``kept_by_owner``) and never deleted again, by this run or a later one."""
     check_can_apply(tub, sidecar)
     with _ledger_lock(sidecar):
         ledger = read_ledger(sidecar, tub.path)
         current = manifest_deleted(tub.path)
-        ours = set(ledger["deleted_by_latref"]) & current     # the rest the owner has restored in donkey ui
-        ledger["deleted_by_latref"] = sorted(ours)
+        recorded = set(ledger["deleted_by_latref"])
+        ours = recorded & current
+        kept = _kept_by_owner(ledger) | (recorded - current)    # latref's, restored by the owner in donkey ui
+        ledger["deleted_by_latref"], ledger["kept_by_owner"] = sorted(ours), sorted(kept)
         owner = current - ours
-        flagged = set(int(i) for i in flagged_indexes) - owner
+        wanted = set(int(i) for i in flagged_indexes)
+        flagged = wanted - owner - kept
+        if wanted & kept - current:
+            logger.info("%s: %d flagged record(s) stay live: the owner restored them in donkey ui after latref "
+                        "soft-deleted them", tub.path.name, len(wanted & kept - current))
         added, undone = flagged - current, ours - flagged
         ledger["tub_id"] = tub_identity(tub.path)
         ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "apply",
@@ -307,6 +320,7 @@ def restore(tub_path: Path, sidecar: Path):
         current = manifest_deleted(tub_path)
         restored = current & ours
         ledger["deleted_by_latref"] = sorted(restored)
+        ledger["kept_by_owner"] = sorted(_kept_by_owner(ledger) | (ours - current))
         ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
                                   "restored": len(restored)})
         _write_change(sidecar, ledger, tub_path, current, current - ours, set(), stamp=False)

@@ -188,12 +188,12 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
     """Frames and controls of the live, untagged records of ``paths``."""
     from donkey_latref.offline.frame_cache import build_or_load
     from donkey_latref.offline.pipeline import check_source_size
-    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    from donkey_latref.offline.tubs import open_tub, sidecar_dir, unique_tubs
     from donkey_latref.onboard.train_filter import LatrefTrainFilter
     if not paths:
         raise LatrefError("no tub given")
     frames, angles, throttles, per_tub = [], [], [], []
-    for p in paths:
+    for p in unique_tubs(paths):
         index = open_tub(p)
         sidecar = sidecar_dir(index.path, workdir)
         cache = build_or_load(index, contract, sidecar, progress=progress)
@@ -336,7 +336,7 @@ def train_pilot_tubs(paths, out, cfg: PilotConfig, workdir=None, keep_tagged=Fal
     """`latref train-pilot TUB... --out pilot.onnx`: load, train, export; returns (path, summary)."""
     contract = FrameContract(width=cfg.width, height=cfg.height)
     data = load_pilot_data(paths, contract, workdir=workdir, keep_tagged=keep_tagged, progress=progress)
-    logger.info("training the pilot on %d records from %d tub(s)", len(data.frames), len(paths))
+    logger.info("training the pilot on %d records from %d tub(s)", len(data.frames), len(data.per_tub))
     model, history = train_pilot(data, cfg, progress=progress)
     sizes = [t["source_size"] for t in data.per_tub if t.get("source_size") and t["used"]]
     size = max(set(sizes), key=sizes.count) if sizes else None          # what the car checks its camera against

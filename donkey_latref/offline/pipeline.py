@@ -12,6 +12,7 @@ from typing import List, Optional
 
 import numpy as np
 
+from donkey_latref.contract import same_aspect
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import ledger, tagging
@@ -20,7 +21,7 @@ from donkey_latref.offline.frame_cache import FrameCache, build_or_load
 from donkey_latref.offline.features import image_signals, still_baselines
 from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
-from donkey_latref.offline.tubs import SIDECAR, TubIndex, open_tub, segments, sidecar_dir
+from donkey_latref.offline.tubs import SIDECAR, TubIndex, open_tub, segments, sidecar_dir, unique_tubs
 
 logger = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
     if not paths:
         raise LatrefError("no tub given")
     out = []
-    for p in paths:
+    for p in unique_tubs(paths):
         index = open_tub(p)
         if len(index) == 0:
             raise LatrefError("%s is empty (no records)" % index.path)
@@ -110,7 +111,30 @@ def camera_size(tubs: List[LoadedTub]):
         if t.cache.source_size and all(t.cache.source_size):
             key = "%dx%d" % tuple(t.cache.source_size[:2])
             sizes[key] = sizes.get(key, 0) + len(t.usable)
-    return max(sizes, key=sizes.get) if sizes else None
+    size = max(sizes, key=sizes.get) if sizes else None
+    for t in tubs:
+        if size and t.cache.source_size and all(t.cache.source_size) and \
+                not same_aspect(t.cache.source_size, parse_wxh(size)):
+            logger.warning("%s: its camera frames are %dx%d, another aspect ratio than the %s the model will ask "
+                           "of the car's camera (the most common among the tubs); fit one model per camera",
+                           t.index.path.name, t.cache.source_size[0], t.cache.source_size[1], size)
+    return size
+
+
+def parse_wxh(text):
+    width, _, height = str(text).partition("x")
+    return int(width), int(height)
+
+
+def warn_other_aspect(tubs: List[LoadedTub], detector):
+    """A tub scored by a model fitted on another camera's aspect ratio: every frame is squeezed."""
+    trained = getattr(detector, "source_size_", None)
+    for t in tubs:
+        if trained and t.cache.source_size and all(t.cache.source_size) and \
+                not same_aspect(t.cache.source_size, parse_wxh(trained)):
+            logger.warning("%s: its camera frames are %dx%d, another aspect ratio than the %s frames the model was "
+                           "fitted on; its scores compare squeezed frames", t.index.path.name,
+                           t.cache.source_size[0], t.cache.source_size[1], trained)
 
 
 def training_frames(tubs: List[LoadedTub]):
@@ -121,9 +145,20 @@ def training_frames(tubs: List[LoadedTub]):
     return np.concatenate([np.asarray(t.cache.frames[t.usable]) for t in tubs])
 
 
+def check_windows(tubs: List[LoadedTub], cfg):
+    """Refuse a tub with fewer scorable frames than the filter window - for every tub given, before
+    any training or any write to a tub, not minutes later or after the tubs before it were changed."""
+    for t in tubs:
+        n_scored = int((t.index.live & t.cache.valid).sum())
+        if n_scored < cfg.window:
+            raise LatrefError("%s has %d scorable frames, fewer than the filter window %d; pass a smaller --window"
+                              % (t.index.path, n_scored, cfg.window))
+
+
 def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     """Fit the detector on the live frames of ``paths`` (unlabeled)."""
     tubs = load_tubs(paths, detector.contract, workdir, progress)
+    check_windows(tubs, detector.thresholds)
     frames = training_frames(tubs)
     logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
     detector.fit(frames, progress=progress)
@@ -149,10 +184,7 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     indexes = tub.index.indexes[live]
     usable_mask = tub.cache.valid[live]
     cfg = detector.thresholds
-    n_scored = int(usable_mask.sum())
-    if n_scored < cfg.window:
-        raise LatrefError("%s has %d scorable frames, fewer than the filter window %d; pass a smaller --window"
-                          % (tub.index.path, n_scored, cfg.window))
+    check_windows([tub], cfg)
     usable = live[usable_mask]
     segs = segments(indexes)
     raw = {"pcc": np.full(len(live), np.nan)}
@@ -297,21 +329,33 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
 
 def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=True, tubs=None,
           precomputed=None):
-    """Score, tag and (optionally) soft-delete, tub by tub; returns TubResults.
+    """Score every tub, then tag and (optionally) soft-delete tub by tub; returns TubResults.
 
     ``tubs``/``precomputed`` let `clean` hand over what `fit` already loaded and scored.
     """
-    tubs = tubs or load_tubs(paths, detector.contract, workdir, progress)
+    if tubs is None:
+        tubs = load_tubs(paths, detector.contract, workdir, progress)
+        warn_other_aspect(tubs, detector)
+    check_windows(tubs, detector.thresholds)
     if apply:
         for t in tubs:  # refuse before writing anything
             ledger.check_can_apply(t.index, t.sidecar)
-    results = []
-    for i, t in enumerate(tubs):
+    scored = []
+    for i, t in enumerate(tubs):     # every tub scored before any is written: one that fails changes none
         t0 = time.perf_counter()
-        res = precomputed[i] if precomputed else score_tub(t, detector)
-        write_result(res, t, detector, time.perf_counter() - t0)
+        scored.append((precomputed[i] if precomputed else score_tub(t, detector), time.perf_counter() - t0))
+    results = []
+    for t, (res, seconds) in zip(tubs, scored):
+        write_result(res, t, detector, seconds)
         if apply:
-            added, undone = ledger.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
+            try:
+                added, undone = ledger.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
+            except LatrefError:
+                if results:     # what was already changed, so the error is not read as "nothing changed"
+                    logger.error("--apply already ran on %s; %s and the tubs after it are not changed",
+                                 ", ".join("%s (%d newly soft-deleted)" % (r.path.name, r.summary["newly_deleted"])
+                                           for r in results), t.index.path.name)
+                raise
             res.summary["applied"] = True
             res.summary["newly_deleted"] = added
             res.summary["undeleted"] = undone      # latref's earlier deletions this run calls clean

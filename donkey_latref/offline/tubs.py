@@ -23,7 +23,7 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable
+from donkey_latref.fsutil import is_writable, nearest_existing
 
 logger = logging.getLogger(__name__)
 
@@ -82,6 +82,19 @@ def check_is_tub(path) -> Path:
     if not path.is_dir() or not (path / "manifest.json").is_file():
         raise LatrefError("%s is not a tub (no manifest.json); pass a tub v2 folder" % path)
     return path.resolve()
+
+
+def unique_tubs(paths) -> List[Path]:
+    """The tubs of ``paths``, each once (resolved; the same tub given twice, by another spelling
+    or a link, would train on every record twice and validate on copies of training frames)."""
+    out = []
+    for p in paths:
+        path = check_is_tub(p)
+        if path in out:
+            logger.warning("%s is given more than once; it is used once", p)
+            continue
+        out.append(path)
+    return out
 
 
 def read_manifest_lines(path: Path):
@@ -167,11 +180,13 @@ def sidecar_dir(tub_path, workdir=None, create=True) -> Path:
     if create and not workdir and not out.exists() and not is_writable(tub_path):
         raise LatrefError("%s is read-only; pass --workdir DIR to keep latref's files elsewhere" % tub_path)
     if create:
+        where = nearest_existing(out)       # the folder the new ones would go in (root ignores permissions)
+        if not is_writable(where):
+            raise LatrefError("cannot write latref files to %s: %s is read-only%s" % (
+                out, where, "; give another --workdir" if workdir else "; pass --workdir DIR for a read-only tub"))
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise LatrefError("cannot write latref files to %s (%s); pass --workdir DIR for a read-only tub"
                               % (out, exc.strerror or exc))
-        if not os.access(str(out), os.W_OK):
-            raise LatrefError("cannot write latref files to %s; pass --workdir DIR for a read-only tub" % out)
     return out

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from donkey_latref.contract import ContractError, FrameContract
+from donkey_latref.contract import ContractError, FrameContract, same_aspect
 from donkey_latref.errors import LatrefError
 
 logger = logging.getLogger(__name__)
@@ -40,7 +40,6 @@ KIND_DETECTOR = "detector"
 KIND_PILOT = "pilot"
 
 DEFAULT_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
-ASPECT_TOLERANCE = 0.02
 
 
 class OnboardModelError(LatrefError):
@@ -200,7 +199,7 @@ class OnnxRunner(object):
                                                                            self.contract.height, self.model_path))
         if self.source_size is not None:
             sw, sh = self.source_size
-            if abs(float(width) / height - float(sw) / sh) > ASPECT_TOLERANCE * float(sw) / sh:
+            if not same_aspect((width, height), (sw, sh)):
                 raise OnboardModelError("%s was trained on %dx%d camera frames but this camera gives %dx%d (another "
                                         "aspect ratio would distort every frame); set IMAGE_W/IMAGE_H to match"
                                         % (os.path.basename(self.model_path), sw, sh, width, height))

@@ -24,6 +24,23 @@ def test_tool_matches_the_simulators_exact_cte(sim_clip):
     assert v["mean_abs_error_m"] <= 0.01
 
 
+def test_an_orange_brown_parquet_floor_is_not_taken_for_tape(tmp_path):
+    """Seed 7's floor: its planks pass the tape's colour test in dozens of pieces and in spurs on the
+    tape's flanks; measured to them, the CTE read 19 mm low on average (p95 71 mm) before the
+    second pass (docs/table3.md)."""
+    from donkey_latref.evaluation.sim.recorder import record_session
+    tub = tmp_path / "parquet"
+    record_session(str(tub), 200, "none", 0.0, seed=7, overhead=True)
+    v = cte.validate_on_sim(tub)
+    assert v["detection_rate"] >= 0.99
+    assert v["mean_abs_error_m"] <= 0.01 and v["p95_abs_error_m"] <= 0.025
+    cfg = cte.CteConfig()
+    mask = cte.orange_mask(cte.background(str(tub / "latref" / "overhead.mp4"), cfg.background_frames), cfg)
+    import cv2
+    n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    assert n - 1 <= 3                      # the tape, in one piece or a few
+
+
 def test_cli_writes_csv_summary_plot(sim_clip, tmp_path, capsys):
     from donkey_latref.cli import main
     out = tmp_path / "out"

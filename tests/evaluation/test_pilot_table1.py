@@ -91,7 +91,15 @@ def test_train_pilot_cli_paper_arch(tmp_path, capsys):
     out = tmp_path / "p.onnx"
     assert main(["train-pilot", str(tub), "--out", str(out), "--arch", "paper", "--epochs", "2", "--width", "80",
                  "--height", "60", "--batch-size", "32", "--threads", "1", "--quiet"]) == 0
-    assert out.exists() and "paper arch, 2 epochs" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    # the printed numbers are those of the epoch the file holds (early stopping keeps the best one)
+    import json
+    import onnxruntime
+    meta = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"]).get_modelmeta()
+    history = json.loads(meta.custom_metadata_map["latref.history"])
+    kept = next((k for k, h in enumerate(history) if h.get("best")), len(history) - 1)
+    assert "paper arch, epoch %d of 2 kept" % (kept + 1) in printed
+    assert "validation MSE %.4f" % history[kept]["val_mse"] in printed
 
 
 def test_pilot_config_refuses_a_bad_held_out_split():

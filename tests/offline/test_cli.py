@@ -189,3 +189,99 @@ def test_apply_under_a_workdir_is_refused_before_training_while_the_tub_has_its_
     assert_one_line_error(rc, err, "without --workdir")
     assert not (tmp_path / "work").exists()                       # refused before any file or training
     assert _manifest_deleted(tub_copy) == deleted
+
+
+def test_outputs_never_replace_someone_elses_file(tub_copy, fitted_model, tmp_path):
+    """--out on a tub's own file, the model's weights, the command's own input, a folder holding
+    another program's config.json: refused with one line, before training, and the file is intact."""
+    manifest = (tub_copy / "manifest.json").read_bytes()
+    weights = (fitted_model / "model.pt").read_bytes()
+    rc, _, err = latref("train-pilot", tub_copy, "--out", tub_copy / "manifest.json", "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "latref never writes a tub's own files")
+    rc, _, err = latref("export", fitted_model, "--out", fitted_model / "model.pt")
+    assert_one_line_error(rc, err, "is not an ONNX model")
+    rc, _, err = latref("train-pilot", tub_copy, "--out", "", "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "--out is empty")
+    rc, _, err = latref("fit", tub_copy, "--out", tub_copy, "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "is the tub")
+    foreign = tmp_path / "car"
+    foreign.mkdir()
+    (foreign / "config.json").write_text('{"CAR": "mine"}')
+    rc, _, err = latref("fit", tub_copy, "--out", foreign, "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "not written by latref")
+    assert not (tub_copy / "latref" / "cache").exists()          # refused before reading any frame
+    assert (tub_copy / "manifest.json").read_bytes() == manifest
+    assert (fitted_model / "model.pt").read_bytes() == weights
+    assert (foreign / "config.json").read_text() == '{"CAR": "mine"}'
+    # latref's own outputs are replaced as before: a re-export, a refit into the same folder
+    for _ in range(2):
+        rc, _, err = latref("export", fitted_model, "--out", tmp_path / "d.onnx")
+        assert rc == 0, err
+    frame = tmp_path / "frame.png"
+    import cv2
+    import numpy as np
+    cv2.imwrite(str(frame), np.zeros((48, 64, 3), np.uint8))
+    points = ["--points", "1,1=0,0", "60,1=1,0", "60,40=1,1", "1,40=0,1"]
+    rc, _, err = latref("cte", "calibrate", frame, "--out", frame, *points)
+    assert_one_line_error(rc, err, "this command's input")
+    (tmp_path / "notes.json").write_text('{"mine": 1}')
+    rc, _, err = latref("cte", "calibrate", frame, "--out", tmp_path / "notes.json", *points)
+    assert_one_line_error(rc, err, "is not a latref CTE calibration")
+    assert (tmp_path / "notes.json").read_text() == '{"mine": 1}'
+    for _ in range(2):
+        rc, _, err = latref("cte", "calibrate", frame, "--out", tmp_path / "calib.json", *points)
+        assert rc == 0, err
+
+
+def test_every_tub_is_checked_before_any_is_changed(tub_copy, tmp_path, fitted_model):
+    """score A B --apply with B too short for the window: A's manifest is not touched either; the
+    same tub given twice is used once."""
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    short = tmp_path / "short"
+    copy_subset(tub_copy, short, start=0, count=15)
+    before = (tub_copy / "manifest.json").read_text()
+    rc, _, err = latref("score", tub_copy, short, "--model", fitted_model, "--window", "20", "--rule", "margin",
+                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+    assert_one_line_error(rc, err, "fewer than the filter window 20")
+    assert (tub_copy / "manifest.json").read_text() == before
+    assert not (tub_copy / "latref" / "scores.csv").exists()
+    rc, out, err = latref("score", tub_copy, tub_copy / ".." / tub_copy.name, "--model", fitted_model,
+                          "--window", "20", "--quiet")
+    assert rc == 0 and "given more than once" in err and out.count("live frames flagged") == 1, (out, err)
+
+
+def test_a_workdir_in_a_read_only_folder_is_refused(tub_copy, fitted_model, tmp_path):
+    """Even for root, who can write anywhere: the folder's write bits are the owner's word."""
+    import os
+    import stat
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    os.chmod(str(ro), stat.S_IRUSR | stat.S_IXUSR)
+    try:
+        rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--workdir", ro / "w",
+                            "--quiet")
+        assert_one_line_error(rc, err, "is read-only")
+        assert not (ro / "w").exists()
+    finally:
+        os.chmod(str(ro), stat.S_IRWXU)
+
+
+def test_a_reader_that_stops_early_is_no_error(tmp_path):
+    """`latref ... | head -1`: the pipe closes before latref has printed everything."""
+    import os
+    import subprocess
+    import sys
+    import cv2
+    import numpy as np
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), np.zeros((48, 64, 3), np.uint8))
+    r, w = os.pipe()
+    os.close(r)                                  # the reader is gone before the first line
+    try:
+        p = subprocess.run([sys.executable, "-m", "donkey_latref", "cte", "calibrate", str(frame), "--out",
+                            str(tmp_path / "c.json"), "--points", "1,1=0,0", "60,1=1,0", "60,40=1,1", "1,40=0,1"],
+                           stdout=w, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 0 and "Broken pipe" not in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert (tmp_path / "c.json").is_file()

@@ -78,6 +78,24 @@ def test_deletions_the_owner_undid_in_donkey_ui_leave_the_ledger(tub_copy):
     assert _deleted(tub_copy) == {12}                          # his deletion stays
 
 
+
+def test_a_record_the_owner_undeleted_is_never_deleted_again(tub_copy):
+    """A re-run with the same settings flags the same frames: the ones the owner put back in
+    donkey ui stay live, on this run, the next one, and after a restore."""
+    sc = sidecar_dir(tub_copy)
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12])
+    _donkey_ui_deletes(tub_copy, {10, 11})                 # the owner restored 12
+    assert ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12]) == (0, 0)
+    assert _deleted(tub_copy) == {10, 11}
+    assert ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 13]) == (1, 0)
+    assert _deleted(tub_copy) == {10, 11, 13}
+    _donkey_ui_deletes(tub_copy, {10, 13})                 # ... and 11 too, this time
+    assert ledger.restore(tub_copy, sc) == 2
+    assert _deleted(tub_copy) == set()
+    assert ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 13]) == (2, 0)
+    assert _deleted(tub_copy) == {10, 13}
+    assert ledger.read_ledger(sc)["kept_by_owner"] == [11, 12]
+
 def test_a_ledger_of_another_tub_at_the_same_path_is_refused(tub_copy, tmp_path):
     """`--workdir` sidecars are keyed by the path: a new tub recorded where an old one was must
     not have the old ledger undo the new owner's deletions."""

@@ -90,6 +90,73 @@ def test_save_load_roundtrip_and_refusals(tmp_path):
         LatrefDetector.load(tmp_path)
 
 
+
+def test_a_damaged_or_mixed_model_folder_is_refused_with_one_line(tmp_path):
+    """An emptied or foreign model.pt, weights from another fit, a baseline that is not the model's."""
+    import shutil
+    frames = _frames(20)
+    fit = lambda seed: LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=seed)).fit(
+        frames, progress=False)
+    det, other = fit(0), fit(1)
+    det.static_baseline_ = np.full((64, 64), 0.5, np.float32)
+    d = det.save(tmp_path / "m")
+    assert not list(d.glob(".*.partial"))
+    for name, content in (("empty", b""), ("random", bytes(range(256)) * 20), ("text", b"101\n")):
+        bad = tmp_path / name
+        shutil.copytree(str(d), str(bad))
+        (bad / "model.pt").write_bytes(content)
+        with pytest.raises(LatrefError, match="not a readable latref weights file|not a latref weights file"):
+            LatrefDetector.load(bad)
+    mixed = tmp_path / "mixed"
+    shutil.copytree(str(d), str(mixed))
+    shutil.copy(str(other.save(tmp_path / "other") / "model.pt"), str(mixed / "model.pt"))
+    with pytest.raises(LatrefError, match="come from different fits"):
+        LatrefDetector.load(mixed)
+    (mixed / "model.pt").write_bytes((d / "model.pt").read_bytes())
+    np.save(str(mixed / "static_baseline.npy"), np.zeros((64, 64), np.float32))
+    with pytest.raises(LatrefError, match="not the one saved with this model"):
+        LatrefDetector.load(mixed)
+    assert LatrefDetector.load(d).model_id == det.model_id
+
+
+def test_a_refit_cut_off_mid_save_never_loads_as_a_mix(tmp_path, monkeypatch):
+    """Each rename of a refit's save cut off in turn: the folder loads as the old model, or is refused."""
+    import os
+    import shutil
+    from donkey_latref.offline import detector as detector_mod
+    frames = _frames(20)
+    old = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=0)).fit(frames, progress=False)
+    new = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=1)).fit(frames, progress=False)
+    old.static_baseline_ = np.full((64, 64), 0.25, np.float32)
+    new.static_baseline_ = np.full((64, 64), 0.75, np.float32)
+    base = old.save(tmp_path / "base")
+    real_replace, outcomes = os.replace, set()
+    for cut in range(3):                       # model.pt, static_baseline.npy, config.json
+        d = tmp_path / ("cut%d" % cut)
+        shutil.copytree(str(base), str(d))
+        calls = []
+
+        def replace(src, dst, calls=calls, cut=cut):
+            if len(calls) == cut:
+                raise KeyboardInterrupt
+            calls.append(dst)
+            real_replace(src, dst)
+        monkeypatch.setattr(detector_mod.os, "replace", replace)
+        with pytest.raises(KeyboardInterrupt):
+            new.save(d)
+        monkeypatch.setattr(detector_mod.os, "replace", real_replace)
+        try:
+            back = LatrefDetector.load(d)
+        except LatrefError as exc:
+            outcomes.add("refused")
+            assert "different fits" in str(exc) or "not the one saved" in str(exc)
+        else:
+            outcomes.add("old")
+            assert back.model_id == old.model_id and float(back.static_baseline_[0, 0]) == 0.25
+    assert outcomes == {"old", "refused"}
+    new.save(tmp_path / "cut0")                # the next save over a cut-off one is whole
+    assert LatrefDetector.load(tmp_path / "cut0").model_id == new.model_id
+
 def test_central_references_keep_corrupted_frames_out_of_the_reference_set():
     rng = np.random.RandomState(0)
     frames = _frames(200, seed=1)

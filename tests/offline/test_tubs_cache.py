@@ -142,3 +142,36 @@ def test_shared_read_only_tub_scores_into_a_workdir(tmp_path):
     sc = sidecar_dir(OFFICE, workdir=tmp_path)
     assert sc.parent == tmp_path and sc.name.startswith("ccloud_office_wood-")
     assert not (OFFICE / "latref").exists()
+
+
+def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(tub_copy, tmp_path, caplog,
+                                                                                  monkeypatch):
+    """fit refuses a tub shorter than the window before minutes of training; tubs of another aspect
+    ratio than the model's camera are named (the car refuses such a camera)."""
+    import logging
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.training import TrainConfig
+    short = tmp_path / "short"
+    copy_subset(tub_copy, short, start=0, count=15)
+    wide = tmp_path / "wide"
+    copy_subset(tub_copy, wide, start=0, count=60, transform=lambda k, f: cv2.resize(f, (320, 180)))
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained before refusing the short tub")
+    monkeypatch.setattr(LatrefDetector, "fit", no_training)
+    with pytest.raises(LatrefError, match="fewer than the filter window 20"):
+        pipeline.fit([tub_copy, short], LatrefDetector(thresholds=ThresholdConfig(window=20)), progress=False)
+    monkeypatch.undo()
+    det = LatrefDetector(train=TrainConfig(epochs=1, n_references=20), thresholds=ThresholdConfig(window=20))
+    with caplog.at_level(logging.WARNING):
+        det, _, _ = pipeline.fit([tub_copy, wide], det, progress=False)
+    assert det.source_size_ == "160x120"
+    assert any("wide: its camera frames are 320x180, another aspect ratio" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        pipeline.score([wide], det, progress=False)
+    assert any("wide: its camera frames are 320x180" in r.getMessage() and "fitted on" in r.getMessage()
+               for r in caplog.records)

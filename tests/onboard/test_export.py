@@ -115,6 +115,7 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     shutil.copytree(str(model_dir), str(old))
     (old / "static_baseline.npy").unlink()
     cfg = json.loads((old / "config.json").read_text())
+    cfg.pop("files")                # a model saved before the checksums
     del cfg["thresholds"]["signals"]
     for key in ("brightness", "static", "warmth", "tint", "spots"):
         del cfg["calibration"][key]
@@ -148,6 +149,7 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
     shutil.copytree(str(model_dir), str(old))
     (old / "spots_baseline.npy").unlink()
     cfg = json.loads((old / "config.json").read_text())
+    cfg.pop("files")                # a model saved before the checksums
     for key in ("spots_window", "hold_edges"):
         del cfg["thresholds"][key]
     cfg["calibration"]["spots"]["window"] = 20
