@@ -28,7 +28,7 @@ def test_table1_layers_and_shapes():
     x = torch.rand(3, 3, 120, 160)
     assert tuple(m.features(x).shape) == (3, 64, 6, 9) == (3, 64) + PaperPilotCNN.feature_shape(160, 120)
     y = m(x * 50 - 20)
-    assert tuple(y.shape) == (3, 1) and float(y.abs().max()) <= 1.0
+    assert tuple(y.shape) == (3, 1) and float(y.detach().abs().max()) <= 1.0
     two = build_model(PilotConfig.paper(width=80, height=60, throttle=True))
     assert isinstance(two, PaperPilotCNN) and tuple(two.eval()(torch.rand(2, 3, 60, 80)).shape) == (2, 2)
     with pytest.raises(ValueError):
