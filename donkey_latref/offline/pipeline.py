@@ -99,8 +99,9 @@ def check_source_size(tub_path, source_size, contract):
     width, height = int(source_size[0]), int(source_size[1])
     if width and height and (width < contract.width or height < contract.height):
         raise LatrefError("%s: its camera frames are %dx%d, smaller than the model input %dx%d; frames are only "
-                          "ever shrunk (the car refuses such a model): choose a size of at most %dx%d"
-                          % (tub_path, width, height, contract.width, contract.height, width, height))
+                          "ever shrunk (the car refuses such a model): choose a size of at most %dx%d (--size %d)"
+                          % (tub_path, width, height, contract.width, contract.height, width, height,
+                             min(width, height) // 8 * 8))
 
 
 def camera_size(tubs: List[LoadedTub]):
