@@ -9,7 +9,6 @@ found in, for the first pass alone (the colour test, pieces >= 30 px: the tool b
 and for today's mask.
 """
 import argparse
-import dataclasses
 import os
 import sys
 
@@ -26,7 +25,7 @@ def first_pass_only(rgb, cfg):
     ds = hsv[..., 1].astype(np.int16) - cv2.medianBlur(hsv[..., 1], 15).astype(np.int16)
     dv = hsv[..., 2].astype(np.int16) - cv2.medianBlur(hsv[..., 2], 15).astype(np.int16)
     m &= (ds >= cfg.orange_contrast) | (dv >= cfg.orange_contrast)
-    return cte._line_pieces(m, dataclasses.replace(cfg, line_share=0.0))
+    return cte._pieces(m, cfg.line_min_px)
 
 
 CLIPS = [("none", s, 200) for s in range(8)] + [("collision", 0, 600), ("collision", 3, 600), ("mixed", 1, 400)]
@@ -51,6 +50,8 @@ def main(argv=None):
             row = []
             for mask in (first_pass_only, today):
                 cte.orange_mask = mask
+                # the old mask's many plank pieces would each warn; today's warnings are the ones to see
+                logging.getLogger(cte.__name__).setLevel(logging.ERROR if mask is first_pass_only else logging.WARNING)
                 v = cte.validate_on_sim(tub)
                 row.append("%.1f / %.1f / %.1f (%.0f%%)" % (1000 * v["mean_abs_error_m"], 1000 * v["p95_abs_error_m"],
                                                             1000 * v["max_abs_error_m"], 100 * v["detection_rate"]))

@@ -54,10 +54,11 @@ def dispatch(parser, args):
     except LatrefError as exc:
         print("latref: error: %s" % exc, file=sys.stderr)
         return 2
-    except BrokenPipeError:     # `latref ... | head`: the reader has all it wanted; no error, no traceback at exit
-        import os
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    except BrokenPipeError as exc:
+        if _stdout_closed():    # `latref ... | head`: the reader has all it wanted; no error, no traceback at exit
+            return 0
+        print("latref: error: %s" % exc, file=sys.stderr)       # a pipe latref writes to as an output file
+        return 2
     except OSError as exc:      # a disk full, a permission, a path that vanished: one line (-v: the traceback)
         logging.getLogger(__name__).debug("I/O error", exc_info=True)
         print("latref: error: %s" % exc, file=sys.stderr)
@@ -65,6 +66,24 @@ def dispatch(parser, args):
     except KeyboardInterrupt:
         print("latref: interrupted", file=sys.stderr)
         return 130
+
+
+
+def _stdout_closed():
+    """Whether stdout's reader has gone (then stdout writes to devnull from here, for Python's exit
+    flush). Where poll() is missing (Windows) a broken pipe is taken for stdout's."""
+    import os
+    import select
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        closed = any(ev & select.POLLERR for _, ev in poller.poll(0))
+    except (AttributeError, OSError, ValueError):
+        closed = True
+    if closed:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return closed
 
 
 if __name__ == "__main__":

@@ -100,6 +100,7 @@ def check_output_dir(path, what="--out", ours=None, purpose="the model"):
     if os.path.exists(path) and not os.path.isdir(path):
         raise LatrefError("%s %s is a file; give a folder for %s" % (what, path, purpose))
     _refuse_tub_path(path, what)
+    _refuse_tub_path(os.path.realpath(path), what)
     if os.path.isdir(path):
         if not is_writable(path):
             raise LatrefError("cannot write %s: the folder is read-only" % path)
@@ -113,22 +114,22 @@ def check_output_dir(path, what="--out", ours=None, purpose="the model"):
 
 def check_output_file(path, what="--out", kind="an ONNX model", ours=is_onnx_name, inputs=()):
     """A file latref will (re)write: refused when empty, a folder, read-only, one of the command's own
-    ``inputs`` (or inside an input folder), a tub's own file, or an existing file that ``ours`` (a
-    predicate on the path) does not take for a previous output of the same ``kind`` - an existing
-    file of another kind is someone's data, never replaced."""
+    ``inputs``, a tub's own file, or an existing file that ``ours`` (a predicate on the path) does not
+    take for a previous output of the same ``kind`` - an existing file of another kind is someone's
+    data, never replaced. A link is judged by its own name and by what it points to. Returns the
+    path with ``~`` expanded: the one to write."""
     path = _check_path_text(path, what)
     if os.path.isdir(path):
         raise LatrefError("%s %s is a folder; give a file name such as %s" % (
             what, path, os.path.join(path, "model.onnx" if ours is is_onnx_name else "out.json")))
+    real = os.path.realpath(path)                    # a link is judged by what it points to
     _refuse_tub_path(path, what)
-    real = os.path.realpath(path)
+    _refuse_tub_path(real, what)
     for given in inputs:
-        given = os.path.realpath(os.path.expanduser(str(given)))
-        if real == given or (os.path.isdir(given) and os.path.commonpath([real, given]) == given):
-            raise LatrefError("%s %s is %sthis command's input %s; give another path"
-                              % (what, path, "" if real == given else "inside ", given))
+        if real == os.path.realpath(os.path.expanduser(str(given))):
+            raise LatrefError("%s %s is this command's input %s; give another path" % (what, path, given))
     if os.path.exists(path):
-        if ours is not None and not ours(path):
+        if ours is not None and not (ours(path) and ours(real)):
             raise LatrefError("%s %s exists and is not %s; it is left as it is - give another name"
                               % (what, path, kind))
         if not is_writable(path):

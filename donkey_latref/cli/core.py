@@ -122,7 +122,7 @@ def _model_folder_ours(path):
 
 def cmd_fit(args):
     from donkey_latref.offline import pipeline
-    check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training, not after
+    args.out = check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training
     det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
     det.save(args.out)
     print("model %s saved to %s (offline threshold %.4f)" % (det.model_id, args.out, det.threshold_))
@@ -141,7 +141,8 @@ def cmd_score(args):
 def cmd_clean(args):
     from donkey_latref.offline import pipeline
     if args.model_out:
-        check_output_dir(args.model_out, "--model-out", ours=_model_folder_ours, purpose="a latref model")
+        args.model_out = check_output_dir(args.model_out, "--model-out", ours=_model_folder_ours,
+                                          purpose="a latref model")
     det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
                                   progress=not args.quiet, model_out=args.model_out)
     _print_results(results)

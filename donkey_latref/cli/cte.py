@@ -71,8 +71,8 @@ def cmd_calibrate(args):
         raise LatrefError("usage: latref cte calibrate FRAME --points u,v=x,y ... --out CALIB.json")
     if not args.out:
         raise LatrefError("--out CALIB.json is required")
-    check_output_file(args.out, kind="a latref CTE calibration", inputs=[args.frame],
-                      ours=lambda path: json_holds(path, "floor_px_to_m"))
+    args.out = check_output_file(args.out, kind="a latref CTE calibration", inputs=[args.frame],
+                                 ours=lambda path: json_holds(path, "floor_px_to_m"))
     if not args.points:
         raise LatrefError("--points needs at least 4 pairs u,v=x,y (pixel = floor metres)")
     img = _read_rgb(args.frame)

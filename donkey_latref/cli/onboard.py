@@ -15,7 +15,7 @@ TEMPLATE_MARKER = "donkey-latref-template"
 def cmd_export(args):
     from donkey_latref.offline import export
     from donkey_latref.onboard import runner as meta
-    check_output_file(args.out)                 # an existing file only if it is an .onnx: never model.pt
+    args.out = check_output_file(args.out)      # an existing file only if it is an .onnx: never model.pt
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
                                         source_size=args.source_size, int8=args.int8)
     info = export.read_metadata(path)
@@ -150,7 +150,7 @@ def cmd_train_pilot(args):
                           patience=args.patience)
     except ValueError as exc:
         raise LatrefError(str(exc))
-    check_output_file(args.out, inputs=args.tubs)   # before training, not after
+    args.out = check_output_file(args.out, inputs=args.tubs)   # before training, not after
     path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
                                      keep_tagged=args.keep_tagged, progress=not args.quiet)
     for t in summary["tubs"]:

@@ -36,6 +36,8 @@ import numpy as np
 from donkey_latref.errors import LatrefError
 
 logger = logging.getLogger(__name__)
+#: more pieces than this in the centre-line mask are worth a look (a solid loop is 1-3)
+MANY_PIECES = 10
 
 
 @dataclass
@@ -49,9 +51,9 @@ class CteConfig:
     marker_min_px: int = 4
     marker_max_px: int = 2000
     line_min_px: int = 30               # smaller orange blobs are not the tape
-    line_share: float = 0.1             # nor are blobs under this share of the largest one: the tape is one
-                                        # long piece (or a few, where glare breaks it); an orange-brown floor's
-                                        # planks pass the colour test in dozens of short pieces
+    tape_share: float = 0.7             # the second pass keeps pixels this share of the way from the floor's
+                                        # colour to the tape's own (measured on the largest piece): an
+                                        # orange-brown floor's planks pass the first test, not this one
     background_frames: int = 31
     k_nearest: int = 8
     marker_height_m: Optional[float] = None   # override the calibration's
@@ -154,47 +156,48 @@ def orange_mask(rgb, cfg: CteConfig):
 
     Two passes. The colour test (orange hue, beating the local floor median by ``orange_contrast``
     in saturation or value) also passes an orange-brown floor's planks, in dozens of short pieces and
-    in spurs on the tape's flanks where a plank touches it. So the second pass measures the tape's
-    own excess over the floor on the large pieces of the first (``line_share``) and keeps only the
-    pixels at least half way from the floor to the tape: the tape's soft edges stay, the planks go.
+    in spurs on the tape's flanks where a plank touches it. The largest piece of the first pass is
+    tape (a loop of tape is far longer than a plank), so the second pass measures the tape's own
+    excess over the floor on it and keeps only the pixels at least ``tape_share`` of the way from
+    the floor to the tape: the planks go (all but the most saturated few), every piece of a broken
+    or dashed tape stays.
     """
     import cv2
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     hue = _in_range(hsv, cfg.orange_lo, cfg.orange_hi)
-    s, v = hsv[..., 1].astype(np.int16), hsv[..., 2].astype(np.int16)
-    ds = s - cv2.medianBlur(hsv[..., 1], 15).astype(np.int16)
-    dv = v - cv2.medianBlur(hsv[..., 2], 15).astype(np.int16)
-    first = _line_pieces(hue & ((ds >= cfg.orange_contrast) | (dv >= cfg.orange_contrast)), cfg)
-    if not first.any():
+    ds = hsv[..., 1].astype(np.int16) - cv2.medianBlur(hsv[..., 1], 15).astype(np.int16)
+    dv = hsv[..., 2].astype(np.int16) - cv2.medianBlur(hsv[..., 2], 15).astype(np.int16)
+    first = hue & ((ds >= cfg.orange_contrast) | (dv >= cfg.orange_contrast))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(first.astype(np.uint8), connectivity=8)
+    if n < 2:
         return first
-    half_s, half_v = 0.5 * float(np.median(ds[first])), 0.5 * float(np.median(dv[first]))
-    strong = (ds >= max(cfg.orange_contrast, half_s)) | (dv >= max(cfg.orange_contrast, half_v))
-    return _line_pieces(hue & strong, cfg)
+    tape = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    need_s = max(cfg.orange_contrast, cfg.tape_share * float(np.median(ds[tape])))
+    need_v = max(cfg.orange_contrast, cfg.tape_share * float(np.median(dv[tape])))
+    return _pieces(hue & ((ds >= need_s) | (dv >= need_v)), cfg.line_min_px)
 
 
-def _line_pieces(mask, cfg: CteConfig):
-    """The connected pieces of ``mask`` large enough to be tape: at least ``line_min_px`` pixels and
-    ``line_share`` of the largest piece."""
+def _pieces(mask, min_px):
+    """The connected pieces of ``mask`` of at least ``min_px`` pixels (smaller ones are glints)."""
     import cv2
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    area = stats[:, cv2.CC_STAT_AREA].copy()
-    area[0] = 0                                             # the background label
-    floor = max(cfg.line_min_px, cfg.line_share * float(area.max()) if n > 1 else 0.0)
-    big = np.flatnonzero(area >= floor)
-    left_out = int(((area > 0) & (area < floor)).sum())
-    if left_out:
-        logger.debug("centre line: %d orange piece(s) kept, %d smaller one(s) left out (floor texture, glints)",
-                     len(big), left_out)
-    return np.isin(lab, big)
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_px)
+    return np.isin(lab, big[big != 0])
 
 
 def centre_line_px(rgb, cfg: CteConfig):
     """Sub-pixel midpoints of the orange tape (M, 2 pixels): each tape pixel moved to the tape centroid around it."""
     import cv2
-    m = orange_mask(rgb, cfg).astype(np.float32)
+    mask = orange_mask(rgb, cfg)
+    m = mask.astype(np.float32)
     if m.sum() < cfg.line_min_px:
         raise LatrefError("no orange centre line found (%d tape pixels); adjust --orange-lo/--orange-hi"
                           % int(m.sum()))
+    pieces = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] - 1
+    if pieces > MANY_PIECES:
+        logger.warning("the centre line comes in %d separate orange pieces: a dashed tape, or floor texture "
+                       "taken for tape near it - check trajectory.png; --track-image or a higher --orange-lo "
+                       "saturation helps", pieces)
     h, w = m.shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     k = (5, 5)

@@ -121,9 +121,11 @@ class LatrefDetector:
                 "history": self.history_}
 
     def save(self, model_dir):
-        """Write the model folder so that a kill at any moment leaves either the old model or the new
-        one: every file is staged beside its final name and renamed in, config.json last (the commit
-        point); config.json records the model id and each baseline's checksum, which ``load`` checks."""
+        """Write the model folder so that a kill at any moment never leaves a mix that loads: every file
+        is staged beside its final name (``.NAME.partial``) and renamed in, config.json last; config.json
+        records the weights' model id and each baseline's checksum, which ``load`` checks. A kill before
+        the first rename leaves the old model; one between the renames, a folder ``load`` refuses (refit
+        into it)."""
         self._check_fitted()
         model_dir = Path(model_dir)
         model_dir.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import is_writable, tub_identity
+from donkey_latref.onboard.train_filter import LEDGER_JSON
 from donkey_latref.offline.tagging import (SUMMARY_JSON, atomic_write_text, commit_write, read_summary,
                                           stage_write, write_summary)
 from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
@@ -25,7 +26,6 @@ from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
 
 logger = logging.getLogger(__name__)
 
-LEDGER_JSON = "ledger.json"
 
 
 def read_ledger(sidecar: Path, tub_path: Path = None):
@@ -93,16 +93,21 @@ def _settle(ledger, tub_path, path):
     ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
     stamped = "write_after" in pending
     write_before, write_after = pending.get("write_before"), pending.get("write_after")
+    state = None                         # latref's deletions in the state the manifest was left in
     if stamped and write_after is not None and stamp == write_after:
-        ours = ours_after & now
+        state = ours_after
     elif stamped and write_before is not None and stamp == write_before:
-        ours = ours_before & now
+        state = ours_before
     elif stamped and write_after is None and write_before is not None and stamp is None:
-        ours = ours_after & now          # a restore's write, which takes the stamp out, happened
+        state = ours_after               # a restore's write, which takes the stamp out, happened
     elif now == set(pending["after"]):
-        ours = ours_after
+        state = ours_after
     elif now == set(pending["before"]):
-        ours = ours_before
+        state = ours_before
+    if state is not None:
+        ours = state & now
+        # what of that state is live now the owner undid in donkey ui since: theirs to keep
+        ledger["kept_by_owner"] = sorted(set(ledger.get("kept_by_owner", [])) | (state - now))
     else:
         ours = ours_before & ours_after & now
         logger.warning("latref: %s: the last apply/restore was interrupted and the manifest lost latref's write "

@@ -85,7 +85,9 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
             raise LatrefError("%s: all %d records are deleted; nothing to score" % (index.path, len(index)))
         cache = build_or_load(index, contract, sidecar, progress=progress)
         if not (index.live & cache.valid).any():
-            raise LatrefError("%s: none of its live frames could be decoded" % index.path)
+            reasons = sorted(set((cache.problems or {}).values()))
+            raise LatrefError("%s: none of its live frames could be decoded%s" % (
+                index.path, " (%s)" % ", ".join(reasons[:3]) if reasons else ""))
         check_source_size(index.path, cache.source_size, contract)
         out.append(LoadedTub(index, cache, sidecar, frozenset(ours)))
     return out

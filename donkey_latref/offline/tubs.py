@@ -173,7 +173,7 @@ def sidecar_dir(tub_path, workdir=None, create=True) -> Path:
     """
     tub_path = Path(tub_path).resolve()
     if workdir:
-        digest = hashlib.sha1(str(tub_path).encode()).hexdigest()[:8]
+        digest = hashlib.sha1(os.fsencode(str(tub_path))).hexdigest()[:8]   # = train_filter.sidecar_candidates
         out = Path(workdir).expanduser().resolve() / ("%s-%s" % (tub_path.name, digest))
     else:
         out = tub_path / SIDECAR

@@ -46,6 +46,18 @@ class OnboardModelError(LatrefError):
     """A model file the car cannot use; the message says why in one line."""
 
 
+def provider_fallbacks(wanted):
+    """The provider lists to try in turn: as asked, then without TensorRT (its engine build is what
+    fails most on a Jetson: a read-only trt_cache, its 1 GB workspace), then the CPU alone."""
+    chain = [list(wanted)]
+    without_trt = [p for p in wanted if p != "TensorrtExecutionProvider"]
+    if without_trt and without_trt != chain[-1]:
+        chain.append(without_trt)
+    if "CPUExecutionProvider" in wanted and chain[-1] != ["CPUExecutionProvider"]:
+        chain.append(["CPUExecutionProvider"])
+    return chain
+
+
 def choose_providers(requested=None, available=None):
     """The requested providers (default TensorRT, CUDA, CPU) that this onnxruntime has, in order."""
     if available is None:
@@ -107,21 +119,9 @@ class OnnxRunner(object):
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3
-        wanted = choose_providers(providers)
-        try:
-            self.session = onnxruntime.InferenceSession(
-                self.model_path, options, providers=[_provider_entry(p, self.model_path) for p in wanted])
-        except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf types
-            if not _looks_like_onnx(self.model_path):
-                raise OnboardModelError("%s is not an ONNX model (%s)" % (self.model_path, _first_line(exc)))
-            if wanted == ["CPUExecutionProvider"] or "CPUExecutionProvider" not in wanted:
-                raise OnboardModelError("onnxruntime cannot load %s: %s" % (self.model_path, _first_line(exc)))
-            logger.warning("latref: %s failed on %s (%s); retrying on CPU", self.model_path, wanted, _first_line(exc))
-            try:
-                self.session = onnxruntime.InferenceSession(self.model_path, options,
-                                                            providers=["CPUExecutionProvider"])
-            except Exception as exc2:
-                raise OnboardModelError("onnxruntime cannot load %s: %s" % (self.model_path, _first_line(exc2)))
+        self._options = options
+        self._fallbacks = provider_fallbacks(choose_providers(providers))
+        self.session = self._open_session()
         self.providers = list(self.session.get_providers())
         self.threads = options.intra_op_num_threads
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
@@ -141,16 +141,46 @@ class OnnxRunner(object):
         if camera_size is not None:
             self.check_camera(*camera_size)
         self.warmup_ms = None
-        if warmup:
+        while warmup:
             t0 = time.perf_counter()
-            self.run(np.zeros(self.input_shape, dtype=np.float32))
+            try:
+                self.run(np.zeros(self.input_shape, dtype=np.float32))
+            except Exception as exc:       # e.g. CUDA out of memory on a 4 GB Nano, a TensorRT engine build
+                if not self._fallbacks:
+                    raise OnboardModelError("%s fails its warm-up inference on %s: %s"
+                                            % (self.model_path, self.providers, _first_line(exc)))
+                logger.warning("latref: %s failed its warm-up on %s (%s); trying %s", self.model_path,
+                               self.providers, _first_line(exc), self._fallbacks[0])
+                self.session = self._open_session()
+                self.providers = list(self.session.get_providers())
+                continue
             self.warmup_ms = (time.perf_counter() - t0) * 1000.0
+            break
         self.weights = self.metadata.get(META_WEIGHTS, "float32")
         logger.info("latref: %s model %s (%s weights) on %s, %d thread(s), contract %s, warm-up %s ms",
                     self.kind, self.model_id or os.path.basename(self.model_path), self.weights, self.providers[0],
                     self.threads, self.contract, "%.1f" % self.warmup_ms if self.warmup_ms is not None else "skipped")
 
     # -- start-up checks -------------------------------------------------
+    def _open_session(self):
+        """The first provider list of ``self._fallbacks`` that onnxruntime opens the model on (the
+        ones tried are used up: a later failure goes on down the list)."""
+        import onnxruntime
+        last = None
+        while self._fallbacks:
+            wanted = self._fallbacks.pop(0)
+            try:
+                return onnxruntime.InferenceSession(
+                    self.model_path, self._options, providers=[_provider_entry(p, self.model_path) for p in wanted])
+            except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf types
+                if not _looks_like_onnx(self.model_path):
+                    raise OnboardModelError("%s is not an ONNX model (%s)" % (self.model_path, _first_line(exc)))
+                last = exc
+                if self._fallbacks:
+                    logger.warning("latref: %s failed on %s (%s); retrying on %s", self.model_path, wanted,
+                                   _first_line(exc), self._fallbacks[0])
+        raise OnboardModelError("onnxruntime cannot load %s: %s" % (self.model_path, _first_line(last)))
+
     def _read_contract(self):
         text = self.metadata.get(META_CONTRACT)
         if not text:

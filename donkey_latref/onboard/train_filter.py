@@ -10,6 +10,8 @@ which it returns True. ``latref_train_filter()`` builds such a function:
   scored) keeps it - offline wins over the live tag;
 * otherwise the **live** tag the car recorded in ``latref/anomaly`` decides
   (True drops); a record without it (detector off, another template) is kept;
+* a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
+  (the ledger's ``kept_by_owner``) is the owner's word: kept, whatever its tags;
 * a filter the user already had is applied as well (both must keep a record).
 
 Read-only tubs keep their scores under ``latref score --workdir``: the filter looks there
@@ -39,6 +41,7 @@ logger = logging.getLogger(__name__)
 ANOMALY_KEY = "latref/anomaly"
 SIDECAR = "latref"
 SCORES_CSV = "scores.csv"
+LEDGER_JSON = "ledger.json"       # offline/ledger.py writes it (the car side reads only its kept_by_owner)
 SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
 
 
@@ -50,7 +53,7 @@ def sidecar_candidates(tub_path, workdir=None):
     tub_path = os.path.realpath(os.path.expanduser(str(tub_path)))
     out = []
     if workdir:
-        digest = hashlib.sha1(tub_path.encode()).hexdigest()[:8]
+        digest = hashlib.sha1(os.fsencode(tub_path)).hexdigest()[:8]   # the bytes on disk: no locale surprises (3.6)
         out.append(os.path.join(os.path.realpath(os.path.expanduser(str(workdir))),
                                 "%s-%s" % (os.path.basename(tub_path), digest)))
     out.append(os.path.join(tub_path, SIDECAR))
@@ -139,7 +142,7 @@ class LatrefTrainFilter(object):
             version = _stat_key(path)
             if version is None:
                 continue
-            version = (version, manifest)
+            version = (version, manifest, _stat_key(os.path.join(folder, LEDGER_JSON)))
             if cached is not None and cached[0] == path and cached[1] == version:
                 return cached[2]
             if self._passed_over.get(path) == version:
@@ -154,6 +157,9 @@ class LatrefTrainFilter(object):
             except (OSError, ValueError, KeyError) as exc:
                 self._pass_over(path, version, "latref: ignoring %s (%s)" % (path, exc))
                 continue
+            for index in _kept_by_owner(folder, mine, base_path):   # the owner put them back: trained on
+                if tags.get(index) == 1:
+                    tags[index] = 0
             flagged = sum(1 for v in tags.values() if v == 1)
             logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
             self._scores[key] = (path, version, tags)
@@ -194,6 +200,27 @@ def _scored_tub_id(sidecar):
             return str(json.load(f).get("tub_id") or "")
     except (OSError, ValueError, AttributeError):
         return ""
+
+
+def _kept_by_owner(sidecar, tub_id, tub_path):
+    """_index values latref soft-deleted that the owner undeleted in donkey ui: the ledger's
+    ``kept_by_owner`` (offline/ledger.py) and its deletions the manifest no longer holds (undone
+    since latref last ran; not while an apply was cut off: its journal is settled by the next run).
+    Empty without a ledger, or for a ledger of another tub."""
+    try:
+        with open(os.path.join(sidecar, LEDGER_JSON)) as f:
+            ledger = json.load(f)
+        if tub_id and ledger.get("tub_id") and str(ledger["tub_id"]) != tub_id:
+            return set()
+        kept = set(int(i) for i in ledger.get("kept_by_owner", []))
+        if not ledger.get("pending"):
+            with open(os.path.join(str(tub_path), "manifest.json")) as f:
+                lines = [ln for ln in f.read().split("\n") if ln.strip()]
+            deleted = set(int(i) for i in json.loads(lines[4]).get("deleted_indexes", []))
+            kept |= set(int(i) for i in ledger.get("deleted_by_latref", [])) - deleted
+        return kept
+    except (OSError, ValueError, TypeError, AttributeError, IndexError):
+        return set()
 
 
 def _truthy(value):

@@ -34,11 +34,30 @@ def test_an_orange_brown_parquet_floor_is_not_taken_for_tape(tmp_path):
     v = cte.validate_on_sim(tub)
     assert v["detection_rate"] >= 0.99
     assert v["mean_abs_error_m"] <= 0.01 and v["p95_abs_error_m"] <= 0.025
-    cfg = cte.CteConfig()
-    mask = cte.orange_mask(cte.background(str(tub / "latref" / "overhead.mp4"), cfg.background_frames), cfg)
+
+
+def test_every_piece_of_a_dashed_tape_is_kept(sim_clip):
+    """Half the loop's tape painted into dashes: every dash stays tape, however short beside the
+    unbroken half (a share-of-the-largest filter once dropped them: metres of error)."""
     import cv2
-    n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    assert n - 1 <= 3                      # the tape, in one piece or a few
+    cfg = cte.CteConfig()
+    video = str(sim_clip / "latref" / "overhead.mp4")
+    bg = cte.background(video, cfg.background_frames)
+    tape = cte.orange_mask(bg, cfg)
+    ys, xs = np.nonzero(tape)
+    angle = np.arctan2(ys - ys.mean(), xs - xs.mean())
+    gaps = (angle > 0) & (((angle / (np.pi / 16)).astype(int) % 2) == 1)       # 8 gaps on one half
+    paint = np.zeros(tape.shape, np.uint8)
+    paint[ys[gaps], xs[gaps]] = 1
+    paint = cv2.dilate(paint, np.ones((3, 3), np.uint8)).astype(bool)
+    dashed = bg.copy()
+    dashed[paint] = cv2.medianBlur(bg, 31)[paint]
+    n, _, _, _ = cv2.connectedComponentsWithStats(cte.orange_mask(dashed, cfg).astype(np.uint8), connectivity=8)
+    assert n - 1 >= 8
+    calib = cte.Calibration.load(str(sim_clip / "latref" / "overhead_calibration.json"))
+    res = cte.measure(video, calib, cfg, track_image=dashed)
+    intact = cte.measure(video, calib, cfg)
+    assert np.nanmean(np.abs(res.cte - intact.cte)) < 0.03
 
 
 def test_cli_writes_csv_summary_plot(sim_clip, tmp_path, capsys):

@@ -285,3 +285,24 @@ def test_a_reader_that_stops_early_is_no_error(tmp_path):
         os.close(w)
     assert p.returncode == 0 and "Broken pipe" not in p.stderr and "Traceback" not in p.stderr, p.stderr
     assert (tmp_path / "c.json").is_file()
+
+
+def test_outputs_through_links_and_tilde_are_checked_where_they_land(tub_copy, fitted_model, tmp_path):
+    """A link named like an output but pointing at a tub's manifest is refused; `--out=~/x` (which the
+    shell leaves unexpanded) writes to the home folder it names, not to a folder called '~'."""
+    import os
+    link = tmp_path / "link.onnx"
+    os.symlink(str(tub_copy / "manifest.json"), str(link))
+    manifest = (tub_copy / "manifest.json").read_bytes()
+    rc, _, err = latref("export", fitted_model, "--out", link)
+    assert_one_line_error(rc, err, "latref never writes a tub's own files")
+    assert (tub_copy / "manifest.json").read_bytes() == manifest
+    home = tmp_path / "home"
+    home.mkdir()
+    import subprocess
+    import sys
+    p = subprocess.run([sys.executable, "-m", "donkey_latref", "export", str(fitted_model), "--out=~/d.onnx"],
+                       cwd=str(tmp_path), capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, HOME=str(home)))
+    assert p.returncode == 0, p.stderr
+    assert (home / "d.onnx").is_file() and not (tmp_path / "~").exists()

@@ -184,6 +184,20 @@ def test_an_interrupted_apply_that_gave_a_record_back_never_takes_the_owners_lat
     assert _deleted(tub_copy) == {11}
 
 
+
+@pytest.mark.parametrize("where", ["before manifest", "after manifest"])
+def test_what_the_owner_undeleted_after_a_cut_off_apply_stays_live(tub_copy, monkeypatch, where):
+    """The journal settles which deletions are latref's; those of them the owner has put back since
+    are the owner's word (kept_by_owner), on either side of the cut."""
+    sc = sidecar_dir(tub_copy)
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11])
+    _interrupted_apply(monkeypatch, tub_copy, sc, [10, 11, 20], where)
+    undone = 20 if where == "after manifest" else 10                 # one of latref's, in the state left
+    _donkey_ui_deletes(tub_copy, _deleted(tub_copy) - {undone})
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 20])
+    assert undone not in _deleted(tub_copy) and ledger.read_ledger(sc)["kept_by_owner"] == [undone]
+    assert ledger.restore(tub_copy, sc) == 2 and _deleted(tub_copy) == set()
+
 def test_a_cut_off_apply_settles_exactly_in_a_copy_of_the_tub_too(tub_copy, monkeypatch, tmp_path):
     """The write stamp travels with the manifest: `cp -a` (a backup, rsync from the car) after a
     kill, then owner edits, still tell latref's deletions from the owner's."""

@@ -175,3 +175,12 @@ def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(
         pipeline.score([wide], det, progress=False)
     assert any("wide: its camera frames are 320x180" in r.getMessage() and "fitted on" in r.getMessage()
                for r in caplog.records)
+
+
+def test_a_tub_with_no_usable_frame_says_why(tub_copy, tmp_path):
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline import pipeline
+    gray = tmp_path / "gray"
+    copy_subset(tub_copy, gray, start=0, count=20, transform=lambda k, f: f[..., 0].copy())
+    with pytest.raises(LatrefError, match=r"none of its live frames could be decoded \(grayscale frame\)"):
+        pipeline.load_tubs([gray], FrameContract(), None, progress=False)

@@ -3,6 +3,7 @@
 Runs when such an interpreter is at hand (LATREF_PY36, or `python3.6` with numpy, onnxruntime and cv2);
 set one up with
     python3.6 -m pip install numpy==1.19.5 onnxruntime==1.10.0 opencv-python-headless==4.6.0.66
+(opencv-python-headless==4.1.1.26 matches JetPack 4.6's OpenCV 4.1.1 more closely; both have been run.)
 """
 import json
 import os

@@ -160,4 +160,47 @@ def test_a_gpu_provider_that_fails_falls_back_to_cpu(detector_onnx, monkeypatch,
     trt = seen[0][0]
     assert trt[0] == "TensorrtExecutionProvider" and trt[1]["trt_engine_cache_enable"]
     assert trt[1]["trt_engine_cache_path"].endswith("trt_cache")
-    assert any("retrying on CPU" in rec.message for rec in caplog.records)
+    assert any("retrying on ['CPUExecutionProvider']" in rec.message for rec in caplog.records)
+
+
+def test_tensorrt_failing_goes_on_to_cuda_and_a_failed_warm_up_down_the_list(detector_onnx, monkeypatch, caplog):
+    """On a Jetson: TensorRT cannot build (read-only trt_cache, its workspace), so CUDA is next, not the
+    CPU at once; CUDA opens but its warm-up runs out of memory, so the CPU - and the car starts."""
+    import logging
+    import onnxruntime
+    from donkey_latref.onboard.runner import provider_fallbacks
+    trt, cuda, cpu = "TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"
+    assert provider_fallbacks([trt, cuda, cpu]) == [[trt, cuda, cpu], [cuda, cpu], [cpu]]
+    assert provider_fallbacks([trt, cuda]) == [[trt, cuda], [cuda]]           # the CPU was not asked for
+    assert provider_fallbacks([cpu]) == [[cpu]]
+    real, seen = onnxruntime.InferenceSession, []
+
+    class OnCuda(object):                     # a session that opened on CUDA and fails when it runs
+        def __init__(self, inner):
+            self.inner = inner
+
+        def get_providers(self):
+            return [cuda, cpu]
+
+        def run(self, *args, **kwargs):
+            raise RuntimeError("CUDA failure 2: out of memory")
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+    def session(path, options=None, providers=None):
+        names = [p[0] if isinstance(p, tuple) else p for p in providers]
+        seen.append(names)
+        if trt in names:
+            raise RuntimeError("TensorRT EP could not create trt_cache: Read-only file system")
+        inner = real(path, options, providers=[cpu])
+        return OnCuda(inner) if cuda in names else inner
+    monkeypatch.setattr(onnxruntime, "get_available_providers", lambda: [trt, cuda, cpu])
+    monkeypatch.setattr(onnxruntime, "InferenceSession", session)
+    with caplog.at_level(logging.WARNING):
+        r = OnnxRunner(detector_onnx)
+    assert seen == [[trt, cuda, cpu], [cuda, cpu], [cpu]] and r.providers == [cpu] and r.warmup_ms is not None
+    assert any("failed its warm-up" in rec.message for rec in caplog.records)
+    seen.clear()
+    with pytest.raises(OnboardModelError, match="fails its warm-up inference"):
+        OnnxRunner(detector_onnx, providers=[trt, cuda])                       # nothing left to go down to

@@ -78,6 +78,24 @@ def test_offline_scores_win_and_empty_cells_are_kept(tmp_path):
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (12, 13, 14)]
 
 
+
+def test_records_the_owner_undeleted_after_an_apply_are_trained_on(tmp_path):
+    """latref --apply soft-deletes 20-21; the owner puts 21 back in donkey ui: donkey train keeps 21
+    (the ledger's kept_by_owner), although scores.csv still tags it."""
+    from donkey_latref.offline import ledger
+    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    tub = make_tub(tmp_path / "tub", live_tags=False)
+    write_scores(tub / "latref", [(i, "1" if i in (20, 21) else "0") for i in range(N)])
+    ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [20, 21])
+    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (20, 21)]
+    t = Tub(str(tub))
+    t.restore_records([21])                       # what donkey ui's "undelete" does
+    t.close()
+    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i != 20]     # before latref runs again
+    ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [20, 21])          # a re-run flags it again
+    assert ledger.read_ledger(sidecar_dir(tub))["kept_by_owner"] == [21]
+    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i != 20]
+
 def test_switches(tmp_path):
     tub = make_tub(tmp_path / "tub")
     write_scores(tub / "latref", [(i, "1" if i == 30 else "0") for i in range(N)])

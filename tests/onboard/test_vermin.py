@@ -15,10 +15,11 @@ CAR_MODULES = ["donkey_latref/__init__.py", "donkey_latref/errors.py", "donkey_l
                "donkey_latref/onboard/image_signals.py",
                "donkey_latref/onboard/pilot.py", "donkey_latref/onboard/guard.py",
                "donkey_latref/onboard/train_filter.py"]
-# what else runs on the car: its manage.py / config.py and `latref install-template`
-CAR_SCRIPTS = ["donkey_latref/templates/latref.py", "donkey_latref/templates/cfg_latref.py",
-               "donkey_latref/cli/__init__.py", "donkey_latref/cli/onboard.py", "donkey_latref/cli/checks.py",
-               "donkey_latref/fsutil.py"]
+# what else runs on the car: its manage.py / config.py, and the `latref` command (`install-template`;
+# `latref --help` imports every room's argument parser) - every template and CLI file, by glob
+CAR_SCRIPTS = sorted(str(p.relative_to(REPO)) for p in (REPO / "donkey_latref" / "templates").glob("*.py")) + \
+    sorted(str(p.relative_to(REPO)) for p in (REPO / "donkey_latref" / "cli").glob("*.py")) + \
+    ["donkey_latref/__main__.py", "donkey_latref/fsutil.py"]
 
 
 def vermin(paths):
@@ -46,6 +47,7 @@ def test_car_modules_are_python_3_6():
 
 
 def test_car_scripts_are_python_3_6():
+    assert "donkey_latref/templates/latref.py" in CAR_SCRIPTS and "donkey_latref/cli/core.py" in CAR_SCRIPTS
     proc = vermin(CAR_SCRIPTS)
     assert proc.returncode == 0, proc.stdout
 
