@@ -51,15 +51,18 @@ def _writable_parent(path):
 
 
 def _tub_holding(path):
-    """The tub whose own files ``path`` would be (the tub folder itself, a file at its top level or
-    in its images/), or None. latref writes into a tub only through its ``latref/`` sidecar."""
+    """The tub ``path`` would write into (the tub folder itself or anything below it but its
+    ``latref/`` sidecar, through which alone latref writes into a tub), or None."""
     path = os.path.abspath(path)
-    parent = os.path.dirname(path)
-    folders = [path, parent] + ([os.path.dirname(parent)] if os.path.basename(parent) == "images" else [])
-    for folder in folders:
+    below = None                                   # the first folder under ``folder`` on the way to path
+    folder = path
+    while True:
         if os.path.isfile(os.path.join(folder, "manifest.json")):
-            return folder
-    return None
+            return None if below == "latref" else folder
+        parent = os.path.dirname(folder)
+        if parent == folder:
+            return None
+        below, folder = os.path.basename(folder), parent
 
 
 def _refuse_tub_path(path, what):

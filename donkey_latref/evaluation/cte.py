@@ -157,10 +157,12 @@ def orange_mask(rgb, cfg: CteConfig):
     Two passes. The colour test (orange hue, beating the local floor median by ``orange_contrast``
     in saturation or value) also passes an orange-brown floor's planks, in dozens of short pieces and
     in spurs on the tape's flanks where a plank touches it. The largest piece of the first pass is
-    tape (a loop of tape is far longer than a plank), so the second pass measures the tape's own
-    excess over the floor on it and keeps only the pixels at least ``tape_share`` of the way from
-    the floor to the tape: the planks go (all but the most saturated few), every piece of a broken
-    or dashed tape stays.
+    taken for tape (a loop of tape is far longer than any plank: on every simulated floor the next
+    piece is under 11% of it), so the second pass measures the tape's excess over the floor there and
+    keeps only the pixels at least ``tape_share`` of the way from the floor to the tape: the planks go
+    (all but the most saturated few), every piece of a broken or dashed tape stays. Where the largest
+    piece is something more vivid than the tape (an orange cable, a cone), a large first-pass piece
+    (a quarter of the largest or more) then fails the second pass: that is warned of, not silent.
     """
     import cv2
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
@@ -171,10 +173,18 @@ def orange_mask(rgb, cfg: CteConfig):
     n, lab, stats, _ = cv2.connectedComponentsWithStats(first.astype(np.uint8), connectivity=8)
     if n < 2:
         return first
-    tape = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    area = stats[1:, cv2.CC_STAT_AREA]
+    tape = lab == 1 + int(np.argmax(area))
     need_s = max(cfg.orange_contrast, cfg.tape_share * float(np.median(ds[tape])))
     need_v = max(cfg.orange_contrast, cfg.tape_share * float(np.median(dv[tape])))
-    return _pieces(hue & ((ds >= need_s) | (dv >= need_v)), cfg.line_min_px)
+    mask = _pieces(hue & ((ds >= need_s) | (dv >= need_v)), cfg.line_min_px)
+    for k in 1 + np.flatnonzero(area >= 0.25 * area.max()):
+        if mask[lab == k].mean() < 0.5:
+            logger.warning("an orange piece of %d px (from pixel %d,%d) is left out as less vivid than the largest "
+                           "one: if it is the tape, the centre line is measured to something else - check "
+                           "trajectory.png, or pass --track-image without it", int(area[k - 1]),
+                           int(stats[k, cv2.CC_STAT_LEFT]), int(stats[k, cv2.CC_STAT_TOP]))
+    return mask
 
 
 def _pieces(mask, min_px):

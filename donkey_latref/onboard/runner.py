@@ -151,10 +151,12 @@ class OnnxRunner(object):
                                             % (self.model_path, self.providers, _first_line(exc)))
                 logger.warning("latref: %s failed its warm-up on %s (%s); trying %s", self.model_path,
                                self.providers, _first_line(exc), self._fallbacks[0])
+                self.session = None                # its GPU memory goes before the next provider asks for some
                 self.session = self._open_session()
                 self.providers = list(self.session.get_providers())
                 continue
             self.warmup_ms = (time.perf_counter() - t0) * 1000.0
+            self.providers = list(self.session.get_providers())   # onnxruntime may itself have fallen back
             break
         self.weights = self.metadata.get(META_WEIGHTS, "float32")
         logger.info("latref: %s model %s (%s weights) on %s, %d thread(s), contract %s, warm-up %s ms",

@@ -132,8 +132,8 @@ class LatrefTrainFilter(object):
     def _offline_tags(self, base_path, workdir=None):
         """{_index: tag} from the tub's scores.csv (the workdir's first, then TUB/latref/), cached per
         tub and re-read when it changes. Scores written for another tub once at this path, or
-        damaged, are passed over. This runs per record: two stats, and the files are read again only
-        when a stat (inode, size, mtime; of the scores or of the tub's manifest) changes."""
+        damaged, are passed over. This runs per record: a few stats, and the files are read again only
+        when a stat (inode, size, mtime; of the scores, the tub's manifest or a ledger) changes."""
         key = (str(base_path), str(workdir))
         cached = self._scores.get(key)
         manifest = _stat_key(os.path.join(str(base_path), "manifest.json"))
@@ -142,7 +142,8 @@ class LatrefTrainFilter(object):
             version = _stat_key(path)
             if version is None:
                 continue
-            version = (version, manifest, _stat_key(os.path.join(folder, LEDGER_JSON)))
+            ledgers = tuple(_stat_key(os.path.join(f, LEDGER_JSON)) for f in sidecar_candidates(base_path, workdir))
+            version = (version, manifest, ledgers)
             if cached is not None and cached[0] == path and cached[1] == version:
                 return cached[2]
             if self._passed_over.get(path) == version:
@@ -157,9 +158,10 @@ class LatrefTrainFilter(object):
             except (OSError, ValueError, KeyError) as exc:
                 self._pass_over(path, version, "latref: ignoring %s (%s)" % (path, exc))
                 continue
-            for index in _kept_by_owner(folder, mine, base_path):   # the owner put them back: trained on
-                if tags.get(index) == 1:
-                    tags[index] = 0
+            for sidecar in sidecar_candidates(base_path, workdir):    # the owner put them back: trained on
+                for index in _kept_by_owner(sidecar, mine, base_path):  # (either ledger: --apply may have
+                    if tags.get(index) == 1:                            # run with or without the workdir)
+                        tags[index] = 0
             flagged = sum(1 for v in tags.values() if v == 1)
             logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
             self._scores[key] = (path, version, tags)

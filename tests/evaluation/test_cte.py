@@ -60,6 +60,24 @@ def test_every_piece_of_a_dashed_tape_is_kept(sim_clip):
     assert np.nanmean(np.abs(res.cte - intact.cte)) < 0.03
 
 
+def test_a_more_vivid_orange_object_than_the_tape_is_warned_of(caplog):
+    """The tape's colour is read off the largest orange piece; where that is a vivid cable round the
+    room, the tape fails the second pass - and the tool says so instead of measuring to the cable."""
+    import logging
+    import cv2
+
+    def rgb(h, s, v):
+        return cv2.cvtColor(np.uint8([[[h, s, v]]]), cv2.COLOR_HSV2RGB)[0, 0].tolist()
+    img = np.zeros((480, 640, 3), np.uint8)
+    img[:] = rgb(0, 25, 130)                                                   # a grey floor
+    cv2.ellipse(img, (320, 240), (230, 160), 0, 0, 360, rgb(12, 150, 200), 4)  # the tape loop
+    cv2.polylines(img, [np.int32([[20, 20], [620, 30], [630, 460], [10, 470], [15, 60]])], False,
+                  rgb(10, 255, 255), 6)                                        # a vivid orange cable, longer
+    with caplog.at_level(logging.WARNING):
+        cte.orange_mask(img, cte.CteConfig())
+    assert any("is left out as less vivid than the largest" in r.getMessage() for r in caplog.records)
+
+
 def test_cli_writes_csv_summary_plot(sim_clip, tmp_path, capsys):
     from donkey_latref.cli import main
     out = tmp_path / "out"

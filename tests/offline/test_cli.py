@@ -297,6 +297,10 @@ def test_outputs_through_links_and_tilde_are_checked_where_they_land(tub_copy, f
     rc, _, err = latref("export", fitted_model, "--out", link)
     assert_one_line_error(rc, err, "latref never writes a tub's own files")
     assert (tub_copy / "manifest.json").read_bytes() == manifest
+    rc, _, err = latref("export", fitted_model, "--out", tub_copy / "models" / "d.onnx")     # deeper in the tub
+    assert_one_line_error(rc, err, "inside the tub")
+    rc, _, err = latref("export", fitted_model, "--out", tub_copy / "latref" / "d.onnx")     # its sidecar: fine
+    assert rc == 0, err
     home = tmp_path / "home"
     home.mkdir()
     import subprocess

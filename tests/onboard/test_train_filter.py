@@ -95,6 +95,9 @@ def test_records_the_owner_undeleted_after_an_apply_are_trained_on(tmp_path):
     ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [20, 21])          # a re-run flags it again
     assert ledger.read_ledger(sidecar_dir(tub))["kept_by_owner"] == [21]
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i != 20]
+    work = tmp_path / "work"                      # scores re-made under a --workdir, the ledger in the tub
+    write_scores(sidecar_dir(tub, work), [(i, "1" if i in (20, 21) else "0") for i in range(N)])
+    assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i != 20]
 
 def test_switches(tmp_path):
     tub = make_tub(tmp_path / "tub")
