@@ -42,6 +42,11 @@ def main(argv=None):
     return dispatch(parser, args)
 
 
+#: what the `[train]` / `[bench]` extras bring: a command that needs one of them on a car says so in one line
+TRAINING_MACHINE_MODULES = ("torch", "onnx", "matplotlib", "scipy", "sklearn", "pandas", "tqdm", "cleanvision",
+                            "threadpoolctl", "donkeycar")
+
+
 def dispatch(parser, args):
     """Run the chosen handler: a LatrefError is one line and exit 2, Ctrl-C exit 130."""
     if not getattr(args, "handler", None):
@@ -53,6 +58,13 @@ def dispatch(parser, args):
         return rc
     except LatrefError as exc:
         print("latref: error: %s" % exc, file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] not in TRAINING_MACHINE_MODULES:
+            raise                   # a module of ours or the car's missing: a broken install, keep the traceback
+        print("latref: error: `latref %s` needs %s, which this Python lacks: it runs on the training machine "
+              "(pip install \"donkey-latref[train]\"); on the car only `install-template` is needed"
+              % (getattr(args, "command", "") or "", exc.name), file=sys.stderr)
         return 2
     except BrokenPipeError as exc:
         if _stdout_closed():    # `latref ... | head`: the reader has all it wanted; no error, no traceback at exit

@@ -59,11 +59,21 @@ def provider_fallbacks(wanted):
 
 
 def choose_providers(requested=None, available=None):
-    """The requested providers (default TensorRT, CUDA, CPU) that this onnxruntime has, in order."""
+    """The requested providers (default TensorRT, CUDA, CPU) that this onnxruntime has, in order.
+    One name is a list of one (``LATREF_PROVIDERS = "CPUExecutionProvider"``); a name onnxruntime
+    does not know at all (a typo) is warned of, where one it knows but lacks here is skipped quietly."""
+    known = None
     if available is None:
         import onnxruntime
         available = onnxruntime.get_available_providers()
+        known = getattr(onnxruntime, "get_all_providers", lambda: None)()
+    if isinstance(requested, str):
+        requested = [requested]
     requested = list(requested) if requested else list(DEFAULT_PROVIDERS)
+    for name in requested:
+        if known and name not in known:
+            logger.warning("latref: %r is not an onnxruntime execution provider name (they are spelt like %s); "
+                           "skipped", name, ", ".join(DEFAULT_PROVIDERS))
     chosen = [p for p in requested if p in available]
     if not chosen:
         raise OnboardModelError("none of the execution providers %s is available in this onnxruntime (it has %s)"
@@ -111,6 +121,9 @@ class OnnxRunner(object):
         self.model_path = os.path.expanduser(str(model_path or ""))
         if not self.model_path:
             raise OnboardModelError("no model file given")
+        if os.path.isdir(self.model_path):
+            raise OnboardModelError("%s is a folder; give the .onnx file `latref export` (detector) or `latref "
+                                    "train-pilot` (pilot) wrote" % self.model_path)
         if not os.path.isfile(self.model_path):
             raise OnboardModelError("model file %s does not exist" % self.model_path)
         options = onnxruntime.SessionOptions()

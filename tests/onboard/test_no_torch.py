@@ -58,3 +58,24 @@ def test_the_blocker_really_blocks():
     proc = subprocess.run([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           universal_newlines=True, timeout=60)
     assert proc.returncode != 0 and "blocked for this test: torch" in proc.stderr
+
+
+def test_a_training_command_on_a_car_without_torch_is_one_line(tmp_path):
+    """`latref export` in a car's venv (no torch): one line that says where it runs, no traceback."""
+    code = r'''
+import importlib.abc, sys
+class Absent(importlib.abc.MetaPathFinder):          # as if torch were not installed at all
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == "torch":
+            raise ModuleNotFoundError("No module named %r" % name, name=name)
+        return None
+sys.meta_path.insert(0, Absent())
+from donkey_latref.cli import main
+sys.exit(main(sys.argv[1:]))
+'''
+    proc = subprocess.run([sys.executable, "-c", code, "export", str(tmp_path), "--out", str(tmp_path / "d.onnx")],
+                          cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True,
+                          timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "`latref export` needs torch" in lines[0] and "training machine" in lines[0]

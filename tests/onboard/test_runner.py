@@ -204,3 +204,16 @@ def test_tensorrt_failing_goes_on_to_cuda_and_a_failed_warm_up_down_the_list(det
     seen.clear()
     with pytest.raises(OnboardModelError, match="fails its warm-up inference"):
         OnnxRunner(detector_onnx, providers=[trt, cuda])                       # nothing left to go down to
+
+
+def test_provider_names_and_model_paths_as_a_car_owner_writes_them(detector_onnx, tmp_path, caplog):
+    """LATREF_PROVIDERS as one string; a typo in a provider name; a model path that is a folder."""
+    import logging
+    assert OnnxRunner(detector_onnx, providers="CPUExecutionProvider").providers == ["CPUExecutionProvider"]
+    with caplog.at_level(logging.WARNING):
+        r = OnnxRunner(detector_onnx, providers=["CUDAExecutionProvder", "CPUExecutionProvider"])
+    assert r.providers == ["CPUExecutionProvider"]
+    assert any("'CUDAExecutionProvder' is not an onnxruntime execution provider name" in rec.getMessage()
+               for rec in caplog.records)
+    with pytest.raises(OnboardModelError, match="is a folder; give the .onnx file"):
+        OnnxRunner(tmp_path)
