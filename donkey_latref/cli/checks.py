@@ -57,12 +57,18 @@ def _tub_holding(path):
     below = None                                   # the first folder under ``folder`` on the way to path
     folder = path
     while True:
-        if os.path.isfile(os.path.join(folder, "manifest.json")):
+        if _is_tub_folder(folder):
             return None if below == "latref" else folder
         parent = os.path.dirname(folder)
         if parent == folder:
             return None
         below, folder = os.path.basename(folder), parent
+
+
+def _is_tub_folder(folder):
+    """A donkeycar tub v2 folder: manifest.json beside images/ (a web app's or an extension's own
+    manifest.json somewhere up the path is not a tub)."""
+    return os.path.isfile(os.path.join(folder, "manifest.json")) and os.path.isdir(os.path.join(folder, "images"))
 
 
 def _refuse_tub_path(path, what):

@@ -301,6 +301,11 @@ def test_outputs_through_links_and_tilde_are_checked_where_they_land(tub_copy, f
     assert_one_line_error(rc, err, "inside the tub")
     rc, _, err = latref("export", fitted_model, "--out", tub_copy / "latref" / "d.onnx")     # its sidecar: fine
     assert rc == 0, err
+    webapp = tmp_path / "webapp"                  # a web app's manifest.json up the path is not a tub
+    (webapp / "models").mkdir(parents=True)
+    (webapp / "manifest.json").write_text('{"name": "my app"}')
+    rc, _, err = latref("export", fitted_model, "--out", webapp / "models" / "d.onnx")
+    assert rc == 0, err
     home = tmp_path / "home"
     home.mkdir()
     import subprocess
