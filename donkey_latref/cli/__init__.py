@@ -60,11 +60,12 @@ def dispatch(parser, args):
         print("latref: error: %s" % exc, file=sys.stderr)
         return 2
     except ModuleNotFoundError as exc:
-        if (exc.name or "").split(".")[0] not in TRAINING_MACHINE_MODULES:
-            raise                   # a module of ours or the car's missing: a broken install, keep the traceback
+        package = (exc.name or "").split(".")[0]
+        if package not in TRAINING_MACHINE_MODULES or _installed(package):
+            raise                   # ours, a typo, or a too-old package: a bug or a broken install, keep the traceback
         print("latref: error: `latref %s` needs %s, which this Python lacks: it runs on the training machine "
               "(pip install \"donkey-latref[train]\"); on the car only `install-template` is needed"
-              % (getattr(args, "command", "") or "", exc.name), file=sys.stderr)
+              % (getattr(args, "command", "") or "", package), file=sys.stderr)
         return 2
     except BrokenPipeError as exc:
         if _stdout_closed():    # `latref ... | head`: the reader has all it wanted; no error, no traceback at exit
@@ -81,6 +82,14 @@ def dispatch(parser, args):
 
 
 
+def _installed(package):
+    import importlib.util
+    try:
+        return importlib.util.find_spec(package) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def _stdout_closed():
     """Whether stdout's reader has gone (then stdout writes to devnull from here, for Python's exit
     flush). Where poll() is missing (Windows) a broken pipe is taken for stdout's."""
@@ -90,7 +99,7 @@ def _stdout_closed():
         fd = sys.stdout.fileno()
         poller = select.poll()
         poller.register(fd, select.POLLOUT)
-        closed = any(ev & select.POLLERR for _, ev in poller.poll(0))
+        closed = any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))   # Linux / BSD
     except (AttributeError, OSError, ValueError):
         closed = True
     if closed:

@@ -10,6 +10,7 @@ import os
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import is_writable, nearest_existing
+from donkey_latref.onboard.train_filter import SIDECAR as SIDECAR_NAME   # the one folder of a tub latref writes
 
 
 def _number(kind, text, lowest, strict):
@@ -50,29 +51,37 @@ def _writable_parent(path):
         raise LatrefError("cannot write %s: %s is read-only" % (path, parent))
 
 
-def _tub_holding(path):
-    """The tub ``path`` would write into (the tub folder itself or anything below it but its
-    ``latref/`` sidecar, through which alone latref writes into a tub), or None."""
+def _tub_holding(path, folder_ok=False):
+    """The tub ``path`` would write into (the tub folder itself or anything below it but inside its
+    ``latref/`` sidecar, through which alone latref writes into a tub), or None. ``folder_ok``: the
+    sidecar folder itself is fine as an output folder (never as a file: it would block the sidecar)."""
     path = os.path.abspath(path)
-    below = None                                   # the first folder under ``folder`` on the way to path
+    below, deeper = None, False                    # the first part under ``folder`` on the way to path
     folder = path
     while True:
         if _is_tub_folder(folder):
-            return None if below == "latref" else folder
+            return None if below == SIDECAR_NAME and (deeper or folder_ok) else folder
         parent = os.path.dirname(folder)
         if parent == folder:
             return None
+        deeper = below is not None
         below, folder = os.path.basename(folder), parent
 
 
 def _is_tub_folder(folder):
-    """A donkeycar tub v2 folder: manifest.json beside images/ (a web app's or an extension's own
-    manifest.json somewhere up the path is not a tub)."""
-    return os.path.isfile(os.path.join(folder, "manifest.json")) and os.path.isdir(os.path.join(folder, "images"))
+    """A donkeycar tub v2 folder: images/ beside a manifest.json whose first line is the JSON list of
+    the record's inputs (a web app's or a browser extension's manifest.json is one JSON object)."""
+    if not os.path.isdir(os.path.join(folder, "images")):
+        return False
+    try:
+        with open(os.path.join(folder, "manifest.json")) as fh:
+            return isinstance(json.loads(fh.readline(65536)), list)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
 
 
-def _refuse_tub_path(path, what):
-    tub = _tub_holding(path)
+def _refuse_tub_path(path, what, folder_ok=False):
+    tub = _tub_holding(path, folder_ok)
     if tub is not None:
         raise LatrefError("%s %s is %s tub %s; give a path outside it (latref never writes a tub's own files)"
                           % (what, path, "the" if os.path.abspath(path) == tub else "inside the", tub))
@@ -108,8 +117,8 @@ def check_output_dir(path, what="--out", ours=None, purpose="the model"):
     path = _check_path_text(path, what)
     if os.path.exists(path) and not os.path.isdir(path):
         raise LatrefError("%s %s is a file; give a folder for %s" % (what, path, purpose))
-    _refuse_tub_path(path, what)
-    _refuse_tub_path(os.path.realpath(path), what)
+    _refuse_tub_path(path, what, folder_ok=True)
+    _refuse_tub_path(os.path.realpath(path), what, folder_ok=True)
     if os.path.isdir(path):
         if not is_writable(path):
             raise LatrefError("cannot write %s: the folder is read-only" % path)

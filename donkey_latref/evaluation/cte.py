@@ -178,6 +178,10 @@ def orange_mask(rgb, cfg: CteConfig):
     need_s = max(cfg.orange_contrast, cfg.tape_share * float(np.median(ds[tape])))
     need_v = max(cfg.orange_contrast, cfg.tape_share * float(np.median(dv[tape])))
     mask = _pieces(hue & ((ds >= need_s) | (dv >= need_v)), cfg.line_min_px)
+    kept = float(mask[tape].mean())
+    if kept < 0.6:          # 0.74-0.96 on the simulated floors: a glare or a duller stretch of the tape is lost
+        logger.warning("only %.0f%% of the largest orange piece passes as tape: a less vivid stretch of it (glare, "
+                       "another tape) may be left out - check trajectory.png", 100 * kept)
     for k in 1 + np.flatnonzero(area >= 0.25 * area.max()):
         if mask[lab == k].mean() < 0.5:
             logger.warning("an orange piece of %d px (from pixel %d,%d) is left out as less vivid than the largest "

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import is_writable, tub_identity
-from donkey_latref.onboard.train_filter import LEDGER_JSON
+from donkey_latref.onboard.train_filter import LEDGER_JSON, WRITE_KEY   # WRITE_KEY: see ``_settle``
 from donkey_latref.offline.tagging import (SUMMARY_JSON, atomic_write_text, commit_write, read_summary,
                                           stage_write, write_summary)
 from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
@@ -93,11 +93,11 @@ def _settle(ledger, tub_path, path):
     ours_before, ours_after = set(pending["ours_before"]), set(pending["ours_after"])
     stamped = "write_after" in pending
     write_before, write_after = pending.get("write_before"), pending.get("write_after")
-    state = None                         # latref's deletions in the state the manifest was left in
+    state, ledger["write"] = None, None  # latref's deletions in the state the manifest was left in
     if stamped and write_after is not None and stamp == write_after:
-        state = ours_after
+        state, ledger["write"] = ours_after, write_after
     elif stamped and write_before is not None and stamp == write_before:
-        state = ours_before
+        state, ledger["write"] = ours_before, write_before
     elif stamped and write_after is None and write_before is not None and stamp is None:
         state = ours_after               # a restore's write, which takes the stamp out, happened
     elif now == set(pending["after"]):
@@ -116,8 +116,6 @@ def _settle(ledger, tub_path, path):
     ledger["deleted_by_latref"] = sorted(ours)
 
 
-#: the manifest session-line key where each latref manifest write leaves its id (see ``_settle``)
-WRITE_KEY = "latref_write"
 
 
 @contextlib.contextmanager
@@ -225,6 +223,7 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
     commit_write(staged, manifest)
     del ledger["pending"]
     ledger["deleted_by_latref"] = sorted(ours_after)
+    ledger["write"] = write_after         # the manifest latref left: see ``_undone_by_owner``
     atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
 
 
@@ -259,6 +258,22 @@ def check_can_apply(tub: TubIndex, sidecar: Path = None):
                           "(`latref restore %s`) or --apply without --workdir" % (own / LEDGER_JSON, tub.path))
 
 
+def _undone_by_owner(ledger, tub_path, missing):
+    """Which of latref's deletions ``missing`` from the manifest the owner undid in donkey ui: all of
+    them while the manifest is the one latref last wrote, edited since (donkeycar keeps the write
+    stamp through its own saves); none where it is another file - a copy from the car or a backup put
+    back, which never saw latref's write - so those are deleted again if still flagged."""
+    if not missing:
+        return set()
+    if ledger.get("write") and read_manifest_lines(Path(tub_path))[3].get(WRITE_KEY) == ledger["write"]:
+        return set(missing)
+    logger.warning("%s: %d of latref's soft-deletions are gone from the manifest, which %s; they are not taken "
+                   "for the owner's undeletes", Path(tub_path).name, len(missing),
+                   "is not the one latref wrote (a copy or a backup put back?)" if ledger.get("write") else
+                   "latref wrote before it recorded its writes")
+    return set()
+
+
 def _kept_by_owner(ledger):
     """latref's deletions the owner undid in donkey ui (the ledger's ``kept_by_owner``), as a set."""
     return set(ledger.get("kept_by_owner", []))
@@ -278,7 +293,7 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
         current = manifest_deleted(tub.path)
         recorded = set(ledger["deleted_by_latref"])
         ours = recorded & current
-        kept = _kept_by_owner(ledger) | (recorded - current)    # latref's, restored by the owner in donkey ui
+        kept = _kept_by_owner(ledger) | _undone_by_owner(ledger, tub.path, recorded - current)
         ledger["deleted_by_latref"], ledger["kept_by_owner"] = sorted(ours), sorted(kept)
         owner = current - ours
         wanted = set(int(i) for i in flagged_indexes)
@@ -325,7 +340,7 @@ def restore(tub_path: Path, sidecar: Path):
         current = manifest_deleted(tub_path)
         restored = current & ours
         ledger["deleted_by_latref"] = sorted(restored)
-        ledger["kept_by_owner"] = sorted(_kept_by_owner(ledger) | (ours - current))
+        ledger["kept_by_owner"] = sorted(_kept_by_owner(ledger) | _undone_by_owner(ledger, tub_path, ours - current))
         ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
                                   "restored": len(restored)})
         _write_change(sidecar, ledger, tub_path, current, current - ours, set(), stamp=False)

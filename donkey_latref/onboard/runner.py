@@ -67,11 +67,11 @@ def choose_providers(requested=None, available=None):
         import onnxruntime
         available = onnxruntime.get_available_providers()
         known = getattr(onnxruntime, "get_all_providers", lambda: None)()
-    if isinstance(requested, str):
-        requested = [requested]
+    if isinstance(requested, str):        # one name, or several written "A,B"
+        requested = [p.strip() for p in requested.split(",") if p.strip()]
     requested = list(requested) if requested else list(DEFAULT_PROVIDERS)
     for name in requested:
-        if known and name not in known:
+        if known and isinstance(name, str) and name not in known:
             logger.warning("latref: %r is not an onnxruntime execution provider name (they are spelt like %s); "
                            "skipped", name, ", ".join(DEFAULT_PROVIDERS))
     chosen = [p for p in requested if p in available]
@@ -156,21 +156,25 @@ class OnnxRunner(object):
         self.warmup_ms = None
         while warmup:
             t0 = time.perf_counter()
+            failure = None
             try:
                 self.run(np.zeros(self.input_shape, dtype=np.float32))
             except Exception as exc:       # e.g. CUDA out of memory on a 4 GB Nano, a TensorRT engine build
-                if not self._fallbacks:
-                    raise OnboardModelError("%s fails its warm-up inference on %s: %s"
-                                            % (self.model_path, self.providers, _first_line(exc)))
-                logger.warning("latref: %s failed its warm-up on %s (%s); trying %s", self.model_path,
-                               self.providers, _first_line(exc), self._fallbacks[0])
-                self.session = None                # its GPU memory goes before the next provider asks for some
-                self.session = self._open_session()
-                self.providers = list(self.session.get_providers())
-                continue
-            self.warmup_ms = (time.perf_counter() - t0) * 1000.0
-            self.providers = list(self.session.get_providers())   # onnxruntime may itself have fallen back
-            break
+                failure = _first_line(exc)
+            if failure is None:
+                self.warmup_ms = (time.perf_counter() - t0) * 1000.0
+                self.providers = list(self.session.get_providers())   # onnxruntime may itself have fallen back
+                break
+            if not self._fallbacks:
+                raise OnboardModelError("%s fails its warm-up inference on %s: %s"
+                                        % (self.model_path, self.providers, failure))
+            logger.warning("latref: %s failed its warm-up on %s (%s); trying %s", self.model_path,
+                           self.providers, failure, self._fallbacks[0])
+            # out of the except block, so no traceback holds the failed session: its GPU memory goes
+            # before the next provider asks for some
+            self.session = None
+            self.session = self._open_session()
+            self.providers = list(self.session.get_providers())
         self.weights = self.metadata.get(META_WEIGHTS, "float32")
         logger.info("latref: %s model %s (%s weights) on %s, %d thread(s), contract %s, warm-up %s ms",
                     self.kind, self.model_id or os.path.basename(self.model_path), self.weights, self.providers[0],

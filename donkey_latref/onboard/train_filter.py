@@ -42,6 +42,7 @@ ANOMALY_KEY = "latref/anomaly"
 SIDECAR = "latref"
 SCORES_CSV = "scores.csv"
 LEDGER_JSON = "ledger.json"       # offline/ledger.py writes it (the car side reads only its kept_by_owner)
+WRITE_KEY = "latref_write"        # offline/ledger.py: the manifest session-line key of latref's last write
 SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
 
 
@@ -206,20 +207,22 @@ def _scored_tub_id(sidecar):
 
 def _kept_by_owner(sidecar, tub_id, tub_path):
     """_index values latref soft-deleted that the owner undeleted in donkey ui: the ledger's
-    ``kept_by_owner`` (offline/ledger.py) and its deletions the manifest no longer holds (undone
-    since latref last ran; not while an apply was cut off: its journal is settled by the next run).
-    Empty without a ledger, or for a ledger of another tub."""
+    ``kept_by_owner`` (offline/ledger.py) and its deletions the manifest no longer holds, undone
+    since latref last ran - only while the manifest is the one latref last wrote (its write stamp:
+    a copy or a backup put back lost latref's deletions, not the owner's word) and no apply was cut
+    off (its journal is settled by the next run). Empty without a ledger, or one of another tub."""
     try:
         with open(os.path.join(sidecar, LEDGER_JSON)) as f:
             ledger = json.load(f)
         if tub_id and ledger.get("tub_id") and str(ledger["tub_id"]) != tub_id:
             return set()
         kept = set(int(i) for i in ledger.get("kept_by_owner", []))
-        if not ledger.get("pending"):
+        if not ledger.get("pending") and ledger.get("write"):
             with open(os.path.join(str(tub_path), "manifest.json")) as f:
                 lines = [ln for ln in f.read().split("\n") if ln.strip()]
-            deleted = set(int(i) for i in json.loads(lines[4]).get("deleted_indexes", []))
-            kept |= set(int(i) for i in ledger.get("deleted_by_latref", [])) - deleted
+            if json.loads(lines[3]).get(WRITE_KEY) == ledger["write"]:     # the manifest latref last wrote,
+                deleted = set(int(i) for i in json.loads(lines[4]).get("deleted_indexes", []))   # edited since
+                kept |= set(int(i) for i in ledger.get("deleted_by_latref", [])) - deleted
         return kept
     except (OSError, ValueError, TypeError, AttributeError, IndexError):
         return set()

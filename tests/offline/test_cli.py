@@ -301,9 +301,16 @@ def test_outputs_through_links_and_tilde_are_checked_where_they_land(tub_copy, f
     assert_one_line_error(rc, err, "inside the tub")
     rc, _, err = latref("export", fitted_model, "--out", tub_copy / "latref" / "d.onnx")     # its sidecar: fine
     assert rc == 0, err
-    webapp = tmp_path / "webapp"                  # a web app's manifest.json up the path is not a tub
+    import shutil
+    fresh = tmp_path / "fresh"                    # a tub with no latref/ yet: a file of that name would block it
+    shutil.copytree(str(tub_copy), str(fresh), ignore=shutil.ignore_patterns("latref"))
+    rc, _, err = latref("export", fitted_model, "--out", fresh / "latref")
+    assert_one_line_error(rc, err, "inside the tub")
+    assert not (fresh / "latref").exists()
+    webapp = tmp_path / "webapp"                  # a web app's / extension's manifest.json up the path: not a tub
     (webapp / "models").mkdir(parents=True)
-    (webapp / "manifest.json").write_text('{"name": "my app"}')
+    (webapp / "images").mkdir()
+    (webapp / "manifest.json").write_text('{\n "manifest_version": 3\n}\n')
     rc, _, err = latref("export", fitted_model, "--out", webapp / "models" / "d.onnx")
     assert rc == 0, err
     home = tmp_path / "home"

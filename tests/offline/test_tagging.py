@@ -96,6 +96,20 @@ def test_a_record_the_owner_undeleted_is_never_deleted_again(tub_copy):
     assert _deleted(tub_copy) == {10, 13}
     assert ledger.read_ledger(sc)["kept_by_owner"] == [11, 12]
 
+
+def test_a_manifest_put_back_from_a_copy_is_not_the_owners_word(tub_copy, caplog):
+    """The pre-apply manifest copied back (an rsync from the car, a backup): latref's deletions are
+    gone because the file never saw them, not because the owner undid them - they are redone."""
+    import logging
+    sc = sidecar_dir(tub_copy)
+    before = (tub_copy / "manifest.json").read_text()
+    ledger.apply_tags(open_tub(tub_copy), sc, [20, 21])
+    (tub_copy / "manifest.json").write_text(before)
+    with caplog.at_level(logging.WARNING):
+        assert ledger.apply_tags(open_tub(tub_copy), sc, [20, 21]) == (2, 0)
+    assert _deleted(tub_copy) == {20, 21} and ledger.read_ledger(sc)["kept_by_owner"] == []
+    assert any("not the one latref wrote" in r.getMessage() for r in caplog.records)
+
 def test_a_ledger_of_another_tub_at_the_same_path_is_refused(tub_copy, tmp_path):
     """`--workdir` sidecars are keyed by the path: a new tub recorded where an old one was must
     not have the old ledger undo the new owner's deletions."""

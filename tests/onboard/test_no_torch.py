@@ -79,3 +79,15 @@ sys.exit(main(sys.argv[1:]))
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "`latref export` needs torch" in lines[0] and "training machine" in lines[0]
+
+
+def test_a_missing_submodule_of_an_installed_package_keeps_its_traceback():
+    """Only an absent package is the car-has-no-torch case; a typo or a too-old package is a bug."""
+    import argparse
+    import pytest
+    from donkey_latref.cli import dispatch
+
+    def handler(args):
+        import matplotlib.no_such_module  # noqa: F401
+    with pytest.raises(ModuleNotFoundError):
+        dispatch(argparse.ArgumentParser(), argparse.Namespace(handler=handler, command="report"))

@@ -210,6 +210,8 @@ def test_provider_names_and_model_paths_as_a_car_owner_writes_them(detector_onnx
     """LATREF_PROVIDERS as one string; a typo in a provider name; a model path that is a folder."""
     import logging
     assert OnnxRunner(detector_onnx, providers="CPUExecutionProvider").providers == ["CPUExecutionProvider"]
+    assert OnnxRunner(detector_onnx, providers="CUDAExecutionProvider, CPUExecutionProvider").providers == \
+        ["CPUExecutionProvider"]
     with caplog.at_level(logging.WARNING):
         r = OnnxRunner(detector_onnx, providers=["CUDAExecutionProvder", "CPUExecutionProvider"])
     assert r.providers == ["CPUExecutionProvider"]

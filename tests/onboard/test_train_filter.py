@@ -218,3 +218,16 @@ def test_plain_dicts_and_pickling():
     assert f({"_index": 1}) is True
     g = pickle.loads(pickle.dumps(f))
     assert isinstance(g, LatrefTrainFilter) and g({"latref/anomaly": True}) is False
+
+
+def test_a_manifest_put_back_from_a_copy_keeps_latrefs_tags(tmp_path):
+    """The pre-apply manifest copied back over the tub (an rsync from the car): its records are live
+    again because the file never saw latref's deletions - donkey train still drops the tagged ones."""
+    from donkey_latref.offline import ledger
+    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    tub = make_tub(tmp_path / "tub", live_tags=False)
+    write_scores(tub / "latref", [(i, "1" if i in (20, 21) else "0") for i in range(N)])
+    before = (tub / "manifest.json").read_text()
+    ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [20, 21])
+    (tub / "manifest.json").write_text(before)
+    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (20, 21)]
