@@ -14,8 +14,8 @@ baselines the image signals are judged against (``static_baseline.npy``, and
 """
 import hashlib
 import json
-import os
 import logging
+import os
 from pathlib import Path
 
 import numpy as np

@@ -18,14 +18,13 @@ from pathlib import Path
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import is_writable, tub_identity
-from donkey_latref.onboard.train_filter import LEDGER_JSON, WRITE_KEY   # WRITE_KEY: see ``_settle``
+from donkey_latref.onboard.train_filter import LEDGER_JSON, WRITE_KEY, manifest_is_latrefs  # WRITE_KEY: ``_settle``
 from donkey_latref.offline.tagging import (SUMMARY_JSON, atomic_write_text, commit_write, read_summary,
                                           stage_write, write_summary)
 from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
 from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
 
 logger = logging.getLogger(__name__)
-
 
 
 def read_ledger(sidecar: Path, tub_path: Path = None):
@@ -107,15 +106,13 @@ def _settle(ledger, tub_path, path):
     if state is not None:
         ours = state & now
         # what of that state is live now the owner undid in donkey ui since: theirs to keep
-        ledger["kept_by_owner"] = sorted(set(ledger.get("kept_by_owner", [])) | (state - now))
+        ledger["kept_by_owner"] = sorted(_kept_by_owner(ledger) | (state - now))
     else:
         ours = ours_before & ours_after & now
         logger.warning("latref: %s: the last apply/restore was interrupted and the manifest lost latref's write "
                        "stamp since; counting %d deletion(s) as latref's (the others stay as they are)",
                        path, len(ours))
     ledger["deleted_by_latref"] = sorted(ours)
-
-
 
 
 @contextlib.contextmanager
@@ -265,7 +262,7 @@ def _undone_by_owner(ledger, tub_path, missing):
     back, which never saw latref's write - so those are deleted again if still flagged."""
     if not missing:
         return set()
-    if ledger.get("write") and read_manifest_lines(Path(tub_path))[3].get(WRITE_KEY) == ledger["write"]:
+    if manifest_is_latrefs(ledger, read_manifest_lines(Path(tub_path))[3]):
         return set(missing)
     logger.warning("%s: %d of latref's soft-deletions are gone from the manifest, which %s; they are not taken "
                    "for the owner's undeletes", Path(tub_path).name, len(missing),
@@ -298,9 +295,10 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
         owner = current - ours
         wanted = set(int(i) for i in flagged_indexes)
         flagged = wanted - owner - kept
-        if wanted & kept - current:
+        stay_live = wanted & kept - current
+        if stay_live:
             logger.info("%s: %d flagged record(s) stay live: the owner restored them in donkey ui after latref "
-                        "soft-deleted them", tub.path.name, len(wanted & kept - current))
+                        "soft-deleted them", tub.path.name, len(stay_live))
         added, undone = flagged - current, ours - flagged
         ledger["tub_id"] = tub_identity(tub.path)
         ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "apply",

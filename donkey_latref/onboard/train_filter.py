@@ -138,12 +138,15 @@ class LatrefTrainFilter(object):
         key = (str(base_path), str(workdir))
         cached = self._scores.get(key)
         manifest = _stat_key(os.path.join(str(base_path), "manifest.json"))
-        for folder in sidecar_candidates(base_path, workdir):
+        folders = sidecar_candidates(base_path, workdir)
+        ledgers = None
+        for folder in folders:
             path = os.path.join(folder, SCORES_CSV)
             version = _stat_key(path)
             if version is None:
                 continue
-            ledgers = tuple(_stat_key(os.path.join(f, LEDGER_JSON)) for f in sidecar_candidates(base_path, workdir))
+            if ledgers is None:
+                ledgers = tuple(_stat_key(os.path.join(f, LEDGER_JSON)) for f in folders)
             version = (version, manifest, ledgers)
             if cached is not None and cached[0] == path and cached[1] == version:
                 return cached[2]
@@ -159,7 +162,7 @@ class LatrefTrainFilter(object):
             except (OSError, ValueError, KeyError) as exc:
                 self._pass_over(path, version, "latref: ignoring %s (%s)" % (path, exc))
                 continue
-            for sidecar in sidecar_candidates(base_path, workdir):    # the owner put them back: trained on
+            for sidecar in folders:                                   # the owner put them back: trained on
                 for index in _kept_by_owner(sidecar, mine, base_path):  # (either ledger: --apply may have
                     if tags.get(index) == 1:                            # run with or without the workdir)
                         tags[index] = 0
@@ -205,6 +208,14 @@ def _scored_tub_id(sidecar):
         return ""
 
 
+def manifest_is_latrefs(ledger, session_line):
+    """Whether the manifest whose session line (its 4th JSON line) is ``session_line`` is the one
+    latref last wrote, edited since or not (donkeycar keeps the write stamp through its own saves):
+    only then is a deletion of latref's missing from it the owner's undelete. A copy or a backup
+    put back never saw latref's write."""
+    return bool(ledger.get("write")) and session_line.get(WRITE_KEY) == ledger["write"]
+
+
 def _kept_by_owner(sidecar, tub_id, tub_path):
     """_index values latref soft-deleted that the owner undeleted in donkey ui: the ledger's
     ``kept_by_owner`` (offline/ledger.py) and its deletions the manifest no longer holds, undone
@@ -217,10 +228,10 @@ def _kept_by_owner(sidecar, tub_id, tub_path):
         if tub_id and ledger.get("tub_id") and str(ledger["tub_id"]) != tub_id:
             return set()
         kept = set(int(i) for i in ledger.get("kept_by_owner", []))
-        if not ledger.get("pending") and ledger.get("write"):
+        if not ledger.get("pending"):
             with open(os.path.join(str(tub_path), "manifest.json")) as f:
                 lines = [ln for ln in f.read().split("\n") if ln.strip()]
-            if json.loads(lines[3]).get(WRITE_KEY) == ledger["write"]:     # the manifest latref last wrote,
+            if manifest_is_latrefs(ledger, json.loads(lines[3])):          # the manifest latref last wrote,
                 deleted = set(int(i) for i in json.loads(lines[4]).get("deleted_indexes", []))   # edited since
                 kept |= set(int(i) for i in ledger.get("deleted_by_latref", [])) - deleted
         return kept
