@@ -46,22 +46,35 @@ class OnboardModelError(LatrefError):
     """A model file the car cannot use; the message says why in one line."""
 
 
+def provider_name(entry):
+    """The name of one provider entry: a name, or onnxruntime's (name, options) pair."""
+    if isinstance(entry, str):
+        return entry
+    if isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[0], str) \
+            and isinstance(entry[1], dict):
+        return entry[0]
+    raise OnboardModelError("execution provider %r is neither a name nor a (name, {options}) pair "
+                            "(LATREF_PROVIDERS)" % (entry,))
+
+
 def provider_fallbacks(wanted):
     """The provider lists to try in turn: as asked, then without TensorRT (its engine build is what
     fails most on a Jetson: a read-only trt_cache, its 1 GB workspace), then the CPU alone."""
     chain = [list(wanted)]
-    without_trt = [p for p in wanted if p != "TensorrtExecutionProvider"]
+    names = [provider_name(p) for p in wanted]
+    without_trt = [p for p, n in zip(wanted, names) if n != "TensorrtExecutionProvider"]
     if without_trt and without_trt != chain[-1]:
         chain.append(without_trt)
-    if "CPUExecutionProvider" in wanted and chain[-1] != ["CPUExecutionProvider"]:
-        chain.append(["CPUExecutionProvider"])
+    if "CPUExecutionProvider" in names and [provider_name(p) for p in chain[-1]] != ["CPUExecutionProvider"]:
+        chain.append([wanted[names.index("CPUExecutionProvider")]])
     return chain
 
 
 def choose_providers(requested=None, available=None):
     """The requested providers (default TensorRT, CUDA, CPU) that this onnxruntime has, in order.
-    One name is a list of one (``LATREF_PROVIDERS = "CPUExecutionProvider"``); a name onnxruntime
-    does not know at all (a typo) is warned of, where one it knows but lacks here is skipped quietly."""
+    One name is a list of one (``LATREF_PROVIDERS = "CPUExecutionProvider"``); an entry may be
+    onnxruntime's (name, {options}) pair. A name onnxruntime does not know at all (a typo) is
+    warned of, where one it knows but lacks here is skipped quietly."""
     known = None
     if available is None:
         import onnxruntime
@@ -69,25 +82,33 @@ def choose_providers(requested=None, available=None):
         known = getattr(onnxruntime, "get_all_providers", lambda: None)()
     if isinstance(requested, str):        # one name, or several written "A,B"
         requested = [p.strip() for p in requested.split(",") if p.strip()]
+    elif isinstance(requested, tuple) and len(requested) == 2 and isinstance(requested[1], dict):
+        requested = [requested]           # one (name, options) pair
     requested = list(requested) if requested else list(DEFAULT_PROVIDERS)
-    for name in requested:
-        if known and isinstance(name, str) and name not in known:
+    for entry in requested:
+        name = provider_name(entry)
+        if known and name not in known:
             logger.warning("latref: %r is not an onnxruntime execution provider name (they are spelt like %s); "
                            "skipped", name, ", ".join(DEFAULT_PROVIDERS))
-    chosen = [p for p in requested if p in available]
+    chosen = [p for p in requested if provider_name(p) in available]
     if not chosen:
         raise OnboardModelError("none of the execution providers %s is available in this onnxruntime (it has %s)"
-                                % (requested, list(available)))
+                                % ([provider_name(p) for p in requested], list(available)))
     return chosen
 
 
-def _provider_entry(name, model_path):
-    """A provider name, or (name, options) where the defaults would hurt a car."""
+def _provider_entry(entry, model_path):
+    """A provider name, or (name, options): the car's own options where onnxruntime's defaults would
+    hurt it, under any the config gives."""
+    name = provider_name(entry)
+    options = {}
     if name == "TensorrtExecutionProvider":
         # Building a TensorRT engine takes minutes on a Nano: cache it beside the model.
         cache = os.path.join(os.path.dirname(os.path.abspath(model_path)), "trt_cache")
-        return (name, {"trt_engine_cache_enable": True, "trt_engine_cache_path": cache})
-    return name
+        options = {"trt_engine_cache_enable": True, "trt_engine_cache_path": cache}
+    if not isinstance(entry, str):
+        options.update(entry[1])
+    return (name, options) if options else name
 
 
 def parse_size(text):

@@ -111,7 +111,7 @@ ROI_CROP_LEFT = 0
 #LATREF - live anomaly tags (donkey-latref)
 LATREF_MODEL_PATH = ""              # detector .onnx from `latref export`; "" = detector off (latref fields None)
 LATREF_PILOT_PATH = ""              # pilot .onnx from `latref train-pilot`; "" = no autopilot
-LATREF_PROVIDERS = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]  # tried in order
+LATREF_PROVIDERS = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]  # tried in order; or (name, {options})
 LATREF_THREADS = 1                  # onnxruntime intra-op threads per model
 LATREF_THREADED = False             # True: detector runs in its own thread (slow boards); tags may lag a frame
 LATREF_WINDOW = 0                   # trailing median window in frames; 0 = the model's offline window (100)

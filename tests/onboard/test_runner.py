@@ -122,6 +122,35 @@ def test_provider_choice():
         choose_providers(["CUDAExecutionProvider"], ["CPUExecutionProvider"])
 
 
+def test_providers_given_as_name_and_options_pairs(detector_onnx, monkeypatch):
+    """onnxruntime's own (name, {options}) form: filtered by name, its options reach the session,
+    and the car's TensorRT cache options stay unless the config sets its own."""
+    from donkey_latref.onboard.runner import _provider_entry, provider_fallbacks
+    cpu = ("CPUExecutionProvider", {"arena_extend_strategy": "kSameAsRequested"})
+    cuda = ("CUDAExecutionProvider", {"device_id": 0})
+    assert choose_providers([cuda, cpu], ["CPUExecutionProvider"]) == [cpu]
+    assert choose_providers(cpu, ["CPUExecutionProvider"]) == [cpu]          # one pair, not in a list
+    trt = ("TensorrtExecutionProvider", {"trt_fp16_enable": True, "trt_engine_cache_path": "/data/trt"})
+    name, options = _provider_entry(trt, "/models/detector.onnx")
+    assert name == trt[0] and options["trt_fp16_enable"] and options["trt_engine_cache_enable"]
+    assert options["trt_engine_cache_path"] == "/data/trt"                  # the config's own wins
+    assert provider_fallbacks([trt, cuda, cpu]) == [[trt, cuda, cpu], [cuda, cpu], [cpu]]
+    import onnxruntime
+    real, seen = onnxruntime.InferenceSession, []
+
+    def session(path, options=None, providers=None):      # the real session, its providers noted
+        seen.append(providers)
+        return real(path, options, providers=providers)
+    monkeypatch.setattr(onnxruntime, "InferenceSession", session)
+    r = OnnxRunner(detector_onnx, providers=[cuda, cpu])
+    assert r.providers == ["CPUExecutionProvider"] and seen == [[cpu]]
+    assert r.run(np.zeros((1, 3, 64, 64), np.float32), ["pcc"])[0].shape == (1,)
+    with pytest.raises(OnboardModelError, match="neither a name nor a"):
+        OnnxRunner(detector_onnx, providers=[("CPUExecutionProvider",)])
+    with pytest.raises(OnboardModelError, match="neither a name nor a"):
+        choose_providers([42], ["CPUExecutionProvider"])
+
+
 def test_configured_provider_missing_is_a_start_up_error(detector_onnx):
     with pytest.raises(OnboardModelError, match="none of the execution providers"):
         OnnxRunner(detector_onnx, providers=["NoSuchExecutionProvider"])
