@@ -8,8 +8,9 @@ is missed when every term stays below 1. Lowering one threshold far enough catch
 every clean frame whose term is as high. This script measures that price, per signal, for every
 stretch the default misses (recall < 0.5 on the grid's seed-0 PCC): the stretch's median term, the
 largest term of that signal on clean frames (further than 60 frames from any stretch, in every
-dataset and on the full shared tubs), and the clean frames at or above the stretch's median (the
-false flags of a threshold that catches half the stretch). A stretch whose median is below the
+dataset and on the full shared tubs), the clean frames at or above the stretch's median (the
+false flags of a threshold that catches half the stretch), and the same for a threshold that
+catches 98% of it (the issue's recall target: the stretch's 2nd-percentile term). A stretch whose median is below the
 clean maximum on every signal cannot be caught by any one signal without flagging clean driving.
 Uses ``redecide.py``'s caches (seed-0 PCC of the grid's default cells, image signals from the tubs).
 """
@@ -69,7 +70,8 @@ def main(argv=None):
                 far[max(0, a - GUARD):b + GUARD] = False
                 recall = float(flags[a:b].mean())
                 if recall < args.recall_below:
-                    missed.append((name, a, b, recall, {m: float(np.nanmedian(v[a:b])) for m, v in frac.items()}))
+                    missed.append((name, a, b, recall, {m: (float(np.nanmedian(v[a:b])), float(np.nanpercentile(
+                        v[a:b], 2))) for m, v in frac.items() if np.isfinite(v[a:b]).any()}))
                 else:
                     caught += 1
         for m, v in frac.items():
@@ -77,6 +79,8 @@ def main(argv=None):
     print("%d stretches caught, %d missed (recall < %.2f); datasets with clean frames: %d"
           % (caught, len(missed), args.recall_below, len(data)))
     pooled = {m: np.concatenate([v for v, _ in runs]) for m, runs in clean.items()}
+    full = {m: np.concatenate([v for v, n in runs if n.startswith("full:")] or [np.zeros(0)])
+            for m, runs in clean.items()}     # the whole shared tubs: clean driving a user records
     print()
     print("| signal | largest clean term (where) | clean frames pooled |")
     print("|---|---|---|")
@@ -87,12 +91,16 @@ def main(argv=None):
         print()
         print("missed: %s frames %d-%d (%d frames), recall %.3f" % (name, a, b, b - a, recall))
         print()
-        print("| signal | stretch median term | largest clean term | clean frames >= the stretch median |")
-        print("|---|---|---|---|")
-        for m, value in sorted(med.items(), key=lambda kv: -kv[1] if np.isfinite(kv[1]) else np.inf):
-            over = int(np.sum(pooled[m] >= value)) if np.isfinite(value) else 0
-            print("| %s | %.2f | %.2f | %d (%.2f%%) |" % (m, value, float(pooled[m].max()), over,
-                                                       100.0 * over / max(pooled[m].size, 1)))
+        print("| signal | stretch median term | largest clean term | clean frames >= the median "
+              "| 98% of the stretch at | clean frames >= that | of them on the full shared tubs |")
+        print("|---|---|---|---|---|---|---|")
+        for m, (value, low) in sorted(med.items(), key=lambda kv: -kv[1][0]):
+            cells = []
+            for v in (value, low):
+                over = int(np.sum(pooled[m] >= v))
+                cells.append("%d (%.2f%%)" % (over, 100.0 * over / max(pooled[m].size, 1)))
+            print("| %s | %.2f | %.2f | %s | %.2f | %s | %d of %d |" % (
+                m, value, float(pooled[m].max()), cells[0], low, cells[1], int(np.sum(full[m] >= low)), full[m].size))
     return 0
 
 

@@ -72,14 +72,16 @@ def load_frames(tub, n):
     return frames, paths
 
 
-def quick_detector(frames, epochs=2):
-    """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default)."""
+def quick_detector(frames, epochs=2, detector=None):
+    """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default);
+    ``detector``: an unfitted LatrefDetector of another architecture (default: the default's)."""
     from donkey_latref.offline.detector import LatrefDetector
     from donkey_latref.offline.features import image_signals, still_baselines
     from donkey_latref.offline.pipeline import calibration
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.training import TrainConfig
-    det = LatrefDetector(train=TrainConfig(epochs=epochs, threads=1))
+    det = detector if detector is not None else LatrefDetector()
+    det.train = TrainConfig(epochs=epochs, threads=1)
     small = np.stack([det.contract.resize(f) for f in frames])
     det.fit(small, progress=False)
     cfg = det.thresholds

@@ -1,0 +1,117 @@
+"""The CAE's latent at 256 (Table I, the default) against 128 (the paper's Section VI): car latency, and the PCC on walls.
+
+    python benchmarks/latent_size.py                                  # latency table (about 2 minutes)
+    python benchmarks/latent_size.py --walls /tmp/latref-bench/quick  # + PCC AUROC at 10 epochs (about 15 min)
+
+Most of the float32 part's inference is its two fully connected layers (4096 x latent weights each,
+memory-bound: docs/onboard.md), so a 128 latent halves their bytes. Latency: the default part and
+the PCC-only part for each latent, and torch eager for each, one thread, all eight runners in
+alternating blocks of 50 frames over the same real frames in one run (throwaway 1-epoch fits:
+latency does not depend on the weights). ``--walls OUT``: the default refitted at its own 10 epochs
+on the grid's wall-hit datasets (``latref bench detect --out OUT`` built them), 3 seeds per latent,
+and the raw PCC's AUROC - what the smaller latent costs the reconstruction score where the
+image signals do not decide.
+"""
+import argparse
+import contextlib
+import dataclasses
+import io
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+LATENTS = (256, 128)
+RUNNERS = ("part", "torch", "pcc part", "pcc torch")
+
+
+def latency(frames, block=50, warmup=50):
+    """{latent: {runner: median ms}} of the eight runners, alternating blocks in one pass."""
+    import onboard_latency as ol
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.export import export_detector
+    from donkey_latref.offline.model import CAEConfig
+    from donkey_latref.onboard.detector import AnomalyDetector
+    runs = {}
+    tmp = tempfile.mkdtemp()
+    camera = (frames[0].shape[1], frames[0].shape[0], 3)
+    for latent in LATENTS:
+        fitted = ol.quick_detector(frames[:200], epochs=1, detector=LatrefDetector(cae=CAEConfig(latent_dim=latent)))
+        path = str(export_detector(fitted, Path(tmp) / ("latent%d.onnx" % latent)))
+        part = AnomalyDetector(path, threads=1, camera_size=camera)
+        pcc_part = AnomalyDetector(path, threads=1, camera_size=camera, signal="pcc")
+        runs[latent] = {"part": part.run, "torch": ol.torch_frame_fn(fitted, part),
+                        "pcc part": pcc_part.run, "pcc torch": ol.torch_frame_fn(fitted, pcc_part)}
+    order = [(latent, r) for latent in LATENTS for r in RUNNERS]
+    times = {k: [] for k in order}
+    for f in frames[:warmup]:
+        for latent, r in order:
+            runs[latent][r](f)
+    for b, start in enumerate(range(0, len(frames), block)):
+        for latent, r in (order if b % 2 == 0 else order[::-1]):
+            fn = runs[latent][r]
+            for f in frames[start:start + block]:
+                t0 = time.perf_counter()
+                fn(f)
+                times[(latent, r)].append(time.perf_counter() - t0)
+    return {latent: {r: 1000.0 * float(np.median(times[(latent, r)])) for r in RUNNERS} for latent in LATENTS}
+
+
+def wall_aurocs(out, names=("office-wallhit", "tlz-wallhit"), seeds=(0, 1, 2)):
+    """{(dataset, latent): [PCC AUROC per seed]} of the default at its own epochs."""
+    from donkey_latref.evaluation import detect_datasets as dd
+    from donkey_latref.evaluation import metrics
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.model import CAEConfig
+    got = {}
+    for name in names:
+        ds = dd.build_dataset(name, dd.PROFILES["quick"], Path(out), dd.default_tubs_root())
+        for latent in LATENTS:
+            for seed in seeds:
+                det = LatrefDetector(cae=CAEConfig(latent_dim=latent))
+                det.train = dataclasses.replace(det.train, seed=seed)
+                _, _, results = pipeline.fit([ds.tub], det, workdir=None, progress=False)
+                res = results[0]
+                m = metrics.detection(ds.truth[res.indexes], res.anomaly == 1, res.pcc, res.smoothed)
+                got.setdefault((name, latent), []).append((m["auroc"], m["recall"], m["precision"]))
+    return got
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=1000, help="real frames to time")
+    ap.add_argument("--walls", default=None, metavar="OUT", help="also refit the grid's wall-hit datasets under OUT")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    with contextlib.redirect_stdout(io.StringIO()):
+        import donkeycar  # noqa: F401  (banner)
+    import torch
+    torch.set_num_threads(1)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import onboard_latency as ol
+    frames, _ = ol.load_frames(str(ol.DEFAULT_TUB), args.frames)
+    ms = latency(frames)
+    print("| latent | default part ms | torch ms | speed-up | PCC-only part ms | torch ms | speed-up |")
+    print("|---|---|---|---|---|---|---|")
+    for latent in LATENTS:
+        m = ms[latent]
+        print("| %d | %.3f | %.3f | %.2fx | %.3f | %.3f | %.2fx |" % (
+            latent, m["part"], m["torch"], m["torch"] / m["part"], m["pcc part"], m["pcc torch"],
+            m["pcc torch"] / m["pcc part"]))
+    if args.walls:
+        print()
+        print("| dataset | latent | PCC AUROC per seed | mean | fused recall / precision (mean) |")
+        print("|---|---|---|---|---|")
+        for (name, latent), rows in wall_aurocs(args.walls).items():
+            a = np.array(rows)
+            print("| %s | %d | %s | %.3f | %.3f / %.3f |" % (name, latent, " / ".join("%.3f" % v for v in a[:, 0]),
+                                                             a[:, 0].mean(), a[:, 1].mean(), a[:, 2].mean()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
