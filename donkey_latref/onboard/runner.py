@@ -82,9 +82,16 @@ def choose_providers(requested=None, available=None):
         known = getattr(onnxruntime, "get_all_providers", lambda: None)()
     if isinstance(requested, str):        # one name, or several written "A,B"
         requested = [p.strip() for p in requested.split(",") if p.strip()]
-    elif isinstance(requested, tuple) and len(requested) == 2 and isinstance(requested[1], dict):
-        requested = [requested]           # one (name, options) pair
-    requested = list(requested) if requested else list(DEFAULT_PROVIDERS)
+    elif isinstance(requested, (tuple, list)) and len(requested) == 2 and isinstance(requested[0], str) \
+            and isinstance(requested[1], dict):
+        requested = [requested]           # one (name, options) pair: a dict is never an entry of its own
+    elif isinstance(requested, dict):     # {name: options}, in its order
+        requested = list(requested.items())
+    elif requested is not None and not isinstance(requested, (tuple, list)):
+        raise OnboardModelError("execution providers must be a list of names or (name, {options}) pairs, got %r "
+                                "(LATREF_PROVIDERS)" % (requested,))
+    requested = [tuple(p) if isinstance(p, list) else p for p in requested] if requested \
+        else list(DEFAULT_PROVIDERS)
     for entry in requested:
         name = provider_name(entry)
         if known and name not in known:
@@ -210,8 +217,11 @@ class OnnxRunner(object):
         while self._fallbacks:
             wanted = self._fallbacks.pop(0)
             try:
-                return onnxruntime.InferenceSession(
-                    self.model_path, self._options, providers=[_provider_entry(p, self.model_path) for p in wanted])
+                # onnxruntime's own fallback would retry on its bare CUDA/CPU list, dropping the options
+                # of this one: off where it can be (1.32: enable_fallback; 1.10 ignores it), noticed below
+                session = onnxruntime.InferenceSession(
+                    self.model_path, self._options, providers=[_provider_entry(p, self.model_path) for p in wanted],
+                    enable_fallback=0)
             except Exception as exc:  # onnxruntime raises its own Fail/InvalidProtobuf types
                 if not _looks_like_onnx(self.model_path):
                     raise OnboardModelError("%s is not an ONNX model (%s)" % (self.model_path, _first_line(exc)))
@@ -219,6 +229,22 @@ class OnnxRunner(object):
                 if self._fallbacks:
                     logger.warning("latref: %s failed on %s (%s); retrying on %s", self.model_path, wanted,
                                    _first_line(exc), self._fallbacks[0])
+                continue
+            if hasattr(session, "enable_fallback"):
+                # back on for run(): a provider failing mid-drive moves to onnxruntime's CPU list, which
+                # keeps the detector alive (without the options; the car is running by then)
+                session.enable_fallback()
+            first = provider_name(wanted[0])
+            got = list(session.get_providers())
+            if first not in got and self._fallbacks:
+                # onnxruntime 1.10 fell back inside InferenceSession: go on down our own list, which keeps
+                # the configured options
+                logger.warning("latref: %s did not open on %s (onnxruntime fell back to %s); retrying on %s",
+                               self.model_path, first, got, self._fallbacks[0])
+                last = RuntimeError("did not open on %s" % first)
+                session = None
+                continue
+            return session
         raise OnboardModelError("onnxruntime cannot load %s: %s" % (self.model_path, _first_line(last)))
 
     def _read_contract(self):

@@ -138,9 +138,9 @@ def test_providers_given_as_name_and_options_pairs(detector_onnx, monkeypatch):
     import onnxruntime
     real, seen = onnxruntime.InferenceSession, []
 
-    def session(path, options=None, providers=None):      # the real session, its providers noted
+    def session(path, options=None, providers=None, **kwargs):      # the real session, its providers noted
         seen.append(providers)
-        return real(path, options, providers=providers)
+        return real(path, options, providers=providers, **kwargs)
     monkeypatch.setattr(onnxruntime, "InferenceSession", session)
     r = OnnxRunner(detector_onnx, providers=[cuda, cpu])
     assert r.providers == ["CPUExecutionProvider"] and seen == [[cpu]]
@@ -149,6 +149,36 @@ def test_providers_given_as_name_and_options_pairs(detector_onnx, monkeypatch):
         OnnxRunner(detector_onnx, providers=[("CPUExecutionProvider",)])
     with pytest.raises(OnboardModelError, match="neither a name nor a"):
         choose_providers([42], ["CPUExecutionProvider"])
+    # the same pairs as lists (JSON, a hand-written config), as {name: options}, and a value that is no list
+    assert choose_providers([list(cuda), list(cpu)], ["CPUExecutionProvider"]) == [cpu]
+    assert choose_providers(list(cpu), ["CPUExecutionProvider"]) == [cpu]
+    assert choose_providers(dict([cuda, cpu]), ["CUDAExecutionProvider", "CPUExecutionProvider"]) == [cuda, cpu]
+    with pytest.raises(OnboardModelError, match="must be a list of names"):
+        OnnxRunner(detector_onnx, providers=1)
+
+
+def test_onnxruntimes_own_fallback_does_not_drop_the_configured_options(detector_onnx, monkeypatch, caplog):
+    """onnxruntime 1.10 retries a failing TensorRT session inside InferenceSession on its bare CUDA/CPU
+    list; the runner sees it opened without TensorRT and goes on down its own list, options kept."""
+    import logging
+    import onnxruntime
+    real, seen = onnxruntime.InferenceSession, []
+    trt = ("TensorrtExecutionProvider", {"trt_fp16_enable": True})
+    cuda = ("CUDAExecutionProvider", {"device_id": 0, "gpu_mem_limit": 1 << 29})
+
+    def session(path, options=None, providers=None, **kwargs):
+        seen.append(providers)
+        return real(path, options, providers=["CPUExecutionProvider"])   # as after its own silent fallback
+    monkeypatch.setattr(onnxruntime, "get_available_providers",
+                        lambda: ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"])
+    monkeypatch.setattr(onnxruntime, "InferenceSession", session)
+    with caplog.at_level(logging.WARNING):
+        r = OnnxRunner(detector_onnx, providers=[trt, cuda, "CPUExecutionProvider"])
+    assert [p[0][0] if isinstance(p[0], tuple) else p[0] for p in seen] == [
+        "TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]
+    assert seen[1][0] == cuda                                   # CUDA was tried with its own options
+    assert r.providers == ["CPUExecutionProvider"]
+    assert any("did not open on TensorrtExecutionProvider" in rec.message for rec in caplog.records)
 
 
 def test_configured_provider_missing_is_a_start_up_error(detector_onnx):
@@ -174,7 +204,7 @@ def test_a_gpu_provider_that_fails_falls_back_to_cpu(detector_onnx, monkeypatch,
     real = onnxruntime.InferenceSession
     seen = []
 
-    def session(path, options=None, providers=None):
+    def session(path, options=None, providers=None, **kwargs):
         seen.append(providers)
         names = [p[0] if isinstance(p, tuple) else p for p in providers]
         if "TensorrtExecutionProvider" in names:
@@ -217,7 +247,7 @@ def test_tensorrt_failing_goes_on_to_cuda_and_a_failed_warm_up_down_the_list(det
         def __getattr__(self, name):
             return getattr(self.inner, name)
 
-    def session(path, options=None, providers=None):
+    def session(path, options=None, providers=None, **kwargs):
         names = [p[0] if isinstance(p, tuple) else p for p in providers]
         seen.append(names)
         if trt in names:
