@@ -2,6 +2,7 @@
 
     python benchmarks/latent_size.py                                  # latency table (about 2 minutes)
     python benchmarks/latent_size.py --walls /tmp/latref-bench/quick  # + PCC AUROC at 10 epochs (about 15 min)
+    python benchmarks/latent_size.py --grid /tmp/latref-bench/quick   # + the quick grid at 128 (about 35 min)
 
 Most of the float32 part's inference is its two fully connected layers (4096 x latent weights each,
 memory-bound: docs/onboard.md), so a 128 latent halves their bytes. Latency: the default part and
@@ -10,7 +11,10 @@ alternating blocks of 50 frames over the same real frames in one run (throwaway 
 latency does not depend on the weights). ``--walls OUT``: the default refitted at its own 10 epochs
 on the grid's wall-hit datasets (``latref bench detect --out OUT`` built them), 3 seeds per latent,
 and the raw PCC's AUROC - what the smaller latent costs the reconstruction score where the
-image signals do not decide.
+image signals do not decide. ``--grid OUT``: the default's cells of the quick grid (6 draws x 3
+seeds of office, tlz, sim and cups) again with a 128 latent, under ``OUT/latent128`` (its ``data``
+a link to ``OUT/data``: the same datasets, and the default's cells under OUT untouched, which the
+redecide scripts read), then recall / precision pooled per dataset beside the default's cells.
 """
 import argparse
 import contextlib
@@ -81,10 +85,48 @@ def wall_aurocs(out, names=("office-wallhit", "tlz-wallhit"), seeds=(0, 1, 2)):
     return got
 
 
+def pooled_cells(out):
+    """{dataset (draws pooled): (mean recall, mean precision, cells)} of the default's finished cells."""
+    import json
+    import re
+    rows = {}
+    for path in Path(out).glob("cells/*/latref-*-s*.json"):
+        cell = json.loads(path.read_text())
+        v = cell["variants"]["latref"]
+        rows.setdefault(re.sub(r"-d\d+$", "", cell["dataset"]), []).append((v["recall"], v["precision"]))
+    return {k: tuple(np.mean(v, axis=0)) + (len(v),) for k, v in sorted(rows.items())}
+
+
+def grid_at(out, latent, draws=6, seeds=3):
+    """The quick grid's default cells with ``latent``, in OUT/latent<N> sharing OUT's datasets."""
+    import os
+    from donkey_latref.evaluation import bench_detect as bd
+    out = Path(out).expanduser().resolve()
+    other = out / ("latent%d" % latent)
+    other.mkdir(parents=True, exist_ok=True)
+    if not (other / "data").exists():
+        os.symlink(str(out / "data"), str(other / "data"))
+    original = bd.make_detector
+
+    def make_detector(method, epochs, seed):
+        det = original(method, epochs, seed)
+        if method in ("latref", "latref-central"):
+            det.cae = dataclasses.replace(det.cae, latent_dim=latent)
+        return det
+    bd.make_detector = make_detector
+    try:
+        bd.run(profile="quick", out=other, methods=["latref"], datasets=["office", "tlz", "sim", "cups"],
+               seeds=seeds, draws=draws, figures=False)
+    finally:
+        bd.make_detector = original
+    return other
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1000, help="real frames to time")
     ap.add_argument("--walls", default=None, metavar="OUT", help="also refit the grid's wall-hit datasets under OUT")
+    ap.add_argument("--grid", default=None, metavar="OUT", help="also run the quick grid's default cells at 128 beside OUT's")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
@@ -110,6 +152,16 @@ def main(argv=None):
             a = np.array(rows)
             print("| %s | %d | %s | %.3f | %.3f / %.3f |" % (name, latent, " / ".join("%.3f" % v for v in a[:, 0]),
                                                              a[:, 0].mean(), a[:, 1].mean(), a[:, 2].mean()))
+    if args.grid:
+        other = grid_at(args.grid, LATENTS[1])
+        base, small = pooled_cells(args.grid), pooled_cells(other)
+        print()
+        print("| dataset (draws x seeds pooled) | latent %d recall / precision | latent %d | cells |" % LATENTS)
+        print("|---|---|---|---|")
+        for name in base:
+            if name in small:
+                print("| %s | %.3f / %.3f | %.3f / %.3f | %d / %d |" % ((name,) + base[name][:2] + small[name][:2]
+                                                                  + (base[name][2], small[name][2])))
     return 0
 
 
