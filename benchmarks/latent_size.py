@@ -86,12 +86,13 @@ def wall_aurocs(out, names=("office-wallhit", "tlz-wallhit"), seeds=(0, 1, 2)):
 
 
 def pooled_cells(out):
-    """{dataset (draws pooled): (mean recall, mean precision, cells)} of the default's finished cells."""
-    import json
+    """{dataset (draws pooled): (mean recall, mean precision, cells)} of the newest default (``latref``)
+    cell per dataset and seed under ``out`` (older configs and ``latref-central`` left out)."""
     import re
+    from donkey_latref.evaluation import bench_detect as bd
+    names = sorted(p.name for p in (Path(out) / "cells").iterdir() if p.is_dir())
     rows = {}
-    for path in Path(out).glob("cells/*/latref-*-s*.json"):
-        cell = json.loads(path.read_text())
+    for cell in bd.finished_cells(out, names, ["latref"], 3):
         v = cell["variants"]["latref"]
         rows.setdefault(re.sub(r"-d\d+$", "", cell["dataset"]), []).append((v["recall"], v["precision"]))
     return {k: tuple(np.mean(v, axis=0)) + (len(v),) for k, v in sorted(rows.items())}
@@ -104,8 +105,11 @@ def grid_at(out, latent, draws=6, seeds=3):
     out = Path(out).expanduser().resolve()
     other = out / ("latent%d" % latent)
     other.mkdir(parents=True, exist_ok=True)
-    if not (other / "data").exists():
-        os.symlink(str(out / "data"), str(other / "data"))
+    link = other / "data"
+    if link.is_symlink() and not link.exists():      # a dangling link from a moved OUT
+        link.unlink()
+    if not link.exists():
+        os.symlink(str(out / "data"), str(link))
     original = bd.make_detector
 
     def make_detector(method, epochs, seed):
