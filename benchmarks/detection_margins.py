@@ -86,6 +86,8 @@ def main(argv=None):
     ap.add_argument("--recall-below", type=float, default=0.5, help="a stretch counts as missed below this recall")
     ap.add_argument("--scales", type=float, nargs="+", default=[0.9, 0.8, 0.7, 0.55, 0.4, 0.25],
                     help="factors on one signal's z for the re-decided grid (1 = the default)")
+    ap.add_argument("--no-full-tubs", action="store_true",
+                    help="leave the full shared tubs out of the clean frames (saves fitting them, a few minutes)")
     ap.add_argument("--signals-per-stretch", type=int, default=2,
                     help="re-decide with each of a missed stretch's this many closest signals lowered")
     args = ap.parse_args(argv)
@@ -98,7 +100,7 @@ def main(argv=None):
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.tubs import segments
     cfg = bd.default_thresholds()
-    data, _ = redecide.load_grid(Path(args.out).expanduser().resolve())
+    data, _ = redecide.load_grid(Path(args.out).expanduser().resolve(), clean_tubs=not args.no_full_tubs)
     clean = {}          # signal -> [(values of clean frames, dataset)]
     missed = []         # (dataset, start, stop, recall, {signal: median fraction})
     caught = 0

@@ -118,6 +118,15 @@ def test_draw_names_parse_and_select_every_draw_of_a_dataset():
          "office-raindrop-d2", "tlz-raindrop-d2"]
 
 
+def _load_benchmark(name):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, str(Path(__file__).resolve().parents[2] / "benchmarks" /
+                                                            (name + ".py")))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @needs_shared
 def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_pooled(tmp_path, capsys):
     out = tmp_path / "bench"
@@ -163,6 +172,23 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert "office-raindrop (2)" in rows["score"]                       # 1 draw x 2 seeds
     assert " 0.50 · " in rows["none"]                                   # no score: chance AUROC
     assert variants.main(argv) == 0 and "seed" not in capsys.readouterr().err   # cached, nothing refitted
+    # benchmarks/detection_margins.py: every signal's clean maximum, and the stretches it caught or missed
+    margins = _load_benchmark("detection_margins")
+    assert margins.main(["--out", str(out), "--no-full-tubs", "--scales", "0.5"]) == 0
+    text = capsys.readouterr().out
+    import re
+    caught, missed = [int(v) for v in re.search(r"(\d+) stretches caught, (\d+) missed", text).groups()]
+    assert caught + missed == sum(len(margins.stretches(json.loads((out / "data" / n / "dataset.json").read_text())
+                                                        ["truth"])) for n in ("office-raindrop", "office-raindrop-d1"))
+    assert all("| %s | " % m in text for m in ("pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots"))
+    assert text.count("missed: ") == missed
+    cfg = margins.scaled(bench_detect.default_thresholds(), "sharpness", 0.5)
+    base = bench_detect.default_thresholds()
+    assert cfg.z_for("sharpness") == 0.5 * base.z_for("sharpness") and cfg.floor("sharpness") == 0.5 * base.floor("sharpness")
+    assert cfg.z_for("static") == base.z_for("static") and cfg.short_z_for("sharpness") == 0.5 * base.short_z_for("sharpness")
+    # benchmarks/latent_size.py pools the default's newest cells per dataset, draws and seeds together
+    pooled = _load_benchmark("latent_size").pooled_cells(out)
+    assert set(pooled) == {"office-raindrop"} and pooled["office-raindrop"][2] == 2
 
 
 @needs_shared
