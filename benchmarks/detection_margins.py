@@ -59,7 +59,7 @@ def scaled(cfg, name, factor):
     return cfg
 
 
-def price(data, cfg, stretch, far, redecide, base_name):
+def price(data, cfg, stretch, far, base_name):
     """(stretch recall, far-clean flags, full-tub flags, {type: (R, P)} pooled over draws) of one setting."""
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.tubs import segments
@@ -104,6 +104,7 @@ def main(argv=None):
     clean = {}          # signal -> [(values of clean frames, dataset)]
     missed = []         # (dataset, start, stop, recall, {signal: median fraction})
     caught = 0
+    fars = {}           # dataset -> its far-clean frames
     for name, d in sorted(data.items()):
         frac = term_fractions(d, cfg)
         truth = d.get("truth")
@@ -118,6 +119,7 @@ def main(argv=None):
                         v[a:b], 2))) for m, v in frac.items() if np.isfinite(v[a:b]).any()}))
                 else:
                     caught += 1
+        fars[name] = far
         for m, v in frac.items():
             clean.setdefault(m, []).append((v[far & np.isfinite(v)], name))
     print("%d stretches caught, %d missed (recall < %.2f); datasets with clean frames: %d"
@@ -131,23 +133,15 @@ def main(argv=None):
     for m, runs in clean.items():
         top = max(((float(v.max()), n) for v, n in runs if v.size), default=(float("nan"), "-"))
         print("| %s | %.2f (%s) | %d |" % (m, top[0], top[1], pooled[m].size))
-    fars = {}
-    for name, d in data.items():
-        f = np.ones(len(d["indexes"]), bool)
-        truth = d.get("truth")
-        if truth is not None and truth.any():
-            for a, b in stretches(truth.astype(bool)):
-                f[max(0, a - GUARD):b + GUARD] = False
-        fars[name] = f
     from donkey_latref.evaluation import detect_datasets as dd
     real = lambda t: t.split("-")[0] in ("office", "tlz")          # the issue's targets are on real tubs
-    baseline = price(data, cfg, (None, 0, 0), fars, redecide, dd.base_name)[3]
+    baseline = price(data, cfg, (None, 0, 0), fars, dd.base_name)[3]
     for name, a, b, recall, med in missed:
         print()
         print("missed: %s frames %d-%d (%d frames), recall %.3f" % (name, a, b, b - a, recall))
         print()
         print("| signal | stretch median term | largest clean term | clean frames >= the median "
-              "| 98% of the stretch at | clean frames >= that | of them on the full shared tubs |")
+              "| 98% of the stretch at (term alone) | clean frames >= that | of them on the full shared tubs |")
         print("|---|---|---|---|---|---|---|")
         for m, (value, low) in sorted(med.items(), key=lambda kv: -kv[1][0]):
             cells = []
@@ -166,8 +160,7 @@ def main(argv=None):
         closest = [m for m, _ in sorted(med.items(), key=lambda kv: -kv[1][0])][:args.signals_per_stretch]
         for m in closest:
             for factor in args.scales:
-                r, ff, fu, pooled_types = price(data, scaled(cfg, m, factor), (name, a, b), fars, redecide,
-                                                dd.base_name)
+                r, ff, fu, pooled_types = price(data, scaled(cfg, m, factor), (name, a, b), fars, dd.base_name)
                 broken = ["%s %.3f / %.3f (was %.3f / %.3f)" % ((t,) + rp + baseline[t]) for t, rp in sorted(
                     pooled_types.items()) if real(t) and ((rp[0] < 0.98 <= baseline[t][0]) or
                                                           (rp[1] < 0.95 <= baseline[t][1]))]
