@@ -33,12 +33,6 @@ import numpy as np
 GUARD = 60     # frames either side of a stretch that do not count as clean (the 100-frame median's reach)
 
 
-def stretches(truth):
-    """[(start, stop)] of the contiguous True runs of ``truth``."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(truth, int), [0]])))
-    return list(zip(edges[::2], edges[1::2]))
-
-
 def term_fractions(d, cfg):
     """{signal: per-frame long-scale term / its threshold (1.0 flags, larger is more anomalous)}."""
     from donkey_latref.offline import thresholds
@@ -97,6 +91,7 @@ def main(argv=None):
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import redecide
     from donkey_latref.evaluation import bench_detect as bd
+    from donkey_latref.evaluation.detect_datasets import runs_of
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.tubs import segments
     cfg = bd.default_thresholds()
@@ -111,7 +106,7 @@ def main(argv=None):
         far = np.ones(len(d["indexes"]), bool)
         if truth is not None and truth.any():
             flags = decide({k: d[k] for k in frac}, segments(d["indexes"]), cfg)["anomaly"] == 1
-            for a, b in stretches(truth.astype(bool)):
+            for a, b in runs_of(truth.astype(bool)):
                 far[max(0, a - GUARD):b + GUARD] = False
                 recall = float(flags[a:b].mean())
                 if recall < args.recall_below:

@@ -46,12 +46,17 @@ class OnboardModelError(LatrefError):
     """A model file the car cannot use; the message says why in one line."""
 
 
+def _is_pair(entry):
+    """Whether ``entry`` is onnxruntime's (name, {options}) pair (a tuple, or a list as JSON writes it)."""
+    return isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[0], str) \
+        and isinstance(entry[1], dict)
+
+
 def provider_name(entry):
     """The name of one provider entry: a name, or onnxruntime's (name, options) pair."""
     if isinstance(entry, str):
         return entry
-    if isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[0], str) \
-            and isinstance(entry[1], dict):
+    if _is_pair(entry):
         return entry[0]
     raise OnboardModelError("execution provider %r is neither a name nor a (name, {options}) pair "
                             "(LATREF_PROVIDERS)" % (entry,))
@@ -82,8 +87,7 @@ def choose_providers(requested=None, available=None):
         known = getattr(onnxruntime, "get_all_providers", lambda: None)()
     if isinstance(requested, str):        # one name, or several written "A,B"
         requested = [p.strip() for p in requested.split(",") if p.strip()]
-    elif isinstance(requested, (tuple, list)) and len(requested) == 2 and isinstance(requested[0], str) \
-            and isinstance(requested[1], dict):
+    elif _is_pair(requested):
         requested = [requested]           # one (name, options) pair: a dict is never an entry of its own
     elif isinstance(requested, dict):     # {name: options}, in its order
         requested = list(requested.items())
