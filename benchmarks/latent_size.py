@@ -23,7 +23,6 @@ import io
 import logging
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -50,18 +49,9 @@ def latency(frames, block=50, warmup=50):
         runs[latent] = {"part": part.run, "torch": ol.torch_frame_fn(fitted, part),
                         "pcc part": pcc_part.run, "pcc torch": ol.torch_frame_fn(fitted, pcc_part)}
     order = [(latent, r) for latent in LATENTS for r in RUNNERS]
-    times = {k: [] for k in order}
-    for f in frames[:warmup]:
-        for latent, r in order:
-            runs[latent][r](f)
-    for b, start in enumerate(range(0, len(frames), block)):
-        for latent, r in (order if b % 2 == 0 else order[::-1]):
-            fn = runs[latent][r]
-            for f in frames[start:start + block]:
-                t0 = time.perf_counter()
-                fn(f)
-                times[(latent, r)].append(time.perf_counter() - t0)
-    return {latent: {r: 1000.0 * float(np.median(times[(latent, r)])) for r in RUNNERS} for latent in LATENTS}
+    got = ol.alternating_times([runs[latent][r] for latent, r in order], frames, warmup=warmup, block=block)
+    medians = dict(zip(order, (t.median_ms() for t in got)))
+    return {latent: {r: medians[(latent, r)] for r in RUNNERS} for latent in LATENTS}
 
 
 def wall_aurocs(out, names=("office-wallhit", "tlz-wallhit"), seeds=(0, 1, 2)):

@@ -14,10 +14,15 @@ and a third the part on the ``latref export --int8`` file of the same model
 from torch's - pass --model for a trained one, the 2-epoch fit hardly uses
 its FC layers).
 The part's resident memory is measured in a fresh subprocess that never
-imports torch.
+imports torch. ``--repeat N`` times the three comparisons N times over (the
+shared machine's load drifts between passes more than within one): the
+numbers are then pooled over all passes, and the JSON lists each pass's
+medians (``passes``) and how many passes met both of the issue's targets
+(``passes_meeting_targets``: median <= 1.0 ms and >= 2x torch's).
 
     python benchmarks/onboard_latency.py                 # a table
     python benchmarks/onboard_latency.py --json          # one JSON object
+    python benchmarks/onboard_latency.py --repeat 5      # five passes, pooled, and the passes meeting the targets
     python benchmarks/onboard_latency.py --model runs/cae --frames 2000
 
 Without --model it fits a throwaway CAE (2 epochs; latency does not depend on
@@ -39,6 +44,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TUB = REPO.parent / "shared" / "tubs" / "ccloud_office_wood"
+
+TARGET_MS, TARGET_SPEEDUP = 1.0, 2.0   # the onboard issue's: median per frame, and over torch eager
 
 RSS_SCRIPT = r'''
 import json, sys
@@ -164,6 +171,50 @@ def measure_rss(onnx_path, frame_paths):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+class Timings(object):
+    """Per-frame wall time, CPU time of the calling thread (s) and PCC of one runner."""
+
+    def __init__(self):
+        self.times, self.cpu, self.scores = [], [], []
+
+    def extend(self, other):
+        self.times += other.times
+        self.cpu += other.cpu
+        self.scores += other.scores
+
+    def median_ms(self):
+        return percentile(self.times, 50)
+
+
+def meets_targets(part_ms, torch_ms):
+    """Whether a part's median meets both of the issue's targets against torch's median."""
+    return part_ms <= TARGET_MS and torch_ms >= TARGET_SPEEDUP * part_ms
+
+
+def alternating_times(runners, frames, warmup=50, block=50):
+    """One Timings per runner (frame -> (pcc, ...)), all timed on every frame of ``frames``.
+
+    Blocks of ``block`` frames, the runners one after the other within a block and in reverse
+    order every other block: all of them see the same load on a shared machine, and each keeps
+    its weights in cache through a block as a car loop would. ``warmup`` frames first, untimed."""
+    out = [Timings() for _ in runners]
+    for f in frames[:warmup]:
+        for fn in runners:
+            fn(f)
+    order = list(range(len(runners)))
+    for b, start in enumerate(range(0, len(frames), block)):
+        for i in (order if b % 2 == 0 else order[::-1]):
+            fn, t = runners[i], out[i]
+            for f in frames[start:start + block]:
+                c0 = time.thread_time()
+                t0 = time.perf_counter()
+                result = fn(f)
+                t.times.append(time.perf_counter() - t0)
+                t.cpu.append(time.thread_time() - c0)
+                t.scores.append(result[0])
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tub", default=str(DEFAULT_TUB), help="real tub to read frames from (read-only)")
@@ -172,6 +223,9 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=50, help="untimed frames per runtime first")
     ap.add_argument("--block", type=int, default=50,
                     help="frames per block; blocks alternate between the two runtimes (same load, warm caches)")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="timed passes over the frames (pooled; each pass's medians are listed, and how many "
+                         "passes met the targets)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
 
@@ -202,30 +256,25 @@ def main(argv=None):
         # the issue's scope, resize + normalise + inference + PCC: the same part deciding on the PCC alone
         pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, signal="pcc")
         torch_pcc_run = torch_frame_fn(det, pcc_part)
-        def timed(pair):
-            """Alternating blocks of the two runners of ``pair``: (times, cpu times, scores) of each."""
-            out = [([], [], []), ([], [], [])]
-            for f in frames[:args.warmup]:
-                for fn in pair:
-                    fn(f)
-            for b, start in enumerate(range(0, len(frames), args.block)):
-                block = frames[start:start + args.block]
-                order = (0, 1) if b % 2 == 0 else (1, 0)                  # alternate who goes first
-                for i in order:
-                    times, cpu, scores = out[i]
-                    for f in block:
-                        c0 = time.thread_time()
-                        t0 = time.perf_counter()
-                        pcc, _ = pair[i](f)
-                        times.append(time.perf_counter() - t0)
-                        cpu.append(time.thread_time() - c0)
-                        scores.append(pcc)
-            return out
-        (ort_t, ort_cpu, p_ort), (torch_t, torch_cpu, p_torch) = timed((part.run, torch_run))
-        (pcc_ort_t, _, _), (pcc_torch_t, _, _) = timed((pcc_part.run, torch_pcc_run))   # a pass of its own
         int8_path = export_detector(det, Path(tmp) / "detector-int8.onnx", int8=True)
         part8 = AnomalyDetector(str(int8_path), threads=1, camera_size=camera)
-        (int8_t, _, p_int8), (int8_torch_t, _, _) = timed((part8.run, torch_run))
+        comparisons = {"default": (part.run, torch_run), "pcc": (pcc_part.run, torch_pcc_run),
+                       "int8": (part8.run, torch_run)}
+        timings = {k: (Timings(), Timings()) for k in comparisons}
+        passes = []                      # per pass: {comparison: (part median ms, torch median ms)}
+        for _ in range(args.repeat):     # a pass: the three two-way comparisons, one after the other
+            medians = {}
+            for name, pair in comparisons.items():
+                got = alternating_times(pair, frames, args.warmup, args.block)
+                medians[name] = tuple(t.median_ms() for t in got)
+                for pooled, t in zip(timings[name], got):
+                    pooled.extend(t)
+            passes.append(medians)
+        (ort, torch_d), (pcc_ort, pcc_torch), (int8, int8_torch) = [timings[k] for k in ("default", "pcc", "int8")]
+        ort_t, ort_cpu, p_ort, torch_t, torch_cpu, p_torch = (ort.times, ort.cpu, ort.scores, torch_d.times,
+                                                              torch_d.cpu, torch_d.scores)
+        pcc_ort_t, pcc_torch_t, int8_t, p_int8, int8_torch_t = (pcc_ort.times, pcc_torch.times, int8.times,
+                                                                int8.scores, int8_torch.times)
         int8_diff = np.abs(np.asarray(p_int8, float) - np.asarray(p_torch, float))
         agree = int(np.sum(np.abs(np.asarray(p_ort) - np.asarray(p_torch)) < 1e-5))
         # inference alone, for the Nano estimate
@@ -258,7 +307,11 @@ def main(argv=None):
         "ort_infer_only_ms_median": percentile(infer, 50),
         "torch_infer_only_ms_median": percentile(infer_torch, 50),
         "speedup_infer_only": percentile(infer_torch, 50) / percentile(infer, 50),
-        "pcc_agree_1e-5": agree / float(len(frames)),
+        "pcc_agree_1e-5": agree / float(len(p_ort)),
+        "repeat": args.repeat, "targets": {"ms_median": TARGET_MS, "speedup": TARGET_SPEEDUP},
+        "passes": [{k: {"ort_ms_median": o, "torch_ms_median": t, "speedup_median": t / o} for k, (o, t) in m.items()}
+                   for m in passes],
+        "passes_meeting_targets": {k: sum(meets_targets(*m[k]) for m in passes) for k in comparisons},
         "pcc_signal": {"ort_ms_median": percentile(pcc_ort_t, 50), "ort_ms_p99": percentile(pcc_ort_t, 99),
                        "torch_ms_median": percentile(pcc_torch_t, 50),
                        "speedup_median": percentile(pcc_torch_t, 50) / percentile(pcc_ort_t, 50)},
@@ -297,6 +350,13 @@ def main(argv=None):
           "part RSS +%.1f MB; load avg %.2f; %s"
           % (result["speedup_median"], result["ort_infer_only_ms_median"], result["model_mflops"],
              result["achieved_gflops_ort_1thread"], result["rss_added_mb"], result["load_avg_1min"], result["cpu"]))
+    print("passes meeting both targets (median <= %.1f ms, >= %.0fx torch): %s" % (
+        TARGET_MS, TARGET_SPEEDUP, ", ".join("%s %d of %d" % (k, v, args.repeat)
+                                            for k, v in result["passes_meeting_targets"].items())))
+    if args.repeat > 1:
+        print("per pass, part / torch median ms: " + "; ".join(
+            ", ".join("%s %.3f / %.3f" % (k, v["ort_ms_median"], v["torch_ms_median"]) for k, v in m.items())
+            for m in result["passes"]))
     return 0
 
 

@@ -31,3 +31,15 @@ def latref(*args, cwd=None):
     p = subprocess.run([sys.executable, "-m", "donkey_latref", *map(str, args)], cwd=cwd or ROOT,
                        capture_output=True, text=True, timeout=600)
     return p.returncode, p.stdout, p.stderr
+
+
+def load_benchmark(name):
+    """A script of benchmarks/ as a module (they are scripts, not a package)."""
+    import importlib.util
+    folder = ROOT / "benchmarks"
+    if str(folder) not in sys.path:
+        sys.path.insert(0, str(folder))     # the scripts import each other by name
+    spec = importlib.util.spec_from_file_location(name, str(folder / (name + ".py")))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

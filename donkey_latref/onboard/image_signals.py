@@ -250,8 +250,9 @@ def spot_measure(excess, sigma=SPOT_SIGMA, share=SPOT_SHARE):
     flat = blob.ravel()
     k = max(1, int(round(share * flat.size)))
     lowest = np.partition(flat, k - 1)[:k]       # the most negative: the roundest peaks
+    mean = lowest.sum() / np.float32(k)          # = lowest.mean(), without its 5 us of overhead
     scale = 0.5 * sigma
-    return -0.5 * float(lowest.mean()) * scale * scale
+    return -0.5 * float(mean) * scale * scale
 
 
 class FrameSignals(object):

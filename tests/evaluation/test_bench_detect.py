@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from shared_tubs import SHARED_TUBS, needs_shared  # noqa: E402
+from shared_tubs import SHARED_TUBS, load_benchmark, needs_shared  # noqa: E402
 
 from donkey_latref.cli import main  # noqa: E402
 from donkey_latref.errors import LatrefError  # noqa: E402
@@ -118,15 +118,6 @@ def test_draw_names_parse_and_select_every_draw_of_a_dataset():
          "office-raindrop-d2", "tlz-raindrop-d2"]
 
 
-def _load_benchmark(name):
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(name, str(Path(__file__).resolve().parents[2] / "benchmarks" /
-                                                            (name + ".py")))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @needs_shared
 def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_pooled(tmp_path, capsys):
     out = tmp_path / "bench"
@@ -147,20 +138,13 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
         assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
     assert "detection limit" in table and "| Raindrop |" in table
     # benchmarks/redecide.py re-decides the finished cells, the draws of a dataset pooled in one column
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("redecide", str(Path(__file__).resolve().parents[2] /
-                                                                  "benchmarks" / "redecide.py"))
-    redecide = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(redecide)
+    redecide = load_benchmark("redecide")
     assert redecide.main(["--out", str(out), "--set", "pcc_z=0"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
     assert "office-raindrop (2)" in rows[0] and len(rows) == 4          # header, rule, default, pcc_z=0
     assert rows[2].startswith("| default |") and rows[3].startswith('| {"pcc_z": 0} |')
     # benchmarks/score_variants.py refits the CAE per seed and puts each score in the PCC's place
-    spec = importlib.util.spec_from_file_location("score_variants", str(Path(__file__).resolve().parents[2] /
-                                                                        "benchmarks" / "score_variants.py"))
-    variants = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(variants)
+    variants = load_benchmark("score_variants")
     argv = ["--out", str(out), "--epochs", "1", "--seeds", "2", "--datasets", "office-raindrop-d1",
             "--set", "signals=pcc,sharpness,brightness,static"]
     assert variants.main(argv) == 0
@@ -173,7 +157,7 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert " 0.50 · " in rows["none"]                                   # no score: chance AUROC
     assert variants.main(argv) == 0 and "seed" not in capsys.readouterr().err   # cached, nothing refitted
     # benchmarks/detection_margins.py: every signal's clean maximum, and the stretches it caught or missed
-    margins = _load_benchmark("detection_margins")
+    margins = load_benchmark("detection_margins")
     assert margins.main(["--out", str(out), "--no-full-tubs", "--scales", "0.5"]) == 0
     text = capsys.readouterr().out
     import re
@@ -187,7 +171,7 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert cfg.z_for("sharpness") == 0.5 * base.z_for("sharpness") and cfg.floor("sharpness") == 0.5 * base.floor("sharpness")
     assert cfg.z_for("static") == base.z_for("static") and cfg.short_z_for("sharpness") == 0.5 * base.short_z_for("sharpness")
     # benchmarks/latent_size.py pools the default's newest cells per dataset, draws and seeds together
-    pooled = _load_benchmark("latent_size").pooled_cells(out)
+    pooled = load_benchmark("latent_size").pooled_cells(out)
     assert set(pooled) == {"office-raindrop"} and pooled["office-raindrop"][2] == 2
 
 
