@@ -19,10 +19,27 @@ CONTRACT_VERSION = 1
 CHANNEL_ORDER = "RGB"
 SCALE = 1.0 / 255.0
 INTERPOLATION = "INTER_AREA"
+LAYOUT = "NCHW"
 
 
 class ContractError(LatrefError, ValueError):
     """A frame or model does not match the pre-processing contract."""
+
+
+def checked_version(value):
+    """A frame-contract version as an int; ContractError when it is not a whole number >= 1, or
+    is newer than this package knows (that model needs a newer donkey-latref)."""
+    try:
+        number = float(value)
+        whole = number == int(number)
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or number < 1:
+        raise ContractError("frame contract version %r is not a whole number >= 1; re-export the model" % (value,))
+    if number > CONTRACT_VERSION:
+        raise ContractError("model uses frame contract v%d but this donkey-latref knows up to v%d; upgrade "
+                            "donkey-latref" % (number, CONTRACT_VERSION))
+    return int(number)
 
 
 #: two camera sizes within 2% of one aspect ratio are one camera, resized (the car refuses others)
@@ -47,13 +64,9 @@ class FrameContract(object):
         self.width = int(width)
         self.height = int(height)
         self.channels = int(channels)
-        self.version = int(version)
+        self.version = checked_version(version)
         if self.channels != 3:
             raise ContractError("latref models take 3-channel RGB frames, got channels=%d" % self.channels)
-        if self.version > CONTRACT_VERSION:
-            raise ContractError(
-                "model uses frame contract v%d but this donkey-latref knows up to v%d; upgrade donkey-latref"
-                % (self.version, CONTRACT_VERSION))
         if self.width < 8 or self.height < 8:
             raise ContractError("model input %dx%d is too small" % (self.width, self.height))
         self._resizers = {}   # (camera height, width) -> AreaResize
@@ -62,22 +75,36 @@ class FrameContract(object):
     def to_dict(self):
         return {"version": self.version, "width": self.width, "height": self.height,
                 "channels": self.channels, "channel_order": CHANNEL_ORDER,
-                "scale": SCALE, "interpolation": INTERPOLATION, "layout": "NCHW"}
+                "scale": SCALE, "interpolation": INTERPOLATION, "layout": LAYOUT}
 
     def to_json(self):
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
     def from_dict(cls, d):
+        """The contract a model was saved with. Its version is read first: a newer contract
+        says "upgrade", whatever else it changed. Then every field this version fixes must be
+        this package's (a model fed other pixels than it was trained on is refused, not guessed)."""
+        version = checked_version(d.get("version", CONTRACT_VERSION))
         if d.get("channel_order", CHANNEL_ORDER) != CHANNEL_ORDER:
             raise ContractError("model expects channel order %r, cameras give RGB" % d.get("channel_order"))
-        return cls(width=d["width"], height=d["height"], channels=d.get("channels", 3),
-                   version=d.get("version", CONTRACT_VERSION))
+        scale = d.get("scale", SCALE)
+        if not isinstance(scale, (int, float)) or abs(float(scale) - SCALE) > 1e-12:
+            raise ContractError("model expects pixels scaled by %r; this donkey-latref scales them by 1/255" % (scale,))
+        for key, ours in (("interpolation", INTERPOLATION), ("layout", LAYOUT)):
+            if d.get(key, ours) != ours:
+                raise ContractError("model expects %s %r; this donkey-latref gives %s" % (key, d.get(key), ours))
+        return cls(width=d["width"], height=d["height"], channels=d.get("channels", 3), version=version)
 
     @classmethod
     def from_json(cls, text):
         try:
-            return cls.from_dict(json.loads(text))
+            d = json.loads(text)
+            if not isinstance(d, dict):
+                raise TypeError("not a JSON object")
+            return cls.from_dict(d)
+        except ContractError:
+            raise
         except (ValueError, KeyError, TypeError) as exc:
             raise ContractError("unreadable frame contract: %s" % exc)
 

@@ -8,14 +8,13 @@ starts - never in the drive loop.
 
 numpy + onnxruntime only; Python 3.6-safe (onnxruntime 1.10 API).
 """
-import json
 import logging
 import os
 import time
 
 import numpy as np
 
-from donkey_latref.contract import ContractError, FrameContract, same_aspect
+from donkey_latref.contract import ContractError, FrameContract, checked_version, same_aspect
 from donkey_latref.errors import LatrefError
 
 logger = logging.getLogger(__name__)
@@ -149,7 +148,10 @@ class OnnxRunner(object):
     """
 
     def __init__(self, model_path, kind=None, providers=None, threads=1, camera_size=None, warmup=True):
-        import onnxruntime
+        onnxruntime = _require("onnxruntime", "pip install 'donkey-latref[car]' (on a Jetson Nano the "
+                                              "onnxruntime 1.10.0 wheel or the Jetson Zoo's onnxruntime-gpu)")
+        _require("cv2", "pip install 'donkey-latref[opencv]', or the system's python3-opencv (Raspberry Pi OS, "
+                        "JetPack)")
         self.model_path = os.path.expanduser(str(model_path or ""))
         if not self.model_path:
             raise OnboardModelError("no model file given")
@@ -255,18 +257,17 @@ class OnnxRunner(object):
         text = self.metadata.get(META_CONTRACT)
         if not text:
             raise OnboardModelError("%s carries no frame contract; export it with `latref export`" % self.model_path)
-        try:
-            version = json.loads(text).get("version")
-        except (ValueError, AttributeError):
-            version = None
         declared = self.metadata.get(META_CONTRACT_VERSION)
-        if declared is not None and version is not None and str(version) != str(declared):
-            raise OnboardModelError("%s: its contract says v%s but its metadata says v%s; re-export it"
-                                    % (self.model_path, version, declared))
         try:
-            return FrameContract.from_json(text)
+            if declared is not None:
+                declared = checked_version(declared)      # a newer one says "upgrade" before anything else
+            contract = FrameContract.from_json(text)
         except ContractError as exc:
             raise OnboardModelError("%s: %s" % (self.model_path, exc))
+        if declared is not None and contract.version != declared:
+            raise OnboardModelError("%s: its contract says v%s but its metadata says v%s; re-export it"
+                                    % (self.model_path, contract.version, declared))
+        return contract
 
     def _check_input(self):
         inputs = self.session.get_inputs()
@@ -350,6 +351,16 @@ def _looks_like_onnx(path):
     except OSError:
         return False
     return len(head) == 2 and head[0] == 0x08
+
+
+def _require(module, how):
+    """Import ``module`` for the parts, or stop the car's start-up with one line saying how to get it."""
+    import importlib
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise OnboardModelError("the latref parts need %s, which does not import in this Python (%s): %s"
+                                % (module, _first_line(exc), how))
 
 
 def _first_line(exc):

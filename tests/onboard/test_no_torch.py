@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[2]
 
 ONBOARD_MODULES = ["donkey_latref", "donkey_latref.contract", "donkey_latref.errors", "donkey_latref.onboard",
@@ -91,3 +93,37 @@ def test_a_missing_submodule_of_an_installed_package_keeps_its_traceback():
         import matplotlib.no_such_module  # noqa: F401
     with pytest.raises(ModuleNotFoundError):
         dispatch(argparse.ArgumentParser(), argparse.Namespace(handler=handler, command="report"))
+
+
+MISSING = r'''
+import importlib.abc, sys
+
+class Blocker(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == BLOCKED:
+            raise ImportError("No module named %s (blocked for this test)" % name)
+        return None
+
+sys.meta_path.insert(0, Blocker())
+from donkey_latref.onboard.detector import AnomalyDetector
+from donkey_latref.onboard.pilot import OnnxPilot
+from donkey_latref.onboard.runner import OnboardModelError
+for part, path in ((AnomalyDetector, DETECTOR), (OnnxPilot, PILOT)):
+    try:
+        part(path)
+    except OnboardModelError as exc:
+        print(str(exc))
+'''
+
+
+@pytest.mark.parametrize("module, how", [("onnxruntime", "pip install 'donkey-latref[car]'"),
+                                         ("cv2", "python3-opencv")])
+def test_a_part_without_its_runtime_says_how_to_get_it(detector_onnx, pilot_onnx, module, how):
+    code = "BLOCKED = %r\nDETECTOR = %r\nPILOT = %r\n" % (module, str(detector_onnx), str(pilot_onnx)) + MISSING
+    proc = subprocess.run([sys.executable, "-c", code], cwd=str(REPO), stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, universal_newlines=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 2                                     # the detector and the pilot, one line each
+    for line in lines:
+        assert line.startswith("the latref parts need %s, which does not import" % module) and how in line

@@ -68,9 +68,43 @@ def test_newer_contract_version(detector_onnx, tmp_path):
         OnnxRunner(path)
 
 
-def test_contract_version_keys_disagree(detector_onnx, tmp_path):
-    path = _rewrite(detector_onnx, tmp_path / "x.onnx", contract_version="3")
-    with pytest.raises(OnboardModelError, match="metadata says v3"):
+@pytest.mark.parametrize("contract, declared", [
+    (_contract(version=2), None),                               # the contract alone says v2
+    (_contract(), "2"),                                         # the metadata alone says v2
+    (_contract(version="2.0"), "2"),                            # written as a float
+    (json.dumps({"version": 2, "w": 64, "h": 64}), "2"),        # a v2 that renamed its fields
+    (_contract(version=2, channel_order="BGR"), "2"),           # ... or changed what v1 fixes
+])
+def test_a_newer_contract_says_upgrade_whatever_else_it_changed(detector_onnx, tmp_path, contract, declared):
+    path = _rewrite(detector_onnx, tmp_path / "v2.onnx", contract=contract, contract_version=declared)
+    with pytest.raises(OnboardModelError, match="frame contract v2 but this donkey-latref knows up to v1; upgrade"):
+        OnnxRunner(path)
+
+
+def test_contract_version_keys_disagree_or_are_not_versions(detector_onnx, tmp_path):
+    path = _rewrite(detector_onnx, tmp_path / "x.onnx", contract=_contract(version=0), contract_version="1")
+    with pytest.raises(OnboardModelError, match="version 0 is not a whole number"):
+        OnnxRunner(path)
+    path = _rewrite(detector_onnx, tmp_path / "y.onnx", contract_version="1.5")
+    with pytest.raises(OnboardModelError, match="version '1.5' is not a whole number"):
+        OnnxRunner(path)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"scale": 1 / 127.5}, "scaled by 0.00784"),
+    ({"scale": "1/255"}, "scaled by '1/255'"),
+    ({"layout": "NHWC"}, "layout 'NHWC'"),
+    ({"interpolation": "INTER_LINEAR"}, "interpolation 'INTER_LINEAR'"),
+])
+def test_a_contract_feeding_other_pixels_is_refused(detector_onnx, tmp_path, change, message):
+    path = _rewrite(detector_onnx, tmp_path / "x.onnx", contract=_contract(**change))
+    with pytest.raises(OnboardModelError, match=message):
+        OnnxRunner(path)
+
+
+def test_a_contract_that_is_not_an_object_is_unreadable(detector_onnx, tmp_path):
+    path = _rewrite(detector_onnx, tmp_path / "x.onnx", contract="[1, 2]")
+    with pytest.raises(OnboardModelError, match="unreadable frame contract: not a JSON object"):
         OnnxRunner(path)
 
 

@@ -87,9 +87,9 @@ def test_donkeycar_templates_folder_is_found():
 
 
 # -- a real car ---------------------------------------------------------------
-def _run(cmd, cwd, timeout=180):
+def _run(cmd, cwd, timeout=180, env=None):
     return subprocess.run(cmd, cwd=str(cwd), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          universal_newlines=True, timeout=timeout)
+                          universal_newlines=True, timeout=timeout, env=env)
 
 
 def _free_port():
@@ -126,8 +126,8 @@ def _create_car(path, **overrides):
     return path
 
 
-def _drive(car):
-    return _run([sys.executable, "manage.py", "drive"], car)
+def _drive(car, env=None):
+    return _run([sys.executable, "manage.py", "drive"], car, env=env)
 
 
 def _records(tub_path):
@@ -230,3 +230,17 @@ def test_bad_settings_stop_at_start_up_with_one_line(car_template, tmp_path, det
     assert proc.returncode != 0
     assert "latref: cannot start: " in proc.stdout and message in proc.stdout, proc.stdout[-3000:]
     assert "Traceback" not in proc.stdout
+
+
+def test_a_car_without_onnxruntime_says_how_to_install_it(car_template, tmp_path, detector_onnx):
+    """The base install brings no onnxruntime (a Nano takes its own wheel): forgetting it is one line."""
+    blocked = tmp_path / "block" / "onnxruntime"
+    blocked.mkdir(parents=True)
+    (blocked / "__init__.py").write_text("raise ImportError('No module named onnxruntime (blocked for this test)')\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(blocked.parent)] + [p for p in [
+        os.environ.get("PYTHONPATH")] if p]))
+    car = _create_car(tmp_path / "car", LATREF_MODEL_PATH=str(detector_onnx))
+    proc = _drive(car, env=env)
+    assert proc.returncode != 0 and "Traceback" not in proc.stdout, proc.stdout[-3000:]
+    assert "latref: cannot start: the latref parts need onnxruntime" in proc.stdout
+    assert "pip install 'donkey-latref[car]'" in proc.stdout
