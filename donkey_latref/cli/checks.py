@@ -45,6 +45,21 @@ def finite_float(text):
     return _number(float, text, -math.inf, False)
 
 
+def int_between(lowest, highest, what="value"):
+    """An argparse type: an integer in [lowest, highest] (a seed numpy takes, a model that fits in memory)."""
+    def check(text):
+        value = _number(int, text, lowest, False)
+        if value > highest:
+            raise argparse.ArgumentTypeError("%r is too large for a %s (at most %d)" % (text, what, highest))
+        return value
+    check.__name__ = what
+    return check
+
+
+#: seeds go to numpy, torch and random alike: numpy's legacy seeding takes 0 .. 2**32 - 1
+seed_int = int_between(0, 2 ** 32 - 1, "seed")
+
+
 def _writable_parent(path):
     parent = nearest_existing(os.path.dirname(os.path.abspath(path)))   # below it, the folders to create
     if not is_writable(parent):
@@ -80,7 +95,7 @@ def _is_tub_folder(folder):
         return False
 
 
-def _refuse_tub_path(path, what, folder_ok=False):
+def refuse_tub_path(path, what, folder_ok=False):
     tub = _tub_holding(path, folder_ok)
     if tub is not None:
         raise LatrefError("%s %s is %s tub %s; give a path outside it (latref never writes a tub's own files)"
@@ -110,6 +125,22 @@ def is_onnx_name(path):
     return str(path).lower().endswith(".onnx")
 
 
+def latref_onnx(kind):
+    """An ``ours`` for check_output_file: an .onnx file holding a latref model of ``kind`` ("detector",
+    "pilot"), so a re-export replaces the last one and never a pilot, the other kind, or another
+    program's model of the same extension."""
+    def ours(path):
+        if not is_onnx_name(path):
+            return False
+        try:
+            import onnx
+            model = onnx.load(str(path), load_external_data=False)
+        except Exception:                  # unreadable: not a file latref can tell is its own
+            return False
+        return {p.key: p.value for p in model.metadata_props}.get("latref.kind") == kind
+    return ours
+
+
 def check_output_dir(path, what="--out", ours=None, purpose="the model"):
     """A folder latref will (re)write: refused when it is a file, a tub, cannot be created, or when
     ``ours`` (a predicate on the folder) says it holds a file of the names latref writes that latref
@@ -117,8 +148,8 @@ def check_output_dir(path, what="--out", ours=None, purpose="the model"):
     path = _check_path_text(path, what)
     if os.path.exists(path) and not os.path.isdir(path):
         raise LatrefError("%s %s is a file; give a folder for %s" % (what, path, purpose))
-    _refuse_tub_path(path, what, folder_ok=True)
-    _refuse_tub_path(os.path.realpath(path), what, folder_ok=True)
+    refuse_tub_path(path, what, folder_ok=True)
+    refuse_tub_path(os.path.realpath(path), what, folder_ok=True)
     if os.path.isdir(path):
         if not is_writable(path):
             raise LatrefError("cannot write %s: the folder is read-only" % path)
@@ -139,10 +170,10 @@ def check_output_file(path, what="--out", kind="an ONNX model", ours=is_onnx_nam
     path = _check_path_text(path, what)
     if os.path.isdir(path):
         raise LatrefError("%s %s is a folder; give a file name such as %s" % (
-            what, path, os.path.join(path, "model.onnx" if ours is is_onnx_name else "out.json")))
+            what, path, os.path.join(path, "model.onnx" if "onnx" in kind.lower() else "out.json")))
     real = os.path.realpath(path)                    # a link is judged by what it points to
-    _refuse_tub_path(path, what)
-    _refuse_tub_path(real, what)
+    refuse_tub_path(path, what)
+    refuse_tub_path(real, what)
     for given in inputs:
         if real == os.path.realpath(os.path.expanduser(str(given))):
             raise LatrefError("%s %s is this command's input %s; give another path" % (what, path, given))

@@ -2,8 +2,8 @@
 import os
 import sys
 
-from donkey_latref.cli.checks import (check_output_dir, json_holds, non_negative_float, non_negative_int,
-                                      positive_float, positive_int)
+from donkey_latref.cli.checks import (check_output_dir, int_between, json_holds, non_negative_float,
+                                      non_negative_int, positive_float, positive_int, seed_int)
 
 
 PAPER_MODE = {"epochs": 100, "rule": "margin", "margin": 0.05, "signal": "pcc"}
@@ -15,9 +15,11 @@ def _add_detector_args(p):
                    help="faithful mode: the paper's recipe (100 epochs, threshold median - 0.05); "
                         "explicit options still override")
     g.add_argument("--epochs", type=positive_int, default=None, help="training epochs (default 10; 100 with --paper)")
-    g.add_argument("--seed", type=non_negative_int, default=0)
-    g.add_argument("--size", type=positive_int, default=64, help="model input width = height in pixels (multiple of 8)")
-    g.add_argument("--latent", type=positive_int, default=256, help="latent dimension (Table I: 256)")
+    g.add_argument("--seed", type=seed_int, default=0)
+    g.add_argument("--size", type=int_between(8, 256, "model input size"), default=64,
+                   help="model input width = height in pixels (multiple of 8, at most 256)")
+    g.add_argument("--latent", type=int_between(1, 4096, "latent dimension"), default=256,
+                   help="latent dimension (Table I: 256; at most 4096)")
     g.add_argument("--lam", type=non_negative_float, default=1.0, help="weight of the latent reference loss (0 = ablation)")
     g.add_argument("--references", type=positive_int, default=200, help="reference set size M")
     g.add_argument("--ref-policy", choices=["random", "central"], default="random",

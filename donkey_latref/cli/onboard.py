@@ -5,7 +5,9 @@ and install-template stay Python 3.6-safe: they run on a Jetson Nano.
 """
 import os
 
-from donkey_latref.cli.checks import check_output_file, finite_float, non_negative_int, positive_float, positive_int
+from donkey_latref.cli.checks import (check_output_file, finite_float, latref_onnx, non_negative_int, positive_float,
+                                      positive_int, refuse_tub_path, seed_int)
+from donkey_latref.fsutil import is_writable
 
 TEMPLATE_FILES = ("latref.py", "cfg_latref.py")
 TEMPLATE_MARKER = "donkey-latref-template"
@@ -15,7 +17,8 @@ TEMPLATE_MARKER = "donkey-latref-template"
 def cmd_export(args):
     from donkey_latref.offline import export
     from donkey_latref.onboard import runner as meta
-    args.out = check_output_file(args.out)      # an existing file only if it is an .onnx: never model.pt
+    # an existing file only if it is a detector latref exported: never model.pt, a pilot or another program's
+    args.out = check_output_file(args.out, kind="a latref detector model (.onnx)", ours=latref_onnx("detector"))
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
                                         source_size=args.source_size, int8=args.int8)
     info = export.read_metadata(path)
@@ -95,6 +98,10 @@ def install_templates(target=None, force=False):
     target = target or donkeycar_templates_dir()
     if not os.path.isdir(target):
         raise LatrefError("%s is not a folder" % target)
+    refuse_tub_path(target, "--target")
+    if not is_writable(target):         # root passes os.access: a folder without write bits is still read-only
+        raise LatrefError("cannot write %s: the folder is read-only; run with the rights of the Python that has "
+                          "donkeycar, or pass --target" % target)
     plan = []
     for name in TEMPLATE_FILES:
         src, dst = os.path.join(source, name), os.path.join(target, name)
@@ -150,7 +157,8 @@ def cmd_train_pilot(args):
                           patience=args.patience)
     except ValueError as exc:
         raise LatrefError(str(exc))
-    args.out = check_output_file(args.out, inputs=args.tubs)   # before training, not after
+    args.out = check_output_file(args.out, kind="a latref pilot model (.onnx)", ours=latref_onnx("pilot"),
+                                 inputs=args.tubs)   # before training, not after
     path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
                                      keep_tagged=args.keep_tagged, progress=not args.quiet)
     for t in summary["tubs"]:
@@ -200,7 +208,7 @@ def register(subparsers):
                    help="early stopping on the held-out last 10%% of records: epochs without improvement (0 = off)")
     p.add_argument("--batch-size", type=positive_int, default=None, help="default: by --arch")
     p.add_argument("--lr", type=positive_float, default=None, help="default: by --arch")
-    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
     p.add_argument("--keep-tagged", action="store_true", help="also train on records latref tagged anomalous")
     p.add_argument("--workdir", default=None, help="frame cache / scores folder for read-only tubs")

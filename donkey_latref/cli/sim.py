@@ -1,7 +1,7 @@
 """`latref sim record` (a simulated tub with ground truth) and `latref demo` (record, clean, score)."""
 import argparse
 
-from donkey_latref.cli.checks import non_negative_int, positive_int
+from donkey_latref.cli.checks import positive_int, seed_int
 
 
 def camera_side(text):
@@ -19,7 +19,7 @@ def _add_record_args(p):
                    help="none, collision, plastic, raindrop or mixed (default mixed)")
     p.add_argument("--ratio", type=float, default=None,
                    help="corrupted share of the frames, in [0, 0.5) (default 1/11: the paper's 10:1)")
-    p.add_argument("--seed", type=non_negative_int, default=0, help="room, track, driver and corruptions all follow from it")
+    p.add_argument("--seed", type=seed_int, default=0, help="room, track, driver and corruptions all follow from it")
     p.add_argument("--layout", default=None, help="oval, bean, hairpin, wiggle or random (default: by seed)")
     p.add_argument("--overwrite", action="store_true", help="replace a tub already at --out")
     p.add_argument("--overhead", action="store_true",
@@ -73,7 +73,7 @@ def register(subparsers):
     p.add_argument("--quick", action="store_true",
                    help="a smoke run under a minute (1,500 frames, one plastic-film stretch) instead of about 2.5 minutes")
     p.add_argument("--out", default="latref-demo", metavar="DIR", help="where the tub and report go")
-    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--frames", type=int, default=None, help="override the session length")
     p.add_argument("--epochs", type=positive_int, default=None, help="override the training epochs")
     p.add_argument("--corruption", default=None,

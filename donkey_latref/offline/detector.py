@@ -129,6 +129,7 @@ class LatrefDetector:
         self._check_fitted()
         model_dir = Path(model_dir)
         model_dir.mkdir(parents=True, exist_ok=True)
+        previous = _own_config(model_dir)          # a refit into a latref model folder: its files are ours
         staged = []
 
         def stage(name, write):
@@ -145,8 +146,10 @@ class LatrefDetector:
             baseline = getattr(self, attr, None)
             if baseline is not None:
                 cfg["files"][name] = stage(name, lambda fh, b=baseline: np.save(fh, np.asarray(b, np.float32)))
-            elif (model_dir / name).exists():
-                stale.append(model_dir / name)   # a refit into the same folder: no stale map
+            elif (model_dir / name).exists() and previous is not None and (
+                    previous.get("files") is None or name in previous["files"]):
+                stale.append(model_dir / name)   # the last fit's map this fit has not: no stale map (a file
+                #                                  of that name latref did not write is left alone)
         stage("config.json", lambda fh: fh.write(json.dumps(cfg, indent=2).encode()))
         for tmp, final in staged[:-1]:
             os.replace(str(tmp), str(final))
@@ -196,6 +199,10 @@ class LatrefDetector:
         det.model_.eval()
         det.history_ = cfg.get("history", [])
         det.threshold_ = cfg.get("threshold")
+        if det.threshold_ is not None and (isinstance(det.threshold_, bool)
+                                           or not isinstance(det.threshold_, (int, float))):
+            raise LatrefError("%s does not match its config (threshold %r is not a number)"
+                              % (model_dir, det.threshold_))
         det.calibration_ = cfg.get("calibration")
         if cfg.get("model_id") and cfg["model_id"] != det.model_id:
             raise LatrefError("%s: model.pt and config.json come from different fits (model %s, config %s: a save "
@@ -220,6 +227,15 @@ class LatrefDetector:
         want = (self.cae.height, self.cae.width, 3)
         if shape != want:
             raise LatrefError("frames are %s but the model takes %s (input size mismatch)" % (shape, want))
+
+
+def _own_config(model_dir):
+    """config.json of a latref model saved in ``model_dir`` before (a dict), or None."""
+    try:
+        cfg = json.loads((Path(model_dir) / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return cfg if isinstance(cfg, dict) and cfg.get("format") == MODEL_FORMAT else None
 
 
 def _load_map(model_dir, name, cae, files=None):

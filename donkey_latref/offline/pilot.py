@@ -277,6 +277,9 @@ def train_pilot(data: PilotData, cfg: PilotConfig, model: nn.Module = None, prog
             opt.step()
             total += loss.item() * len(idx)
         rec = {"epoch": epoch + 1, "train_mse": total / max(1, len(train_idx)), "seconds": time.perf_counter() - t0}
+        if not np.isfinite(rec["train_mse"]):
+            raise LatrefError("pilot training diverged in epoch %d (MSE %s); lower --lr (now %g) and train again"
+                              % (epoch + 1, rec["train_mse"], cfg.lr))
         if len(val_idx):
             rec["val_mse"] = evaluate(model, data.frames[val_idx], targets[val_idx])
         history.append(rec)

@@ -117,7 +117,7 @@ def write_report(tub, workdir=None, model_dir=None, detector=None):
     the scores beside it are damaged or from another version."""
     try:
         return _write_report(tub, workdir, model_dir, detector)
-    except (KeyError, TypeError, IndexError, ValueError) as exc:
+    except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:
         raise LatrefError("the scores of %s are damaged or from another version of latref (%s: %s); score the "
                           "tub again" % (tub, type(exc).__name__, exc))
 

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from donkey_latref.errors import LatrefError
 from donkey_latref.offline.model import CAE, batch_pcc
 
 logger = logging.getLogger(__name__)
@@ -165,6 +166,9 @@ def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=N
             sums += np.array([loss.item(), l_rec.item(), l_ref.item()]) * k
         rec = {"epoch": epoch + 1, "loss": sums[0] / n, "rec": sums[1] / n, "refer": sums[2] / n,
                "seconds": time.perf_counter() - t0}
+        if not np.isfinite(rec["loss"]):      # nothing useful to save or score with: say so, not "threshold nan"
+            raise LatrefError("training diverged in epoch %d (loss %s); lower --lr (now %g) and fit again"
+                              % (epoch + 1, rec["loss"], cfg.lr))
         history.append(rec)
         if bar is not None:
             bar.set_postfix(loss="%.4f" % rec["loss"], rec="%.4f" % rec["rec"], refer="%.4f" % rec["refer"])

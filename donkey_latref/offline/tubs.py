@@ -104,9 +104,24 @@ def read_manifest_lines(path: Path):
     if len(lines) < 5:
         raise LatrefError("%s/manifest.json is damaged (%d of 5 lines)" % (path, len(lines)))
     try:
-        return [json.loads(ln) for ln in lines[:5]]
+        parsed = [json.loads(ln) for ln in lines[:5]]
     except ValueError as exc:
         raise LatrefError("%s/manifest.json is damaged: %s" % (path, exc))
+    # donkeycar's layout: inputs, types, metadata, manifest metadata, catalog state
+    if not (isinstance(parsed[0], list) and isinstance(parsed[1], list)
+            and all(isinstance(line, dict) for line in parsed[2:])):
+        raise LatrefError("%s/manifest.json is damaged: its lines are not donkeycar's (two lists, then three "
+                          "objects)" % path)
+    catalog = parsed[4]
+    deleted, current = catalog.get("deleted_indexes", []), catalog.get("current_index", 0)
+    if not (isinstance(deleted, list) and all(_whole(i) for i in deleted) and _whole(current)):
+        raise LatrefError("%s/manifest.json is damaged: its current_index / deleted_indexes are not whole numbers"
+                          % path)
+    return parsed
+
+
+def _whole(value):
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def open_tub(path) -> TubIndex:

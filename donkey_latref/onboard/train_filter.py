@@ -66,11 +66,14 @@ def read_offline_tags(path):
     tags = {}
     with open(path) as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames != SCORE_COLUMNS:
-            raise ValueError("columns %s, expected %s" % (reader.fieldnames, SCORE_COLUMNS))
-        for row in reader:
-            cell = (row["anomaly"] or "").strip()
-            tags[int(row["_index"])] = int(cell) if cell else -1
+        try:
+            if reader.fieldnames != SCORE_COLUMNS:
+                raise ValueError("columns %s, expected %s" % (reader.fieldnames, SCORE_COLUMNS))
+            for row in reader:
+                cell = (row["anomaly"] or "").strip()
+                tags[int(row["_index"])] = int(cell) if cell else -1
+        except (csv.Error, TypeError) as exc:   # NUL bytes or a block of zeros from a power loss, a short row
+            raise ValueError("damaged: %s" % exc)
     return tags
 
 

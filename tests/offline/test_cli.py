@@ -199,7 +199,7 @@ def test_outputs_never_replace_someone_elses_file(tub_copy, fitted_model, tmp_pa
     rc, _, err = latref("train-pilot", tub_copy, "--out", tub_copy / "manifest.json", "--epochs", "1", "--quiet")
     assert_one_line_error(rc, err, "latref never writes a tub's own files")
     rc, _, err = latref("export", fitted_model, "--out", fitted_model / "model.pt")
-    assert_one_line_error(rc, err, "is not an ONNX model")
+    assert_one_line_error(rc, err, "is not a latref detector model")
     rc, _, err = latref("train-pilot", tub_copy, "--out", "", "--epochs", "1", "--quiet")
     assert_one_line_error(rc, err, "--out is empty")
     rc, _, err = latref("fit", tub_copy, "--out", tub_copy, "--epochs", "1", "--quiet")
@@ -322,3 +322,82 @@ def test_outputs_through_links_and_tilde_are_checked_where_they_land(tub_copy, f
                        env=dict(os.environ, HOME=str(home)))
     assert p.returncode == 0, p.stderr
     assert (home / "d.onnx").is_file() and not (tmp_path / "~").exists()
+
+
+# -- damaged files and out-of-range options (a review's findings) --------------------------------
+def test_damaged_scores_csv_is_one_line_for_report(tub_copy, fitted_model):
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+    assert rc == 0, err
+    with open(str(tub_copy / "latref" / "scores.csv"), "a") as f:     # a block of zeros left by a power loss
+        f.write("\x00" * 200000 + "\n")
+    rc, _, err = latref("report", tub_copy)
+    assert_one_line_error(rc, err, "is damaged")
+
+
+def test_damaged_summary_json_is_one_line_for_report(tub_copy, fitted_model):
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+    assert rc == 0, err
+    path = tub_copy / "latref" / "summary.json"
+    summary = json.loads(path.read_text())
+    summary["flagged_by"] = [1]
+    path.write_text(json.dumps(summary))
+    rc, _, err = latref("report", tub_copy)
+    assert_one_line_error(rc, err, "damaged or from another version")
+
+
+def test_a_manifest_with_lines_of_the_wrong_shape_is_damaged(tub_copy, fitted_model):
+    lines = (tub_copy / "manifest.json").read_text().split("\n")
+    for line4, why in ((json.dumps([1, 2]), "not donkeycar's"),
+                       (json.dumps(dict(json.loads(lines[4]), deleted_indexes=["a"])), "not whole numbers")):
+        damaged = list(lines)
+        damaged[4] = line4
+        (tub_copy / "manifest.json").write_text("\n".join(damaged))
+        rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+        assert_one_line_error(rc, err, "manifest.json is damaged: its ")
+        assert why in err
+
+
+def test_options_out_of_range_are_refused_by_the_parser(tmp_path):
+    for argv, message in ((["fit", tmp_path, "--out", tmp_path / "m", "--seed", "4294967296"], "too large for a seed"),
+                          (["train-pilot", tmp_path, "--out", tmp_path / "p.onnx", "--seed", "1" + "0" * 20],
+                           "too large for a seed"),
+                          (["fit", tmp_path, "--out", tmp_path / "m", "--latent", "1000000000"],
+                           "too large for a latent dimension"),
+                          (["fit", tmp_path, "--out", tmp_path / "m", "--size", "100000"],
+                           "too large for a model input size")):
+        rc, _, err = latref(*argv)
+        assert rc == 2 and message in err and "Traceback" not in err, err
+
+
+def test_a_diverged_fit_saves_nothing(tub_copy, tmp_path):
+    rc, _, err = latref("fit", tub_copy, "--out", tmp_path / "m", "--epochs", "1", "--lr", "1e30", "--quiet")
+    assert_one_line_error(rc, err, "training diverged in epoch 1")
+    assert not (tmp_path / "m" / "model.pt").exists()
+
+
+def test_a_non_numeric_threshold_in_a_model_config_is_one_line(fitted_model, tmp_path):
+    import shutil
+    model = tmp_path / "m"
+    shutil.copytree(str(fitted_model), str(model))
+    cfg = json.loads((model / "config.json").read_text())
+    cfg["threshold"] = "x"
+    (model / "config.json").write_text(json.dumps(cfg))
+    rc, _, err = latref("export", model, "--out", tmp_path / "d.onnx")
+    assert_one_line_error(rc, err, "threshold 'x' is not a number")
+
+
+def test_an_onnx_output_replaces_only_a_latref_model_of_its_own_kind(fitted_model, tub_copy, tmp_path):
+    detector = tmp_path / "detector.onnx"
+    rc, _, err = latref("export", fitted_model, "--out", detector)
+    assert rc == 0, err
+    rc, _, err = latref("export", fitted_model, "--out", detector)          # a re-export replaces it
+    assert rc == 0, err
+    before = detector.read_bytes()
+    rc, _, err = latref("train-pilot", tub_copy, "--out", detector, "--epochs", "1", "--quiet")
+    assert_one_line_error(rc, err, "exists and is not a latref pilot model")
+    assert detector.read_bytes() == before
+    other = tmp_path / "someone_elses.onnx"
+    other.write_bytes(b"another program's model")
+    rc, _, err = latref("export", fitted_model, "--out", other)
+    assert_one_line_error(rc, err, "exists and is not a latref detector model")
+    assert other.read_bytes() == b"another program's model"

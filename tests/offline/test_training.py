@@ -175,3 +175,23 @@ def test_central_references_keep_corrupted_frames_out_of_the_reference_set():
     det = LatrefDetector(train=TrainConfig(epochs=3, batch_size=32, n_references=40, references="central"))
     det.fit(frames, progress=False)
     assert len(det.reference_index_) == 40 and not set(det.reference_index_.tolist()) & set(blurred.tolist())
+
+
+def test_a_refit_drops_its_own_stale_map_and_never_a_file_latref_did_not_write(tmp_path):
+    frames = _frames(20)
+    det = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4)).fit(frames, progress=False)
+    # a user's file of a baseline's name in a folder latref never wrote: left as it is
+    mine = tmp_path / "m"
+    mine.mkdir()
+    np.save(str(mine / "static_baseline.npy"), np.ones((3, 3), np.float32))
+    det.save(mine)
+    assert np.array_equal(np.load(str(mine / "static_baseline.npy")), np.ones((3, 3), np.float32))
+    assert LatrefDetector.load(mine).static_baseline_ is None          # not the model's: not listed, not read
+    # a refit without the map the last fit saved: that map goes, so no stale one is ever read
+    ours = tmp_path / "ours"
+    det.static_baseline_ = np.full((64, 64), 0.5, np.float32)
+    det.save(ours)
+    det.static_baseline_ = None
+    det.save(ours)
+    assert not (ours / "static_baseline.npy").exists()
+    assert LatrefDetector.load(ours).static_baseline_ is None

@@ -78,6 +78,22 @@ def test_install_template_is_idempotent_and_safe(tmp_path):
     assert cli_onboard.is_ours(str(target / "cfg_latref.py"))
     with pytest.raises(LatrefError, match="not a folder"):
         cli_onboard.install_templates(str(tmp_path / "nope"))
+    # a read-only folder (refused for root too) and a tub are never written into
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        with pytest.raises(LatrefError, match="the folder is read-only"):
+            cli_onboard.install_templates(str(locked))
+        assert list(locked.iterdir()) == []
+    finally:
+        locked.chmod(0o755)
+    tub = tmp_path / "tub"
+    (tub / "images").mkdir(parents=True)
+    (tub / "manifest.json").write_text('["cam/image_array"]\n')
+    with pytest.raises(LatrefError, match="latref never writes a tub's own files"):
+        cli_onboard.install_templates(str(tub))
+    assert sorted(p.name for p in tub.iterdir()) == ["images", "manifest.json"]
 
 
 def test_donkeycar_templates_folder_is_found():

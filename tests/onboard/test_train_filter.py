@@ -231,3 +231,16 @@ def test_a_manifest_put_back_from_a_copy_keeps_latrefs_tags(tmp_path):
     ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [20, 21])
     (tub / "manifest.json").write_text(before)
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (20, 21)]
+
+
+@pytest.mark.parametrize("damage", ["\x00" * 200000 + "\n", "\x00\x00\n"])
+def test_a_damaged_scores_csv_is_passed_over_with_one_warning(tmp_path, caplog, damage):
+    """A block of zeros from a power loss (a field over csv's limit; NUL bytes, which Python < 3.11
+    refuses): donkey train goes on with the live tags, and says once that it ignored the file."""
+    tub = make_tub(tmp_path / "tub")
+    write_scores(tub / "latref", [(i, 1) for i in range(N)])
+    with open(str(tub / "latref" / "scores.csv"), "a") as f:
+        f.write(damage)
+    with caplog.at_level(logging.WARNING):
+        assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in LIVE_TAGGED]
+    assert sum("ignoring" in r.getMessage() and "damaged" in r.getMessage() for r in caplog.records) == 1
