@@ -223,7 +223,7 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=50, help="untimed frames per runtime first")
     ap.add_argument("--block", type=int, default=50,
                     help="frames per block; blocks alternate between the two runtimes (same load, warm caches)")
-    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+    ap.add_argument("--repeat", type=_at_least_one, default=1, metavar="N",
                     help="timed passes over the frames (pooled; each pass's medians are listed, and how many "
                          "passes met the targets)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -358,6 +358,13 @@ def main(argv=None):
             ", ".join("%s %.3f / %.3f" % (k, v["ort_ms_median"], v["torch_ms_median"]) for k, v in m.items())
             for m in result["passes"]))
     return 0
+
+
+def _at_least_one(text):
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError("%r: at least one pass" % text)
+    return value
 
 
 def _version(name):

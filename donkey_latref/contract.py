@@ -29,16 +29,22 @@ class ContractError(LatrefError, ValueError):
 def checked_version(value):
     """A frame-contract version as an int; ContractError when it is not a whole number >= 1, or
     is newer than this package knows (that model needs a newer donkey-latref)."""
-    try:
-        number = float(value)
-        whole = number == int(number)
-    except (TypeError, ValueError, OverflowError):
-        whole = False
-    if not whole or number < 1:
+    number = None
+    if not isinstance(value, bool):                # JSON's true is no version
+        try:
+            number = float(value)
+        except OverflowError:                      # an int beyond a float: a (far) newer one
+            number = float("inf")
+        except (TypeError, ValueError):
+            pass
+    if number is not None and number > CONTRACT_VERSION and (
+            not math.isfinite(number) or number == int(number)):    # 2, 2.0, "2", 10**400, inf
+        shown = "%d" % number if math.isfinite(number) else str(value)
+        shown = shown if len(shown) <= 20 else shown[:17] + "..."
+        raise ContractError("model uses frame contract v%s but this donkey-latref knows up to v%d; upgrade "
+                            "donkey-latref" % (shown, CONTRACT_VERSION))
+    if number is None or not number >= 1 or number != int(number):
         raise ContractError("frame contract version %r is not a whole number >= 1; re-export the model" % (value,))
-    if number > CONTRACT_VERSION:
-        raise ContractError("model uses frame contract v%d but this donkey-latref knows up to v%d; upgrade "
-                            "donkey-latref" % (number, CONTRACT_VERSION))
     return int(number)
 
 
@@ -89,7 +95,7 @@ class FrameContract(object):
         if d.get("channel_order", CHANNEL_ORDER) != CHANNEL_ORDER:
             raise ContractError("model expects channel order %r, cameras give RGB" % d.get("channel_order"))
         scale = d.get("scale", SCALE)
-        if not isinstance(scale, (int, float)) or abs(float(scale) - SCALE) > 1e-12:
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not abs(float(scale) - SCALE) <= 1e-12:
             raise ContractError("model expects pixels scaled by %r; this donkey-latref scales them by 1/255" % (scale,))
         for key, ours in (("interpolation", INTERPOLATION), ("layout", LAYOUT)):
             if d.get(key, ours) != ours:

@@ -31,3 +31,15 @@ def nearest_existing(path):
     while not os.path.exists(parent):
         parent = os.path.dirname(parent)
     return parent
+
+
+def read_json_object(path):
+    """The JSON object in ``path`` (a dict), or None when it is unreadable or not an object: how latref
+    tells a file it wrote (a model's config.json, a summary) from someone else's of the same name."""
+    import json
+    try:
+        with open(str(path)) as fh:
+            data = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None

@@ -30,6 +30,26 @@ def test_contract_roundtrips_and_refuses_newer_versions():
         FrameContract.from_json("{not json")
 
 
+@pytest.mark.parametrize("version, read", [(1, 1), ("1", 1), (1.0, 1), (" 1 ", 1), (2, "upgrade"), ("2.0", "upgrade"),
+                                           (10 ** 400, "upgrade"), (float("inf"), "upgrade"), (True, "not a whole"),
+                                           (0, "not a whole"), ("1.5", "not a whole"), (None, "not a whole"),
+                                           (float("nan"), "not a whole"), ("v1", "not a whole")])
+def test_a_contract_version_is_a_whole_number_and_a_newer_one_says_upgrade(version, read):
+    from donkey_latref.contract import checked_version
+    if isinstance(read, int):
+        assert checked_version(version) == read
+    else:
+        with pytest.raises(ContractError, match=read):
+            checked_version(version)
+
+
+@pytest.mark.parametrize("scale", [float("nan"), 1 / 127.5, True, "1/255"])
+def test_a_contract_scaling_pixels_otherwise_is_refused(scale):
+    d = dict(FrameContract().to_dict(), scale=scale)
+    with pytest.raises(ContractError, match="scaled by"):
+        FrameContract.from_dict(d)
+
+
 @pytest.mark.parametrize("bad", [None, np.zeros((120, 160), np.uint8), np.zeros((120, 160, 3), np.float32), [1, 2]])
 def test_bad_frames_are_refused_by_name(bad):
     with pytest.raises(ContractError):

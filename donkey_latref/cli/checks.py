@@ -9,7 +9,7 @@ import math
 import os
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable, nearest_existing
+from donkey_latref.fsutil import is_writable, nearest_existing, read_json_object
 from donkey_latref.onboard.train_filter import SIDECAR as SIDECAR_NAME   # the one folder of a tub latref writes
 
 
@@ -113,12 +113,8 @@ def json_holds(path, key, value=None):
     """Whether ``path`` is a JSON object with ``key`` (equal to ``value`` when given): how an output
     check tells a file latref wrote (a model's config.json, a CTE summary or calibration) from
     someone else's file of the same name."""
-    try:
-        with open(path) as fh:
-            data = json.load(fh)
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and key in data and (value is None or data[key] == value)
+    data = read_json_object(path)
+    return data is not None and key in data and (value is None or data[key] == value)
 
 
 def is_onnx_name(path):
@@ -130,14 +126,18 @@ def latref_onnx(kind):
     "pilot"), so a re-export replaces the last one and never a pilot, the other kind, or another
     program's model of the same extension."""
     def ours(path):
+        from donkey_latref.onboard.runner import META_KIND
         if not is_onnx_name(path):
             return False
         try:
             import onnx
+        except ImportError as exc:
+            raise LatrefError("cannot tell whether %s is a latref model to replace: %s" % (path, exc))
+        try:
             model = onnx.load(str(path), load_external_data=False)
         except Exception:                  # unreadable: not a file latref can tell is its own
             return False
-        return {p.key: p.value for p in model.metadata_props}.get("latref.kind") == kind
+        return {p.key: p.value for p in model.metadata_props}.get(META_KIND) == kind
     return ours
 
 

@@ -5,8 +5,8 @@ and install-template stay Python 3.6-safe: they run on a Jetson Nano.
 """
 import os
 
-from donkey_latref.cli.checks import (check_output_file, finite_float, latref_onnx, non_negative_int, positive_float,
-                                      positive_int, refuse_tub_path, seed_int)
+from donkey_latref.cli.checks import (check_output_file, finite_float, int_between, latref_onnx, non_negative_int,
+                                      positive_float, positive_int, refuse_tub_path, seed_int)
 from donkey_latref.fsutil import is_writable
 
 TEMPLATE_FILES = ("latref.py", "cfg_latref.py")
@@ -99,9 +99,6 @@ def install_templates(target=None, force=False):
     if not os.path.isdir(target):
         raise LatrefError("%s is not a folder" % target)
     refuse_tub_path(target, "--target")
-    if not is_writable(target):         # root passes os.access: a folder without write bits is still read-only
-        raise LatrefError("cannot write %s: the folder is read-only; run with the rights of the Python that has "
-                          "donkeycar, or pass --target" % target)
     plan = []
     for name in TEMPLATE_FILES:
         src, dst = os.path.join(source, name), os.path.join(target, name)
@@ -121,6 +118,10 @@ def install_templates(target=None, force=False):
             plan.append((name, "upgraded", new, dst))
         else:
             plan.append((name, "installed", new, dst))
+    if any(data is not None for _, _, data, _ in plan) and not is_writable(target):
+        # root passes os.access: a folder without write bits is still read-only (up to date: nothing to write)
+        raise LatrefError("cannot write %s: the folder is read-only; run with the rights of the Python that has "
+                          "donkeycar, or pass --target" % target)
     for name, action, data, dst in plan:   # every check passed: now write
         if data is None:
             continue
@@ -199,9 +200,10 @@ def register(subparsers):
                    help="small: 4-conv CNN, 64x64, steering+throttle (defaults 10 epochs, batch 128, lr 1e-3); "
                         "paper: Table I controller, 160x120, steering only (100 epochs, batch 512, lr 5e-5)")
     p.add_argument("--epochs", type=positive_int, default=None, help="default: by --arch")
-    p.add_argument("--size", type=positive_int, default=None, help="model input width = height (default: by --arch)")
-    p.add_argument("--width", type=positive_int, default=None)
-    p.add_argument("--height", type=positive_int, default=None)
+    pixels = int_between(8, 640, "pilot input size")     # a camera frame at most: a model that fits in memory
+    p.add_argument("--size", type=pixels, default=None, help="model input width = height (default: by --arch; at most 640)")
+    p.add_argument("--width", type=pixels, default=None)
+    p.add_argument("--height", type=pixels, default=None)
     p.add_argument("--steering-only", action="store_true", help="small arch: learn steering only (throttle from config)")
     p.add_argument("--throttle-head", action="store_true", help="paper arch: add a second (throttle) head")
     p.add_argument("--patience", type=non_negative_int, default=0,

@@ -24,6 +24,7 @@ import torch
 from donkey_latref import __version__
 from donkey_latref.contract import ContractError, FrameContract
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import read_json_object
 from donkey_latref.offline.model import CAE, CAEConfig
 from donkey_latref.offline.thresholds import ThresholdConfig
 from donkey_latref.offline.training import TrainConfig, reconstruction_pcc, to_batch, train_cae
@@ -231,11 +232,8 @@ class LatrefDetector:
 
 def _own_config(model_dir):
     """config.json of a latref model saved in ``model_dir`` before (a dict), or None."""
-    try:
-        cfg = json.loads((Path(model_dir) / "config.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return cfg if isinstance(cfg, dict) and cfg.get("format") == MODEL_FORMAT else None
+    cfg = read_json_object(Path(model_dir) / "config.json")
+    return cfg if cfg is not None and cfg.get("format") == MODEL_FORMAT else None
 
 
 def _load_map(model_dir, name, cae, files=None):

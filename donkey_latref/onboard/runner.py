@@ -264,7 +264,7 @@ class OnnxRunner(object):
             contract = FrameContract.from_json(text)
         except ContractError as exc:
             raise OnboardModelError("%s: %s" % (self.model_path, exc))
-        if declared is not None and contract.version != declared:
+        if declared is not None and contract.version != declared:   # none can yet (both <= v1): for v2 on
             raise OnboardModelError("%s: its contract says v%s but its metadata says v%s; re-export it"
                                     % (self.model_path, contract.version, declared))
         return contract

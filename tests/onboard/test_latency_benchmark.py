@@ -31,5 +31,7 @@ def test_the_latency_benchmark_compares_the_same_model_and_counts_its_passes(cap
 def test_meeting_the_targets_needs_both_the_median_and_the_ratio():
     bench = load_benchmark("onboard_latency")
     assert bench.meets_targets(0.9, 1.9)
+    assert bench.meets_targets(1.0, 2.0)           # the targets themselves count as met
+    assert not bench.meets_targets(1.0001, 2.1)
     assert not bench.meets_targets(0.9, 1.7)       # fast enough, but under 2x torch
     assert not bench.meets_targets(1.1, 3.0)       # 2x torch, but over 1.0 ms

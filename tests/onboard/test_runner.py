@@ -81,7 +81,7 @@ def test_a_newer_contract_says_upgrade_whatever_else_it_changed(detector_onnx, t
         OnnxRunner(path)
 
 
-def test_contract_version_keys_disagree_or_are_not_versions(detector_onnx, tmp_path):
+def test_contract_versions_that_are_not_whole_numbers_are_refused(detector_onnx, tmp_path):
     path = _rewrite(detector_onnx, tmp_path / "x.onnx", contract=_contract(version=0), contract_version="1")
     with pytest.raises(OnboardModelError, match="version 0 is not a whole number"):
         OnnxRunner(path)

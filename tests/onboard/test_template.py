@@ -86,8 +86,11 @@ def test_install_template_is_idempotent_and_safe(tmp_path):
         with pytest.raises(LatrefError, match="the folder is read-only"):
             cli_onboard.install_templates(str(locked))
         assert list(locked.iterdir()) == []
+        target.chmod(0o555)               # up to date in a read-only folder: nothing to write, no error
+        assert [a for _, a, _ in cli_onboard.install_templates(str(target))] == ["up to date", "up to date"]
     finally:
         locked.chmod(0o755)
+        target.chmod(0o755)
     tub = tmp_path / "tub"
     (tub / "images").mkdir(parents=True)
     (tub / "manifest.json").write_text('["cam/image_array"]\n')
