@@ -191,6 +191,18 @@ def orange_mask(rgb, cfg: CteConfig):
     return mask
 
 
+def _encloses_the_track(mask, share=0.05):
+    """Whether the tape mask closes round a region of at least ``share`` of the image (the floor inside
+    a loop): a loop with a stretch missing, a first-pass miss the second pass cannot see, does not."""
+    import cv2
+    found = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    contours, hierarchy = found[-2], found[-1]              # OpenCV 3 returns the image first
+    if hierarchy is None:
+        return False
+    holes = [cv2.contourArea(c) for c, h in zip(contours, hierarchy[0]) if h[3] >= 0]
+    return bool(holes) and max(holes) >= share * mask.size
+
+
 def _pieces(mask, min_px):
     """The connected pieces of ``mask`` of at least ``min_px`` pixels (smaller ones are glints)."""
     import cv2
@@ -208,6 +220,11 @@ def centre_line_px(rgb, cfg: CteConfig):
         raise LatrefError("no orange centre line found (%d tape pixels); adjust --orange-lo/--orange-hi"
                           % int(m.sum()))
     pieces = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)[0] - 1
+    if not _encloses_the_track(mask):
+        logger.warning("the orange centre line found is not a closed loop: a stretch of the tape is missing (duller "
+                       "than the rest, in glare or shadow, or a dashed tape), and the CTE near the gap is measured "
+                       "to the tape beyond it - check trajectory.png; --track-image of the empty track in even "
+                       "light, or a lower --orange-lo saturation, helps")
     if pieces > MANY_PIECES:
         logger.warning("the centre line comes in %d separate orange pieces: a dashed tape, or floor texture "
                        "taken for tape near it - check trajectory.png; --track-image or a higher --orange-lo "

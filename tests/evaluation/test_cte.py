@@ -78,6 +78,28 @@ def test_a_more_vivid_orange_object_than_the_tape_is_warned_of(caplog):
     assert any("is left out as less vivid than the largest" in r.getMessage() for r in caplog.records)
 
 
+def test_a_tape_loop_with_a_stretch_too_dull_to_find_is_warned_of(caplog):
+    """A stretch duller than the colour test's contrast never reaches the second pass; the loop the
+    tool finds is then open, and it says so instead of measuring across the gap in silence."""
+    import logging
+    import cv2
+
+    def rgb(h, s, v):
+        return cv2.cvtColor(np.uint8([[[h, s, v]]]), cv2.COLOR_HSV2RGB)[0, 0].tolist()
+    img = np.zeros((480, 640, 3), np.uint8)
+    img[:] = rgb(0, 25, 130)                                                   # a grey floor
+    cv2.ellipse(img, (320, 240), (230, 160), 0, 0, 360, rgb(12, 150, 200), 4)  # the tape loop
+    cfg = cte.CteConfig()
+    with caplog.at_level(logging.WARNING):
+        cte.centre_line_px(img, cfg)
+    assert not any("not a closed loop" in r.getMessage() for r in caplog.records)
+    cv2.ellipse(img, (320, 240), (230, 160), 0, 200, 260, rgb(12, 30, 140), 6)   # a faded stretch
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        cte.centre_line_px(img, cfg)
+    assert any("not a closed loop" in r.getMessage() for r in caplog.records)
+
+
 def test_cli_writes_csv_summary_plot(sim_clip, tmp_path, capsys):
     from donkey_latref.cli import main
     out = tmp_path / "out"
