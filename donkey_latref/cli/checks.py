@@ -4,13 +4,11 @@ argparse or before any training starts, with one line - never minutes later as a
 Python 3.6-safe, standard library only (``latref export`` / ``install-template`` run on a Nano).
 """
 import argparse
-import json
 import math
 import os
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable, nearest_existing, read_json_object
-from donkey_latref.onboard.train_filter import SIDECAR as SIDECAR_NAME   # the one folder of a tub latref writes
+from donkey_latref.fsutil import is_writable, nearest_existing, read_json_object, refuse_tub_path
 
 
 def _number(kind, text, lowest, strict):
@@ -64,42 +62,6 @@ def _writable_parent(path):
     parent = nearest_existing(os.path.dirname(os.path.abspath(path)))   # below it, the folders to create
     if not is_writable(parent):
         raise LatrefError("cannot write %s: %s is read-only" % (path, parent))
-
-
-def _tub_holding(path, folder_ok=False):
-    """The tub ``path`` would write into (the tub folder itself or anything below it but inside its
-    ``latref/`` sidecar, through which alone latref writes into a tub), or None. ``folder_ok``: the
-    sidecar folder itself is fine as an output folder (never as a file: it would block the sidecar)."""
-    path = os.path.abspath(path)
-    below, deeper = None, False                    # the first part under ``folder`` on the way to path
-    folder = path
-    while True:
-        if _is_tub_folder(folder):
-            return None if below == SIDECAR_NAME and (deeper or folder_ok) else folder
-        parent = os.path.dirname(folder)
-        if parent == folder:
-            return None
-        deeper = below is not None
-        below, folder = os.path.basename(folder), parent
-
-
-def _is_tub_folder(folder):
-    """A donkeycar tub v2 folder: images/ beside a manifest.json whose first line is the JSON list of
-    the record's inputs (a web app's or a browser extension's manifest.json is one JSON object)."""
-    if not os.path.isdir(os.path.join(folder, "images")):
-        return False
-    try:
-        with open(os.path.join(folder, "manifest.json")) as fh:
-            return isinstance(json.loads(fh.readline(65536)), list)
-    except (OSError, ValueError, UnicodeDecodeError):
-        return False
-
-
-def refuse_tub_path(path, what, folder_ok=False):
-    tub = _tub_holding(path, folder_ok)
-    if tub is not None:
-        raise LatrefError("%s %s is %s tub %s; give a path outside it (latref never writes a tub's own files)"
-                          % (what, path, "the" if os.path.abspath(path) == tub else "inside the", tub))
 
 
 def _check_path_text(path, what):

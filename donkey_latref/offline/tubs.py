@@ -23,11 +23,10 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable, nearest_existing
+from donkey_latref.fsutil import SIDECAR, is_writable, nearest_existing
 
 logger = logging.getLogger(__name__)
 
-SIDECAR = "latref"
 IMAGE_KEY = "cam/image_array"
 
 

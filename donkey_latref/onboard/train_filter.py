@@ -34,12 +34,11 @@ import json
 import logging
 import os
 
-from donkey_latref.fsutil import tub_identity
+from donkey_latref.fsutil import SIDECAR, tub_identity
 
 logger = logging.getLogger(__name__)
 
 ANOMALY_KEY = "latref/anomaly"
-SIDECAR = "latref"
 SCORES_CSV = "scores.csv"
 LEDGER_JSON = "ledger.json"       # offline/ledger.py writes it (the car side reads only its kept_by_owner)
 WRITE_KEY = "latref_write"        # offline/ledger.py: the manifest session-line key of latref's last write

@@ -33,3 +33,15 @@ def test_tiny_demo_runs_end_to_end(tmp_path, capsys):
 def test_demo_refuses_a_session_shorter_than_the_filter(tmp_path):
     with pytest.raises(LatrefError):
         run_demo(out=tmp_path, frames=100)
+
+
+def test_the_demo_never_writes_into_a_cars_tub_or_an_unnamed_folder(tmp_path, office_300):
+    import shutil
+    car_tub = tmp_path / "car_tub"
+    shutil.copytree(str(office_300), str(car_tub))
+    before = sorted(p.name for p in car_tub.iterdir())
+    with pytest.raises(LatrefError, match="latref never writes a tub's own files"):
+        run_demo(out=car_tub, quick=True)
+    assert sorted(p.name for p in car_tub.iterdir()) == before
+    with pytest.raises(LatrefError, match="--out is empty"):
+        run_demo(out="", quick=True)

@@ -161,6 +161,36 @@ def test_overwrite_never_replaces_a_cars_tub_nor_writes_a_read_only_folder(tmp_p
         os.chmod(str(locked), 0o755)
 
 
+def test_overwrite_removes_only_what_a_recording_wrote(tmp_path):
+    """A user's file beside a recording is data: --overwrite refuses instead of deleting it."""
+    out = tmp_path / "t"
+    record_session(out, 20, "none", seed=0)
+    (out / "mynotes.txt").write_text("lap times")
+    with pytest.raises(LatrefError, match=r"holds files a recording does not write \(mynotes.txt\)"):
+        record_session(out, 20, "none", seed=0, overwrite=True)
+    assert (out / "mynotes.txt").read_text() == "lap times" and len(_records(out)) == 20
+    (out / "mynotes.txt").unlink()
+    assert len(record_session(out, 30, "none", seed=0, overwrite=True)) == 30
+
+
+def test_a_recording_cut_off_before_its_first_frame_is_simply_recorded_again(tmp_path):
+    out = tmp_path / "t"
+    (out / "latref").mkdir(parents=True)            # what an interrupted start leaves
+    assert len(record_session(out, 20, "none", seed=0)) == 20
+
+
+def test_a_recording_is_never_put_inside_a_cars_tub(tmp_path, office_300):
+    import shutil
+    car_tub = tmp_path / "car_tub"
+    shutil.copytree(office_300, car_tub)
+    for out in (car_tub / "sim", car_tub / "latref"):
+        with pytest.raises(LatrefError, match="latref never writes a tub's own files"):
+            record_session(out, 10, "none")
+        assert not out.exists() or out.name == "latref"
+    with pytest.raises(LatrefError, match="--out is empty"):
+        check_args("", 10, "none", 0.1)
+
+
 def test_cli_record_and_errors(tmp_path, capsys):
     from donkey_latref.cli import main
     rc = main(["sim", "record", "--out", str(tmp_path / "t"), "--frames", "60", "--corruption", "plastic",

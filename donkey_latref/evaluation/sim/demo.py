@@ -20,6 +20,7 @@ import os
 import time
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import refuse_tub_path
 
 # Frames recorded, training epochs, batch size (smaller batches = more updates for the same compute),
 # and what goes wrong. --quick is a smoke run: a minute is too little driving for three kinds of
@@ -82,6 +83,11 @@ def run_demo(out="latref-demo", quick=False, seed=0, frames=None, epochs=None, c
         raise LatrefError("the demo needs at least 400 frames (the score filter spans 100), got %d" % plan["frames"])
     if plan["epochs"] < 1:
         raise LatrefError("--epochs must be >= 1, got %d" % plan["epochs"])
+    if not str(out).strip():
+        raise LatrefError("--out is empty; give the demo's folder (default latref-demo)")
+    refuse_tub_path(out, "--out")                 # its tub and demo.json go in it: never into a car's tub
+    if os.path.exists(str(out)) and not os.path.isdir(str(out)):
+        raise LatrefError("--out %s is a file; give a folder for the demo" % out)
     tub = os.path.join(str(out), "sim_tub")
     t0 = time.time()
     log("1. recording %d frames (%.0f s of driving, %s corruptions, 10:1) -> %s"

@@ -20,7 +20,7 @@ from donkey_latref.evaluation.sim import schedule
 from donkey_latref.evaluation.sim.driver import ExpertDriver
 from donkey_latref.evaluation.sim.simulator import Simulator
 from donkey_latref.evaluation.sim.track import LAYOUTS
-from donkey_latref.fsutil import is_writable, nearest_existing
+from donkey_latref.fsutil import is_writable, nearest_existing, refuse_tub_path
 
 TUB_INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TUB_TYPES = ["image_array", "float", "float", "str"]
@@ -42,15 +42,22 @@ def check_args(out, frames, corruption, ratio, layout=None, overwrite=False):
         raise LatrefError("--ratio must be in [0, 0.5) (corrupted frames must stay the minority), got %g" % ratio)
     if layout is not None and layout not in LAYOUTS:
         raise LatrefError("unknown layout %r; choose one of %s" % (layout, ", ".join(LAYOUTS)))
+    if not str(out).strip():
+        raise LatrefError("--out is empty; give the folder of the tub to create")
     out = os.path.abspath(str(out))
     if os.path.exists(out) and not os.path.isdir(out):
         raise LatrefError("%s exists and is not a directory" % out)
-    if os.path.isdir(out) and os.listdir(out):
+    refuse_tub_path(os.path.dirname(out), "--out's folder")     # never a tub inside a car's tub
+    if os.path.isdir(out) and not _only_an_empty_sidecar(out) and os.listdir(out):
         if not os.path.exists(os.path.join(out, "manifest.json")):
             raise LatrefError("%s is not empty and holds no tub; refusing to write into it" % out)
         if not is_sim_recording(out):      # never delete a car's tub: only a recording of ours is replaced
             raise LatrefError("%s holds a tub that is not a simulator recording; refusing to replace it "
                               "(--overwrite only replaces `latref sim record` / `latref demo` tubs)" % out)
+        foreign = sorted(name for name in os.listdir(out) if not _is_recording_entry(name))
+        if foreign:
+            raise LatrefError("%s holds files a recording does not write (%s); refusing to replace it - move them "
+                              "away first" % (out, ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")))
         if not overwrite:
             raise LatrefError("%s already holds a tub; pass --overwrite to replace it" % out)
     parent = nearest_existing(out)
@@ -73,10 +80,30 @@ def is_sim_recording(out):
     return isinstance(metadata, dict) and metadata.get("source") == "donkey-latref-sim"
 
 
+def _is_recording_entry(name):
+    """What a recording (and latref's scoring of it) writes in its folder: donkeycar's manifest,
+    catalogs and images/, and the latref/ sidecar. --overwrite removes these and nothing else."""
+    return name in ("manifest.json", "images", "latref") or (name.startswith("catalog_") and (
+        name.endswith(".catalog") or name.endswith(".catalog_manifest")))
+
+
+def _only_an_empty_sidecar(out):
+    """A recording cut off before its first record leaves an empty latref/: the folder is still empty."""
+    entries = os.listdir(out)
+    return entries == ["latref"] and os.path.isdir(os.path.join(out, "latref")) and \
+        not os.listdir(os.path.join(out, "latref"))
+
+
 def _prepare(out, overwrite):
     if os.path.isdir(out) and os.path.exists(os.path.join(out, "manifest.json")) and overwrite \
             and is_sim_recording(out):
-        shutil.rmtree(out)
+        for name in os.listdir(out):                # check_args refused anything else in the folder
+            if _is_recording_entry(name):
+                path = os.path.join(out, name)
+                if os.path.isdir(path) and not os.path.islink(path):
+                    shutil.rmtree(path)
+                else:
+                    os.remove(path)
     try:
         os.makedirs(os.path.join(out, "latref"), exist_ok=True)
     except OSError as exc:
