@@ -1,4 +1,5 @@
 """`latref cte VIDEO --calib CALIB.json` and `latref cte calibrate FRAME --points ... --out CALIB.json`."""
+import math
 import os
 
 from donkey_latref.cli.checks import check_output_dir, check_output_file, json_holds, non_negative_float
@@ -10,7 +11,7 @@ def _hsv(text):
         vals = tuple(int(a) for a in text.split(","))
     except ValueError:
         vals = ()
-    if len(vals) != 3:
+    if len(vals) != 3 or not (0 <= vals[0] <= 180 and 0 <= vals[1] <= 255 and 0 <= vals[2] <= 255):
         raise LatrefError("HSV thresholds are H,S,V (OpenCV: H 0-180, S and V 0-255), got %r" % text)
     return vals
 
@@ -40,6 +41,8 @@ def cmd_cte(args):
         if getattr(args, name):
             setattr(cfg, name, _hsv(getattr(args, name)))
     calib = cte.Calibration.load(args.calib)
+    if args.marker_height is not None:          # before the video is read, not after
+        calib.check_marker_height(args.marker_height, "--marker-height")
     track = None
     if args.track_image:
         track = _read_rgb(args.track_image)
@@ -81,8 +84,9 @@ def cmd_calibrate(args):
     if args.camera:
         try:
             cam = [float(a) for a in args.camera.split(",")]
-            assert len(cam) == 3 and cam[2] > 0
-        except (ValueError, AssertionError):
+            if len(cam) != 3 or not all(math.isfinite(a) for a in cam) or not cam[2] > 0:
+                raise ValueError(args.camera)
+        except ValueError:
             raise LatrefError("--camera is X,Y,Z in floor metres (Z = height above the floor > 0), got %r"
                               % args.camera)
     cal = cte.calibrate([p[0] for p in pairs], [p[1] for p in pairs], (img.shape[1], img.shape[0]),

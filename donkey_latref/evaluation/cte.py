@@ -92,6 +92,9 @@ def calibrate(image_pts, floor_pts, image_size, marker_height_m=0.0, camera_posi
            "units": "metres on the floor"}
     if camera_position_m is not None:
         cal["camera_position_m"] = [float(a) for a in camera_position_m]
+        if marker_height_m and not float(marker_height_m) < cal["camera_position_m"][2]:
+            raise LatrefError("a marker %g m up is not below the camera (%g m up); heights are in metres"
+                              % (marker_height_m, cal["camera_position_m"][2]))
     elif marker_height_m:
         raise LatrefError("a marker height needs the camera's floor position and height (--camera X,Y,Z) "
                           "to project the marker down to the floor")
@@ -108,20 +111,47 @@ class Calibration:
 
     @classmethod
     def load(cls, path):
+        """A calibration JSON (`latref cte calibrate`'s or the simulator's); LatrefError (one line)
+        when it is unreadable or any part of it cannot be a camera over a floor."""
         try:
             with open(str(path)) as fh:
                 d = json.load(fh)
             H = np.asarray(d["floor_px_to_m"], np.float64).reshape(3, 3)
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            cam = d.get("camera_position_m")
+            if cam is None and "R" in d and "t" in d:     # the simulator's: camera centre C = -R^T t
+                R, t = np.asarray(d["R"], np.float64).reshape(3, 3), np.asarray(d["t"], np.float64).reshape(3)
+                cam = -R.T @ t
+            cam = None if cam is None else np.asarray(cam, np.float64).reshape(3)
+            h = float(d.get("marker_height_m") or 0.0)
+            size = d.get("image_size") or (0, 0)
+            size = (int(size[0]), int(size[1])) if len(size) == 2 else None
+        except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as exc:
             raise LatrefError("cannot read calibration %s: %s" % (path, exc))
-        cam = d.get("camera_position_m")
-        if cam is None and "R" in d and "t" in d:     # the simulator's: camera centre C = -R^T t
-            R, t = np.asarray(d["R"], np.float64), np.asarray(d["t"], np.float64)
-            cam = -R.T @ t
-        h = float(d.get("marker_height_m") or 0.0)
-        if h and cam is None:
-            raise LatrefError("%s gives a marker height but no camera_position_m" % path)
-        return cls(H, tuple(d.get("image_size") or (0, 0)), h, None if cam is None else np.asarray(cam, float), d)
+        if not np.all(np.isfinite(H)) or not abs(np.linalg.det(H)) > 1e-18:
+            raise LatrefError("calibration %s: its floor_px_to_m is not an invertible finite homography; "
+                              "make it again with `latref cte calibrate`" % path)
+        if size is None or min(size) < 0:
+            raise LatrefError("calibration %s: image_size must be [width, height], got %r"
+                              % (path, d.get("image_size")))
+        if cam is not None and not (np.all(np.isfinite(cam)) and cam[2] > 0):
+            raise LatrefError("calibration %s: camera_position_m must be three finite numbers with the height "
+                              "above the floor (z > 0), got %s" % (path, cam.tolist()))
+        cal = cls(H, size, 0.0, cam, d)
+        cal.check_marker_height(h, "its marker_height_m of %s" % path)
+        cal.marker_height_m = h
+        return cal
+
+    def check_marker_height(self, height, what="the marker height"):
+        """LatrefError unless ``height`` (m) can be a marker under this camera: finite, >= 0, below
+        the camera, and with the camera's position known when it is not 0."""
+        if not (np.isfinite(height) and height >= 0):
+            raise LatrefError("%s must be a finite height >= 0 in metres, got %r" % (what, height))
+        if height and self.camera_position_m is None:
+            raise LatrefError("%s is %g m, but the calibration has no camera_position_m to project the marker "
+                              "down to the floor (calibrate with --camera X,Y,Z)" % (what, height))
+        if height and height >= self.camera_position_m[2]:
+            raise LatrefError("%s is %g m, not below the camera (%g m up); heights are in metres"
+                              % (what, height, self.camera_position_m[2]))
 
     def to_floor(self, px):
         """Pixels (N, 2) -> floor metres (N, 2) for points on the floor."""

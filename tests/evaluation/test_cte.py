@@ -164,3 +164,35 @@ def test_bad_input():
                       marker_height_m=0.1)
     from donkey_latref.cli import main
     assert main(["cte", "/nonexistent.mp4", "--calib", "/nonexistent.json"]) == 2
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"marker_height_m": "abc"}, "cannot read calibration"),
+    ({"image_size": [640]}, "image_size must be"),
+    ({"image_size": "ab"}, "cannot read calibration"),
+    ({"camera_position_m": [1, 2]}, "cannot read calibration"),
+    ({"camera_position_m": [1, 1, 0]}, "z > 0"),
+    ({"camera_position_m": [1, 1, float("inf")]}, "three finite numbers"),
+    ({"floor_px_to_m": [[0] * 3] * 3}, "not an invertible finite homography"),
+    ({"floor_px_to_m": [[float("nan")] * 3] * 3}, "not an invertible finite homography"),
+    ({"marker_height_m": 50.0}, "not below the camera"),
+    ({"marker_height_m": -5.0}, "a finite height >= 0"),
+])
+def test_a_damaged_calibration_is_one_line(sim_clip, tmp_path, change, message):
+    cal = json.loads((sim_clip / "latref" / "overhead_calibration.json").read_text())
+    cal.pop("R", None) if "camera_position_m" in change else None
+    cal.update(change)
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(cal))
+    with pytest.raises(LatrefError, match=message):
+        cte.Calibration.load(path)
+
+
+def test_a_marker_height_that_cannot_be_is_refused_before_the_video_is_read(sim_clip, tmp_path, capsys):
+    from donkey_latref.cli import main
+    video, calib = sim_clip / "latref" / "overhead.mp4", sim_clip / "latref" / "overhead_calibration.json"
+    assert main(["cte", str(video), "--calib", str(calib), "--marker-height", "50", "--out", str(tmp_path / "o")]) == 2
+    assert "not below the camera" in capsys.readouterr().err
+    assert main(["cte", str(video), "--calib", str(calib), "--orange-lo", "300,-5,999",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "H 0-180, S and V 0-255" in capsys.readouterr().err
