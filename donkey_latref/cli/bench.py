@@ -1,10 +1,16 @@
 """`latref bench detect`: the detection benchmark (paper Table II, Figs 4-6) on real tubs; `latref bench drive`: Table III."""
-from donkey_latref.cli.checks import non_negative_int
+from donkey_latref.cli.checks import check_output_dir, non_negative_int
+
+
+def _bench_out(args, kind):
+    """--out (or its default): a folder the benchmark may write - never a tub, a file or a read-only place."""
+    return check_output_dir(args.out or "latref-bench/%s-%s" % (kind, args.profile),
+                            purpose="the benchmark's cells and table")
 
 
 def cmd_detect(args):
     from donkey_latref.evaluation import bench_detect
-    cells, table = bench_detect.run(profile=args.profile, out=args.out, methods=args.methods,
+    cells, table = bench_detect.run(profile=args.profile, out=_bench_out(args, "detect"), methods=args.methods,
                                     datasets=args.datasets, seeds=args.seeds, tubs_root=args.tubs,
                                     threads=args.threads, figures=not args.no_figures,
                                     report_only=args.report_only, draws=args.draws)
@@ -50,7 +56,7 @@ def register(subparsers):
 
 def cmd_drive(args):
     from donkey_latref.evaluation import bench_drive
-    cells, table = bench_drive.run(profile=args.profile, out=args.out, corruptions=args.corruptions,
+    cells, table = bench_drive.run(profile=args.profile, out=_bench_out(args, "drive"), corruptions=args.corruptions,
                                    pilots=args.pilots, seeds=args.seeds, threads=args.threads,
                                    report_only=args.report_only)
     fresh = sum(1 for c in cells if not c.get("cached"))

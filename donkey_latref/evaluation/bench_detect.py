@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import read_json_object
 from donkey_latref.evaluation import metrics
 from donkey_latref.evaluation.detect_datasets import (BENCH_VERSION, CORRUPTIONS, PROFILES, WINDOW, Dataset,
                                                       Profile, base_name, build_dataset, dataset_names,
@@ -32,6 +33,9 @@ from donkey_latref.evaluation.detect_datasets import (BENCH_VERSION, CORRUPTIONS
 from donkey_latref.evaluation.detect_report import TSNE_METHODS, write_report
 
 logger = logging.getLogger(__name__)
+
+#: what a finished cell holds; one without them is an interrupted or damaged write
+CELL_KEYS = {"dataset", "kind", "method", "seed", "epochs", "config", "variants"}
 
 CAE_METHODS = ("paper", "latref", "latref-central", "ablation", "gcl")
 METHODS = CAE_METHODS + ("cleanvision", "stats")
@@ -311,12 +315,11 @@ def run_cell(ds, method, seed, profile, out: Path):
     cdir = out / "cells" / ds.name
     path = cdir / (key + ".json")
     if path.is_file():
-        try:
-            cell = json.loads(path.read_text())
+        cell = read_json_object(path)
+        if cell is not None and CELL_KEYS <= set(cell):
             cell["cached"] = True
             return cell
-        except ValueError as exc:
-            logger.warning("cell %s is damaged (%s); computing it again", path, exc)
+        logger.warning("cell %s is damaged; computing it again", path)
     cdir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     logger.info("cell %s / %s / seed %d (%d epochs) ...", ds.name, method, seed, epochs)
@@ -359,11 +362,12 @@ def run(profile="quick", out=None, methods=None, datasets=None, seeds=3, tubs_ro
     names = select(dataset_names(draws=draws), datasets, "dataset", key=base_name)
     out = Path(out or ("latref-bench/detect-" + profile)).expanduser().resolve()
     tubs_root = Path(tubs_root or default_tubs_root())
-    out.mkdir(parents=True, exist_ok=True)
     if threads:
         import torch
         torch.set_num_threads(int(threads))
     cells, skipped = [], {}
+    if not report_only:
+        out.mkdir(parents=True, exist_ok=True)
     if report_only:
         cells = finished_cells(out, names, methods, int(seeds))
         if not cells:
@@ -387,10 +391,9 @@ def finished_cells(out, names, methods, seeds):
     newest = {}
     for name in names:
         for f in sorted((Path(out) / "cells" / name).glob("*.json")):
-            try:
-                c = json.loads(f.read_text())
-            except ValueError as exc:             # an interrupted write: that cell is computed again
-                logger.warning("skipping damaged cell %s (%s)", f, exc)
+            c = read_json_object(f)
+            if c is None or not CELL_KEYS <= set(c):   # an interrupted write: that cell is computed again
+                logger.warning("skipping damaged cell %s", f)
                 continue
             if c["method"] not in methods or c["seed"] >= seeds:
                 continue

@@ -26,8 +26,12 @@ import time
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import read_json_object
 
 logger = logging.getLogger(__name__)
+
+#: what a finished cell.json holds; one without them is an interrupted or damaged write
+CELL_KEYS = {"key", "spec", "summary", "runs"}
 
 CORRUPTIONS = ("collision", "plastic", "raindrop")
 PILOTS = ("h_hat_clean", "h", "h_clean")
@@ -72,7 +76,7 @@ def session(out, corruption, plan, log=print):
     spec = {"frames": plan["frames"], "ratio": plan["ratio"], "layout": LAYOUT, "seed": WORLD_SEED,
             "corruption": corruption}
     marker = os.path.join(tub, "latref", "bench_session.json")
-    if os.path.exists(marker) and json.load(open(marker)) == spec:
+    if os.path.exists(marker) and read_json_object(marker) == spec:     # a damaged one: recorded again
         return tub
     log("recording %s session: %d frames" % (corruption, plan["frames"]))
     record_session(tub, plan["frames"], corruption, plan["ratio"], WORLD_SEED, layout=LAYOUT, overwrite=True)
@@ -92,11 +96,13 @@ def filtered_flags(tub, plan, log=print):
     # h_hat_clean cells, whose key holds the kept _index set) are recomputed
     recipe = {name: _plain(getattr(det, name)) for name in ("cae", "train", "thresholds")}
     spec = {"clean_epochs": plan["clean_epochs"], "detector": recipe,
-            "session": json.load(open(os.path.join(tub, "latref", "bench_session.json")))}
-    if os.path.exists(path):
-        d = json.load(open(path))
-        if d.get("spec") == spec:
-            return {int(k): int(v) for k, v in d["anomaly"].items()}, d["metrics"]
+            "session": read_json_object(os.path.join(tub, "latref", "bench_session.json"))}
+    d = read_json_object(path) if os.path.exists(path) else None
+    if d is not None and d.get("spec") == spec:
+        try:
+            return {int(k): int(v) for k, v in d["anomaly"].items()}, dict(d["metrics"])
+        except (KeyError, TypeError, ValueError, AttributeError):
+            logger.warning("%s is damaged; cleaning again", path)
     log("latref clean on %s (%s epochs)" % (tub, plan["clean_epochs"] or "default"))
     t0 = time.time()
     _, results = pipeline.clean([tub], det, progress=False)
@@ -162,8 +168,10 @@ def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1):
     d = os.path.join(str(out), "cells", corruption, which, "seed%d" % seed)
     path = os.path.join(d, "cell.json")
     if os.path.exists(path):
-        c = json.load(open(path))
-        if c.get("key") == _key(spec):
+        c = read_json_object(path)
+        if c is None or not CELL_KEYS <= set(c):
+            logger.warning("cell %s is damaged; computing it again", path)
+        elif c.get("key") == _key(spec):
             c["cached"] = True
             return c
     os.makedirs(d, exist_ok=True)
@@ -195,8 +203,8 @@ def run(profile="quick", out=None, corruptions=None, pilots=None, seeds=None, th
         if seeds < 1:
             raise LatrefError("--seeds must be >= 1")
         plan["seeds"] = int(seeds)
-    corruptions = list(corruptions or CORRUPTIONS)
-    pilots = list(pilots or PILOTS)
+    corruptions = list(dict.fromkeys(corruptions or CORRUPTIONS))    # one of each: a name twice is one cell
+    pilots = list(dict.fromkeys(pilots or PILOTS))
     for c in corruptions:
         if c not in CORRUPTIONS:
             raise LatrefError("unknown corruption %r; choose from %s" % (c, ", ".join(CORRUPTIONS)))
@@ -204,7 +212,8 @@ def run(profile="quick", out=None, corruptions=None, pilots=None, seeds=None, th
         if p not in PILOTS:
             raise LatrefError("unknown pilot %r; choose from %s" % (p, ", ".join(PILOTS)))
     out = out or os.path.join("latref-bench", "drive-%s" % profile)
-    os.makedirs(out, exist_ok=True)
+    if not report_only:
+        os.makedirs(out, exist_ok=True)
     if threads:
         torch.set_num_threads(int(threads))
     cells, detection = [], {}
@@ -212,8 +221,9 @@ def run(profile="quick", out=None, corruptions=None, pilots=None, seeds=None, th
         cells = _read_cells(out)
         for c in corruptions:
             p = os.path.join(out, "datasets", c, "latref", "bench_clean.json")
-            if os.path.exists(p):
-                detection[c] = json.load(open(p))["metrics"]
+            got = read_json_object(p) if os.path.exists(p) else None
+            if got is not None and isinstance(got.get("metrics"), dict):
+                detection[c] = got["metrics"]
     else:
         from donkey_latref.evaluation.sim.world import World
         world = World(LAYOUT, WORLD_SEED)
@@ -245,11 +255,9 @@ def _read_cells(out):
     for root, _, files in os.walk(os.path.join(str(out), "cells")):
         if "cell.json" in files:
             path = os.path.join(root, "cell.json")
-            try:
-                with open(path) as f:
-                    cell = json.load(f)
-            except (OSError, ValueError) as exc:
-                logger.warning("skipping damaged cell %s (%s)", path, exc)
+            cell = read_json_object(path)
+            if cell is None or not CELL_KEYS <= set(cell):
+                logger.warning("skipping damaged cell %s", path)
                 continue
             cell["cached"] = True
             cells.append(cell)

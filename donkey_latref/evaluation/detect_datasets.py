@@ -17,6 +17,7 @@ record and each stretch's look), so every method and seed reads the same frames:
   source tub - so a result is not one look's luck.
 """
 import json
+import logging
 import os
 import shutil
 import time
@@ -28,6 +29,9 @@ import cv2
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import read_json_object
+
+logger = logging.getLogger(__name__)
 
 BENCH_VERSION = 1
 TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home"}
@@ -263,13 +267,15 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
     from donkey_latref.offline.tubs import open_tub
     home = out / "data" / name
     meta_path = home / "dataset.json"
-    if meta_path.is_file():
-        meta = json.loads(meta_path.read_text())
-        if meta.get("skipped"):
-            return meta
+    meta = read_json_object(meta_path) if meta_path.is_file() else None
+    if meta is not None and meta.get("skipped"):
+        return meta
+    if meta is not None and "kind" in meta and isinstance(meta.get("truth"), list):
         return Dataset(name, meta["kind"], home / "tub", np.asarray(meta["truth"], bool), meta)
+    if meta_path.is_file():
+        logger.warning("%s is damaged; building the dataset again", meta_path)
     if home.exists():
-        shutil.rmtree(home)  # a half-built dataset from an interrupted run
+        shutil.rmtree(home)  # a half-built dataset from an interrupted run (the bench's own folder)
     src_key, kind, draw = split_name(name)
     if src_key == "sim":
         return _build_sim(name, kind, profile, home)

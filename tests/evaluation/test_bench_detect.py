@@ -52,6 +52,24 @@ def test_bad_input_is_one_line_error(tmp_path, capsys, argv, msg):
     assert rc == 2 and msg in err and "\n" not in err
 
 
+@pytest.mark.parametrize("command", ["detect", "drive"])
+def test_a_bench_never_writes_into_a_tub_or_a_read_only_folder(tmp_path, capsys, command):
+    tub = tmp_path / "car_tub"
+    (tub / "images").mkdir(parents=True)
+    (tub / "manifest.json").write_text('["cam/image_array"]\n')
+    assert main(["bench", command, "--profile", "tiny", "--out", str(tub / "bench")]) == 2
+    assert "latref never writes a tub's own files" in capsys.readouterr().err
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        assert main(["bench", command, "--profile", "tiny", "--out", str(locked / "bench"), "--report-only"]) == 2
+        assert "read-only" in capsys.readouterr().err and not (locked / "bench").exists()
+    finally:
+        locked.chmod(0o755)
+    assert sorted(p.name for p in tub.iterdir()) == ["images", "manifest.json"]
+
+
 def test_missing_source_tubs_is_a_clear_error(tmp_path):
     with pytest.raises(LatrefError, match="source tub"):
         bench_detect.run("tiny", tmp_path / "o", methods=["stats"], datasets=["office-wallhit"], seeds=1,
@@ -90,6 +108,14 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
     assert main(argv + ["--no-figures"]) == 0
     assert "0 computed, 2 from cache" in capsys.readouterr().out
     assert [c.stat().st_mtime_ns for c in cells] == mtimes
+    # a damaged cell is left out of --report-only and computed again; a damaged dataset.json is rebuilt
+    next(c for c in cells if c.name.startswith("stats")).write_text("{}")
+    (out / "data" / "office-wallhit" / "dataset.json").write_text('{"kind": "wallh')
+    assert main(argv + ["--no-figures", "--report-only"]) == 0
+    assert "1 cells (0 computed, 1 from cache)" in capsys.readouterr().out
+    assert main(argv + ["--no-figures"]) == 0
+    assert "2 cells (1 computed, 1 from cache)" in capsys.readouterr().out
+    assert json.loads((out / "data" / "office-wallhit" / "dataset.json").read_text())["truth"] == meta["truth"]
 
 
 def test_an_exact_method_name_selects_that_method_only_and_prefixes_select_families():

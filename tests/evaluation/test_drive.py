@@ -74,6 +74,12 @@ def test_bench_cells_are_cached_and_tabulated(tmp_path, tiny_pilot):
     a = bench_drive.run_cell(tmp_path, "collision", "h", 0, dict(plan, throttle=0.3), data)
     b = bench_drive.run_cell(tmp_path, "collision", "h", 0, dict(plan, throttle=0.3), data)
     assert not a["cached"] and b["cached"] and a["summary"] == b["summary"]
+    cell_json = tmp_path / "cells" / "collision" / "h" / "seed0" / "cell.json"
+    cell_json.write_text(cell_json.read_text()[:40])                 # an interrupted write
+    with pytest.raises(LatrefError, match="no finished cells"):       # --report-only skips it, with a warning
+        bench_drive.run(out=str(tmp_path), profile="tiny", report_only=True)
+    again = bench_drive.run_cell(tmp_path, "collision", "h", 0, dict(plan, throttle=0.3), data)
+    assert not again["cached"] and again["summary"] == a["summary"]  # computed again, the same drive
     cells = [a]
     for p, mu in (("h_hat_clean", 0.10), ("h_clean", 0.06)):
         c = json.loads(json.dumps(a))
