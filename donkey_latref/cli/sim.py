@@ -1,7 +1,9 @@
 """`latref sim record` (a simulated tub with ground truth) and `latref demo` (record, clean, score)."""
 import argparse
+import sys
 
 from donkey_latref.cli.checks import positive_int, seed_int
+from donkey_latref.evaluation.sim.schedule import CORRUPTIONS
 
 
 def camera_side(text):
@@ -43,9 +45,14 @@ def cmd_record(args):
     def progress(done, total):
         print("  %d/%d frames" % (done, total), flush=True)
 
-    truth = record_session(args.out, args.frames, args.corruption, ratio, args.seed, layout=args.layout,
-                           overwrite=args.overwrite, overhead=args.overhead, camera=camera,
-                           progress=progress if args.frames >= 2000 else None)
+    try:
+        truth = record_session(args.out, args.frames, args.corruption, ratio, args.seed, layout=args.layout,
+                               overwrite=args.overwrite, overhead=args.overhead, camera=camera,
+                               progress=progress if args.frames >= 2000 else None)
+    except KeyboardInterrupt:
+        print("latref: %s holds a partial recording without its truth; record it again with --overwrite"
+              % args.out, file=sys.stderr)
+        raise
     bad = int(truth["label"].sum())
     kinds = truth[truth["label"] == 1]["kind"].value_counts().to_dict()
     print("%s: %d records, %d corrupted (%.1f%%) %s; truth in %s/latref/truth.csv"
@@ -76,8 +83,8 @@ def register(subparsers):
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--frames", type=int, default=None, help="override the session length")
     p.add_argument("--epochs", type=positive_int, default=None, help="override the training epochs")
-    p.add_argument("--corruption", default=None,
-                   help="what goes wrong: none, collision, plastic, raindrop, mixed (default mixed; --quick: plastic)")
+    p.add_argument("--corruption", default=None, choices=CORRUPTIONS,
+                   help="what goes wrong (default mixed; --quick: plastic)")
     p.add_argument("--no-pilots", dest="pilots", action="store_false",
                    help="skip step 4, the short Table III (three pilots trained on all / latref-filtered / truly "
                         "clean frames, one lap each; about 1 minute of the demo's 2 on an idle 2-core machine)")

@@ -375,8 +375,9 @@ def measure(video, calib: Calibration, cfg: CteConfig = None, track_image=None, 
     cfg = cfg or CteConfig()
     bg = track_image if track_image is not None else background(video, cfg.background_frames)
     if calib.image_size and calib.image_size[0] and tuple(bg.shape[1::-1]) != tuple(calib.image_size):
-        raise LatrefError("the video is %dx%d but the calibration was made for %dx%d"
-                          % (bg.shape[1], bg.shape[0], calib.image_size[0], calib.image_size[1]))
+        raise LatrefError("the %s is %dx%d but the calibration was made for %dx%d"
+                          % ("track image" if track_image is not None else "video", bg.shape[1], bg.shape[0],
+                             calib.image_size[0], calib.image_size[1]))
     line = CentreLine(calib.to_floor(centre_line_px(bg, cfg)), cfg.k_nearest)
     cap = _open(video)
     uv, prev, i = [], None, 0
