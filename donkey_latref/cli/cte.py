@@ -33,6 +33,9 @@ def cmd_cte(args):
         raise LatrefError("unexpected argument %r (usage: latref cte VIDEO --calib CALIB.json)" % args.frame)
     if not args.calib:
         raise LatrefError("--calib CALIB.json is required (make one with `latref cte calibrate`)")
+    if args.points or args.camera:
+        raise LatrefError("--points and --camera make a calibration: `latref cte calibrate FRAME --points ... "
+                          "--out CALIB.json`; measuring reads them from --calib")
     out = check_output_dir(args.out or os.path.splitext(args.video)[0] + "_cte", ours=_cte_folder_ours,
                            purpose="the CTE outputs (cte.csv, summary.json, trajectory.png)")
     from donkey_latref.evaluation import cte

@@ -196,3 +196,5 @@ def test_a_marker_height_that_cannot_be_is_refused_before_the_video_is_read(sim_
     assert main(["cte", str(video), "--calib", str(calib), "--orange-lo", "300,-5,999",
                  "--out", str(tmp_path / "o")]) == 2
     assert "H 0-180, S and V 0-255" in capsys.readouterr().err
+    assert main(["cte", str(video), "--calib", str(calib), "--camera=1,1,2", "--out", str(tmp_path / "o")]) == 2
+    assert "measuring reads them from --calib" in capsys.readouterr().err
