@@ -4,7 +4,7 @@ from donkey_latref.cli.checks import check_output_dir, non_negative_int
 
 def _bench_out(args, kind):
     """--out (or its default): a folder the benchmark may write - never a tub, a file or a read-only place."""
-    return check_output_dir(args.out or "latref-bench/%s-%s" % (kind, args.profile),
+    return check_output_dir("latref-bench/%s-%s" % (kind, args.profile) if args.out is None else args.out,
                             purpose="the benchmark's cells and table")
 
 

@@ -3,7 +3,10 @@ import argparse
 import sys
 
 from donkey_latref.cli.checks import positive_int, seed_int
-from donkey_latref.evaluation.sim.schedule import CORRUPTIONS
+
+#: schedule.CORRUPTIONS, written out: building the parser must not import the simulator (cv2, and
+#: dataclasses that a Nano's Python 3.6 lacks) - every command, install-template too, builds it
+DEMO_CORRUPTIONS = ("none", "collision", "plastic", "raindrop", "mixed")
 
 
 def camera_side(text):
@@ -50,8 +53,10 @@ def cmd_record(args):
                                overwrite=args.overwrite, overhead=args.overhead, camera=camera,
                                progress=progress if args.frames >= 2000 else None)
     except KeyboardInterrupt:
-        print("latref: %s holds a partial recording without its truth; record it again with --overwrite"
-              % args.out, file=sys.stderr)
+        import os
+        if os.path.exists(os.path.join(args.out, "manifest.json")):
+            print("latref: %s holds a partial recording without its truth; record it again with --overwrite"
+                  % args.out, file=sys.stderr)
         raise
     bad = int(truth["label"].sum())
     kinds = truth[truth["label"] == 1]["kind"].value_counts().to_dict()
@@ -83,7 +88,7 @@ def register(subparsers):
     p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--frames", type=int, default=None, help="override the session length")
     p.add_argument("--epochs", type=positive_int, default=None, help="override the training epochs")
-    p.add_argument("--corruption", default=None, choices=CORRUPTIONS,
+    p.add_argument("--corruption", default=None, choices=DEMO_CORRUPTIONS,
                    help="what goes wrong (default mixed; --quick: plastic)")
     p.add_argument("--no-pilots", dest="pilots", action="store_false",
                    help="skip step 4, the short Table III (three pilots trained on all / latref-filtered / truly "

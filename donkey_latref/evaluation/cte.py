@@ -221,16 +221,25 @@ def orange_mask(rgb, cfg: CteConfig):
     return mask
 
 
-def _encloses_the_track(mask, share=0.05):
-    """Whether the tape mask closes round a region of at least ``share`` of the image (the floor inside
-    a loop): a loop with a stretch missing, a first-pass miss the second pass cannot see, does not."""
+def _encloses_the_track(mask, share=0.1):
+    """Whether the tape mask closes round a region of at least ``share`` of the tape's own bounding box
+    (the floor inside the loop): a loop with a stretch missing, a first-pass miss the second pass cannot
+    see, does not. A tape that runs off the frame cannot be judged (the camera sees part of the loop):
+    True, no warning."""
     import cv2
+    ys, xs = np.nonzero(mask)
+    if not len(ys):
+        return False
+    h, w = mask.shape
+    if ys.min() == 0 or xs.min() == 0 or ys.max() == h - 1 or xs.max() == w - 1:
+        return True
     found = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     contours, hierarchy = found[-2], found[-1]              # OpenCV 3 returns the image first
     if hierarchy is None:
         return False
+    box = float((ys.max() - ys.min() + 1) * (xs.max() - xs.min() + 1))
     holes = [cv2.contourArea(c) for c, h in zip(contours, hierarchy[0]) if h[3] >= 0]
-    return bool(holes) and max(holes) >= share * mask.size
+    return bool(holes) and max(holes) >= share * box
 
 
 def _pieces(mask, min_px):

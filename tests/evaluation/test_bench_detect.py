@@ -68,6 +68,8 @@ def test_a_bench_never_writes_into_a_tub_or_a_read_only_folder(tmp_path, capsys,
     finally:
         locked.chmod(0o755)
     assert sorted(p.name for p in tub.iterdir()) == ["images", "manifest.json"]
+    assert main(["bench", command, "--profile", "tiny", "--out", "", "--report-only"]) == 2
+    assert "--out is empty" in capsys.readouterr().err
 
 
 def test_missing_source_tubs_is_a_clear_error(tmp_path):

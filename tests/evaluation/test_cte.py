@@ -93,6 +93,14 @@ def test_a_tape_loop_with_a_stretch_too_dull_to_find_is_warned_of(caplog):
     with caplog.at_level(logging.WARNING):
         cte.centre_line_px(img, cfg)
     assert not any("not a closed loop" in r.getMessage() for r in caplog.records)
+    for centre, axes in (((520, 240), (230, 160)), ((320, 240), (35, 25))):   # off the frame's edge; a far loop
+        other = np.zeros_like(img)
+        other[:] = rgb(0, 25, 130)
+        cv2.ellipse(other, centre, axes, 0, 0, 360, rgb(12, 150, 200), 3)
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            cte.centre_line_px(other, cfg)
+        assert not any("not a closed loop" in r.getMessage() for r in caplog.records), centre
     cv2.ellipse(img, (320, 240), (230, 160), 0, 200, 260, rgb(12, 30, 140), 6)   # a faded stretch
     caplog.clear()
     with caplog.at_level(logging.WARNING):

@@ -177,16 +177,21 @@ def test_a_recording_cut_off_before_its_first_frame_is_simply_recorded_again(tmp
     out = tmp_path / "t"
     (out / "latref").mkdir(parents=True)            # what an interrupted start leaves
     assert len(record_session(out, 20, "none", seed=0)) == 20
+    early = tmp_path / "early"                      # ... or the overhead camera's files, before the tub
+    (early / "latref").mkdir(parents=True)
+    (early / "latref" / "overhead_calibration.json").write_text("{}")
+    assert len(record_session(early, 20, "none", seed=0)) == 20
 
 
 def test_a_recording_is_never_put_inside_a_cars_tub(tmp_path, office_300):
     import shutil
     car_tub = tmp_path / "car_tub"
     shutil.copytree(office_300, car_tub)
+    before = sorted(str(p.relative_to(car_tub)) for p in car_tub.rglob("*"))
     for out in (car_tub / "sim", car_tub / "latref"):
         with pytest.raises(LatrefError, match="latref never writes a tub's own files"):
             record_session(out, 10, "none")
-        assert not out.exists() or out.name == "latref"
+    assert sorted(str(p.relative_to(car_tub)) for p in car_tub.rglob("*")) == before
     with pytest.raises(LatrefError, match="--out is empty"):
         check_args("", 10, "none", 0.1)
 

@@ -127,3 +127,25 @@ def test_a_part_without_its_runtime_says_how_to_get_it(detector_onnx, pilot_onnx
     assert len(lines) == 2                                     # the detector and the pilot, one line each
     for line in lines:
         assert line.startswith("the latref parts need %s, which does not import" % module) and how in line
+
+
+def test_the_command_line_parser_needs_neither_opencv_nor_the_simulator():
+    """Every `latref` command builds the whole parser: on a base install (numpy only) `install-template`
+    must start, so no subcommand's module may import cv2 or the simulator at parse time."""
+    code = ("import importlib.abc, sys\n"
+            "class Blocker(importlib.abc.MetaPathFinder):\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] in ('cv2', 'torch', 'onnx', 'onnxruntime') or name.startswith('donkey_latref.evaluation'):\n"
+            "            raise ImportError('blocked for this test: ' + name)\n"
+            "sys.meta_path.insert(0, Blocker())\n"
+            "from donkey_latref.cli import build_parser\n"
+            "build_parser().parse_args(['install-template', '--help'])\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          universal_newlines=True, timeout=60)
+    assert proc.returncode == 0 and "usage: latref install-template" in proc.stdout, proc.stderr[-3000:]
+
+
+def test_the_demos_corruption_choices_are_the_simulators():
+    from donkey_latref.cli.sim import DEMO_CORRUPTIONS
+    from donkey_latref.evaluation.sim.schedule import CORRUPTIONS
+    assert tuple(DEMO_CORRUPTIONS) == tuple(CORRUPTIONS)

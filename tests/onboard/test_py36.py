@@ -73,3 +73,16 @@ def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, re
     for name, value in here.last_signals.items():                       # the image signals too
         assert np.isfinite(value) and r["signals"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
     assert all(-1 <= v <= 1 for v in r["steer"]) and r["guard"] == [0.0, True] and r["keep"] is True
+
+
+def test_the_latref_command_starts_on_python36(tmp_path):
+    """`latref install-template` / `export` run on the Nano: building the parser must import nothing
+    Python 3.6 lacks (dataclasses) nor the simulator (a review found one import that did)."""
+    exe = _python36()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    target = tmp_path / "templates"
+    target.mkdir()
+    proc = subprocess.run([exe, "-m", "donkey_latref", "install-template", "--target", str(target)], cwd=str(tmp_path),
+                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert sorted(p.name for p in target.iterdir()) == ["cfg_latref.py", "latref.py"]

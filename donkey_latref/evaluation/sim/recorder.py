@@ -87,11 +87,16 @@ def _is_recording_entry(name):
         name.endswith(".catalog") or name.endswith(".catalog_manifest")))
 
 
+#: what a recording writes in latref/ before donkeycar's Tub exists (the overhead camera's video)
+EARLY_SIDECAR_FILES = ("overhead.mp4", "overhead_calibration.json")
+
+
 def _only_an_empty_sidecar(out):
-    """A recording cut off before its first record leaves an empty latref/: the folder is still empty."""
-    entries = os.listdir(out)
-    return entries == ["latref"] and os.path.isdir(os.path.join(out, "latref")) and \
-        not os.listdir(os.path.join(out, "latref"))
+    """A recording cut off before its first record leaves latref/ with nothing, or only the overhead
+    camera's files, in it: the folder is still empty."""
+    sidecar = os.path.join(out, "latref")
+    return os.listdir(out) == ["latref"] and os.path.isdir(sidecar) and \
+        all(name in EARLY_SIDECAR_FILES for name in os.listdir(sidecar))
 
 
 def _prepare(out, overwrite):
