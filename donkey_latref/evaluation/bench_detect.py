@@ -366,13 +366,12 @@ def run(profile="quick", out=None, methods=None, datasets=None, seeds=3, tubs_ro
         import torch
         torch.set_num_threads(int(threads))
     cells, skipped = [], {}
-    if not report_only:
-        out.mkdir(parents=True, exist_ok=True)
-    if report_only:
+    if report_only:                            # creates nothing: tabulates what is there
         cells = finished_cells(out, names, methods, int(seeds))
         if not cells:
             raise LatrefError("no finished cells under %s for these datasets and methods" % out)
         return cells, write_report(out, cells, skipped, prof, figures=figures)
+    out.mkdir(parents=True, exist_ok=True)
     for name in names:
         ds = build_dataset(name, prof, out, tubs_root)
         if isinstance(ds, dict):

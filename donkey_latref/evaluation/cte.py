@@ -92,13 +92,21 @@ def calibrate(image_pts, floor_pts, image_size, marker_height_m=0.0, camera_posi
            "units": "metres on the floor"}
     if camera_position_m is not None:
         cal["camera_position_m"] = [float(a) for a in camera_position_m]
-        if marker_height_m and not float(marker_height_m) < cal["camera_position_m"][2]:
-            raise LatrefError("a marker %g m up is not below the camera (%g m up); heights are in metres"
-                              % (marker_height_m, cal["camera_position_m"][2]))
-    elif marker_height_m:
-        raise LatrefError("a marker height needs the camera's floor position and height (--camera X,Y,Z) "
-                          "to project the marker down to the floor")
+    check_marker_height(float(marker_height_m), cal.get("camera_position_m"), "the marker height")
     return cal
+
+
+def check_marker_height(height, camera_position_m, what="the marker height"):
+    """LatrefError unless ``height`` (m) can be a marker under this camera: finite, >= 0, below
+    the camera, and with the camera's position known when it is not 0."""
+    if not (np.isfinite(height) and height >= 0):
+        raise LatrefError("%s must be a finite height >= 0 in metres, got %r" % (what, height))
+    if height and camera_position_m is None:
+        raise LatrefError("%s is %g m, but there is no camera position to project the marker down to the floor "
+                          "(calibrate with --camera X,Y,Z)" % (what, height))
+    if height and not height < camera_position_m[2]:
+        raise LatrefError("%s is %g m, not below the camera (%g m up); heights are in metres"
+                          % (what, height, camera_position_m[2]))
 
 
 @dataclass
@@ -142,16 +150,8 @@ class Calibration:
         return cal
 
     def check_marker_height(self, height, what="the marker height"):
-        """LatrefError unless ``height`` (m) can be a marker under this camera: finite, >= 0, below
-        the camera, and with the camera's position known when it is not 0."""
-        if not (np.isfinite(height) and height >= 0):
-            raise LatrefError("%s must be a finite height >= 0 in metres, got %r" % (what, height))
-        if height and self.camera_position_m is None:
-            raise LatrefError("%s is %g m, but the calibration has no camera_position_m to project the marker "
-                              "down to the floor (calibrate with --camera X,Y,Z)" % (what, height))
-        if height and height >= self.camera_position_m[2]:
-            raise LatrefError("%s is %g m, not below the camera (%g m up); heights are in metres"
-                              % (what, height, self.camera_position_m[2]))
+        """See the module-level check_marker_height: against this calibration's camera."""
+        check_marker_height(height, self.camera_position_m, what)
 
     def to_floor(self, px):
         """Pixels (N, 2) -> floor metres (N, 2) for points on the floor."""
