@@ -116,12 +116,11 @@ def read_scores(sidecar: Path):
     with open(path) as f:
         reader = csv.DictReader(f)
         try:
-            fields = reader.fieldnames
-            rows = list(reader) if fields == SCORE_COLUMNS else None
+            if reader.fieldnames != SCORE_COLUMNS:
+                raise LatrefError("%s has columns %s, expected %s" % (path, reader.fieldnames, SCORE_COLUMNS))
+            rows = list(reader)
         except csv.Error as exc:                  # NUL bytes, or a block of zeros left by a power loss
             raise LatrefError("%s is damaged (%s); score the tub again" % (path, exc))
-        if rows is None:
-            raise LatrefError("%s has columns %s, expected %s" % (path, fields, SCORE_COLUMNS))
     num = lambda s: float(s) if s != "" else np.nan  # noqa: E731
     try:
         return {"_index": np.array([int(r["_index"]) for r in rows], dtype=np.int64),

@@ -260,14 +260,10 @@ class OnnxRunner(object):
         declared = self.metadata.get(META_CONTRACT_VERSION)
         try:
             if declared is not None:
-                declared = checked_version(declared)      # a newer one says "upgrade" before anything else
-            contract = FrameContract.from_json(text)
+                checked_version(declared)      # a newer one says "upgrade" before anything else
+            return FrameContract.from_json(text)
         except ContractError as exc:
             raise OnboardModelError("%s: %s" % (self.model_path, exc))
-        if declared is not None and contract.version != declared:   # none can yet (both <= v1): for v2 on
-            raise OnboardModelError("%s: its contract says v%s but its metadata says v%s; re-export it"
-                                    % (self.model_path, contract.version, declared))
-        return contract
 
     def _check_input(self):
         inputs = self.session.get_inputs()
