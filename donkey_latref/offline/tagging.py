@@ -2,15 +2,13 @@
 signals.csv and summary.json, each replaced atomically (write a temp file, fsync, rename).
 Soft-deleting the flagged records (``--apply``) and undoing it is ``ledger``.
 """
-import contextlib
 import csv
 import json
-import os
-import stat
 from pathlib import Path
 
 import numpy as np
 
+from donkey_latref import fsutil
 from donkey_latref.errors import LatrefError
 
 SCORES_CSV = "scores.csv"
@@ -19,54 +17,22 @@ SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
 
 
 def atomic_write_text(path: Path, text: str):
-    """Write-then-rename, with fsync of the file and of its folder. A file it replaces keeps its
-    permissions and (where allowed) its owner: `sudo latref clean --apply` must not leave the
-    car's user unable to write its own manifest. LatrefError (one line) when it cannot write."""
-    commit_write(stage_write(path, text), path)
+    """Write-then-rename, with fsync of the file and of its folder (``fsutil.atomic_write``). A file it
+    replaces keeps its permissions and (where allowed) its owner: `sudo latref clean --apply` must not
+    leave the car's user unable to write its own manifest. LatrefError (one line) when it cannot write."""
+    fsutil.atomic_write(path, text)
 
 
 def stage_write(path: Path, text: str):
-    """The first half of ``atomic_write_text``: The temp file beside ``path`` holding ``text`` (fsynced, mode and owner of ``path``)."""
-    path = Path(path)
-    tmp = path.with_name(".%s.latref-tmp" % path.name)
-    try:
-        before = os.stat(str(path))
-    except OSError:
-        before = None
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        if before is not None:
-            os.chmod(str(tmp), stat.S_IMODE(before.st_mode))
-            with contextlib.suppress(OSError, AttributeError):     # only root may give a file away
-                if (before.st_uid, before.st_gid) != (os.getuid(), os.getgid()):
-                    os.chown(str(tmp), before.st_uid, before.st_gid)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
-    return tmp
+    """The first half of ``atomic_write_text``: the temp file beside ``path`` holding ``text`` (fsynced,
+    mode and owner of ``path``)."""
+    fsutil.sweep_temps(path)
+    return Path(fsutil.stage_file(path, text))
 
 
 def commit_write(tmp: Path, path: Path):
     """The second half of ``atomic_write_text``: the rename, and the folder's fsync."""
-    path = Path(path)
-    try:
-        os.replace(str(tmp), str(path))
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            Path(tmp).unlink()
-        raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
-    try:
-        fd = os.open(str(path.parent), os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
+    fsutil.commit_file(tmp, path)
 
 
 def _fmt(v):
