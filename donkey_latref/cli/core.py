@@ -2,7 +2,7 @@
 import os
 import sys
 
-from donkey_latref.cli.checks import (check_output_dir, int_between, json_holds, non_negative_float,
+from donkey_latref.cli.checks import (check_output_dir, int_between, non_negative_float,
                                       non_negative_int, positive_float, positive_int, seed_int)
 
 
@@ -117,9 +117,9 @@ def _print_results(results):
 def _model_folder_ours(path):
     """False when the folder holds a config.json or model.pt that a latref fit did not write
     (a refit replaces its own model files, never someone else's)."""
-    from donkey_latref.offline.detector import MODEL_FORMAT
+    from donkey_latref.offline.detector import saved_config
     files = [os.path.join(path, n) for n in ("config.json", "model.pt")]
-    return not any(os.path.exists(f) for f in files) or json_holds(files[0], "format", MODEL_FORMAT)
+    return not any(os.path.exists(f) for f in files) or saved_config(path) is not None   # a save cut off: ours
 
 
 def cmd_fit(args):

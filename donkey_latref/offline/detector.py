@@ -12,7 +12,9 @@ model folder can be rebuilt and checked. Beside them, the still-structure
 baselines the image signals are judged against (``static_baseline.npy``, and
 ``spots_baseline.npy`` for the spots' own shorter window).
 """
+import contextlib
 import hashlib
+import io
 import json
 import logging
 import os
@@ -24,7 +26,7 @@ import torch
 from donkey_latref import __version__
 from donkey_latref.contract import ContractError, FrameContract
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import read_json_object
+from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, stage_file, writer_lock
 from donkey_latref.offline.model import CAE, CAEConfig
 from donkey_latref.offline.thresholds import ThresholdConfig
 from donkey_latref.offline.training import TrainConfig, reconstruction_pcc, to_batch, train_cae
@@ -36,6 +38,7 @@ MODEL_FORMAT = "latref-cae"
 MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
 SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own still window's usual map (ThresholdConfig.spots_window)
+COMMIT_FILE = ".config.json.commit"            # a save's staged config.json once committed (``save``)
 LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
 
 
@@ -43,7 +46,7 @@ def _read_weights(path):
     """The state dict in a model.pt, or one line on what is wrong with the file: torch raises
     pickle, zip, EOF and OS errors of its own for a truncated, emptied or foreign file."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = torch.load(io.BytesIO(_read_bytes(path)), map_location="cpu", weights_only=True)
     except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise LatrefError("%s is not a readable latref weights file (%s: %s); refit the model"
@@ -122,53 +125,71 @@ class LatrefDetector:
                 "history": self.history_}
 
     def save(self, model_dir):
-        """Write the model folder so that a kill at any moment never leaves a mix that loads: every file
-        is staged beside its final name (``.NAME.partial``) and renamed in, config.json last; config.json
-        records the weights' model id and each baseline's checksum, which ``load`` checks. A kill before
-        the first rename leaves the old model; one between the renames, a folder ``load`` refuses (refit
-        into it)."""
+        """Write the model folder so that a kill, a full disk or a second latref at any moment never
+        leaves a folder that does not load: every file is staged beside its final name
+        (``.NAME.partial``, fsynced), then the staged config.json is renamed to ``.config.json.commit``
+        - the one step that makes the new model the folder's - and the files are renamed in,
+        config.json last. Until the commit the folder is the old model; after it, the new one
+        (``load`` reads a commit's staged files where they are not renamed in yet, and the next save
+        finishes the renames). config.json records the weights' model id and each baseline's checksum,
+        which ``load`` checks. One save at a time: the folder itself is locked (``fsutil.writer_lock``)."""
         self._check_fitted()
         model_dir = Path(model_dir)
-        model_dir.mkdir(parents=True, exist_ok=True)
-        previous = _own_config(model_dir)          # a refit into a latref model folder: its files are ours
-        staged = []
+        try:
+            model_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise LatrefError("cannot write the model folder %s: %s" % (model_dir, exc.strerror or exc))
+        with writer_lock(model_dir):
+            _finish_save(model_dir)            # a save cut off after its commit is finished first
+            staged = []
 
-        def stage(name, write):
-            tmp = model_dir / (".%s.partial" % name)
-            with open(tmp, "wb") as fh:
-                write(fh)
-            staged.append((tmp, model_dir / name))
-            return hashlib.sha1(tmp.read_bytes()).hexdigest()
+            def stage(name, data):
+                staged.append(stage_file(model_dir / name, data, tmp=_partial(model_dir, name)))
+                return hashlib.sha1(data).hexdigest()
 
-        stage("model.pt", lambda fh: torch.save({"state_dict": self.model_.state_dict(), "cae": self.cae.to_dict()}, fh))
-        cfg = self.config_dict()
-        cfg["files"], stale = {}, []
-        for name, attr in ((STATIC_BASELINE_FILE, "static_baseline_"), (SPOTS_BASELINE_FILE, "spots_baseline_")):
-            baseline = getattr(self, attr, None)
-            if baseline is not None:
-                cfg["files"][name] = stage(name, lambda fh, b=baseline: np.save(fh, np.asarray(b, np.float32)))
-            elif (model_dir / name).exists() and previous is not None and (
-                    previous.get("files") is None or name in previous["files"]):
-                stale.append(model_dir / name)   # the last fit's map this fit has not: no stale map (a file
-                #                                  of that name latref did not write is left alone)
-        stage("config.json", lambda fh: fh.write(json.dumps(cfg, indent=2).encode()))
-        for tmp, final in staged[:-1]:
-            os.replace(str(tmp), str(final))
-        for path in stale:
-            path.unlink()
-        os.replace(str(staged[-1][0]), str(staged[-1][1]))
+            try:
+                weights = io.BytesIO()
+                torch.save({"state_dict": self.model_.state_dict(), "cae": self.cae.to_dict()}, weights)
+                stage("model.pt", weights.getvalue())
+                cfg = self.config_dict()
+                cfg["files"] = {}
+                for name, attr in ((STATIC_BASELINE_FILE, "static_baseline_"), (SPOTS_BASELINE_FILE, "spots_baseline_")):
+                    baseline = getattr(self, attr, None)
+                    if baseline is not None:
+                        data = io.BytesIO()
+                        np.save(data, np.asarray(baseline, np.float32))
+                        cfg["files"][name] = stage(name, data.getvalue())
+                stage("config.json", json.dumps(cfg, indent=2).encode())
+            except BaseException:
+                for tmp in staged:
+                    with contextlib.suppress(OSError):
+                        os.unlink(tmp)
+                raise
+            try:
+                commit_file(staged[-1], model_dir / COMMIT_FILE)  # from here on the folder is the new model
+            except BaseException:
+                if _committed(model_dir) is None:                 # not committed: the old model stays, whole
+                    for tmp in staged[:-1]:
+                        with contextlib.suppress(OSError):
+                            os.unlink(tmp)
+                raise
+            _finish_save(model_dir)
         return model_dir.resolve()
 
     @classmethod
     def load(cls, model_dir):
         model_dir = Path(model_dir)
-        cfg_path, weights = model_dir / "config.json", model_dir / "model.pt"
+        committed = _committed(model_dir)          # a save cut off after its commit: that one is the model
+        cfg_path = model_dir / (COMMIT_FILE if committed is not None else "config.json")
+        weights = _saved_file(model_dir, "model.pt", committed is not None)
         if not cfg_path.is_file() or not weights.is_file():
             raise LatrefError("%s is not a latref model folder (needs config.json and model.pt)" % model_dir)
         try:
-            cfg = json.loads(cfg_path.read_text())
+            cfg = committed if committed is not None else json.loads(cfg_path.read_text())
         except ValueError as exc:
             raise LatrefError("%s/config.json is not valid JSON: %s" % (model_dir, exc))
+        except OSError as exc:
+            raise LatrefError("cannot read %s: %s" % (cfg_path, exc.strerror or exc))
         if not isinstance(cfg, dict):
             raise LatrefError("%s is not a latref CAE model (config.json is not a JSON object)" % model_dir)
         if cfg.get("format") != MODEL_FORMAT:
@@ -210,8 +231,8 @@ class LatrefDetector:
                               "cut off, or files copied by hand); refit the model" % (model_dir, det.model_id,
                                                                                      cfg["model_id"]))
         files = cfg.get("files")            # None: a model saved before checksums, every map present is its own
-        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae, files)
-        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae, files)
+        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae, files, committed is not None)
+        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae, files, committed is not None)
         det.trained_on_ = cfg.get("trained_on", [])
         det.source_size_ = cfg.get("source_size")
         det.reference_index_ = None
@@ -236,22 +257,91 @@ def _own_config(model_dir):
     return cfg if cfg is not None and cfg.get("format") == MODEL_FORMAT else None
 
 
-def _load_map(model_dir, name, cae, files=None):
+def saved_config(model_dir):
+    """The config of the latref model ``model_dir`` holds - a save's commit not finished yet, else
+    config.json - or None when it holds none: how `latref fit --out` tells its own folder."""
+    committed = _committed(Path(model_dir))
+    return committed if committed is not None else _own_config(model_dir)
+
+
+def _partial(model_dir, name):
+    return Path(model_dir) / (".%s.partial" % name)
+
+
+def _committed(model_dir):
+    """The config a save committed and did not finish renaming in (``.config.json.commit``), or None."""
+    cfg = read_json_object(Path(model_dir) / COMMIT_FILE)
+    return cfg if cfg is not None and cfg.get("format") == MODEL_FORMAT else None
+
+
+def _saved_file(model_dir, name, committed):
+    """Where the model's ``name`` is: its staged copy while a commit has not renamed it in, else its own."""
+    partial = _partial(model_dir, name)
+    return partial if committed and partial.is_file() else Path(model_dir) / name
+
+
+def _read_bytes(path):
+    """The bytes of a model file; a staged one renamed in meanwhile (another save finishing) is read
+    under its final name."""
+    path = Path(path)
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        if path.name.startswith(".") and path.name.endswith(".partial"):
+            return (path.parent / path.name[1:-len(".partial")]).read_bytes()
+        raise
+
+
+def _finish_save(model_dir):
+    """Complete a save cut off after its commit (rename its staged files in, drop the last fit's map
+    this fit has not, config.json last); then remove what a save cut off before its commit left. Called
+    with the folder locked, by ``save``."""
+    model_dir = Path(model_dir)
+    committed = _committed(model_dir)
+    names = ("model.pt", STATIC_BASELINE_FILE, SPOTS_BASELINE_FILE, "config.json")
+    try:
+        if committed is not None:
+            previous = _own_config(model_dir)
+            files = committed.get("files") or {}
+            for name in ("model.pt",) + tuple(n for n in names if n in files):
+                if _partial(model_dir, name).is_file():
+                    os.replace(str(_partial(model_dir, name)), str(model_dir / name))
+            for name in (STATIC_BASELINE_FILE, SPOTS_BASELINE_FILE):
+                if name not in files and (model_dir / name).exists() and previous is not None and (
+                        previous.get("files") is None or name in previous["files"]):
+                    (model_dir / name).unlink()   # the last fit's map this fit has not: no stale map (a file of
+                    #                               that name latref did not write is left alone)
+            os.replace(str(model_dir / COMMIT_FILE), str(model_dir / "config.json"))
+            fsync_folder(model_dir)
+        elif (model_dir / COMMIT_FILE).exists():
+            (model_dir / COMMIT_FILE).unlink()    # not a latref config: nothing was committed
+        for name in names:
+            with contextlib.suppress(FileNotFoundError):
+                _partial(model_dir, name).unlink()
+    except OSError as exc:
+        raise LatrefError("cannot write the model folder %s: %s" % (model_dir, exc.strerror or exc))
+
+
+def _load_map(model_dir, name, cae, files=None, committed=False):
     """A still-structure baseline saved beside the model, or None; LatrefError if unreadable, mis-sized
     or not the one its config.json recorded (``files``: {name: sha1}; a map it does not list is not
     this model's)."""
-    path = Path(model_dir) / name
+    path = _saved_file(model_dir, name, committed)
     if files is not None and name not in files:
         return None
     if not path.is_file():
         if files is not None:
             raise LatrefError("%s/%s is missing; refit the model" % (model_dir, name))
         return None
-    if files is not None and hashlib.sha1(path.read_bytes()).hexdigest() != files[name]:
+    try:
+        data = _read_bytes(path)
+    except OSError as exc:
+        raise LatrefError("%s/%s is unreadable (%s); refit the model" % (model_dir, name, exc.strerror or exc))
+    if files is not None and hashlib.sha1(data).hexdigest() != files[name]:
         raise LatrefError("%s/%s is not the one saved with this model (a save cut off, or files copied by hand); "
                           "refit the model" % (model_dir, name))
     try:
-        baseline = np.load(path).astype(np.float32)
+        baseline = np.load(io.BytesIO(data)).astype(np.float32)
     except (OSError, ValueError) as exc:
         raise LatrefError("%s/%s is unreadable (%s); refit the model" % (model_dir, name, exc))
     if baseline.shape != (cae.height, cae.width):

@@ -119,8 +119,10 @@ def test_a_damaged_or_mixed_model_folder_is_refused_with_one_line(tmp_path):
     assert LatrefDetector.load(d).model_id == det.model_id
 
 
-def test_a_refit_cut_off_mid_save_never_loads_as_a_mix(tmp_path, monkeypatch):
-    """Each rename of a refit's save cut off in turn: the folder loads as the old model, or is refused."""
+def test_a_refit_cut_off_mid_save_loads_as_the_old_model_or_the_new_one(tmp_path, monkeypatch):
+    """Each rename of a refit's save cut off in turn (the commit, model.pt, static_baseline.npy,
+    config.json): the folder loads as the old model or as the new one, never refused, never a mix;
+    the next save finishes or replaces it and leaves no staged file behind."""
     import os
     import shutil
     from donkey_latref.offline import detector as detector_mod
@@ -130,8 +132,8 @@ def test_a_refit_cut_off_mid_save_never_loads_as_a_mix(tmp_path, monkeypatch):
     old.static_baseline_ = np.full((64, 64), 0.25, np.float32)
     new.static_baseline_ = np.full((64, 64), 0.75, np.float32)
     base = old.save(tmp_path / "base")
-    real_replace, outcomes = os.replace, set()
-    for cut in range(3):                       # model.pt, static_baseline.npy, config.json
+    real_replace, outcomes = os.replace, []
+    for cut in range(4):
         d = tmp_path / ("cut%d" % cut)
         shutil.copytree(str(base), str(d))
         calls = []
@@ -145,17 +147,16 @@ def test_a_refit_cut_off_mid_save_never_loads_as_a_mix(tmp_path, monkeypatch):
         with pytest.raises(KeyboardInterrupt):
             new.save(d)
         monkeypatch.setattr(detector_mod.os, "replace", real_replace)
-        try:
-            back = LatrefDetector.load(d)
-        except LatrefError as exc:
-            outcomes.add("refused")
-            assert "different fits" in str(exc) or "not the one saved" in str(exc)
-        else:
-            outcomes.add("old")
-            assert back.model_id == old.model_id and float(back.static_baseline_[0, 0]) == 0.25
-    assert outcomes == {"old", "refused"}
-    new.save(tmp_path / "cut0")                # the next save over a cut-off one is whole
-    assert LatrefDetector.load(tmp_path / "cut0").model_id == new.model_id
+        back = LatrefDetector.load(d)
+        want = old if back.model_id == old.model_id else new
+        assert back.model_id == want.model_id
+        assert float(back.static_baseline_[0, 0]) == float(want.static_baseline_[0, 0])
+        outcomes.append("old" if want is old else "new")
+        again = new.save(d)                    # the next save over a cut-off one is whole
+        assert LatrefDetector.load(again).model_id == new.model_id
+        assert not list(again.glob(".*.partial")) and not list(again.glob(".*.commit"))
+    assert outcomes == ["old", "new", "new", "new"]
+
 
 def test_central_references_keep_corrupted_frames_out_of_the_reference_set():
     rng = np.random.RandomState(0)
