@@ -21,6 +21,7 @@ import contextlib
 import io
 import json
 import logging
+import os
 import warnings
 from pathlib import Path
 
@@ -31,6 +32,7 @@ from torch import nn
 from donkey_latref import __version__
 from donkey_latref.contract import CONTRACT_VERSION, FrameContract
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import atomic_write, temp_beside
 from donkey_latref.offline.model import batch_pcc
 from donkey_latref.offline.detector import SPOTS_BASELINE_FILE, STATIC_BASELINE_FILE
 from donkey_latref.onboard.image_signals import encode_map, uses_still_maps
@@ -55,26 +57,41 @@ class ScoringGraph(nn.Module):
         return rec, batch_pcc(x, rec)
 
 
-def export_module(module, contract: FrameContract, out, output_names, metadata):
-    """torch module -> ONNX at opset 13 / IR 7 with latref metadata; returns the path."""
+def export_module(module, contract: FrameContract, out, output_names, metadata, int8=False):
+    """torch module -> ONNX at opset 13 / IR 7 with latref metadata (``int8``: see ``quantize_int8``);
+    returns the path. ``out`` is replaced in one rename once the whole model is written (``save_onnx``)."""
     import onnx
-    out = Path(out)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
     module = module.eval()
     dummy = torch.zeros(1, 3, contract.height, contract.width)
     dynamic = {name: {0: "batch"} for name in [INPUT_NAME] + list(output_names)}
+    graph = io.BytesIO()                  # in memory: nothing is written to ``out`` before the whole model
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation notice
-        torch.onnx.export(module, (dummy,), str(out), input_names=[INPUT_NAME], output_names=list(output_names),
+        torch.onnx.export(module, (dummy,), graph, input_names=[INPUT_NAME], output_names=list(output_names),
                           opset_version=OPSET, dynamic_axes=dynamic, do_constant_folding=True, dynamo=False)
-    model = onnx.load(str(out))
+    model = onnx.load_model_from_string(graph.getvalue())
     model.producer_name = "donkey-latref"
     model.producer_version = __version__
     base = {meta.META_CONTRACT: contract.to_json(), meta.META_CONTRACT_VERSION: str(contract.version),
             meta.META_OUTPUTS: ",".join(output_names), meta.META_PACKAGE_VERSION: __version__}
     base.update(metadata)
+    if int8:
+        return quantize_int8(out, model, base)
     return _save_for_the_car(model, base, out, "exporter")
+
+
+def save_onnx(model, out):
+    """Write an ONNX model over ``out`` atomically (``fsutil.atomic_write``): an export cut off by a kill,
+    Ctrl-C or a full disk leaves the owner's previous model, never a stub or a model without latref's
+    metadata. A link named ``out`` stays a link: the file it points to is replaced."""
+    out = Path(out)
+    if not out.parent.exists():
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise LatrefError("cannot write %s: %s" % (out, exc.strerror or exc))
+    atomic_write(os.path.realpath(str(out)), model.SerializeToString())
+    return out
 
 
 def _save_for_the_car(model, metadata, out, writer):
@@ -89,8 +106,7 @@ def _save_for_the_car(model, metadata, out, writer):
         entry = model.metadata_props.add()
         entry.key, entry.value = key, str(metadata[key])
     onnx.checker.check_model(model)
-    onnx.save(model, str(out))
-    return out
+    return save_onnx(model, out)
 
 
 def source_size_of(tub_paths, sample=25):
@@ -132,24 +148,37 @@ def live_signal(detector, threshold=None):
     return wanted
 
 
-def quantize_int8(path):
-    """Rewrite an exported model in place with int8 fully connected weights, metadata kept."""
+def quantize_int8(path, model=None, metadata=None):
+    """The model with int8 fully connected weights, metadata kept, saved over ``path``: ``model`` (a
+    float ModelProto with its ``metadata``) or else the model in ``path`` itself. The quantizer's
+    files are temporary ones beside ``path``; ``path`` is replaced once, by the int8 model."""
     import onnx
     from onnxruntime.quantization import QuantType, quantize_dynamic
     path = Path(path)
-    tmp = path.with_name(path.stem + ".int8.tmp.onnx")
+    if model is None:
+        model = onnx.load(str(path))
+        metadata = {p.key: p.value for p in model.metadata_props}
+    folder = Path(os.path.realpath(str(path))).parent
+    folder.mkdir(parents=True, exist_ok=True)
+    src = Path(temp_beside(folder / (path.name + ".float.onnx")))
+    tmp = Path(temp_beside(folder / (path.name + ".int8.onnx")))
     quiet = logging.getLogger()
     level = quiet.level
     quiet.setLevel(logging.ERROR)     # "consider pre-processing": not needed for two Gemms
     try:
-        quantize_dynamic(str(path), str(tmp), op_types_to_quantize=["Gemm", "MatMul"], weight_type=QuantType.QInt8)
+        src.write_bytes(model.SerializeToString())
+        quantize_dynamic(str(src), str(tmp), op_types_to_quantize=["Gemm", "MatMul"], weight_type=QuantType.QInt8)
+        quantized = onnx.load(str(tmp))
+    except OSError as exc:
+        raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
     finally:
         quiet.setLevel(level)
-    model = onnx.load(str(tmp))
-    tmp.unlink()
-    kept = {p.key: p.value for p in model.metadata_props if p.key != "onnx.infer"}   # not the quantizer's own note
+        for leftover in (src, tmp):
+            with contextlib.suppress(OSError):
+                leftover.unlink()
+    kept = {k: v for k, v in (metadata or {}).items() if k != "onnx.infer"}   # not the quantizer's own note
     kept[meta.META_WEIGHTS] = "int8"
-    return _save_for_the_car(model, kept, path, "int8 quantization")
+    return _save_for_the_car(quantized, kept, path, "int8 quantization")
 
 
 def export_detector(detector, out, threshold=None, source_size=None, int8=False):
@@ -196,8 +225,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
     if size:
         metadata[meta.META_SOURCE_SIZE] = size
     graph = ScoringGraph(detector.model_).eval()
-    path = export_module(graph, contract, out, ["reconstruction", "pcc"], metadata)
-    return quantize_int8(path) if int8 else path
+    return export_module(graph, contract, out, ["reconstruction", "pcc"], metadata, int8=int8)
 
 
 def export_model_dir(model_dir, out, threshold=None, source_size=None, int8=False):
