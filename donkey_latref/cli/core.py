@@ -124,9 +124,11 @@ def _model_folder_ours(path):
 
 def cmd_fit(args):
     from donkey_latref.offline import pipeline
+    from donkey_latref.offline.ledger import one_writer
     args.out = check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training
-    det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
-    det.save(args.out)
+    with one_writer(args.tubs, model_dirs=[args.out]):
+        det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
+        det.save(args.out)
     print("model %s saved to %s (offline threshold %.4f)" % (det.model_id, args.out, det.threshold_))
     return 0
 
@@ -134,9 +136,11 @@ def cmd_fit(args):
 def cmd_score(args):
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.ledger import one_writer
     det = LatrefDetector.load(args.model)
     det.thresholds = _thresholds(args, det.thresholds)
-    _print_results(pipeline.score(args.tubs, det, args.workdir, apply=args.apply, progress=not args.quiet))
+    with one_writer(args.tubs):
+        _print_results(pipeline.score(args.tubs, det, args.workdir, apply=args.apply, progress=not args.quiet))
     return 0
 
 
@@ -145,13 +149,15 @@ def cmd_clean(args):
     if args.model_out:
         args.model_out = check_output_dir(args.model_out, "--model-out", ours=_model_folder_ours,
                                           purpose="a latref model")
-    det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
-                                  progress=not args.quiet, model_out=args.model_out)
-    _print_results(results)
-    if args.report:
-        from donkey_latref.offline.report import write_report
-        for r in results:
-            print("  report: %s" % write_report(r.path, workdir=args.workdir, detector=det))
+    from donkey_latref.offline.ledger import one_writer
+    with one_writer(args.tubs, model_dirs=[args.model_out]):
+        det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
+                                      progress=not args.quiet, model_out=args.model_out)
+        _print_results(results)
+        if args.report:
+            from donkey_latref.offline.report import write_report
+            for r in results:
+                print("  report: %s" % write_report(r.path, workdir=args.workdir, detector=det))
     return 0
 
 
@@ -163,7 +169,8 @@ def cmd_restore(args):
     for tub in args.tubs:               # each tub on its own: one without a ledger stops no other
         try:
             path = check_is_tub(tub)
-            n = ledger.restore(path, sidecar_dir(path, args.workdir, create=False))
+            with ledger.one_writer([path]):
+                n = ledger.restore(path, sidecar_dir(path, args.workdir, create=False))
         except LatrefError as exc:
             print("latref: error: %s" % exc, file=sys.stderr)
             failed += 1
@@ -173,9 +180,11 @@ def cmd_restore(args):
 
 
 def cmd_report(args):
+    from donkey_latref.offline.ledger import one_writer
     from donkey_latref.offline.report import write_report
     for tub in args.tubs:
-        print(write_report(tub, workdir=args.workdir, model_dir=args.model))
+        with one_writer([tub]):
+            print(write_report(tub, workdir=args.workdir, model_dir=args.model))
     return 0
 
 

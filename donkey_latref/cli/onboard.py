@@ -160,8 +160,10 @@ def cmd_train_pilot(args):
         raise LatrefError(str(exc))
     args.out = check_output_file(args.out, kind="a latref pilot model (.onnx)", ours=latref_onnx("pilot"),
                                  inputs=args.tubs)   # before training, not after
-    path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
-                                     keep_tagged=args.keep_tagged, progress=not args.quiet)
+    from donkey_latref.offline.ledger import one_writer
+    with one_writer(args.tubs):              # the tubs' frame caches
+        path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
+                                         keep_tagged=args.keep_tagged, progress=not args.quiet)
     for t in summary["tubs"]:
         print("%s: %d records used (%d soft-deleted, %d tagged anomalous, %d unusable left out)"
               % (os.path.basename(t["tub"]), t["used"], t["deleted"], t["tagged_dropped"], t["unusable"]))

@@ -17,7 +17,7 @@ import uuid
 from pathlib import Path
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable, tub_identity
+from donkey_latref.fsutil import Busy, is_writable, tub_identity, writer_lock
 from donkey_latref.onboard.train_filter import LEDGER_JSON, WRITE_KEY, manifest_is_latrefs  # WRITE_KEY: ``_settle``
 from donkey_latref.offline.tagging import (SUMMARY_JSON, atomic_write_text, commit_write, read_summary,
                                           stage_write, write_summary)
@@ -115,33 +115,44 @@ def _settle(ledger, tub_path, path):
     ledger["deleted_by_latref"] = sorted(ours)
 
 
-@contextlib.contextmanager
+#: the lock file beside the ledger (``_ledger_lock``)
+LOCK_FILE = ".ledger.lock"
+
+
 def _ledger_lock(sidecar: Path):
     """One latref process at a time changes a tub's deletions: a POSIX advisory lock on a file
     beside the ledger, opened read-only (so a lock file root left behind locks nobody out). Where
-    there is none - Windows, a read-only or lock-less (NFS) folder - it goes on unlocked, warned."""
-    try:
-        import fcntl
-    except ImportError:
+    there is none - Windows, a read-only or lock-less (NFS) folder - it goes on unlocked, warned.
+    Inside ``one_writer`` (which holds the whole command) it is the same lock, taken again."""
+    return writer_lock(sidecar, LOCK_FILE)
+
+
+@contextlib.contextmanager
+def one_writer(tubs=(), sidecars=(), model_dirs=()):
+    """The whole of a command that writes: one latref process at a time writes a tub's sidecar
+    (``TUB/latref`` or its ``--workdir`` one: the lock is on the tub folder itself), an existing
+    sidecar of ``sidecars`` (its ledger lock) and an existing model folder of ``model_dirs`` (the
+    folder itself), so a second `latref clean --apply` on the same tub is refused with one line
+    instead of mixing two fits' files. Nothing is created here: a path that is not a tub, or a folder
+    that does not exist yet, is left to the command's own checks (a model folder made later is locked
+    by ``LatrefDetector.save``)."""
+    from donkey_latref.offline.tubs import check_is_tub
+    targets = []
+    for tub in tubs:
+        try:
+            targets.append((check_is_tub(tub), None))
+        except LatrefError:
+            continue
+    targets += [(Path(s), LOCK_FILE) for s in sidecars if s and Path(s).is_dir()]
+    targets += [(Path(m).expanduser(), None) for m in model_dirs if m and Path(m).expanduser().is_dir()]
+    with contextlib.ExitStack() as stack:
+        for folder, name in targets:
+            try:
+                stack.enter_context(writer_lock(folder, name, wait=False))
+            except Busy as exc:
+                raise LatrefError("%s is being written by another latref process%s; run again when it has finished"
+                                  % (folder, " (pid %d)" % exc.pid if exc.pid else ""))
         yield
-        return
-    fd = None
-    try:
-        Path(sidecar).mkdir(parents=True, exist_ok=True)
-        fd = os.open(str(Path(sidecar) / ".ledger.lock"), os.O_RDONLY | os.O_CREAT, 0o666)
-        fcntl.flock(fd, fcntl.LOCK_EX)
-    except OSError as exc:
-        if fd is not None:
-            os.close(fd)
-            fd = None
-        logger.warning("latref: cannot lock %s (%s); going on without the lock", sidecar, exc.strerror or exc)
-    try:
-        yield
-    finally:
-        if fd is not None:
-            with contextlib.suppress(OSError):
-                fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
 
 
 def _holders_elsewhere(path):
