@@ -113,7 +113,7 @@ def sweep_temps(path):
     for entry in entries:
         if not (entry.startswith(prefix) and entry.endswith(TEMP_SUFFIX)):
             continue
-        pid = entry[len(prefix):-len(TEMP_SUFFIX)].split("-")[0]
+        pid = entry[len(prefix):-len(TEMP_SUFFIX)].rsplit(".", 1)[-1].split("-")[0]   # .NAME[.more].PID-RANDOM
         if pid.isdigit() and not _alive(int(pid)):
             try:
                 os.unlink(os.path.join(folder, entry))
@@ -157,7 +157,7 @@ def stage_file(path, data, tmp=None):
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         view = memoryview(data)
         while view:
-            view = view[os.write(fd, view):]
+            view = view[os.write(fd, view[:1 << 20]):]
         os.fsync(fd)
         if before is not None:
             os.chmod(tmp, stat.S_IMODE(before.st_mode))
