@@ -121,6 +121,8 @@ def source_size_of(tub_paths, sample=25):
             continue
         seen = 0
         for img in sorted(folder.glob("*.jpg"))[:4 * sample]:
+            if not img.is_file():
+                continue                   # a FIFO named like an image would block the read
             frame = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
             if frame is None or frame.ndim != 3:
                 continue

@@ -7,10 +7,13 @@ JSON key. It is reused while the tub's catalogs and images are unchanged
 zero-byte or truncated JPEG, grayscale, a size other than the tub's - are
 logged, marked invalid and later reported as "unscored", never as clean.
 """
+import contextlib
+import errno
 import hashlib
 import json
 import logging
 import os
+import stat
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +23,7 @@ import numpy as np
 
 from donkey_latref.contract import FrameContract
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import atomic_write
 from donkey_latref.offline.tubs import TubIndex
 
 logger = logging.getLogger(__name__)
@@ -43,13 +47,13 @@ def fingerprint(tub: TubIndex, contract: FrameContract) -> str:
     h.update(json.dumps([CACHE_VERSION, contract.to_dict()], sort_keys=True).encode())
     for p in sorted(tub.path.glob("catalog_*.catalog")):
         st = p.stat()
-        h.update(("%s:%d:%d;" % (p.name, st.st_size, st.st_mtime_ns)).encode())
-    for img in tub.images:
+        h.update(os.fsencode(p.name) + (":%d:%d;" % (st.st_size, st.st_mtime_ns)).encode())
+    for img in tub.images:          # fsencode: a path of any bytes, under any locale (LC_ALL=C too)
         try:
             st = os.stat(img)
-            h.update(("%s:%d:%d;" % (img, st.st_size, st.st_mtime_ns)).encode())
+            h.update(os.fsencode(img) + (":%d:%d;" % (st.st_size, st.st_mtime_ns)).encode())
         except OSError:
-            h.update(("%s:missing;" % img).encode())
+            h.update(os.fsencode(img) + b":missing;")
     return h.hexdigest()
 
 
@@ -58,6 +62,8 @@ def _read_jpeg(path):
     if not path:
         return None, "record has no image"
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return None, "not an image file (a folder, a pipe or a device)"   # a FIFO would block the read
         data = np.fromfile(path, dtype=np.uint8)
     except (OSError, ValueError):
         return None, "image file missing"
@@ -79,6 +85,27 @@ def _read_jpeg(path):
     if img.shape[2] == 4:
         img = img[:, :, :3]
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), None
+
+
+def _allocate(path, size):
+    """The cache file at its full size, its blocks reserved: on a full disk this is one line, where a
+    memory map over blocks the disk cannot give kills the process (SIGBUS) halfway through decoding."""
+    try:
+        fd = os.open(str(path), os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            os.ftruncate(fd, size)
+            if hasattr(os, "posix_fallocate"):
+                try:
+                    os.posix_fallocate(fd, 0, size)
+                except OSError as exc:
+                    if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
+                        raise
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(str(path))
+        raise LatrefError("cannot write the frame cache %s: %s" % (path, exc.strerror or exc))
 
 
 def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progress=True) -> FrameCache:
@@ -108,13 +135,13 @@ def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progres
             valid[np.asarray(key["valid"], dtype=np.int64)] = True
             problems = {int(k): v for k, v in key["problems"].items()}
             return FrameCache(frames, valid, problems, tuple(key["source_size"]), reused=True)
+    if key_path.exists():
+        key_path.unlink()               # the frames are rewritten in place: no key may vouch for them meanwhile
     frames = _decode_all(tub, contract, data_path, shape, progress)
     valid, problems, source_size = frames
     key = {"fingerprint": fp, "n": n, "valid": np.flatnonzero(valid).tolist(),
            "problems": {str(k): v for k, v in problems.items()}, "source_size": list(source_size)}
-    tmp = key_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(key))
-    os.replace(tmp, key_path)  # the key is written last: a half-built cache is never reused
+    atomic_write(key_path, json.dumps(key))  # the key is written last: a half-built cache is never reused
     mm = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
     return FrameCache(mm, valid, problems, source_size, reused=False)
 
@@ -125,7 +152,8 @@ def _decode_all(tub, contract, data_path, shape, progress):
     problems = {}
     if n == 0:
         return valid, problems, (0, 0)
-    out = np.memmap(data_path, dtype=np.uint8, mode="w+", shape=shape)
+    _allocate(data_path, int(np.prod(shape)))
+    out = np.memmap(data_path, dtype=np.uint8, mode="r+", shape=shape)
     sizes = Counter()
     raw_shapes = [None] * n
     iterator = range(n)
