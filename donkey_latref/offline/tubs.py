@@ -148,14 +148,21 @@ def open_tub(path) -> TubIndex:
                 break
             except Exception as exc:
                 raise LatrefError("cannot read tub %s: %s" % (path, exc))
+            if not isinstance(record, dict):
+                continue                 # a line of JSON that is no record: counted as unparsed below
             # ManifestIterator already advanced its counter past this record
             positions.append(it.current_index - 1)
-            indexes.append(int(record.get("_index", it.current_index - 1)))
+            index = record.get("_index", it.current_index - 1)
+            if not _whole(index):
+                raise LatrefError("%s: a catalog record has _index %r, not a whole number; the catalog is damaged"
+                                  % (path, index))
+            indexes.append(index)
             name = record.get(IMAGE_KEY)
-            images.append(str(img_dir / name) if name else "")
+            # a number, a list, an empty name: no image file to read (the frame is unusable, counted)
+            images.append(str(img_dir / name) if isinstance(name, str) and name else "")
             angles.append(_control(record.get("user/angle")))
             throttles.append(_control(record.get("user/throttle")))
-        broken = int(manifest.current_index) - len(indexes)
+        broken = int(it.current_index) - len(indexes)   # catalog lines read: a tub may start at _index 1000
     finally:
         with contextlib.suppress(Exception):
             tub.manifest.deleted_indexes = set()
