@@ -23,7 +23,7 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import SIDECAR, is_writable, nearest_existing
+from donkey_latref.fsutil import SIDECAR, is_writable, nearest_existing, refuse_tub_path
 
 logger = logging.getLogger(__name__)
 
@@ -194,10 +194,15 @@ def sidecar_dir(tub_path, workdir=None, create=True) -> Path:
     """
     tub_path = Path(tub_path).resolve()
     if workdir:
+        for given in (Path(workdir).expanduser(), Path(workdir).expanduser().resolve()):
+            refuse_tub_path(str(given), "--workdir", folder_ok=True)     # never a tub's images or catalogs
         digest = hashlib.sha1(os.fsencode(str(tub_path))).hexdigest()[:8]   # = train_filter.sidecar_candidates
         out = Path(workdir).expanduser().resolve() / ("%s-%s" % (tub_path.name, digest))
     else:
         out = tub_path / SIDECAR
+    if out.is_symlink():       # written through, it would overwrite another tub's scores and ledger
+        raise LatrefError("%s is a link (to %s); latref writes a tub's files only into a folder of its own: "
+                          "remove the link, or pass --workdir DIR" % (out, os.readlink(str(out))))
     if create and not workdir and not out.exists() and not is_writable(tub_path):
         raise LatrefError("%s is read-only; pass --workdir DIR to keep latref's files elsewhere" % tub_path)
     if create:
