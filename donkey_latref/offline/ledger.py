@@ -214,7 +214,8 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
     else:
         lines[3].pop(WRITE_KEY, None)
     lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted_after)
-    staged = stage_write(manifest, "".join(json.dumps(x) + "\n" for x in lines))
+    kept = [ln for ln in manifest.read_text().split("\n") if ln.strip()][5:]   # lines another tool added: theirs
+    staged = stage_write(manifest, "".join(json.dumps(x) + "\n" for x in lines) + "".join(ln + "\n" for ln in kept))
     try:
         ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
                              "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after),
