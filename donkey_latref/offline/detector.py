@@ -70,6 +70,8 @@ class LatrefDetector:
     def fit(self, frames_u8, progress=True, on_epoch=None):
         """Train on uint8 N x H x W x 3 frames at the model's size (unlabeled)."""
         self._check_frames(frames_u8)
+        if len(frames_u8) < 2:
+            raise LatrefError("need at least 2 usable frames to train the detector, got %d" % len(frames_u8))
         torch.manual_seed(self.train.seed)
         self.model_ = CAE(self.cae)
         self.history_, self.reference_index_ = train_cae(self.model_, frames_u8, self.train,
@@ -222,8 +224,9 @@ class LatrefDetector:
         det.history_ = cfg.get("history", [])
         det.threshold_ = cfg.get("threshold")
         if det.threshold_ is not None and (isinstance(det.threshold_, bool)
-                                           or not isinstance(det.threshold_, (int, float))):
-            raise LatrefError("%s does not match its config (threshold %r is not a number)"
+                                           or not isinstance(det.threshold_, (int, float))
+                                           or not np.isfinite(det.threshold_)):
+            raise LatrefError("%s does not match its config (threshold %r is not a finite number)"
                               % (model_dir, det.threshold_))
         det.calibration_ = cfg.get("calibration")
         if cfg.get("model_id") and cfg["model_id"] != det.model_id:

@@ -284,6 +284,8 @@ class AnomalyDetector(object):
 
     def __init__(self, model_path, window=None, threshold=None, signal=None, min_frames=None, providers=None,
                  threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10):
+        if threshold is not None and not (isinstance(threshold, (int, float)) and -1.0 <= threshold <= 1.0):
+            raise OnboardModelError("threshold %r is not a PCC: a number in [-1, 1] (LATREF_THRESHOLD)" % (threshold,))
         self._runner = OnnxRunner(model_path, kind=KIND_DETECTOR, providers=providers, threads=threads,
                                   camera_size=camera_size, warmup=True)
         self.contract = self._runner.contract
