@@ -62,12 +62,43 @@ class RecordingCondition(object):
         return bool(recording)
 
 
+#: the numeric LATREF_* settings: (key, int or float, lowest allowed, None allowed)
+NUMERIC_SETTINGS = (("LATREF_WINDOW", int, 0, True), ("LATREF_THRESHOLD", float, -1.0, True),
+                    ("LATREF_MIN_FRAMES", int, 1, True), ("LATREF_THREADS", int, 0, False),
+                    ("LATREF_PILOT_FIXED_THROTTLE", float, -1.0, False), ("LATREF_GUARD_FRAMES", int, 1, False),
+                    ("LATREF_GUARD_CLEAR_FRAMES", int, 1, False), ("LATREF_GUARD_MAX_THROTTLE", float, 0.0, False))
+
+
+def check_settings(cfg):
+    """Each numeric LATREF_* setting is a number of its kind, or LatrefError naming the key: a line
+    such as "invalid literal for int()" would not say which of config.py's settings is wrong."""
+    from donkey_latref.errors import LatrefError
+    for key, kind, lowest, none_ok in NUMERIC_SETTINGS:
+        if not hasattr(cfg, key):
+            continue                  # a car made by an older latref: the part's own default
+        value = getattr(cfg, key)
+        if value is None and none_ok:
+            continue
+        what = "a whole number" if kind is int else "a number"
+        try:
+            number = float(value) if not isinstance(value, bool) else None
+        except (TypeError, ValueError):
+            number = None
+        if number is None or number != number or number in (float("inf"), float("-inf")) or (
+                kind is int and number != int(number)):
+            raise LatrefError("%s = %r in config.py is not %s%s" % (key, value, what, " (or None)" if none_ok else ""))
+        if number < lowest:
+            raise LatrefError("%s = %r in config.py must be at least %s" % (key, value, lowest))
+        setattr(cfg, key, kind(number))
+
+
 def latref_parts(cfg):
     """Build the latref parts from cfg; any bad setting stops here, before the car moves."""
     from donkey_latref.errors import LatrefError
     camera_size = (cfg.IMAGE_W, cfg.IMAGE_H, cfg.IMAGE_DEPTH)
     detector = pilot = guard = None
     try:
+        check_settings(cfg)
         if cfg.IMAGE_DEPTH != 3 and (cfg.LATREF_MODEL_PATH or cfg.LATREF_PILOT_PATH):
             raise LatrefError("IMAGE_DEPTH = %s: latref models take RGB frames (IMAGE_DEPTH = 3); grayscale cameras "
                               "are not supported" % cfg.IMAGE_DEPTH)
