@@ -2,7 +2,10 @@
 import argparse
 import sys
 
-from donkey_latref.cli.checks import positive_int, seed_int
+from donkey_latref.cli.checks import int_between, positive_int, seed_int
+
+#: a session length: at most a million records (14 hours at 20 per second), never a number that spins for ever
+session_frames = int_between(1, 1000000, "session length in frames")
 
 #: schedule.CORRUPTIONS, written out: building the parser must not import the simulator (cv2, and
 #: dataclasses that a Nano's Python 3.6 lacks) - every command, install-template too, builds it
@@ -19,7 +22,8 @@ def camera_side(text):
 
 def _add_record_args(p):
     p.add_argument("--out", required=True, metavar="TUB", help="tub directory to create")
-    p.add_argument("--frames", type=int, default=4000, help="records to write, 20 per second (default 4000)")
+    p.add_argument("--frames", type=session_frames, default=4000,
+                   help="records to write, 20 per second (default 4000; at most 1000000)")
     p.add_argument("--corruption", default="mixed", metavar="KIND",
                    help="none, collision, plastic, raindrop or mixed (default mixed)")
     p.add_argument("--ratio", type=float, default=None,
@@ -86,7 +90,7 @@ def register(subparsers):
                    help="a smoke run under a minute (1,500 frames, one plastic-film stretch) instead of about 2.5 minutes")
     p.add_argument("--out", default="latref-demo", metavar="DIR", help="where the tub and report go")
     p.add_argument("--seed", type=seed_int, default=0)
-    p.add_argument("--frames", type=int, default=None, help="override the session length")
+    p.add_argument("--frames", type=session_frames, default=None, help="override the session length")
     p.add_argument("--epochs", type=positive_int, default=None, help="override the training epochs")
     p.add_argument("--corruption", default=None, choices=DEMO_CORRUPTIONS,
                    help="what goes wrong (default mixed; --quick: plastic)")
