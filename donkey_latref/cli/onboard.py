@@ -165,8 +165,9 @@ def cmd_train_pilot(args):
         path, summary = train_pilot_tubs(args.tubs, args.out, cfg, workdir=args.workdir,
                                          keep_tagged=args.keep_tagged, progress=not args.quiet)
     for t in summary["tubs"]:
-        print("%s: %d records used (%d soft-deleted, %d tagged anomalous, %d unusable left out)"
-              % (os.path.basename(t["tub"]), t["used"], t["deleted"], t["tagged_dropped"], t["unusable"]))
+        print("%s: %d records used (%d soft-deleted, %d tagged anomalous, %d unusable, %d without finite "
+              "controls left out)" % (os.path.basename(t["tub"]), t["used"], t["deleted"], t["tagged_dropped"],
+                                      t["unusable"], t.get("no_controls", 0)))
     history = summary["history"]
     kept = next((k for k, rec in enumerate(history) if rec.get("best")), len(history) - 1)   # early stopping's pick
     rec = history[kept]

@@ -211,11 +211,12 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
                     keep[i] = False
                     dropped_tags += 1
         ok = np.isfinite(index.angles) & np.isfinite(index.throttles)
+        no_controls = int((keep & ~ok).sum())       # steering or throttle missing, null or not finite
         keep &= ok
         pos = np.flatnonzero(keep)
         per_tub.append({"tub": str(index.path), "records": len(index), "used": int(len(pos)),
                         "deleted": int((~index.live).sum()), "tagged_dropped": dropped_tags,
-                        "unusable": int((index.live & ~cache.valid).sum()),
+                        "unusable": int((index.live & ~cache.valid).sum()), "no_controls": no_controls,
                         "source_size": "%dx%d" % tuple(cache.source_size[:2]) if cache.source_size else None})
         if len(pos):
             frames.append(np.asarray(cache.frames[pos]))
