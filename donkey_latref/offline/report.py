@@ -6,13 +6,14 @@ frames beside their reconstructions, when a model is available) and
 ``report.html`` showing both with the summary numbers.
 """
 import html
+import io
 import json
 from pathlib import Path
 
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import tub_identity
+from donkey_latref.fsutil import atomic_write, tub_identity
 from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
 
@@ -57,8 +58,10 @@ def _plot_curve(scores, summary, out_png, signals=None):
     ax.legend(loc="lower left", fontsize=8, ncol=4)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out_png)
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
     plt.close(fig)
+    atomic_write(out_png, png.getvalue())      # a report cut off leaves the last one, never half a PNG
 
 
 def _gallery(tub_path, scores, detector, out_png, workdir=None):
@@ -86,7 +89,10 @@ def _gallery(tub_path, scores, detector, out_png, workdir=None):
         tiles_in.append(a)
         tiles_rec.append(b)
     sheet = np.vstack([np.hstack(tiles_in), np.hstack(tiles_rec)])
-    cv2.imwrite(str(out_png), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise LatrefError("cannot encode the gallery %s" % out_png)
+    atomic_write(out_png, png.tobytes())
     return picks
 
 
