@@ -14,6 +14,41 @@ from donkey_latref.onboard.image_signals import (IMAGE_SIGNALS, STATIC_WINDOW, S
 BASELINE_MAPS = 2000
 
 
+def usable_groups(segments, usable):
+    """Slices over the usable records (``usable``: a mask over the live records) that are gap-free in
+    time: ``segments`` (of the live records) with the unreadable frames simply left out, so a hole
+    never cuts the still-structure memory or leaves a short segment judged on its own."""
+    ends = np.cumsum(np.asarray(usable, dtype=np.int64))
+    out = []
+    for seg in segments:
+        a = int(ends[seg.start - 1]) if seg.start else 0
+        b = int(ends[seg.stop - 1]) if seg.stop else 0
+        if b > a:
+            out.append(slice(a, b))
+    return out
+
+
+def motion_signals(frames, positions, groups, chunk=4096):
+    """(motion, repeat) over ``positions``: the mean absolute gray difference to the previous
+    position within its group (NaN at a group's first), and to the previous position whatever the
+    gap (NaN for the first): the physical rules' inputs (``onboard.driving``)."""
+    import cv2
+    n = len(positions)
+    repeat = np.full(n, np.nan)
+    prev = None
+    for s in range(0, n, chunk):
+        block = np.asarray(frames[positions[s:s + chunk]])
+        gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in block]).astype(np.int16)
+        if prev is not None:
+            repeat[s] = np.abs(gray[0] - prev).mean()
+        repeat[s + 1:s + len(gray)] = np.abs(np.diff(gray, axis=0)).mean(axis=(1, 2))
+        prev = gray[-1]
+    motion = repeat.copy()
+    for g in groups:
+        motion[g.start] = np.nan
+    return motion, repeat
+
+
 def sharpness(frames_u8):
     """log variance of the Laplacian of each frame's gray image, at model size."""
     return np.array([frame_sharpness(f) for f in frames_u8], dtype=np.float64)

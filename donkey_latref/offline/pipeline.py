@@ -18,7 +18,7 @@ from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.detector import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
-from donkey_latref.offline.features import image_signals, still_baselines
+from donkey_latref.offline.features import image_signals, motion_signals, still_baselines, usable_groups
 from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tubs import SIDECAR, TubIndex, open_tub, segments, sidecar_dir, unique_tubs
@@ -57,6 +57,7 @@ class TubResult:
     short: dict = None                # fused signal: the short-window curves {name: curve}
     raw: dict = None                  # fused signal: the raw per-frame image signals {name: values}
     decided_by: np.ndarray = None     # fused signal: which signal (e.g. "static", "pcc@20") decided each frame
+    rules: dict = None                # fused signal: the physical rules' masks, throttle profile, driving motion
     summary: dict = field(default_factory=dict)
 
     @property
@@ -190,6 +191,8 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     check_windows([tub], cfg)
     usable = live[usable_mask]
     segs = segments(indexes)
+    # an unreadable frame is absent: the usable frames of a gap-free stretch stay one stretch
+    groups = usable_groups(segs, usable_mask)
     raw = {"pcc": np.full(len(live), np.nan)}
     raw["pcc"][usable_mask] = _pcc(tub.cache.frames, usable, detector)
     raw_images = {}
@@ -202,21 +205,32 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
             raise LatrefError("this model has no still-structure baseline (fitted before the static signal or the "
                               "spots' own window, or saved without it); refit it, or score with --signals without "
                               "static and spots")
-        # per segment of the *usable* frames, so the still-structure memory never bridges a gap
-        values = image_signals(tub.cache.frames, usable, segments(indexes[usable_mask]), baseline,
+        values = image_signals(tub.cache.frames, usable, groups, baseline,
                                cfg.static_window, centred=cfg.static_centred, static=use_static,
                                spots="spots" in cfg.image_signals, spots_window=cfg.spots_own_window,
                                spots_baseline=spots_baseline)
         for name in cfg.image_signals:
             raw[name] = raw_images[name] = np.full(len(live), np.nan)
             raw[name][usable_mask] = values[name]
-    d = decide(raw, segs, cfg)
+    actions = None
+    if cfg.active_rules:
+        actions = {"motion": np.full(len(live), np.nan), "repeat": np.full(len(live), np.nan),
+                   "throttle": driven_throttles(tub.index)[live]}
+        actions["motion"][usable_mask], actions["repeat"][usable_mask] = motion_signals(
+            tub.cache.frames, usable, groups)
+    d = decide(raw, segs, cfg, actions)
     anomaly = d["anomaly"]
     anomaly[~usable_mask] = -1
     smoothed = d["smoothed"]
     return TubResult(tub.index.path, tub.sidecar, indexes, raw["pcc"], smoothed.pop("pcc"), anomaly, d["threshold"],
                      signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None,
-                     decided_by=d["decided_by"])
+                     decided_by=d["decided_by"], rules=d["rules"])
+
+
+def driven_throttles(index: TubIndex):
+    """The throttle that drove the car on each record (NaN where none was recorded)."""
+    t = index.drive_throttles
+    return np.asarray(index.throttles if t is None else t, dtype=np.float64)
 
 
 def fit_still_baselines(tubs: List[LoadedTub], static_window, spots_window=None):
@@ -244,6 +258,10 @@ def _pcc(frames, positions, detector, chunk=8192):
     out = [detector.score_samples(np.asarray(frames[positions[s:s + chunk]]))
            for s in range(0, len(positions), chunk)]
     return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def _finite_or_none(value):
+    return float(value) if value is not None and np.isfinite(value) else None
 
 
 def flagged_by(result: TubResult):
@@ -325,6 +343,9 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         "segments": len(segments(result.indexes)), "applied": False, "tub_id": tub_identity(tub.index.path),
         "model_dir": str(getattr(detector, "model_dir_", "") or ""),
     }
+    if result.rules is not None:
+        summary["driving"] = {"throttle_profile": result.rules["profile"],
+                              "driving_motion": _finite_or_none(result.rules["motion"])}
     result.summary = summary
     tagging.write_summary(result.sidecar, summary)
     return summary

@@ -14,11 +14,15 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW
+from donkey_latref.onboard import driving
+from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW, STILL_SIGNALS
 
 MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals, by default (docs/method.md: what each one catches)
-FUSED_SIGNALS = ("pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots")
+FUSED_SIGNALS = ("pcc", "sharpness", "static", "spots")
+#: every signal the fused decision can take: brightness and the mean colour judge a frame by how rare
+#: its look is in its tub (a bright wall once per lap flags), so they are opt-in (--signals)
+ALL_SIGNALS = ("pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots")
 #: the mean-colour signals: judged at their own z (ThresholdConfig.colour_z)
 COLOUR_SIGNALS = ("warmth", "tint")
 #: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
@@ -53,6 +57,17 @@ class ThresholdConfig:
     short_pcc_z: float = 0.0   # fused: ... the PCC's z there (0 = short_z * pcc_z / z = 7.875)
     extend_z: float = 2.5      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
     extend_window: int = 40    # fused, offline: ... read off medians over this many frames (less smear than window)
+    rules: tuple = driving.RULES   # fused: the physical rules (onboard/driving.py); () = off
+    frozen_frames: int = driving.DEFAULTS["frozen_frames"]   # rules: this many identical frames are a frozen camera
+    stuck_share: float = driving.DEFAULTS["stuck_share"]     # rules: a view moving less than this share of the
+    #                                                          tub's driving motion has stopped
+    stuck_frames: int = driving.DEFAULTS["stuck_frames"]     # rules: ... for this many frames while driven: stuck
+    reverse_frames: int = driving.DEFAULTS["reverse_frames"]  # rules: frames of reverse throttle that flag
+    stop_share: float = driving.DEFAULTS["stop_share"]       # rules: |throttle| below this share of the tub's
+    #                                                          driving throttle is no command
+    stop_frames: int = driving.DEFAULTS["stop_frames"]       # rules: ... for this many frames: not driving
+    moving_share: float = driving.DEFAULTS["moving_share"]   # still structure is judged only where the view
+    #                                                          moves at least this share of the driving motion
 
     def __post_init__(self):
         for name in ("z", "margin", "margin_floor"):            # first: the checks below are relative to them
@@ -88,12 +103,30 @@ class ThresholdConfig:
             raise ValueError("extend_z must be between 0 (off) and z (%g), got %g" % (self.z, self.extend_z))
         if self.extend_window < 1:
             raise ValueError("extend_window must be >= 1")
+        self.rules = tuple(self.rules)
+        if any(r not in driving.RULES for r in self.rules):
+            raise ValueError("rules must be among %s, got %s" % (", ".join(driving.RULES), ",".join(self.rules)))
+        for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
+                raise ValueError("%s must be a whole number >= 2, got %r" % (name, getattr(self, name)))
+        for name in ("stuck_share", "stop_share", "moving_share"):
+            if not 0 < getattr(self, name) < 1:
+                raise ValueError("%s must be between 0 and 1, got %r" % (name, getattr(self, name)))
 
     def to_dict(self):
         d = asdict(self)
         d["signals"] = list(self.signals)
         d["hold_edges"] = list(self.hold_edges)
+        d["rules"] = list(self.rules)
         return d
+
+    @property
+    def active_rules(self):
+        """The physical rules the decision applies (none for the paper's PCC-only decision)."""
+        return self.rules if self.signal == "fused" else ()
+
+    def rule_params(self):
+        return {name: getattr(self, name) for name in driving.DEFAULTS}
 
     @property
     def image_signals(self):
@@ -271,14 +304,28 @@ def threshold(smoothed, cfg: ThresholdConfig):
     return med - max(cfg.margin_floor, cfg.z_for("pcc") * sigma)
 
 
-def decide(raw, segments, cfg: ThresholdConfig):
+def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
-    ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}. Returns the smoothed
-    curves {name: curve}, the threshold on the smoothed PCC, the fused decision value
-    (robust z; flag below -cfg.z), the short-scale curves, the signal that decided each
-    frame (e.g. "static", or "pcc@20" for the 20-frame scale) and the 0/1 flags.
+    ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"motion",
+    "repeat", "throttle"} per record (``onboard.driving.rule_masks``), for the physical rules.
+    Returns the smoothed curves {name: curve}, the threshold on the smoothed PCC, the fused
+    decision value (robust z; flag below -cfg.z), the short-scale curves, the signal or rule that
+    decided each frame (e.g. "static", "pcc@20" for the 20-frame scale, "frozen"), the rules'
+    masks and the 0/1 flags.
     """
+    rules = None
+    if cfg.active_rules and actions is not None:
+        masks, moving, profile, motion = driving.rule_masks(actions["motion"], actions["repeat"],
+                                                            actions["throttle"], segments, cfg.rule_params())
+        rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
+                 "profile": profile.to_dict() if profile else None, "motion": motion}
+        # lens-attached structure is told from the scene only while the scene moves: a car that
+        # stands still sees a still world, which the rules judge
+        raw = dict(raw)
+        for name in STILL_SIGNALS:
+            if name in raw:
+                raw[name] = np.where(driving.steady(moving, cfg.still_window(name), segments), raw[name], np.nan)
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
@@ -302,5 +349,10 @@ def decide(raw, segments, cfg: ThresholdConfig):
             # each run's extent is read off shorter medians (less smear) of the signal that decided it
             near = {name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}
             flags = extend_runs(flags, fused_terms(near, cfg), segments, cfg.extend_z, decided_by)
+    if rules is not None:
+        named = driving.name_frames(rules["masks"], len(flags))
+        ruled = named != ""
+        flags = flags | ruled
+        decided_by = np.where(ruled, named, decided_by)
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,
-            "decided_by": decided_by, "anomaly": flags.astype(np.int64)}
+            "decided_by": decided_by, "anomaly": flags.astype(np.int64), "rules": rules}

@@ -28,6 +28,21 @@ from donkey_latref.fsutil import SIDECAR, is_writable, nearest_existing, refuse_
 logger = logging.getLogger(__name__)
 
 IMAGE_KEY = "cam/image_array"
+#: user/mode values under which the pilot, not the user, set the throttle (donkeycar's DriveMode)
+PILOT_THROTTLE_MODES = ("local", "pilot")
+
+
+def drive_command(record, key):
+    """The ``angle`` or ``throttle`` that drove the car on this record: ``pilot/<key>`` where
+    user/mode says the pilot drove it (throttle: "local"; angle: "local" or "local_angle"), else
+    ``user/<key>``; NaN when absent."""
+    mode = record.get("user/mode")
+    pilot = PILOT_THROTTLE_MODES + (("local_angle",) if key == "angle" else ())
+    if mode in pilot and record.get("pilot/" + key) is not None:
+        return _control(record.get("pilot/" + key))
+    return _control(record.get("user/" + key))
+
+
 
 
 def _import_tub_class():
@@ -47,6 +62,8 @@ class TubIndex:
     throttles: np.ndarray
     deleted: set = field(default_factory=set)   # manifest deleted_indexes
     broken_lines: int = 0        # catalog lines donkeycar could not parse
+    drive_throttles: np.ndarray = None   # the throttle that drove the car: pilot/throttle under autopilot
+    #                                      (user/mode "local"), else user/throttle (``drive_command``)
 
     @property
     def live(self) -> np.ndarray:
@@ -138,7 +155,7 @@ def open_tub(path) -> TubIndex:
         manifest = tub.manifest
         deleted = set(int(i) for i in manifest.deleted_indexes)
         manifest.deleted_indexes = set()  # see every record; live mask is ours
-        indexes, positions, images, angles, throttles = [], [], [], [], []
+        indexes, positions, images, angles, throttles, driven = [], [], [], [], [], []
         img_dir = path / "images"
         it = iter(tub)
         while True:
@@ -162,6 +179,7 @@ def open_tub(path) -> TubIndex:
             images.append(str(img_dir / name) if isinstance(name, str) and name else "")
             angles.append(_control(record.get("user/angle")))
             throttles.append(_control(record.get("user/throttle")))
+            driven.append(drive_command(record, "throttle"))
         broken = int(it.current_index) - len(indexes)   # catalog lines read: a tub may start at _index 1000
     finally:
         with contextlib.suppress(Exception):
@@ -172,7 +190,8 @@ def open_tub(path) -> TubIndex:
     idx = TubIndex(path=path, indexes=np.asarray(indexes, dtype=np.int64),
                    positions=np.asarray(positions, dtype=np.int64), images=images,
                    angles=np.asarray(angles, dtype=np.float32), throttles=np.asarray(throttles, dtype=np.float32),
-                   deleted=deleted, broken_lines=max(broken, 0))
+                   deleted=deleted, broken_lines=max(broken, 0),
+                   drive_throttles=np.asarray(driven, dtype=np.float32))
     if len(idx) and np.any(np.diff(idx.indexes) <= 0):
         raise LatrefError("%s: record _index values are not increasing; the catalogs are out of order" % path)
     return idx

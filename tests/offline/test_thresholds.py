@@ -96,7 +96,8 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     raw["spots"][2200:2400] -= 0.1       # nor fewer round spots
     raw["warmth"][2500:2700] += 30       # a wooden wall, as bright as the floor
     raw["warmth"][2850:2950] += 1.0      # a little warmer light, half colour_floor: does not flag
-    d = decide(raw, [slice(0, n)], ThresholdConfig())
+    from donkey_latref.offline.thresholds import ALL_SIGNALS
+    d = decide(raw, [slice(0, n)], ThresholdConfig(signals=ALL_SIGNALS))
     flags = d["anomaly"].astype(bool)
     assert set(d["decided_by"][450:550]) <= {"brightness", "brightness@20"}     # the report says why
     assert set(d["decided_by"][1650:1750]) == {"static"}       # the spots stay as usual here

@@ -1,0 +1,195 @@
+"""What a moving car with a clear lens cannot record: the physical rules of the default decision.
+
+Rarity is a poor judge of a frame: a bright wall the car faces once per lap is rare and
+normal. These rules judge a frame by what the tub itself says the car was doing:
+
+* ``frozen`` - the camera repeats one image: ``FROZEN_FRAMES`` or more consecutive frames
+  that differ by less than ``FROZEN_DIFF`` gray levels. A running camera never does that,
+  even on a car that stands still in a dim room (sensor noise alone moves it by more than
+  a gray level at model size).
+* ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
+  against a wall or lifted with the wheels spinning. The view's motion (mean absolute
+  difference of consecutive gray frames) stays below ``stuck_share`` of the tub's own
+  motion while driving, for ``stuck_frames`` frames.
+* ``reversing`` - the throttle points against the tub's own driving direction (backing out
+  of a crash): no forward pilot should learn it.
+* ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
+  throttle) for ``stop_frames`` frames: the car stands, is carried or sits on a desk.
+
+Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one car drives
+at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen`` and a
+throttle-free ``stuck`` (the view not moving at all) and leaves the other two off.
+
+numpy only; Python 3.6-safe: the car runs these rules live (``LiveRules``) with the very
+constants the offline decision used.
+"""
+import math
+
+import numpy as np
+
+#: gray levels (0-255, mean absolute difference at model size): below it two frames are one image
+FROZEN_DIFF = 0.25
+#: the smallest |throttle| that counts as a command (joystick dead band)
+DEAD_BAND = 0.02
+#: a tub whose throttle is a command on fewer of its frames than this has no throttle profile
+MIN_ACTIVE_SHARE = 0.1
+#: the rules, in the order they name a frame (the first that holds names it)
+RULES = ("frozen", "stuck", "reversing", "not_driving")
+DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 10, "reverse_frames": 5,
+            "stop_share": 0.1, "stop_frames": 20, "moving_share": 0.25}
+
+
+def gray_motion(prev_gray, gray):
+    """Mean absolute difference of two uint8 gray frames, in gray levels."""
+    a = np.asarray(prev_gray, dtype=np.int16)
+    return float(np.abs(np.asarray(gray, dtype=np.int16) - a).mean())
+
+
+class ThrottleProfile(object):
+    """The tub's own driving throttle: its sign (+1 or -1) and its typical magnitude."""
+
+    def __init__(self, sign, typical):
+        self.sign = 1.0 if float(sign) >= 0 else -1.0
+        self.typical = float(typical)
+        if not (math.isfinite(self.typical) and self.typical > 0):
+            raise ValueError("a throttle profile needs a typical throttle > 0, got %r" % typical)
+
+    @classmethod
+    def learn(cls, throttles):
+        """The profile of a tub's recorded throttles, or None when it has too few commands to tell."""
+        t = np.asarray(throttles, dtype=np.float64)
+        t = t[np.isfinite(t)]
+        active = t[np.abs(t) > DEAD_BAND]
+        if t.size == 0 or active.size < MIN_ACTIVE_SHARE * t.size:
+            return None
+        return cls(np.sign(np.median(active)) or 1.0, np.median(np.abs(active)))
+
+    def forward(self, throttle, stop_share):
+        return throttle * self.sign > stop_share * self.typical
+
+    def reverse(self, throttle, stop_share):
+        return throttle * self.sign < -stop_share * self.typical
+
+    def stopped(self, throttle, stop_share):
+        return abs(throttle) <= stop_share * self.typical
+
+    def to_dict(self):
+        return {"sign": self.sign, "typical": self.typical}
+
+    @classmethod
+    def from_dict(cls, d):
+        return None if not d else cls(d["sign"], d["typical"])
+
+
+def runs(mask):
+    """[(start, end)] of the True runs of a boolean array (end exclusive)."""
+    m = np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])
+    edges = np.flatnonzero(np.diff(m))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+
+
+def _long_runs(mask, min_len, segments):
+    """``mask`` with the runs shorter than ``min_len`` frames cleared, per segment."""
+    out = np.zeros(len(mask), dtype=bool)
+    for seg in segments:
+        part = np.asarray(mask[seg], dtype=bool)
+        for a, b in runs(part):
+            if b - a >= min_len:
+                out[seg.start + a:seg.start + b] = True
+    return out
+
+
+def running_median(values, window, segments):
+    """Centred median of ``window`` frames per segment, NaNs ignored (a camera's single repeated
+    frame is not a view that stopped). Shifted copies, not sliding_window_view: numpy 1.19 on a Nano."""
+    import warnings
+    out = np.full(len(values), np.nan)
+    before = window // 2
+    for seg in segments:
+        v = np.asarray(values[seg], dtype=np.float64)
+        if v.size == 0:
+            continue
+        padded = np.concatenate([np.full(before, np.nan), v, np.full(window - before - 1, np.nan)])
+        stack = np.stack([padded[k:k + v.size] for k in range(window)])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN windows stay NaN
+            out[seg] = np.nanmedian(stack, axis=0)
+    return out
+
+
+def steady(moving, window, segments):
+    """``moving`` eroded by a centred window of ``window`` frames per segment: the frames whose
+    whole still-structure window moved (a map over frames that stood still reads the world as still)."""
+    out = np.zeros(len(moving), dtype=bool)
+    before = window // 2
+    for seg in segments:
+        v = np.asarray(moving[seg], dtype=bool)
+        if v.size == 0:
+            continue
+        padded = np.concatenate([np.zeros(before, bool), v, np.zeros(window - before - 1, bool)])
+        out[seg] = np.logical_and.reduce([padded[k:k + v.size] for k in range(window)])
+    return out
+
+
+def driving_motion(motion, throttles, profile, stop_share):
+    """The tub's typical view motion while it is driven forward (all frames without a profile)."""
+    m = np.asarray(motion, dtype=np.float64)
+    keep = np.isfinite(m)
+    if profile is not None:
+        with np.errstate(invalid="ignore"):
+            keep &= np.asarray(throttles, dtype=np.float64) * profile.sign > stop_share * profile.typical
+    return float(np.median(m[keep])) if keep.any() else float("nan")
+
+
+def rule_masks(motion, repeat, throttles, segments, params=None, profile=None, typical_motion=None):
+    """{rule: boolean mask over the records} for one tub, and the mask of records whose view moves
+    while driven (where lens-attached structure can be told from the scene).
+
+    ``motion``: mean absolute gray difference to the previous record within its segment (NaN at a
+    segment's first record or an unreadable frame); ``repeat``: the same to the previous readable
+    record whatever the gap (a camera that froze across the owner's deletions is still frozen);
+    ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
+    slices. ``profile`` / ``typical_motion`` default to the tub's own (``ThrottleProfile.learn``,
+    ``driving_motion``).
+    """
+    p = dict(DEFAULTS, **(params or {}))
+    n = len(motion)
+    thr = np.asarray(throttles, dtype=np.float64)
+    if profile is None:
+        profile = ThrottleProfile.learn(thr)
+    if typical_motion is None:
+        typical_motion = driving_motion(motion, thr, profile, p["stop_share"])
+    whole = [slice(0, n)]
+    with np.errstate(invalid="ignore"):
+        same = np.asarray(repeat, dtype=np.float64) < FROZEN_DIFF
+    # frame i repeats frame i-1: the run of repeats plus the frame they repeat
+    frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
+    frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
+    smooth = running_median(np.where(same, np.nan, motion), 5, segments)
+    with np.errstate(invalid="ignore"):
+        still = smooth < p["stuck_share"] * typical_motion if np.isfinite(typical_motion) else np.zeros(n, bool)
+        if profile is not None:
+            fwd = thr * profile.sign > p["stop_share"] * profile.typical
+            rev = thr * profile.sign < -p["stop_share"] * profile.typical
+            stop = np.abs(thr) <= p["stop_share"] * profile.typical
+        else:
+            fwd = np.ones(n, bool)
+            rev = stop = np.zeros(n, bool)
+    masks = {"frozen": frozen,
+             "stuck": _long_runs(still & fwd & ~frozen, p["stuck_frames"], segments),
+             "reversing": _long_runs(rev, p["reverse_frames"], segments),
+             "not_driving": _long_runs(stop, p["stop_frames"], segments)}
+    with np.errstate(invalid="ignore"):
+        moving = fwd & (smooth >= p["moving_share"] * typical_motion)
+    for m in masks.values():
+        moving &= ~m
+    return masks, moving, profile, typical_motion
+
+
+def name_frames(masks, n):
+    """Per record the first rule of ``RULES`` that holds ("" where none)."""
+    names = np.full(n, "", dtype=object)
+    for rule in reversed(RULES):
+        if rule in masks:
+            names[masks[rule]] = rule
+    return names

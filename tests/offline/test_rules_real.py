@@ -1,0 +1,90 @@
+"""The default decision on real tubs: a frozen camera, a tub without actions, unreadable frames."""
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from shared_tubs import CUPS, latref, needs_shared
+
+
+def scores(tub, sidecar=None):
+    """{_index: 1 / 0 / -1 (unscored)} from the tub's scores.csv, read by latref's own reader."""
+    from donkey_latref.offline.tagging import read_scores
+    rows = read_scores(sidecar or tub / "latref")
+    return {int(i): int(a) for i, a in zip(rows["_index"], rows["anomaly"])}
+
+
+@pytest.fixture(scope="module")
+def cups_frozen(tmp_path_factory):
+    """1,000 live cups records around the owner's frozen camera, as a fresh tub: (tub, frozen _index)."""
+    if not CUPS.is_dir():
+        pytest.skip("../shared/tubs is absent: real-tub tests need it")
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline.tubs import open_tub
+    index = open_tub(CUPS)
+    live = np.flatnonzero(index.live)
+    start = int(np.searchsorted(index.indexes[live], 1500))
+    tub = tmp_path_factory.mktemp("cups") / "tub"
+    copy_subset(CUPS, tub, start, 1000)
+    digests = [hashlib.sha1(open(index.images[p], "rb").read()).hexdigest() for p in live[start:start + 1000]]
+    frozen = [k for k in range(1, 1000) if digests[k] == digests[k - 1] or
+              (k + 1 < 1000 and digests[k] == digests[k + 1])]
+    assert len(frozen) >= 300             # the owner's 314 live frozen records are inside the copy
+    return tub, frozen
+
+
+@needs_shared
+def test_default_flags_the_frozen_camera_on_cups_and_names_it(cups_frozen):
+    tub, frozen = cups_frozen
+    rc, out, err = latref("clean", tub, "--quiet", "--epochs", "1")
+    assert rc == 0, err
+    flags = scores(tub)
+    caught = sum(flags[k] == 1 for k in frozen)
+    assert caught >= 0.95 * len(frozen), (caught, len(frozen))
+    summary = json.loads((tub / "latref" / "summary.json").read_text())
+    assert "frozen" in summary["flagged_by"]["spans"]
+    assert summary["driving"]["throttle_profile"]["sign"] == -1.0     # cups drives on negative throttle
+
+
+@pytest.fixture(scope="module")
+def vinyl_700(tmp_path_factory):
+    """700 tlz records as a fresh tub and a model fitted on them: (tub, model folder)."""
+    from shared_tubs import VINYL
+    if not VINYL.is_dir():
+        pytest.skip("../shared/tubs is absent: real-tub tests need it")
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    home = tmp_path_factory.mktemp("vinyl")
+    copy_subset(VINYL, home / "tub", 0, 700)
+    rc, _, err = latref("fit", home / "tub", "--out", home / "model", "--epochs", "2", "--quiet")
+    assert rc == 0, err
+    return home / "tub", home / "model"
+
+
+@needs_shared
+def test_a_missing_image_leaves_its_neighbours_decision_unchanged(vinyl_700, tmp_path):
+    """One unreadable frame is one unusable frame: swept over the tub's start, middle and end,
+    and several at once, the other frames' flags and PCC stay those of the intact tub (a hole
+    at record 30 once split off a 30-frame segment that flagged 51 healthy frames)."""
+    import shutil
+    src, model = vinyl_700
+    intact_tub = tmp_path / "intact"
+    shutil.copytree(src, intact_tub, ignore=shutil.ignore_patterns("latref"))
+    rc, _, err = latref("score", intact_tub, "--model", model, "--quiet")
+    assert rc == 0, err
+    intact = scores(intact_tub)
+    base = np.genfromtxt(intact_tub / "latref" / "scores.csv", delimiter=",", names=True)
+    for holes in ([30], [3], [350], [698], [10, 11, 30, 400, 650]):
+        tub = tmp_path / ("holes_%s" % "_".join(map(str, holes)))
+        shutil.copytree(src, tub, ignore=shutil.ignore_patterns("latref"))
+        for k in holes:
+            (tub / "images" / ("%d_cam_image_array_.jpg" % k)).unlink()
+        rc, _, err = latref("score", tub, "--model", model, "--quiet")
+        assert rc == 0, err
+        got = scores(tub)
+        assert all(got[k] == -1 for k in holes)
+        changed = sorted(k for k in got if k not in holes and got[k] != intact[k])
+        assert changed == [], (holes, changed[:20], len(changed))
+        rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
+        keep = ~np.isin(rows["_index"], holes)
+        assert np.allclose(rows["pcc"][keep], base["pcc"][keep], atol=1e-6)
