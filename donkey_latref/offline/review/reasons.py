@@ -1,0 +1,38 @@
+"""Why an event was flagged, in words an owner reads: the deciding signal's name -> a phrase.
+
+The signal names come from the detector (``summary.json`` ``flagged_by.spans``; a short-window
+decision is written ``name@window``). A name this table does not know reads "decided by NAME",
+so a new signal never breaks the review or the report.
+"""
+
+WORDS = {
+    "pcc": "the autoencoder cannot rebuild these frames (the view is unlike the rest of the drive)",
+    "sharpness": "the picture is blurred (film, haze or dirt on the lens)",
+    "brightness": "the picture is far darker or brighter than the drive",
+    "static": "a still pattern stays on the lens while the car moves",
+    "spots": "round still spots sit on the lens (drops)",
+    "warmth": "the colours are off (warmer or colder than the drive)",
+    "tint": "the colours are off (a tint over the picture)",
+    "frozen": "frames repeat while the car is driven",
+    "stopped": "the car seems to stand still while it is driven",
+    "motion": "the picture moves unlike the rest of the drive",
+    "owner": "marked by the owner in the review",
+}
+
+
+def signal_words(signal):
+    """The phrase for one signal name ("pcc", "pcc@20", "frozen"...); a generic one when unknown."""
+    if not signal:
+        return "flagged by the detector"
+    name = str(signal).split("@")[0]
+    return WORDS.get(name, "decided by %s" % signal)
+
+
+def reason_text(signal, seconds=None, frames=None):
+    """"frames repeat while the car is driven, for 4.2 s (84 frames)"."""
+    text = signal_words(signal)
+    if seconds is not None and frames is not None:
+        text += ", for %.1f s (%d frame%s)" % (seconds, frames, "" if frames == 1 else "s")
+    elif frames is not None:
+        text += ", %d frame%s" % (frames, "" if frames == 1 else "s")
+    return text
