@@ -12,7 +12,7 @@ import sys
 from donkey_latref import __version__
 from donkey_latref.errors import LatrefError
 
-COMMAND_MODULES = ("core", "onboard", "sim", "bench", "cte", "evaluate")
+COMMAND_MODULES = ("core", "onboard", "sim", "bench", "cte", "evaluate", "review")
 
 
 def build_parser():
