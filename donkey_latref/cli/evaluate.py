@@ -1,5 +1,6 @@
 """`latref eval`: a scored tub's flags against an events file; `latref events scan | check`: make
 and check events files (the format: donkey_latref/evaluation/events.py)."""
+import argparse
 import json
 import math
 import os
@@ -73,6 +74,23 @@ def cmd_eval(args):
     return 0
 
 
+def _index_range(text):
+    import argparse
+    try:
+        first, last = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError("%r is not FIRST:LAST (two _index values)" % text)
+    if first < 0 or first > last:
+        raise argparse.ArgumentTypeError("%r: FIRST must be >= 0 and <= LAST" % text)
+    return first, last
+
+
+class _Every(argparse.Action):
+    """--every, remembering it was given (a --range sheet shows every frame unless told)."""
+    def __call__(self, parser, namespace, values, option_string=None):
+        namespace.every, namespace.every_given = values, True
+
+
 def cmd_events_check(args):
     from donkey_latref.evaluation.events import check_events, read_events
     events = read_events(args.file)
@@ -96,7 +114,12 @@ def cmd_events_scan(args):
     from donkey_latref.cli.checks import check_output_dir
     from donkey_latref.evaluation import label_scan
     out = check_output_dir(args.out, purpose="the scan's sheets and lists")
-    written = label_scan.scan(args.tub, out, every=args.every, columns=args.columns, top=args.top)
+    if args.range:
+        first, last = args.range
+        written = [label_scan.sheet(args.tub, out, first, last, every=args.every if args.every_given else 1,
+                                    columns=args.columns)]
+    else:
+        written = label_scan.scan(args.tub, out, every=args.every, columns=args.columns, top=args.top)
     for path in written:
         print(path)
     return 0
@@ -123,7 +146,11 @@ def register(subparsers):
                                     "owner's deleted runs of a tub: suspects to look at (no detector)")
     s.add_argument("tub", metavar="TUB")
     s.add_argument("--out", required=True, metavar="DIR", help="folder for the sheets and lists (not in the tub)")
-    s.add_argument("--every", type=positive_int, default=25, help="contact sheets: one frame every N (default 25)")
+    s.add_argument("--every", type=positive_int, default=25, action=_Every,
+                   help="contact sheets: one frame every N (default 25; with --range 1)")
+    s.add_argument("--range", type=_index_range, default=None, metavar="FIRST:LAST",
+                   help="only one sheet of the records FIRST..LAST (_index), to decide an event's edges")
+    s.set_defaults(every_given=False)
     s.add_argument("--columns", type=positive_int, default=10, help="contact sheets: frames per row (default 10)")
     s.add_argument("--top", type=positive_int, default=40, help="how many of the largest changes to list (default 40)")
     s.set_defaults(handler=cmd_events_scan)
