@@ -6,15 +6,19 @@ from donkey_latref.cli.checks import (check_output_dir, int_between, non_negativ
                                       non_negative_int, positive_float, positive_int, seed_int)
 
 
-PAPER_MODE = {"epochs": 100, "rule": "margin", "margin": 0.05, "signal": "pcc"}
+PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "margin": 0.05,
+              "signal": "pcc"}
 
 
 def _add_detector_args(p):
     g = p.add_argument_group("detector (defaults: see docs/method.md)")
     g.add_argument("--paper", action="store_true",
-                   help="faithful mode: the paper's recipe (100 epochs, threshold median - 0.05); "
+                   help="faithful mode: the paper's recipe (100 epochs of batch 256, threshold median - 0.05); "
                         "explicit options still override")
-    g.add_argument("--epochs", type=positive_int, default=None, help="training epochs (default 10; 100 with --paper)")
+    g.add_argument("--steps", type=positive_int, default=None,
+                   help="training updates whatever the tub's length (default 3000; a short tub gets more passes)")
+    g.add_argument("--epochs", type=positive_int, default=None,
+                   help="train this many passes over the frames instead of a step budget (100 with --paper)")
     g.add_argument("--seed", type=seed_int, default=0)
     g.add_argument("--size", type=int_between(8, 256, "model input size"), default=64,
                    help="model input width = height in pixels (multiple of 8, at most 256)")
@@ -25,8 +29,8 @@ def _add_detector_args(p):
     g.add_argument("--ref-policy", choices=["random", "central"], default="random",
                    help="random: drawn once (paper); central: re-drawn after warm-up among typical frames")
     g.add_argument("--loss", choices=["l2", "mse"], default="l2", help="epsilon: per-sample L2 norm (paper) or MSE")
-    g.add_argument("--batch-size", type=positive_int, default=256)
-    g.add_argument("--lr", type=positive_float, default=5e-4)
+    g.add_argument("--batch-size", type=positive_int, default=None, help="frames per update (default 32; 256 with --paper)")
+    g.add_argument("--lr", type=positive_float, default=None, help="Adam learning rate (default 1e-3; 5e-4 with --paper)")
     g.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
 
 
@@ -86,8 +90,15 @@ def _detector(args):
     from donkey_latref.offline.training import TrainConfig
     try:
         cae = CAEConfig(width=args.size, height=args.size, latent_dim=args.latent)
-        epochs = args.epochs or (PAPER_MODE["epochs"] if args.paper else TrainConfig.epochs)
-        train = TrainConfig(epochs=epochs, batch_size=args.batch_size, lr=args.lr,
+        paper = PAPER_MODE if args.paper else {}
+
+        def pick(name):        # what was asked, else the paper's (--paper), else the default
+            given = getattr(args, name, None)
+            return given if given is not None else paper.get(name, getattr(TrainConfig, name))
+        epochs, steps = pick("epochs"), pick("steps")
+        if args.steps is not None and args.epochs is None:
+            epochs = 0         # --steps asks for a budget, with --paper too
+        train = TrainConfig(epochs=epochs, steps=steps, batch_size=pick("batch_size"), lr=pick("lr"),
                             lam=args.lam, n_references=args.references, loss=args.loss, seed=args.seed,
                             references=args.ref_policy,
                             threads=args.threads)

@@ -340,6 +340,8 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         "flagged": int((result.anomaly == 1).sum()), "flagged_spans": tagging.spans(result.indexes, result.anomaly),
         "flagged_by": flagged_by(result),
         "pcc_median": float(np.nanmedian(result.pcc)), "seconds": round(seconds, 2),
+        "pcc_median_clean": _finite_or_none(np.nanmedian(result.pcc[result.anomaly == 0]))
+        if (result.anomaly == 0).any() else None,   # how well the CAE learned the tub's normal frames
         "segments": len(segments(result.indexes)), "applied": False, "tub_id": tub_identity(tub.index.path),
         "model_dir": str(getattr(detector, "model_dir_", "") or ""),
     }

@@ -20,11 +20,19 @@ from donkey_latref.offline.model import CAE, batch_pcc
 logger = logging.getLogger(__name__)
 
 
+#: the default step budget: every tub, short or long, gets this many updates (3000 x 32 frames)
+DEFAULT_STEPS = 3000
+
+
 @dataclass
 class TrainConfig:
-    epochs: int = 10
-    batch_size: int = 256
-    lr: float = 5e-4
+    """``epochs`` = 0 (default) trains a budget of ``steps`` updates whatever the tub's length (a
+    1,500-frame tub gets 64 passes, a 14,000-frame one 7: a short tub is never left untrained);
+    ``epochs`` > 0 trains that many passes (the paper's faithful mode: 100 epochs of batch 256)."""
+    epochs: int = 0
+    batch_size: int = 32
+    lr: float = 1e-3
+    steps: int = DEFAULT_STEPS
     lam: float = 1.0
     n_references: int = 200
     loss: str = "l2"          # "l2" (paper: per-sample L2 norm) or "mse"
@@ -38,8 +46,17 @@ class TrainConfig:
             raise ValueError("references must be 'random' or 'central', got %r" % self.references)
         if self.loss not in ("l2", "mse"):
             raise ValueError("loss must be 'l2' or 'mse', got %r" % self.loss)
-        if self.epochs < 1 or self.batch_size < 1 or self.n_references < 1:
-            raise ValueError("epochs, batch_size and n_references must be >= 1")
+        if self.epochs < 0 or self.batch_size < 1 or self.n_references < 1:
+            raise ValueError("epochs must be >= 0, batch_size and n_references >= 1")
+        if self.steps < 1 and not self.epochs:
+            raise ValueError("steps must be >= 1 when epochs is 0 (a step budget), got %r" % self.steps)
+
+    def epochs_for(self, n):
+        """Passes over ``n`` frames: ``epochs``, or as many as the step budget needs."""
+        if self.epochs:
+            return self.epochs
+        per_epoch = -(-int(n) // self.batch_size)
+        return max(1, -(-self.steps // per_epoch))
 
     def to_dict(self):
         return asdict(self)
@@ -132,13 +149,16 @@ def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=N
     ref_idx = np.sort(rng.choice(n, size=min(cfg.n_references, n), replace=False))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     history = []
-    epochs = range(cfg.epochs)
+    n_epochs = cfg.epochs_for(n)
+    budget = None if cfg.epochs else cfg.steps      # updates left (None: whole epochs)
+    epochs = range(n_epochs)
+    updates = 0
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(epochs, desc="fit CAE", unit="epoch")
         epochs = bar
-    redraw_at = max(1, int(round(cfg.warmup * cfg.epochs))) if cfg.references == "central" else None
+    redraw_at = max(1, int(round(cfg.warmup * n_epochs))) if cfg.references == "central" else None
     for epoch in epochs:
         t0 = time.perf_counter()
         model.eval()
@@ -148,7 +168,12 @@ def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=N
         model.train()
         perm = rng.permutation(n)
         sums = np.zeros(3)
+        seen = 0
         for s in range(0, n, cfg.batch_size):
+            if budget is not None:
+                if budget == 0:
+                    break
+                budget -= 1
             x = to_batch(frames_u8, perm[s:s + cfg.batch_size])
             x_rec, h = model(x)
             l_rec = epsilon(x_rec, x, cfg.loss)
@@ -163,8 +188,11 @@ def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=N
             loss.backward()
             opt.step()
             k = len(x)
+            seen += k
+            updates += 1
             sums += np.array([loss.item(), l_rec.item(), l_ref.item()]) * k
-        rec = {"epoch": epoch + 1, "loss": sums[0] / n, "rec": sums[1] / n, "refer": sums[2] / n,
+        seen = max(seen, 1)
+        rec = {"epoch": epoch + 1, "updates": updates, "loss": sums[0] / seen, "rec": sums[1] / seen, "refer": sums[2] / seen,
                "seconds": time.perf_counter() - t0}
         if not np.isfinite(rec["loss"]):      # nothing useful to save or score with: say so, not "threshold nan"
             raise LatrefError("training diverged in epoch %d (loss %s); lower --lr (now %g) and fit again"

@@ -196,3 +196,21 @@ def test_a_refit_drops_its_own_stale_map_and_never_a_file_latref_did_not_write(t
     det.save(ours)
     assert not (ours / "static_baseline.npy").exists()
     assert LatrefDetector.load(ours).static_baseline_ is None
+
+
+def test_the_default_trains_a_step_budget_whatever_the_tubs_length():
+    """A short tub gets as many updates as a long one (batch 256 for 10 epochs was 60 updates on a
+    1,500-frame tub: grey reconstructions); --epochs / the paper's mode train passes instead."""
+    from donkey_latref.offline.model import CAE, CAEConfig
+    from donkey_latref.offline.training import DEFAULT_STEPS, TrainConfig, train_cae
+    default = TrainConfig()
+    assert (default.batch_size, default.lr, default.epochs_for(1500), default.epochs_for(14135)) == (32, 1e-3, 64, 7)
+    assert TrainConfig(epochs=100, batch_size=256).epochs_for(1500) == 100
+    frames = _frames(n=100)
+    history, _ = train_cae(CAE(CAEConfig()), frames, TrainConfig(steps=20, batch_size=16, n_references=4),
+                           progress=False)
+    assert len(history) == 3 and history[-1]["updates"] == 20          # 7 + 7 + 6 of 7 batches per pass
+    history, _ = train_cae(CAE(CAEConfig()), frames, TrainConfig(epochs=2, batch_size=16, n_references=4),
+                           progress=False)
+    assert history[-1]["updates"] == 14
+    assert DEFAULT_STEPS * default.batch_size >= 90000      # about 7 passes over the 14,135-frame office tub
