@@ -2,9 +2,13 @@
 
 Writes into the sidecar: ``report_pcc.png`` (raw and smoothed PCC, the
 threshold, flagged spans shaded), ``report_gallery.png`` (the most anomalous
-frames beside their reconstructions, when a model is available) and
-``report.html`` showing both with the summary numbers.
+frames beside their reconstructions, when a model is available and its
+reconstructions follow the frames: median PCC >= GALLERY_MIN_PCC, or a PCC-only
+decision) and ``report.html`` showing both with the summary
+numbers and each flagged event as a filmstrip with its reason in words (the
+tub's own frames, embedded: the page opens from disk).
 """
+import base64
 import html
 import io
 import json
@@ -18,6 +22,11 @@ from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
 
 GALLERY_SIZE = 8
+#: the tub's median PCC below which the worst-PCC gallery is left out of a fused decision's report: a fit
+#: whose reconstructions barely correlate with their frames (flat grey) says nothing by its worst ones
+GALLERY_MIN_PCC = 0.5
+EVENT_STRIPS = 30          # flagged events shown as filmstrips
+STRIP_FRAMES = 8           # frames per filmstrip
 
 
 def _plot_curve(scores, summary, out_png, signals=None):
@@ -75,7 +84,7 @@ def _gallery(tub_path, scores, detector, out_png, workdir=None):
     picks = [int(scores["_index"][k]) for k in order if np.isfinite(scores["pcc"][k])
              and int(scores["_index"][k]) in pos_of][:GALLERY_SIZE]      # scores of records the tub still has
     if not picks:
-        return None
+        return None, "No scored frame for the reconstruction gallery."
     frames = np.stack([cache.frames[pos_of[i]] for i in picks])
     rec = (detector.reconstruct(frames).transpose(0, 2, 3, 1) * 255).round().astype(np.uint8)
     scale = 2
@@ -93,7 +102,53 @@ def _gallery(tub_path, scores, detector, out_png, workdir=None):
     if not ok:
         raise LatrefError("cannot encode the gallery %s" % out_png)
     atomic_write(out_png, png.tobytes())
-    return picks
+    return picks, ""
+
+
+def _event_strips(path, summary):
+    """HTML: each flagged event (up to EVENT_STRIPS) as a filmstrip of its own frames, embedded, with the
+    reason in words."""
+    from donkey_latref.offline.review.decisions import DEFAULT_FRAME_S, MIN_FRAME_S, read_timestamps
+    from donkey_latref.offline.review.reasons import reason_text
+    spans = summary["flagged_spans"]
+    if not spans:
+        return "<h2>Flagged events</h2><p>None: nothing was flagged in this tub.</p>"
+    names = (summary.get("flagged_by") or {}).get("spans") or [None] * len(spans)
+    index = open_tub(path)
+    stamps = read_timestamps(path) / 1000.0
+    steps = np.diff(stamps)
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    frame_s = float(np.median(steps)) if steps.size else 0.0
+    pos_of = {int(i): p for p, i in enumerate(index.indexes)}
+    out = ["<h2>Flagged events</h2><p>Each event's frames (red: inside the event) and why it was flagged. "
+           "Decide on them, one key each, with <code>latref review %s</code>.</p>" % html.escape(str(path))]
+    for (a, b), name in list(zip(spans, names))[:EVENT_STRIPS]:
+        inside = [p for p in range(pos_of.get(int(a), 0), pos_of.get(int(b), -1) + 1)]
+        if not inside:
+            continue
+        if frame_s >= MIN_FRAME_S and np.isfinite(stamps[inside[-1]] - stamps[inside[0]]):
+            seconds = float(stamps[inside[-1]] - stamps[inside[0]]) + frame_s
+        else:
+            seconds = len(inside) * DEFAULT_FRAME_S
+        picks = sorted(set(inside[round(k * (len(inside) - 1) / max(1, STRIP_FRAMES - 1))]
+                           for k in range(min(STRIP_FRAMES, len(inside)))))
+        tiles = []
+        for p in picks:
+            image = index.images[p]
+            try:
+                data = Path(image).read_bytes() if image else b""
+            except OSError:
+                data = b""
+            kind = "png" if image.lower().endswith(".png") else "jpeg"
+            tiles.append('<figure><img src="data:image/%s;base64,%s" alt="record %d"><figcaption>%d</figcaption>'
+                         '</figure>' % (kind, base64.b64encode(data).decode(), index.indexes[p], index.indexes[p])
+                         if data else "<figure><figcaption>%d: no image</figcaption></figure>" % index.indexes[p])
+        out.append('<div class="ev"><p><b>%d-%d</b> %s</p><div class="strip">%s</div></div>'
+                   % (a, b, html.escape(reason_text(name, seconds, len(inside))), "".join(tiles)))
+    if len(spans) > EVENT_STRIPS:
+        out.append("<p>... and %d more events (all of them in <code>latref review</code>).</p>"
+                   % (len(spans) - EVENT_STRIPS))
+    return "\n".join(out)
 
 
 def _find_model(summary, model_dir):
@@ -139,7 +194,15 @@ def _write_report(tub, workdir=None, model_dir=None, detector=None):
     curve_png, gallery_png = sidecar / "report_pcc.png", sidecar / "report_gallery.png"
     _plot_curve(scores, summary, curve_png, tagging.read_signals(sidecar))
     detector = detector or _find_model(summary, model_dir)
-    picks = _gallery(path, scores, detector, gallery_png, workdir) if detector is not None else None
+    median = float(summary.get("pcc_median", np.nan))
+    if (summary.get("threshold_rule") or {}).get("signal") != "pcc" and not median >= GALLERY_MIN_PCC:
+        picks, gallery_note = None, (
+            "No reconstruction gallery: the model's reconstructions barely follow this tub's frames (median PCC "
+            "%.2f), so its lowest-PCC frames are not telling; the flagged events are above." % median)
+    elif detector is not None:
+        picks, gallery_note = _gallery(path, scores, detector, gallery_png, workdir)
+    else:
+        picks, gallery_note = None, "No model available for the reconstruction gallery."
     spans = summary["flagged_spans"]
     by = summary.get("flagged_by") or {}
     span_by = by.get("spans") or [None] * len(spans)
@@ -155,15 +218,17 @@ def _write_report(tub, workdir=None, model_dir=None, detector=None):
             ("soft-deleted by latref", _deleted_line(path, sidecar, workdir))]
     table = "\n".join("<tr><th>%s</th><td>%s</td></tr>" % (html.escape(k), html.escape(str(v))) for k, v in rows)
     gallery = ('<h2>Most anomalous frames (top) and their reconstructions (bottom)</h2><img src="%s">'
-               % gallery_png.name) if picks else "<p>No model available for the reconstruction gallery.</p>"
+               % gallery_png.name) if picks else "<p>%s</p>" % html.escape(gallery_note)
     page = """<!doctype html><html><head><meta charset="utf-8"><title>latref report: {name}</title>
 <style>body{{font-family:sans-serif;margin:2em;max-width:1250px}} th{{text-align:left;padding-right:1em}}
-img{{max-width:100%}} .red{{color:#d62728}}</style></head><body>
+img{{max-width:100%}} .red{{color:#d62728}} .strip{{display:flex;gap:4px;flex-wrap:wrap}}
+figure{{margin:0;font-size:.75em;text-align:center;color:#555}} .strip img{{width:140px;border:2px solid #d62728}}
+</style></head><body>
 <h1>latref report: {name}</h1>
 <p><b class="red">{flagged}</b> of {live} live frames look corrupted (red shading below).</p>
-<img src="{curve}"><table>{table}</table>{gallery}</body></html>""".format(
+<img src="{curve}"><table>{table}</table>{events}{gallery}</body></html>""".format(
         name=html.escape(path.name), flagged=summary["flagged"], live=summary["live"], curve=curve_png.name,
-        table=table, gallery=gallery)
+        table=table, events=_event_strips(path, summary), gallery=gallery)
     out = sidecar / "report.html"
     tagging.atomic_write_text(out, page)
     return out
