@@ -130,7 +130,7 @@ def test_review_in_the_browser_deletes_and_keeps_as_the_owner(scored_tub, browse
         open_page(browser, server)
         runs = tagging.spans(tagging.read_scores(sidecar)["_index"], tagging.read_scores(sidecar)["anomaly"])
         assert [(a, b) for a, b, _ in listed(browser)] == [tuple(r) for r in runs] == [(a, b) for a, b, _ in RUNS]
-        assert browser.find_element(By.ID, "reason").text.startswith("Frames repeat while the car is driven, for ")
+        assert browser.find_element(By.ID, "reason").text.startswith("Frames repeat: the camera sends one image again and again, for ")
         # the first event is selected: delete it, which moves on to the next undecided; keep that one
         press(browser, "d")
         wait(browser, lambda d: listed(d)[0][2] == "delete")
@@ -183,7 +183,8 @@ def test_a_missed_event_is_added_by_selecting_a_range(scored_tub, browser):
         canvas = browser.find_element(By.ID, "timeline")
         width = canvas.size["width"]
         n = len(open_tub(scored_tub).indexes)
-        x0, x1 = [int(width * p / n) - width // 2 for p in (260, 280)]     # offsets from the canvas centre
+        margin = browser.execute_script("return MARGIN")                    # the row labels' margin
+        x0, x1 = [int(margin + (width - margin) * p / n) - width // 2 for p in (260, 280)]   # from the centre
         ActionChains(browser).move_to_element_with_offset(canvas, x0, 0).click_and_hold() \
             .move_to_element_with_offset(canvas, x1, 0).release().perform()
         wait(browser, lambda d: "press a" in d.find_element(By.ID, "selection").text)
@@ -323,3 +324,19 @@ def test_latref_review_of_an_unscored_tub_is_one_line(tub_copy):
     from shared_tubs import latref
     rc, out, err = latref("review", tub_copy, "--no-browser")
     assert rc == 2 and err.strip().startswith("latref: error: no scores at") and "Traceback" not in err
+
+
+def test_the_static_report_shows_each_flagged_event_as_a_filmstrip_from_disk(scored_tub, browser, tmp_path):
+    from donkey_latref.offline.report import write_report
+    out = write_report(scored_tub)
+    page = out.read_text()
+    assert page.count('<div class="ev">') == len(RUNS)
+    assert "frames repeat: the camera sends one image again and again, for" in page
+    assert "the picture is blurred" in page and "latref review" in page
+    browser.get(out.as_uri())                                       # a static page, opened from disk
+    sizes = browser.execute_script("return [...document.querySelectorAll('.strip img')].map(i => i.naturalWidth)")
+    assert len(sizes) == 3 * 8 and all(w == 160 for w in sizes)    # the tub's own 160x120 frames, embedded
+    if tagging.read_summary(scored_tub / "latref")["pcc_median"] < 0.5:      # a 2-epoch fit: grey reconstructions
+        assert "No reconstruction gallery" in page and "report_gallery.png" not in page
+    browser.execute_script("document.querySelector('.ev').scrollIntoView()")
+    browser.save_screenshot(str(tmp_path / "report.png"))

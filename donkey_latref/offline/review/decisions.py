@@ -46,7 +46,7 @@ DEFAULT_FRAME_S = 0.05                # donkeycar's 20 Hz, for a tub without usa
 MIN_FRAME_S = 0.005                   # record times closer than this are no camera's (a copied tub)
 
 
-def _read_timestamps(path):
+def read_timestamps(path):
     """Each record's ``_timestamp_ms`` (float, NaN when absent), in donkeycar's record order."""
     with contextlib.redirect_stdout(io.StringIO()):
         from donkeycar.parts.tub_v2 import Tub
@@ -89,7 +89,7 @@ class TubReview:
         self.index = open_tub(self.path)
         self._lock = threading.Lock()
         self._positions = {int(i): p for p, i in enumerate(self.index.indexes)}
-        stamps = _read_timestamps(self.path)
+        stamps = read_timestamps(self.path)
         if len(stamps) != len(self.index):
             stamps = np.full(len(self.index), np.nan)
         self.seconds = (stamps - np.nanmin(stamps)) / 1000.0 if np.isfinite(stamps).any() else stamps

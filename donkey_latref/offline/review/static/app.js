@@ -89,6 +89,7 @@ function setState(state, selectId) {
 
 // ---------------------------------------------------------------------------------- timeline
 let curveCache = null;
+const MARGIN = 40;                     // the timeline's left margin, for the row labels
 
 function curveColumns(width) {
   const o = ov();
@@ -117,9 +118,9 @@ function drawTimeline() {
   if (!o || !S.state) return;
   const cv = $("timeline"), W = cv.clientWidth || 1000, H = 170;
   if (cv.width !== W) cv.width = W;
-  const g = cv.getContext("2d"), n = o.indexes.length, top = 6, bottom = H - 34;
-  const X = (p) => p * W / n;
-  const c = curveColumns(W);
+  const g = cv.getContext("2d"), n = o.indexes.length, top = 6, bottom = H - 34, L = MARGIN, w = W - L;
+  const X = (p) => L + p * w / n;
+  const c = curveColumns(w);
   const Y = (v) => bottom - (v - c.ymin) / (c.ymax - c.ymin) * (bottom - top);
   g.clearRect(0, 0, W, H);
   // gaps in time
@@ -137,23 +138,23 @@ function drawTimeline() {
   // the decision curve and its threshold
   g.strokeStyle = "#1f4e8c"; g.lineWidth = 1; g.beginPath();
   let pen = false;
-  if (n <= 2 * W) {                                  // few records: a line through each
+  if (n <= 2 * w) {                                  // few records: a line through each
     for (let p = 0; p < n; p++) {
       const v = o.curve[p];
       if (v === null) { pen = false; continue; }
       if (!pen) { g.moveTo(X(p + 0.5), Y(v)); pen = true; } else g.lineTo(X(p + 0.5), Y(v));
     }
   } else {                                           // many: each pixel column's lowest and highest
-    for (let x = 0; x < W; x++) {
+    for (let x = 0; x < w; x++) {
       if (isNaN(c.lo[x])) { pen = false; continue; }
-      if (!pen) { g.moveTo(x, Y(c.hi[x])); pen = true; } else g.lineTo(x, Y(c.hi[x]));
-      if (c.lo[x] !== c.hi[x]) g.lineTo(x, Y(c.lo[x]));
+      if (!pen) { g.moveTo(L + x, Y(c.hi[x])); pen = true; } else g.lineTo(L + x, Y(c.hi[x]));
+      if (c.lo[x] !== c.hi[x]) g.lineTo(L + x, Y(c.lo[x]));
     }
   }
   g.stroke();
   if (o.threshold !== null) {
     g.strokeStyle = "#d62728"; g.setLineDash([6, 4]); g.beginPath();
-    g.moveTo(0, Y(o.threshold)); g.lineTo(W, Y(o.threshold)); g.stroke(); g.setLineDash([]);
+    g.moveTo(L, Y(o.threshold)); g.lineTo(W, Y(o.threshold)); g.stroke(); g.setLineDash([]);
   }
   // deletions: the owner's (row 1) and latref's (row 2)
   const rows = [[S.state.owner_deleted, "#555", H - 28], [S.state.latref_deleted, "#ff7f0e", H - 16]];
@@ -162,15 +163,16 @@ function drawTimeline() {
     let last = -1;
     for (const i of list) {
       const x = Math.floor(X(position(i)));
-      if (x !== last) { g.fillRect(x, y, Math.max(1, W / n), 9); last = x; }
+      if (x !== last) { g.fillRect(x, y, Math.max(1, w / n), 9); last = x; }
     }
   }
   g.fillStyle = "#777"; g.font = "10px sans-serif";
   g.fillText("yours", 2, H - 20); g.fillText("latref", 2, H - 8);
+  g.fillText(c.ymax.toFixed(2), 2, top + 8); g.fillText(c.ymin.toFixed(2), 2, bottom);
   if (S.drag || S.selection) {
     const [a, b] = S.drag ? [S.drag.a, S.drag.b] : [position(S.selection[0]), position(S.selection[1])];
     g.fillStyle = "rgba(31,78,140,.25)";
-    g.fillRect(X(Math.min(a, b)), 0, Math.max(2, X(Math.abs(b - a) + 1)), H);
+    g.fillRect(X(Math.min(a, b)), 0, Math.max(2, X(Math.max(a, b) + 1) - X(Math.min(a, b))), H);
   }
   if (!window.latrefTimings.timeline) {
     window.latrefTimings.timeline = performance.now();
@@ -180,7 +182,7 @@ function drawTimeline() {
 
 function positionAt(evt) {
   const cv = $("timeline"), r = cv.getBoundingClientRect();
-  const f = Math.max(0, Math.min(1, (evt.clientX - r.left) / r.width));
+  const f = Math.max(0, Math.min(1, (evt.clientX - r.left - MARGIN) / (r.width - MARGIN)));
   return Math.min(ov().indexes.length - 1, Math.floor(f * ov().indexes.length));
 }
 
