@@ -68,6 +68,7 @@ class ThresholdConfig:
     stop_frames: int = driving.DEFAULTS["stop_frames"]       # rules: ... for this many frames: not driving
     moving_share: float = driving.DEFAULTS["moving_share"]   # still structure is judged only where the view
     #                                                          moves at least this share of the driving motion
+    settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... and not within this many frames after a rule's run
 
     def __post_init__(self):
         for name in ("z", "margin", "margin_floor"):            # first: the checks below are relative to them
@@ -106,7 +107,7 @@ class ThresholdConfig:
         self.rules = tuple(self.rules)
         if any(r not in driving.RULES for r in self.rules):
             raise ValueError("rules must be among %s, got %s" % (", ".join(driving.RULES), ",".join(self.rules)))
-        for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames"):
+        for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames", "settle_frames"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
                 raise ValueError("%s must be a whole number >= 2, got %r" % (name, getattr(self, name)))
         for name in ("stuck_share", "stop_share", "moving_share"):
@@ -222,18 +223,19 @@ def robust_stats(values):
     return med, MAD_TO_SIGMA * float(np.median(np.abs(v - med)))
 
 
-def robust_z(smoothed, floor, direction="low"):
+def robust_z(smoothed, floor, direction="low", reference=None):
     """(x - median) / max(1.4826 * MAD, floor) over the tub: how many robust sigmas a frame is off
-    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative."""
+    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative.
+    ``reference``: the curve whose median and MAD are used (default ``smoothed`` itself)."""
     s = np.asarray(smoothed, dtype=np.float64)
-    med, sigma = robust_stats(s)
+    med, sigma = robust_stats(s if reference is None else reference)
     if not np.isfinite(med):
         med, sigma = 0.0, 0.0
     z = (s - med) / max(sigma, floor)
     return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
+def fused_terms(curves, cfg: ThresholdConfig, z_for=None, references=None):
     """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
     ``curves`` = {signal name: smoothed curve}, each judged at ``z_for(name)`` (default
@@ -246,7 +248,8 @@ def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
     out = {}
     for name, curve in curves.items():
         zn = (z_for or cfg.z_for)(name)   # the floor keeps the smallest change that can flag at this z
-        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)
+        ref = (references or {}).get(name)
+        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name], ref) * (cfg.z / zn)
     return out
 
 
@@ -314,14 +317,17 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     decided each frame (e.g. "static", "pcc@20" for the 20-frame scale, "frozen"), the rules'
     masks and the 0/1 flags.
     """
-    rules = None
+    rules, references = None, None
     if cfg.active_rules and actions is not None:
         masks, moving, profile, motion = driving.rule_masks(actions["motion"], actions["repeat"],
                                                             actions["throttle"], segments, cfg.rule_params())
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
                  "profile": profile.to_dict() if profile else None, "motion": motion}
         # lens-attached structure is told from the scene only while the scene moves: a car that
-        # stands still sees a still world, which the rules judge
+        # stands still or creeps sees a still world, which the rules judge. The tub's typical
+        # values still come from every frame (``references``).
+        references = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
+                      for name in STILL_SIGNALS if name in raw}
         raw = dict(raw)
         for name in STILL_SIGNALS:
             if name in raw:
@@ -331,7 +337,7 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     thr = threshold(smoothed["pcc"], cfg)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":
-        terms = fused_terms(smoothed, cfg)
+        terms = fused_terms(smoothed, cfg, references=references)
         if cfg.short_window:
             # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
             # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.

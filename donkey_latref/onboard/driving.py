@@ -10,18 +10,22 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's motion (mean absolute
   difference of consecutive gray frames) stays below ``stuck_share`` of the tub's own
-  motion while driving, for ``stuck_frames`` frames.
+  motion while driving for ``stuck_frames`` frames (1 s: a car setting off from rest takes
+  up to that long; a person walking past for half of it does not end the run).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
   throttle) for ``stop_frames`` frames: the car stands, is carried or sits on a desk.
 
+The still-structure signals (drops, dirt on the lens) need a scene that moves: they are
+judged only where the view moves (``moving_share`` of the driving motion, over their whole
+window) and not within ``settle_frames`` after a rule's run (a car setting off creeps).
+
 Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one car drives
 at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen`` and a
 throttle-free ``stuck`` (the view not moving at all) and leaves the other two off.
 
-numpy only; Python 3.6-safe: the car runs these rules live (``LiveRules``) with the very
-constants the offline decision used.
+numpy only; Python 3.6-safe (no sliding_window_view: numpy 1.19 on a Jetson Nano).
 """
 import math
 
@@ -35,8 +39,9 @@ DEAD_BAND = 0.02
 MIN_ACTIVE_SHARE = 0.1
 #: the rules, in the order they name a frame (the first that holds names it)
 RULES = ("frozen", "stuck", "reversing", "not_driving")
-DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 10, "reverse_frames": 5,
-            "stop_share": 0.1, "stop_frames": 20, "moving_share": 0.25}
+DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse_frames": 5,
+            "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
+            "settle_frames": 50}
 
 
 def gray_motion(prev_gray, gray):
@@ -96,6 +101,19 @@ def _long_runs(mask, min_len, segments):
         for a, b in runs(part):
             if b - a >= min_len:
                 out[seg.start + a:seg.start + b] = True
+    return out
+
+
+def _close(mask, gap, segments):
+    """``mask`` with its False gaps of fewer than ``gap`` frames between two True runs filled, per
+    segment (a person walking past a stuck car moves its view for a moment)."""
+    out = np.asarray(mask, dtype=bool).copy()
+    for seg in segments:
+        part = out[seg]
+        spans = runs(~part)
+        for a, b in spans:
+            if a > 0 and b < len(part) and b - a < gap:
+                part[a:b] = True
     return out
 
 
@@ -176,13 +194,17 @@ def rule_masks(motion, repeat, throttles, segments, params=None, profile=None, t
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
     masks = {"frozen": frozen,
-             "stuck": _long_runs(still & fwd & ~frozen, p["stuck_frames"], segments),
+             "stuck": _long_runs(_close(still & fwd & ~frozen, p["stuck_frames"] // 2, segments),
+                                 p["stuck_frames"], segments),
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical_motion)
     for m in masks.values():
         moving &= ~m
+        # a car setting off again creeps for a while: its still map reads the slow world as still
+        for a, b in runs(m):
+            moving[b:b + p["settle_frames"]] = False
     return masks, moving, profile, typical_motion
 
 

@@ -33,7 +33,7 @@ def test_the_throttle_profile_is_the_tubs_own_sign_and_scale():
     motion, repeat, thr = drive(throttle=-0.8)      # a car whose ESC drives forward on negative throttle
     thr[100:130] = 0.6                               # backing out of a crash
     thr[300:330] = 0.0                               # standing
-    thr[500:510] = 0.0                               # a 0.5 s lift of the throttle is driving
+    thr[500:508] = 0.0                               # a 0.4 s lift of the throttle is driving
     masks, _, profile, _ = masks_of(motion, repeat, thr)
     assert (profile.sign, profile.typical) == (-1.0, pytest.approx(0.8))
     assert runs(masks["reversing"]) == [(100, 130)]
@@ -44,6 +44,8 @@ def test_the_throttle_profile_is_the_tubs_own_sign_and_scale():
 def test_a_view_that_stops_moving_while_driven_is_stuck_and_a_standing_car_is_not():
     motion, repeat, thr = drive()
     motion[200:240] = repeat[200:240] = 0.6         # pushing against a wall: only sensor noise moves
+    motion[215:218] = repeat[215:218] = 6.0         # ... while a person walks past the camera
+    motion[300:315] = repeat[300:315] = 0.6         # a car setting off from rest: under a second
     motion[400:440] = repeat[400:440] = 0.6         # the same stillness with the throttle released
     thr[400:440] = 0.0
     masks, moving, _, typical = masks_of(motion, repeat, thr)
@@ -51,7 +53,9 @@ def test_a_view_that_stops_moving_while_driven_is_stuck_and_a_standing_car_is_no
     stuck = runs(masks["stuck"])
     assert len(stuck) == 1 and abs(stuck[0][0] - 200) <= 2 and abs(stuck[0][1] - 240) <= 2
     assert runs(masks["not_driving"]) == [(400, 440)]
+    assert not masks["stuck"][300:315].any()
     assert not moving[200:240].any() and moving[100:150].all()
+    assert not moving[240:290].any()                # settling after a stuck run: still maps not judged
 
 
 def test_a_tub_without_throttle_keeps_the_frozen_and_still_view_rules_only():
@@ -68,7 +72,7 @@ def test_a_tub_without_throttle_keeps_the_frozen_and_still_view_rules_only():
 
 def test_rules_never_bridge_a_segment_and_name_each_frame_once():
     motion, repeat, thr = drive()
-    thr[290:310] = 0.0                                   # 20 frames, but cut in two by a gap at 300
+    thr[292:308] = 0.0                                   # 16 frames, but cut in two by a gap at 300
     masks, _, _, _ = driving.rule_masks(motion, repeat, thr, [slice(0, 300), slice(300, 600)])
     assert not masks["not_driving"].any()
     names = driving.name_frames({"frozen": np.r_[np.ones(5, bool), np.zeros(5, bool)],
