@@ -88,6 +88,7 @@ class TubReview:
                               % (self.sidecar, self.path))
         self.index = open_tub(self.path)
         self._lock = threading.Lock()
+        self._overview = None
         self._positions = {int(i): p for p, i in enumerate(self.index.indexes)}
         stamps = read_timestamps(self.path)
         if len(stamps) != len(self.index):
@@ -142,17 +143,17 @@ class TubReview:
                 for p in where]
 
     def overview(self):
-        """What the page draws the timeline from (sent once)."""
-        flags = np.full(len(self.index), -1, dtype=np.int64)
-        for i, a in zip(self.scores["_index"], self.scores["anomaly"]):
-            p = self._positions.get(int(i))
-            if p is not None:
-                flags[p] = a
+        """What the page draws the timeline from (sent once; the same for the server's life)."""
+        if self._overview is None:
+            self._overview = self._make_overview()
+        return self._overview
+
+    def _make_overview(self):
         return {
             "name": self.path.name, "path": str(self.path), "records": len(self.index),
             "indexes": [int(i) for i in self.index.indexes], "seconds": _round(self.seconds, 3),
             "curve": _round(self.curve), "curve_label": self.curve_label, "threshold": self.threshold,
-            "flags": [int(f) for f in flags], "angles": _round(self.index.angles, 3),
+            "angles": _round(self.index.angles, 3),
             "throttles": _round(self.index.throttles, 3), "rate": round(self.rate, 2), "gaps": self._gaps(),
             "writable": is_writable(self.path / "manifest.json") and is_writable(self.path),
             "decision": self.summary.get("decision", ""), "events_file": str(self.events_path),
@@ -213,7 +214,8 @@ class TubReview:
                                reason=reason_text(e.get("signal"), seconds, len(records))))
         undo = review["undo"][-1] if review["undo"] else None
         return {"events": events, "owner_deleted": sorted(current - ours), "latref_deleted": sorted(ours),
-                "kept_by_owner": sorted(kept), "undo": _describe(undo) if undo else None}
+                "kept_by_owner": sorted(kept), "undo": _describe(undo) if undo else None,
+                "undo_op": {k: undo.get(k) for k in ("op", "event", "before")} if undo else None}
 
     # -- changes ----------------------------------------------------------------------------
     def decide(self, event_id, action):

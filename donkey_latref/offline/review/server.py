@@ -63,6 +63,15 @@ class ReviewServer(ThreadingHTTPServer):
             host = "[%s]" % host
         return "http://%s:%d/?t=%s" % (host, self.port, self.token)
 
+    def handle_error(self, request, client_address):
+        """A page that went away mid-request is no error; anything else is logged, never printed raw."""
+        import sys
+        exc = sys.exc_info()[1]
+        if isinstance(exc, (ConnectionError, TimeoutError)):
+            logger.debug("review: %s went away (%s)", client_address[0], exc)
+        else:
+            logger.error("review: a request from %s failed", client_address[0], exc_info=True)
+
     def start_in_thread(self):
         """Serve in a daemon thread (tests, benchmarks); returns the thread."""
         thread = threading.Thread(target=self.serve_forever, name="latref-review", daemon=True)

@@ -334,10 +334,12 @@ function decide(action) {
   const e = current();
   if (!e) return;
   const k = S.sel;
-  change("decide", { event: e.id, action }, () => {
-    const next = nextUndecided(k);
-    return next >= 0 ? events()[next].id : e.id;
-  });
+  e.decision = action;                              // drawn at once; the server's answer then replaces it
+  const next = nextUndecided(k), target = next >= 0 ? events()[next].id : e.id;
+  S.sel = next >= 0 ? next : k;
+  renderList(); drawTimeline(); renderDetail();
+  window.latrefTimings.drawn = performance.now();
+  change("decide", { event: e.id, action }, () => target);    // a refusal: the error shown, the state reloaded
 }
 
 let edgeTimer = null;
@@ -355,14 +357,41 @@ function moveEdge(step) {
   drawTimeline(); renderList(); renderDetail();
   clearTimeout(edgeTimer);
   const id = e.id, first = e.first, last = e.last;
-  edgeTimer = setTimeout(() => change("edges", { event: id, first, last }), 250);
+  edgeTimer = setTimeout(() => { edgeTimer = null; change("edges", { event: id, first, last }); }, 250);
 }
 
 function addSelection() {
   if (!S.selection) { showError("drag on the timeline first to select the stretch the detector missed"); return; }
   const [first, last] = S.selection;
   S.selection = null; $("selection").textContent = "";
+  if (!events().some((e) => e.first <= last && first <= e.last)) {     // drawn at once (the server may refuse)
+    const e = { id: null, first, last, decision: null, source: "owner", frames: position(last) - position(first) + 1,
+      seconds: null, reason: "marked by the owner in the review (saving...)" };
+    S.state.events.push(e);
+    S.state.events.sort((x, y) => x.first - y.first);
+    S.sel = events().indexOf(e);
+    renderList(); drawTimeline(); renderDetail();
+  }
   change("add", { first, last });
+}
+
+function undo() {
+  if (edgeTimer) {                                   // an edge move not sent yet: undoing it is forgetting it
+    clearTimeout(edgeTimer); edgeTimer = null;
+    loadState();
+    return;
+  }
+  const op = S.state && S.state.undo_op;
+  if (op) {                                          // drawn at once; the server's answer then replaces it
+    const k = events().findIndex((e) => e.id === op.event), e = events()[k];
+    if (e && (op.op === "keep" || op.op === "delete")) e.decision = null;
+    if (e && op.op === "edges") { e.first = op.before[0]; e.last = op.before[1]; }
+    if (e && op.op === "add") S.state.events.splice(k, 1);
+    if (e && op.op !== "add") S.sel = k;
+    S.sel = Math.min(S.sel, events().length - 1);
+    renderList(); drawTimeline(); renderDetail();
+  }
+  change("undo", {});
 }
 
 function onKey(evt) {
@@ -374,7 +403,7 @@ function onKey(evt) {
     j: () => select(Math.min(events().length - 1, S.sel + 1)), ArrowDown: () => select(Math.min(events().length - 1, S.sel + 1)),
     k: () => select(Math.max(0, S.sel - 1)), ArrowUp: () => select(Math.max(0, S.sel - 1)),
     n: () => { const k = nextUndecided(S.sel); if (k >= 0) select(k); },
-    d: () => decide("delete"), g: () => decide("keep"), u: () => { clearTimeout(edgeTimer); change("undo", {}); },
+    d: () => decide("delete"), g: () => decide("keep"), u: () => undo(),
     e: () => { S.edge = S.edge === "first" ? "last" : "first"; $("edge").textContent = S.edge; },
     ArrowLeft: () => moveEdge(evt.shiftKey ? -rate : -1), ArrowRight: () => moveEdge(evt.shiftKey ? rate : 1),
     a: () => addSelection(),
@@ -391,9 +420,12 @@ async function openTub(k) {
   S.tub = k; S.sel = -1; S.selection = null; curveCache = null;
   document.querySelectorAll("#tubs button").forEach((b, j) => b.classList.toggle("on", j === k));
   try {
-    const [o, st] = await Promise.all([S.overview[k] ? S.overview[k] : api("/api/tub/" + k + "/overview"),
-      api("/api/tub/" + k + "/state")]);
+    const asked = k === 0 && S.first ? S.first : null;
+    S.first = null;
+    const [o, st] = await Promise.all([S.overview[k] ? S.overview[k] : asked ? asked[0] : api("/api/tub/" + k + "/overview"),
+      asked ? asked[1] : api("/api/tub/" + k + "/state")]);
     S.overview[k] = o;
+    if (!window.latrefTimings.data) window.latrefTimings.data = performance.now();
     $("tubinfo").textContent = o.path + " - " + o.records + " records at " + o.rate.toFixed(1) + " Hz" +
       (o.writable ? "" : " - read-only: decisions are refused");
     $("curve-label").textContent = o.curve_label;
@@ -403,6 +435,7 @@ async function openTub(k) {
 }
 
 async function main() {
+  window.latrefTimings.script = performance.now();
   setupTimeline();
   document.addEventListener("keydown", onKey);
   $("events").addEventListener("click", (evt) => { const li = evt.target.closest("li"); if (li) select(Number(li.dataset.k)); });
@@ -411,9 +444,12 @@ async function main() {
     if (!f) return;
     S.frame = Math.max(0, S.frames.indexOf(Number(f.dataset.p))); S.playing = false; stopPlayer(); showFrame();
   });
+  const first = [api("/api/tub/0/overview"), api("/api/tub/0/state")];    // asked at once, not after the list
+  first.forEach((p) => p.catch(() => {}));
   try {
     S.tubs = (await api("/api/tubs")).tubs;
   } catch (e) { showError(e.message); $("reason").textContent = e.message; return; }
+  S.first = first;
   $("tubs").innerHTML = S.tubs.map((t, k) => '<button type="button" tabindex="-1" title="' + escapeHtml(t.path) +
     '">' + (k + 1) + " " + escapeHtml(t.name) + "</button>").join("");
   document.querySelectorAll("#tubs button").forEach((b, k) => b.addEventListener("click", () => openTub(k)));
