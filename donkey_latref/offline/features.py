@@ -29,24 +29,31 @@ def usable_groups(segments, usable):
 
 
 def motion_signals(frames, positions, groups, chunk=4096):
-    """(motion, repeat) over ``positions``: the mean absolute gray difference to the previous
-    position within its group (NaN at a group's first), and to the previous position whatever the
-    gap (NaN for the first): the physical rules' inputs (``onboard.driving``)."""
+    """(progress, repeat) over ``positions``: ``onboard.driving.view_progress`` to the position
+    ``PROGRESS_LAG`` earlier within its group (NaN before that), and ``gray_motion`` to the previous
+    position whatever the gap (NaN for the first): the physical rules' inputs, computed as the car
+    computes them."""
     import cv2
+    from donkey_latref.onboard.driving import PROGRESS_LAG, normalised_view, view_progress
     n = len(positions)
-    repeat = np.full(n, np.nan)
-    prev = None
+    repeat, progress = np.full(n, np.nan), np.full(n, np.nan)
+    start_of = np.zeros(n, dtype=np.int64)
+    for g in groups:
+        start_of[g] = g.start
+    prev, views = None, {}
     for s in range(0, n, chunk):
         block = np.asarray(frames[positions[s:s + chunk]])
-        gray = np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in block]).astype(np.int16)
-        if prev is not None:
-            repeat[s] = np.abs(gray[0] - prev).mean()
-        repeat[s + 1:s + len(gray)] = np.abs(np.diff(gray, axis=0)).mean(axis=(1, 2))
-        prev = gray[-1]
-    motion = repeat.copy()
-    for g in groups:
-        motion[g.start] = np.nan
-    return motion, repeat
+        for k, frame in enumerate(block):
+            i = s + k
+            gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+            if prev is not None:
+                repeat[i] = np.abs(gray.astype(np.int16) - prev).mean()
+            prev = gray.astype(np.int16)
+            views[i] = normalised_view(gray)
+            views.pop(i - PROGRESS_LAG - 1, None)
+            if i - PROGRESS_LAG >= start_of[i]:
+                progress[i] = view_progress(views[i - PROGRESS_LAG], views[i])
+    return progress, repeat
 
 
 def sharpness(frames_u8):

@@ -57,7 +57,7 @@ class TubResult:
     short: dict = None                # fused signal: the short-window curves {name: curve}
     raw: dict = None                  # fused signal: the raw per-frame image signals {name: values}
     decided_by: np.ndarray = None     # fused signal: which signal (e.g. "static", "pcc@20") decided each frame
-    rules: dict = None                # fused signal: the physical rules' masks, throttle profile, driving motion
+    rules: dict = None                # fused signal: the physical rules' masks, throttle profile, driving progress
     summary: dict = field(default_factory=dict)
 
     @property
@@ -214,9 +214,9 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
             raw[name][usable_mask] = values[name]
     actions = None
     if cfg.active_rules:
-        actions = {"motion": np.full(len(live), np.nan), "repeat": np.full(len(live), np.nan),
+        actions = {"progress": np.full(len(live), np.nan), "repeat": np.full(len(live), np.nan),
                    "throttle": driven_throttles(tub.index)[live]}
-        actions["motion"][usable_mask], actions["repeat"][usable_mask] = motion_signals(
+        actions["progress"][usable_mask], actions["repeat"][usable_mask] = motion_signals(
             tub.cache.frames, usable, groups)
     d = decide(raw, segs, cfg, actions)
     anomaly = d["anomaly"]
@@ -347,7 +347,7 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
     }
     if result.rules is not None:
         summary["driving"] = {"throttle_profile": result.rules["profile"],
-                              "driving_motion": _finite_or_none(result.rules["motion"])}
+                              "driving_progress": _finite_or_none(result.rules["progress"])}
     result.summary = summary
     tagging.write_summary(result.sidecar, summary)
     return summary

@@ -60,14 +60,14 @@ class ThresholdConfig:
     rules: tuple = driving.RULES   # fused: the physical rules (onboard/driving.py); () = off
     frozen_frames: int = driving.DEFAULTS["frozen_frames"]   # rules: this many identical frames are a frozen camera
     stuck_share: float = driving.DEFAULTS["stuck_share"]     # rules: a view moving less than this share of the
-    #                                                          tub's driving motion has stopped
+    #                                                          tub's driving progress has stopped
     stuck_frames: int = driving.DEFAULTS["stuck_frames"]     # rules: ... for this many frames while driven: stuck
     reverse_frames: int = driving.DEFAULTS["reverse_frames"]  # rules: frames of reverse throttle that flag
     stop_share: float = driving.DEFAULTS["stop_share"]       # rules: |throttle| below this share of the tub's
     #                                                          driving throttle is no command
     stop_frames: int = driving.DEFAULTS["stop_frames"]       # rules: ... for this many frames: not driving
     moving_share: float = driving.DEFAULTS["moving_share"]   # still structure is judged only where the view
-    #                                                          moves at least this share of the driving motion
+    #                                                          moves at least this share of the driving progress
     settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... and not within this many frames after a rule's run
 
     def __post_init__(self):
@@ -310,7 +310,7 @@ def threshold(smoothed, cfg: ThresholdConfig):
 def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
-    ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"motion",
+    ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"progress",
     "repeat", "throttle"} per record (``onboard.driving.rule_masks``), for the physical rules.
     Returns the smoothed curves {name: curve}, the threshold on the smoothed PCC, the fused
     decision value (robust z; flag below -cfg.z), the short-scale curves, the signal or rule that
@@ -319,19 +319,15 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     """
     rules, references = None, None
     if cfg.active_rules and actions is not None:
-        masks, moving, profile, motion = driving.rule_masks(actions["motion"], actions["repeat"],
+        masks, moving, profile, typical = driving.rule_masks(actions["progress"], actions["repeat"],
                                                             actions["throttle"], segments, cfg.rule_params())
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
-                 "profile": profile.to_dict() if profile else None, "motion": motion}
+                 "profile": profile.to_dict() if profile else None, "progress": typical}
         # lens-attached structure is told from the scene only while the scene moves: a car that
-        # stands still or creeps sees a still world, which the rules judge. The tub's typical
-        # values still come from every frame (``references``).
-        references = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
-                      for name in STILL_SIGNALS if name in raw}
-        raw = dict(raw)
-        for name in STILL_SIGNALS:
-            if name in raw:
-                raw[name] = np.where(driving.steady(moving, cfg.still_window(name), segments), raw[name], np.nan)
+        # stands still or creeps sees a still world, which the rules judge. A still-structure
+        # term may flag a frame only where the view moved over its whole smoothing window.
+        judged = driving.steady(moving, cfg.window, segments)
+        references = None
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
@@ -344,6 +340,10 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
             short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
             terms.update(("%s@%d" % (k, cfg.short_window), v)     # "pcc@20": the 20-frame scale
                          for k, v in fused_terms(short, cfg, cfg.short_z_for).items())
+        if rules is not None:
+            for name in STILL_SIGNALS:
+                if name in terms:
+                    terms[name] = np.where(judged, terms[name], np.nan)
         names = list(terms)
         stacked = np.vstack([terms[n] for n in names])
         decision = np.fmin.reduce(stacked, axis=0)

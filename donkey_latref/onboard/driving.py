@@ -8,9 +8,10 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   even on a car that stands still in a dim room (sensor noise alone moves it by more than
   a gray level at model size).
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
-  against a wall or lifted with the wheels spinning. The view's motion (mean absolute
-  difference of consecutive gray frames) stays below ``stuck_share`` of the tub's own
-  motion while driving for ``stuck_frames`` frames (1 s: a car setting off from rest takes
+  against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
+  how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
+  sensor noise, exposure flicker and a pixel of shake are no travel) stays below
+  ``stuck_share`` of the tub's own progress while driving for ``stuck_frames`` frames (1 s: a car setting off from rest takes
   up to that long; a person walking past for half of it does not end the run).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
@@ -18,14 +19,14 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   throttle) for ``stop_frames`` frames: the car stands, is carried or sits on a desk.
 
 The still-structure signals (drops, dirt on the lens) need a scene that moves: they are
-judged only where the view moves (``moving_share`` of the driving motion, over their whole
+judged only where the view moves (``moving_share`` of the driving progress, over their whole
 window) and not within ``settle_frames`` after a rule's run (a car setting off creeps).
 
 Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one car drives
 at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen`` and a
 throttle-free ``stuck`` (the view not moving at all) and leaves the other two off.
 
-numpy only; Python 3.6-safe (no sliding_window_view: numpy 1.19 on a Jetson Nano).
+numpy + OpenCV; Python 3.6-safe (no sliding_window_view: numpy 1.19 on a Jetson Nano).
 """
 import math
 
@@ -44,10 +45,32 @@ DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse
             "settle_frames": 50}
 
 
+#: frames between the two views whose difference is the view's progress (0.25 s at 20 Hz)
+PROGRESS_LAG = 5
+#: pixels at model size: the blur before comparing views (a pixel or two of shake is no travel)
+PROGRESS_BLUR = 1.5
+#: gray levels added to a view's contrast before normalising (a flat view's noise stays small)
+PROGRESS_EPS = 2.0
+
+
 def gray_motion(prev_gray, gray):
-    """Mean absolute difference of two uint8 gray frames, in gray levels."""
+    """Mean absolute difference of two uint8 gray frames, in gray levels (the frozen rule's test)."""
     a = np.asarray(prev_gray, dtype=np.int16)
     return float(np.abs(np.asarray(gray, dtype=np.int16) - a).mean())
+
+
+def normalised_view(gray):
+    """A uint8 gray frame blurred and scaled to zero mean and unit contrast: what ``view_progress``
+    compares (auto-exposure moving the whole frame's level or gain is not the car moving)."""
+    import cv2
+    b = cv2.GaussianBlur(np.asarray(gray, dtype=np.float32), (0, 0), PROGRESS_BLUR)
+    mean, std = cv2.meanStdDev(b)
+    return (b - np.float32(mean[0, 0])) / np.float32(std[0, 0] + PROGRESS_EPS)
+
+
+def view_progress(earlier, later):
+    """Mean absolute difference of two ``normalised_view`` s ``PROGRESS_LAG`` frames apart."""
+    return float(np.abs(later - earlier).mean())
 
 
 class ThrottleProfile(object):
@@ -149,9 +172,9 @@ def steady(moving, window, segments):
     return out
 
 
-def driving_motion(motion, throttles, profile, stop_share):
-    """The tub's typical view motion while it is driven forward (all frames without a profile)."""
-    m = np.asarray(motion, dtype=np.float64)
+def driving_progress(progress, throttles, profile, stop_share):
+    """The tub's typical view progress while it is driven forward (all frames without a profile)."""
+    m = np.asarray(progress, dtype=np.float64)
     keep = np.isfinite(m)
     if profile is not None:
         with np.errstate(invalid="ignore"):
@@ -159,33 +182,34 @@ def driving_motion(motion, throttles, profile, stop_share):
     return float(np.median(m[keep])) if keep.any() else float("nan")
 
 
-def rule_masks(motion, repeat, throttles, segments, params=None, profile=None, typical_motion=None):
+def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None):
     """{rule: boolean mask over the records} for one tub, and the mask of records whose view moves
     while driven (where lens-attached structure can be told from the scene).
 
-    ``motion``: mean absolute gray difference to the previous record within its segment (NaN at a
-    segment's first record or an unreadable frame); ``repeat``: the same to the previous readable
-    record whatever the gap (a camera that froze across the owner's deletions is still frozen);
+    ``progress``: ``view_progress`` to the record ``PROGRESS_LAG`` readable records earlier within
+    its segment (NaN before that, or for an unreadable frame); ``repeat``: ``gray_motion`` to the
+    previous readable record whatever the gap (a camera that froze across the owner's deletions is
+    still frozen);
     ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
-    slices. ``profile`` / ``typical_motion`` default to the tub's own (``ThrottleProfile.learn``,
-    ``driving_motion``).
+    slices. ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
+    ``driving_progress``).
     """
     p = dict(DEFAULTS, **(params or {}))
-    n = len(motion)
+    n = len(progress)
     thr = np.asarray(throttles, dtype=np.float64)
     if profile is None:
         profile = ThrottleProfile.learn(thr)
-    if typical_motion is None:
-        typical_motion = driving_motion(motion, thr, profile, p["stop_share"])
+    if typical is None:
+        typical = driving_progress(progress, thr, profile, p["stop_share"])
     whole = [slice(0, n)]
     with np.errstate(invalid="ignore"):
         same = np.asarray(repeat, dtype=np.float64) < FROZEN_DIFF
     # frame i repeats frame i-1: the run of repeats plus the frame they repeat
     frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
     frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
-    smooth = running_median(np.where(same, np.nan, motion), 5, segments)
+    smooth = running_median(progress, 5, segments)
     with np.errstate(invalid="ignore"):
-        still = smooth < p["stuck_share"] * typical_motion if np.isfinite(typical_motion) else np.zeros(n, bool)
+        still = smooth < p["stuck_share"] * typical if np.isfinite(typical) else np.zeros(n, bool)
         if profile is not None:
             fwd = thr * profile.sign > p["stop_share"] * profile.typical
             rev = thr * profile.sign < -p["stop_share"] * profile.typical
@@ -199,13 +223,13 @@ def rule_masks(motion, repeat, throttles, segments, params=None, profile=None, t
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     with np.errstate(invalid="ignore"):
-        moving = fwd & (smooth >= p["moving_share"] * typical_motion)
+        moving = fwd & (smooth >= p["moving_share"] * typical)
     for m in masks.values():
         moving &= ~m
         # a car setting off again creeps for a while: its still map reads the slow world as still
         for a, b in runs(m):
             moving[b:b + p["settle_frames"]] = False
-    return masks, moving, profile, typical_motion
+    return masks, moving, profile, typical
 
 
 def name_frames(masks, n):

@@ -8,33 +8,33 @@ from donkey_latref.onboard.driving import ThrottleProfile, rule_masks, runs
 
 def drive(n=600, throttle=0.4, seed=0):
     rng = np.random.RandomState(seed)
-    motion = 5.0 + 0.8 * rng.randn(n)
-    motion[0] = np.nan
-    return motion, motion.copy(), np.full(n, throttle)
+    progress = 5.0 + 0.8 * rng.randn(n)
+    progress[0] = np.nan
+    return progress, progress.copy(), np.full(n, throttle)
 
 
-def masks_of(motion, repeat, throttle, **kw):
-    masks, moving, profile, typical = rule_masks(motion, repeat, throttle, [slice(0, len(motion))], **kw)
+def masks_of(progress, repeat, throttle, **kw):
+    masks, moving, profile, typical = rule_masks(progress, repeat, throttle, [slice(0, len(progress))], **kw)
     return masks, moving, profile, typical
 
 
 def test_a_camera_that_repeats_one_image_is_frozen_whatever_the_throttle():
-    motion, repeat, thr = drive()
+    progress, repeat, thr = drive()
     repeat[200:260] = 0.0            # frames 199..259 are one image
-    motion[200:260] = 0.0
+    progress[200:260] = 0.0
     thr[230:260] = 0.0               # the owner let go half way: still frozen
     repeat[400:403] = 0.0            # a camera that sent one frame three more times: not a frozen camera
-    masks, _, _, _ = masks_of(motion, repeat, thr)
+    masks, _, _, _ = masks_of(progress, repeat, thr)
     assert runs(masks["frozen"]) == [(199, 260)]
     assert not masks["stuck"][199:260].any()      # named once, frozen
 
 
 def test_the_throttle_profile_is_the_tubs_own_sign_and_scale():
-    motion, repeat, thr = drive(throttle=-0.8)      # a car whose ESC drives forward on negative throttle
+    progress, repeat, thr = drive(throttle=-0.8)      # a car whose ESC drives forward on negative throttle
     thr[100:130] = 0.6                               # backing out of a crash
     thr[300:330] = 0.0                               # standing
     thr[500:508] = 0.0                               # a 0.4 s lift of the throttle is driving
-    masks, _, profile, _ = masks_of(motion, repeat, thr)
+    masks, _, profile, _ = masks_of(progress, repeat, thr)
     assert (profile.sign, profile.typical) == (-1.0, pytest.approx(0.8))
     assert runs(masks["reversing"]) == [(100, 130)]
     assert runs(masks["not_driving"]) == [(300, 330)]
@@ -42,13 +42,13 @@ def test_the_throttle_profile_is_the_tubs_own_sign_and_scale():
 
 
 def test_a_view_that_stops_moving_while_driven_is_stuck_and_a_standing_car_is_not():
-    motion, repeat, thr = drive()
-    motion[200:240] = repeat[200:240] = 0.6         # pushing against a wall: only sensor noise moves
-    motion[215:218] = repeat[215:218] = 6.0         # ... while a person walks past the camera
-    motion[300:315] = repeat[300:315] = 0.6         # a car setting off from rest: under a second
-    motion[400:440] = repeat[400:440] = 0.6         # the same stillness with the throttle released
+    progress, repeat, thr = drive()
+    progress[200:240] = repeat[200:240] = 0.6         # pushing against a wall: only sensor noise moves
+    progress[215:218] = repeat[215:218] = 6.0         # ... while a person walks past the camera
+    progress[300:315] = repeat[300:315] = 0.6         # a car setting off from rest: under a second
+    progress[400:440] = repeat[400:440] = 0.6         # the same stillness with the throttle released
     thr[400:440] = 0.0
-    masks, moving, _, typical = masks_of(motion, repeat, thr)
+    masks, moving, _, typical = masks_of(progress, repeat, thr)
     assert typical == pytest.approx(5.0, abs=0.2)
     stuck = runs(masks["stuck"])
     assert len(stuck) == 1 and abs(stuck[0][0] - 200) <= 2 and abs(stuck[0][1] - 240) <= 2
@@ -59,11 +59,11 @@ def test_a_view_that_stops_moving_while_driven_is_stuck_and_a_standing_car_is_no
 
 
 def test_a_tub_without_throttle_keeps_the_frozen_and_still_view_rules_only():
-    motion, repeat, thr = drive()
+    progress, repeat, thr = drive()
     thr[:] = np.nan
-    repeat[100:120] = motion[100:120] = 0.0
-    motion[300:340] = repeat[300:340] = 0.6
-    masks, _, profile, _ = masks_of(motion, repeat, thr)
+    repeat[100:120] = progress[100:120] = 0.0
+    progress[300:340] = repeat[300:340] = 0.6
+    masks, _, profile, _ = masks_of(progress, repeat, thr)
     assert profile is None
     assert runs(masks["frozen"]) == [(99, 120)]
     assert masks["stuck"][305:335].all()
@@ -71,9 +71,9 @@ def test_a_tub_without_throttle_keeps_the_frozen_and_still_view_rules_only():
 
 
 def test_rules_never_bridge_a_segment_and_name_each_frame_once():
-    motion, repeat, thr = drive()
+    progress, repeat, thr = drive()
     thr[292:308] = 0.0                                   # 16 frames, but cut in two by a gap at 300
-    masks, _, _, _ = driving.rule_masks(motion, repeat, thr, [slice(0, 300), slice(300, 600)])
+    masks, _, _, _ = driving.rule_masks(progress, repeat, thr, [slice(0, 300), slice(300, 600)])
     assert not masks["not_driving"].any()
     names = driving.name_frames({"frozen": np.r_[np.ones(5, bool), np.zeros(5, bool)],
                                  "stuck": np.ones(10, bool)}, 10)
