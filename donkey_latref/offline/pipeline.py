@@ -375,7 +375,12 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
         write_result(res, t, detector, seconds)
         if apply:
             try:
-                added, undone = ledger.apply_tags(t.index, t.sidecar, res.flagged, detector.model_id)
+                # unreadable records go too (reversibly, as latref's own): a stock `donkey train`
+                # crashes on a missing or truncated image
+                unreadable = res.indexes[res.anomaly == -1]
+                added, undone = ledger.apply_tags(t.index, t.sidecar, np.concatenate([res.flagged, unreadable]),
+                                                  detector.model_id)
+                res.summary["unreadable_soft_deleted"] = int(len(unreadable))
             except LatrefError:
                 if results:     # what was already changed, so the error is not read as "nothing changed"
                     logger.error("--apply already ran on %s; %s and the tubs after it are not changed",

@@ -6,8 +6,9 @@ which it returns True. ``latref_train_filter()`` builds such a function:
 
 * the **offline** tags of ``TUB/latref/scores.csv`` (written by
   ``latref score`` / ``latref clean``) decide for every record they list, by
-  ``_index``: 1 drops it, 0 keeps it, an empty cell (frame could not be
-  scored) keeps it - offline wins over the live tag;
+  ``_index``: 1 drops it, 0 keeps it, -1 or an empty cell (latref could not
+  read its frame: missing, empty or truncated, which crashes donkey train's
+  loader) drops it - offline wins over the live tag;
 * otherwise the **live** tag the car recorded in ``latref/anomaly`` decides
   (True drops); a record without it (detector off, another template) is kept;
 * a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
@@ -122,7 +123,9 @@ class LatrefTrainFilter(object):
             if tags is not None:
                 index = underlying.get("_index")
                 if index is not None and int(index) in tags:
-                    return tags[int(index)] != 1       # offline wins; -1 (unscored) is kept
+                    # offline wins; -1: latref could not read the frame (missing, empty, truncated),
+                    # which would crash donkey train's loader - never handed on
+                    return tags[int(index)] == 0
         if self.live:
             tag = underlying.get(ANOMALY_KEY)
             if tag is not None:

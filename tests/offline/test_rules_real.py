@@ -88,3 +88,43 @@ def test_a_missing_image_leaves_its_neighbours_decision_unchanged(vinyl_700, tmp
         rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
         keep = ~np.isin(rows["_index"], holes)
         assert np.allclose(rows["pcc"][keep], base["pcc"][keep], atol=1e-6)
+
+
+@needs_shared
+def test_unreadable_records_never_reach_donkey_train(tub_copy, fitted_model):
+    """A zero-byte and a truncated image: the filter drops them, --apply soft-deletes them as latref's
+    own (so a stock donkey train stops crashing on them), restore puts them back."""
+    import contextlib
+    import io
+    from donkey_latref.offline.tubs import read_manifest_lines
+    from donkey_latref.onboard.train_filter import latref_train_filter
+    with contextlib.redirect_stdout(io.StringIO()):
+        from donkeycar.config import Config
+        from donkeycar.pipeline.types import TubDataset
+    (tub_copy / "images" / "40_cam_image_array_.jpg").write_bytes(b"")
+    image = tub_copy / "images" / "41_cam_image_array_.jpg"
+    image.write_bytes(image.read_bytes()[:300])
+
+    def records(train_filter=None):
+        cfg = Config()
+        if train_filter is not None:
+            cfg.TRAIN_FILTER = train_filter
+        ds = TubDataset(cfg, [str(tub_copy)])
+        try:
+            return [r.underlying["_index"] for r in ds.get_records()]
+        finally:
+            ds.close()
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+    assert rc == 0, err
+    assert {40, 41} <= {k for k, v in scores(tub_copy).items() if v == -1}
+    assert {40, 41} & set(records(latref_train_filter())) == set()
+    assert {40, 41} <= set(records())                       # on disk nothing changed yet
+    rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--quiet", "--apply")
+    assert rc == 0, err
+    assert {40, 41} <= set(read_manifest_lines(tub_copy)[4]["deleted_indexes"])
+    assert {40, 41} & set(records()) == set()               # a stock donkey train no longer sees them
+    summary = json.loads((tub_copy / "latref" / "summary.json").read_text())
+    assert summary["unreadable_soft_deleted"] == 2
+    rc, _, err = latref("restore", tub_copy)
+    assert rc == 0, err
+    assert {40, 41} & set(read_manifest_lines(tub_copy)[4]["deleted_indexes"]) == set()

@@ -66,13 +66,14 @@ def test_live_tags_drop_anomalous_records(tmp_path):
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in LIVE_TAGGED]
 
 
-def test_offline_scores_win_and_empty_cells_are_kept(tmp_path):
+def test_offline_scores_win_and_unreadable_records_are_dropped(tmp_path):
     tub = make_tub(tmp_path / "tub")
-    # offline: 10-11 normal (live said anomalous), 20-21 anomalous, 12 unscored; records >= 30 not listed
-    rows = [(i, "1" if i in (20, 21) else ("" if i == 12 else "0")) for i in range(30)]
+    # offline: 10-11 normal (live said anomalous), 20-21 anomalous, 12 and 25 unreadable (an empty
+    # cell, -1: latref could not decode the frame, donkey train would crash on it); >= 30 not listed
+    rows = [(i, "1" if i in (20, 21) else ("" if i == 12 else ("-1" if i == 25 else "0"))) for i in range(30)]
     write_scores(tub / "latref", rows)
-    # live tags (10-14) are all inside the scored range, so only the offline 20-21 go
-    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (20, 21)]
+    # live tags (10-14) are all inside the scored range, so only the offline 20-21 and 12, 25 go
+    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (12, 20, 21, 25)]
     write_scores(tub / "latref", [(i, "0") for i in range(12)])          # now 12-14 are only tagged live
     os.utime(str(tub / "latref" / "scores.csv"), ns=(1, 10 ** 18))
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in (12, 13, 14)]
