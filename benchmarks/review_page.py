@@ -46,12 +46,12 @@ def twin(tub, sidecar, folder):
     out.mkdir(parents=True)
     for f in tub.iterdir():
         if f.is_file():
-            shutil.copy2(f, out / f.name)
+            shutil.copyfile(f, out / f.name)          # the data, not a read-only tub's modes
     (out / "images").symlink_to((tub / "images").resolve())
     (out / "latref").mkdir()
     for name in ("scores.csv", "summary.json", "signals.csv"):
         if (sidecar / name).is_file():
-            shutil.copy2(sidecar / name, out / "latref" / name)
+            shutil.copyfile(sidecar / name, out / "latref" / name)
     return out
 
 
