@@ -245,8 +245,10 @@ class TubReview:
     def _change(self, mutate, manifest):
         """Read the ledger under its lock, let ``mutate`` change the sets and the review, and write:
         through the ledger's journalled manifest write when a decision is involved (refused while
-        another program holds the manifest), else the ledger alone."""
-        with self._lock, ledger_mod._ledger_lock(self.sidecar):
+        another program holds the manifest), else the ledger alone. Refused while another latref
+        command writes this tub (``ledger.one_writer``: `latref clean --apply`, `restore`)."""
+        with self._lock, ledger_mod.one_writer([self.path], sidecars=[self.sidecar]), \
+                ledger_mod._ledger_lock(self.sidecar):
             led = ledger_mod.read_ledger(self.sidecar, self.path)
             current = ledger_mod.manifest_deleted(self.path)
             recorded = set(led["deleted_by_latref"])
@@ -339,6 +341,7 @@ class _Change(object):
             k = self._op_of(event_id)
             if k is not None:
                 self._revert(self.review["undo"].pop(k))
+            self.owner_before = self.current - self.ours      # the reverted decision's deletions were not
         records = self.tub._records(e["first"], e["last"])
         op = {"op": action, "event": event_id, "first": e["first"], "last": e["last"]}
         if action == "delete":
