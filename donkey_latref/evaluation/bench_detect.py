@@ -6,12 +6,15 @@ it (method config, epochs, profile, dataset), so a finished cell is never
 recomputed and a changed default detector gets new cells instead of stale ones.
 
 Datasets: ``detect_datasets`` (10 clean : 1 corrupted, in contiguous stretches, drawn
-several times); the tables and figures: ``detect_report``.
+several times); the tables and figures: ``detect_report``. Every variant's frame metrics
+(``metrics.detection``) come with event-level ones (``evaluation.events.evaluate`` against
+``detect_datasets.dataset_events``): event recall, false events and false frames per 10,000
+clean frames, boundary error.
 
 Methods: ``paper`` (Table I CAE, lambda 1, M 200, PCC, median 100, median -
 0.05), ``latref`` (``LatrefDetector()`` as it is at run time, only epochs and
 seed set), ``ablation`` (lambda 0, paper threshold), ``gcl``
-(baselines.gcl), ``cleanvision`` (baselines.cleanvision_baseline) and
+(baselines.gcl: a loose, GCL-like adaptation), ``cleanvision`` (baselines.cleanvision_baseline) and
 ``stats`` (cheap per-frame image statistics, diagnostics). CAE methods are
 read through ``offline.pipeline`` (fit -> TubResult).
 """
@@ -27,9 +30,9 @@ import numpy as np
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import read_json_object
 from donkey_latref.evaluation import metrics
-from donkey_latref.evaluation.detect_datasets import (BENCH_VERSION, CORRUPTIONS, PROFILES, WINDOW, Dataset,
-                                                      Profile, base_name, build_dataset, dataset_names,
-                                                      default_tubs_root, select, write_json)
+from donkey_latref.evaluation.detect_datasets import (BENCH_VERSION, CORRUPTIONS, EVENT_MARGIN, PROFILES, WINDOW,
+                                                      Dataset, Profile, base_name, build_dataset, dataset_events,
+                                                      dataset_names, default_tubs_root, select, write_json)
 from donkey_latref.evaluation.detect_report import TSNE_METHODS, write_report
 
 logger = logging.getLogger(__name__)
@@ -108,6 +111,26 @@ def _curves(score, smoothed, thr, flagged):
             "flagged": np.flatnonzero(flagged).tolist()}
 
 
+#: the event-level numbers kept at a variant's top level (so that they are summarised over seeds)
+EVENT_KEYS = ("event_recall", "false_events_10k", "false_frames_10k", "boundary_error", "event_frame_recall",
+              "event_frame_precision", "n_events", "n_caught", "false_events", "false_frames", "n_clean")
+
+
+def detection(ds, indexes, truth, flagged, score=None, smoothed=None):
+    """``metrics.detection`` of one variant, with the event-level metrics against the dataset's events
+    (``indexes``: the ``_index`` of each judged record of the dataset's tub)."""
+    from donkey_latref.evaluation.events import evaluate
+    flagged = np.asarray(flagged, bool)
+    m = metrics.detection(truth, flagged, score, smoothed)
+    r = evaluate(indexes, flagged.astype(np.int8), dataset_events(ds), margin=EVENT_MARGIN)
+    m.update(zip(EVENT_KEYS, (r["event_recall"], r["false_events_per_10k"], r["false_frames_per_10k"],
+                              r["boundary_error"], r["frame_recall"], r["frame_precision"], r["n_events"],
+                              r["n_caught"], r["false_events"], r["false_frames"], r["n_clean"])))
+    m["events"] = {"margin": EVENT_MARGIN, "per_kind": r["per_kind"], "n_absent": r["n_absent"],
+                   "false_runs": r["false_runs"][:100]}
+    return m
+
+
 def _label_free(score, window, thresholds):
     """Median-filter a higher-is-normal score and flag it with the detector's label-free rule."""
     from donkey_latref.offline.thresholds import smooth_segments, threshold
@@ -156,10 +179,10 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
             extra["references"] = {"error": "%s: %s" % (type(exc).__name__, exc)}
     truth = ds.truth[res.indexes]
     flagged = res.anomaly == 1
-    variants = {method: metrics.detection(truth, flagged, res.pcc, res.smoothed)}
+    variants = {method: detection(ds, res.indexes, truth, flagged, res.pcc, res.smoothed)}
     variants[method]["threshold"] = float(res.threshold)
     if method == "latref" and res.raw:
-        variants.update(_signal_ablations(det, res, truth))
+        variants.update(_signal_ablations(det, res, truth, ds))
     curves = {method: _curves(res.pcc, res.smoothed, res.threshold, flagged)}
     if method == "gcl":
         p = det.discriminator_scores(np.asarray(frames))
@@ -167,7 +190,7 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
         full[res.anomaly >= 0] = p
         sm, _, _ = _label_free(-full, WINDOW, det.thresholds)
         fl = -sm > 0.5   # D is a classifier: its own 0.5 decision, on the median-filtered probability
-        variants["gcl-D"] = metrics.detection(truth, fl, -full, sm)
+        variants["gcl-D"] = detection(ds, res.indexes, truth, fl, -full, sm)
         variants["gcl-D"]["threshold"] = 0.5
     if snaps:
         np.savez_compressed(snapshot_path, **snaps)
@@ -189,7 +212,7 @@ SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
 DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}, "latref-no-hold": {"hold_edges": ()}}
 
 
-def _signal_ablations(det, res, truth):
+def _signal_ablations(det, res, truth, ds):
     """The same cell's scores under other fused decisions: fewer signals (which signal earns its
     place) and the decision options."""
     from donkey_latref.offline.thresholds import decide
@@ -202,7 +225,7 @@ def _signal_ablations(det, res, truth):
     for name, change in changes.items():
         cfg = dataclasses.replace(det.thresholds, **change)
         d = decide(raw, segments(res.indexes), cfg)
-        out[name] = metrics.detection(truth, d["anomaly"] == 1, res.pcc, res.smoothed)
+        out[name] = detection(ds, res.indexes, truth, d["anomaly"] == 1, res.pcc, res.smoothed)
     return out
 
 
@@ -236,11 +259,12 @@ def _wrap_fit_for_snapshots(det, truth, epochs, seed):
 def run_cleanvision_cell(ds: Dataset):
     from donkey_latref.evaluation.baselines import cleanvision_baseline as cvb
     from donkey_latref.offline.tubs import open_tub
-    paths = open_tub(ds.tub).images
-    issues = cvb.run_cleanvision(paths)
+    index = open_tub(ds.tub)
+    issues = cvb.run_cleanvision(index.images)
     any_flag, prop_flag, counts = cvb.readings(issues)
     truth = ds.truth
-    variants = {"cleanvision": metrics.detection(truth, any_flag), "cleanvision-props": metrics.detection(truth, prop_flag)}
+    variants = {"cleanvision": detection(ds, index.indexes, truth, any_flag),
+                "cleanvision-props": detection(ds, index.indexes, truth, prop_flag)}
     variants["cleanvision"]["issue_counts"] = counts
     scores = {c: issues[c].astype(float).to_numpy() for c in cvb.score_columns(issues)}
     aucs = {c: metrics.auroc(truth, -s) for c, s in scores.items()}
@@ -250,7 +274,7 @@ def run_cleanvision_cell(ds: Dataset):
         best = max(finite, key=finite.get)
         thr_cfg = default_thresholds()
         sm, thr, fl = _label_free(scores[best], WINDOW, thr_cfg)
-        variants["cleanvision-best"] = metrics.detection(truth, fl, scores[best], sm)
+        variants["cleanvision-best"] = detection(ds, index.indexes, truth, fl, scores[best], sm)
         variants["cleanvision-best"].update(score_name=best, threshold=float(thr), all_auroc=aucs)
         curves["cleanvision-best"] = _curves(scores[best], sm, thr, fl)
     return variants, curves, {}
@@ -259,14 +283,15 @@ def run_cleanvision_cell(ds: Dataset):
 def run_stats_cell(ds: Dataset):
     from donkey_latref.evaluation.baselines.cleanvision_baseline import frame_statistics
     from donkey_latref.offline.tubs import open_tub
-    stats = frame_statistics(open_tub(ds.tub).images)
+    index = open_tub(ds.tub)
+    stats = frame_statistics(index.images)
     stats.update(_still_structure(ds))
     thr_cfg = default_thresholds()
     variants, curves = {}, {}
     for name, v in stats.items():
         dev = -np.abs(v - np.nanmedian(v))   # label-free orientation: distance from the tub's typical frame
         sm, thr, fl = _label_free(dev, WINDOW, thr_cfg)
-        m = metrics.detection(ds.truth, fl, dev, sm)
+        m = detection(ds, index.indexes, ds.truth, fl, dev, sm)
         m["auroc_low"] = metrics.auroc(ds.truth, -v)   # "low value = corrupted" (e.g. blur lowers sharpness)
         m["threshold"] = float(thr)
         variants["stat:" + name] = m

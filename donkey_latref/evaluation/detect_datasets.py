@@ -9,12 +9,18 @@ record and each stretch's look), so every method and seed reads the same frames:
 * ``<tub>-wallhit``: several short crashes of 40-100 frames (2-5 s at 20 Hz):
   the view freezes and a blurred close-up wall of varied colour, texture, tilt
   and coverage fills it, approaching and backing off (``WallHit``);
-* ``cups-natural``: every record of cl3m3nt_cups_home (soft-deleted ones
-  included) with the owner's deletions as weak labels (reported, not tuned to);
+* ``cups-natural`` / ``yuki-natural``: records of cl3m3nt_cups_home (soft-deleted
+  ones included) and yuki_carpet_dark; frame truth = the owner's deletions (weak labels),
+  events = the tub's labelled natural events (``tests/data/events/<tub>.csv``, mapped
+  onto the copy; reported, not tuned to);
 * ``sim-*``: the simulator's corruption sessions, when its recording API exists;
 * ``<tub>-<corruption>-d<k>`` (``draws`` > 1 adds k = 1 .. N-1): the same
   corruption drawn again - other stretches, other looks, another part of the
   source tub - so a result is not one look's luck.
+
+``dataset_events`` gives each dataset's events for the event-level metrics: the injected
+stretches (kind = the corruption), plus the ``clean`` events of the source tub's label file
+that the copy holds; for a natural dataset every event of its tub's label file.
 """
 import json
 import logging
@@ -34,7 +40,8 @@ from donkey_latref.fsutil import read_json_object
 logger = logging.getLogger(__name__)
 
 BENCH_VERSION = 1
-TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home"}
+TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home",
+        "yuki": "yuki_carpet_dark"}
 CORRUPTIONS = ("wallhit", "plastic", "raindrop")
 WINDOW = 100                                # the paper's median filter (5 s at 20 Hz)
 
@@ -79,13 +86,14 @@ class Dataset:
 
 
 REAL_TUB_KEYS = ("office", "tlz")
+NATURAL_KEYS = ("cups", "yuki")             # real tubs benchmarked on their labelled natural events
 
 
 def dataset_names(tubs_root=None, draws=1):
     """The grid's datasets; ``draws`` > 1 adds each real-tub corruption drawn again (``<name>-d<k>``)."""
     names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
     extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
-    return names + ["cups-natural"] + ["sim-%s" % c for c in CORRUPTIONS] + extra
+    return names + ["%s-natural" % t for t in NATURAL_KEYS] + ["sim-%s" % c for c in CORRUPTIONS] + extra
 
 
 def split_name(name):
@@ -294,7 +302,8 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         truth = np.isin(index.indexes[sel], deleted)
         copy_subset(src, home / "tub", start=start, count=len(sel), live_only=False)
         meta = {"kind": kind, "source": str(src), "start": int(start), "n": int(len(sel)),
-                "truth": truth.astype(int).tolist(), "stretches": [], "weak_labels": "owner soft-deletions"}
+                "truth": truth.astype(int).tolist(), "stretches": [], "weak_labels": "owner soft-deletions",
+                "source_indexes": index.indexes[sel].tolist()}
     else:
         n_live = int(index.live.sum())
         n_total = profile.n_clean + profile.n_corrupt
@@ -312,7 +321,8 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         for a, b in stretches:
             truth[a:b] = True
         meta = {"kind": kind, "source": str(src), "start": int(start), "n": n_total, "draw": draw,
-                "truth": truth.astype(int).tolist(), "stretches": looks}
+                "truth": truth.astype(int).tolist(), "stretches": looks,
+                "source_indexes": index.indexes[np.flatnonzero(index.live)[start:start + n_total]].tolist()}
     meta.update(name=name, profile=profile.name, seconds=round(time.perf_counter() - t0, 1),
                 bench_version=BENCH_VERSION)
     write_json(meta_path, meta)
@@ -397,3 +407,63 @@ def runs_of(mask):
     m = np.concatenate([[0], np.asarray(mask, int), [0]])
     d = np.diff(m)
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+# -- events ---------------------------------------------------------------------------------
+#: frames around an event where a flag is not a false one (evaluation.events.evaluate's margin)
+EVENT_MARGIN = 10
+
+
+def events_dir():
+    """Where the shared tubs' label files are: ``$LATREF_EVENTS_DIR`` or the project's tests/data/events."""
+    env = os.environ.get("LATREF_EVENTS_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "tests" / "data" / "events"
+
+
+def source_indexes(meta):
+    """The source tub's ``_index`` of each record of a dataset's copy (None for the simulator's)."""
+    if "source_indexes" in meta:
+        return np.asarray(meta["source_indexes"], np.int64)
+    src = Path(str(meta.get("source", "")))
+    if not src.is_dir():
+        return None
+    from donkey_latref.offline.tubs import open_tub
+    index = open_tub(src)              # a dataset built before its meta kept them: the same selection again
+    positions = np.arange(len(index)) if meta["kind"] == "natural" else np.flatnonzero(index.live)
+    return index.indexes[positions[int(meta["start"]):int(meta["start"]) + int(meta["n"])]]
+
+
+def map_events(events, src_indexes):
+    """Events of a source tub onto a copy whose record k is the source's ``src_indexes[k]``: each
+    becomes the copy's records it holds (first..last of them); one the copy does not hold is dropped."""
+    from donkey_latref.evaluation.events import Event
+    src = np.asarray(src_indexes, np.int64)
+    out = []
+    for e in events:
+        k = np.flatnonzero((src >= e.first) & (src <= e.last))
+        if k.size:
+            out.append(Event(int(k[0]), int(k[-1]), e.kind, e.source, e.note))
+    return out
+
+
+_EVENTS = {}
+
+
+def dataset_events(ds: "Dataset"):
+    """The events a dataset's flags are judged against (in the copy's ``_index`` = record position)."""
+    from donkey_latref.evaluation.events import CLEAN, events_from_mask, read_events
+    key = (ds.name, str(ds.tub))
+    if key in _EVENTS:
+        return _EVENTS[key]
+    injected = ds.kind != "natural"
+    events = events_from_mask(np.arange(len(ds.truth)), ds.truth, ds.kind, "label", "injected") if injected else []
+    label_file = events_dir() / ("%s.csv" % Path(str(ds.info.get("source", ""))).name)
+    src = source_indexes(ds.info) if label_file.is_file() else None
+    if src is not None:
+        mapped = map_events(read_events(label_file), src)
+        if injected:          # the source's rare-but-normal scenes the copy keeps clean
+            near = np.convolve(ds.truth.astype(float), np.ones(2 * EVENT_MARGIN + 1), mode="same") > 0
+            mapped = [e for e in mapped if e.kind == CLEAN and not near[e.first:e.last + 1].any()]
+        events += mapped
+    _EVENTS[key] = events
+    return events

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.evaluation import metrics
-from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, REAL_TUB_KEYS, VISIBLE_LEVELS, WINDOW, Profile,
-                                                      base_name, runs_of, split_name, stretch_visibility, write_json)
+from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, EVENT_MARGIN, NATURAL_KEYS, REAL_TUB_KEYS,
+                                                      VISIBLE_LEVELS, WINDOW, Profile, base_name, runs_of, split_name,
+                                                      stretch_visibility, write_json)
 
 TSNE_METHODS = ("paper", "ablation")        # the methods whose latents are snapshotted for Figs 5/6
 PAPER_TABLE2 = {  # recall, precision (paper, Table II)
@@ -125,8 +126,8 @@ VARIANT_LABEL = {
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
     "latref-no-hold": "latref with the still-structure median shrinking at a tub's edges (`hold_edges=()`)",
     "ablation": "CAE without L_refer (ablation)",
-    "gcl": "GCL (generator PCC, paper threshold)",
-    "gcl-D": "GCL (discriminator score, p > 0.5)",
+    "gcl": "GCL-like (loose adaptation): generator PCC, paper threshold",
+    "gcl-D": "GCL-like (loose adaptation): discriminator on G's latent, p > 0.5",
     "cleanvision": "CleanVision defaults, any issue",
     "cleanvision-props": "CleanVision defaults, property issues (no duplicates)",
     "cleanvision-best": "CleanVision best score (oracle pick) + label-free threshold",
@@ -136,6 +137,12 @@ VARIANT_LABEL = {
     "stat:static": "diag: still structure (lens), abs. deviation + label-free threshold",
     "stat:spots": "diag: round still spots (drops), abs. deviation + label-free threshold",
 }
+
+
+#: what the GCL rows are: not GCL as published (baselines/gcl.py says how it differs)
+GCL_NOTE = ("GCL-like rows: a loose adaptation of GCL (Zaheer et al. 2022) to single frames, not GCL as "
+            "published: no frozen feature extractor (G reconstructs pixels) and the discriminator reads the "
+            "generator's own latent (baselines/gcl.py).")
 
 
 def aggregate(cells):
@@ -148,7 +155,10 @@ def aggregate(cells):
             g["cells"].append(c)
     out = {}
     for key, g in groups.items():
-        keys = [k for k, val in g["runs"][0].items() if isinstance(val, (int, float)) and not isinstance(val, bool)]
+        keys = []                   # every run's numbers (a cell from before a metric existed lacks it)
+        for r in g["runs"]:
+            keys += [k for k, val in r.items() if k not in keys and val is not None
+                     and isinstance(val, (int, float)) and not isinstance(val, bool)]
         summ = {k: metrics.summarize([r.get(k) for r in g["runs"]]) for k in keys}
         summ["seeds"] = len(g["runs"])
         summ["runs"] = g["runs"]
@@ -185,18 +195,67 @@ def table_markdown(agg, tub, kinds=CORRUPTIONS):
     return "\n".join(lines)
 
 
+def _fmt_rate(a, key, digits=3):
+    return metrics.fmt(a[key], digits) if key in a else "–"
+
+
+def events_markdown(agg, datasets):
+    """Event-level numbers beside frame recall/precision, one row per (dataset, method): event recall
+    (an event is caught when at least half its frames are flagged), false events and false frames per
+    10,000 clean frames, mean boundary error of the caught events (frames)."""
+    rows = [(d, v) for d in datasets for v in _variants_present(agg, [d]) if (d, v) in agg]
+    rows = [(d, v) for d, v in rows if "event_recall" in agg[(d, v)]]
+    if not rows:
+        return ""
+    lines = ["| Dataset | Method | frame R | frame P | events | event recall | false events / 10k clean | "
+             "false frames / 10k clean | boundary error |", "|---|---|---|---|---|---|---|---|---|"]
+    for d, v in rows:
+        a = agg[(d, v)]
+        lines.append("| %s | %s | %s | %s | %.0f | %s | %s | %s | %s |" % (
+            d, VARIANT_LABEL.get(v, v), _fmt_rate(a, "event_frame_recall"), _fmt_rate(a, "event_frame_precision"),
+            a["n_events"]["mean"] if "n_events" in a else float("nan"), _fmt_rate(a, "event_recall"),
+            _fmt_rate(a, "false_events_10k", 1), _fmt_rate(a, "false_frames_10k", 0),
+            _fmt_rate(a, "boundary_error", 1)))
+    return "\n".join(lines)
+
+
+def _per_kind(runs):
+    """'crash 4/13, frozen 1/1, ...' (caught of events, mean over seeds) and the clean events touched."""
+    kinds = {}
+    for r in runs:
+        for k, d in (r.get("events") or {}).get("per_kind", {}).items():
+            kinds.setdefault(k, []).append(d)
+    parts = []
+    for k in sorted(kinds):
+        ds = kinds[k]
+        if k == "clean":
+            parts.append("clean touched %s/%d" % (_num(np.mean([d["n_touched"] for d in ds])), ds[0]["n_events"]))
+        else:
+            parts.append("%s %s/%d" % (k, _num(np.mean([d["n_caught"] for d in ds])), ds[0]["n_events"]))
+    return ", ".join(parts) or "–"
+
+
+def _num(x):
+    return "%d" % x if float(x).is_integer() else "%.1f" % x
+
+
 def natural_markdown(agg, dataset="cups-natural"):
+    """A natural dataset: its labelled events (tests/data/events, the owner's deletions as kind
+    ``deleted``) caught per kind, the event-level rates, and the frame numbers against the owner's deletions."""
     rows = [(v, a) for (d, v), a in agg.items() if d == dataset]
     if not rows:
         return ""
-    lines = ["| Method | R | P | AUROC | flagged | deleted by owner |", "|---|---|---|---|---|---|"]
+    lines = ["| Method | events caught per kind | event recall | false events / 10k clean | false frames / 10k clean "
+             "| boundary error | flagged | R / P vs the owner's deletions |", "|---|---|---|---|---|---|---|---|"]
     for v in _variants_present(agg, [dataset]):
         a = agg[(dataset, v)]
-        frac = {"mean": a["n_flagged"]["mean"] / max(a["n"]["mean"], 1), "n": 1}
-        lines.append("| %s | %s | %s | %s | %.1f%% | %.1f%% |" % (
-            VARIANT_LABEL.get(v, v), metrics.fmt(a["recall"]), metrics.fmt(a["precision"]),
-            metrics.fmt(a["auroc"]) if "auroc" in a else "–", 100 * frac["mean"],
-            100 * a["n_corrupt"]["mean"] / max(a["n"]["mean"], 1)))
+        frac = a["n_flagged"]["mean"] / max(a["n"]["mean"], 1)
+        owner = "%s / %s" % (metrics.fmt(a["recall"]), metrics.fmt(a["precision"])) if a["n_corrupt"]["mean"] \
+            else "– (none)"
+        lines.append("| %s | %s | %s | %s | %s | %s | %.1f%% | %s |" % (
+            VARIANT_LABEL.get(v, v), _per_kind(a["runs"]), _fmt_rate(a, "event_recall"),
+            _fmt_rate(a, "false_events_10k", 1), _fmt_rate(a, "false_frames_10k", 0),
+            _fmt_rate(a, "boundary_error", 1), 100 * frac, owner))
     return "\n".join(lines)
 
 
@@ -237,13 +296,14 @@ def diagnostics_markdown(agg, cells):
 def paper_beside_ours(agg, tub):
     lines = ["| Method | | " + " | ".join("%s R | %s P" % (LABELS[k], LABELS[k]) for k in CORRUPTIONS) + " |",
              "|---|---|" + "---|---|" * len(CORRUPTIONS)]
+    names = {"gcl": "gcl (GCL-like, loose adaptation)"}
     for v in ("paper", "gcl", "ablation"):
-        lines.append("| %s | paper Table II | " % v + " | ".join("%.3f | %.3f" % PAPER_TABLE2[v][k] for k in CORRUPTIONS) + " |")
+        lines.append("| %s | paper Table II | " % names.get(v, v) + " | ".join("%.3f | %.3f" % PAPER_TABLE2[v][k] for k in CORRUPTIONS) + " |")
         cells = []
         for k in CORRUPTIONS:
             a = agg.get(("%s-%s" % (tub, k), v))
             cells.append("%s | %s" % ((metrics.fmt(a["recall"]), metrics.fmt(a["precision"])) if a else ("–", "–")))
-        lines.append("| %s | measured (%s) | " % (v, tub) + " | ".join(cells) + " |")
+        lines.append("| %s | measured (%s) | " % (names.get(v, v), tub) + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -251,15 +311,24 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
     agg = aggregate(cells)
     parts = ["# latref bench detect: profile %s" % profile.name, "",
              "Recall (R), precision (P), AUROC of the raw per-frame score and false-flag rate on clean frames (FF); "
-             "mean ± sd over seeds (deterministic methods: one run). Written by `latref bench detect`.", ""]
+             "mean ± sd over seeds (deterministic methods: one run). Written by `latref bench detect`.", "",
+             "Event level (evaluation/events.py, margin %d frames): an event is caught when at least half its "
+             "frames are flagged; a false event is a flagged run touching no event; false frames are flags more "
+             "than %d frames outside every event; both per 10,000 clean frames; boundary error: mean distance in "
+             "frames between a caught event's edges and its flagged run's. Frame R / P beside them are against "
+             "the same events." % (EVENT_MARGIN, EVENT_MARGIN), "", GCL_NOTE, ""]
     for tub in ("office", "tlz", "sim"):
         t = table_markdown(agg, tub)
         if t:
-            parts += ["## %s" % tub, "", t, "", "### paper's Table II beside ours (%s)" % tub, "",
-                      paper_beside_ours(agg, tub), ""]
-    nat = natural_markdown(agg)
-    if nat:
-        parts += ["## cups-natural (owner soft-deletions as weak labels; report only)", "", nat, ""]
+            parts += ["## %s" % tub, "", t, ""]
+            ev = events_markdown(agg, ["%s-%s" % (tub, k) for k in CORRUPTIONS])
+            if ev:
+                parts += ["### event level (%s)" % tub, "", ev, ""]
+            parts += ["### paper's Table II beside ours (%s)" % tub, "", paper_beside_ours(agg, tub), ""]
+    for key in NATURAL_KEYS:
+        nat = natural_markdown(agg, "%s-natural" % key)
+        if nat:
+            parts += ["## %s-natural (labelled natural events, tests/data/events; report only)" % key, "", nat, ""]
     per_stretch = stretches_markdown(agg, out)
     if per_stretch:
         parts += ["## the default per corrupted stretch", "",

@@ -99,6 +99,17 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
     assert 0.0 <= m["auroc"] <= 1.0
     meta = json.loads((out / "data" / "office-wallhit" / "dataset.json").read_text())
     assert sum(meta["truth"]) == m["n_corrupt"]
+    # event level: the injected stretches are the events, judged on the flags the cell kept
+    from donkey_latref.evaluation.events import evaluate, events_from_mask
+    truth = np.asarray(meta["truth"], bool)
+    flagged = np.zeros(400, int)
+    flagged[cell["curves"]["paper"]["flagged"]] = 1
+    want = evaluate(np.arange(400), flagged, events_from_mask(np.arange(400), truth, "wallhit"))
+    assert m["n_events"] == len(meta["stretches"]) == want["n_events"] >= 1
+    assert (m["n_caught"], m["false_events"], m["false_frames"]) == \
+        (want["n_caught"], want["false_events"], want["false_frames"])
+    assert m["events"]["per_kind"]["wallhit"]["n_events"] == m["n_events"]
+    assert "### event level (office)" in table and "false events / 10k clean" in table
     # per stretch: its recall and how much of the frame it changes (a close-up wall: most of it)
     agg = detect_report.aggregate([json.loads(c.read_text()) for c in cells])
     rows = detect_report.stretches_markdown(agg, out, variant="paper").splitlines()[2:]
@@ -219,3 +230,32 @@ def test_a_profile_can_train_longer_on_another_profiles_very_datasets(tmp_path):
     assert built[0].truth.tolist() == built[1].truth.tolist() and meta[0]["stretches"] == meta[1]["stretches"]
     assert meta[0]["stretches"] != meta[2]["stretches"]                # a profile of its own draws its own
     assert bench_detect.cell_key(built[1], "ablation", 0, longer)[1] == 3
+
+
+@needs_shared
+def test_natural_datasets_are_judged_on_the_labelled_events_of_their_tub(tmp_path, capsys):
+    """cups-natural (tiny: cups records 2000-2399) and yuki-natural carry tests/data/events mapped onto the copy."""
+    from donkey_latref.evaluation.events import Event
+    tiny = detect_datasets.PROFILES["tiny"]
+    out = tmp_path / "bench"
+    cups = detect_datasets.build_dataset("cups-natural", tiny, out, SHARED_TUBS)
+    assert detect_datasets.dataset_events(cups) == [
+        Event(0, 370, "frozen", "label", "one byte-identical image while the owner steers and throttles"),
+        Event(0, 154, "deleted", "owner", "soft-deleted by the owner (168 records)"),
+        Event(396, 399, "crash", "label", "into the cups at the wall, reversing (the owner erased what follows)")]
+    yuki = detect_datasets.build_dataset("yuki-natural", tiny, out, SHARED_TUBS)
+    assert [(e.first, e.last, e.kind) for e in detect_datasets.dataset_events(yuki)] == \
+        [(112, 147, "clean"), (311, 339, "clean")]
+    office = detect_datasets.build_dataset("office-plastic", tiny, out, SHARED_TUBS)
+    kinds = {e.kind for e in detect_datasets.dataset_events(office)}
+    assert kinds == {"plastic"}          # office's clean scenes lie outside records 2000-2399
+    argv = ["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "stats", "--datasets",
+            "cups-natural", "yuki-natural", "--seeds", "1", "--tubs", str(SHARED_TUBS), "--no-figures"]
+    assert main(argv) == 0
+    cell = json.loads(next((out / "cells" / "cups-natural").glob("stats-*.json")).read_text())
+    m = cell["variants"]["stat:brightness"]
+    assert m["n_events"] == 3 and set(m["events"]["per_kind"]) == {"deleted", "frozen", "crash"}
+    table = (out / "table.md").read_text()
+    assert "## cups-natural (labelled natural events" in table and "## yuki-natural" in table
+    row = next(line for line in table.split("## yuki-natural")[1].splitlines() if "brightness" in line)
+    assert "clean touched" in row and "– (none)" in row
