@@ -1,6 +1,10 @@
-"""GCL (Zaheer et al., CVPR 2022, "Generative Cooperative Learning for
-Unsupervised Video Anomaly Detection") adapted to single frames, as the latref
-paper compares against it "with the same structure and hyperparameters".
+"""A GCL-like baseline: GCL (Zaheer et al., CVPR 2022, "Generative Cooperative
+Learning for Unsupervised Video Anomaly Detection") loosely adapted to single
+frames, as the latref paper compares against it "with the same structure and
+hyperparameters". It is not GCL as published - the tables call its rows
+"GCL-like (loose adaptation)": GCL's G and D both read features of a frozen
+pre-trained extractor; here there is none (G reconstructs pixels) and D reads
+G's own latent, which G's training moves under D's feet.
 
 Adaptations (all written down in docs/benchmark.md):
 
@@ -75,8 +79,35 @@ class Discriminator(nn.Module):
 
 
 def batch_pseudo_labels(values, sigma):
-    """GCL's in-batch rule: 1 where value > mean + sigma * sd."""
+    """GCL's in-batch rule: 1 where value > mean + sigma * sd (sd with Bessel's correction)."""
     return (values > values.mean() + sigma * values.std()).float()
+
+
+def negative_targets(x, pseudo_anomalous):
+    """GCL's negative learning: the reconstruction target of a pseudo-anomalous frame is an all-ones
+    image, of a pseudo-normal frame the frame itself."""
+    return torch.where(pseudo_anomalous.view(-1, 1, 1, 1) > 0, torch.ones_like(x), x)
+
+
+def cooperative_step(G, D, x, opt_g, opt_d, cfg, bce=None):
+    """One cooperative batch: (1) G's reconstruction errors -> pseudo-labels -> one BCE step of D on
+    G's (detached) latent; (2) D's outputs -> pseudo-labels -> one step of G towards
+    ``negative_targets``. Returns (loss_g, loss_d, y_g, y_d)."""
+    bce = bce or nn.BCELoss()
+    x_rec, h = G(x)
+    err = torch.flatten(x_rec.detach() - x, 1).norm(dim=1)
+    y_g = batch_pseudo_labels(err, cfg.sigma_g)
+    loss_d = bce(D(h.detach()), y_g)
+    opt_d.zero_grad(set_to_none=True)
+    loss_d.backward()
+    opt_d.step()
+    with torch.no_grad():
+        y_d = batch_pseudo_labels(D(h.detach()), cfg.sigma_d)
+    loss_g = epsilon(x_rec, negative_targets(x, y_d), cfg.loss)
+    opt_g.zero_grad(set_to_none=True)
+    loss_g.backward()
+    opt_g.step()
+    return loss_g, loss_d, y_g, y_d
 
 
 class GCLDetector:
@@ -109,30 +140,15 @@ class GCLDetector:
             perm = rng.permutation(n)
             for s in range(0, n, cfg.batch_size):
                 x = to_batch(frames_u8, perm[s:s + cfg.batch_size])
-                x_rec, h = G(x)
                 if not cooperative:
+                    x_rec, _ = G(x)
                     loss_g = epsilon(x_rec, x, cfg.loss)
                     opt_g.zero_grad(set_to_none=True)
                     loss_g.backward()
                     opt_g.step()
                     sums += np.array([loss_g.item(), 0.0, 0.0, 0.0]) * len(x)
                     continue
-                # (1) G -> pseudo-labels -> one D step
-                err = torch.flatten(x_rec.detach() - x, 1).norm(dim=1)
-                y_g = batch_pseudo_labels(err, cfg.sigma_g)
-                p = D(h.detach())
-                loss_d = bce(p, y_g)
-                opt_d.zero_grad(set_to_none=True)
-                loss_d.backward()
-                opt_d.step()
-                # (2) D -> pseudo-labels -> one G step with negative learning
-                with torch.no_grad():
-                    y_d = batch_pseudo_labels(D(h.detach()), cfg.sigma_d)
-                target = torch.where(y_d.view(-1, 1, 1, 1) > 0, torch.ones_like(x), x)
-                loss_g = epsilon(x_rec, target, cfg.loss)
-                opt_g.zero_grad(set_to_none=True)
-                loss_g.backward()
-                opt_g.step()
+                loss_g, loss_d, y_g, y_d = cooperative_step(G, D, x, opt_g, opt_d, cfg, bce)
                 sums += np.array([loss_g.item(), loss_d.item(), y_g.mean().item(), y_d.mean().item()]) * len(x)
             rec = dict(zip(("loss_g", "loss_d", "pseudo_g", "pseudo_d"), (sums / n).tolist()))
             rec.update(epoch=epoch + 1, cooperative=cooperative)
