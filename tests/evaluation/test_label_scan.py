@@ -4,7 +4,6 @@ import contextlib
 import csv
 import io
 
-import numpy as np
 import pytest
 
 from shared_tubs import latref
