@@ -112,8 +112,11 @@ def listed(driver):
 
 
 def press(driver, *keys):
+    """Type ``keys``, then wait until the server has answered every change they asked for (the page draws
+    a decision at once, before its answer)."""
     for key in keys:
         ActionChains(driver).send_keys(key).perform()
+    wait(driver, lambda d: d.execute_script("return S.pending === 0"))
 
 
 def open_page(driver, server):

@@ -7,7 +7,7 @@ window.latrefTimings = {};
 
 const S = {
   tubs: [], tub: 0, overview: {}, state: null, sel: -1, edge: "first",
-  drag: null, selection: null, busy: Promise.resolve(), play: null, frames: [], frame: 0, playing: true,
+  drag: null, selection: null, busy: Promise.resolve(), pending: 0, play: null, frames: [], frame: 0, playing: true,
 };
 
 // ---------------------------------------------------------------------------------- server
@@ -40,6 +40,7 @@ function showError(msg) {
 
 // one change at a time, in order; the answer is the tub's new state
 function change(what, body, then) {
+  S.pending += 1;                      // changes asked for and not answered yet (0: all saved)
   S.busy = S.busy.then(async () => {
     const t0 = performance.now();
     try {
@@ -51,6 +52,7 @@ function change(what, body, then) {
       await loadState();
     }
     window.latrefTimings[what] = performance.now() - t0;
+    S.pending -= 1;
   });
   return S.busy;
 }
