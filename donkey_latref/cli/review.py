@@ -16,6 +16,8 @@ def cmd_review(args):
         print("%s: %d event(s) to review; decisions go to %s and the manifest, labels to %s"
               % (r.path.name, len(r.detected), r.sidecar / "ledger.json", r.events_path))
     print("review at %s  (Ctrl-C stops it)" % server.url)
+    if server.allowed_hosts is None:
+        print("  from another machine: the same URL with this machine's address in place of 127.0.0.1")
     sys.stdout.flush()
     if not args.no_browser:
         logging.getLogger(__name__).debug("opening %s", server.url)

@@ -262,6 +262,16 @@ def test_a_write_from_another_site_is_refused(scored_tub, browser):
     assert "review" not in ledger.read_ledger(scored_tub / "latref")
 
 
+def _ask(method, url):
+    import urllib.error
+    import urllib.request
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, method=method), timeout=10) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read()
+
+
 def test_every_request_needs_the_token_and_this_host(scored_tub):
     import urllib.error
     import urllib.request
@@ -296,6 +306,9 @@ def test_every_request_needs_the_token_and_this_host(scored_tub):
                            headers={"Content-Type": "application/json"})
         assert status == 409 and "no event 99" in json.loads(body)["error"]
         assert b"Traceback" not in body
+        for method, code in (("OPTIONS", 403), ("PUT", 501)):   # a preflight, a method it does not serve
+            status, body = _ask(method, base + "/api/tub/0/decide?t=" + token)
+            assert status == code and "error" in json.loads(body)
 
 
 def test_latref_review_with_host_prints_a_token_url_and_stops_on_ctrl_c(scored_tub):

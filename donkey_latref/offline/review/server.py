@@ -125,6 +125,17 @@ class Handler(BaseHTTPRequestHandler):
     def do_HEAD(self):
         self._send_json(HTTPStatus.METHOD_NOT_ALLOWED, {"error": "HEAD is not served"})
 
+    def do_OPTIONS(self):                           # a cross-origin preflight: never allowed
+        self._send_json(HTTPStatus.FORBIDDEN, {"error": "refused: cross-origin requests are not served"})
+
+    def send_error(self, code, message=None, explain=None):
+        """http.server's own errors (a bad request line, an unknown method) as JSON too."""
+        self.close_connection = True
+        try:
+            self._send_json(code, {"error": message or HTTPStatus(code).phrase})
+        except (ValueError, OSError):
+            pass
+
     def _serve(self, method):
         try:
             url = urlsplit(self.path)
