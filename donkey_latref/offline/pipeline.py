@@ -318,11 +318,32 @@ def calibration(results, cfg, kept=None):
     for name in STILL_SIGNALS:
         if name in out:
             out[name]["window"] = cfg.still_window(name)
+    driving = [r.rules for r in results if r.rules is not None]
+    if cfg.active_rules and driving:
+        out["driving"] = driving_calibration(driving, cfg, [len(r.indexes) for r in results if r.rules is not None])
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:
             out["short"][name] = stats([r.short[name] for r in results], name, cfg.short_z_for(name))
     return out
+
+
+def driving_calibration(rules, cfg, sizes):
+    """What the car's physical rules need (``onboard.driving.LiveRules``): the rules, their
+    constants, the training tubs' throttle profile (the longest tub's sign, the median of their
+    typical throttles) and their typical view progress."""
+    profiles = [(r["profile"], n) for r, n in zip(rules, sizes) if r["profile"]]
+    profile = None
+    if profiles:
+        signs = set(p["sign"] for p, _ in profiles)
+        sign = max(profiles, key=lambda pn: pn[1])[0]["sign"]
+        if len(signs) > 1:
+            logger.warning("the training tubs drive on throttles of both signs; the car takes %+g (the longest "
+                           "tub's): fit one model per car", sign)
+        profile = {"sign": sign, "typical": float(np.median([p["typical"] for p, _ in profiles]))}
+    progress = [r["progress"] for r in rules if r["progress"] is not None and np.isfinite(r["progress"])]
+    return {"rules": list(cfg.active_rules), "params": cfg.rule_params(), "profile": profile,
+            "progress": float(np.median(progress)) if progress else None}
 
 
 def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, seconds: float):

@@ -35,7 +35,8 @@ import time
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, FrameSignals, decode_map,
+from donkey_latref.onboard.driving import LiveRules
+from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STILL_SIGNALS, FrameSignals, decode_map,
                                                  signed_z, uses_still_maps)
 from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
                                           META_SPOTS_BASELINE, META_STATIC_BASELINE, META_WINDOW, OnboardModelError,
@@ -127,10 +128,11 @@ class _Scale(object):
         self.medians = dict((name, TrailingMedian(window)) for name in signals)
         self.pcc_threshold = pcc_threshold            # a fixed threshold on the median PCC replaces its z
 
-    def push(self, values):
+    def push(self, values, unjudged=()):
         """Add one frame's values; True when any signal's trailing median is more than z sigmas off.
 
-        Non-finite values (a signal the frame could not give) are skipped, as offline."""
+        Non-finite values (a signal the frame could not give) are skipped, as offline; the signals
+        in ``unjudged`` are pushed but cannot flag this frame."""
         bad = False
         for name, (med, sigma, direction, z) in self.signals.items():
             value = values.get(name)
@@ -138,6 +140,8 @@ class _Scale(object):
             if value is not None and math.isfinite(value):
                 trailing.push(value)
             m = trailing.median()
+            if name in unjudged:
+                continue
             if name != "pcc" or self.pcc_threshold is None:
                 bad = bad or (math.isfinite(m) and signed_z(m, med, sigma, direction) < -z)
             else:
@@ -205,11 +209,12 @@ class LiveDecision(object):
         """The image signals this decision needs besides the PCC."""
         return tuple(n for n in self.names if n != "pcc")
 
-    def push(self, values):
-        """Add one scored frame's signals; returns the decision (bool) or None before ``min_frames``."""
-        bad = self._long.push(values)
+    def push(self, values, unjudged=()):
+        """Add one scored frame's signals; returns the decision (bool) or None before ``min_frames``.
+        ``unjudged``: signals that may not flag this frame (still structure while the view stands)."""
+        bad = self._long.push(values, unjudged)
         if self._short is not None:
-            bad = self._short.push(values) or bad
+            bad = self._short.push(values, unjudged) or bad
         if len(self) < self.min_frames:
             return None
         return bool(bad)
@@ -275,7 +280,10 @@ class AnomalyDetector(object):
             the newest frame is not served (None instead, one warning): a stalled
             inference must not stamp an old tag on every record.
 
-    run(image) -> (pcc, anomaly). In ``run_threaded`` mode the inference runs
+    run(image, throttle=None) -> (pcc, anomaly). ``throttle``: the throttle that drove the car
+    (the template feeds the drive loop's ``throttle``); with it the physical rules of the model's
+    calibration (frozen camera, stuck, reversing, not driving: ``onboard.driving``) run live too;
+    without it only those that need no throttle. In ``run_threaded`` mode the inference runs
     in ``update()``'s thread and the loop gets the latest finished result, so a
     slow board never stalls the drive loop (the result may then be a frame
     or two old, never more than ``max_lag``). Every frame handed over counts, the same
@@ -324,6 +332,13 @@ class AnomalyDetector(object):
             raise OnboardModelError("%s: %s" % (model_path, exc))
         self.threshold = self._decision.threshold
         self._signals = self._frame_signals(model_path, meta) if self._decision.image_signals else None
+        driving = (self.calibration or {}).get("driving") if self.signal == "fused" else None
+        try:
+            self._rules = LiveRules(driving, self.window) if driving else None
+        except (TypeError, ValueError, KeyError) as exc:
+            raise OnboardModelError("%s: unreadable physical rules in its calibration (%s); re-export it"
+                                    % (model_path, exc))
+        self.last_rule = ""        # the physical rule that held on the last frame ("" for none)
         self.model_id = self._runner.model_id
         self.providers = self._runner.providers
         self._warned = set()
@@ -386,10 +401,11 @@ class AnomalyDetector(object):
             raise OnboardModelError("%s: %s" % (model_path, exc))
 
     # -- the part --------------------------------------------------------
-    def run(self, image):
-        """image: uint8 HxWx3 RGB (``cam/image_array``) -> (latref/pcc, latref/anomaly)."""
+    def run(self, image, throttle=None):
+        """image: uint8 HxWx3 RGB (``cam/image_array``), throttle: the drive loop's ``throttle``
+        (None: unknown) -> (latref/pcc, latref/anomaly)."""
         try:
-            return self._score(image)
+            return self._score(image, throttle)
         except Exception as exc:  # never stop the car: unknown for this frame
             self.failures += 1
             self._warn_once("%s: %s" % (type(exc).__name__, exc),
@@ -397,13 +413,13 @@ class AnomalyDetector(object):
                             % (type(exc).__name__, exc))
             return None, None
 
-    def run_threaded(self, image=None):
+    def run_threaded(self, image=None, throttle=None):
         """Hand the newest frame to the worker; return the latest finished result, or (None, None)
         when it is more than ``max_lag`` frames old (inference stalled or far slower than the loop)."""
         with self._lock:
             self._submitted += 1           # every loop counts: a camera giving None ages the result too
             if image is not None:
-                self._pending = (self._submitted, image)
+                self._pending = (self._submitted, image, throttle)
             result, lag = self._result, self._submitted - self._result_frame
         if lag > self.max_lag and self._result_frame:
             self._warn_once("lag", "latref: the detector's last result is %d frames old (inference stalled, "
@@ -426,8 +442,8 @@ class AnomalyDetector(object):
                 if pending is None:
                     time.sleep(self._poll_s)
                     continue
-                number, image = pending
-                result = self.run(image)
+                number, image, throttle = pending
+                result = self.run(image, throttle)
                 with self._lock:
                     if number > self._reset_frame:
                         self._result, self._result_frame = result, number
@@ -448,26 +464,41 @@ class AnomalyDetector(object):
         """This frame's signals {"pcc", and the image signals the decision uses}, or None when unusable.
 
         May raise."""
+        return self._measure(image)[0]
+
+    def _measure(self, image):
+        """(signals, the frame at model size) of ``score``; (None, None) when unusable."""
         if image is None:
             self._warn_once("none", "latref: no camera frame yet (camera warming up); outputs None")
-            return None
+            return None, None
         self._runner.check_frame(image)
         small, x = self.contract.prepare(image)
         pcc = float(self._runner.run(x, ["pcc"])[0][0])
         if not np.isfinite(pcc):
             self._warn_once("nan", "latref: the model returned a non-finite PCC; outputs None for such frames")
-            return None
+            return None, None
         values = self._signals(small) if self._signals is not None else {}
         values["pcc"] = pcc
-        return values
+        return values, small
 
-    def _score(self, image):
+    def _score(self, image, throttle=None):
         t0 = time.perf_counter()
-        values = self.score(image)
+        values, small = self._measure(image)
         if values is None:
             self.failures += 1
             return None, None
-        anomaly = self._decision.push(values)
+        rule, judged = "", True
+        if self._rules is not None:
+            import cv2
+            try:
+                throttle = float(throttle) if throttle is not None else None
+            except (TypeError, ValueError):
+                throttle = None        # a controller that sends something else: the throttle rules wait
+            rule, judged = self._rules.push(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY), throttle)
+        self.last_rule = rule
+        anomaly = self._decision.push(values, () if judged else STILL_SIGNALS)
+        if rule and anomaly is not None:
+            anomaly = True
         self.frames += 1
         self.last_signals = values
         self.last_ms = (time.perf_counter() - t0) * 1000.0
@@ -487,6 +518,8 @@ class AnomalyDetector(object):
 
     def _clear_state(self):
         self._decision.clear()
+        if self._rules is not None:
+            self._rules.clear()
         if self._signals is not None:
             self._signals.clear()
 

@@ -26,7 +26,9 @@ Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one c
 at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen`` and a
 throttle-free ``stuck`` (the view not moving at all) and leaves the other two off.
 
-numpy + OpenCV; Python 3.6-safe (no sliding_window_view: numpy 1.19 on a Jetson Nano).
+The car runs the same rules live (``LiveRules``, trailing) with the constants and the throttle
+profile of the training tubs. numpy + OpenCV; Python 3.6-safe (no sliding_window_view: numpy
+1.19 on a Jetson Nano).
 """
 import math
 
@@ -239,3 +241,79 @@ def name_frames(masks, n):
         if rule in masks:
             names[masks[rule]] = rule
     return names
+
+
+class LiveRules(object):
+    """The physical rules on the car, frame by frame, with the constants and the tub profile the
+    offline decision used (``calibration["driving"]``, what ``latref fit`` stores).
+
+    Trailing: a rule flags once its condition has held for its frames (the offline decision,
+    which sees the whole run, also flags its first frames). ``push`` returns the rule that
+    holds ("" for none) and whether the still-structure signals may be judged on this frame
+    (the view has moved for the whole smoothing window and no rule ran in the last
+    ``settle_frames``).
+    """
+
+    def __init__(self, calibration, window=100):
+        cal = dict(calibration or {})
+        self.rules = tuple(r for r in cal.get("rules", RULES) if r in RULES)
+        self.params = dict(DEFAULTS, **(cal.get("params") or {}))
+        self.profile = ThrottleProfile.from_dict(cal.get("profile"))
+        self.typical = float(cal.get("progress") or "nan")
+        self.window = int(window)
+        self.clear()
+
+    def clear(self):
+        self._prev = None
+        self._views = []
+        self._progress = []
+        self._count = dict((r, 0) for r in RULES)
+        self._gap = 0
+        self._moving_for = 0
+        self._since_rule = None
+
+    def push(self, gray, throttle=None):
+        """One frame: its uint8 gray image at model size and the throttle that drove the car (None:
+        not known) -> (rule or "", still structure judged)."""
+        p = self.params
+        g16 = np.asarray(gray, dtype=np.int16)
+        same = self._prev is not None and float(np.abs(g16 - self._prev).mean()) < FROZEN_DIFF
+        self._prev = g16
+        self._views.append(normalised_view(gray))
+        if len(self._views) > PROGRESS_LAG + 1:
+            self._views.pop(0)
+        if len(self._views) == PROGRESS_LAG + 1:
+            self._progress.append(view_progress(self._views[0], self._views[-1]))
+            if len(self._progress) > 5:
+                self._progress.pop(0)
+        smooth = float(np.median(self._progress)) if self._progress else float("nan")
+        t = float(throttle) if throttle is not None else float("nan")
+        known = self.profile is not None and math.isfinite(t)
+        fwd = self.profile.forward(t, p["stop_share"]) if known else self.profile is None
+        rev = known and self.profile.reverse(t, p["stop_share"])
+        stop = known and self.profile.stopped(t, p["stop_share"])
+        still = math.isfinite(smooth) and math.isfinite(self.typical) and smooth < p["stuck_share"] * self.typical
+        c = self._count
+        c["frozen"] = c["frozen"] + 1 if same else 0
+        if still and fwd and not same:
+            c["stuck"] += 1 + self._gap
+            self._gap = 0
+        elif c["stuck"] and self._gap + 1 < p["stuck_frames"] // 2:
+            self._gap += 1                     # a person walking past: the run goes on if it comes back
+        else:
+            c["stuck"], self._gap = 0, 0
+        c["reversing"] = c["reversing"] + 1 if rev else 0
+        c["not_driving"] = c["not_driving"] + 1 if stop else 0
+        need = {"frozen": p["frozen_frames"] - 1, "stuck": p["stuck_frames"], "reversing": p["reverse_frames"],
+                "not_driving": p["stop_frames"]}
+        rule = ""
+        for name in RULES:
+            if name in self.rules and c[name] >= need[name] and not (name == "stuck" and self._gap):
+                rule = name
+                break
+        moving = (fwd and math.isfinite(smooth) and math.isfinite(self.typical)
+                  and smooth >= p["moving_share"] * self.typical and not rule)
+        self._moving_for = self._moving_for + 1 if moving else 0
+        self._since_rule = 0 if rule else (None if self._since_rule is None else self._since_rule + 1)
+        settled = self._since_rule is None or self._since_rule >= p["settle_frames"]
+        return rule, self._moving_for >= self.window and settled

@@ -207,7 +207,9 @@ def drive(cfg, use_joystick=False):
         car.add(pilot, inputs=["cam/image_array"], outputs=["pilot/angle", "pilot/throttle"],
                 run_condition="run_pilot")
     if detector is not None:
-        car.add(detector, inputs=["cam/image_array"], outputs=["latref/pcc", "latref/anomaly"],
+        # "throttle" here is the last loop's drive command (DriveMode runs after the detector): what
+        # moved the car, user or pilot - the physical rules (stuck, reversing, not driving) read it
+        car.add(detector, inputs=["cam/image_array", "throttle"], outputs=["latref/pcc", "latref/anomaly"],
                 threaded=bool(cfg.LATREF_THREADED))
     car.add(DriveMode(cfg.AI_THROTTLE_MULT),
             inputs=["user/mode", "user/angle", "user/throttle", "pilot/angle", "pilot/throttle"],

@@ -128,3 +128,32 @@ def test_unreadable_records_never_reach_donkey_train(tub_copy, fitted_model):
     rc, _, err = latref("restore", tub_copy)
     assert rc == 0, err
     assert {40, 41} & set(read_manifest_lines(tub_copy)[4]["deleted_indexes"]) == set()
+
+
+@needs_shared
+def test_the_car_part_flags_the_frozen_camera_live(cups_frozen, tmp_path):
+    """The exported detector replayed frame by frame with the drive loop's throttle, as the car runs it:
+    the frozen camera is flagged live once five identical frames came, and the part names the rule."""
+    import cv2
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.onboard.detector import AnomalyDetector
+    tub, frozen = cups_frozen
+    model = tub / "latref" / "model"
+    if not (model / "config.json").is_file():
+        rc, _, err = latref("clean", tub, "--quiet", "--epochs", "1")
+        assert rc == 0, err
+    rc, _, err = latref("export", model, "--out", tmp_path / "detector.onnx")
+    assert rc == 0, err
+    part = AnomalyDetector(str(tmp_path / "detector.onnx"))
+    index = open_tub(tub)
+    tags, rules = {}, {}
+    for i, path, throttle in zip(index.indexes, index.images, index.throttles):
+        frame = cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2RGB)
+        tags[int(i)] = part.run(frame, float(throttle))[1]
+        rules[int(i)] = part.last_rule
+    from donkey_latref.onboard.driving import runs
+    mask = np.isin(np.arange(1000), frozen)
+    a, b = max(runs(mask), key=lambda ab: ab[1] - ab[0])     # the owner's long freeze
+    late = list(range(a + 4, b))      # flagged live from the fifth identical frame on
+    assert sum(tags[k] is True for k in late) >= 0.95 * len(late)
+    assert {rules[k] for k in late} == {"frozen"}

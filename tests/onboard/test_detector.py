@@ -370,9 +370,9 @@ def test_live_short_scale_catches_a_two_second_crash():
 def test_live_signals_can_be_restricted_for_another_light(detector_onnx):
     """LATREF_SIGNALS: an owner whose car drives in other light than the training tubs drops brightness."""
     full = AnomalyDetector(str(detector_onnx), window=10, min_frames=5)
-    assert full._decision.image_signals == ("sharpness", "brightness", "static", "warmth", "tint", "spots")
+    assert full._decision.image_signals == ("sharpness", "static", "spots")     # the default's signals
     # each signal's own z travels in the calibration (docs/method.md)
-    assert [full._decision.z_of(n) for n in ("pcc", "sharpness", "static", "warmth", "tint", "spots")] == [7, 4, 3.5, 5, 5, 4]
+    assert [full._decision.z_of(n) for n in ("pcc", "sharpness", "static", "spots")] == [7, 4, 3.5, 4]
     part = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, signals="pcc,sharpness,static")
     assert part._decision.image_signals == ("sharpness", "static")
     assert isinstance(part.run(np.zeros((120, 160, 3), np.uint8) + 90)[0], float)

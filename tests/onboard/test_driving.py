@@ -85,3 +85,27 @@ def test_profile_needs_commands():
     assert ThrottleProfile.learn(np.full(100, np.nan)) is None
     p = ThrottleProfile.learn(np.r_[np.zeros(50), np.full(50, 0.3)])
     assert ThrottleProfile.from_dict(p.to_dict()).typical == pytest.approx(0.3)
+
+
+def test_live_rules_flag_a_frozen_camera_and_a_stuck_car_frame_by_frame():
+    """LiveRules on frames: the same constants, trailing (a run flags once it reached its length)."""
+    rng = np.random.RandomState(0)
+    cal = {"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4}, "progress": 0.2}
+    live = driving.LiveRules(cal, window=20)
+    base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
+    out = []
+    for t in range(200):
+        if 60 <= t < 90:
+            frame = base[:, 20:84]                          # the camera repeats one image
+        elif 120 <= t < 160:
+            frame = np.clip(base[:, 30:94] + rng.randint(-2, 3, (64, 64)), 0, 255).astype(np.uint8)   # stuck
+        else:
+            frame = base[:, t % 30:t % 30 + 64]              # the view travels
+        out.append(live.push(frame, 0.4))
+    rules = [r for r, _ in out]
+    assert set(rules[64:90]) == {"frozen"} and "frozen" not in rules[:60] + rules[91:]
+    assert set(rules[150:160]) == {"stuck"} and "stuck" not in rules[:140]    # 20 frames of standing, and the lag
+    assert not any(j for _, j in out[120:200])              # still maps not judged while / after it stands
+    assert any(j for _, j in out[30:60])
+    live.clear()
+    assert live.push(base[:, :64], None) == ("", False)

@@ -50,7 +50,8 @@ def test_opset_ir_and_metadata(model_dir, detector_onnx):
     assert meta["latref.signal"] == cfg["thresholds"]["signal"] == "fused"
     assert json.loads(meta["latref.calibration"]) == cfg["calibration"]
     from donkey_latref.onboard.image_signals import decode_map
-    assert set(cfg["calibration"]) >= {"pcc", "sharpness", "brightness", "static", "short"}
+    assert set(cfg["calibration"]) >= {"pcc", "sharpness", "static", "spots", "short", "driving"}
+    assert set(cfg["calibration"]["driving"]) == {"rules", "params", "profile", "progress"}
     np.testing.assert_array_equal(decode_map(meta["latref.static_baseline"]),
                                   np.load(model_dir / "static_baseline.npy"))
     assert meta["latref.source_size"] == "160x120"
@@ -117,8 +118,8 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     cfg = json.loads((old / "config.json").read_text())
     cfg.pop("files")                # a model saved before the checksums
     del cfg["thresholds"]["signals"]
-    for key in ("brightness", "static", "warmth", "tint", "spots"):
-        del cfg["calibration"][key]
+    for key in ("brightness", "static", "warmth", "tint", "spots", "driving"):
+        cfg["calibration"].pop(key, None)
         cfg["calibration"]["short"].pop(key, None)
     (old / "config.json").write_text(json.dumps(cfg))
     legacy = LatrefDetector.load(old)

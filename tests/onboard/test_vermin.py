@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[2]
 CAR_MODULES = ["donkey_latref/__init__.py", "donkey_latref/errors.py", "donkey_latref/contract.py",
                "donkey_latref/onboard/__init__.py", "donkey_latref/onboard/pcc.py",
                "donkey_latref/onboard/runner.py", "donkey_latref/onboard/detector.py",
-               "donkey_latref/onboard/image_signals.py",
+               "donkey_latref/onboard/image_signals.py", "donkey_latref/onboard/driving.py",
                "donkey_latref/onboard/pilot.py", "donkey_latref/onboard/guard.py",
                "donkey_latref/onboard/train_filter.py"]
 # what else runs on the car: its manage.py / config.py, and the `latref` command (`install-template`;
