@@ -9,7 +9,6 @@ import sys
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -356,3 +355,29 @@ def test_the_static_report_shows_each_flagged_event_as_a_filmstrip_from_disk(sco
         assert "No reconstruction gallery" in page and "report_gallery.png" not in page
     browser.execute_script("document.querySelector('.ev').scrollIntoView()")
     browser.save_screenshot(str(tmp_path / "report.png"))
+
+
+def test_several_tubs_switch_by_number_key(scored_tub, office_300, tmp_path, browser):
+    from donkey_latref.fsutil import tub_identity
+    second = tmp_path / "second"
+    shutil.copytree(office_300, second, ignore=shutil.ignore_patterns("latref"))
+    index = open_tub(second)
+    flags = ((index.indexes >= 100) & (index.indexes <= 119)).astype(np.int64)
+    (second / "latref").mkdir()
+    tagging.write_scores(second / "latref", index.indexes, np.full(len(flags), 0.9), np.full(len(flags), 0.9), flags)
+    tagging.write_summary(second / "latref", {"tub": str(second), "threshold": 0.5, "threshold_rule": {"signal": "pcc"},
+                                              "flagged_spans": [[100, 119]], "flagged_by": {"spans": ["spots"]},
+                                              "tub_id": tub_identity(second)})
+    with serving(scored_tub, second) as server:
+        open_page(browser, server)
+        assert len(listed(browser)) == 3
+        press(browser, "2")
+        wait(browser, lambda d: listed(d) == [(100, 119, "")])
+        assert "second" in browser.find_element(By.ID, "tubinfo").text
+        assert browser.find_element(By.ID, "reason").text.startswith("Round still spots sit on the lens")
+        press(browser, "d")
+        wait(browser, lambda d: listed(d) == [(100, 119, "delete")])
+        press(browser, "1")
+        wait(browser, lambda d: [x[:2] for x in listed(d)] == [(a, b) for a, b, _ in RUNS])
+    assert _deleted(second) == set(range(100, 120)) and _deleted(scored_tub) == OWNER | set(
+        i for a, b, _ in RUNS for i in range(a, b + 1))
