@@ -108,12 +108,12 @@ class TubReview:
             with contextlib.suppress(TypeError, ValueError):
                 names[(int(span[0]), int(span[1]))] = str(name)
         self.detected = [(a, b, names.get((a, b), "pcc" if not by else None)) for a, b in detected]
-        self.curve, self.threshold, self.curve_label, self.below = self._decision_curve()
+        self.curve, self.threshold, self.curve_label = self._decision_curve()
 
     # -- the timeline (static) --------------------------------------------------------------
     def _decision_curve(self):
         """The curve the decision was made on, per record position: the fused decision's z when
-        signals.csv has it, else the smoothed PCC; its threshold; and whether flags lie below it."""
+        signals.csv has it, else the smoothed PCC; its threshold; its name."""
         curve = np.full(len(self.index), np.nan)
         try:
             signals = tagging.read_signals(self.sidecar)
@@ -134,7 +134,7 @@ class TubReview:
             p = self._positions.get(int(i))
             if p is not None:
                 curve[p] = v
-        return curve, (float(threshold) if threshold is not None else None), label, True
+        return curve, (float(threshold) if threshold is not None else None), label
 
     def _gaps(self):
         steps = np.diff(self.seconds)
@@ -188,9 +188,10 @@ class TubReview:
                 next_id += 1
         out.sort(key=lambda e: (e["first"], e["last"]))
         # a detector run that now overlaps an event the owner moved or added is that event's
-        out = [e for k, e in enumerate(out) if not (e["source"] == "detector" and not e.get("decision")
-                                                     and [e["first"], e["last"]] == e["detected"]
-                                                     and _overlaps_any(e, out[:k] + out[k + 1:]))]
+        overlapping = _overlapping(out)
+        out = [e for k, e in enumerate(out) if not (k in overlapping and e["source"] == "detector"
+                                                     and not e.get("decision")
+                                                     and [e["first"], e["last"]] == e["detected"])]
         return {"events": out, "undo": list(stored.get("undo", [])), "next_id": next_id}
 
     def state(self):
@@ -298,8 +299,17 @@ def _kind(signal):
     return word if re.match(r"^[a-z]", word) else "flagged"
 
 
-def _overlaps_any(e, others):
-    return any(o["first"] <= e["last"] and e["first"] <= o["last"] for o in others)
+def _overlapping(events):
+    """Positions of the events (sorted by first) that overlap another one, in one pass: an event overlaps an
+    earlier one when the latest end before it reaches it, a later one when the next one starts inside it."""
+    out, reach = set(), None
+    for k, e in enumerate(events):
+        if reach is not None and reach >= e["first"]:
+            out.add(k)
+        if k + 1 < len(events) and events[k + 1]["first"] <= e["last"]:
+            out.add(k)
+        reach = e["last"] if reach is None else max(reach, e["last"])
+    return out
 
 
 def _describe(op):
