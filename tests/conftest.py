@@ -18,6 +18,23 @@ def office_300(tmp_path_factory):
 
 
 @pytest.fixture
+def read_only_office(office_300, tmp_path_factory):
+    """A copy of office_300 named like the shared tub, with every write bit off (as ../shared is on
+    the bench machine, but made here: the test must not depend on how the data were mounted)."""
+    import os
+    import stat
+    dst = tmp_path_factory.mktemp("read_only") / OFFICE.name
+    shutil.copytree(office_300, dst, ignore=shutil.ignore_patterns("latref"))
+    paths = [dst] + sorted(dst.rglob("*"))
+    modes = dict((path, path.stat().st_mode) for path in paths)
+    for path in reversed(paths):                      # files before their folders
+        os.chmod(path, modes[path] & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+    yield dst
+    for path in paths:                                # folders first: their files become reachable
+        os.chmod(path, modes[path])
+
+
+@pytest.fixture
 def tub_copy(office_300, tmp_path):
     """A private copy of office_300 that a test may modify."""
     dst = tmp_path / "tub"

@@ -1,7 +1,7 @@
 """The `latref` command as a user runs it: one-line errors, exit codes, the clean/restore cycle."""
 import json
 
-from shared_tubs import OFFICE, latref, needs_shared
+from shared_tubs import latref
 
 
 
@@ -30,13 +30,14 @@ def test_bad_paths_give_one_line_errors(tmp_path):
     assert_one_line_error(rc, err, "not a tub")
 
 
-@needs_shared
-def test_read_only_shared_tub_is_never_written(tmp_path):
-    rc, _, err = latref("score", OFFICE, "--model", tmp_path)
+def test_read_only_shared_tub_is_never_written(read_only_office, tmp_path):
+    manifest = (read_only_office / "manifest.json").read_bytes()
+    rc, _, err = latref("score", read_only_office, "--model", tmp_path)
     assert rc == 2
-    rc, _, err = latref("clean", OFFICE, "--apply", "--epochs", "1", "--workdir", tmp_path)
+    rc, _, err = latref("clean", read_only_office, "--apply", "--epochs", "1", "--workdir", tmp_path)
     assert_one_line_error(rc, err, "read-only")
-    assert not (OFFICE / "latref").exists()
+    assert not (read_only_office / "latref").exists()
+    assert (read_only_office / "manifest.json").read_bytes() == manifest
 
 
 def test_clean_apply_report_restore_cycle(tub_copy, fitted_model):

@@ -135,13 +135,12 @@ def test_read_only_tub_needs_a_workdir(tub_copy, tmp_path):
         os.chmod(tub_copy, 0o755)
 
 
-@needs_shared
-def test_shared_read_only_tub_scores_into_a_workdir(tmp_path):
+def test_shared_read_only_tub_scores_into_a_workdir(read_only_office, tmp_path):
     with pytest.raises(LatrefError, match="read-only"):
-        sidecar_dir(OFFICE)
-    sc = sidecar_dir(OFFICE, workdir=tmp_path)
+        sidecar_dir(read_only_office)
+    sc = sidecar_dir(read_only_office, workdir=tmp_path)
     assert sc.parent == tmp_path and sc.name.startswith("ccloud_office_wood-")
-    assert not (OFFICE / "latref").exists()
+    assert not (read_only_office / "latref").exists()
 
 
 def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(tub_copy, tmp_path, caplog,
