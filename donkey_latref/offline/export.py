@@ -186,6 +186,8 @@ def quantize_int8(path, model=None, metadata=None):
 def export_detector(detector, out, threshold=None, source_size=None, int8=False):
     """A fitted LatrefDetector -> detector .onnx (reconstruction + pcc); ``int8``: see the module docstring."""
     detector._check_fitted()
+    if threshold is not None and not -1.0 <= float(threshold) <= 1.0:       # NaN too
+        raise LatrefError("threshold %g is not a PCC: a Pearson correlation lies in [-1, 1]" % float(threshold))
     thr = threshold if threshold is not None else detector.threshold_
     if thr is None or not np.isfinite(thr):
         raise LatrefError("the model has no offline threshold (fit it with `latref fit`, which sets one) - or pass "
@@ -203,8 +205,6 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
             raise LatrefError("source size %s is smaller than the model input %dx%d: frames are only ever shrunk "
                               "(the car would refuse this model)" % (source_size, detector.contract.width,
                                                                      detector.contract.height))
-    if threshold is not None and not -1.0 <= float(threshold) <= 1.0:
-        raise LatrefError("threshold %g is not a PCC: a Pearson correlation lies in [-1, 1]" % float(threshold))
     size = source_size or getattr(detector, "source_size_", None) or source_size_of(getattr(detector, "trained_on_", None))
     metadata = {meta.META_KIND: meta.KIND_DETECTOR, meta.META_THRESHOLD: "%.9g" % float(thr),
                 meta.META_WINDOW: str(int(detector.thresholds.window)), meta.META_MODEL_ID: detector.model_id,

@@ -1,0 +1,58 @@
+"""A bad numeric LATREF_* setting stops the car at start-up with one line naming the key (issue #21)."""
+import contextlib
+import importlib.util
+import io
+from types import SimpleNamespace
+
+import pytest
+
+from donkey_latref.errors import LatrefError
+
+
+@pytest.fixture(scope="module")
+def template():
+    """The car template (manage.py) as a module: what `donkey createcar --template latref` copies."""
+    import donkey_latref
+    from pathlib import Path
+    path = Path(donkey_latref.__file__).parent / "templates" / "latref.py"
+    spec = importlib.util.spec_from_file_location("latref_manage", str(path))
+    module = importlib.util.module_from_spec(spec)
+    with contextlib.redirect_stdout(io.StringIO()):       # donkeycar's banner
+        spec.loader.exec_module(module)
+    return module
+
+
+def _cfg(**overrides):
+    base = dict(IMAGE_W=160, IMAGE_H=120, IMAGE_DEPTH=3, LATREF_MODEL_PATH="", LATREF_PILOT_PATH="",
+                LATREF_PROVIDERS=["CPUExecutionProvider"], LATREF_THREADS=1, LATREF_WINDOW=0, LATREF_SIGNAL=None,
+                LATREF_THRESHOLD=None, LATREF_MIN_FRAMES=None, LATREF_PILOT_FIXED_THROTTLE=0.0,
+                LATREF_GUARD_MODE="off", LATREF_GUARD_FRAMES=5, LATREF_GUARD_CLEAR_FRAMES=10,
+                LATREF_GUARD_MAX_THROTTLE=0.1)
+    base.update(overrides)
+    return SimpleNamespace(**base)
+
+
+@pytest.mark.parametrize("key,value,message", [
+    ("LATREF_WINDOW", "abc", "LATREF_WINDOW = 'abc' in config.py is not a whole number"),
+    ("LATREF_WINDOW", 2.5, "LATREF_WINDOW = 2.5 in config.py is not a whole number"),
+    ("LATREF_THRESHOLD", float("nan"), "LATREF_THRESHOLD = nan in config.py is not a number"),
+    ("LATREF_THRESHOLD", "high", "LATREF_THRESHOLD = 'high'"),
+    ("LATREF_MIN_FRAMES", 0, "LATREF_MIN_FRAMES = 0 in config.py must be at least 1"),
+    ("LATREF_THREADS", None, "LATREF_THREADS = None in config.py is not a whole number"),
+    ("LATREF_GUARD_FRAMES", True, "LATREF_GUARD_FRAMES = True"),
+    ("LATREF_GUARD_MAX_THROTTLE", "0.1x", "LATREF_GUARD_MAX_THROTTLE = '0.1x'"),
+])
+def test_a_bad_numeric_setting_names_its_key(template, key, value, message):
+    with pytest.raises(LatrefError) as caught:
+        template.check_settings(_cfg(**{key: value}))
+    assert message in str(caught.value)
+    with pytest.raises(SystemExit) as stopped:                # the car stops before any part is built
+        template.latref_parts(_cfg(**{key: value}))
+    assert str(stopped.value).startswith("latref: cannot start: ") and key in str(stopped.value)
+
+
+def test_good_settings_pass_and_numbers_in_text_are_taken(template):
+    cfg = _cfg(LATREF_WINDOW="50", LATREF_THRESHOLD="0.4", LATREF_GUARD_FRAMES=3.0)
+    template.check_settings(cfg)
+    assert (cfg.LATREF_WINDOW, cfg.LATREF_THRESHOLD, cfg.LATREF_GUARD_FRAMES) == (50, 0.4, 3)
+    assert template.latref_parts(_cfg()) == (None, None, None)      # detector off: nothing to build
