@@ -203,7 +203,7 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     caught, missed = [int(v) for v in re.search(r"(\d+) stretches caught, (\d+) missed", text).groups()]
     assert caught + missed == sum(len(detect_datasets.runs_of(json.loads((out / "data" / n / "dataset.json").read_text())
                                                         ["truth"])) for n in ("office-raindrop", "office-raindrop-d1"))
-    assert all("| %s | " % m in text for m in ("pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots"))
+    assert all("| %s | " % m in text for m in bench_detect.default_thresholds().signals)
     assert text.count("missed: ") == missed
     cfg = margins.scaled(bench_detect.default_thresholds(), "sharpness", 0.5)
     base = bench_detect.default_thresholds()
