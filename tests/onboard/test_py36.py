@@ -4,6 +4,7 @@ Runs when such an interpreter is at hand (LATREF_PY36, or `python3.6` with numpy
 set one up with
     python3.6 -m pip install numpy==1.19.5 onnxruntime==1.10.0 opencv-python-headless==4.6.0.66
 (opencv-python-headless==4.1.1.26 matches JetPack 4.6's OpenCV 4.1.1 more closely; both have been run.)
+CI (.ci/run) installs that stack into pyenv's Python 3.6 wherever one exists; elsewhere this test skips.
 """
 import json
 import os
