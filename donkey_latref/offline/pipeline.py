@@ -58,6 +58,7 @@ class TubResult:
     raw: dict = None                  # fused signal: the raw per-frame image signals {name: values}
     decided_by: np.ndarray = None     # fused signal: which signal (e.g. "static", "pcc@20") decided each frame
     rules: dict = None                # fused signal: the physical rules' masks, throttle profile, driving progress
+    actions: dict = None              # fused signal: the rules' inputs per live record (progress, repeat, throttle)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -224,7 +225,7 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     smoothed = d["smoothed"]
     return TubResult(tub.index.path, tub.sidecar, indexes, raw["pcc"], smoothed.pop("pcc"), anomaly, d["threshold"],
                      signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None,
-                     decided_by=d["decided_by"], rules=d["rules"])
+                     decided_by=d["decided_by"], rules=d["rules"], actions=actions)
 
 
 def driven_throttles(index: TubIndex):
