@@ -34,7 +34,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
     position whatever the gap (NaN for the first): the physical rules' inputs, computed as the car
     computes them."""
     import cv2
-    from donkey_latref.onboard.driving import PROGRESS_LAG, normalised_view, view_progress
+    from donkey_latref.onboard.driving import PROGRESS_LAG, gray_motion, normalised_view, view_progress
     n = len(positions)
     repeat, progress = np.full(n, np.nan), np.full(n, np.nan)
     start_of = np.zeros(n, dtype=np.int64)
@@ -47,8 +47,8 @@ def motion_signals(frames, positions, groups, chunk=4096):
             i = s + k
             gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
             if prev is not None:
-                repeat[i] = np.abs(gray.astype(np.int16) - prev).mean()
-            prev = gray.astype(np.int16)
+                repeat[i] = gray_motion(prev, gray)
+            prev = gray
             views[i] = normalised_view(gray)
             views.pop(i - PROGRESS_LAG - 1, None)
             if i - PROGRESS_LAG >= start_of[i]:

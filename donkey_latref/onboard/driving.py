@@ -57,8 +57,8 @@ PROGRESS_EPS = 2.0
 
 def gray_motion(prev_gray, gray):
     """Mean absolute difference of two uint8 gray frames, in gray levels (the frozen rule's test)."""
-    a = np.asarray(prev_gray, dtype=np.int16)
-    return float(np.abs(np.asarray(gray, dtype=np.int16) - a).mean())
+    import cv2
+    return cv2.mean(cv2.absdiff(np.asarray(prev_gray, np.uint8), np.asarray(gray, np.uint8)))[0]
 
 
 def normalised_view(gray):
@@ -67,12 +67,13 @@ def normalised_view(gray):
     import cv2
     b = cv2.GaussianBlur(np.asarray(gray, dtype=np.float32), (0, 0), PROGRESS_BLUR)
     mean, std = cv2.meanStdDev(b)
-    return (b - np.float32(mean[0, 0])) / np.float32(std[0, 0] + PROGRESS_EPS)
+    return cv2.multiply(cv2.subtract(b, float(mean[0, 0])), 1.0 / (float(std[0, 0]) + PROGRESS_EPS))
 
 
 def view_progress(earlier, later):
     """Mean absolute difference of two ``normalised_view`` s ``PROGRESS_LAG`` frames apart."""
-    return float(np.abs(later - earlier).mean())
+    import cv2
+    return cv2.mean(cv2.absdiff(earlier, later))[0]
 
 
 class ThrottleProfile(object):
@@ -276,9 +277,9 @@ class LiveRules(object):
         """One frame: its uint8 gray image at model size and the throttle that drove the car (None:
         not known) -> (rule or "", still structure judged)."""
         p = self.params
-        g16 = np.asarray(gray, dtype=np.int16)
-        same = self._prev is not None and float(np.abs(g16 - self._prev).mean()) < FROZEN_DIFF
-        self._prev = g16
+        gray = np.asarray(gray, dtype=np.uint8)
+        same = self._prev is not None and gray_motion(self._prev, gray) < FROZEN_DIFF
+        self._prev = gray
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
             self._views.pop(0)
@@ -286,7 +287,9 @@ class LiveRules(object):
             self._progress.append(view_progress(self._views[0], self._views[-1]))
             if len(self._progress) > 5:
                 self._progress.pop(0)
-        smooth = float(np.median(self._progress)) if self._progress else float("nan")
+        ordered = sorted(self._progress)
+        k = len(ordered)
+        smooth = (ordered[k // 2] if k % 2 else 0.5 * (ordered[k // 2 - 1] + ordered[k // 2])) if k else float("nan")
         t = float(throttle) if throttle is not None else float("nan")
         known = self.profile is not None and math.isfinite(t)
         fwd = self.profile.forward(t, p["stop_share"]) if known else self.profile is None
