@@ -88,7 +88,7 @@ class TubReview:
                               % (self.sidecar, self.path))
         self.index = open_tub(self.path)
         self._lock = threading.Lock()
-        self._overview = None
+        self._overview = self._overview_json = None
         self._positions = {int(i): p for p, i in enumerate(self.index.indexes)}
         stamps = read_timestamps(self.path)
         if len(stamps) != len(self.index):
@@ -147,6 +147,12 @@ class TubReview:
         if self._overview is None:
             self._overview = self._make_overview()
         return self._overview
+
+    def overview_json(self):
+        """``overview()`` as JSON bytes, encoded once (a long tub's is a few hundred kB)."""
+        if self._overview_json is None:
+            self._overview_json = json.dumps(self.overview(), separators=(",", ":")).encode()
+        return self._overview_json
 
     def _make_overview(self):
         return {

@@ -53,6 +53,8 @@ class ReviewServer(ThreadingHTTPServer):
                                                                 "; pass another --port" if port else ""))
         self.port = self.server_address[1]
         self.allowed_hosts = _allowed_hosts(host, self.port)
+        for review in self.reviews:                 # the timelines encoded before the first page asks
+            review.overview_json()
 
     @property
     def url(self):
@@ -200,7 +202,8 @@ class Handler(BaseHTTPRequestHandler):
             return self._send_json(HTTPStatus.OK, {"tubs": [{"id": k, "name": r.path.name, "path": str(r.path)}
                                                             for k, r in enumerate(self.server.reviews)]})
         elif parts[0] == "api" and len(parts) == 4 and parts[1] == "tub" and parts[3] == "overview":
-            return self._send_json(HTTPStatus.OK, self._review(parts[2]).overview())
+            # the same for the server's life, and its URL carries this server's token: cached by the browser
+            return self._send(HTTPStatus.OK, self._review(parts[2]).overview_json(), "application/json", cache=True)
         elif parts[0] == "api" and len(parts) == 4 and parts[1] == "tub" and parts[3] == "state":
             return self._send_json(HTTPStatus.OK, self._review(parts[2]).state())
         elif parts[0] == "img" and len(parts) == 3:

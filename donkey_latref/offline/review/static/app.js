@@ -12,13 +12,15 @@ const S = {
 
 // ---------------------------------------------------------------------------------- server
 async function api(path, body) {
-  const opt = { headers: { "X-Latref-Token": TOKEN } };
+  const opt = { headers: {} };        // a GET carries the token in its URL (the page preloads the first)
   if (body !== undefined) {
+    opt.headers["X-Latref-Token"] = TOKEN;
     opt.method = "POST";
     opt.headers["Content-Type"] = "application/json";
     opt.body = JSON.stringify(body);
   }
   let r, data;
+  if (body === undefined) path += "?t=" + encodeURIComponent(TOKEN);    // a GET's cache key is this server's
   try {
     r = await fetch(path, opt);
   } catch (e) {
