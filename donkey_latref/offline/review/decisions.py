@@ -80,6 +80,10 @@ class TubReview:
         self.path = check_is_tub(tub)
         self.workdir = workdir
         self.sidecar = sidecar_dir(self.path, workdir, create=False)
+        if not (self.sidecar / tagging.SCORES_CSV).is_file():
+            raise LatrefError("no scores at %s; run `latref clean` or `latref score` on %s first%s" % (
+                self.sidecar / tagging.SCORES_CSV, self.path,
+                "" if workdir else " (scored with --workdir? pass the same --workdir to review)"))
         self.scores = tagging.read_scores(self.sidecar)
         self.summary = tagging.read_summary(self.sidecar)
         scored, mine = self.summary.get("tub_id"), tub_identity(self.path)
