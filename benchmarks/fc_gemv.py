@@ -9,7 +9,7 @@ layer alone, side by side in alternating blocks: onnxruntime (the export's own G
 other standard forms of the same product: MatMul, a 1x1 Conv) against torch's ``nn.Linear`` and
 numpy's BLAS ``W @ x`` (also held to one thread), with the caches flushed between calls (on the car the convolutions and the
 other layer run in between) and warm. When onnxruntime and torch spend the same time here, the
-part's speed-up over torch comes from the rest of the graph alone (docs/onboard.md, latency).
+part's speed-up over torch comes from the rest of the graph alone (docs/research/, latency).
 """
 import argparse
 import json

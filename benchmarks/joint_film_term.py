@@ -7,7 +7,7 @@ A plastic film moves three of the default's signals at once: sharpness down, bri
 and still structure (its creases) up. A weak one moves each by 2-3 of the 4 calibrated sigmas the
 decision needs, and is missed. This experiment adds to the fused decision one more term, the root
 sum of squares of those three terms below zero (each already in units where -4 is its threshold),
-flagged beyond ``--z``. It is not in the package (docs/method.md says why): the script adds it to
+flagged beyond ``--z``. It is not in the package (docs/research/ says why): the script adds it to
 ``thresholds.fused_terms`` for its own run. Two tables: recall / precision per dataset (draws
 pooled) and flags on the full shared tubs, as ``redecide.py`` prints them, for the default and each
 z; then the margin - the largest joint value on clean frames (further than 60 frames from any

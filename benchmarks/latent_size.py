@@ -5,7 +5,7 @@
     python benchmarks/latent_size.py --grid /tmp/latref-bench/quick   # + the quick grid at 128 (about 35 min)
 
 Most of the float32 part's inference is its two fully connected layers (4096 x latent weights each,
-memory-bound: docs/onboard.md), so a 128 latent halves their bytes. Latency: the default part and
+memory-bound: docs/research/), so a 128 latent halves their bytes. Latency: the default part and
 the PCC-only part for each latent, and torch eager for each, one thread, all eight runners in
 alternating blocks of 50 frames over the same real frames in one run (throwaway 1-epoch fits:
 latency does not depend on the weights). ``--walls OUT``: the default refitted at its own 10 epochs

@@ -2,7 +2,7 @@
 
     python benchmarks/live_other_scenes.py [--tub ../shared/tubs/tlz_vinyl_blacktape] [--epochs 2]
 
-The car judges every signal against the calibration of the training tubs (docs/onboard.md), so a
+The car judges every signal against the calibration of the training tubs (docs/research/), so a
 model fitted on one part of a drive meets scenes it has not seen on another. This fits the default
 on N frames of a real tub (``--fit``, several sizes), exports it, runs the car's ``AnomalyDetector``
 over 1,000 clean frames from elsewhere in the same tub, and prints the frames tagged - with every

@@ -5,7 +5,7 @@
 
 The weakest plastic film of the grid (strength 0.28, office-plastic-d2's first stretch) moves the
 default's sharpness and still-structure terms to 3.0 of the 4 sigmas the decision needs, and is
-missed on every seed (docs/benchmark.md). This asks whether either signal, computed another way,
+missed on every seed (docs/research/). This asks whether either signal, computed another way,
 reaches it without flagging clean frames. Sharpness (log variance of the Laplacian of the gray
 frame, at model size 64x64) against:
 

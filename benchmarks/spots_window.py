@@ -4,7 +4,7 @@
 
 The default reads ``spots`` off a 10-frame still map with a baseline of its own (``spots_window``;
 the 20-frame static map's +-10-frame time resolution flagged the frames just before and after a
-shower, docs/method.md). This recomputes ``spots`` on each grid dataset and full shared tub with
+shower, docs/research/). This recomputes ``spots`` on each grid dataset and full shared tub with
 another window (and a baseline of that window, fitted on the tub itself), re-decides the grid's
 seed-0 cells with it in place of the default's (everything else as ``benchmarks/redecide.py``
 does) and prints recall / precision per dataset, draws pooled.

@@ -198,7 +198,7 @@ class AreaResize(object):
     in/gcd(in, out) input pixels: 160 -> 64 is 32 copies of a 5 -> 2 block,
     120 -> 64 is 8 copies of 15 -> 8. Two small float32 matrix products do
     the work cv2's general fractional path does pixel by pixel (70-100 us for
-    a 160x120 frame on the bench machine; 40-55 us here - docs/speed.md).
+    a 160x120 frame on the bench machine; 40-55 us here - docs/research/2026-12-19-clean-speed.md).
     Same weights and round-half-even as cv2, in another summation order: a
     value that sits on a rounding tie can come out one level apart. None did
     in 700 frames of the shared tubs or in uniform noise at 160x120 -> 64x64,

@@ -187,7 +187,7 @@ def register(subparsers):
                    help="camera frame size it was trained on (default: read from its training tubs)")
     p.add_argument("--int8", action="store_true",
                    help="int8 weights for the fully connected layers: faster on a CPU-only car, PCC within about "
-                        "1e-4 on a trained model (docs/onboard.md)")
+                        "1e-4 on a trained model (docs/car.md)")
     p.set_defaults(handler=cmd_export)
 
     p = subparsers.add_parser("install-template", help="add the latref car template to donkeycar (createcar)")

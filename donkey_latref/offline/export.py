@@ -15,7 +15,7 @@ weights as int8 (onnxruntime's dynamic quantization): they are 8 MB of the
 model's 8.4 and the car reads them once per frame, so a memory-bound CPU
 (a Pi, a Nano without CUDA) runs them faster. Still opset 13 / IR 7 with
 standard operators (DynamicQuantizeLinear, MatMulInteger); the PCC moves by
-about 1e-4 and the live tags not at all (docs/onboard.md measures both).
+about 1e-4 and the live tags not at all (docs/car.md measures both).
 """
 import contextlib
 import io

@@ -73,7 +73,7 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
     the car computes at t + window // 2 (the last frames of a segment keep its last
     value). False gives the car's own trailing values. Measured on the detection grid:
     the same recall, and the flags no longer trail a drop stretch by half a window
-    (precision 0.96 -> 1.00 office, 0.89 -> 0.96 tlz; docs/method.md).
+    (precision 0.96 -> 1.00 office, 0.89 -> 0.96 tlz; docs/research/).
 
     ``static``: False skips the still-structure maps (``static`` and ``spots`` all NaN);
     ``spots``: False skips only the spots (a model calibrated before they existed);

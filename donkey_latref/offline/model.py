@@ -77,7 +77,7 @@ def batch_pcc(x, x_rec, eps=1e-8):
 
     num / sqrt(|a|^2 |b|^2 + eps^2): a constant frame (no variance) gets 0, and
     the exported graph has no branch (five ONNX nodes fewer than a where() on
-    the denominator, ~20 us per frame on the car; docs/onboard.md)."""
+    the denominator, ~20 us per frame on the car; docs/research/)."""
     a = torch.flatten(x, 1)
     b = torch.flatten(x_rec, 1)
     a = a - a.mean(dim=1, keepdim=True)

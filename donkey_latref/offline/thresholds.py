@@ -53,7 +53,7 @@ class ThresholdConfig:
                                       # segment's edges (docs/method.md: a cut window weighs a bump there double)
     pcc_z: float = 7.0             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
     short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
-    short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/method.md)
+    short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/research/)
     short_pcc_z: float = 0.0   # fused: ... the PCC's z there (0 = short_z * pcc_z / z = 7.875)
     extend_z: float = 2.5      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
     extend_window: int = 40    # fused, offline: ... read off medians over this many frames (less smear than window)

@@ -15,7 +15,7 @@ stored in the model - the same decision as offline (``signal``):
 Offline, latref smooths with a *centred* window (W/2 frames before and after);
 live, the future is unknown, so the trailing median reacts about W/2 frames
 later than the offline filter, and clears W/2 frames later too.
-docs/onboard.md gives the measured agreement.
+docs/car.md gives the measured agreement.
 
 Memory keys: input ``cam/image_array``; outputs ``latref/pcc`` (this frame's
 PCC, float) and ``latref/anomaly`` (bool). Either is None ("unknown") when

@@ -1,6 +1,6 @@
 """Cheap image signals that complement the reconstruction PCC, computed the same way on the car and offline.
 
-What the autoencoder's PCC misses (docs/method.md has the numbers):
+What the autoencoder's PCC misses (docs/research/ has the numbers):
 
 * ``sharpness`` - log variance of the Laplacian of the gray frame. Blur-like
   corruptions (plastic film, haze, a wall close-up) reconstruct as well as or
@@ -30,7 +30,7 @@ What the autoencoder's PCC misses (docs/method.md has the numbers):
   large only where the map peaks in every direction, about 0 along a line),
   averaged over the frame's top 2% of pixels, counts several drops at once.
   It lifts the still-structure z of faint or fast-sliding drops from 1.7-3.4
-  to 8-14 on the detection grid (docs/method.md). It is read off a map of its
+  to 8-14 on the detection grid (docs/research/). It is read off a map of its
   own over the last ``SPOTS_WINDOW`` (10) frames, with a baseline of that
   window: half the 20-frame map's time resolution, so the frames beside a
   shower are not flagged with it (the same ring of Laplacians, a second sum).

@@ -166,9 +166,9 @@ def test_end_to_end_drive_tags_live_and_train_filter_drops_them(car_template, tm
                       LATREF_MODEL_PATH=str(detector_onnx), LATREF_PILOT_PATH=str(pilot_onnx),
                       LATREF_WINDOW=20, LATREF_MIN_FRAMES=10, LATREF_GUARD_MODE="cap", LATREF_GUARD_FRAMES=5,
                       # fitted on the first 15 s only, the model has not seen the replay's lighting: leave
-                      # brightness out, as docs/onboard.md tells an owner whose light changed; nor its
+                      # brightness out, as docs/car.md tells an owner whose light changed; nor its
                       # scenes: on a 20-frame median the replay's still tape lines read 4-5 calibrated
-                      # sigmas of spots above those 15 s (docs/onboard.md), so the spots stay out too
+                      # sigmas of spots above those 15 s (docs/research/), so the spots stay out too
                       LATREF_SIGNALS="pcc,sharpness,static",
                       WEB_INIT_MODE="local", RECORD_DURING_AI=True)
     proc = _drive(car)

@@ -3,7 +3,7 @@ and the cheap per-frame image statistics the benchmark shows beside it.
 
 * ``run_cleanvision(paths)`` -> DataFrame of CleanVision's issues at its defaults
   (every default issue type, default thresholds), one row per image, in order.
-* Three readings of it (see docs/benchmark.md):
+* Three readings of it (see docs/research/2026-12-19-detection-grid.md):
   ``any``   flagged = any issue it reports, duplicates included (the defaults as a user sees them);
   ``props`` flagged = any per-image property issue (dark, light, blurry, low information, ...), i.e.
             without the (near-)duplicate sets that consecutive video frames always form;

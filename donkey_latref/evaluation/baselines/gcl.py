@@ -6,7 +6,7 @@ hyperparameters". It is not GCL as published - the tables call its rows
 pre-trained extractor; here there is none (G reconstructs pixels) and D reads
 G's own latent, which G's training moves under D's feet.
 
-Adaptations (all written down in docs/benchmark.md):
+Adaptations (all written down in docs/research/2026-12-19-detection-grid.md):
 
 * Generator G = the paper's Table I CAE on 64x64 frames (GCL's G is an FC
   autoencoder on frozen ResNext clip features; here it reconstructs pixels).
