@@ -51,7 +51,7 @@ def _add_threshold_args(p):
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signals", default=None, metavar="LIST",
-                   help="fused: comma-separated signals (default pcc,sharpness,brightness,static,warmth,tint,spots)")
+                   help="fused: comma-separated signals (default pcc,sharpness,static,spots; also brightness,warmth,tint)")
     g.add_argument("--short-window", type=non_negative_int, default=None,
                    help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
     g.add_argument("--extend-z", type=non_negative_float, default=None,
