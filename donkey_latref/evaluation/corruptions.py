@@ -9,8 +9,12 @@ Two things end up on a DonkeyCar's lens and stay there for a while:
   an inverted, wide-angle (squeezed towards its rim) view of the scene behind
   it, with a dark rim and a glint. Drops persist, a few slide slowly down, new
   ones land, old ones run off.
+* :class:`SoftDrops` - the same water, out of focus: on a small wide-angle lens a drop is
+  far nearer than the focus, so it shows as a large blurred disc with a faint rim, the scene
+  behind it strongly blurred and a little brighter (hazed). Drops persist while the scene
+  moves, a few slide.
 
-Both work on any uint8 HxWx3 frames of any size (parameters are relative to
+All work on any uint8 HxWx3 frames of any size (parameters are relative to
 the frame width) and are deterministic: the output depends only on the
 frame, the parameters, ``seed`` and the frame's time index ``t`` within the
 stretch. Wall hits are not a lens effect: they need a car driving into a
@@ -27,11 +31,13 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 
-LENS_KINDS = ("plastic", "raindrop")
+LENS_KINDS = ("plastic", "raindrop", "softdrop")
 #: Parameter ranges that still look like the real thing (benchmarks draw from these).
 PARAM_RANGES = {
     "plastic": {"strength": (0.25, 1.0)},
     "raindrop": {"count": (4, 30), "radius_min": (0.015, 0.04), "radius_max": (0.05, 0.14), "speed": (0.0, 3.0)},
+    "softdrop": {"count": (1, 7), "radius_min": (0.08, 0.12), "radius_max": (0.12, 0.2), "blur": (0.03, 0.07),
+                 "haze": (0.08, 0.3), "rim": (0.03, 0.1), "speed": (0.0, 2.0)},
 }
 
 
@@ -274,12 +280,77 @@ class Raindrops(object):
             self.count, self.radius_min, self.radius_max, self.speed, self.seed)
 
 
+class SoftDrops(Raindrops):
+    """Out-of-focus water drops on a small wide-angle lens.
+
+    Args:
+        count: drops on the lens on average (few: each is large).
+        radius_min, radius_max: disc radius as a fraction of the frame width.
+        blur: the blur of the scene behind a drop (Gaussian sigma, fraction of the width).
+        haze: 0..1, how much scattered light veils the scene inside a drop (brighter, flatter).
+        rim: 0..0.5, how much darker the faint rim at the disc's edge is.
+        speed: as for :class:`Raindrops` (a few drops slide, the rest stay).
+        seed: one seed = one shower.
+
+    The drops come and go as :class:`Raindrops`' do (same persistence and sliding); only the
+    look differs: no inverted ball-lens image, but a soft-edged disc of blurred, hazed scene.
+    """
+
+    def __init__(self, count=3, radius_min=0.1, radius_max=0.16, blur=0.05, haze=0.15, rim=0.06, speed=1.0, seed=0):
+        super(SoftDrops, self).__init__(count, radius_min, radius_max, speed, seed)
+        if not float(blur) > 0:
+            raise LatrefError("soft drop blur must be > 0, got %g" % blur)
+        if not 0.0 <= float(haze) <= 1.0:
+            raise LatrefError("soft drop haze must be in [0, 1], got %g" % haze)
+        if not 0.0 <= float(rim) <= 0.5:
+            raise LatrefError("soft drop rim must be in [0, 0.5], got %g" % rim)
+        self.blur = float(blur)
+        self.haze = float(haze)
+        self.rim = float(rim)
+
+    def apply(self, frame, t=0):
+        """The frame with the out-of-focus drops on the lens at time ``t`` (uint8 HxWx3)."""
+        _check_frame(frame)
+        h, w = frame.shape[:2]
+        drops = self.drops_at(int(t))
+        if len(drops) == 0:
+            return frame.copy()
+        key = (h, w)
+        if key not in self._grids:
+            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+            self._grids[key] = (xx, yy)
+        xx, yy = self._grids[key]
+        alpha = np.zeros((h, w), np.float32)
+        ring = np.zeros((h, w), np.float32)
+        for x, y, r, aspect, _ in drops:
+            rx = max(r * w, 1.0)
+            ry = rx * aspect
+            rho = np.sqrt(((xx - x * w) / rx) ** 2 + ((yy - y * h) / ry) ** 2)
+            a = np.clip((1.0 - rho) / 0.25, 0.0, 1.0)
+            np.maximum(alpha, a * a * (3.0 - 2.0 * a), out=alpha)          # out of focus: a soft edge
+            np.maximum(ring, np.exp(-((rho - 0.9) / 0.07) ** 2), out=ring)
+        soft = cv2.GaussianBlur(frame, (0, 0), max(1.0, self.blur * w)).astype(np.float32)
+        veil = 50.0 + 0.9 * float(frame.mean())                          # scattered light follows the scene
+        inside = soft * (1.0 - self.haze) + veil * self.haze
+        a = alpha[..., None]
+        out = frame.astype(np.float32) * (1.0 - a) + inside * a
+        out *= (1.0 - self.rim * ring)[..., None]
+        return np.clip(out, 0, 255).astype(np.uint8)
+
+    def __repr__(self):
+        return ("SoftDrops(count=%d, radius_min=%g, radius_max=%g, blur=%g, haze=%g, rim=%g, speed=%g, seed=%d)"
+                % (self.count, self.radius_min, self.radius_max, self.blur, self.haze, self.rim, self.speed,
+                   self.seed))
+
+
 def make_lens(kind, seed=0, **params):
-    """A lens corruption by name ("plastic" or "raindrop") with its parameters."""
+    """A lens corruption by name (one of ``LENS_KINDS``) with its parameters."""
     if kind == "plastic":
         return PlasticFilm(seed=seed, **params)
     if kind == "raindrop":
         return Raindrops(seed=seed, **params)
+    if kind == "softdrop":
+        return SoftDrops(seed=seed, **params)
     if kind == "collision":
         raise LatrefError("'collision' is a crash, not a lens effect: record it with the simulator")
     raise LatrefError("unknown lens corruption %r; choose one of %s" % (kind, ", ".join(LENS_KINDS)))
@@ -295,6 +366,13 @@ def random_lens(kind, seed=0):
         lo = rng.uniform(*pr["radius_min"])
         return Raindrops(count=int(rng.integers(*pr["count"])), radius_min=lo,
                          radius_max=max(lo, rng.uniform(*pr["radius_max"])),
+                         speed=rng.uniform(*pr["speed"]), seed=seed)
+    if kind == "softdrop":
+        pr = PARAM_RANGES["softdrop"]
+        lo = rng.uniform(*pr["radius_min"])
+        return SoftDrops(count=int(rng.integers(*pr["count"])), radius_min=lo,
+                         radius_max=max(lo, rng.uniform(*pr["radius_max"])), blur=rng.uniform(*pr["blur"]),
+                         haze=rng.uniform(*pr["haze"]), rim=rng.uniform(*pr["rim"]),
                          speed=rng.uniform(*pr["speed"]), seed=seed)
     return make_lens(kind, seed)
 
