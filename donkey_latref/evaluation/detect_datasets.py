@@ -4,11 +4,18 @@ Built once under ``OUT/data/<name>/`` from read-only source tubs via
 ``tub_subset.copy_subset`` (a ``dataset.json`` beside the tub copy holds the truth per
 record and each stretch's look), so every method and seed reads the same frames:
 
-* ``<tub>-plastic`` / ``<tub>-raindrop``: lens stretches longer than the
+* ``<tub>-plastic`` / ``<tub>-raindrop`` / ``<tub>-softdrop``: lens stretches longer than the
   filter window, each stretch its own ``corruptions.random_lens`` look;
 * ``<tub>-wallhit``: several short crashes of 40-100 frames (2-5 s at 20 Hz):
   the view freezes and a blurred close-up wall of varied colour, texture, tilt
   and coverage fills it, approaching and backing off (``WallHit``);
+* ``<tub>-frozen`` / ``<tub>-frozen_noisy``: a frozen camera, stretches of 1-10 s (20-200
+  frames) where the image stops updating while the recorded actions go on
+  (``FrozenCamera``): the same bytes repeated, or (``frozen_noisy``) the same image with fresh
+  sensor noise of 1-3 gray levels on each frame, as another camera driver might deliver it;
+* injected datasets exist for all four shared tubs; on a tub with labelled natural events
+  (cups, yuki, tlz) the stretches are placed away from them and those events are judged as
+  kind ``natural`` (a flag there is neither a hit nor a false event);
 * ``cups-natural`` / ``yuki-natural``: records of cl3m3nt_cups_home (soft-deleted
   ones included) and yuki_carpet_dark; frame truth = the owner's deletions (weak labels),
   events = the tub's labelled natural events (``tests/data/events/<tub>.csv``, mapped
@@ -42,7 +49,17 @@ logger = logging.getLogger(__name__)
 BENCH_VERSION = 1
 TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home",
         "yuki": "yuki_carpet_dark"}
+#: the paper's corruptions (Table II)
 CORRUPTIONS = ("wallhit", "plastic", "raindrop")
+#: every injected kind of the real-tub datasets: the paper's, soft (out-of-focus) drops, a frozen camera
+INJECTED = CORRUPTIONS + ("softdrop", "frozen", "frozen_noisy")
+#: the lens kinds (``corruptions.LENS_KINDS``): stretches longer than the filter window
+LENS = ("plastic", "raindrop", "softdrop")
+#: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
+FROZEN_LENGTHS = (20, 200)
+FROZEN_NOISE = (1.0, 3.0)
+#: the kind a source tub's labelled (non-clean) natural events take in an injected dataset
+NATURAL = "natural"
 WINDOW = 100                                # the paper's median filter (5 s at 20 Hz)
 
 
@@ -85,14 +102,14 @@ class Dataset:
     info: dict
 
 
-REAL_TUB_KEYS = ("office", "tlz")
 NATURAL_KEYS = ("cups", "yuki")             # real tubs benchmarked on their labelled natural events
+REAL_TUB_KEYS = ("office", "tlz") + NATURAL_KEYS   # real tubs the corruptions are injected into
 
 
 def dataset_names(tubs_root=None, draws=1):
     """The grid's datasets; ``draws`` > 1 adds each real-tub corruption drawn again (``<name>-d<k>``)."""
-    names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
-    extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in CORRUPTIONS]
+    names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in INJECTED]
+    extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in INJECTED]
     return names + ["%s-natural" % t for t in NATURAL_KEYS] + ["sim-%s" % c for c in CORRUPTIONS] + extra
 
 
@@ -136,24 +153,32 @@ def _rng(*keys):
 
 
 def stretch_lengths(kind, n_corrupt, rng):
-    """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames."""
-    if kind in ("plastic", "raindrop"):
+    """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames; frozen stretches
+    of ``FROZEN_LENGTHS`` (1-10 s), one of them as short as the range allows."""
+    if kind in LENS:
         k = max(1, n_corrupt // (WINDOW + 10))
         base = [n_corrupt // k] * k
         for i in range(n_corrupt - sum(base)):
             base[i] += 1
         return base
-    k = max(1, int(round(n_corrupt / 65.0)))
+    frozen = kind in ("frozen", "frozen_noisy")
+    k = max(1, int(round(n_corrupt / (70.0 if frozen else 65.0))))
     lengths = [n_corrupt // k] * k
     for i in range(n_corrupt - sum(lengths)):
         lengths[i] += 1
-    lo, hi = 40, 100
+    lo, hi = FROZEN_LENGTHS if frozen else (40, 100)
     for _ in range(20 * k):  # jitter while keeping the total and the 2-5 s bounds
         i, j = rng.integers(0, k, 2)
         d = int(rng.integers(1, 30))
         if i != j and lengths[i] - d >= lo and lengths[j] + d <= hi:
             lengths[i] -= d
             lengths[j] += d
+    if frozen and k > 1:             # the shortest freeze (1 s) a rule must still see whole
+        i = int(np.argmin(lengths))
+        spare, lengths[i] = lengths[i] - lo, lo
+        others = [j for j in range(k) if j != i]
+        for n in range(spare):
+            lengths[others[n % len(others)]] += 1
     return lengths
 
 
@@ -171,6 +196,37 @@ def place_stretches(n, lengths, rng, gap=WINDOW):
         starts.append(pos)
         pos += lengths[order[i]]
     return [(s, s + lengths[order[i]]) for i, s in enumerate(starts)]
+
+
+def place_away(n, lengths, rng, forbidden, gap=WINDOW):
+    """``place_stretches`` that keeps the stretches off ``forbidden`` positions (a tub's natural
+    events): the plain placement when it already does (so a tub without events gets the same
+    stretches as before), else one stretch after the other at a random free start, at least
+    ``gap`` frames from every event and other stretch (the gap halved until they fit)."""
+    forbidden = np.asarray(forbidden, bool)
+    spans = place_stretches(n, lengths, rng, gap)
+
+    def clear(a, b, g, taken):
+        lo, hi = max(0, a - g), min(n, b + g)
+        return not forbidden[lo:hi].any() and not taken[lo:hi].any()
+    if not forbidden.any() or all(clear(a, b, min(gap, 20), np.zeros(n, bool)) for a, b in spans):
+        return spans
+    g = gap
+    while g >= 1:
+        taken, out = np.zeros(n, bool), []
+        for i in rng.permutation(len(lengths)):
+            L = lengths[i]
+            ok = [s for s in range(g, n - L - g + 1) if clear(s, s + L, g, taken)]
+            if not ok:
+                break
+            s = int(ok[int(rng.integers(len(ok)))])
+            taken[s:s + L] = True
+            out.append((s, s + L))
+        else:
+            return sorted(out)
+        g //= 2
+    raise LatrefError("no room for %d stretches of %s frames away from the tub's %d event frames"
+                      % (len(lengths), lengths, int(forbidden.sum())))
 
 
 class WallHit(object):
@@ -224,6 +280,34 @@ class WallHit(object):
         return np.clip(out, 0, 255).astype(np.uint8)
 
 
+class FrozenCamera(object):
+    """A camera that stops updating: every frame of the stretch is its first frame again.
+
+    ``noise`` = 0: the very same image (the tub holds the same bytes); > 0: the same image with
+    fresh Gaussian sensor noise of that sigma (gray levels) on each frame, as a driver that
+    re-delivers a stale buffer through a noisy pipeline might. The recorded actions are not
+    touched: the car drives on blind.
+    """
+
+    def __init__(self, length, noise=0.0, seed=0):
+        if float(noise) < 0:
+            raise LatrefError("frozen camera noise must be >= 0, got %g" % noise)
+        self.length = int(length)
+        self.noise = float(noise)
+        self.seed = int(seed)
+
+    def apply(self, frozen, t):
+        """Frame ``t`` (0..length-1) of the stretch, ``frozen`` = its first frame (uint8 HxWx3)."""
+        if not self.noise:
+            return frozen
+        rng = np.random.default_rng([self.seed, 777, int(t)])
+        out = frozen.astype(np.float32) + rng.normal(0.0, self.noise, frozen.shape).astype(np.float32)
+        return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+    def __repr__(self):
+        return "FrozenCamera(length=%d, noise=%.2f, seed=%d)" % (self.length, self.noise, self.seed)
+
+
 def _corrupting_transform(kind, stretches, seed):
     """``copy_subset`` transform that corrupts the frames inside ``stretches``."""
     from donkey_latref.evaluation.corruptions import random_lens
@@ -237,6 +321,9 @@ def _corrupting_transform(kind, stretches, seed):
             sseed = seed * 1000 + i
             if kind == "wallhit":
                 state["cur"] = (a, b, WallHit(b - a, sseed), frame.copy())
+            elif kind in ("frozen", "frozen_noisy"):
+                noise = _rng("frozen-noise", sseed).uniform(*FROZEN_NOISE) if kind == "frozen_noisy" else 0.0
+                state["cur"] = (a, b, FrozenCamera(b - a, noise, sseed), frame.copy())
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"
@@ -246,7 +333,7 @@ def _corrupting_transform(kind, stretches, seed):
         if cur is None or not (cur[0] <= k < cur[1]):
             return frame
         a, b, effect, frozen = cur
-        return effect.apply(frozen, k - a) if kind == "wallhit" else effect.apply(frame, k - a)
+        return effect.apply(frozen, k - a) if frozen is not None else effect.apply(frame, k - a)
     return transform, looks
 
 
@@ -314,7 +401,8 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         start = profile.start if not draw else (profile.start + draw * n_total) % max(n_live - n_total, 1)
         rng = _rng(profile.data or profile.name, name)
         lengths = stretch_lengths(kind, n_corrupt, rng)
-        stretches = place_stretches(n_total, lengths, rng)
+        src_idx = index.indexes[np.flatnonzero(index.live)[start:start + n_total]]
+        stretches = place_away(n_total, lengths, rng, natural_mask(src, src_idx))
         transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
         copy_subset(src, home / "tub", start=start, count=n_total, transform=transform)
         truth = np.zeros(n_total, bool)
@@ -322,7 +410,7 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
             truth[a:b] = True
         meta = {"kind": kind, "source": str(src), "start": int(start), "n": n_total, "draw": draw,
                 "truth": truth.astype(int).tolist(), "stretches": looks,
-                "source_indexes": index.indexes[np.flatnonzero(index.live)[start:start + n_total]].tolist()}
+                "source_indexes": src_idx.tolist()}
     meta.update(name=name, profile=profile.name, seconds=round(time.perf_counter() - t0, 1),
                 bench_version=BENCH_VERSION)
     write_json(meta_path, meta)
@@ -446,6 +534,20 @@ def map_events(events, src_indexes):
     return out
 
 
+def natural_mask(src, src_indexes):
+    """Per record of a copy (record k = the source's ``src_indexes[k]``): inside a labelled, non-clean
+    natural event of the source tub (``tests/data/events/<tub>.csv``; all False without a file)."""
+    from donkey_latref.evaluation.events import CLEAN, read_events
+    src_indexes = np.asarray(src_indexes, np.int64)
+    mask = np.zeros(len(src_indexes), bool)
+    label_file = events_dir() / ("%s.csv" % Path(str(src)).name)
+    if label_file.is_file():
+        for e in read_events(label_file):
+            if e.kind != CLEAN:
+                mask |= (src_indexes >= e.first) & (src_indexes <= e.last)
+    return mask
+
+
 _EVENTS = {}
 
 
@@ -461,9 +563,14 @@ def dataset_events(ds: "Dataset"):
     src = source_indexes(ds.info) if label_file.is_file() else None
     if src is not None:
         mapped = map_events(read_events(label_file), src)
-        if injected:          # the source's rare-but-normal scenes the copy keeps clean
+        if injected:
+            # the source's rare-but-normal scenes the copy keeps clean, and its natural events as
+            # kind "natural": flagging those is neither a hit on the injected kind nor a false event
             near = np.convolve(ds.truth.astype(float), np.ones(2 * EVENT_MARGIN + 1), mode="same") > 0
-            mapped = [e for e in mapped if e.kind == CLEAN and not near[e.first:e.last + 1].any()]
+            from donkey_latref.evaluation.events import Event
+            mapped = [e for e in mapped if e.kind == CLEAN and not near[e.first:e.last + 1].any()] + \
+                [Event(e.first, e.last, NATURAL, e.source, "%s: %s" % (e.kind, e.note)) for e in mapped
+                 if e.kind != CLEAN]
         events += mapped
     _EVENTS[key] = events
     return events

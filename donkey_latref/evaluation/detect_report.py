@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.evaluation import metrics
-from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, EVENT_MARGIN, NATURAL_KEYS, REAL_TUB_KEYS,
+from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, EVENT_MARGIN, INJECTED, NATURAL_KEYS, REAL_TUB_KEYS,
                                                       VISIBLE_LEVELS, WINDOW, Profile, base_name, runs_of, split_name,
                                                       stretch_visibility, write_json)
 
@@ -20,7 +20,8 @@ PAPER_TABLE2 = {  # recall, precision (paper, Table II)
     "gcl": {"wallhit": (1.0, 0.972), "raindrop": (0.188, 0.108), "plastic": (0.067, 0.035)},
     "ablation": {"wallhit": (0.0, 0.0), "raindrop": (0.0, 0.0), "plastic": (0.0, 0.0)},
 }
-LABELS = {"wallhit": "Wall hit", "plastic": "Plastic film", "raindrop": "Raindrop"}
+LABELS = {"wallhit": "Wall hit", "plastic": "Plastic film", "raindrop": "Raindrop", "softdrop": "Soft drops",
+          "frozen": "Frozen camera", "frozen_noisy": "Frozen camera + noise"}
 
 
 def _stretches(agg, out: Path, variant):
@@ -30,7 +31,7 @@ def _stretches(agg, out: Path, variant):
         if v != variant or not all("stretch_recall" in r for r in a["runs"]):
             continue
         meta = json.loads((out / "data" / d / "dataset.json").read_text())
-        if meta.get("kind") not in CORRUPTIONS:
+        if meta.get("kind") not in INJECTED:
             continue                                  # natural: weak labels, not injected stretches
         looks = meta.get("stretches") or []
         edges = runs_of(np.asarray(meta["truth"], bool))
@@ -76,7 +77,7 @@ def visibility_markdown(agg, out: Path, variant="latref"):
         return ""
     lines = ["| Corruption | frame changed | stretches | mean recall | caught whole (>= 0.98) | missed (< 0.5) |",
              "|---|---|---|---|---|---|"]
-    for kind in CORRUPTIONS:
+    for kind in INJECTED:
         for lo, hi in zip(VISIBILITY_BINS[:-1], VISIBILITY_BINS[1:]):
             r = np.asarray([rec for _, k, frac, rec in rows if k == kind and lo <= frac < hi])
             if r.size:
@@ -172,7 +173,7 @@ def _variants_present(agg, datasets):
     return [v for v in VARIANT_ORDER if v in present] + sorted(present - set(VARIANT_ORDER))
 
 
-def table_markdown(agg, tub, kinds=CORRUPTIONS):
+def table_markdown(agg, tub, kinds=INJECTED):
     datasets = ["%s-%s" % (tub, k) for k in kinds]
     present = [d for d in datasets if any(key[0] == d for key in agg)]
     if not present:
@@ -317,11 +318,11 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
              "than %d frames outside every event; both per 10,000 clean frames; boundary error: mean distance in "
              "frames between a caught event's edges and its flagged run's. Frame R / P beside them are against "
              "the same events." % (EVENT_MARGIN, EVENT_MARGIN), "", GCL_NOTE, ""]
-    for tub in ("office", "tlz", "sim"):
+    for tub in REAL_TUB_KEYS + ("sim",):
         t = table_markdown(agg, tub)
         if t:
             parts += ["## %s" % tub, "", t, ""]
-            ev = events_markdown(agg, ["%s-%s" % (tub, k) for k in CORRUPTIONS])
+            ev = events_markdown(agg, ["%s-%s" % (tub, k) for k in INJECTED])
             if ev:
                 parts += ["### event level (%s)" % tub, "", ev, ""]
             parts += ["### paper's Table II beside ours (%s)" % tub, "", paper_beside_ours(agg, tub), ""]

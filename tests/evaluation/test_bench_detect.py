@@ -136,7 +136,8 @@ def test_an_exact_method_name_selects_that_method_only_and_prefixes_select_famil
     assert detect_datasets.select(methods, ["latref"], "method") == ["latref"]
     assert detect_datasets.select(methods, ["latref-central"], "method") == ["latref-central"]
     names = detect_datasets.select(detect_datasets.dataset_names(), ["office", "raindrop"], "dataset")
-    assert names == ["office-wallhit", "office-plastic", "office-raindrop", "tlz-raindrop", "sim-raindrop"]
+    assert names == ["office-wallhit", "office-plastic", "office-raindrop", "office-softdrop", "office-frozen",
+                     "office-frozen_noisy", "tlz-raindrop", "cups-raindrop", "yuki-raindrop", "sim-raindrop"]
     with pytest.raises(LatrefError):
         detect_datasets.select(methods, ["nope"], "method")
 
@@ -147,14 +148,16 @@ def test_draw_names_parse_and_select_every_draw_of_a_dataset():
     assert detect_datasets.split_name("cups-natural") == ("cups", "natural", 0)
     names = detect_datasets.dataset_names(draws=3)
     assert names[:len(detect_datasets.dataset_names())] == detect_datasets.dataset_names()
-    assert "tlz-wallhit-d2" in names and not any(n.startswith(("sim-", "cups-")) and "-d" in n for n in names)
+    assert "tlz-wallhit-d2" in names and "cups-frozen-d1" in names
+    assert not any((n.startswith("sim-") or "natural" in n) and "-d" in n for n in names)
     key = detect_datasets.base_name
     assert detect_datasets.select(names, ["office-raindrop"], "dataset", key=key) == \
         ["office-raindrop", "office-raindrop-d1", "office-raindrop-d2"]
     assert detect_datasets.select(names, ["office-raindrop-d2"], "dataset", key=key) == ["office-raindrop-d2"]
     assert detect_datasets.select(names, ["raindrop"], "dataset", key=key) == \
-        ["office-raindrop", "tlz-raindrop", "sim-raindrop", "office-raindrop-d1", "tlz-raindrop-d1",
-         "office-raindrop-d2", "tlz-raindrop-d2"]
+        ["office-raindrop", "tlz-raindrop", "cups-raindrop", "yuki-raindrop", "sim-raindrop", "office-raindrop-d1",
+         "tlz-raindrop-d1", "cups-raindrop-d1", "yuki-raindrop-d1", "office-raindrop-d2", "tlz-raindrop-d2",
+         "cups-raindrop-d2", "yuki-raindrop-d2"]
 
 
 @needs_shared

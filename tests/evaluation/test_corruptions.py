@@ -1,12 +1,20 @@
-"""Lens corruptions: deterministic, actually visible, usable on any frames, persistent over a stretch."""
+"""Lens corruptions and the frozen camera: deterministic, actually visible, usable on any frames,
+persistent over a stretch; a frozen stretch in a real tub copy is the same bytes."""
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.evaluation.corruptions import (PARAM_RANGES, PlasticFilm, Raindrops, corrupt_frames, make_lens,
-                                                  random_lens)
+from donkey_latref.evaluation import detect_datasets
+from donkey_latref.evaluation.corruptions import (LENS_KINDS, PARAM_RANGES, PlasticFilm, Raindrops, SoftDrops,
+                                                  corrupt_frames, make_lens, random_lens)
+from donkey_latref.evaluation.detect_datasets import FrozenCamera
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from shared_tubs import needs_shared  # noqa: E402
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "tubs" / "ccloud_office_wood" / "images"
 
@@ -28,7 +36,7 @@ def _real_frame():
     return cv2.imread(str(REAL / "2000_cam_image_array_.jpg"))[..., ::-1].copy()
 
 
-@pytest.mark.parametrize("lens", [PlasticFilm(0.6, seed=3), Raindrops(20, seed=3)], ids=repr)
+@pytest.mark.parametrize("lens", [PlasticFilm(0.6, seed=3), Raindrops(20, seed=3), SoftDrops(4, seed=3)], ids=repr)
 def test_deterministic_by_seed_and_time(lens):
     f = _scene()
     again = type(lens)(**{k: getattr(lens, k) for k in vars(lens) if not k.startswith("_")})
@@ -36,7 +44,7 @@ def test_deterministic_by_seed_and_time(lens):
         assert np.array_equal(lens.apply(f, t), again.apply(f, t))
 
 
-@pytest.mark.parametrize("kind", ["plastic", "raindrop"])
+@pytest.mark.parametrize("kind", LENS_KINDS)
 def test_changes_the_frame_and_seed_changes_the_look(kind):
     f = _scene()
     a = make_lens(kind, seed=1).apply(f, 10)
@@ -92,7 +100,7 @@ def test_drops_refract_a_flipped_view():
     assert below > above + 40
 
 
-@pytest.mark.parametrize("kind", ["plastic", "raindrop"])
+@pytest.mark.parametrize("kind", LENS_KINDS)
 def test_works_on_a_real_tub_frame_and_any_size(kind):
     f = _real_frame()
     out = make_lens(kind, seed=0).apply(f, 3)
@@ -117,8 +125,135 @@ def test_corrupt_frames_and_random_lens():
     lambda: PlasticFilm(strength=1.5),
     lambda: Raindrops(count=-1),
     lambda: Raindrops(radius_min=0.1, radius_max=0.05),
+    lambda: SoftDrops(haze=1.5),
+    lambda: SoftDrops(blur=0),
+    lambda: SoftDrops(radius_min=0.2, radius_max=0.1),
+    lambda: FrozenCamera(40, noise=-1),
     lambda: PlasticFilm().apply(np.zeros((10, 10), np.uint8)),
 ])
 def test_bad_parameters_give_one_clear_error(call):
     with pytest.raises(LatrefError):
         call()
+
+
+def _one_soft_drop(seed_from=0):
+    """A still soft drop well inside the frame, and its centre and radius in pixels (160 x 120)."""
+    for seed in range(seed_from, seed_from + 200):
+        rain = SoftDrops(count=1, radius_min=0.15, radius_max=0.15, speed=0.0, seed=seed)
+        d = rain.drops_at(0)
+        if len(d) == 1 and 0.3 < d[0, 0] < 0.7 and 0.35 < d[0, 1] < 0.65:
+            x, y, r, _, _ = d[0]
+            return rain, int(x * 160), int(y * 120), r * 160
+    raise AssertionError("no seed gave one drop inside the frame")
+
+
+def _disc(cx, cy, radius, h=120, w=160):
+    yy, xx = np.mgrid[0:h, 0:w]
+    return (xx - cx) ** 2 + (yy - cy) ** 2 < radius ** 2
+
+
+def test_soft_drop_is_a_large_blurred_disc_that_lowers_local_sharpness():
+    import cv2
+    f = _real_frame()
+    rain, cx, cy, radius = _one_soft_drop()
+    assert 0.08 * 160 <= radius <= 0.2 * 160
+    out = rain.apply(f, 0)
+    inside = _disc(cx, cy, 0.6 * radius)
+    lap = lambda img: cv2.Laplacian(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float64), cv2.CV_64F)
+    assert lap(out)[inside].var() < 0.2 * lap(f)[inside].var()          # the scene behind is strongly blurred
+    assert out[inside].mean() > f[inside].mean() - 1                     # hazed: not darker
+    far = ~_disc(cx, cy, 1.3 * radius)
+    assert np.array_equal(out[far], f[far])                              # the rest of the view is untouched
+
+
+def test_soft_drops_persist_while_the_scene_moves():
+    rain, cx, cy, radius = _one_soft_drop()
+    a = rain.apply(_scene(seed=1), 0)
+    b = rain.apply(_scene(seed=2), 150)
+    inside = _disc(cx, cy, 0.6 * radius)
+    # the same blurred disc 7.5 s later over another scene: the scene differs, the blur there stays
+    assert np.abs(a[inside].astype(int) - b[inside]).mean() < np.abs(_scene(seed=1)[inside].astype(int)
+                                                                     - _scene(seed=2)[inside]).mean()
+    moving = SoftDrops(count=6, speed=2.0, seed=4)
+    d0, d200 = moving.drops_at(0), moving.drops_at(200)
+    slid = [np.min(np.abs(d200[:, 1] - y)) for y in d0[:, 1]]
+    assert max(slid) > 0.02 and np.median(slid) < 0.02                 # a few slide, most stay
+
+
+def test_random_soft_drops_are_drawn_from_their_ranges():
+    pr = PARAM_RANGES["softdrop"]
+    for seed in range(20):
+        d = random_lens("softdrop", seed)
+        assert isinstance(d, SoftDrops)
+        assert pr["radius_min"][0] <= d.radius_min <= d.radius_max <= pr["radius_max"][1]
+        assert pr["haze"][0] <= d.haze <= pr["haze"][1] and pr["blur"][0] <= d.blur <= pr["blur"][1]
+
+
+def test_frozen_camera_repeats_its_first_frame_and_the_noisy_one_adds_fresh_noise():
+    f = _scene()
+    assert FrozenCamera(40).apply(f, 0) is f and FrozenCamera(40).apply(f, 39) is f
+    noisy = FrozenCamera(40, noise=2.0, seed=3)
+    a, b = noisy.apply(f, 1).astype(int), noisy.apply(f, 2).astype(int)
+    assert np.array_equal(a, FrozenCamera(40, noise=2.0, seed=3).apply(f, 1))        # deterministic
+    assert a.shape == f.shape and not np.array_equal(a, b)
+    assert 1.5 < np.std(a - f) < 2.5 and abs(np.mean(a - f)) < 0.2
+
+
+def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed():
+    for seed in range(5):
+        lengths = detect_datasets.stretch_lengths("frozen", 220, np.random.default_rng(seed))
+        assert sum(lengths) == 220 and len(lengths) >= 3
+        assert all(20 <= n <= 200 for n in lengths) and min(lengths) == 20
+
+
+def test_stretches_stay_off_a_tubs_natural_events():
+    rng = np.random.default_rng(0)
+    forbidden = np.zeros(2420, bool)
+    for a in range(150, 2420, 400):
+        forbidden[a:a + 120] = True
+    lengths = detect_datasets.stretch_lengths("raindrop", 220, rng)
+    spans = detect_datasets.place_away(2420, lengths, rng, forbidden)
+    assert sorted(b - a for a, b in spans) == sorted(lengths)
+    for a, b in spans:
+        assert not forbidden[max(0, a - 20):b + 20].any()
+    assert all(a2 - b1 >= 20 for (a1, b1), (a2, b2) in zip(spans, spans[1:]))
+    with pytest.raises(LatrefError):
+        detect_datasets.place_away(300, [200, 200], rng, np.ones(300, bool))
+
+
+@needs_shared
+@pytest.mark.parametrize("kind", ["frozen", "frozen_noisy"])
+def test_a_frozen_stretch_in_a_real_tub_copy_is_one_image_while_the_actions_go_on(tmp_path, kind):
+    from donkey_latref.offline.tubs import open_tub
+    prof = detect_datasets.PROFILES["tiny"]
+    ds = detect_datasets.build_dataset("office-" + kind, prof, tmp_path, detect_datasets.default_tubs_root())
+    index = open_tub(ds.tub)
+    (a, b), = detect_datasets.runs_of(ds.truth)
+    assert 20 <= b - a <= 200
+    blobs = [Path(index.images[k]).read_bytes() for k in range(a - 1, b + 1)]
+    inside, before, after = blobs[1:-1], blobs[0], blobs[-1]
+    if kind == "frozen":
+        assert all(x == inside[0] for x in inside)               # the very same bytes
+    else:
+        assert len(set(inside)) == len(inside)                   # fresh noise on each frame
+    assert before not in inside and after not in inside          # the camera was live around it
+    meta = json.loads((tmp_path / "data" / ("office-" + kind) / "dataset.json").read_text())
+    # the recorded actions go on as the source recorded them: the car drives on blind
+    src = open_tub(meta["source"])
+    pos = np.searchsorted(src.indexes, np.asarray(meta["source_indexes"][a:b]))
+    assert np.allclose(index.throttles[a:b], src.throttles[pos]) and np.allclose(index.angles[a:b], src.angles[pos])
+    assert np.all(np.abs(index.throttles[a:b]) > 0.1)
+    assert meta["stretches"][0]["look"].startswith("FrozenCamera(length=%d" % (b - a))
+
+
+@needs_shared
+def test_an_injected_dataset_on_cups_keeps_its_stretches_off_the_natural_events(tmp_path):
+    prof = detect_datasets.PROFILES["tiny"]
+    ds = detect_datasets.build_dataset("cups-softdrop", prof, tmp_path, detect_datasets.default_tubs_root())
+    events = detect_datasets.dataset_events(ds)
+    natural = [e for e in events if e.kind == detect_datasets.NATURAL]
+    injected = [e for e in events if e.kind == "softdrop"]
+    assert natural and len(injected) == 1
+    for n in natural:
+        for e in injected:
+            assert n.last < e.first or n.first > e.last
