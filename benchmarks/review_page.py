@@ -15,6 +15,7 @@ the ledger's fsynced writes, is timed beside it). Prints a table; not a test.
 """
 import argparse
 import json
+import os
 import shutil
 import statistics
 import sys
@@ -139,10 +140,11 @@ def main(argv=None):
     from donkey_latref.offline.review.server import ReviewServer
     from donkey_latref.offline.tubs import sidecar_dir
 
+    load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     review = TubReview(args.tub, args.workdir)
     start_s = time.perf_counter() - t0
-    payload = len(json.dumps(review.overview(), separators=(",", ":")))
+    payload = len(review.overview_json())
     server = ReviewServer([review], port=0)
     server.start_in_thread()
     driver = browser()
@@ -164,7 +166,8 @@ def main(argv=None):
         server.server_close()
     print("review page: %s, %d records, %d flagged events; Chromium %s" % (
         review.path.name, len(review.index), len(review.detected), shutil.which("chromium")))
-    print("server start (tub, scores, timestamps): %.2f s; timeline data %.0f kB" % (start_s, payload / 1e3))
+    print("server start (tub, scores, timestamps): %.2f s; timeline data %.0f kB; load average %.1f before, "
+          "%.1f after, on %d cores" % (start_s, payload / 1e3, load_before, os.getloadavg()[0], os.cpu_count()))
     print()
     print("%-40s %10s %10s %8s %s" % ("", "median ms", "max ms", "target", "n"))
     rows.append(("first drawn timeline (cold, then warm)", timeline, 1000))

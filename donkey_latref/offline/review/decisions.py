@@ -159,12 +159,14 @@ class TubReview:
         return self._overview_json
 
     def _make_overview(self):
-        return {
+        idx = self.index.indexes
+        contiguous = len(idx) and int(idx[-1]) - int(idx[0]) == len(idx) - 1
+        return {                  # rounded to what the page shows: a long tub's timeline is parsed first
             "name": self.path.name, "path": str(self.path), "records": len(self.index),
-            "indexes": [int(i) for i in self.index.indexes], "seconds": _round(self.seconds, 3),
-            "curve": _round(self.curve), "curve_label": self.curve_label, "threshold": self.threshold,
-            "angles": _round(self.index.angles, 3),
-            "throttles": _round(self.index.throttles, 3), "rate": round(self.rate, 2), "gaps": self._gaps(),
+            "indexes": None if contiguous else [int(i) for i in idx], "first_index": int(idx[0]),
+            "seconds": _round(self.seconds, 2), "curve": _round(self.curve, 3), "curve_label": self.curve_label,
+            "threshold": self.threshold, "angles": _round(self.index.angles, 2),
+            "throttles": _round(self.index.throttles, 2), "rate": round(self.rate, 2), "gaps": self._gaps(),
             "writable": is_writable(self.path / "manifest.json") and is_writable(self.path),
             "decision": self.summary.get("decision", ""), "events_file": str(self.events_path),
         }

@@ -428,6 +428,7 @@ async function openTub(k) {
     S.first = null;
     const [o, st] = await Promise.all([S.overview[k] ? S.overview[k] : asked ? asked[0] : api("/api/tub/" + k + "/overview"),
       asked ? asked[1] : api("/api/tub/" + k + "/state")]);
+    if (!o.indexes) o.indexes = Array.from({ length: o.records }, (_, j) => o.first_index + j);  // 0..n-1 unsent
     S.overview[k] = o;
     if (!window.latrefTimings.data) window.latrefTimings.data = performance.now();
     $("tubinfo").textContent = o.path + " - " + o.records + " records at " + o.rate.toFixed(1) + " Hz" +
