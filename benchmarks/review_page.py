@@ -14,7 +14,6 @@ every action drawn under 100 ms (the page draws a decision at once; the server's
 the ledger's fsynced writes, is timed beside it). Prints a table; not a test.
 """
 import argparse
-import json
 import os
 import shutil
 import statistics
