@@ -226,7 +226,7 @@ class LatrefDetector:
         if det.threshold_ is not None and (isinstance(det.threshold_, bool)
                                            or not isinstance(det.threshold_, (int, float))
                                            or not np.isfinite(det.threshold_)):
-            raise LatrefError("%s does not match its config (threshold %r is not a finite number)"
+            raise LatrefError("%s does not match its config (threshold %r is not a number)"
                               % (model_dir, det.threshold_))
         det.calibration_ = cfg.get("calibration")
         if cfg.get("model_id") and cfg["model_id"] != det.model_id:

@@ -169,7 +169,7 @@ def test_a_nan_threshold_is_refused_wherever_a_detector_is_built(fitted_model, t
     cfg = json.loads((bad / "config.json").read_text())
     cfg["threshold"] = float("nan")
     (bad / "config.json").write_text(json.dumps(cfg))         # json writes NaN, which json reads back
-    with pytest.raises(LatrefError, match="not a finite number"):
+    with pytest.raises(LatrefError, match="threshold nan is not a number"):
         LatrefDetector.load(bad)
     rc, _, err = latref("export", fitted_model, "--out", tmp_path / "d.onnx", "--threshold", "nan")
     assert rc == 2 and "finite" in err and "Traceback" not in err, err
