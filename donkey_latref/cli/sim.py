@@ -2,10 +2,17 @@
 import argparse
 import sys
 
-from donkey_latref.cli.checks import int_between, positive_int, seed_int
+from donkey_latref.cli.checks import positive_int, seed_int
 
-#: a session length: at most a million records (14 hours at 20 per second), never a number that spins for ever
-session_frames = int_between(1, 1000000, "session length in frames")
+#: the longest session: a million records (14 hours at 20 per second), never a number that spins for ever
+MAX_FRAMES = 1000000
+
+
+def check_frames(frames):
+    from donkey_latref.errors import LatrefError
+    if frames is not None and frames > MAX_FRAMES:
+        raise LatrefError("--frames %d is more than a session of %d records (14 hours at 20 per second)"
+                          % (frames, MAX_FRAMES))
 
 #: schedule.CORRUPTIONS, written out: building the parser must not import the simulator (cv2, and
 #: dataclasses that a Nano's Python 3.6 lacks) - every command, install-template too, builds it
@@ -22,7 +29,7 @@ def camera_side(text):
 
 def _add_record_args(p):
     p.add_argument("--out", required=True, metavar="TUB", help="tub directory to create")
-    p.add_argument("--frames", type=session_frames, default=4000,
+    p.add_argument("--frames", type=int, default=4000,
                    help="records to write, 20 per second (default 4000; at most 1000000)")
     p.add_argument("--corruption", default="mixed", metavar="KIND",
                    help="none, collision, plastic, raindrop or mixed (default mixed)")
@@ -43,6 +50,7 @@ def cmd_record(args):
     from donkey_latref.evaluation.sim.recorder import check_args, record_session
     from donkey_latref.evaluation.sim.schedule import PAPER_RATIO
     ratio = PAPER_RATIO if args.ratio is None else args.ratio
+    check_frames(args.frames)
     check_args(args.out, args.frames, args.corruption, ratio, args.layout, args.overwrite)
     try:
         camera = CameraSpec(width=args.width, height=args.height)
@@ -72,6 +80,7 @@ def cmd_record(args):
 
 def cmd_demo(args):
     from donkey_latref.evaluation.sim.demo import run_demo
+    check_frames(args.frames)
     run_demo(out=args.out, quick=args.quick, seed=args.seed, frames=args.frames, epochs=args.epochs,
              corruption=args.corruption, overwrite=True, pilots=args.pilots)
     return 0
@@ -90,7 +99,7 @@ def register(subparsers):
                    help="a smoke run under a minute (1,500 frames, one plastic-film stretch) instead of about 2.5 minutes")
     p.add_argument("--out", default="latref-demo", metavar="DIR", help="where the tub and report go")
     p.add_argument("--seed", type=seed_int, default=0)
-    p.add_argument("--frames", type=session_frames, default=None, help="override the session length")
+    p.add_argument("--frames", type=int, default=None, help="override the session length (at most 1000000)")
     p.add_argument("--epochs", type=positive_int, default=None, help="override the training epochs")
     p.add_argument("--corruption", default=None, choices=DEMO_CORRUPTIONS,
                    help="what goes wrong (default mixed; --quick: plastic)")

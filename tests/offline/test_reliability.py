@@ -151,9 +151,9 @@ def test_a_workdir_inside_a_tub_is_refused(tub_copy, fitted_model):
 def test_sim_record_refuses_an_endless_session(tmp_path):
     started = time.time()
     rc, _, err = latref("sim", "record", "--out", tmp_path / "sim", "--frames", "100000000000000000000")
-    assert rc == 2 and "too large" in err and "Traceback" not in err, err
+    assert_one_line_error(rc, err, "more than a session of 1000000 records")
     rc, _, err = latref("sim", "record", "--out", tmp_path / "sim", "--frames", "1e20")
-    assert rc == 2 and "not an integer" in err, err
+    assert rc == 2 and "invalid int value" in err and "Traceback" not in err, err
     assert time.time() - started < 60 and not (tmp_path / "sim").exists()
 
 
