@@ -151,6 +151,16 @@ def _event_strips(path, summary):
     return "\n".join(out)
 
 
+def _profile_text(driving):
+    if driving is None:
+        return "- (this decision applies no physical rules)"
+    profile = driving.get("throttle_profile")
+    if not profile:
+        return "not recorded or never commanded: the throttle rules (stuck, reversing, not driving) were off"
+    return "%+.2f typical (forward is %s)" % (profile["sign"] * profile["typical"],
+                                             "positive" if profile["sign"] > 0 else "negative")
+
+
 def _find_model(summary, model_dir):
     """The model given, else the one that scored the tub (if it is still there)."""
     from donkey_latref.offline.detector import LatrefDetector
@@ -214,6 +224,9 @@ def _write_report(tub, workdir=None, model_dir=None, detector=None):
             ("flagged by", ", ".join("%s: %d frames" % kv for kv in sorted(by.get("frames", {}).items(),
                                                                           key=lambda kv: -kv[1])) or "-"),
             ("decision", summary.get("decision", "smoothed PCC < threshold")),
+            ("median PCC of the kept frames", "%s (how well the autoencoder learned this tub's normal frames)"
+             % ("%.3f" % summary["pcc_median_clean"] if summary.get("pcc_median_clean") is not None else "-")),
+            ("throttle the tub drives on", _profile_text(summary.get("driving"))),
             ("threshold", "%.4f on the smoothed PCC (%s)" % (summary["threshold"], json.dumps(summary["threshold_rule"]))),
             ("soft-deleted by latref", _deleted_line(path, sidecar, workdir))]
     table = "\n".join("<tr><th>%s</th><td>%s</td></tr>" % (html.escape(k), html.escape(str(v))) for k, v in rows)

@@ -55,6 +55,7 @@ def test_clean_apply_report_restore_cycle(tub_copy, fitted_model):
     assert rc == 0, err
     html = (tub_copy / "latref" / "report.html").read_text()
     assert "report_pcc.png" in html and "report_gallery.png" in html
+    assert "median PCC of the kept frames" in html and "this decision applies no physical rules" in html
     assert (tub_copy / "latref" / "report_gallery.png").stat().st_size > 1000
     rc, out, err = latref("restore", tub_copy)
     assert rc == 0 and "restored %d" % summary["flagged"] in out
