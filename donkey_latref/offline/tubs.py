@@ -43,8 +43,6 @@ def drive_command(record, key):
     return _control(record.get("user/" + key))
 
 
-
-
 def _import_tub_class():
     with contextlib.redirect_stdout(io.StringIO()):  # donkeycar prints a banner on import
         from donkeycar.parts.tub_v2 import Tub
