@@ -19,13 +19,13 @@ Pure numpy and the standard library, Python 3.6-safe (no torch): it may run on t
 """
 import csv
 import io
-import os
 import re
 from typing import NamedTuple
 
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.fsutil import atomic_write
 
 HEADER = ["first", "last", "kind", "source", "note"]
 SOURCES = ("label", "owner", "review")
@@ -122,29 +122,7 @@ def write_events(path, events):
         problem = _event_problem(ev)
         if problem:
             raise LatrefError("cannot write %s: event %d..%d: %s" % (path, ev.first, ev.last, problem))
-    text = format_events(events)
-    path = str(path)
-    tmp = os.path.join(os.path.dirname(os.path.abspath(path)), ".%s.latref-tmp" % os.path.basename(path))
-    try:
-        with open(tmp, "w", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise LatrefError("cannot write %s: %s" % (path, exc.strerror or exc))
-    try:
-        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
+    atomic_write(str(path), format_events(events).encode("utf-8"))
 
 
 def check_events(events, indexes=None):
