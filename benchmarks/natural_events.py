@@ -15,8 +15,8 @@ per 10,000 clean frames, boundary error, frame recall and precision. The variant
 Every tub is fitted once with the default training (``--steps``) under ``--out``; the signals are
 cached there (``signals_<tub>.npz``), so a second run only re-decides.
 
-    python benchmarks/natural_events.py --out runs/natural            # about 15 min on 2 cores
-    python benchmarks/natural_events.py --out runs/natural --steps 1000
+    python benchmarks/natural_events.py --out runs/natural             # 4 fits: 15-20 min on 2 cores
+    python benchmarks/natural_events.py --out runs/natural --steps 800 # a weaker CAE, faster
 
 In-sample note: the default's rule constants were set with these four tubs and their labels in
 view; the leave-one-out rows are the out-of-sample estimate.
@@ -141,11 +141,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, help="folder for the fits and cached signals")
     ap.add_argument("--tubs-root", default=str(ROOT.parent / "shared" / "tubs"))
-    ap.add_argument("--steps", type=int, default=3000, help="CAE training updates (the default's)")
+    ap.add_argument("--steps", type=int, default=None, help="CAE training updates (default: the default's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     from donkey_latref.offline.thresholds import ALL_SIGNALS, ThresholdConfig
+    if args.steps is None:
+        from donkey_latref.offline.training import DEFAULT_STEPS
+        args.steps = DEFAULT_STEPS
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     root = Path(args.tubs_root)

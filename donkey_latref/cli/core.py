@@ -16,7 +16,7 @@ def _add_detector_args(p):
                    help="faithful mode: the paper's recipe (100 epochs of batch 256, threshold median - 0.05); "
                         "explicit options still override")
     g.add_argument("--steps", type=positive_int, default=None,
-                   help="training updates whatever the tub's length (default 3000; a short tub gets more passes)")
+                   help="training updates whatever the tub's length (default 2000; a short tub gets more passes)")
     g.add_argument("--epochs", type=positive_int, default=None,
                    help="train this many passes over the frames instead of a step budget (100 with --paper)")
     g.add_argument("--seed", type=seed_int, default=0)

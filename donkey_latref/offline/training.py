@@ -20,14 +20,14 @@ from donkey_latref.offline.model import CAE, batch_pcc
 logger = logging.getLogger(__name__)
 
 
-#: the default step budget: every tub, short or long, gets this many updates (3000 x 32 frames)
-DEFAULT_STEPS = 3000
+#: the default step budget: every tub, short or long, gets this many updates (2000 x 32 frames)
+DEFAULT_STEPS = 2000
 
 
 @dataclass
 class TrainConfig:
     """``epochs`` = 0 (default) trains a budget of ``steps`` updates whatever the tub's length (a
-    1,500-frame tub gets 64 passes, a 14,000-frame one 7: a short tub is never left untrained);
+    1,500-frame tub gets 43 passes, a 14,000-frame one 5: a short tub is never left untrained);
     ``epochs`` > 0 trains that many passes (the paper's faithful mode: 100 epochs of batch 256)."""
     epochs: int = 0
     batch_size: int = 32

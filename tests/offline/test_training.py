@@ -204,7 +204,7 @@ def test_the_default_trains_a_step_budget_whatever_the_tubs_length():
     from donkey_latref.offline.model import CAE, CAEConfig
     from donkey_latref.offline.training import DEFAULT_STEPS, TrainConfig, train_cae
     default = TrainConfig()
-    assert (default.batch_size, default.lr, default.epochs_for(1500), default.epochs_for(14135)) == (32, 1e-3, 64, 7)
+    assert (default.batch_size, default.lr, default.epochs_for(1500), default.epochs_for(14135)) == (32, 1e-3, 43, 5)
     assert TrainConfig(epochs=100, batch_size=256).epochs_for(1500) == 100
     frames = _frames(n=100)
     history, _ = train_cae(CAE(CAEConfig()), frames, TrainConfig(steps=20, batch_size=16, n_references=4),
@@ -213,4 +213,4 @@ def test_the_default_trains_a_step_budget_whatever_the_tubs_length():
     history, _ = train_cae(CAE(CAEConfig()), frames, TrainConfig(epochs=2, batch_size=16, n_references=4),
                            progress=False)
     assert history[-1]["updates"] == 14
-    assert DEFAULT_STEPS * default.batch_size >= 90000      # about 7 passes over the 14,135-frame office tub
+    assert DEFAULT_STEPS * default.batch_size >= 60000      # 4.5 passes over the 14,135-frame office tub
