@@ -211,6 +211,8 @@ class LatrefDetector:
             # ... and before the spots had a still window of their own and the static median held its edges
             thr.setdefault("spots_window", thr.get("static_window", STATIC_WINDOW))
             thr.setdefault("hold_edges", [])
+            # ... and before the physical rules: such a model keeps the decision it was saved with
+            thr.setdefault("rules", [])
             det = cls(cae=cae, train=TrainConfig(**cfg["train"]), thresholds=ThresholdConfig(**thr))
             state_dict = _read_weights(weights)
             det.model_ = CAE(cae)

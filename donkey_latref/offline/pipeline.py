@@ -319,9 +319,10 @@ def calibration(results, cfg, kept=None):
     for name in STILL_SIGNALS:
         if name in out:
             out[name]["window"] = cfg.still_window(name)
-    driving = [r.rules for r in results if r.rules is not None]
+    driving = [r.rules for r in results if getattr(r, "rules", None) is not None]
     if cfg.active_rules and driving:
-        out["driving"] = driving_calibration(driving, cfg, [len(r.indexes) for r in results if r.rules is not None])
+        out["driving"] = driving_calibration(driving, cfg, [len(r.indexes) for r in results
+                                                            if getattr(r, "rules", None) is not None])
     if cfg.short_window and all(r.short for r in results):
         out["short"] = {"window": cfg.short_window, "z": cfg.short_z}
         for name in cfg.short_signals:
@@ -397,12 +398,12 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
         write_result(res, t, detector, seconds)
         if apply:
             try:
-                # unreadable records go too (reversibly, as latref's own): a stock `donkey train`
-                # crashes on a missing or truncated image
-                unreadable = res.indexes[res.anomaly == -1]
-                added, undone = ledger.apply_tags(t.index, t.sidecar, np.concatenate([res.flagged, unreadable]),
+                # unusable records go too (reversibly, as latref's own): a stock `donkey train`
+                # crashes on a missing, truncated or odd-sized image (summary "unscored" says which)
+                unusable = res.indexes[res.anomaly == -1]
+                added, undone = ledger.apply_tags(t.index, t.sidecar, np.concatenate([res.flagged, unusable]),
                                                   detector.model_id)
-                res.summary["unreadable_soft_deleted"] = int(len(unreadable))
+                res.summary["unusable_soft_deleted"] = int(len(unusable))
             except LatrefError:
                 if results:     # what was already changed, so the error is not read as "nothing changed"
                     logger.error("--apply already ran on %s; %s and the tubs after it are not changed",

@@ -108,8 +108,9 @@ class ThresholdConfig:
         if any(r not in driving.RULES for r in self.rules):
             raise ValueError("rules must be among %s, got %s" % (", ".join(driving.RULES), ",".join(self.rules)))
         for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames", "settle_frames"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
-                raise ValueError("%s must be a whole number >= 2, got %r" % (name, getattr(self, name)))
+            least = 0 if name == "settle_frames" else 2
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < least:
+                raise ValueError("%s must be a whole number >= %d, got %r" % (name, least, getattr(self, name)))
         for name in ("stuck_share", "stop_share", "moving_share"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError("%s must be between 0 and 1, got %r" % (name, getattr(self, name)))
@@ -223,19 +224,18 @@ def robust_stats(values):
     return med, MAD_TO_SIGMA * float(np.median(np.abs(v - med)))
 
 
-def robust_z(smoothed, floor, direction="low", reference=None):
+def robust_z(smoothed, floor, direction="low"):
     """(x - median) / max(1.4826 * MAD, floor) over the tub: how many robust sigmas a frame is off
-    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative.
-    ``reference``: the curve whose median and MAD are used (default ``smoothed`` itself)."""
+    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative."""
     s = np.asarray(smoothed, dtype=np.float64)
-    med, sigma = robust_stats(s if reference is None else reference)
+    med, sigma = robust_stats(s)
     if not np.isfinite(med):
         med, sigma = 0.0, 0.0
     z = (s - med) / max(sigma, floor)
     return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_terms(curves, cfg: ThresholdConfig, z_for=None, references=None):
+def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
     """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
     ``curves`` = {signal name: smoothed curve}, each judged at ``z_for(name)`` (default
@@ -248,8 +248,7 @@ def fused_terms(curves, cfg: ThresholdConfig, z_for=None, references=None):
     out = {}
     for name, curve in curves.items():
         zn = (z_for or cfg.z_for)(name)   # the floor keeps the smallest change that can flag at this z
-        ref = (references or {}).get(name)
-        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name], ref) * (cfg.z / zn)
+        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)
     return out
 
 
@@ -307,6 +306,13 @@ def threshold(smoothed, cfg: ThresholdConfig):
     return med - max(cfg.margin_floor, cfg.z_for("pcc") * sigma)
 
 
+def _unjudged_still(terms, judged):
+    """Blank the still-structure terms where the view did not move over the smoothing window."""
+    for name in STILL_SIGNALS:
+        if name in terms:
+            terms[name] = np.where(judged, terms[name], np.nan)
+
+
 def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
@@ -317,33 +323,31 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
     decided each frame (e.g. "static", "pcc@20" for the 20-frame scale, "frozen"), the rules'
     masks and the 0/1 flags.
     """
-    rules, references = None, None
+    rules, judged = None, None
     if cfg.active_rules and actions is not None:
         masks, moving, profile, typical = driving.rule_masks(actions["progress"], actions["repeat"],
-                                                            actions["throttle"], segments, cfg.rule_params())
+                                                            actions["throttle"], segments, cfg.rule_params(),
+                                                            active=cfg.active_rules)
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
                  "profile": profile.to_dict() if profile else None, "progress": typical}
         # lens-attached structure is told from the scene only while the scene moves: a car that
         # stands still or creeps sees a still world, which the rules judge. A still-structure
         # term may flag a frame only where the view moved over its whole smoothing window.
         judged = driving.steady(moving, cfg.window, segments)
-        references = None
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":
-        terms = fused_terms(smoothed, cfg, references=references)
+        terms = fused_terms(smoothed, cfg)
         if cfg.short_window:
             # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
             # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
             short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
             terms.update(("%s@%d" % (k, cfg.short_window), v)     # "pcc@20": the 20-frame scale
                          for k, v in fused_terms(short, cfg, cfg.short_z_for).items())
-        if rules is not None:
-            for name in STILL_SIGNALS:
-                if name in terms:
-                    terms[name] = np.where(judged, terms[name], np.nan)
+        if judged is not None:
+            _unjudged_still(terms, judged)
         names = list(terms)
         stacked = np.vstack([terms[n] for n in names])
         decision = np.fmin.reduce(stacked, axis=0)
@@ -353,8 +357,10 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
         if cfg.signal == "fused" and cfg.extend_z:
             # each run's extent is read off shorter medians (less smear) of the signal that decided it
-            near = {name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}
-            flags = extend_runs(flags, fused_terms(near, cfg), segments, cfg.extend_z, decided_by)
+            near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg)
+            if judged is not None:
+                _unjudged_still(near, judged)       # a run never grows into frames where the view stood
+            flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by)
     if rules is not None:
         named = driving.name_frames(rules["masks"], len(flags))
         ruled = named != ""

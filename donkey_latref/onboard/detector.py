@@ -17,7 +17,8 @@ live, the future is unknown, so the trailing median reacts about W/2 frames
 later than the offline filter, and clears W/2 frames later too.
 docs/car.md gives the measured agreement.
 
-Memory keys: input ``cam/image_array``; outputs ``latref/pcc`` (this frame's
+Memory keys: inputs ``cam/image_array`` and ``throttle`` (the drive command of the last loop, may be
+None); outputs ``latref/pcc`` (this frame's
 PCC, float) and ``latref/anomaly`` (bool). Either is None ("unknown") when
 there is no frame yet, the frame is unusable, inference failed or gave NaN,
 or fewer than ``min_frames`` frames have been scored. ``run`` never raises:
@@ -281,9 +282,12 @@ class AnomalyDetector(object):
             inference must not stamp an old tag on every record.
 
     run(image, throttle=None) -> (pcc, anomaly). ``throttle``: the throttle that drove the car
-    (the template feeds the drive loop's ``throttle``); with it the physical rules of the model's
-    calibration (frozen camera, stuck, reversing, not driving: ``onboard.driving``) run live too;
-    without it only those that need no throttle. In ``run_threaded`` mode the inference runs
+    (the template feeds the drive loop's ``throttle``). The model's physical rules
+    (``onboard.driving``) run live: a frozen camera sets ``latref/anomaly``; the throttle rules
+    (stuck, reversing, not driving) are only reported (``last_rule``) because the guard, which acts on
+    ``latref/anomaly``, changes the very throttle they read - the offline scores judge them for
+    ``donkey train``. The throttle also tells the still-structure signals when the car moves; without
+    it a frame is judged as in a tub without throttle. In ``run_threaded`` mode the inference runs
     in ``update()``'s thread and the loop gets the latest finished result, so a
     slow board never stalls the drive loop (the result may then be a frame
     or two old, never more than ``max_lag``). Every frame handed over counts, the same
@@ -497,7 +501,9 @@ class AnomalyDetector(object):
             rule, judged = self._rules.push(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY), throttle)
         self.last_rule = rule
         anomaly = self._decision.push(values, () if judged else STILL_SIGNALS)
-        if rule and anomaly is not None:
+        if rule == "frozen" and anomaly is not None:
+            # only the rule that reads no throttle joins latref/anomaly: the guard acts on that key and
+            # changes the throttle the other rules read (a zeroed throttle is "not driving" - a latch)
             anomaly = True
         self.frames += 1
         self.last_signals = values

@@ -185,7 +185,7 @@ def driving_progress(progress, throttles, profile, stop_share):
     return float(np.median(m[keep])) if keep.any() else float("nan")
 
 
-def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None):
+def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None, active=RULES):
     """{rule: boolean mask over the records} for one tub, and the mask of records whose view moves
     while driven (where lens-attached structure can be told from the scene).
 
@@ -195,7 +195,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     still frozen);
     ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
     slices. ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
-    ``driving_progress``).
+    ``driving_progress``). ``active``: the rules whose runs end the view's moving (and settle).
     """
     p = dict(DEFAULTS, **(params or {}))
     n = len(progress)
@@ -227,11 +227,12 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical)
-    for m in masks.values():
-        moving &= ~m
+    for rule in active:
+        moving &= ~masks[rule]
         # a car setting off again creeps for a while: its still map reads the slow world as still
-        for a, b in runs(m):
-            moving[b:b + p["settle_frames"]] = False
+        for seg in segments:
+            for a, b in runs(masks[rule][seg]):
+                moving[seg.start + b:min(seg.start + b + p["settle_frames"], seg.stop)] = False
     return masks, moving, profile, typical
 
 
@@ -259,6 +260,8 @@ class LiveRules(object):
         cal = dict(calibration or {})
         self.rules = tuple(r for r in cal.get("rules", RULES) if r in RULES)
         self.params = dict(DEFAULTS, **(cal.get("params") or {}))
+        for key, value in self.params.items():     # a damaged value fails here, at start-up, not per frame
+            self.params[key] = float(value) if key.endswith("share") else int(value)
         self.profile = ThrottleProfile.from_dict(cal.get("profile"))
         self.typical = float(cal.get("progress") or "nan")
         self.window = int(window)
@@ -292,13 +295,14 @@ class LiveRules(object):
         smooth = (ordered[k // 2] if k % 2 else 0.5 * (ordered[k // 2 - 1] + ordered[k // 2])) if k else float("nan")
         t = float(throttle) if throttle is not None else float("nan")
         known = self.profile is not None and math.isfinite(t)
-        fwd = self.profile.forward(t, p["stop_share"]) if known else self.profile is None
+        fwd = self.profile.forward(t, p["stop_share"]) if known else True   # unknown: judged as a tub without
         rev = known and self.profile.reverse(t, p["stop_share"])
         stop = known and self.profile.stopped(t, p["stop_share"])
         still = math.isfinite(smooth) and math.isfinite(self.typical) and smooth < p["stuck_share"] * self.typical
         c = self._count
         c["frozen"] = c["frozen"] + 1 if same else 0
-        if still and fwd and not same:
+        frozen = c["frozen"] >= p["frozen_frames"] - 1
+        if still and fwd and not frozen:
             c["stuck"] += 1 + self._gap
             self._gap = 0
         elif c["stuck"] and self._gap + 1 < p["stuck_frames"] // 2:
@@ -314,9 +318,9 @@ class LiveRules(object):
             if name in self.rules and c[name] >= need[name] and not (name == "stuck" and self._gap):
                 rule = name
                 break
-        moving = (fwd and math.isfinite(smooth) and math.isfinite(self.typical)
-                  and smooth >= p["moving_share"] * self.typical and not rule)
-        self._moving_for = self._moving_for + 1 if moving else 0
         self._since_rule = 0 if rule else (None if self._since_rule is None else self._since_rule + 1)
-        settled = self._since_rule is None or self._since_rule >= p["settle_frames"]
-        return rule, self._moving_for >= self.window and settled
+        settled = self._since_rule is None or self._since_rule > p["settle_frames"]
+        moving = (fwd and settled and math.isfinite(smooth) and math.isfinite(self.typical)
+                  and smooth >= p["moving_share"] * self.typical)
+        self._moving_for = self._moving_for + 1 if moving else 0
+        return rule, self._moving_for >= self.window

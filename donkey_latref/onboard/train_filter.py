@@ -7,8 +7,8 @@ which it returns True. ``latref_train_filter()`` builds such a function:
 * the **offline** tags of ``TUB/latref/scores.csv`` (written by
   ``latref score`` / ``latref clean``) decide for every record they list, by
   ``_index``: 1 drops it, 0 keeps it, -1 or an empty cell (latref could not
-  read its frame: missing, empty or truncated, which crashes donkey train's
-  loader) drops it - offline wins over the live tag;
+  use its frame: missing, empty, truncated or of another camera size, which
+  crashes donkey train's loader) drops it - offline wins over the live tag;
 * otherwise the **live** tag the car recorded in ``latref/anomaly`` decides
   (True drops); a record without it (detector off, another template) is kept;
 * a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
@@ -123,8 +123,8 @@ class LatrefTrainFilter(object):
             if tags is not None:
                 index = underlying.get("_index")
                 if index is not None and int(index) in tags:
-                    # offline wins; -1: latref could not read the frame (missing, empty, truncated),
-                    # which would crash donkey train's loader - never handed on
+                    # offline wins; -1: latref could not use the frame (missing, empty, truncated,
+                    # another camera size), which would crash donkey train's loader - never handed on
                     return tags[int(index)] == 0
         if self.live:
             tag = underlying.get(ANOMALY_KEY)
@@ -169,7 +169,7 @@ class LatrefTrainFilter(object):
                 continue
             for sidecar in folders:                                   # the owner put them back: trained on
                 for index in _kept_by_owner(sidecar, mine, base_path):  # (either ledger: --apply may have
-                    if tags.get(index) == 1:                            # run with or without the workdir)
+                    if tags.get(index) in (1, -1):                      # run with or without the workdir)
                         tags[index] = 0
             flagged = sum(1 for v in tags.values() if v == 1)
             logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)

@@ -124,7 +124,7 @@ def test_unreadable_records_never_reach_donkey_train(tub_copy, fitted_model):
     assert {40, 41} <= set(read_manifest_lines(tub_copy)[4]["deleted_indexes"])
     assert {40, 41} & set(records()) == set()               # a stock donkey train no longer sees them
     summary = json.loads((tub_copy / "latref" / "summary.json").read_text())
-    assert summary["unreadable_soft_deleted"] == 2
+    assert summary["unusable_soft_deleted"] == 2
     rc, _, err = latref("restore", tub_copy)
     assert rc == 0, err
     assert {40, 41} & set(read_manifest_lines(tub_copy)[4]["deleted_indexes"]) == set()
@@ -147,7 +147,7 @@ def test_the_car_part_flags_the_frozen_camera_live(cups_frozen, tmp_path):
     part = AnomalyDetector(str(tmp_path / "detector.onnx"))
     index = open_tub(tub)
     tags, rules = {}, {}
-    for i, path, throttle in zip(index.indexes, index.images, index.throttles):
+    for i, path, throttle in zip(index.indexes, index.images, index.drive_throttles):
         frame = cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2RGB)
         tags[int(i)] = part.run(frame, float(throttle))[1]
         rules[int(i)] = part.last_rule
@@ -157,3 +157,4 @@ def test_the_car_part_flags_the_frozen_camera_live(cups_frozen, tmp_path):
     late = list(range(a + 4, b))      # flagged live from the fifth identical frame on
     assert sum(tags[k] is True for k in late) >= 0.95 * len(late)
     assert {rules[k] for k in late} == {"frozen"}
+    assert not any(rules[k] == "frozen" for k in rules if k not in frozen)

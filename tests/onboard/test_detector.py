@@ -385,3 +385,17 @@ def test_live_signals_can_be_restricted_for_another_light(detector_onnx):
     lit = {"pcc": 0.8, "sharpness": 5.0, "brightness": 160.0}    # the same view, in brighter light
     assert LiveDecision(1, "fused", calibration=cal).push(lit) is True
     assert LiveDecision(1, "fused", calibration=cal, signals=["pcc", "sharpness"]).push(lit) is False
+
+
+def test_throttle_rules_are_reported_but_never_hold_the_guard(detector_onnx, real_frames):
+    """A released (or guard-zeroed) throttle is 'not driving' in the log, never a latref/anomaly tag
+    (the guard acts on that tag: it would hold itself on); a frozen camera is tagged."""
+    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
+    driven = profile["sign"] * profile["typical"]
+    released, driving = (AnomalyDetector(str(detector_onnx), window=10, min_frames=5) for _ in range(2))
+    tags_released = [released.run(f, 0.0)[1] for f in real_frames]
+    tags_driving = [driving.run(f, driven)[1] for f in real_frames]
+    assert released.last_rule == "not_driving" and driving.last_rule == ""
+    assert all(tb or not ta for ta, tb in zip(tags_released, tags_driving))     # no tag added by the throttle
+    frozen = [driving.run(real_frames[-1], driven) for _ in range(6)]
+    assert driving.last_rule == "frozen" and frozen[-1][1] is True

@@ -108,4 +108,27 @@ def test_live_rules_flag_a_frozen_camera_and_a_stuck_car_frame_by_frame():
     assert not any(j for _, j in out[120:200])              # still maps not judged while / after it stands
     assert any(j for _, j in out[30:60])
     live.clear()
-    assert live.push(base[:, :64], None) == ("", False)
+    assert live.push(base[:, :64], 0.4) == ("", False)         # cleared: no frame of the stuck run is left
+
+
+def _travelling(t, base):
+    return base[:, t % 30:t % 30 + 64]
+
+
+def test_live_rules_read_the_throttle_the_tub_taught_them():
+    """Reverse and released throttle on a car whose forward is negative; without a throttle the
+    frame is judged as in a tub without one (still structure judged once the view has travelled)."""
+    rng = np.random.RandomState(1)
+    base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
+    cal = {"rules": list(driving.RULES), "params": {"settle_frames": 0}, "profile": {"sign": -1.0, "typical": 0.8},
+           "progress": 0.2}
+    live = driving.LiveRules(cal, window=20)
+    out = [live.push(_travelling(t, base), -0.8 if t < 40 else (0.5 if t < 60 else (0.0 if t < 80 else -0.8)))[0]
+           for t in range(100)]
+    assert set(out[45:60]) == {"reversing"} and set(out[70:80]) == {"not_driving"}
+    assert "reversing" not in out[:44] and "not_driving" not in out[:69] + out[81:]
+    blind = driving.LiveRules(cal, window=20)
+    judged = [blind.push(_travelling(t, base), None)[1] for t in range(60)]
+    assert not any(judged[:20]) and all(judged[40:])
+    with pytest.raises(ValueError):
+        driving.LiveRules(dict(cal, params={"stuck_frames": "twenty"}))
