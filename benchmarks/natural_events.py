@@ -97,7 +97,7 @@ def decide(z, extra, cfg, rules=True):
 
 
 def metrics(z, flags, tub):
-    from donkey_latref.evaluation.events import evaluate, read_events
+    from donkey_latref.events import evaluate, read_events
     events = read_events(ROOT / "tests" / "data" / "events" / ("%s.csv" % tub))
     return evaluate(z["indexes"], flags, events, sources=["label"])
 

@@ -1,5 +1,5 @@
 """`latref eval`: a scored tub's flags against an events file; `latref events scan | check`: make
-and check events files (the format: donkey_latref/evaluation/events.py)."""
+and check events files (the format: donkey_latref/events.py)."""
 import argparse
 import json
 import math
@@ -34,7 +34,7 @@ def evaluate_tub(tub, events_file, workdir=None, margin=10, sources=None):
     with ``tub``, ``events_file`` and ``n_unscored`` (unscored frames count as not flagged)."""
     import numpy as np
     from donkey_latref.errors import LatrefError
-    from donkey_latref.evaluation.events import check_events, evaluate, read_events
+    from donkey_latref.events import check_events, evaluate, read_events
     from donkey_latref.offline.tagging import read_scores
     from donkey_latref.offline.tubs import check_is_tub, sidecar_dir
     path = check_is_tub(tub)
@@ -51,7 +51,7 @@ def evaluate_tub(tub, events_file, workdir=None, margin=10, sources=None):
 
 
 def cmd_eval(args):
-    from donkey_latref.evaluation.events import format_metrics
+    from donkey_latref.events import format_metrics
     results = [evaluate_tub(tub, ev, args.workdir, args.margin, args.sources)
                for tub, ev in zip(args.tubs, _events_for(args))]
     if args.json:
@@ -92,7 +92,7 @@ class _Every(argparse.Action):
 
 
 def cmd_events_check(args):
-    from donkey_latref.evaluation.events import check_events, read_events
+    from donkey_latref.events import check_events, read_events
     events = read_events(args.file)
     indexes = None
     if args.tub:

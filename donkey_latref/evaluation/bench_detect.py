@@ -7,7 +7,7 @@ recomputed and a changed default detector gets new cells instead of stale ones.
 
 Datasets: ``detect_datasets`` (10 clean : 1 corrupted, in contiguous stretches, drawn
 several times); the tables and figures: ``detect_report``. Every variant's frame metrics
-(``metrics.detection``) come with event-level ones (``evaluation.events.evaluate`` against
+(``metrics.detection``) come with event-level ones (``events.evaluate`` against
 ``detect_datasets.dataset_events``): event recall, false events and false frames per 10,000
 clean frames, boundary error.
 
@@ -119,7 +119,7 @@ EVENT_KEYS = ("event_recall", "false_events_10k", "false_frames_10k", "boundary_
 def detection(ds, indexes, truth, flagged, score=None, smoothed=None):
     """``metrics.detection`` of one variant, with the event-level metrics against the dataset's events
     (``indexes``: the ``_index`` of each judged record of the dataset's tub)."""
-    from donkey_latref.evaluation.events import evaluate
+    from donkey_latref.events import evaluate
     flagged = np.asarray(flagged, bool)
     m = metrics.detection(truth, flagged, score, smoothed)
     r = evaluate(indexes, flagged.astype(np.int8), dataset_events(ds), margin=EVENT_MARGIN)

@@ -498,7 +498,7 @@ def runs_of(mask):
 
 
 # -- events ---------------------------------------------------------------------------------
-#: frames around an event where a flag is not a false one (evaluation.events.evaluate's margin)
+#: frames around an event where a flag is not a false one (events.evaluate's margin)
 EVENT_MARGIN = 10
 
 
@@ -524,7 +524,7 @@ def source_indexes(meta):
 def map_events(events, src_indexes):
     """Events of a source tub onto a copy whose record k is the source's ``src_indexes[k]``: each
     becomes the copy's records it holds (first..last of them); one the copy does not hold is dropped."""
-    from donkey_latref.evaluation.events import Event
+    from donkey_latref.events import Event
     src = np.asarray(src_indexes, np.int64)
     out = []
     for e in events:
@@ -537,7 +537,7 @@ def map_events(events, src_indexes):
 def natural_mask(src, src_indexes):
     """Per record of a copy (record k = the source's ``src_indexes[k]``): inside a labelled, non-clean
     natural event of the source tub (``tests/data/events/<tub>.csv``; all False without a file)."""
-    from donkey_latref.evaluation.events import CLEAN, read_events
+    from donkey_latref.events import CLEAN, read_events
     src_indexes = np.asarray(src_indexes, np.int64)
     mask = np.zeros(len(src_indexes), bool)
     label_file = events_dir() / ("%s.csv" % Path(str(src)).name)
@@ -553,7 +553,7 @@ _EVENTS = {}
 
 def dataset_events(ds: "Dataset"):
     """The events a dataset's flags are judged against (in the copy's ``_index`` = record position)."""
-    from donkey_latref.evaluation.events import CLEAN, events_from_mask, read_events
+    from donkey_latref.events import CLEAN, events_from_mask, read_events
     key = (ds.name, str(ds.tub))
     if key in _EVENTS:
         return _EVENTS[key]
@@ -567,7 +567,7 @@ def dataset_events(ds: "Dataset"):
             # the source's rare-but-normal scenes the copy keeps clean, and its natural events as
             # kind "natural": flagging those is neither a hit on the injected kind nor a false event
             near = np.convolve(ds.truth.astype(float), np.ones(2 * EVENT_MARGIN + 1), mode="same") > 0
-            from donkey_latref.evaluation.events import Event
+            from donkey_latref.events import Event
             mapped = [e for e in mapped if e.kind == CLEAN and not near[e.first:e.last + 1].any()] + \
                 [Event(e.first, e.last, NATURAL, e.source, "%s: %s" % (e.kind, e.note)) for e in mapped
                  if e.kind != CLEAN]

@@ -313,7 +313,7 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
     parts = ["# latref bench detect: profile %s" % profile.name, "",
              "Recall (R), precision (P), AUROC of the raw per-frame score and false-flag rate on clean frames (FF); "
              "mean ± sd over seeds (deterministic methods: one run). Written by `latref bench detect`.", "",
-             "Event level (evaluation/events.py, margin %d frames): an event is caught when at least half its "
+             "Event level (donkey_latref/events.py, margin %d frames): an event is caught when at least half its "
              "frames are flagged; a false event is a flagged run touching no event; false frames are flags more "
              "than %d frames outside every event; both per 10,000 clean frames; boundary error: mean distance in "
              "frames between a caught event's edges and its flagged run's. Frame R / P beside them are against "

@@ -26,7 +26,7 @@ import os
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.evaluation.events import Event, index_runs, write_events
+from donkey_latref.events import Event, index_runs, write_events
 
 THUMB = (32, 24)            # the grey thumbnail the changes are measured on
 STILL_LEVEL = 0.5           # grey levels (0-255): below this two consecutive frames are "near-identical"

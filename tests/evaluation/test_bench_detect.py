@@ -100,7 +100,7 @@ def test_tiny_grid_writes_table_and_reuses_cells(tmp_path, capsys):
     meta = json.loads((out / "data" / "office-wallhit" / "dataset.json").read_text())
     assert sum(meta["truth"]) == m["n_corrupt"]
     # event level: the injected stretches are the events, judged on the flags the cell kept
-    from donkey_latref.evaluation.events import evaluate, events_from_mask
+    from donkey_latref.events import evaluate, events_from_mask
     truth = np.asarray(meta["truth"], bool)
     flagged = np.zeros(400, int)
     flagged[cell["curves"]["paper"]["flagged"]] = 1
@@ -238,7 +238,7 @@ def test_a_profile_can_train_longer_on_another_profiles_very_datasets(tmp_path):
 @needs_shared
 def test_natural_datasets_are_judged_on_the_labelled_events_of_their_tub(tmp_path, capsys):
     """cups-natural (tiny: cups records 2000-2399) and yuki-natural carry tests/data/events mapped onto the copy."""
-    from donkey_latref.evaluation.events import Event
+    from donkey_latref.events import Event
     tiny = detect_datasets.PROFILES["tiny"]
     out = tmp_path / "bench"
     cups = detect_datasets.build_dataset("cups-natural", tiny, out, SHARED_TUBS)

@@ -8,7 +8,7 @@ import pytest
 
 from shared_tubs import latref
 
-from donkey_latref.evaluation.events import Event, evaluate, write_events
+from donkey_latref.events import Event, evaluate, write_events
 
 
 @pytest.fixture(scope="module")

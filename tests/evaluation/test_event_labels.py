@@ -7,7 +7,7 @@ import pytest
 
 from shared_tubs import CUPS, ROOT, SHARED_TUBS, needs_shared
 
-from donkey_latref.evaluation.events import HEADER, SOURCES, check_events, read_events
+from donkey_latref.events import HEADER, SOURCES, check_events, read_events
 
 EVENTS = ROOT / "tests" / "data" / "events"
 FILES = sorted(EVENTS.glob("*.csv"))

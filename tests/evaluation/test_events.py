@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.evaluation.events import (HEADER, Event, check_events, evaluate, events_from_mask,
+from donkey_latref.events import (HEADER, Event, check_events, evaluate, events_from_mask,
                                              format_metrics, index_runs, read_events, write_events)
 
 

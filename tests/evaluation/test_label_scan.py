@@ -8,7 +8,7 @@ import pytest
 
 from shared_tubs import latref
 
-from donkey_latref.evaluation.events import Event, read_events
+from donkey_latref.events import Event, read_events
 
 
 @pytest.fixture(scope="module")

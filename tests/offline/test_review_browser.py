@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from shared_tubs import import_donkeycar_tub
-from donkey_latref.evaluation.events import read_events
+from donkey_latref.events import read_events
 from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.review.decisions import TubReview
 from donkey_latref.offline.review.server import ReviewServer

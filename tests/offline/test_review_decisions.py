@@ -12,7 +12,7 @@ import pytest
 
 from shared_tubs import import_donkeycar_tub
 from donkey_latref.errors import LatrefError
-from donkey_latref.evaluation.events import read_events
+from donkey_latref.events import read_events
 from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.review.decisions import TubReview

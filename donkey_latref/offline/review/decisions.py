@@ -15,7 +15,7 @@ or a range the owner added. The owner decides each one:
 Every manifest change goes through the ledger's journalled write under its lock, and is refused
 with the ledger's own reason while another program holds the manifest open. The decided events are
 written as an events file (``review_events.csv`` in the sidecar: the format of
-``donkey_latref.evaluation.events``, source ``review``) so a reviewed tub is a labelled tub.
+``donkey_latref.events``, source ``review``) so a reviewed tub is a labelled tub.
 """
 import contextlib
 import io
@@ -29,7 +29,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import is_writable, tub_identity
-from donkey_latref.evaluation import events as events_format
+from donkey_latref import events as events_format
 from donkey_latref.offline import ledger as ledger_mod
 from donkey_latref.offline import tagging
 from donkey_latref.offline.review.reasons import reason_text
@@ -289,7 +289,7 @@ class TubReview:
         return out
 
     def _write_events(self, events):
-        """The decided events as labels (``evaluation.events``, source ``review``): a deleted event
+        """The decided events as labels (``donkey_latref.events``, source ``review``): a deleted event
         under its deciding signal's name (an added one ``missed``), a kept one ``clean``."""
         rows = []
         for e in events:
