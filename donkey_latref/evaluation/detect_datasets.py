@@ -86,6 +86,10 @@ PROFILES = {
     # the quick profile's very datasets, trained longer: the paper's 10 wall-hit epochs, 30 lens epochs
     # (a third of its 100); checks that what the quick grid shows is not an under-training artefact
     "long": Profile("long", 2200, 220, 30, 10, 1000, 2420, data="quick"),
+    # every injected kind on every shared tub on a shared 2-core CPU (docs/research/injected.md): the
+    # quick profile (its 5 lens / 4 wall-hit epochs) cut to 1,320 frames a dataset, so that 24 cells fit in
+    # about 30 minutes (with --threads 1)
+    "injected": Profile("injected", 1200, 120, 5, 4, 1000, 2420),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
