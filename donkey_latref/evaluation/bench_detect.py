@@ -224,7 +224,7 @@ def _signal_ablations(det, res, truth, ds):
     changes.update(DECISION_OPTIONS)
     for name, change in changes.items():
         cfg = dataclasses.replace(det.thresholds, **change)
-        d = decide(raw, segments(res.indexes), cfg)
+        d = decide(raw, segments(res.indexes), cfg, res.actions)     # the same rules as the default
         out[name] = detection(ds, res.indexes, truth, d["anomaly"] == 1, res.pcc, res.smoothed)
     return out
 

@@ -333,7 +333,8 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
         # lens-attached structure is told from the scene only while the scene moves: a car that
         # stands still or creeps sees a still world, which the rules judge. A still-structure
         # term may flag a frame only where the view moved over its whole smoothing window.
-        judged = driving.steady(moving, cfg.window, segments)
+        # a one-record blip (a throttle twitch, a jolt) does not mean the car stood: close it first
+        judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments)
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)

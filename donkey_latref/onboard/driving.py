@@ -130,7 +130,7 @@ def _long_runs(mask, min_len, segments):
     return out
 
 
-def _close(mask, gap, segments):
+def close_gaps(mask, gap, segments):
     """``mask`` with its False gaps of fewer than ``gap`` frames between two True runs filled, per
     segment (a person walking past a stuck car moves its view for a moment)."""
     out = np.asarray(mask, dtype=bool).copy()
@@ -221,7 +221,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
     masks = {"frozen": frozen,
-             "stuck": _long_runs(_close(still & fwd & ~frozen, p["stuck_frames"] // 2, segments),
+             "stuck": _long_runs(close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments),
                                  p["stuck_frames"], segments),
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
@@ -274,6 +274,7 @@ class LiveRules(object):
         self._count = dict((r, 0) for r in RULES)
         self._gap = 0
         self._moving_for = 0
+        self._pause = 0
         self._since_rule = None
 
     def push(self, gray, throttle=None):
@@ -322,5 +323,10 @@ class LiveRules(object):
         settled = self._since_rule is None or self._since_rule > p["settle_frames"]
         moving = (fwd and settled and math.isfinite(smooth) and math.isfinite(self.typical)
                   and smooth >= p["moving_share"] * self.typical)
-        self._moving_for = self._moving_for + 1 if moving else 0
-        return rule, self._moving_for >= self.window
+        if moving:
+            self._moving_for, self._pause = self._moving_for + 1, 0
+        else:                                  # a blip of under 2 lags does not end the travel (offline: close_gaps)
+            self._pause += 1
+            if self._pause >= 2 * PROGRESS_LAG:
+                self._moving_for = 0
+        return rule, moving and self._moving_for >= self.window
