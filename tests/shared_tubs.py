@@ -43,3 +43,20 @@ def load_benchmark(name):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def deleted_indexes(tub):
+    """The manifest's deleted_indexes of a tub, as a set."""
+    import json
+    return set(json.loads((Path(tub) / "manifest.json").read_text().splitlines()[4])["deleted_indexes"])
+
+
+def trained_on(tub):
+    """The _index values donkey train would train on: donkeycar's TubDataset with latref's filter."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from donkeycar.config import Config
+        from donkeycar.pipeline.types import TubDataset
+    from donkey_latref.onboard.train_filter import latref_train_filter
+    cfg = Config()
+    cfg.TRAIN_FILTER = latref_train_filter()
+    return set(int(r.underlying["_index"]) for r in TubDataset(cfg, [str(tub)]).get_records())

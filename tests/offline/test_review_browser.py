@@ -1,7 +1,6 @@
 """`latref review` in a real browser: Debian's headless Chromium driven by selenium, on a scored copy
 of real office frames, checked through the manifest, the ledger and donkeycar's own TubDataset."""
 import contextlib
-import io
 import json
 import shutil
 import subprocess
@@ -13,7 +12,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from shared_tubs import import_donkeycar_tub
+from shared_tubs import deleted_indexes, trained_on, import_donkeycar_tub
 from donkey_latref.events import read_events
 from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.review.decisions import TubReview
@@ -32,21 +31,6 @@ from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 OWNER = {5, 6, 7}                                          # deleted by the owner in donkey ui before scoring
 RUNS = [(40, 59, "frozen"), (120, 134, "sharpness"), (200, 229, "pcc@20")]
-
-
-def _deleted(tub):
-    return set(json.loads((tub / "manifest.json").read_text().splitlines()[4])["deleted_indexes"])
-
-
-def _trained_on(tub):
-    """The _index values donkey train would train on: donkeycar's TubDataset with latref's filter."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        from donkeycar.config import Config
-        from donkeycar.pipeline.types import TubDataset
-    from donkey_latref.onboard.train_filter import latref_train_filter
-    cfg = Config()
-    cfg.TRAIN_FILTER = latref_train_filter()
-    return set(int(r.underlying["_index"]) for r in TubDataset(cfg, [str(tub)]).get_records())
 
 
 @pytest.fixture
@@ -127,7 +111,7 @@ def open_page(driver, server):
 def test_review_in_the_browser_deletes_and_keeps_as_the_owner(scored_tub, browser, tmp_path):
     sidecar = scored_tub / "latref"
     flagged = set(i for a, b, _ in RUNS for i in range(a, b + 1))
-    assert _deleted(scored_tub) == OWNER | flagged                 # --apply made latref's deletions
+    assert deleted_indexes(scored_tub) == OWNER | flagged                 # --apply made latref's deletions
     with serving(scored_tub) as server:
         open_page(browser, server)
         runs = tagging.spans(tagging.read_scores(sidecar)["_index"], tagging.read_scores(sidecar)["anomaly"])
@@ -142,7 +126,7 @@ def test_review_in_the_browser_deletes_and_keeps_as_the_owner(scored_tub, browse
         # undo the keep, then keep again: u reverts exactly
         press(browser, "u")
         wait(browser, lambda d: listed(d)[1][2] == "")
-        assert set(range(120, 135)) <= _deleted(scored_tub)
+        assert set(range(120, 135)) <= deleted_indexes(scored_tub)
         press(browser, "g")
         wait(browser, lambda d: listed(d)[1][2] == "keep")
         # widen the third event's last edge by two frames
@@ -157,7 +141,7 @@ def test_review_in_the_browser_deletes_and_keeps_as_the_owner(scored_tub, browse
 
     live_flagged_latref = set(range(200, 230))
     # the manifest: the owner's deletions, the review's deletion, latref's remaining one; the kept event is back
-    assert _deleted(scored_tub) == OWNER | set(range(40, 60)) | live_flagged_latref
+    assert deleted_indexes(scored_tub) == OWNER | set(range(40, 60)) | live_flagged_latref
     led = ledger.read_ledger(sidecar, scored_tub)
     assert set(led["deleted_by_latref"]) == live_flagged_latref              # the review's deletion is the owner's
     assert set(range(120, 135)) <= set(led["kept_by_owner"])
@@ -166,16 +150,16 @@ def test_review_in_the_browser_deletes_and_keeps_as_the_owner(scored_tub, browse
     assert set(actions[4:]) == {"review-edges"}             # one per pause between the arrow keys
     # donkey train through donkeycar's TubDataset and latref's filter: the kept event is trained on
     everything = set(range(300))
-    assert _trained_on(scored_tub) == everything - OWNER - set(range(40, 60)) - live_flagged_latref
+    assert trained_on(scored_tub) == everything - OWNER - set(range(40, 60)) - live_flagged_latref
     # the decided events are labels
     assert [(e.first, e.last, e.kind, e.source) for e in read_events(sidecar / "review_events.csv")] == [
         (40, 59, "frozen", "review"), (120, 134, "clean", "review")]
     # latref restore undoes only latref's deletion; --apply again never deletes the review's keep
     assert ledger.restore(scored_tub, sidecar) == 30
-    assert _deleted(scored_tub) == OWNER | set(range(40, 60))
+    assert deleted_indexes(scored_tub) == OWNER | set(range(40, 60))
     ledger.apply_tags(open_tub(scored_tub), sidecar, sorted(flagged))
-    assert _deleted(scored_tub) == OWNER | set(range(40, 60)) | live_flagged_latref
-    assert _trained_on(scored_tub) == everything - OWNER - set(range(40, 60)) - live_flagged_latref
+    assert deleted_indexes(scored_tub) == OWNER | set(range(40, 60)) | live_flagged_latref
+    assert trained_on(scored_tub) == everything - OWNER - set(range(40, 60)) - live_flagged_latref
     assert (tmp_path / "review.png").stat().st_size > 10000
 
 
@@ -197,7 +181,7 @@ def test_a_missed_event_is_added_by_selecting_a_range(scored_tub, browser):
         assert browser.find_element(By.ID, "reason").text.startswith("Marked by the owner")
         press(browser, "d")
         wait(browser, lambda d: listed(d)[3][2] == "delete")
-    assert set(range(first, last + 1)) <= _deleted(scored_tub)
+    assert set(range(first, last + 1)) <= deleted_indexes(scored_tub)
     assert set(range(first, last + 1)).isdisjoint(ledger.read_ledger(scored_tub / "latref")["deleted_by_latref"])
     kinds = [(e.first, e.kind) for e in read_events(scored_tub / "latref" / "review_events.csv")]
     assert kinds == [(first, "missed")]
@@ -379,5 +363,5 @@ def test_several_tubs_switch_by_number_key(scored_tub, office_300, tmp_path, bro
         wait(browser, lambda d: listed(d) == [(100, 119, "delete")])
         press(browser, "1")
         wait(browser, lambda d: [x[:2] for x in listed(d)] == [(a, b) for a, b, _ in RUNS])
-    assert _deleted(second) == set(range(100, 120)) and _deleted(scored_tub) == OWNER | set(
+    assert deleted_indexes(second) == set(range(100, 120)) and deleted_indexes(scored_tub) == OWNER | set(
         i for a, b, _ in RUNS for i in range(a, b + 1))

@@ -1,8 +1,5 @@
 """The review's decisions without a browser: a real tub copy, its scores written through tagging, every
 change checked in the manifest, the ledger and donkeycar's TubDataset, and against restore / --apply."""
-import contextlib
-import io
-import json
 import os
 import subprocess
 import sys
@@ -10,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from shared_tubs import import_donkeycar_tub
+from shared_tubs import deleted_indexes, trained_on, import_donkeycar_tub
 from donkey_latref.errors import LatrefError
 from donkey_latref.events import read_events
 from donkey_latref.fsutil import tub_identity
@@ -18,20 +15,6 @@ from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.review.decisions import TubReview
 from donkey_latref.offline.review.reasons import reason_text, signal_words
 from donkey_latref.offline.tubs import open_tub
-
-
-def _deleted(tub):
-    return set(json.loads((tub / "manifest.json").read_text().splitlines()[4])["deleted_indexes"])
-
-
-def _trained_on(tub):
-    with contextlib.redirect_stdout(io.StringIO()):
-        from donkeycar.config import Config
-        from donkeycar.pipeline.types import TubDataset
-    from donkey_latref.onboard.train_filter import latref_train_filter
-    cfg = Config()
-    cfg.TRAIN_FILTER = latref_train_filter()
-    return set(int(r.underlying["_index"]) for r in TubDataset(cfg, [str(tub)]).get_records())
 
 
 def flag(tub, runs, names=None):
@@ -74,7 +57,7 @@ def test_a_redecided_event_is_exactly_its_last_decision(flagged_tub):
     assert [e["reason"].split(",")[0] for e in review.state()["events"]][2] == "decided by some_new_rule"
     review.decide(first, "delete")
     review.decide(first, "keep")                     # changed its mind: the deletion is reverted first
-    assert _deleted(flagged_tub) == set()
+    assert deleted_indexes(flagged_tub) == set()
     led = ledger.read_ledger(flagged_tub / "latref", flagged_tub)
     assert set(range(20, 30)) <= set(led["kept_by_owner"])
     assert [op["op"] for op in led["review"]["undo"]] == ["keep"]
@@ -92,13 +75,13 @@ def test_edges_stay_within_neighbours_and_decided_edges_wait_for_undo(flagged_tu
     state = review.edges(second, 10, 200)            # grows up to its neighbours, never over them
     assert [(e["first"], e["last"]) for e in state["events"]] == [(20, 29), (30, 149), (150, 159)]
     review.decide(second, "delete")
-    assert _deleted(flagged_tub) == set(range(30, 150))
+    assert deleted_indexes(flagged_tub) == set(range(30, 150))
     with pytest.raises(LatrefError, match="undo it"):
         review.edges(second, 60, 79)
     review.undo()
     review.undo()                                    # the edges come back too
     assert [(e["first"], e["last"]) for e in review.state()["events"]][1] == (60, 79)
-    assert _deleted(flagged_tub) == set()
+    assert deleted_indexes(flagged_tub) == set()
 
 
 def test_added_events_cannot_overlap_and_undo_removes_them(flagged_tub):
@@ -112,7 +95,7 @@ def test_added_events_cannot_overlap_and_undo_removes_them(flagged_tub):
     assert read_events(flagged_tub / "latref" / "review_events.csv")[0][:4] == (240, 250, "missed", "review")
     review.undo()
     review.undo()
-    assert len(review.state()["events"]) == 3 and _deleted(flagged_tub) == set()
+    assert len(review.state()["events"]) == 3 and deleted_indexes(flagged_tub) == set()
     assert read_events(flagged_tub / "latref" / "review_events.csv") == []
     with pytest.raises(LatrefError, match="holds no record"):
         review.add(5000, 6000)
@@ -129,26 +112,26 @@ def test_the_owners_own_deletions_are_never_touched(flagged_tub):
     latrefs = set(range(20, 30)) | {60, 61} | set(range(65, 80))
     ledger.apply_tags(open_tub(flagged_tub), sidecar, sorted(latrefs))
     owner = {62, 63, 64}
-    assert _deleted(flagged_tub) == latrefs | owner
+    assert deleted_indexes(flagged_tub) == latrefs | owner
     review = TubReview(flagged_tub)
     assert [(e["first"], e["last"]) for e in review.state()["events"]] == [(20, 29), (60, 61), (65, 79), (150, 159)]
     first, _, third, _ = ids(review)
     review.edges(third, 50, 79)                      # over the owner's deletions, up to its neighbour
     assert [(e["first"], e["last"]) for e in review.state()["events"]][2] == (62, 79)
     review.decide(third, "keep")                     # latref's deletions back, the owner's stay
-    assert _deleted(flagged_tub) == set(range(20, 30)) | {60, 61} | owner
+    assert deleted_indexes(flagged_tub) == set(range(20, 30)) | {60, 61} | owner
     review.undo()
     review.decide(third, "delete")
     review.undo()
-    assert _deleted(flagged_tub) == latrefs | owner
+    assert deleted_indexes(flagged_tub) == latrefs | owner
     assert set(ledger.read_ledger(sidecar)["deleted_by_latref"]) == latrefs
     review.decide(first, "delete")
     review.decide(third, "keep")
     assert ledger.restore(flagged_tub, sidecar) == 2        # only 60-61 is still latref's
-    assert _deleted(flagged_tub) == set(range(20, 30)) | owner
+    assert deleted_indexes(flagged_tub) == set(range(20, 30)) | owner
     ledger.apply_tags(open_tub(flagged_tub), sidecar, sorted(latrefs))
-    assert _deleted(flagged_tub) == set(range(20, 30)) | {60, 61} | owner
-    assert _trained_on(flagged_tub) == (set(range(300)) - set(range(20, 30)) - {60, 61} - owner
+    assert deleted_indexes(flagged_tub) == set(range(20, 30)) | {60, 61} | owner
+    assert trained_on(flagged_tub) == (set(range(300)) - set(range(20, 30)) - {60, 61} - owner
                                         - set(range(150, 160)))
 
 
@@ -187,7 +170,7 @@ def test_decisions_are_refused_on_a_read_only_tub_and_while_the_manifest_is_held
         review.edges(first, 19, 29)                  # the review's own notes still go to the ledger
     finally:
         os.chmod(flagged_tub / "manifest.json", mode)
-    assert _deleted(flagged_tub) == set()
+    assert deleted_indexes(flagged_tub) == set()
 
 
 def test_an_unscored_tub_is_one_line(tub_copy):
