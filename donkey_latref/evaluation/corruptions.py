@@ -238,13 +238,17 @@ class Raindrops(object):
             self._patches[key] = patch
         return patch
 
+    def _drops_on(self, frame, t):
+        """The drops on the lens at time ``t`` for a checked ``frame`` (shared by the sharp and soft drops)."""
+        _check_frame(frame)
+        return self.drops_at(int(t))
+
     def apply(self, frame, t=0):
         """The frame with the drops on the lens at time ``t`` (uint8 HxWx3)."""
-        _check_frame(frame)
-        h, w = frame.shape[:2]
-        drops = self.drops_at(int(t))
+        drops = self._drops_on(frame, t)
         if len(drops) == 0:
             return frame.copy()
+        h, w = frame.shape[:2]
         pad = int(self.radius_max * w * 1.3 + 0.06 * max(w, h)) + 4     # drops may hang over the frame edge
         key = (h, w)
         if key not in self._grids:
@@ -310,11 +314,10 @@ class SoftDrops(Raindrops):
 
     def apply(self, frame, t=0):
         """The frame with the out-of-focus drops on the lens at time ``t`` (uint8 HxWx3)."""
-        _check_frame(frame)
-        h, w = frame.shape[:2]
-        drops = self.drops_at(int(t))
+        drops = self._drops_on(frame, t)
         if len(drops) == 0:
             return frame.copy()
+        h, w = frame.shape[:2]
         key = (h, w)
         if key not in self._grids:
             yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
