@@ -77,7 +77,8 @@ def view_progress(earlier, later):
 
 
 class ThrottleProfile(object):
-    """The tub's own driving throttle: its sign (+1 or -1) and its typical magnitude."""
+    """The tub's own driving throttle: its sign (+1 or -1) and its typical magnitude. ``forward``,
+    ``reverse`` and ``stopped`` take one throttle or an array of them."""
 
     def __init__(self, sign, typical):
         self.sign = 1.0 if float(sign) >= 0 else -1.0
@@ -181,7 +182,7 @@ def driving_progress(progress, throttles, profile, stop_share):
     keep = np.isfinite(m)
     if profile is not None:
         with np.errstate(invalid="ignore"):
-            keep &= np.asarray(throttles, dtype=np.float64) * profile.sign > stop_share * profile.typical
+            keep &= profile.forward(np.asarray(throttles, dtype=np.float64), stop_share)
     return float(np.median(m[keep])) if keep.any() else float("nan")
 
 
@@ -214,9 +215,9 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     with np.errstate(invalid="ignore"):
         still = smooth < p["stuck_share"] * typical if np.isfinite(typical) else np.zeros(n, bool)
         if profile is not None:
-            fwd = thr * profile.sign > p["stop_share"] * profile.typical
-            rev = thr * profile.sign < -p["stop_share"] * profile.typical
-            stop = np.abs(thr) <= p["stop_share"] * profile.typical
+            fwd = profile.forward(thr, p["stop_share"])        # the same tests LiveRules makes per frame
+            rev = profile.reverse(thr, p["stop_share"])
+            stop = profile.stopped(thr, p["stop_share"])
         else:
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
