@@ -71,7 +71,7 @@ def time_training(frames, steps, batch=256):
 
 
 def time_scoring(frames):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     det = LatrefDetector(train=TrainConfig(epochs=1))
     det.fit(frames[:512], progress=False)

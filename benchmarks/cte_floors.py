@@ -15,7 +15,7 @@ import sys
 import cv2
 import numpy as np
 
-from donkey_latref.evaluation import cte
+from donkey_latref.evaluation import cross_track as cte
 
 
 def first_pass_only(rgb, cfg):

@@ -27,7 +27,7 @@ import numpy as np
 from donkey_latref.evaluation.detect_datasets import EVENT_MARGIN, INJECTED, NATURAL, Dataset, dataset_events, runs_of
 from donkey_latref.events import evaluate
 from donkey_latref.offline import pipeline
-from donkey_latref.offline.detector import LatrefDetector
+from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.thresholds import fused_terms, smooth_segments
 from donkey_latref.offline.tubs import segments
 from donkey_latref.onboard import driving

@@ -34,7 +34,7 @@ RUNNERS = ("part", "torch", "pcc part", "pcc torch")
 def latency(frames, block=50, warmup=50):
     """{latent: {runner: median ms}} of the eight runners, alternating blocks in one pass."""
     import onboard_latency as ol
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     from donkey_latref.offline.model import CAEConfig
     from donkey_latref.onboard.detector import AnomalyDetector
@@ -59,7 +59,7 @@ def wall_aurocs(out, names=("office-wallhit", "tlz-wallhit"), seeds=(0, 1, 2)):
     from donkey_latref.evaluation import detect_datasets as dd
     from donkey_latref.evaluation import metrics
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.model import CAEConfig
     got = {}
     for name in names:

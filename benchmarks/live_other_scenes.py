@@ -35,7 +35,7 @@ def main(argv=None):
     import cv2
     from donkey_latref.evaluation.tub_subset import copy_subset
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     from donkey_latref.offline.training import TrainConfig
     from donkey_latref.offline.tubs import open_tub

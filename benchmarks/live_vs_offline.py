@@ -81,7 +81,7 @@ def main(argv=None):
     from PIL import Image
 
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     from donkey_latref.offline.training import TrainConfig
     from donkey_latref.onboard.detector import AnomalyDetector

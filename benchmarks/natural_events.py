@@ -43,7 +43,7 @@ def signals_of(tub, out, steps, seed):
         z = dict(np.load(cache, allow_pickle=False))
         return z, json.loads(str(z.pop("meta")))
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     t0 = time.perf_counter()
     det = LatrefDetector(train=TrainConfig(steps=steps, seed=seed))

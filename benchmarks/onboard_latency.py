@@ -82,7 +82,7 @@ def load_frames(tub, n):
 def quick_detector(frames, epochs=2, detector=None):
     """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default);
     ``detector``: an unfitted LatrefDetector of another architecture (default: the default's)."""
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.features import image_signals, still_baselines
     from donkey_latref.offline.pipeline import calibration
     from donkey_latref.offline.thresholds import decide
@@ -242,7 +242,7 @@ def main(argv=None):
     if len(frames) < args.frames:
         sys.exit("%s has only %d readable frames, %d asked" % (args.tub, len(frames), args.frames))
     if args.model:
-        from donkey_latref.offline.detector import LatrefDetector
+        from donkey_latref.offline.estimator import LatrefDetector
         det = LatrefDetector.load(args.model)
         model_source = str(args.model)
     else:

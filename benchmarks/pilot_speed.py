@@ -69,7 +69,7 @@ def train_rate(model, shape, batch, batches, lr):
 
 def onboard_latency(model, cfg, n=300):
     import numpy as np
-    from donkey_latref.offline.pilot import export_pilot
+    from donkey_latref.offline.pilot_training import export_pilot
     from donkey_latref.onboard.pilot import OnnxPilot
     with tempfile.TemporaryDirectory() as d:
         path = export_pilot(model.eval(), cfg, os.path.join(d, "p.onnx"))
@@ -93,7 +93,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     import torch
     torch.set_num_threads(args.threads)
-    from donkey_latref.offline.pilot import PilotConfig, build_model
+    from donkey_latref.offline.pilot_training import PilotConfig, build_model
     rows = []
     for size in args.sizes:
         w, h = (int(a) for a in size.split("x"))

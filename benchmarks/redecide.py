@@ -86,7 +86,7 @@ def dataset_signals(out, name, bd):
 def clean_tub_signals(out, name, tubs_root):
     """The default fitted on one full shared tub: its raw signals (cached under out/redecide)."""
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     cache = out / "redecide" / ("clean-%s.npz" % name)
     if cache.is_file():
         data = dict(np.load(cache))

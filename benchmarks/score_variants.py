@@ -5,7 +5,7 @@
 On every dataset of a finished `latref bench detect --draws N` run (real tubs and the simulator's
 sessions; run that first, it builds them), fits the default CAE for ``--epochs`` (the default's own
 10, not the quick profile's 4-5) per seed and scores every frame with each variant of
-``donkey_latref.evaluation.score_variants``: the global PCC (paper eq. 8), MSE, patch-wise PCC (4x4
+``donkey_latref.evaluation.reconstruction_scores``: the global PCC (paper eq. 8), MSE, patch-wise PCC (4x4
 and 8x8 tiles, their mean or minimum), gradient correlation, SSIM (mean, lowest tile), latent rarity
 (distance to the nearest latent of another lap), plus "none" (the image signals alone) and the PCC
 averaged over the seeds (an ensemble). Prints per dataset (draws and seeds pooled, mean +- sd):
@@ -30,7 +30,7 @@ ENSEMBLE = "pcc, mean of the seeds"
 
 
 def fit_and_score(ds, epochs, seed, bd):
-    from donkey_latref.evaluation.score_variants import score_frames
+    from donkey_latref.evaluation.reconstruction_scores import score_frames
     from donkey_latref.offline import pipeline
     det = bd.make_detector("latref", epochs, seed)
     det, tubs, _ = pipeline.fit([ds.tub], det, workdir=None, progress=False)

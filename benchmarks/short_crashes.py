@@ -15,7 +15,7 @@ import pandas as pd
 
 from donkey_latref.evaluation.sim.recorder import record_session
 from donkey_latref.offline import pipeline
-from donkey_latref.offline.detector import LatrefDetector
+from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.thresholds import ThresholdConfig, decide
 from donkey_latref.offline.training import TrainConfig
 from donkey_latref.offline.tubs import segments

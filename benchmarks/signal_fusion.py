@@ -17,7 +17,7 @@ from sklearn.metrics import roc_auc_score
 
 from donkey_latref.evaluation.corruptions import random_lens
 from donkey_latref.evaluation.tub_subset import occlusion
-from donkey_latref.offline.detector import LatrefDetector
+from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.features import image_signals, still_baselines
 from donkey_latref.offline.thresholds import ThresholdConfig, decide
 from donkey_latref.onboard.image_signals import DIRECTIONS, IMAGE_SIGNALS, signed_z

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from donkey_latref.evaluation.tub_subset import copy_subset, occlusion
 from donkey_latref.offline import pipeline
-from donkey_latref.offline.detector import LatrefDetector
+from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.thresholds import ThresholdConfig, threshold
 from donkey_latref.offline.training import TrainConfig
 

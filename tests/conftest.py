@@ -46,7 +46,7 @@ def tub_copy(office_300, tmp_path):
 def fitted_model(office_300, tmp_path_factory):
     """A quickly fitted model folder (2 epochs on 300 real frames)."""
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     work = tmp_path_factory.mktemp("fitwork")
     det, _, _ = pipeline.fit([office_300], LatrefDetector(train=TrainConfig(epochs=2, n_references=50)),

@@ -85,7 +85,7 @@ def _thresholds(args, base=None):
 
 def _detector(args):
     from donkey_latref.errors import LatrefError
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.model import CAEConfig
     from donkey_latref.offline.training import TrainConfig
     try:
@@ -128,7 +128,7 @@ def _print_results(results):
 def _model_folder_ours(path):
     """False when the folder holds a config.json or model.pt that a latref fit did not write
     (a refit replaces its own model files, never someone else's)."""
-    from donkey_latref.offline.detector import saved_config
+    from donkey_latref.offline.estimator import saved_config
     files = [os.path.join(path, n) for n in ("config.json", "model.pt")]
     return not any(os.path.exists(f) for f in files) or saved_config(path) is not None   # a save cut off: ours
 
@@ -146,7 +146,7 @@ def cmd_fit(args):
 
 def cmd_score(args):
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import one_writer
     det = LatrefDetector.load(args.model)
     det.thresholds = _thresholds(args, det.thresholds)

@@ -38,7 +38,7 @@ def cmd_cte(args):
                           "--out CALIB.json`; measuring reads them from --calib")
     out = check_output_dir(args.out or os.path.splitext(args.video)[0] + "_cte", ours=_cte_folder_ours,
                            purpose="the CTE outputs (cte.csv, summary.json, trajectory.png)")
-    from donkey_latref.evaluation import cte
+    from donkey_latref.evaluation import cross_track as cte
     cfg = cte.CteConfig(marker_height_m=args.marker_height)
     for name in ("orange_lo", "orange_hi", "green_lo", "green_hi"):
         if getattr(args, name):
@@ -72,7 +72,7 @@ def _read_rgb(path):
 def cmd_calibrate(args):
     import json
     from donkey_latref.errors import LatrefError
-    from donkey_latref.evaluation import cte
+    from donkey_latref.evaluation import cross_track as cte
     if args.frame is None:
         raise LatrefError("usage: latref cte calibrate FRAME --points u,v=x,y ... --out CALIB.json")
     if not args.out:

@@ -147,7 +147,7 @@ def cmd_install_template(args):
 # -- train-pilot ---------------------------------------------------------------
 def cmd_train_pilot(args):
     from donkey_latref.errors import LatrefError
-    from donkey_latref.offline.pilot import PilotConfig, train_pilot_tubs
+    from donkey_latref.offline.pilot_training import PilotConfig, train_pilot_tubs
     try:
         base = PilotConfig.paper() if args.arch == "paper" else PilotConfig()
         size = args.size

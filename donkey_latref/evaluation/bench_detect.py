@@ -47,7 +47,7 @@ DETERMINISTIC = ("cleanvision", "stats")    # run once (seed 0): no randomness t
 
 # -- methods ---------------------------------------------------------------------------------
 def make_detector(method, epochs, seed):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.model import CAEConfig
     from donkey_latref.offline.thresholds import ThresholdConfig
     from donkey_latref.offline.training import TrainConfig
@@ -101,7 +101,7 @@ def method_config(method, epochs, seed):
 
 
 def default_thresholds():
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     return LatrefDetector().thresholds
 
 

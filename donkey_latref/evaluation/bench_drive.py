@@ -87,7 +87,7 @@ def session(out, corruption, plan, log=print):
 def filtered_flags(tub, plan, log=print):
     """{_index: anomaly} from `latref clean` with its defaults (epochs from the profile); cached."""
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     path = os.path.join(tub, "latref", "bench_clean.json")
     train = TrainConfig() if plan["clean_epochs"] is None else TrainConfig(epochs=plan["clean_epochs"])
@@ -133,7 +133,7 @@ def pilot_data(tub, plan, which, flags):
     from donkey_latref.contract import FrameContract
     from donkey_latref.evaluation.sim.recorder import read_truth
     from donkey_latref.offline.frame_cache import build_or_load
-    from donkey_latref.offline.pilot import PilotData
+    from donkey_latref.offline.pilot_training import PilotData
     from donkey_latref.offline.tubs import open_tub, sidecar_dir
     index = open_tub(tub)
     cache = build_or_load(index, FrameContract(plan["width"], plan["height"]), sidecar_dir(index.path), progress=False)
@@ -156,7 +156,7 @@ def pilot_data(tub, plan, which, flags):
 def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1):
     """Train, export, drive one pilot; returns the cell dict (cached under OUT/cells)."""
     from donkey_latref.evaluation.drive import drive
-    from donkey_latref.offline.pilot import PilotConfig, export_pilot, train_pilot
+    from donkey_latref.offline.pilot_training import PilotConfig, export_pilot, train_pilot
     from donkey_latref.onboard.pilot import OnnxPilot
     cfg = PilotConfig.paper(width=plan["width"], height=plan["height"], epochs=plan["epochs"],
                             batch_size=plan["batch_size"], lr=plan["lr"], seed=seed, threads=threads,
@@ -356,7 +356,7 @@ def compare_pilots(tub, anomaly_by_index, layout, world_seed, epochs=6, width=80
                    throttle=0.30, max_lap_s=40.0, log=print):
     """The demo's short version: h / h_hat_clean / h_clean on one tub, one seed; returns {pilot: summary}."""
     from donkey_latref.evaluation.drive import drive
-    from donkey_latref.offline.pilot import PilotConfig, export_pilot, train_pilot
+    from donkey_latref.offline.pilot_training import PilotConfig, export_pilot, train_pilot
     from donkey_latref.onboard.pilot import OnnxPilot
     plan = {"width": width, "height": height}
     out = {}

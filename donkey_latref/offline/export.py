@@ -34,7 +34,7 @@ from donkey_latref.contract import CONTRACT_VERSION, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write, temp_beside
 from donkey_latref.offline.model import batch_pcc
-from donkey_latref.offline.detector import SPOTS_BASELINE_FILE, STATIC_BASELINE_FILE
+from donkey_latref.offline.estimator import SPOTS_BASELINE_FILE, STATIC_BASELINE_FILE
 from donkey_latref.onboard.image_signals import encode_map, uses_still_maps
 from donkey_latref.onboard import runner as meta
 
@@ -232,7 +232,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
 
 def export_model_dir(model_dir, out, threshold=None, source_size=None, int8=False):
     """`latref export MODEL_DIR --out detector.onnx [--int8]`."""
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     det = LatrefDetector.load(model_dir)
     return det, export_detector(det, out, threshold=threshold, source_size=source_size, int8=int8)
 

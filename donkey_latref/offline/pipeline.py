@@ -16,7 +16,7 @@ from donkey_latref.contract import same_aspect
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import ledger, tagging
-from donkey_latref.offline.detector import LatrefDetector
+from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
 from donkey_latref.offline.features import image_signals, motion_signals, still_baselines, usable_groups
 from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps

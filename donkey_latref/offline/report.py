@@ -163,7 +163,7 @@ def _profile_text(driving):
 
 def _find_model(summary, model_dir):
     """The model given, else the one that scored the tub (if it is still there)."""
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     if model_dir:
         return LatrefDetector.load(model_dir)
     saved = summary.get("model_dir")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.evaluation import cte
+from donkey_latref.evaluation import cross_track as cte
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ def tiny_pilot(tmp_path_factory):
     torch.set_num_threads(1)
     import cv2
     from donkey_latref.evaluation.sim import ExpertDriver, Simulator
-    from donkey_latref.offline.pilot import PilotConfig, PilotData, export_pilot, train_pilot
+    from donkey_latref.offline.pilot_training import PilotConfig, PilotData, export_pilot, train_pilot
     sim = Simulator("oval", seed=0)
     drv = ExpertDriver(seed=0)
     frames, angles = [], []
@@ -65,7 +65,7 @@ def test_bad_arguments():
 def test_bench_cells_are_cached_and_tabulated(tmp_path, tiny_pilot):
     pytest.importorskip("torch")
     from donkey_latref.evaluation import bench_drive
-    from donkey_latref.offline.pilot import PilotData
+    from donkey_latref.offline.pilot_training import PilotData
     plan = dict(bench_drive.PROFILES["tiny"], epochs=1, frames=100)
     rng = np.random.RandomState(0)
     data = PilotData(rng.randint(0, 255, (64, 60, 80, 3)).astype(np.uint8), np.zeros(64, np.float32),

@@ -6,7 +6,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from donkey_latref.offline.pilot import (PaperPilotCNN, PilotConfig, PilotData, build_model, export_pilot,  # noqa: E402
+from donkey_latref.offline.pilot_training import (PaperPilotCNN, PilotConfig, PilotData, build_model, export_pilot,  # noqa: E402
                                          train_pilot)
 
 
@@ -103,7 +103,7 @@ def test_train_pilot_cli_paper_arch(tmp_path, capsys):
 
 
 def test_pilot_config_refuses_a_bad_held_out_split():
-    from donkey_latref.offline.pilot import PilotConfig
+    from donkey_latref.offline.pilot_training import PilotConfig
     with pytest.raises(ValueError, match="val_fraction"):
         PilotConfig(val_fraction=0.7)
     assert PilotConfig.paper().lr == 5e-5

@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from donkey_latref.evaluation.corruptions import Raindrops
-from donkey_latref.evaluation.score_variants import latent_rarity, reconstruction_scores
+from donkey_latref.evaluation.reconstruction_scores import latent_rarity, reconstruction_scores
 from donkey_latref.offline.training import to_batch
 from shared_tubs import OFFICE, needs_shared
 

@@ -158,7 +158,7 @@ def test_sim_record_refuses_an_endless_session(tmp_path):
 
 
 def test_a_nan_threshold_is_refused_wherever_a_detector_is_built(fitted_model, tmp_path):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     det = LatrefDetector.load(fitted_model)
     with pytest.raises(LatrefError, match="not a PCC"):
@@ -177,7 +177,7 @@ def test_a_nan_threshold_is_refused_wherever_a_detector_is_built(fitted_model, t
 
 def test_train_pilot_counts_records_without_finite_controls(tub_copy):
     from donkey_latref.contract import FrameContract
-    from donkey_latref.offline.pilot import load_pilot_data
+    from donkey_latref.offline.pilot_training import load_pilot_data
     _edit_record(tub_copy, 3, **{"user/angle": None})
     _edit_record(tub_copy, 4, **{"user/throttle": "fast"})
     _edit_record(tub_copy, 9, **{"user/angle": float("inf")})
@@ -239,7 +239,7 @@ def test_a_second_writer_of_a_tub_or_a_model_folder_is_refused_in_one_line(tub_c
 def test_two_clean_apply_at_once_leave_a_model_that_loads(tub_copy):
     """Started together: the one that comes second is refused (or, on a fast machine, runs after);
     never a model folder of two fits, never wrong deletions."""
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import latref_deletions
     cmd = [sys.executable, "-m", "donkey_latref", "clean", str(tub_copy), "--apply", "--epochs", "1", "--size", "32",
            "--window", "20", "--quiet"]
@@ -280,7 +280,7 @@ def disk_full_at(monkeypatch, n):
 
 
 def test_fit_save_on_a_full_disk_at_every_write_keeps_the_old_model(monkeypatch, tmp_path):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     rng = np.random.RandomState(0)
     frames = rng.randint(0, 255, (20, 64, 64, 3)).astype(np.uint8)
@@ -313,7 +313,7 @@ def test_fit_save_on_a_full_disk_at_every_write_keeps_the_old_model(monkeypatch,
 def test_apply_on_a_full_disk_at_every_write_leaves_the_old_state_or_the_new(monkeypatch, tub_copy, fitted_model,
                                                                              tmp_path):
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import latref_deletions
     from donkey_latref.offline.thresholds import ThresholdConfig
     det = LatrefDetector.load(fitted_model)
@@ -362,7 +362,7 @@ def _mount_tmpfs(folder, size):
 
 
 def test_fit_onto_a_really_full_disk_is_one_line_and_keeps_the_old_model(tub_copy, fitted_model, tmp_path):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     disk = tmp_path / "disk"
     _mount_tmpfs(disk, 12 * 1024 * 1024)             # the old model (8.6 MB) and not a second one
     try:

@@ -38,7 +38,7 @@ def scored_tub(tub_copy, fitted_model):
     """A real scored tub: owner deletions, scored by a real (tiny) model, then three flagged runs chosen
     in scores.csv / summary.json, and `--apply` run on them (so they are latref's soft-deletions)."""
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     Tub = import_donkeycar_tub()
     tub = Tub(str(tub_copy))
     tub.delete_records(sorted(OWNER))

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.offline.detector import LatrefDetector
+from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.model import CAE, CAEConfig, batch_pcc
 from donkey_latref.offline.training import TrainConfig, epsilon, nearest_reference
 
@@ -125,7 +125,7 @@ def test_a_refit_cut_off_mid_save_loads_as_the_old_model_or_the_new_one(tmp_path
     the next save finishes or replaces it and leaves no staged file behind."""
     import os
     import shutil
-    from donkey_latref.offline import detector as detector_mod
+    from donkey_latref.offline import estimator as estimator_mod
     frames = _frames(20)
     old = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=0)).fit(frames, progress=False)
     new = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=1)).fit(frames, progress=False)
@@ -143,10 +143,10 @@ def test_a_refit_cut_off_mid_save_loads_as_the_old_model_or_the_new_one(tmp_path
                 raise KeyboardInterrupt
             calls.append(dst)
             real_replace(src, dst)
-        monkeypatch.setattr(detector_mod.os, "replace", replace)
+        monkeypatch.setattr(estimator_mod.os, "replace", replace)
         with pytest.raises(KeyboardInterrupt):
             new.save(d)
-        monkeypatch.setattr(detector_mod.os, "replace", real_replace)
+        monkeypatch.setattr(estimator_mod.os, "replace", real_replace)
         back = LatrefDetector.load(d)
         want = old if back.model_id == old.model_id else new
         assert back.model_id == want.model_id

@@ -150,7 +150,7 @@ def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(
     import logging
     from donkey_latref.evaluation.tub_subset import copy_subset
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.thresholds import ThresholdConfig
     from donkey_latref.offline.training import TrainConfig
     short = tmp_path / "short"

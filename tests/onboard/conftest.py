@@ -58,7 +58,7 @@ def model_dir(small_tub, tmp_path_factory):
     """A detector fitted for 2 epochs (with its offline threshold) and saved."""
     pytest.importorskip("torch")
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     logging.getLogger("donkeycar").setLevel(logging.WARNING)
     det = LatrefDetector(train=TrainConfig(epochs=2, threads=1))
@@ -76,7 +76,7 @@ def detector_onnx(model_dir, tmp_path_factory):
 @pytest.fixture(scope="session")
 def pilot_onnx(small_tub, tmp_path_factory):
     pytest.importorskip("torch")
-    from donkey_latref.offline.pilot import PilotConfig, train_pilot_tubs
+    from donkey_latref.offline.pilot_training import PilotConfig, train_pilot_tubs
     path, _ = train_pilot_tubs([small_tub], tmp_path_factory.mktemp("onnx") / "pilot.onnx",
                                PilotConfig(epochs=2, threads=1), progress=False)
     return path

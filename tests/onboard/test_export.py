@@ -17,7 +17,7 @@ def _session(path):
 
 
 def test_onnx_matches_torch_on_real_frames(model_dir, detector_onnx, real_frames):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     det = LatrefDetector.load(model_dir)
     contract = det.contract
     batch = np.concatenate([contract.preprocess(f) for f in real_frames])      # 64 real frames, car-side maths
@@ -90,7 +90,7 @@ def test_cli_export_bad_input(tmp_path, capsys):
 
 
 def test_export_refuses_a_model_without_threshold(small_tub, tmp_path):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     from donkey_latref.offline.training import TrainConfig
     frames = np.random.RandomState(0).randint(0, 255, (16, 64, 64, 3)).astype(np.uint8)
@@ -107,7 +107,7 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     """A model folder keeps its still-structure baseline; one saved before it (PCC + sharpness) still
     loads, scores and exports with the decision it was fitted with."""
     import shutil
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector, read_metadata
     from donkey_latref.onboard.detector import AnomalyDetector
     det = LatrefDetector.load(model_dir)
@@ -134,7 +134,7 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
     """The spots' 10-frame map has a baseline of its own in the folder and the export, and the car reads
     the spots off it as offline; a session-7 model (spots off the 20-frame map, no held edges) keeps that."""
     import shutil
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector, read_metadata
     from donkey_latref.onboard.detector import AnomalyDetector
     from donkey_latref.onboard.image_signals import decode_map
@@ -179,7 +179,7 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
 
 
 def test_part_refuses_a_static_calibration_without_its_baseline(model_dir, tmp_path):
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     from donkey_latref.onboard.detector import AnomalyDetector
     from donkey_latref.onboard.runner import OnboardModelError
@@ -202,7 +202,7 @@ def test_part_refuses_a_static_calibration_without_its_baseline(model_dir, tmp_p
 def test_int8_export_keeps_the_car_contract_and_stays_close_to_torch(model_dir, real_frames, tmp_path):
     """`--int8`: standard ops at opset 13 / IR 7, every metadata key kept, the part loads it, and on real
     frames the PCC stays within 1e-2 of torch (fp32: 1e-5) - the FC weights are all that changed."""
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_model_dir, read_metadata
     from donkey_latref.onboard.runner import OnnxRunner
     det, fp32 = export_model_dir(model_dir, tmp_path / "fp32.onnx")

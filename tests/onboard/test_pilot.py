@@ -33,7 +33,7 @@ def test_detector_is_not_a_pilot(detector_onnx):
 def test_pilot_matches_torch(small_tub, tmp_path, real_frames):
     torch = pytest.importorskip("torch")
     from donkey_latref.contract import FrameContract
-    from donkey_latref.offline.pilot import PilotConfig, PilotData, export_pilot, train_pilot
+    from donkey_latref.offline.pilot_training import PilotConfig, PilotData, export_pilot, train_pilot
     rng = np.random.RandomState(0)
     data = PilotData(rng.randint(0, 255, (32, 64, 64, 3)).astype(np.uint8), rng.rand(32).astype(np.float32) - 0.5,
                      rng.rand(32).astype(np.float32) * 0.3)

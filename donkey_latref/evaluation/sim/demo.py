@@ -69,7 +69,7 @@ def run_demo(out="latref-demo", quick=False, seed=0, frames=None, epochs=None, c
     from donkey_latref.evaluation.sim.recorder import read_truth, record_session
     from donkey_latref.evaluation.sim.schedule import PAPER_RATIO
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.detector import LatrefDetector
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.report import write_report
     from donkey_latref.offline.training import TrainConfig
 
