@@ -6,7 +6,7 @@ natural event left out), stretches caught, false events per 10,000 clean frames;
 
 ``diagnose DATASET_DIR...``: the default's decision on a built dataset with the PCC held constant (the
 rules and image signals need no autoencoder): per injected stretch each signal's most extreme robust z
-and the share past its threshold, the share where the still signals are judged, each rule's coverage;
+and the share past its threshold, the share where the static signals are judged, each rule's coverage;
 ``--closed-gate`` first closes gaps of < 10 frames in the moving mask (docs/research/injected.md,
 proposal 2); ``--lag1`` prints the blurred normalised view's change from the previous frame inside the
 stretches and on forward driving (proposal 1).
@@ -87,7 +87,7 @@ def diag(home):
     det = LatrefDetector()
     cfg = det.thresholds
     tub = pipeline.load_tubs([home / "tub"], det.contract, None, progress=False)[0]
-    det.static_baseline_, det.spots_baseline_ = pipeline.fit_still_baselines([tub], cfg.static_window, cfg.spots_own_window)
+    det.static_baseline_, det.spots_baseline_ = pipeline.fit_static_baselines([tub], cfg.static_window, cfg.spots_own_window)
     orig = pipeline._pcc
     pipeline._pcc = lambda frames, pos, d, chunk=8192: np.full(len(pos), 0.9)   # the PCC left out
     try:

@@ -4,7 +4,7 @@
     python benchmarks/joint_film_term.py --out /tmp/latref-bench/quick --z 4.5 5.0
 
 A plastic film moves three of the default's signals at once: sharpness down, brightness (haze)
-and still structure (its creases) up. A weak one moves each by 2-3 of the 4 calibrated sigmas the
+and static structure (its creases) up. A weak one moves each by 2-3 of the 4 calibrated sigmas the
 decision needs, and is missed. This experiment adds to the fused decision one more term, the root
 sum of squares of those three terms below zero (each already in units where -4 is its threshold),
 flagged beyond ``--z``. It is not in the package (docs/research/ says why): the script adds it to

@@ -64,7 +64,7 @@ def all_signals(tub, out, steps, seed):
     if cache.is_file():
         return dict(np.load(cache))
     from donkey_latref.contract import FrameContract
-    from donkey_latref.offline.features import image_signals, still_baselines, usable_groups
+    from donkey_latref.offline.features import image_signals, static_baselines, usable_groups
     from donkey_latref.offline.frame_cache import build_or_load
     from donkey_latref.offline.thresholds import ThresholdConfig
     from donkey_latref.offline.tubs import open_tub, segments, sidecar_dir
@@ -75,7 +75,7 @@ def all_signals(tub, out, steps, seed):
     usable = frames.valid[live]
     groups = usable_groups(segments(index.indexes[live]), usable)
     pos = live[usable]
-    base, spots_base = still_baselines(frames.frames, pos, groups, cfg.static_window, cfg.spots_own_window)
+    base, spots_base = static_baselines(frames.frames, pos, groups, cfg.static_window, cfg.spots_own_window)
     v = image_signals(frames.frames, pos, groups, base, cfg.static_window, spots_window=cfg.spots_own_window,
                       spots_baseline=spots_base)
     z = {}

@@ -83,7 +83,7 @@ def quick_detector(frames, epochs=2, detector=None):
     """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default);
     ``detector``: an unfitted LatrefDetector of another architecture (default: the default's)."""
     from donkey_latref.offline.estimator import LatrefDetector
-    from donkey_latref.offline.features import image_signals, still_baselines
+    from donkey_latref.offline.features import image_signals, static_baselines
     from donkey_latref.offline.pipeline import calibration
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.training import TrainConfig
@@ -93,7 +93,7 @@ def quick_detector(frames, epochs=2, detector=None):
     det.fit(small, progress=False)
     cfg = det.thresholds
     everything, one_segment = np.arange(len(small)), [slice(0, len(small))]
-    det.static_baseline_, det.spots_baseline_ = still_baselines(small, everything, one_segment, cfg.static_window,
+    det.static_baseline_, det.spots_baseline_ = static_baselines(small, everything, one_segment, cfg.static_window,
                                                                 cfg.spots_window)
     raw = image_signals(small, everything, one_segment, det.static_baseline_, cfg.static_window,
                         spots_window=cfg.spots_window, spots_baseline=det.spots_baseline_)

@@ -18,7 +18,7 @@ from sklearn.metrics import roc_auc_score
 from donkey_latref.evaluation.corruptions import random_lens
 from donkey_latref.evaluation.tub_subset import occlusion
 from donkey_latref.offline.estimator import LatrefDetector
-from donkey_latref.offline.features import image_signals, still_baselines
+from donkey_latref.offline.features import image_signals, static_baselines
 from donkey_latref.offline.thresholds import ThresholdConfig, decide
 from donkey_latref.onboard.image_signals import DIRECTIONS, IMAGE_SIGNALS, signed_z
 from donkey_latref.offline.training import TrainConfig
@@ -64,7 +64,7 @@ def main():
              ("pcc+sharpness+brightness", ThresholdConfig(signals=("pcc", "sharpness", "brightness"), window=w)),
              ("pcc+sharpness+static", ThresholdConfig(signals=("pcc", "sharpness", "static"), window=w)),
              ("all four (default)", ThresholdConfig(window=w)),
-             ("all four, still structure at z=4", ThresholdConfig(static_z=4.0, window=w))]
+             ("all four, static structure at z=4", ThresholdConfig(static_z=4.0, window=w))]
     names = ("pcc",) + IMAGE_SIGNALS
     print("| corruption | seed | " + " | ".join("AUROC %s" % n for n in names) + " | "
           + " | ".join(n + " R / P" for n, _ in rules) + " |")
@@ -75,7 +75,7 @@ def main():
             det = LatrefDetector(train=TrainConfig(epochs=args.epochs, seed=seed, references=args.references)).fit(frames, progress=False)
             everything, one_segment = np.arange(len(frames)), [slice(0, len(frames))]
             base = ThresholdConfig()
-            baseline, spots_baseline = still_baselines(frames, everything, one_segment, base.static_window,
+            baseline, spots_baseline = static_baselines(frames, everything, one_segment, base.static_window,
                                                        base.spots_window)
             signals = image_signals(frames, everything, one_segment, baseline, base.static_window,
                                     spots_window=base.spots_window, spots_baseline=spots_baseline)

@@ -1,10 +1,10 @@
-"""Other ways to compute the sharpness and still-structure signals, re-decided on the detection grid.
+"""Other ways to compute the sharpness and static-structure signals, re-decided on the detection grid.
 
     python benchmarks/signal_variants.py --out /tmp/latref-bench/quick
     python benchmarks/signal_variants.py --out /tmp/latref-bench/quick --static-windows 40 100
 
 The weakest plastic film of the grid (strength 0.28, office-plastic-d2's first stretch) moves the
-default's sharpness and still-structure terms to 3.0 of the 4 sigmas the decision needs, and is
+default's sharpness and static-structure terms to 3.0 of the 4 sigmas the decision needs, and is
 missed on every seed (docs/research/). This asks whether either signal, computed another way,
 reaches it without flagging clean frames. Sharpness (log variance of the Laplacian of the gray
 frame, at model size 64x64) against:
@@ -16,7 +16,7 @@ frame, at model size 64x64) against:
   both alike - so it should vary less with the scene than the Laplacian alone;
 * ``fine/coarse``: the Laplacian's log variance minus that of the frame halved (``pyrDown``);
 
-each at model and at camera size; and the still-structure map (``static``) over other windows than
+each at model and at camera size; and the static-structure map (``static``) over other windows than
 the default's 20 frames (with a baseline of that window, fitted on the tub itself). Each variant
 replaces the default's signal in the decision (the same calibration on the tub itself, the same z);
 recall / precision per dataset, draws pooled, and frames flagged on the full shared tubs, as
@@ -73,7 +73,7 @@ def tub_variants(tub_path, workdir, live_length, static_windows):
     out = {k: np.asarray(v) for k, v in out.items()}
     segs = segments(tub.index.indexes[usable])
     for w in static_windows:
-        baseline, _ = pipeline.fit_still_baselines([tub], w, None)
+        baseline, _ = pipeline.fit_static_baselines([tub], w, None)
         out["static@%d" % w] = image_signals(tub.cache.frames, usable, segs, baseline, w, spots=False)["static"]
     if live_length:                     # as pipeline.score_tub lays out a full tub's raw signals
         live = np.flatnonzero(tub.index.live)
@@ -88,7 +88,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
     ap.add_argument("--static-windows", type=int, nargs="*", default=[40, 100],
-                    help="still-map windows to try in place of the default's")
+                    help="static-map windows to try in place of the default's")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):

@@ -1,8 +1,8 @@
-"""The round-spots signal read off still maps of other lengths: what the spots' window trades.
+"""The round-spots signal read off static maps of other lengths: what the spots' window trades.
 
     python benchmarks/spots_window.py --out /tmp/latref-bench/quick --window 20 --spots-z 4 4.5 5
 
-The default reads ``spots`` off a 10-frame still map with a baseline of its own (``spots_window``;
+The default reads ``spots`` off a 10-frame static map with a baseline of its own (``spots_window``;
 the 20-frame static map's +-10-frame time resolution flagged the frames just before and after a
 shower, docs/research/). This recomputes ``spots`` on each grid dataset and full shared tub with
 another window (and a baseline of that window, fitted on the tub itself), re-decides the grid's
@@ -24,7 +24,7 @@ import redecide  # noqa: E402  (the grid's per-dataset signals and clean-tub fit
 
 
 def spots_with_window(tub_path, window, cache_dir, workdir=None, live_length=False):
-    """``spots`` of a tub with a ``window``-frame still map, over its usable frames - or over all its
+    """``spots`` of a tub with a ``window``-frame static map, over its usable frames - or over all its
     live records with NaN where a frame is unusable (``live_length``, the layout of the full-tub fits)."""
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
@@ -50,7 +50,7 @@ def spots_with_window(tub_path, window, cache_dir, workdir=None, live_length=Fal
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
-    ap.add_argument("--window", type=int, default=10, help="frames in the still map the spots are read off")
+    ap.add_argument("--window", type=int, default=10, help="frames in the static map the spots are read off")
     ap.add_argument("--spots-z", type=float, nargs="+", default=[4.0, 4.5, 5.0])
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)

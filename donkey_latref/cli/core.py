@@ -47,7 +47,7 @@ def _add_threshold_args(p):
     g.add_argument("--colour-z", type=positive_float, default=None,
                    help="fused: the z the mean-colour signals (warmth, tint) must cross (default 5; docs/method.md)")
     g.add_argument("--spots-z", type=positive_float, default=None,
-                   help="fused: the z the round still spots (drops on the lens) must cross (default 4; docs/method.md)")
+                   help="fused: the z the round static spots (drops on the lens) must cross (default 4; docs/method.md)")
     g.add_argument("--signal", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signals", default=None, metavar="LIST",

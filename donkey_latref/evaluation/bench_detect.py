@@ -94,7 +94,7 @@ def method_config(method, epochs, seed):
     if method == "cleanvision":
         import cleanvision
         return {"cleanvision": cleanvision.__version__, "thresholds": _rule_config(default_thresholds())}
-    # the still-structure statistics use the fused decision's still windows and centring
+    # the static-structure statistics use the fused decision's static windows and centring
     return {"stats": ["laplacian_var", "contrast", "brightness", "static", "spots"],
             "thresholds": _rule_config(default_thresholds()),
             "static": {k: default_thresholds().to_dict()[k] for k in ("static_window", "static_centred", "spots_window")}}
@@ -285,7 +285,7 @@ def run_stats_cell(ds: Dataset):
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(ds.tub)
     stats = frame_statistics(index.images)
-    stats.update(_still_structure(ds))
+    stats.update(_static_structure(ds))
     thr_cfg = default_thresholds()
     variants, curves = {}, {}
     for name, v in stats.items():
@@ -299,7 +299,7 @@ def run_stats_cell(ds: Dataset):
 
 
 def tub_image_signals(tub_path):
-    """(usable positions, their _index, {every image signal}) of a tub, the still-structure
+    """(usable positions, their _index, {every image signal}) of a tub, the static-structure
     baselines fitted on the tub itself: the CAE-free half of the default's signals."""
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
@@ -307,21 +307,21 @@ def tub_image_signals(tub_path):
     from donkey_latref.offline.tubs import segments
     tub = pipeline.load_tubs([tub_path], FrameContract(), None, progress=False)[0]
     cfg = default_thresholds()
-    baseline, spots_baseline = pipeline.fit_still_baselines([tub], cfg.static_window, cfg.spots_window)
+    baseline, spots_baseline = pipeline.fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
     usable = tub.usable
     indexes = tub.index.indexes[usable]
     return usable, indexes, image_signals(tub.cache.frames, usable, segments(indexes), baseline, cfg.static_window,
                                           spots_window=cfg.spots_window, spots_baseline=spots_baseline)
 
 
-def _still_structure(ds: Dataset):
+def _static_structure(ds: Dataset):
     """{static, spots} of every record, baseline from the tub itself (no CAE needed)."""
     from donkey_latref.offline.tubs import open_tub
-    from donkey_latref.onboard.image_signals import STILL_SIGNALS
+    from donkey_latref.onboard.image_signals import STATIC_SIGNALS
     usable, _, signals = tub_image_signals(ds.tub)
     records = len(open_tub(ds.tub))
     out = {}
-    for name in STILL_SIGNALS:
+    for name in STATIC_SIGNALS:
         out[name] = np.full(records, np.nan)
         out[name][usable] = signals[name]
     return out

@@ -121,11 +121,11 @@ VARIANT_LABEL = {
     "latref-central": "latref default, references among typical frames (`--ref-policy central`)",
     "latref-pcc+sharpness": "latref, fused PCC + sharpness only (previous default)",
     "latref-no-brightness": "latref without the brightness signal",
-    "latref-no-static": "latref without the still-structure maximum (`static`; the spots stay)",
+    "latref-no-static": "latref without the static-structure maximum (`static`; the spots stay)",
     "latref-no-colour": "latref without the mean-colour signals (warmth, tint)",
     "latref-no-spots": "latref without the round-spots signal (drops on the lens)",
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
-    "latref-no-hold": "latref with the still-structure median shrinking at a tub's edges (`hold_edges=()`)",
+    "latref-no-hold": "latref with the static-structure median shrinking at a tub's edges (`hold_edges=()`)",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL-like (loose adaptation): generator PCC, paper threshold",
     "gcl-D": "GCL-like (loose adaptation): discriminator on G's latent, p > 0.5",
@@ -135,8 +135,8 @@ VARIANT_LABEL = {
     "stat:laplacian_var": "diag: Laplacian variance, abs. deviation + label-free threshold",
     "stat:contrast": "diag: contrast, abs. deviation + label-free threshold",
     "stat:brightness": "diag: brightness, abs. deviation + label-free threshold",
-    "stat:static": "diag: still structure (lens), abs. deviation + label-free threshold",
-    "stat:spots": "diag: round still spots (drops), abs. deviation + label-free threshold",
+    "stat:static": "diag: static structure (lens), abs. deviation + label-free threshold",
+    "stat:spots": "diag: round static spots (drops), abs. deviation + label-free threshold",
 }
 
 

@@ -8,7 +8,7 @@ frames' order within a tub.
 
 A saved model is a folder: ``model.pt`` (weights) and ``config.json`` (every
 parameter, the frame contract, the offline threshold, a model id), so any
-model folder can be rebuilt and checked. Beside them, the still-structure
+model folder can be rebuilt and checked. Beside them, the static-structure
 baselines the image signals are judged against (``static_baseline.npy``, and
 ``spots_baseline.npy`` for the spots' own shorter window).
 """
@@ -37,7 +37,7 @@ logger = logging.getLogger(__name__)
 MODEL_FORMAT = "latref-cae"
 MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
-SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own still window's usual map (ThresholdConfig.spots_window)
+SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own static window's usual map (ThresholdConfig.spots_window)
 COMMIT_FILE = ".config.json.commit"            # a save's staged config.json once committed (``save``)
 LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
 
@@ -78,7 +78,7 @@ class LatrefDetector:
                                                          progress=progress, on_epoch=on_epoch)
         self.threshold_ = None
         self.calibration_ = None
-        self.static_baseline_ = None   # the still-structure map of the training tubs (pipeline.fit)
+        self.static_baseline_ = None   # the static-structure map of the training tubs (pipeline.fit)
         self.spots_baseline_ = None    # ... of the spots' own window (None when it is the static window's)
         self.trained_on_ = []
         self.source_size_ = None       # 'WxH' of the training tubs' camera frames (pipeline.fit)
@@ -206,9 +206,9 @@ class LatrefDetector:
                 raise LatrefError("%s: architecture is %dx%d but its frame contract says %dx%d"
                                   % (model_dir, cae.width, cae.height, contract.width, contract.height))
             thr = dict(cfg["thresholds"])
-            # models saved before brightness and still structure joined the fused decision
+            # models saved before brightness and static structure joined the fused decision
             thr.setdefault("signals", LEGACY_FUSED_SIGNALS)
-            # ... and before the spots had a still window of their own and the static median held its edges
+            # ... and before the spots had a static window of their own and the static median held its edges
             thr.setdefault("spots_window", thr.get("static_window", STATIC_WINDOW))
             thr.setdefault("hold_edges", [])
             # ... and before the physical rules: such a model keeps the decision it was saved with
@@ -328,7 +328,7 @@ def _finish_save(model_dir):
 
 
 def _load_map(model_dir, name, cae, files=None, committed=False):
-    """A still-structure baseline saved beside the model, or None; LatrefError if unreadable, mis-sized
+    """A static-structure baseline saved beside the model, or None; LatrefError if unreadable, mis-sized
     or not the one its config.json recorded (``files``: {name: sha1}; a map it does not list is not
     this model's)."""
     path = _saved_file(model_dir, name, committed)

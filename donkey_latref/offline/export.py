@@ -35,7 +35,7 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write, temp_beside
 from donkey_latref.offline.model import batch_pcc
 from donkey_latref.offline.estimator import SPOTS_BASELINE_FILE, STATIC_BASELINE_FILE
-from donkey_latref.onboard.image_signals import encode_map, uses_still_maps
+from donkey_latref.onboard.image_signals import encode_map, uses_static_maps
 from donkey_latref.onboard import runner as meta
 
 logger = logging.getLogger(__name__)
@@ -212,16 +212,16 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                 "latref.thresholds": json.dumps(detector.thresholds.to_dict(), sort_keys=True)}
     if signal == "fused":
         metadata[meta.META_CALIBRATION] = json.dumps(detector.calibration_, sort_keys=True)
-        if uses_still_maps(detector.calibration_):
+        if uses_static_maps(detector.calibration_):
             baseline = getattr(detector, "static_baseline_", None)
             if baseline is None:
-                raise LatrefError("the model's calibration uses the still-structure signal but the model folder has "
+                raise LatrefError("the model's calibration uses the static-structure signal but the model folder has "
                                   "no %s; refit it" % STATIC_BASELINE_FILE)
             metadata[meta.META_STATIC_BASELINE] = encode_map(baseline)
             if "spots" in detector.calibration_ and detector.thresholds.spots_own_window is not None:
                 spots_baseline = getattr(detector, "spots_baseline_", None)
                 if spots_baseline is None:
-                    raise LatrefError("the model's calibration reads the spots off a still window of their own but "
+                    raise LatrefError("the model's calibration reads the spots off a static window of their own but "
                                       "the model folder has no %s; refit it" % SPOTS_BASELINE_FILE)
                 metadata[meta.META_SPOTS_BASELINE] = encode_map(spots_baseline)
     if size:

@@ -1,23 +1,23 @@
-"""The image signals beside the PCC (sharpness, brightness, still structure), over whole tubs.
+"""The image signals beside the PCC (sharpness, brightness, static structure), over whole tubs.
 
 The car computes the very same numbers: both run ``onboard.image_signals``,
 frame by frame in driving order, one extractor per gap-free segment (the
-still-structure signal remembers the last frames, and a gap in ``_index`` is
+static-structure signal remembers the last frames, and a gap in ``_index`` is
 a cut in time). docs/method.md says what each signal catches.
 """
 import numpy as np
 
-from donkey_latref.onboard.image_signals import (IMAGE_SIGNALS, STATIC_WINDOW, STILL_SIGNALS, FrameSignals,
+from donkey_latref.onboard.image_signals import (IMAGE_SIGNALS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals,
                                                  frame_sharpness)
 
-#: at most this many still-structure maps go into the baseline's per-pixel median (32 MB at 64x64)
+#: at most this many static-structure maps go into the baseline's per-pixel median (32 MB at 64x64)
 BASELINE_MAPS = 2000
 
 
 def usable_groups(segments, usable):
     """Slices over the usable records (``usable``: a mask over the live records) that are gap-free in
     time: ``segments`` (of the live records) with the unreadable frames simply left out, so a hole
-    never cuts the still-structure memory or leaves a short segment judged on its own."""
+    never cuts the static-structure memory or leaves a short segment judged on its own."""
     ends = np.cumsum(np.asarray(usable, dtype=np.int64))
     out = []
     for seg in segments:
@@ -65,19 +65,19 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
                   centred=True, static=True, spots=True, spots_window=None, spots_baseline=None):
     """{signal: array over ``positions``} for frames read in order from ``frames`` (a memory map is fine).
 
-    ``segments``: slices of ``positions`` that are gap-free in time; the still-structure
+    ``segments``: slices of ``positions`` that are gap-free in time; the static-structure
     memory restarts at each. NaN where a signal is unknown (no baseline yet).
 
-    ``centred``: the still-structure value of a window of frames belongs to the frame at
+    ``centred``: the static-structure value of a window of frames belongs to the frame at
     its centre, as the offline median filter is centred: offline, frame t gets the value
     the car computes at t + window // 2 (the last frames of a segment keep its last
     value). False gives the car's own trailing values. Measured on the detection grid:
     the same recall, and the flags no longer trail a drop stretch by half a window
     (precision 0.96 -> 1.00 office, 0.89 -> 0.96 tlz; docs/research/).
 
-    ``static``: False skips the still-structure maps (``static`` and ``spots`` all NaN);
+    ``static``: False skips the static-structure maps (``static`` and ``spots`` all NaN);
     ``spots``: False skips only the spots (a model calibrated before they existed);
-    ``spots_window`` / ``spots_baseline``: the spots' own still map (``FrameSignals``), each
+    ``spots_window`` / ``spots_baseline``: the spots' own static map (``FrameSignals``), each
     centred on its own window.
     """
     out = {name: np.full(len(positions), np.nan) for name in IMAGE_SIGNALS}
@@ -93,7 +93,7 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
                     out[name][i] = value
         if centred:
             windows = {"static": static_window, "spots": spots_window or static_window}
-            for name in STILL_SIGNALS:
+            for name in STATIC_SIGNALS:
                 lag = windows[name] // 2
                 if len(idx) > lag:
                     trailing = out[name][idx]
@@ -102,19 +102,19 @@ def image_signals(frames, positions, segments, static_baseline=None, static_wind
 
 
 def static_baseline(frames, positions, segments, static_window=STATIC_WINDOW, max_maps=BASELINE_MAPS):
-    """The track's usual still-structure map: per-pixel median over (a regular sample of) the frames.
+    """The track's usual static-structure map: per-pixel median over (a regular sample of) the frames.
 
     The horizon, the car's bumper and slow far-away scenery are always still; the
     static signal is the excess over this map. A median, so a lens stretch of a few
     percent of the tub does not become part of "usual".
     """
-    return still_baselines(frames, positions, segments, static_window, None, max_maps)[0]
+    return static_baselines(frames, positions, segments, static_window, None, max_maps)[0]
 
 
-def still_baselines(frames, positions, segments, static_window=STATIC_WINDOW, spots_window=None,
+def static_baselines(frames, positions, segments, static_window=STATIC_WINDOW, spots_window=None,
                     max_maps=BASELINE_MAPS):
     """(static baseline, spots baseline) in one pass: ``static_baseline`` for each of the two
-    still windows; the second is None when ``spots_window`` is None or ``static_window``."""
+    static windows; the second is None when ``spots_window`` is None or ``static_window``."""
     step = max(1, int(np.ceil(len(positions) / float(max_maps))))
     own = spots_window is not None and int(spots_window) != int(static_window)
     maps, spot_maps = [], []

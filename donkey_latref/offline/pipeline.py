@@ -18,8 +18,8 @@ from donkey_latref.fsutil import tub_identity
 from donkey_latref.offline import ledger, tagging
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
-from donkey_latref.offline.features import image_signals, motion_signals, still_baselines, usable_groups
-from donkey_latref.onboard.image_signals import STILL_SIGNALS, uses_still_maps
+from donkey_latref.offline.features import image_signals, motion_signals, static_baselines, usable_groups
+from donkey_latref.onboard.image_signals import STATIC_SIGNALS, uses_static_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tubs import SIDECAR, TubIndex, open_tub, segments, sidecar_dir, unique_tubs
 
@@ -170,8 +170,8 @@ def fit(paths, detector: LatrefDetector, workdir=None, progress=True):
     detector.trained_on_ = [str(t.index.path) for t in tubs]
     detector.source_size_ = camera_size(tubs)
     cfg = detector.thresholds
-    if uses_still_maps(cfg.image_signals):
-        detector.static_baseline_, detector.spots_baseline_ = fit_still_baselines(
+    if uses_static_maps(cfg.image_signals):
+        detector.static_baseline_, detector.spots_baseline_ = fit_static_baselines(
             tubs, cfg.static_window, cfg.spots_own_window)
     # The offline threshold that travels with the model to the car: the median of the
     # per-tub thresholds of the training tubs.
@@ -198,12 +198,12 @@ def score_tub(tub: LoadedTub, detector: LatrefDetector) -> TubResult:
     raw["pcc"][usable_mask] = _pcc(tub.cache.frames, usable, detector)
     raw_images = {}
     if cfg.image_signals:
-        use_static = uses_still_maps(cfg.image_signals)
+        use_static = uses_static_maps(cfg.image_signals)
         baseline = getattr(detector, "static_baseline_", None) if use_static else None
         own_spots = cfg.spots_own_window is not None
         spots_baseline = getattr(detector, "spots_baseline_", None) if own_spots else None
         if use_static and (baseline is None or (own_spots and spots_baseline is None)):
-            raise LatrefError("this model has no still-structure baseline (fitted before the static signal or the "
+            raise LatrefError("this model has no static-structure baseline (fitted before the static signal or the "
                               "spots' own window, or saved without it); refit it, or score with --signals without "
                               "static and spots")
         values = image_signals(tub.cache.frames, usable, groups, baseline,
@@ -234,13 +234,13 @@ def driven_throttles(index: TubIndex):
     return np.asarray(index.throttles if t is None else t, dtype=np.float64)
 
 
-def fit_still_baselines(tubs: List[LoadedTub], static_window, spots_window=None):
-    """(static, spots) still-structure baselines over the usable frames of the training tubs, in
-    driving order; the spots' is None when they share the static window (``features.still_baselines``)."""
+def fit_static_baselines(tubs: List[LoadedTub], static_window, spots_window=None):
+    """(static, spots) static-structure baselines over the usable frames of the training tubs, in
+    driving order; the spots' is None when they share the static window (``features.static_baselines``)."""
     pairs = []
     for t in tubs:
         usable = t.usable
-        pair = still_baselines(t.cache.frames, usable, segments(t.index.indexes[usable]), static_window, spots_window)
+        pair = static_baselines(t.cache.frames, usable, segments(t.index.indexes[usable]), static_window, spots_window)
         if pair[0] is not None:
             pairs.append(pair)
     if not pairs:
@@ -312,13 +312,13 @@ def calibration(results, cfg, kept=None):
            "pcc": stats([r.smoothed for r in results], "pcc", cfg.z_for("pcc"))}
     for name in cfg.image_signals:
         st = stats([r.signals[name] for r in results], name, cfg.z_for(name))
-        if not np.isfinite(st["median"]):   # e.g. spots on tubs whose segments never fill the still window
+        if not np.isfinite(st["median"]):   # e.g. spots on tubs whose segments never fill the static window
             logger.warning("no %s value on the training tubs: the model's calibration leaves it out", name)
             continue
         out[name] = st
-    for name in STILL_SIGNALS:
+    for name in STATIC_SIGNALS:
         if name in out:
-            out[name]["window"] = cfg.still_window(name)
+            out[name]["window"] = cfg.map_window(name)
     driving = [r.rules for r in results if getattr(r, "rules", None) is not None]
     if cfg.active_rules and driving:
         out["driving"] = driving_calibration(driving, cfg, [len(r.indexes) for r in results

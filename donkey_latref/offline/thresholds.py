@@ -5,7 +5,7 @@ flags frames whose smoothed PCC is below median(smoothed) - 0.05. The filter
 here is centred (offsets -W/2 .. W/2-1) and shrinks at the edges of a segment
 (the median of the frames that exist), so the first and last seconds of a tub
 are judged on real frames, not on padding - except for the signals in
-``ThresholdConfig.hold_edges`` (the still structure), whose edge frames take
+``ThresholdConfig.hold_edges`` (the static structure), whose edge frames take
 the median of the nearest full window. Segments never mix: two tubs, or two
 sides of a gap in ``_index``, are smoothed apart.
 """
@@ -15,7 +15,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from donkey_latref.onboard import driving
-from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW, STILL_SIGNALS
+from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW, STATIC_SIGNALS
 
 MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals, by default (docs/method.md: what each one catches)
@@ -40,15 +40,15 @@ class ThresholdConfig:
     signals: tuple = FUSED_SIGNALS   # fused: which signals (onboard.image_signals.DIRECTIONS)
     sharpness_floor: float = 0.1   # fused: smallest drop of log Laplacian variance that can flag (x1.1 blur)
     brightness_floor: float = 2.0  # fused: smallest change of mean gray level (0-255) that can flag
-    static_floor: float = 0.02     # fused: smallest rise of the still-structure signal that can flag
+    static_floor: float = 0.02     # fused: smallest rise of the static-structure signal that can flag
     colour_floor: float = 2.0      # fused: smallest change of warmth or tint (0-255 levels) that can flag
     colour_z: float = 5.0          # fused: the z warmth and tint must cross (a track's colours drift with light)
-    static_window: int = STATIC_WINDOW  # fused: frames in the still-structure running mean
-    static_centred: bool = True    # fused, offline: a window's still-structure value belongs to its centre frame
-    static_z: float = 3.5          # fused: the z still structure must cross (one-sided and calm on clean tubs)
-    spots_z: float = 4.0           # fused: the z the round still spots (drops on the lens) must cross
+    static_window: int = STATIC_WINDOW  # fused: frames in the static-structure running mean
+    static_centred: bool = True    # fused, offline: a window's static-structure value belongs to its centre frame
+    static_z: float = 3.5          # fused: the z static structure must cross (one-sided and calm on clean tubs)
+    spots_z: float = 4.0           # fused: the z the round static spots (drops on the lens) must cross
     spots_floor: float = 0.04      # fused: smallest rise of the spots signal that can flag (clean tubs: <= 0.04)
-    spots_window: int = SPOTS_WINDOW  # fused: frames in the still map the spots are read off (its own baseline)
+    spots_window: int = SPOTS_WINDOW  # fused: frames in the static map the spots are read off (its own baseline)
     hold_edges: tuple = ("static",)   # fused, offline: these signals' median holds its nearest full window at a
                                       # segment's edges (docs/method.md: a cut window weighs a bump there double)
     pcc_z: float = 7.0             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
@@ -66,7 +66,7 @@ class ThresholdConfig:
     stop_share: float = driving.DEFAULTS["stop_share"]       # rules: |throttle| below this share of the tub's
     #                                                          driving throttle is no command
     stop_frames: int = driving.DEFAULTS["stop_frames"]       # rules: ... for this many frames: not driving
-    moving_share: float = driving.DEFAULTS["moving_share"]   # still structure is judged only where the view
+    moving_share: float = driving.DEFAULTS["moving_share"]   # static structure is judged only where the view
     #                                                          moves at least this share of the driving progress
     settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... and not within this many frames after a rule's run
 
@@ -153,14 +153,14 @@ class ThresholdConfig:
 
     @property
     def spots_own_window(self):
-        """The spots' own still window when the decision reads them off a map of their own
+        """The spots' own static window when the decision reads them off a map of their own
         (with a baseline of its own), else None (no spots, or they share the static map)."""
         if "spots" in self.image_signals and self.spots_window != self.static_window:
             return self.spots_window
         return None
 
-    def still_window(self, name):
-        """Frames in the still map signal ``name`` ("static" or "spots") is read off."""
+    def map_window(self, name):
+        """Frames in the static map signal ``name`` ("static" or "spots") is read off."""
         return {"static": self.static_window, "spots": self.spots_window}[name]
 
     def short_z_for(self, name):
@@ -243,7 +243,7 @@ def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
     z robust sigmas off the tub's typical value, the way corruption moves it: sharpness catches
     what reconstructs *too well* (film, haze, blur, a wall close-up), brightness a view filled
     by a wall or a hand, warmth and tint a view of another colour (a wooden or brick wall as bright as
-    the floor), still structure drops on the lens, PCC what the CAE cannot reconstruct.
+    the floor), static structure drops on the lens, PCC what the CAE cannot reconstruct.
     """
     out = {}
     for name, curve in curves.items():
@@ -306,9 +306,9 @@ def threshold(smoothed, cfg: ThresholdConfig):
     return med - max(cfg.margin_floor, cfg.z_for("pcc") * sigma)
 
 
-def _unjudged_still(terms, judged):
-    """Blank the still-structure terms where the view did not move over the smoothing window."""
-    for name in STILL_SIGNALS:
+def _unjudged_static(terms, judged):
+    """Blank the static-structure terms where the view did not move over the smoothing window."""
+    for name in STATIC_SIGNALS:
         if name in terms:
             terms[name] = np.where(judged, terms[name], np.nan)
 
@@ -331,7 +331,7 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
                  "profile": profile.to_dict() if profile else None, "progress": typical}
         # lens-attached structure is told from the scene only while the scene moves: a car that
-        # stands still or creeps sees a still world, which the rules judge. A still-structure
+        # stands still or creeps sees a still world, which the rules judge. A static-structure
         # term may flag a frame only where the view moved over its whole smoothing window.
         # a one-record blip (a throttle twitch, a jolt) does not mean the car stood: close it first
         judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments)
@@ -348,7 +348,7 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
             terms.update(("%s@%d" % (k, cfg.short_window), v)     # "pcc@20": the 20-frame scale
                          for k, v in fused_terms(short, cfg, cfg.short_z_for).items())
         if judged is not None:
-            _unjudged_still(terms, judged)
+            _unjudged_static(terms, judged)
         names = list(terms)
         stacked = np.vstack([terms[n] for n in names])
         decision = np.fmin.reduce(stacked, axis=0)
@@ -360,7 +360,7 @@ def decide(raw, segments, cfg: ThresholdConfig, actions=None):
             # each run's extent is read off shorter medians (less smear) of the signal that decided it
             near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg)
             if judged is not None:
-                _unjudged_still(near, judged)       # a run never grows into frames where the view stood
+                _unjudged_static(near, judged)       # a run never grows into frames where the view stood
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by)
     if rules is not None:
         named = driving.name_frames(rules["masks"], len(flags))

@@ -8,7 +8,7 @@ stored in the model - the same decision as offline (``signal``):
 * ``"pcc"``: median PCC < the offline threshold;
 * ``"fused"`` (latref's offline default): the median PCC, or the median of
   any image signal the model was calibrated with (sharpness, brightness,
-  still structure on the lens and its round spots, warmth and tint; ``image_signals``), is more than z robust
+  static structure on the lens and its round spots, warmth and tint; ``image_signals``), is more than z robust
   sigmas off its median over the training tubs, in the direction that
   corruption moves it; plus a 1-second scale for short crashes.
 
@@ -37,8 +37,8 @@ import time
 import numpy as np
 
 from donkey_latref.onboard.driving import LiveRules
-from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STILL_SIGNALS, FrameSignals, decode_map,
-                                                 signed_z, uses_still_maps)
+from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals, decode_map,
+                                                 signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
                                           META_SPOTS_BASELINE, META_STATIC_BASELINE, META_WINDOW, OnboardModelError,
                                           OnnxRunner)
@@ -92,7 +92,7 @@ SIGNALS = ("pcc", "fused")
 def _scale_signals(calibration, names, z):
     """{name: (median, sigma, direction, z)} for the signals of ``names`` that ``calibration`` has;
     a signal's own "z" replaces the scale's (`latref fit` stores one per signal; older models only
-    for still structure)."""
+    for static structure)."""
     out = {}
     for name in names:
         if name not in calibration:
@@ -212,7 +212,7 @@ class LiveDecision(object):
 
     def push(self, values, unjudged=()):
         """Add one scored frame's signals; returns the decision (bool) or None before ``min_frames``.
-        ``unjudged``: signals that may not flag this frame (still structure while the view stands)."""
+        ``unjudged``: signals that may not flag this frame (static structure while the view stands)."""
         bad = self._long.push(values, unjudged)
         if self._short is not None:
             bad = self._short.push(values, unjudged) or bad
@@ -286,7 +286,7 @@ class AnomalyDetector(object):
     (``onboard.driving``) run live: a frozen camera sets ``latref/anomaly``; the throttle rules
     (stuck, reversing, not driving) are only reported (``last_rule``) because the guard, which acts on
     ``latref/anomaly``, changes the very throttle they read - the offline scores judge them for
-    ``donkey train``. The throttle also tells the still-structure signals when the car moves; without
+    ``donkey train``. The throttle also tells the static-structure signals when the car moves; without
     it a frame is judged as in a tub without throttle. In ``run_threaded`` mode the inference runs
     in ``update()``'s thread and the loop gets the latest finished result, so a
     slow board never stalls the drive loop (the result may then be a frame
@@ -369,15 +369,15 @@ class AnomalyDetector(object):
                     if self._decision.image_signals else "", self.min_frames)
 
     def _frame_signals(self, model_path, meta):
-        """The image-signal extractor, with the still-structure baselines the model was fitted with.
+        """The image-signal extractor, with the static-structure baselines the model was fitted with.
 
-        The spots have a still window and baseline of their own when the export carries one
+        The spots have a static window and baseline of their own when the export carries one
         (``latref.spots_baseline``); models exported before read them off the static map."""
         wanted = self._decision.image_signals
-        still = uses_still_maps(wanted)
+        use_static = uses_static_maps(wanted)
         baseline = spots_baseline = spots_window = None
         static_window = STATIC_WINDOW
-        if still:
+        if use_static:
             try:
                 cal = self.calibration
                 spots_window = int(cal["spots"]["window"]) if "spots" in wanted else None
@@ -387,10 +387,10 @@ class AnomalyDetector(object):
                 baseline = decode_map(meta.get(META_STATIC_BASELINE, ""))
                 spots_baseline = decode_map(meta[META_SPOTS_BASELINE]) if own else None
             except (ValueError, KeyError, TypeError):
-                raise OnboardModelError("%s: its calibration uses the still-structure signals but the model has no "
-                                        "readable %s / still windows; re-export it" % (model_path, META_STATIC_BASELINE))
+                raise OnboardModelError("%s: its calibration uses the static-structure signals but the model has no "
+                                        "readable %s / static windows; re-export it" % (model_path, META_STATIC_BASELINE))
             if spots_window is not None and not own and spots_window != static_window:
-                raise OnboardModelError("%s: its spots are calibrated on a %d-frame still map of their own but the "
+                raise OnboardModelError("%s: its spots are calibrated on a %d-frame static map of their own but the "
                                         "model has no %s; re-export it, or leave spots out of LATREF_SIGNALS"
                                         % (model_path, spots_window, META_SPOTS_BASELINE))
             for name, m in ((META_STATIC_BASELINE, baseline), (META_SPOTS_BASELINE, spots_baseline)):
@@ -399,7 +399,7 @@ class AnomalyDetector(object):
                                             % ((model_path, name) + m.shape + (self.contract.height,
                                                                                self.contract.width)))
         try:
-            return FrameSignals(static_baseline=baseline, static_window=static_window, static=still,
+            return FrameSignals(static_baseline=baseline, static_window=static_window, static=use_static,
                                 spots="spots" in wanted, spots_window=spots_window, spots_baseline=spots_baseline)
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
@@ -500,7 +500,7 @@ class AnomalyDetector(object):
                 throttle = None        # a controller that sends something else: the throttle rules wait
             rule, judged = self._rules.push(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY), throttle)
         self.last_rule = rule
-        anomaly = self._decision.push(values, () if judged else STILL_SIGNALS)
+        anomaly = self._decision.push(values, () if judged else STATIC_SIGNALS)
         if rule == "frozen" and anomaly is not None:
             # only the rule that reads no throttle joins latref/anomaly: the guard acts on that key and
             # changes the throttle the other rules read (a zeroed throttle is "not driving" - a latch)

@@ -18,7 +18,7 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
   throttle) for ``stop_frames`` frames: the car stands, is carried or sits on a desk.
 
-The still-structure signals (drops, dirt on the lens) need a scene that moves: they are
+The static-structure signals (drops, dirt on the lens) need a scene that moves: they are
 judged only where the view moves (``moving_share`` of the driving progress, over their whole
 window) and not within ``settle_frames`` after a rule's run (a car setting off creeps).
 
@@ -164,7 +164,7 @@ def running_median(values, window, segments):
 
 def steady(moving, window, segments):
     """``moving`` eroded by a centred window of ``window`` frames per segment: the frames whose
-    whole still-structure window moved (a map over frames that stood still reads the world as still)."""
+    whole static-structure window moved (a map over frames that stood still reads the world as still)."""
     out = np.zeros(len(moving), dtype=bool)
     before = window // 2
     for seg in segments:
@@ -230,7 +230,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
         moving = fwd & (smooth >= p["moving_share"] * typical)
     for rule in active:
         moving &= ~masks[rule]
-        # a car setting off again creeps for a while: its still map reads the slow world as still
+        # a car setting off again creeps for a while: its static map reads the slow world as still
         for seg in segments:
             for a, b in runs(masks[rule][seg]):
                 moving[seg.start + b:min(seg.start + b + p["settle_frames"], seg.stop)] = False
@@ -252,7 +252,7 @@ class LiveRules(object):
 
     Trailing: a rule flags once its condition has held for its frames (the offline decision,
     which sees the whole run, also flags its first frames). ``push`` returns the rule that
-    holds ("" for none) and whether the still-structure signals may be judged on this frame
+    holds ("" for none) and whether the static-structure signals may be judged on this frame
     (the view has moved for the whole smoothing window and no rule ran in the last
     ``settle_frames``).
     """
@@ -280,7 +280,7 @@ class LiveRules(object):
 
     def push(self, gray, throttle=None):
         """One frame: its uint8 gray image at model size and the throttle that drove the car (None:
-        not known) -> (rule or "", still structure judged)."""
+        not known) -> (rule or "", static structure judged)."""
         p = self.params
         gray = np.asarray(gray, dtype=np.uint8)
         same = self._prev is not None and gray_motion(self._prev, gray) < FROZEN_DIFF

@@ -16,7 +16,7 @@ What the autoencoder's PCC misses (docs/research/ has the numbers):
 * ``static`` - structure that stays put while the scene moves. Drops and dirt
   sit on the lens: over the last ``window`` frames the scene's edges smear out
   but theirs do not. Per pixel, |Laplacian of the mean frame| / mean
-  |Laplacian| is about 1 for still structure and small for moving structure;
+  |Laplacian| is about 1 for static structure and small for moving structure;
   minus the track's usual map (``baseline``, learned by ``latref fit``: the
   horizon and the car's own bumper are always still), box-blurred 3x3, the
   frame's maximum is the signal. Raindrops that barely change the global PCC
@@ -29,7 +29,7 @@ What the autoencoder's PCC misses (docs/research/ has the numbers):
   the larger eigenvalue of its Hessian at sigma 2.5 pixels, scale-normalised:
   large only where the map peaks in every direction, about 0 along a line),
   averaged over the frame's top 2% of pixels, counts several drops at once.
-  It lifts the still-structure z of faint or fast-sliding drops from 1.7-3.4
+  It lifts the static-structure z of faint or fast-sliding drops from 1.7-3.4
   to 8-14 on the detection grid (docs/research/). It is read off a map of its
   own over the last ``SPOTS_WINDOW`` (10) frames, with a baseline of that
   window: half the 20-frame map's time resolution, so the frames beside a
@@ -52,8 +52,8 @@ import numpy as np
 DIRECTIONS = {"pcc": "low", "sharpness": "low", "brightness": "both", "static": "high", "warmth": "both",
               "tint": "both", "spots": "high"}
 IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint", "spots")
-#: the signals read off the still-structure map: they need its baseline and window
-STILL_SIGNALS = ("static", "spots")
+#: the signals read off the static-structure map: they need its baseline and window
+STATIC_SIGNALS = ("static", "spots")
 STATIC_WINDOW = 20   # frames (1 s at 20 Hz): long enough for the scene to move, short enough to react
 SPOTS_WINDOW = 10    # frames in the map the spots are read off: drops are round in half a second too
 STATIC_EPS = 2.0     # gray levels per pixel: keeps flat, textureless regions from reading as "still"
@@ -61,9 +61,9 @@ SPOT_SIGMA = 2.5     # pixels at model size: the scale of the blob measure (drop
 SPOT_SHARE = 0.02    # the share of the frame's pixels whose blob measure is averaged
 
 
-def uses_still_maps(names):
-    """Whether a decision on ``names`` needs the still-structure maps (and so a baseline)."""
-    return any(n in STILL_SIGNALS for n in names)
+def uses_static_maps(names):
+    """Whether a decision on ``names`` needs the static-structure maps (and so a baseline)."""
+    return any(n in STATIC_SIGNALS for n in names)
 
 
 def _gray_and_laplacian(small_u8):
@@ -94,7 +94,7 @@ def signed_z(value, median, sigma, direction):
 
 
 class StaticStructure(object):
-    """Running ratio map of still structure over the last ``window`` frames (see the module docstring).
+    """Running ratio map of static structure over the last ``window`` frames (see the module docstring).
 
     The Laplacian is linear, so the Laplacian of the mean frame is the mean of
     the frames' Laplacians: the ring keeps each frame's signed and absolute
@@ -111,7 +111,7 @@ class StaticStructure(object):
     def __init__(self, window=STATIC_WINDOW, eps=STATIC_EPS, baseline=None, spots_window=None, spots_baseline=None):
         spots_window = window if spots_window is None else spots_window
         if int(window) < 2 or int(spots_window) < 2:
-            raise ValueError("the still-structure maps need windows of >= 2 frames, got %r and %r"
+            raise ValueError("the static-structure maps need windows of >= 2 frames, got %r and %r"
                              % (window, spots_window))
         self.window = int(window)
         self.spots_window = int(spots_window)
@@ -259,10 +259,10 @@ class FrameSignals(object):
     """sharpness, brightness, static, warmth, tint and spots of each frame of one camera stream, in order.
 
     Args:
-        static_baseline: the track's usual still-structure map (from ``latref fit``);
+        static_baseline: the track's usual static-structure map (from ``latref fit``);
             None leaves ``static`` NaN (unknown), and ``spots`` too when they share a window.
         static_window: frames in the static signal's running mean.
-        static: False skips the still-structure maps (``static`` and ``spots`` are then
+        static: False skips the static-structure maps (``static`` and ``spots`` are then
             NaN), for a decision that does not use them - they are most of the per-frame cost.
         spots: False skips the blob measure alone (``spots`` NaN), for a model calibrated
             before it existed.
@@ -282,7 +282,7 @@ class FrameSignals(object):
 
     @property
     def last_spots_map(self):
-        """The last frame's map of the spots window (the still map itself when the windows are the same)."""
+        """The last frame's map of the spots window (the static map itself when the windows are the same)."""
         return None if self.static is None or self.last_ratio_map is None else self.static.spots_map
 
     def __call__(self, small_u8):

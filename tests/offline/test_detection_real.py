@@ -48,7 +48,7 @@ def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
 
 
 @needs_shared
-def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
+def test_static_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     """Drops barely move the PCC or the sharpness of a frame; they stay put while the scene moves."""
     from donkey_latref.evaluation.corruptions import Raindrops
     a, b = 400, 530
@@ -64,7 +64,7 @@ def test_still_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     assert "static_smoothed" in signals.dtype.names
     import json
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
-    still = {"static", "spots"}                    # the two signals read off the still-structure map
+    still = {"static", "spots"}                    # the two signals read off the static-structure map
     assert set(by["spans"]) <= still and max(by["frames"], key=by["frames"].get) in still
     r_without, _, _ = clean_and_count(tub, a, b, "--epochs", "2", "--signals", "pcc,sharpness,brightness")
     assert r_without < 0.1

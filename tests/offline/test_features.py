@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 
 from donkey_latref.contract import FrameContract
-from donkey_latref.offline.features import image_signals, static_baseline, still_baselines
+from donkey_latref.offline.features import image_signals, static_baseline, static_baselines
 from donkey_latref.onboard.image_signals import FrameSignals
 from shared_tubs import OFFICE, needs_shared
 
@@ -15,7 +15,7 @@ def _frames(n):
 
 
 @needs_shared
-def test_each_gap_free_segment_restarts_the_still_structure_memory_as_the_car_does():
+def test_each_gap_free_segment_restarts_the_static_structure_memory_as_the_car_does():
     frames = _frames(120)
     positions = np.arange(len(frames))
     segs = [slice(0, 70), slice(70, 120)]                    # a cut in time (deleted records) after frame 69
@@ -30,7 +30,7 @@ def test_each_gap_free_segment_restarts_the_still_structure_memory_as_the_car_do
         spots = got["spots"][seg]
         assert np.isnan(spots[:window - 1]).all() and np.isfinite(spots[window - 1:]).all()   # full window only
     centred = image_signals(frames, positions, segs, base, window)
-    for name in ("static", "spots"):                                                 # both read the still map
+    for name in ("static", "spots"):                                                 # both read the static map
         np.testing.assert_array_equal(centred[name][:60], got[name][10:70])          # value moves to the centre
         assert np.all(centred[name][60:70] == got[name][69])                         # segment end keeps its last
     no_spots = image_signals(frames, positions, segs, base, window, spots=False)
@@ -43,14 +43,14 @@ def test_each_gap_free_segment_restarts_the_still_structure_memory_as_the_car_do
 
 @needs_shared
 def test_the_spots_own_window_has_its_own_baseline_and_centre():
-    """still_baselines fits both maps in one pass (each equal to a pass of its own); the spots of a
+    """static_baselines fits both maps in one pass (each equal to a pass of its own); the spots of a
     10-frame map are centred by 5 frames, the static signal by 10, each as the car computes it."""
     frames = _frames(120)
     positions, segs = np.arange(len(frames)), [slice(0, 70), slice(70, 120)]
-    base20, base10 = still_baselines(frames, positions, segs, 20, 10)
+    base20, base10 = static_baselines(frames, positions, segs, 20, 10)
     np.testing.assert_array_equal(base20, static_baseline(frames, positions, segs, 20))
     np.testing.assert_array_equal(base10, static_baseline(frames, positions, segs, 10))
-    assert still_baselines(frames, positions, segs, 20, 20)[1] is None      # one window: one map
+    assert static_baselines(frames, positions, segs, 20, 20)[1] is None      # one window: one map
     trailing = image_signals(frames, positions, segs, base20, 20, centred=False, spots_window=10,
                              spots_baseline=base10)
     for seg in segs:

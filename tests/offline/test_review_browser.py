@@ -358,7 +358,7 @@ def test_several_tubs_switch_by_number_key(scored_tub, office_300, tmp_path, bro
         press(browser, "2")
         wait(browser, lambda d: listed(d) == [(100, 119, "")])
         assert "second" in browser.find_element(By.ID, "tubinfo").text
-        assert browser.find_element(By.ID, "reason").text.startswith("Round still spots sit on the lens")
+        assert browser.find_element(By.ID, "reason").text.startswith("Round static spots sit on the lens")
         press(browser, "d")
         wait(browser, lambda d: listed(d) == [(100, 119, "delete")])
         press(browser, "1")

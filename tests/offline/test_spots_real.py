@@ -1,17 +1,17 @@
-"""The round-spots signal on a real tub: a faint shower of drops that the still-structure maximum misses."""
+"""The round-spots signal on a real tub: a faint shower of drops that the static-structure maximum misses."""
 import numpy as np
 
 from shared_tubs import OFFICE, needs_shared
 
 
 @needs_shared
-def test_round_spots_catch_a_faint_shower_the_still_maximum_misses():
+def test_round_spots_catch_a_faint_shower_the_static_maximum_misses():
     """One of the detection grid's missed stretches (office-raindrop-d4, 4.9% of the frame changed):
-    19 small drops, none of them the frame's most still structure; together they are many round spots."""
+    19 small drops, none of them the frame's most static structure; together they are many round spots."""
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.evaluation.corruptions import Raindrops
-    from donkey_latref.offline.features import image_signals, still_baselines
+    from donkey_latref.offline.features import image_signals, static_baselines
     from donkey_latref.offline.thresholds import ThresholdConfig, centred_median, robust_z
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(OFFICE)
@@ -26,7 +26,7 @@ def test_round_spots_catch_a_faint_shower_the_still_maximum_misses():
     frames = np.stack(frames)
     positions, segment = np.arange(n), [slice(0, n)]
     cfg = ThresholdConfig()                                           # the default: spots off their own 10 frames
-    baseline, spots_baseline = still_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
+    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
     signals = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
                             spots_baseline=spots_baseline)
     z = {name: -robust_z(centred_median(signals[name], cfg.window), 0.0, "high") for name in ("static", "spots")}
@@ -40,7 +40,7 @@ def test_round_spots_catch_a_faint_shower_the_still_maximum_misses():
 
 @needs_shared
 def test_the_static_median_holds_its_last_full_window_where_a_tub_is_cut():
-    """The office tub cut at live frame 10,680 (the end of a detection-grid subset): the still structure
+    """The office tub cut at live frame 10,680 (the end of a detection-grid subset): the static structure
     rises naturally over its last two seconds. The shrinking median there sees them as half its window and
     flags 27 clean frames; held at the last full window (the default), it flags none."""
     import cv2

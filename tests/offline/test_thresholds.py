@@ -81,7 +81,7 @@ def test_fused_decision_catches_blur_and_short_crashes_that_pcc_alone_misses():
 
 
 def test_fused_signals_are_judged_the_way_corruption_moves_them():
-    """brightness flags either way (a dark wall, a bright glare); still structure only when it rises;
+    """brightness flags either way (a dark wall, a bright glare); static structure only when it rises;
     a wall as bright as the floor but of another colour on warmth or tint."""
     from donkey_latref.offline.thresholds import decide
     rng = np.random.RandomState(1)
@@ -92,7 +92,7 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     raw["brightness"][400:600] -= 40     # a dark wall fills the view
     raw["brightness"][1000:1200] += 40   # glare
     raw["static"][1600:1800] += 0.3      # drops sit on the lens
-    raw["static"][2200:2400] -= 0.3      # *less* still structure than usual is not a lens problem
+    raw["static"][2200:2400] -= 0.3      # *less* static structure than usual is not a lens problem
     raw["spots"][2200:2400] -= 0.1       # nor fewer round spots
     raw["warmth"][2500:2700] += 30       # a wooden wall, as bright as the floor
     raw["warmth"][2850:2950] += 1.0      # a little warmer light, half colour_floor: does not flag
@@ -190,8 +190,8 @@ def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs(
         ThresholdConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
 
 
-def test_round_spots_flag_a_shower_the_still_maximum_does_not_see():
-    """A shower of small drops: the still-structure maximum hardly moves, the round spots do."""
+def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
+    """A shower of small drops: the static-structure maximum hardly moves, the round spots do."""
     from donkey_latref.offline.thresholds import decide
     rng = np.random.RandomState(2)
     n = 2000
@@ -225,7 +225,7 @@ def test_each_signal_z_is_a_command_line_option():
 
 
 def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibration(caplog):
-    """Spots need a full 20-frame still window: tubs cut into shorter segments give none, and a NaN
+    """Spots need a full 20-frame static window: tubs cut into shorter segments give none, and a NaN
     calibration would make the car refuse the model."""
     from donkey_latref.offline.pipeline import calibration
     from donkey_latref.onboard.detector import LiveDecision

@@ -55,7 +55,7 @@ def test_a_view_that_stops_moving_while_driven_is_stuck_and_a_standing_car_is_no
     assert runs(masks["not_driving"]) == [(400, 440)]
     assert not masks["stuck"][300:315].any()
     assert not moving[200:240].any() and moving[100:150].all()
-    assert not moving[240:290].any()                # settling after a stuck run: still maps not judged
+    assert not moving[240:290].any()                # settling after a stuck run: static maps not judged
 
 
 def test_a_tub_without_throttle_keeps_the_frozen_and_still_view_rules_only():
@@ -105,7 +105,7 @@ def test_live_rules_flag_a_frozen_camera_and_a_stuck_car_frame_by_frame():
     rules = [r for r, _ in out]
     assert set(rules[64:90]) == {"frozen"} and "frozen" not in rules[:60] + rules[91:]
     assert set(rules[150:160]) == {"stuck"} and "stuck" not in rules[:140]    # 20 frames of standing, and the lag
-    assert not any(j for _, j in out[120:200])              # still maps not judged while / after it stands
+    assert not any(j for _, j in out[120:200])              # static maps not judged while / after it stands
     assert any(j for _, j in out[30:60])
     live.clear()
     assert live.push(base[:, :64], 0.4) == ("", False)         # cleared: no frame of the stuck run is left
@@ -117,7 +117,7 @@ def _travelling(t, base):
 
 def test_live_rules_read_the_throttle_the_tub_taught_them():
     """Reverse and released throttle on a car whose forward is negative; without a throttle the
-    frame is judged as in a tub without one (still structure judged once the view has travelled)."""
+    frame is judged as in a tub without one (static structure judged once the view has travelled)."""
     rng = np.random.RandomState(1)
     base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
     cal = {"rules": list(driving.RULES), "params": {"settle_frames": 0}, "profile": {"sign": -1.0, "typical": 0.8},

@@ -104,7 +104,7 @@ def test_export_refuses_a_model_without_threshold(small_tub, tmp_path):
 
 
 def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
-    """A model folder keeps its still-structure baseline; one saved before it (PCC + sharpness) still
+    """A model folder keeps its static-structure baseline; one saved before it (PCC + sharpness) still
     loads, scores and exports with the decision it was fitted with."""
     import shutil
     from donkey_latref.offline.estimator import LatrefDetector

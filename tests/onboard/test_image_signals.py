@@ -33,7 +33,7 @@ def test_running_sums_equal_a_recomputation_from_scratch(real_frames):
     np.testing.assert_allclose(last, expect, atol=1e-4)
 
 
-def test_still_structure_rises_where_something_sits_on_the_lens(real_frames):
+def test_static_structure_rises_where_something_sits_on_the_lens(real_frames):
     frames = _drive(real_frames)
     dirty = []
     for f in frames:                                 # a fixed dark ring with a glint: a drop's outline
@@ -82,7 +82,7 @@ def test_map_codec_round_trips_and_refuses_junk():
 
 
 def test_spot_measure_sees_round_spots_not_lines():
-    """The blob measure behind ``spots``: a few discs of still structure count, a line as bright does not."""
+    """The blob measure behind ``spots``: a few discs of static structure count, a line as bright does not."""
     from donkey_latref.onboard.image_signals import spot_measure
     empty = np.zeros((64, 64), np.float32)
     line, spots = empty.copy(), empty.copy()

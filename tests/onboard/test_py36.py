@@ -52,7 +52,7 @@ def _python36():
 
 def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, real_frames, tmp_path):
     exe = _python36()
-    frames = np.stack(real_frames[:24])         # > the 20-frame still window: spots is a number
+    frames = np.stack(real_frames[:24])         # > the 20-frame static window: spots is a number
     np.save(str(tmp_path / "frames.npy"), frames)
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.run([exe, "-c", SCRIPT, str(detector_onnx), str(pilot_onnx), str(tmp_path / "frames.npy")],
