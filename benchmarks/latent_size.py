@@ -45,7 +45,7 @@ def latency(frames, block=50, warmup=50):
         fitted = ol.quick_detector(frames[:200], epochs=1, detector=LatrefDetector(cae=CAEConfig(latent_dim=latent)))
         path = str(export_detector(fitted, Path(tmp) / ("latent%d.onnx" % latent)))
         part = AnomalyDetector(path, threads=1, camera_size=camera)
-        pcc_part = AnomalyDetector(path, threads=1, camera_size=camera, signal="pcc")
+        pcc_part = AnomalyDetector(path, threads=1, camera_size=camera, decision="pcc")
         runs[latent] = {"part": part.run, "torch": ol.torch_frame_fn(fitted, part),
                         "pcc part": pcc_part.run, "pcc torch": ol.torch_frame_fn(fitted, pcc_part)}
     order = [(latent, r) for latent in LATENTS for r in RUNNERS]

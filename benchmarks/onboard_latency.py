@@ -254,7 +254,7 @@ def main(argv=None):
         part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera)
         torch_run = torch_frame_fn(det, part)
         # the scope, resize + normalise + inference + PCC: the same part deciding on the PCC alone
-        pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, signal="pcc")
+        pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, decision="pcc")
         torch_pcc_run = torch_frame_fn(det, pcc_part)
         int8_path = export_detector(det, Path(tmp) / "detector-int8.onnx", int8=True)
         part8 = AnomalyDetector(str(int8_path), threads=1, camera_size=camera)

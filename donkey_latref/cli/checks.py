@@ -6,6 +6,7 @@ Python 3.6-safe, standard library only (``latref export`` / ``install-template``
 import argparse
 import math
 import os
+import sys
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import is_writable, nearest_existing, read_json_object, refuse_tub_path
@@ -21,6 +22,21 @@ def _number(kind, text, lowest, strict):
     if value < lowest or (strict and value == lowest):
         raise argparse.ArgumentTypeError("%r must be %s %s" % (text, ">" if strict else ">=", lowest))
     return value
+
+
+class RenamedOption(argparse.Action):
+    """An option's old spelling, kept working for one release: it fills the new option and says so on
+    stderr (scripts in the field still pass it). ``new``: the new spelling, for the message."""
+
+    def __init__(self, option_strings, dest, new=None, **kwargs):
+        self.new = new
+        kwargs.setdefault("help", argparse.SUPPRESS)
+        super(RenamedOption, self).__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print("latref: warning: %s is now %s; %s goes in the next release" % (option_string, self.new, option_string),
+              file=sys.stderr)
+        setattr(namespace, self.dest, values)
 
 
 def positive_int(text):

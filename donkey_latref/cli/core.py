@@ -2,12 +2,16 @@
 import os
 import sys
 
-from donkey_latref.cli.checks import (check_output_dir, int_between, non_negative_float,
+from donkey_latref.cli.checks import (RenamedOption, check_output_dir, int_between, non_negative_float,
                                       non_negative_int, positive_float, positive_int, seed_int)
 
 
 PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "margin": 0.05,
-              "signal": "pcc"}
+              "decision": "pcc"}
+#: the threshold options -> their ThresholdConfig field (``--decision`` is the config's ``signal``)
+THRESHOLD_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z": "z", "pcc_z": "pcc_z",
+                     "colour_z": "colour_z", "spots_z": "spots_z", "decision": "signal", "signals": "signals",
+                     "short_window": "short_window", "extend_z": "extend_z"}
 
 
 def _add_detector_args(p):
@@ -48,8 +52,9 @@ def _add_threshold_args(p):
                    help="fused: the z the mean-colour signals (warmth, tint) must cross (default 5; docs/method.md)")
     g.add_argument("--spots-z", type=positive_float, default=None,
                    help="fused: the z the round static spots (drops on the lens) must cross (default 4; docs/method.md)")
-    g.add_argument("--signal", choices=["pcc", "fused"], default=None,
+    g.add_argument("--decision", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
+    g.add_argument("--signal", dest="decision", choices=["pcc", "fused"], action=RenamedOption, new="--decision")
     g.add_argument("--signals", default=None, metavar="LIST",
                    help="fused: comma-separated signals (default pcc,sharpness,static,spots; also brightness,warmth,tint)")
     g.add_argument("--short-window", type=non_negative_int, default=None,
@@ -68,14 +73,14 @@ def _add_io_args(p):
 def _thresholds(args, base=None):
     from donkey_latref.offline.thresholds import ThresholdConfig
     cfg = base.to_dict() if base is not None else ThresholdConfig().to_dict()
-    for key in ("window", "rule", "margin", "z", "pcc_z", "colour_z", "spots_z", "signal", "signals", "short_window", "extend_z"):
+    for key, field in THRESHOLD_OPTIONS.items():
         v = getattr(args, key, None)
         if key == "signals" and v is not None:
             v = tuple(n.strip() for n in v.split(",") if n.strip())
         if v is None and getattr(args, "paper", False):
             v = PAPER_MODE.get(key)
         if v is not None:
-            cfg[key] = v
+            cfg[field] = v
     try:
         return ThresholdConfig(**cfg)
     except ValueError as exc:

@@ -33,6 +33,7 @@ import logging
 import math
 import threading
 import time
+import warnings
 
 import numpy as np
 
@@ -267,7 +268,8 @@ class AnomalyDetector(object):
         window: trailing median window W in frames; None = the model's offline window.
         threshold: threshold on the median PCC; None = from the model (its offline
             threshold, or for the fused signal its calibration).
-        signal: "pcc" or "fused"; None = the model's offline decision.
+        decision: "pcc" or "fused"; None = the model's offline decision.
+        signal: the old name of ``decision`` (latref 0.1), kept for one release with a DeprecationWarning.
         signals: fused: the signals to judge ("pcc,sharpness,static" or a list);
             None = every signal the model was calibrated with.
         min_frames: frames scored before the part decides (until then latref/anomaly
@@ -294,8 +296,12 @@ class AnomalyDetector(object):
     array again included: a frozen camera is scored every time, as in ``run``.
     """
 
-    def __init__(self, model_path, window=None, threshold=None, signal=None, min_frames=None, providers=None,
-                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10):
+    def __init__(self, model_path, window=None, threshold=None, decision=None, min_frames=None, providers=None,
+                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10, signal=None):
+        if signal is not None:
+            warnings.warn("AnomalyDetector(signal=) is now decision= (LATREF_DECISION); signal= goes in the next "
+                          "release", DeprecationWarning, stacklevel=2)
+            decision = decision or signal
         if threshold is not None and not (isinstance(threshold, (int, float)) and -1.0 <= threshold <= 1.0):
             raise OnboardModelError("threshold %r is not a PCC: a number in [-1, 1] (LATREF_THRESHOLD)" % (threshold,))
         self._runner = OnnxRunner(model_path, kind=KIND_DETECTOR, providers=providers, threads=threads,
@@ -305,7 +311,7 @@ class AnomalyDetector(object):
             raise OnboardModelError("%s has no 'pcc' output (outputs: %s); export it with `latref export`"
                                     % (model_path, self._runner.output_names))
         meta = self._runner.metadata
-        self.signal = signal or meta.get(META_SIGNAL) or "pcc"
+        self.signal = decision or meta.get(META_SIGNAL) or "pcc"
         self.calibration = None
         if meta.get(META_CALIBRATION):
             try:
@@ -319,7 +325,7 @@ class AnomalyDetector(object):
                                         "re-export a model fitted with `latref fit`" % model_path)
         if self.signal == "fused" and not self.calibration:
             raise OnboardModelError("%s: the fused signal needs the calibration the model was exported with; "
-                                    "re-export it, or use signal='pcc' (LATREF_SIGNAL)" % model_path)
+                                    "re-export it, or use decision='pcc' (LATREF_DECISION)" % model_path)
         model_window = self._runner.metadata_float(META_WINDOW)
         self.window = int(window) if window else int(model_window or 100)
         if self.window < 1:

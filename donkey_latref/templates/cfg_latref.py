@@ -115,7 +115,7 @@ LATREF_PROVIDERS = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUEx
 LATREF_THREADS = 1                  # onnxruntime intra-op threads per model
 LATREF_THREADED = False             # True: detector runs in its own thread (slow boards); tags may lag a frame
 LATREF_WINDOW = 0                   # trailing median window in frames; 0 = the model's offline window (100)
-LATREF_SIGNAL = None                # "pcc" | "fused" (PCC or image signals); None = the model's offline decision
+LATREF_DECISION = None              # "pcc" | "fused" (PCC or image signals); None = the model's offline decision
 LATREF_SIGNALS = None               # fused: e.g. "pcc,sharpness,static,spots" to leave out brightness and colour when the
                                     # car's light differs from the training tubs'; None = all the model was calibrated with
 LATREF_THRESHOLD = None             # threshold on the median PCC; None = from the model (threshold or calibration)

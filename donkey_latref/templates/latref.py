@@ -92,6 +92,18 @@ def check_settings(cfg):
         setattr(cfg, key, kind(number))
 
 
+def decision_setting(cfg):
+    """LATREF_DECISION, or the LATREF_SIGNAL a config.py made by latref 0.1 sets (kept for one release,
+    with a warning: the name read as the signal list LATREF_SIGNALS)."""
+    decision = getattr(cfg, "LATREF_DECISION", None)
+    old = getattr(cfg, "LATREF_SIGNAL", None)
+    if old is not None:
+        logger.warning("latref: LATREF_SIGNAL is now LATREF_DECISION; LATREF_SIGNAL goes in the next release")
+        if decision is None:
+            return old
+    return decision
+
+
 def latref_parts(cfg):
     """Build the latref parts from cfg; any bad setting stops here, before the car moves."""
     from donkey_latref.errors import LatrefError
@@ -105,7 +117,7 @@ def latref_parts(cfg):
         if cfg.LATREF_MODEL_PATH:
             from donkey_latref.onboard.detector import AnomalyDetector
             detector = AnomalyDetector(os.path.expanduser(cfg.LATREF_MODEL_PATH), window=cfg.LATREF_WINDOW or None,
-                                       threshold=cfg.LATREF_THRESHOLD, signal=cfg.LATREF_SIGNAL,
+                                       threshold=cfg.LATREF_THRESHOLD, decision=decision_setting(cfg),
                                        signals=getattr(cfg, "LATREF_SIGNALS", None),  # a car made by latref <= 0.1
                                        min_frames=cfg.LATREF_MIN_FRAMES,
                                        providers=cfg.LATREF_PROVIDERS, threads=cfg.LATREF_THREADS,

@@ -43,7 +43,7 @@ def test_read_only_shared_tub_is_never_written(read_only_office, tmp_path):
 def test_clean_apply_report_restore_cycle(tub_copy, fitted_model):
     manifest_before = (tub_copy / "manifest.json").read_text()
     rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
-                          "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+                          "--margin", "0.0", "--decision", "pcc", "--apply", "--quiet")
     assert rc == 0, err
     rows = (tub_copy / "latref" / "scores.csv").read_text().splitlines()
     assert rows[0] == "_index,pcc,pcc_smoothed,anomaly" and len(rows) == 301
@@ -99,6 +99,21 @@ def _manifest_deleted(tub):
     return json.loads((tub / "manifest.json").read_text().splitlines()[4])["deleted_indexes"]
 
 
+def test_the_old_signal_option_still_decides_as_decision_with_a_warning(tub_copy, fitted_model, tmp_path):
+    """`--signal` was renamed `--decision` (it reads like `--signals`, the list): scripts that pass the
+    old spelling keep working for one release and are told the new one."""
+    scores = {}
+    for option in ("--decision", "--signal"):
+        work = tmp_path / option.strip("-")
+        rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", option, "pcc",
+                            "--workdir", work, "--quiet")
+        assert rc == 0, err
+        assert ("--signal is now --decision" in err) == (option == "--signal"), err
+        scores[option] = next(work.rglob("scores.csv")).read_text()
+    assert scores["--signal"] == scores["--decision"]
+    assert scores["--decision"].splitlines()[0] == "_index,pcc,pcc_smoothed,anomaly"     # the PCC decision's columns
+
+
 def test_a_second_apply_rescores_latrefs_own_deletions_so_restore_keeps_their_tags(tub_copy, fitted_model):
     """Re-running --apply must not drop the records it soft-deleted from scores.csv: after
     `latref restore` the filter hook would train on them (review finding)."""
@@ -107,7 +122,7 @@ def test_a_second_apply_rescores_latrefs_own_deletions_so_restore_keeps_their_ta
     os.chmod(str(tub_copy / "manifest.json"), 0o664)
     manifest_before = (tub_copy / "manifest.json").read_text()
     args = ("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin", "--margin", "0.0",
-            "--signal", "pcc", "--apply", "--quiet")
+            "--decision", "pcc", "--apply", "--quiet")
     rc, _, err = latref(*args)
     assert rc == 0, err
     first = (tub_copy / "latref" / "scores.csv").read_text()
@@ -126,7 +141,7 @@ def test_a_second_apply_rescores_latrefs_own_deletions_so_restore_keeps_their_ta
 def test_restore_refuses_where_latref_never_applied_and_a_damaged_ledger(tub_copy, fitted_model, tmp_path):
     work = tmp_path / "work"
     rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
-                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet", "--workdir", work)
+                        "--margin", "0.0", "--decision", "pcc", "--apply", "--quiet", "--workdir", work)
     assert rc == 0, err
     deleted = _manifest_deleted(tub_copy)
     assert deleted
@@ -145,7 +160,7 @@ def test_restore_goes_on_past_a_tub_it_cannot_restore_and_the_report_follows(tub
     other = tmp_path / "never_applied"
     shutil.copytree(tub_copy, other)
     rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
-                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+                        "--margin", "0.0", "--decision", "pcc", "--apply", "--quiet")
     assert rc == 0, err
     rc, _, _ = latref("report", tub_copy)
     assert rc == 0 and "records (undo: latref restore" in (tub_copy / "latref" / "report.html").read_text()
@@ -184,7 +199,7 @@ def test_export_records_the_camera_size_the_model_was_fitted_on(fitted_model, tm
 def test_apply_under_a_workdir_is_refused_before_training_while_the_tub_has_its_own_deletions(
         tub_copy, fitted_model, tmp_path):
     rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
-                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+                        "--margin", "0.0", "--decision", "pcc", "--apply", "--quiet")
     assert rc == 0, err
     deleted = _manifest_deleted(tub_copy)
     rc, _, err = latref("clean", tub_copy, "--apply", "--workdir", tmp_path / "work", "--epochs", "1", "--quiet")
@@ -243,7 +258,7 @@ def test_every_tub_is_checked_before_any_is_changed(tub_copy, tmp_path, fitted_m
     copy_subset(tub_copy, short, start=0, count=15)
     before = (tub_copy / "manifest.json").read_text()
     rc, _, err = latref("score", tub_copy, short, "--model", fitted_model, "--window", "20", "--rule", "margin",
-                        "--margin", "0.0", "--signal", "pcc", "--apply", "--quiet")
+                        "--margin", "0.0", "--decision", "pcc", "--apply", "--quiet")
     assert_one_line_error(rc, err, "fewer than the filter window 20")
     assert (tub_copy / "manifest.json").read_text() == before
     assert not (tub_copy / "latref" / "scores.csv").exists()

@@ -42,7 +42,7 @@ def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
     from donkey_latref.evaluation.corruptions import PlasticFilm
     a, b = 400, 520
     tub = lens_subset(tmp_path / "film", PlasticFilm(strength=0.8, seed=1), a, b)
-    recall, precision, _ = clean_and_count(tub, a, b, "--steps", "300", "--signal", "fused")
+    recall, precision, _ = clean_and_count(tub, a, b, "--steps", "300", "--decision", "fused")
     print("fused film recall %.3f precision %.3f" % (recall, precision))
     assert recall >= 0.9 and precision >= 0.9
 

@@ -42,7 +42,7 @@ def manifest_deleted(tub):
     return set(json.loads(lines[4]).get("deleted_indexes", []))
 
 
-SCORE = ("--window", "20", "--rule", "margin", "--margin", "0.0", "--signal", "pcc", "--quiet")
+SCORE = ("--window", "20", "--rule", "margin", "--margin", "0.0", "--decision", "pcc", "--quiet")
 
 
 def _raw(*args, env=None, timeout=300):

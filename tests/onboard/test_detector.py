@@ -68,7 +68,7 @@ def test_defaults_come_from_the_model(detector_onnx, model_dir):
     assert cal["short"]["pcc"]["z"] == 7.875 and cal["short"]["z"] == 4.5   # on both scales
     assert d._decision._short.signals["pcc"][3] == 7.875 and d._decision._short.signals["sharpness"][3] == 4.5
     assert d.threshold == pytest.approx(cal["pcc"]["median"] - cal["pcc"]["z"] * cal["pcc"]["sigma"])
-    p = AnomalyDetector(str(detector_onnx), signal="pcc")             # the PCC threshold alone
+    p = AnomalyDetector(str(detector_onnx), decision="pcc")             # the PCC threshold alone
     assert p.threshold == pytest.approx(float(read_metadata(detector_onnx)["latref.threshold"]))
 
 
@@ -206,15 +206,23 @@ def _without(detector_onnx, path, *keys):
 def test_model_without_threshold_needs_one(detector_onnx, tmp_path):
     path = _without(detector_onnx, tmp_path / "x.onnx", "latref.threshold")
     with pytest.raises(OnboardModelError, match="no offline threshold"):
-        AnomalyDetector(path, signal="pcc")
-    assert AnomalyDetector(path, signal="pcc", threshold=0.3).threshold == 0.3
+        AnomalyDetector(path, decision="pcc")
+    assert AnomalyDetector(path, decision="pcc", threshold=0.3).threshold == 0.3
 
 
 def test_fused_model_without_calibration(detector_onnx, tmp_path):
     path = _without(detector_onnx, tmp_path / "x.onnx", "latref.calibration")
     with pytest.raises(OnboardModelError, match="fused signal needs the calibration"):
         AnomalyDetector(path)
-    assert AnomalyDetector(path, signal="pcc").signal == "pcc"
+    assert AnomalyDetector(path, decision="pcc").signal == "pcc"
+
+
+def test_the_old_signal_keyword_still_picks_the_decision(detector_onnx):
+    """An installed car template of latref 0.1 passes signal=: it keeps working, with a DeprecationWarning."""
+    with pytest.warns(DeprecationWarning, match="decision="):
+        old = AnomalyDetector(str(detector_onnx), signal="pcc")
+    new = AnomalyDetector(str(detector_onnx), decision="pcc")
+    assert old.signal == new.signal == "pcc" and old.threshold == new.threshold
 
 
 def test_pilot_model_is_not_a_detector(pilot_onnx):

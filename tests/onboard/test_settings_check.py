@@ -24,7 +24,7 @@ def template():
 
 def _cfg(**overrides):
     base = dict(IMAGE_W=160, IMAGE_H=120, IMAGE_DEPTH=3, LATREF_MODEL_PATH="", LATREF_PILOT_PATH="",
-                LATREF_PROVIDERS=["CPUExecutionProvider"], LATREF_THREADS=1, LATREF_WINDOW=0, LATREF_SIGNAL=None,
+                LATREF_PROVIDERS=["CPUExecutionProvider"], LATREF_THREADS=1, LATREF_WINDOW=0, LATREF_DECISION=None,
                 LATREF_THRESHOLD=None, LATREF_MIN_FRAMES=None, LATREF_PILOT_FIXED_THROTTLE=0.0,
                 LATREF_GUARD_MODE="off", LATREF_GUARD_FRAMES=5, LATREF_GUARD_CLEAR_FRAMES=10,
                 LATREF_GUARD_MAX_THROTTLE=0.1)
@@ -56,3 +56,19 @@ def test_good_settings_pass_and_numbers_in_text_are_taken(template):
     template.check_settings(cfg)
     assert (cfg.LATREF_WINDOW, cfg.LATREF_THRESHOLD, cfg.LATREF_GUARD_FRAMES) == (50, 0.4, 3)
     assert template.latref_parts(_cfg()) == (None, None, None)      # detector off: nothing to build
+
+
+@pytest.mark.parametrize("settings,decision,warned", [
+    ({"LATREF_DECISION": "pcc"}, "pcc", False),
+    ({"LATREF_SIGNAL": "pcc"}, "pcc", True),                        # a config.py made by latref 0.1
+    ({"LATREF_DECISION": "fused", "LATREF_SIGNAL": "pcc"}, "fused", True),
+    ({}, "fused", False),                                           # neither: the model's own decision
+])
+def test_the_decision_key_and_its_old_name_reach_the_part(template, detector_onnx, caplog, settings, decision,
+                                                           warned):
+    cfg = _cfg(LATREF_MODEL_PATH=str(detector_onnx), **settings)
+    if "LATREF_DECISION" not in settings:
+        del cfg.LATREF_DECISION
+    detector, _, _ = template.latref_parts(cfg)
+    assert detector.signal == decision
+    assert ("LATREF_SIGNAL is now LATREF_DECISION" in caplog.text) == warned
