@@ -42,6 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
+from donkey_latref.evaluation.part_latency import (Timings, alternating_times, load_frames, percentile,
+                                                  quick_detector, torch_frame_fn)
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TUB = REPO.parent / "shared" / "tubs" / "ccloud_office_wood"
 
@@ -63,48 +66,6 @@ for f in frames:
     det.run(f)
 print(json.dumps({"before_mb": before, "after_mb": rss_mb(), "torch_loaded": "torch" in sys.modules}))
 '''
-
-
-def load_frames(tub, n):
-    """The first ``n`` live camera frames of a tub, uint8 RGB, decoded once (read-only)."""
-    import cv2
-    from donkey_latref.offline.tubs import open_tub
-    index = open_tub(tub)
-    paths = [index.images[i] for i in np.flatnonzero(index.live) if index.images[i]][:n]
-    frames = []
-    for p in paths:
-        img = cv2.imread(p, cv2.IMREAD_COLOR)
-        if img is not None:
-            frames.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
-    return frames, paths
-
-
-def quick_detector(frames, epochs=2, detector=None):
-    """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default);
-    ``detector``: an unfitted LatrefDetector of another architecture (default: the default's)."""
-    from donkey_latref.offline.estimator import LatrefDetector
-    from donkey_latref.offline.features import image_signals, static_baselines
-    from donkey_latref.offline.pipeline import calibration
-    from donkey_latref.offline.thresholds import decide
-    from donkey_latref.offline.training import TrainConfig
-    det = detector if detector is not None else LatrefDetector()
-    det.train = TrainConfig(epochs=epochs, threads=1)
-    small = np.stack([det.contract.resize(f) for f in frames])
-    det.fit(small, progress=False)
-    cfg = det.thresholds
-    everything, one_segment = np.arange(len(small)), [slice(0, len(small))]
-    det.static_baseline_, det.spots_baseline_ = static_baselines(small, everything, one_segment, cfg.static_window,
-                                                                cfg.spots_window)
-    raw = image_signals(small, everything, one_segment, det.static_baseline_, cfg.static_window,
-                        spots_window=cfg.spots_window, spots_baseline=det.spots_baseline_)
-    raw["pcc"] = det.score_samples(small).astype(np.float64)
-    d = decide(raw, one_segment, cfg)
-
-    class Result(object):   # what pipeline.calibration reads from a scored tub
-        smoothed, signals, short = d["smoothed"]["pcc"], d["smoothed"], d["short"]
-    det.threshold_ = float(d["threshold"])
-    det.calibration_ = calibration([Result], cfg)
-    return det
 
 
 def count_flops(cae_model, contract):
@@ -133,35 +94,6 @@ def count_flops(cae_model, contract):
     return 2 * sum(macs) + 8 * pixels       # PCC: means, centring, products, norms: ~8 flops per value
 
 
-def torch_frame_fn(det, part):
-    """The same per-frame work as AnomalyDetector.run (same decision), with torch eager doing inference + PCC."""
-    import torch
-    from donkey_latref.offline.model import batch_pcc
-    from donkey_latref.onboard.detector import LiveDecision
-    from donkey_latref.onboard.image_signals import FrameSignals
-    model = det.model_.eval()
-    contract = det.contract
-    decision = LiveDecision(part.window, signal=part.signal, threshold=part.threshold,
-                            calibration=part.calibration, min_frames=part.min_frames)
-    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.thresholds.static_window,
-                           spots_window=det.thresholds.spots_window, spots_baseline=det.spots_baseline_)
-
-    def run(frame):
-        small, x = contract.prepare(frame)
-        with torch.inference_mode():
-            t = torch.from_numpy(x)
-            rec, _ = model(t)
-            pcc = float(batch_pcc(t, rec)[0])
-        values = signals(small) if decision.image_signals else {}
-        values["pcc"] = pcc
-        return pcc, decision.push(values)
-    return run
-
-
-def percentile(values, q):
-    return float(np.percentile(np.asarray(values) * 1000.0, q))
-
-
 def measure_rss(onnx_path, frame_paths):
     proc = subprocess.run([sys.executable, "-c", RSS_SCRIPT, str(onnx_path), json.dumps(frame_paths[:200])],
                           cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True,
@@ -171,48 +103,9 @@ def measure_rss(onnx_path, frame_paths):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-class Timings(object):
-    """Per-frame wall time, CPU time of the calling thread (s) and PCC of one runner."""
-
-    def __init__(self):
-        self.times, self.cpu, self.scores = [], [], []
-
-    def extend(self, other):
-        self.times += other.times
-        self.cpu += other.cpu
-        self.scores += other.scores
-
-    def median_ms(self):
-        return percentile(self.times, 50)
-
-
 def meets_targets(part_ms, torch_ms):
     """Whether a part's median meets both of the issue's targets against torch's median."""
     return part_ms <= TARGET_MS and torch_ms >= TARGET_SPEEDUP * part_ms
-
-
-def alternating_times(runners, frames, warmup=50, block=50):
-    """One Timings per runner (frame -> (pcc, ...)), all timed on every frame of ``frames``.
-
-    Blocks of ``block`` frames, the runners one after the other within a block and in reverse
-    order every other block: all of them see the same load on a shared machine, and each keeps
-    its weights in cache through a block as a car loop would. ``warmup`` frames first, untimed."""
-    out = [Timings() for _ in runners]
-    for f in frames[:warmup]:
-        for fn in runners:
-            fn(f)
-    order = list(range(len(runners)))
-    for b, start in enumerate(range(0, len(frames), block)):
-        for i in (order if b % 2 == 0 else order[::-1]):
-            fn, t = runners[i], out[i]
-            for f in frames[start:start + block]:
-                c0 = time.thread_time()
-                t0 = time.perf_counter()
-                result = fn(f)
-                t.times.append(time.perf_counter() - t0)
-                t.cpu.append(time.thread_time() - c0)
-                t.scores.append(result[0])
-    return out
 
 
 def main(argv=None):
