@@ -13,11 +13,8 @@ sustained 25% of an A100's 19.5 TFLOP/s fp32 and of a 2080 Ti's 13.4).
 """
 import argparse
 import os
-import sys
 import tempfile
 import time
-
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 PAPER_FRAMES, PAPER_EPOCHS = 17600, 100
 GPUS = {"A100 (19.5 TFLOP/s fp32)": 19.5e12, "RTX 2080 Ti (13.4 TFLOP/s fp32)": 13.4e12}

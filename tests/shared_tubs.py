@@ -33,13 +33,12 @@ def latref(*args, cwd=None):
     return p.returncode, p.stdout, p.stderr
 
 
-def load_benchmark(name):
-    """A script of benchmarks/ as a module (they are scripts, not a package)."""
+def load_script(path):
+    """A script (benchmarks/NAME.py, docs/research/scripts/NAME.py) as a module: they are scripts, not a
+    package, and import nothing but the package."""
     import importlib.util
-    folder = ROOT / "benchmarks"
-    if str(folder) not in sys.path:
-        sys.path.insert(0, str(folder))     # the scripts import each other by name
-    spec = importlib.util.spec_from_file_location(name, str(folder / (name + ".py")))
+    path = ROOT / path
+    spec = importlib.util.spec_from_file_location(path.stem, str(path))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

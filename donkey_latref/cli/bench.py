@@ -1,4 +1,5 @@
-"""`latref bench detect`: the detection benchmark (paper Table II, Figs 4-6) on real tubs; `latref bench drive`: Table III."""
+"""`latref bench detect`: the detection benchmark (paper Table II, Figs 4-6) on real tubs; `latref bench redecide`:
+its finished cells under other decision settings; `latref bench drive`: Table III."""
 from donkey_latref.cli.checks import check_output_dir, non_negative_int
 
 
@@ -16,6 +17,13 @@ def cmd_detect(args):
                                     report_only=args.report_only, draws=args.draws)
     fresh = sum(1 for c in cells if not c.get("cached"))
     print("%d cells (%d computed, %d from cache); table: %s" % (len(cells), fresh, len(cells) - fresh, table))
+    return 0
+
+
+def cmd_redecide(args):
+    from donkey_latref.evaluation import redecide
+    settings = [redecide.parse_setting(text) for text in args.set]
+    print("\n".join(redecide.table(args.out, settings, clean_tubs=args.clean_tubs, per_dataset=args.per_dataset)))
     return 0
 
 
@@ -42,6 +50,16 @@ def register(subparsers):
     d.add_argument("--report-only", action="store_true",
                    help="compute nothing: tabulate the finished cells already under --out")
     d.set_defaults(handler=cmd_detect)
+
+    e = sub.add_parser("redecide", help="re-decide a finished detection grid under other decision settings (no refit)")
+    e.add_argument("--out", required=True, metavar="DIR", help="the --out folder of a finished `latref bench detect` run")
+    e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
+                   help="a decision (ThresholdConfig) setting to try, e.g. short_z=4.5 (repeatable; each is one row)")
+    e.add_argument("--clean-tubs", action="store_true",
+                   help="also fit the default on each full shared tub (a few minutes, cached) and count its flags")
+    e.add_argument("--per-dataset", action="store_true",
+                   help="one column per dataset and draw (default: the draws of a dataset pooled, mean R / P)")
+    e.set_defaults(handler=cmd_redecide)
 
     r = sub.add_parser("drive", help="Table III: pilots on all / latref-filtered / truly clean data, closed-loop CTE")
     r.add_argument("--profile", default="quick", choices=["tiny", "quick", "paper"],

@@ -1,17 +1,13 @@
 """`latref bench detect` on the tiny profile: 400 real frames, 1 epoch, 1-2 methods."""
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_tubs import SHARED_TUBS, load_script, needs_shared
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from shared_tubs import SHARED_TUBS, load_benchmark, needs_shared  # noqa: E402
-
-from donkey_latref.cli import main  # noqa: E402
-from donkey_latref.errors import LatrefError  # noqa: E402
-from donkey_latref.evaluation import bench_detect, detect_datasets, detect_report, metrics  # noqa: E402
+from donkey_latref.cli import main
+from donkey_latref.errors import LatrefError
+from donkey_latref.evaluation import bench_detect, detect_datasets, detect_report, metrics
 
 
 def test_metrics_on_a_known_case():
@@ -179,14 +175,13 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
         row = next(line for line in pooled.splitlines() if line.startswith("| office-raindrop | %s |" % method))
         assert row.split("|")[3].strip() == "2" and row.split("|")[4].strip() == "2"    # 2 draws, 2 runs
     assert "detection limit" in table and "| Raindrop |" in table
-    # benchmarks/redecide.py re-decides the finished cells, the draws of a dataset pooled in one column
-    redecide = load_benchmark("redecide")
-    assert redecide.main(["--out", str(out), "--set", "pcc_z=0"]) == 0
+    # `latref bench redecide` re-decides the finished cells, the draws of a dataset pooled in one column
+    assert main(["bench", "redecide", "--out", str(out), "--set", "pcc_z=0"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
     assert "office-raindrop (2)" in rows[0] and len(rows) == 4          # header, rule, default, pcc_z=0
     assert rows[2].startswith("| default |") and rows[3].startswith('| {"pcc_z": 0} |')
-    # benchmarks/score_variants.py refits the CAE per seed and puts each score in the PCC's place
-    variants = load_benchmark("score_variants")
+    # the research script score_choice.py refits the CAE per seed and puts each score in the PCC's place
+    variants = load_script("docs/research/scripts/score_choice.py")
     argv = ["--out", str(out), "--epochs", "1", "--seeds", "2", "--datasets", "office-raindrop-d1",
             "--set", "signals=pcc,sharpness,brightness,static"]
     assert variants.main(argv) == 0
@@ -198,8 +193,8 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     assert "office-raindrop (2)" in rows["score"]                       # 1 draw x 2 seeds
     assert " 0.50 · " in rows["none"]                                   # no score: chance AUROC
     assert variants.main(argv) == 0 and "seed" not in capsys.readouterr().err   # cached, nothing refitted
-    # benchmarks/detection_margins.py: every signal's clean maximum, and the stretches it caught or missed
-    margins = load_benchmark("detection_margins")
+    # the research script detection_margins.py: every signal's clean maximum, and the stretches caught or missed
+    margins = load_script("docs/research/scripts/detection_margins.py")
     assert margins.main(["--out", str(out), "--no-full-tubs", "--scales", "0.5"]) == 0
     text = capsys.readouterr().out
     import re
@@ -212,8 +207,8 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     base = bench_detect.default_thresholds()
     assert cfg.z_for("sharpness") == 0.5 * base.z_for("sharpness") and cfg.floor("sharpness") == 0.5 * base.floor("sharpness")
     assert cfg.z_for("static") == base.z_for("static") and cfg.short_z_for("sharpness") == 0.5 * base.short_z_for("sharpness")
-    # benchmarks/latent_size.py pools the default's newest cells per dataset, draws and seeds together
-    pooled = load_benchmark("latent_size").pooled_cells(out)
+    # the research script latent_size.py pools the default's newest cells per dataset, draws and seeds together
+    pooled = load_script("docs/research/scripts/latent_size.py").pooled_cells(out)
     assert set(pooled) == {"office-raindrop"} and pooled["office-raindrop"][2] == 2
 
 

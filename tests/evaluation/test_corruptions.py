@@ -1,7 +1,6 @@
 """Lens corruptions and the frozen camera: deterministic, actually visible, usable on any frames,
 persistent over a stretch; a frozen stretch in a real tub copy is the same bytes."""
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,10 +12,9 @@ from donkey_latref.evaluation.corruptions import (LENS_KINDS, PARAM_RANGES, Plas
                                                   corrupt_frames, make_lens, random_lens)
 from donkey_latref.evaluation.detect_datasets import FrozenCamera
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from shared_tubs import needs_shared  # noqa: E402
+from shared_tubs import OFFICE, needs_shared
 
-REAL = Path(__file__).resolve().parents[3] / "shared" / "tubs" / "ccloud_office_wood" / "images"
+REAL = OFFICE / "images"
 
 
 def _scene(h=120, w=160, seed=0):

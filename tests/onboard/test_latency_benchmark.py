@@ -1,16 +1,13 @@
 """benchmarks/onboard_latency.py runs end to end on real frames (what it measures, not how fast:
 speed targets live in the benchmark's own output, never in a test)."""
 import json
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from shared_tubs import load_benchmark, needs_shared  # noqa: E402
+from shared_tubs import load_script, needs_shared
 
 
 @needs_shared
 def test_the_latency_benchmark_compares_the_same_model_and_counts_its_passes(capsys):
-    bench = load_benchmark("onboard_latency")
+    bench = load_script("benchmarks/onboard_latency.py")
     assert bench.main(["--frames", "120", "--warmup", "10", "--block", "20", "--repeat", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["frames"] == 120 and result["repeat"] == 2 and len(result["passes"]) == 2
@@ -29,7 +26,7 @@ def test_the_latency_benchmark_compares_the_same_model_and_counts_its_passes(cap
 
 
 def test_meeting_the_targets_needs_both_the_median_and_the_ratio():
-    bench = load_benchmark("onboard_latency")
+    bench = load_script("benchmarks/onboard_latency.py")
     assert bench.meets_targets(0.9, 1.9)
     assert bench.meets_targets(1.0, 2.0)           # the targets themselves count as met
     assert not bench.meets_targets(1.0001, 2.1)

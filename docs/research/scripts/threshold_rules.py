@@ -1,6 +1,6 @@
 """Fixed margin (paper) vs robust z thresholds on real office frames with a 10% occlusion.
 
-    python benchmarks/threshold_rules.py [--starts 4000 9000] [--epochs 15] [--seed 0]
+    python docs/research/scripts/threshold_rules.py [--starts 4000 9000] [--epochs 15] [--seed 0]
 
 For each subset start: 1,500 frames of ccloud_office_wood, frames 700-849 overwritten by
 a close-up wall occlusion, one CAE fit, then every threshold rule on the same smoothed
@@ -11,13 +11,14 @@ import logging
 import tempfile
 from pathlib import Path
 
+from donkey_latref.evaluation.detect_datasets import default_tubs_root
 from donkey_latref.evaluation.tub_subset import copy_subset, occlusion
 from donkey_latref.offline import pipeline
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.thresholds import ThresholdConfig, threshold
 from donkey_latref.offline.training import TrainConfig
 
-OFFICE = Path(__file__).resolve().parents[2] / "shared" / "tubs" / "ccloud_office_wood"
+OFFICE = default_tubs_root() / "ccloud_office_wood"
 RULES = [("margin 0.05 (paper)", ThresholdConfig(rule="margin")),
          ("robust z=3", ThresholdConfig(rule="robust", z=3)),
          ("robust z=4 (default)", ThresholdConfig(rule="robust", z=4)),

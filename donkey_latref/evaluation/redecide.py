@@ -1,32 +1,26 @@
-"""Re-decide finished detection-grid cells under other decision settings, without refitting a CAE.
-
-    python benchmarks/redecide.py --out /tmp/latref-bench/quick --set short_z=4.5 --set short_z=4.0
-    python benchmarks/redecide.py --out /tmp/latref-bench/quick --set z=3.5 --clean-tubs
+"""`latref bench redecide`: a finished detection grid re-decided under other decision settings, no CAE refitted.
 
 The decision (``ThresholdConfig``: z, short_z, static_z, floors, signals...) only reads per-frame
 signals, so a setting can be tried on the grid's datasets in seconds: each dataset's seed-0 PCC comes
-from its newest finished default (``latref``) cell - run ``latref bench detect`` first; the cell keeps it
-to 5 decimals, so a "default" row can differ from the cell's own flags by a frame - and the image signals
-are recomputed from the dataset's tub (they do not depend on the CAE). One row per setting, the current
-default first: recall / precision per dataset. ``--clean-tubs`` also fits the default once on each full
-shared tub (14,135 + 7,002 + 3,765 frames, a few minutes; cached under --out) and counts the frames each
-setting flags there: on the clean office and tlz tubs every flag is a false one. A setting that helps
-here is a candidate only: the grid has two or three stretches per dataset, so confirm with a full
-`latref bench detect` run (3 seeds) before making it the default.
+from its newest finished default (``latref``) cell - the cell keeps it to 5 decimals, so a "default"
+row can differ from the cell's own flags by a frame - and the image signals are recomputed from the
+dataset's tub (they do not depend on the CAE) and cached beside it. With ``clean_tubs`` the default
+is also fitted once on each full shared tub (cached under the grid's folder) and the frames each
+setting flags there are counted: on the clean office and tlz tubs every flag is a false one. The
+grid has two or three stretches per dataset, so a setting that helps here is a candidate only:
+confirm it with a full ``latref bench detect`` run (3 seeds). The research scripts in
+docs/research/scripts/ build on these caches.
 """
-import argparse
-import contextlib
+
 import dataclasses
-import io
 import json
-import logging
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.onboard.image_signals import IMAGE_SIGNALS  # numpy only: keeps --help fast
+from donkey_latref.errors import LatrefError
+from donkey_latref.onboard.image_signals import IMAGE_SIGNALS
 
 CLEAN_TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home")
 MAX_DRAWS = 64
@@ -106,7 +100,7 @@ def load_grid(out, clean_tubs=True):
     draw ``--draws`` built) and, with ``clean_tubs``, of each full shared tub ("full:NAME"): the data the
     decision scripts re-decide, and where to recompute a signal another way. ``live_length``: a full
     tub's signals cover its live records (NaN where a frame is unusable), a dataset's its usable ones.
-    Exits with one line when nothing is finished."""
+    A LatrefError when nothing is finished."""
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
     data, tubs = {}, {}
@@ -120,7 +114,7 @@ def load_grid(out, clean_tubs=True):
             data["full:" + name] = clean_tub_signals(out, name, dd.default_tubs_root())
             tubs["full:" + name] = (dd.default_tubs_root() / name, out / "redecide" / "work", True)
     if not data:
-        sys.exit("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
+        raise LatrefError("no finished default cells under %s; run `latref bench detect --out %s` first" % (out, out))
     return data, tubs
 
 
@@ -153,40 +147,25 @@ def pooled_cell(got):
     return "%.3f / %.3f" % tuple(np.mean(got, axis=0))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", required=True, help="the --out folder of a finished `latref bench detect` run")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
-                    help="a ThresholdConfig setting to try (repeatable; each is one row)")
-    ap.add_argument("--clean-tubs", action="store_true", help="also count flags on the full shared tubs")
-    ap.add_argument("--per-dataset", action="store_true",
-                    help="one column per dataset and draw (default: the draws of a dataset pooled, mean R / P)")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING)
-    with contextlib.redirect_stdout(io.StringIO()):
-        import donkeycar  # noqa: F401  (banner)
+def table(out, settings, clean_tubs=False, per_dataset=False):
+    """The markdown rows: one per setting ({ThresholdConfig field: value}), the default first; recall /
+    precision per dataset (its draws pooled unless ``per_dataset``) or the frames flagged on a full tub."""
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
-    out = Path(args.out).expanduser().resolve()
-    settings = [{}] + [parse_setting(s) for s in args.set]
-    data, _ = load_grid(out, clean_tubs=args.clean_tubs)
+    out = Path(out).expanduser().resolve()
+    data, _ = load_grid(out, clean_tubs=clean_tubs)
     names = list(data)
-    columns = names if args.per_dataset else list(dict.fromkeys(dd.base_name(n) if ":" not in n else n
-                                                               for n in names))
+    columns = names if per_dataset else list(dict.fromkeys(dd.base_name(n) if ":" not in n else n for n in names))
     draws = {c: [n for n in names if n == c or (":" not in n and dd.base_name(n) == c)] for c in columns}
-    print("| setting | " + " | ".join("%s (%d)" % (c, len(draws[c])) if len(draws[c]) > 1 else c
-                                      for c in columns) + " |")
-    print("|---|" + "---|" * len(columns))
-    for setting in settings:
+    rows = ["| setting | " + " | ".join("%s (%d)" % (c, len(draws[c])) if len(draws[c]) > 1 else c
+                                        for c in columns) + " |",
+            "|---|" + "---|" * len(columns)]
+    for setting in [{}] + list(settings):
         try:
             cfg = dataclasses.replace(bd.default_thresholds(), **setting)
         except (TypeError, ValueError) as exc:
-            sys.exit("bad --set %s: %s" % (setting, exc))
+            raise LatrefError("bad --set %s: %s" % (json.dumps(setting), exc))
         result = decide_all(data, cfg)
         row = [pooled_cell([result[n] for n in draws[c]]) for c in columns]
-        print("| %s | %s |" % (json.dumps(setting) if setting else "default", " | ".join(row)))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        rows.append("| %s | %s |" % (json.dumps(setting) if setting else "default", " | ".join(row)))
+    return rows

@@ -1,6 +1,6 @@
 """Why a missed stretch is missed: each signal's value on it beside what the same signal reaches on clean frames.
 
-    python benchmarks/detection_margins.py --out /tmp/latref-bench/quick     # after a grid run
+    python docs/research/scripts/detection_margins.py --out /tmp/latref-bench/quick     # after a grid run
 
 The default flags a frame when one of its signals' smoothed terms passes that signal's threshold
 (``thresholds.fused_terms``; here each term is divided by its threshold, so 1.00 flags). A stretch
@@ -18,7 +18,7 @@ costs where it counts: the missed stretch's recall, flags on far-clean frames an
 tubs, and every real-tub type whose pooled recall or precision then falls below the issue's
 0.98 / 0.95. The grid's datasets are slices of the same three tubs the full tubs are, so a source
 frame is counted once per dataset it is in: the clean-frame counts are weights, not distinct frames.
-Uses ``redecide.py``'s caches (seed-0 PCC of the grid's default cells, image signals from the tubs).
+Uses the caches of ``latref bench redecide`` (seed-0 PCC of the grid's default cells, image signals from the tubs).
 """
 import argparse
 import contextlib
@@ -88,8 +88,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import redecide
+    from donkey_latref.evaluation import redecide
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation.detect_datasets import runs_of
     from donkey_latref.offline.thresholds import decide

@@ -1,7 +1,7 @@
 """Other ways to compute the sharpness and static-structure signals, re-decided on the detection grid.
 
-    python benchmarks/signal_variants.py --out /tmp/latref-bench/quick
-    python benchmarks/signal_variants.py --out /tmp/latref-bench/quick --static-windows 40 100
+    python docs/research/scripts/signal_variants.py --out /tmp/latref-bench/quick
+    python docs/research/scripts/signal_variants.py --out /tmp/latref-bench/quick --static-windows 40 100
 
 The weakest plastic film of the grid (strength 0.28, office-plastic-d2's first stretch) moves the
 default's sharpness and static-structure terms to 3.0 of the 4 sigmas the decision needs, and is
@@ -20,7 +20,7 @@ each at model and at camera size; and the static-structure map (``static``) over
 the default's 20 frames (with a baseline of that window, fitted on the tub itself). Each variant
 replaces the default's signal in the decision (the same calibration on the tub itself, the same z);
 recall / precision per dataset, draws pooled, and frames flagged on the full shared tubs, as
-``benchmarks/redecide.py`` prints them.
+``latref bench redecide`` prints them.
 """
 import argparse
 import contextlib
@@ -32,8 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import redecide  # noqa: E402  (the grid's per-dataset signals and clean-tub fits, cached)
+from donkey_latref.evaluation import redecide  # the grid's per-dataset signals and clean-tub fits, cached
 
 SHARPNESS_VARIANTS = ("laplacian", "lap/grad", "fine/coarse")
 

@@ -1,6 +1,6 @@
 """PCC alone vs PCC fused with the image signals, on real office frames with each lens/crash corruption.
 
-    python benchmarks/signal_fusion.py [--start 4000] [--frames 3000] [--epochs 10] [--seeds 0]
+    python docs/research/scripts/signal_fusion.py [--start 4000] [--frames 3000] [--epochs 10] [--seeds 0]
 
 3,000 frames of ccloud_office_wood; plastic film and raindrops (donkey_latref.evaluation.corruptions,
 one random look per stretch) as two 150-frame stretches; crashes as five 45-90-frame close-up wall
@@ -9,13 +9,13 @@ Prints AUROC of the raw signals and recall / precision of each rule.
 """
 import argparse
 import logging
-from pathlib import Path
 
 import cv2
 import numpy as np
 from sklearn.metrics import roc_auc_score
 
 from donkey_latref.evaluation.corruptions import random_lens
+from donkey_latref.evaluation.detect_datasets import default_tubs_root
 from donkey_latref.evaluation.tub_subset import occlusion
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.features import image_signals, static_baselines
@@ -24,7 +24,7 @@ from donkey_latref.onboard.image_signals import DIRECTIONS, IMAGE_SIGNALS, signe
 from donkey_latref.offline.training import TrainConfig
 from donkey_latref.offline.tubs import open_tub
 
-OFFICE = Path(__file__).resolve().parents[2] / "shared" / "tubs" / "ccloud_office_wood"
+OFFICE = default_tubs_root() / "ccloud_office_wood"
 STRETCHES = {"plastic": [(600, 750), (2000, 2150)], "raindrop": [(600, 750), (2000, 2150)],
              "crash": [(300, 360), (900, 980), (1500, 1545), (2100, 2190), (2600, 2660)]}
 

@@ -1,7 +1,7 @@
 """A joint term for a weak film (blur + haze + still creases at once): what it catches, and its margin.
 
-    python benchmarks/joint_film_term.py --out /tmp/latref-bench/quick            # after a grid run
-    python benchmarks/joint_film_term.py --out /tmp/latref-bench/quick --z 4.5 5.0
+    python docs/research/scripts/joint_film_term.py --out /tmp/latref-bench/quick            # after a grid run
+    python docs/research/scripts/joint_film_term.py --out /tmp/latref-bench/quick --z 4.5 5.0
 
 A plastic film moves three of the default's signals at once: sharpness down, brightness (haze)
 and static structure (its creases) up. A weak one moves each by 2-3 of the 4 calibrated sigmas the
@@ -9,10 +9,10 @@ decision needs, and is missed. This experiment adds to the fused decision one mo
 sum of squares of those three terms below zero (each already in units where -4 is its threshold),
 flagged beyond ``--z``. It is not in the package (docs/research/ says why): the script adds it to
 ``thresholds.fused_terms`` for its own run. Two tables: recall / precision per dataset (draws
-pooled) and flags on the full shared tubs, as ``redecide.py`` prints them, for the default and each
+pooled) and flags on the full shared tubs, as ``latref bench redecide`` prints them, for the default and each
 z; then the margin - the largest joint value on clean frames (further than 60 frames from any
 stretch, and on the full tubs) beside the joint value of the weakest film stretches. Uses
-``redecide.py``'s caches (seed-0 PCC of the grid's default cells, image signals from the tubs).
+the caches of ``latref bench redecide`` (seed-0 PCC of the grid's default cells, image signals from the tubs).
 """
 import argparse
 import contextlib
@@ -52,8 +52,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.WARNING)
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar  # noqa: F401  (banner)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import redecide
+    from donkey_latref.evaluation import redecide
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
     from donkey_latref.offline import thresholds

@@ -1,8 +1,8 @@
 """The CAE's latent at 256 (Table I, the default) against 128 (the paper's Section VI): car latency, and the PCC on walls.
 
-    python benchmarks/latent_size.py                                  # latency table (about 2 minutes)
-    python benchmarks/latent_size.py --walls /tmp/latref-bench/quick  # + PCC AUROC at 10 epochs (about 15 min)
-    python benchmarks/latent_size.py --grid /tmp/latref-bench/quick   # + the quick grid at 128 (about 35 min)
+    python docs/research/scripts/latent_size.py                                  # latency table (about 2 minutes)
+    python docs/research/scripts/latent_size.py --walls /tmp/latref-bench/quick  # + PCC AUROC at 10 epochs (about 15 min)
+    python docs/research/scripts/latent_size.py --grid /tmp/latref-bench/quick   # + the quick grid at 128 (about 35 min)
 
 Most of the float32 part's inference is its two fully connected layers (4096 x latent weights each,
 memory-bound: docs/research/), so a 128 latent halves their bytes. Latency: the default part and
@@ -14,7 +14,7 @@ and the raw PCC's AUROC - what the smaller latent costs the reconstruction score
 image signals do not decide. ``--grid OUT``: the default's cells of the quick grid (6 draws x 3
 seeds of office, tlz, sim and cups) again with a 128 latent, under ``OUT/latent128`` (its ``data``
 a link to ``OUT/data``: the same datasets, and the default's cells under OUT untouched, which the
-redecide scripts read), then recall / precision pooled per dataset beside the default's cells.
+re-deciding scripts read), then recall / precision pooled per dataset beside the default's cells.
 """
 import argparse
 import contextlib
@@ -33,7 +33,7 @@ RUNNERS = ("part", "torch", "pcc part", "pcc torch")
 
 def latency(frames, block=50, warmup=50):
     """{latent: {runner: median ms}} of the eight runners, alternating blocks in one pass."""
-    import onboard_latency as ol
+    from donkey_latref.evaluation import part_latency as ol
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
     from donkey_latref.offline.model import CAEConfig
@@ -127,9 +127,9 @@ def main(argv=None):
         import donkeycar  # noqa: F401  (banner)
     import torch
     torch.set_num_threads(1)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import onboard_latency as ol
-    frames, _ = ol.load_frames(str(ol.DEFAULT_TUB), args.frames)
+    from donkey_latref.evaluation import part_latency as ol
+    from donkey_latref.evaluation.detect_datasets import default_tubs_root
+    frames, _ = ol.load_frames(str(default_tubs_root() / "ccloud_office_wood"), args.frames)
     ms = latency(frames)
     print("| latent | default part ms | torch ms | speed-up | PCC-only part ms | torch ms | speed-up |")
     print("|---|---|---|---|---|---|---|")

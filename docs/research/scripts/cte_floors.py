@@ -1,11 +1,11 @@
 """The CTE tool against the simulator's exact CTE on every floor the simulator draws, before and after
 the second (tape-contrast) pass of ``cte.orange_mask``, side by side.
 
-    python benchmarks/cte_floors.py --out /tmp/latref-bench/cte    # about 4 minutes
+    python docs/research/scripts/cte_floors.py --out /tmp/latref-bench/cte    # about 4 minutes
 
 One row per clip (clean driving on layout seeds 0-7, wall hits on seeds 0 and 3, a mixed session on
 seed 1's parquet floor): mean / p95 / max absolute error in mm and the share of frames the car was
-found in, for the first pass alone (the colour test, pieces >= 30 px: the tool before session 10)
+found in, for the first pass alone (the colour test, pieces >= 30 px: the tool before its tape-contrast pass)
 and for today's mask.
 """
 import argparse
@@ -19,7 +19,7 @@ from donkey_latref.evaluation import cross_track as cte
 
 
 def first_pass_only(rgb, cfg):
-    """The mask before session 10: the colour and local-contrast test, every piece >= line_min_px."""
+    """The mask without the tape-contrast pass: the colour and local-contrast test, every piece >= line_min_px."""
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     m = cte._in_range(hsv, cfg.orange_lo, cfg.orange_hi)
     ds = hsv[..., 1].astype(np.int16) - cv2.medianBlur(hsv[..., 1], 15).astype(np.int16)

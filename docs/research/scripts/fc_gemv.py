@@ -1,7 +1,7 @@
 """Where the car's 2x over torch goes: the CAE's two fully connected layers, per runtime, one thread.
 
-    python benchmarks/fc_gemv.py            # a table
-    python benchmarks/fc_gemv.py --json     # one JSON object
+    python docs/research/scripts/fc_gemv.py            # a table
+    python docs/research/scripts/fc_gemv.py --json     # one JSON object
 
 For one frame the Table I CAE's FC layers are matrix-vector products (4096 -> 256 and 256 -> 4096,
 4 MB of float32 weights each: half the model's multiply-adds, all of its weights). This times each

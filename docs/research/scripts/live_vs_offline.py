@@ -8,8 +8,8 @@ owner deleted them after the drive), a *trailing* median of the last W frames,
 the decision calibrated on the training tubs (carried in the model). Frames are decoded with PIL for the live side (as
 donkeycar's ImageListCamera replays them) and with OpenCV offline.
 
-    python benchmarks/live_vs_offline.py --tub ../shared/tubs/cl3m3nt_cups_home --epochs 15 [--json]
-    python benchmarks/live_vs_offline.py --tub ../shared/tubs/ccloud_office_wood --subset 4000:1500 --occlude 700:850
+    python docs/research/scripts/live_vs_offline.py --tub ../shared/tubs/cl3m3nt_cups_home --epochs 15 [--json]
+    python docs/research/scripts/live_vs_offline.py --tub ../shared/tubs/ccloud_office_wood --subset 4000:1500 --occlude 700:850
     ... --int8     # the car on the int8 export (latref export --int8) of the same model
 
 Nothing is written into the tub: the frame cache and scores go to a temp dir.
@@ -25,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_TUB = REPO.parent / "shared" / "tubs" / "cl3m3nt_cups_home"
+from donkey_latref.evaluation.detect_datasets import default_tubs_root
+
+DEFAULT_TUB = default_tubs_root() / "cl3m3nt_cups_home"
 
 
 def spans(flags):

@@ -1,6 +1,6 @@
 """Does the fused decision's 1-second scale catch 2-5 s crashes that the 100-frame median erases?
 
-    python benchmarks/short_crashes.py [--frames 4000] [--epochs 10] [--seed 0]
+    python docs/research/scripts/short_crashes.py [--frames 4000] [--epochs 10] [--seed 0]
 
 Records a simulated mixed session (crashes into the wall, a plastic-film and a raindrop stretch;
 ground truth in TUB/latref/truth.csv), fits the CAE once, and applies each decision to the same
@@ -27,7 +27,7 @@ DECISIONS = [("PCC, margin 0.05 (paper)", ThresholdConfig(rule="margin", signal=
              ("fused PCC + sharpness, 100 + 20-frame scale", ThresholdConfig(signals=TWO)),
              ("fused, all signals, window 100 only", ThresholdConfig(short_window=0)),
              ("fused, all signals, 100 + 20-frame scale (default)", ThresholdConfig()),
-             ("... the PCC at z 5 / 5.625 (the default before session 5)", ThresholdConfig(pcc_z=5.0)),
+             ("... the PCC at z 5 / 5.625 (an earlier choice)", ThresholdConfig(pcc_z=5.0)),
              ("fused, all signals, 100 + 10-frame scale z=5", ThresholdConfig(short_window=10))]
 
 

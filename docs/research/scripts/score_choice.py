@@ -1,6 +1,6 @@
 """Which reconstruction score should stand beside the image signals? The issue's list, measured.
 
-    python benchmarks/score_variants.py --out /tmp/latref-bench/quick [--epochs 10] [--seeds 3]
+    python docs/research/scripts/score_choice.py --out /tmp/latref-bench/quick [--epochs 10] [--seeds 3]
 
 On every dataset of a finished `latref bench detect --draws N` run (real tubs and the simulator's
 sessions; run that first, it builds them), fits the default CAE for ``--epochs`` (the default's own
@@ -23,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from redecide import signals_current, spots_window_now  # noqa: E402  (the image signals' cache version)
+from donkey_latref.evaluation.redecide import signals_current, spots_window_now  # the image signals' cache version
 
 ENSEMBLE = "pcc, mean of the seeds"
 
@@ -41,7 +40,7 @@ def fit_and_score(ds, epochs, seed, bd):
 
 
 def image_signals_of(out, name, ds, bd):
-    """{truth, indexes, every image signal} of a grid dataset: benchmarks/redecide.py's cache when it has them all."""
+    """{truth, indexes, every image signal} of a grid dataset: the cache of ``latref bench redecide`` when it has them all."""
     cache = out / "data" / name / "redecide_signals.npz"
     if cache.is_file():
         signals = {k: v for k, v in np.load(cache).items() if k != "pcc"}
@@ -98,9 +97,9 @@ def main(argv=None):
     ap.add_argument("--z", type=float, default=None,
                     help="the z every score is judged at in the PCC's place (default: the default's pcc_z, 7)")
     ap.add_argument("--pcc-z", type=float, nargs="*", default=[5.0],
-                    help="extra rows: the global PCC at these z's (default 5, session 4's; the plain row is pcc_z 7)")
+                    help="extra rows: the global PCC at these z's (default 5; the plain row is pcc_z 7)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
-                    help="extra rows: the global PCC under another decision setting, as in benchmarks/redecide.py "
+                    help="extra rows: the global PCC under another decision setting, as in latref bench redecide "
                          "(e.g. signals=pcc,sharpness,brightness,static)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -118,8 +117,7 @@ def main(argv=None):
     if args.z is not None:
         cfg = dataclasses.replace(cfg, pcc_z=args.z)
     stricter = {"pcc, pcc_z %g" % z: dataclasses.replace(cfg, pcc_z=z) for z in args.pcc_z if z != cfg.pcc_z}
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from redecide import parse_setting      # benchmarks/redecide.py, beside this script
+    from donkey_latref.evaluation.redecide import parse_setting
     for text in args.set:
         setting = parse_setting(text)
         stricter["pcc, %s" % json.dumps(setting)] = dataclasses.replace(cfg, **setting)

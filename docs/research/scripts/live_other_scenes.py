@@ -1,6 +1,6 @@
 """How many clean frames does the car tag on a part of the track its model was not fitted on?
 
-    python benchmarks/live_other_scenes.py [--tub ../shared/tubs/tlz_vinyl_blacktape] [--epochs 2]
+    python docs/research/scripts/live_other_scenes.py [--tub ../shared/tubs/tlz_vinyl_blacktape] [--epochs 2]
 
 The car judges every signal against the calibration of the training tubs (docs/research/), so a
 model fitted on one part of a drive meets scenes it has not seen on another. This fits the default
@@ -18,12 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+from donkey_latref.evaluation.detect_datasets import default_tubs_root
+
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tub", default=str(REPO.parent / "shared" / "tubs" / "tlz_vinyl_blacktape"))
+    ap.add_argument("--tub", default=str(default_tubs_root() / "tlz_vinyl_blacktape"))
     ap.add_argument("--fit", nargs="+", default=["0:300", "1300:1500"], metavar="START:COUNT",
                     help="live records the model is fitted on (each a model of its own)")
     ap.add_argument("--drive", default="300:1000", metavar="START:COUNT", help="the clean frames the car sees")

@@ -1,12 +1,12 @@
 """The round-spots signal read off static maps of other lengths: what the spots' window trades.
 
-    python benchmarks/spots_window.py --out /tmp/latref-bench/quick --window 20 --spots-z 4 4.5 5
+    python docs/research/scripts/spots_window.py --out /tmp/latref-bench/quick --window 20 --spots-z 4 4.5 5
 
 The default reads ``spots`` off a 10-frame static map with a baseline of its own (``spots_window``;
 the 20-frame static map's +-10-frame time resolution flagged the frames just before and after a
 shower, docs/research/). This recomputes ``spots`` on each grid dataset and full shared tub with
 another window (and a baseline of that window, fitted on the tub itself), re-decides the grid's
-seed-0 cells with it in place of the default's (everything else as ``benchmarks/redecide.py``
+seed-0 cells with it in place of the default's (everything else as ``latref bench redecide``
 does) and prints recall / precision per dataset, draws pooled.
 """
 import argparse
@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import redecide  # noqa: E402  (the grid's per-dataset signals and clean-tub fits, cached)
+from donkey_latref.evaluation import redecide  # the grid's per-dataset signals and clean-tub fits, cached
 
 
 def spots_with_window(tub_path, window, cache_dir, workdir=None, live_length=False):
