@@ -16,7 +16,7 @@ def check_frames(frames):
 
 #: schedule.CORRUPTIONS, written out: building the parser must not import the simulator (cv2, and
 #: dataclasses that a Nano's Python 3.6 lacks) - every command, install-template too, builds it
-DEMO_CORRUPTIONS = ("none", "collision", "plastic", "raindrop", "mixed")
+DEMO_CORRUPTIONS = ("none", "collision", "plastic", "raindrop", "frozen", "lag", "mixed")
 
 
 def camera_side(text):
@@ -32,7 +32,8 @@ def _add_record_args(p):
     p.add_argument("--frames", type=int, default=4000,
                    help="records to write, 20 per second (default 4000; at most 1000000)")
     p.add_argument("--corruption", default="mixed", metavar="KIND",
-                   help="none, collision, plastic, raindrop or mixed (default mixed)")
+                   help="none, collision, plastic, raindrop, frozen (the image stops for 1-10 s), lag (the "
+                        "steering comes 0.3-1 s late) or mixed: the paper's three (default mixed)")
     p.add_argument("--ratio", type=float, default=None,
                    help="corrupted share of the frames, in [0, 0.5) (default 1/11: the paper's 10:1)")
     p.add_argument("--seed", type=seed_int, default=0, help="room, track, driver and corruptions all follow from it")

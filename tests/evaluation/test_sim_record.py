@@ -59,7 +59,7 @@ def test_recorded_tub_opens_in_donkeycar_with_the_right_count(mixed):
 def test_truth_lines_up_with_the_records(mixed):
     out, truth = mixed
     on_disk = read_truth(out)
-    assert list(on_disk.columns) == ["_index", "label", "kind", "cte"]
+    assert list(on_disk.columns) == ["_index", "label", "kind", "cte", "phase"]
     assert on_disk["_index"].tolist() == [r["_index"] for r in _records(out)] == list(range(N))
     assert np.array_equal(on_disk["label"].to_numpy(), truth["label"].to_numpy())
     assert set(on_disk["kind"]) <= {"clean", "collision", "plastic", "raindrop"}
@@ -206,3 +206,83 @@ def test_cli_record_and_errors(tmp_path, capsys):
         rc = main(["sim", "record", "--out", str(tmp_path / "t"), "--frames", "10"] + argv)
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) == 1 and err[0].startswith("latref: error: ")
+
+
+@pytest.fixture(scope="module")
+def crashes(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec") / "crashes"
+    truth = record_session(out, 700, "collision", ratio=0.25, seed=0, layout="bean")
+    return out, truth
+
+
+def test_a_crash_is_labelled_by_phase_veer_to_reverse_bad_recovery_clean(crashes):
+    """Behaviour cloning's view of a wall hit: the veer towards the wall (still in the lane at first),
+    the push and the reverse carry actions a pilot must not learn; the steer back is a good recovery."""
+    out, truth = crashes
+    on_disk = read_truth(out)
+    assert list(on_disk.columns) == ["_index", "label", "kind", "cte", "phase"]
+    phase, label, cte = on_disk["phase"].to_numpy(), on_disk["label"].to_numpy(), on_disk["cte"].abs().to_numpy()
+    assert set(phase) == {"clean", "veer", "push", "reverse", "recover"}
+    assert (label == np.isin(phase, ["veer", "push", "reverse"])).all()
+    assert (on_disk["kind"] == np.where(label == 1, "collision", "clean")).all()
+    angles = np.array([r["user/angle"] for r in _records(out)])
+    throttle = np.array([r["user/throttle"] for r in _records(out)])
+    for a, b in _runs(np.isin(phase, ["veer", "push", "reverse", "recover"]).astype(int)):
+        seq = [p for i, p in enumerate(phase[a:b]) if i == 0 or p != phase[a + i - 1]]
+        assert seq[0] == "veer" and seq[-1] == "recover"
+        veer = np.flatnonzero(phase[a:b] == "veer") + a
+        assert (cte[veer] < 0.35).sum() >= 3 and label[veer].all()    # labelled while still in the lane
+        rec = np.flatnonzero(phase[a:b] == "recover") + a
+        assert len(rec) >= 5 and label[rec].sum() == 0 and (throttle[rec] > 0).all()
+        assert cte[rec[-1]] < cte[rec[0]]                               # it steers back to the line
+    assert throttle[phase == "reverse"].max() < 0 and throttle[phase == "clean"].min() > -0.1
+    assert abs(angles[phase == "push"]).mean() > abs(angles[phase == "clean"]).mean()
+
+
+def test_a_frozen_camera_repeats_one_image_while_the_expert_steers_on(tmp_path):
+    truth = record_session(tmp_path / "f", 400, "frozen", ratio=0.3, seed=1, layout="oval")
+    bad = truth["label"].to_numpy()
+    (a, b), = _runs(bad)
+    assert 20 <= b - a <= 200 and set(truth["kind"][a:b]) == {"frozen"} and (truth["phase"][a:b] == "frozen").all()
+    blobs = [(tmp_path / "f" / "images" / ("%d_cam_image_array_.jpg" % k)).read_bytes() for k in range(a - 1, b + 1)]
+    assert len(set(blobs[1:-1])) == 1 and blobs[0] not in blobs[1:-1] and blobs[-1] not in blobs[1:-1]
+    recs = _records(tmp_path / "f")
+    angles = np.array([r["user/angle"] for r in recs[a:b]])
+    assert angles.std() > 0.01 and truth["cte"][a:b].diff().abs().max() > 0      # the car drives on
+    assert np.array([r["user/throttle"] for r in recs[a:b]]).min() > 0.1
+
+
+def test_a_late_driver_steers_for_what_the_camera_showed_earlier(tmp_path):
+    """During a lag stretch the recorded steering is the expert's of 0.3-1 s earlier: it matches the
+    angle the expert would give for an older frame better than for this one."""
+    from donkey_latref.evaluation.sim.recorder import LAG_FRAMES
+    truth = record_session(tmp_path / "l", 600, "lag", ratio=0.3, seed=2, layout="bean")
+    (a, b), = _runs(truth["label"].to_numpy())
+    assert 60 <= b - a <= 200 and set(truth["kind"][a:b]) == {"lag"}
+    session = json.loads((tmp_path / "l" / "latref" / "session.json").read_text())
+    assert session["stretches"][0]["kind"] == "lag"
+    cte = truth["cte"].to_numpy()
+    assert abs(cte[a:b]).max() < 0.35 and abs(cte[b:]).mean() < 0.1      # sloppier, but it stays in the lane
+    assert LAG_FRAMES == (6, 20)
+
+
+@pytest.mark.parametrize("lag", [6, 20])
+def test_lagged_steering_is_what_the_driver_meant_lag_frames_earlier(lag):
+    from donkey_latref.evaluation.sim import ExpertDriver, Simulator
+    sim = Simulator("bean", seed=0)
+    driver = ExpertDriver(seed=0)
+    meant, sent = [], []
+    for k in range(200):
+        if k == 40:
+            driver.start_lag(lag)
+        if k == 160:
+            driver.stop_lag()
+        angle, throttle = driver.act(sim.car)
+        meant.append(driver.intended)
+        sent.append(angle)
+        sim.step(angle, throttle, render=False)
+        assert abs(sim.cte) < 0.35
+    meant, sent = np.clip(meant, -1, 1), np.array(sent)
+    assert np.allclose(sent[:40], meant[:40]) and np.allclose(sent[160:], meant[160:])
+    assert np.allclose(sent[40 + lag:160], meant[40:160 - lag])              # lag frames late
+    assert not np.allclose(sent[40 + lag:160], meant[40 + lag:160])

@@ -5,9 +5,14 @@ imperfect: a reaction delay, a slowly wandering idea of "the middle",
 steering jitter, now and then a late over-correction, and slowing in turns.
 
 A crash (``start_crash``) is the bad driving the paper's wall-hit data holds:
-drift out of the lane into a barrier, keep pushing and saw at the wheel for a
+veer out of the lane into a barrier, keep pushing and saw at the wheel for a
 moment, reverse out, and swing back to the centreline. The actions recorded
-during a crash are exactly those bad actions.
+during a crash are exactly those actions; the last phase (steering back to
+the line) is a good demonstration of a recovery, the others are not.
+
+A late-reacting driver (``start_lag``) is the same expert whose steering reaches
+the car ``lag`` frames late (a laggy radio link, a slow human): the car drives
+with, and the tub records, the steering meant for what the camera showed then.
 """
 import math
 from collections import deque
@@ -48,6 +53,8 @@ class ExpertDriver(object):
         self._delay = deque([0.0] * 2, maxlen=2)                   # ~100 ms reaction time
         self._kick, self._kick_left = 0.0, 0
         self.crash = None
+        self._lagged = None          # the steering still on its way to the car, during a lag stretch
+        self.intended = 0.0
 
     # -- normal driving ---------------------------------------------------
     def pursue(self, car, offset=0.0, lookahead=None, gain=1.0):
@@ -72,7 +79,10 @@ class ExpertDriver(object):
             if out is not None:
                 return out
             self.crash = None
-        angle = self.pursue(car, offset=self._wander()) + self._jitter()
+        # a driver who knows the car answers late looks further ahead and eases off the gas
+        late = 0.0 if self._lagged is None else self.dt * (self._lagged.maxlen - 1)
+        angle = self.pursue(car, offset=self._wander(),
+                            lookahead=0.45 + (0.30 + late) * abs(car.v) if late else None) + self._jitter()
         if self._kick_left > 0:
             angle += self._kick
             self._kick_left -= 1
@@ -83,8 +93,26 @@ class ExpertDriver(object):
         angle = self._delay[0]
         s, _, _ = car.track.locate(car.x, car.y)
         k = np.abs(car.track.curvature[[int((s + d) / 0.02) % car.track.n for d in (0.3, 0.8)]]).max()
-        throttle = self.cruise * (1.0 - 0.35 * min(1.0, k * 0.9)) + self._gas()
+        throttle = self.cruise * (1.0 - 0.35 * min(1.0, k * 0.9)) * (1.0 - 0.3 * min(1.0, late)) + self._gas()
+        self.intended = angle          # what the driver means for this frame, before any lag
+        if self._lagged is not None:
+            self._lagged.append(angle)
+            angle = self._lagged[0]
         return float(np.clip(angle, -1, 1)), float(np.clip(throttle, -1, 1))
+
+    # -- a late-reacting driver ---------------------------------------------
+    def start_lag(self, frames):
+        """From now on the steering reaches the car ``frames`` frames (1/20 s each) late."""
+        lag = max(int(frames), 1)
+        self._lagged = deque([self._delay[-1]] * lag, maxlen=lag + 1)
+
+    def stop_lag(self):
+        """Steering on time again (what was still on its way is dropped)."""
+        self._lagged = None
+
+    @property
+    def lagging(self):
+        return self._lagged is not None
 
     # -- crashes -----------------------------------------------------------
     def start_crash(self, target_frames=60):
@@ -99,11 +127,14 @@ class ExpertDriver(object):
 class Crash(object):
     """One crash episode: veer -> hit and push -> reverse -> recover.
 
-    ``phase`` tells where it is; ``frames`` counts its frames; ``out_frames``
-    counts them from the moment the car first leaves the lane - what the
-    recorder labels as the wall hit. The push lasts until ``out_frames`` leaves
-    just enough of ``target_frames`` to back out and rejoin the line.
+    ``phase`` tells where it is (``PHASES``); ``frames`` counts its frames and
+    ``bad_frames`` those of veer, push and reverse - what the recorder labels as
+    the wall hit (the recovery is a good demonstration). The push lasts until
+    ``bad_frames`` leaves just enough of ``target_frames`` to back out.
     """
+
+    PHASES = ("veer", "push", "reverse", "recover")
+    BAD_PHASES = ("veer", "push", "reverse")
 
     MAX_OUT = 88       # frames out of the lane; with the way back a crash is over within ~5 s
 
@@ -113,6 +144,7 @@ class Crash(object):
         self.phase = "veer"
         self.frames = 0
         self.out_frames = 0          # frames since the car first left the lane
+        self.bad_frames = 0          # frames of veer, push and reverse
         self._in_phase = 0
         self.target = min(max(int(target_frames), 30), self.MAX_OUT)
         self.reverse_frames = int(rng.integers(14, 30))
@@ -130,6 +162,12 @@ class Crash(object):
         _, cte, th = track.locate(car.x, car.y)
         if self.out_frames or car.contact or abs(cte) > track.half_width:
             self.out_frames += 1
+        out = self._act(car, driver, track, cte, th)
+        if out is not None and self.phase in self.BAD_PHASES:
+            self.bad_frames += 1
+        return out
+
+    def _act(self, car, driver, track, cte, th):
         steer_to_wall = -self.side * self.veer_angle                 # angle < 0 turns left
         if self.phase == "veer":
             if car.contact:
@@ -140,8 +178,8 @@ class Crash(object):
                 a = driver.pursue(car, offset=self.side * (track.barrier_offset + 0.3), lookahead=0.6)
                 return float(np.clip(a + 0.3 * steer_to_wall, -1, 1)), 0.42
         if self.phase == "push":
-            # leave time to back out and rejoin (~35 frames), but push for at least 0.4 s
-            if self.out_frames >= max(self.target - 35, 8) and self._in_phase >= 8:
+            # leave time to back out, but push for at least 0.4 s
+            if self.bad_frames >= self.target - self.reverse_frames and self._in_phase >= 8:
                 self._next("reverse")
             else:                                                  # stuck: gas on, sawing at the wheel
                 if self._in_phase % 6 == 1:

@@ -3,8 +3,8 @@
 The tub is written by donkeycar's own ``Tub`` (inputs ``cam/image_array``,
 ``user/angle``, ``user/throttle``, ``user/mode``), so every donkeycar and
 latref tool reads it like a tub from a car. The truth goes beside it, in
-``TUB/latref/truth.csv`` (``_index,label,kind,cte``; label 1 = corrupted),
-which no detector reads. ``TUB/latref/session.json`` says how the session was
+``TUB/latref/truth.csv`` (``_index,label,kind,cte,phase``; label 1 = corrupted,
+phase = a wall hit's phase), which no detector reads. ``TUB/latref/session.json`` says how the session was
 made; ``--overhead`` adds the ceiling-camera video and its calibration.
 """
 import contextlib
@@ -15,16 +15,23 @@ import os
 import shutil
 import time
 
+import numpy as np
+
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.sim import schedule
-from donkey_latref.evaluation.sim.driver import ExpertDriver
+from donkey_latref.evaluation.sim.driver import Crash, ExpertDriver
 from donkey_latref.evaluation.sim.simulator import Simulator
 from donkey_latref.evaluation.sim.track import LAYOUTS
 from donkey_latref.fsutil import is_writable, nearest_existing, refuse_tub_path
 
 TUB_INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TUB_TYPES = ["image_array", "float", "float", "str"]
-TRUTH_COLUMNS = ["_index", "label", "kind", "cte"]
+TRUTH_COLUMNS = ["_index", "label", "kind", "cte", "phase"]
+#: what a recording of this code holds (2: crash phases, the recovery labelled clean; frozen; lag):
+#: a benchmark that keys its cached sessions on it records them again when it changes
+RECORDING_VERSION = 2
+#: steering lag of a late-reacting driver: 0.3-1 s at 20 Hz
+LAG_FRAMES = (6, 20)
 DEFAULT_LAYOUTS = ("bean", "wiggle", "hairpin", "oval")
 
 
@@ -122,38 +129,32 @@ def _open_tub(out, metadata):
 
 
 class _Labeller(object):
-    """Truth labels. A wall hit is labelled from the frame the car leaves the lane (or
-    touches the wall) to the end of the crash: hitting, pushing, reversing and steering
-    back to the line are all frames a cleaned tub should not keep."""
+    """Truth labels, as behaviour cloning sees the frames: a wall hit's veer towards the wall,
+    push and reverse carry actions a pilot must not learn (label 1, kind collision); its
+    forward recovery to the line is a good demonstration of getting back from the edge (label
+    0, kind clean). ``phase`` keeps the crash phase (else the kind), so either reading can be
+    taken (`bench drive`'s oracle without the recovery)."""
 
-    def __init__(self, half_width):
-        self.half_width = half_width
+    def __init__(self):
         self.rows = []
-        self._crash = None
         self.crash_frames = []      # labelled length of each finished crash
+        self._bad = None
 
-    def add(self, index, kind, cte, crashing, contact):
-        if crashing:
-            if self._crash is None:
-                self._crash = []
-            self._crash.append((index, abs(cte) > self.half_width or contact))
-            self.rows.append([index, 0, "clean", cte])
+    def add(self, index, kind, cte, phase=None):
+        if phase is None:
+            if self._bad is not None:
+                self.crash_frames.append(self._bad)
+                self._bad = None
+            self.rows.append([index, int(kind != "clean"), kind, cte, kind])
             return
-        if self._crash is not None:
-            self._close_crash()
-        self.rows.append([index, int(kind != "clean"), kind, cte])
-
-    def _close_crash(self):
-        out = [i for i, bad in self._crash if bad]
-        if out:                                      # rows[i] is record i
-            for i in range(out[0], self._crash[-1][0] + 1):
-                self.rows[i][1], self.rows[i][2] = 1, "collision"
-        self.crash_frames.append(self._crash[-1][0] - out[0] + 1 if out else 0)
-        self._crash = None
+        self._bad = (self._bad or 0) + int(phase in Crash.BAD_PHASES)
+        bad = phase in Crash.BAD_PHASES
+        self.rows.append([index, int(bad), "collision" if bad else "clean", cte, phase])
 
     def finish(self):
-        if self._crash is not None:
-            self._close_crash()
+        if self._bad is not None:
+            self.crash_frames.append(self._bad)
+            self._bad = None
         return self.rows
 
 
@@ -164,7 +165,9 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
     Args:
         out: tub directory to create.
         frames: number of records (20 per second of driving).
-        corruption: "none", "collision", "plastic", "raindrop" or "mixed".
+        corruption: "none", "collision", "plastic", "raindrop", "frozen", "lag" or "mixed" (the
+            paper's three). ``frozen``: the image stops updating while the expert drives on;
+            ``lag``: the steering reaches the car 0.3-1 s late (``LAG_FRAMES``).
         ratio: corrupted share of the frames, in [0, 0.5) (paper: 1/11, i.e. 10:1).
         seed: everything (room, track, driver, corruptions) follows from it.
         layout: track layout (default: one of bean/wiggle/hairpin/oval by seed).
@@ -174,7 +177,7 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
         progress: callable(done, total) called every 500 frames.
 
     Returns:
-        The truth table: a pandas DataFrame with columns ``_index, label, kind, cte``.
+        The truth table: a pandas DataFrame with columns ``_index, label, kind, cte, phase``.
     """
     out, ratio = check_args(out, frames, corruption, ratio, layout, overwrite)
     from donkey_latref.evaluation.corruptions import random_lens
@@ -193,36 +196,42 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
         cam.save_calibration(os.path.join(out, "latref", "overhead_calibration.json"))
     tub = _open_tub(out, ["source:donkey-latref-sim", "layout:%s" % layout, "seed:%d" % int(seed),
                           "corruption:%s" % corruption])
-    labels = _Labeller(sim.track.half_width)
+    labels = _Labeller()
     by_start = {st.start: st for st in stretches}
-    active, lens, lens_t, delay, crashes = None, None, 0, 0, []
+    active, effect, effect_t, delay, crashes = None, None, 0, 0, []
     t0 = time.time()
     try:
         for i in range(frames):
             st = by_start.get(i - delay)
             if st is not None and active is None and not driver.crashing:
-                active = st
+                active, effect, effect_t = st, None, 0
                 if st.kind == "collision":
                     # a crash's length is emergent: aim the next one at what the last ones missed
                     owed = sum(s.length for s in crashes) - sum(labels.crash_frames)
                     lo, hi = schedule.LENGTHS["collision"]
                     driver.start_crash(target_frames=min(max(st.length + owed, lo), hi))
                     crashes.append(st)
+                elif st.kind == "frozen":
+                    effect = _Frozen(sim.frame)
+                elif st.kind == "lag":
+                    driver.start_lag(int(np.random.default_rng([st.seed, 11]).integers(LAG_FRAMES[0],
+                                                                                       LAG_FRAMES[1] + 1)))
                 else:
-                    lens, lens_t = random_lens(st.kind, st.seed), 0
+                    effect = random_lens(st.kind, st.seed)
             elif st is not None:            # a crash ran long: push the later stretch back
                 delay += 1
             frame = sim.frame
             angle, throttle = driver.act(sim.car)
             kind = "clean"
-            if lens is not None:
-                frame = lens.apply(frame, lens_t)
-                lens_t += 1
+            if active is not None and active.kind != "collision":
+                if effect is not None:
+                    frame = effect.apply(frame, effect_t)
+                effect_t += 1
                 kind = active.kind
             crashing = driver.crashing and active is not None and active.kind == "collision"
             tub.write_record({"cam/image_array": frame, "user/angle": angle, "user/throttle": throttle,
                               "user/mode": "user"})
-            labels.add(i, kind, sim.cte, crashing, sim.wall_contact)
+            labels.add(i, kind, sim.cte, driver.crash.phase if crashing else None)
             if cam is not None:
                 cam.write(sim.pose, sim.car.spec)
             sim.step(angle, throttle)
@@ -230,8 +239,9 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
                 if active.kind == "collision":
                     if not driver.crashing:
                         active = None
-                elif lens_t >= active.length:
-                    active, lens = None, None
+                elif effect_t >= active.length:
+                    active, effect = None, None
+                    driver.stop_lag()
             if progress is not None and (i + 1) % 500 == 0:
                 progress(i + 1, frames)
     finally:
@@ -252,18 +262,32 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
     return pd.DataFrame(rows, columns=TRUTH_COLUMNS)
 
 
+class _Frozen(object):
+    """A camera that stopped updating: every frame of the stretch is the one it froze on."""
+
+    def __init__(self, frame):
+        self.frame = frame.copy()
+
+    def apply(self, frame, t):
+        return self.frame
+
+
 def _write_truth(path, rows):
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(TRUTH_COLUMNS)
-        for idx, label, kind, cte in rows:
-            w.writerow([idx, label, kind, "%.5f" % cte])
+        for idx, label, kind, cte, phase in rows:
+            w.writerow([idx, label, kind, "%.5f" % cte, phase])
 
 
 def read_truth(tub_path):
-    """The truth table of a simulated tub (pandas DataFrame ``_index, label, kind, cte``)."""
+    """The truth table of a simulated tub (pandas DataFrame ``_index, label, kind, cte, phase``;
+    a recording made before the phase column gets phase = kind)."""
     import pandas as pd
     path = os.path.join(str(tub_path), "latref", "truth.csv")
     if not os.path.exists(path):
         raise LatrefError("%s has no latref/truth.csv: it was not recorded by the simulator" % tub_path)
-    return pd.read_csv(path)
+    table = pd.read_csv(path)
+    if "phase" not in table.columns:
+        table["phase"] = table["kind"]
+    return table

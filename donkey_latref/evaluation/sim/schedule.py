@@ -2,17 +2,20 @@
 
 Corrupted frames come in contiguous stretches, as on a real car: a film or a
 shower stays on the lens for a while (here 120-360 frames, 6-18 s), a wall
-hit is a short crash of 2-5 s (40-100 frames). ``ratio`` is the corrupted
+hit is a short crash of 2-5 s (40-100 frames), a frozen camera lasts 1-10 s
+(20-200 frames), a late-reacting driver 3-10 s (60-200 frames). ``ratio`` is the corrupted
 share of all frames (the paper's 10:1 normal:abnormal is ratio = 1/11).
 """
 from dataclasses import dataclass, asdict
 
 import numpy as np
 
-CORRUPTIONS = ("none", "collision", "plastic", "raindrop", "mixed")
+CORRUPTIONS = ("none", "collision", "plastic", "raindrop", "frozen", "lag", "mixed")
+#: what ``mixed`` mixes: the paper's three
 KINDS = ("collision", "plastic", "raindrop")
 PAPER_RATIO = 1.0 / 11.0
-LENGTHS = {"collision": (40, 100), "plastic": (120, 360), "raindrop": (120, 360)}
+LENGTHS = {"collision": (40, 100), "plastic": (120, 360), "raindrop": (120, 360), "frozen": (20, 200),
+           "lag": (60, 200)}
 LEAD_IN = 60      # frames of clean driving before anything happens (the car gets up to speed)
 MIN_GAP = 40      # clean frames between two stretches
 
