@@ -346,6 +346,32 @@ class SoftDrops(Raindrops):
                    self.seed))
 
 
+class LaggedActions(object):
+    """A late-reacting driver on recorded frames: over the stretch [start, start + length) each
+    record's steering (and throttle) becomes the one recorded ``lag`` records earlier, as a laggy
+    radio link or a slow human gives - the image is what the camera saw, the action is meant for an
+    older one. The frames are not touched; ``apply`` rewrites the action arrays of a tub copy
+    (``tub_subset.copy_subset(..., actions=LaggedActions(...).apply)``).
+    """
+
+    def __init__(self, start, length, lag):
+        if int(lag) < 1 or int(length) < 1 or int(start) < int(lag):
+            raise LatrefError("a lagged stretch needs lag >= 1, length >= 1 and start >= lag, got start=%d "
+                              "length=%d lag=%d" % (int(start), int(length), int(lag)))
+        self.start, self.length, self.lag = int(start), int(length), int(lag)
+
+    def apply(self, angles, throttles):
+        """New (angles, throttles) arrays with the stretch lagged; the inputs are left as they are."""
+        angles, throttles = np.array(angles, np.float64), np.array(throttles, np.float64)
+        a, b = self.start, min(self.start + self.length, len(angles))
+        angles[a:b] = angles[a - self.lag:b - self.lag].copy()
+        throttles[a:b] = throttles[a - self.lag:b - self.lag].copy()
+        return angles, throttles
+
+    def __repr__(self):
+        return "LaggedActions(start=%d, length=%d, lag=%d)" % (self.start, self.length, self.lag)
+
+
 def make_lens(kind, seed=0, **params):
     """A lens corruption by name (one of ``LENS_KINDS``) with its parameters."""
     if kind == "plastic":

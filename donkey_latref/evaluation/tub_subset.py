@@ -17,10 +17,12 @@ INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TYPES = ["image_array", "float", "float", "str"]
 
 
-def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True):
+def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None):
     """Copy ``count`` records of ``src`` from position ``start`` into a new tub at ``dst``.
 
-    ``transform(position_in_subset, rgb_frame) -> rgb_frame`` may corrupt frames.
+    ``transform(position_in_subset, rgb_frame) -> rgb_frame`` may corrupt frames;
+    ``actions(angles, throttles) -> (angles, throttles)`` may rewrite the copy's actions
+    (arrays over the subset's positions, e.g. ``corruptions.LaggedActions``).
     Returns the number of records written. Records get new ``_index`` 0..n-1.
     """
     with contextlib.redirect_stdout(io.StringIO()):
@@ -28,6 +30,9 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True):
     index = open_tub(src)
     positions = np.flatnonzero(index.live) if live_only else np.arange(len(index))
     positions = positions[start:None if count is None else start + count]
+    angles, throttles = index.angles[positions], index.throttles[positions]
+    if actions is not None:
+        angles, throttles = actions(angles, throttles)
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
     tub = Tub(str(dst), inputs=INPUTS, types=TYPES)
     try:
@@ -35,8 +40,8 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True):
             frame = cv2.cvtColor(cv2.imread(index.images[p], cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             if transform is not None:
                 frame = transform(k, frame)
-            tub.write_record({"cam/image_array": frame, "user/angle": float(index.angles[p]),
-                              "user/throttle": float(index.throttles[p]), "user/mode": "user"})
+            tub.write_record({"cam/image_array": frame, "user/angle": float(angles[k]),
+                              "user/throttle": float(throttles[k]), "user/mode": "user"})
     finally:
         tub.close()
     return len(positions)

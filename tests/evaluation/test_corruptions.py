@@ -255,3 +255,32 @@ def test_an_injected_dataset_on_cups_keeps_its_stretches_off_the_natural_events(
     for n in natural:
         for e in injected:
             assert n.last < e.first or n.first > e.last
+
+
+def test_lagged_actions_on_a_real_tub_copy_steer_for_an_older_frame(office_300, tmp_path):
+    """A late-reacting driver on real frames: inside the stretch each record carries the action of
+    ``lag`` records earlier, the images and every action outside the stretch are the source's."""
+    from donkey_latref.evaluation.corruptions import LaggedActions
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline.tubs import open_tub
+    src = open_tub(office_300)
+    lag = LaggedActions(start=230, length=60, lag=12)          # the office copy turns in its last 70 records
+    n = copy_subset(office_300, tmp_path / "lagged", actions=lag.apply)
+    out = open_tub(tmp_path / "lagged")
+    assert n == len(out) == len(src) == 300
+    inside = slice(230, 290)
+    assert np.allclose(out.angles[inside], src.angles[218:278]) and np.allclose(out.throttles[inside],
+                                                                              src.throttles[218:278])
+    outside = np.r_[0:230, 290:300]
+    assert np.allclose(out.angles[outside], src.angles[outside])
+    assert not np.allclose(out.angles[inside], src.angles[inside])        # the real steering moves
+    for k in (229, 230, 260, 299):
+        assert Path(out.images[k]).read_bytes() == Path(src.images[k]).read_bytes() or \
+            np.abs(_imread(out.images[k]).astype(int) - _imread(src.images[k])).mean() < 2   # JPEG again
+    with pytest.raises(LatrefError, match="start >= lag"):
+        LaggedActions(start=5, length=10, lag=12)
+
+
+def _imread(path):
+    import cv2
+    return cv2.imread(str(path))
