@@ -1,21 +1,28 @@
 """`latref bench drive`: the paper's Table III - does cleaning the tub make the learned pilot drive better?
 
-For each corruption type (collision, plastic, raindrop) one simulated session is
+For each corruption type (the paper's collision, plastic, raindrop; and the two that
+carry wrong actions: a frozen camera, a late-reacting driver) one simulated session is
 recorded (clean driving with the paper's 10:1 share of corrupted stretches), then
-three behaviour-cloning pilots (the paper's Table I controller) are trained on
+behaviour-cloning pilots (the paper's Table I controller) are trained on
 
-* ``h``           all live records (what `latref train-pilot` sees without cleaning),
-* ``h_hat_clean`` the records `latref clean` (its defaults, the profile's epochs)
-                  did not flag - ``TubResult.anomaly != 1``,
-* ``h_clean``     the oracle: the records the simulator's ``truth.csv`` labels clean,
+* ``h``             all live records (what `latref train-pilot` sees without cleaning),
+* ``h_hat_clean``   the records `latref clean` (its defaults, the profile's epochs)
+                    did not flag - ``TubResult.anomaly != 1``,
+* ``h_clean``       the oracle: the records the simulator's ``truth.csv`` labels clean
+                    (a wall hit's forward recovery is clean: it is a good demonstration),
+* ``h_clean_norec`` wall hits only: the oracle without those recovery frames (the
+                    reading that labels the whole crash), so the recovery data is measured,
 
-each with >= 3 seeds, exported to ONNX and driven through the onboard ``OnnxPilot``
-in the same simulated world for K laps from several start poses
+each with the same seeds (a seed fixes the initial weights and the batch order, so two
+pilots of one seed are a pair), exported to ONNX and driven through the onboard
+``OnnxPilot`` in the same simulated world for K laps from a fixed set of start poses
 (:mod:`donkey_latref.evaluation.drive`). Every finished cell is a JSON file under
-``OUT/cells/``; a re-run skips cells whose settings did not change (resumable).
-The table (``OUT/table3.md``) gives per pilot and corruption the mean over seeds of
-the CTE mean (+- the spread over seeds), the pooled per-frame CTE sigma, laps and
-off-track events; ``OUT/trajectories_*.png`` shows one run of each pilot.
+``OUT/cells/``; a re-run skips cells whose settings did not change (resumable), and the
+grid runs seed by seed, so a run cut off anywhere leaves every column with the same seeds.
+The table (``OUT/table3.md``) gives per pilot and corruption the mean over seeds of the
+CTE mean with its 95% interval, the paired test of filtered vs all data
+(:mod:`donkey_latref.evaluation.power`), frames trained on and off-track events;
+``OUT/trajectories_*.png`` shows one run of each pilot.
 """
 import hashlib
 import json
@@ -33,16 +40,20 @@ logger = logging.getLogger(__name__)
 #: what a finished cell.json holds; one without them is an interrupted or damaged write
 CELL_KEYS = {"key", "spec", "summary", "runs"}
 
-CORRUPTIONS = ("collision", "plastic", "raindrop")
-PILOTS = ("h_hat_clean", "h", "h_clean")
+CORRUPTIONS = ("collision", "plastic", "raindrop", "frozen", "lag")
+PILOTS = ("h_hat_clean", "h", "h_clean", "h_clean_norec")
+#: the pilots each session trains (only a wall hit has recovery frames to leave out)
+SESSION_PILOTS = {c: PILOTS if c == "collision" else PILOTS[:3] for c in CORRUPTIONS}
 LABELS = {"h_hat_clean": "h_hat_clean (filtered by latref clean)", "h": "h (all data)",
-          "h_clean": "h_clean (oracle: truth clean frames)"}
+          "h_clean": "h_clean (oracle: truth clean frames)",
+          "h_clean_norec": "h_clean minus the crash recoveries"}
 
 # The paper: 16,000 + 1,600 frames per session, Table I controller, Adam 5e-5, batch 512,
 # 100 epochs, camera 160x120. "quick" keeps the method and shrinks everything to fit 2 CPU
 # cores: with 2,200 frames a batch of 512 gives 4 updates per epoch, so it trains with
 # batch 64 at lr 1e-3 (about the same number of updates as the paper's ~3,400 needs far more
-# epochs otherwise) at 80x60 input.
+# epochs otherwise) at 80x60 input. Seeds, laps and starts follow the power analysis of
+# docs/table3.md: the spread is between training seeds, not between laps.
 PROFILES = {
     "tiny": {"frames": 900, "ratio": 1 / 11.0, "clean_epochs": 3, "width": 80, "height": 60, "epochs": 4,
              "batch_size": 64, "lr": 1e-3, "seeds": 1, "laps": 1, "starts": 1, "throttle": 0.30},
@@ -72,9 +83,10 @@ def _save_json(path, obj):
 def session(out, corruption, plan, log=print):
     """Record (once) the corruption's session; returns the tub path."""
     from donkey_latref.evaluation.sim.recorder import record_session
+    from donkey_latref.evaluation.sim.recorder import RECORDING_VERSION
     tub = os.path.join(str(out), "datasets", corruption)
     spec = {"frames": plan["frames"], "ratio": plan["ratio"], "layout": LAYOUT, "seed": WORLD_SEED,
-            "corruption": corruption}
+            "corruption": corruption, "recording": RECORDING_VERSION}
     marker = os.path.join(tub, "latref", "bench_session.json")
     if os.path.exists(marker) and read_json_object(marker) == spec:     # a damaged one: recorded again
         return tub
@@ -140,10 +152,11 @@ def pilot_data(tub, plan, which, flags):
     keep = index.live & cache.valid & np.isfinite(index.angles) & np.isfinite(index.throttles)
     if which == "h_hat_clean":
         keep &= np.array([flags.get(int(i), 0) != 1 for i in index.indexes])
-    elif which == "h_clean":
+    elif which in ("h_clean", "h_clean_norec"):
         truth = read_truth(tub)
-        lab = dict(zip(truth["_index"].astype(int), truth["label"].astype(int)))
-        keep &= np.array([lab.get(int(i), 1) == 0 for i in index.indexes])
+        clean = (truth["label"] == 0) & ((truth["phase"] != "recover") if which == "h_clean_norec" else True)
+        lab = dict(zip(truth["_index"].astype(int), clean))
+        keep &= np.array([bool(lab.get(int(i), False)) for i in index.indexes])
     elif which != "h":
         raise LatrefError("unknown pilot %r" % which)
     pos = np.flatnonzero(keep)
@@ -153,7 +166,7 @@ def pilot_data(tub, plan, which, flags):
 
 
 # -- one cell ----------------------------------------------------------------------------
-def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1):
+def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1, session_spec=None):
     """Train, export, drive one pilot; returns the cell dict (cached under OUT/cells)."""
     from donkey_latref.evaluation.drive import drive
     from donkey_latref.offline.pilot_training import PilotConfig, export_pilot, train_pilot
@@ -164,7 +177,7 @@ def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1):
     spec = {"corruption": corruption, "pilot": which, "seed": seed, "pilot_cfg": cfg.to_dict(),
             "frames": int(len(data.frames)), "kept": data.per_tub[0].get("kept") if data.per_tub else None,
             "laps": plan["laps"], "starts": plan["starts"],
-            "throttle": plan["throttle"], "session": plan["frames"], "layout": LAYOUT}
+            "throttle": plan["throttle"], "session": session_spec or plan["frames"], "layout": LAYOUT}
     d = os.path.join(str(out), "cells", corruption, which, "seed%d" % seed)
     path = os.path.join(d, "cell.json")
     if os.path.exists(path):
@@ -216,30 +229,33 @@ def run(profile="quick", out=None, corruptions=None, pilots=None, seeds=None, th
         os.makedirs(out, exist_ok=True)
     if threads:
         torch.set_num_threads(int(threads))
-    cells, detection = [], {}
-    if report_only:
-        cells = _read_cells(out)
-        for c in corruptions:
-            p = os.path.join(out, "datasets", c, "latref", "bench_clean.json")
-            got = read_json_object(p) if os.path.exists(p) else None
-            if got is not None and isinstance(got.get("metrics"), dict):
-                detection[c] = got["metrics"]
-    else:
+    detection = {}
+    if not report_only:
         from donkey_latref.evaluation.sim.world import World
         world = World(LAYOUT, WORLD_SEED)
+        tubs, flags = {}, {}
         for c in corruptions:
-            tub = session(out, c, plan, log)
-            flags, detection[c] = filtered_flags(tub, plan, log) if "h_hat_clean" in pilots else ({}, None)
-            for which in pilots:
-                data = pilot_data(tub, plan, which, flags)
-                for seed in range(plan["seeds"]):
-                    cell = run_cell(out, c, which, seed, plan, data, world=world, threads=threads)
+            tubs[c] = session(out, c, plan, log)
+            flags[c], detection[c] = filtered_flags(tubs[c], plan, log) if "h_hat_clean" in pilots else ({}, None)
+        for seed in range(plan["seeds"]):          # seed by seed: a run cut off leaves balanced columns
+            for c in corruptions:
+                spec = read_json_object(os.path.join(tubs[c], "latref", "bench_session.json"))
+                for which in [p for p in pilots if p in SESSION_PILOTS[c]]:
+                    data = pilot_data(tubs[c], plan, which, flags[c])
+                    cell = run_cell(out, c, which, seed, plan, data, world=world, threads=threads, session_spec=spec)
                     s = cell["summary"]
-                    log("%-9s %-11s seed %d: %d frames, CTE %.3f +- %.3f m, %d/%d laps, %d off-track%s"
+                    log("%-9s %-13s seed %d: %d frames, CTE %.3f +- %.3f m, %d/%d laps, %d off-track%s"
                         % (c, which, seed, cell["spec"]["frames"], s["cte_mean"], s["cte_std"], s["laps_completed"],
                            s["laps_asked"], s["off_track_events"], " (cached)" if cell.get("cached") else
                            " (train %.0f s, drive %.0f s)" % (cell["train_s"], cell["drive_s"])))
-                    cells.append(cell)
+    for c in corruptions:
+        p = os.path.join(out, "datasets", c, "latref", "bench_clean.json")
+        got = read_json_object(p) if os.path.exists(p) else None
+        if got is not None and isinstance(got.get("metrics"), dict):
+            detection[c] = got["metrics"]
+    # the table holds every finished cell on disk: a run over some corruptions or more seeds adds to it
+    cells = [c for c in _read_cells(out) if c["spec"]["corruption"] in corruptions and c["spec"]["pilot"] in pilots
+             and c["spec"]["seed"] < plan["seeds"]]
     table = write_table(out, cells, detection, profile, plan)
     try:
         plot(out, cells)
@@ -267,16 +283,21 @@ def _read_cells(out):
 
 
 def aggregate(cells):
-    """{(corruption, pilot): stats over seeds}."""
+    """{(corruption, pilot): stats over seeds} (``per_seed``: {seed: mean |CTE|})."""
+    from donkey_latref.evaluation.power import interval
     groups = {}
     for c in cells:
         groups.setdefault((c["spec"]["corruption"], c["spec"]["pilot"]), []).append(c)
     out = {}
     for k, cs in groups.items():
+        cs = sorted(cs, key=lambda c: c["spec"]["seed"])
         mu = np.array([c["summary"]["cte_mean"] for c in cs])
         sd = np.array([c["summary"]["cte_std"] for c in cs])
-        out[k] = {"n": len(cs), "mu": float(mu.mean()), "mu_spread": float(mu.std(ddof=1)) if len(cs) > 1 else 0.0,
+        mean, half = interval(mu)
+        out[k] = {"n": len(cs), "mu": mean, "mu_half": half,
+                  "mu_spread": float(mu.std(ddof=1)) if len(cs) > 1 else 0.0,
                   "mu_min": float(mu.min()), "mu_max": float(mu.max()), "sigma": float(sd.mean()),
+                  "per_seed": {int(c["spec"]["seed"]): float(c["summary"]["cte_mean"]) for c in cs},
                   "laps": int(sum(c["summary"]["laps_completed"] for c in cs)),
                   "clean_laps": (int(sum(c["summary"]["clean_laps"] for c in cs))
                                  if all("clean_laps" in c["summary"] for c in cs) else None),
@@ -287,39 +308,65 @@ def aggregate(cells):
     return out
 
 
+#: the paired comparisons in the table: (pilot, against, what it answers)
+COMPARISONS = (("h_hat_clean", "h", "filtered vs all data"), ("h_clean", "h", "oracle vs all data"),
+               ("h_clean_norec", "h_clean", "oracle without vs with the recoveries"))
+
+
+def comparisons(agg):
+    """{(corruption, pilot, against): paired stats over the seeds both have}."""
+    from donkey_latref.evaluation.power import paired
+    out = {}
+    for (c, p), a in agg.items():
+        for pilot, against, _ in COMPARISONS:
+            b = agg.get((c, against))
+            if p == pilot and b:
+                seeds = sorted(set(a["per_seed"]) & set(b["per_seed"]))
+                if len(seeds) > 1:
+                    out[(c, pilot, against)] = paired([a["per_seed"][s] for s in seeds],
+                                                      [b["per_seed"][s] for s in seeds])
+    return out
+
+
 def write_table(out, cells, detection, profile, plan):
     agg = aggregate(cells)
-    cols = [c for c in CORRUPTIONS if any(k[0] == c for k in agg)]
+    cols = [p for p in PILOTS if any(k[1] == p for k in agg)]
+    rows = [c for c in CORRUPTIONS if any(k[0] == c for k in agg)]
     lines = ["# Table III (simulator, profile `%s`)" % profile, "",
-             "CTE in metres: mu = mean over seeds of each pilot's mean |CTE| (+- std over seeds, n seeds), "
-             "sigma = per-frame std, averaged over seeds. Sessions: %d frames, 10:1; pilots: Table I, %dx%d, "
-             "%d epochs, batch %d, lr %g; %d lap(s) x %d start(s) per seed, throttle %.2f."
+             "Mean |CTE| in metres over the seeds (each seed: one pilot's mean over all its frames) with the 95%% "
+             "t interval, (n seeds). Sessions: %d frames, 10:1; pilots: Table I, %dx%d, %d epochs, batch %d, lr %g; "
+             "%d lap(s) x %d start(s) per seed, throttle %.2f."
              % (plan["frames"], plan["width"], plan["height"], plan["epochs"], plan["batch_size"], plan["lr"],
                 plan["laps"], plan["starts"], plan["throttle"]), "",
-             "| Training data | " + " | ".join("%s mu | sigma" % c for c in cols) + " |",
-             "|---|" + "---|---|" * len(cols)]
-    for p in PILOTS:
-        row = []
-        for c in cols:
+             "| session | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for c in rows:
+        cell = []
+        for p in cols:
             a = agg.get((c, p))
-            row.append("%.3f +- %.3f (n=%d) | %.3f" % (a["mu"], a["mu_spread"], a["n"], a["sigma"]) if a else " | ")
-        lines.append("| %s | %s |" % (LABELS[p], " | ".join(row)))
-    lines += ["", "| Training data | " + " | ".join("%s frames / laps / off-track / resets" % c for c in cols) + " |",
-              "|---|" + "---|" * len(cols)]
-    for p in PILOTS:
-        row = []
-        for c in cols:
+            cell.append("%.3f +- %.3f (%d)" % (a["mu"], a["mu_half"], a["n"]) if a else "")
+        lines.append("| %s | %s |" % (c, " | ".join(cell)))
+    lines += ["", "Frames trained on / off-track events / laps completed of laps asked (all seeds):", "",
+              "| session | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for c in rows:
+        cell = []
+        for p in cols:
             a = agg.get((c, p))
-            row.append("%d / %d of %d / %d / %d" % (a["frames_trained"], a["laps"], a["laps_asked"], a["off_track"],
-                                                   a["resets"]) if a else "")
-        lines.append("| %s | %s |" % (p, " | ".join(row)))
-    lines += ["", "Relative change of filtering vs all data (h_hat_clean / h - 1) and gap to the oracle:", ""]
-    for c in cols:
-        a, b, o = agg.get((c, "h_hat_clean")), agg.get((c, "h")), agg.get((c, "h_clean"))
-        if a and b:
-            lines.append("- %s: %+.0f%% (paper %+.0f%%)%s" % (
-                c, 100 * (a["mu"] / b["mu"] - 1), 100 * (PAPER["h_hat_clean"][c][0] / PAPER["h"][c][0] - 1),
-                "; filtered - oracle = %+.3f m" % (a["mu"] - o["mu"]) if o else ""))
+            cell.append("%d / %d / %d of %d" % (a["frames_trained"], a["off_track"], a["laps"], a["laps_asked"])
+                        if a else "")
+        lines.append("| %s | %s |" % (c, " | ".join(cell)))
+    comp = comparisons(agg)
+    lines += ["", "Paired over seeds (two-sided paired t-test); change = mean difference / the second pilot's mean, "
+              "with its 95% interval; resolves = the difference these seeds find with 80% power at alpha 0.05:", "",
+              "| session | comparison | change | p | resolves | paper |", "|---|---|---|---|---|---|"]
+    for c in rows:
+        for pilot, against, what in COMPARISONS:
+            r = comp.get((c, pilot, against))
+            if r:
+                ref = PAPER["h_hat_clean"].get(c, (None,))[0] if pilot == "h_hat_clean" else None
+                paper = "%+.0f%%" % (100 * (ref / PAPER["h"][c][0] - 1)) if ref else ""
+                lines.append("| %s | %s (%s / %s) | %+.0f%% +- %.0f%% | %.2f | %.0f%% | %s |" % (
+                    c, what, pilot, against, 100 * r["rel"], 100 * r["rel_half"], r["p"], 100 * r["resolves_rel"],
+                    paper))
     if detection:
         lines += ["", "`latref clean` on each session (vs truth.csv): " + "; ".join(
             "%s recall %.3f precision %.3f (%d flagged, %d corrupted)" % (c, m["recall"], m["precision"], m["flagged"],
@@ -328,7 +375,9 @@ def write_table(out, cells, detection, profile, plan):
     path = os.path.join(str(out), "table3.md")
     with open(path, "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    _save_json(os.path.join(str(out), "table3.json"), {"%s/%s" % k: v for k, v in agg.items()})
+    _save_json(os.path.join(str(out), "table3.json"),
+               {"pilots": {"%s/%s" % k: v for k, v in agg.items()},
+                "paired": {"%s/%s/%s" % k: v for k, v in comp.items()}})
     return path
 
 
@@ -360,7 +409,7 @@ def compare_pilots(tub, anomaly_by_index, layout, world_seed, epochs=6, width=80
     from donkey_latref.onboard.pilot import OnnxPilot
     plan = {"width": width, "height": height}
     out = {}
-    for which in PILOTS:
+    for which in PILOTS[:3]:
         data = pilot_data(tub, plan, which, anomaly_by_index)
         cfg = PilotConfig.paper(width=width, height=height, epochs=epochs, batch_size=64, lr=1e-3, val_fraction=0.0)
         model, history = train_pilot(data, cfg, progress=False)
