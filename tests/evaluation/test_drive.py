@@ -10,7 +10,8 @@ from donkey_latref.evaluation.drive import ConstantPilot, ExpertPilot, drive
 
 @pytest.fixture(scope="module")
 def tiny_pilot(tmp_path_factory):
-    """A Table I pilot trained for a few epochs on 300 expert frames rendered by the simulator."""
+    """A Table I pilot trained for a few epochs on 600 expert frames rendered by the simulator, from
+    starts off the line (so the frames hold corrections), exported to ONNX."""
     torch = pytest.importorskip("torch")
     torch.set_num_threads(1)
     import cv2
@@ -19,27 +20,58 @@ def tiny_pilot(tmp_path_factory):
     sim = Simulator("oval", seed=0)
     drv = ExpertDriver(seed=0)
     frames, angles = [], []
-    for _ in range(300):
-        a, t = drv.act(sim.car)
-        frames.append(cv2.resize(sim.frame, (80, 60), interpolation=cv2.INTER_AREA))
-        angles.append(a)
-        sim.step(a, t)
-    data = PilotData(np.stack(frames), np.asarray(angles, np.float32), np.full(300, 0.3, np.float32))
-    cfg = PilotConfig.paper(width=80, height=60, epochs=3, batch_size=32, lr=1e-3, val_fraction=0.0, threads=1)
+    for k, (offset, heading) in enumerate(((0.15, 0.2), (-0.15, -0.2), (0.1, -0.25), (-0.1, 0.25))):
+        sim.reset(s=sim.track.length * k / 4.0, offset=offset, heading_error=heading)
+        for _ in range(150):
+            a, t = drv.act(sim.car)
+            frames.append(cv2.resize(sim.frame, (80, 60), interpolation=cv2.INTER_AREA))
+            angles.append(a)
+            sim.step(a, t)
+    data = PilotData(np.stack(frames), np.asarray(angles, np.float32), np.full(len(frames), 0.3, np.float32))
+    cfg = PilotConfig.paper(width=80, height=60, epochs=8, batch_size=32, lr=1e-3, val_fraction=0.0, threads=1)
     model, _ = train_pilot(data, cfg, progress=False)
     return export_pilot(model, cfg, tmp_path_factory.mktemp("pilot") / "tiny.onnx")
 
 
-def test_onnx_pilot_closed_loop_metrics_are_sane(tiny_pilot):
+def _drive_oval(pilot):
+    """One lap of the oval from one start: a constant pilot is off the track within seconds."""
+    return drive(pilot, layout="oval", seed=0, laps=1, starts=1, max_lap_s=20).summary()
+
+
+@pytest.fixture(scope="module")
+def constant_drives():
+    """The baselines a pilot that learned anything must beat: always straight, always a little right."""
+    return {angle: _drive_oval(ConstantPilot(angle, 0.3)) for angle in (0.0, 0.3)}
+
+
+def drives_better(s, baselines):
+    """The closed-loop check: at most half a constant pilot's mean CTE and fewer off-track events
+    (the pilot's from two starts, each baseline's from one: the check is harder than it looks)."""
+    for angle, base in baselines.items():
+        assert s["cte_mean"] <= 0.5 * base["cte_mean"], "CTE %.3f m vs %.3f m steering %g" % (
+            s["cte_mean"], base["cte_mean"], angle)
+        assert s["off_track_events"] < base["off_track_events"], "%d off-track events vs %d steering %g" % (
+            s["off_track_events"], base["off_track_events"], angle)
+
+
+def test_a_trained_onnx_pilot_drives_far_better_than_a_constant_one(tiny_pilot, constant_drives):
     from donkey_latref.onboard.pilot import OnnxPilot
     res = drive(OnnxPilot(str(tiny_pilot), fixed_throttle=0.3), layout="oval", seed=0, laps=1, starts=2,
-                max_lap_s=25)
+                max_lap_s=20)
     s = res.summary()
     assert s["runs"] == 2 and s["frames"] == sum(r.frames for r in res.runs) > 100
-    assert 0.0 <= s["cte_mean"] < 0.6 and s["cte_std"] >= 0 and np.isfinite(s["cte_p95"])
-    assert 0 <= s["laps_completed"] <= 2 and s["off_track_events"] >= 0 and s["resets"] >= 0
+    assert res.runs[0].xy.shape == (res.runs[0].frames, 2) and np.isfinite(s["cte_p95"])
     assert all(r.progress_m > 1.0 for r in res.runs)          # it drives forwards
-    assert res.runs[0].xy.shape == (res.runs[0].frames, 2)
+    drives_better(s, constant_drives)
+    assert s["laps_completed"] >= 1
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.15, 0.3])
+def test_the_check_fails_for_a_constant_pilot(constant_drives, angle):
+    s = constant_drives[angle] if angle in constant_drives else _drive_oval(ConstantPilot(angle, 0.3))
+    assert s["off_track_events"] >= 1 and s["cte_mean"] > 0.1
+    with pytest.raises(AssertionError):
+        drives_better(s, constant_drives)
 
 
 def test_expert_drives_clean_laps():
@@ -48,9 +80,8 @@ def test_expert_drives_clean_laps():
     assert s["laps_completed"] == 1 == s["clean_laps"] and s["off_track_events"] == 0 and s["cte_mean"] < 0.08
 
 
-def test_steering_zero_leaves_the_track_and_is_counted():
-    res = drive(ConstantPilot(0.0, 0.35), layout="bean", seed=0, laps=1, starts=1, max_lap_s=15)
-    s = res.summary()
+def test_steering_zero_leaves_the_track_and_is_counted(constant_drives):
+    s = constant_drives[0.0]
     assert s["off_track_events"] >= 1 and s["resets"] >= 1 and s["clean_laps"] == 0
     assert s["cte_mean"] > 0.1
 
@@ -80,12 +111,18 @@ def test_bench_cells_are_cached_and_tabulated(tmp_path, tiny_pilot):
         bench_drive.run(out=str(tmp_path), profile="tiny", report_only=True)
     again = bench_drive.run_cell(tmp_path, "collision", "h", 0, dict(plan, throttle=0.3), data)
     assert not again["cached"] and again["summary"] == a["summary"]  # computed again, the same drive
-    cells = [a]
-    for p, mu in (("h_hat_clean", 0.10), ("h_clean", 0.06)):
-        c = json.loads(json.dumps(a))
-        c["spec"]["pilot"] = p
-        c["summary"]["cte_mean"] = mu
-        cells.append(c)
+    cells = []
+    for p, mus in (("h", (0.10, 0.12, 0.08)), ("h_hat_clean", (0.07, 0.10, 0.05)), ("h_clean", (0.06, 0.06, 0.06))):
+        for seed, mu in enumerate(mus):
+            c = json.loads(json.dumps(a))
+            c["spec"].update(pilot=p, seed=seed)
+            c["summary"]["cte_mean"] = mu
+            cells.append(c)
     path = bench_drive.write_table(tmp_path, cells, {}, "tiny", plan)
     text = open(path).read()
-    assert "h_hat_clean (filtered by latref clean)" in text and "collision" in text and "0.060" in text
+    assert "| collision | 0.073 +- 0.063 (3) | 0.100 +- 0.050 (3) | 0.060 +- 0.000 (3) |" in text
+    # filtered - all = -0.03, -0.02, -0.03 m: -27% of the all-data mean, a paired t-test p of 0.019
+    row = [ln for ln in text.splitlines() if "filtered vs all data" in ln][0]
+    assert "| -27% +- " in row and "| 0.02 |" in row and "| -22% |" in row      # the paper's -22%
+    from donkey_latref.evaluation.power import pairs_needed, resolvable
+    assert pairs_needed(0.5, 0.25) == 34 and abs(resolvable(0.5, 34) - 0.25) < 0.01
