@@ -24,7 +24,8 @@ OFFICE = ROOT.parent / "shared" / "tubs" / "ccloud_office_wood"
 def time_cache(tmp):
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline.frame_cache import build_or_load
-    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.sidecar import sidecar_dir
     tub = open_tub(OFFICE)
     sc = sidecar_dir(OFFICE, workdir=tmp)
     t0 = time.perf_counter()

@@ -67,7 +67,8 @@ def all_signals(tub, out, steps, seed):
     from donkey_latref.offline.features import image_signals, static_baselines, usable_groups
     from donkey_latref.offline.frame_cache import build_or_load
     from donkey_latref.offline.thresholds import ThresholdConfig
-    from donkey_latref.offline.tubs import open_tub, segments, sidecar_dir
+    from donkey_latref.offline.tubs import open_tub, segments
+    from donkey_latref.sidecar import sidecar_dir
     cfg = ThresholdConfig()
     index = open_tub(tub)
     frames = build_or_load(index, FrameContract(), sidecar_dir(index.path, out / "work"), progress=False)

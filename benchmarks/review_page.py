@@ -137,7 +137,7 @@ def main(argv=None):
     logging.basicConfig(level=logging.WARNING)
     from donkey_latref.offline.review.decisions import TubReview
     from donkey_latref.offline.review.server import ReviewServer
-    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.sidecar import sidecar_dir
 
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()

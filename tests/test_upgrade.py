@@ -49,7 +49,7 @@ def test_a_0_1_0_apply_cut_off_by_a_kill_settles_then_restores(old_tub):
 
 
 def test_a_0_1_0_scores_csv_drives_the_train_filter(old_tub):
-    from donkey_latref.offline import tagging as sidecar
+    from donkey_latref import sidecar
     assert latref("restore", old_tub)[0] == 0             # every record live again but the owner's
     everything = set(int(r["_index"]) for r in _scores(old_tub)) | OWNER
     assert trained_on(old_tub) == everything - OWNER - FLAGGED       # donkeycar's TubDataset + TRAIN_FILTER

@@ -9,7 +9,8 @@ import os
 import sys
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable, nearest_existing, read_json_object, refuse_tub_path
+from donkey_latref.fsutil import is_writable, nearest_existing, read_json_object
+from donkey_latref.sidecar import refuse_tub_path
 
 
 def _number(kind, text, lowest, strict):

@@ -113,6 +113,7 @@ def _detector(args):
 
 
 def _print_results(results):
+    from donkey_latref.sidecar import SCORES_CSV
     for r in results:
         s = r.summary
         line = "%s: %d/%d live frames flagged (threshold %.4f, median PCC %.4f)" % (
@@ -127,7 +128,7 @@ def _print_results(results):
             if s.get("undeleted"):
                 line += ", %d of latref's earlier deletions restored (no longer flagged)" % s["undeleted"]
         print(line)
-        print("  scores: %s" % (r.sidecar / "scores.csv"))
+        print("  scores: %s" % (r.sidecar / SCORES_CSV))
 
 
 def _model_folder_ours(path):
@@ -179,7 +180,8 @@ def cmd_clean(args):
 
 def cmd_restore(args):
     from donkey_latref.offline import ledger
-    from donkey_latref.offline.tubs import check_is_tub, sidecar_dir
+    from donkey_latref.offline.tubs import check_is_tub
+    from donkey_latref.sidecar import sidecar_dir
     from donkey_latref.errors import LatrefError
     failed = 0
     for tub in args.tubs:               # each tub on its own: one without a ledger stops no other

@@ -35,8 +35,9 @@ def evaluate_tub(tub, events_file, workdir=None, margin=10, sources=None):
     import numpy as np
     from donkey_latref.errors import LatrefError
     from donkey_latref.events import check_events, evaluate, read_events
-    from donkey_latref.offline.tagging import read_scores
-    from donkey_latref.offline.tubs import check_is_tub, sidecar_dir
+    from donkey_latref.sidecar import read_scores
+    from donkey_latref.offline.tubs import check_is_tub
+    from donkey_latref.sidecar import sidecar_dir
     path = check_is_tub(tub)
     events = read_events(events_file)
     problems = check_events(events)

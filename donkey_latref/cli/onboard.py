@@ -7,7 +7,8 @@ import os
 
 from donkey_latref.cli.checks import (check_output_file, finite_float, int_between, latref_onnx, non_negative_int,
                                       positive_float, positive_int, seed_int)
-from donkey_latref.fsutil import is_writable, refuse_tub_path
+from donkey_latref.fsutil import is_writable
+from donkey_latref.sidecar import refuse_tub_path
 
 TEMPLATE_FILES = ("latref.py", "cfg_latref.py")
 TEMPLATE_MARKER = "donkey-latref-template"

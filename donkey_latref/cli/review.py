@@ -10,11 +10,12 @@ def cmd_review(args):
     from donkey_latref.offline.review.decisions import TubReview
     from donkey_latref.offline.review.server import ReviewServer
     from donkey_latref.offline.tubs import unique_tubs
+    from donkey_latref.sidecar import LEDGER_JSON
     reviews = [TubReview(path, args.workdir) for path in unique_tubs(args.tubs)]
     server = ReviewServer(reviews, host=args.host or "127.0.0.1", port=args.port)
     for r in reviews:
         print("%s: %d event(s) to review; decisions go to %s and the manifest, labels to %s"
-              % (r.path.name, len(r.detected), r.sidecar / "ledger.json", r.events_path))
+              % (r.path.name, len(r.detected), r.sidecar / LEDGER_JSON, r.events_path))
     print("review at %s  (Ctrl-C stops it)" % server.url)
     if server.allowed_hosts is None:
         print("  from another machine: the same URL with this machine's address in place of 127.0.0.1")

@@ -1,5 +1,6 @@
 """`latref sim record` (a simulated tub with ground truth) and `latref demo` (record, clean, score)."""
 import argparse
+import os
 import sys
 
 from donkey_latref.cli.checks import positive_int, seed_int
@@ -50,6 +51,7 @@ def cmd_record(args):
     from donkey_latref.evaluation.sim.camera import CameraSpec
     from donkey_latref.evaluation.sim.recorder import check_args, record_session
     from donkey_latref.evaluation.sim.schedule import PAPER_RATIO
+    from donkey_latref.sidecar import FOLDER, TRUTH_CSV
     ratio = PAPER_RATIO if args.ratio is None else args.ratio
     check_frames(args.frames)
     check_args(args.out, args.frames, args.corruption, ratio, args.layout, args.overwrite)
@@ -66,16 +68,15 @@ def cmd_record(args):
                                overwrite=args.overwrite, overhead=args.overhead, camera=camera,
                                progress=progress if args.frames >= 2000 else None)
     except KeyboardInterrupt:
-        import os
         if os.path.exists(os.path.join(args.out, "manifest.json")):
             print("latref: %s holds a partial recording without its truth; record it again with --overwrite"
                   % args.out, file=sys.stderr)
         raise
     bad = int(truth["label"].sum())
     kinds = truth[truth["label"] == 1]["kind"].value_counts().to_dict()
-    print("%s: %d records, %d corrupted (%.1f%%) %s; truth in %s/latref/truth.csv"
+    print("%s: %d records, %d corrupted (%.1f%%) %s; truth in %s"
           % (args.out, len(truth), bad, 100.0 * bad / len(truth),
-             ", ".join("%s %d" % kv for kv in sorted(kinds.items())) or "", args.out))
+             ", ".join("%s %d" % kv for kv in sorted(kinds.items())) or "", os.path.join(args.out, FOLDER, TRUTH_CSV)))
     return 0
 
 

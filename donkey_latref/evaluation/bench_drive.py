@@ -146,7 +146,8 @@ def pilot_data(tub, plan, which, flags):
     from donkey_latref.evaluation.sim.recorder import read_truth
     from donkey_latref.offline.frame_cache import build_or_load
     from donkey_latref.offline.pilot_training import PilotData
-    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.sidecar import sidecar_dir
     index = open_tub(tub)
     cache = build_or_load(index, FrameContract(plan["width"], plan["height"]), sidecar_dir(index.path), progress=False)
     keep = index.live & cache.valid & np.isfinite(index.angles) & np.isfinite(index.throttles)

@@ -454,10 +454,11 @@ def validate_on_sim(tub):
     Returns a dict: mean_abs_error_m, max_abs_error_m, detection_rate, frames.
     """
     import pandas as pd
-    video = os.path.join(str(tub), "latref", "overhead.mp4")
-    calib = Calibration.load(os.path.join(str(tub), "latref", "overhead_calibration.json"))
+    from donkey_latref.sidecar import FOLDER, OVERHEAD_CALIBRATION_JSON, OVERHEAD_MP4, TRUTH_CSV
+    video = os.path.join(str(tub), FOLDER, OVERHEAD_MP4)
+    calib = Calibration.load(os.path.join(str(tub), FOLDER, OVERHEAD_CALIBRATION_JSON))
     res = measure(video, calib)
-    truth = pd.read_csv(os.path.join(str(tub), "latref", "truth.csv"))
+    truth = pd.read_csv(os.path.join(str(tub), FOLDER, TRUTH_CSV))
     n = min(len(truth), len(res.frames))
     exact = np.abs(truth["cte"].to_numpy()[:n])
     f = res.found[:n]

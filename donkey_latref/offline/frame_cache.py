@@ -1,6 +1,6 @@
 """Decode each JPEG of a tub once into a memory-mapped uint8 cache at model size.
 
-The cache is ``SIDECAR/cache/frames_WxH.u8`` (N x H x W x 3, record order, all
+The cache is ``<sidecar>/cache/frames_WxH.u8`` (N x H x W x 3, record order, all
 records including soft-deleted ones, so restoring needs no re-decode) plus a
 JSON key. It is reused while the tub's catalogs and images are unchanged
 (sizes and mtimes of every file). Frames that cannot be used - missing,
@@ -25,6 +25,7 @@ from donkey_latref.contract import FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write
 from donkey_latref.offline.tubs import TubIndex
+from donkey_latref.sidecar import CACHE_DIR
 
 logger = logging.getLogger(__name__)
 
@@ -110,7 +111,7 @@ def _allocate(path, size):
 
 def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progress=True) -> FrameCache:
     """Return the tub's frame cache, decoding only when the tub has changed."""
-    cache_dir = sidecar / "cache"
+    cache_dir = sidecar / CACHE_DIR
     if cache_dir.exists() and not cache_dir.is_dir():
         raise LatrefError("%s is a file, not latref's frame-cache folder; move it away" % cache_dir)
     try:

@@ -1,7 +1,7 @@
 """Reversible cleaning: --apply soft-deletes flagged records, restore undoes exactly that.
 
 ``--apply`` works through the manifest's own ``deleted_indexes`` (what ``donkey train`` and
-``donkey ui`` honour). Which indexes latref deleted is kept in ``SIDECAR/ledger.json``, so
+``donkey ui`` honour). Which indexes latref deleted is kept in the sidecar's ``ledger.json``, so
 ``restore`` removes exactly those and never an index the owner deleted. Every change is
 journalled (``_write_change``: the ledger with the change pending, the manifest, the ledger)
 and each manifest write stamps an id the journal names, so a kill at any moment - and owner
@@ -17,12 +17,10 @@ import uuid
 from pathlib import Path
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import Busy, is_writable, tub_identity, writer_lock
-from donkey_latref.onboard.train_filter import LEDGER_JSON, WRITE_KEY, manifest_is_latrefs  # WRITE_KEY: ``_settle``
-from donkey_latref.offline.tagging import (SUMMARY_JSON, atomic_write_text, commit_write, read_summary,
-                                          stage_write, write_summary)
-from donkey_latref.offline.tubs import SIDECAR as SIDECAR_NAME
+from donkey_latref.fsutil import Busy, commit_file, is_writable, stage_file, sweep_temps, writer_lock
 from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
+from donkey_latref.sidecar import (FOLDER, LEDGER_JSON, LEDGER_LOCK, SUMMARY_JSON, WRITE_KEY, manifest_is_latrefs,
+                                   read_ledger_file, read_summary, tub_identity, write_ledger, write_summary)
 
 logger = logging.getLogger(__name__)
 
@@ -32,10 +30,10 @@ def read_ledger(sidecar: Path, tub_path: Path = None):
     applied here. A damaged ledger is an error, not an empty one: it is the only record of which
     deletions are ours; so is a ledger of another tub that was at ``tub_path`` before."""
     path = Path(sidecar) / LEDGER_JSON
-    if not path.is_file():
-        return {"deleted_by_latref": [], "history": []}
     try:
-        ledger = json.loads(path.read_text())
+        ledger = read_ledger_file(sidecar)
+        if ledger is None:
+            return {"deleted_by_latref": [], "history": []}
         ledger["deleted_by_latref"] = [int(i) for i in ledger["deleted_by_latref"]]
         ledger["kept_by_owner"] = [int(i) for i in ledger.get("kept_by_owner", [])]
         ledger.setdefault("history", [])
@@ -115,16 +113,12 @@ def _settle(ledger, tub_path, path):
     ledger["deleted_by_latref"] = sorted(ours)
 
 
-#: the lock file beside the ledger (``_ledger_lock``)
-LOCK_FILE = ".ledger.lock"
-
-
 def _ledger_lock(sidecar: Path):
     """One latref process at a time changes a tub's deletions: a POSIX advisory lock on a file
     beside the ledger, opened read-only (so a lock file root left behind locks nobody out). Where
     there is none - Windows, a read-only or lock-less (NFS) folder - it goes on unlocked, warned.
     Inside ``one_writer`` (which holds the whole command) it is the same lock, taken again."""
-    return writer_lock(sidecar, LOCK_FILE)
+    return writer_lock(sidecar, LEDGER_LOCK)
 
 
 @contextlib.contextmanager
@@ -143,7 +137,7 @@ def one_writer(tubs=(), sidecars=(), model_dirs=()):
             targets.append((check_is_tub(tub), None))
         except LatrefError:
             continue
-    targets += [(Path(s), LOCK_FILE) for s in sidecars if s and Path(s).is_dir()]
+    targets += [(Path(s), LEDGER_LOCK) for s in sidecars if s and Path(s).is_dir()]
     targets += [(Path(m).expanduser(), None) for m in model_dirs if m and Path(m).expanduser().is_dir()]
     with contextlib.ExitStack() as stack:
         for folder, name in targets:
@@ -215,13 +209,14 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
         lines[3].pop(WRITE_KEY, None)
     lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted_after)
     kept = [ln for ln in manifest.read_text().split("\n") if ln.strip()][5:]   # lines another tool added: theirs
-    staged = stage_write(manifest, "".join(json.dumps(x) + "\n" for x in lines) + "".join(ln + "\n" for ln in kept))
+    sweep_temps(manifest)
+    staged = Path(stage_file(manifest, "".join(json.dumps(x) + "\n" for x in lines) + "".join(ln + "\n" for ln in kept)))
     try:
         ledger["pending"] = {"before": sorted(deleted_before), "after": sorted(deleted_after),
                              "ours_before": sorted(ledger["deleted_by_latref"]), "ours_after": sorted(ours_after),
                              "write_before": write_before, "write_after": write_after}
         ledger["deleted_by_latref"] = sorted(set(ledger["deleted_by_latref"]) | set(ours_after))  # old readers
-        atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+        write_ledger(sidecar, ledger)
         if read_manifest_lines(Path(tub_path)) != original:
             raise LatrefError("%s changed while latref was writing (is donkey ui saving it?); nothing was changed, "
                               "run again" % manifest)
@@ -229,11 +224,11 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
         with contextlib.suppress(OSError):
             staged.unlink()
         raise
-    commit_write(staged, manifest)
+    commit_file(staged, manifest)
     del ledger["pending"]
     ledger["deleted_by_latref"] = sorted(ours_after)
     ledger["write"] = write_after         # the manifest latref left: see ``_undone_by_owner``
-    atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+    write_ledger(sidecar, ledger)
 
 
 def latref_deletions(sidecar: Path, tub_path: Path = None):
@@ -261,7 +256,7 @@ def check_can_apply(tub: TubIndex, sidecar: Path = None):
             "holes); donkeycar 5.3 would skip the wrong records, so --apply is refused (run without --apply to get the "
             "scores)" % tub.path)
     check_writable(tub.path, "--apply (score it without --apply, with --workdir, to get the tags)")
-    own = tub.path / SIDECAR_NAME
+    own = tub.path / FOLDER
     if sidecar is not None and Path(sidecar) != own and latref_deletions(own, tub.path) & manifest_deleted(tub.path):
         raise LatrefError("%s records soft-deletions latref made without --workdir; undo them first "
                           "(`latref restore %s`) or --apply without --workdir" % (own / LEDGER_JSON, tub.path))
@@ -317,7 +312,7 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
                                   "added": len(added), "undone": len(undone), "model_id": model_id})
         if owner | flagged == current:          # nothing to change in the manifest: the ledger alone
             ledger["deleted_by_latref"] = sorted(flagged)
-            atomic_write_text(Path(sidecar) / LEDGER_JSON, json.dumps(ledger, indent=1))
+            write_ledger(sidecar, ledger)
         else:
             _write_change(sidecar, ledger, tub.path, current, owner | flagged, flagged)
     return len(added), len(undone)

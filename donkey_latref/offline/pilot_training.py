@@ -188,7 +188,8 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
     """Frames and controls of the live, untagged records of ``paths``."""
     from donkey_latref.offline.frame_cache import build_or_load
     from donkey_latref.offline.pipeline import check_source_size
-    from donkey_latref.offline.tubs import open_tub, sidecar_dir, unique_tubs
+    from donkey_latref.offline.tubs import open_tub, unique_tubs
+    from donkey_latref.sidecar import sidecar_dir
     from donkey_latref.onboard.train_filter import LatrefTrainFilter
     if not paths:
         raise LatrefError("no tub given")

@@ -14,14 +14,15 @@ import numpy as np
 
 from donkey_latref.contract import same_aspect
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import tub_identity
-from donkey_latref.offline import ledger, tagging
+from donkey_latref.offline import ledger
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.frame_cache import FrameCache, build_or_load
 from donkey_latref.offline.features import image_signals, motion_signals, static_baselines, usable_groups
 from donkey_latref.onboard.image_signals import STATIC_SIGNALS, uses_static_maps
 from donkey_latref.offline.thresholds import decide, robust_stats
-from donkey_latref.offline.tubs import SIDECAR, TubIndex, open_tub, segments, sidecar_dir, unique_tubs
+from donkey_latref.offline.tubs import TubIndex, open_tub, segments, unique_tubs
+from donkey_latref.sidecar import (FOLDER, MODEL_DIR, sidecar_dir, spans, tub_identity, write_scores, write_signals,
+                                   write_summary)
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +76,7 @@ def load_tubs(paths, contract, workdir=None, progress=True) -> List[LoadedTub]:
         if len(index) == 0:
             raise LatrefError("%s is empty (no records)" % index.path)
         sidecar = sidecar_dir(index.path, workdir)
-        sidecars = {Path(sidecar), index.path / SIDECAR}            # the workdir's ledger and the tub's own
+        sidecars = {Path(sidecar), index.path / FOLDER}            # the workdir's ledger and the tub's own
         ours = set().union(*(ledger.latref_deletions(sc, index.path) for sc in sidecars)) & index.deleted
         if ours:
             # latref's own soft-deletions are scored again, with the rest (not trained on: ``usable``):
@@ -272,7 +273,7 @@ def flagged_by(result: TubResult):
     flagged = result.anomaly == 1
     names, counts = np.unique(result.decided_by[flagged].astype(str), return_counts=True)
     per_span = []
-    for a, b in tagging.spans(result.indexes, result.anomaly):
+    for a, b in spans(result.indexes, result.anomaly):
         inside = flagged & (result.indexes >= a) & (result.indexes <= b)
         span_names, span_counts = np.unique(result.decided_by[inside].astype(str), return_counts=True)
         per_span.append(str(span_names[np.argmax(span_counts)]))
@@ -349,8 +350,8 @@ def driving_calibration(rules, cfg, sizes):
 
 
 def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, seconds: float):
-    tagging.write_scores(result.sidecar, result.indexes, result.pcc, result.smoothed, result.anomaly)
-    tagging.write_signals(result.sidecar, result.indexes, result.signals or {}, result.decision)
+    write_scores(result.sidecar, result.indexes, result.pcc, result.smoothed, result.anomaly)
+    write_signals(result.sidecar, result.indexes, result.signals or {}, result.decision)
     live = np.flatnonzero(tub.index.live)
     unscored = [{"_index": int(tub.index.indexes[p]), "reason": tub.cache.problems.get(int(p), "unusable")}
                 for p in live if not tub.cache.valid[p]]
@@ -360,7 +361,7 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         "decision": describe_decision(detector.thresholds),
         "records": int(len(tub.index)), "live": int(len(live)), "owner_deleted": len(tub.index.deleted),
         "scored": int((result.anomaly >= 0).sum()), "unscored": unscored,
-        "flagged": int((result.anomaly == 1).sum()), "flagged_spans": tagging.spans(result.indexes, result.anomaly),
+        "flagged": int((result.anomaly == 1).sum()), "flagged_spans": spans(result.indexes, result.anomaly),
         "flagged_by": flagged_by(result),
         "pcc_median": float(np.nanmedian(result.pcc)), "seconds": round(seconds, 2),
         "pcc_median_clean": _finite_or_none(np.nanmedian(result.pcc[result.anomaly == 0]))
@@ -372,7 +373,7 @@ def write_result(result: TubResult, tub: LoadedTub, detector: LatrefDetector, se
         summary["driving"] = {"throttle_profile": result.rules["profile"],
                               "driving_progress": _finite_or_none(result.rules["progress"])}
     result.summary = summary
-    tagging.write_summary(result.sidecar, summary)
+    write_summary(result.sidecar, summary)
     return summary
 
 
@@ -413,7 +414,7 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
             res.summary["applied"] = True
             res.summary["newly_deleted"] = added
             res.summary["undeleted"] = undone      # latref's earlier deletions this run calls clean
-            tagging.write_summary(t.sidecar, res.summary)
+            write_summary(t.sidecar, res.summary)
         results.append(res)
     return results
 
@@ -428,6 +429,6 @@ def clean(paths, detector: Optional[LatrefDetector] = None, workdir=None, apply=
             ledger.check_can_apply(index, sidecar_dir(index.path, workdir, create=False))
     detector, tubs, results = fit(paths, detector, workdir, progress)
     # The report's reconstruction gallery needs the model: keep it beside the scores.
-    detector.model_dir_ = detector.save(model_out or tubs[0].sidecar / "model")
+    detector.model_dir_ = detector.save(model_out or tubs[0].sidecar / MODEL_DIR)
     return detector, score(paths, detector, workdir, apply=apply, progress=progress, tubs=tubs,
                            precomputed=results)

@@ -17,9 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import atomic_write, tub_identity
-from donkey_latref.offline import ledger, tagging
-from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
+from donkey_latref.fsutil import atomic_write
+from donkey_latref.offline import ledger
+from donkey_latref.offline.tubs import check_is_tub, open_tub
+from donkey_latref.sidecar import (REPORT_CURVE_PNG, REPORT_GALLERY_PNG, REPORT_HTML, read_scores, read_signals,
+                                   read_summary, sidecar_dir, tub_identity)
 
 GALLERY_SIZE = 8
 #: the tub's median PCC below which the worst-PCC gallery is left out of a fused decision's report: a fit
@@ -196,13 +198,13 @@ def write_report(tub, workdir=None, model_dir=None, detector=None):
 def _write_report(tub, workdir=None, model_dir=None, detector=None):
     path = check_is_tub(tub)
     sidecar = sidecar_dir(path, workdir, create=False)
-    scores, summary = tagging.read_scores(sidecar), tagging.read_summary(sidecar)
+    scores, summary = read_scores(sidecar), read_summary(sidecar)
     scored, mine = summary.get("tub_id"), tub_identity(path)
     if scored and mine and scored != mine:
         raise LatrefError("the scores at %s are of another tub that was at %s before; score this one again"
                           % (sidecar, path))
-    curve_png, gallery_png = sidecar / "report_pcc.png", sidecar / "report_gallery.png"
-    _plot_curve(scores, summary, curve_png, tagging.read_signals(sidecar))
+    curve_png, gallery_png = sidecar / REPORT_CURVE_PNG, sidecar / REPORT_GALLERY_PNG
+    _plot_curve(scores, summary, curve_png, read_signals(sidecar))
     detector = detector or _find_model(summary, model_dir)
     median = float(summary.get("pcc_median", np.nan))
     if (summary.get("threshold_rule") or {}).get("signal") != "pcc" and not median >= GALLERY_MIN_PCC:
@@ -242,6 +244,6 @@ figure{{margin:0;font-size:.75em;text-align:center;color:#555}} .strip img{{widt
 <img src="{curve}"><table>{table}</table>{events}{gallery}</body></html>""".format(
         name=html.escape(path.name), flagged=summary["flagged"], live=summary["live"], curve=curve_png.name,
         table=table, events=_event_strips(path, summary), gallery=gallery)
-    out = sidecar / "report.html"
-    tagging.atomic_write_text(out, page)
+    out = sidecar / REPORT_HTML
+    atomic_write(out, page)
     return out

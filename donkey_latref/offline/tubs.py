@@ -7,15 +7,12 @@ actions. It also tells whether donkeycar 5.3 would skip the right records
 against ``_index``) - tubs where the two differ are read by ``_index`` here,
 and ``--apply`` refuses them.
 
-Anything latref writes lives in the tub's sidecar folder ``TUB/latref/``
-(or ``WORKDIR/<name>-<hash>/`` for a read-only tub).
+Anything latref writes lives in the tub's sidecar folder (``donkey_latref.sidecar``).
 """
 import contextlib
-import hashlib
 import io
 import json
 import logging
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import List
@@ -23,7 +20,6 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import SIDECAR, is_writable, nearest_existing, refuse_tub_path
 
 logger = logging.getLogger(__name__)
 
@@ -202,34 +198,3 @@ def segments(indexes: np.ndarray) -> List[slice]:
     breaks = np.flatnonzero(np.diff(indexes) != 1) + 1
     bounds = [0] + breaks.tolist() + [len(indexes)]
     return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
-
-
-def sidecar_dir(tub_path, workdir=None, create=True) -> Path:
-    """Where latref keeps this tub's cache, scores and ledger.
-
-    ``TUB/latref/`` by default; under ``workdir`` for read-only tubs.
-    """
-    tub_path = Path(tub_path).resolve()
-    if workdir:
-        for given in (Path(workdir).expanduser(), Path(workdir).expanduser().resolve()):
-            refuse_tub_path(str(given), "--workdir", folder_ok=True)     # never a tub's images or catalogs
-        digest = hashlib.sha1(os.fsencode(str(tub_path))).hexdigest()[:8]   # = train_filter.sidecar_candidates
-        out = Path(workdir).expanduser().resolve() / ("%s-%s" % (tub_path.name, digest))
-    else:
-        out = tub_path / SIDECAR
-    if out.is_symlink():       # written through, it would overwrite another tub's scores and ledger
-        raise LatrefError("%s is a link (to %s); latref writes a tub's files only into a folder of its own: "
-                          "remove the link, or pass --workdir DIR" % (out, os.readlink(str(out))))
-    if create and not workdir and not out.exists() and not is_writable(tub_path):
-        raise LatrefError("%s is read-only; pass --workdir DIR to keep latref's files elsewhere" % tub_path)
-    if create:
-        where = nearest_existing(out)       # the folder the new ones would go in (root ignores permissions)
-        if not is_writable(where):
-            raise LatrefError("cannot write latref files to %s: %s is read-only%s" % (
-                out, where, "; give another --workdir" if workdir else "; pass --workdir DIR for a read-only tub"))
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise LatrefError("cannot write latref files to %s (%s); pass --workdir DIR for a read-only tub"
-                              % (out, exc.strerror or exc))
-    return out

@@ -26,55 +26,19 @@ Set it in the car's config.py (``donkey ui`` rewrites myconfig.py as plain
     from donkey_latref.onboard.train_filter import latref_train_filter
     TRAIN_FILTER = latref_train_filter(user_filter=globals().get("TRAIN_FILTER"))
 
-scores.csv is read once per tub and re-read only when the file changes.
-Python 3.6-safe: the standard library and donkey_latref.fsutil only.
+scores.csv is read once per tub and re-read only when the file changes. The sidecar's files and
+where they are: ``donkey_latref.sidecar``. Python 3.6-safe: the standard library only.
 """
-import csv
-import hashlib
 import json
 import logging
 import os
 
-from donkey_latref.fsutil import SIDECAR, tub_identity
+from donkey_latref import sidecar
+from donkey_latref.errors import LatrefError
 
 logger = logging.getLogger(__name__)
 
 ANOMALY_KEY = "latref/anomaly"
-SCORES_CSV = "scores.csv"
-LEDGER_JSON = "ledger.json"       # offline/ledger.py writes it (the car side reads only its kept_by_owner)
-WRITE_KEY = "latref_write"        # offline/ledger.py: the manifest session-line key of latref's last write
-SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
-
-
-def sidecar_candidates(tub_path, workdir=None):
-    """Where latref's scores for ``tub_path`` live: WORKDIR/<name>-<hash>/ or TUB/latref/.
-
-    Same naming as ``donkey_latref.offline.tubs.sidecar_dir`` (kept equal by a test).
-    """
-    tub_path = os.path.realpath(os.path.expanduser(str(tub_path)))
-    out = []
-    if workdir:
-        digest = hashlib.sha1(os.fsencode(tub_path)).hexdigest()[:8]   # the bytes on disk: no locale surprises (3.6)
-        out.append(os.path.join(os.path.realpath(os.path.expanduser(str(workdir))),
-                                "%s-%s" % (os.path.basename(tub_path), digest)))
-    out.append(os.path.join(tub_path, SIDECAR))
-    return out
-
-
-def read_offline_tags(path):
-    """scores.csv -> {_index: 1 | 0 | -1 (unscored)}; raises ValueError on a damaged file."""
-    tags = {}
-    with open(path) as f:
-        reader = csv.DictReader(f)
-        try:
-            if reader.fieldnames != SCORE_COLUMNS:
-                raise ValueError("columns %s, expected %s" % (reader.fieldnames, SCORE_COLUMNS))
-            for row in reader:
-                cell = (row["anomaly"] or "").strip()
-                tags[int(row["_index"])] = int(cell) if cell else -1
-        except (csv.Error, TypeError) as exc:   # NUL bytes or a block of zeros from a power loss, a short row
-            raise ValueError("damaged: %s" % exc)
-    return tags
 
 
 class LatrefTrainFilter(object):
@@ -143,32 +107,32 @@ class LatrefTrainFilter(object):
         key = (str(base_path), str(workdir))
         cached = self._scores.get(key)
         manifest = _stat_key(os.path.join(str(base_path), "manifest.json"))
-        folders = sidecar_candidates(base_path, workdir)
+        folders = sidecar.candidates(base_path, workdir)
         ledgers = None
         for folder in folders:
-            path = os.path.join(folder, SCORES_CSV)
+            path = os.path.join(folder, sidecar.SCORES_CSV)
             version = _stat_key(path)
             if version is None:
                 continue
             if ledgers is None:
-                ledgers = tuple(_stat_key(os.path.join(f, LEDGER_JSON)) for f in folders)
+                ledgers = tuple(_stat_key(os.path.join(f, sidecar.LEDGER_JSON)) for f in folders)
             version = (version, manifest, ledgers)
             if cached is not None and cached[0] == path and cached[1] == version:
                 return cached[2]
             if self._passed_over.get(path) == version:
                 continue
-            scored, mine = _scored_tub_id(folder), tub_identity(base_path)
+            scored, mine = sidecar.scored_tub_id(folder), sidecar.tub_identity(base_path)
             if scored and mine and scored != mine:      # a --workdir sidecar of an older tub at this path
                 self._pass_over(path, version, "latref: ignoring %s: it scored another tub that was at %s before"
                                 % (path, base_path))
                 continue
             try:
-                tags = read_offline_tags(path)
-            except (OSError, ValueError, KeyError) as exc:
+                tags = sidecar.read_tags(folder)
+            except (OSError, LatrefError) as exc:
                 self._pass_over(path, version, "latref: ignoring %s (%s)" % (path, exc))
                 continue
-            for sidecar in folders:                                   # the owner put them back: trained on
-                for index in _kept_by_owner(sidecar, mine, base_path):  # (either ledger: --apply may have
+            for folder in folders:                                    # the owner put them back: trained on
+                for index in _kept_by_owner(folder, mine, base_path):  # (either ledger: --apply may have
                     if tags.get(index) in (1, -1):                      # run with or without the workdir)
                         tags[index] = 0
             flagged = sum(1 for v in tags.values() if v == 1)
@@ -204,43 +168,27 @@ def _stat_key(path):
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
-def _scored_tub_id(sidecar):
-    """The tub id the scores in ``sidecar`` were written for (summary.json), '' when unknown."""
-    try:
-        with open(os.path.join(sidecar, "summary.json")) as f:
-            return str(json.load(f).get("tub_id") or "")
-    except (OSError, ValueError, AttributeError):
-        return ""
-
-
-def manifest_is_latrefs(ledger, session_line):
-    """Whether the manifest whose session line (its 4th JSON line) is ``session_line`` is the one
-    latref last wrote, edited since or not (donkeycar keeps the write stamp through its own saves):
-    only then is a deletion of latref's missing from it the owner's undelete. A copy or a backup
-    put back never saw latref's write."""
-    return bool(ledger.get("write")) and session_line.get(WRITE_KEY) == ledger["write"]
-
-
-def _kept_by_owner(sidecar, tub_id, tub_path):
+def _kept_by_owner(folder, tub_id, tub_path):
     """_index values latref soft-deleted that the owner undeleted in donkey ui: the ledger's
     ``kept_by_owner`` (offline/ledger.py) and its deletions the manifest no longer holds, undone
     since latref last ran - only while the manifest is the one latref last wrote (its write stamp:
     a copy or a backup put back lost latref's deletions, not the owner's word) and no apply was cut
     off (its journal is settled by the next run). Empty without a ledger, or one of another tub."""
     try:
-        with open(os.path.join(sidecar, LEDGER_JSON)) as f:
-            ledger = json.load(f)
+        ledger = sidecar.read_ledger_file(folder)
+        if ledger is None:
+            return set()
         if tub_id and ledger.get("tub_id") and str(ledger["tub_id"]) != tub_id:
             return set()
         kept = set(int(i) for i in ledger.get("kept_by_owner", []))
         if not ledger.get("pending"):
             with open(os.path.join(str(tub_path), "manifest.json")) as f:
                 lines = [ln for ln in f.read().split("\n") if ln.strip()]
-            if manifest_is_latrefs(ledger, json.loads(lines[3])):          # the manifest latref last wrote,
+            if sidecar.manifest_is_latrefs(ledger, json.loads(lines[3])):          # the manifest latref last wrote,
                 deleted = set(int(i) for i in json.loads(lines[4]).get("deleted_indexes", []))   # edited since
                 kept |= set(int(i) for i in ledger.get("deleted_by_latref", [])) - deleted
         return kept
-    except (OSError, ValueError, TypeError, AttributeError, IndexError):
+    except (OSError, ValueError, TypeError, AttributeError, IndexError, LatrefError):
         return set()
 
 

@@ -25,8 +25,8 @@ def scored(office_300, tmp_path_factory):
 
 
 def _scores(tub, workdir=None):
-    from donkey_latref.offline.tagging import read_scores
-    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.sidecar import read_scores
+    from donkey_latref.sidecar import sidecar_dir
     return read_scores(sidecar_dir(tub, workdir, create=False))
 
 
@@ -56,7 +56,7 @@ def test_eval_prints_what_evaluate_computes_on_the_tubs_scores(scored, tmp_path)
 
 
 def test_eval_reads_scores_kept_in_a_workdir(scored, tmp_path):
-    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.sidecar import sidecar_dir
     tub = tmp_path / "tub"
     shutil.copytree(scored, tub)
     work = tmp_path / "work"

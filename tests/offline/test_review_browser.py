@@ -14,7 +14,8 @@ import pytest
 
 from shared_tubs import deleted_indexes, trained_on, import_donkeycar_tub
 from donkey_latref.events import read_events
-from donkey_latref.offline import ledger, tagging
+from donkey_latref.offline import ledger
+from donkey_latref.sidecar import read_scores, read_summary, spans, write_scores, write_summary
 from donkey_latref.offline.review.decisions import TubReview
 from donkey_latref.offline.review.server import ReviewServer
 from donkey_latref.offline.tubs import open_tub
@@ -45,15 +46,15 @@ def scored_tub(tub_copy, fitted_model):
     tub.close()
     pipeline.score([tub_copy], LatrefDetector.load(fitted_model), progress=False)
     sidecar = tub_copy / "latref"
-    scores = tagging.read_scores(sidecar)
+    scores = read_scores(sidecar)
     flags = np.zeros(len(scores["_index"]), dtype=np.int64)
     for a, b, _ in RUNS:
         flags[(scores["_index"] >= a) & (scores["_index"] <= b)] = 1
-    tagging.write_scores(sidecar, scores["_index"], scores["pcc"], scores["pcc_smoothed"], flags)
-    summary = tagging.read_summary(sidecar)
-    summary.update(flagged=int(flags.sum()), flagged_spans=tagging.spans(scores["_index"], flags),
+    write_scores(sidecar, scores["_index"], scores["pcc"], scores["pcc_smoothed"], flags)
+    summary = read_summary(sidecar)
+    summary.update(flagged=int(flags.sum()), flagged_spans=spans(scores["_index"], flags),
                    flagged_by={"frames": {}, "spans": [name for _, _, name in RUNS]})
-    tagging.write_summary(sidecar, summary)
+    write_summary(sidecar, summary)
     ledger.apply_tags(open_tub(tub_copy), sidecar, scores["_index"][flags == 1])
     return tub_copy
 
@@ -114,7 +115,7 @@ def test_review_in_the_browser_deletes_and_keeps_as_the_owner(scored_tub, browse
     assert deleted_indexes(scored_tub) == OWNER | flagged                 # --apply made latref's deletions
     with serving(scored_tub) as server:
         open_page(browser, server)
-        runs = tagging.spans(tagging.read_scores(sidecar)["_index"], tagging.read_scores(sidecar)["anomaly"])
+        runs = spans(read_scores(sidecar)["_index"], read_scores(sidecar)["anomaly"])
         assert [(a, b) for a, b, _ in listed(browser)] == [tuple(r) for r in runs] == [(a, b) for a, b, _ in RUNS]
         assert browser.find_element(By.ID, "reason").text.startswith("Frames repeat: the camera sends one image again and again, for ")
         # the first event is selected: delete it, which moves on to the next undecided; keep that one
@@ -335,21 +336,21 @@ def test_the_static_report_shows_each_flagged_event_as_a_filmstrip_from_disk(sco
     browser.get(out.as_uri())                                       # a static page, opened from disk
     sizes = browser.execute_script("return [...document.querySelectorAll('.strip img')].map(i => i.naturalWidth)")
     assert len(sizes) == 3 * 8 and all(w == 160 for w in sizes)    # the tub's own 160x120 frames, embedded
-    if tagging.read_summary(scored_tub / "latref")["pcc_median"] < 0.5:      # a 2-epoch fit: grey reconstructions
+    if read_summary(scored_tub / "latref")["pcc_median"] < 0.5:      # a 2-epoch fit: grey reconstructions
         assert "No reconstruction gallery" in page and "report_gallery.png" not in page
     browser.execute_script("document.querySelector('.ev').scrollIntoView()")
     browser.save_screenshot(str(tmp_path / "report.png"))
 
 
 def test_several_tubs_switch_by_number_key(scored_tub, office_300, tmp_path, browser):
-    from donkey_latref.fsutil import tub_identity
+    from donkey_latref.sidecar import tub_identity
     second = tmp_path / "second"
     shutil.copytree(office_300, second, ignore=shutil.ignore_patterns("latref"))
     index = open_tub(second)
     flags = ((index.indexes >= 100) & (index.indexes <= 119)).astype(np.int64)
     (second / "latref").mkdir()
-    tagging.write_scores(second / "latref", index.indexes, np.full(len(flags), 0.9), np.full(len(flags), 0.9), flags)
-    tagging.write_summary(second / "latref", {"tub": str(second), "threshold": 0.5, "threshold_rule": {"signal": "pcc"},
+    write_scores(second / "latref", index.indexes, np.full(len(flags), 0.9), np.full(len(flags), 0.9), flags)
+    write_summary(second / "latref", {"tub": str(second), "threshold": 0.5, "threshold_rule": {"signal": "pcc"},
                                               "flagged_spans": [[100, 119]], "flagged_by": {"spans": ["spots"]},
                                               "tub_id": tub_identity(second)})
     with serving(scored_tub, second) as server:

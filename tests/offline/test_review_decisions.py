@@ -1,4 +1,4 @@
-"""The review's decisions without a browser: a real tub copy, its scores written through tagging, every
+"""The review's decisions without a browser: a real tub copy, its scores written through the sidecar module, every
 change checked in the manifest, the ledger and donkeycar's TubDataset, and against restore / --apply."""
 import os
 import subprocess
@@ -10,8 +10,9 @@ import pytest
 from shared_tubs import deleted_indexes, trained_on, import_donkeycar_tub
 from donkey_latref.errors import LatrefError
 from donkey_latref.events import read_events
-from donkey_latref.fsutil import tub_identity
-from donkey_latref.offline import ledger, tagging
+from donkey_latref.sidecar import tub_identity
+from donkey_latref.offline import ledger
+from donkey_latref.sidecar import spans, write_scores, write_summary
 from donkey_latref.offline.review.decisions import TubReview
 from donkey_latref.offline.review.reasons import reason_text, signal_words
 from donkey_latref.offline.tubs import open_tub
@@ -27,9 +28,9 @@ def flag(tub, runs, names=None):
     sidecar = tub / "latref"
     sidecar.mkdir(exist_ok=True)
     pcc = np.where(flags == 1, 0.4, 0.9)
-    tagging.write_scores(sidecar, live, pcc, pcc, flags)
-    tagging.write_summary(sidecar, {"tub": str(tub), "threshold": 0.6, "threshold_rule": {"signal": "pcc"},
-                                    "flagged": int(flags.sum()), "flagged_spans": tagging.spans(live, flags),
+    write_scores(sidecar, live, pcc, pcc, flags)
+    write_summary(sidecar, {"tub": str(tub), "threshold": 0.6, "threshold_rule": {"signal": "pcc"},
+                                    "flagged": int(flags.sum()), "flagged_spans": spans(live, flags),
                                     "flagged_by": {"spans": names or ["pcc"] * len(runs)},
                                     "tub_id": tub_identity(tub), "pcc_median": 0.9})
     return sidecar

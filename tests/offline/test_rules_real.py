@@ -10,7 +10,7 @@ from shared_tubs import CUPS, latref, needs_shared
 
 def scores(tub, sidecar=None):
     """{_index: 1 / 0 / -1 (unscored)} from the tub's scores.csv, read by latref's own reader."""
-    from donkey_latref.offline.tagging import read_scores
+    from donkey_latref.sidecar import read_scores
     rows = read_scores(sidecar or tub / "latref")
     return {int(i): int(a) for i, a in zip(rows["_index"], rows["anomaly"])}
 

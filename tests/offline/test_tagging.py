@@ -11,8 +11,9 @@ import pytest
 
 from shared_tubs import ROOT, import_donkeycar_tub
 from donkey_latref.errors import LatrefError
-from donkey_latref.offline import ledger, tagging
-from donkey_latref.offline.tubs import open_tub, sidecar_dir
+from donkey_latref.offline import ledger
+from donkey_latref.offline.tubs import open_tub
+from donkey_latref.sidecar import read_scores, sidecar_dir, spans, write_scores
 
 
 def _deleted(tub_path):
@@ -141,23 +142,22 @@ def _cut_off(monkeypatch, where):
     """Make the next apply/restore stop as a kill would: "before manifest" (after the journal write)
     or "after manifest" (before the last ledger write)."""
     if where == "before manifest":
-        real = ledger.commit_write
+        real = ledger.commit_file
 
         def commit(tmp, path):
             if Path(path).name == "manifest.json":
                 raise KeyboardInterrupt
             return real(tmp, path)
-        monkeypatch.setattr(ledger, "commit_write", commit)
+        monkeypatch.setattr(ledger, "commit_file", commit)
     else:
-        real, writes = ledger.atomic_write_text, []
+        real, writes = ledger.write_ledger, []
 
-        def write(path, text):
-            if Path(path).name == "ledger.json":
-                writes.append(path)
-                if len(writes) == 2:
-                    raise KeyboardInterrupt
-            return real(path, text)
-        monkeypatch.setattr(ledger, "atomic_write_text", write)
+        def write(folder, book):
+            writes.append(folder)
+            if len(writes) == 2:
+                raise KeyboardInterrupt
+            return real(folder, book)
+        monkeypatch.setattr(ledger, "write_ledger", write)
 
 
 def _interrupted_apply(monkeypatch, tub_copy, sc, flagged, where):
@@ -276,7 +276,8 @@ KILL_LOOP = r"""
 import sys
 from pathlib import Path
 from donkey_latref.offline import ledger
-from donkey_latref.offline.tubs import open_tub, sidecar_dir
+from donkey_latref.offline.tubs import open_tub
+from donkey_latref.sidecar import sidecar_dir
 tub_path = Path(sys.argv[1]); sc = sidecar_dir(tub_path)
 flagged = [list(range(0, 300, 2)), list(range(0, 300, 3))]
 print("ready", flush=True)
@@ -312,12 +313,12 @@ def test_manifest_survives_kill_at_any_moment(tub_copy):
 
 def test_scores_csv_roundtrip_keeps_unscored_frames_apart(tmp_path):
     idx = np.array([0, 1, 2, 5])
-    tagging.write_scores(tmp_path, idx, [0.9, np.nan, 0.5, 0.8], [0.9, 0.9, 0.6, 0.8], [0, -1, 1, 0])
+    write_scores(tmp_path, idx, [0.9, np.nan, 0.5, 0.8], [0.9, 0.9, 0.6, 0.8], [0, -1, 1, 0])
     text = (tmp_path / "scores.csv").read_text().splitlines()
     assert text[0] == "_index,pcc,pcc_smoothed,anomaly" and text[2] == "1,,0.900000,"
-    back = tagging.read_scores(tmp_path)
+    back = read_scores(tmp_path)
     assert back["anomaly"].tolist() == [0, -1, 1, 0] and back["_index"].tolist() == [0, 1, 2, 5]
-    assert tagging.spans([0, 1, 2, 3, 7, 8], [1, 1, 0, 1, 1, 1]) == [[0, 1], [3, 3], [7, 8]]
+    assert spans([0, 1, 2, 3, 7, 8], [1, 1, 0, 1, 1, 1]) == [[0, 1], [3, 3], [7, 8]]
 
 
 def test_a_second_clean_scores_latrefs_deletions_but_never_trains_on_them(tub_copy):

@@ -10,7 +10,8 @@ from shared_tubs import CUPS, OFFICE, import_donkeycar_tub, needs_shared
 from donkey_latref.contract import FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.frame_cache import build_or_load
-from donkey_latref.offline.tubs import open_tub, segments, sidecar_dir
+from donkey_latref.offline.tubs import open_tub, segments
+from donkey_latref.sidecar import sidecar_dir
 
 
 @needs_shared

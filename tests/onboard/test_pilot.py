@@ -53,7 +53,7 @@ def test_train_pilot_leaves_out_deleted_and_tagged_records(small_tub, tmp_path, 
     pytest.importorskip("torch")
     import shutil
     from donkey_latref.cli import main
-    from donkey_latref.offline import tagging
+    from donkey_latref.sidecar import write_scores
     tub = tmp_path / "tub"
     shutil.copytree(str(small_tub), str(tub), ignore=shutil.ignore_patterns("latref"))
     manifest = tub / "manifest.json"
@@ -65,7 +65,7 @@ def test_train_pilot_leaves_out_deleted_and_tagged_records(small_tub, tmp_path, 
     (tub / "latref").mkdir()
     idx = np.arange(300)
     flags = np.where((idx >= 100) & (idx < 130), 1, 0)
-    tagging.write_scores(tub / "latref", idx, np.zeros(300), np.zeros(300), flags)
+    write_scores(tub / "latref", idx, np.zeros(300), np.zeros(300), flags)
     out = tmp_path / "p.onnx"
     assert main(["train-pilot", str(tub), "--out", str(out), "--epochs", "1", "--threads", "1", "--quiet",
                  "--steering-only"]) == 0

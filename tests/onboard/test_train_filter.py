@@ -84,7 +84,8 @@ def test_records_the_owner_undeleted_after_an_apply_are_trained_on(tmp_path):
     """latref --apply soft-deletes 20-21; the owner puts 21 back in donkey ui: donkey train keeps 21
     (the ledger's kept_by_owner), although scores.csv still tags it."""
     from donkey_latref.offline import ledger
-    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.sidecar import sidecar_dir
     tub = make_tub(tmp_path / "tub", live_tags=False)
     write_scores(tub / "latref", [(i, "1" if i in (20, 21) else "0") for i in range(N)])
     ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [20, 21])
@@ -144,8 +145,8 @@ def test_scores_are_read_once_per_tub_and_again_when_changed(tmp_path, monkeypat
     tub = make_tub(tmp_path / "tub")
     write_scores(tub / "latref", [(i, "0") for i in range(N)])
     reads = []
-    real = tf.read_offline_tags
-    monkeypatch.setattr(tf, "read_offline_tags", lambda p: reads.append(p) or real(p))
+    real = tf.sidecar.read_tags
+    monkeypatch.setattr(tf.sidecar, "read_tags", lambda p: reads.append(p) or real(p))
     f = latref_train_filter()
     assert len(kept(tub, f)) == N
     assert len(reads) == 1
@@ -156,11 +157,10 @@ def test_scores_are_read_once_per_tub_and_again_when_changed(tmp_path, monkeypat
 
 
 def test_workdir_scores(tmp_path):
-    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.sidecar import sidecar_dir
     tub = make_tub(tmp_path / "tub")
     work = tmp_path / "work"
     folder = sidecar_dir(tub, work)                       # what `latref score --workdir` uses
-    assert str(folder) == tf.sidecar_candidates(tub, work)[0]
     write_scores(folder, [(i, "1" if i == 3 else "0") for i in range(N)])
     assert kept(tub, latref_train_filter(workdir=str(work))) == [i for i in range(N) if i != 3]
 
@@ -168,7 +168,7 @@ def test_workdir_scores(tmp_path):
 def test_workdir_set_in_myconfig_reaches_the_filter(tmp_path):
     """donkeycar reads myconfig.py after config.py built the filter: the filter reads
     LATREF_WORKDIR off the config donkey train runs with (TubRecord.config)."""
-    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.sidecar import sidecar_dir
     tub = make_tub(tmp_path / "tub")
     work = tmp_path / "work"
     write_scores(sidecar_dir(tub, work), [(i, "1" if i == 7 else "0") for i in range(N)])
@@ -179,7 +179,7 @@ def test_workdir_set_in_myconfig_reaches_the_filter(tmp_path):
 
 def test_workdir_scores_of_an_older_tub_at_the_same_path_are_ignored(tmp_path, caplog):
     import json
-    from donkey_latref.offline.tubs import sidecar_dir
+    from donkey_latref.sidecar import sidecar_dir
     tub = make_tub(tmp_path / "tub")
     work = tmp_path / "work"
     folder = sidecar_dir(tub, work)
@@ -195,8 +195,8 @@ def test_workdir_scores_of_an_older_tub_at_the_same_path_are_ignored(tmp_path, c
 def test_one_filter_notices_a_new_tub_recorded_at_the_same_path(tmp_path):
     """donkey ui keeps one filter for a session: its cache must not outlive the tub it read."""
     import json
-    from donkey_latref.offline.tubs import sidecar_dir
-    from donkey_latref.fsutil import tub_identity
+    from donkey_latref.sidecar import sidecar_dir
+    from donkey_latref.sidecar import tub_identity
     tub = make_tub(tmp_path / "tub")
     work = tmp_path / "work"
     folder = sidecar_dir(tub, work)
@@ -225,7 +225,8 @@ def test_a_manifest_put_back_from_a_copy_keeps_latrefs_tags(tmp_path):
     """The pre-apply manifest copied back over the tub (an rsync from the car): its records are live
     again because the file never saw latref's deletions - donkey train still drops the tagged ones."""
     from donkey_latref.offline import ledger
-    from donkey_latref.offline.tubs import open_tub, sidecar_dir
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.sidecar import sidecar_dir
     tub = make_tub(tmp_path / "tub", live_tags=False)
     write_scores(tub / "latref", [(i, "1" if i in (20, 21) else "0") for i in range(N)])
     before = (tub / "manifest.json").read_text()

@@ -9,7 +9,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 
 # exactly the modules the car imports: parts, the ONNX runner, the frame contract, PCC, the filter hook
+# and the sidecar files it reads
 CAR_MODULES = ["donkey_latref/__init__.py", "donkey_latref/errors.py", "donkey_latref/contract.py",
+               "donkey_latref/fsutil.py", "donkey_latref/sidecar.py",
                "donkey_latref/onboard/__init__.py", "donkey_latref/onboard/pcc.py",
                "donkey_latref/onboard/runner.py", "donkey_latref/onboard/detector.py",
                "donkey_latref/onboard/image_signals.py", "donkey_latref/onboard/driving.py",
@@ -19,7 +21,7 @@ CAR_MODULES = ["donkey_latref/__init__.py", "donkey_latref/errors.py", "donkey_l
 # `latref --help` imports every room's argument parser) - every template and CLI file, by glob
 CAR_SCRIPTS = sorted(str(p.relative_to(REPO)) for p in (REPO / "donkey_latref" / "templates").glob("*.py")) + \
     sorted(str(p.relative_to(REPO)) for p in (REPO / "donkey_latref" / "cli").glob("*.py")) + \
-    ["donkey_latref/__main__.py", "donkey_latref/fsutil.py"]
+    ["donkey_latref/__main__.py"]
 
 
 def vermin(paths):

@@ -37,7 +37,8 @@ class Source(object):
         from donkey_latref.events import read_events
         from donkey_latref.offline.features import usable_groups
         from donkey_latref.offline.frame_cache import build_or_load
-        from donkey_latref.offline.tubs import open_tub, segments, sidecar_dir
+        from donkey_latref.offline.tubs import open_tub, segments
+        from donkey_latref.sidecar import sidecar_dir
         home = Path(arg)
         self.name = home.name
         truth, self.events = None, []

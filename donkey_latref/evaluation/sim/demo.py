@@ -20,7 +20,7 @@ import os
 import time
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import refuse_tub_path
+from donkey_latref.sidecar import FOLDER, SESSION_JSON, read_scores, refuse_tub_path
 
 # Frames recorded, training epochs, batch size (smaller batches = more updates for the same compute),
 # and what goes wrong. --quick is a smoke run: a minute is too little driving for three kinds of
@@ -101,7 +101,7 @@ def run_demo(out="latref-demo", quick=False, seed=0, frames=None, epochs=None, c
     t_clean = time.time() - t0 - t_rec
     log("    %.0f s" % t_clean)
     log("3. scoring against the simulator's ground truth (join on _index)")
-    scores = pd.read_csv(results[0].sidecar / "scores.csv")
+    scores = pd.DataFrame(read_scores(results[0].sidecar))
     metrics = evaluate(scores, read_truth(tub))
     report = write_report(tub, detector=det)
     res = {"metrics": metrics, "plan": plan, "seed": seed, "corruption": corruption, "tub": tub,
@@ -111,7 +111,7 @@ def run_demo(out="latref-demo", quick=False, seed=0, frames=None, epochs=None, c
         from donkey_latref.evaluation.bench_drive import compare_pilots
         log("4. pilots on all / latref-filtered / truly clean frames, one lap each (short Table III)")
         t1 = time.time()
-        session = json.load(open(os.path.join(tub, "latref", "session.json")))
+        session = json.load(open(os.path.join(tub, FOLDER, SESSION_JSON)))
         flags = dict(zip(results[0].indexes.tolist(), results[0].anomaly.tolist()))
         res["pilots"] = compare_pilots(tub, flags, session["layout"], seed,
                                        epochs=min(plan["epochs"], 4 if quick else 8), log=log)

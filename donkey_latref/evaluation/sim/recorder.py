@@ -22,7 +22,9 @@ from donkey_latref.evaluation.sim import schedule
 from donkey_latref.evaluation.sim.driver import Crash, ExpertDriver
 from donkey_latref.evaluation.sim.simulator import Simulator
 from donkey_latref.evaluation.sim.track import LAYOUTS
-from donkey_latref.fsutil import is_writable, nearest_existing, refuse_tub_path
+from donkey_latref.fsutil import is_writable, nearest_existing
+from donkey_latref.sidecar import (FOLDER, OVERHEAD_CALIBRATION_JSON, OVERHEAD_MP4, SESSION_JSON, TRUTH_CSV,
+                                   refuse_tub_path)
 
 TUB_INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TUB_TYPES = ["image_array", "float", "float", "str"]
@@ -90,19 +92,19 @@ def is_sim_recording(out):
 def _is_recording_entry(name):
     """What a recording (and latref's scoring of it) writes in its folder: donkeycar's manifest,
     catalogs and images/, and the latref/ sidecar. --overwrite removes these and nothing else."""
-    return name in ("manifest.json", "images", "latref") or (name.startswith("catalog_") and (
+    return name in ("manifest.json", "images", FOLDER) or (name.startswith("catalog_") and (
         name.endswith(".catalog") or name.endswith(".catalog_manifest")))
 
 
 #: what a recording writes in latref/ before donkeycar's Tub exists (the overhead camera's video)
-EARLY_SIDECAR_FILES = ("overhead.mp4", "overhead_calibration.json")
+EARLY_SIDECAR_FILES = (OVERHEAD_MP4, OVERHEAD_CALIBRATION_JSON)
 
 
 def _only_an_empty_sidecar(out):
     """A recording cut off before its first record leaves latref/ with nothing, or only the overhead
     camera's files, in it: the folder is still empty."""
-    sidecar = os.path.join(out, "latref")
-    return os.listdir(out) == ["latref"] and os.path.isdir(sidecar) and \
+    sidecar = os.path.join(out, FOLDER)
+    return os.listdir(out) == [FOLDER] and os.path.isdir(sidecar) and \
         all(name in EARLY_SIDECAR_FILES for name in os.listdir(sidecar))
 
 
@@ -117,7 +119,7 @@ def _prepare(out, overwrite):
                 else:
                     os.remove(path)
     try:
-        os.makedirs(os.path.join(out, "latref"), exist_ok=True)
+        os.makedirs(os.path.join(out, FOLDER), exist_ok=True)
     except OSError as exc:
         raise LatrefError("cannot write to %s: %s" % (out, exc.strerror or exc))
 
@@ -192,8 +194,8 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
     if overhead:
         from donkey_latref.evaluation.sim.overhead import OverheadCamera
         cam = OverheadCamera(sim.world, seed=seed)
-        cam.open(os.path.join(out, "latref", "overhead.mp4"))
-        cam.save_calibration(os.path.join(out, "latref", "overhead_calibration.json"))
+        cam.open(os.path.join(out, FOLDER, OVERHEAD_MP4))
+        cam.save_calibration(os.path.join(out, FOLDER, OVERHEAD_CALIBRATION_JSON))
     tub = _open_tub(out, ["source:donkey-latref-sim", "layout:%s" % layout, "seed:%d" % int(seed),
                           "corruption:%s" % corruption])
     labels = _Labeller()
@@ -249,14 +251,14 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
         if cam is not None:
             cam.close()
     rows = labels.finish()
-    _write_truth(os.path.join(out, "latref", "truth.csv"), rows)
+    _write_truth(os.path.join(out, FOLDER, TRUTH_CSV), rows)
     n_bad = sum(r[1] for r in rows)
     info = {"simulator": "donkey-latref", "frames": frames, "corruption": corruption, "ratio": ratio,
             "corrupted_frames": n_bad, "actual_ratio": n_bad / float(frames), "seed": int(seed),
             "layout": layout, "track_length_m": sim.track.length, "look": sim.world.look.to_dict(),
             "camera": sim.camera.spec.to_dict(), "car": sim.car.spec.to_dict(), "hz": 20,
             "stretches": [s.to_dict() for s in stretches], "seconds": round(time.time() - t0, 2)}
-    with open(os.path.join(out, "latref", "session.json"), "w") as fh:
+    with open(os.path.join(out, FOLDER, SESSION_JSON), "w") as fh:
         json.dump(info, fh, indent=1)
     import pandas as pd
     return pd.DataFrame(rows, columns=TRUTH_COLUMNS)
@@ -284,7 +286,7 @@ def read_truth(tub_path):
     """The truth table of a simulated tub (pandas DataFrame ``_index, label, kind, cte, phase``;
     a recording made before the phase column gets phase = kind)."""
     import pandas as pd
-    path = os.path.join(str(tub_path), "latref", "truth.csv")
+    path = os.path.join(str(tub_path), FOLDER, TRUTH_CSV)
     if not os.path.exists(path):
         raise LatrefError("%s has no latref/truth.csv: it was not recorded by the simulator" % tub_path)
     table = pd.read_csv(path)

@@ -28,18 +28,17 @@ import time
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.fsutil import is_writable, tub_identity
+from donkey_latref.fsutil import is_writable
 from donkey_latref import events as events_format
 from donkey_latref.offline import ledger as ledger_mod
-from donkey_latref.offline import tagging
 from donkey_latref.offline.review.reasons import reason_text
-from donkey_latref.offline.tubs import check_is_tub, open_tub, sidecar_dir
-from donkey_latref.onboard.train_filter import LEDGER_JSON
+from donkey_latref.offline.tubs import check_is_tub, open_tub
+from donkey_latref.sidecar import (REVIEW_EVENTS_CSV, SCORES_CSV, read_scores, read_signals, read_summary,
+                                   sidecar_dir, spans, tub_identity, write_ledger)
 
 logger = logging.getLogger(__name__)
 
 REVIEW_KEY = "review"                 # the ledger's key for the review's own state
-EVENTS_CSV = "review_events.csv"
 GAP_SECONDS = 1.0                     # a pause between two records longer than this is a gap in the drive
 ACTIONS = ("keep", "delete")
 DEFAULT_FRAME_S = 0.05                # donkeycar's 20 Hz, for a tub without usable record times
@@ -80,12 +79,12 @@ class TubReview:
         self.path = check_is_tub(tub)
         self.workdir = workdir
         self.sidecar = sidecar_dir(self.path, workdir, create=False)
-        if not (self.sidecar / tagging.SCORES_CSV).is_file():
+        if not (self.sidecar / SCORES_CSV).is_file():
             raise LatrefError("no scores at %s; run `latref clean` or `latref score` on %s first%s" % (
-                self.sidecar / tagging.SCORES_CSV, self.path,
+                self.sidecar / SCORES_CSV, self.path,
                 "" if workdir else " (scored with --workdir? pass the same --workdir to review)"))
-        self.scores = tagging.read_scores(self.sidecar)
-        self.summary = tagging.read_summary(self.sidecar)
+        self.scores = read_scores(self.sidecar)
+        self.summary = read_summary(self.sidecar)
         scored, mine = self.summary.get("tub_id"), tub_identity(self.path)
         if scored and mine and scored != mine:
             raise LatrefError("the scores at %s are of another tub that was at %s before; score this one again"
@@ -105,7 +104,7 @@ class TubReview:
             self.frame_s = DEFAULT_FRAME_S
             self.seconds = np.arange(len(self.index)) * DEFAULT_FRAME_S
         self.rate = 1.0 / self.frame_s
-        detected = tagging.spans(self.scores["_index"], self.scores["anomaly"])
+        detected = spans(self.scores["_index"], self.scores["anomaly"])
         names = {}
         by = (self.summary.get("flagged_by") or {}).get("spans") or []
         for span, name in zip(self.summary.get("flagged_spans") or [], by):
@@ -120,7 +119,7 @@ class TubReview:
         signals.csv has it, else the smoothed PCC; its threshold; its name."""
         curve = np.full(len(self.index), np.nan)
         try:
-            signals = tagging.read_signals(self.sidecar)
+            signals = read_signals(self.sidecar)
         except (OSError, ValueError) as exc:
             logger.warning("%s: signals.csv is unreadable (%s); showing the smoothed PCC", self.path.name, exc)
             signals = None
@@ -173,7 +172,7 @@ class TubReview:
 
     @property
     def events_path(self):
-        return self.sidecar / EVENTS_CSV
+        return self.sidecar / REVIEW_EVENTS_CSV
 
     # -- the events (from the ledger) -----------------------------------------------------
     def _records(self, first, last):
@@ -282,7 +281,7 @@ class TubReview:
                 ledger_mod._write_change(self.sidecar, led, self.path, current, change.current, change.ours)
             else:
                 led["deleted_by_latref"] = sorted(change.ours)
-                tagging.atomic_write_text(self.sidecar / LEDGER_JSON, json.dumps(led, indent=1))
+                write_ledger(self.sidecar, led)
             self._write_events(change.review["events"])
         out = self.state()
         out["selected"] = change.selected
