@@ -15,6 +15,10 @@ Where: ``TUB/latref/`` (``FOLDER``), the one folder of a tub latref writes; for 
 * ``review_events.csv``, ``cache/``, ``model/``, ``report*``; from the simulator ``truth.csv``,
   ``session.json`` and the overhead camera's ``overhead.mp4`` + ``overhead_calibration.json``.
 
+Versions: summary.json and ledger.json say ``"sidecar_version": SCHEMA_VERSION``; those of 0.1.0 say
+nothing and are version 1. scores.csv keeps its bare header (readers in the field compare it whole),
+so its version is its summary's. A newer version than this module reads is refused in one line.
+
 Python 3.6-safe and the standard library only (numpy for the readers that return arrays, imported
 there): the filter runs where donkey train runs, and the CLI's checks import it for `latref --help`.
 """
@@ -48,6 +52,9 @@ OVERHEAD_CALIBRATION_JSON = "overhead_calibration.json"
 
 #: the scores.csv columns, in order: the file's header line is exactly these
 SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
+#: the version of the sidecar files this module writes, and the newest it reads
+SCHEMA_VERSION = 1
+VERSION_KEY = "sidecar_version"
 #: the key in the manifest's session line (its 4th JSON line) naming latref's last write of it
 WRITE_KEY = "latref_write"
 
@@ -140,6 +147,36 @@ def tub_identity(tub_path):
         return ""
 
 
+# -- versions -------------------------------------------------------------------------
+def _checked_version(data, path):
+    """``data`` (a summary or a ledger) when this module reads its version; LatrefError if newer."""
+    version = data.get(VERSION_KEY, 1)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise LatrefError("%s is damaged (%s %r is not a version); score the tub again" % (path, VERSION_KEY, version))
+    if version > SCHEMA_VERSION:
+        raise LatrefError("%s was written by a newer donkey-latref (sidecar version %d; this one reads up to %d); "
+                          "upgrade donkey-latref" % (path, version, SCHEMA_VERSION))
+    return data
+
+
+def _refuse_newer(folder, path):
+    """LatrefError when ``folder``'s summary says its files (``path``: scores.csv) are of a newer schema
+    than this one reads: their columns may mean something else even where the header is the same."""
+    try:
+        with open(os.path.join(str(folder), SUMMARY_JSON)) as f:
+            summary = json.load(f)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return
+    if isinstance(summary, dict) and isinstance(summary.get(VERSION_KEY), int):
+        _checked_version(summary, path)
+
+
+def _stamped(data):
+    out = dict(data)
+    out[VERSION_KEY] = SCHEMA_VERSION
+    return out
+
+
 # -- scores.csv -----------------------------------------------------------------------
 def _fmt(v):
     return "" if v is None or not math.isfinite(v) else "%.6f" % v
@@ -155,10 +192,11 @@ def write_scores(folder, indexes, pcc, smoothed, anomaly):
 
 def _score_rows(folder):
     """(_index, pcc, pcc_smoothed, anomaly) of each row of ``folder``'s scores.csv: NaN for an empty
-    score, -1 for an empty tag. LatrefError (one line) when absent or damaged."""
+    score, -1 for an empty tag. LatrefError (one line) when absent, damaged or of a newer schema."""
     path = os.path.join(str(folder), SCORES_CSV)
     if not os.path.isfile(path):
         raise LatrefError("no scores at %s; run `latref score` or `latref clean` first" % path)
+    _refuse_newer(folder, path)
     num = lambda s: float(s) if s.strip() else float("nan")  # noqa: E731
     with open(path) as f:
         reader = csv.reader(f)
@@ -232,11 +270,12 @@ def read_signals(folder):
 
 # -- summary.json ---------------------------------------------------------------------
 def write_summary(folder, summary):
-    fsutil.atomic_write(os.path.join(str(folder), SUMMARY_JSON), json.dumps(summary, indent=2, sort_keys=True))
+    fsutil.atomic_write(os.path.join(str(folder), SUMMARY_JSON), json.dumps(_stamped(summary), indent=2,
+                                                                            sort_keys=True))
 
 
 def read_summary(folder):
-    """summary.json as a dict; LatrefError (one line) when absent or damaged."""
+    """summary.json as a dict; LatrefError (one line) when absent, damaged or of a newer schema."""
     path = os.path.join(str(folder), SUMMARY_JSON)
     if not os.path.isfile(path):
         raise LatrefError("no summary at %s; run `latref score` or `latref clean` first" % path)
@@ -247,7 +286,7 @@ def read_summary(folder):
         raise LatrefError("%s is damaged (%s); score the tub again" % (path, exc))
     if not isinstance(summary, dict):
         raise LatrefError("%s is damaged (not a JSON object); score the tub again" % path)
-    return summary
+    return _checked_version(summary, path)
 
 
 def scored_tub_id(folder):
@@ -261,7 +300,7 @@ def scored_tub_id(folder):
 # -- ledger.json ----------------------------------------------------------------------
 def read_ledger_file(folder):
     """ledger.json as a dict, None when there is none. ValueError when it is not JSON or not an object
-    (the caller knows what a damaged ledger costs)."""
+    (the caller knows what a damaged ledger costs), LatrefError when it is of a newer schema."""
     path = os.path.join(str(folder), LEDGER_JSON)
     if not os.path.isfile(path):
         return None
@@ -269,12 +308,12 @@ def read_ledger_file(folder):
         ledger = json.load(f)
     if not isinstance(ledger, dict):
         raise ValueError("not a JSON object")
-    return ledger
+    return _checked_version(ledger, path)
 
 
 def write_ledger(folder, ledger):
-    """Replace ledger.json atomically (``fsutil.atomic_write``)."""
-    fsutil.atomic_write(os.path.join(str(folder), LEDGER_JSON), json.dumps(ledger, indent=1))
+    """Replace ledger.json atomically (``fsutil.atomic_write``), stamped with this schema's version."""
+    fsutil.atomic_write(os.path.join(str(folder), LEDGER_JSON), json.dumps(_stamped(ledger), indent=1))
 
 
 def manifest_is_latrefs(ledger, session_line):
