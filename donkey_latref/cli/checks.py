@@ -105,7 +105,7 @@ def latref_onnx(kind):
     "pilot"), so a re-export replaces the last one and never a pilot, the other kind, or another
     program's model of the same extension."""
     def ours(path):
-        from donkey_latref.onboard.runner import META_KIND
+        from donkey_latref.model_card import META_KIND
         if not is_onnx_name(path):
             return False
         try:

@@ -16,22 +16,21 @@ TEMPLATE_MARKER = "donkey-latref-template"
 
 # -- export ----------------------------------------------------------------------
 def cmd_export(args):
+    from donkey_latref import model_card
     from donkey_latref.offline import export
-    from donkey_latref.onboard import runner as meta
     # an existing file only if it is a detector latref exported: never model.pt, a pilot or another program's
     args.out = check_output_file(args.out, kind="a latref detector model (.onnx)", ours=latref_onnx("detector"))
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
                                         source_size=args.source_size, int8=args.int8)
-    info = export.read_metadata(path)
+    card = model_card.read(export.read_metadata(path))
     rec_diff, pcc_diff = _parity(det, path)
     import onnx
     model = onnx.load(str(path))
     print("exported %s -> %s (%.1f kB)" % (args.model_dir, path, os.path.getsize(str(path)) / 1024.0))
     print("  opset %d, IR version %d; contract %s" % (model.opset_import[0].version, model.ir_version,
-                                                      info[meta.META_CONTRACT]))
-    print("  model %s, threshold %s, window %s, trained on %s frames" % (
-        info[meta.META_MODEL_ID], info[meta.META_THRESHOLD], info[meta.META_WINDOW],
-        info.get(meta.META_SOURCE_SIZE, "unknown-size")))
+                                                      card.contract.to_json()))
+    print("  model %s, threshold %.9g, window %d, trained on %s frames" % (
+        card.model_id, card.threshold, card.window, "%dx%d" % card.source_size if card.source_size else "unknown-size"))
     print("  onnxruntime vs torch on 8 random frames: max |diff| reconstruction %.2e, pcc %.2e%s"
           % (rec_diff, pcc_diff, " (int8 fully connected weights)" if args.int8 else ""))
     return 0

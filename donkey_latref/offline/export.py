@@ -2,9 +2,10 @@
 
 The exported graph is the scoring forward used offline (``CAE`` then
 ``batch_pcc``), so the car computes the same PCC the tub scores were made
-with. Its frame contract, contract version, offline threshold, filter window
-and model id travel as ONNX ``metadata_props``; ``onboard.runner`` reads them
-and refuses a model that does not fit the camera.
+with. Its frame contract, offline threshold, filter window, calibration and
+model id travel as the model card in the ONNX ``metadata_props``
+(``donkey_latref.model_card``: every key, its writer and its reader); the car's
+runner reads it and refuses a model that does not fit the camera.
 
 The file targets the oldest runtime a car has: onnxruntime 1.10 on a Jetson
 Nano (JetPack 4.6, Python 3.6) reads ONNX opset <= 15 and IR <= 8; we write
@@ -19,7 +20,6 @@ about 1e-4 and the live tags not at all (docs/car.md measures both).
 """
 import contextlib
 import io
-import json
 import logging
 import os
 import warnings
@@ -29,14 +29,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from donkey_latref import __version__
+from donkey_latref import __version__, model_card
 from donkey_latref.contract import CONTRACT_VERSION, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write, temp_beside
 from donkey_latref.offline.model import batch_pcc
 from donkey_latref.offline.estimator import SPOTS_BASELINE_FILE, STATIC_BASELINE_FILE
 from donkey_latref.onboard.image_signals import encode_map, uses_static_maps
-from donkey_latref.onboard import runner as meta
 
 logger = logging.getLogger(__name__)
 
@@ -57,9 +56,10 @@ class ScoringGraph(nn.Module):
         return rec, batch_pcc(x, rec)
 
 
-def export_module(module, contract: FrameContract, out, output_names, metadata, int8=False):
-    """torch module -> ONNX at opset 13 / IR 7 with latref metadata (``int8``: see ``quantize_int8``);
-    returns the path. ``out`` is replaced in one rename once the whole model is written (``save_onnx``)."""
+def export_module(module, contract: FrameContract, out, output_names, card, int8=False):
+    """torch module -> ONNX at opset 13 / IR 7 with its model card (``card``: the keyword arguments of
+    ``model_card.to_metadata`` beyond the contract and outputs; ``int8``: see ``quantize_int8``); returns
+    the path. ``out`` is replaced in one rename once the whole model is written (``save_onnx``)."""
     import onnx
     module = module.eval()
     dummy = torch.zeros(1, 3, contract.height, contract.width)
@@ -72,12 +72,10 @@ def export_module(module, contract: FrameContract, out, output_names, metadata, 
     model = onnx.load_model_from_string(graph.getvalue())
     model.producer_name = "donkey-latref"
     model.producer_version = __version__
-    base = {meta.META_CONTRACT: contract.to_json(), meta.META_CONTRACT_VERSION: str(contract.version),
-            meta.META_OUTPUTS: ",".join(output_names), meta.META_PACKAGE_VERSION: __version__}
-    base.update(metadata)
+    metadata = model_card.to_metadata(contract=contract, outputs=output_names, **card)
     if int8:
-        return quantize_int8(out, model, base)
-    return _save_for_the_car(model, base, out, "exporter")
+        return quantize_int8(out, model, metadata)
+    return _save_for_the_car(model, metadata, out, "exporter")
 
 
 def save_onnx(model, out):
@@ -179,7 +177,7 @@ def quantize_int8(path, model=None, metadata=None):
             with contextlib.suppress(OSError):
                 leftover.unlink()
     kept = {k: v for k, v in (metadata or {}).items() if k != "onnx.infer"}   # not the quantizer's own note
-    kept[meta.META_WEIGHTS] = "int8"
+    kept[model_card.META_WEIGHTS] = "int8"
     return _save_for_the_car(quantized, kept, path, "int8 quantization")
 
 
@@ -198,7 +196,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
         raise LatrefError("model uses contract v%d; this donkey-latref exports v%d" % (contract.version,
                                                                                      CONTRACT_VERSION))
     if source_size is not None:
-        parsed = meta.parse_size(source_size)
+        parsed = model_card.parse_size(source_size)
         if parsed is None:
             raise LatrefError("source size must be WIDTHxHEIGHT in pixels, e.g. 160x120; got %r" % (source_size,))
         if parsed[0] < detector.contract.width or parsed[1] < detector.contract.height:
@@ -206,28 +204,25 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                               "(the car would refuse this model)" % (source_size, detector.contract.width,
                                                                      detector.contract.height))
     size = source_size or getattr(detector, "source_size_", None) or source_size_of(getattr(detector, "trained_on_", None))
-    metadata = {meta.META_KIND: meta.KIND_DETECTOR, meta.META_THRESHOLD: "%.9g" % float(thr),
-                meta.META_WINDOW: str(int(detector.thresholds.window)), meta.META_MODEL_ID: detector.model_id,
-                meta.META_SIGNAL: signal,
-                "latref.thresholds": json.dumps(detector.thresholds.to_dict(), sort_keys=True)}
+    card = {"kind": model_card.KIND_DETECTOR, "threshold": thr, "window": detector.thresholds.window,
+            "model_id": detector.model_id, "decision": signal, "decision_config": detector.thresholds.to_dict(),
+            "source_size": size or None}
     if signal == "fused":
-        metadata[meta.META_CALIBRATION] = json.dumps(detector.calibration_, sort_keys=True)
+        card["calibration"] = detector.calibration_
         if uses_static_maps(detector.calibration_):
             baseline = getattr(detector, "static_baseline_", None)
             if baseline is None:
                 raise LatrefError("the model's calibration uses the static-structure signal but the model folder has "
                                   "no %s; refit it" % STATIC_BASELINE_FILE)
-            metadata[meta.META_STATIC_BASELINE] = encode_map(baseline)
+            card["static_baseline"] = encode_map(baseline)
             if "spots" in detector.calibration_ and detector.thresholds.spots_own_window is not None:
                 spots_baseline = getattr(detector, "spots_baseline_", None)
                 if spots_baseline is None:
                     raise LatrefError("the model's calibration reads the spots off a static window of their own but "
                                       "the model folder has no %s; refit it" % SPOTS_BASELINE_FILE)
-                metadata[meta.META_SPOTS_BASELINE] = encode_map(spots_baseline)
-    if size:
-        metadata[meta.META_SOURCE_SIZE] = size
+                card["spots_baseline"] = encode_map(spots_baseline)
     graph = ScoringGraph(detector.model_).eval()
-    return export_module(graph, contract, out, ["reconstruction", "pcc"], metadata, int8=int8)
+    return export_module(graph, contract, out, ["reconstruction", "pcc"], card, int8=int8)
 
 
 def export_model_dir(model_dir, out, threshold=None, source_size=None, int8=False):

@@ -14,7 +14,6 @@ filter hook), decoded once through the frame cache at the contract's size.
 import contextlib
 import hashlib
 import io
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -325,16 +324,12 @@ def model_id(model: nn.Module):
 
 def export_pilot(model: nn.Module, cfg: PilotConfig, out, history=None, source_size=None):
     """A trained pilot -> .onnx with outputs angle[, throttle] and the latref frame contract."""
+    from donkey_latref.model_card import KIND_PILOT
     from donkey_latref.offline.export import export_module
-    from donkey_latref.onboard import runner as meta
     contract = FrameContract(width=cfg.width, height=cfg.height)
-    metadata = {meta.META_KIND: meta.KIND_PILOT, meta.META_MODEL_ID: model_id(model),
-                "latref.pilot_config": json.dumps(cfg.to_dict(), sort_keys=True),
-                "latref.pilot_model": type(model).__name__,
-                "latref.history": json.dumps(history or [])}
-    if source_size:
-        metadata[meta.META_SOURCE_SIZE] = source_size
-    return export_module(NamedOutputs(model, len(cfg.outputs)).eval(), contract, out, cfg.outputs, metadata)
+    card = {"kind": KIND_PILOT, "model_id": model_id(model), "pilot_config": cfg.to_dict(),
+            "pilot_model": type(model).__name__, "history": history or [], "source_size": source_size or None}
+    return export_module(NamedOutputs(model, len(cfg.outputs)).eval(), contract, out, cfg.outputs, card)
 
 
 def train_pilot_tubs(paths, out, cfg: PilotConfig, workdir=None, keep_tagged=False, progress=True):

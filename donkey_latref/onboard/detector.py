@@ -28,7 +28,6 @@ numpy + opencv + onnxruntime only; Python 3.6-safe.
 """
 import bisect
 import collections
-import json
 import logging
 import math
 import threading
@@ -37,12 +36,11 @@ import warnings
 
 import numpy as np
 
+from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
 from donkey_latref.onboard.driving import LiveRules
 from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals, decode_map,
                                                  signed_z, uses_static_maps)
-from donkey_latref.onboard.runner import (KIND_DETECTOR, META_CALIBRATION, META_SIGNAL, META_THRESHOLD,
-                                          META_SPOTS_BASELINE, META_STATIC_BASELINE, META_WINDOW, OnboardModelError,
-                                          OnnxRunner)
+from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
 
 logger = logging.getLogger(__name__)
 
@@ -310,24 +308,18 @@ class AnomalyDetector(object):
         if "pcc" not in self._runner.output_names:
             raise OnboardModelError("%s has no 'pcc' output (outputs: %s); export it with `latref export`"
                                     % (model_path, self._runner.output_names))
-        meta = self._runner.metadata
-        self.signal = decision or meta.get(META_SIGNAL) or "pcc"
-        self.calibration = None
-        if meta.get(META_CALIBRATION):
-            try:
-                self.calibration = json.loads(meta[META_CALIBRATION])
-            except ValueError:
-                raise OnboardModelError("%s: unreadable %s metadata; re-export it" % (model_path, META_CALIBRATION))
+        card = self._runner.card
+        self.signal = decision or card.decision or "pcc"
+        self.calibration = card.calibration
         if threshold is None and self.signal == "pcc":
-            threshold = self._runner.metadata_float(META_THRESHOLD)
+            threshold = card.threshold
             if threshold is None or not np.isfinite(threshold):
                 raise OnboardModelError("%s has no offline threshold; pass threshold= (LATREF_THRESHOLD) or "
                                         "re-export a model fitted with `latref fit`" % model_path)
         if self.signal == "fused" and not self.calibration:
             raise OnboardModelError("%s: the fused signal needs the calibration the model was exported with; "
                                     "re-export it, or use decision='pcc' (LATREF_DECISION)" % model_path)
-        model_window = self._runner.metadata_float(META_WINDOW)
-        self.window = int(window) if window else int(model_window or 100)
+        self.window = int(window) if window else int(card.window or 100)
         if self.window < 1:
             raise OnboardModelError("window must be >= 1, got %d" % self.window)
         self.min_frames = int(min_frames) if min_frames is not None else max(1, self.window // 2)
@@ -341,7 +333,7 @@ class AnomalyDetector(object):
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
         self.threshold = self._decision.threshold
-        self._signals = self._frame_signals(model_path, meta) if self._decision.image_signals else None
+        self._signals = self._frame_signals(model_path, card) if self._decision.image_signals else None
         driving = (self.calibration or {}).get("driving") if self.signal == "fused" else None
         try:
             self._rules = LiveRules(driving, self.window) if driving else None
@@ -374,7 +366,7 @@ class AnomalyDetector(object):
                                                     for n in self._decision.image_signals)
                     if self._decision.image_signals else "", self.min_frames)
 
-    def _frame_signals(self, model_path, meta):
+    def _frame_signals(self, model_path, card):
         """The image-signal extractor, with the static-structure baselines the model was fitted with.
 
         The spots have a static window and baseline of their own when the export carries one
@@ -387,11 +379,11 @@ class AnomalyDetector(object):
             try:
                 cal = self.calibration
                 spots_window = int(cal["spots"]["window"]) if "spots" in wanted else None
-                own = spots_window is not None and bool(meta.get(META_SPOTS_BASELINE))
+                own = spots_window is not None and bool(card.spots_baseline)
                 static_window = int(cal["static"]["window"]) if "static" in cal else (
                     STATIC_WINDOW if own or spots_window is None else spots_window)
-                baseline = decode_map(meta.get(META_STATIC_BASELINE, ""))
-                spots_baseline = decode_map(meta[META_SPOTS_BASELINE]) if own else None
+                baseline = decode_map(card.static_baseline or "")
+                spots_baseline = decode_map(card.spots_baseline) if own else None
             except (ValueError, KeyError, TypeError):
                 raise OnboardModelError("%s: its calibration uses the static-structure signals but the model has no "
                                         "readable %s / static windows; re-export it" % (model_path, META_STATIC_BASELINE))

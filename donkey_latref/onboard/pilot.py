@@ -15,7 +15,8 @@ import logging
 
 import numpy as np
 
-from donkey_latref.onboard.runner import KIND_PILOT, OnboardModelError, OnnxRunner
+from donkey_latref.model_card import KIND_PILOT
+from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
 
 logger = logging.getLogger(__name__)
 

@@ -2,7 +2,8 @@
 
 Modelled on donkeycar's ``TfLite`` interpreter part: the input name and shape
 come from the model file, not from config, and the frame contract travels in
-the file's metadata (written by ``latref export`` / ``latref train-pilot``).
+the file's model card (``donkey_latref.model_card``, written by ``latref export`` /
+``latref train-pilot``).
 Everything that can be wrong with a model is found here, once, when the car
 starts - never in the drive loop.
 
@@ -14,29 +15,11 @@ import time
 
 import numpy as np
 
-from donkey_latref.contract import ContractError, FrameContract, checked_version, same_aspect
+from donkey_latref import model_card
+from donkey_latref.contract import ContractError, same_aspect
 from donkey_latref.errors import LatrefError
 
 logger = logging.getLogger(__name__)
-
-# Metadata keys written by donkey_latref.offline.export and read here.
-META_KIND = "latref.kind"                  # "detector" or "pilot"
-META_CONTRACT = "latref.contract"          # FrameContract.to_json()
-META_CONTRACT_VERSION = "latref.contract_version"
-META_THRESHOLD = "latref.threshold"        # offline threshold on the smoothed PCC
-META_WINDOW = "latref.window"              # offline median filter window (frames)
-META_SIGNAL = "latref.signal"              # offline decision: "pcc" or "fused" (PCC or sharpness)
-META_CALIBRATION = "latref.calibration"    # JSON: z, medians and robust sigmas of the smoothed signals
-META_STATIC_BASELINE = "latref.static_baseline"  # image_signals.encode_map of the static-structure baseline
-META_SPOTS_BASELINE = "latref.spots_baseline"    # ... of the spots' own static window (when it is not the static's)
-META_MODEL_ID = "latref.model_id"
-META_SOURCE_SIZE = "latref.source_size"    # "WxH" of the camera frames it was trained on (optional)
-META_OUTPUTS = "latref.outputs"            # comma-separated output names, in order
-META_PACKAGE_VERSION = "latref.package_version"
-META_WEIGHTS = "latref.weights"            # "int8" when `latref export --int8` quantized the FC layers
-
-KIND_DETECTOR = "detector"
-KIND_PILOT = "pilot"
 
 DEFAULT_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 
@@ -121,16 +104,6 @@ def _provider_entry(entry, model_path):
     return (name, options) if options else name
 
 
-def parse_size(text):
-    """'160x120' -> (160, 120); None for an empty, unreadable or non-positive value."""
-    try:
-        w, h = str(text).lower().split("x")
-        w, h = int(w), int(h)
-    except (ValueError, AttributeError):
-        return None
-    return (w, h) if w > 0 and h > 0 else None
-
-
 class OnnxRunner(object):
     """One ONNX session with its frame contract, checked against the camera.
 
@@ -172,18 +145,24 @@ class OnnxRunner(object):
         self.providers = list(self.session.get_providers())
         self.threads = options.intra_op_num_threads
         self.metadata = dict(self.session.get_modelmeta().custom_metadata_map)
-        self.kind = self.metadata.get(META_KIND)
+        try:
+            self.card = model_card.read(self.metadata)
+        except model_card.ModelCardError as exc:
+            raise OnboardModelError("%s: %s" % (self.model_path, exc))
+        self.kind = self.card.kind
         if kind is not None and self.kind != kind:
             if not self.kind:
                 raise OnboardModelError("%s has no latref metadata (make it with `latref export` or "
                                         "`latref train-pilot`)" % self.model_path)
             raise OnboardModelError("%s is a latref %s model, not a %s model; check which path goes where in the "
                                     "config" % (self.model_path, self.kind, kind))
-        self.contract = self._read_contract()
+        self.contract = self.card.contract
+        if self.contract is None:
+            raise OnboardModelError("%s carries no frame contract; export it with `latref export`" % self.model_path)
         self._check_input()
         self.output_names = [o.name for o in self.session.get_outputs()]
-        self.model_id = self.metadata.get(META_MODEL_ID, "")
-        self.source_size = parse_size(self.metadata.get(META_SOURCE_SIZE, ""))
+        self.model_id = self.card.model_id
+        self.source_size = self.card.source_size
         self._frame_shapes = {}    # (height, width) -> None (usable) or why not: checked once per shape
         if camera_size is not None:
             self.check_camera(*camera_size)
@@ -209,7 +188,7 @@ class OnnxRunner(object):
             self.session = None
             self.session = self._open_session()
             self.providers = list(self.session.get_providers())
-        self.weights = self.metadata.get(META_WEIGHTS, "float32")
+        self.weights = self.card.weights
         logger.info("latref: %s model %s (%s weights) on %s, %d thread(s), contract %s, warm-up %s ms",
                     self.kind, self.model_id or os.path.basename(self.model_path), self.weights, self.providers[0],
                     self.threads, self.contract, "%.1f" % self.warmup_ms if self.warmup_ms is not None else "skipped")
@@ -252,18 +231,6 @@ class OnnxRunner(object):
                 continue
             return session
         raise OnboardModelError("onnxruntime cannot load %s: %s" % (self.model_path, _first_line(last)))
-
-    def _read_contract(self):
-        text = self.metadata.get(META_CONTRACT)
-        if not text:
-            raise OnboardModelError("%s carries no frame contract; export it with `latref export`" % self.model_path)
-        declared = self.metadata.get(META_CONTRACT_VERSION)
-        try:
-            if declared is not None:
-                checked_version(declared)      # a newer one says "upgrade" before anything else
-            return FrameContract.from_json(text)
-        except ContractError as exc:
-            raise OnboardModelError("%s: %s" % (self.model_path, exc))
 
     def _check_input(self):
         inputs = self.session.get_inputs()
@@ -327,16 +294,6 @@ class OnnxRunner(object):
     def run(self, x, outputs=None):
         """float32 Nx3xHxW -> list of output arrays (``outputs``, default all, in ``output_names`` order)."""
         return self.session.run(outputs, {self.input_name: x})
-
-    def metadata_float(self, key):
-        """A numeric metadata value, or None when absent or empty."""
-        text = self.metadata.get(key, "")
-        if text in ("", "None", "null"):
-            return None
-        try:
-            return float(text)
-        except ValueError:
-            raise OnboardModelError("%s: metadata %s = %r is not a number" % (self.model_path, key, text))
 
 
 def _looks_like_onnx(path):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.onboard.runner import (DEFAULT_PROVIDERS, OnboardModelError, OnnxRunner, choose_providers,
-                                          parse_size)
+from donkey_latref.model_card import parse_size
+from donkey_latref.onboard.runner import DEFAULT_PROVIDERS, OnboardModelError, OnnxRunner, choose_providers
 
 
 def _rewrite(src, dst, **meta):
