@@ -141,7 +141,7 @@ def _label_free(score, window, thresholds):
 
 def _reference_diagnostics(det, frames, truth):
     """How contaminated the reference set is and whom corrupted frames pick as nearest reference."""
-    ref = getattr(det, "reference_index_", None)
+    ref = det.reference_index_
     if ref is None or len(frames) != len(truth):
         return {}
     z = det.transform(np.asarray(frames))
@@ -158,20 +158,19 @@ def _reference_diagnostics(det, frames, truth):
 
 def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
     from donkey_latref.offline import pipeline
+    from donkey_latref.offline.tub_decision import decide_tub
+    from donkey_latref.offline.tub_frames import training_frames
     det = make_detector(method, epochs, seed)
     snaps = {}
+    tubs = pipeline.load_tubs([ds.tub], det.contract, None, progress=False)
+    frames = training_frames(tubs)
     if method == "gcl":
-        tubs = pipeline.load_tubs([ds.tub], det.contract, None, progress=False)
-        frames = pipeline.training_frames(tubs)
         det.fit(frames)
-        res = pipeline.score_tub(tubs[0], det)
+        res = decide_tub(tubs[0], det)
         extra = {"history": det.history_}
     else:
-        if snapshot_path is not None:
-            snaps = _wrap_fit_for_snapshots(det, ds.truth, epochs, seed)
-        det, tubs, results = pipeline.fit([ds.tub], det, workdir=None, progress=False)
-        res = results[0]
-        frames = pipeline.training_frames(tubs)
+        on_epoch = _snapshots(frames, ds.truth, epochs, seed, snaps) if snapshot_path is not None else None
+        res = det.fit_decide(tubs, progress=False, on_epoch=on_epoch)[0]
         extra = {"history": det.history_}
         try:
             extra["references"] = _reference_diagnostics(det, frames, ds.truth[tubs[0].usable])
@@ -229,31 +228,26 @@ def _signal_ablations(det, res, truth, ds):
     return out
 
 
-def _wrap_fit_for_snapshots(det, truth, epochs, seed):
-    """Make ``det.fit`` record latents of a fixed frame sample early and late in training (Figs 5/6)."""
+def _snapshots(frames, truth, epochs, seed, snaps):
+    """A training ``on_epoch`` callback that records into ``snaps`` the latents of a fixed sample of
+    the training ``frames`` early and late in training (Figs 5/6)."""
     import torch
+    from donkey_latref.offline.training import to_batch
     early = max(1, int(round(0.05 * epochs)))
     keep = sorted({early, epochs})
-    snaps = {}
-    orig = det.fit
+    rng = np.random.default_rng(seed)
+    pos, neg = np.flatnonzero(truth), np.flatnonzero(~truth)
+    k = min(300, len(pos))
+    sample = np.sort(np.concatenate([rng.choice(pos, k, replace=False) if k else pos[:0],
+                                     rng.choice(neg, min(len(neg), max(k, 300)), replace=False)]))
+    snaps["sample"] = sample
+    snaps["truth"] = truth[sample]
 
-    def fit(frames, progress=True, on_epoch=None):
-        rng = np.random.default_rng(seed)
-        pos, neg = np.flatnonzero(truth), np.flatnonzero(~truth)
-        k = min(300, len(pos))
-        sample = np.sort(np.concatenate([rng.choice(pos, k, replace=False) if k else pos[:0],
-                                         rng.choice(neg, min(len(neg), max(k, 300)), replace=False)]))
-        snaps["sample"] = sample
-        snaps["truth"] = truth[sample]
-        from donkey_latref.offline.training import to_batch
-
-        def cb(epoch, model, ref_idx):
-            if epoch in keep:
-                with torch.no_grad():
-                    snaps["epoch_%d" % epoch] = model.encode(to_batch(frames, sample)).numpy()
-        return orig(frames, progress=progress, on_epoch=cb)
-    det.fit = fit
-    return snaps
+    def on_epoch(epoch, model, ref_idx):
+        if epoch in keep:
+            with torch.no_grad():
+                snaps["epoch_%d" % epoch] = model.encode(to_batch(frames, sample)).numpy()
+    return on_epoch
 
 
 def run_cleanvision_cell(ds: Dataset):
@@ -304,10 +298,11 @@ def tub_image_signals(tub_path):
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import image_signals
+    from donkey_latref.offline.tub_decision import fit_static_baselines
     from donkey_latref.offline.tubs import segments
     tub = pipeline.load_tubs([tub_path], FrameContract(), None, progress=False)[0]
     cfg = default_thresholds()
-    baseline, spots_baseline = pipeline.fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
+    baseline, spots_baseline = fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
     usable = tub.usable
     indexes = tub.index.indexes[usable]
     return usable, indexes, image_signals(tub.cache.frames, usable, segments(indexes), baseline, cfg.static_window,

@@ -23,31 +23,14 @@ def load_frames(tub, n):
 
 
 def quick_detector(frames, epochs=2, detector=None):
-    """A CAE fitted for a few epochs, calibrated like `latref fit` does (every signal of the default);
-    ``detector``: an unfitted LatrefDetector of another architecture (default: the default's)."""
+    """A CAE fitted for a few epochs on ``frames`` (one gap-free stretch), calibrated as `latref fit`
+    does (every signal of the default); ``detector``: an unfitted LatrefDetector of another
+    architecture (default: the default's)."""
     from donkey_latref.offline.estimator import LatrefDetector
-    from donkey_latref.offline.features import image_signals, static_baselines
-    from donkey_latref.offline.pipeline import calibration
-    from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.training import TrainConfig
     det = detector if detector is not None else LatrefDetector()
-    det.train = TrainConfig(epochs=epochs, threads=1)
-    small = np.stack([det.contract.resize(f) for f in frames])
-    det.fit(small, progress=False)
-    cfg = det.thresholds
-    everything, one_segment = np.arange(len(small)), [slice(0, len(small))]
-    det.static_baseline_, det.spots_baseline_ = static_baselines(small, everything, one_segment, cfg.static_window,
-                                                                cfg.spots_window)
-    raw = image_signals(small, everything, one_segment, det.static_baseline_, cfg.static_window,
-                        spots_window=cfg.spots_window, spots_baseline=det.spots_baseline_)
-    raw["pcc"] = det.score_samples(small).astype(np.float64)
-    d = decide(raw, one_segment, cfg)
-
-    class Result(object):   # what pipeline.calibration reads from a scored tub
-        smoothed, signals, short = d["smoothed"]["pcc"], d["smoothed"], d["short"]
-    det.threshold_ = float(d["threshold"])
-    det.calibration_ = calibration([Result], cfg)
-    return det
+    det = LatrefDetector(cae=det.cae, train=TrainConfig(epochs=epochs, threads=1), thresholds=det.thresholds)
+    return det.fit(np.stack([det.contract.resize(f) for f in frames]), progress=False)
 
 
 def torch_frame_fn(det, part):

@@ -1,10 +1,14 @@
-"""LatrefDetector: the CAE with its training and scoring, scikit-learn style.
+"""LatrefDetector: the CAE and the decision on top of it, an estimator in scikit-learn's sense.
 
-``__init__`` stores configuration only; ``fit`` learns ``model_``,
-``reference_index_`` and ``history_``; ``score_samples`` returns the per-frame
-PCC (higher = more normal). Sequence-level decisions (median filter,
-threshold) live in ``thresholds`` and the pipeline, because they need the
-frames' order within a tub.
+``__init__`` stores parameters only. ``fit`` takes the training tubs' ordered
+frames (``tub_frames.TubFrames``, or one frame array) and learns every piece of
+state itself, each ending in ``_``: the CAE (``model_``, ``reference_index_``,
+``history_``), the static-structure maps, the offline threshold, the car's
+calibration (with the driving profile), the camera size. Then, on a tub's
+ordered frames: ``score_samples`` (per-frame PCC, higher = more normal) ->
+``decision_function`` (per frame, negative past the threshold) -> ``predict``
+(1 / 0, -1 unscored: scores.csv's ``anomaly``). ``decide`` gives the whole
+per-tub decision (``tub_decision.TubResult``) the three are read from.
 
 A saved model is a folder: ``model.pt`` (weights) and ``config.json`` (every
 parameter, the frame contract, the offline threshold, a model id), so any
@@ -30,7 +34,9 @@ from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, st
 from donkey_latref.offline.model import CAE, CAEConfig
 from donkey_latref.offline.thresholds import ThresholdConfig
 from donkey_latref.offline.training import TrainConfig, reconstruction_pcc, to_batch, train_cae
-from donkey_latref.onboard.image_signals import STATIC_WINDOW
+from donkey_latref.offline.tub_decision import calibration, decide_tub, fit_static_baselines, tub_pcc
+from donkey_latref.offline.tub_frames import TubFrames, as_tubs, camera_size, check_windows, training_frames
+from donkey_latref.onboard.image_signals import STATIC_WINDOW, uses_static_maps
 
 logger = logging.getLogger(__name__)
 
@@ -67,24 +73,66 @@ class LatrefDetector:
         return FrameContract(width=self.cae.width, height=self.cae.height)
 
     # -- fit ----------------------------------------------------------------
-    def fit(self, frames_u8, progress=True, on_epoch=None):
-        """Train on uint8 N x H x W x 3 frames at the model's size (unlabeled)."""
-        self._check_frames(frames_u8)
-        if len(frames_u8) < 2:
-            raise LatrefError("need at least 2 usable frames to train the detector, got %d" % len(frames_u8))
-        torch.manual_seed(self.train.seed)
-        self.model_ = CAE(self.cae)
-        self.history_, self.reference_index_ = train_cae(self.model_, frames_u8, self.train,
-                                                         progress=progress, on_epoch=on_epoch)
-        self.threshold_ = None
-        self.calibration_ = None
-        self.static_baseline_ = None   # the static-structure map of the training tubs (pipeline.fit)
-        self.spots_baseline_ = None    # ... of the spots' own window (None when it is the static window's)
-        self.trained_on_ = []
-        self.source_size_ = None       # 'WxH' of the training tubs' camera frames (pipeline.fit)
+    def fit(self, X, progress=True, on_epoch=None):
+        """Learn from the training tubs' ordered frames ``X``, unlabeled: a TubFrames, a list of them
+        (``pipeline.load_tubs``), or one uint8 N x H x W x 3 array at the model's size (one gap-free
+        tub). Each tub needs at least ``thresholds.window`` scorable frames."""
+        self.fit_decide(X, progress=progress, on_epoch=on_epoch)
         return self
 
+    def fit_decide(self, X, progress=True, on_epoch=None):
+        """``fit``, returning each training tub's decision (``decide``), which it computes anyway for
+        the threshold and the calibration: `latref clean` writes them without scoring twice."""
+        tubs = as_tubs(X)
+        cfg = self.thresholds
+        check_windows(tubs, cfg)
+        frames = training_frames(tubs)
+        logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
+        self._check_frames(frames)
+        if len(frames) < 2:
+            raise LatrefError("need at least 2 usable frames to train the detector, got %d" % len(frames))
+        torch.manual_seed(self.train.seed)
+        self.model_ = CAE(self.cae)
+        self.history_, self.reference_index_ = train_cae(self.model_, frames, self.train,
+                                                         progress=progress, on_epoch=on_epoch)
+        self.trained_on_ = [str(t.index.path) for t in tubs if t.sidecar is not None]   # tub folders, not arrays
+        self.source_size_ = camera_size(tubs)     # 'WxH' of the training tubs' camera frames, or None
+        self.model_dir_ = None                    # where ``save`` last wrote this fit
+        # the static-structure maps the image signals are judged against (the spots' own is None when
+        # they share the static window)
+        self.static_baseline_ = self.spots_baseline_ = None
+        if uses_static_maps(cfg.image_signals):
+            self.static_baseline_, self.spots_baseline_ = fit_static_baselines(tubs, cfg.static_window,
+                                                                               cfg.spots_own_window)
+        # the offline threshold that travels with the model to the car: the median of the training
+        # tubs' own thresholds (each tub is thresholded on itself, so none is needed to decide them)
+        self.threshold_ = None
+        self.calibration_ = None
+        results = [decide_tub(t, self) for t in tubs]
+        self.threshold_ = float(np.median([r.threshold for r in results]))
+        # the car's calibration: what the training frames look like (latref's earlier deletions left out)
+        kept = [~np.isin(r.indexes, np.fromiter(t.rescored, dtype=np.int64)) for r, t in zip(results, tubs)]
+        self.calibration_ = calibration(results, cfg, kept)
+        return results
+
     # -- score --------------------------------------------------------------
+    def decide(self, X):
+        """The whole decision on one tub's ordered frames ``X`` (a TubFrames or a frame array):
+        a ``TubResult`` with per live record the PCC, the smoothed curves, the flags and what
+        decided them. Each tub is thresholded on its own frames (the tub's median and spread)."""
+        self._check_fitted()
+        return decide_tub(_one_tub(X), self)
+
+    def decision_function(self, X):
+        """Per live record of the tub ``X``: how far inside normal it is, negative past the threshold
+        (``TubResult.margin``), NaN where unscored. ``predict`` also flags what no margin says:
+        runs grown to their stretch's edges and the physical rules' frames."""
+        return self.decide(X).margin(self.thresholds)
+
+    def predict(self, X):
+        """Per live record of the tub ``X``: 1 anomalous, 0 normal, -1 unscored - scores.csv's ``anomaly``."""
+        return self.decide(X).anomaly
+
     @torch.no_grad()
     def reconstruct(self, frames_u8, batch=1024):
         """uint8 frames -> float32 reconstructions N x 3 x H x W in [0, 1]."""
@@ -94,11 +142,14 @@ class LatrefDetector:
         return torch.cat(out).numpy() if out else np.zeros((0, 3, self.cae.height, self.cae.width), np.float32)
 
     @torch.no_grad()
-    def score_samples(self, frames_u8, batch=1024):
-        """Per-frame PCC of input vs reconstruction (paper eq. 8); higher = more normal."""
+    def score_samples(self, X, batch=1024):
+        """Per-frame PCC of input vs reconstruction (paper eq. 8); higher = more normal. ``X``: uint8
+        frames at the model's size, or a TubFrames (then per live record, NaN where unusable)."""
         self._check_fitted()
-        self._check_frames(frames_u8)
-        return reconstruction_pcc(self.model_, frames_u8, batch)
+        if isinstance(X, TubFrames):
+            return tub_pcc(X, self)
+        self._check_frames(X)
+        return reconstruction_pcc(self.model_, X, batch)
 
     @torch.no_grad()
     def transform(self, frames_u8, batch=1024):
@@ -122,8 +173,8 @@ class LatrefDetector:
                 "package_version": __version__, "model_id": self.model_id,
                 "contract": self.contract.to_dict(), "cae": self.cae.to_dict(),
                 "train": self.train.to_dict(), "thresholds": self.thresholds.to_dict(),
-                "threshold": self.threshold_, "calibration": getattr(self, "calibration_", None),
-                "trained_on": self.trained_on_, "source_size": getattr(self, "source_size_", None),
+                "threshold": self.threshold_, "calibration": self.calibration_,
+                "trained_on": self.trained_on_, "source_size": self.source_size_,
                 "history": self.history_}
 
     def save(self, model_dir):
@@ -155,8 +206,8 @@ class LatrefDetector:
                 stage("model.pt", weights.getvalue())
                 cfg = self.config_dict()
                 cfg["files"] = {}
-                for name, attr in ((STATIC_BASELINE_FILE, "static_baseline_"), (SPOTS_BASELINE_FILE, "spots_baseline_")):
-                    baseline = getattr(self, attr, None)
+                for name, baseline in ((STATIC_BASELINE_FILE, self.static_baseline_),
+                                       (SPOTS_BASELINE_FILE, self.spots_baseline_)):
                     if baseline is not None:
                         data = io.BytesIO()
                         np.save(data, np.asarray(baseline, np.float32))
@@ -176,7 +227,8 @@ class LatrefDetector:
                             os.unlink(tmp)
                 raise
             _finish_save(model_dir)
-        return model_dir.resolve()
+        self.model_dir_ = model_dir.resolve()
+        return self.model_dir_
 
     @classmethod
     def load(cls, model_dir):
@@ -254,6 +306,13 @@ class LatrefDetector:
         want = (self.cae.height, self.cae.width, 3)
         if shape != want:
             raise LatrefError("frames are %s but the model takes %s (input size mismatch)" % (shape, want))
+
+
+def _one_tub(X):
+    tubs = as_tubs(X)
+    if len(tubs) != 1:
+        raise LatrefError("decide, decision_function and predict take one tub at a time, got %d" % len(tubs))
+    return tubs[0]
 
 
 def _own_config(model_dir):

@@ -138,10 +138,10 @@ def live_signal(detector, threshold=None):
     An explicit threshold means "median PCC < threshold" (signal pcc). The fused signal
     (PCC or the image signals) needs the calibration that `latref fit` stores with the model.
     """
-    wanted = getattr(detector.thresholds, "signal", "pcc")
+    wanted = detector.thresholds.signal
     if threshold is not None:
         return "pcc"
-    if wanted == "fused" and not getattr(detector, "calibration_", None):
+    if wanted == "fused" and not detector.calibration_:
         logger.warning("the model's offline decision is the fused signal but it has no calibration (fitted before "
                        "calibrations were stored?); the car will use the PCC threshold alone - refit to fix")
         return "pcc"
@@ -203,20 +203,20 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
             raise LatrefError("source size %s is smaller than the model input %dx%d: frames are only ever shrunk "
                               "(the car would refuse this model)" % (source_size, detector.contract.width,
                                                                      detector.contract.height))
-    size = source_size or getattr(detector, "source_size_", None) or source_size_of(getattr(detector, "trained_on_", None))
+    size = source_size or detector.source_size_ or source_size_of(detector.trained_on_)
     card = {"kind": model_card.KIND_DETECTOR, "threshold": thr, "window": detector.thresholds.window,
             "model_id": detector.model_id, "decision": signal, "decision_config": detector.thresholds.to_dict(),
             "source_size": size or None}
     if signal == "fused":
         card["calibration"] = detector.calibration_
         if uses_static_maps(detector.calibration_):
-            baseline = getattr(detector, "static_baseline_", None)
+            baseline = detector.static_baseline_
             if baseline is None:
                 raise LatrefError("the model's calibration uses the static-structure signal but the model folder has "
                                   "no %s; refit it" % STATIC_BASELINE_FILE)
             card["static_baseline"] = encode_map(baseline)
             if "spots" in detector.calibration_ and detector.thresholds.spots_own_window is not None:
-                spots_baseline = getattr(detector, "spots_baseline_", None)
+                spots_baseline = detector.spots_baseline_
                 if spots_baseline is None:
                     raise LatrefError("the model's calibration reads the spots off a static window of their own but "
                                       "the model folder has no %s; refit it" % SPOTS_BASELINE_FILE)

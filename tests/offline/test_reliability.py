@@ -284,8 +284,9 @@ def test_fit_save_on_a_full_disk_at_every_write_keeps_the_old_model(monkeypatch,
     from donkey_latref.offline.training import TrainConfig
     rng = np.random.RandomState(0)
     frames = rng.randint(0, 255, (20, 64, 64, 3)).astype(np.uint8)
-    fit = lambda seed: LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=seed)).fit(  # noqa
-        frames, progress=False)
+    from donkey_latref.offline.thresholds import ThresholdConfig
+    fit = lambda seed: LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=seed),  # noqa
+                                      thresholds=ThresholdConfig(signal="pcc", window=10)).fit(frames, progress=False)
     old, new = fit(0), fit(1)
     old.static_baseline_ = np.full((64, 64), 0.25, np.float32)
     new.static_baseline_ = np.full((64, 64), 0.75, np.float32)

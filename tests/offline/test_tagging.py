@@ -331,7 +331,8 @@ def test_a_second_clean_scores_latrefs_deletions_but_never_trains_on_them(tub_co
     assert {10, 11, 12} <= live and 5 not in live                        # scored again; the owner's stay out
     trained = set(tub.index.indexes[tub.usable].tolist())
     assert not trained & {5, 10, 11, 12} and len(trained) == 296
-    assert len(pipeline.training_frames([tub])) == 296
+    from donkey_latref.offline.tub_frames import training_frames
+    assert len(training_frames([tub])) == 296
 
 
 HOLD_OPEN = r"""

@@ -227,7 +227,7 @@ def test_each_signal_z_is_a_command_line_option():
 def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibration(caplog):
     """Spots need a full 20-frame static window: tubs cut into shorter segments give none, and a NaN
     calibration would make the car refuse the model."""
-    from donkey_latref.offline.pipeline import calibration
+    from donkey_latref.offline.tub_decision import calibration
     from donkey_latref.onboard.detector import LiveDecision
     cfg = ThresholdConfig(signals=("pcc", "sharpness", "spots"), short_window=0)
     rng = np.random.RandomState(0)
@@ -235,7 +235,7 @@ def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibrat
     class Result(object):
         smoothed = 0.8 + 0.01 * rng.randn(500)
         signals = {"sharpness": 5 + 0.1 * rng.randn(500), "spots": np.full(500, np.nan)}
-        short = None
+        short = rules = None
     cal = calibration([Result], cfg)
     assert "sharpness" in cal and "spots" not in cal and "no spots value" in caplog.text
     assert LiveDecision(100, "fused", calibration=cal).image_signals == ("sharpness",)

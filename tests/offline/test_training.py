@@ -8,7 +8,15 @@ import torch
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.model import CAE, CAEConfig, batch_pcc
+from donkey_latref.offline.thresholds import ThresholdConfig
 from donkey_latref.offline.training import TrainConfig, epsilon, nearest_reference
+
+#: these frames have no order worth filtering: the CAE and its folder are what is tested here
+PCC_ONLY = ThresholdConfig(signal="pcc", window=10)
+
+
+def _det(**train):
+    return LatrefDetector(train=TrainConfig(**train), thresholds=PCC_ONLY)
 
 
 def _frames(n=64, seed=0, size=64):
@@ -42,24 +50,24 @@ def test_nearest_reference_is_exact():
 def test_same_seed_same_model_and_loss_goes_down():
     frames = _frames()
     cfg = TrainConfig(epochs=4, batch_size=16, n_references=8, seed=3)
-    a = LatrefDetector(train=cfg).fit(frames, progress=False)
-    b = LatrefDetector(train=cfg).fit(frames, progress=False)
+    a = LatrefDetector(train=cfg, thresholds=PCC_ONLY).fit(frames, progress=False)
+    b = LatrefDetector(train=cfg, thresholds=PCC_ONLY).fit(frames, progress=False)
     assert a.model_id == b.model_id
     assert np.array_equal(a.score_samples(frames), b.score_samples(frames))
     assert a.history_[-1]["loss"] < a.history_[0]["loss"]
     assert all(h["refer"] > 0 for h in a.history_)
-    c = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=8, seed=4)).fit(frames, progress=False)
+    c = _det(epochs=1, batch_size=16, n_references=8, seed=4).fit(frames, progress=False)
     assert c.model_id != a.model_id
 
 
 def test_lambda_zero_is_the_plain_autoencoder():
-    det = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, lam=0.0)).fit(_frames(), progress=False)
+    det = _det(epochs=1, batch_size=16, lam=0.0).fit(_frames(), progress=False)
     assert det.history_[0]["refer"] == 0.0
 
 
 def test_score_samples_is_batch_pcc_of_the_reconstruction():
     frames = _frames(20)
-    det = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4)).fit(frames, progress=False)
+    det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
     x = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255
     want = batch_pcc(x, torch.from_numpy(det.reconstruct(frames)))
     assert np.allclose(det.score_samples(frames), want.numpy(), atol=1e-6)
@@ -67,11 +75,10 @@ def test_score_samples_is_batch_pcc_of_the_reconstruction():
 
 def test_save_load_roundtrip_and_refusals(tmp_path):
     frames = _frames(20)
-    det = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4)).fit(frames, progress=False)
-    det.threshold_ = 0.5
+    det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
     d = det.save(tmp_path / "m")
     back = LatrefDetector.load(d)
-    assert back.model_id == det.model_id and back.threshold_ == 0.5
+    assert back.model_id == det.model_id and back.threshold_ == det.threshold_ and np.isfinite(det.threshold_)
     assert np.array_equal(back.score_samples(frames), det.score_samples(frames))
     cfg = json.loads((d / "config.json").read_text())
     assert cfg["train"]["lam"] == 1.0 and cfg["cae"]["latent_dim"] == 256 and cfg["contract"]["width"] == 64
@@ -95,7 +102,7 @@ def test_a_damaged_or_mixed_model_folder_is_refused_with_one_line(tmp_path):
     """An emptied or foreign model.pt, weights from another fit, a baseline that is not the model's."""
     import shutil
     frames = _frames(20)
-    fit = lambda seed: LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=seed)).fit(
+    fit = lambda seed: _det(epochs=1, batch_size=16, n_references=4, seed=seed).fit(
         frames, progress=False)
     det, other = fit(0), fit(1)
     det.static_baseline_ = np.full((64, 64), 0.5, np.float32)
@@ -127,8 +134,8 @@ def test_a_refit_cut_off_mid_save_loads_as_the_old_model_or_the_new_one(tmp_path
     import shutil
     from donkey_latref.offline import estimator as estimator_mod
     frames = _frames(20)
-    old = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=0)).fit(frames, progress=False)
-    new = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=1)).fit(frames, progress=False)
+    old = _det(epochs=1, batch_size=16, n_references=4, seed=0).fit(frames, progress=False)
+    new = _det(epochs=1, batch_size=16, n_references=4, seed=1).fit(frames, progress=False)
     old.static_baseline_ = np.full((64, 64), 0.25, np.float32)
     new.static_baseline_ = np.full((64, 64), 0.75, np.float32)
     base = old.save(tmp_path / "base")
@@ -173,14 +180,14 @@ def test_central_references_keep_corrupted_frames_out_of_the_reference_set():
     assert len(refs) == 40 and not set(refs.tolist()) & set(blurred.tolist())
     random_refs = np.random.RandomState(0).choice(200, 40, replace=False)
     assert set(random_refs.tolist()) & set(blurred.tolist())  # the paper's random draw takes some in
-    det = LatrefDetector(train=TrainConfig(epochs=3, batch_size=32, n_references=40, references="central"))
+    det = _det(epochs=3, batch_size=32, n_references=40, references="central")
     det.fit(frames, progress=False)
     assert len(det.reference_index_) == 40 and not set(det.reference_index_.tolist()) & set(blurred.tolist())
 
 
 def test_a_refit_drops_its_own_stale_map_and_never_a_file_latref_did_not_write(tmp_path):
     frames = _frames(20)
-    det = LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4)).fit(frames, progress=False)
+    det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
     # a user's file of a baseline's name in a folder latref never wrote: left as it is
     mine = tmp_path / "m"
     mine.mkdir()

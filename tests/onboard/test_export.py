@@ -89,12 +89,17 @@ def test_cli_export_bad_input(tmp_path, capsys):
     assert "not a latref model folder" in capsys.readouterr().err
 
 
-def test_export_refuses_a_model_without_threshold(small_tub, tmp_path):
+def test_export_refuses_a_model_without_threshold(model_dir, tmp_path):
+    """A model folder whose config.json lost its threshold (edited by hand, or saved by a fit that had none)."""
+    import shutil
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.export import export_detector
-    from donkey_latref.offline.training import TrainConfig
-    frames = np.random.RandomState(0).randint(0, 255, (16, 64, 64, 3)).astype(np.uint8)
-    det = LatrefDetector(train=TrainConfig(epochs=1, n_references=4, threads=1)).fit(frames, progress=False)
+    bare = tmp_path / "bare"
+    shutil.copytree(str(model_dir), str(bare))
+    cfg = json.loads((bare / "config.json").read_text())
+    cfg["threshold"], cfg["calibration"] = None, None
+    (bare / "config.json").write_text(json.dumps(cfg))
+    det = LatrefDetector.load(bare)
     with pytest.raises(LatrefError, match="no offline threshold"):
         export_detector(det, tmp_path / "x.onnx")
     path = export_detector(det, tmp_path / "x.onnx", threshold=0.5)   # an explicit one is fine

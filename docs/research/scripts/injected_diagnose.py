@@ -12,7 +12,7 @@ the previous frame inside the stretches and on forward driving (proposal 1).
     python docs/research/scripts/injected_diagnose.py OUT/data/tlz-raindrop --closed-gate
     python docs/research/scripts/injected_diagnose.py OUT/data/tlz-wallhit --lag1
 
-Replaces private functions of the package for its own run (``pipeline._pcc``, ``driving.steady``).
+Scores with a stand-in whose PCC is constant (``ImageSignalsOnly``); replaces ``driving.steady`` for its own run.
 """
 import argparse
 import json
@@ -24,25 +24,32 @@ import numpy as np
 from donkey_latref.evaluation.detect_datasets import runs_of
 from donkey_latref.offline import pipeline
 from donkey_latref.offline.estimator import LatrefDetector
+from donkey_latref.offline.tub_decision import decide_tub, fit_static_baselines
 from donkey_latref.offline.thresholds import fused_terms, smooth_segments
 from donkey_latref.offline.tubs import segments
 from donkey_latref.onboard import driving
+
+
+class ImageSignalsOnly(object):
+    """A scorer for ``decide_tub`` whose PCC is a constant (the PCC left out): the default's decision
+    on the image signals alone, judged against the tub's own static-structure maps."""
+
+    def __init__(self, thresholds, tub):
+        self.thresholds = thresholds
+        self.static_baseline_, self.spots_baseline_ = fit_static_baselines(
+            [tub], thresholds.static_window, thresholds.spots_own_window)
+
+    def score_samples(self, frames):
+        return np.full(len(frames), 0.9)
 
 
 def diag(home):
     home = Path(home)
     meta = json.loads((home / "dataset.json").read_text())
     truth = np.asarray(meta["truth"], bool)
-    det = LatrefDetector()
-    cfg = det.thresholds
-    tub = pipeline.load_tubs([home / "tub"], det.contract, None, progress=False)[0]
-    det.static_baseline_, det.spots_baseline_ = pipeline.fit_static_baselines([tub], cfg.static_window, cfg.spots_own_window)
-    orig = pipeline._pcc
-    pipeline._pcc = lambda frames, pos, d, chunk=8192: np.full(len(pos), 0.9)   # the PCC left out
-    try:
-        res = pipeline.score_tub(tub, det)
-    finally:
-        pipeline._pcc = orig
+    cfg = LatrefDetector().thresholds
+    tub = pipeline.load_tubs([home / "tub"], LatrefDetector().contract, None, progress=False)[0]
+    res = decide_tub(tub, ImageSignalsOnly(cfg, tub))
     segs = segments(res.indexes)
     raw = dict(res.raw)
     sm = {n: smooth_segments(raw[n], segs, cfg.window, hold=n in cfg.hold_edges) for n in raw}

@@ -31,9 +31,10 @@ ENSEMBLE = "pcc, mean of the seeds"
 def fit_and_score(ds, epochs, seed, bd):
     from donkey_latref.evaluation.reconstruction_scores import score_frames
     from donkey_latref.offline import pipeline
+    from donkey_latref.offline.tub_frames import training_frames
     det = bd.make_detector("latref", epochs, seed)
     det, tubs, _ = pipeline.fit([ds.tub], det, workdir=None, progress=False)
-    frames = np.asarray(pipeline.training_frames(tubs))
+    frames = np.asarray(training_frames(tubs))
     if len(frames) != len(ds.truth):
         raise SystemExit("%s: %d frames but %d labels (deleted records?)" % (ds.name, len(frames), len(ds.truth)))
     return score_frames(det, frames)

@@ -59,6 +59,7 @@ def tub_variants(tub_path, workdir, live_length, static_windows):
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import image_signals
+    from donkey_latref.offline.tub_decision import fit_static_baselines
     from donkey_latref.offline.tubs import segments
     tub = pipeline.load_tubs([tub_path], FrameContract(), workdir, progress=False)[0]
     usable = tub.usable
@@ -72,9 +73,9 @@ def tub_variants(tub_path, workdir, live_length, static_windows):
     out = {k: np.asarray(v) for k, v in out.items()}
     segs = segments(tub.index.indexes[usable])
     for w in static_windows:
-        baseline, _ = pipeline.fit_static_baselines([tub], w, None)
+        baseline, _ = fit_static_baselines([tub], w, None)
         out["static@%d" % w] = image_signals(tub.cache.frames, usable, segs, baseline, w, spots=False)["static"]
-    if live_length:                     # as pipeline.score_tub lays out a full tub's raw signals
+    if live_length:                     # as tub_decision.decide_tub lays out a full tub's raw signals
         live = np.flatnonzero(tub.index.live)
         for key, values in out.items():
             full = np.full(len(live), np.nan)

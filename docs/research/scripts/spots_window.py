@@ -37,7 +37,7 @@ def spots_with_window(tub_path, window, cache_dir, workdir=None, live_length=Fal
     segs = segments(tub.index.indexes[usable])
     baseline = static_baseline(tub.cache.frames, usable, segs, window)
     values = image_signals(tub.cache.frames, usable, segs, baseline, window)["spots"]
-    if live_length:                     # as pipeline.score_tub lays out a full tub's raw signals
+    if live_length:                     # as tub_decision.decide_tub lays out a full tub's raw signals
         live = np.flatnonzero(tub.index.live)
         out = np.full(len(live), np.nan)
         out[tub.cache.valid[live]] = values

@@ -29,7 +29,7 @@ Adaptations (all written down in docs/research/2026-12-19-detection-grid.md):
   kept as ``discriminator_scores`` (GCL's own test-time score) for AUROC.
 
 The class exposes ``contract``, ``thresholds`` and ``score_samples`` so
-``offline.pipeline.score_tub`` scores it on exactly the path LatrefDetector
+``offline.tub_decision.decide_tub`` scores it on exactly the path LatrefDetector
 takes.
 """
 import logging

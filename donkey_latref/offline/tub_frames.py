@@ -1,0 +1,111 @@
+"""TubFrames: one tub's ordered frames as the detector reads them, and what is read off a set of them.
+
+The detector's ``fit``, ``score_samples``, ``decision_function`` and
+``predict`` take these: the decision needs the frames' order (median filters
+run per gap-free stretch of ``_index``), which frames are usable, and the
+throttle that drove the car (the physical rules). ``pipeline.load_tubs``
+builds them from tub folders; ``TubFrames.from_array`` makes one of a plain
+frame array (one gap-free stretch, every frame usable, no throttle).
+"""
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import List
+
+import numpy as np
+
+from donkey_latref.contract import same_aspect
+from donkey_latref.errors import LatrefError
+from donkey_latref.offline.frame_cache import FrameCache
+from donkey_latref.offline.tubs import TubIndex
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class TubFrames:
+    index: TubIndex
+    cache: FrameCache
+    sidecar: Path = None
+    rescored: frozenset = frozenset()   # _index of latref's own earlier soft-deletions: scored, never trained on
+
+    @classmethod
+    def from_array(cls, frames, name="frames"):
+        """A tub of ``frames`` (uint8 N x H x W x 3 at the model's size) in driving order: one
+        gap-free stretch, every frame usable, no throttle recorded."""
+        frames = np.asarray(frames)
+        if frames.ndim != 4 or frames.dtype != np.uint8:
+            raise LatrefError("frames must be uint8 N x H x W x 3, got %s %s" % (frames.dtype, frames.shape))
+        n = len(frames)
+        nan = np.full(n, np.nan)
+        index = TubIndex(path=Path(name), indexes=np.arange(n, dtype=np.int64), positions=np.arange(n),
+                         images=[""] * n, angles=nan, throttles=nan)
+        return cls(index, FrameCache(frames, np.ones(n, bool), {}, None, False))
+
+    @property
+    def usable(self):
+        """Positions of the records to train and fit baselines on: live, with a usable frame, and not
+        one latref soft-deleted before (a second `clean` must not learn the frames it removed)."""
+        keep = self.index.live & self.cache.valid
+        if self.rescored:
+            keep &= ~np.isin(self.index.indexes, np.fromiter(self.rescored, dtype=np.int64))
+        return np.flatnonzero(keep)
+
+
+def as_tubs(X) -> List[TubFrames]:
+    """``X`` as a list of TubFrames: a TubFrames, a list of them, or one frame array."""
+    if isinstance(X, TubFrames):
+        return [X]
+    if isinstance(X, np.ndarray):
+        return [TubFrames.from_array(X)]
+    tubs = list(X)
+    if not tubs or not all(isinstance(t, TubFrames) for t in tubs):
+        raise LatrefError("fit takes TubFrames (pipeline.load_tubs) or one uint8 frame array")
+    return tubs
+
+
+def training_frames(tubs: List[TubFrames]):
+    """The usable live frames of all tubs: the memory-mapped cache itself when one tub is wholly
+    usable (a 2-hour tub is then paged in batch by batch, never copied), else a copy in RAM."""
+    if len(tubs) == 1 and len(tubs[0].usable) == len(tubs[0].cache.frames):
+        return tubs[0].cache.frames
+    return np.concatenate([np.asarray(t.cache.frames[t.usable]) for t in tubs])
+
+
+def check_windows(tubs: List[TubFrames], cfg):
+    """Refuse a tub with fewer scorable frames than the filter window - for every tub given, before
+    any training or any write to a tub, not minutes later or after the tubs before it were changed."""
+    for t in tubs:
+        n_scored = int((t.index.live & t.cache.valid).sum())
+        if n_scored < cfg.window:
+            raise LatrefError("%s has %d scorable frames, fewer than the filter window %d; pass a smaller --window"
+                              % (t.index.path, n_scored, cfg.window))
+
+
+def camera_size(tubs: List[TubFrames]):
+    """'WxH' of the tubs' camera frames (the most common size over their usable frames), or None:
+    what the car checks its camera against."""
+    sizes = {}
+    for t in tubs:
+        if t.cache.source_size and all(t.cache.source_size):
+            key = "%dx%d" % tuple(t.cache.source_size[:2])
+            sizes[key] = sizes.get(key, 0) + len(t.usable)
+    size = max(sizes, key=sizes.get) if sizes else None
+    for t in tubs:
+        if size and t.cache.source_size and all(t.cache.source_size) and \
+                not same_aspect(t.cache.source_size, parse_wxh(size)):
+            logger.warning("%s: its camera frames are %dx%d, another aspect ratio than the %s the model will ask "
+                           "of the car's camera (the most common among the tubs); fit one model per camera",
+                           t.index.path.name, t.cache.source_size[0], t.cache.source_size[1], size)
+    return size
+
+
+def parse_wxh(text):
+    width, _, height = str(text).partition("x")
+    return int(width), int(height)
+
+
+def driven_throttles(index: TubIndex):
+    """The throttle that drove the car on each record (NaN where none was recorded)."""
+    t = index.drive_throttles
+    return np.asarray(index.throttles if t is None else t, dtype=np.float64)
