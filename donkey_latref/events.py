@@ -26,6 +26,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write
+from donkey_latref.runs import runs
 
 HEADER = ["first", "last", "kind", "source", "note"]
 SOURCES = ("label", "owner", "review")
@@ -184,16 +185,7 @@ def events_from_mask(indexes, mask, kind, source="label", note=""):
     """One event per run of True in ``mask`` over consecutive positions of ``indexes`` (a tub's
     live ``_index`` array in order): how an injected stretch or a flagged run becomes an event."""
     idx = np.asarray(indexes, dtype=np.int64)
-    return [Event(int(idx[a]), int(idx[b - 1]), kind, source, note) for a, b in _runs(mask)]
-
-
-def _runs(mask):
-    """(start, stop) positions of the runs of True in ``mask`` (stop exclusive)."""
-    m = np.asarray(mask, dtype=bool).astype(np.int8)
-    if m.size == 0:
-        return []
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+    return [Event(int(idx[a]), int(idx[b - 1]), kind, source, note) for a, b in runs(mask)]
 
 
 # ---------------------------------------------------------------------------------- evaluation
@@ -256,7 +248,7 @@ def evaluate(indexes, flags, events, margin=10, sources=None):
         near_event[a:b] = True
     clean = ~near_event
     n_clean = int(clean.sum())
-    runs = _runs(f)
+    flag_runs = runs(f)
 
     rows, absent = [], 0
     for ev in chosen:
@@ -269,12 +261,12 @@ def evaluate(indexes, flags, events, margin=10, sources=None):
                "n_frames": b - a, "n_flagged": k, "caught": bool(2 * k >= (b - a)) and ev.kind != CLEAN,
                "start_error": None, "end_error": None}
         if row["caught"]:
-            over = [(s, e) for s, e in runs if s < b and e > a]
+            over = [(s, e) for s, e in flag_runs if s < b and e > a]
             row["start_error"] = abs(int(idx[over[0][0]]) - int(idx[a]))
             row["end_error"] = abs(int(idx[over[-1][1] - 1]) - int(idx[b - 1]))
         rows.append(row)
 
-    false_runs = [(s, e) for s, e in runs if not near_event[s:e].any()]
+    false_runs = [(s, e) for s, e in flag_runs if not near_event[s:e].any()]
     false_frames = int((f & clean).sum())
     tp, n_pos, n_flag = int((f & in_event).sum()), int(in_event.sum()), int(f.sum())
     out = {"n_frames": n, "n_flagged": n_flag, "n_clean": n_clean, "margin": margin, "n_absent": absent,

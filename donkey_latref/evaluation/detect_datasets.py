@@ -43,6 +43,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import read_json_object
+from donkey_latref.runs import runs
 
 logger = logging.getLogger(__name__)
 
@@ -438,7 +439,7 @@ def _build_sim(name, kind, profile, home):
     label = dict(zip(table["_index"].astype(int), table["label"].astype(int)))
     truth = np.array([label.get(int(i), 0) == 1 for i in index.indexes], bool)
     meta = {"kind": kind, "source": "simulator record_session(seed=0)", "start": 0, "n": int(len(truth)),
-            "truth": truth.astype(int).tolist(), "stretches": [[int(a), int(b)] for a, b in runs_of(truth)],
+            "truth": truth.astype(int).tolist(), "stretches": [[int(a), int(b)] for a, b in runs(truth)],
             "name": name, "profile": profile.name, "seconds": round(time.perf_counter() - t0, 1),
             "bench_version": BENCH_VERSION}
     write_json(home / "dataset.json", meta)
@@ -492,13 +493,6 @@ def stretch_visibility(home: Path, step=5):
         out.append(float(np.median(fractions)) if fractions else float("nan"))
     write_json(cache, out)
     return out
-
-
-def runs_of(mask):
-    """[(start, end)] of the True runs of a boolean mask, end exclusive."""
-    m = np.concatenate([[0], np.asarray(mask, int), [0]])
-    d = np.diff(m)
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
 # -- events ---------------------------------------------------------------------------------

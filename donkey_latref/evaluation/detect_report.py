@@ -11,8 +11,9 @@ import numpy as np
 
 from donkey_latref.evaluation import metrics
 from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, EVENT_MARGIN, INJECTED, NATURAL_KEYS, REAL_TUB_KEYS,
-                                                      VISIBLE_LEVELS, WINDOW, Profile, base_name, runs_of, split_name,
+                                                      VISIBLE_LEVELS, WINDOW, Profile, base_name, split_name,
                                                       stretch_visibility, write_json)
+from donkey_latref.runs import runs
 
 TSNE_METHODS = ("paper", "ablation")        # the methods whose latents are snapshotted for Figs 5/6
 PAPER_TABLE2 = {  # recall, precision (paper, Table II)
@@ -34,7 +35,7 @@ def _stretches(agg, out: Path, variant):
         if meta.get("kind") not in INJECTED:
             continue                                  # natural: weak labels, not injected stretches
         looks = meta.get("stretches") or []
-        edges = runs_of(np.asarray(meta["truth"], bool))
+        edges = runs(np.asarray(meta["truth"], bool))
         per_seed = list(zip(*[r["stretch_recall"] for r in a["runs"]]))
         if len(per_seed) != len(edges) or (looks and len(looks) != len(edges)):
             continue  # stretches that touch, or one left unscored: recall per span would not line up
@@ -376,7 +377,7 @@ def plot_fig4(dataset, cells, truth, path):
             for c in cells if c["seed"] == 0 and v in c.get("curves", {})]
     if not rows:
         return None
-    stretches = runs_of(truth)
+    stretches = runs(truth)
     fig, axes = plt.subplots(len(rows), 1, figsize=(11, 2.1 * len(rows)), sharex=True, squeeze=False)
     for ax, (v, c) in zip(axes[:, 0], rows):
         cu = c["curves"][v]

@@ -27,6 +27,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.events import Event, index_runs, write_events
+from donkey_latref.runs import runs
 
 THUMB = (32, 24)            # the grey thumbnail the changes are measured on
 STILL_LEVEL = 0.5           # grey levels (0-255): below this two consecutive frames are "near-identical"
@@ -105,12 +106,6 @@ def image_facts(paths):
     return digests, thumbs
 
 
-def _runs(mask):
-    m = np.concatenate([[0], np.asarray(mask, np.int8), [0]])
-    e = np.flatnonzero(np.diff(m))
-    return list(zip(e[::2].tolist(), e[1::2].tolist()))
-
-
 def suspects(rec, digests, thumbs, top=40):
     """The suspect rows (first, last, what, value) of one tub's records."""
     idx = rec["_index"]
@@ -121,19 +116,19 @@ def suspects(rec, digests, thumbs, top=40):
         if ok[k]:
             rows.append((int(idx[k]), int(idx[k + 1]), "change", "%.1f" % diff[k]))
     same = np.array([a == b and a != "" for a, b in zip(digests[:-1], digests[1:])])
-    for a, b in _runs(same):                       # positions a..b are identical to their successor
+    for a, b in runs(same):                       # positions a..b are identical to their successor
         rows.append((int(idx[a]), int(idx[b]), "identical", str(b - a + 1)))
-    for a, b in _runs(ok & (diff < STILL_LEVEL)):
+    for a, b in runs(ok & (diff < STILL_LEVEL)):
         if b - a + 1 >= STILL_MIN:
             rows.append((int(idx[a]), int(idx[b]), "still", str(b - a + 1)))
     thr = rec["throttle"]
-    for a, b in _runs(np.abs(np.nan_to_num(thr, nan=1.0)) < STOP_THROTTLE):
+    for a, b in runs(np.abs(np.nan_to_num(thr, nan=1.0)) < STOP_THROTTLE):
         if b - a >= STOP_MIN:
             rows.append((int(idx[a]), int(idx[b - 1]), "stopped", str(b - a)))
     gaps = np.diff(rec["time"]) if len(idx) > 1 else np.zeros(0)
     for k in np.flatnonzero(np.nan_to_num(gaps, nan=0.0) > GAP_S):
         rows.append((int(idx[k]), int(idx[k + 1]), "gap", "%.1f" % gaps[k]))
-    for a, b in _runs(np.array([d == "" for d in digests])):
+    for a, b in runs(np.array([d == "" for d in digests])):
         rows.append((int(idx[a]), int(idx[b - 1]), "unreadable", str(b - a)))
     return rows
 
@@ -184,7 +179,7 @@ def plot_actions(rec, path):
     for ax, key in zip(axes, ("angle", "throttle")):
         ax.plot(idx, rec[key], lw=0.5)
         ax.set_ylabel(key)
-        for a, b in _runs(rec["deleted"]):
+        for a, b in runs(rec["deleted"]):
             ax.axvspan(idx[a], idx[b - 1], color="red", alpha=0.15, lw=0)
     axes[1].set_xlabel("_index (red: soft-deleted)")
     fig.tight_layout()

@@ -34,6 +34,8 @@ import math
 
 import numpy as np
 
+from donkey_latref.runs import runs
+
 #: gray levels (0-255, mean absolute difference at model size): below it two frames are one image
 FROZEN_DIFF = 0.25
 #: the smallest |throttle| that counts as a command (joystick dead band)
@@ -111,13 +113,6 @@ class ThrottleProfile(object):
     @classmethod
     def from_dict(cls, d):
         return None if not d else cls(d["sign"], d["typical"])
-
-
-def runs(mask):
-    """[(start, end)] of the True runs of a boolean array (end exclusive)."""
-    m = np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]])
-    edges = np.flatnonzero(np.diff(m))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
 
 
 def _long_runs(mask, min_len, segments):

@@ -8,6 +8,7 @@ from shared_tubs import SHARED_TUBS, load_script, needs_shared
 from donkey_latref.cli import main
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation import bench_detect, detect_datasets, detect_report, metrics
+from donkey_latref.runs import runs
 
 
 def test_metrics_on_a_known_case():
@@ -199,7 +200,7 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     text = capsys.readouterr().out
     import re
     caught, missed = [int(v) for v in re.search(r"(\d+) stretches caught, (\d+) missed", text).groups()]
-    assert caught + missed == sum(len(detect_datasets.runs_of(json.loads((out / "data" / n / "dataset.json").read_text())
+    assert caught + missed == sum(len(runs(json.loads((out / "data" / n / "dataset.json").read_text())
                                                         ["truth"])) for n in ("office-raindrop", "office-raindrop-d1"))
     assert all("| %s | " % m in text for m in bench_detect.default_thresholds().signals)
     assert text.count("missed: ") == missed

@@ -11,6 +11,7 @@ from donkey_latref.evaluation import detect_datasets
 from donkey_latref.evaluation.corruptions import (LENS_KINDS, PARAM_RANGES, PlasticFilm, Raindrops, SoftDrops,
                                                   corrupt_frames, make_lens, random_lens)
 from donkey_latref.evaluation.detect_datasets import FrozenCamera
+from donkey_latref.runs import runs
 
 from shared_tubs import OFFICE, needs_shared
 
@@ -226,7 +227,7 @@ def test_a_frozen_stretch_in_a_real_tub_copy_is_one_image_while_the_actions_go_o
     prof = detect_datasets.PROFILES["tiny"]
     ds = detect_datasets.build_dataset("office-" + kind, prof, tmp_path, detect_datasets.default_tubs_root())
     index = open_tub(ds.tub)
-    (a, b), = detect_datasets.runs_of(ds.truth)
+    (a, b), = runs(ds.truth)
     assert 20 <= b - a <= 200
     blobs = [Path(index.images[k]).read_bytes() for k in range(a - 1, b + 1)]
     inside, before, after = blobs[1:-1], blobs[0], blobs[-1]

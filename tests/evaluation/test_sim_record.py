@@ -9,6 +9,7 @@ import pytest
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.sim.recorder import check_args, read_truth, record_session
+from donkey_latref.runs import runs
 
 N = 320
 
@@ -36,11 +37,6 @@ def mixed(tmp_path_factory):
     return out, truth
 
 
-def _runs(label):
-    d = np.diff(np.concatenate([[0], label, [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
-
-
 def test_recorded_tub_opens_in_donkeycar_with_the_right_count(mixed):
     out, _ = mixed
     with _tub(out) as tub:
@@ -66,7 +62,7 @@ def test_truth_lines_up_with_the_records(mixed):
     assert (on_disk["label"] == (on_disk["kind"] != "clean")).all()
     bad = on_disk["label"].to_numpy()
     assert 0.15 < bad.mean() < 0.40                                   # asked for 0.3
-    for a, b in _runs(bad):                                           # contiguous stretches of one kind
+    for a, b in runs(bad):                                           # contiguous stretches of one kind
         assert on_disk["kind"][a:b].nunique() == 1
     assert on_disk["cte"].abs().max() < 0.9
     session = json.loads((Path(out) / "latref" / "session.json").read_text())
@@ -227,7 +223,7 @@ def test_a_crash_is_labelled_by_phase_veer_to_reverse_bad_recovery_clean(crashes
     assert (on_disk["kind"] == np.where(label == 1, "collision", "clean")).all()
     angles = np.array([r["user/angle"] for r in _records(out)])
     throttle = np.array([r["user/throttle"] for r in _records(out)])
-    for a, b in _runs(np.isin(phase, ["veer", "push", "reverse", "recover"]).astype(int)):
+    for a, b in runs(np.isin(phase, ["veer", "push", "reverse", "recover"]).astype(int)):
         seq = [p for i, p in enumerate(phase[a:b]) if i == 0 or p != phase[a + i - 1]]
         assert seq[0] == "veer" and seq[-1] == "recover"
         veer = np.flatnonzero(phase[a:b] == "veer") + a
@@ -242,7 +238,7 @@ def test_a_crash_is_labelled_by_phase_veer_to_reverse_bad_recovery_clean(crashes
 def test_a_frozen_camera_repeats_one_image_while_the_expert_steers_on(tmp_path):
     truth = record_session(tmp_path / "f", 400, "frozen", ratio=0.3, seed=1, layout="oval")
     bad = truth["label"].to_numpy()
-    (a, b), = _runs(bad)
+    (a, b), = runs(bad)
     assert 20 <= b - a <= 200 and set(truth["kind"][a:b]) == {"frozen"} and (truth["phase"][a:b] == "frozen").all()
     blobs = [(tmp_path / "f" / "images" / ("%d_cam_image_array_.jpg" % k)).read_bytes() for k in range(a - 1, b + 1)]
     assert len(set(blobs[1:-1])) == 1 and blobs[0] not in blobs[1:-1] and blobs[-1] not in blobs[1:-1]
@@ -257,7 +253,7 @@ def test_a_late_driver_steers_for_what_the_camera_showed_earlier(tmp_path):
     angle the expert would give for an older frame better than for this one."""
     from donkey_latref.evaluation.sim.recorder import LAG_FRAMES
     truth = record_session(tmp_path / "l", 600, "lag", ratio=0.3, seed=2, layout="bean")
-    (a, b), = _runs(truth["label"].to_numpy())
+    (a, b), = runs(truth["label"].to_numpy())
     assert 60 <= b - a <= 200 and set(truth["kind"][a:b]) == {"lag"}
     session = json.loads((tmp_path / "l" / "latref" / "session.json").read_text())
     assert session["stretches"][0]["kind"] == "lag"

@@ -151,7 +151,7 @@ def test_the_car_part_flags_the_frozen_camera_live(cups_frozen, tmp_path):
         frame = cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2RGB)
         tags[int(i)] = part.run(frame, float(throttle))[1]
         rules[int(i)] = part.last_rule
-    from donkey_latref.onboard.driving import runs
+    from donkey_latref.runs import runs
     mask = np.isin(np.arange(1000), frozen)
     a, b = max(runs(mask), key=lambda ab: ab[1] - ab[0])     # the owner's long freeze
     late = list(range(a + 4, b))      # flagged live from the fifth identical frame on

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from donkey_latref.onboard import driving
-from donkey_latref.onboard.driving import ThrottleProfile, rule_masks, runs
+from donkey_latref.onboard.driving import ThrottleProfile, rule_masks
+from donkey_latref.runs import runs
 
 
 def drive(n=600, throttle=0.4, seed=0):

@@ -90,7 +90,7 @@ def main(argv=None):
         import donkeycar  # noqa: F401  (banner)
     from donkey_latref.evaluation import redecide
     from donkey_latref.evaluation import bench_detect as bd
-    from donkey_latref.evaluation.detect_datasets import runs_of
+    from donkey_latref.runs import runs as mask_runs
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.tubs import segments
     cfg = bd.default_thresholds()
@@ -105,7 +105,7 @@ def main(argv=None):
         far = np.ones(len(d["indexes"]), bool)
         if truth is not None and truth.any():
             flags = decide({k: d[k] for k in frac}, segments(d["indexes"]), cfg)["anomaly"] == 1
-            for a, b in runs_of(truth.astype(bool)):
+            for a, b in mask_runs(truth.astype(bool)):
                 far[max(0, a - GUARD):b + GUARD] = False
                 recall = float(flags[a:b].mean())
                 if recall < args.recall_below:

@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.evaluation.detect_datasets import runs_of
 from donkey_latref.offline import pipeline
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.tub_decision import decide_tub, fit_static_baselines
 from donkey_latref.offline.thresholds import fused_terms, smooth_segments
 from donkey_latref.offline.tubs import segments
 from donkey_latref.onboard import driving
+from donkey_latref.runs import runs
 
 
 class ImageSignalsOnly(object):
@@ -60,7 +60,7 @@ def diag(home):
     masks = res.rules["masks"]
     flags = res.anomaly == 1
     out = []
-    for a, b in runs_of(truth):
+    for a, b in runs(truth):
         row = {"stretch": (int(a), int(b)), "n": int(b - a), "flagged": round(float(flags[a:b].mean()), 3),
                "judged(moving)": round(float(judged[a:b].mean()), 2)}
         for n, t in list(long_t.items()) + [(k + "@20", v) for k, v in short_t.items()]:
@@ -79,7 +79,7 @@ def diag(home):
         row["decided_by"] = dict(zip(u.tolist(), c.tolist()))
         out.append(row)
     clean = ~np.convolve(truth, np.ones(21), "same").astype(bool)
-    fr = [(int(a), int(b), sorted(set(str(x) for x in res.decided_by[a:b]))) for a, b in runs_of(flags & clean)]
+    fr = [(int(a), int(b), sorted(set(str(x) for x in res.decided_by[a:b]))) for a, b in runs(flags & clean)]
     return out, fr, res.rules["progress"]
 
 
@@ -104,9 +104,9 @@ def lag1(home):
     low[1:] = step[1:] < 0.005
     print("inside max %s | forward driving median %.3f, 1st percentile %.4f | forward runs >= 5 below 0.005: %s | "
           "stretch frames below 0.005 while forward: %s" % (
-              [round(float(np.nanmax(step[a + 1:b])), 4) for a, b in runs_of(truth)], np.median(c), np.percentile(c, 1),
-              [(a, b) for a, b in runs_of(low & fwd & ~near) if b - a >= 5],
-              [int((low[a:b] & fwd[a:b]).sum()) for a, b in runs_of(truth)]))
+              [round(float(np.nanmax(step[a + 1:b])), 4) for a, b in runs(truth)], np.median(c), np.percentile(c, 1),
+              [(a, b) for a, b in runs(low & fwd & ~near) if b - a >= 5],
+              [int((low[a:b] & fwd[a:b]).sum()) for a, b in runs(truth)]))
 
 
 def main():
