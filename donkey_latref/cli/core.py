@@ -2,11 +2,12 @@
 import os
 import sys
 
+from donkey_latref import defaults as d
 from donkey_latref.cli.checks import (RenamedOption, check_output_dir, int_between, non_negative_float,
                                       non_negative_int, positive_float, positive_int, seed_int)
 
 
-PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "margin": 0.05,
+PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "margin": d.MARGIN,
               "decision": "pcc"}
 #: the threshold options -> their ThresholdConfig field (``--decision`` is the config's ``signal``)
 THRESHOLD_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z": "z", "pcc_z": "pcc_z",
@@ -14,15 +15,21 @@ THRESHOLD_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z"
                      "short_window": "short_window", "extend_z": "extend_z"}
 
 
+def _sci(x):
+    return ("%.0e" % x).replace("e-0", "e-")            # 0.001 -> 1e-3
+
+
 def _add_detector_args(p):
     g = p.add_argument_group("detector (defaults: see docs/method.md)")
     g.add_argument("--paper", action="store_true",
-                   help="faithful mode: the paper's recipe (100 epochs of batch 256, threshold median - 0.05); "
-                        "explicit options still override")
+                   help="faithful mode: the paper's recipe (%(epochs)d epochs of batch %(batch_size)d, threshold "
+                        "median - %(margin)g); explicit options still override" % PAPER_MODE)
     g.add_argument("--steps", type=positive_int, default=None,
-                   help="training updates whatever the tub's length (default 2000; a short tub gets more passes)")
+                   help="training updates whatever the tub's length (default %d; a short tub gets more passes)"
+                        % d.STEPS)
     g.add_argument("--epochs", type=positive_int, default=None,
-                   help="train this many passes over the frames instead of a step budget (100 with --paper)")
+                   help="train this many passes over the frames instead of a step budget (%d with --paper)"
+                        % PAPER_MODE["epochs"])
     g.add_argument("--seed", type=seed_int, default=0)
     g.add_argument("--size", type=int_between(8, 256, "model input size"), default=64,
                    help="model input width = height in pixels (multiple of 8, at most 256)")
@@ -33,35 +40,44 @@ def _add_detector_args(p):
     g.add_argument("--ref-policy", choices=["random", "central"], default="random",
                    help="random: drawn once (paper); central: re-drawn after warm-up among typical frames")
     g.add_argument("--loss", choices=["l2", "mse"], default="l2", help="epsilon: per-sample L2 norm (paper) or MSE")
-    g.add_argument("--batch-size", type=positive_int, default=None, help="frames per update (default 32; 256 with --paper)")
-    g.add_argument("--lr", type=positive_float, default=None, help="Adam learning rate (default 1e-3; 5e-4 with --paper)")
+    g.add_argument("--batch-size", type=positive_int, default=None,
+                   help="frames per update (default %d; %d with --paper)" % (d.BATCH_SIZE, PAPER_MODE["batch_size"]))
+    g.add_argument("--lr", type=positive_float, default=None,
+                   help="Adam learning rate (default %s; %s with --paper)" % (_sci(d.LR), _sci(PAPER_MODE["lr"])))
     g.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
 
 
 def _add_threshold_args(p):
     g = p.add_argument_group("threshold")
-    g.add_argument("--window", type=positive_int, default=None, help="median filter window in frames (default 100)")
+    g.add_argument("--window", type=positive_int, default=None,
+                   help="median filter window in frames (default %d)" % d.WINDOW)
     g.add_argument("--rule", choices=["margin", "robust"], default=None,
                    help="margin: median - margin (paper); robust: median - max(floor, z * MAD-sigma)")
-    g.add_argument("--margin", type=non_negative_float, default=None, help="margin below the median (default 0.05)")
-    g.add_argument("--z", type=positive_float, default=None, help="robust rule: z (default 4)")
+    g.add_argument("--margin", type=non_negative_float, default=None,
+                   help="margin below the median (default %g)" % d.MARGIN)
+    g.add_argument("--z", type=positive_float, default=None, help="robust rule: z (default %g)" % d.Z)
     g.add_argument("--pcc-z", type=non_negative_float, default=None,
-                   help="fused: the z the PCC must cross (default 7, stricter than --z: a rare clean scene also "
-                        "reconstructs badly; 5 flags more of them; 0 = the same as --z; docs/method.md)")
+                   help="fused: the z the PCC must cross (default %g, stricter than --z: a rare clean scene also "
+                        "reconstructs badly; 5 flags more of them; 0 = the same as --z; docs/method.md)" % d.PCC_Z)
     g.add_argument("--colour-z", type=positive_float, default=None,
-                   help="fused: the z the mean-colour signals (warmth, tint) must cross (default 5; docs/method.md)")
+                   help="fused: the z the mean-colour signals (warmth, tint) must cross (default %g; docs/method.md)"
+                        % d.COLOUR_Z)
     g.add_argument("--spots-z", type=positive_float, default=None,
-                   help="fused: the z the round static spots (drops on the lens) must cross (default 4; docs/method.md)")
+                   help="fused: the z the round static spots (drops on the lens) must cross (default %g; "
+                        "docs/method.md)" % d.SPOTS_Z)
     g.add_argument("--decision", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signal", dest="decision", choices=["pcc", "fused"], action=RenamedOption, new="--decision")
     g.add_argument("--signals", default=None, metavar="LIST",
-                   help="fused: comma-separated signals (default pcc,sharpness,static,spots; also brightness,warmth,tint)")
+                   help="fused: comma-separated signals (default %s; also %s)" % (
+                       ",".join(d.FUSED_SIGNALS), ",".join(n for n in d.ALL_SIGNALS if n not in d.FUSED_SIGNALS)))
     g.add_argument("--short-window", type=non_negative_int, default=None,
-                   help="fused: a second median window in frames for short crashes (default 20; 0 = off)")
+                   help="fused: a second median window in frames for short crashes (default %d; 0 = off)"
+                        % d.SHORT_WINDOW)
     g.add_argument("--extend-z", type=non_negative_float, default=None,
-                   help="fused, offline: grow each flagged run to its stretch's edges on 40-frame medians of the "
-                        "signal that decided it, never within this z of normal (default 2.5; 0 = off; docs/method.md)")
+                   help="fused, offline: grow each flagged run to its stretch's edges on %d-frame medians of the "
+                        "signal that decided it, never within this z of normal (default %g; 0 = off; docs/method.md)"
+                        % (d.EXTEND_WINDOW, d.EXTEND_Z))
 
 
 def _add_io_args(p):

@@ -41,6 +41,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import read_json_object
 from donkey_latref.runs import runs
@@ -61,7 +62,7 @@ FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
 #: the kind a source tub's labelled (non-clean) natural events take in an injected dataset
 NATURAL = "natural"
-WINDOW = 100                                # the paper's median filter (5 s at 20 Hz)
+WINDOW = defaults.WINDOW                    # the decision's median filter: stretches are placed by it
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Smoothing and label-free thresholds over a tub's per-frame PCC curve.
 
-The paper smooths PCC with a median filter of window 100 (5 s at 20 Hz) and
+The paper smooths PCC with a median filter of window 100 (5 s at 20 Hz; ``defaults.WINDOW``) and
 flags frames whose smoothed PCC is below median(smoothed) - 0.05. The filter
 here is centred (offsets -W/2 .. W/2-1) and shrinks at the edges of a segment
 (the median of the frames that exist), so the first and last seconds of a tub
@@ -14,15 +14,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from donkey_latref import defaults
 from donkey_latref.onboard import driving
 from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW, STATIC_SIGNALS
 
 MAD_TO_SIGMA = 1.4826
-#: the fused decision's signals, by default (docs/method.md: what each one catches)
-FUSED_SIGNALS = ("pcc", "sharpness", "static", "spots")
-#: every signal the fused decision can take: brightness and the mean colour judge a frame by how rare
-#: its look is in its tub (a bright wall once per lap flags), so they are opt-in (--signals)
-ALL_SIGNALS = ("pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots")
+#: the fused decision's signals by default, and all it can take: brightness and the mean colour judge
+#: a frame by how rare its look is in its tub (a bright wall once per lap flags), so they are opt-in
+FUSED_SIGNALS, ALL_SIGNALS = defaults.FUSED_SIGNALS, defaults.ALL_SIGNALS
 #: the mean-colour signals: judged at their own z (ThresholdConfig.colour_z)
 COLOUR_SIGNALS = ("warmth", "tint")
 #: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
@@ -31,10 +30,10 @@ SHORT_SIGNALS = ("pcc", "sharpness", "brightness", "warmth", "tint")
 
 @dataclass
 class ThresholdConfig:
-    window: int = 100
+    window: int = defaults.WINDOW
     rule: str = "robust"       # "robust": median - max(margin_floor, z * sigma) (default, see docs); "margin": median - margin (paper)
-    margin: float = 0.05
-    z: float = 4.0
+    margin: float = defaults.MARGIN
+    z: float = defaults.Z
     margin_floor: float = 0.01
     signal: str = "fused"      # "fused": PCC or any image signal, each as a robust z (default); "pcc": PCC alone (paper)
     signals: tuple = FUSED_SIGNALS   # fused: which signals (onboard.image_signals.DIRECTIONS)
@@ -42,21 +41,21 @@ class ThresholdConfig:
     brightness_floor: float = 2.0  # fused: smallest change of mean gray level (0-255) that can flag
     static_floor: float = 0.02     # fused: smallest rise of the static-structure signal that can flag
     colour_floor: float = 2.0      # fused: smallest change of warmth or tint (0-255 levels) that can flag
-    colour_z: float = 5.0          # fused: the z warmth and tint must cross (a track's colours drift with light)
+    colour_z: float = defaults.COLOUR_Z          # fused: the z warmth and tint must cross (a track's colours drift with light)
     static_window: int = STATIC_WINDOW  # fused: frames in the static-structure running mean
     static_centred: bool = True    # fused, offline: a window's static-structure value belongs to its centre frame
     static_z: float = 3.5          # fused: the z static structure must cross (one-sided and calm on clean tubs)
-    spots_z: float = 4.0           # fused: the z the round static spots (drops on the lens) must cross
+    spots_z: float = defaults.SPOTS_Z           # fused: the z the round static spots (drops on the lens) must cross
     spots_floor: float = 0.04      # fused: smallest rise of the spots signal that can flag (clean tubs: <= 0.04)
     spots_window: int = SPOTS_WINDOW  # fused: frames in the static map the spots are read off (its own baseline)
     hold_edges: tuple = ("static",)   # fused, offline: these signals' median holds its nearest full window at a
                                       # segment's edges (docs/method.md: a cut window weighs a bump there double)
-    pcc_z: float = 7.0             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
-    short_window: int = 20     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
+    pcc_z: float = defaults.PCC_Z             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
+    short_window: int = defaults.SHORT_WINDOW     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/research/)
     short_pcc_z: float = 0.0   # fused: ... the PCC's z there (0 = short_z * pcc_z / z = 7.875)
-    extend_z: float = 2.5      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
-    extend_window: int = 40    # fused, offline: ... read off medians over this many frames (less smear than window)
+    extend_z: float = defaults.EXTEND_Z      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
+    extend_window: int = defaults.EXTEND_WINDOW    # fused, offline: ... read off medians over this many frames (less smear than window)
     rules: tuple = driving.RULES   # fused: the physical rules (onboard/driving.py); () = off
     frozen_frames: int = driving.DEFAULTS["frozen_frames"]   # rules: this many identical frames are a frozen camera
     stuck_share: float = driving.DEFAULTS["stuck_share"]     # rules: a view moving less than this share of the

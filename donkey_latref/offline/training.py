@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.model import CAE, batch_pcc
 
@@ -21,7 +22,7 @@ logger = logging.getLogger(__name__)
 
 
 #: the default step budget: every tub, short or long, gets this many updates (2000 x 32 frames)
-DEFAULT_STEPS = 2000
+DEFAULT_STEPS = defaults.STEPS
 
 
 @dataclass
@@ -30,8 +31,8 @@ class TrainConfig:
     1,500-frame tub gets 43 passes, a 14,000-frame one 5: a short tub is never left untrained);
     ``epochs`` > 0 trains that many passes (the paper's faithful mode: 100 epochs of batch 256)."""
     epochs: int = 0
-    batch_size: int = 32
-    lr: float = 1e-3
+    batch_size: int = defaults.BATCH_SIZE
+    lr: float = defaults.LR
     steps: int = DEFAULT_STEPS
     lam: float = 1.0
     n_references: int = 200

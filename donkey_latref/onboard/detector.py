@@ -36,6 +36,7 @@ import warnings
 
 import numpy as np
 
+from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
 from donkey_latref.onboard.driving import LiveRules
 from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals, decode_map,
@@ -319,7 +320,7 @@ class AnomalyDetector(object):
         if self.signal == "fused" and not self.calibration:
             raise OnboardModelError("%s: the fused signal needs the calibration the model was exported with; "
                                     "re-export it, or use decision='pcc' (LATREF_DECISION)" % model_path)
-        self.window = int(window) if window else int(card.window or 100)
+        self.window = int(window) if window else int(card.window or WINDOW)
         if self.window < 1:
             raise OnboardModelError("window must be >= 1, got %d" % self.window)
         self.min_frames = int(min_frames) if min_frames is not None else max(1, self.window // 2)

@@ -34,6 +34,7 @@ import math
 
 import numpy as np
 
+from donkey_latref.defaults import WINDOW
 from donkey_latref.runs import runs
 
 #: gray levels (0-255, mean absolute difference at model size): below it two frames are one image
@@ -252,7 +253,7 @@ class LiveRules(object):
     ``settle_frames``).
     """
 
-    def __init__(self, calibration, window=100):
+    def __init__(self, calibration, window=WINDOW):
         cal = dict(calibration or {})
         self.rules = tuple(r for r in cal.get("rules", RULES) if r in RULES)
         self.params = dict(DEFAULTS, **(cal.get("params") or {}))

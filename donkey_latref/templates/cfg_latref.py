@@ -114,7 +114,7 @@ LATREF_PILOT_PATH = ""              # pilot .onnx from `latref train-pilot`; "" 
 LATREF_PROVIDERS = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]  # tried in order; or (name, {options})
 LATREF_THREADS = 1                  # onnxruntime intra-op threads per model
 LATREF_THREADED = False             # True: detector runs in its own thread (slow boards); tags may lag a frame
-LATREF_WINDOW = 0                   # trailing median window in frames; 0 = the model's offline window (100)
+LATREF_WINDOW = 0                   # trailing median window in frames; 0 = the model's own (`latref fit --window`)
 LATREF_DECISION = None              # "pcc" | "fused" (PCC or image signals); None = the model's offline decision
 LATREF_SIGNALS = None               # fused: e.g. "pcc,sharpness,static,spots" to leave out brightness and colour when the
                                     # car's light differs from the training tubs'; None = all the model was calibrated with

@@ -9,7 +9,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 
 ONBOARD_MODULES = ["donkey_latref", "donkey_latref.contract", "donkey_latref.errors", "donkey_latref.model_card",
-                   "donkey_latref.sidecar", "donkey_latref.onboard",
+                   "donkey_latref.sidecar", "donkey_latref.defaults", "donkey_latref.onboard",
                    "donkey_latref.onboard.pcc", "donkey_latref.onboard.runner", "donkey_latref.onboard.detector",
                    "donkey_latref.onboard.pilot", "donkey_latref.onboard.guard",
                    "donkey_latref.onboard.train_filter"]

@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[2]
 # and the sidecar files it reads
 CAR_MODULES = ["donkey_latref/__init__.py", "donkey_latref/errors.py", "donkey_latref/contract.py",
                "donkey_latref/fsutil.py", "donkey_latref/sidecar.py", "donkey_latref/model_card.py",
-               "donkey_latref/runs.py",
+               "donkey_latref/defaults.py", "donkey_latref/runs.py",
                "donkey_latref/onboard/__init__.py", "donkey_latref/onboard/pcc.py",
                "donkey_latref/onboard/runner.py", "donkey_latref/onboard/detector.py",
                "donkey_latref/onboard/image_signals.py", "donkey_latref/onboard/driving.py",
