@@ -171,24 +171,31 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
         write_result(res, t, detector, seconds)
         if apply:
             try:
-                # unusable records go too (reversibly, as latref's own): a stock `donkey train`
-                # crashes on a missing, truncated or odd-sized image (summary "unscored" says which)
-                unusable = res.indexes[res.anomaly == -1]
-                added, undone = ledger.apply_tags(t.index, t.sidecar, np.concatenate([res.flagged, unusable]),
-                                                  detector.model_id)
-                res.summary["unusable_soft_deleted"] = int(len(unusable))
+                apply_flags(t.index, t.sidecar, res.indexes, res.anomaly, detector.model_id, res.summary)
             except LatrefError:
                 if results:     # what was already changed, so the error is not read as "nothing changed"
                     logger.error("--apply already ran on %s; %s and the tubs after it are not changed",
                                  ", ".join("%s (%d newly soft-deleted)" % (r.path.name, r.summary["newly_deleted"])
                                            for r in results), t.index.path.name)
                 raise
-            res.summary["applied"] = True
-            res.summary["newly_deleted"] = added
-            res.summary["undeleted"] = undone      # latref's earlier deletions this run calls clean
-            write_summary(t.sidecar, res.summary)
         results.append(res)
     return results
+
+
+def apply_flags(index, sidecar, indexes, anomaly, model_id, summary):
+    """--apply on one scored tub: soft-delete its flagged records (``ledger.apply_tags``) and say so in
+    its ``summary`` (written again). Unusable records go too (reversibly, as latref's own): a stock
+    `donkey train` crashes on a missing, truncated or odd-sized image (summary "unscored" says which).
+    `score` runs it after writing each tub; a fleet's driver runs it on what its workers wrote."""
+    indexes, anomaly = np.asarray(indexes), np.asarray(anomaly)
+    unusable = indexes[anomaly == -1]
+    added, undone = ledger.apply_tags(index, sidecar, np.concatenate([indexes[anomaly == 1], unusable]), model_id)
+    summary["unusable_soft_deleted"] = int(len(unusable))
+    summary["applied"] = True
+    summary["newly_deleted"] = added
+    summary["undeleted"] = undone      # latref's earlier deletions this run calls clean
+    write_summary(sidecar, summary)
+    return summary
 
 
 def clean(paths, detector: Optional[LatrefDetector] = None, workdir=None, apply=False, progress=True,
