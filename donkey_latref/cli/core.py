@@ -122,7 +122,7 @@ def _detector(args):
         train = TrainConfig(epochs=epochs, steps=steps, batch_size=pick("batch_size"), lr=pick("lr"),
                             lam=args.lam, n_references=args.references, loss=args.loss, seed=args.seed,
                             references=args.ref_policy,
-                            threads=args.threads)
+                            threads=args.threads, per_tub_sample=getattr(args, "per_tub_sample", None) or 0)
     except ValueError as exc:
         raise LatrefError(str(exc))
     return LatrefDetector(cae=cae, train=train, thresholds=_thresholds(args))
@@ -226,6 +226,9 @@ def register(subparsers):
     p = subparsers.add_parser("fit", help="train the detector on tubs (unlabeled)")
     p.add_argument("tubs", nargs="+", metavar="TUB")
     p.add_argument("--out", required=True, metavar="MODEL_DIR")
+    p.add_argument("--per-tub-sample", type=positive_int, default=None, metavar="N",
+                   help="train on at most N frames of each tub, drawn with --seed (one model for a fleet: a long tub "
+                        "does not drown the others); the threshold still sees every frame")
     _add_detector_args(p)
     _add_threshold_args(p)
     _add_io_args(p)

@@ -86,7 +86,7 @@ class LatrefDetector:
         tubs = as_tubs(X)
         cfg = self.thresholds
         check_windows(tubs, cfg)
-        frames = training_frames(tubs)
+        frames = training_frames(tubs, self.train.per_tub_sample, self.train.seed)
         logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
         self._check_frames(frames)
         if len(frames) < 2:

@@ -41,14 +41,15 @@ class TrainConfig:
     threads: int = 0          # 0 = torch's default (all cores)
     references: str = "random"    # "random": drawn once (paper); "central": re-drawn once among typical frames
     warmup: float = 0.3           # "central": fraction of epochs before the re-draw
+    per_tub_sample: int = 0       # > 0: train on at most this many frames of each tub (a fleet model)
 
     def __post_init__(self):
         if self.references not in ("random", "central"):
             raise ValueError("references must be 'random' or 'central', got %r" % self.references)
         if self.loss not in ("l2", "mse"):
             raise ValueError("loss must be 'l2' or 'mse', got %r" % self.loss)
-        if self.epochs < 0 or self.batch_size < 1 or self.n_references < 1:
-            raise ValueError("epochs must be >= 0, batch_size and n_references >= 1")
+        if self.epochs < 0 or self.batch_size < 1 or self.n_references < 1 or self.per_tub_sample < 0:
+            raise ValueError("epochs and per_tub_sample must be >= 0, batch_size and n_references >= 1")
         if self.steps < 1 and not self.epochs:
             raise ValueError("steps must be >= 1 when epochs is 0 (a step budget), got %r" % self.steps)
 

@@ -64,12 +64,30 @@ def as_tubs(X) -> List[TubFrames]:
     return tubs
 
 
-def training_frames(tubs: List[TubFrames]):
+def training_frames(tubs: List[TubFrames], per_tub_sample=0, seed=0):
     """The usable live frames of all tubs: the memory-mapped cache itself when one tub is wholly
-    usable (a 2-hour tub is then paged in batch by batch, never copied), else a copy in RAM."""
+    usable (a 2-hour tub is then paged in batch by batch, never copied), else a copy in RAM.
+    ``per_tub_sample`` N: at most N frames of each tub (``per_tub_positions``), so one long tub
+    does not drown the others in a fleet model."""
+    if per_tub_sample:
+        return np.concatenate([np.asarray(t.cache.frames[p]) for t, p in
+                               zip(tubs, per_tub_positions(tubs, per_tub_sample, seed))])
     if len(tubs) == 1 and len(tubs[0].usable) == len(tubs[0].cache.frames):
         return tubs[0].cache.frames
     return np.concatenate([np.asarray(t.cache.frames[t.usable]) for t in tubs])
+
+
+def per_tub_positions(tubs: List[TubFrames], n, seed=0):
+    """Per tub, the record positions of its stratified training sample, in driving order: all its
+    usable frames when it has at most ``n``, else ``n`` of them drawn without replacement (one RNG
+    per tub from ``seed`` and the tub's place in the list: a tub's draw does not depend on the others)."""
+    out = []
+    for i, t in enumerate(tubs):
+        usable = t.usable
+        if len(usable) > n:
+            usable = np.sort(np.random.RandomState([seed, i]).choice(usable, n, replace=False))
+        out.append(usable)
+    return out
 
 
 def check_windows(tubs: List[TubFrames], cfg):
