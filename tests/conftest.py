@@ -52,3 +52,14 @@ def fitted_model(office_300, tmp_path_factory):
     det, _, _ = pipeline.fit([office_300], LatrefDetector(train=TrainConfig(epochs=2, n_references=50)),
                              workdir=work, progress=False)
     return det.save(tmp_path_factory.mktemp("model") / "m")
+
+
+def pytest_collection_modifyitems(config, items):
+    """The `ray` tests start a local Ray instance and fit a dozen small models (minutes on 2 cores):
+    they run when `-m` names them (`python -m pytest -q tests -m ray`, as .ci/run does), else skip."""
+    if "ray" in (config.getoption("markexpr") or ""):
+        return
+    skip = pytest.mark.skip(reason="a Ray test: run with -m ray (.ci/run does)")
+    for item in items:
+        if item.get_closest_marker("ray"):
+            item.add_marker(skip)

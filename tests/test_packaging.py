@@ -29,3 +29,10 @@ def test_the_extras_give_each_machine_what_it_needs():
     torch = [r for r in extras["train"] if r.startswith("torch")][0]
     assert "==" in torch                                  # a pinned CPU wheel, never an open range (CUDA build)
     assert _project()["requires-python"] == ">=3.6"
+
+
+def test_ray_is_an_extra_of_the_training_machine_alone():
+    """`[fleet]` brings a pinned Ray (driver and workers must match); no other extra pulls it."""
+    extras = _project()["optional-dependencies"]
+    assert _names(extras["fleet"]) == {"ray"} and "==" in extras["fleet"][0]
+    assert all("ray" not in _names(reqs) for name, reqs in extras.items() if name != "fleet")

@@ -44,7 +44,8 @@ def _add_detector_args(p):
                    help="frames per update (default %d; %d with --paper)" % (d.BATCH_SIZE, PAPER_MODE["batch_size"]))
     g.add_argument("--lr", type=positive_float, default=None,
                    help="Adam learning rate (default %s; %s with --paper)" % (_sci(d.LR), _sci(PAPER_MODE["lr"])))
-    g.add_argument("--threads", type=non_negative_int, default=0, help="torch threads (0 = all cores)")
+    g.add_argument("--threads", type=non_negative_int, default=0,
+                   help="torch threads (0 = all cores; with --engine ray: each task's CPUs and threads, default 1)")
 
 
 def _add_threshold_args(p):
@@ -84,6 +85,19 @@ def _add_io_args(p):
     p.add_argument("--workdir", default=None,
                    help="keep latref files here instead of TUB/latref/ (needed for read-only tubs)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _add_engine_args(p, per_tub=False, threads=False):
+    g = p.add_argument_group("fleet (docs/fleet.md)")
+    g.add_argument("--engine", choices=["local", "ray"], default="local",
+                   help="local: this process (default); ray: one tub per Ray task on the cluster RAY_ADDRESS names, "
+                        "else a local Ray instance; each task takes --threads CPUs (default 1)")
+    if per_tub:
+        g.add_argument("--per-tub", action="store_true",
+                       help="fit and score each tub on its own (a fleet of unrelated cars) instead of one model on all")
+    if threads:
+        g.add_argument("--threads", type=non_negative_int, default=0,
+                       help="torch threads (0 = all cores; with --engine ray: each worker's CPUs, default 1)")
 
 
 def _thresholds(args, base=None):
@@ -156,6 +170,9 @@ def _model_folder_ours(path):
 
 
 def cmd_fit(args):
+    if args.engine == "ray":
+        from donkey_latref.cli import fleet_commands as fleet
+        return fleet.fit(args)
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.ledger import one_writer
     args.out = check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training
@@ -167,17 +184,26 @@ def cmd_fit(args):
 
 
 def cmd_score(args):
+    if args.engine == "ray":
+        from donkey_latref.cli import fleet_commands as fleet
+        return fleet.score(args)
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import one_writer
     det = LatrefDetector.load(args.model)
     det.thresholds = _thresholds(args, det.thresholds)
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
     with one_writer(args.tubs):
         _print_results(pipeline.score(args.tubs, det, args.workdir, apply=args.apply, progress=not args.quiet))
     return 0
 
 
 def cmd_clean(args):
+    if args.engine == "ray" or args.per_tub:
+        from donkey_latref.cli import fleet_commands as fleet
+        return fleet.clean(args)
     from donkey_latref.offline import pipeline
     if args.model_out:
         args.model_out = check_output_dir(args.model_out, "--model-out", ours=_model_folder_ours,
@@ -232,6 +258,7 @@ def register(subparsers):
     _add_detector_args(p)
     _add_threshold_args(p)
     _add_io_args(p)
+    _add_engine_args(p)
     p.set_defaults(handler=cmd_fit)
 
     p = subparsers.add_parser("score", help="score and tag tubs with a fitted model")
@@ -240,6 +267,7 @@ def register(subparsers):
     p.add_argument("--apply", action="store_true", help="soft-delete flagged records (reversible: latref restore)")
     _add_threshold_args(p)
     _add_io_args(p)
+    _add_engine_args(p, threads=True)
     p.set_defaults(handler=cmd_score)
 
     p = subparsers.add_parser("clean", help="fit + score + tag in one go")
@@ -250,6 +278,7 @@ def register(subparsers):
     _add_detector_args(p)
     _add_threshold_args(p)
     _add_io_args(p)
+    _add_engine_args(p, per_tub=True)
     p.set_defaults(handler=cmd_clean)
 
     p = subparsers.add_parser("restore", help="undo exactly what latref soft-deleted")

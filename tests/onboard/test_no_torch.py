@@ -18,7 +18,7 @@ SCRIPT = r'''
 import importlib, importlib.abc, json, sys
 
 class Blocker(importlib.abc.MetaPathFinder):
-    BLOCKED = ("torch", "torchvision", "tensorflow", "onnx")   # onnx (the package) is training-side too
+    BLOCKED = ("torch", "torchvision", "tensorflow", "onnx", "ray")   # onnx and ray are training-side too
     def find_spec(self, name, path=None, target=None):
         if name.split(".")[0] in self.BLOCKED:
             raise ImportError("blocked for this test: " + name)
@@ -136,7 +136,7 @@ def test_the_command_line_parser_needs_neither_opencv_nor_the_simulator():
     code = ("import importlib.abc, sys\n"
             "class Blocker(importlib.abc.MetaPathFinder):\n"
             "    def find_spec(self, name, path=None, target=None):\n"
-            "        if name.split('.')[0] in ('cv2', 'torch', 'onnx', 'onnxruntime') or name.startswith('donkey_latref.evaluation'):\n"
+            "        if name.split('.')[0] in ('cv2', 'torch', 'onnx', 'onnxruntime', 'ray') or name.startswith('donkey_latref.evaluation'):\n"
             "            raise ImportError('blocked for this test: ' + name)\n"
             "sys.meta_path.insert(0, Blocker())\n"
             "from donkey_latref.cli import build_parser\n"
