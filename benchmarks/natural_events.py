@@ -66,10 +66,10 @@ def all_signals(tub, out, steps, seed):
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline.features import image_signals, static_baselines, usable_groups
     from donkey_latref.offline.frame_cache import build_or_load
-    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.thresholds import DecisionConfig
     from donkey_latref.offline.tubs import open_tub, segments
     from donkey_latref.sidecar import sidecar_dir
-    cfg = ThresholdConfig()
+    cfg = DecisionConfig()
     index = open_tub(tub)
     frames = build_or_load(index, FrameContract(), sidecar_dir(index.path, out / "work"), progress=False)
     live = np.flatnonzero(index.live)
@@ -109,14 +109,14 @@ def ok(m):
 
 def leave_one_out(data, names):
     """For each held-out tub: the grid point chosen on the others, and its metrics on the held-out tub."""
-    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.thresholds import DecisionConfig
     keys = sorted(GRID)
     points = [dict(zip(keys, values)) for values in itertools.product(*(GRID[k] for k in keys))]
     scored = {}
     for point in points:
-        cfg = ThresholdConfig(**point)
+        cfg = DecisionConfig(**point)
         scored[json.dumps(point, sort_keys=True)] = {n: metrics(data[n], decide(data[n], {}, cfg), n) for n in names}
-    default = ThresholdConfig()
+    default = DecisionConfig()
     out = {}
     for held in names:
         def merit(key):
@@ -146,7 +146,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    from donkey_latref.offline.thresholds import ALL_SIGNALS, ThresholdConfig
+    from donkey_latref.offline.thresholds import ALL_SIGNALS, DecisionConfig
     if args.steps is None:
         from donkey_latref.offline.training import DEFAULT_STEPS
         args.steps = DEFAULT_STEPS
@@ -161,9 +161,9 @@ def main(argv=None):
     for n in names:
         data[n], metas[n] = signals_of(root / n, out, args.steps, args.seed)
         extras[n] = all_signals(root / n, out, args.steps, args.seed)
-    variants = [("default", ThresholdConfig(), True),
-                ("default, no PCC", ThresholdConfig(pcc_z=1e6, short_pcc_z=1e6), True),
-                ("rarity (before)", ThresholdConfig(signals=ALL_SIGNALS, rules=()), False)]
+    variants = [("default", DecisionConfig(), True),
+                ("default, no PCC", DecisionConfig(pcc_z=1e6, short_pcc_z=1e6), True),
+                ("rarity (before)", DecisionConfig(signals=ALL_SIGNALS, rules=()), False)]
     results = {n: {v: metrics(data[n], decide(data[n], {} if rules else extras[n], cfg, rules), n)
                    for v, cfg, rules in variants} for n in names}
     loo = leave_one_out(data, names)

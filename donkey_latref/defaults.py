@@ -1,6 +1,6 @@
 """The decision's and the fit's default numbers, each defined here once.
 
-The offline config (``offline/thresholds.ThresholdConfig``, ``offline/training.TrainConfig``), the
+The offline config (``offline/thresholds.DecisionConfig``, ``offline/training.TrainConfig``), the
 car part and its rules (``onboard``), the CLI's help and the car's config template read them from
 here. Plain numbers and names: Python 3.6-safe, and free to import where `latref --help` runs.
 docs/method.md says why each one is what it is.

@@ -16,8 +16,10 @@ Where: ``TUB/latref/`` (``FOLDER``), the one folder of a tub latref writes; for 
   ``session.json`` and the overhead camera's ``overhead.mp4`` + ``overhead_calibration.json``.
 
 Versions: summary.json and ledger.json say ``"sidecar_version": SCHEMA_VERSION``; those of 0.1.0 say
-nothing and are version 1. scores.csv keeps its bare header (readers in the field compare it whole),
-so its version is its summary's. A newer version than this module reads is refused in one line.
+nothing and are version 1, read in this version's words (``read_summary``). scores.csv keeps its bare
+header (readers in the field compare it whole), so its version is its summary's. A newer version than
+this module reads is refused in one line. Version 2: the summary's decision config is
+``decision_config`` (version 1: ``threshold_rule``).
 
 Python 3.6-safe and the standard library only (numpy for the readers that return arrays, imported
 there): the filter runs where donkey train runs, and the CLI's checks import it for `latref --help`.
@@ -53,7 +55,7 @@ OVERHEAD_CALIBRATION_JSON = "overhead_calibration.json"
 #: the scores.csv columns, in order: the file's header line is exactly these
 SCORE_COLUMNS = ["_index", "pcc", "pcc_smoothed", "anomaly"]
 #: the version of the sidecar files this module writes, and the newest it reads
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 VERSION_KEY = "sidecar_version"
 #: the key in the manifest's session line (its 4th JSON line) naming latref's last write of it
 WRITE_KEY = "latref_write"
@@ -286,7 +288,9 @@ def read_summary(folder):
         raise LatrefError("%s is damaged (%s); score the tub again" % (path, exc))
     if not isinstance(summary, dict):
         raise LatrefError("%s is damaged (not a JSON object); score the tub again" % path)
-    return _checked_version(summary, path)
+    if _checked_version(summary, path).get(VERSION_KEY, 1) < 2 and "threshold_rule" in summary:
+        summary.setdefault("decision_config", summary.pop("threshold_rule"))      # version 1's word for it
+    return summary
 
 
 def scored_tub_id(folder):

@@ -55,7 +55,9 @@ def test_a_0_1_0_scores_csv_drives_the_train_filter(old_tub):
     assert trained_on(old_tub) == everything - OWNER - FLAGGED       # donkeycar's TubDataset + TRAIN_FILTER
     scores = sidecar.read_scores(old_tub / "latref")
     assert set(scores["_index"][scores["anomaly"] == 1].tolist()) == FLAGGED
-    assert sidecar.read_summary(old_tub / "latref")["flagged"] == len(FLAGGED)
+    summary = sidecar.read_summary(old_tub / "latref")
+    assert summary["flagged"] == len(FLAGGED) and summary["decision_config"]["window"] == 100   # 0.1.0's
+    assert "threshold_rule" not in summary                                          # threshold_rule
 
 
 def test_a_0_1_0_detector_onnx_scores_as_it_did_in_the_car_part(old_tub):

@@ -54,7 +54,7 @@ def register(subparsers):
     e = sub.add_parser("redecide", help="re-decide a finished detection grid under other decision settings (no refit)")
     e.add_argument("--out", required=True, metavar="DIR", help="the --out folder of a finished `latref bench detect` run")
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE[,KEY=VALUE]",
-                   help="a decision (ThresholdConfig) setting to try, e.g. short_z=4.5 (repeatable; each is one row)")
+                   help="a decision (DecisionConfig) setting to try, e.g. short_z=4.5 (repeatable; each is one row)")
     e.add_argument("--clean-tubs", action="store_true",
                    help="also fit the default on each full shared tub (a few minutes, cached) and count its flags")
     e.add_argument("--per-dataset", action="store_true",

@@ -9,8 +9,8 @@ from donkey_latref.cli.checks import (RenamedOption, check_output_dir, int_betwe
 
 PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "margin": d.MARGIN,
               "decision": "pcc"}
-#: the threshold options -> their ThresholdConfig field (``--decision`` is the config's ``signal``)
-THRESHOLD_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z": "z", "pcc_z": "pcc_z",
+#: the decision options -> their DecisionConfig field (``--decision`` is the config's ``signal``)
+DECISION_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z": "z", "pcc_z": "pcc_z",
                      "colour_z": "colour_z", "spots_z": "spots_z", "decision": "signal", "signals": "signals",
                      "short_window": "short_window", "extend_z": "extend_z"}
 
@@ -48,8 +48,8 @@ def _add_detector_args(p):
                    help="torch threads (0 = all cores; with --engine ray: each task's CPUs and threads, default 1)")
 
 
-def _add_threshold_args(p):
-    g = p.add_argument_group("threshold")
+def _add_decision_args(p):
+    g = p.add_argument_group("decision")
     g.add_argument("--window", type=positive_int, default=None,
                    help="median filter window in frames (default %d)" % d.WINDOW)
     g.add_argument("--rule", choices=["margin", "robust"], default=None,
@@ -100,10 +100,10 @@ def _add_engine_args(p, per_tub=False, threads=False):
                        help="torch threads (0 = all cores; with --engine ray: each worker's CPUs, default 1)")
 
 
-def _thresholds(args, base=None):
-    from donkey_latref.offline.thresholds import ThresholdConfig
-    cfg = base.to_dict() if base is not None else ThresholdConfig().to_dict()
-    for key, field in THRESHOLD_OPTIONS.items():
+def _decision_config(args, base=None):
+    from donkey_latref.offline.thresholds import DecisionConfig
+    cfg = base.to_dict() if base is not None else DecisionConfig().to_dict()
+    for key, field in DECISION_OPTIONS.items():
         v = getattr(args, key, None)
         if key == "signals" and v is not None:
             v = tuple(n.strip() for n in v.split(",") if n.strip())
@@ -112,7 +112,7 @@ def _thresholds(args, base=None):
         if v is not None:
             cfg[field] = v
     try:
-        return ThresholdConfig(**cfg)
+        return DecisionConfig(**cfg)
     except ValueError as exc:
         from donkey_latref.errors import LatrefError
         raise LatrefError(str(exc))
@@ -139,7 +139,7 @@ def _detector(args):
                             threads=args.threads, per_tub_sample=getattr(args, "per_tub_sample", None) or 0)
     except ValueError as exc:
         raise LatrefError(str(exc))
-    return LatrefDetector(cae=cae, train=train, thresholds=_thresholds(args))
+    return LatrefDetector(cae=cae, train=train, decision_config=_decision_config(args))
 
 
 def _print_results(results):
@@ -191,7 +191,7 @@ def cmd_score(args):
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import one_writer
     det = LatrefDetector.load(args.model)
-    det.thresholds = _thresholds(args, det.thresholds)
+    det.decision_config = _decision_config(args, det.decision_config)
     if args.threads:
         import torch
         torch.set_num_threads(args.threads)
@@ -256,7 +256,7 @@ def register(subparsers):
                    help="train on at most N frames of each tub, drawn with --seed (one model for a fleet: a long tub "
                         "does not drown the others); the threshold still sees every frame")
     _add_detector_args(p)
-    _add_threshold_args(p)
+    _add_decision_args(p)
     _add_io_args(p)
     _add_engine_args(p)
     p.set_defaults(handler=cmd_fit)
@@ -265,7 +265,7 @@ def register(subparsers):
     p.add_argument("tubs", nargs="+", metavar="TUB")
     p.add_argument("--model", required=True, metavar="MODEL_DIR")
     p.add_argument("--apply", action="store_true", help="soft-delete flagged records (reversible: latref restore)")
-    _add_threshold_args(p)
+    _add_decision_args(p)
     _add_io_args(p)
     _add_engine_args(p, threads=True)
     p.set_defaults(handler=cmd_score)
@@ -276,7 +276,7 @@ def register(subparsers):
     p.add_argument("--model-out", default=None, metavar="MODEL_DIR", help="also save the fitted model here")
     p.add_argument("--report", action="store_true", help="also write the report")
     _add_detector_args(p)
-    _add_threshold_args(p)
+    _add_decision_args(p)
     _add_io_args(p)
     _add_engine_args(p, per_tub=True)
     p.set_defaults(handler=cmd_clean)

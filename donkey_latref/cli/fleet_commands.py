@@ -6,7 +6,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from donkey_latref.cli.checks import check_output_dir
-from donkey_latref.cli.core import _detector, _model_folder_ours, _print_results, _thresholds
+from donkey_latref.cli.core import _decision_config, _detector, _model_folder_ours, _print_results
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline import fleet
 
@@ -100,8 +100,8 @@ def score(args):
     _start(args)
     from donkey_latref.offline.estimator import LatrefDetector
     det = LatrefDetector.load(args.model)           # a model that does not load fails here, once
-    thresholds = _thresholds(args, det.thresholds)
+    decision_config = _decision_config(args, det.decision_config)
     engine = fleet.make_engine(args.engine, args.threads)
     with _locks(args):
-        failed = fleet.score(engine, args.tubs, args.model, thresholds, args.workdir, args.apply, Printer())
+        failed = fleet.score(engine, args.tubs, args.model, decision_config, args.workdir, args.apply, Printer())
     return _finish(failed, len(args.tubs))

@@ -49,12 +49,12 @@ DETERMINISTIC = ("cleanvision", "stats")    # run once (seed 0): no randomness t
 def make_detector(method, epochs, seed):
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.model import CAEConfig
-    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.thresholds import DecisionConfig
     from donkey_latref.offline.training import TrainConfig
     # The paper decides on the median-filtered PCC alone: pin every decision option the
     # default detector may have grown since (e.g. the fused PCC + sharpness signal).
-    pcc_only = {"signal": "pcc"} if "signal" in {f.name for f in dataclasses.fields(ThresholdConfig)} else {}
-    paper_thr = ThresholdConfig(window=WINDOW, rule="margin", margin=0.05, **pcc_only)
+    pcc_only = {"signal": "pcc"} if "signal" in {f.name for f in dataclasses.fields(DecisionConfig)} else {}
+    paper_thr = DecisionConfig(window=WINDOW, rule="margin", margin=0.05, **pcc_only)
     table1 = CAEConfig(width=64, height=64, latent_dim=256, channels=(16, 32, 64))
     if method in ("latref", "latref-central"):
         det = LatrefDetector()
@@ -66,14 +66,14 @@ def make_detector(method, epochs, seed):
     if method in ("paper", "ablation"):
         lam = 1.0 if method == "paper" else 0.0
         train = TrainConfig(epochs=epochs, batch_size=256, lr=5e-4, lam=lam, n_references=200, loss="l2", seed=seed)
-        return LatrefDetector(cae=table1, train=train, thresholds=paper_thr)
+        return LatrefDetector(cae=table1, train=train, decision_config=paper_thr)
     if method == "gcl":
         from donkey_latref.evaluation.baselines.gcl import GCLConfig, GCLDetector
-        return GCLDetector(cae=table1, config=GCLConfig(epochs=epochs, seed=seed), thresholds=paper_thr)
+        return GCLDetector(cae=table1, config=GCLConfig(epochs=epochs, seed=seed), decision_config=paper_thr)
     raise LatrefError("unknown method %r" % method)
 
 
-#: what a label-free rule on one curve depends on (the rest of ThresholdConfig is the fused decision's)
+#: what a label-free rule on one curve depends on (the rest of DecisionConfig is the fused decision's)
 CURVE_RULE_KEYS = ("window", "rule", "margin", "z", "margin_floor", "signal")
 
 
@@ -87,22 +87,22 @@ def _rule_config(thresholds, fused_too=False):
 def method_config(method, epochs, seed):
     if method in CAE_METHODS:
         det = make_detector(method, epochs, seed)
-        thr = _rule_config(det.thresholds, fused_too=det.thresholds.signal == "fused")
+        thr = _rule_config(det.decision_config, fused_too=det.decision_config.signal == "fused")
         if method == "gcl":
             return {"cae": det.cae.to_dict(), "gcl": det.config.to_dict(), "thresholds": thr}
         return {"cae": det.cae.to_dict(), "train": det.train.to_dict(), "thresholds": thr}
     if method == "cleanvision":
         import cleanvision
-        return {"cleanvision": cleanvision.__version__, "thresholds": _rule_config(default_thresholds())}
+        return {"cleanvision": cleanvision.__version__, "thresholds": _rule_config(default_decision_config())}
     # the static-structure statistics use the fused decision's static windows and centring
     return {"stats": ["laplacian_var", "contrast", "brightness", "static", "spots"],
-            "thresholds": _rule_config(default_thresholds()),
-            "static": {k: default_thresholds().to_dict()[k] for k in ("static_window", "static_centred", "spots_window")}}
+            "thresholds": _rule_config(default_decision_config()),
+            "static": {k: default_decision_config().to_dict()[k] for k in ("static_window", "static_centred", "spots_window")}}
 
 
-def default_thresholds():
+def default_decision_config():
     from donkey_latref.offline.estimator import LatrefDetector
-    return LatrefDetector().thresholds
+    return LatrefDetector().decision_config
 
 
 def _curves(score, smoothed, thr, flagged):
@@ -187,7 +187,7 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
         p = det.discriminator_scores(np.asarray(frames))
         full = np.full(len(res.indexes), np.nan)
         full[res.anomaly >= 0] = p
-        sm, _, _ = _label_free(-full, WINDOW, det.thresholds)
+        sm, _, _ = _label_free(-full, WINDOW, det.decision_config)
         fl = -sm > 0.5   # D is a classifier: its own 0.5 decision, on the median-filtered probability
         variants["gcl-D"] = detection(ds, res.indexes, truth, fl, -full, sm)
         variants["gcl-D"]["threshold"] = 0.5
@@ -219,10 +219,10 @@ def _signal_ablations(det, res, truth, ds):
     out = {}
     raw = dict(res.raw, pcc=res.pcc)
     changes = {name: {"signals": signals} for name, signals in SIGNAL_ABLATIONS.items()
-               if set(signals) <= set(raw) and set(signals) != set(det.thresholds.signals)}
+               if set(signals) <= set(raw) and set(signals) != set(det.decision_config.signals)}
     changes.update(DECISION_OPTIONS)
     for name, change in changes.items():
-        cfg = dataclasses.replace(det.thresholds, **change)
+        cfg = dataclasses.replace(det.decision_config, **change)
         d = decide(raw, segments(res.indexes), cfg, res.actions)     # the same rules as the default
         out[name] = detection(ds, res.indexes, truth, d["anomaly"] == 1, res.pcc, res.smoothed)
     return out
@@ -266,7 +266,7 @@ def run_cleanvision_cell(ds: Dataset):
     curves = {}
     if finite:
         best = max(finite, key=finite.get)
-        thr_cfg = default_thresholds()
+        thr_cfg = default_decision_config()
         sm, thr, fl = _label_free(scores[best], WINDOW, thr_cfg)
         variants["cleanvision-best"] = detection(ds, index.indexes, truth, fl, scores[best], sm)
         variants["cleanvision-best"].update(score_name=best, threshold=float(thr), all_auroc=aucs)
@@ -280,7 +280,7 @@ def run_stats_cell(ds: Dataset):
     index = open_tub(ds.tub)
     stats = frame_statistics(index.images)
     stats.update(_static_structure(ds))
-    thr_cfg = default_thresholds()
+    thr_cfg = default_decision_config()
     variants, curves = {}, {}
     for name, v in stats.items():
         dev = -np.abs(v - np.nanmedian(v))   # label-free orientation: distance from the tub's typical frame
@@ -301,7 +301,7 @@ def tub_image_signals(tub_path):
     from donkey_latref.offline.tub_decision import fit_static_baselines
     from donkey_latref.offline.tubs import segments
     tub = pipeline.load_tubs([tub_path], FrameContract(), None, progress=False)[0]
-    cfg = default_thresholds()
+    cfg = default_decision_config()
     baseline, spots_baseline = fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
     usable = tub.usable
     indexes = tub.index.indexes[usable]

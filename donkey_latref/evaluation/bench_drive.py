@@ -106,7 +106,7 @@ def filtered_flags(tub, plan, log=print):
     det = LatrefDetector(train=train)
     # the detector's whole recipe: when `latref clean`'s defaults change, the flags (and so the
     # h_hat_clean cells, whose key holds the kept _index set) are recomputed
-    recipe = {name: _plain(getattr(det, name)) for name in ("cae", "train", "thresholds")}
+    recipe = {"cae": _plain(det.cae), "train": _plain(det.train), "thresholds": _plain(det.decision_config)}
     spec = {"clean_epochs": plan["clean_epochs"], "detector": recipe,
             "session": read_json_object(os.path.join(tub, "latref", "bench_session.json"))}
     d = read_json_object(path) if os.path.exists(path) else None

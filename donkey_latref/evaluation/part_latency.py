@@ -29,7 +29,7 @@ def quick_detector(frames, epochs=2, detector=None):
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
     det = detector if detector is not None else LatrefDetector()
-    det = LatrefDetector(cae=det.cae, train=TrainConfig(epochs=epochs, threads=1), thresholds=det.thresholds)
+    det = LatrefDetector(cae=det.cae, train=TrainConfig(epochs=epochs, threads=1), decision_config=det.decision_config)
     return det.fit(np.stack([det.contract.resize(f) for f in frames]), progress=False)
 
 
@@ -43,8 +43,8 @@ def torch_frame_fn(det, part):
     contract = det.contract
     decision = LiveDecision(part.window, signal=part.signal, threshold=part.threshold,
                             calibration=part.calibration, min_frames=part.min_frames)
-    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.thresholds.static_window,
-                           spots_window=det.thresholds.spots_window, spots_baseline=det.spots_baseline_)
+    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.decision_config.static_window,
+                           spots_window=det.decision_config.spots_window, spots_baseline=det.spots_baseline_)
 
     def run(frame):
         small, x = contract.prepare(frame)

@@ -1,6 +1,6 @@
 """`latref bench redecide`: a finished detection grid re-decided under other decision settings, no CAE refitted.
 
-The decision (``ThresholdConfig``: z, short_z, static_z, floors, signals...) only reads per-frame
+The decision (``DecisionConfig``: z, short_z, static_z, floors, signals...) only reads per-frame
 signals, so a setting can be tried on the grid's datasets in seconds: each dataset's seed-0 PCC comes
 from its newest finished default (``latref``) cell - the cell keeps it to 5 decimals, so a "default"
 row can differ from the cell's own flags by a frame - and the image signals are recomputed from the
@@ -45,8 +45,8 @@ def parse_setting(text):
 
 
 def spots_window_now():
-    from donkey_latref.offline.thresholds import ThresholdConfig
-    return ThresholdConfig().spots_window
+    from donkey_latref.offline.thresholds import DecisionConfig
+    return DecisionConfig().spots_window
 
 
 def signals_current(cached):
@@ -148,7 +148,7 @@ def pooled_cell(got):
 
 
 def table(out, settings, clean_tubs=False, per_dataset=False):
-    """The markdown rows: one per setting ({ThresholdConfig field: value}), the default first; recall /
+    """The markdown rows: one per setting ({DecisionConfig field: value}), the default first; recall /
     precision per dataset (its draws pooled unless ``per_dataset``) or the frames flagged on a full tub."""
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
@@ -162,7 +162,7 @@ def table(out, settings, clean_tubs=False, per_dataset=False):
             "|---|" + "---|" * len(columns)]
     for setting in [{}] + list(settings):
         try:
-            cfg = dataclasses.replace(bd.default_thresholds(), **setting)
+            cfg = dataclasses.replace(bd.default_decision_config(), **setting)
         except (TypeError, ValueError) as exc:
             raise LatrefError("bad --set %s: %s" % (json.dumps(setting), exc))
         result = decide_all(data, cfg)

@@ -22,6 +22,7 @@ import io
 import json
 import logging
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,7 @@ from donkey_latref.contract import ContractError, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, stage_file, writer_lock
 from donkey_latref.offline.model import CAE, CAEConfig
-from donkey_latref.offline.thresholds import ThresholdConfig
+from donkey_latref.offline.thresholds import DecisionConfig
 from donkey_latref.offline.training import TrainConfig, reconstruction_pcc, to_batch, train_cae
 from donkey_latref.offline.tub_decision import calibration, decide_tub, fit_static_baselines, tub_pcc
 from donkey_latref.offline.tub_frames import TubFrames, as_tubs, camera_size, check_windows, training_frames
@@ -43,7 +44,7 @@ logger = logging.getLogger(__name__)
 MODEL_FORMAT = "latref-cae"
 MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
-SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own static window's usual map (ThresholdConfig.spots_window)
+SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own static window's usual map (DecisionConfig.spots_window)
 COMMIT_FILE = ".config.json.commit"            # a save's staged config.json once committed (``save``)
 LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
 
@@ -63,10 +64,14 @@ def _read_weights(path):
 
 
 class LatrefDetector:
-    def __init__(self, cae: CAEConfig = None, train: TrainConfig = None, thresholds: ThresholdConfig = None):
+    def __init__(self, cae: CAEConfig = None, train: TrainConfig = None, decision_config: DecisionConfig = None,
+                 thresholds: DecisionConfig = None):
+        if thresholds is not None:
+            warnings.warn("LatrefDetector(thresholds=) is now decision_config= (a DecisionConfig); thresholds= goes "
+                          "in the next release", DeprecationWarning, stacklevel=2)
         self.cae = cae or CAEConfig()
         self.train = train or TrainConfig()
-        self.thresholds = thresholds or ThresholdConfig()
+        self.decision_config = decision_config or thresholds or DecisionConfig()
 
     @property
     def contract(self):
@@ -76,7 +81,7 @@ class LatrefDetector:
     def fit(self, X, progress=True, on_epoch=None):
         """Learn from the training tubs' ordered frames ``X``, unlabeled: a TubFrames, a list of them
         (``pipeline.load_tubs``), or one uint8 N x H x W x 3 array at the model's size (one gap-free
-        tub). Each tub needs at least ``thresholds.window`` scorable frames."""
+        tub). Each tub needs at least ``decision_config.window`` scorable frames."""
         self.fit_decide(X, progress=progress, on_epoch=on_epoch)
         return self
 
@@ -84,7 +89,7 @@ class LatrefDetector:
         """``fit``, returning each training tub's decision (``decide``), which it computes anyway for
         the threshold and the calibration: `latref clean` writes them without scoring twice."""
         tubs = as_tubs(X)
-        cfg = self.thresholds
+        cfg = self.decision_config
         check_windows(tubs, cfg)
         frames = training_frames(tubs, self.train.per_tub_sample, self.train.seed)
         logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
@@ -127,7 +132,7 @@ class LatrefDetector:
         """Per live record of the tub ``X``: how far inside normal it is, negative past the threshold
         (``TubResult.margin``), NaN where unscored. ``predict`` also flags what no margin says:
         runs grown to their stretch's edges and the physical rules' frames."""
-        return self.decide(X).margin(self.thresholds)
+        return self.decide(X).margin(self.decision_config)
 
     def predict(self, X):
         """Per live record of the tub ``X``: 1 anomalous, 0 normal, -1 unscored - scores.csv's ``anomaly``."""
@@ -172,7 +177,7 @@ class LatrefDetector:
         return {"format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION,
                 "package_version": __version__, "model_id": self.model_id,
                 "contract": self.contract.to_dict(), "cae": self.cae.to_dict(),
-                "train": self.train.to_dict(), "thresholds": self.thresholds.to_dict(),
+                "train": self.train.to_dict(), "decision_config": self.decision_config.to_dict(),
                 "threshold": self.threshold_, "calibration": self.calibration_,
                 "trained_on": self.trained_on_, "source_size": self.source_size_,
                 "history": self.history_}
@@ -257,7 +262,7 @@ class LatrefDetector:
             if (cae.width, cae.height) != (contract.width, contract.height):
                 raise LatrefError("%s: architecture is %dx%d but its frame contract says %dx%d"
                                   % (model_dir, cae.width, cae.height, contract.width, contract.height))
-            thr = dict(cfg["thresholds"])
+            thr = dict(cfg["decision_config"] if "decision_config" in cfg else cfg["thresholds"])   # 0.1.0's key
             # models saved before brightness and static structure joined the fused decision
             thr.setdefault("signals", LEGACY_FUSED_SIGNALS)
             # ... and before the spots had a static window of their own and the static median held its edges
@@ -265,7 +270,7 @@ class LatrefDetector:
             thr.setdefault("hold_edges", [])
             # ... and before the physical rules: such a model keeps the decision it was saved with
             thr.setdefault("rules", [])
-            det = cls(cae=cae, train=TrainConfig(**cfg["train"]), thresholds=ThresholdConfig(**thr))
+            det = cls(cae=cae, train=TrainConfig(**cfg["train"]), decision_config=DecisionConfig(**thr))
             state_dict = _read_weights(weights)
             det.model_ = CAE(cae)
             det.model_.load_state_dict(state_dict)

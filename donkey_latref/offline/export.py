@@ -138,7 +138,7 @@ def live_signal(detector, threshold=None):
     An explicit threshold means "median PCC < threshold" (signal pcc). The fused signal
     (PCC or the image signals) needs the calibration that `latref fit` stores with the model.
     """
-    wanted = detector.thresholds.signal
+    wanted = detector.decision_config.signal
     if threshold is not None:
         return "pcc"
     if wanted == "fused" and not detector.calibration_:
@@ -204,8 +204,8 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                               "(the car would refuse this model)" % (source_size, detector.contract.width,
                                                                      detector.contract.height))
     size = source_size or detector.source_size_ or source_size_of(detector.trained_on_)
-    card = {"kind": model_card.KIND_DETECTOR, "threshold": thr, "window": detector.thresholds.window,
-            "model_id": detector.model_id, "decision": signal, "decision_config": detector.thresholds.to_dict(),
+    card = {"kind": model_card.KIND_DETECTOR, "threshold": thr, "window": detector.decision_config.window,
+            "model_id": detector.model_id, "decision": signal, "decision_config": detector.decision_config.to_dict(),
             "source_size": size or None}
     if signal == "fused":
         card["calibration"] = detector.calibration_
@@ -215,7 +215,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                 raise LatrefError("the model's calibration uses the static-structure signal but the model folder has "
                                   "no %s; refit it" % STATIC_BASELINE_FILE)
             card["static_baseline"] = encode_map(baseline)
-            if "spots" in detector.calibration_ and detector.thresholds.spots_own_window is not None:
+            if "spots" in detector.calibration_ and detector.decision_config.spots_own_window is not None:
                 spots_baseline = detector.spots_baseline_
                 if spots_baseline is None:
                     raise LatrefError("the model's calibration reads the spots off a static window of their own but "

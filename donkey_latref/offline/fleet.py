@@ -54,12 +54,12 @@ def _written(result):
     return {"summary": result.summary, "sidecar": str(result.sidecar), "host": socket.gethostname()}
 
 
-def prepare_task(path, contract, thresholds, workdir):
+def prepare_task(path, contract, decision_config, workdir):
     """Decode the tub's frame cache (what the joint fit then reads) and check it can be fitted."""
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.tub_frames import check_windows
     tubs = pipeline.load_tubs([path], contract, workdir, progress=False)
-    check_windows(tubs, thresholds)
+    check_windows(tubs, decision_config)
     return {"live": int(tubs[0].index.live.sum())}
 
 
@@ -88,11 +88,11 @@ def fit_task(paths, detector, workdir, out):
 class TubScorer:
     """A Ray actor, one per worker: the model loaded once, then one tub per call (``pipeline.score``)."""
 
-    def __init__(self, model_dir, thresholds, threads, on_ray=False):
+    def __init__(self, model_dir, decision_config, threads, on_ray=False):
         from donkey_latref.offline.estimator import LatrefDetector
         self.threads, self.run = threads, run_on_worker if on_ray else run_guarded
         self.detector = LatrefDetector.load(model_dir)
-        self.detector.thresholds = thresholds
+        self.detector.decision_config = decision_config
 
     def score(self, path, workdir):
         return self.run(_score_tub, self.threads, (path, self.detector, workdir))
@@ -177,13 +177,13 @@ class RayEngine:
             key = pending.pop(ready[0])
             on_done(key, *self._get(ready[0]))
 
-    def score(self, paths, model_dir, thresholds, workdir, on_done):
+    def score(self, paths, model_dir, decision_config, workdir, on_done):
         """Every tub by an actor pool, one actor per ``threads`` CPUs of the cluster (at most one per tub)."""
         ray = self.ray
         scorer = ray.remote(TubScorer).options(num_cpus=self.threads, max_restarts=RETRIES,
                                                max_task_retries=RETRIES)
         cpus = int(ray.cluster_resources().get("CPU", 1))
-        actors = [scorer.remote(str(model_dir), thresholds, self.threads, True)
+        actors = [scorer.remote(str(model_dir), decision_config, self.threads, True)
                   for _ in range(max(1, min(len(paths), cpus // self.threads)))]
         queue, pending = list(paths), {}
 
@@ -392,7 +392,7 @@ def _prepare(engine, tubs, detector, workdir, tally, console):
             console.note("%s: decoded (%d live records)" % (Path(tub).name, value["live"]))
         else:
             tally.fail(tub, value)
-    engine.run([(t, prepare_task, (str(t), detector.contract, detector.thresholds, workdir)) for t in tubs], on_done)
+    engine.run([(t, prepare_task, (str(t), detector.contract, detector.decision_config, workdir)) for t in tubs], on_done)
     if tally.failed:
         raise LatrefError("%d of %d tubs cannot be fitted (above); nothing was fitted" % (len(tally.failed),
                                                                                         len(tubs)))
@@ -441,7 +441,7 @@ def fit(engine, paths, detector, out, workdir=None, console=None):
     return box["value"]
 
 
-def score(engine, paths, model_dir, thresholds, workdir=None, apply=False, console=None):
+def score(engine, paths, model_dir, decision_config, workdir=None, apply=False, console=None):
     """``latref score --engine ray``: one tub per call of an actor that loaded the model once; --apply
     afterwards here. Returns the tubs that failed. (The local command is ``pipeline.score``.)"""
     console = console or Console()
@@ -451,7 +451,7 @@ def score(engine, paths, model_dir, thresholds, workdir=None, apply=False, conso
         model_dir = Path(model_dir).resolve()
         engine.check_storage(tubs, _folders(workdir), [model_dir / "config.json"])
         on_done = _collect(tubs, tally, console)
-        engine.score([str(t) for t in tubs], model_dir, thresholds, workdir,
+        engine.score([str(t) for t in tubs], model_dir, decision_config, workdir,
                      lambda tub, status, value: on_done(Path(tub), status, value))
         if apply:
             _apply_all(tubs, on_done.written, workdir, tally, console)

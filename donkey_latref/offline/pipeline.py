@@ -129,8 +129,8 @@ def write_result(result: TubResult, tub: TubFrames, detector: LatrefDetector, se
                 for p in live if not tub.cache.valid[p]]
     summary = {
         "tub": str(result.path), "model_id": detector.model_id, "threshold": result.threshold,
-        "threshold_rule": detector.thresholds.to_dict(),
-        "decision": describe_decision(detector.thresholds),
+        "decision_config": detector.decision_config.to_dict(),
+        "decision": describe_decision(detector.decision_config),
         "records": int(len(tub.index)), "live": int(len(live)), "owner_deleted": len(tub.index.deleted),
         "scored": int((result.anomaly >= 0).sum()), "unscored": unscored,
         "flagged": int((result.anomaly == 1).sum()), "flagged_spans": spans(result.indexes, result.anomaly),
@@ -158,7 +158,7 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
     if tubs is None:
         tubs = load_tubs(paths, detector.contract, workdir, progress)
         warn_other_aspect(tubs, detector)
-    check_windows(tubs, detector.thresholds)
+    check_windows(tubs, detector.decision_config)
     if apply:
         for t in tubs:  # refuse before writing anything
             ledger.check_can_apply(t.index, t.sidecar)

@@ -36,14 +36,14 @@ def _plot_curve(scores, summary, out_png, signals=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     idx, pcc, sm, flag = scores["_index"], scores["pcc"], scores["pcc_smoothed"], scores["anomaly"]
-    fused = signals is not None and summary["threshold_rule"].get("signal") == "fused"
+    fused = signals is not None and summary["decision_config"].get("signal") == "fused"
     if fused:
         fig, (ax, ax2) = plt.subplots(2, 1, figsize=(12, 5.6), dpi=100, sharex=True,
                                       gridspec_kw={"height_ratios": [3, 2]})
     else:
         fig, ax = plt.subplots(figsize=(12, 3.6), dpi=100)
     ax.plot(idx, pcc, lw=0.5, color="#9db4d0", label="PCC per frame")
-    ax.plot(idx, sm, lw=1.6, color="#1f4e8c", label="median-filtered PCC (window %d)" % summary["threshold_rule"]["window"])
+    ax.plot(idx, sm, lw=1.6, color="#1f4e8c", label="median-filtered PCC (window %d)" % summary["decision_config"]["window"])
     ax.axhline(summary["threshold"], color="#d62728", ls="--", lw=1.2, label="threshold %.3f" % summary["threshold"])
     for a, b in summary["flagged_spans"]:
         ax.axvspan(a - 0.5, b + 0.5, color="#d62728", alpha=0.18, lw=0)
@@ -52,10 +52,10 @@ def _plot_curve(scores, summary, out_png, signals=None):
         ax.plot(unscored, np.full(unscored.size, np.nanmin(pcc)), "kx", ms=4, label="unscored frame")
     ax.set_ylabel("PCC (input vs reconstruction)")
     if fused:
-        z = summary["threshold_rule"]["z"]
+        z = summary["decision_config"]["z"]
         ax2.plot(signals["_index"], signals["decision_z"], lw=1.2, color="#2b7a3d",
                  label="fused decision: lowest robust z of %s" % ", ".join(
-                     summary["threshold_rule"].get("signals", ("pcc", "sharpness"))))
+                     summary["decision_config"].get("signals", ("pcc", "sharpness"))))
         ax2.axhline(-z, color="#d62728", ls="--", lw=1.2, label="flag below -%g" % z)
         for a, b in summary["flagged_spans"]:
             ax2.axvspan(a - 0.5, b + 0.5, color="#d62728", alpha=0.18, lw=0)
@@ -207,7 +207,7 @@ def _write_report(tub, workdir=None, model_dir=None, detector=None):
     _plot_curve(scores, summary, curve_png, read_signals(sidecar))
     detector = detector or _find_model(summary, model_dir)
     median = float(summary.get("pcc_median", np.nan))
-    if (summary.get("threshold_rule") or {}).get("signal") != "pcc" and not median >= GALLERY_MIN_PCC:
+    if (summary.get("decision_config") or {}).get("signal") != "pcc" and not median >= GALLERY_MIN_PCC:
         picks, gallery_note = None, (
             "No reconstruction gallery: the model's reconstructions barely follow this tub's frames (median PCC "
             "%.2f), so its lowest-PCC frames are not telling; the flagged events are above." % median)
@@ -229,7 +229,7 @@ def _write_report(tub, workdir=None, model_dir=None, detector=None):
             ("median PCC of the kept frames", "%s (how well the autoencoder learned this tub's normal frames)"
              % ("%.3f" % summary["pcc_median_clean"] if summary.get("pcc_median_clean") is not None else "-")),
             ("throttle the tub drives on", _profile_text(summary.get("driving"))),
-            ("threshold", "%.4f on the smoothed PCC (%s)" % (summary["threshold"], json.dumps(summary["threshold_rule"]))),
+            ("threshold", "%.4f on the smoothed PCC (%s)" % (summary["threshold"], json.dumps(summary["decision_config"]))),
             ("soft-deleted by latref", _deleted_line(path, sidecar, workdir))]
     table = "\n".join("<tr><th>%s</th><td>%s</td></tr>" % (html.escape(k), html.escape(str(v))) for k, v in rows)
     gallery = ('<h2>Most anomalous frames (top) and their reconstructions (bottom)</h2><img src="%s">'

@@ -5,7 +5,7 @@ flags frames whose smoothed PCC is below median(smoothed) - 0.05. The filter
 here is centred (offsets -W/2 .. W/2-1) and shrinks at the edges of a segment
 (the median of the frames that exist), so the first and last seconds of a tub
 are judged on real frames, not on padding - except for the signals in
-``ThresholdConfig.hold_edges`` (the static structure), whose edge frames take
+``DecisionConfig.hold_edges`` (the static structure), whose edge frames take
 the median of the nearest full window. Segments never mix: two tubs, or two
 sides of a gap in ``_index``, are smoothed apart.
 """
@@ -22,14 +22,14 @@ MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals by default, and all it can take: brightness and the mean colour judge
 #: a frame by how rare its look is in its tub (a bright wall once per lap flags), so they are opt-in
 FUSED_SIGNALS, ALL_SIGNALS = defaults.FUSED_SIGNALS, defaults.ALL_SIGNALS
-#: the mean-colour signals: judged at their own z (ThresholdConfig.colour_z)
+#: the mean-colour signals: judged at their own z (DecisionConfig.colour_z)
 COLOUR_SIGNALS = ("warmth", "tint")
 #: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
 SHORT_SIGNALS = ("pcc", "sharpness", "brightness", "warmth", "tint")
 
 
 @dataclass
-class ThresholdConfig:
+class DecisionConfig:
     window: int = defaults.WINDOW
     rule: str = "robust"       # "robust": median - max(margin_floor, z * sigma) (default, see docs); "margin": median - margin (paper)
     margin: float = defaults.MARGIN
@@ -234,7 +234,7 @@ def robust_z(smoothed, floor, direction="low"):
     return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
+def fused_terms(curves, cfg: DecisionConfig, z_for=None):
     """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
     ``curves`` = {signal name: smoothed curve}, each judged at ``z_for(name)`` (default
@@ -251,7 +251,7 @@ def fused_terms(curves, cfg: ThresholdConfig, z_for=None):
     return out
 
 
-def fused_decision(curves, cfg: ThresholdConfig, z_for=None):
+def fused_decision(curves, cfg: DecisionConfig, z_for=None):
     """Per-frame decision value of the fused signal: the lowest of ``fused_terms``."""
     return np.fmin.reduce(list(fused_terms(curves, cfg, z_for).values()))
 
@@ -295,7 +295,7 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
     return out
 
 
-def threshold(smoothed, cfg: ThresholdConfig):
+def threshold(smoothed, cfg: DecisionConfig):
     """The label-free threshold for one tub's smoothed curve."""
     med, sigma = robust_stats(smoothed)
     if not np.isfinite(med):
@@ -312,7 +312,7 @@ def _unjudged_static(terms, judged):
             terms[name] = np.where(judged, terms[name], np.nan)
 
 
-def decide(raw, segments, cfg: ThresholdConfig, actions=None):
+def decide(raw, segments, cfg: DecisionConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
     ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"progress",

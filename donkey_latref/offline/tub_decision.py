@@ -62,7 +62,7 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
     live = np.flatnonzero(tub.index.live)
     indexes = tub.index.indexes[live]
     usable_mask = tub.cache.valid[live]
-    cfg = detector.thresholds
+    cfg = detector.decision_config
     check_windows([tub], cfg)
     usable = live[usable_mask]
     segs = segments(indexes)

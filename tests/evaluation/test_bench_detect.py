@@ -202,10 +202,10 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     caught, missed = [int(v) for v in re.search(r"(\d+) stretches caught, (\d+) missed", text).groups()]
     assert caught + missed == sum(len(runs(json.loads((out / "data" / n / "dataset.json").read_text())
                                                         ["truth"])) for n in ("office-raindrop", "office-raindrop-d1"))
-    assert all("| %s | " % m in text for m in bench_detect.default_thresholds().signals)
+    assert all("| %s | " % m in text for m in bench_detect.default_decision_config().signals)
     assert text.count("missed: ") == missed
-    cfg = margins.scaled(bench_detect.default_thresholds(), "sharpness", 0.5)
-    base = bench_detect.default_thresholds()
+    cfg = margins.scaled(bench_detect.default_decision_config(), "sharpness", 0.5)
+    base = bench_detect.default_decision_config()
     assert cfg.z_for("sharpness") == 0.5 * base.z_for("sharpness") and cfg.floor("sharpness") == 0.5 * base.floor("sharpness")
     assert cfg.z_for("static") == base.z_for("static") and cfg.short_z_for("sharpness") == 0.5 * base.short_z_for("sharpness")
     # the research script latent_size.py pools the default's newest cells per dataset, draws and seeds together

@@ -29,9 +29,16 @@ def _quick():
     return LatrefDetector(train=TrainConfig(steps=60, epochs=0, threads=1, seed=0))
 
 
+def test_the_old_thresholds_keyword_still_sets_the_decision_config():
+    from donkey_latref.offline.thresholds import DecisionConfig
+    with pytest.warns(DeprecationWarning, match="decision_config="):
+        old = LatrefDetector(thresholds=DecisionConfig(window=20))
+    assert old.decision_config.window == 20 and set(vars(old)) == {"cae", "train", "decision_config"}
+
+
 def test_init_stores_parameters_only():
     det = LatrefDetector()
-    assert set(vars(det)) == {"cae", "train", "thresholds"}
+    assert set(vars(det)) == {"cae", "train", "decision_config"}
     with pytest.raises(LatrefError, match="not fitted"):
         det.predict(np.zeros((200, 64, 64, 3), np.uint8))
 

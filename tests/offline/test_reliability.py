@@ -284,9 +284,9 @@ def test_fit_save_on_a_full_disk_at_every_write_keeps_the_old_model(monkeypatch,
     from donkey_latref.offline.training import TrainConfig
     rng = np.random.RandomState(0)
     frames = rng.randint(0, 255, (20, 64, 64, 3)).astype(np.uint8)
-    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.thresholds import DecisionConfig
     fit = lambda seed: LatrefDetector(train=TrainConfig(epochs=1, batch_size=16, n_references=4, seed=seed),  # noqa
-                                      thresholds=ThresholdConfig(signal="pcc", window=10)).fit(frames, progress=False)
+                                      decision_config=DecisionConfig(signal="pcc", window=10)).fit(frames, progress=False)
     old, new = fit(0), fit(1)
     old.static_baseline_ = np.full((64, 64), 0.25, np.float32)
     new.static_baseline_ = np.full((64, 64), 0.75, np.float32)
@@ -316,9 +316,9 @@ def test_apply_on_a_full_disk_at_every_write_leaves_the_old_state_or_the_new(mon
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import latref_deletions
-    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.thresholds import DecisionConfig
     det = LatrefDetector.load(fitted_model)
-    det.thresholds = ThresholdConfig(**dict(det.thresholds.to_dict(), window=20, rule="margin", margin=0.0,
+    det.decision_config = DecisionConfig(**dict(det.decision_config.to_dict(), window=20, rule="margin", margin=0.0,
                                             signal="pcc"))
     reference = tmp_path / "reference"
     shutil.copytree(str(tub_copy), str(reference))

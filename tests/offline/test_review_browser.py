@@ -350,7 +350,7 @@ def test_several_tubs_switch_by_number_key(scored_tub, office_300, tmp_path, bro
     flags = ((index.indexes >= 100) & (index.indexes <= 119)).astype(np.int64)
     (second / "latref").mkdir()
     write_scores(second / "latref", index.indexes, np.full(len(flags), 0.9), np.full(len(flags), 0.9), flags)
-    write_summary(second / "latref", {"tub": str(second), "threshold": 0.5, "threshold_rule": {"signal": "pcc"},
+    write_summary(second / "latref", {"tub": str(second), "threshold": 0.5, "decision_config": {"signal": "pcc"},
                                               "flagged_spans": [[100, 119]], "flagged_by": {"spans": ["spots"]},
                                               "tub_id": tub_identity(second)})
     with serving(scored_tub, second) as server:

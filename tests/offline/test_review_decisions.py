@@ -29,7 +29,7 @@ def flag(tub, runs, names=None):
     sidecar.mkdir(exist_ok=True)
     pcc = np.where(flags == 1, 0.4, 0.9)
     write_scores(sidecar, live, pcc, pcc, flags)
-    write_summary(sidecar, {"tub": str(tub), "threshold": 0.6, "threshold_rule": {"signal": "pcc"},
+    write_summary(sidecar, {"tub": str(tub), "threshold": 0.6, "decision_config": {"signal": "pcc"},
                                     "flagged": int(flags.sum()), "flagged_spans": spans(live, flags),
                                     "flagged_by": {"spans": names or ["pcc"] * len(runs)},
                                     "tub_id": tub_identity(tub), "pcc_median": 0.9})

@@ -12,7 +12,7 @@ def test_round_spots_catch_a_faint_shower_the_static_maximum_misses():
     from donkey_latref.contract import FrameContract
     from donkey_latref.evaluation.corruptions import Raindrops
     from donkey_latref.offline.features import image_signals, static_baselines
-    from donkey_latref.offline.thresholds import ThresholdConfig, centred_median, robust_z
+    from donkey_latref.offline.thresholds import DecisionConfig, centred_median, robust_z
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(OFFICE)
     live = np.flatnonzero(index.live)
@@ -25,7 +25,7 @@ def test_round_spots_catch_a_faint_shower_the_static_maximum_misses():
         frames.append(contract.resize(lens.apply(f, k - a) if a <= k < b else f))
     frames = np.stack(frames)
     positions, segment = np.arange(n), [slice(0, n)]
-    cfg = ThresholdConfig()                                           # the default: spots off their own 10 frames
+    cfg = DecisionConfig()                                           # the default: spots off their own 10 frames
     baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
     signals = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
                             spots_baseline=spots_baseline)
@@ -46,7 +46,7 @@ def test_the_static_median_holds_its_last_full_window_where_a_tub_is_cut():
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline.features import image_signals, static_baseline
-    from donkey_latref.offline.thresholds import ThresholdConfig, fused_terms, smooth_segments
+    from donkey_latref.offline.thresholds import DecisionConfig, fused_terms, smooth_segments
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(OFFICE)
     live = np.flatnonzero(index.live)
@@ -55,7 +55,7 @@ def test_the_static_median_holds_its_last_full_window_where_a_tub_is_cut():
                        for i in live[9680:10680]])
     positions, segment = np.arange(len(frames)), [slice(0, len(frames))]
     static = image_signals(frames, positions, segment, static_baseline(frames, positions, segment), spots=False)
-    cfg = ThresholdConfig()
+    cfg = DecisionConfig()
     assert cfg.hold_edges == ("static",)
     terms = {hold: fused_terms({"static": smooth_segments(static["static"], segment, cfg.window, hold=hold)},
                                cfg)["static"] for hold in (False, True)}

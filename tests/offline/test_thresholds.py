@@ -2,7 +2,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from donkey_latref.offline.thresholds import ThresholdConfig, centred_median, smooth_segments, threshold
+from donkey_latref.offline.thresholds import DecisionConfig, centred_median, smooth_segments, threshold
 from donkey_latref.offline.tubs import segments
 
 
@@ -22,7 +22,7 @@ def test_held_edges_take_the_nearest_full_window():
     short = np.arange(60, dtype=float)                                         # shorter than the window: as before
     np.testing.assert_array_equal(smooth_segments(short, [slice(0, 60)], 100, hold=True), centred_median(short, 100))
     with pytest.raises(ValueError, match="hold_edges"):
-        ThresholdConfig(hold_edges=("nonsense",))
+        DecisionConfig(hold_edges=("nonsense",))
 
 
 def test_median_filter_erases_short_dips_and_keeps_long_ones():
@@ -50,13 +50,13 @@ def test_nan_frames_are_ignored_by_the_filter():
 def test_threshold_rules():
     rng = np.random.RandomState(0)
     s = 0.8 + 0.01 * rng.randn(1000)
-    assert threshold(s, ThresholdConfig(rule="margin")) == pytest.approx(np.median(s) - 0.05)
-    robust = threshold(s, ThresholdConfig(rule="robust", z=4, signal="pcc"))
+    assert threshold(s, DecisionConfig(rule="margin")) == pytest.approx(np.median(s) - 0.05)
+    robust = threshold(s, DecisionConfig(rule="robust", z=4, signal="pcc"))
     assert np.median(s) - robust == pytest.approx(0.04, abs=0.005)  # 4 sigma of 0.01
-    fused = threshold(s, ThresholdConfig(rule="robust", z=4))     # the fused decision's PCC side: pcc_z 7
+    fused = threshold(s, DecisionConfig(rule="robust", z=4))     # the fused decision's PCC side: pcc_z 7
     assert np.median(s) - fused == pytest.approx(0.07, abs=0.008)
     with pytest.raises(ValueError):
-        ThresholdConfig(rule="magic")
+        DecisionConfig(rule="magic")
 
 
 def test_fused_decision_catches_blur_and_short_crashes_that_pcc_alone_misses():
@@ -71,12 +71,12 @@ def test_fused_decision_catches_blur_and_short_crashes_that_pcc_alone_misses():
     segs = [slice(0, n)]
     raw = {"pcc": pcc, "sharpness": sharp}
     two = ("pcc", "sharpness")
-    fused = decide(raw, segs, ThresholdConfig(signals=two))["anomaly"]
+    fused = decide(raw, segs, DecisionConfig(signals=two))["anomaly"]
     assert fused[510:690].all() and fused[1505:1535].all()
     assert fused[:480].sum() + fused[720:1480].sum() + fused[1560:].sum() == 0
-    long_only = decide(raw, segs, ThresholdConfig(signals=two, short_window=0))["anomaly"]
+    long_only = decide(raw, segs, DecisionConfig(signals=two, short_window=0))["anomaly"]
     assert long_only[1500:1540].sum() == 0          # the 100-frame median erases the crash
-    pcc_only = decide(raw, segs, ThresholdConfig(signal="pcc"))["anomaly"]
+    pcc_only = decide(raw, segs, DecisionConfig(signal="pcc"))["anomaly"]
     assert pcc_only[510:690].sum() == 0              # PCC alone cannot see the film
 
 
@@ -97,7 +97,7 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     raw["warmth"][2500:2700] += 30       # a wooden wall, as bright as the floor
     raw["warmth"][2850:2950] += 1.0      # a little warmer light, half colour_floor: does not flag
     from donkey_latref.offline.thresholds import ALL_SIGNALS
-    d = decide(raw, [slice(0, n)], ThresholdConfig(signals=ALL_SIGNALS))
+    d = decide(raw, [slice(0, n)], DecisionConfig(signals=ALL_SIGNALS))
     flags = d["anomaly"].astype(bool)
     assert set(d["decided_by"][450:550]) <= {"brightness", "brightness@20"}     # the report says why
     assert set(d["decided_by"][1650:1750]) == {"static"}       # the spots stay as usual here
@@ -114,7 +114,7 @@ def test_fused_signals_are_judged_the_way_corruption_moves_them():
     for a, b in stretches:
         near[a - 15:b + 15] = True
     assert not (flags & ~near).any()
-    without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness")))["anomaly"]
+    without = decide(raw, [slice(0, n)], DecisionConfig(signals=("pcc", "sharpness")))["anomaly"]
     assert without.sum() == 0                    # nothing else in the data could have flagged them
 
 
@@ -134,29 +134,29 @@ def test_the_pcc_has_its_own_stricter_z():
         med, sig = robust_stats(smoothed[k])
         z[k] = (smoothed[k][mid] - med) / sig
     assert -4.9 < z["pcc"] < -4.1 and -4.9 < z["sharpness"] < -4.1       # both dips between z 4 and 5
-    cfg = ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0, margin_floor=1e-4,
+    cfg = DecisionConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0, margin_floor=1e-4,
                           sharpness_floor=1e-4)
     assert cfg.pcc_z == 7.0 and cfg.z_for("pcc") == 7.0 and cfg.z_for("sharpness") == cfg.z == 4.0
-    assert ThresholdConfig(signal="pcc").z_for("pcc") == 4.0      # the PCC-only decision keeps z
+    assert DecisionConfig(signal="pcc").z_for("pcc") == 4.0      # the PCC-only decision keeps z
     flags = decide(raw, [slice(0, n)], cfg)["anomaly"].astype(bool)
     assert not flags[400:600].any() and flags[1300]
     same = decide(raw, [slice(0, n)], dataclasses.replace(cfg, pcc_z=0))["anomaly"].astype(bool)
     assert same[500] and same[1300]                                # pcc_z 0: the PCC at z like the rest
     # the 1-second scale keeps the PCC as much stricter: 4.5 * 7 / 4, unless set
     assert cfg.short_z_for("pcc") == 7.875 and cfg.short_z_for("sharpness") == 4.5
-    assert ThresholdConfig(short_pcc_z=6.0).short_z_for("pcc") == 6.0
-    assert ThresholdConfig(signal="pcc").short_z_for("pcc") == 4.5
+    assert DecisionConfig(short_pcc_z=6.0).short_z_for("pcc") == 6.0
+    assert DecisionConfig(signal="pcc").short_z_for("pcc") == 4.5
     for bad in ({"pcc_z": -1}, {"short_pcc_z": -1}):
         with pytest.raises(ValueError, match="pcc_z"):
-            ThresholdConfig(**bad)
+            DecisionConfig(**bad)
 
 
 def test_fused_signal_names_are_checked():
     with pytest.raises(ValueError, match="fused signals"):
-        ThresholdConfig(signals=("pcc", "colour"))
+        DecisionConfig(signals=("pcc", "colour"))
     with pytest.raises(ValueError, match="fused signals"):
-        ThresholdConfig(signals=("sharpness", "static"))     # the PCC is always part of it
-    assert ThresholdConfig(signals=["pcc", "static"]).to_dict()["signals"] == ["pcc", "static"]
+        DecisionConfig(signals=("sharpness", "static"))     # the PCC is always part of it
+    assert DecisionConfig(signals=["pcc", "static"]).to_dict()["signals"] == ["pcc", "static"]
 
 
 def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs():
@@ -167,8 +167,8 @@ def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs(
     raw["sharpness"][800:910] -= 0.12     # a faint film, a little past the threshold: crossed late, left early
     raw["sharpness"][1500:1520] -= 0.08   # a wobble that never crosses: no run to extend
     segs = [slice(0, n)]
-    plain = decide(raw, segs, ThresholdConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0))
-    grown = decide(raw, segs, ThresholdConfig(signals=("pcc", "sharpness"), short_window=0))   # the default grows
+    plain = decide(raw, segs, DecisionConfig(signals=("pcc", "sharpness"), short_window=0, extend_z=0))
+    grown = decide(raw, segs, DecisionConfig(signals=("pcc", "sharpness"), short_window=0))   # the default grows
     inside = slice(800, 910)
     assert plain["anomaly"][inside].mean() < grown["anomaly"][inside].mean()          # more of the stretch
     assert grown["anomaly"][1400:1700].sum() == plain["anomaly"][1400:1700].sum() == 0
@@ -187,7 +187,7 @@ def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs(
     flags[4] = True
     assert extend_runs(flags, near, [slice(0, 6), slice(6, 10)], 2.5).tolist() == [True] * 6 + [False] * 4
     with pytest.raises(ValueError):
-        ThresholdConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
+        DecisionConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
 
 
 def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
@@ -198,30 +198,30 @@ def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
     raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 5.0 + 0.05 * rng.randn(n),
            "static": 0.56 + 0.045 * rng.randn(n), "spots": 0.16 + 0.018 * rng.randn(n)}
     raw["spots"][800:910] += 0.15        # the drops; the maximum stays with the tape lines
-    cfg = ThresholdConfig(signals=("pcc", "sharpness", "static", "spots"))
+    cfg = DecisionConfig(signals=("pcc", "sharpness", "static", "spots"))
     d = decide(raw, [slice(0, n)], cfg)
     flags = d["anomaly"].astype(bool)
     assert flags[810:900].all() and not flags[:760].any() and not flags[950:].any()
     assert set(d["decided_by"][820:890]) == {"spots"}
-    without = decide(raw, [slice(0, n)], ThresholdConfig(signals=("pcc", "sharpness", "static")))
+    without = decide(raw, [slice(0, n)], DecisionConfig(signals=("pcc", "sharpness", "static")))
     assert not without["anomaly"].any()
 
 
 def test_each_signal_z_is_a_command_line_option():
     import argparse
-    from donkey_latref.cli.core import _add_threshold_args, _thresholds
+    from donkey_latref.cli.core import _add_decision_args, _decision_config
     from donkey_latref.errors import LatrefError
     parser = argparse.ArgumentParser()
-    _add_threshold_args(parser)
-    cfg = _thresholds(parser.parse_args(["--spots-z", "5", "--colour-z", "6", "--pcc-z", "6.5"]))
+    _add_decision_args(parser)
+    cfg = _decision_config(parser.parse_args(["--spots-z", "5", "--colour-z", "6", "--pcc-z", "6.5"]))
     assert (cfg.z_for("spots"), cfg.z_for("warmth"), cfg.z_for("pcc"), cfg.z_for("static")) == (5, 6, 6.5, 3.5)
-    assert "spots" in ThresholdConfig().signals and ThresholdConfig().z_for("spots") == 4.0
+    assert "spots" in DecisionConfig().signals and DecisionConfig().z_for("spots") == 4.0
     with pytest.raises(SystemExit):                             # argparse: one line, exit 2
         parser.parse_args(["--spots-z", "0"])
     args = parser.parse_args([])
     args.spots_z = 0.0                                           # what argparse no longer lets through
     with pytest.raises(LatrefError, match="spots_z"):
-        _thresholds(args)
+        _decision_config(args)
 
 
 def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibration(caplog):
@@ -229,7 +229,7 @@ def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibrat
     calibration would make the car refuse the model."""
     from donkey_latref.offline.tub_decision import calibration
     from donkey_latref.onboard.detector import LiveDecision
-    cfg = ThresholdConfig(signals=("pcc", "sharpness", "spots"), short_window=0)
+    cfg = DecisionConfig(signals=("pcc", "sharpness", "spots"), short_window=0)
     rng = np.random.RandomState(0)
 
     class Result(object):

@@ -8,15 +8,15 @@ import torch
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.model import CAE, CAEConfig, batch_pcc
-from donkey_latref.offline.thresholds import ThresholdConfig
+from donkey_latref.offline.thresholds import DecisionConfig
 from donkey_latref.offline.training import TrainConfig, epsilon, nearest_reference
 
 #: these frames have no order worth filtering: the CAE and its folder are what is tested here
-PCC_ONLY = ThresholdConfig(signal="pcc", window=10)
+PCC_ONLY = DecisionConfig(signal="pcc", window=10)
 
 
 def _det(**train):
-    return LatrefDetector(train=TrainConfig(**train), thresholds=PCC_ONLY)
+    return LatrefDetector(train=TrainConfig(**train), decision_config=PCC_ONLY)
 
 
 def _frames(n=64, seed=0, size=64):
@@ -50,8 +50,8 @@ def test_nearest_reference_is_exact():
 def test_same_seed_same_model_and_loss_goes_down():
     frames = _frames()
     cfg = TrainConfig(epochs=4, batch_size=16, n_references=8, seed=3)
-    a = LatrefDetector(train=cfg, thresholds=PCC_ONLY).fit(frames, progress=False)
-    b = LatrefDetector(train=cfg, thresholds=PCC_ONLY).fit(frames, progress=False)
+    a = LatrefDetector(train=cfg, decision_config=PCC_ONLY).fit(frames, progress=False)
+    b = LatrefDetector(train=cfg, decision_config=PCC_ONLY).fit(frames, progress=False)
     assert a.model_id == b.model_id
     assert np.array_equal(a.score_samples(frames), b.score_samples(frames))
     assert a.history_[-1]["loss"] < a.history_[0]["loss"]

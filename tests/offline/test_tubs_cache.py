@@ -152,7 +152,7 @@ def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(
     from donkey_latref.evaluation.tub_subset import copy_subset
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
-    from donkey_latref.offline.thresholds import ThresholdConfig
+    from donkey_latref.offline.thresholds import DecisionConfig
     from donkey_latref.offline.training import TrainConfig
     short = tmp_path / "short"
     copy_subset(tub_copy, short, start=0, count=15)
@@ -163,9 +163,9 @@ def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(
         raise AssertionError("trained before refusing the short tub")
     monkeypatch.setattr(LatrefDetector, "fit", no_training)
     with pytest.raises(LatrefError, match="fewer than the filter window 20"):
-        pipeline.fit([tub_copy, short], LatrefDetector(thresholds=ThresholdConfig(window=20)), progress=False)
+        pipeline.fit([tub_copy, short], LatrefDetector(decision_config=DecisionConfig(window=20)), progress=False)
     monkeypatch.undo()
-    det = LatrefDetector(train=TrainConfig(epochs=1, n_references=20), thresholds=ThresholdConfig(window=20))
+    det = LatrefDetector(train=TrainConfig(epochs=1, n_references=20), decision_config=DecisionConfig(window=20))
     with caplog.at_level(logging.WARNING):
         det, _, _ = pipeline.fit([tub_copy, wide], det, progress=False)
     assert det.source_size_ == "160x120"

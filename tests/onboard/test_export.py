@@ -44,10 +44,11 @@ def test_opset_ir_and_metadata(model_dir, detector_onnx):
     assert meta["latref.contract"] == FrameContract.from_dict(cfg["contract"]).to_json()
     assert meta["latref.contract_version"] == str(CONTRACT_VERSION)
     assert float(meta["latref.threshold"]) == pytest.approx(cfg["threshold"], abs=1e-8)
-    assert int(meta["latref.window"]) == cfg["thresholds"]["window"]
+    assert int(meta["latref.window"]) == cfg["decision_config"]["window"]
     assert meta["latref.model_id"] == cfg["model_id"]
     assert meta["latref.kind"] == "detector"
-    assert meta["latref.signal"] == cfg["thresholds"]["signal"] == "fused"
+    assert meta["latref.signal"] == cfg["decision_config"]["signal"] == "fused"
+    assert json.loads(meta["latref.thresholds"]) == cfg["decision_config"]          # 0.1.0's key, kept
     assert json.loads(meta["latref.calibration"]) == cfg["calibration"]
     from donkey_latref.onboard.image_signals import decode_map
     assert set(cfg["calibration"]) >= {"pcc", "sharpness", "static", "spots", "short", "driving"}
@@ -116,19 +117,20 @@ def test_baseline_travels_and_old_models_still_load(model_dir, tmp_path):
     from donkey_latref.offline.export import export_detector, read_metadata
     from donkey_latref.onboard.detector import AnomalyDetector
     det = LatrefDetector.load(model_dir)
-    assert det.static_baseline_.shape == (64, 64) and "static" in det.thresholds.signals
+    assert det.static_baseline_.shape == (64, 64) and "static" in det.decision_config.signals
     old = tmp_path / "old"
     shutil.copytree(str(model_dir), str(old))
     (old / "static_baseline.npy").unlink()
     cfg = json.loads((old / "config.json").read_text())
     cfg.pop("files")                # a model saved before the checksums
+    cfg["thresholds"] = cfg.pop("decision_config")        # ... under 0.1.0's key
     del cfg["thresholds"]["signals"]
     for key in ("brightness", "static", "warmth", "tint", "spots", "driving"):
         cfg["calibration"].pop(key, None)
         cfg["calibration"]["short"].pop(key, None)
     (old / "config.json").write_text(json.dumps(cfg))
     legacy = LatrefDetector.load(old)
-    assert legacy.thresholds.signals == ("pcc", "sharpness") and legacy.static_baseline_ is None
+    assert legacy.decision_config.signals == ("pcc", "sharpness") and legacy.static_baseline_ is None
     path = export_detector(legacy, tmp_path / "old.onnx")
     assert "latref.static_baseline" not in read_metadata(path)
     part = AnomalyDetector(str(path))
@@ -145,7 +147,7 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
     from donkey_latref.onboard.image_signals import decode_map
     from donkey_latref.onboard.runner import OnboardModelError
     det = LatrefDetector.load(model_dir)
-    assert det.thresholds.spots_window == 10 and det.calibration_["spots"]["window"] == 10
+    assert det.decision_config.spots_window == 10 and det.calibration_["spots"]["window"] == 10
     assert det.spots_baseline_.shape == (64, 64) and not np.array_equal(det.spots_baseline_, det.static_baseline_)
     meta = read_metadata(export_detector(det, tmp_path / "new.onnx"))
     np.testing.assert_array_equal(decode_map(meta["latref.spots_baseline"]), det.spots_baseline_)
@@ -156,12 +158,13 @@ def test_the_spots_own_baseline_travels_and_models_from_before_it_keep_theirs(mo
     (old / "spots_baseline.npy").unlink()
     cfg = json.loads((old / "config.json").read_text())
     cfg.pop("files")                # a model saved before the checksums
+    cfg["thresholds"] = cfg.pop("decision_config")        # ... under 0.1.0's key
     for key in ("spots_window", "hold_edges"):
         del cfg["thresholds"][key]
     cfg["calibration"]["spots"]["window"] = 20
     (old / "config.json").write_text(json.dumps(cfg))
     legacy = LatrefDetector.load(old)
-    assert legacy.thresholds.spots_window == 20 and legacy.thresholds.hold_edges == ()
+    assert legacy.decision_config.spots_window == 20 and legacy.decision_config.hold_edges == ()
     assert legacy.spots_baseline_ is None
     path = export_detector(legacy, tmp_path / "old.onnx")
     assert "latref.spots_baseline" not in read_metadata(path)

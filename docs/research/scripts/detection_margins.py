@@ -93,7 +93,7 @@ def main(argv=None):
     from donkey_latref.runs import runs as mask_runs
     from donkey_latref.offline.thresholds import decide
     from donkey_latref.offline.tubs import segments
-    cfg = bd.default_thresholds()
+    cfg = bd.default_decision_config()
     data, _ = redecide.load_grid(Path(args.out).expanduser().resolve(), clean_tubs=not args.no_full_tubs)
     clean = {}          # signal -> [(values of clean frames, dataset)]
     missed = []         # (dataset, start, stop, recall, {signal: median fraction})

@@ -35,7 +35,7 @@ class ImageSignalsOnly(object):
     on the image signals alone, judged against the tub's own static-structure maps."""
 
     def __init__(self, thresholds, tub):
-        self.thresholds = thresholds
+        self.decision_config = thresholds
         self.static_baseline_, self.spots_baseline_ = fit_static_baselines(
             [tub], thresholds.static_window, thresholds.spots_own_window)
 
@@ -47,7 +47,7 @@ def diag(home):
     home = Path(home)
     meta = json.loads((home / "dataset.json").read_text())
     truth = np.asarray(meta["truth"], bool)
-    cfg = LatrefDetector().thresholds
+    cfg = LatrefDetector().decision_config
     tub = pipeline.load_tubs([home / "tub"], LatrefDetector().contract, None, progress=False)[0]
     res = decide_tub(tub, ImageSignalsOnly(cfg, tub))
     segs = segments(res.indexes)

@@ -62,7 +62,7 @@ def main(argv=None):
     names = list(data)
     columns = list(dict.fromkeys(dd.base_name(n) if ":" not in n else n for n in names))
     draws = {c: [n for n in names if n == c or (":" not in n and dd.base_name(n) == c)] for c in columns}
-    cfg = bd.default_thresholds()
+    cfg = bd.default_decision_config()
     original = thresholds.fused_terms
     thresholds.DIRECTIONS.setdefault("joint", "low")
     print("| decision | " + " | ".join(columns) + " |")

@@ -54,8 +54,8 @@ def main(argv=None):
             det = LatrefDetector(train=TrainConfig(epochs=args.epochs, threads=1))
             pipeline.fit([Path(tmp) / "train"], det, progress=False)
             onnx = str(export_detector(det, Path(tmp) / "detector.onnx"))
-            signals = [s for s in det.calibration_ if s in ("pcc",) + det.thresholds.image_signals]
-            for window in (det.thresholds.window, 20):
+            signals = [s for s in det.calibration_ if s in ("pcc",) + det.decision_config.image_signals]
+            for window in (det.decision_config.window, 20):
                 def tags(subset=None):
                     part = AnomalyDetector(onnx, window=window, min_frames=window // 2,
                                            signals=None if subset is None else ",".join(subset))

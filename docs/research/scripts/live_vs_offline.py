@@ -110,7 +110,7 @@ def main(argv=None):
         det = LatrefDetector(train=TrainConfig(epochs=args.epochs, threads=args.threads))
         det, tubs, results = pipeline.fit([tub_path], det, workdir=work, progress=False)
         tub, res = tubs[0], results[0]
-        window = det.thresholds.window
+        window = det.decision_config.window
         onnx_path = export_detector(det, Path(work) / "detector.onnx", int8=args.int8)
         part = AnomalyDetector(str(onnx_path), threads=1)         # model's window, threshold, min_frames
         index = tub.index
@@ -156,7 +156,7 @@ def main(argv=None):
     result = {
         "tub": Path(args.tub).name, "records": int(len(index)), "live_records": int(len(live_rows)),
         "epochs": args.epochs, "window": window, "threshold": float(det.threshold_),
-        "threshold_rule": det.thresholds.rule, "signal": part.signal, "model_id": det.model_id,
+        "threshold_rule": det.decision_config.rule, "signal": part.signal, "model_id": det.model_id,
         "min_frames": part.min_frames,
         "offline_flagged": int((off == 1).sum()),
         "as_driven": car, "same_frames": filt, "agreement": car["agreement"],

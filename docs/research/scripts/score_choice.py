@@ -114,7 +114,7 @@ def main(argv=None):
     if not names:
         sys.exit("no datasets under %s; run `latref bench detect --out %s --draws 6` first" % (out, out))
     import dataclasses
-    cfg = bd.default_thresholds()
+    cfg = bd.default_decision_config()
     if args.z is not None:
         cfg = dataclasses.replace(cfg, pcc_z=args.z)
     stricter = {"pcc, pcc_z %g" % z: dataclasses.replace(cfg, pcc_z=z) for z in args.pcc_z if z != cfg.pcc_z}

@@ -16,19 +16,19 @@ import pandas as pd
 from donkey_latref.evaluation.sim.recorder import record_session
 from donkey_latref.offline import pipeline
 from donkey_latref.offline.estimator import LatrefDetector
-from donkey_latref.offline.thresholds import ThresholdConfig, decide
+from donkey_latref.offline.thresholds import DecisionConfig, decide
 from donkey_latref.offline.training import TrainConfig
 from donkey_latref.offline.tubs import segments
 
 TWO = ("pcc", "sharpness")
-DECISIONS = [("PCC, margin 0.05 (paper)", ThresholdConfig(rule="margin", signal="pcc")),
-             ("PCC, robust z=4", ThresholdConfig(signal="pcc")),
-             ("fused PCC + sharpness, window 100 only", ThresholdConfig(signals=TWO, short_window=0)),
-             ("fused PCC + sharpness, 100 + 20-frame scale", ThresholdConfig(signals=TWO)),
-             ("fused, all signals, window 100 only", ThresholdConfig(short_window=0)),
-             ("fused, all signals, 100 + 20-frame scale (default)", ThresholdConfig()),
-             ("... the PCC at z 5 / 5.625 (an earlier choice)", ThresholdConfig(pcc_z=5.0)),
-             ("fused, all signals, 100 + 10-frame scale z=5", ThresholdConfig(short_window=10))]
+DECISIONS = [("PCC, margin 0.05 (paper)", DecisionConfig(rule="margin", signal="pcc")),
+             ("PCC, robust z=4", DecisionConfig(signal="pcc")),
+             ("fused PCC + sharpness, window 100 only", DecisionConfig(signals=TWO, short_window=0)),
+             ("fused PCC + sharpness, 100 + 20-frame scale", DecisionConfig(signals=TWO)),
+             ("fused, all signals, window 100 only", DecisionConfig(short_window=0)),
+             ("fused, all signals, 100 + 20-frame scale (default)", DecisionConfig()),
+             ("... the PCC at z 5 / 5.625 (an earlier choice)", DecisionConfig(pcc_z=5.0)),
+             ("fused, all signals, 100 + 10-frame scale z=5", DecisionConfig(short_window=10))]
 
 
 def main():

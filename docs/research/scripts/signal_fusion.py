@@ -19,7 +19,7 @@ from donkey_latref.evaluation.detect_datasets import default_tubs_root
 from donkey_latref.evaluation.tub_subset import occlusion
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.features import image_signals, static_baselines
-from donkey_latref.offline.thresholds import ThresholdConfig, decide
+from donkey_latref.offline.thresholds import DecisionConfig, decide
 from donkey_latref.onboard.image_signals import DIRECTIONS, IMAGE_SIGNALS, signed_z
 from donkey_latref.offline.training import TrainConfig
 from donkey_latref.offline.tubs import open_tub
@@ -58,13 +58,13 @@ def main():
     tub = open_tub(OFFICE)
     raw = [cv2.cvtColor(cv2.imread(tub.images[p]), cv2.COLOR_BGR2RGB) for p in range(args.start, args.start + args.frames)]
     w = args.window
-    rules = [("pcc, margin 0.05 (paper)", ThresholdConfig(rule="margin", signal="pcc", window=w)),
-             ("pcc, robust z=4", ThresholdConfig(signal="pcc", window=w)),
-             ("pcc+sharpness", ThresholdConfig(signals=("pcc", "sharpness"), window=w)),
-             ("pcc+sharpness+brightness", ThresholdConfig(signals=("pcc", "sharpness", "brightness"), window=w)),
-             ("pcc+sharpness+static", ThresholdConfig(signals=("pcc", "sharpness", "static"), window=w)),
-             ("all four (default)", ThresholdConfig(window=w)),
-             ("all four, static structure at z=4", ThresholdConfig(static_z=4.0, window=w))]
+    rules = [("pcc, margin 0.05 (paper)", DecisionConfig(rule="margin", signal="pcc", window=w)),
+             ("pcc, robust z=4", DecisionConfig(signal="pcc", window=w)),
+             ("pcc+sharpness", DecisionConfig(signals=("pcc", "sharpness"), window=w)),
+             ("pcc+sharpness+brightness", DecisionConfig(signals=("pcc", "sharpness", "brightness"), window=w)),
+             ("pcc+sharpness+static", DecisionConfig(signals=("pcc", "sharpness", "static"), window=w)),
+             ("all four (default)", DecisionConfig(window=w)),
+             ("all four, static structure at z=4", DecisionConfig(static_z=4.0, window=w))]
     names = ("pcc",) + IMAGE_SIGNALS
     print("| corruption | seed | " + " | ".join("AUROC %s" % n for n in names) + " | "
           + " | ".join(n + " R / P" for n, _ in rules) + " |")
@@ -74,7 +74,7 @@ def main():
             frames, truth = corrupted(raw, kind, seed)
             det = LatrefDetector(train=TrainConfig(epochs=args.epochs, seed=seed, references=args.references)).fit(frames, progress=False)
             everything, one_segment = np.arange(len(frames)), [slice(0, len(frames))]
-            base = ThresholdConfig()
+            base = DecisionConfig()
             baseline, spots_baseline = static_baselines(frames, everything, one_segment, base.static_window,
                                                        base.spots_window)
             signals = image_signals(frames, everything, one_segment, baseline, base.static_window,

@@ -102,7 +102,7 @@ def main(argv=None):
     columns = list(dict.fromkeys(n if ":" in n else dd.base_name(n) for n in data))
     print("| signal | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
-    cfg = bd.default_thresholds()
+    cfg = bd.default_decision_config()
     keys = ["default (sharpness laplacian@model, static@%d)" % cfg.static_window] + list(next(iter(variants.values())))
     for key in keys:
         signal = None if key.startswith("default") else {key.split(" ")[0].split("@")[0]: {

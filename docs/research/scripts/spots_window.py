@@ -66,7 +66,7 @@ def main(argv=None):
     columns = list(dict.fromkeys(n if ":" in n else dd.base_name(n) for n in data))
     print("| decision | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
-    base = bd.default_thresholds()
+    base = bd.default_decision_config()
     rows = [("default (%d-frame spots, z %g)" % (base.spots_window, base.spots_z), base, None)]
     rows += [("%d-frame spots, z %g" % (args.window, z), dataclasses.replace(base, spots_z=z, spots_window=args.window),
               {"spots": spots})

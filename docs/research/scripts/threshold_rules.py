@@ -15,14 +15,14 @@ from donkey_latref.evaluation.detect_datasets import default_tubs_root
 from donkey_latref.evaluation.tub_subset import copy_subset, occlusion
 from donkey_latref.offline import pipeline
 from donkey_latref.offline.estimator import LatrefDetector
-from donkey_latref.offline.thresholds import ThresholdConfig, threshold
+from donkey_latref.offline.thresholds import DecisionConfig, threshold
 from donkey_latref.offline.training import TrainConfig
 
 OFFICE = default_tubs_root() / "ccloud_office_wood"
-RULES = [("margin 0.05 (paper)", ThresholdConfig(rule="margin")),
-         ("robust z=3", ThresholdConfig(rule="robust", z=3)),
-         ("robust z=4 (default)", ThresholdConfig(rule="robust", z=4)),
-         ("robust z=6", ThresholdConfig(rule="robust", z=6))]
+RULES = [("margin 0.05 (paper)", DecisionConfig(rule="margin")),
+         ("robust z=3", DecisionConfig(rule="robust", z=3)),
+         ("robust z=4 (default)", DecisionConfig(rule="robust", z=4)),
+         ("robust z=6", DecisionConfig(rule="robust", z=6))]
 
 
 def main():

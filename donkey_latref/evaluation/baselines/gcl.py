@@ -41,7 +41,7 @@ from torch import nn
 
 from donkey_latref.contract import FrameContract
 from donkey_latref.offline.model import CAE, CAEConfig
-from donkey_latref.offline.thresholds import ThresholdConfig
+from donkey_latref.offline.thresholds import DecisionConfig
 from donkey_latref.offline.training import epsilon, reconstruction_pcc, to_batch
 
 logger = logging.getLogger(__name__)
@@ -111,10 +111,10 @@ def cooperative_step(G, D, x, opt_g, opt_d, cfg, bce=None):
 
 
 class GCLDetector:
-    def __init__(self, cae: CAEConfig = None, config: GCLConfig = None, thresholds: ThresholdConfig = None):
+    def __init__(self, cae: CAEConfig = None, config: GCLConfig = None, decision_config: DecisionConfig = None):
         self.cae = cae or CAEConfig()
         self.config = config or GCLConfig()
-        self.thresholds = thresholds or ThresholdConfig(rule="margin", margin=0.05, signal="pcc")
+        self.decision_config = decision_config or DecisionConfig(rule="margin", margin=0.05, signal="pcc")
 
     @property
     def contract(self):

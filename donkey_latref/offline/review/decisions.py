@@ -123,7 +123,7 @@ class TubReview:
         except (OSError, ValueError) as exc:
             logger.warning("%s: signals.csv is unreadable (%s); showing the smoothed PCC", self.path.name, exc)
             signals = None
-        rule = self.summary.get("threshold_rule") or {}
+        rule = self.summary.get("decision_config") or {}
         if signals is not None and "decision_z" in signals and "_index" in signals:
             values, where, label = signals["decision_z"], signals["_index"], "decision (robust z)"
             try:
