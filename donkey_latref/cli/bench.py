@@ -63,12 +63,12 @@ def register(subparsers):
 
     r = sub.add_parser("drive", help="Table III: pilots on all / latref-filtered / truly clean data, closed-loop CTE")
     r.add_argument("--profile", default="quick", choices=["tiny", "quick", "paper"],
-                   help="quick: 2,200-frame sessions, 12 epochs (CPU); paper: 16,000 + 1,600 frames, 100 epochs (GPU)")
+                   help="quick: 2,200-frame sessions, 24 epochs (CPU); paper: 16,000 + 1,600 frames, 100 epochs (GPU)")
     r.add_argument("--out", default=None, metavar="DIR", help="cells, sessions, table (default latref-bench/drive-PROFILE)")
     r.add_argument("--corruptions", nargs="+", default=None, metavar="C", help="collision plastic raindrop frozen lag (default: all)")
     r.add_argument("--pilots", nargs="+", default=None, metavar="P", help="h_hat_clean h h_clean h_clean_norec (default: all; h_clean_norec on "
                    "collision only)")
-    r.add_argument("--seeds", type=int, default=None, help="seeds per pilot (default: the profile's, 3)")
+    r.add_argument("--seeds", type=int, default=None, help="seeds per pilot (default: the profile's, 4)")
     r.add_argument("--threads", type=non_negative_int, default=1, help="torch threads (default 1)")
     r.add_argument("--report-only", action="store_true", help="compute nothing: tabulate the finished cells")
     r.set_defaults(handler=cmd_drive)

@@ -28,6 +28,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import time
 
 import numpy as np
@@ -52,15 +53,16 @@ LABELS = {"h_hat_clean": "h_hat_clean (filtered by latref clean)", "h": "h (all 
 # 100 epochs, camera 160x120. "quick" keeps the method and shrinks everything to fit 2 CPU
 # cores: with 2,200 frames a batch of 512 gives 4 updates per epoch, so it trains with
 # batch 64 at lr 1e-3 (about the same number of updates as the paper's ~3,400 needs far more
-# epochs otherwise) at 80x60 input. Seeds, laps and starts follow the power analysis of
-# docs/table3.md: the spread is between training seeds, not between laps.
+# epochs otherwise) at 80x60 input. Epochs and seeds follow the power analysis of docs/table3.md:
+# at 12 epochs the mean CTE of the same data spread by 45% between training seeds (52 seeds for a
+# 25% difference), at 24 epochs by 8% (4 seeds); the laps a pilot drives spread far less.
 PROFILES = {
     "tiny": {"frames": 900, "ratio": 1 / 11.0, "clean_epochs": 3, "width": 80, "height": 60, "epochs": 4,
              "batch_size": 64, "lr": 1e-3, "seeds": 1, "laps": 1, "starts": 1, "throttle": 0.30},
-    "quick": {"frames": 2200, "ratio": 1 / 11.0, "clean_epochs": 6, "width": 80, "height": 60, "epochs": 12,
-              "batch_size": 64, "lr": 1e-3, "seeds": 3, "laps": 1, "starts": 2, "throttle": 0.30},
+    "quick": {"frames": 2200, "ratio": 1 / 11.0, "clean_epochs": 6, "width": 80, "height": 60, "epochs": 24,
+              "batch_size": 64, "lr": 1e-3, "seeds": 4, "laps": 1, "starts": 2, "throttle": 0.30},
     "paper": {"frames": 17600, "ratio": 1 / 11.0, "clean_epochs": None, "width": 160, "height": 120,
-              "epochs": 100, "batch_size": 512, "lr": 5e-5, "seeds": 3, "laps": 3, "starts": 3, "throttle": 0.30},
+              "epochs": 100, "batch_size": 512, "lr": 5e-5, "seeds": 4, "laps": 3, "starts": 3, "throttle": 0.30},
 }
 LAYOUT, WORLD_SEED = "bean", 0
 PAPER = {"h_hat_clean": {"collision": (0.102, 0.065), "raindrop": (0.089, 0.081), "plastic": (0.072, 0.052)},
@@ -189,6 +191,14 @@ def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1, se
             c["cached"] = True
             return c
     os.makedirs(d, exist_ok=True)
+    twin = _twin(out, spec)
+    if twin is not None:          # the same frames and seed as another pilot's (nothing flagged): the same pilot
+        for name in ("pilot.onnx", "xy_run0.npy"):
+            if os.path.exists(os.path.join(twin[0], name)):
+                shutil.copy(os.path.join(twin[0], name), os.path.join(d, name))
+        cell = dict(twin[1], key=_key(spec), spec=spec, same_as=twin[1]["spec"]["pilot"], cached=False)
+        _save_json(path, cell)
+        return cell
     t0 = time.time()
     model, history = train_pilot(data, cfg, progress=False)
     t_train = time.time() - t0
@@ -203,6 +213,25 @@ def run_cell(out, corruption, which, seed, plan, data, world=None, threads=1, se
             "drive_s": round(time.time() - t1, 1), "cached": False}
     _save_json(path, cell)
     return cell
+
+
+def _data_key(spec):
+    return _key({k: v for k, v in spec.items() if k != "pilot"})
+
+
+def _twin(out, spec):
+    """(folder, cell) of a finished cell of another pilot trained on exactly the same records with
+    the same seed and settings (e.g. h_hat_clean where latref flagged nothing is h), else None."""
+    root = os.path.join(str(out), "cells", spec["corruption"])
+    want = _data_key(spec)
+    for pilot in PILOTS:
+        d = os.path.join(root, pilot, "seed%d" % spec["seed"])
+        c = read_json_object(os.path.join(d, "cell.json")) if pilot != spec["pilot"] and \
+            os.path.exists(os.path.join(d, "cell.json")) else None
+        if c is not None and CELL_KEYS <= set(c) and isinstance(c.get("spec"), dict) and \
+                c["key"] == _key(c["spec"]) and _data_key(c["spec"]) == want:
+            return d, c
+    return None
 
 
 # -- the grid ----------------------------------------------------------------------------

@@ -111,6 +111,9 @@ def test_bench_cells_are_cached_and_tabulated(tmp_path, tiny_pilot):
         bench_drive.run(out=str(tmp_path), profile="tiny", report_only=True)
     again = bench_drive.run_cell(tmp_path, "collision", "h", 0, dict(plan, throttle=0.3), data)
     assert not again["cached"] and again["summary"] == a["summary"]  # computed again, the same drive
+    twin = bench_drive.run_cell(tmp_path, "collision", "h_hat_clean", 0, dict(plan, throttle=0.3), data)
+    assert twin["same_as"] == "h" and twin["summary"] == a["summary"]  # nothing flagged: h's pilot, not trained
+    assert (tmp_path / "cells" / "collision" / "h_hat_clean" / "seed0" / "pilot.onnx").exists()
     cells = []
     for p, mus in (("h", (0.10, 0.12, 0.08)), ("h_hat_clean", (0.07, 0.10, 0.05)), ("h_clean", (0.06, 0.06, 0.06))):
         for seed, mu in enumerate(mus):
