@@ -54,15 +54,15 @@ LABELS = {"h_hat_clean": "h_hat_clean (filtered by latref clean)", "h": "h (all 
 # cores: with 2,200 frames a batch of 512 gives 4 updates per epoch, so it trains with
 # batch 64 at lr 1e-3 (about the same number of updates as the paper's ~3,400 needs far more
 # epochs otherwise) at 80x60 input. Epochs and seeds follow the power analysis of docs/table3.md:
-# at 12 epochs the mean CTE of the same data spread by 45% between training seeds (52 seeds for a
-# 25% difference), at 24 epochs by 8% (4 seeds); the laps a pilot drives spread far less.
+# at 12 epochs the all-data pilot's mean CTE spread by 45% between training seeds, at 24 by 8-30%;
+# the paired differences of the grid need 11-13 seeds for a 25% difference at 80% power.
 PROFILES = {
     "tiny": {"frames": 900, "ratio": 1 / 11.0, "clean_epochs": 3, "width": 80, "height": 60, "epochs": 4,
              "batch_size": 64, "lr": 1e-3, "seeds": 1, "laps": 1, "starts": 1, "throttle": 0.30},
     "quick": {"frames": 2200, "ratio": 1 / 11.0, "clean_epochs": 6, "width": 80, "height": 60, "epochs": 24,
-              "batch_size": 64, "lr": 1e-3, "seeds": 4, "laps": 1, "starts": 2, "throttle": 0.30},
+              "batch_size": 64, "lr": 1e-3, "seeds": 12, "laps": 1, "starts": 2, "throttle": 0.30},
     "paper": {"frames": 17600, "ratio": 1 / 11.0, "clean_epochs": None, "width": 160, "height": 120,
-              "epochs": 100, "batch_size": 512, "lr": 5e-5, "seeds": 4, "laps": 3, "starts": 3, "throttle": 0.30},
+              "epochs": 100, "batch_size": 512, "lr": 5e-5, "seeds": 12, "laps": 3, "starts": 3, "throttle": 0.30},
 }
 LAYOUT, WORLD_SEED = "bean", 0
 PAPER = {"h_hat_clean": {"collision": (0.102, 0.065), "raindrop": (0.089, 0.081), "plastic": (0.072, 0.052)},
@@ -391,7 +391,9 @@ def write_table(out, cells, detection, profile, plan):
     for c in rows:
         for pilot, against, what in COMPARISONS:
             r = comp.get((c, pilot, against))
-            if r:
+            if r and not r["sd_diff"] and not r["diff"]:
+                lines.append("| %s | %s (%s / %s) | the same pilot: nothing flagged | | | |" % (c, what, pilot, against))
+            elif r:
                 ref = PAPER["h_hat_clean"].get(c, (None,))[0] if pilot == "h_hat_clean" else None
                 paper = "%+.0f%%" % (100 * (ref / PAPER["h"][c][0] - 1)) if ref else ""
                 lines.append("| %s | %s (%s / %s) | %+.0f%% +- %.0f%% | %.2f | %.0f%% | %s |" % (
