@@ -170,17 +170,6 @@ def _member(sorted_values, v):
 
 # --------------------------------------------------------------------------------- making events
 
-def index_runs(indexes):
-    """Runs of consecutive ``_index`` values as (first, last) pairs, e.g. a manifest's deleted_indexes."""
-    idx = np.unique(np.asarray(indexes, dtype=np.int64))
-    if idx.size == 0:
-        return []
-    breaks = np.flatnonzero(np.diff(idx) != 1)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [idx.size - 1]])
-    return [(int(idx[a]), int(idx[b])) for a, b in zip(starts, ends)]
-
-
 def events_from_mask(indexes, mask, kind, source="label", note=""):
     """One event per run of True in ``mask`` over consecutive positions of ``indexes`` (a tub's
     live ``_index`` array in order): how an injected stretch or a flagged run becomes an event."""

@@ -235,13 +235,8 @@ def read_tags(folder):
 def spans(indexes, flags):
     """Contiguous runs of flagged _index values as [first, last] pairs (the summary's ``flagged_spans``)."""
     import numpy as np
-    idx = np.asarray(indexes)[np.asarray(flags) == 1]
-    if idx.size == 0:
-        return []
-    breaks = np.flatnonzero(np.diff(idx) != 1)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [idx.size - 1]])
-    return [[int(idx[a]), int(idx[b])] for a, b in zip(starts, ends)]
+    from donkey_latref.runs import index_runs
+    return [list(r) for r in index_runs(np.asarray(indexes)[np.asarray(flags) == 1])]
 
 
 # -- signals.csv ----------------------------------------------------------------------

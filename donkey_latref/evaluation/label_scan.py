@@ -26,7 +26,8 @@ import os
 import numpy as np
 
 from donkey_latref.errors import LatrefError
-from donkey_latref.events import Event, index_runs, write_events
+from donkey_latref.events import Event, write_events
+from donkey_latref.runs import index_runs
 from donkey_latref.runs import runs
 
 THUMB = (32, 24)            # the grey thumbnail the changes are measured on

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from donkey_latref.runs import runs
+
 
 def auroc(truth, anomaly_score):
     """Area under the ROC curve of ``anomaly_score`` (higher = more anomalous); NaN if one class is missing."""
@@ -32,8 +34,7 @@ def near_anomaly(truth, distance):
 
 def stretch_recall(truth, flagged):
     """Fraction flagged of each contiguous corrupted stretch, in order: which stretch a miss is in."""
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], np.asarray(truth, int), [0]])))
-    return [float(np.mean(flagged[a:b])) for a, b in zip(edges[::2], edges[1::2])]
+    return [float(np.mean(flagged[a:b])) for a, b in runs(truth)]
 
 
 def detection(truth, flagged, score=None, smoothed=None, bleed=50):

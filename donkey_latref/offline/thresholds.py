@@ -16,6 +16,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from donkey_latref import defaults
 from donkey_latref.onboard import driving
+from donkey_latref.runs import runs
 from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW, STATIC_SIGNALS
 
 MAD_TO_SIGMA = 1.4826
@@ -273,8 +274,7 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
     terms = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}
     for seg in segments:
         f, part = out[seg].copy(), out[seg]          # part: a view, so growing it grows ``out``
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], f.astype(np.int8), [0]])))
-        for a, b in zip(edges[::2], edges[1::2]):
+        for a, b in runs(f):
             name = None
             if decided_by is not None and None not in terms:
                 names, counts = np.unique([str(n).split("@")[0] for n in decided_by[seg][a:b]], return_counts=True)

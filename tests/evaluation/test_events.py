@@ -5,7 +5,8 @@ import pytest
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.events import (HEADER, Event, check_events, evaluate, events_from_mask,
-                                             format_metrics, index_runs, read_events, write_events)
+                                             format_metrics, read_events, write_events)
+from donkey_latref.runs import index_runs
 
 
 def flags_at(indexes, *ranges):
