@@ -4,7 +4,7 @@ The issue lists what might catch what one global PCC misses: a local (patch-wise
 correlation, a structural score (SSIM, gradient correlation), latent density. Each
 is a function of the input batch and the CAE's reconstruction (or latents), higher =
 more normal like the PCC, so any of them can stand in for the PCC in the default's
-fused decision. ``benchmarks/score_variants.py`` measures them; docs/research/
+fused decision. ``docs/research/scripts/score_choice.py`` measures them; docs/research/
 has the table. None became the default (they do not lift recall), so they live here,
 not in the onboard graph.
 """

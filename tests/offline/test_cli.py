@@ -110,8 +110,9 @@ def test_the_old_signal_option_still_decides_as_decision_with_a_warning(tub_copy
         assert rc == 0, err
         assert ("--signal is now --decision" in err) == (option == "--signal"), err
         scores[option] = next(work.rglob("scores.csv")).read_text()
+        summary = json.loads(next(work.rglob("summary.json")).read_text())
+        assert summary["decision_config"]["signal"] == "pcc", summary["decision_config"]   # the PCC decision ran
     assert scores["--signal"] == scores["--decision"]
-    assert scores["--decision"].splitlines()[0] == "_index,pcc,pcc_smoothed,anomaly"     # the PCC decision's columns
 
 
 def test_a_second_apply_rescores_latrefs_own_deletions_so_restore_keeps_their_tags(tub_copy, fitted_model):
