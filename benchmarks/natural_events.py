@@ -6,8 +6,7 @@ per 10,000 clean frames, boundary error, frame recall and precision. The variant
 
 * ``default``          - the shipped decision (physical rules + lens signals + PCC at its z);
 * ``default, no PCC``  - the same without the autoencoder's term (what the CAE adds);
-* ``rarity (before)``  - the decision latref shipped before the rules: seven signals judged by how
-                         rare they are in their tub, no rules;
+* ``rarity baseline``  - no rules: seven signals judged by how rare they are in their tub;
 * ``leave-one-out``    - the rules' constants chosen on the other three tubs from a small grid
                          (most events caught with <= 1 false event and <= 100 false frames per
                          10,000 clean frames on each), then applied to the held-out tub.
@@ -33,7 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home", "yuki_carpet_dark")
 GRID = {"stuck_share": (0.15, 0.2, 0.3), "stuck_frames": (10, 20), "stop_frames": (10, 20), "moving_share": (0.25, 0.5)}
-MAX_FALSE_EVENTS, MAX_FALSE_FRAMES = 1.0, 100.0     # per 10,000 clean frames (issue 20's targets)
+MAX_FALSE_EVENTS, MAX_FALSE_FRAMES = 1.0, 100.0     # per 10,000 clean frames: the targets
 
 
 def signals_of(tub, out, steps, seed):
@@ -163,7 +162,7 @@ def main(argv=None):
         extras[n] = all_signals(root / n, out, args.steps, args.seed)
     variants = [("default", DecisionConfig(), True),
                 ("default, no PCC", DecisionConfig(pcc_z=1e6, short_pcc_z=1e6), True),
-                ("rarity (before)", DecisionConfig(signals=ALL_SIGNALS, rules=()), False)]
+                ("rarity baseline", DecisionConfig(signals=ALL_SIGNALS, rules=()), False)]
     results = {n: {v: metrics(data[n], decide(data[n], {} if rules else extras[n], cfg, rules), n)
                    for v, cfg, rules in variants} for n in names}
     loo = leave_one_out(data, names)

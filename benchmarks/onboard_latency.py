@@ -7,7 +7,7 @@ car does per frame: resize + normalise (the frame contract) + inference +
 PCC + the trailing-median decision; wall-clock time, and beside it the CPU
 time of the calling thread (what the work costs when other processes share
 the cores). A second pass of its own times the same part deciding on
-the PCC alone (``signal="pcc"``: the issue's scope, resize + normalise +
+the PCC alone (``decision="pcc"``: resize + normalise +
 inference + PCC) against torch doing the same (JSON key ``pcc_signal``),
 and a third the part on the ``latref export --int8`` file of the same model
 (int8 fully connected weights; JSON key ``int8``, with how far its PCC is
@@ -17,7 +17,7 @@ The part's resident memory is measured in a fresh subprocess that never
 imports torch. ``--repeat N`` times the three comparisons N times over (the
 shared machine's load drifts between passes more than within one): the
 numbers are then pooled over all passes, and the JSON lists each pass's
-medians (``passes``) and how many passes met both of the issue's targets
+medians (``passes``) and how many passes met both targets
 (``passes_meeting_targets``: median <= 1.0 ms and >= 2x torch's).
 
     python benchmarks/onboard_latency.py                 # a table
@@ -48,7 +48,7 @@ from donkey_latref.evaluation.part_latency import (Timings, alternating_times, l
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TUB = REPO.parent / "shared" / "tubs" / "ccloud_office_wood"
 
-TARGET_MS, TARGET_SPEEDUP = 1.0, 2.0   # the onboard issue's: median per frame, and over torch eager
+TARGET_MS, TARGET_SPEEDUP = 1.0, 2.0   # the car's targets: median ms per frame, and times faster than torch eager
 
 RSS_SCRIPT = r'''
 import json, sys
@@ -104,14 +104,14 @@ def measure_rss(onnx_path, frame_paths):
 
 
 def meets_targets(part_ms, torch_ms):
-    """Whether a part's median meets both of the issue's targets against torch's median."""
+    """Whether a part's median meets both targets against torch's median."""
     return part_ms <= TARGET_MS and torch_ms >= TARGET_SPEEDUP * part_ms
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tub", default=str(DEFAULT_TUB), help="real tub to read frames from (read-only)")
-    ap.add_argument("--frames", type=int, default=1000, help="frames to time (>= 1000 for the issue's evidence)")
+    ap.add_argument("--frames", type=int, default=1000, help="frames to time (default 1000)")
     ap.add_argument("--model", default=None, metavar="MODEL_DIR", help="a fitted model folder (default: quick fit)")
     ap.add_argument("--warmup", type=int, default=50, help="untimed frames per runtime first")
     ap.add_argument("--block", type=int, default=50,
@@ -146,7 +146,7 @@ def main(argv=None):
         camera = (frames[0].shape[1], frames[0].shape[0], 3)
         part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera)
         torch_run = torch_frame_fn(det, part)
-        # the issue's scope, resize + normalise + inference + PCC: the same part deciding on the PCC alone
+        # resize + normalise + inference + PCC: the same part deciding on the PCC alone
         pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, decision="pcc")
         torch_pcc_run = torch_frame_fn(det, pcc_part)
         int8_path = export_detector(det, Path(tmp) / "detector-int8.onnx", int8=True)

@@ -2,7 +2,7 @@
 
     python benchmarks/pilot_speed.py [--threads 1] [--batches 6] [--sizes 160x120 80x60]
 
-For each architecture and input size: forward+backward+Adam frames/s on this CPU
+Prints a markdown table, one row per architecture and input size: forward+backward+Adam frames/s on this CPU
 (``--threads`` torch threads; wall time and this process's CPU time, which is what
 to read on a shared machine), FLOPs per frame counted from the layer shapes, the
 onboard latency of the exported ONNX pilot through ``OnnxPilot`` (1 thread,
