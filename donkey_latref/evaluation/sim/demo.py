@@ -12,7 +12,7 @@
    of the run time (``run_demo``'s own default is off).
 
 The default (6,000 frames, mixed corruptions) takes about 2.5 minutes on 2 CPU
-cores (148 s measured in session 8, the pilots about 55 s of it); ``--quick``
+cores (148 s measured, the pilots about 55 s of it); ``--quick``
 (1,500 frames, one plastic-film stretch) under one.
 """
 import json
