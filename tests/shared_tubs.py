@@ -33,6 +33,46 @@ def latref(*args, cwd=None):
     return p.returncode, p.stdout, p.stderr
 
 
+def latref_main(*args, cwd=None):
+    """`latref ARGS` run in this process through the command's own main(), as the console script runs
+    it: (exit code, stdout, stderr) with the same parser, handlers, one-line errors, log lines and
+    warnings on stderr as `latref`, without a fresh interpreter importing torch for every call. Tests
+    that need a process of their own (a kill, a signal, a closed pipe, another environment) use
+    `latref`."""
+    import logging
+    import os
+    import warnings
+    from donkey_latref import cli
+    out, err = io.StringIO(), io.StringIO()
+    root = logging.getLogger()
+    handler = logging.StreamHandler(err)
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    levels = {name: logging.getLogger(name).level for name in (None, "donkeycar", "PIL", "matplotlib")}
+    here = os.getcwd()
+    root.addHandler(handler)
+    root.setLevel(logging.DEBUG if {"-v", "--verbose"} & set(map(str, args)) else logging.INFO)
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        err.write(warnings.formatwarning(message, category, filename, lineno, line))
+    try:
+        os.chdir(str(cwd or ROOT))
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+            warnings.resetwarnings()                       # a fresh interpreter's filters: deprecations hidden
+            for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
+                warnings.simplefilter("ignore", category)
+            warnings.showwarning = show
+            try:
+                rc = cli.main([str(a) for a in args])
+            except SystemExit as exc:                      # argparse: --help, --version, a bad option
+                rc = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    finally:
+        os.chdir(here)
+        root.removeHandler(handler)
+        for name, level in levels.items():
+            logging.getLogger(name).setLevel(level)
+    return rc, out.getvalue(), err.getvalue()
+
+
 def load_script(path):
     """A script (benchmarks/NAME.py, docs/research/scripts/NAME.py) as a module: they are scripts, not a
     package, and import nothing but the package."""

@@ -1,4 +1,4 @@
-"""`latref eval` and `latref events check` through the real command, on a real tub cut from the
+"""`latref eval` and `latref events check` through the command's main(), on a real tub cut from the
 office tub, scored by `latref clean` (40 frames blacked out so that something is flagged)."""
 import json
 import shutil
@@ -6,7 +6,7 @@ import shutil
 import numpy as np
 import pytest
 
-from shared_tubs import latref
+from shared_tubs import latref_main as latref      # the command's main(), in this process
 
 from donkey_latref.events import Event, evaluate, write_events
 

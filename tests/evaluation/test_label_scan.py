@@ -6,7 +6,7 @@ import io
 
 import pytest
 
-from shared_tubs import latref
+from shared_tubs import latref_main as latref      # the command's main(), in this process
 
 from donkey_latref.events import Event, read_events
 

@@ -1,7 +1,8 @@
-"""The `latref` command as a user runs it: one-line errors, exit codes, the clean/restore cycle."""
+"""The `latref` command as a user runs it: one-line errors, exit codes, the clean/restore cycle. The command
+runs in this process through its own main() (latref_main); a closed pipe needs a process of its own."""
 import json
 
-from shared_tubs import latref
+from shared_tubs import latref_main as latref
 
 
 

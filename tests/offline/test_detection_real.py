@@ -3,7 +3,7 @@ import numpy as np
 
 from shared_tubs import OFFICE, needs_shared
 from donkey_latref.evaluation.tub_subset import copy_subset, occlusion
-from shared_tubs import latref
+from shared_tubs import latref_main as latref      # the command's main(), in this process
 
 START, N, A, B = 4000, 1500, 700, 850
 

@@ -13,7 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from shared_tubs import ROOT, latref
+from shared_tubs import ROOT
+from shared_tubs import latref as latref_process   # a process of its own: another writer, a kill, a raw path
+from shared_tubs import latref_main as latref      # the command's main(), in this process
 
 from donkey_latref.errors import LatrefError
 
@@ -224,14 +226,14 @@ def test_a_second_writer_of_a_tub_or_a_model_folder_is_refused_in_one_line(tub_c
     with one_writer([tub_copy]):                 # this process is another latref writing the tub
         for command in (("clean", tub_copy, "--apply", "--epochs", "1", "--quiet"),
                         ("score", tub_copy, "--model", fitted_model, *SCORE, "--apply"), ("restore", tub_copy)):
-            rc, _, err = latref(*command)
+            rc, _, err = latref_process(*command)
             assert_one_line_error(rc, err, "is being written by another latref process (pid %d)" % os.getpid())
     assert tree_hashes(tub_copy) == before
     model = tmp_path / "model"
     shutil.copytree(str(fitted_model), str(model))
     saved = tree_hashes(model)
     with writer_lock(model):
-        rc, _, err = latref("fit", tub_copy, "--out", model, "--epochs", "1", "--quiet")
+        rc, _, err = latref_process("fit", tub_copy, "--out", model, "--epochs", "1", "--quiet")
         assert_one_line_error(rc, err, "is being written by another latref process")
     assert tree_hashes(model) == saved
 

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from shared_tubs import CUPS, latref, needs_shared
+from shared_tubs import CUPS, needs_shared
+from shared_tubs import latref_main as latref      # the command's main(), in this process
 
 
 def scores(tub, sidecar=None):
