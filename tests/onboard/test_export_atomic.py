@@ -92,15 +92,16 @@ def _export_cmd(model_dir, out):
 
 
 @pytest.mark.slow
-def test_twenty_kill_9_during_export_leave_the_old_detector_or_the_new(model_dir, old_and_new, tmp_path):
+def test_ten_kills_during_export_leave_the_old_detector_or_the_new(model_dir, old_and_new, tmp_path):
     """kill -9 as soon as the export starts writing beside --out (and at moments after): --out is
     always the owner's old detector or the new one, the car part loads it, and the next export
-    succeeds over it and sweeps what the killed ones left."""
+    succeeds over it and sweeps what the killed ones left. Ten kills: each of the five moments twice,
+    one of them a Ctrl-C (each kill is a fresh interpreter importing torch, about 3 s)."""
     old, new = old_and_new
     out = tmp_path / "detector.onnx"
     out.write_bytes(old.read_bytes())
     seen = {"old": 0, "new": 0}
-    for k in range(20):
+    for k in range(10):
         proc = subprocess.Popen(_export_cmd(model_dir, out), cwd=str(REPO), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
         deadline = time.time() + 120
