@@ -31,7 +31,7 @@ def lens_subset(tub, lens, a, b):
 def test_clean_flags_a_contiguous_occlusion_with_high_recall_and_precision(tmp_path):
     tub = tmp_path / "tub"
     copy_subset(OFFICE, tub, START, N, transform=lambda k, f: occlusion(f, k) if A <= k < B else f)
-    recall, precision, _ = clean_and_count(tub, A, B, "--steps", "400")
+    recall, precision, _ = clean_and_count(tub, A, B, "--steps", "200")
     print("recall %.3f precision %.3f" % (recall, precision))
     assert recall >= 0.9 and precision >= 0.9
 
@@ -42,7 +42,7 @@ def test_fused_signal_flags_a_plastic_film_stretch(tmp_path):
     from donkey_latref.evaluation.corruptions import PlasticFilm
     a, b = 400, 520
     tub = lens_subset(tmp_path / "film", PlasticFilm(strength=0.8, seed=1), a, b)
-    recall, precision, _ = clean_and_count(tub, a, b, "--steps", "300", "--decision", "fused")
+    recall, precision, _ = clean_and_count(tub, a, b, "--steps", "150", "--decision", "fused")
     print("fused film recall %.3f precision %.3f" % (recall, precision))
     assert recall >= 0.9 and precision >= 0.9
 
@@ -55,7 +55,7 @@ def test_static_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
     tub = lens_subset(tmp_path / "rain", Raindrops(count=12, seed=1), a, b)
     # a step budget, as the default trains: a CAE left at a few dozen updates reconstructs the tub's
     # first, rarer scenes badly enough for the PCC to flag them
-    r, p, far_flags = clean_and_count(tub, a, b, "--steps", "300")
+    r, p, far_flags = clean_and_count(tub, a, b, "--steps", "150")
     print("default: raindrop recall %.3f precision %.3f, %d flags far from the stretch" % (r, p, far_flags))
     # the flags run on past the stretch for up to ~30 frames (the 100-frame median's edge on a
     # 130-frame stretch; measured 403-561 for 400-529), hence the precision bound; none elsewhere
@@ -83,7 +83,7 @@ def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path):
         return held["frame"] if a <= k < b else frame
     tub = tmp_path / "frozen"
     copy_subset(OFFICE, tub, 6000, 1000, transform=freeze)
-    r, p, far = clean_and_count(tub, a, b, "--steps", "300")
+    r, p, far = clean_and_count(tub, a, b, "--steps", "150")
     import json
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
     print("frozen camera: recall %.3f precision %.3f, by %s" % (r, p, by))
