@@ -313,7 +313,7 @@ def test_latref_review_with_host_prints_a_token_url_and_stops_on_ctrl_c(scored_t
             urllib.request.urlopen(base + "/api/tubs", timeout=10)
         assert exc.value.code == 403
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
+        out, err = proc.communicate(timeout=90)      # a loaded CI machine: the exit, not its speed, is tested
         assert proc.returncode == 0 and "review stopped" in out and "Traceback" not in err
     finally:
         if proc.poll() is None:
