@@ -175,7 +175,9 @@ def cmd_fit(args):
         return fleet.fit(args)
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.ledger import one_writer
+    from donkey_latref.offline.training import use_threads
     args.out = check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training
+    use_threads(args.threads)           # from the first frame decoded: the features use BLAS too
     with one_writer(args.tubs, model_dirs=[args.out]):
         det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
         det.save(args.out)
@@ -190,11 +192,10 @@ def cmd_score(args):
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.ledger import one_writer
+    from donkey_latref.offline.training import use_threads
     det = LatrefDetector.load(args.model)
     det.decision_config = _decision_config(args, det.decision_config)
-    if args.threads:
-        import torch
-        torch.set_num_threads(args.threads)
+    use_threads(args.threads)
     with one_writer(args.tubs):
         _print_results(pipeline.score(args.tubs, det, args.workdir, apply=args.apply, progress=not args.quiet))
     return 0
@@ -209,6 +210,8 @@ def cmd_clean(args):
         args.model_out = check_output_dir(args.model_out, "--model-out", ours=_model_folder_ours,
                                           purpose="a latref model")
     from donkey_latref.offline.ledger import one_writer
+    from donkey_latref.offline.training import use_threads
+    use_threads(args.threads)           # from the first frame decoded: the features use BLAS too
     with one_writer(args.tubs, model_dirs=[args.model_out]):
         det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
                                       progress=not args.quiet, model_out=args.model_out)

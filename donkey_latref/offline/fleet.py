@@ -33,9 +33,8 @@ def run_guarded(fn, threads, args):
     """One task: ``fn(*args)`` with torch on ``threads`` threads (0: leave as it is). A LatrefError
     comes back as ("error", its line) - not retried, it would fail again; anything else raises (a
     bug, which keeps its traceback)."""
-    if threads:
-        import torch
-        torch.set_num_threads(threads)
+    from donkey_latref.offline.training import use_threads
+    use_threads(threads)
     try:
         return "ok", fn(*args)
     except LatrefError as exc:

@@ -64,10 +64,19 @@ class TrainConfig:
         return asdict(self)
 
 
-def seeded(seed, threads=0):
-    """Seed torch (and set its thread count, 0 = default); returns the numpy RNG for the same run."""
+def use_threads(threads):
+    """Run torch and numpy's BLAS on ``threads`` threads (0: leave both as they are). BLAS too, because
+    a product sums in an order that depends on its thread count: the spots signal's last bits would
+    differ between a Ray worker (given one BLAS thread per CPU) and this process at equal --threads."""
     if threads:
         torch.set_num_threads(threads)
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(limits=threads, user_api="blas")
+
+
+def seeded(seed, threads=0):
+    """Seed torch (and set its and BLAS's thread count, 0 = default); returns the numpy RNG for the same run."""
+    use_threads(threads)
     torch.manual_seed(seed)
     return np.random.RandomState(seed)
 
