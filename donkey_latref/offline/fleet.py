@@ -146,6 +146,16 @@ def require_ray():
                           "or run without --engine ray" % INSTALL)
 
 
+def init_ray(ray, num_cpus=None):
+    """Join the cluster ``RAY_ADDRESS`` names, else start a local Ray instance (no dashboard) whose
+    workers run at latref's own priority, as `--engine local` does: Ray's default renices them by 15,
+    which on a machine shared with other work starves them (2 workers gained 1.2x, not 2x)."""
+    if not os.environ.get("RAY_ADDRESS"):
+        os.environ.setdefault("RAY_worker_niceness", "0")
+    ray.init(address=os.environ.get("RAY_ADDRESS") or None, num_cpus=num_cpus, include_dashboard=False,
+             logging_level=logging.WARNING)
+
+
 class RayEngine:
     """One tub per Ray task, ``threads`` CPUs and torch threads each, on the cluster ``RAY_ADDRESS``
     names, else a local Ray instance (one started already in this process is used as it is)."""
@@ -157,8 +167,7 @@ class RayEngine:
         self.ray = ray
         self.threads = max(1, int(threads or 1))
         if not ray.is_initialized():
-            ray.init(address=os.environ.get("RAY_ADDRESS") or None, include_dashboard=False,
-                     logging_level=logging.WARNING)
+            init_ray(ray)
 
     def prepared(self, detector):
         """The detector as a task trains it: on the task's own CPUs."""

@@ -238,3 +238,21 @@ def test_engine_ray_without_ray_says_how_to_install_it(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1, proc.stderr
         assert 'pip install "donkey-latref[fleet]"' in lines[0] and "--engine ray needs Ray" in lines[0]
+
+
+@pytest.mark.ray
+def test_a_local_instance_runs_its_workers_at_latrefs_priority():
+    """Ray renices its workers by 15 by default: beside other work they would starve (docs/fleet.md)."""
+    pytest.importorskip("ray")
+    code = ("import os, ray\n"
+            "from donkey_latref.offline.fleet import init_ray\n"
+            "init_ray(ray, num_cpus=1)\n"
+            "print(os.nice(0), ray.get(ray.remote(lambda: os.nice(0)).remote()))\n")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env.pop("RAY_ADDRESS", None)
+    env.pop("RAY_worker_niceness", None)
+    proc = subprocess.run(["nice", "-n", "3", sys.executable, "-c", code], cwd=str(REPO), env=env,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, universal_newlines=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    driver, worker = proc.stdout.split()[-2:]
+    assert worker == driver
