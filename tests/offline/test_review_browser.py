@@ -299,8 +299,10 @@ def test_latref_review_with_host_prints_a_token_url_and_stops_on_ctrl_c(scored_t
     import signal
     import urllib.error
     import urllib.request
+    # Ctrl-C as at a terminal: a shell without job control (CI, `cmd &`) starts children with SIGINT ignored
     proc = subprocess.Popen([sys.executable, "-m", "donkey_latref", "review", str(scored_tub), "--host", "127.0.0.1",
-                             "--port", "0", "--no-browser"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--port", "0", "--no-browser"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = [proc.stdout.readline(), proc.stdout.readline()]
         assert "3 event(s) to review" in lines[0]
@@ -313,7 +315,7 @@ def test_latref_review_with_host_prints_a_token_url_and_stops_on_ctrl_c(scored_t
             urllib.request.urlopen(base + "/api/tubs", timeout=10)
         assert exc.value.code == 403
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=90)      # a loaded CI machine: the exit, not its speed, is tested
+        out, err = proc.communicate(timeout=60)
         assert proc.returncode == 0 and "review stopped" in out and "Traceback" not in err
     finally:
         if proc.poll() is None:

@@ -103,7 +103,8 @@ def test_ten_kills_during_export_leave_the_old_detector_or_the_new(model_dir, ol
     seen = {"old": 0, "new": 0}
     for k in range(10):
         proc = subprocess.Popen(_export_cmd(model_dir, out), cwd=str(REPO), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+                                stderr=subprocess.DEVNULL,        # Ctrl-C acts as at a terminal (not ignored, as under `&`)
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.time() + 120
         while time.time() < deadline and proc.poll() is None:
             mine = ".detector.onnx.%d-" % proc.pid
