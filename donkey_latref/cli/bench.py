@@ -68,7 +68,7 @@ def register(subparsers):
     r.add_argument("--corruptions", nargs="+", default=None, metavar="C", help="collision plastic raindrop frozen lag (default: all)")
     r.add_argument("--pilots", nargs="+", default=None, metavar="P", help="h_hat_clean h h_clean h_clean_norec (default: all; h_clean_norec on "
                    "collision only)")
-    r.add_argument("--seeds", type=int, default=None, help="seeds per pilot (default: the profile's, 12)")
+    r.add_argument("--seeds", type=int, default=None, help="seeds per pilot (default: the profile's: quick 16, paper 12)")
     r.add_argument("--threads", type=non_negative_int, default=1, help="torch threads (default 1)")
     r.add_argument("--report-only", action="store_true", help="compute nothing: tabulate the finished cells")
     r.set_defaults(handler=cmd_drive)

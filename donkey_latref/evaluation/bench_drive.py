@@ -55,12 +55,13 @@ LABELS = {"h_hat_clean": "h_hat_clean (filtered by latref clean)", "h": "h (all 
 # batch 64 at lr 1e-3 (about the same number of updates as the paper's ~3,400 needs far more
 # epochs otherwise) at 80x60 input. Epochs and seeds follow the power analysis of docs/table3.md:
 # at 12 epochs the all-data pilot's mean CTE spread by 45% between training seeds, at 24 by 8-30%;
-# the paired differences of the grid need 11-13 seeds for a 25% difference at 80% power.
+# the paired differences of the grid need 11-13 seeds for a 25% difference at 80% power, and
+# quick's 16 resolve 16-23% on the grid itself (12 resolved 26-27% on wall hits and a frozen camera).
 PROFILES = {
     "tiny": {"frames": 900, "ratio": 1 / 11.0, "clean_epochs": 3, "width": 80, "height": 60, "epochs": 4,
              "batch_size": 64, "lr": 1e-3, "seeds": 1, "laps": 1, "starts": 1, "throttle": 0.30},
     "quick": {"frames": 2200, "ratio": 1 / 11.0, "clean_epochs": 6, "width": 80, "height": 60, "epochs": 24,
-              "batch_size": 64, "lr": 1e-3, "seeds": 12, "laps": 1, "starts": 2, "throttle": 0.30},
+              "batch_size": 64, "lr": 1e-3, "seeds": 16, "laps": 1, "starts": 2, "throttle": 0.30},
     "paper": {"frames": 17600, "ratio": 1 / 11.0, "clean_epochs": None, "width": 160, "height": 120,
               "epochs": 100, "batch_size": 512, "lr": 5e-5, "seeds": 12, "laps": 3, "starts": 3, "throttle": 0.30},
 }
