@@ -30,7 +30,7 @@ STORAGE_HELP = ("tubs, --workdir and model folders must be on storage every Ray 
 
 # -- what runs on a worker (or here, with the local engine) ----------------------------
 def run_guarded(fn, threads, args):
-    """One task: ``fn(*args)`` with torch on ``threads`` threads (0: leave as it is). A LatrefError
+    """One task: ``fn(*args)`` with torch and BLAS on ``threads`` threads (0: leave as they are). A LatrefError
     comes back as ("error", its line) - not retried, it would fail again; anything else raises (a
     bug, which keeps its traceback)."""
     from donkey_latref.offline.training import use_threads
