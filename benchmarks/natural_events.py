@@ -49,7 +49,7 @@ def signals_of(tub, out, steps, seed):
     _, _, results = pipeline.fit([tub], det, workdir=out / "work", progress=False)
     r = results[0]
     z = {"indexes": r.indexes, "pcc": r.pcc, "progress": r.actions["progress"], "repeat": r.actions["repeat"],
-         "throttle": r.actions["throttle"]}
+         "throttle": r.actions["throttle"], "jitter": r.actions["jitter"]}
     z.update({"raw_" + k: v for k, v in (r.raw or {}).items()})
     meta = {"seconds": round(time.perf_counter() - t0, 1), "steps": steps,
             "pcc_median_clean": float(np.nanmedian(r.pcc[r.anomaly == 0]))}
@@ -92,7 +92,8 @@ def decide(z, extra, cfg, rules=True):
     raw = {"pcc": z["pcc"]}
     for name in cfg.image_signals:
         raw[name] = extra[name] if name in extra else z["raw_" + name]
-    actions = {"progress": z["progress"], "repeat": z["repeat"], "throttle": z["throttle"]} if rules else None
+    actions = {"progress": z["progress"], "repeat": z["repeat"], "throttle": z["throttle"],
+               "jitter": z.get("jitter")} if rules else None
     return decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"]
 
 

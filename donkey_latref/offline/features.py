@@ -29,14 +29,15 @@ def usable_groups(segments, usable):
 
 
 def motion_signals(frames, positions, groups, chunk=4096):
-    """(progress, repeat) over ``positions``: ``onboard.driving.view_progress`` to the position
-    ``PROGRESS_LAG`` earlier within its group (NaN before that), and ``gray_motion`` to the previous
-    position whatever the gap (NaN for the first): the physical rules' inputs, computed as the car
+    """(progress, repeat, jitter) over ``positions``: ``onboard.driving.view_progress`` to the position
+    ``PROGRESS_LAG`` earlier within its group (NaN before that), ``gray_motion`` to the previous
+    position whatever the gap (NaN for the first) and ``view_progress`` to the previous position
+    within its group (NaN for a group's first): the physical rules' inputs, computed as the car
     computes them."""
     import cv2
     from donkey_latref.onboard.driving import PROGRESS_LAG, gray_motion, normalised_view, view_progress
     n = len(positions)
-    repeat, progress = np.full(n, np.nan), np.full(n, np.nan)
+    repeat, progress, jitter = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     start_of = np.zeros(n, dtype=np.int64)
     for g in groups:
         start_of[g] = g.start
@@ -51,9 +52,11 @@ def motion_signals(frames, positions, groups, chunk=4096):
             prev = gray
             views[i] = normalised_view(gray)
             views.pop(i - PROGRESS_LAG - 1, None)
+            if i - 1 >= start_of[i]:
+                jitter[i] = view_progress(views[i - 1], views[i])
             if i - PROGRESS_LAG >= start_of[i]:
                 progress[i] = view_progress(views[i - PROGRESS_LAG], views[i])
-    return progress, repeat
+    return progress, repeat, jitter
 
 
 def sharpness(frames_u8):

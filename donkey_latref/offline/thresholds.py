@@ -316,7 +316,8 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
     ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"progress",
-    "repeat", "throttle"} per record (``onboard.driving.rule_masks``), for the physical rules.
+    "repeat", "throttle", and optionally "jitter"} per record (``onboard.driving.rule_masks``), for
+    the physical rules.
     Returns the smoothed curves {name: curve}, the threshold on the smoothed PCC, the fused
     decision value (robust z; flag below -cfg.z), the short-scale curves, the signal or rule that
     decided each frame (e.g. "static", "pcc@20" for the 20-frame scale, "frozen"), the rules'
@@ -326,7 +327,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     if cfg.active_rules and actions is not None:
         masks, moving, profile, typical = driving.rule_masks(actions["progress"], actions["repeat"],
                                                             actions["throttle"], segments, cfg.rule_params(),
-                                                            active=cfg.active_rules)
+                                                            active=cfg.active_rules, jitter=actions.get("jitter"))
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
                  "profile": profile.to_dict() if profile else None, "progress": typical}
         # lens-attached structure is told from the scene only while the scene moves: a car that

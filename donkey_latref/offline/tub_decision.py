@@ -88,10 +88,10 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
             raw[name][usable_mask] = values[name]
     actions = None
     if cfg.active_rules:
-        actions = {"progress": np.full(len(live), np.nan), "repeat": np.full(len(live), np.nan),
-                   "throttle": driven_throttles(tub.index)[live]}
-        actions["progress"][usable_mask], actions["repeat"][usable_mask] = motion_signals(
-            tub.cache.frames, usable, groups)
+        actions = {name: np.full(len(live), np.nan) for name in ("progress", "repeat", "jitter")}
+        actions["throttle"] = driven_throttles(tub.index)[live]
+        for name, values in zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups)):
+            actions[name][usable_mask] = values
     d = decide(raw, segs, cfg, actions)
     anomaly = d["anomaly"]
     anomaly[~usable_mask] = -1

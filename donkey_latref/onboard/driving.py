@@ -12,7 +12,13 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
   sensor noise, exposure flicker and a pixel of shake are no travel) stays below
   ``stuck_share`` of the tub's own progress while driving for ``stuck_frames`` frames (1 s: a car setting off from rest takes
-  up to that long; a person walking past for half of it does not end the run).
+  up to that long; a person walking past for half of it does not end the run). A view that shakes
+  (a car pushing against a wall: vibration, gain flicker, sensor noise) changes every frame but does
+  not travel: shake does not add up over frames, travel does. Where the view changed over
+  ``PROGRESS_LAG`` frames by less than ``SHAKE_RATIO`` times its frame-to-frame change (``jitter``,
+  the median over the same frames), its progress counts as none (``travel``). Offline, a stuck run
+  also takes the ``PROGRESS_LAG`` frames before it: the first still progress means the view stood
+  since then.
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -56,6 +62,9 @@ PROGRESS_LAG = 5
 PROGRESS_BLUR = 1.5
 #: gray levels added to a view's contrast before normalising (a flat view's noise stays small)
 PROGRESS_EPS = 2.0
+#: a view whose change over PROGRESS_LAG frames is less than this many times its change from one
+#: frame to the next shakes rather than travels (driving: 2-4 times; shake and noise: about 1)
+SHAKE_RATIO = 1.5
 
 
 def gray_motion(prev_gray, gray):
@@ -74,9 +83,36 @@ def normalised_view(gray):
 
 
 def view_progress(earlier, later):
-    """Mean absolute difference of two ``normalised_view`` s ``PROGRESS_LAG`` frames apart."""
+    """Mean absolute difference of two ``normalised_view`` s (``PROGRESS_LAG`` frames apart: the
+    progress; consecutive: the jitter)."""
     import cv2
     return cv2.mean(cv2.absdiff(earlier, later))[0]
+
+
+def shaking(progress, jitter):
+    """Whether a view changed over ``PROGRESS_LAG`` frames by less than ``SHAKE_RATIO`` times its
+    median change from frame to frame over those frames (``jitter``): False where either is unknown."""
+    with np.errstate(invalid="ignore"):
+        return np.asarray(progress, dtype=np.float64) < SHAKE_RATIO * np.asarray(jitter, dtype=np.float64)
+
+
+def travel(progress, jitter, segments):
+    """``progress`` with the frames whose view shakes rather than travels set to 0. ``jitter``: per
+    record the ``view_progress`` to the previous record of its segment (NaN for the first); its
+    median over the ``PROGRESS_LAG`` steps that make up each record's progress is the shake level."""
+    import warnings
+    out = np.asarray(progress, dtype=np.float64).copy()
+    level = np.full(len(out), np.nan)
+    for seg in segments:
+        j = np.asarray(jitter[seg], dtype=np.float64)
+        if j.size == 0:
+            continue
+        padded = np.concatenate([np.full(PROGRESS_LAG - 1, np.nan), j])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN windows stay NaN
+            level[seg] = np.nanmedian(np.stack([padded[k:k + j.size] for k in range(PROGRESS_LAG)]), axis=0)
+    out[shaking(out, level)] = 0.0
+    return out
 
 
 class ThrottleProfile(object):
@@ -124,6 +160,16 @@ def _long_runs(mask, min_len, segments):
         for a, b in runs(part):
             if b - a >= min_len:
                 out[seg.start + a:seg.start + b] = True
+    return out
+
+
+def _back_dated(mask, frames, segments):
+    """``mask`` with each run also taking the ``frames`` frames before it, within its segment."""
+    out = np.asarray(mask, dtype=bool).copy()
+    for seg in segments:
+        part = out[seg]
+        for a, _ in runs(part.copy()):
+            part[max(0, a - frames):a] = True
     return out
 
 
@@ -182,7 +228,8 @@ def driving_progress(progress, throttles, profile, stop_share):
     return float(np.median(m[keep])) if keep.any() else float("nan")
 
 
-def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None, active=RULES):
+def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None, active=RULES,
+               jitter=None):
     """{rule: boolean mask over the records} for one tub, and the mask of records whose view moves
     while driven (where lens-attached structure can be told from the scene).
 
@@ -191,7 +238,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     previous readable record whatever the gap (a camera that froze across the owner's deletions is
     still frozen);
     ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
-    slices. ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
+    slices; ``jitter``: ``view_progress`` to the previous record within its segment (None: no shake
+    test, the progress counts as it is). ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
     ``driving_progress``). ``active``: the rules whose runs end the view's moving (and settle).
     """
     p = dict(DEFAULTS, **(params or {}))
@@ -207,7 +255,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     # frame i repeats frame i-1: the run of repeats plus the frame they repeat
     frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
     frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
-    smooth = running_median(progress, 5, segments)
+    moved = progress if jitter is None else travel(progress, jitter, segments)
+    smooth = running_median(moved, 5, segments)
     with np.errstate(invalid="ignore"):
         still = smooth < p["stuck_share"] * typical if np.isfinite(typical) else np.zeros(n, bool)
         if profile is not None:
@@ -217,9 +266,10 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
         else:
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
+    stuck = _long_runs(close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments), p["stuck_frames"],
+                       segments)
     masks = {"frozen": frozen,
-             "stuck": _long_runs(close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments),
-                                 p["stuck_frames"], segments),
+             "stuck": _back_dated(stuck, PROGRESS_LAG, segments) & ~frozen,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     with np.errstate(invalid="ignore"):
@@ -267,6 +317,7 @@ class LiveRules(object):
     def clear(self):
         self._prev = None
         self._views = []
+        self._jitter = []
         self._progress = []
         self._count = dict((r, 0) for r in RULES)
         self._gap = 0
@@ -284,8 +335,14 @@ class LiveRules(object):
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
             self._views.pop(0)
+        if len(self._views) >= 2:
+            self._jitter.append(view_progress(self._views[-2], self._views[-1]))
+            if len(self._jitter) > PROGRESS_LAG:
+                self._jitter.pop(0)
         if len(self._views) == PROGRESS_LAG + 1:
-            self._progress.append(view_progress(self._views[0], self._views[-1]))
+            progress = view_progress(self._views[0], self._views[-1])
+            shake = sorted(self._jitter)[PROGRESS_LAG // 2]      # the median of the 5 steps it spans
+            self._progress.append(0.0 if progress < SHAKE_RATIO * shake else progress)
             if len(self._progress) > 5:
                 self._progress.pop(0)
         ordered = sorted(self._progress)

@@ -52,7 +52,9 @@ def test_a_view_that_stops_moving_while_driven_is_stuck_and_a_standing_car_is_no
     masks, moving, _, typical = masks_of(progress, repeat, thr)
     assert typical == pytest.approx(5.0, abs=0.2)
     stuck = runs(masks["stuck"])
-    assert len(stuck) == 1 and abs(stuck[0][0] - 200) <= 2 and abs(stuck[0][1] - 240) <= 2
+    # the progress at 200 compares frame 195 with 200: the view stood from 195 (the run is back-dated)
+    lag = driving.PROGRESS_LAG
+    assert len(stuck) == 1 and abs(stuck[0][0] - (200 - lag)) <= 2 and abs(stuck[0][1] - 240) <= 2
     assert runs(masks["not_driving"]) == [(400, 440)]
     assert not masks["stuck"][300:315].any()
     assert not moving[200:240].any() and moving[100:150].all()
@@ -133,3 +135,47 @@ def test_live_rules_read_the_throttle_the_tub_taught_them():
     assert not any(judged[:20]) and all(judged[40:])
     with pytest.raises(ValueError):
         driving.LiveRules(dict(cal, params={"stuck_frames": "twenty"}))
+
+
+def _shaking_drive(seed=3):
+    """Frames of a car that drives (the view slides 2 px a frame), pushes against a wall for 60
+    frames (the view shakes by up to 2 px with gain flicker and sensor noise) and drives on; and a
+    stretch where it creeps (0.5 px a frame, slower than the shake)."""
+    import cv2
+    rng = np.random.RandomState(seed)
+    world = cv2.GaussianBlur(rng.randint(0, 255, (64, 800)).astype(np.float32), (0, 0), 1.0)
+    frames, x = [], 0.0
+    for t in range(400):
+        if 150 <= t < 210:                                  # against the wall: shakes, never travels
+            dx, gain = rng.uniform(-2, 2), 1 + rng.normal(0, 0.02)
+            view = world[:, int(x + dx) + 2:int(x + dx) + 66] * gain + rng.normal(0, 2, (64, 64))
+        else:
+            x += 0.5 if 300 <= t < 360 else 2.0
+            view = world[:, int(x):int(x) + 64] + rng.normal(0, 2, (64, 64))
+        frames.append(np.clip(view, 0, 255).astype(np.uint8))
+    return frames
+
+
+def test_a_view_that_shakes_but_does_not_travel_is_stuck_offline_and_live():
+    """Shake, flicker and noise change the view every frame but do not add up over frames: the crash
+    is stuck although its view changes more than a slow creep's, and the creep is not."""
+    from donkey_latref.offline.features import motion_signals
+    frames = _shaking_drive()
+    rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
+    n = len(frames)
+    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    thr = np.full(n, 0.4)
+    typical = driving.driving_progress(progress, thr, ThrottleProfile.learn(thr), 0.1)
+    assert np.nanmedian(progress[160:210]) > 0.2 * typical       # the old test (progress alone) misses it
+    masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
+    stuck = runs(masks["stuck"])
+    assert len(stuck) == 1 and abs(stuck[0][0] - 150) <= 3 and abs(stuck[0][1] - 210) <= 3
+    assert not masks["stuck"][300:360].any()
+    without, _, _, _ = masks_of(progress, repeat, thr)
+    assert not without["stuck"][150:210].any()
+
+    cal = {"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4}, "progress": typical}
+    live = driving.LiveRules(cal, window=20)
+    rules = [live.push(f, 0.4)[0] for f in frames]
+    # trailing: flagged once 20 frames stood; a frame whose shake happens to add up pauses the run
+    assert rules[175:210].count("stuck") >= 30 and "stuck" not in rules[:150] + rules[215:]
