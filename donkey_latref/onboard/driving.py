@@ -16,7 +16,8 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   (a car pushing against a wall: vibration, gain flicker, sensor noise) changes every frame but does
   not travel: shake does not add up over frames, travel does. Where the view changed over
   ``PROGRESS_LAG`` frames by less than ``SHAKE_RATIO`` times its frame-to-frame change (``jitter``,
-  the median over the same frames), its progress counts as none (``travel``). Offline, a stuck run
+  the median over the same frames) and by less than ``SHAKE_SHARE`` of the tub's driving progress,
+  its progress counts as none (``travel``). Offline, a stuck run
   also takes the ``PROGRESS_LAG`` frames before it: the first still progress means the view stood
   since then.
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
@@ -65,6 +66,9 @@ PROGRESS_EPS = 2.0
 #: a view whose change over PROGRESS_LAG frames is less than this many times its change from one
 #: frame to the next shakes rather than travels (driving: 2-4 times; shake and noise: about 1)
 SHAKE_RATIO = 1.5
+#: ... tested only below this share of the driving progress: in a dark, noisy tub sensor noise
+#: brings driving's ratio near 1 too, but its view still changes as much as driving's
+SHAKE_SHARE = 0.5
 
 
 def gray_motion(prev_gray, gray):
@@ -89,17 +93,20 @@ def view_progress(earlier, later):
     return cv2.mean(cv2.absdiff(earlier, later))[0]
 
 
-def shaking(progress, jitter):
+def shaking(progress, jitter, typical):
     """Whether a view changed over ``PROGRESS_LAG`` frames by less than ``SHAKE_RATIO`` times its
-    median change from frame to frame over those frames (``jitter``): False where either is unknown."""
+    median change from frame to frame over those frames (``jitter``) and by less than ``SHAKE_SHARE``
+    of the driving progress ``typical``: False where any is unknown."""
+    p = np.asarray(progress, dtype=np.float64)
     with np.errstate(invalid="ignore"):
-        return np.asarray(progress, dtype=np.float64) < SHAKE_RATIO * np.asarray(jitter, dtype=np.float64)
+        return (p < SHAKE_RATIO * np.asarray(jitter, dtype=np.float64)) & (p < SHAKE_SHARE * typical)
 
 
-def travel(progress, jitter, segments):
+def travel(progress, jitter, segments, typical):
     """``progress`` with the frames whose view shakes rather than travels set to 0. ``jitter``: per
     record the ``view_progress`` to the previous record of its segment (NaN for the first); its
-    median over the ``PROGRESS_LAG`` steps that make up each record's progress is the shake level."""
+    median over the ``PROGRESS_LAG`` steps that make up each record's progress is the shake level;
+    ``typical``: the tub's driving progress."""
     import warnings
     out = np.asarray(progress, dtype=np.float64).copy()
     level = np.full(len(out), np.nan)
@@ -111,7 +118,7 @@ def travel(progress, jitter, segments):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN windows stay NaN
             level[seg] = np.nanmedian(np.stack([padded[k:k + j.size] for k in range(PROGRESS_LAG)]), axis=0)
-    out[shaking(out, level)] = 0.0
+    out[shaking(out, level, typical)] = 0.0
     return out
 
 
@@ -255,7 +262,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     # frame i repeats frame i-1: the run of repeats plus the frame they repeat
     frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
     frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
-    moved = progress if jitter is None else travel(progress, jitter, segments)
+    moved = progress if jitter is None else travel(progress, jitter, segments, typical)
     smooth = running_median(moved, 5, segments)
     with np.errstate(invalid="ignore"):
         still = smooth < p["stuck_share"] * typical if np.isfinite(typical) else np.zeros(n, bool)
@@ -342,7 +349,7 @@ class LiveRules(object):
         if len(self._views) == PROGRESS_LAG + 1:
             progress = view_progress(self._views[0], self._views[-1])
             shake = sorted(self._jitter)[PROGRESS_LAG // 2]      # the median of the 5 steps it spans
-            self._progress.append(0.0 if progress < SHAKE_RATIO * shake else progress)
+            self._progress.append(0.0 if bool(shaking(progress, shake, self.typical)) else progress)
             if len(self._progress) > 5:
                 self._progress.pop(0)
         ordered = sorted(self._progress)
