@@ -1,0 +1,70 @@
+"""Shake is not travel: the `stuck` rule with and without the shake test, per SHAKE_RATIO.
+
+    python docs/research/scripts/shake_probe.py OUT/data/*-wallhit* \
+        ccloud_office_wood tlz_vinyl_blacktape cl3m3nt_cups_home yuki_carpet_dark
+
+A source is a ``latref bench detect`` dataset folder (its injected stretches are the truth) or a
+shared tub's name (its labelled events, tests/data/events/). Prints, per source and variant, the
+share of each injected stretch and of each labelled event that ``stuck`` flags, and the stuck runs
+on clean frames (no injected stretch, more than 10 frames from a labelled event). Also the
+5-frame / 1-frame change ratio of the view over clean forward driving (percentiles 0.5, 1, 5, 50)
+and inside each stretch (median). Uses ``detection_probes.Source`` (frame caches under --workdir).
+"""
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from detection_probes import Source  # noqa: E402
+
+
+def main(argv=None):
+    from donkey_latref.offline.features import motion_signals
+    from donkey_latref.offline.tubs import segments
+    from donkey_latref.onboard import driving
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("sources", nargs="+")
+    ap.add_argument("--workdir", default="runs/probes")
+    ap.add_argument("--ratios", default="0,1.25,1.5,2", help="SHAKE_RATIO values (0: no shake test)")
+    args = ap.parse_args(argv)
+    for arg in args.sources:
+        src = Source(arg, args.workdir)
+        n = len(src.frames)
+        progress, repeat, jitter = motion_signals(src.frames, np.arange(n), src.groups)
+        segs = segments(src.indexes)
+        profile = driving.ThrottleProfile.learn(src.throttle)
+        fwd = profile.forward(src.throttle, 0.1) if profile else np.ones(n, bool)
+        shake = np.full(n, np.nan)        # the median jitter over each progress's 5 steps
+        for g in src.groups:
+            j = np.concatenate([np.full(driving.PROGRESS_LAG - 1, np.nan), jitter[g]])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                shake[g] = np.nanmedian(np.stack([j[k:k + g.stop - g.start] for k in range(driving.PROGRESS_LAG)]), 0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = progress / shake
+        clean = src.clean(margin=0)
+        ok = clean & fwd & np.isfinite(ratio)
+        print("%s: 5-frame / 1-frame change, clean forward driving: %s; stretches %s" % (
+            src.name, np.round(np.percentile(ratio[ok], [0.5, 1, 5, 50]), 2),
+            [round(float(np.nanmedian(ratio[a + 7:b - 5])), 2) for a, b in src.stretches()]))
+        for r in [float(v) for v in args.ratios.split(",")]:
+            driving.SHAKE_RATIO = r
+            masks = driving.rule_masks(progress, repeat, src.throttle, segs, jitter=jitter if r else None)[0]
+            stuck = masks["stuck"]
+            events = []
+            for e in src.events:
+                m = (src.indexes >= e.first) & (src.indexes <= e.last)
+                if e.source == "label" and e.kind != "clean" and m.any():
+                    events.append("%s %d-%d %.2f" % (e.kind, e.first, e.last, stuck[m].mean()))
+            print("  ratio %-4g stretches %s clean stuck runs %s%s" % (
+                r, [round(float(stuck[a:b].mean()), 2) for a, b in src.stretches()],
+                [(int(src.indexes[a]), b - a) for a, b in driving.runs(stuck) if clean[a:b].all()],
+                ("\n    events: " + "; ".join(events)) if events else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
