@@ -4,7 +4,9 @@ One run, same frames, same model, one thread each, in alternating blocks of
 50 frames so both see the same load on a shared machine while each keeps its
 weights in cache as a car loop would. Each timing covers what the
 car does per frame: resize + normalise (the frame contract) + inference +
-PCC + the trailing-median decision; wall-clock time, and beside it the CPU
+PCC + image signals + physical rules + the trailing-median decision; the
+torch side is the very same part with its onnxruntime runner swapped for
+torch eager. Wall-clock time, and beside it the CPU
 time of the calling thread (what the work costs when other processes share
 the cores). A second pass of its own times the same part deciding on
 the PCC alone (``decision="pcc"``: resize + normalise +
@@ -144,13 +146,15 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         onnx_path = export_detector(det, Path(tmp) / "detector.onnx")
         camera = (frames[0].shape[1], frames[0].shape[0], 3)
-        part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera)
-        torch_run = torch_frame_fn(det, part)
+        def make_part(path=onnx_path, **kw):
+            return AnomalyDetector(str(path), threads=1, camera_size=camera, **kw)
+        part = make_part()
+        torch_run = torch_frame_fn(det, make_part)
         # resize + normalise + inference + PCC: the same part deciding on the PCC alone
-        pcc_part = AnomalyDetector(str(onnx_path), threads=1, camera_size=camera, decision="pcc")
-        torch_pcc_run = torch_frame_fn(det, pcc_part)
+        pcc_part = make_part(decision="pcc")
+        torch_pcc_run = torch_frame_fn(det, lambda: make_part(decision="pcc"))
         int8_path = export_detector(det, Path(tmp) / "detector-int8.onnx", int8=True)
-        part8 = AnomalyDetector(str(int8_path), threads=1, camera_size=camera)
+        part8 = make_part(int8_path)
         comparisons = {"default": (part.run, torch_run), "pcc": (pcc_part.run, torch_pcc_run),
                        "int8": (part8.run, torch_run)}
         timings = {k: (Timings(), Timings()) for k in comparisons}

@@ -33,29 +33,32 @@ def quick_detector(frames, epochs=2, detector=None):
     return det.fit(np.stack([det.contract.resize(f) for f in frames]), progress=False)
 
 
-def torch_frame_fn(det, part):
-    """The same per-frame work as AnomalyDetector.run (same decision), with torch eager doing inference + PCC."""
-    import torch
-    from donkey_latref.offline.model import batch_pcc
-    from donkey_latref.onboard.detector import LiveDecision
-    from donkey_latref.onboard.image_signals import FrameSignals
-    model = det.model_.eval()
-    contract = det.contract
-    decision = LiveDecision(part.window, signal=part.signal, threshold=part.threshold,
-                            calibration=part.calibration, min_frames=part.min_frames)
-    signals = FrameSignals(static_baseline=det.static_baseline_, static_window=det.decision_config.static_window,
-                           spots_window=det.decision_config.spots_window, spots_baseline=det.spots_baseline_)
+class _TorchRunner(object):
+    """Stands in for a part's ``OnnxRunner``: the same frame checks, torch eager for inference + PCC."""
 
-    def run(frame):
-        small, x = contract.prepare(frame)
+    def __init__(self, runner, model):
+        self._runner, self._model = runner, model
+
+    def check_frame(self, image):
+        return self._runner.check_frame(image)
+
+    def run(self, x, names):
+        import torch
+        from donkey_latref.offline.model import batch_pcc
         with torch.inference_mode():
             t = torch.from_numpy(x)
-            rec, _ = model(t)
-            pcc = float(batch_pcc(t, rec)[0])
-        values = signals(small) if decision.image_signals else {}
-        values["pcc"] = pcc
-        return pcc, decision.push(values)
-    return run
+            rec, _ = self._model(t)
+            return [np.asarray([float(batch_pcc(t, rec)[0])], np.float32)]
+
+
+def torch_frame_fn(det, make_part):
+    """The car's part with torch eager in place of onnxruntime: ``make_part()`` builds a fresh
+    ``AnomalyDetector`` (its own decision, image signals and physical rules), whose runner is then
+    swapped for ``det``'s torch model. Everything but the inference is the part's own code, so the
+    two differ by the runtime alone. Returns its ``run``."""
+    part = make_part()
+    part._runner = _TorchRunner(part._runner, det.model_.eval())
+    return part.run
 
 
 def percentile(values, q):
