@@ -349,7 +349,9 @@ class LiveRules(object):
         if len(self._views) == PROGRESS_LAG + 1:
             progress = view_progress(self._views[0], self._views[-1])
             shake = sorted(self._jitter)[PROGRESS_LAG // 2]      # the median of the 5 steps it spans
-            self._progress.append(0.0 if bool(shaking(progress, shake, self.typical)) else progress)
+            # ``shaking`` in plain floats: its numpy form costs 30 us a frame, the test itself 1
+            shakes = progress < SHAKE_RATIO * shake and progress < SHAKE_SHARE * self.typical
+            self._progress.append(0.0 if shakes else progress)
             if len(self._progress) > 5:
                 self._progress.pop(0)
         ordered = sorted(self._progress)

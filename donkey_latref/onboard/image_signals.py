@@ -67,9 +67,11 @@ def uses_static_maps(names):
 
 
 def _gray_and_laplacian(small_u8):
+    """(uint8 gray frame, float32 Laplacian). The Laplacian of the float32 copy: the same integers
+    (exact in float32), cv2's uint8 -> float32 path takes 2-3 times as long."""
     import cv2
     gray = cv2.cvtColor(np.asarray(small_u8), cv2.COLOR_RGB2GRAY)
-    return gray, cv2.Laplacian(gray, cv2.CV_32F)
+    return gray, cv2.Laplacian(gray.astype(np.float32), cv2.CV_32F)
 
 
 def sharpness_of(laplacian):
