@@ -112,12 +112,14 @@ def travel(progress, jitter, segments, typical):
     level = np.full(len(out), np.nan)
     for seg in segments:
         j = np.asarray(jitter[seg], dtype=np.float64)
-        if j.size == 0:
+        known = np.flatnonzero(np.isfinite(j))       # an unreadable record is no step: the car never sees it
+        if known.size == 0:
             continue
-        padded = np.concatenate([np.full(PROGRESS_LAG - 1, np.nan), j])
+        padded = np.concatenate([np.full(PROGRESS_LAG - 1, np.nan), j[known]])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN windows stay NaN
-            level[seg] = np.nanmedian(np.stack([padded[k:k + j.size] for k in range(PROGRESS_LAG)]), axis=0)
+            level[seg.start + known] = np.nanmedian(
+                np.stack([padded[k:k + known.size] for k in range(PROGRESS_LAG)]), axis=0)
     out[shaking(out, level, typical)] = 0.0
     return out
 
@@ -276,9 +278,11 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     stuck = _long_runs(close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments), p["stuck_frames"],
                        segments)
     masks = {"frozen": frozen,
-             "stuck": _back_dated(stuck, PROGRESS_LAG, segments) & ~frozen,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
+    # the frames before a stuck run's first still progress stood too, unless another rule names them
+    earlier = _back_dated(stuck, PROGRESS_LAG, segments) & ~(frozen | masks["reversing"] | masks["not_driving"])
+    masks["stuck"] = stuck | earlier
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical)
     for rule in active:

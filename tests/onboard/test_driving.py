@@ -179,3 +179,20 @@ def test_a_view_that_shakes_but_does_not_travel_is_stuck_offline_and_live():
     rules = [live.push(f, 0.4)[0] for f in frames]
     # trailing: flagged once 20 frames stood; a frame whose shake happens to add up pauses the run
     assert rules[175:210].count("stuck") >= 20 and "stuck" not in rules[:150] + rules[215:]
+
+
+def test_an_unreadable_frame_is_no_step_of_the_shake_level():
+    """Offline the records of a tub include unreadable frames (NaN); the car never sees them. The
+    shake level of each progress is the median of the last 5 *readable* frame-to-frame changes on
+    both sides, so one hole changes no frame's verdict."""
+    n, hole, typical = 60, 30, 100.0
+    jitter = np.linspace(3.0, 1.0, n)                 # falling: a window that took the hole in would differ
+    level = np.array([np.median(jitter[max(0, i - 4):i + 1]) for i in range(n)])
+    progress = driving.SHAKE_RATIO * level - 0.01     # just shaking, everywhere
+    progress[:driving.PROGRESS_LAG] = np.nan
+    want = driving.travel(progress, jitter, [slice(0, n)], typical)
+    assert np.all(want[driving.PROGRESS_LAG:] == 0.0)
+    spread = [np.insert(a, hole, np.nan) for a in (progress, jitter)]
+    got = driving.travel(spread[0], spread[1], [slice(0, n + 1)], typical)
+    np.testing.assert_array_equal(np.delete(got, hole), want)
+    assert np.isnan(got[hole])
