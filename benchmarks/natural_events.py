@@ -40,7 +40,8 @@ def signals_of(tub, out, steps, seed):
     cache = out / ("signals_%s.npz" % tub.name)
     if cache.is_file():
         z = dict(np.load(cache, allow_pickle=False))
-        return z, json.loads(str(z.pop("meta")))
+        if "jitter" in z:                 # a cache from before the shake test is refitted
+            return z, json.loads(str(z.pop("meta")))
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
@@ -93,7 +94,7 @@ def decide(z, extra, cfg, rules=True):
     for name in cfg.image_signals:
         raw[name] = extra[name] if name in extra else z["raw_" + name]
     actions = {"progress": z["progress"], "repeat": z["repeat"], "throttle": z["throttle"],
-               "jitter": z.get("jitter")} if rules else None
+               "jitter": z["jitter"]} if rules else None
     return decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"]
 
 

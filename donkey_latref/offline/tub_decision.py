@@ -38,7 +38,7 @@ class TubResult:
     raw: dict = None                  # fused signal: the raw per-frame image signals {name: values}
     decided_by: np.ndarray = None     # fused signal: which signal (e.g. "static", "pcc@20") decided each frame
     rules: dict = None                # fused signal: the physical rules' masks, throttle profile, driving progress
-    actions: dict = None              # fused signal: the rules' inputs per live record (progress, repeat, throttle)
+    actions: dict = None              # fused signal: the rules' inputs per live record (progress, repeat, jitter, throttle)
     summary: dict = field(default_factory=dict)
 
     @property

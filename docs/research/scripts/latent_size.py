@@ -46,8 +46,11 @@ def latency(frames, block=50, warmup=50):
         path = str(export_detector(fitted, Path(tmp) / ("latent%d.onnx" % latent)))
         part = AnomalyDetector(path, threads=1, camera_size=camera)
         pcc_part = AnomalyDetector(path, threads=1, camera_size=camera, decision="pcc")
-        runs[latent] = {"part": part.run, "torch": ol.torch_frame_fn(fitted, part),
-                        "pcc part": pcc_part.run, "pcc torch": ol.torch_frame_fn(fitted, pcc_part)}
+        runs[latent] = {"part": part.run,
+                        "torch": ol.torch_frame_fn(fitted, lambda: AnomalyDetector(path, threads=1, camera_size=camera)),
+                        "pcc part": pcc_part.run,
+                        "pcc torch": ol.torch_frame_fn(fitted, lambda: AnomalyDetector(path, threads=1, camera_size=camera,
+                                                                                      decision="pcc"))}
     order = [(latent, r) for latent in LATENTS for r in RUNNERS]
     got = ol.alternating_times([runs[latent][r] for latent, r in order], frames, warmup=warmup, block=block)
     medians = dict(zip(order, (t.median_ms() for t in got)))
