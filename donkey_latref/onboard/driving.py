@@ -102,17 +102,15 @@ def shaking(progress, jitter, typical):
         return (p < SHAKE_RATIO * np.asarray(jitter, dtype=np.float64)) & (p < SHAKE_SHARE * typical)
 
 
-def travel(progress, jitter, segments, typical):
-    """``progress`` with the frames whose view shakes rather than travels set to 0. ``jitter``: per
-    record the ``view_progress`` to the previous record of its segment (NaN for the first); its
-    median over the ``PROGRESS_LAG`` steps that make up each record's progress is the shake level;
-    ``typical``: the tub's driving progress."""
+def shake_level(jitter, segments):
+    """Per record the median of the last ``PROGRESS_LAG`` readable frame-to-frame changes of its
+    segment (``jitter``: ``view_progress`` to the previous record, NaN for the first and for an
+    unreadable record, which is no step: the car never sees it) - the steps its progress spans."""
     import warnings
-    out = np.asarray(progress, dtype=np.float64).copy()
-    level = np.full(len(out), np.nan)
+    level = np.full(len(jitter), np.nan)
     for seg in segments:
         j = np.asarray(jitter[seg], dtype=np.float64)
-        known = np.flatnonzero(np.isfinite(j))       # an unreadable record is no step: the car never sees it
+        known = np.flatnonzero(np.isfinite(j))
         if known.size == 0:
             continue
         padded = np.concatenate([np.full(PROGRESS_LAG - 1, np.nan), j[known]])
@@ -120,7 +118,14 @@ def travel(progress, jitter, segments, typical):
             warnings.simplefilter("ignore", RuntimeWarning)     # all-NaN windows stay NaN
             level[seg.start + known] = np.nanmedian(
                 np.stack([padded[k:k + known.size] for k in range(PROGRESS_LAG)]), axis=0)
-    out[shaking(out, level, typical)] = 0.0
+    return level
+
+
+def travel(progress, jitter, segments, typical):
+    """``progress`` with the frames whose view shakes rather than travels set to 0 (``shaking``
+    against ``shake_level``); ``typical``: the tub's driving progress."""
+    out = np.asarray(progress, dtype=np.float64).copy()
+    out[shaking(out, shake_level(jitter, segments), typical)] = 0.0
     return out
 
 

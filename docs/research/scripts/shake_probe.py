@@ -12,7 +12,6 @@ and inside each stretch (median). Uses ``detection_probes.Source`` (frame caches
 """
 import argparse
 import sys
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -37,12 +36,7 @@ def main(argv=None):
         segs = segments(src.indexes)
         profile = driving.ThrottleProfile.learn(src.throttle)
         fwd = profile.forward(src.throttle, 0.1) if profile else np.ones(n, bool)
-        shake = np.full(n, np.nan)        # the median jitter over each progress's 5 steps
-        for g in src.groups:
-            j = np.concatenate([np.full(driving.PROGRESS_LAG - 1, np.nan), jitter[g]])
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                shake[g] = np.nanmedian(np.stack([j[k:k + g.stop - g.start] for k in range(driving.PROGRESS_LAG)]), 0)
+        shake = driving.shake_level(jitter, src.groups)      # the median jitter over each progress's 5 steps
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = progress / shake
         clean = src.clean(margin=0)
