@@ -32,3 +32,30 @@ def test_meeting_the_targets_needs_both_the_median_and_the_ratio():
     assert not bench.meets_targets(1.0001, 2.1)
     assert not bench.meets_targets(0.9, 1.7)       # fast enough, but under 2x torch
     assert not bench.meets_targets(1.1, 3.0)       # 2x torch, but over 1.0 ms
+
+
+@needs_shared
+def test_the_torch_side_is_the_car_part_itself_with_torch_for_onnxruntime(tmp_path):
+    """The comparison is fair only if the torch side does all the part does: the same image signals,
+    the same physical rules, the same decision. On real frames with a frozen stretch, both give the
+    same tag and name the same rule on every frame."""
+    import numpy as np
+    from donkey_latref.evaluation.part_latency import load_frames, quick_detector, torch_frame_fn
+    from donkey_latref.offline.export import export_detector
+    from donkey_latref.onboard.detector import AnomalyDetector
+    from shared_tubs import OFFICE
+    frames = load_frames(OFFICE, 160)[0]
+    det = quick_detector(frames[:120], epochs=1)
+    path = export_detector(det, tmp_path / "detector.onnx")
+    part = AnomalyDetector(str(path), threads=1)
+    torch_run = torch_frame_fn(det, lambda: AnomalyDetector(str(path), threads=1))
+    twin = torch_run.__self__
+    assert twin is not part and twin._rules is not None and twin._signals is not None
+    stream = frames[:100] + [frames[100]] * 12 + frames[101:]       # the camera sends one image 12 more times
+    rules = []
+    for frame in stream:
+        (pcc, tag), (tpcc, ttag) = part.run(frame), torch_run(frame)
+        assert tag == ttag and abs(pcc - tpcc) < 1e-4
+        assert part.last_rule == twin.last_rule
+        rules.append(part.last_rule)
+    assert "frozen" in rules[100:113] and "frozen" not in rules[:100]
