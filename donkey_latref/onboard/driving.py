@@ -19,7 +19,10 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   the median over the same frames) and by less than ``SHAKE_SHARE`` of the tub's driving progress,
   its progress counts as none (``travel``). Offline, a stuck run
   also takes the ``PROGRESS_LAG`` frames before it: the first still progress means the view stood
-  since then.
+  since then. And a crash begins with an impact and ends when the car gets away: offline, a stuck
+  run reaches back to the largest jump of the view (frame to frame) in the ``stuck_frames // 2``
+  frames before it and on to the largest in as many after it, where that jump is more than
+  ``IMPACT_RATIO`` times the tub's frame-to-frame change while driving (``to_impacts``).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -69,6 +72,9 @@ SHAKE_RATIO = 1.5
 #: ... tested only below this share of the driving progress: in a dark, noisy tub sensor noise
 #: brings driving's ratio near 1 too, but its view still changes as much as driving's
 SHAKE_SHARE = 0.5
+#: a jump of the view from one frame to the next larger than this many times the tub's typical one
+#: while driving is an impact (a crash's start, or its end: the car pulled back or out)
+IMPACT_RATIO = 3.0
 
 
 def gray_motion(prev_gray, gray):
@@ -187,6 +193,31 @@ def _back_dated(mask, frames, segments):
     return out
 
 
+def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
+    """``mask`` with each run reaching back to the largest view jump (``jitter``) of the ``reach``
+    frames before it and on to the frame before the largest of the ``reach`` frames after it, where
+    that jump is more than ``IMPACT_RATIO`` x ``typical_jitter`` and no ``blocked`` frame lies between
+    (another rule names those). Offline only: the car cannot flag frames it has already passed."""
+    out = np.asarray(mask, dtype=bool).copy()
+    if not (np.isfinite(typical_jitter) and typical_jitter > 0):
+        return out
+    with np.errstate(invalid="ignore"):
+        jump = np.nan_to_num(np.asarray(jitter, dtype=np.float64) / typical_jitter, nan=0.0)
+    for seg in segments:
+        part, j, bl = out[seg], jump[seg], np.asarray(blocked[seg], dtype=bool)
+        for a, b in runs(np.asarray(mask[seg], dtype=bool)):
+            lo = max(0, a - reach)
+            if a > lo and j[lo:a].max() > IMPACT_RATIO:
+                k = lo + int(np.argmax(j[lo:a]))              # the impact itself is the crash's first frame
+                if not bl[k:a].any():
+                    part[k:a] = True
+            if b < len(part) and j[b:b + reach].max() > IMPACT_RATIO:
+                k = b + int(np.argmax(j[b:b + reach]))        # the jump out: its frame is the first after
+                if not bl[b:k].any():
+                    part[b:k] = True
+    return out
+
+
 def close_gaps(mask, gap, segments):
     """``mask`` with its False gaps of fewer than ``gap`` frames between two True runs filled, per
     segment (a person walking past a stuck car moves its view for a moment)."""
@@ -286,8 +317,13 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     # the frames before a stuck run's first still progress stood too, unless another rule names them
-    earlier = _back_dated(stuck, PROGRESS_LAG, segments) & ~(frozen | masks["reversing"] | masks["not_driving"])
-    masks["stuck"] = stuck | earlier
+    others = frozen | masks["reversing"] | masks["not_driving"]
+    stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others
+    if jitter is not None:
+        # the typical frame-to-frame change while driving: driving_progress of the jitter
+        stuck = to_impacts(stuck, jitter, segments, p["stuck_frames"] // 2,
+                           driving_progress(jitter, thr, profile, p["stop_share"]), others)
+    masks["stuck"] = stuck
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical)
     for rule in active:

@@ -196,3 +196,49 @@ def test_an_unreadable_frame_is_no_step_of_the_shake_level():
     got = driving.travel(spread[0], spread[1], [slice(0, n + 1)], typical)
     np.testing.assert_array_equal(np.delete(got, hole), want)
     assert np.isnan(got[hole])
+
+
+def _crash_drive(seed=4):
+    """A car that drives (2 px a frame), hits a bright wall at frame 150 (it jumps into 60 % of the view
+    of the view and rises over 6 frames), pushes against it shaking until frame 206, backs off as the
+    wall sinks over 8 frames and drives on from frame 214, where the view jumps back to the track."""
+    import cv2
+    rng = np.random.RandomState(seed)
+    world = cv2.GaussianBlur(rng.randint(0, 255, (64, 1200)).astype(np.float32), (0, 0), 8.0) * 10.7 - 1240
+    wall = cv2.GaussianBlur(rng.randint(0, 255, (64, 64)).astype(np.float32), (0, 0), 2.0) * 0.3 + 215
+    rows = np.arange(64, dtype=np.float32)[:, None]
+    frames, x = [], 0.0
+    for t in range(300):
+        if 150 <= t < 214:
+            cover = min(1.0, (t - 149) / 6.0, (214 - t) / 8.0) * 0.35 + 0.6
+            shift = np.float32([[1, 0, rng.normal(0, 1.0)], [0, 1, rng.normal(0, 1.0)]])
+            scene = cv2.warpAffine(world[:, int(x):int(x) + 64], shift, (64, 64), borderMode=cv2.BORDER_REFLECT)
+            alpha = np.clip(rows - 64 * (1 - cover), 0, 1)
+            view = (scene * (1 - alpha) + wall * alpha) * (1 + rng.normal(0, 0.02)) + rng.normal(0, 2, (64, 64))
+        else:
+            x += 2.0
+            view = world[:, int(x):int(x) + 64] + rng.normal(0, 2, (64, 64))
+        frames.append(np.clip(view, 0, 255).astype(np.uint8))
+    return frames
+
+
+def test_a_stuck_run_reaches_the_impact_that_began_it_and_the_jump_that_ended_it(monkeypatch):
+    """Offline, the crash is flagged from the frame the wall jumped into view to the last frame before
+    the view jumped back to the track; the still progress alone misses the ramps at both ends."""
+    from donkey_latref.offline.features import motion_signals
+    frames = _crash_drive()
+    rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
+    n = len(frames)
+    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    thr = np.full(n, 0.4)
+    masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
+    assert runs(masks["stuck"]) == [(150, 214)]
+    monkeypatch.setattr(driving, "IMPACT_RATIO", 1e9)          # no impact is large enough: the old reach
+    without, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
+    (a, b), = runs(without["stuck"])
+    assert a >= 153 and b <= 210
+    # another rule's frames are never taken: a car reversing right after the crash keeps that name
+    monkeypatch.setattr(driving, "IMPACT_RATIO", 3.0)
+    thr[b:b + 6] = -0.4
+    masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
+    assert not masks["stuck"][b:].any() and masks["reversing"][b:b + 6].all()
