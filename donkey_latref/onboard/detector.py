@@ -399,7 +399,8 @@ class AnomalyDetector(object):
                                                                                self.contract.width)))
         try:
             return FrameSignals(static_baseline=baseline, static_window=static_window, static=use_static,
-                                spots="spots" in wanted, spots_window=spots_window, spots_baseline=spots_baseline)
+                                spots="spots" in wanted, spots_window=spots_window, spots_baseline=spots_baseline,
+                                levels=any(n in wanted for n in ("brightness", "warmth", "tint")))
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
 
@@ -497,7 +498,9 @@ class AnomalyDetector(object):
                 throttle = float(throttle) if throttle is not None else None
             except (TypeError, ValueError):
                 throttle = None        # a controller that sends something else: the throttle rules wait
-            rule, judged = self._rules.push(cv2.cvtColor(small, cv2.COLOR_RGB2GRAY), throttle)
+            # the image signals took this frame's gray image already: the rules read the same one
+            gray = self._signals.last_gray if self._signals is not None else cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
+            rule, judged = self._rules.push(gray, throttle)
         self.last_rule = rule
         anomaly = self._decision.push(values, () if judged else STATIC_SIGNALS)
         if rule == "frozen" and anomaly is not None:

@@ -271,14 +271,20 @@ class FrameSignals(object):
         spots_window, spots_baseline: the map the spots are read off and its usual map
             (default: the static signal's own; models fitted before the spots had a window
             of their own).
+        levels: False skips the frame's mean levels (``brightness``, ``warmth`` and ``tint``
+            NaN), for a decision that does not use them: on the car every call costs.
+
+    ``last_gray`` is the last frame's uint8 gray image, for the physical rules to share.
     """
 
     def __init__(self, static_baseline=None, static_window=STATIC_WINDOW, static=True, spots=True,
-                 spots_window=None, spots_baseline=None):
+                 spots_window=None, spots_baseline=None, levels=True):
         self.static = StaticStructure(static_window, baseline=static_baseline, spots_window=spots_window,
                                       spots_baseline=spots_baseline) if static else None
         self.spots = bool(spots)
+        self.levels = bool(levels)
         self.last_ratio_map = None
+        self.last_gray = None
         if self.static is not None and self.spots and self.static.spots_baseline is not None:
             _hessian_operators(self.static.spots_baseline.shape, SPOT_SIGMA)   # at start-up, not mid-drive
 
@@ -291,18 +297,24 @@ class FrameSignals(object):
         """uint8 HxWx3 RGB at model size -> {"sharpness", "brightness", "static", "warmth", "tint", "spots"}."""
         import cv2
         gray, lap = _gray_and_laplacian(small_u8)
+        self.last_gray = gray
         static = spots = float("nan")
         if self.static is not None:
             self.last_ratio_map = self.static.push(lap)
             static, spots = self.static.scores(self.last_ratio_map, self.spots)
-        red, green, blue = cv2.mean(np.asarray(small_u8))[:3]
-        return {"sharpness": sharpness_of(lap), "brightness": float(cv2.mean(gray)[0]), "static": static,
-                "warmth": float(red - blue), "tint": float(green - 0.5 * (red + blue)), "spots": spots}
+        values = {"sharpness": sharpness_of(lap), "static": static, "spots": spots,
+                  "brightness": float("nan"), "warmth": float("nan"), "tint": float("nan")}
+        if self.levels:
+            red, green, blue = cv2.mean(np.asarray(small_u8))[:3]
+            values.update(brightness=float(cv2.mean(gray)[0]), warmth=float(red - blue),
+                          tint=float(green - 0.5 * (red + blue)))
+        return values
 
     def clear(self):
         if self.static is not None:
             self.static.clear()
         self.last_ratio_map = None
+        self.last_gray = None
 
 
 def encode_map(array):

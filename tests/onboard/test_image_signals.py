@@ -106,6 +106,23 @@ def test_frame_signals_spots_need_the_baseline_and_can_be_left_out(real_frames):
     assert np.isnan(FrameSignals()(frames[0])["spots"])            # no baseline: unknown
 
 
+def test_frame_signals_can_leave_the_mean_levels_out_and_keep_the_gray_frame(real_frames):
+    """A decision without brightness or colour does not pay for them; the rest are the same numbers,
+    and the gray frame the rules read is the one the signals were taken of."""
+    frames = _drive(real_frames, 30)
+    baseline = np.median(np.stack(_ratio_maps(frames)), axis=0)
+    full, lean = FrameSignals(static_baseline=baseline), FrameSignals(static_baseline=baseline, levels=False)
+    for f in frames:
+        a, b = full(f), lean(f)
+        assert set(a) == set(b)
+        assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in ("sharpness", "static", "spots"))
+        assert all(np.isnan(b[k]) for k in ("brightness", "warmth", "tint"))
+        assert np.array_equal(lean.last_gray, cv2.cvtColor(f, cv2.COLOR_RGB2GRAY))
+    assert np.isfinite([a["brightness"], a["warmth"], a["tint"], b["spots"]]).all()
+    lean.clear()
+    assert lean.last_gray is None
+
+
 def test_spot_measure_operators_equal_the_cv2_chain(real_frames):
     """The matrix form of pyrDown + Gaussian + Sobel (built once) is that chain, on real maps, any size."""
     from donkey_latref.onboard.image_signals import SPOT_SIGMA, SPOT_SHARE, spot_measure

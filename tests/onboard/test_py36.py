@@ -71,8 +71,12 @@ def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, re
     assert np.allclose([p for p, _ in r["out"][1:]], [p for p, _ in want], atol=1e-5)
     assert [a for _, a in r["out"][1:]] == [a for _, a in want]        # the same live tags
     assert set(r["signals"]) == {"pcc", "sharpness", "brightness", "static", "warmth", "tint", "spots"}
+    used = ("pcc",) + here._decision.image_signals            # the levels it does not judge it skips: NaN
     for name, value in here.last_signals.items():                       # the image signals too
-        assert np.isfinite(value) and r["signals"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
+        if name in used:
+            assert np.isfinite(value) and r["signals"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
+        else:
+            assert np.isnan(value) and np.isnan(r["signals"][name]), name
     assert all(-1 <= v <= 1 for v in r["steer"]) and r["guard"] == [0.0, True] and r["keep"] is True
 
 
