@@ -1,10 +1,11 @@
 """Injected corruptions on the shared real tubs, per kind: the table of docs/results.md.
 
 Reads a finished ``latref bench detect`` run under OUT (method ``latref``, seed 0) and prints two
-markdown tables over its datasets injected into real tubs (not the simulator's, not natural ones): per dataset, the stretches caught, frame recall, precision, false events, the
-false runs and the natural-event frames flagged; then per injected kind, pooled over the datasets:
-frame recall, precision (flags within 10 frames of a labelled natural event left out), stretches
-caught, false events and false frames per 10,000 clean frames.
+markdown tables over its datasets injected into real tubs (not the simulator's nor natural ones):
+per dataset, the stretches caught, frame recall, precision, false events, the false runs and the
+natural-event frames flagged; then per injected kind, pooled over the datasets: frame recall,
+precision (flags within 10 frames of a labelled natural event left out), stretches caught, false
+events and false frames per 10,000 clean frames.
 
     latref bench detect --profile quick --methods latref --seeds 1 --threads 1 --no-figures --out runs/bench
     python benchmarks/injected_targets.py runs/bench
@@ -19,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.evaluation.detect_datasets import EVENT_MARGIN, INJECTED, NATURAL, Dataset, dataset_events
+from donkey_latref.evaluation.detect_datasets import (EVENT_MARGIN, INJECTED, NATURAL, Dataset, dataset_events,
+                                                      split_name)
 from donkey_latref.events import evaluate
 
 
@@ -30,7 +32,7 @@ def summary(out):
         c = json.load(open(f))
         name, kind = c["dataset"], c["kind"]
         meta = json.load(open(out / "data" / name / "dataset.json"))
-        if kind not in INJECTED or not Path(str(meta.get("source", ""))).is_absolute():
+        if kind not in INJECTED or split_name(name)[0] == "sim":
             continue              # the natural-events and simulator datasets a profile may hold beside them
         truth = np.asarray(meta["truth"], bool)
         ds = Dataset(name, kind, out / "data" / name / "tub", truth, meta)

@@ -21,8 +21,9 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   also takes the ``PROGRESS_LAG`` frames before it: the first still progress means the view stood
   since then. And a crash begins with an impact and ends when the car gets away: offline, a stuck
   run reaches back to the largest jump of the view (frame to frame) in the ``stuck_frames // 2``
-  frames before it and on to the largest in as many after it, where that jump is more than
-  ``IMPACT_RATIO`` times the tub's frame-to-frame change while driving (``to_impacts``).
+  frames before it and on to the frame before the largest in as many after it (that frame is back
+  on the track), where that jump is more than ``IMPACT_RATIO`` times the tub's frame-to-frame change
+  while driving (``to_impacts``).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -197,7 +198,10 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     """``mask`` with each run reaching back to the largest view jump (``jitter``) of the ``reach``
     frames before it and on to the frame before the largest of the ``reach`` frames after it, where
     that jump is more than ``IMPACT_RATIO`` x ``typical_jitter`` and no ``blocked`` frame lies between
-    (another rule names those). Offline only: the car cannot flag frames it has already passed."""
+    (another rule names those). A reach stops at the neighbouring run: a jump inside another stuck
+    run is neither its impact nor its getaway. ``typical_jitter``: the tub's frame-to-frame change
+    while driven forward (over all frames in a tub without throttle). Offline only: the car cannot
+    flag frames it has already passed."""
     out = np.asarray(mask, dtype=bool).copy()
     if not (np.isfinite(typical_jitter) and typical_jitter > 0):
         return out
@@ -205,14 +209,16 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
         jump = np.nan_to_num(np.asarray(jitter, dtype=np.float64) / typical_jitter, nan=0.0)
     for seg in segments:
         part, j, bl = out[seg], jump[seg], np.asarray(blocked[seg], dtype=bool)
-        for a, b in runs(np.asarray(mask[seg], dtype=bool)):
-            lo = max(0, a - reach)
+        spans = runs(np.asarray(mask[seg], dtype=bool))
+        for i, (a, b) in enumerate(spans):
+            lo = max(0, a - reach, spans[i - 1][1] if i else 0)
             if a > lo and j[lo:a].max() > IMPACT_RATIO:
                 k = lo + int(np.argmax(j[lo:a]))              # the impact itself is the crash's first frame
                 if not bl[k:a].any():
                     part[k:a] = True
-            if b < len(part) and j[b:b + reach].max() > IMPACT_RATIO:
-                k = b + int(np.argmax(j[b:b + reach]))        # the jump out: its frame is the first after
+            hi = min(len(part), b + reach, spans[i + 1][0] if i + 1 < len(spans) else len(part))
+            if hi > b and j[b:hi].max() > IMPACT_RATIO:
+                k = b + int(np.argmax(j[b:hi]))               # the jump out: its frame is the first after
                 if not bl[b:k].any():
                     part[b:k] = True
     return out
@@ -320,7 +326,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     others = frozen | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others
     if jitter is not None:
-        # the typical frame-to-frame change while driving: driving_progress of the jitter
+        # the crash's impact and getaway, judged against how much driving changes the view per frame
         stuck = to_impacts(stuck, jitter, segments, p["stuck_frames"] // 2,
                            driving_progress(jitter, thr, profile, p["stop_share"]), others)
     masks["stuck"] = stuck

@@ -200,8 +200,8 @@ def test_an_unreadable_frame_is_no_step_of_the_shake_level():
 
 def _crash_drive(seed=4):
     """A car that drives (2 px a frame), hits a bright wall at frame 150 (it jumps into 60 % of the view
-    of the view and rises over 6 frames), pushes against it shaking until frame 206, backs off as the
-    wall sinks over 8 frames and drives on from frame 214, where the view jumps back to the track."""
+    and rises over 6 frames), pushes against it until frame 206, backs off as the wall sinks over 8
+    frames (shaking all along) and drives on from frame 214, where the view jumps back to the track."""
     import cv2
     rng = np.random.RandomState(seed)
     world = cv2.GaussianBlur(rng.randint(0, 255, (64, 1200)).astype(np.float32), (0, 0), 8.0) * 10.7 - 1240
@@ -233,12 +233,34 @@ def test_a_stuck_run_reaches_the_impact_that_began_it_and_the_jump_that_ended_it
     thr = np.full(n, 0.4)
     masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
     assert runs(masks["stuck"]) == [(150, 214)]
-    monkeypatch.setattr(driving, "IMPACT_RATIO", 1e9)          # no impact is large enough: the old reach
-    without, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
+    with monkeypatch.context() as m:
+        m.setattr(driving, "IMPACT_RATIO", 1e9)                 # no impact is large enough: the old reach
+        without, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
     (a, b), = runs(without["stuck"])
     assert a >= 153 and b <= 210
     # another rule's frames are never taken: a car reversing right after the crash keeps that name
-    monkeypatch.setattr(driving, "IMPACT_RATIO", 3.0)
     thr[b:b + 6] = -0.4
     masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
     assert not masks["stuck"][b:].any() and masks["reversing"][b:b + 6].all()
+
+
+def test_a_reach_never_joins_two_stuck_runs_nor_crosses_another_rule():
+    """A jump inside the next stuck run is not this run's getaway, nor a jump inside the previous
+    run its impact; a reversing frame between a run and its impact keeps the run where it was."""
+    mask = np.zeros(100, bool)
+    mask[20:40] = mask[45:70] = True
+    jitter = np.ones(100)
+    jitter[47] = 10.0                                           # inside the second run
+    jitter[37] = 10.0                                           # inside the first
+    none = np.zeros(100, bool)
+    out = driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none)
+    assert runs(out) == [(20, 40), (45, 70)]
+    jitter[42] = 10.0                                           # between them: the first's getaway, the second's impact
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none)) == [(20, 70)]
+    jitter = np.ones(100)
+    jitter[12] = 10.0                                           # an impact 8 frames before the first run
+    blocked = none.copy()
+    blocked[15] = True
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (12, 40)
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, blocked))[0] == (20, 40)
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 15), slice(15, 100)], 10, 1.0, none))[0] == (20, 40)

@@ -40,14 +40,15 @@ def main(argv=None):
         progress, repeat, jitter = motion_signals(src.frames, np.arange(n), src.groups)
         segs = segments(src.indexes)
         profile = driving.ThrottleProfile.learn(src.throttle)
-        typical = driving.driving_progress(jitter, src.throttle, profile, 0.1)
+        typical = driving.driving_progress(jitter, src.throttle, profile, driving.DEFAULTS["stop_share"])
+        half = driving.DEFAULTS["stuck_frames"] // 2           # the shipped reach
         jump = jitter / typical
         clean = src.clean(margin=0)
         driving.IMPACT_RATIO = 1e9
         bare = driving.rule_masks(progress, repeat, src.throttle, segs, jitter=jitter)[0]["stuck"]
         print("%s: clean jump p99 %.1f, p99.9 %.1f" % ((src.name,) + tuple(np.nanpercentile(jump[clean], [99, 99.9]))))
         for a, b in driving.runs(bare):
-            pre, post = np.nan_to_num(jump[max(0, a - 10):a]), np.nan_to_num(jump[b:b + 10])
+            pre, post = np.nan_to_num(jump[max(0, a - half):a]), np.nan_to_num(jump[b:b + half])
             hit = [(s, e) for s, e in src.stretches() if s <= b and e >= a]
             print("  stuck %d-%d, stretch %s: largest jump before %.1f at %d, after %.1f at %d" % (
                 a, b, hit or "-", pre.max() if pre.size else 0, a - pre.size + int(np.argmax(pre)) if pre.size else a,
