@@ -198,18 +198,18 @@ def _excess(ratio_map, baseline):
 
 
 def _smoothed_derivatives(n, sigma):
-    """(3, (n + 1) // 2, n) operators along one axis: pyrDown, Gaussian(sigma / 2), then Sobel's 3-tap
-    smoothing [1, 2, 1], first and second derivative - each column the response to one unit pixel,
-    read off the same cv2 calls (reflect-101 borders), so ``A @ x`` is that chain applied to ``x``."""
+    """(3, n, n) operators along one axis of the half-size map: Gaussian(sigma / 2), then Sobel's
+    3-tap smoothing [1, 2, 1], first and second derivative - each column the response to one unit
+    pixel, read off the same cv2 calls (reflect-101 borders), so ``A @ x`` is that chain applied to ``x``."""
     import cv2
     kernels = [np.array([[1.0], [2.0], [1.0]], np.float32)] + [
         cv2.getDerivKernels(d, 0, 3, ktype=cv2.CV_32F)[0] for d in (1, 2)]
     one = np.ones((1, 1), np.float32)
-    out = np.zeros((3, (n + 1) // 2, n), np.float32)      # pyrDown rounds up
+    out = np.zeros((3, n, n), np.float32)
     for j in range(n):
         impulse = np.zeros((8, n), np.float32)
         impulse[:, j] = 1.0                              # every row the unit pixel j: rows stay equal
-        smooth = cv2.GaussianBlur(cv2.pyrDown(impulse), (0, 0), 0.5 * sigma)
+        smooth = cv2.GaussianBlur(impulse, (0, 0), 0.5 * sigma)
         for d, k in enumerate(kernels):
             out[d, :, j] = cv2.sepFilter2D(smooth, cv2.CV_32F, k, one, borderType=cv2.BORDER_REFLECT_101)[0]
     return out
@@ -219,10 +219,11 @@ _HESSIAN_OPERATORS = {}
 
 
 def _hessian_operators(shape, sigma):
-    """(rows, cols): hxx, hyy, 2 hxy of the half-size smoothed map = cols[i] applied to rows[i] @ map."""
+    """(rows, cols) for a map of ``shape``: hxx, hyy, 2 hxy of its smoothed half-size map (pyrDown
+    rounds up) = cols[i] applied to rows[i] @ half."""
     key = (tuple(shape), float(sigma))
     if key not in _HESSIAN_OPERATORS:
-        y, x = _smoothed_derivatives(shape[0], sigma), _smoothed_derivatives(shape[1], sigma)
+        y, x = _smoothed_derivatives((shape[0] + 1) // 2, sigma), _smoothed_derivatives((shape[1] + 1) // 2, sigma)
         rows = np.ascontiguousarray(np.concatenate([y[0], y[2], y[1]]))          # y: smooth, d2, d1
         cols = np.stack([x[2].T, x[0].T, 2.0 * x[1].T]).astype(np.float32)       # x: d2, smooth, 2 d1
         rows.setflags(write=False)
@@ -236,15 +237,16 @@ def spot_measure(excess, sigma=SPOT_SIGMA, share=SPOT_SHARE):
     smoothed ``excess`` map: large where the map has round peaks, about 0 along lines.
 
     The Hessian is that of the half-size map (pyrDown, then a Gaussian of sigma / 2: the same
-    scale at a quarter of the pixels) by 3x3 Sobel derivatives; all of it is linear and
-    separable, so it is two matrix products with operators built once from those cv2 calls
-    (equal to them within 1e-6). Few calls, because on the car each runs with the caches the
-    inference has just flushed: 100 us a frame there instead of 165. Twice minus the larger
-    eigenvalue is -(hxx + hyy) - |(hxx - hyy, 2 hxy)|."""
+    scale at a quarter of the pixels) by 3x3 Sobel derivatives. After cv2's pyrDown the rest is
+    linear and separable: two matrix products with operators built once from those cv2 calls
+    (equal to them within 1e-6), at half size. Few calls, because on the car each runs with the
+    caches the inference has just flushed. Twice minus the larger eigenvalue is
+    -(hxx + hyy) - |(hxx - hyy, 2 hxy)|."""
     import cv2
     e = np.asarray(excess, np.float32)
     rows, cols = _hessian_operators(e.shape, sigma)
-    h = np.matmul((rows @ e).reshape(3, (e.shape[0] + 1) // 2, e.shape[1]), cols)
+    half = cv2.pyrDown(e)
+    h = np.matmul((rows @ half).reshape(3, half.shape[0], half.shape[1]), cols)
     spread = cv2.magnitude(h[0] - h[1], h[2])
     blob = h[0] + h[1]
     blob += spread                               # 2 x the larger eigenvalue: < 0 at round peaks only
