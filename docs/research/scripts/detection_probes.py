@@ -69,6 +69,15 @@ class Source(object):
         from donkey_latref.onboard.driving import runs
         return runs(self.truth)
 
+    def motion(self):
+        """The physical rules' inputs as the decision computes them: (progress, repeat, jitter),
+        the gap-free segments and the throttle profile (None without one)."""
+        from donkey_latref.offline.features import motion_signals
+        from donkey_latref.offline.tubs import segments
+        from donkey_latref.onboard.driving import ThrottleProfile
+        progress, repeat, jitter = motion_signals(self.frames, np.arange(len(self.frames)), self.groups)
+        return progress, repeat, jitter, segments(self.indexes), ThrottleProfile.learn(self.throttle)
+
 
 def _gray(frame):
     import cv2

@@ -22,8 +22,6 @@ from detection_probes import Source  # noqa: E402
 
 
 def main(argv=None):
-    from donkey_latref.offline.features import motion_signals
-    from donkey_latref.offline.tubs import segments
     from donkey_latref.onboard import driving
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("sources", nargs="+")
@@ -36,10 +34,7 @@ def main(argv=None):
     totals = {g: [0, 0, 0] for g in grid}
     for arg in args.sources:
         src = Source(arg, args.workdir)
-        n = len(src.frames)
-        progress, repeat, jitter = motion_signals(src.frames, np.arange(n), src.groups)
-        segs = segments(src.indexes)
-        profile = driving.ThrottleProfile.learn(src.throttle)
+        progress, repeat, jitter, segs, profile = src.motion()
         typical = driving.driving_progress(jitter, src.throttle, profile, driving.DEFAULTS["stop_share"])
         half = driving.DEFAULTS["stuck_frames"] // 2           # the shipped reach
         jump = jitter / typical

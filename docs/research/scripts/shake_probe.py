@@ -21,8 +21,6 @@ from detection_probes import Source  # noqa: E402
 
 
 def main(argv=None):
-    from donkey_latref.offline.features import motion_signals
-    from donkey_latref.offline.tubs import segments
     from donkey_latref.onboard import driving
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("sources", nargs="+")
@@ -32,9 +30,7 @@ def main(argv=None):
     for arg in args.sources:
         src = Source(arg, args.workdir)
         n = len(src.frames)
-        progress, repeat, jitter = motion_signals(src.frames, np.arange(n), src.groups)
-        segs = segments(src.indexes)
-        profile = driving.ThrottleProfile.learn(src.throttle)
+        progress, repeat, jitter, segs, profile = src.motion()
         fwd = profile.forward(src.throttle, 0.1) if profile else np.ones(n, bool)
         shake = driving.shake_level(jitter, src.groups)      # the median jitter over each progress's 5 steps
         with np.errstate(invalid="ignore", divide="ignore"):
