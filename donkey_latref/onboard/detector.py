@@ -39,8 +39,8 @@ import numpy as np
 from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
 from donkey_latref.onboard.driving import LiveRules
-from donkey_latref.onboard.image_signals import (DIRECTIONS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals, decode_map,
-                                                 signed_z, uses_static_maps)
+from donkey_latref.onboard.image_signals import (DIRECTIONS, LEVEL_SIGNALS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals,
+                                                 decode_map, signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
 
 logger = logging.getLogger(__name__)
@@ -400,7 +400,7 @@ class AnomalyDetector(object):
         try:
             return FrameSignals(static_baseline=baseline, static_window=static_window, static=use_static,
                                 spots="spots" in wanted, spots_window=spots_window, spots_baseline=spots_baseline,
-                                levels=any(n in wanted for n in ("brightness", "warmth", "tint")))
+                                levels=any(n in wanted for n in LEVEL_SIGNALS))
         except ValueError as exc:
             raise OnboardModelError("%s: %s" % (model_path, exc))
 

@@ -54,6 +54,8 @@ DIRECTIONS = {"pcc": "low", "sharpness": "low", "brightness": "both", "static": 
 IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint", "spots")
 #: the signals read off the static-structure map: they need its baseline and window
 STATIC_SIGNALS = ("static", "spots")
+#: the frame's mean levels: skipped (NaN) by a decision that judges none of them
+LEVEL_SIGNALS = ("brightness", "warmth", "tint")
 STATIC_WINDOW = 20   # frames (1 s at 20 Hz): long enough for the scene to move, short enough to react
 SPOTS_WINDOW = 10    # frames in the map the spots are read off: drops are round in half a second too
 STATIC_EPS = 2.0     # gray levels per pixel: keeps flat, textureless regions from reading as "still"
@@ -304,8 +306,8 @@ class FrameSignals(object):
         if self.static is not None:
             self.last_ratio_map = self.static.push(lap)
             static, spots = self.static.scores(self.last_ratio_map, self.spots)
-        values = {"sharpness": sharpness_of(lap), "static": static, "spots": spots,
-                  "brightness": float("nan"), "warmth": float("nan"), "tint": float("nan")}
+        values = dict({"sharpness": sharpness_of(lap), "static": static, "spots": spots},
+                      **dict.fromkeys(LEVEL_SIGNALS, float("nan")))
         if self.levels:
             red, green, blue = cv2.mean(np.asarray(small_u8))[:3]
             values.update(brightness=float(cv2.mean(gray)[0]), warmth=float(red - blue),
