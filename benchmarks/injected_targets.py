@@ -36,15 +36,17 @@ def summary(out):
             continue              # the natural-events and simulator datasets a profile may hold beside them
         truth = np.asarray(meta["truth"], bool)
         ds = Dataset(name, kind, out / "data" / name / "tub", truth, meta)
-        n = len(truth)
-        flags = np.zeros(n, np.int8)
-        flags[np.asarray(c["curves"]["latref"]["flagged"], int)] = 1
+        cu = c["curves"]["latref"]
+        indexes = np.asarray(cu.get("indexes", np.arange(len(truth))), int)   # the judged records' _index
+        flags = np.zeros(len(indexes), np.int8)
+        flags[np.asarray(cu["flagged"], int)] = 1
         ev = dataset_events(ds)
-        r = evaluate(np.arange(n), flags, ev, margin=EVENT_MARGIN)
-        nat = np.zeros(n, bool)
+        r = evaluate(indexes, flags, ev, margin=EVENT_MARGIN)
+        nat = np.zeros(len(truth), bool)
         for e in ev:
             if e.kind == NATURAL:
                 nat[max(0, e.first - EVENT_MARGIN):e.last + EVENT_MARGIN + 1] = True
+        truth, nat = truth[indexes], nat[indexes]
         f = flags.astype(bool)
         tp, fl = int((f & truth).sum()), int((f & ~nat).sum())
         pk = r["per_kind"].get(kind, {})

@@ -105,10 +105,12 @@ def default_decision_config():
     return LatrefDetector().decision_config
 
 
-def _curves(score, smoothed, thr, flagged):
+def _curves(score, smoothed, thr, flagged, indexes):
+    """A variant's curves over the judged records: ``flagged`` holds positions in them, ``indexes``
+    their ``_index`` in the dataset's tub (not the same where the copy keeps an owner's erased run)."""
     r = lambda a: [None if not np.isfinite(v) else round(float(v), 5) for v in np.asarray(a, np.float64)]
     return {"score": r(score), "smoothed": r(smoothed), "threshold": float(thr),
-            "flagged": np.flatnonzero(flagged).tolist()}
+            "flagged": np.flatnonzero(flagged).tolist(), "indexes": np.asarray(indexes, np.int64).tolist()}
 
 
 #: the event-level numbers kept at a variant's top level (so that they are summarised over seeds)
@@ -182,7 +184,7 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
     variants[method]["threshold"] = float(res.threshold)
     if method == "latref" and res.raw:
         variants.update(_signal_ablations(det, res, truth, ds))
-    curves = {method: _curves(res.pcc, res.smoothed, res.threshold, flagged)}
+    curves = {method: _curves(res.pcc, res.smoothed, res.threshold, flagged, res.indexes)}
     if method == "gcl":
         p = det.discriminator_scores(np.asarray(frames))
         full = np.full(len(res.indexes), np.nan)
@@ -254,11 +256,13 @@ def run_cleanvision_cell(ds: Dataset):
     from donkey_latref.evaluation.baselines import cleanvision_baseline as cvb
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(ds.tub)
-    issues = cvb.run_cleanvision(index.images)
+    live = index.live                     # the owner's erased records are judged by no method
+    indexes = index.indexes[live]
+    issues = cvb.run_cleanvision([im for im, keep in zip(index.images, live) if keep])
     any_flag, prop_flag, counts = cvb.readings(issues)
-    truth = ds.truth
-    variants = {"cleanvision": detection(ds, index.indexes, truth, any_flag),
-                "cleanvision-props": detection(ds, index.indexes, truth, prop_flag)}
+    truth = ds.truth[indexes]
+    variants = {"cleanvision": detection(ds, indexes, truth, any_flag),
+                "cleanvision-props": detection(ds, indexes, truth, prop_flag)}
     variants["cleanvision"]["issue_counts"] = counts
     scores = {c: issues[c].astype(float).to_numpy() for c in cvb.score_columns(issues)}
     aucs = {c: metrics.auroc(truth, -s) for c, s in scores.items()}
@@ -268,9 +272,9 @@ def run_cleanvision_cell(ds: Dataset):
         best = max(finite, key=finite.get)
         thr_cfg = default_decision_config()
         sm, thr, fl = _label_free(scores[best], WINDOW, thr_cfg)
-        variants["cleanvision-best"] = detection(ds, index.indexes, truth, fl, scores[best], sm)
+        variants["cleanvision-best"] = detection(ds, indexes, truth, fl, scores[best], sm)
         variants["cleanvision-best"].update(score_name=best, threshold=float(thr), all_auroc=aucs)
-        curves["cleanvision-best"] = _curves(scores[best], sm, thr, fl)
+        curves["cleanvision-best"] = _curves(scores[best], sm, thr, fl, indexes)
     return variants, curves, {}
 
 
@@ -278,15 +282,17 @@ def run_stats_cell(ds: Dataset):
     from donkey_latref.evaluation.baselines.cleanvision_baseline import frame_statistics
     from donkey_latref.offline.tubs import open_tub
     index = open_tub(ds.tub)
-    stats = frame_statistics(index.images)
-    stats.update(_static_structure(ds))
+    live = index.live                     # the owner's erased records are judged by no method
+    indexes, truth = index.indexes[live], ds.truth[index.indexes[live]]
+    stats = frame_statistics([im for im, keep in zip(index.images, live) if keep])
+    stats.update({k: v[live] for k, v in _static_structure(ds).items()})
     thr_cfg = default_decision_config()
     variants, curves = {}, {}
     for name, v in stats.items():
         dev = -np.abs(v - np.nanmedian(v))   # label-free orientation: distance from the tub's typical frame
         sm, thr, fl = _label_free(dev, WINDOW, thr_cfg)
-        m = detection(ds, index.indexes, ds.truth, fl, dev, sm)
-        m["auroc_low"] = metrics.auroc(ds.truth, -v)   # "low value = corrupted" (e.g. blur lowers sharpness)
+        m = detection(ds, indexes, truth, fl, dev, sm)
+        m["auroc_low"] = metrics.auroc(truth, -v)   # "low value = corrupted" (e.g. blur lowers sharpness)
         m["threshold"] = float(thr)
         variants["stat:" + name] = m
     return variants, curves, {}

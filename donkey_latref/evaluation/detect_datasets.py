@@ -48,7 +48,8 @@ from donkey_latref.runs import runs
 
 logger = logging.getLogger(__name__)
 
-BENCH_VERSION = 1
+#: 2: injected copies keep the owner's erased runs (deleted), so their two sides are not joined
+BENCH_VERSION = 2
 TUBS = {"office": "ccloud_office_wood", "tlz": "tlz_vinyl_blacktape", "cups": "cl3m3nt_cups_home",
         "yuki": "yuki_carpet_dark"}
 #: the paper's corruptions (Table II)
@@ -371,9 +372,12 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
     meta = read_json_object(meta_path) if meta_path.is_file() else None
     if meta is not None and meta.get("skipped"):
         return meta
-    if meta is not None and "kind" in meta and isinstance(meta.get("truth"), list):
+    current = meta is not None and meta.get("bench_version", 1) == BENCH_VERSION
+    if current and "kind" in meta and isinstance(meta.get("truth"), list):
         return Dataset(name, meta["kind"], home / "tub", np.asarray(meta["truth"], bool), meta)
-    if meta_path.is_file():
+    if meta is not None and not current:
+        logger.info("%s was built by an older bench (version %s); building it again", name, meta.get("bench_version", 1))
+    elif meta_path.is_file():
         logger.warning("%s is damaged; building the dataset again", meta_path)
     if home.exists():
         shutil.rmtree(home)  # a half-built dataset from an interrupted run (the bench's own folder)
@@ -407,16 +411,19 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         start = profile.start if not draw else (profile.start + draw * n_total) % max(n_live - n_total, 1)
         rng = _rng(profile.data or profile.name, name)
         lengths = stretch_lengths(kind, n_corrupt, rng)
-        src_idx = index.indexes[np.flatnonzero(index.live)[start:start + n_total]]
-        stretches = place_away(n_total, lengths, rng, natural_mask(src, src_idx))
+        live_rows = np.flatnonzero(index.live)[start:start + n_total]
+        stretches = place_away(n_total, lengths, rng, natural_mask(src, index.indexes[live_rows]))
         transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
-        copy_subset(src, home / "tub", start=start, count=n_total, transform=transform)
-        truth = np.zeros(n_total, bool)
-        for a, b in stretches:
-            truth[a:b] = True
+        # the owner's erased runs stay in the copy, deleted: its live records are not joined across them
+        copy_subset(src, home / "tub", start=start, count=n_total, transform=transform, keep_deleted=True)
+        rows = np.arange(live_rows[0], live_rows[-1] + 1)
+        live = np.isin(rows, live_rows)
+        truth = np.zeros(len(rows), bool)
+        for a, b in stretches:                   # stretches count live records (the transform's positions)
+            truth[np.flatnonzero(live)[a:b]] = True
         meta = {"kind": kind, "source": str(src), "start": int(start), "n": n_total, "draw": draw,
                 "truth": truth.astype(int).tolist(), "stretches": looks,
-                "source_indexes": src_idx.tolist()}
+                "deleted": np.flatnonzero(~live).tolist(), "source_indexes": index.indexes[rows].tolist()}
     meta.update(name=name, profile=profile.name, seconds=round(time.perf_counter() - t0, 1),
                 bench_version=BENCH_VERSION)
     write_json(meta_path, meta)
@@ -478,6 +485,7 @@ def stretch_visibility(home: Path, step=5):
     contract = FrameContract()
     src, dst = open_tub(meta["source"]), open_tub(home / "tub")
     src_images = [src.images[i] for i in np.flatnonzero(src.live)][meta["start"]:meta["start"] + meta["n"]]
+    dst_images = [dst.images[i] for i in np.flatnonzero(dst.live)]    # stretches count live records
 
     def gray(path):
         img = cv2.imread(str(path))
@@ -488,7 +496,7 @@ def stretch_visibility(home: Path, step=5):
     for st in meta["stretches"]:
         fractions = []
         for k in range(st["start"], st["end"], step):
-            dirty, clean = gray(dst.images[k]), gray(src_images[k])
+            dirty, clean = gray(dst_images[k]), gray(src_images[k])
             if dirty is not None and clean is not None:     # an unreadable frame is left out, not fatal
                 fractions.append(float(np.mean(np.abs(dirty - clean) > VISIBLE_LEVELS)))
         out.append(float(np.median(fractions)) if fractions else float("nan"))
@@ -557,7 +565,9 @@ def dataset_events(ds: "Dataset"):
     if key in _EVENTS:
         return _EVENTS[key]
     injected = ds.kind != "natural"
-    events = events_from_mask(np.arange(len(ds.truth)), ds.truth, ds.kind, "label", "injected") if injected else []
+    live = np.ones(len(ds.truth), bool)
+    live[np.asarray(ds.info.get("deleted", []), np.int64)] = False     # the owner's erased runs in the copy
+    events = events_from_mask(np.flatnonzero(live), ds.truth[live], ds.kind, "label", "injected") if injected else []
     label_file = events_dir() / ("%s.csv" % Path(str(ds.info.get("source", ""))).name)
     src = source_indexes(ds.info) if label_file.is_file() else None
     if src is not None:

@@ -377,10 +377,10 @@ def plot_fig4(dataset, cells, truth, path):
             for c in cells if c["seed"] == 0 and v in c.get("curves", {})]
     if not rows:
         return None
-    stretches = runs(truth)
     fig, axes = plt.subplots(len(rows), 1, figsize=(11, 2.1 * len(rows)), sharex=True, squeeze=False)
     for ax, (v, c) in zip(axes[:, 0], rows):
         cu = c["curves"][v]
+        stretches = runs(truth[cu["indexes"]] if "indexes" in cu else truth)   # over the judged records
         score = np.array([np.nan if x is None else x for x in cu["score"]], float)
         sm = np.array([np.nan if x is None else x for x in cu["smoothed"]], float)
         x = np.arange(len(score))

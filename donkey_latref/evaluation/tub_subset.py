@@ -17,12 +17,16 @@ INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TYPES = ["image_array", "float", "float", "str"]
 
 
-def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None):
+def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None, keep_deleted=False):
     """Copy ``count`` records of ``src`` from position ``start`` into a new tub at ``dst``.
 
     ``transform(position_in_subset, rgb_frame) -> rgb_frame`` may corrupt frames;
     ``actions(angles, throttles) -> (angles, throttles)`` may rewrite the copy's actions
     (arrays over the subset's positions, e.g. ``corruptions.LaggedActions``).
+    ``keep_deleted`` (with ``live_only``): the copy also holds the owner's soft-deleted records
+    between the first and the last live one, deleted in the copy too and copied as they are (no
+    transform, their own actions), so the copy has the source's gaps: two sides of an erased run
+    are not consecutive frames. Positions in the subset still count the live records only.
     Returns the number of records written. Records get new ``_index`` 0..n-1.
     """
     with contextlib.redirect_stdout(io.StringIO()):
@@ -33,18 +37,34 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     angles, throttles = index.angles[positions], index.throttles[positions]
     if actions is not None:
         angles, throttles = actions(angles, throttles)
+    rows = positions
+    if keep_deleted and live_only and len(positions):
+        rows = np.arange(positions[0], positions[-1] + 1)       # the records between, deleted ones too
+    subset = {int(p): k for k, p in enumerate(positions)}
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
     tub = Tub(str(dst), inputs=INPUTS, types=TYPES)
+    deleted, frame = [], None
     try:
-        for k, p in enumerate(positions):
-            frame = cv2.cvtColor(cv2.imread(index.images[p], cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-            if transform is not None:
-                frame = transform(k, frame)
-            tub.write_record({"cam/image_array": frame, "user/angle": float(angles[k]),
-                              "user/throttle": float(throttles[k]), "user/mode": "user"})
+        for n, p in enumerate(rows):
+            k = subset.get(int(p))
+            bgr = cv2.imread(index.images[p], cv2.IMREAD_COLOR)
+            if bgr is None and k is None and frame is not None:
+                bgr = np.zeros_like(frame)          # an unreadable deleted record stays a deleted placeholder
+            frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+            if k is None:
+                deleted.append(n)
+                angle, throttle = index.angles[p], index.throttles[p]
+            else:
+                if transform is not None:
+                    frame = transform(k, frame)
+                angle, throttle = angles[k], throttles[k]
+            tub.write_record({"cam/image_array": frame, "user/angle": float(angle),
+                              "user/throttle": float(throttle), "user/mode": "user"})
+        if deleted:
+            tub.delete_records(deleted)
     finally:
         tub.close()
-    return len(positions)
+    return len(rows)
 
 
 def occlusion(frame, seed=0):

@@ -258,3 +258,35 @@ def test_natural_datasets_are_judged_on_the_labelled_events_of_their_tub(tmp_pat
     assert "## cups-natural (labelled natural events" in table and "## yuki-natural" in table
     row = next(line for line in table.split("## yuki-natural")[1].splitlines() if "brightness" in line)
     assert "clean touched" in row and "– (none)" in row
+
+
+@needs_shared
+def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
+    """cups' live records 2000-2399 span runs its owner erased: the copy keeps them, deleted, so the
+    two sides of an erased run are two segments as in the real tub, and every method judges the live
+    records only (a copy of live records alone joined them into one drive: a false cut in the view)."""
+    from donkey_latref.offline.tubs import open_tub, segments
+    tiny = detect_datasets.PROFILES["tiny"]
+    out = tmp_path / "bench"
+    ds = detect_datasets.build_dataset("cups-wallhit", tiny, out, SHARED_TUBS)
+    src, copy = open_tub(SHARED_TUBS / "cl3m3nt_cups_home"), open_tub(ds.tub)
+    src_idx = np.asarray(ds.info["source_indexes"])
+    assert int(copy.live.sum()) == 400 < len(copy) == len(ds.truth) == len(src_idx)
+    assert np.array_equal(~copy.live, np.isin(src_idx, list(src.deleted)))       # the owner's very records
+    assert np.array_equal(np.flatnonzero(~copy.live), ds.info["deleted"])
+    assert len(segments(copy.indexes[copy.live])) == len(segments(src.indexes[np.isin(src.indexes, src_idx)
+                                                                            & src.live])) > 1
+    assert not ds.truth[~copy.live].any() and ds.truth.sum() == round(400 / 11.0)
+    events = [e for e in detect_datasets.dataset_events(ds) if e.kind == "wallhit"]
+    assert len(events) == len(ds.info["stretches"])           # a stretch across an erased run stays one event
+    assert main(["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "stats", "--datasets",
+                 "cups-wallhit", "--seeds", "1", "--tubs", str(SHARED_TUBS), "--no-figures"]) == 0
+    cell = json.loads(next((out / "cells" / "cups-wallhit").glob("stats-*.json")).read_text())
+    m = cell["variants"]["stat:brightness"]
+    assert m["n"] == 400 and m["n_corrupt"] == ds.truth.sum() and m["events"]["per_kind"]["wallhit"]["n_events"] == len(events)
+    # a dataset an older bench built is built again, not judged with its joined copy
+    meta = json.loads((out / "data" / "cups-wallhit" / "dataset.json").read_text())
+    meta["bench_version"] = 1
+    (out / "data" / "cups-wallhit" / "dataset.json").write_text(json.dumps(meta))
+    again = detect_datasets.build_dataset("cups-wallhit", tiny, out, SHARED_TUBS)
+    assert again.info["bench_version"] == detect_datasets.BENCH_VERSION and again.truth.tolist() == ds.truth.tolist()
