@@ -328,8 +328,12 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         masks, moving, profile, typical = driving.rule_masks(actions["progress"], actions["repeat"],
                                                             actions["throttle"], segments, cfg.rule_params(),
                                                             active=cfg.active_rules, jitter=actions.get("jitter"))
+        step = float("nan")
+        if actions.get("jitter") is not None:    # driving's change per frame: the car's dead-stop test
+            step = driving.driving_progress(actions["jitter"], actions["throttle"], profile,
+                                            dict(driving.DEFAULTS, **cfg.rule_params())["stop_share"])
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
-                 "profile": profile.to_dict() if profile else None, "progress": typical}
+                 "profile": profile.to_dict() if profile else None, "progress": typical, "jitter": step}
         # lens-attached structure is told from the scene only while the scene moves: a car that
         # stands still or creeps sees a still world, which the rules judge. A static-structure
         # term may flag a frame only where the view moved over its whole smoothing window.

@@ -171,7 +171,7 @@ def calibration(results, cfg, kept=None):
 def driving_calibration(rules, cfg, sizes):
     """What the car's physical rules need (``onboard.driving.LiveRules``): the rules, their
     constants, the training tubs' throttle profile (the longest tub's sign, the median of their
-    typical throttles) and their typical view progress."""
+    typical throttles) and their typical view progress and change per frame (the median over tubs)."""
     profiles = [(r["profile"], n) for r, n in zip(rules, sizes) if r["profile"]]
     profile = None
     if profiles:
@@ -181,6 +181,8 @@ def driving_calibration(rules, cfg, sizes):
             logger.warning("the training tubs drive on throttles of both signs; the car takes %+g (the longest "
                            "tub's): fit one model per car", sign)
         profile = {"sign": sign, "typical": float(np.median([p["typical"] for p, _ in profiles]))}
-    progress = [r["progress"] for r in rules if r["progress"] is not None and np.isfinite(r["progress"])]
+    def typical(key):
+        values = [r.get(key) for r in rules if r.get(key) is not None and np.isfinite(r.get(key))]
+        return float(np.median(values)) if values else None
     return {"rules": list(cfg.active_rules), "params": cfg.rule_params(), "profile": profile,
-            "progress": float(np.median(progress)) if progress else None}
+            "progress": typical("progress"), "jitter": typical("jitter")}

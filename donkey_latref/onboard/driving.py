@@ -23,7 +23,13 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   run reaches back to the largest jump of the view (frame to frame) in the ``stuck_frames // 2``
   frames before it and on to the frame before the largest in as many after it (that frame is back
   on the track), where that jump is more than ``IMPACT_RATIO`` times the tub's frame-to-frame change
-  while driving (``to_impacts``).
+  while driving (``to_impacts``). A run needs ``stuck_frames`` because a car setting off from rest
+  takes that long to move; a view that *stops dead* needs no such allowance. A car driven on
+  cannot stop within one frame without an impact, so a view whose change from one frame to the
+  next falls below ``stuck_share`` of the tub's while driving, for ``frozen_frames`` frames, entered
+  straight from a view that was not still while the throttle never let up, is a frozen camera
+  whose sensor noise hides the repeat (or a crash): ``stuck`` from the frame it repeats
+  (``stopped_dead``), with no reach back to an impact it never had.
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -224,6 +230,28 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     return out
 
 
+def stopped_dead(jitter, progress, forward, segments, calm, still, frames):
+    """Where the view stops dead while the car is driven on: runs of at least ``frames`` frames whose
+    ``jitter`` (change from the previous frame) is below ``calm`` while ``forward``, entered from a
+    view that moved (``progress`` at the frame before >= ``still``) under ``PROGRESS_LAG`` forward
+    frames, each with the frame before it (the one they repeat). A set-off from rest, or after a
+    recording pause, does not qualify: its throttle rises from zero."""
+    out = np.zeros(len(jitter), dtype=bool)
+    if not (np.isfinite(calm) and np.isfinite(still)):
+        return out
+    fwd = np.asarray(forward, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        quiet = (np.asarray(jitter, dtype=np.float64) < calm) & fwd
+        moved = np.asarray(progress, dtype=np.float64) >= still
+    for seg in segments:
+        for a, b in runs(quiet[seg]):
+            start, stop = seg.start + a, seg.start + b
+            if (stop - start >= frames and start - PROGRESS_LAG >= seg.start
+                    and fwd[start - PROGRESS_LAG:start].all() and moved[start - 1]):
+                out[start - 1:stop] = True
+    return out
+
+
 def close_gaps(mask, gap, segments):
     """``mask`` with its False gaps of fewer than ``gap`` frames between two True runs filled, per
     segment (a person walking past a stuck car moves its view for a moment)."""
@@ -326,9 +354,16 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     others = frozen | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others
     if jitter is not None:
-        # the crash's impact and getaway, judged against how much driving changes the view per frame
-        stuck = to_impacts(stuck, jitter, segments, p["stuck_frames"] // 2,
-                           driving_progress(jitter, thr, profile, p["stop_share"]), others)
+        step = driving_progress(jitter, thr, profile, p["stop_share"])     # driving's change per frame
+        dead = stopped_dead(jitter, progress, fwd, segments, p["stuck_share"] * step, p["stuck_share"] * typical,
+                            p["frozen_frames"]) & ~others
+        # the crash's impact and getaway, judged against how much driving changes the view per frame;
+        # a view that stopped dead had no impact: no reach back across the frame before it
+        entry = np.zeros(n, bool)
+        for seg in segments:
+            for a, _ in runs(dead[seg]):
+                entry[seg.start + max(a - 1, 0)] = a > 0
+        stuck = to_impacts(stuck | dead, jitter, segments, p["stuck_frames"] // 2, step, others | entry)
     masks["stuck"] = stuck
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical)
@@ -369,6 +404,7 @@ class LiveRules(object):
             self.params[key] = float(value) if key.endswith("share") else int(value)
         self.profile = ThrottleProfile.from_dict(cal.get("profile"))
         self.typical = float(cal.get("progress") or "nan")
+        self.step = float(cal.get("jitter") or "nan")      # driving's change per frame (None: no dead stops)
         self.window = int(window)
         self.clear()
 
@@ -382,6 +418,10 @@ class LiveRules(object):
         self._moving_for = 0
         self._pause = 0
         self._since_rule = None
+        self._quiet = 0                        # frames the view has stood dead-still while driven forward
+        self._dead_entry = False               # ... entered from a moving view under a steady throttle
+        self._forward_for = 0
+        self._last_progress = float("nan")
 
     def push(self, gray, throttle=None):
         """One frame: its uint8 gray image at model size and the throttle that drove the car (None:
@@ -393,10 +433,13 @@ class LiveRules(object):
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
             self._views.pop(0)
+        step = float("nan")
         if len(self._views) >= 2:
-            self._jitter.append(view_progress(self._views[-2], self._views[-1]))
+            step = view_progress(self._views[-2], self._views[-1])
+            self._jitter.append(step)
             if len(self._jitter) > PROGRESS_LAG:
                 self._jitter.pop(0)
+        progress = float("nan")
         if len(self._views) == PROGRESS_LAG + 1:
             progress = view_progress(self._views[0], self._views[-1])
             shake = sorted(self._jitter)[PROGRESS_LAG // 2]      # the median of the 5 steps it spans
@@ -417,6 +460,17 @@ class LiveRules(object):
         c = self._count
         c["frozen"] = c["frozen"] + 1 if same else 0
         frozen = c["frozen"] >= p["frozen_frames"] - 1
+        # the view stopped dead (``stopped_dead``): the offline test, trailing
+        if fwd and step < p["stuck_share"] * self.step:     # False while either is NaN
+            if self._quiet == 0:
+                self._dead_entry = (self._forward_for >= PROGRESS_LAG
+                                    and self._last_progress >= p["stuck_share"] * self.typical)
+            self._quiet += 1
+        else:
+            self._quiet, self._dead_entry = 0, False
+        self._forward_for = self._forward_for + 1 if fwd else 0
+        self._last_progress = progress
+        dead = self._dead_entry and self._quiet >= p["frozen_frames"] and not frozen
         if still and fwd and not frozen:
             c["stuck"] += 1 + self._gap
             self._gap = 0
@@ -430,7 +484,8 @@ class LiveRules(object):
                 "not_driving": p["stop_frames"]}
         rule = ""
         for name in RULES:
-            if name in self.rules and c[name] >= need[name] and not (name == "stuck" and self._gap):
+            if name in self.rules and ((c[name] >= need[name] and not (name == "stuck" and self._gap))
+                                       or (name == "stuck" and dead)):
                 rule = name
                 break
         self._since_rule = 0 if rule else (None if self._since_rule is None else self._since_rule + 1)

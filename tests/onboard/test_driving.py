@@ -264,3 +264,47 @@ def test_a_reach_never_joins_two_stuck_runs_nor_crosses_another_rule():
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (12, 40)
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, blocked))[0] == (20, 40)
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 15), slice(15, 100)], 10, 1.0, none))[0] == (20, 40)
+
+
+def _dead_stop_drive(seed=5):
+    """A car that drives (3 px a frame), its camera frozen at frame 99 for 20 frames but sending the
+    one image with fresh sensor noise (frames 100-119), driving on; then it stops (throttle 0 from
+    frame 200), stands, and sets off at 260 with a view that stands for 15 more frames. Returns the
+    gray frames and the throttle."""
+    import cv2
+    rng = np.random.RandomState(seed)
+    world = cv2.GaussianBlur(rng.randint(0, 255, (64, 1400)).astype(np.float32), (0, 0), 3.0) * 4 - 380
+    frames, thr, x = [], np.full(340, 0.4), 0.0
+    thr[200:260] = 0.0
+    for t in range(340):
+        if not (100 <= t < 120 or 200 <= t < 275):
+            x += 3.0
+        view = world[:, int(x):int(x) + 64] + rng.normal(0, 2, (64, 64))   # frozen: the same x, new noise
+        frames.append(np.clip(view, 0, 255).astype(np.uint8))
+    return frames, thr
+
+
+def test_a_view_that_stops_dead_while_driven_on_is_stuck_from_its_first_frame():
+    """A noisy freeze shorter than a second: no repeat for the frozen rule, too short for the still
+    progress (a car setting off may stand that long). But the view stopped dead from driving with the
+    throttle on: stuck from the frame the camera repeats, offline and (trailing) live. The set-off
+    after a stop stands as long with the throttle on and is not flagged."""
+    from donkey_latref.offline.features import motion_signals
+    frames, thr = _dead_stop_drive()
+    rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
+    n = len(frames)
+    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    masks, _, _, typical = masks_of(progress, repeat, thr, jitter=jitter)
+    assert not masks["frozen"].any()
+    assert runs(masks["stuck"]) == [(99, 120)]
+    assert runs(masks["not_driving"]) == [(200, 260)]
+    without = masks_of(progress, repeat, thr, jitter=jitter, params={"frozen_frames": 1000})[0]
+    assert not without["stuck"].any()                      # the still-progress rule alone misses it
+    step = driving.driving_progress(jitter, thr, ThrottleProfile.learn(thr), 0.1)
+    cal = {"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4},
+           "progress": typical, "jitter": step}
+    live = driving.LiveRules(cal, window=20)
+    rules = [live.push(f, t)[0] for f, t in zip(frames, thr)]
+    assert set(rules[105:120]) == {"stuck"} and "stuck" not in rules[:100] + rules[121:]
+    old = driving.LiveRules(dict(cal, jitter=None), window=20)      # a model fitted before the test
+    assert "stuck" not in [old.push(f, t)[0] for f, t in zip(frames, thr)]

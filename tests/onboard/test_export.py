@@ -52,7 +52,9 @@ def test_opset_ir_and_metadata(model_dir, detector_onnx):
     assert json.loads(meta["latref.calibration"]) == cfg["calibration"]
     from donkey_latref.onboard.image_signals import decode_map
     assert set(cfg["calibration"]) >= {"pcc", "sharpness", "static", "spots", "short", "driving"}
-    assert set(cfg["calibration"]["driving"]) == {"rules", "params", "profile", "progress"}
+    driving = cfg["calibration"]["driving"]
+    assert set(driving) == {"rules", "params", "profile", "progress", "jitter"}
+    assert 0 < driving["jitter"] < driving["progress"]         # a frame's change is less than 5 frames'
     np.testing.assert_array_equal(decode_map(meta["latref.static_baseline"]),
                                   np.load(model_dir / "static_baseline.npy"))
     assert meta["latref.source_size"] == "160x120"
