@@ -412,7 +412,12 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         rng = _rng(profile.data or profile.name, name)
         lengths = stretch_lengths(kind, n_corrupt, rng)
         live_rows = np.flatnonzero(index.live)[start:start + n_total]
-        stretches = place_away(n_total, lengths, rng, natural_mask(src, index.indexes[live_rows]))
+        # a stretch lies in one stretch of recording: off the natural events and never across a run
+        # the owner erased (a crash does not go on through 5 s that are not there)
+        seams = np.zeros(n_total, bool)
+        cut = np.flatnonzero(np.diff(live_rows) != 1)
+        seams[cut] = seams[cut + 1] = True
+        stretches = place_away(n_total, lengths, rng, natural_mask(src, index.indexes[live_rows]) | seams)
         transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
         # the owner's erased runs stay in the copy, deleted: its live records are not joined across them
         copy_subset(src, home / "tub", start=start, count=n_total, transform=transform, keep_deleted=True)
@@ -571,7 +576,8 @@ def dataset_events(ds: "Dataset"):
     label_file = events_dir() / ("%s.csv" % Path(str(ds.info.get("source", ""))).name)
     src = source_indexes(ds.info) if label_file.is_file() else None
     if src is not None:
-        mapped = map_events(read_events(label_file), src)
+        # onto the copy's live records only: an owner's erased run, deleted in the copy too, is no event there
+        mapped = map_events(read_events(label_file), np.where(live, src, -1) if len(src) == len(live) else src)
         if injected:
             # the source's rare-but-normal scenes the copy keeps clean, and its natural events as
             # kind "natural": flagging those is neither a hit on the injected kind nor a false event

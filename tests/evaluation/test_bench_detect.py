@@ -277,6 +277,14 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
     assert len(segments(copy.indexes[copy.live])) == len(segments(src.indexes[np.isin(src.indexes, src_idx)
                                                                             & src.live])) > 1
     assert not ds.truth[~copy.live].any() and ds.truth.sum() == round(400 / 11.0)
+    # each stretch lies in one stretch of recording (the injected profile's second cups draw would
+    # put a crash across two erased runs)
+    wide = detect_datasets.build_dataset("cups-wallhit-d1", detect_datasets.PROFILES["injected"], out, SHARED_TUBS)
+    wide_live = open_tub(wide.tub).live
+    assert (~wide_live).sum() > 1000
+    for d in (ds, wide):
+        for a, b in runs(d.truth):
+            assert wide_live[a - 1:b + 1].all() if d is wide else copy.live[a - 1:b + 1].all()
     events = [e for e in detect_datasets.dataset_events(ds) if e.kind == "wallhit"]
     assert len(events) == len(ds.info["stretches"])           # a stretch across an erased run stays one event
     assert main(["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "stats", "--datasets",
