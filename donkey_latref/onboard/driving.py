@@ -29,7 +29,7 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   next falls below ``stuck_share`` of the tub's while driving, for ``frozen_frames`` frames, entered
   straight from a view that was not still while the throttle never let up, is a frozen camera
   whose sensor noise hides the repeat (or a crash): ``stuck`` from the frame it repeats
-  (``stopped_dead``), with no reach back to an impact it never had.
+  (``stopped_dead``), reaching for an impact as any stuck run does (a crash's dead stop follows one).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -357,13 +357,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
         step = driving_progress(jitter, thr, profile, p["stop_share"])     # driving's change per frame
         dead = stopped_dead(jitter, progress, fwd, segments, p["stuck_share"] * step, p["stuck_share"] * typical,
                             p["frozen_frames"]) & ~others
-        # the crash's impact and getaway, judged against how much driving changes the view per frame;
-        # a view that stopped dead had no impact: no reach back across the frame before it
-        entry = np.zeros(n, bool)
-        for seg in segments:
-            for a, _ in runs(dead[seg]):
-                entry[seg.start + max(a - 1, 0)] = a > 0
-        stuck = to_impacts(stuck | dead, jitter, segments, p["stuck_frames"] // 2, step, others | entry)
+        # the crash's impact and getaway, judged against how much driving changes the view per frame
+        stuck = to_impacts(stuck | dead, jitter, segments, p["stuck_frames"] // 2, step, others)
     masks["stuck"] = stuck
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical)
