@@ -69,6 +69,8 @@ class DecisionConfig:
     moving_share: float = driving.DEFAULTS["moving_share"]   # static structure is judged only where the view
     #                                                          moves at least this share of the driving progress
     settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... and not within this many frames after a rule's run
+    judged_share: float = driving.DEFAULTS["judged_share"]   # ... where the view moved on this share of the
+    #                                                          smoothing window (a median's moving frames)
 
     def __post_init__(self):
         for name in ("z", "margin", "margin_floor"):            # first: the checks below are relative to them
@@ -114,6 +116,8 @@ class DecisionConfig:
         for name in ("stuck_share", "stop_share", "moving_share"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError("%s must be between 0 and 1, got %r" % (name, getattr(self, name)))
+        if not 0.5 < self.judged_share <= 1:       # at or under half, standing frames could carry the median
+            raise ValueError("judged_share must be above 0.5 and at most 1, got %r" % self.judged_share)
 
     def to_dict(self):
         d = asdict(self)
@@ -336,9 +340,12 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
                  "profile": profile.to_dict() if profile else None, "progress": typical, "jitter": step}
         # lens-attached structure is told from the scene only while the scene moves: a car that
         # stands still or creeps sees a still world, which the rules judge. A static-structure
-        # term may flag a frame only where the view moved over its whole smoothing window.
+        # term may flag a frame only where the view moved over most (judged_share) of its smoothing
+        # window: the median is then a moving frame's value, and one slow corner or short stop no
+        # longer blanks the 100 frames around it.
         # a one-record blip (a throttle twitch, a jolt) does not mean the car stood: close it first
-        judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments)
+        judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments,
+                                cfg.judged_share)
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)

@@ -36,8 +36,8 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   throttle) for ``stop_frames`` frames: the car stands, is carried or sits on a desk.
 
 The static-structure signals (drops, dirt on the lens) need a scene that moves: they are
-judged only where the view moves (``moving_share`` of the driving progress, over their whole
-window) and not within ``settle_frames`` after a rule's run (a car setting off creeps).
+judged only where the view moves (``moving_share`` of the driving progress, over ``judged_share``
+of their window) and not within ``settle_frames`` after a rule's run (a car setting off creeps).
 
 Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one car drives
 at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen`` and a
@@ -64,7 +64,7 @@ MIN_ACTIVE_SHARE = 0.1
 RULES = ("frozen", "stuck", "reversing", "not_driving")
 DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse_frames": 5,
             "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
-            "settle_frames": 50}
+            "settle_frames": 50, "judged_share": 0.75}
 
 
 #: frames between the two views whose difference is the view's progress (0.25 s at 20 Hz)
@@ -283,17 +283,22 @@ def running_median(values, window, segments):
     return out
 
 
-def steady(moving, window, segments):
-    """``moving`` eroded by a centred window of ``window`` frames per segment: the frames whose
-    whole static-structure window moved (a map over frames that stood still reads the world as still)."""
+def steady(moving, window, segments, share=1.0):
+    """The ``moving`` frames whose centred window of ``window`` frames moved for at least ``share`` of
+    its frames, per segment (frames the segment's edge cuts off count as not moved). A map over frames
+    that stood still reads the world as still; a median over the window is a moving frame's value
+    while most of it moved (``share`` 1: the whole window, an erosion)."""
     out = np.zeros(len(moving), dtype=bool)
     before = window // 2
     for seg in segments:
         v = np.asarray(moving[seg], dtype=bool)
-        if v.size == 0:
+        n = v.size
+        if n == 0:
             continue
-        padded = np.concatenate([np.zeros(before, bool), v, np.zeros(window - before - 1, bool)])
-        out[seg] = np.logical_and.reduce([padded[k:k + v.size] for k in range(window)])
+        count = np.concatenate([[0], np.cumsum(v)])
+        k = np.arange(n)
+        moved = count[np.minimum(k + window - before, n)] - count[np.maximum(k - before, 0)]
+        out[seg] = v & (moved >= share * window - 1e-9)
     return out
 
 
@@ -387,7 +392,7 @@ class LiveRules(object):
     Trailing: a rule flags once its condition has held for its frames (the offline decision,
     which sees the whole run, also flags its first frames). ``push`` returns the rule that
     holds ("" for none) and whether the static-structure signals may be judged on this frame
-    (the view has moved for the whole smoothing window and no rule ran in the last
+    (the view moved on this frame and on ``judged_share`` of the last smoothing window, and no rule ran in the last
     ``settle_frames``).
     """
 
@@ -410,8 +415,8 @@ class LiveRules(object):
         self._progress = []
         self._count = dict((r, 0) for r in RULES)
         self._gap = 0
-        self._moving_for = 0
-        self._pause = 0
+        self._moved = []                       # whether the view moved, the last ``window`` frames
+        self._moved_count = 0
         self._since_rule = None
         self._quiet = 0                        # frames the view has stood dead-still while driven forward
         self._dead_entry = False               # ... entered from a moving view under a steady throttle
@@ -487,10 +492,8 @@ class LiveRules(object):
         settled = self._since_rule is None or self._since_rule > p["settle_frames"]
         moving = (fwd and settled and math.isfinite(smooth) and math.isfinite(self.typical)
                   and smooth >= p["moving_share"] * self.typical)
-        if moving:
-            self._moving_for, self._pause = self._moving_for + 1, 0
-        else:                                  # a blip of under 2 lags does not end the travel (offline: close_gaps)
-            self._pause += 1
-            if self._pause >= 2 * PROGRESS_LAG:
-                self._moving_for = 0
-        return rule, moving and self._moving_for >= self.window
+        self._moved.append(moving)             # ``steady``, trailing: a blip costs its share only
+        self._moved_count += int(moving)
+        if len(self._moved) > self.window:
+            self._moved_count -= int(self._moved.pop(0))
+        return rule, moving and self._moved_count >= p["judged_share"] * self.window - 1e-9

@@ -132,7 +132,9 @@ def test_live_rules_read_the_throttle_the_tub_taught_them():
     assert "reversing" not in out[:44] and "not_driving" not in out[:69] + out[81:]
     blind = driving.LiveRules(cal, window=20)
     judged = [blind.push(_travelling(t, base), None)[1] for t in range(60)]
-    assert not any(judged[:20]) and all(judged[40:])
+    # the view moves from the first progress (frame PROGRESS_LAG) on; judged once it has for 3/4 of a window
+    first = driving.PROGRESS_LAG + int(driving.DEFAULTS["judged_share"] * 20) - 1
+    assert judged.index(True) == first and all(judged[first:])
     with pytest.raises(ValueError):
         driving.LiveRules(dict(cal, params={"stuck_frames": "twenty"}))
 
@@ -308,3 +310,22 @@ def test_a_view_that_stops_dead_while_driven_on_is_stuck_from_its_first_frame():
     assert set(rules[105:120]) == {"stuck"} and "stuck" not in rules[:100] + rules[121:]
     old = driving.LiveRules(dict(cal, jitter=None), window=20)      # a model fitted before the test
     assert "stuck" not in [old.push(f, t)[0] for f, t in zip(frames, thr)]
+
+
+def test_a_short_stop_blanks_its_own_frames_not_the_window_around_it():
+    """The static-structure signals are judged where the view moved on most of their window: a
+    10-frame stop in a corner costs its own frames (and the frames whose window it fills past a
+    quarter), not the 100 around it; a long stand does, and a segment's cut edge counts as not moved."""
+    moving = np.ones(400, bool)
+    moving[200:210] = False                       # a slow corner: 10 frames under moving_share
+    moving[300:340] = False                       # the car stands 2 s
+    seg = [slice(0, 400)]
+    whole = driving.steady(moving, 100, seg, share=1.0)
+    most = driving.steady(moving, 100, seg, share=0.75)
+    padded = np.r_[np.zeros(50, bool), moving, np.zeros(49, bool)]     # the erosion share 1 is
+    assert np.array_equal(whole, np.logical_and.reduce([padded[k:k + 400] for k in range(100)]))
+    assert not whole[151:260].any() and whole[150]                # it loses 109 frames round the corner
+    assert most[75:200].all() and most[210:250].all() and not most[200:210].any()
+    assert not most[300:340].any() and most[:25].sum() == 0 and most[25]      # 25 cut frames = a quarter
+    stand = np.flatnonzero(~most[250:400]) + 250                   # the 40 standing frames and those whose
+    assert stand[0] >= 300 - 50 + 15 and stand[-1] <= 399          # window they fill past a quarter
