@@ -211,6 +211,13 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     # the research script latent_size.py pools the default's newest cells per dataset, draws and seeds together
     pooled = load_script("docs/research/scripts/latent_size.py").pooled_cells(out)
     assert set(pooled) == {"office-raindrop"} and pooled["office-raindrop"][2] == 2
+    # the research script rules_redecide.py re-decides with the rules as latref clean does: the default
+    # gives each cell's own flags (it says where not), and a setting changes them
+    rules = load_script("docs/research/scripts/rules_redecide.py")
+    assert rules.main([str(out), "--set", "judged_share=1.0", "stuck_share=0.9"]) == 0
+    text = capsys.readouterr().out
+    assert "other than its cell" not in text and text.count("  raindrop ") == 3
+    assert text.split("\n")[0] == "default" and "stuck_share=0.9" in text
 
 
 @needs_shared

@@ -1,0 +1,146 @@
+"""Re-decide a finished injected grid and the natural tubs, physical rules included, under settings.
+
+    python docs/research/scripts/rules_redecide.py OUT --natural runs/natural \
+        --set judged_share=1.0 judged_share=0.75 judged_share=0.5
+
+``latref bench redecide`` re-decides from the image signals alone (no actions, so no rules); this
+re-decides the way ``latref clean`` does. Per injected dataset of ``OUT`` (a finished ``latref
+bench detect`` run, method ``latref``, seed 0) it reads the cell's PCC, computes the image signals
+with baselines fitted on the dataset's own tub and the rules' inputs, caches them beside the
+dataset (``rules_inputs.npz``), and checks that the default decision gives the cell's own flags.
+Per natural tub it re-decides ``benchmarks/natural_events.py``'s cached signals under ``--natural``.
+Each ``--set name=value`` is one ``DecisionConfig`` field changed from the default; prints per
+setting the pooled recall, precision and stretches per injected kind (as
+``benchmarks/injected_targets.py``) and the event numbers of each natural tub.
+"""
+import argparse
+import dataclasses
+import glob
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[3]
+TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home", "yuki_carpet_dark")
+
+
+def dataset_inputs(out, name, cfg):
+    """{indexes, pcc, raw_<signal>, progress, repeat, jitter, throttle, cell_flags} of one dataset."""
+    home = Path(out) / "data" / name
+    cache = home / "rules_inputs.npz"
+    if cache.is_file():
+        return dict(np.load(cache))
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.features import image_signals, motion_signals, usable_groups
+    from donkey_latref.offline.tub_decision import fit_static_baselines
+    from donkey_latref.offline.tub_frames import driven_throttles
+    from donkey_latref.offline.tubs import segments
+    tub = pipeline.load_tubs([home / "tub"], FrameContract(), None, progress=False)[0]
+    live = np.flatnonzero(tub.index.live)
+    indexes, ok = tub.index.indexes[live], tub.cache.valid[live]
+    usable = live[ok]
+    groups = usable_groups(segments(indexes), ok)
+    base, spots_base = fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
+    values = image_signals(tub.cache.frames, usable, groups, base, cfg.static_window, centred=cfg.static_centred,
+                           spots_window=cfg.spots_own_window, spots_baseline=spots_base)
+    z = {"indexes": indexes, "throttle": driven_throttles(tub.index)[live]}
+    for key, v in list(("raw_" + n, values[n]) for n in cfg.image_signals) + list(
+            zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups))):
+        z[key] = np.full(len(live), np.nan)
+        z[key][ok] = v
+    cell = sorted(glob.glob(str(Path(out) / "cells" / name / "latref-*-s0.json")), key=lambda p: Path(p).stat().st_mtime)[-1]
+    curve = json.loads(Path(cell).read_text())["curves"]["latref"]
+    if curve.get("indexes", indexes.tolist()) != indexes.tolist():
+        raise SystemExit("%s: the cell judged other records than the tub's live ones" % name)
+    z["pcc"] = np.array([np.nan if x is None else x for x in curve["score"]], float)
+    z["cell_flags"] = np.zeros(len(indexes), bool)
+    z["cell_flags"][curve["flagged"]] = True
+    np.savez(cache, **z)
+    return z
+
+
+def decide(z, cfg):
+    from donkey_latref.offline.thresholds import decide as decide_tub
+    from donkey_latref.offline.tubs import segments
+    raw = dict({"pcc": z["pcc"]}, **{n: z["raw_" + n] for n in cfg.image_signals})
+    actions = {k: z[k] for k in ("progress", "repeat", "throttle", "jitter")}
+    return decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"] == 1
+
+
+def injected(out, cfg, check=False):
+    from donkey_latref.evaluation.detect_datasets import (EVENT_MARGIN, INJECTED, NATURAL, Dataset, dataset_events,
+                                                          split_name)
+    from donkey_latref.events import evaluate
+    pooled = {}
+    for f in sorted(glob.glob(str(Path(out) / "data" / "*" / "dataset.json"))):
+        meta = json.loads(Path(f).read_text())
+        name, kind = meta.get("name"), meta.get("kind")
+        if kind not in INJECTED or split_name(name)[0] == "sim":
+            continue
+        z = dataset_inputs(out, name, cfg)
+        flags = decide(z, cfg)
+        if check and not np.array_equal(flags, z["cell_flags"]):
+            print("  %s: the default gives %d frames other than its cell" % (name, int((flags != z["cell_flags"]).sum())))
+        truth = np.asarray(meta["truth"], bool)
+        events = dataset_events(Dataset(name, kind, Path(f).parent / "tub", truth, meta))
+        r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=EVENT_MARGIN)
+        near = np.zeros(len(truth), bool)
+        for e in events:
+            if e.kind == NATURAL:
+                near[max(0, e.first - EVENT_MARGIN):e.last + EVENT_MARGIN + 1] = True
+        t, near = truth[z["indexes"]], near[z["indexes"]]
+        per = r["per_kind"].get(kind, {})
+        p = pooled.setdefault(kind, np.zeros(6, int))
+        p += [int((flags & t).sum()), int(t.sum()), int((flags & ~near).sum()), per.get("n_caught", 0),
+              per.get("n_events", 0), r["false_events"]]
+    for kind in INJECTED:
+        if kind in pooled:
+            tp, pos, fl, caught, n, fe = pooled[kind]
+            print("  %-13s recall %.3f precision %.3f stretches %d/%d false events %d"
+                  % (kind, tp / pos, tp / fl if fl else float("nan"), caught, n, fe))
+
+
+def natural(root, cfg):
+    from donkey_latref.events import evaluate, read_events
+    from donkey_latref.offline.tubs import segments
+    from donkey_latref.offline.thresholds import decide as decide_tub
+    for tub in TUBS:
+        path = Path(root) / ("signals_%s.npz" % tub)
+        if not path.is_file():
+            continue
+        z = dict(np.load(path))
+        raw = dict({"pcc": z["pcc"]}, **{n: z["raw_" + n] for n in cfg.image_signals})
+        actions = {k: z[k] for k in ("progress", "repeat", "throttle", "jitter")}
+        flags = decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"]
+        events = [e for e in read_events(ROOT / "tests" / "data" / "events" / ("%s.csv" % tub)) if e.source == "label"]
+        r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=10)
+        print("  %-20s events %d/%d false events %d false frames %d" % (tub, r["n_caught"], r["n_events"],
+                                                                      r["false_events"], r["false_frames"]))
+
+
+def main(argv=None):
+    from donkey_latref.offline.thresholds import DecisionConfig
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out")
+    ap.add_argument("--natural", help="benchmarks/natural_events.py's --out (its signals_<tub>.npz)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE")
+    args = ap.parse_args(argv)
+    base = DecisionConfig()
+    settings = [("default", base)]
+    for item in args.set:
+        name, value = item.split("=", 1)
+        kind = type(getattr(base, name))
+        settings.append((item, dataclasses.replace(base, **{name: kind(value)})))
+    for label, cfg in settings:
+        print(label, flush=True)
+        injected(args.out, cfg, check=label == "default")
+        if args.natural:
+            natural(args.natural, cfg)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
