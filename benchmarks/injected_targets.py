@@ -13,23 +13,27 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/injected
 """
 import argparse
-import glob
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.evaluation.detect_datasets import (EVENT_MARGIN, INJECTED, NATURAL, Dataset, dataset_events,
-                                                      split_name)
+from donkey_latref.evaluation.detect_datasets import (BENCH_VERSION, EVENT_MARGIN, INJECTED, NATURAL, Dataset,
+                                                      dataset_events, split_name)
 from donkey_latref.events import evaluate
 
 
 def summary(out):
     out = Path(out)
     rows, pooled = [], {}
-    for f in sorted(glob.glob(str(out / "cells" / "*" / "latref-*.json"))):
-        c = json.load(open(f))
+    for cdir in sorted(p for p in (out / "cells").iterdir() if p.is_dir()):
+        # the dataset's newest seed-0 cell of this bench (a reused --out keeps older cells beside it)
+        cells = [json.load(open(f)) for f in sorted(cdir.glob("latref-*-s0.json"), key=lambda f: f.stat().st_mtime)]
+        cells = [c for c in cells if c.get("bench_version") == BENCH_VERSION and "latref" in c.get("curves", {})]
+        if not cells:
+            continue
+        c = cells[-1]
         name, kind = c["dataset"], c["kind"]
         meta = json.load(open(out / "data" / name / "dataset.json"))
         if kind not in INJECTED or split_name(name)[0] == "sim":
@@ -37,7 +41,7 @@ def summary(out):
         truth = np.asarray(meta["truth"], bool)
         ds = Dataset(name, kind, out / "data" / name / "tub", truth, meta)
         cu = c["curves"]["latref"]
-        indexes = np.asarray(cu.get("indexes", np.arange(len(truth))), int)   # the judged records' _index
+        indexes = np.asarray(cu["indexes"], int)                      # the judged records' _index
         flags = np.zeros(len(indexes), np.int8)
         flags[np.asarray(cu["flagged"], int)] = 1
         ev = dataset_events(ds)

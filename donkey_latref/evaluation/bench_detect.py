@@ -133,10 +133,12 @@ def detection(ds, indexes, truth, flagged, score=None, smoothed=None):
     return m
 
 
-def _label_free(score, window, thresholds):
-    """Median-filter a higher-is-normal score and flag it with the detector's label-free rule."""
+def _label_free(score, window, thresholds, indexes):
+    """Median-filter a higher-is-normal score per gap-free segment of the judged records' ``indexes``
+    (never across an owner's erased run) and flag it with the detector's label-free rule."""
     from donkey_latref.offline.thresholds import smooth_segments, threshold
-    smoothed = smooth_segments(np.asarray(score, np.float64), [slice(0, len(score))], window)
+    from donkey_latref.offline.tubs import segments
+    smoothed = smooth_segments(np.asarray(score, np.float64), segments(np.asarray(indexes)), window)
     thr = threshold(smoothed, thresholds)
     return smoothed, thr, smoothed < thr
 
@@ -171,7 +173,8 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
         res = decide_tub(tubs[0], det)
         extra = {"history": det.history_}
     else:
-        on_epoch = _snapshots(frames, ds.truth, epochs, seed, snaps) if snapshot_path is not None else None
+        on_epoch = (_snapshots(frames, ds.truth[tubs[0].usable], epochs, seed, snaps)   # over the frames trained on
+                    if snapshot_path is not None else None)
         res = det.fit_decide(tubs, progress=False, on_epoch=on_epoch)[0]
         extra = {"history": det.history_}
         try:
@@ -189,7 +192,7 @@ def run_cae_cell(ds: Dataset, method, epochs, seed, snapshot_path=None):
         p = det.discriminator_scores(np.asarray(frames))
         full = np.full(len(res.indexes), np.nan)
         full[res.anomaly >= 0] = p
-        sm, _, _ = _label_free(-full, WINDOW, det.decision_config)
+        sm, _, _ = _label_free(-full, WINDOW, det.decision_config, res.indexes)
         fl = -sm > 0.5   # D is a classifier: its own 0.5 decision, on the median-filtered probability
         variants["gcl-D"] = detection(ds, res.indexes, truth, fl, -full, sm)
         variants["gcl-D"]["threshold"] = 0.5
@@ -271,7 +274,7 @@ def run_cleanvision_cell(ds: Dataset):
     if finite:
         best = max(finite, key=finite.get)
         thr_cfg = default_decision_config()
-        sm, thr, fl = _label_free(scores[best], WINDOW, thr_cfg)
+        sm, thr, fl = _label_free(scores[best], WINDOW, thr_cfg, indexes)
         variants["cleanvision-best"] = detection(ds, indexes, truth, fl, scores[best], sm)
         variants["cleanvision-best"].update(score_name=best, threshold=float(thr), all_auroc=aucs)
         curves["cleanvision-best"] = _curves(scores[best], sm, thr, fl, indexes)
@@ -290,7 +293,7 @@ def run_stats_cell(ds: Dataset):
     variants, curves = {}, {}
     for name, v in stats.items():
         dev = -np.abs(v - np.nanmedian(v))   # label-free orientation: distance from the tub's typical frame
-        sm, thr, fl = _label_free(dev, WINDOW, thr_cfg)
+        sm, thr, fl = _label_free(dev, WINDOW, thr_cfg, indexes)
         m = detection(ds, indexes, truth, fl, dev, sm)
         m["auroc_low"] = metrics.auroc(truth, -v)   # "low value = corrupted" (e.g. blur lowers sharpness)
         m["threshold"] = float(thr)

@@ -45,14 +45,14 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     tub = Tub(str(dst), inputs=INPUTS, types=TYPES)
     deleted, frame = [], None
     try:
-        for n, p in enumerate(rows):
+        for p in rows:
             k = subset.get(int(p))
             bgr = cv2.imread(index.images[p], cv2.IMREAD_COLOR)
             if bgr is None and k is None and frame is not None:
                 bgr = np.zeros_like(frame)          # an unreadable deleted record stays a deleted placeholder
             frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
             if k is None:
-                deleted.append(n)
+                deleted.append(tub.manifest.current_index)     # the _index this record is written with
                 angle, throttle = index.angles[p], index.throttles[p]
             else:
                 if transform is not None:

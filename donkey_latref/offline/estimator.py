@@ -270,6 +270,8 @@ class LatrefDetector:
             thr.setdefault("hold_edges", [])
             # ... and before the physical rules: such a model keeps the decision it was saved with
             thr.setdefault("rules", [])
+            # ... and before the lens signals were judged on three quarters of their window
+            thr.setdefault("judged_share", 1.0)
             det = cls(cae=cae, train=TrainConfig(**cfg["train"]), decision_config=DecisionConfig(**thr))
             state_dict = _read_weights(weights)
             det.model_ = CAE(cae)

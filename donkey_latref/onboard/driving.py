@@ -400,8 +400,12 @@ class LiveRules(object):
         cal = dict(calibration or {})
         self.rules = tuple(r for r in cal.get("rules", RULES) if r in RULES)
         self.params = dict(DEFAULTS, **(cal.get("params") or {}))
+        if "judged_share" not in (cal.get("params") or {}):
+            self.params["judged_share"] = 1.0   # a model fitted before the share: its whole window
         for key, value in self.params.items():     # a damaged value fails here, at start-up, not per frame
             self.params[key] = float(value) if key.endswith("share") else int(value)
+        if not 0.5 < self.params["judged_share"] <= 1:
+            raise ValueError("judged_share must be above 0.5 and at most 1, got %r" % self.params["judged_share"])
         self.profile = ThrottleProfile.from_dict(cal.get("profile"))
         self.typical = float(cal.get("progress") or "nan")
         self.step = float(cal.get("jitter") or "nan")      # driving's change per frame (None: no dead stops)

@@ -218,6 +218,17 @@ def test_a_second_draw_reads_another_part_of_the_tub_with_other_looks_and_is_poo
     text = capsys.readouterr().out
     assert "other than its cell" not in text and text.count("  raindrop ") == 3
     assert text.split("\n")[0] == "default" and "stuck_share=0.9" in text
+    # benchmarks/injected_targets.py pools the newest cell of this bench per dataset: a cell an older
+    # bench left in the same --out (other records, no indexes) is not read
+    targets = load_script("benchmarks/injected_targets.py")
+    assert targets.summary(out) == 0
+    table = capsys.readouterr().out
+    stale = json.loads(next((out / "cells" / "office-raindrop").glob("latref-*-s0.json")).read_text())
+    stale.update(bench_version=1, curves={"latref": dict(stale["curves"]["latref"], flagged=[0, 1, 2])})
+    del stale["curves"]["latref"]["indexes"]
+    (out / "cells" / "office-raindrop" / "latref-00000000-s0.json").write_text(json.dumps(stale))
+    assert targets.summary(out) == 0 and capsys.readouterr().out == table
+    assert "| raindrop | 2 |" in table
 
 
 @needs_shared
@@ -293,12 +304,18 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
         for a, b in runs(d.truth):
             assert wide_live[a - 1:b + 1].all() if d is wide else copy.live[a - 1:b + 1].all()
     events = [e for e in detect_datasets.dataset_events(ds) if e.kind == "wallhit"]
-    assert len(events) == len(ds.info["stretches"])           # a stretch across an erased run stays one event
-    assert main(["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "stats", "--datasets",
-                 "cups-wallhit", "--seeds", "1", "--tubs", str(SHARED_TUBS), "--no-figures"]) == 0
+    assert len(events) == len(ds.info["stretches"])           # one event per stretch, over live records
+    assert main(["bench", "detect", "--profile", "tiny", "--out", str(out), "--methods", "stats", "paper",
+                 "--datasets", "cups-wallhit", "--seeds", "1", "--tubs", str(SHARED_TUBS), "--no-figures",
+                 "--threads", "1"]) == 0
     cell = json.loads(next((out / "cells" / "cups-wallhit").glob("stats-*.json")).read_text())
     m = cell["variants"]["stat:brightness"]
     assert m["n"] == 400 and m["n_corrupt"] == ds.truth.sum() and m["events"]["per_kind"]["wallhit"]["n_events"] == len(events)
+    # the CAE methods judge the 400 live frames too, and their latent snapshots sample those frames
+    paper = json.loads(next((out / "cells" / "cups-wallhit").glob("paper-*.json")).read_text())
+    assert paper["variants"]["paper"]["n"] == 400 and len(paper["curves"]["paper"]["indexes"]) == 400
+    snaps = np.load(next((out / "cells" / "cups-wallhit").glob("*.npz")))
+    assert snaps["sample"].max() < 400 and snaps["truth"].sum() > 0
     # a dataset an older bench built is built again, not judged with its joined copy
     meta = json.loads((out / "data" / "cups-wallhit" / "dataset.json").read_text())
     meta["bench_version"] = 1

@@ -123,8 +123,8 @@ def test_live_rules_read_the_throttle_the_tub_taught_them():
     frame is judged as in a tub without one (static structure judged once the view has travelled)."""
     rng = np.random.RandomState(1)
     base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
-    cal = {"rules": list(driving.RULES), "params": {"settle_frames": 0}, "profile": {"sign": -1.0, "typical": 0.8},
-           "progress": 0.2}
+    cal = {"rules": list(driving.RULES), "params": {"settle_frames": 0, "judged_share": 0.75},
+           "profile": {"sign": -1.0, "typical": 0.8}, "progress": 0.2}
     live = driving.LiveRules(cal, window=20)
     out = [live.push(_travelling(t, base), -0.8 if t < 40 else (0.5 if t < 60 else (0.0 if t < 80 else -0.8)))[0]
            for t in range(100)]
@@ -133,8 +133,14 @@ def test_live_rules_read_the_throttle_the_tub_taught_them():
     blind = driving.LiveRules(cal, window=20)
     judged = [blind.push(_travelling(t, base), None)[1] for t in range(60)]
     # the view moves from the first progress (frame PROGRESS_LAG) on; judged once it has for 3/4 of a window
-    first = driving.PROGRESS_LAG + int(driving.DEFAULTS["judged_share"] * 20) - 1
+    first = driving.PROGRESS_LAG + int(0.75 * 20) - 1
     assert judged.index(True) == first and all(judged[first:])
+    # a model fitted before the judged share stored none: its whole window, as it was fitted
+    old = driving.LiveRules(dict(cal, params={"settle_frames": 0}), window=20)
+    judged = [old.push(_travelling(t, base), None)[1] for t in range(60)]
+    assert judged.index(True) == driving.PROGRESS_LAG + 20 - 1
+    with pytest.raises(ValueError):
+        driving.LiveRules(dict(cal, params={"judged_share": 1.5}))
     with pytest.raises(ValueError):
         driving.LiveRules(dict(cal, params={"stuck_frames": "twenty"}))
 
@@ -307,25 +313,26 @@ def test_a_view_that_stops_dead_while_driven_on_is_stuck_from_its_first_frame():
            "progress": typical, "jitter": step}
     live = driving.LiveRules(cal, window=20)
     rules = [live.push(f, t)[0] for f, t in zip(frames, thr)]
-    assert set(rules[105:120]) == {"stuck"} and "stuck" not in rules[:100] + rules[121:]
+    # trailing: from the fifth still frame (the camera froze at 99; 100-104 are still)
+    assert rules.index("stuck") == 104 and set(rules[104:120]) == {"stuck"} and "stuck" not in rules[121:]
     old = driving.LiveRules(dict(cal, jitter=None), window=20)      # a model fitted before the test
     assert "stuck" not in [old.push(f, t)[0] for f, t in zip(frames, thr)]
 
 
 def test_a_short_stop_blanks_its_own_frames_not_the_window_around_it():
     """The static-structure signals are judged where the view moved on most of their window: a
-    10-frame stop in a corner costs its own frames (and the frames whose window it fills past a
-    quarter), not the 100 around it; a long stand does, and a segment's cut edge counts as not moved."""
-    moving = np.ones(400, bool)
+    10-frame stop in a corner costs its own frames, not the 100 around it; a 2-s stand blanks the
+    frames whose window it fills past a quarter, and a segment's cut edge counts as not moved."""
+    moving = np.ones(600, bool)
     moving[200:210] = False                       # a slow corner: 10 frames under moving_share
     moving[300:340] = False                       # the car stands 2 s
-    seg = [slice(0, 400)]
+    seg = [slice(0, 600)]
     whole = driving.steady(moving, 100, seg, share=1.0)
     most = driving.steady(moving, 100, seg, share=0.75)
     padded = np.r_[np.zeros(50, bool), moving, np.zeros(49, bool)]     # the erosion share 1 is
-    assert np.array_equal(whole, np.logical_and.reduce([padded[k:k + 400] for k in range(100)]))
+    assert np.array_equal(whole, np.logical_and.reduce([padded[k:k + 600] for k in range(100)]))
     assert not whole[151:260].any() and whole[150]                # it loses 109 frames round the corner
-    assert most[75:200].all() and most[210:250].all() and not most[200:210].any()
-    assert not most[300:340].any() and most[:25].sum() == 0 and most[25]      # 25 cut frames = a quarter
-    stand = np.flatnonzero(~most[250:400]) + 250                   # the 40 standing frames and those whose
-    assert stand[0] >= 300 - 50 + 15 and stand[-1] <= 399          # window they fill past a quarter
+    assert most[25:200].all() and most[210:276].all() and not most[200:210].any()
+    # frame k's window [k-50, k+49] holds more than 25 standing frames from k = 276 to k = 364
+    assert np.array_equal(np.flatnonzero(~most[210:]) + 210, np.r_[276:365, 576:600])
+    assert not most[:25].any()                                    # 25 cut frames = a quarter: 25 is judged

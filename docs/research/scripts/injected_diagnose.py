@@ -46,17 +46,18 @@ class ImageSignalsOnly(object):
 def diag(home):
     home = Path(home)
     meta = json.loads((home / "dataset.json").read_text())
-    truth = np.asarray(meta["truth"], bool)
     cfg = LatrefDetector().decision_config
     tub = pipeline.load_tubs([home / "tub"], LatrefDetector().contract, None, progress=False)[0]
     res = decide_tub(tub, ImageSignalsOnly(cfg, tub))
+    truth = np.asarray(meta["truth"], bool)[res.indexes]     # over the judged (live) records, as the flags
     segs = segments(res.indexes)
     raw = dict(res.raw)
     sm = {n: smooth_segments(raw[n], segs, cfg.window, hold=n in cfg.hold_edges) for n in raw}
     long_t = fused_terms(sm, cfg)
     short = {n: smooth_segments(raw[n], segs, cfg.short_window) for n in cfg.short_signals if n in raw}
     short_t = fused_terms(short, cfg, cfg.short_z_for)
-    judged = driving.steady(res.rules["moving"], cfg.window, segs)
+    judged = driving.steady(driving.close_gaps(res.rules["moving"], 2 * driving.PROGRESS_LAG, segs), cfg.window, segs,
+                            cfg.judged_share)                  # as thresholds.decide judges the lens signals
     masks = res.rules["masks"]
     flags = res.anomaly == 1
     out = []
@@ -90,14 +91,16 @@ def lag1(home):
     from donkey_latref.evaluation.detect_datasets import natural_mask
     home = Path(home)
     meta = json.loads((home / "dataset.json").read_text())
-    truth = np.asarray(meta["truth"], bool)
     tub = pipeline.load_tubs([home / "tub"], LatrefDetector().contract, None, progress=False)[0]
-    views = [driving.normalised_view(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)) for f in tub.cache.frames[tub.usable]]
+    rows = tub.usable                                     # the usable live records: truth and actions over them
+    truth = np.asarray(meta["truth"], bool)[rows]
+    views = [driving.normalised_view(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)) for f in tub.cache.frames[rows]]
     step = np.array([np.nan] + [driving.view_progress(a, b) for a, b in zip(views[:-1], views[1:])])
-    thr = tub.index.throttles
+    thr = tub.index.throttles[rows]
     prof = driving.ThrottleProfile.learn(thr)
     fwd = thr * prof.sign > 0.1 * prof.typical
-    near = np.convolve(truth, np.ones(21), "same").astype(bool) | natural_mask(meta["source"], meta["source_indexes"])
+    near = (np.convolve(truth, np.ones(21), "same").astype(bool)
+            | natural_mask(meta["source"], meta["source_indexes"])[rows])
     c = step[fwd & ~near]
     c = c[np.isfinite(c)]
     low = np.zeros(len(step), bool)
@@ -118,7 +121,7 @@ def main():
     a = ap.parse_args()
     if a.closed_gate:
         steady = driving.steady
-        driving.steady = lambda m, w, segs: steady(driving.close_gaps(m, 10, segs), w, segs)
+        driving.steady = lambda m, w, segs, share=1.0: steady(driving.close_gaps(m, 10, segs), w, segs, share)
     for home in a.datasets:
         print("==", Path(home).name)
         if a.lag1:

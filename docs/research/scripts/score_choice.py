@@ -35,8 +35,8 @@ def fit_and_score(ds, epochs, seed, bd):
     det = bd.make_detector("latref", epochs, seed)
     det, tubs, _ = pipeline.fit([ds.tub], det, workdir=None, progress=False)
     frames = np.asarray(training_frames(tubs))
-    if len(frames) != len(ds.truth):
-        raise SystemExit("%s: %d frames but %d labels (deleted records?)" % (ds.name, len(frames), len(ds.truth)))
+    if len(frames) != len(ds.truth[tubs[0].usable]):     # the truth of the frames scored (live, readable)
+        raise SystemExit("%s: %d frames but %d labels" % (ds.name, len(frames), len(ds.truth[tubs[0].usable])))
     return score_frames(det, frames)
 
 
