@@ -11,22 +11,19 @@ scales both the quiet test (the frame-to-frame change against the tub's while dr
 entry test (the progress of the frame before against the tub's driving progress); the default uses
 ``stuck_share`` (0.2) for both and ``frozen_frames`` (5). Uses ``detection_probes.Source``.
 """
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from detection_probes import Source  # noqa: E402
+from detection_probes import Source, source_parser  # noqa: E402
 
 
 def main(argv=None):
     from donkey_latref.onboard import driving
     from donkey_latref.runs import runs
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("sources", nargs="+")
-    ap.add_argument("--workdir", default="runs/probes")
+    ap = source_parser(__doc__)
     ap.add_argument("--grid", default="0.1:5,0.2:5,0.3:5,0.2:10", help="share:frames pairs")
     args = ap.parse_args(argv)
     grid = [(float(a), int(b)) for a, b in (g.split(":") for g in args.grid.split(","))]

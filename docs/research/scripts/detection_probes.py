@@ -79,6 +79,15 @@ class Source(object):
         return progress, repeat, jitter, segments(self.indexes), ThrottleProfile.learn(self.throttle)
 
 
+def source_parser(doc):
+    """The command line every probe of ``Source`` s shares: the sources and a workdir for the frame caches
+    (``doc``: the probe's docstring, its first line the description)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("sources", nargs="+", help="bench dataset folders (OUT/data/NAME) or shared tub names")
+    ap.add_argument("--workdir", default="runs/probes")
+    return ap
+
+
 def _gray(frame):
     import cv2
     return cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)

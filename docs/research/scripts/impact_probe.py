@@ -11,21 +11,18 @@ clean frames' 99th and 99.9th percentiles; then, per (IMPACT_RATIO, reach), the 
 stretches' frames that ``stuck`` flags, its frames outside the truth and, on the shared tubs, the
 frames of each labelled event and the stuck frames on clean frames. Uses ``detection_probes.Source``.
 """
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from detection_probes import Source  # noqa: E402
+from detection_probes import Source, source_parser  # noqa: E402
 
 
 def main(argv=None):
     from donkey_latref.onboard import driving
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("sources", nargs="+")
-    ap.add_argument("--workdir", default="runs/probes")
+    ap = source_parser(__doc__)
     ap.add_argument("--grid", default="1e9:10,2:10,3:5,3:10,3:15,5:10,8:10",
                     help="IMPACT_RATIO:reach pairs (1e9: no reach)")
     args = ap.parse_args(argv)

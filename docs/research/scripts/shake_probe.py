@@ -10,21 +10,18 @@ on clean frames (no injected stretch, more than 10 frames from a labelled event)
 5-frame / 1-frame change ratio of the view over clean forward driving (percentiles 0.5, 1, 5, 50)
 and inside each stretch (median). Uses ``detection_probes.Source`` (frame caches under --workdir).
 """
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from detection_probes import Source  # noqa: E402
+from detection_probes import Source, source_parser  # noqa: E402
 
 
 def main(argv=None):
     from donkey_latref.onboard import driving
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("sources", nargs="+")
-    ap.add_argument("--workdir", default="runs/probes")
+    ap = source_parser(__doc__)
     ap.add_argument("--ratios", default="0,1.25,1.5,2", help="SHAKE_RATIO values (0: no shake test)")
     args = ap.parse_args(argv)
     for arg in args.sources:
