@@ -376,7 +376,8 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
     if current and "kind" in meta and isinstance(meta.get("truth"), list):
         return Dataset(name, meta["kind"], home / "tub", np.asarray(meta["truth"], bool), meta)
     if meta is not None and not current:
-        logger.info("%s was built by an older bench (version %s); building it again", name, meta.get("bench_version", 1))
+        logger.info("%s was built by an older bench (version %s); building it again", name,
+                    meta.get("bench_version", 1))
     elif meta_path.is_file():
         logger.warning("%s is damaged; building the dataset again", meta_path)
     if home.exists():

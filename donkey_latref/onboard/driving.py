@@ -392,8 +392,8 @@ class LiveRules(object):
     Trailing: a rule flags once its condition has held for its frames (the offline decision,
     which sees the whole run, also flags its first frames). ``push`` returns the rule that
     holds ("" for none) and whether the static-structure signals may be judged on this frame
-    (the view moved on this frame and on ``judged_share`` of the last smoothing window, and no rule ran in the last
-    ``settle_frames``).
+    (the view moved on this frame and on ``judged_share`` of the last smoothing window, and no
+    rule ran in the last ``settle_frames``).
     """
 
     def __init__(self, calibration, window=WINDOW):

@@ -310,7 +310,8 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
                  "--threads", "1"]) == 0
     cell = json.loads(next((out / "cells" / "cups-wallhit").glob("stats-*.json")).read_text())
     m = cell["variants"]["stat:brightness"]
-    assert m["n"] == 400 and m["n_corrupt"] == ds.truth.sum() and m["events"]["per_kind"]["wallhit"]["n_events"] == len(events)
+    assert m["n"] == 400 and m["n_corrupt"] == ds.truth.sum()
+    assert m["events"]["per_kind"]["wallhit"]["n_events"] == len(events)
     # the CAE methods judge the 400 live frames too, and their latent snapshots sample those frames
     paper = json.loads(next((out / "cells" / "cups-wallhit").glob("paper-*.json")).read_text())
     assert paper["variants"]["paper"]["n"] == 400 and len(paper["curves"]["paper"]["indexes"]) == 400

@@ -51,7 +51,8 @@ def dataset_inputs(out, name, cfg):
             zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups))):
         z[key] = np.full(len(live), np.nan)
         z[key][ok] = v
-    cell = sorted(glob.glob(str(Path(out) / "cells" / name / "latref-*-s0.json")), key=lambda p: Path(p).stat().st_mtime)[-1]
+    cells = glob.glob(str(Path(out) / "cells" / name / "latref-*-s0.json"))
+    cell = max(cells, key=lambda p: Path(p).stat().st_mtime)         # the newest default cell
     curve = json.loads(Path(cell).read_text())["curves"]["latref"]
     if curve.get("indexes", indexes.tolist()) != indexes.tolist():
         raise SystemExit("%s: the cell judged other records than the tub's live ones" % name)
@@ -83,7 +84,8 @@ def injected(out, cfg, check=False):
         z = dataset_inputs(out, name, cfg)
         flags = decide(z, cfg)
         if check and not np.array_equal(flags, z["cell_flags"]):
-            print("  %s: the default gives %d frames other than its cell" % (name, int((flags != z["cell_flags"]).sum())))
+            other = int((flags != z["cell_flags"]).sum())
+            print("  %s: the default gives %d frames other than its cell" % (name, other))
         truth = np.asarray(meta["truth"], bool)
         events = dataset_events(Dataset(name, kind, Path(f).parent / "tub", truth, meta))
         r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=EVENT_MARGIN)
