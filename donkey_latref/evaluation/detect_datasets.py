@@ -366,7 +366,7 @@ def _jsonable(o):
 def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
     """Build (or reuse) one dataset; returns a Dataset, or a dict {'skipped': reason}."""
     from donkey_latref.evaluation.tub_subset import copy_subset
-    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.offline.tubs import open_tub, segments
     home = out / "data" / name
     meta_path = home / "dataset.json"
     meta = read_json_object(meta_path) if meta_path.is_file() else None
@@ -416,8 +416,9 @@ def build_dataset(name, profile: Profile, out: Path, tubs_root: Path):
         # a stretch lies in one stretch of recording: off the natural events and never across a run
         # the owner erased (a crash does not go on through 5 s that are not there)
         seams = np.zeros(n_total, bool)
-        cut = np.flatnonzero(np.diff(live_rows) != 1)
-        seams[cut] = seams[cut + 1] = True
+        pieces = segments(live_rows)              # gap-free runs of records: the cuts lie between them
+        for before, after in zip(pieces[:-1], pieces[1:]):
+            seams[before.stop - 1] = seams[after.start] = True
         stretches = place_away(n_total, lengths, rng, natural_mask(src, index.indexes[live_rows]) | seams)
         transform, looks = _corrupting_transform(kind, stretches, zlib.crc32(name.encode()) % 10000)
         # the owner's erased runs stay in the copy, deleted: its live records are not joined across them

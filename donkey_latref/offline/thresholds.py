@@ -334,8 +334,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
                                                             active=cfg.active_rules, jitter=actions.get("jitter"))
         step = float("nan")
         if actions.get("jitter") is not None:    # driving's change per frame: the car's dead-stop test
-            step = driving.driving_progress(actions["jitter"], actions["throttle"], profile,
-                                            dict(driving.DEFAULTS, **cfg.rule_params())["stop_share"])
+            step = driving.driving_progress(actions["jitter"], actions["throttle"], profile, cfg.stop_share)
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
                  "profile": profile.to_dict() if profile else None, "progress": typical, "jitter": step}
         # lens-attached structure is told from the scene only while the scene moves: a car that
