@@ -16,6 +16,7 @@ SHARED_TUBS = ROOT.parent / "shared" / "tubs"
 OFFICE = SHARED_TUBS / "ccloud_office_wood"
 CUPS = SHARED_TUBS / "cl3m3nt_cups_home"
 VINYL = SHARED_TUBS / "tlz_vinyl_blacktape"
+YUKI = SHARED_TUBS / "yuki_carpet_dark"
 
 needs_shared = pytest.mark.skipif(not OFFICE.is_dir(), reason="../shared/tubs is absent: real-tub tests need it")
 

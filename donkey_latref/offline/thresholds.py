@@ -27,6 +27,9 @@ FUSED_SIGNALS, ALL_SIGNALS = defaults.FUSED_SIGNALS, defaults.ALL_SIGNALS
 COLOUR_SIGNALS = ("warmth", "tint")
 #: the signals the short (1-second) scale judges: "static" is already a 1-second running mean
 SHORT_SIGNALS = ("pcc", "sharpness", "brightness", "warmth", "tint")
+#: the signals whose flagged runs also shrink to where their term is half its level (``extend_runs``):
+#: the static-structure maps, read over a centred window, ramp up half a window before a lens stretch
+SHRINKING_RUNS = STATIC_SIGNALS
 
 
 @dataclass
@@ -261,8 +264,8 @@ def fused_decision(curves, cfg: DecisionConfig, z_for=None):
     return np.fmin.reduce(list(fused_terms(curves, cfg, z_for).values()))
 
 
-def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
-    """Grow each flagged run to its stretch's edges: while ``near`` stays beyond half the run's level.
+def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrink=()):
+    """Move each flagged run's edges to its stretch's edges: where ``near`` crosses half the run's level.
 
     A corrupted stretch whose signal is only a little past the threshold crosses it late and
     leaves it early (a centred median of W frames sees half clean frames at its ends). ``near``
@@ -272,16 +275,23 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
     between its two levels at the step, so the run grows while that term is below half its median
     over the run (full width at half maximum) - and never where it is within ``floor_z`` of
     normal, so a faint run does not spread into noise. Only flagged runs grow: no flag appears
-    where there was none. Runs stop at the edges of segments."""
+    where there was none. Runs stop at the edges of segments.
+
+    ``shrink``: signals whose runs also shrink to that half level, on a side they did not grow.
+    A static-structure map is read over a centred window of frames, so it ramps up over the half
+    window before a lens stretch begins; a strong lens signal crosses its threshold early on that
+    ramp and its run would start (and end) up to half a window outside the stretch. Only frames
+    one of those signals decided are taken off."""
     out = np.asarray(flags, dtype=bool).copy()
     terms = near if isinstance(near, dict) else {None: near}
     terms = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}
     for seg in segments:
         f, part = out[seg].copy(), out[seg]          # part: a view, so growing it grows ``out``
+        decided = None if decided_by is None else np.array([str(n).split("@")[0] for n in decided_by[seg]])
         for a, b in runs(f):
             name = None
-            if decided_by is not None and None not in terms:
-                names, counts = np.unique([str(n).split("@")[0] for n in decided_by[seg][a:b]], return_counts=True)
+            if decided is not None and None not in terms:
+                names, counts = np.unique(decided[a:b], return_counts=True)
                 name = str(names[np.argmax(counts)])
             nr = terms.get(name)
             if nr is None:
@@ -291,11 +301,21 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5):
             level = min(half * float(np.median(inside)), -floor_z) if inside.size else -floor_z
             with np.errstate(invalid="ignore"):
                 beyond = nr < level
+            start, stop = a, b
             while a > 0 and beyond[a - 1]:
                 a -= 1
             while b < len(beyond) and beyond[b]:
                 b += 1
             part[a:b] = True
+            if name in shrink:
+                if a == start:
+                    while a < b and not beyond[a] and decided[a] in shrink:
+                        part[a] = False
+                        a += 1
+                if b == stop:
+                    while b > a and not beyond[b - 1] and decided[b - 1] in shrink:
+                        part[b - 1] = False
+                        b -= 1
     return out
 
 
@@ -371,7 +391,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg)
             if judged is not None:
                 _unjudged_static(near, judged)       # a run never grows into frames where the view stood
-            flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by)
+            flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)
     if rules is not None:
         named = driving.name_frames(rules["masks"], len(flags))
         ruled = named != ""

@@ -190,6 +190,25 @@ def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs(
         DecisionConfig(extend_z=5.0)         # beyond z: it would shrink, not extend
 
 
+def test_static_structure_runs_shrink_to_their_half_level_and_only_their_own_frames_go():
+    """A static map's run that crossed its threshold early on its window's ramp shrinks to where its term
+    is half its level; a side that grew is left as grown, and a frame another signal decided stays."""
+    from donkey_latref.offline.thresholds import extend_runs
+    near = {"static": np.array([-1, -1, -5, -6, -20, -20, -20, -20, -6, -1, -1, -1], float),
+            "sharpness": np.zeros(12)}
+    flags = np.zeros(12, bool)
+    flags[2:9] = True
+    by = np.array(["static"] * 12, dtype=object)
+    seg = [slice(0, 12)]
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by)).tolist() == list(range(2, 9))   # no shrink asked
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == [4, 5, 6, 7]
+    by[2] = "sharpness@20"                     # the run's first frame is another signal's: it stays, and so the rest
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == [2, 3, 4, 5, 6, 7]
+    by[2] = "static"
+    near["static"][1] = -15                    # beyond half of -20: the run grows there, and that side stays grown
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(1, 8))
+
+
 def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
     """A shower of small drops: the static-structure maximum hardly moves, the round spots do."""
     from donkey_latref.offline.thresholds import decide

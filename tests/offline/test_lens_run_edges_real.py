@@ -1,0 +1,65 @@
+"""A lens stretch's flagged run ends where the stretch does, on a real tub where the static map ramps in early."""
+import numpy as np
+import pytest
+
+from shared_tubs import YUKI
+
+needs_yuki = pytest.mark.skipif(not YUKI.is_dir(), reason="../shared/tubs/yuki_carpet_dark is absent")
+
+
+def _yuki_with_film(start=2320, n=1320, a=521, b=641):
+    """n live frames of the dark carpet tub from ``start`` at model size, plastic film over [a, b) (the
+    injected profile's yuki-plastic-d1 stretch and look), and the rules' inputs."""
+    import cv2
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.evaluation.corruptions import PlasticFilm
+    from donkey_latref.offline.features import motion_signals
+    from donkey_latref.offline.tub_frames import driven_throttles
+    from donkey_latref.offline.tubs import open_tub
+    index = open_tub(YUKI)
+    live = np.flatnonzero(index.live)[start:start + n]
+    film, contract = PlasticFilm(strength=0.393422, seed=6447000), FrameContract()
+    frames = []
+    for k, i in enumerate(live):
+        f = cv2.cvtColor(cv2.imread(index.images[i]), cv2.COLOR_BGR2RGB)
+        frames.append(contract.resize(film.apply(f, k - a) if a <= k < b else f))
+    frames = np.stack(frames)
+    positions, segment = np.arange(n), [slice(0, n)]
+    actions = dict(zip(("progress", "repeat", "jitter"), motion_signals(frames, positions, segment)))
+    actions["throttle"] = driven_throttles(index)[live]
+    return frames, positions, segment, actions
+
+
+@needs_yuki
+def test_a_film_run_starts_and_ends_with_its_stretch_not_half_a_static_window_outside(monkeypatch):
+    """The static map is read over a centred 20-frame window: it ramps up over the 10 frames before the
+    film, and on a dark tub the film's creases are so strong that the first frames of that ramp cross the
+    threshold. The run then shrinks to where its signal is half its level: the stretch's own edges."""
+    from donkey_latref.offline import thresholds
+    from donkey_latref.offline.features import image_signals, static_baselines
+    from donkey_latref.offline.thresholds import DecisionConfig, decide
+    from donkey_latref.runs import runs
+    a, b = 521, 641
+    frames, positions, segment, actions = _yuki_with_film(a=a, b=b)
+    cfg = DecisionConfig()
+    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
+    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
+                        spots_baseline=spots_baseline)
+    raw = {name: raw[name] for name in cfg.image_signals}
+    raw["pcc"] = np.full(len(frames), 0.9)                       # the PCC held constant: the image signals decide
+
+    def film_run():
+        d = decide(raw, segment, cfg, actions)
+        flagged = runs(d["anomaly"] == 1)
+        film = [(s, e) for s, e in flagged if s < b and e > a]
+        assert len(film) == 1, flagged
+        lens = [(s, e) for s, e in flagged if set(map(str, d["decided_by"][s:e])) & {"static", "spots"}]
+        assert lens == film, lens                    # no other lens run (the rules flag the car standing)
+        return film[0], set(str(x) for x in d["decided_by"][film[0][0]:film[0][1]])
+
+    (s, e), by = film_run()
+    assert by <= {"static", "spots"}, by
+    assert a - 2 <= s <= a + 2 and b - 2 <= e <= b + 2, (s, e)   # the stretch's own edges
+    monkeypatch.setattr(thresholds, "SHRINKING_RUNS", ())
+    (s0, e0), _ = film_run()                                     # the same decision, runs left as they cross
+    assert s0 <= a - 5 and e0 >= b + 3, (s0, e0)                 # half a static window outside
