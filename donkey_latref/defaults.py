@@ -19,6 +19,9 @@ PCC_Z = 7.0
 COLOUR_Z = 5.0
 #: the z the round static spots (drops on the lens) must cross
 SPOTS_Z = 4.0
+#: the z the lens signals' summed evidence (sharpness, static and spots together) must cross where
+#: none of them alone does; 0 = off
+LENS_Z = 6.0
 #: frames in the fused decision's second, 1-second median (short crashes); 0 = off
 SHORT_WINDOW = 20
 #: flagged runs grow to their stretch's edges, never within this z of normal (0 = off) ...

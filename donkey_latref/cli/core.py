@@ -11,8 +11,8 @@ PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "m
               "decision": "pcc"}
 #: the decision options -> their DecisionConfig field (``--decision`` is the config's ``signal``)
 DECISION_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z": "z", "pcc_z": "pcc_z",
-                     "colour_z": "colour_z", "spots_z": "spots_z", "decision": "signal", "signals": "signals",
-                     "short_window": "short_window", "extend_z": "extend_z"}
+                     "colour_z": "colour_z", "spots_z": "spots_z", "lens_z": "lens_z", "decision": "signal",
+                     "signals": "signals", "short_window": "short_window", "extend_z": "extend_z"}
 
 
 def _sci(x):
@@ -66,6 +66,9 @@ def _add_decision_args(p):
     g.add_argument("--spots-z", type=positive_float, default=None,
                    help="fused: the z the round static spots (drops on the lens) must cross (default %g; "
                         "docs/method.md)" % d.SPOTS_Z)
+    g.add_argument("--lens-z", type=non_negative_float, default=None,
+                   help="fused: the z the lens signals' summed evidence (sharpness, static and spots together) "
+                        "must cross where none of them alone does (default %g; 0 = off; docs/method.md)" % d.LENS_Z)
     g.add_argument("--decision", choices=["pcc", "fused"], default=None,
                    help="pcc: reconstruction PCC alone (paper); fused: PCC or image signals, robust z each")
     g.add_argument("--signal", dest="decision", choices=["pcc", "fused"], action=RenamedOption, new="--decision")

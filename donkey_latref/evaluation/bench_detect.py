@@ -213,7 +213,8 @@ SIGNAL_ABLATIONS = {"latref-pcc+sharpness": ("pcc", "sharpness"),
                     "latref-no-colour": _default_without("warmth", "tint"),
                     "latref-no-spots": _default_without("spots")}
 #: the default's decision without one of its options, on the same cells (docs/method.md)
-DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}, "latref-no-hold": {"hold_edges": ()}}
+DECISION_OPTIONS = {"latref-no-extend": {"extend_z": 0.0}, "latref-no-hold": {"hold_edges": ()},
+                    "latref-no-lens": {"lens_z": 0.0}}
 
 
 def _signal_ablations(det, res, truth, ds):

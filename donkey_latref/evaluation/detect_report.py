@@ -113,7 +113,7 @@ def draws_markdown(agg, variants=POOLED_VARIANTS):
 
 # -- the report -----------------------------------------------------------------------------
 VARIANT_ORDER = ["paper", "latref", "latref-central", "latref-pcc+sharpness", "latref-no-brightness", "latref-no-static", "latref-no-colour", "latref-no-spots",
-                 "latref-no-extend", "latref-no-hold", "ablation",
+                 "latref-no-extend", "latref-no-hold", "latref-no-lens", "ablation",
                  "gcl", "gcl-D", "cleanvision", "cleanvision-props", "cleanvision-best", "stat:laplacian_var", "stat:contrast", "stat:brightness", "stat:static",
                  "stat:spots"]
 VARIANT_LABEL = {
@@ -127,6 +127,7 @@ VARIANT_LABEL = {
     "latref-no-spots": "latref without the round-spots signal (drops on the lens)",
     "latref-no-extend": "latref without growing flagged runs to their stretch's edges (`--extend-z 0`)",
     "latref-no-hold": "latref with the static-structure median shrinking at a tub's edges (`hold_edges=()`)",
+    "latref-no-lens": "latref without the lens signals' summed evidence (`--lens-z 0`)",
     "ablation": "CAE without L_refer (ablation)",
     "gcl": "GCL-like (loose adaptation): generator PCC, paper threshold",
     "gcl-D": "GCL-like (loose adaptation): discriminator on G's latent, p > 0.5",

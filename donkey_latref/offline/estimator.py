@@ -272,6 +272,8 @@ class LatrefDetector:
             thr.setdefault("rules", [])
             # ... and before the lens signals were judged on three quarters of their window
             thr.setdefault("judged_share", 1.0)
+            # ... and before the lens signals' summed evidence
+            thr.setdefault("lens_z", 0.0)
             det = cls(cae=cae, train=TrainConfig(**cfg["train"]), decision_config=DecisionConfig(**thr))
             state_dict = _read_weights(weights)
             det.model_ = CAE(cae)

@@ -29,7 +29,10 @@ COLOUR_SIGNALS = ("warmth", "tint")
 SHORT_SIGNALS = ("pcc", "sharpness", "brightness", "warmth", "tint")
 #: the signals whose flagged runs also shrink to where their term is half its level (``extend_runs``):
 #: the static-structure maps, read over a centred window, ramp up half a window before a lens stretch
-SHRINKING_RUNS = STATIC_SIGNALS
+SHRINKING_RUNS = STATIC_SIGNALS + ("lens",)
+#: the signals a dirty lens moves together (film blurs the view and leaves static creases; drops leave
+#: static discs): their summed evidence is judged as one more term, "lens" (DecisionConfig.lens_z)
+LENS_SIGNALS = ("sharpness", "static", "spots")
 
 
 @dataclass
@@ -74,6 +77,7 @@ class DecisionConfig:
     settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... and not within this many frames after a rule's run
     judged_share: float = driving.DEFAULTS["judged_share"]   # ... where the view moved on this share of the
     #                                                          smoothing window (a median's moving frames)
+    lens_z: float = defaults.LENS_Z   # fused: the z the lens signals' summed evidence must cross (0 = off)
 
     def __post_init__(self):
         for name in ("z", "margin", "margin_floor"):            # first: the checks below are relative to them
@@ -119,6 +123,8 @@ class DecisionConfig:
         for name in ("stuck_share", "stop_share", "moving_share"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError("%s must be between 0 and 1, got %r" % (name, getattr(self, name)))
+        if not np.isfinite(self.lens_z) or self.lens_z < 0:
+            raise ValueError("lens_z must be >= 0 (0 = off), got %r" % self.lens_z)
         if not 0.5 < self.judged_share <= 1:       # at or under half, standing frames could carry the median
             raise ValueError("judged_share must be above 0.5 and at most 1, got %r" % self.judged_share)
 
@@ -141,6 +147,12 @@ class DecisionConfig:
     def image_signals(self):
         """The image signals the decision needs (none for the paper's PCC-only decision)."""
         return tuple(n for n in self.signals if n != "pcc") if self.signal == "fused" else ()
+
+    @property
+    def lens_signals(self):
+        """The lens signals whose evidence is summed (``lens_z``): none when off or fewer than two."""
+        names = tuple(n for n in LENS_SIGNALS if n in self.image_signals)
+        return names if self.lens_z and len(names) >= 2 else ()
 
     @property
     def short_signals(self):
@@ -329,9 +341,25 @@ def threshold(smoothed, cfg: DecisionConfig):
     return med - max(cfg.margin_floor, cfg.z_for("pcc") * sigma)
 
 
+def lens_term(terms, cfg: DecisionConfig, judged=None):
+    """The lens signals' summed evidence as one more term, scaled so that -cfg.z is its threshold.
+
+    A dirty lens moves its signals together: film lowers the sharpness *and* leaves static creases,
+    drops leave static discs. On a busy tub each may stay inside its own spread, their sum does not,
+    while clean driving moves them apart. The sum of their robust z (``terms`` at the long scale) is
+    judged as a robust z of its own, over the frames where the static signals are judged."""
+    names = cfg.lens_signals
+    if not names or any(n not in terms for n in names):
+        return None
+    total = sum(terms[n] * (cfg.z_for(n) / cfg.z) for n in names)
+    if judged is not None:
+        total = np.where(judged, total, np.nan)
+    return robust_z(total, 0.0, "low") * (cfg.z / cfg.lens_z)
+
+
 def _unjudged_static(terms, judged):
     """Blank the static-structure terms where the view did not move over the smoothing window."""
-    for name in STATIC_SIGNALS:
+    for name in STATIC_SIGNALS + ("lens",):
         if name in terms:
             terms[name] = np.where(judged, terms[name], np.nan)
 
@@ -365,12 +393,14 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         # a one-record blip (a throttle twitch, a jolt) does not mean the car stood: close it first
         judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments,
                                 cfg.judged_share)
+        rules["judged"] = judged          # the car's calibration of the summed lens evidence counts these frames
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":
         terms = fused_terms(smoothed, cfg)
+        lens = lens_term(terms, cfg, judged)
         if cfg.short_window:
             # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
             # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
@@ -384,11 +414,20 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         decision = np.fmin.reduce(stacked, axis=0)
         # which signal decided each frame (the one furthest past its threshold), for the report
         decided_by = np.array(names, dtype=object)[np.argmin(np.where(np.isnan(stacked), np.inf, stacked), axis=0)]
+        if lens is not None:
+            # the summed evidence decides only where no signal alone is past its threshold: a run a
+            # signal found keeps that signal's name, and its edges are read off that signal
+            with np.errstate(invalid="ignore"):
+                decided_by = np.where((lens < -cfg.z) & ~(decision < -cfg.z), "lens", decided_by).astype(object)
+            decision = np.fmin(decision, lens)
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
         if cfg.signal == "fused" and cfg.extend_z:
             # each run's extent is read off shorter medians (less smear) of the signal that decided it
             near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg)
+            near_lens = lens_term(near, cfg, judged)
+            if near_lens is not None:
+                near["lens"] = near_lens
             if judged is not None:
                 _unjudged_static(near, judged)       # a run never grows into frames where the view stood
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)

@@ -18,7 +18,7 @@ from donkey_latref.offline.features import image_signals, motion_signals, static
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tub_frames import TubFrames, check_windows, driven_throttles
 from donkey_latref.offline.tubs import segments
-from donkey_latref.onboard.image_signals import STATIC_SIGNALS, uses_static_maps
+from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_SIGNALS, signed_z, uses_static_maps
 
 logger = logging.getLogger(__name__)
 
@@ -157,6 +157,9 @@ def calibration(results, cfg, kept=None):
     for name in STATIC_SIGNALS:
         if name in out:
             out[name]["window"] = cfg.map_window(name)
+    lens = lens_calibration(results, cfg, out, kept)
+    if lens is not None:
+        out["lens"] = lens
     driving = [r.rules for r in results if r.rules is not None]
     if cfg.active_rules and driving:
         out["driving"] = driving_calibration(driving, cfg, [len(r.indexes) for r in results
@@ -166,6 +169,25 @@ def calibration(results, cfg, kept=None):
         for name in cfg.short_signals:
             out["short"][name] = stats([r.short[name] for r in results], name, cfg.short_z_for(name))
     return out
+
+
+def lens_calibration(results, cfg, stats, kept):
+    """The car's summed lens evidence: the median and robust sigma, over the training tubs' frames where
+    the static signals are judged, of the sum of the lens signals' oriented z against their calibration
+    (``stats``); None when the decision sums none or the tubs never judged them."""
+    names = cfg.lens_signals
+    if not names or any(n not in stats for n in names):
+        return None
+    totals = []
+    for r, k in zip(results, kept):
+        total = sum(signed_z(r.signals[n], stats[n]["median"], stats[n]["sigma"], DIRECTIONS[n]) for n in names)
+        judged = (r.rules or {}).get("judged")
+        totals.append(total[k & (np.ones(len(total), bool) if judged is None else judged)])
+    med, sigma = robust_stats(np.concatenate(totals))
+    if not np.isfinite(med) or not sigma > 0:
+        logger.warning("no judged frames for the summed lens evidence on the training tubs: the car leaves it out")
+        return None
+    return {"median": med, "sigma": sigma, "z": cfg.lens_z, "signals": list(names)}
 
 
 def driving_calibration(rules, cfg, sizes):

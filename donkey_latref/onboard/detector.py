@@ -121,13 +121,28 @@ def _parse_signals(signals):
     return tuple(n for n in DIRECTIONS if n in names or n == "pcc")
 
 
+def _lens_calibration(cal, names):
+    """(signal names, median, sigma, z) of the summed lens evidence, or None: absent (a model fitted before
+    it, or ``--lens-z 0``), or one of its signals is not in this decision."""
+    if not cal:
+        return None
+    try:
+        lens = (tuple(str(n) for n in cal["signals"]), float(cal["median"]), float(cal["sigma"]), float(cal["z"]))
+    except (TypeError, KeyError, ValueError) as exc:
+        raise ValueError("the summed lens evidence of the calibration needs signals, median, sigma and z (%s)" % exc)
+    if not (lens[2] > 0 and lens[3] > 0 and math.isfinite(lens[1])):
+        raise ValueError("calibration sigmas and z must be > 0")
+    return lens if len(lens[0]) >= 2 and all(n in names for n in lens[0]) else None
+
+
 class _Scale(object):
     """Trailing medians of several signals, each judged as a robust z against its calibration."""
 
-    def __init__(self, window, signals, pcc_threshold=None):
+    def __init__(self, window, signals, pcc_threshold=None, lens=None):
         self.signals = signals                        # {name: (median, sigma, direction, z)}
         self.medians = dict((name, TrailingMedian(window)) for name in signals)
         self.pcc_threshold = pcc_threshold            # a fixed threshold on the median PCC replaces its z
+        self.lens = lens                              # (names, median, sigma, z) of the summed lens evidence
 
     def push(self, values, unjudged=()):
         """Add one frame's values; True when any signal's trailing median is more than z sigmas off.
@@ -135,6 +150,7 @@ class _Scale(object):
         Non-finite values (a signal the frame could not give) are skipped, as offline; the signals
         in ``unjudged`` are pushed but cannot flag this frame."""
         bad = False
+        zs = {}
         for name, (med, sigma, direction, z) in self.signals.items():
             value = values.get(name)
             trailing = self.medians[name]
@@ -144,9 +160,15 @@ class _Scale(object):
             if name in unjudged:
                 continue
             if name != "pcc" or self.pcc_threshold is None:
-                bad = bad or (math.isfinite(m) and signed_z(m, med, sigma, direction) < -z)
+                zs[name] = signed_z(m, med, sigma, direction)
+                bad = bad or (math.isfinite(m) and zs[name] < -z)
             else:
                 bad = bad or m < self.pcc_threshold
+        if self.lens is not None and not bad:
+            names, med, sigma, z = self.lens
+            parts = [zs.get(name, float("nan")) for name in names]
+            if all(math.isfinite(v) for v in parts):      # every lens signal judged on this frame
+                bad = signed_z(sum(parts), med, sigma, "low") < -z
         return bad
 
     def clear(self):
@@ -190,7 +212,8 @@ class LiveDecision(object):
                                  "%s (it has %s)" % (", ".join(wanted), ", ".join(sorted(set(calibration) & set(DIRECTIONS)))))
             pcc_med, pcc_sigma, _, pcc_z = names["pcc"]
             self.threshold = float(threshold) if threshold is not None else pcc_med - pcc_z * pcc_sigma
-            self._long = _Scale(self.window, names, None if threshold is None else self.threshold)
+            self._long = _Scale(self.window, names, None if threshold is None else self.threshold,
+                                _lens_calibration(calibration.get("lens"), names))
             short = calibration.get("short")
             if short:
                 try:

@@ -51,7 +51,9 @@ def test_fit_learns_its_whole_state_and_a_saved_model_predicts_the_same(sim_tubs
     assert det.trained_on_ == [str(train.resolve())] and det.source_size_ == "160x120"
     assert det.static_baseline_.shape == (64, 64) and np.isfinite(det.threshold_)
     assert det.calibration_["driving"]["profile"]["sign"] == 1.0       # the driving profile, learned by fit
-    assert {"pcc", "sharpness", "static", "spots", "short"} <= set(det.calibration_)
+    assert {"pcc", "sharpness", "static", "spots", "short", "lens"} <= set(det.calibration_)
+    lens = det.calibration_["lens"]                  # the summed lens evidence the car judges
+    assert lens["signals"] == ["sharpness", "static", "spots"] and lens["z"] == 6.0 and lens["sigma"] > 0
 
     tub = pipeline.load_tubs([other], det.contract, tmp_path / "work", progress=False)[0]
     pcc, margin, flags = det.score_samples(tub), det.decision_function(tub), det.predict(tub)
@@ -67,6 +69,15 @@ def test_fit_learns_its_whole_state_and_a_saved_model_predicts_the_same(sim_tubs
                                                                        det.source_size_)
     np.testing.assert_array_equal(back.predict(tub), flags)
     np.testing.assert_array_equal(back.decision_function(tub), margin)
+    # a model saved before the lens signals' sum and the judged share keeps the decision it was saved with
+    import json
+    config = tmp_path / "model" / "config.json"
+    saved = json.loads(config.read_text())
+    for key in ("lens_z", "judged_share"):
+        del saved["decision_config"][key]
+    config.write_text(json.dumps(saved))
+    old = LatrefDetector.load(tmp_path / "model").decision_config
+    assert (old.lens_z, old.judged_share) == (0.0, 1.0)
     # what `latref score` writes to scores.csv is predict's 0/1
     result = pipeline.score([other], back, tmp_path / "work", progress=False)[0]
     written = sidecar.read_scores(result.sidecar)

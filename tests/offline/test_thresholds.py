@@ -226,6 +226,40 @@ def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
     assert not without["anomaly"].any()
 
 
+def test_a_film_no_lens_signal_sees_alone_is_flagged_by_their_summed_evidence():
+    """A busy tub: each lens signal's spread is wide, and a film moves each by less than its own z (the
+    sharpness down, the static structure and spots up) - together they are far off, as clean driving
+    never moves them. The sum decides only where no signal alone is past its threshold."""
+    from donkey_latref.offline.thresholds import decide, robust_stats, smooth_segments
+    rng = np.random.RandomState(3)
+    n, a, b = 2000, 800, 920
+
+    # along the lap the scene's detail drifts: a detailed view is sharper and has more structure that
+    # stays, so in their oriented z the sharpness and the static structure of a clean frame cancel
+    t = np.arange(n)
+    detail = 1.3 * np.sin(2 * np.pi * t / 500)
+    raw = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 6.7 + 0.5 * detail + 0.05 * rng.randn(n),
+           "static": 0.37 + 0.07 * detail + 0.007 * rng.randn(n),
+           "spots": 0.09 + 0.02 * np.sin(2 * np.pi * t / 730 + 1) + 0.002 * rng.randn(n)}
+    for name, sign in (("sharpness", -1), ("static", 1), ("spots", 1)):   # 2.2 of their own sigmas each
+        sigma = robust_stats(smooth_segments(raw[name], [slice(0, n)], 100))[1]
+        raw[name][a:b] += sign * 2.2 * sigma
+    d = decide(raw, [slice(0, n)], DecisionConfig())
+    flags = d["anomaly"].astype(bool)
+    assert flags[a + 10:b - 10].all() and not flags[:a - 60].any() and not flags[b + 60:].any()
+    assert set(d["decided_by"][a + 10:b - 10]) == {"lens"}
+    off = decide(raw, [slice(0, n)], DecisionConfig(lens_z=0.0))
+    assert not off["anomaly"].any()                              # no signal alone crosses
+    assert not decide({k: v[:a] for k, v in raw.items()}, [slice(0, a)], DecisionConfig())["anomaly"].any()
+    one = dict(raw, spots=raw["spots"].copy())
+    one["spots"][a:b] += 0.2                                     # the spots alone past their z: their run, their name
+    d = decide(one, [slice(0, n)], DecisionConfig())
+    assert set(d["decided_by"][a + 10:b - 10]) == {"spots"}
+    with pytest.raises(ValueError, match="lens_z"):
+        DecisionConfig(lens_z=-1.0)
+    assert DecisionConfig(signals=("pcc", "sharpness")).lens_signals == ()      # one lens signal: no sum
+
+
 def test_each_signal_z_is_a_command_line_option():
     import argparse
     from donkey_latref.cli.core import _add_decision_args, _decision_config

@@ -362,6 +362,26 @@ def test_in_a_real_donkeycar_vehicle(detector_onnx, real_frames):
             assert all(isinstance(p, float) and isinstance(a, bool) for p, a in seen)
 
 
+def test_live_summed_lens_evidence_flags_what_no_lens_signal_does_alone():
+    """The car sums the lens signals' oriented z as offline and judges the sum against the calibration
+    ``latref fit`` stores; a frame where the static signals are not judged has no sum."""
+    cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 6.0, "sigma": 0.5},
+           "static": {"median": 0.4, "sigma": 0.1, "z": 3.5}, "spots": {"median": 0.1, "sigma": 0.02}}
+    lens = {"median": 0.0, "sigma": 1.2, "z": 6.0, "signals": ["sharpness", "static", "spots"]}
+    clean = {"pcc": 0.8, "sharpness": 6.0, "static": 0.4, "spots": 0.1}
+    film = {"pcc": 0.8, "sharpness": 6.0 - 2.6 * 0.5, "static": 0.4 + 2.6 * 0.1, "spots": 0.1 + 2.6 * 0.02}
+    without = LiveDecision(1, "fused", calibration=cal)
+    with_lens = LiveDecision(1, "fused", calibration=dict(cal, lens=lens))
+    assert [without.push(clean), without.push(film)] == [False, False]        # each signal 2.6 sigmas off: under
+    assert [with_lens.push(clean), with_lens.push(film)] == [False, True]     # summed: 7.8 / 1.2 = 6.5 > 6
+    assert with_lens.push(film, unjudged=("static", "spots")) is False        # the view stood: no sum
+    assert with_lens.push(dict(film, spots=0.1)) is False                     # two of three: 5.2 / 1.2 < 6
+    other = LiveDecision(1, "fused", calibration=dict(cal, lens=lens), signals="pcc,sharpness,static")
+    assert other.push(film) is False                     # a lens signal outside the decision: no sum
+    with pytest.raises(ValueError, match="lens"):
+        LiveDecision(1, "fused", calibration=dict(cal, lens={"median": 0.0, "z": 6.0}))
+
+
 def test_live_short_scale_catches_a_two_second_crash():
     from donkey_latref.onboard.detector import LiveDecision
     cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.03}, "sharpness": {"median": 5.0, "sigma": 0.1}}
