@@ -17,7 +17,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from donkey_latref import defaults
 from donkey_latref.onboard import driving
 from donkey_latref.runs import runs
-from donkey_latref.onboard.image_signals import DIRECTIONS, SPOTS_WINDOW, STATIC_WINDOW, STATIC_SIGNALS
+from donkey_latref.onboard.image_signals import DIRECTIONS, LENS, SPOTS_WINDOW, STATIC_WINDOW, STATIC_SIGNALS
 
 MAD_TO_SIGMA = 1.4826
 #: the fused decision's signals by default, and all it can take: brightness and the mean colour judge
@@ -29,7 +29,7 @@ COLOUR_SIGNALS = ("warmth", "tint")
 SHORT_SIGNALS = ("pcc", "sharpness", "brightness", "warmth", "tint")
 #: the signals whose flagged runs also shrink to where their term is half its level (``extend_runs``):
 #: the static-structure maps, read over a centred window, ramp up half a window before a lens stretch
-SHRINKING_RUNS = STATIC_SIGNALS + ("lens",)
+SHRINKING_RUNS = STATIC_SIGNALS + (LENS,)
 #: the signals a dirty lens moves together (film blurs the view and leaves static creases; drops leave
 #: static discs): their summed evidence is judged as one more term, "lens" (DecisionConfig.lens_z)
 LENS_SIGNALS = ("sharpness", "static", "spots")
@@ -359,7 +359,7 @@ def lens_term(terms, cfg: DecisionConfig, judged=None):
 
 def _unjudged_static(terms, judged):
     """Blank the static-structure terms where the view did not move over the smoothing window."""
-    for name in STATIC_SIGNALS + ("lens",):
+    for name in STATIC_SIGNALS + (LENS,):
         if name in terms:
             terms[name] = np.where(judged, terms[name], np.nan)
 
@@ -418,7 +418,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             # the summed evidence decides only where no signal alone is past its threshold: a run a
             # signal found keeps that signal's name, and its edges are read off that signal
             with np.errstate(invalid="ignore"):
-                decided_by = np.where((lens < -cfg.z) & ~(decision < -cfg.z), "lens", decided_by).astype(object)
+                decided_by = np.where((lens < -cfg.z) & ~(decision < -cfg.z), LENS, decided_by).astype(object)
             decision = np.fmin(decision, lens)
     with np.errstate(invalid="ignore"):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
@@ -427,7 +427,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg)
             near_lens = lens_term(near, cfg, judged)
             if near_lens is not None:
-                near["lens"] = near_lens
+                near[LENS] = near_lens
             if judged is not None:
                 _unjudged_static(near, judged)       # a run never grows into frames where the view stood
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)

@@ -18,7 +18,7 @@ from donkey_latref.offline.features import image_signals, motion_signals, static
 from donkey_latref.offline.thresholds import decide, robust_stats
 from donkey_latref.offline.tub_frames import TubFrames, check_windows, driven_throttles
 from donkey_latref.offline.tubs import segments
-from donkey_latref.onboard.image_signals import DIRECTIONS, STATIC_SIGNALS, signed_z, uses_static_maps
+from donkey_latref.onboard.image_signals import DIRECTIONS, LENS, STATIC_SIGNALS, signed_z, uses_static_maps
 
 logger = logging.getLogger(__name__)
 
@@ -159,7 +159,7 @@ def calibration(results, cfg, kept=None):
             out[name]["window"] = cfg.map_window(name)
     lens = lens_calibration(results, cfg, out, kept)
     if lens is not None:
-        out["lens"] = lens
+        out[LENS] = lens
     driving = [r.rules for r in results if r.rules is not None]
     if cfg.active_rules and driving:
         out["driving"] = driving_calibration(driving, cfg, [len(r.indexes) for r in results

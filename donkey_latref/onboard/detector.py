@@ -39,8 +39,8 @@ import numpy as np
 from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
 from donkey_latref.onboard.driving import LiveRules
-from donkey_latref.onboard.image_signals import (DIRECTIONS, LEVEL_SIGNALS, STATIC_WINDOW, STATIC_SIGNALS, FrameSignals,
-                                                 decode_map, signed_z, uses_static_maps)
+from donkey_latref.onboard.image_signals import (DIRECTIONS, LENS, LEVEL_SIGNALS, STATIC_WINDOW, STATIC_SIGNALS,
+                                                 FrameSignals, decode_map, signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
 
 logger = logging.getLogger(__name__)
@@ -213,7 +213,7 @@ class LiveDecision(object):
             pcc_med, pcc_sigma, _, pcc_z = names["pcc"]
             self.threshold = float(threshold) if threshold is not None else pcc_med - pcc_z * pcc_sigma
             self._long = _Scale(self.window, names, None if threshold is None else self.threshold,
-                                _lens_calibration(calibration.get("lens"), names))
+                                _lens_calibration(calibration.get(LENS), names))
             short = calibration.get("short")
             if short:
                 try:

@@ -54,6 +54,9 @@ DIRECTIONS = {"pcc": "low", "sharpness": "low", "brightness": "both", "static": 
 IMAGE_SIGNALS = ("sharpness", "brightness", "static", "warmth", "tint", "spots")
 #: the signals read off the static-structure map: they need its baseline and window
 STATIC_SIGNALS = ("static", "spots")
+#: the name of the lens signals' summed evidence: a term of the fused decision (``decided_by``) and a
+#: key of the car's calibration (offline/thresholds.lens_term)
+LENS = "lens"
 #: the frame's mean levels: skipped (NaN) by a decision that judges none of them
 LEVEL_SIGNALS = ("brightness", "warmth", "tint")
 STATIC_WINDOW = 20   # frames (1 s at 20 Hz): long enough for the scene to move, short enough to react

@@ -47,6 +47,10 @@ def ids(review):
 
 
 def test_words_for_every_name_and_a_fallback():
+    from donkey_latref.onboard.driving import RULES
+    from donkey_latref.onboard.image_signals import DIRECTIONS, LENS
+    for name in list(DIRECTIONS) + list(RULES) + [LENS]:       # every name the decision can give a span
+        assert not signal_words(name).startswith("decided by"), name
     assert signal_words("pcc@20") == signal_words("pcc")
     assert signal_words("some_new_rule") == "decided by some_new_rule"
     assert reason_text("frozen", 4.2, 84) == "frames repeat: the camera sends one image again and again, for 4.2 s (84 frames)"

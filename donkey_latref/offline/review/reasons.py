@@ -11,6 +11,7 @@ WORDS = {
     "brightness": "the picture is far darker or brighter than the drive",
     "static": "a static pattern stays on the lens while the car moves",
     "spots": "round static spots sit on the lens (drops)",
+    "lens": "the picture is blurred and a static pattern stays on the lens, together (film or drops)",
     "warmth": "the colours are off (warmer or colder than the drive)",
     "tint": "the colours are off (a tint over the picture)",
     "frozen": "frames repeat: the camera sends one image again and again",
