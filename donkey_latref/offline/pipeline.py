@@ -115,6 +115,8 @@ def describe_decision(cfg):
         text += "; or over %d frames, more than %g sigmas" % (cfg.short_window, cfg.short_z)
         if "pcc" in cfg.short_signals and cfg.short_z_for("pcc") != cfg.short_z:
             text += " (pcc %g)" % cfg.short_z_for("pcc")
+    if cfg.lens_signals:
+        text += "; or %s summed, more than %g sigmas" % (" + ".join(cfg.lens_signals), cfg.lens_z)
     if cfg.extend_z:
         text += ("; each flagged run grown to its stretch's edges on %d-frame medians (never within %g sigmas)"
                  % (cfg.extend_window, cfg.extend_z))

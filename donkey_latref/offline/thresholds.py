@@ -33,6 +33,8 @@ SHRINKING_RUNS = STATIC_SIGNALS + (LENS,)
 #: the signals a dirty lens moves together (film blurs the view and leaves static creases; drops leave
 #: static discs): their summed evidence is judged as one more term, "lens" (DecisionConfig.lens_z)
 LENS_SIGNALS = ("sharpness", "static", "spots")
+#: the smallest sigma of that sum, in z: one signal's own unit (a sum of unit-z signals spreads wider)
+LENS_FLOOR = 1.0
 
 
 @dataclass
@@ -293,7 +295,8 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
     A static-structure map is read over a centred window of frames, so it ramps up over the half
     window before a lens stretch begins; a strong lens signal crosses its threshold early on that
     ramp and its run would start (and end) up to half a window outside the stretch. Only frames
-    one of those signals decided are taken off."""
+    one of those signals decided are taken off, and a run none of whose frames is beyond the half
+    level keeps its frames (it shrinks to its core, never away)."""
     out = np.asarray(flags, dtype=bool).copy()
     terms = near if isinstance(near, dict) else {None: near}
     terms = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}
@@ -319,7 +322,7 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
             while b < len(beyond) and beyond[b]:
                 b += 1
             part[a:b] = True
-            if name in shrink:
+            if name in shrink and beyond[start:stop].any():       # never past the run's own core
                 if a == start:
                     while a < b and not beyond[a] and decided[a] in shrink:
                         part[a] = False
@@ -347,14 +350,16 @@ def lens_term(terms, cfg: DecisionConfig, judged=None):
     A dirty lens moves its signals together: film lowers the sharpness *and* leaves static creases,
     drops leave static discs. On a busy tub each may stay inside its own spread, their sum does not,
     while clean driving moves them apart. The sum of their robust z (``terms`` at the long scale) is
-    judged as a robust z of its own, over the frames where the static signals are judged."""
+    judged as a robust z of its own, over the frames where the static signals are judged. Its sigma is
+    never taken below ``LENS_FLOOR`` (one signal's unit): on a calm tub whose signals each stay within
+    their floors, a sum re-scaled by its own tiny spread would flag what no signal's floor lets flag."""
     names = cfg.lens_signals
     if not names or any(n not in terms for n in names):
         return None
     total = sum(terms[n] * (cfg.z_for(n) / cfg.z) for n in names)
     if judged is not None:
         total = np.where(judged, total, np.nan)
-    return robust_z(total, 0.0, "low") * (cfg.z / cfg.lens_z)
+    return robust_z(total, LENS_FLOOR, "low") * (cfg.z / cfg.lens_z)
 
 
 def _unjudged_static(terms, judged):

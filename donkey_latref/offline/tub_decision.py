@@ -15,7 +15,7 @@ import numpy as np
 
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.features import image_signals, motion_signals, static_baselines, usable_groups
-from donkey_latref.offline.thresholds import decide, robust_stats
+from donkey_latref.offline.thresholds import LENS_FLOOR, decide, robust_stats
 from donkey_latref.offline.tub_frames import TubFrames, check_windows, driven_throttles
 from donkey_latref.offline.tubs import segments
 from donkey_latref.onboard.image_signals import DIRECTIONS, LENS, STATIC_SIGNALS, signed_z, uses_static_maps
@@ -184,10 +184,10 @@ def lens_calibration(results, cfg, stats, kept):
         judged = (r.rules or {}).get("judged")
         totals.append(total[k & (np.ones(len(total), bool) if judged is None else judged)])
     med, sigma = robust_stats(np.concatenate(totals))
-    if not np.isfinite(med) or not sigma > 0:
+    if not np.isfinite(med):
         logger.warning("no judged frames for the summed lens evidence on the training tubs: the car leaves it out")
         return None
-    return {"median": med, "sigma": sigma, "z": cfg.lens_z, "signals": list(names)}
+    return {"median": med, "sigma": max(sigma, LENS_FLOOR), "z": cfg.lens_z, "signals": list(names)}
 
 
 def driving_calibration(rules, cfg, sizes):

@@ -39,8 +39,8 @@ import numpy as np
 from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
 from donkey_latref.onboard.driving import LiveRules
-from donkey_latref.onboard.image_signals import (DIRECTIONS, LENS, LEVEL_SIGNALS, STATIC_WINDOW, STATIC_SIGNALS,
-                                                 FrameSignals, decode_map, signed_z, uses_static_maps)
+from donkey_latref.onboard.image_signals import (DIRECTIONS, IMAGE_SIGNALS, LENS, LEVEL_SIGNALS, STATIC_WINDOW,
+                                                 STATIC_SIGNALS, FrameSignals, decode_map, signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
 
 logger = logging.getLogger(__name__)
@@ -123,16 +123,26 @@ def _parse_signals(signals):
 
 def _lens_calibration(cal, names):
     """(signal names, median, sigma, z) of the summed lens evidence, or None: absent (a model fitted before
-    it, or ``--lens-z 0``), or one of its signals is not in this decision."""
+    it, or ``--lens-z 0``), or one of its signals is not judged by this decision (``LATREF_SIGNALS``:
+    the sum needs all of them). A damaged one fails here, at start-up."""
     if not cal:
         return None
     try:
-        lens = (tuple(str(n) for n in cal["signals"]), float(cal["median"]), float(cal["sigma"]), float(cal["z"]))
+        signals = cal["signals"]
+        if isinstance(signals, str) or any(n not in IMAGE_SIGNALS for n in signals) or len(signals) < 2:
+            raise ValueError("signals must be a list of two or more image signals, got %r" % (signals,))
+        lens = (tuple(str(n) for n in signals), float(cal["median"]), float(cal["sigma"]), float(cal["z"]))
     except (TypeError, KeyError, ValueError) as exc:
-        raise ValueError("the summed lens evidence of the calibration needs signals, median, sigma and z (%s)" % exc)
-    if not (lens[2] > 0 and lens[3] > 0 and math.isfinite(lens[1])):
-        raise ValueError("calibration sigmas and z must be > 0")
-    return lens if len(lens[0]) >= 2 and all(n in names for n in lens[0]) else None
+        raise ValueError("calibration %r: the summed lens evidence needs signals, median, sigma and z (%s)"
+                         % (LENS, exc))
+    if not all(math.isfinite(v) for v in lens[1:]) or not (lens[2] > 0 and lens[3] > 0):
+        raise ValueError("calibration %r: median, sigma and z must be finite, sigma and z > 0, got %r"
+                         % (LENS, lens[1:]))
+    missing = [n for n in lens[0] if n not in names]
+    if missing:
+        logger.info("latref: the summed lens evidence is off: this decision does not judge %s", ", ".join(missing))
+        return None
+    return lens
 
 
 class _Scale(object):
@@ -186,7 +196,8 @@ class LiveDecision(object):
             uses the calibration for the PCC side too; a number replaces that side.
         calibration: "fused": {"z": z, "pcc": {"median", "sigma"}, and any of
             the image signals ("sharpness", "static", "spots", ...) the same way; optionally "short":
-            {"window", "z", and the same per signal}} - what ``latref fit`` stores.
+            {"window", "z", and the same per signal} and "lens": {"signals", "median", "sigma", "z"}
+            (their oriented z summed, judged on the long scale)} - what ``latref fit`` stores.
         min_frames: frames pushed before the first decision (until then None).
 
     ``push(values)`` takes one frame's {"pcc": ..., "sharpness": ..., ...}.

@@ -207,6 +207,10 @@ def test_static_structure_runs_shrink_to_their_half_level_and_only_their_own_fra
     by[2] = "static"
     near["static"][1] = -15                    # beyond half of -20: the run grows there, and that side stays grown
     assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(1, 8))
+    near["static"][:] = -2.0                   # nowhere beyond the floor z: the run keeps its frames, never vanishes
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(2, 9))
+    near["static"][:] = np.nan                 # no term at all: the same
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(2, 9))
 
 
 def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
@@ -258,6 +262,32 @@ def test_a_film_no_lens_signal_sees_alone_is_flagged_by_their_summed_evidence():
     with pytest.raises(ValueError, match="lens_z"):
         DecisionConfig(lens_z=-1.0)
     assert DecisionConfig(signals=("pcc", "sharpness")).lens_signals == ()      # one lens signal: no sum
+
+
+def test_the_summed_lens_evidence_keeps_the_signals_floors_and_its_judged_frames():
+    """A calm tub whose lens signals each move by a tenth of their floor (the smallest change that can
+    flag) flags nothing, summed or not; a constant tub neither; the sum is judged only where the static
+    signals are, and its median and spread are taken there."""
+    from donkey_latref.offline.thresholds import decide, fused_terms, lens_term
+    rng = np.random.RandomState(4)
+    n, a, b = 1500, 600, 720
+    cfg = DecisionConfig()
+    calm = {"pcc": 0.8 + 0.01 * rng.randn(n), "sharpness": 6.0 + 1e-4 * rng.randn(n),
+            "static": 0.4 + 1e-5 * rng.randn(n), "spots": 0.1 + 1e-5 * rng.randn(n)}
+    for name, sign in (("sharpness", -1), ("static", 1), ("spots", 1)):
+        calm[name][a:b] += sign * 0.1 * cfg.floor(name)
+    d = decide(calm, [slice(0, n)], cfg)
+    assert not d["anomaly"].any()
+    flat = {k: np.full(n, v[0]) for k, v in calm.items()}
+    assert not decide(flat, [slice(0, n)], cfg)["anomaly"].any()      # no spread at all: no division by zero
+    terms = fused_terms({k: v for k, v in calm.items() if k != "pcc"}, cfg)
+    judged = np.ones(n, bool)
+    judged[:300] = False
+    lens = lens_term(terms, cfg, judged)
+    assert np.isnan(lens[:300]).all() and np.isfinite(lens[300:]).all()
+    shifted = dict(terms, sharpness=terms["sharpness"].copy())
+    shifted["sharpness"][:300] -= 50.0                                # unjudged frames do not move its median
+    np.testing.assert_allclose(lens_term(shifted, cfg, judged)[300:], lens[300:])
 
 
 def test_each_signal_z_is_a_command_line_option():

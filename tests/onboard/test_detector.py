@@ -378,8 +378,10 @@ def test_live_summed_lens_evidence_flags_what_no_lens_signal_does_alone():
     assert with_lens.push(dict(film, spots=0.1)) is False                     # two of three: 5.2 / 1.2 < 6
     other = LiveDecision(1, "fused", calibration=dict(cal, lens=lens), signals="pcc,sharpness,static")
     assert other.push(film) is False                     # a lens signal outside the decision: no sum
-    with pytest.raises(ValueError, match="lens"):
-        LiveDecision(1, "fused", calibration=dict(cal, lens={"median": 0.0, "z": 6.0}))
+    for bad in ({"median": 0.0, "z": 6.0}, dict(lens, signals="sharpness,static"), dict(lens, sigma=float("inf")),
+                dict(lens, median=float("nan")), dict(lens, z=0.0), dict(lens, signals=["sharpness", "blur"])):
+        with pytest.raises(ValueError, match="lens"):              # damaged: refused at start-up, named
+            LiveDecision(1, "fused", calibration=dict(cal, lens=bad))
 
 
 def test_live_short_scale_catches_a_two_second_crash():
