@@ -285,9 +285,10 @@ def running_median(values, window, segments):
 
 def steady(moving, window, segments, share=1.0):
     """The ``moving`` frames whose centred window of ``window`` frames moved for at least ``share`` of
-    its frames, per segment (frames the segment's edge cuts off count as not moved). A map over frames
-    that stood still reads the world as still; a median over the window is a moving frame's value
-    while most of it moved (``share`` 1: the whole window, an erosion)."""
+    its frames, per segment. A map over frames that stood still reads the world as still; a median over
+    the window is a moving frame's value while most of it moved (``share`` 1: the whole window, an
+    erosion). Where a segment's edge cuts the window, the share is of the frames inside it - the
+    frames the median sees - and a window cut to under half is never steady (a segment too short)."""
     out = np.zeros(len(moving), dtype=bool)
     before = window // 2
     for seg in segments:
@@ -297,8 +298,9 @@ def steady(moving, window, segments, share=1.0):
             continue
         count = np.concatenate([[0], np.cumsum(v)])
         k = np.arange(n)
-        moved = count[np.minimum(k + window - before, n)] - count[np.maximum(k - before, 0)]
-        out[seg] = v & (moved >= share * window - 1e-9)
+        hi, lo = np.minimum(k + window - before, n), np.maximum(k - before, 0)
+        inside = hi - lo
+        out[seg] = v & (count[hi] - count[lo] >= share * inside - 1e-9) & (2 * inside >= window)
     return out
 
 
@@ -500,4 +502,5 @@ class LiveRules(object):
         self._moved_count += int(moving)
         if len(self._moved) > self.window:
             self._moved_count -= int(self._moved.pop(0))
-        return rule, moving and self._moved_count >= p["judged_share"] * self.window - 1e-9
+        seen = len(self._moved)                # the drive's first frames: the share of those there are
+        return rule, moving and 2 * seen >= self.window and self._moved_count >= p["judged_share"] * seen - 1e-9

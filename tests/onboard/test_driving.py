@@ -135,6 +135,10 @@ def test_live_rules_read_the_throttle_the_tub_taught_them():
     # the view moves from the first progress (frame PROGRESS_LAG) on; judged once it has for 3/4 of a window
     first = driving.PROGRESS_LAG + int(0.75 * 20) - 1
     assert judged.index(True) == first and all(judged[first:])
+    # a drive's first frames: the share is of the frames seen, once they are half a window
+    long = driving.LiveRules(cal, window=100)
+    judged = [long.push(_travelling(t, base), None)[1] for t in range(80)]
+    assert judged.index(True) == 49 and all(judged[49:])          # 45 of 50 moved (the offline edge too)
     # a model fitted before the judged share stored none: its whole window, as it was fitted
     old = driving.LiveRules(dict(cal, params={"settle_frames": 0}), window=20)
     judged = [old.push(_travelling(t, base), None)[1] for t in range(60)]
@@ -322,17 +326,22 @@ def test_a_view_that_stops_dead_while_driven_on_is_stuck_from_its_first_frame():
 def test_a_short_stop_blanks_its_own_frames_not_the_window_around_it():
     """The static-structure signals are judged where the view moved on most of their window: a
     10-frame stop in a corner costs its own frames, not the 100 around it; a 2-s stand blanks the
-    frames whose window it fills past a quarter, and a segment's cut edge counts as not moved."""
+    frames whose window it fills past a quarter; where a segment's edge cuts the window, the share is of
+    the frames inside it, and a segment shorter than half a window is never judged."""
     moving = np.ones(600, bool)
     moving[200:210] = False                       # a slow corner: 10 frames under moving_share
     moving[300:340] = False                       # the car stands 2 s
     seg = [slice(0, 600)]
     whole = driving.steady(moving, 100, seg, share=1.0)
     most = driving.steady(moving, 100, seg, share=0.75)
-    padded = np.r_[np.zeros(50, bool), moving, np.zeros(49, bool)]     # the erosion share 1 is
+    padded = np.r_[np.ones(50, bool), moving, np.ones(49, bool)]      # the erosion share 1 is (cut: not seen)
     assert np.array_equal(whole, np.logical_and.reduce([padded[k:k + 600] for k in range(100)]))
     assert not whole[151:260].any() and whole[150]                # it loses 109 frames round the corner
-    assert most[25:200].all() and most[210:276].all() and not most[200:210].any()
+    assert most[:200].all() and most[210:276].all() and not most[200:210].any()    # the edges: judged
     # frame k's window [k-50, k+49] holds more than 25 standing frames from k = 276 to k = 364
-    assert np.array_equal(np.flatnonzero(~most[210:]) + 210, np.r_[276:365, 576:600])
-    assert not most[:25].any()                                    # 25 cut frames = a quarter: 25 is judged
+    assert np.array_equal(np.flatnonzero(~most[210:]) + 210, np.r_[276:365])
+    start = np.r_[np.zeros(20, bool), np.ones(580, bool)]       # a segment that starts standing for 1 s
+    edge = driving.steady(start, 100, seg, share=0.75)
+    # frame k's window is [0, k+49]: 20 standing frames are more than a quarter of its k+50 until k = 30
+    assert np.flatnonzero(edge[:60]).tolist() == list(range(30, 60)) and edge[60:].all()
+    assert not driving.steady(np.ones(49, bool), 100, [slice(0, 49)], share=0.75).any()   # under half a window
