@@ -182,7 +182,7 @@ def lens_calibration(results, cfg, stats, kept):
     for r, k in zip(results, kept):
         total = sum(signed_z(r.signals[n], stats[n]["median"], stats[n]["sigma"], DIRECTIONS[n]) for n in names)
         judged = (r.rules or {}).get("judged")
-        totals.append(total[k & (np.ones(len(total), bool) if judged is None else judged)])
+        totals.append(total[k if judged is None else k & judged])
     med, sigma = robust_stats(np.concatenate(totals))
     if not np.isfinite(med):
         logger.warning("no judged frames for the summed lens evidence on the training tubs: the car leaves it out")
