@@ -362,6 +362,18 @@ def lens_term(terms, cfg: DecisionConfig, judged=None):
     return robust_z(total, LENS_FLOOR, "low") * (cfg.z / cfg.lens_z)
 
 
+def lens_judged(moving, segments, cfg: DecisionConfig):
+    """Where the static-structure terms may flag, from the rules' ``moving`` mask.
+
+    Lens-attached structure is told from the scene only while the scene moves: a car that stands
+    still or creeps sees a still world, which the rules judge. A frame is judged where the view moved
+    over most (``judged_share``) of its smoothing window: the median is then a moving frame's value,
+    and one slow corner or short stop no longer blanks the 100 frames around it. A one-record blip (a
+    throttle twitch, a jolt) does not mean the car stood: it is closed first."""
+    return driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments,
+                          cfg.judged_share)
+
+
 def _unjudged_static(terms, judged):
     """Blank the static-structure terms where the view did not move over the smoothing window."""
     for name in STATIC_SIGNALS + (LENS,):
@@ -390,14 +402,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             step = driving.driving_progress(actions["jitter"], actions["throttle"], profile, cfg.stop_share)
         rules = {"masks": {r: masks[r] for r in cfg.active_rules}, "moving": moving,
                  "profile": profile.to_dict() if profile else None, "progress": typical, "jitter": step}
-        # lens-attached structure is told from the scene only while the scene moves: a car that
-        # stands still or creeps sees a still world, which the rules judge. A static-structure
-        # term may flag a frame only where the view moved over most (judged_share) of its smoothing
-        # window: the median is then a moving frame's value, and one slow corner or short stop no
-        # longer blanks the 100 frames around it.
-        # a one-record blip (a throttle twitch, a jolt) does not mean the car stood: close it first
-        judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segments), cfg.window, segments,
-                                cfg.judged_share)
+        judged = lens_judged(moving, segments, cfg)
         rules["judged"] = judged          # the car's calibration of the summed lens evidence counts these frames
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}

@@ -56,8 +56,7 @@ def diag(home):
     long_t = fused_terms(sm, cfg)
     short = {n: smooth_segments(raw[n], segs, cfg.short_window) for n in cfg.short_signals if n in raw}
     short_t = fused_terms(short, cfg, cfg.short_z_for)
-    judged = driving.steady(driving.close_gaps(res.rules["moving"], 2 * driving.PROGRESS_LAG, segs), cfg.window, segs,
-                            cfg.judged_share)                  # as thresholds.decide judges the lens signals
+    judged = res.rules["judged"]                               # where thresholds.decide judges the lens signals
     masks = res.rules["masks"]
     flags = res.anomaly == 1
     out = []

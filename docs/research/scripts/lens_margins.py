@@ -24,14 +24,13 @@ TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home", "yuki_
 
 def lens_terms(z, cfg):
     """({signal: its term / threshold}, judged) of one tub's cached signals, as ``thresholds.decide``."""
-    from donkey_latref.offline.thresholds import fused_terms, lens_term, smooth_segments
+    from donkey_latref.offline.thresholds import fused_terms, lens_judged, lens_term, smooth_segments
     from donkey_latref.offline.tubs import segments
     from donkey_latref.onboard import driving
     segs = segments(z["indexes"])
     _, moving, _, _ = driving.rule_masks(z["progress"], z["repeat"], z["throttle"], segs, cfg.rule_params(),
                                          active=cfg.active_rules, jitter=z["jitter"])
-    judged = driving.steady(driving.close_gaps(moving, driving.PROGRESS_LAG * 2, segs), cfg.window, segs,
-                            cfg.judged_share)
+    judged = lens_judged(moving, segs, cfg)
     names = cfg.lens_signals
     terms = fused_terms({n: smooth_segments(z["raw_" + n], segs, cfg.window, hold=n in cfg.hold_edges)
                          for n in names}, cfg)
