@@ -6,15 +6,17 @@ weights in cache as a car loop would. Each timing covers what the
 car does per frame: resize + normalise (the frame contract) + inference +
 PCC + image signals + physical rules + the trailing-median decision; the
 torch side is the very same part with its onnxruntime runner swapped for
-torch eager. Wall-clock time, and beside it the CPU
+torch eager. The part runs the file `latref export` writes by default (int8 fully connected
+weights, ``defaults.EXPORT_WEIGHTS``). Wall-clock time, and beside it the CPU
 time of the calling thread (what the work costs when other processes share
 the cores). A second pass of its own times the same part deciding on
 the PCC alone (``decision="pcc"``: resize + normalise +
 inference + PCC) against torch doing the same (JSON key ``pcc_signal``),
-and a third the part on the ``latref export --int8`` file of the same model
-(int8 fully connected weights; JSON key ``int8``, with how far its PCC is
-from torch's - pass --model for a trained one, the 2-epoch fit hardly uses
-its FC layers).
+and a third the part on the ``latref export --weights float32`` file of the same
+model (every weight as trained; JSON key ``float32``). The JSON gives how far the
+default file's PCC is from torch's (pass --model for a trained one: the 2-epoch
+fit hardly uses its FC layers) and how many frames the float32 file's PCC
+matches torch's within 1e-5.
 The part's resident memory is measured in a fresh subprocess that never
 imports torch. ``--repeat N`` times the three comparisons N times over (the
 shared machine's load drifts between passes more than within one): the
@@ -130,6 +132,7 @@ def main(argv=None):
     torch.set_num_threads(1)
     with contextlib.suppress(RuntimeError):
         torch.set_num_interop_threads(1)
+    from donkey_latref import defaults
     from donkey_latref.offline.export import export_detector
     from donkey_latref.onboard.detector import AnomalyDetector
 
@@ -144,7 +147,9 @@ def main(argv=None):
         det = quick_detector(frames[:300])
         model_source = "quick fit (2 epochs, 300 frames of %s)" % Path(args.tub).name
     with tempfile.TemporaryDirectory() as tmp:
-        onnx_path = export_detector(det, Path(tmp) / "detector.onnx")
+        int8 = defaults.EXPORT_WEIGHTS == "int8"
+        onnx_path = export_detector(det, Path(tmp) / "detector.onnx", int8=int8)      # what `latref export` writes
+        float_path = export_detector(det, Path(tmp) / "detector-float32.onnx")
         camera = (frames[0].shape[1], frames[0].shape[0], 3)
         def make_part(path=onnx_path, **kw):
             return AnomalyDetector(str(path), threads=1, camera_size=camera, **kw)
@@ -153,10 +158,9 @@ def main(argv=None):
         # resize + normalise + inference + PCC: the same part deciding on the PCC alone
         pcc_part = make_part(decision="pcc")
         torch_pcc_run = torch_frame_fn(det, lambda: make_part(decision="pcc"))
-        int8_path = export_detector(det, Path(tmp) / "detector-int8.onnx", int8=True)
-        part8 = make_part(int8_path)
+        part32 = make_part(float_path)
         comparisons = {"default": (part.run, torch_run), "pcc": (pcc_part.run, torch_pcc_run),
-                       "int8": (part8.run, torch_run)}
+                       "float32": (part32.run, torch_run)}
         timings = {k: (Timings(), Timings()) for k in comparisons}
         passes = []                      # per pass: {comparison: (part median ms, torch median ms)}
         for _ in range(args.repeat):     # a pass: the three two-way comparisons, one after the other
@@ -167,16 +171,16 @@ def main(argv=None):
                 for pooled, t in zip(timings[name], got):
                     pooled.extend(t)
             passes.append(medians)
-        (ort, torch_d), (pcc_ort, pcc_torch), (int8, int8_torch) = [timings[k] for k in ("default", "pcc", "int8")]
+        (ort, torch_d), (pcc_ort, pcc_torch), (f32, f32_torch) = [timings[k] for k in ("default", "pcc", "float32")]
         ort_t, ort_cpu, p_ort, torch_t, torch_cpu, p_torch = (ort.times, ort.cpu, ort.scores, torch_d.times,
                                                               torch_d.cpu, torch_d.scores)
-        pcc_ort_t, pcc_torch_t, int8_t, p_int8, int8_torch_t = (pcc_ort.times, pcc_torch.times, int8.times,
-                                                                int8.scores, int8_torch.times)
-        int8_diff = np.abs(np.asarray(p_int8, float) - np.asarray(p_torch, float))
-        agree = int(np.sum(np.abs(np.asarray(p_ort) - np.asarray(p_torch)) < 1e-5))
+        pcc_ort_t, pcc_torch_t, f32_t, p_f32, f32_torch_t = (pcc_ort.times, pcc_torch.times, f32.times,
+                                                             f32.scores, f32_torch.times)
+        diff = np.abs(np.asarray(p_ort, float) - np.asarray(p_torch, float))
+        agree = int(np.sum(np.abs(np.asarray(p_f32) - np.asarray(f32_torch.scores)) < 1e-5))
         # inference alone, for the Nano estimate
         x = det.contract.preprocess(frames[0])
-        infer, infer_torch, infer8 = [], [], []
+        infer, infer_torch, infer32 = [], [], []
         from donkey_latref.offline.model import batch_pcc
         xt = torch.from_numpy(x)
         for _ in range(500):
@@ -188,8 +192,8 @@ def main(argv=None):
                 batch_pcc(xt, det.model_(xt)[0])
             infer_torch.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            part8._runner.run(x, ["pcc"])
-            infer8.append(time.perf_counter() - t0)
+            part32._runner.run(x, ["pcc"])
+            infer32.append(time.perf_counter() - t0)
         rss = measure_rss(onnx_path, paths)
     flops = count_flops(det.model_, det.contract)
     result = {
@@ -204,7 +208,9 @@ def main(argv=None):
         "ort_infer_only_ms_median": percentile(infer, 50),
         "torch_infer_only_ms_median": percentile(infer_torch, 50),
         "speedup_infer_only": percentile(infer_torch, 50) / percentile(infer, 50),
-        "pcc_agree_1e-5": agree / float(len(p_ort)),
+        "weights": defaults.EXPORT_WEIGHTS,
+        "pcc_max_abs_diff": float(diff.max()), "pcc_mean_abs_diff": float(diff.mean()),
+        "pcc_agree_1e-5": agree / float(len(p_f32)),
         "repeat": args.repeat, "targets": {"ms_median": TARGET_MS, "speedup": TARGET_SPEEDUP},
         "passes": [{k: {"ort_ms_median": o, "torch_ms_median": t, "speedup_median": t / o} for k, (o, t) in m.items()}
                    for m in passes],
@@ -212,11 +218,10 @@ def main(argv=None):
         "pcc_signal": {"ort_ms_median": percentile(pcc_ort_t, 50), "ort_ms_p99": percentile(pcc_ort_t, 99),
                        "torch_ms_median": percentile(pcc_torch_t, 50),
                        "speedup_median": percentile(pcc_torch_t, 50) / percentile(pcc_ort_t, 50)},
-        "int8": {"ort_ms_median": percentile(int8_t, 50), "ort_ms_p99": percentile(int8_t, 99),
-                 "torch_ms_median": percentile(int8_torch_t, 50),
-                 "speedup_median": percentile(int8_torch_t, 50) / percentile(int8_t, 50),
-                 "infer_only_ms_median": percentile(infer8, 50),
-                 "pcc_max_abs_diff": float(int8_diff.max()), "pcc_mean_abs_diff": float(int8_diff.mean())},
+        "float32": {"ort_ms_median": percentile(f32_t, 50), "ort_ms_p99": percentile(f32_t, 99),
+                    "torch_ms_median": percentile(f32_torch_t, 50),
+                    "speedup_median": percentile(f32_torch_t, 50) / percentile(f32_t, 50),
+                    "infer_only_ms_median": percentile(infer32, 50)},
         "rss_added_mb": rss["after_mb"] - rss["before_mb"], "rss_part_process_torch_loaded": rss["torch_loaded"],
         "model_mflops": flops / 1e6,
         "achieved_gflops_ort_1thread": flops / (percentile(infer, 50) / 1000.0) / 1e9,
@@ -228,7 +233,8 @@ def main(argv=None):
         print(json.dumps(result, sort_keys=True))
         return 0
     print("AnomalyDetector.run per frame (resize + normalise + inference + PCC + %s decision), 1 thread, "
-          "%d real frames of %s, %s" % (part.signal, result["frames"], result["tub"], result["input"]))
+          "%d real frames of %s, %s; %s weights (what `latref export` writes)"
+          % (part.signal, result["frames"], result["tub"], result["input"], result["weights"]))
     print("%-22s %10s %10s" % ("", "median ms", "p99 ms"))
     print("%-22s %10.3f %10.3f" % ("onnxruntime (part)", result["ort_ms_median"], result["ort_ms_p99"]))
     print("%-22s %10.3f %10.3f" % ("torch eager", result["torch_ms_median"], result["torch_ms_p99"]))
@@ -237,10 +243,13 @@ def main(argv=None):
     print("%-22s %10.3f %10.3f   (the part deciding on the PCC alone: resize + normalise + inference + PCC)" % (
         "ort / torch, pcc", result["pcc_signal"]["ort_ms_median"], result["pcc_signal"]["torch_ms_median"]))
     print("speed-up deciding on the PCC alone %.2fx" % result["pcc_signal"]["speedup_median"])
-    i8 = result["int8"]
-    print("%-22s %10.3f %10.3f   (the part on the --int8 export; torch %.3f ms: %.2fx; its PCC within %.1e of "
-          "torch, mean %.1e)" % ("onnxruntime, int8", i8["ort_ms_median"], i8["ort_ms_p99"], i8["torch_ms_median"],
-                                 i8["speedup_median"], i8["pcc_max_abs_diff"], i8["pcc_mean_abs_diff"]))
+    f = result["float32"]
+    print("%-22s %10.3f %10.3f   (the part on the --weights float32 export; torch %.3f ms: %.2fx; its PCC "
+          "within 1e-5 of torch on %.0f%% of frames)" % ("onnxruntime, float32", f["ort_ms_median"], f["ort_ms_p99"],
+                                                         f["torch_ms_median"], f["speedup_median"],
+                                                         100 * result["pcc_agree_1e-5"]))
+    print("the default file's PCC within %.1e of torch's (mean %.1e)" % (result["pcc_max_abs_diff"],
+                                                                       result["pcc_mean_abs_diff"]))
     print("inference + PCC alone: onnxruntime %.3f ms, torch %.3f ms (%.2fx)" % (
         result["ort_infer_only_ms_median"], result["torch_infer_only_ms_median"], result["speedup_infer_only"]))
     print("speed-up %.2fx; inference alone %.3f ms; model %.1f MFLOPs (%.1f GFLOP/s achieved); "

@@ -3,8 +3,10 @@
 Heavy imports (torch, onnx, donkeycar) happen inside the handlers. This file
 and install-template stay Python 3.6-safe: they run on a Jetson Nano.
 """
+import argparse
 import os
 
+from donkey_latref import defaults
 from donkey_latref.cli.checks import (check_output_file, finite_float, int_between, latref_onnx, non_negative_int,
                                       positive_float, positive_int, seed_int)
 from donkey_latref.fsutil import is_writable
@@ -21,7 +23,7 @@ def cmd_export(args):
     # an existing file only if it is a detector latref exported: never model.pt, a pilot or another program's
     args.out = check_output_file(args.out, kind="a latref detector model (.onnx)", ours=latref_onnx("detector"))
     det, path = export.export_model_dir(args.model_dir, args.out, threshold=args.threshold,
-                                        source_size=args.source_size, int8=args.int8)
+                                        source_size=args.source_size, int8=args.weights == "int8")
     card = model_card.read(export.read_metadata(path))
     rec_diff, pcc_diff = _parity(det, path)
     import onnx
@@ -31,8 +33,9 @@ def cmd_export(args):
                                                       card.contract.to_json()))
     print("  model %s, threshold %.9g, window %d, trained on %s frames" % (
         card.model_id, card.threshold, card.window, "%dx%d" % card.source_size if card.source_size else "unknown-size"))
-    print("  onnxruntime vs torch on 8 random frames: max |diff| reconstruction %.2e, pcc %.2e%s"
-          % (rec_diff, pcc_diff, " (int8 fully connected weights)" if args.int8 else ""))
+    print("  onnxruntime vs torch on 8 random frames: max |diff| reconstruction %.2e, pcc %.2e (%s)"
+          % (rec_diff, pcc_diff, "int8 fully connected weights; --weights float32 keeps them as trained"
+             if args.weights == "int8" else "float32 weights, as trained"))
     return 0
 
 
@@ -185,9 +188,12 @@ def register(subparsers):
                    help="decision threshold on the median PCC (default: the model's offline threshold)")
     p.add_argument("--source-size", default=None, metavar="WxH",
                    help="camera frame size it was trained on (default: read from its training tubs)")
-    p.add_argument("--int8", action="store_true",
-                   help="int8 weights for the fully connected layers: faster on a CPU-only car, PCC within about "
-                        "1e-4 on a trained model (docs/car.md)")
+    p.add_argument("--weights", choices=defaults.WEIGHTS, default=defaults.EXPORT_WEIGHTS,
+                   help="int8 (default): the fully connected layers' weights in int8, what keeps the car's part "
+                        "within 1.0 ms on a CPU, PCC within about 1e-4 of torch; float32: every weight as trained "
+                        "(docs/car.md)")
+    p.add_argument("--int8", dest="weights", action="store_const", const="int8",
+                   help=argparse.SUPPRESS)      # what it meant before int8 became the default
     p.set_defaults(handler=cmd_export)
 
     p = subparsers.add_parser("install-template", help="add the latref car template to donkeycar (createcar)")

@@ -11,7 +11,7 @@ The file targets the oldest runtime a car has: onnxruntime 1.10 on a Jetson
 Nano (JetPack 4.6, Python 3.6) reads ONNX opset <= 15 and IR <= 8; we write
 opset 13 and IR 7.
 
-``int8=True`` (``latref export --int8``) stores the two fully connected layers'
+``int8=True`` (what ``latref export`` writes unless ``--weights float32``) stores the two fully connected layers'
 weights as int8 (onnxruntime's dynamic quantization): they are 8 MB of the
 model's 8.4 and the car reads them once per frame, so a memory-bound CPU
 (a Pi, a Nano without CUDA) runs them faster. Still opset 13 / IR 7 with
@@ -226,7 +226,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
 
 
 def export_model_dir(model_dir, out, threshold=None, source_size=None, int8=False):
-    """`latref export MODEL_DIR --out detector.onnx [--int8]`."""
+    """`latref export MODEL_DIR --out detector.onnx [--weights int8|float32]` (the CLI passes ``int8``)."""
     from donkey_latref.offline.estimator import LatrefDetector
     det = LatrefDetector.load(model_dir)
     return det, export_detector(det, out, threshold=threshold, source_size=source_size, int8=int8)

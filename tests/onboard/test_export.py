@@ -232,7 +232,26 @@ def test_int8_export_keeps_the_car_contract_and_stays_close_to_torch(model_dir, 
     assert np.abs(pcc8 - t_pcc).max() < 1e-2
 
 
-def test_cli_export_int8(model_dir, tmp_path, capsys):
+def test_cli_export_writes_int8_weights_unless_float32_is_asked(model_dir, tmp_path, capsys):
+    """int8 is what keeps the car's part within its targets on a CPU (benchmarks/onboard_latency.py), so
+    `latref export` writes it by default; `--weights float32` keeps the weights as trained, and `--int8`
+    (what scripts wrote before it was the default) still means int8."""
+    from donkey_latref import model_card
     from donkey_latref.cli import main
-    assert main(["export", str(model_dir), "--out", str(tmp_path / "d8.onnx"), "--int8"]) == 0
-    assert "int8 fully connected weights" in capsys.readouterr().out
+    from donkey_latref.offline.export import read_metadata
+
+    def weights(*flags):
+        out = tmp_path / ("d%s.onnx" % "".join(f.strip("-") for f in flags))
+        assert main(["export", str(model_dir), "--out", str(out)] + list(flags)) == 0
+        model = onnx.load(str(out))
+        return (model_card.read(read_metadata(out)).weights, "MatMulInteger" in {n.op_type for n in model.graph.node},
+                capsys.readouterr().out)
+
+    default, quantized, text = weights()
+    assert default == "int8" and quantized and "int8 fully connected weights" in text
+    assert weights("--int8")[:2] == ("int8", True)
+    fp32, quantized, text = weights("--weights", "float32")
+    assert fp32 == "float32" and not quantized and "float32 weights, as trained" in text
+    with pytest.raises(SystemExit) as exited:        # argparse's one-line usage error
+        main(["export", str(model_dir), "--out", str(tmp_path / "x.onnx"), "--weights", "int4"])
+    assert exited.value.code == 2 and "invalid choice: 'int4'" in capsys.readouterr().err

@@ -96,8 +96,11 @@ def test_ten_kills_during_export_leave_the_old_detector_or_the_new(model_dir, ol
     """kill -9 as soon as the export starts writing beside --out (and at moments after): --out is
     always the owner's old detector or the new one, the car part loads it, and the next export
     succeeds over it and sweeps what the killed ones left. Ten kills: each of the five moments twice,
-    one of them a Ctrl-C (each kill is a fresh interpreter importing torch, about 3 s)."""
-    old, new = old_and_new
+    one of them a Ctrl-C (each kill is a fresh interpreter importing torch, about 3 s). The command
+    writes its default, int8 weights: the quantizer's own temporary files are in the path too."""
+    from donkey_latref.offline.export import export_model_dir
+    old, _ = old_and_new
+    _, new = export_model_dir(model_dir, tmp_path / "int8" / "new.onnx", int8=True)
     out = tmp_path / "detector.onnx"
     out.write_bytes(old.read_bytes())
     seen = {"old": 0, "new": 0}

@@ -11,17 +11,19 @@ def test_the_latency_benchmark_compares_the_same_model_and_counts_its_passes(cap
     assert bench.main(["--frames", "120", "--warmup", "10", "--block", "20", "--repeat", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["frames"] == 120 and result["repeat"] == 2 and len(result["passes"]) == 2
-    # onnxruntime and torch ran the same model on the same real frames: the same PCC, frame by frame
+    # onnxruntime (float32 file) and torch ran the same model on the same real frames: the same PCC, frame
+    # by frame; the default file (int8 fully connected weights) stays close
+    assert result["weights"] == "int8"
     assert result["pcc_agree_1e-5"] == 1.0
-    assert result["int8"]["pcc_max_abs_diff"] < 1e-2
+    assert 0 < result["pcc_max_abs_diff"] < 1e-2
     assert result["rss_part_process_torch_loaded"] is False
     for one in result["passes"]:
-        assert set(one) == {"default", "pcc", "int8"}
+        assert set(one) == {"default", "pcc", "float32"}
         for v in one.values():
             assert v["ort_ms_median"] > 0 and abs(v["speedup_median"] - v["torch_ms_median"] / v["ort_ms_median"]) < 1e-9
     met = result["passes_meeting_targets"]
     assert met == {k: sum(bench.meets_targets(p[k]["ort_ms_median"], p[k]["torch_ms_median"])
-                          for p in result["passes"]) for k in ("default", "pcc", "int8")}
+                          for p in result["passes"]) for k in ("default", "pcc", "float32")}
     assert result["targets"] == {"ms_median": 1.0, "speedup": 2.0}
 
 
