@@ -11,8 +11,9 @@ The file targets the oldest runtime a car has: onnxruntime 1.10 on a Jetson
 Nano (JetPack 4.6, Python 3.6) reads ONNX opset <= 15 and IR <= 8; we write
 opset 13 and IR 7.
 
-``int8=True`` (what ``latref export`` writes unless ``--weights float32``) stores the two fully connected layers'
-weights as int8 (onnxruntime's dynamic quantization): they are 8 MB of the
+``int8=True`` (what ``latref export`` writes unless ``--weights float32``)
+stores the two fully connected layers' weights as int8 (onnxruntime's
+dynamic quantization): they are 8 MB of the
 model's 8.4 and the car reads them once per frame, so a memory-bound CPU
 (a Pi, a Nano without CUDA) runs them faster. Still opset 13 / IR 7 with
 standard operators (DynamicQuantizeLinear, MatMulInteger); the PCC moves by
