@@ -11,6 +11,8 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/bench
     latref bench detect --profile injected --methods latref --seeds 1 --threads 1 --no-figures --out runs/injected
     python benchmarks/injected_targets.py runs/injected
+    latref bench detect --profile heldout --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout
+    python benchmarks/injected_targets.py runs/heldout      # the lens kinds written apart: out of sample
 """
 import argparse
 import json
@@ -19,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from donkey_latref.evaluation.detect_datasets import (BENCH_VERSION, EVENT_MARGIN, INJECTED, NATURAL, Dataset,
+from donkey_latref.evaluation.detect_datasets import (ALL_INJECTED, BENCH_VERSION, EVENT_MARGIN, NATURAL, Dataset,
                                                       dataset_events, split_name)
 from donkey_latref.events import evaluate
 
@@ -36,7 +38,7 @@ def summary(out):
         c = cells[-1]
         name, kind = c["dataset"], c["kind"]
         meta = json.load(open(out / "data" / name / "dataset.json"))
-        if kind not in INJECTED or split_name(name)[0] == "sim":
+        if kind not in ALL_INJECTED or split_name(name)[0] == "sim":
             continue              # the natural-events and simulator datasets a profile may hold beside them
         truth = np.asarray(meta["truth"], bool)
         ds = Dataset(name, kind, out / "data" / name / "tub", truth, meta)
@@ -73,7 +75,7 @@ def summary(out):
     print("| kind | datasets | frame recall | precision | stretches caught | false events / 10k clean | "
           "false frames / 10k clean |")
     print("|---|---|---|---|---|---|---|")
-    for k in INJECTED:
+    for k in ALL_INJECTED:
         if k in pooled:
             p = pooled[k]
             print("| %s | %d | %.3f (%d/%d) | %.3f | %d/%d | %.1f (%d in %d) | %.0f |" % (

@@ -389,7 +389,7 @@ def run(profile="quick", out=None, methods=None, datasets=None, seeds=3, tubs_ro
         raise LatrefError("--draws must be >= 1, got %s" % draws)
     prof = PROFILES[profile]
     methods = select(list(METHODS), methods, "method")
-    names = select(dataset_names(draws=draws), datasets, "dataset", key=base_name)
+    names = select(dataset_names(draws=draws, kinds=prof.kinds), datasets, "dataset", key=base_name)
     out = Path(out or ("latref-bench/detect-" + profile)).expanduser().resolve()
     tubs_root = Path(tubs_root or default_tubs_root())
     if threads:

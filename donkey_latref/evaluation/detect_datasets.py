@@ -43,6 +43,7 @@ import numpy as np
 
 from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
+from donkey_latref.evaluation.heldout_corruptions import HELDOUT_KINDS
 from donkey_latref.fsutil import read_json_object
 from donkey_latref.runs import runs
 
@@ -58,6 +59,11 @@ CORRUPTIONS = ("wallhit", "plastic", "raindrop")
 INJECTED = CORRUPTIONS + ("softdrop", "frozen", "frozen_noisy")
 #: the lens kinds (``corruptions.LENS_KINDS``): stretches longer than the filter window
 LENS = ("plastic", "raindrop", "softdrop")
+#: lens kinds written apart from the detector and from ``corruptions`` (``heldout_corruptions``): the
+#: ``heldout`` profile injects them, stretches placed as the lens kinds'; never used to choose a constant
+HELDOUT = HELDOUT_KINDS
+#: every kind injected into the real tubs, by any profile
+ALL_INJECTED = INJECTED + HELDOUT
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
 FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
@@ -76,6 +82,7 @@ class Profile:
     start: int               # first live record of the source tub that is used
     natural_count: int       # records of cups_home (0 = all)
     data: str = ""           # the profile whose datasets (stretches, looks) it draws; "" = its own
+    kinds: tuple = ()        # the injected kinds of its grid, on the real tubs only; () = the design grid
 
     def epochs(self, kind):
         return self.epochs_wall if kind == "wallhit" else self.epochs_lens
@@ -93,6 +100,9 @@ PROFILES = {
     # quick profile (its 5 lens / 4 wall-hit epochs) cut to 1,320 frames a dataset, so that 24 cells fit in
     # about 30 minutes (with --threads 1)
     "injected": Profile("injected", 1200, 120, 5, 4, 1000, 2420),
+    # the injected profile's sizes with the lens kinds written apart (``heldout_corruptions``): an
+    # out-of-sample check of the lens signals on the four shared tubs
+    "heldout": Profile("heldout", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -113,10 +123,15 @@ NATURAL_KEYS = ("cups", "yuki")             # real tubs benchmarked on their lab
 REAL_TUB_KEYS = ("office", "tlz") + NATURAL_KEYS   # real tubs the corruptions are injected into
 
 
-def dataset_names(tubs_root=None, draws=1):
-    """The grid's datasets; ``draws`` > 1 adds each real-tub corruption drawn again (``<name>-d<k>``)."""
-    names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in INJECTED]
-    extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in INJECTED]
+def dataset_names(tubs_root=None, draws=1, kinds=()):
+    """The grid's datasets; ``draws`` > 1 adds each real-tub corruption drawn again (``<name>-d<k>``).
+    ``kinds`` (a profile's): those kinds on the real tubs alone; () = the design grid (every injected
+    kind, the natural events, the simulator)."""
+    injected = tuple(kinds) or INJECTED
+    names = ["%s-%s" % (t, c) for t in REAL_TUB_KEYS for c in injected]
+    extra = ["%s-%s-d%d" % (t, c, k) for k in range(1, int(draws)) for t in REAL_TUB_KEYS for c in injected]
+    if kinds:
+        return names + extra
     return names + ["%s-natural" % t for t in NATURAL_KEYS] + ["sim-%s" % c for c in CORRUPTIONS] + extra
 
 
@@ -162,7 +177,7 @@ def _rng(*keys):
 def stretch_lengths(kind, n_corrupt, rng):
     """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames; frozen stretches
     of ``FROZEN_LENGTHS`` (1-10 s), one of them as short as the range allows."""
-    if kind in LENS:
+    if kind in LENS or kind in HELDOUT:
         k = max(1, n_corrupt // (WINDOW + 10))
         base = [n_corrupt // k] * k
         for i in range(n_corrupt - sum(base)):
@@ -318,6 +333,7 @@ class FrozenCamera(object):
 def _corrupting_transform(kind, stretches, seed):
     """``copy_subset`` transform that corrupts the frames inside ``stretches``."""
     from donkey_latref.evaluation.corruptions import random_lens
+    from donkey_latref.evaluation.heldout_corruptions import random_heldout
     starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
     state = {"cur": None}
     looks = []
@@ -331,6 +347,8 @@ def _corrupting_transform(kind, stretches, seed):
             elif kind in ("frozen", "frozen_noisy"):
                 noise = _rng("frozen-noise", sseed).uniform(*FROZEN_NOISE) if kind == "frozen_noisy" else 0.0
                 state["cur"] = (a, b, FrozenCamera(b - a, noise, sseed), frame.copy())
+            elif kind in HELDOUT:
+                state["cur"] = (a, b, random_heldout(kind, sseed), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from donkey_latref.evaluation import metrics
-from donkey_latref.evaluation.detect_datasets import (CORRUPTIONS, EVENT_MARGIN, INJECTED, NATURAL_KEYS, REAL_TUB_KEYS,
-                                                      VISIBLE_LEVELS, WINDOW, Profile, base_name, split_name,
-                                                      stretch_visibility, write_json)
+from donkey_latref.evaluation.detect_datasets import (ALL_INJECTED, CORRUPTIONS, EVENT_MARGIN, HELDOUT, NATURAL_KEYS,
+                                                      REAL_TUB_KEYS, VISIBLE_LEVELS, WINDOW, Profile, base_name,
+                                                      split_name, stretch_visibility, write_json)
 from donkey_latref.runs import runs
 
 TSNE_METHODS = ("paper", "ablation")        # the methods whose latents are snapshotted for Figs 5/6
@@ -23,6 +23,7 @@ PAPER_TABLE2 = {  # recall, precision (paper, Table II)
 }
 LABELS = {"wallhit": "Wall hit", "plastic": "Plastic film", "raindrop": "Raindrop", "softdrop": "Soft drops",
           "frozen": "Frozen camera", "frozen_noisy": "Frozen camera + noise"}
+LABELS.update((k, "%s (held out)" % k.capitalize()) for k in HELDOUT)   # the heldout profile's kinds
 
 
 def _stretches(agg, out: Path, variant):
@@ -32,7 +33,7 @@ def _stretches(agg, out: Path, variant):
         if v != variant or not all("stretch_recall" in r for r in a["runs"]):
             continue
         meta = json.loads((out / "data" / d / "dataset.json").read_text())
-        if meta.get("kind") not in INJECTED:
+        if meta.get("kind") not in ALL_INJECTED:
             continue                                  # natural: weak labels, not injected stretches
         looks = meta.get("stretches") or []
         edges = runs(np.asarray(meta["truth"], bool))
@@ -78,7 +79,7 @@ def visibility_markdown(agg, out: Path, variant="latref"):
         return ""
     lines = ["| Corruption | frame changed | stretches | mean recall | caught whole (>= 0.98) | missed (< 0.5) |",
              "|---|---|---|---|---|---|"]
-    for kind in INJECTED:
+    for kind in ALL_INJECTED:
         for lo, hi in zip(VISIBILITY_BINS[:-1], VISIBILITY_BINS[1:]):
             r = np.asarray([rec for _, k, frac, rec in rows if k == kind and lo <= frac < hi])
             if r.size:
@@ -175,7 +176,7 @@ def _variants_present(agg, datasets):
     return [v for v in VARIANT_ORDER if v in present] + sorted(present - set(VARIANT_ORDER))
 
 
-def table_markdown(agg, tub, kinds=INJECTED):
+def table_markdown(agg, tub, kinds=ALL_INJECTED):
     datasets = ["%s-%s" % (tub, k) for k in kinds]
     present = [d for d in datasets if any(key[0] == d for key in agg)]
     if not present:
@@ -324,7 +325,7 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
         t = table_markdown(agg, tub)
         if t:
             parts += ["## %s" % tub, "", t, ""]
-            ev = events_markdown(agg, ["%s-%s" % (tub, k) for k in INJECTED])
+            ev = events_markdown(agg, ["%s-%s" % (tub, k) for k in ALL_INJECTED])
             if ev:
                 parts += ["### event level (%s)" % tub, "", ev, ""]
             parts += ["### paper's Table II beside ours (%s)" % tub, "", paper_beside_ours(agg, tub), ""]

@@ -323,3 +323,43 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
     (out / "data" / "cups-wallhit" / "dataset.json").write_text(json.dumps(meta))
     again = detect_datasets.build_dataset("cups-wallhit", tiny, out, SHARED_TUBS)
     assert again.info["bench_version"] == detect_datasets.BENCH_VERSION and again.truth.tolist() == ds.truth.tolist()
+
+
+def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only():
+    prof = detect_datasets.PROFILES["heldout"]
+    assert prof.kinds == detect_datasets.HELDOUT and not set(prof.kinds) & set(detect_datasets.INJECTED)
+    names = detect_datasets.dataset_names(draws=2, kinds=prof.kinds)
+    assert len(names) == 2 * len(detect_datasets.REAL_TUB_KEYS) * len(prof.kinds)
+    assert {detect_datasets.split_name(n)[1] for n in names} == set(prof.kinds)
+    assert not any(n.startswith("sim-") or "natural" in n for n in names) and "yuki-finger-d1" in names
+    assert detect_datasets.dataset_names() == detect_datasets.dataset_names(kinds=())   # the design grid as it was
+
+
+@needs_shared
+def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, monkeypatch):
+    """A held-out kind is injected like a lens kind (one stretch, its look recorded) and tabulated under
+    its own label, on real office frames with the tiny profile's sizes."""
+    import cv2
+    tiny = detect_datasets.PROFILES["tiny"]
+    prof = detect_datasets.Profile("tiny-heldout", tiny.n_clean, tiny.n_corrupt, 1, 1, tiny.start,
+                                   tiny.natural_count, kinds=detect_datasets.HELDOUT)
+    monkeypatch.setitem(detect_datasets.PROFILES, prof.name, prof)
+    out = tmp_path / "bench"
+    bench_detect.run(profile=prof.name, out=out, methods=["latref"], datasets=["office-smudge"], seeds=1,
+                     tubs_root=SHARED_TUBS, threads=1, figures=False)
+    meta = json.loads((out / "data" / "office-smudge" / "dataset.json").read_text())
+    truth = np.asarray(meta["truth"], bool)
+    assert meta["kind"] == "smudge" and len(meta["stretches"]) == len(runs(truth)) == 1
+    assert "seed=" in meta["stretches"][0]["look"]
+    src = SHARED_TUBS / detect_datasets.TUBS["office"] / "images"
+    copy = out / "data" / "office-smudge" / "tub" / "images"
+
+    def change(k):          # the copy's frame k against its source frame (both decoded)
+        a = cv2.imread(str(copy / ("%d_cam_image_array_.jpg" % k))).astype(np.float32)
+        b = cv2.imread(str(src / ("%d_cam_image_array_.jpg" % meta["source_indexes"][k]))).astype(np.float32)
+        return float(np.abs(a - b).mean())
+    inside = [change(k) for k in np.flatnonzero(truth)[::8]]
+    outside = [change(k) for k in np.flatnonzero(~truth)[::40]]
+    assert min(inside) > 3 * max(outside)
+    table = (out / "table.md").read_text()
+    assert "Smudge (held out) R" in table
