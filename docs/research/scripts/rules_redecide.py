@@ -72,14 +72,14 @@ def decide(z, cfg):
 
 
 def injected(out, cfg, check=False):
-    from donkey_latref.evaluation.detect_datasets import (EVENT_MARGIN, INJECTED, NATURAL, Dataset, dataset_events,
+    from donkey_latref.evaluation.detect_datasets import (ALL_INJECTED, EVENT_MARGIN, NATURAL, Dataset, dataset_events,
                                                           split_name)
     from donkey_latref.events import evaluate
     pooled = {}
     for f in sorted(glob.glob(str(Path(out) / "data" / "*" / "dataset.json"))):
         meta = json.loads(Path(f).read_text())
         name, kind = meta.get("name"), meta.get("kind")
-        if kind not in INJECTED or split_name(name)[0] == "sim":
+        if kind not in ALL_INJECTED or split_name(name)[0] == "sim":
             continue
         z = dataset_inputs(out, name, cfg)
         flags = decide(z, cfg)
@@ -98,7 +98,7 @@ def injected(out, cfg, check=False):
         p = pooled.setdefault(kind, np.zeros(6, int))
         p += [int((flags & t).sum()), int(t.sum()), int((flags & ~near).sum()), per.get("n_caught", 0),
               per.get("n_events", 0), r["false_events"]]
-    for kind in INJECTED:
+    for kind in ALL_INJECTED:
         if kind in pooled:
             tp, pos, fl, caught, n, fe = pooled[kind]
             print("  %-13s recall %.3f precision %.3f stretches %d/%d false events %d"
