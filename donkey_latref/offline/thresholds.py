@@ -331,7 +331,38 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
                     while b > a and not beyond[b - 1] and decided[b - 1] in shrink:
                         part[b - 1] = False
                         b -= 1
+            elif decided is not None and name not in shrink:
+                _trim_ramps(part, decided, terms, seg, (a, b), (start, stop), shrink, half, floor_z)
     return out
+
+
+def _trim_ramps(part, decided, terms, seg, run, before, shrink, half, floor_z):
+    """The edge frames of a run that a ``shrink`` signal decided while another signal decided most of
+    it: its centred map ramps up before the stretch as well (film blurs the view and leaves static
+    creases: the creases' map crosses first). On a side the run did not grow, those frames are taken
+    off while that signal's own term is not beyond half its level over the run; the frames the run's
+    own signal decided stay, so the run never goes."""
+    (a, b), (start, stop) = run, before
+    levels = {}
+
+    def ramp(k):
+        name = decided[k]
+        if name not in shrink or name not in terms:
+            return False
+        if name not in levels:
+            inside = terms[name][seg][start:stop]
+            inside = inside[np.isfinite(inside)]
+            levels[name] = min(half * float(np.median(inside)), -floor_z) if inside.size else -floor_z
+        value = terms[name][seg][k]
+        return not (np.isfinite(value) and value < levels[name])
+    if a == start:
+        while a < b and ramp(a):
+            part[a] = False
+            a += 1
+    if b == stop:
+        while b > a and ramp(b - 1):
+            part[b - 1] = False
+            b -= 1
 
 
 def threshold(smoothed, cfg: DecisionConfig):

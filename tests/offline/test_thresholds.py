@@ -213,6 +213,26 @@ def test_static_structure_runs_shrink_to_their_half_level_and_only_their_own_fra
     assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(2, 9))
 
 
+def test_a_static_ramp_at_the_edge_of_a_run_another_signal_decided_is_taken_off():
+    """Film blurs the view (sharpness decides most of its run) and leaves static creases, whose centred map
+    crosses first: the run's first frames are the static map's ramp. On a side the run did not grow they
+    go while the static term is not beyond half its level over the run; the sharpness frames stay."""
+    from donkey_latref.offline.thresholds import extend_runs
+    near = {"sharpness": np.array([0, 0, 0, 0, 0, -20, -20, -20, -20, -20, 0, 0], float),
+            "static": np.array([0, 0, -3, -4, -8, -12, -12, -12, -12, -12, -1, 0], float)}
+    flags = np.zeros(12, bool)
+    flags[2:10] = True
+    by = np.array(["static"] * 5 + ["sharpness"] * 5 + ["static"] * 2, dtype=object)
+    seg = [slice(0, 12)]
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by)).tolist() == list(range(2, 10))   # no shrink asked
+    # half of the static term's median over the run (-12) is -6: frames 2 and 3 are the ramp, 4 is beyond it
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(4, 10))
+    near["static"][:] = -2.0       # nowhere beyond its floor: the static frames go, the sharpness core stays
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(5, 10))
+    near["sharpness"][1] = -20     # the run grows on its own signal at the start: that side stays as grown
+    assert np.flatnonzero(extend_runs(flags, near, seg, 2.5, by, shrink=("static",))).tolist() == list(range(1, 10))
+
+
 def test_round_spots_flag_a_shower_the_static_maximum_does_not_see():
     """A shower of small drops: the static-structure maximum hardly moves, the round spots do."""
     from donkey_latref.offline.thresholds import decide
