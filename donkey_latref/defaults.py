@@ -40,6 +40,7 @@ LR = 1e-3
 
 #: the weights `latref export` writes by default: the two fully connected layers in int8 (8 MB of the
 #: model's 8.4, read once a frame) keep the car's part within its 1.0 ms / 2x targets on a CPU; the
-#: PCC moves by about 1e-4 and no live tag (docs/car.md). "float32" keeps every weight as trained.
+#: PCC moves by up to about 1e-3 and no live tag changed (docs/car.md). "float32" keeps every weight as
+#: trained (a car whose GPU runs the model).
 EXPORT_WEIGHTS = "int8"
 WEIGHTS = ("int8", "float32")

@@ -9,7 +9,7 @@ Keys of every model: ``latref.card_version`` (``CARD_VERSION``), ``latref.kind``
 "pilot"), ``latref.contract`` (the frame contract as JSON) and ``latref.contract_version``,
 ``latref.outputs`` (output names, in order), ``latref.package_version``, ``latref.model_id``,
 ``latref.source_size`` ("WxH" of the training camera; optional), ``latref.weights`` ("int8" when
-`latref export --int8` quantized the fully connected layers; absent: float32).
+`latref export` quantized the fully connected layers, its default; absent: float32).
 
 A detector's: ``latref.threshold`` (the offline threshold on the smoothed PCC), ``latref.window``
 (the offline median window, frames), ``latref.signal`` (the offline decision: "pcc" or "fused"),

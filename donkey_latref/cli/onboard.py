@@ -190,8 +190,8 @@ def register(subparsers):
                    help="camera frame size it was trained on (default: read from its training tubs)")
     p.add_argument("--weights", choices=defaults.WEIGHTS, default=defaults.EXPORT_WEIGHTS,
                    help="int8 (default): the fully connected layers' weights in int8, what keeps the car's part "
-                        "within 1.0 ms on a CPU, PCC within about 1e-4 of torch; float32: every weight as trained "
-                        "(docs/car.md)")
+                        "within 1.0 ms on a CPU, PCC within about 1e-3 of torch; float32: every weight as trained, "
+                        "for a car that runs the model on its GPU (docs/car.md)")
     p.add_argument("--int8", dest="weights", action="store_const", const="int8",
                    help=argparse.SUPPRESS)      # what it meant before int8 became the default
     p.set_defaults(handler=cmd_export)

@@ -104,7 +104,7 @@ def load_grid(out, clean_tubs=True):
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
     data, tubs = {}, {}
-    for name in dd.dataset_names(draws=MAX_DRAWS):
+    for name in dd.dataset_names(draws=MAX_DRAWS) + dd.dataset_names(draws=MAX_DRAWS, kinds=dd.HELDOUT):
         if (out / "data" / name / "dataset.json").is_file():
             d = dataset_signals(out, name, bd)
             if d is not None:

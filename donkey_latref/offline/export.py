@@ -17,7 +17,9 @@ dynamic quantization): they are 8 MB of the
 model's 8.4 and the car reads them once per frame, so a memory-bound CPU
 (a Pi, a Nano without CUDA) runs them faster. Still opset 13 / IR 7 with
 standard operators (DynamicQuantizeLinear, MatMulInteger); the PCC moves by
-about 1e-4 and the live tags not at all (docs/car.md measures both).
+up to about 1e-3 and the live tags not at all (docs/car.md measures both).
+The library functions take ``int8`` as given (default False); the CLI passes
+``defaults.EXPORT_WEIGHTS``.
 """
 import contextlib
 import io

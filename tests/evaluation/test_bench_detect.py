@@ -332,11 +332,25 @@ def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only
     assert len(names) == 2 * len(detect_datasets.REAL_TUB_KEYS) * len(prof.kinds)
     assert {detect_datasets.split_name(n)[1] for n in names} == set(prof.kinds)
     assert not any(n.startswith("sim-") or "natural" in n for n in names) and "yuki-finger-d1" in names
-    assert detect_datasets.dataset_names() == detect_datasets.dataset_names(kinds=())   # the design grid as it was
+    design = detect_datasets.dataset_names()                 # the design grid, as it was: no held-out kind in it
+    assert len(design) == len(detect_datasets.REAL_TUB_KEYS) * len(detect_datasets.INJECTED) + \
+        len(detect_datasets.NATURAL_KEYS) + len(detect_datasets.CORRUPTIONS)
+    assert not {detect_datasets.split_name(n)[1] for n in design} & set(prof.kinds)
+
+
+def test_every_profile_is_a_choice_of_the_bench_command(capsys):
+    """The CLI lists its profiles without importing the bench (``latref --help`` stays instant): the
+    list must be the bench's own."""
+    from donkey_latref.cli import build_parser
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices["bench"]
+    detect = next(a for a in sub._actions if a.dest == "bench_command").choices["detect"]
+    choices = next(a for a in detect._actions if a.dest == "profile").choices
+    assert set(choices) == set(detect_datasets.PROFILES)
 
 
 @needs_shared
-def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, monkeypatch):
+def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, capsys, monkeypatch):
     """A held-out kind is injected like a lens kind (one stretch, its look recorded) and tabulated under
     its own label, on real office frames with the tiny profile's sizes."""
     import cv2
@@ -350,7 +364,7 @@ def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tm
     meta = json.loads((out / "data" / "office-smudge" / "dataset.json").read_text())
     truth = np.asarray(meta["truth"], bool)
     assert meta["kind"] == "smudge" and len(meta["stretches"]) == len(runs(truth)) == 1
-    assert "seed=" in meta["stretches"][0]["look"]
+    assert meta["stretches"][0]["look"].startswith("SmudgeCorruption(")
     src = SHARED_TUBS / detect_datasets.TUBS["office"] / "images"
     copy = out / "data" / "office-smudge" / "tub" / "images"
 
@@ -362,4 +376,9 @@ def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tm
     outside = [change(k) for k in np.flatnonzero(~truth)[::40]]
     assert min(inside) > 3 * max(outside)
     table = (out / "table.md").read_text()
-    assert "Smudge (held out) R" in table
+    assert "Smudge (held out) R" in table and "paper's Table II" not in table     # none of its corruptions here
+    # `latref bench redecide` re-decides a held-out run too
+    capsys.readouterr()
+    assert main(["bench", "redecide", "--out", str(out), "--set", "pcc_z=0"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
+    assert "office-smudge" in rows[0] and rows[2].startswith("| default |")

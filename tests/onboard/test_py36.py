@@ -50,8 +50,13 @@ def _python36():
     pytest.skip("no Python 3.6 with numpy, onnxruntime and cv2 here (set LATREF_PY36 or see this file's docstring)")
 
 
-def test_parts_on_python36_numpy119_onnxruntime110(detector_onnx, pilot_onnx, real_frames, tmp_path):
+@pytest.mark.parametrize("weights", ["float32", "int8"])       # int8: what `latref export` writes by default
+def test_parts_on_python36_numpy119_onnxruntime110(weights, model_dir, detector_onnx, pilot_onnx, real_frames,
+                                                   tmp_path):
     exe = _python36()
+    if weights == "int8":
+        from donkey_latref.offline.export import export_model_dir
+        detector_onnx = export_model_dir(model_dir, tmp_path / "detector-int8.onnx", int8=True)[1]
     frames = np.stack(real_frames[:24])         # > the 20-frame static window: spots is a number
     np.save(str(tmp_path / "frames.npy"), frames)
     env = dict(os.environ, PYTHONPATH=str(REPO))

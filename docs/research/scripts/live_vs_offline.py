@@ -10,7 +10,7 @@ donkeycar's ImageListCamera replays them) and with OpenCV offline.
 
     python docs/research/scripts/live_vs_offline.py --tub ../shared/tubs/cl3m3nt_cups_home --epochs 15 [--json]
     python docs/research/scripts/live_vs_offline.py --tub ../shared/tubs/ccloud_office_wood --subset 4000:1500 --occlude 700:850
-    ... --int8     # the car on the int8 export (latref export --int8) of the same model
+    ... --int8     # the car on the int8 export of the same model (what `latref export` writes by default)
 
 Nothing is written into the tub: the frame cache and scores go to a temp dir.
 """
@@ -73,7 +73,7 @@ def main(argv=None):
                     help="with --subset: corrupt subset positions A..B-1 (a known corruption)")
     ap.add_argument("--corruption", default="wall", choices=["wall", "plastic", "raindrop"],
                     help="what --occlude puts there: a close-up wall, plastic film or raindrops on the lens")
-    ap.add_argument("--int8", action="store_true", help="the car runs the `latref export --int8` file")
+    ap.add_argument("--int8", action="store_true", help="the car runs the int8 export (`latref export`'s default; without it: --weights float32)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
