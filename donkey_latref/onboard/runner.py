@@ -22,6 +22,8 @@ from donkey_latref.errors import LatrefError
 logger = logging.getLogger(__name__)
 
 DEFAULT_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
+#: the providers that run a model on a GPU: an int8 file's quantized layers stay on the CPU beside them
+GPU_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider")
 
 
 class OnboardModelError(LatrefError):
@@ -189,6 +191,10 @@ class OnnxRunner(object):
             self.session = self._open_session()
             self.providers = list(self.session.get_providers())
         self.weights = self.card.weights
+        if self.weights == "int8" and self.providers[0] in GPU_PROVIDERS:
+            logger.warning("latref: %s has int8 weights (`latref export`'s default, for a CPU): on %s onnxruntime "
+                           "runs its quantized layers on the CPU; `latref export MODEL_DIR --out FILE --weights "
+                           "float32` keeps the whole model on the GPU", self.model_path, self.providers[0])
         logger.info("latref: %s model %s (%s weights) on %s, %d thread(s), contract %s, warm-up %s ms",
                     self.kind, self.model_id or os.path.basename(self.model_path), self.weights, self.providers[0],
                     self.threads, self.contract, "%.1f" % self.warmup_ms if self.warmup_ms is not None else "skipped")

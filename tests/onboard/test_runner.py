@@ -299,6 +299,39 @@ def test_tensorrt_failing_goes_on_to_cuda_and_a_failed_warm_up_down_the_list(det
         OnnxRunner(detector_onnx, providers=[trt, cuda])                       # nothing left to go down to
 
 
+def test_an_int8_file_on_a_gpu_provider_says_to_export_float32(detector_onnx, tmp_path, monkeypatch, caplog):
+    """The int8 default is for a CPU: where the session runs on CUDA, the owner is told at start-up
+    which export keeps the model on the GPU; a float32 file on CUDA, or int8 on the CPU, says nothing."""
+    import logging
+    import onnxruntime
+    int8 = _rewrite(detector_onnx, tmp_path / "int8.onnx", weights="int8")
+    real = onnxruntime.InferenceSession
+
+    class OnCuda(object):                 # the real session, reporting the providers a Jetson's would
+        def __init__(self, path, options=None, providers=None, **kwargs):
+            self._s = real(path, options, providers=["CPUExecutionProvider"])
+
+        def get_providers(self):
+            return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+
+        def __getattr__(self, name):
+            return getattr(self._s, name)
+    monkeypatch.setattr(onnxruntime, "get_available_providers", lambda: ["CUDAExecutionProvider", "CPUExecutionProvider"])
+    monkeypatch.setattr(onnxruntime, "InferenceSession", OnCuda)
+
+    def warned(path, providers=None):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            r = OnnxRunner(path, providers=providers)
+        return r, [rec.message for rec in caplog.records if "--weights float32" in rec.message]
+    r, lines = warned(int8)
+    assert r.weights == "int8" and r.providers[0] == "CUDAExecutionProvider" and len(lines) == 1
+    assert "int8 weights" in lines[0] and str(int8) in lines[0]
+    assert warned(detector_onnx)[1] == []                                   # float32 on the GPU
+    monkeypatch.setattr(onnxruntime, "InferenceSession", real)
+    assert warned(int8, providers=["CPUExecutionProvider"])[1] == []        # int8 on the CPU: what it is for
+
+
 def test_provider_names_and_model_paths_as_a_car_owner_writes_them(detector_onnx, tmp_path, caplog):
     """LATREF_PROVIDERS as one string; a typo in a provider name; a model path that is a folder."""
     import logging
