@@ -328,7 +328,7 @@ def write_report(out: Path, cells, skipped, profile: Profile, figures=True):
             ev = events_markdown(agg, ["%s-%s" % (tub, k) for k in ALL_INJECTED])
             if ev:
                 parts += ["### event level (%s)" % tub, "", ev, ""]
-            if any(("%s-%s" % (tub, k), v) in agg for k in CORRUPTIONS for v in ("paper", "gcl", "ablation")):
+            if any(("%s-%s" % (tub, k), v) in agg for k in CORRUPTIONS for v in PAPER_TABLE2):
                 parts += ["### paper's Table II beside ours (%s)" % tub, "", paper_beside_ours(agg, tub), ""]
     for key in NATURAL_KEYS:
         nat = natural_markdown(agg, "%s-natural" % key)

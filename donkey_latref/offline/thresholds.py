@@ -303,17 +303,16 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
     for seg in segments:
         f, part = out[seg].copy(), out[seg]          # part: a view, so growing it grows ``out``
         decided = None if decided_by is None else np.array([str(n).split("@")[0] for n in decided_by[seg]])
+        here = {k: v[seg] for k, v in terms.items()}
         for a, b in runs(f):
             name = None
             if decided is not None and None not in terms:
                 names, counts = np.unique(decided[a:b], return_counts=True)
                 name = str(names[np.argmax(counts)])
-            nr = terms.get(name)
+            nr = here.get(name)
             if nr is None:
                 continue
-            nr = nr[seg]
-            inside = nr[a:b][np.isfinite(nr[a:b])]
-            level = min(half * float(np.median(inside)), -floor_z) if inside.size else -floor_z
+            level = _half_level(nr[a:b], half, floor_z)
             with np.errstate(invalid="ignore"):
                 beyond = nr < level
             start, stop = a, b
@@ -332,17 +331,24 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
                         part[b - 1] = False
                         b -= 1
             elif decided is not None and name not in shrink:
-                _trim_ramps(part, decided, terms, seg, (a, b), (start, stop), shrink, half, floor_z)
+                _trim_ramps(part, decided, here, (a, b), (start, stop), shrink, half, floor_z)
     return out
 
 
-def _trim_ramps(part, decided, terms, seg, run, before, shrink, half, floor_z):
+def _half_level(term, half, floor_z):
+    """Half a run's level on ``term`` (its median over the run), never within ``floor_z`` of normal."""
+    inside = term[np.isfinite(term)]
+    return min(half * float(np.median(inside)), -floor_z) if inside.size else -floor_z
+
+
+def _trim_ramps(part, decided, terms, run, flagged, shrink, half, floor_z):
     """The edge frames of a run that a ``shrink`` signal decided while another signal decided most of
     it: its centred map ramps up before the stretch as well (film blurs the view and leaves static
-    creases: the creases' map crosses first). On a side the run did not grow, those frames are taken
-    off while that signal's own term is not beyond half its level over the run; the frames the run's
-    own signal decided stay, so the run never goes."""
-    (a, b), (start, stop) = run, before
+    creases: the creases' map crosses first). On a side the run did not grow (``run`` against
+    ``flagged``, its edges before growing), those frames go while that signal's own term is not
+    beyond half its level over the flagged run; the frames the run's own signal decided stay, so the
+    run never goes."""
+    (a, b), (start, stop) = run, flagged
     levels = {}
 
     def ramp(k):
@@ -350,11 +356,8 @@ def _trim_ramps(part, decided, terms, seg, run, before, shrink, half, floor_z):
         if name not in shrink or name not in terms:
             return False
         if name not in levels:
-            inside = terms[name][seg][start:stop]
-            inside = inside[np.isfinite(inside)]
-            levels[name] = min(half * float(np.median(inside)), -floor_z) if inside.size else -floor_z
-        value = terms[name][seg][k]
-        return not (np.isfinite(value) and value < levels[name])
+            levels[name] = _half_level(terms[name][start:stop], half, floor_z)
+        return not terms[name][k] < levels[name]          # NaN: no term there, not beyond
     if a == start:
         while a < b and ramp(a):
             part[a] = False
