@@ -6,11 +6,13 @@ result is a tub v2 exactly as a car would write it.
 """
 import contextlib
 import io
+import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from donkey_latref.evaluation.record_clock import FRAME_MS, record_clock
 from donkey_latref.offline.tubs import open_tub
 
 INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
@@ -27,7 +29,8 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     between the first and the last live one, deleted in the copy too and copied as they are (no
     transform, their own actions), so the copy has the source's gaps: two sides of an erased run
     are not consecutive frames. Positions in the subset still count the live records only.
-    Returns the number of records written. Records get new ``_index`` 0..n-1.
+    Returns the number of records written. Records get new ``_index`` 0..n-1 and keep the source's
+    ``_timestamp_ms`` (20 Hz on from the last known one where the source has none).
     """
     with contextlib.redirect_stdout(io.StringIO()):
         from donkeycar.parts.tub_v2 import Tub
@@ -43,23 +46,28 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     subset = {int(p): k for k, p in enumerate(positions)}
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
     tub = Tub(str(dst), inputs=INPUTS, types=TYPES)
-    deleted, frame = [], None
+    deleted, frame, stamp = [], None, None
     try:
-        for p in rows:
-            k = subset.get(int(p))
-            bgr = cv2.imread(index.images[p], cv2.IMREAD_COLOR)
-            if bgr is None and k is None and frame is not None:
-                bgr = np.zeros_like(frame)          # an unreadable deleted record stays a deleted placeholder
-            frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-            if k is None:
-                deleted.append(tub.manifest.current_index)     # the _index this record is written with
-                angle, throttle = index.angles[p], index.throttles[p]
-            else:
-                if transform is not None:
-                    frame = transform(k, frame)
-                angle, throttle = angles[k], throttles[k]
-            tub.write_record({"cam/image_array": frame, "user/angle": float(angle),
-                              "user/throttle": float(throttle), "user/mode": "user"})
+        with record_clock() as clock:
+            for p in rows:
+                # the source's record time (the decision reads the recording rate off it)
+                source = index.times[p] if index.times is not None else float("nan")
+                stamp = source if np.isfinite(source) else (stamp + FRAME_MS if stamp is not None else time.time() * 1e3)
+                clock(stamp)
+                k = subset.get(int(p))
+                bgr = cv2.imread(index.images[p], cv2.IMREAD_COLOR)
+                if bgr is None and k is None and frame is not None:
+                    bgr = np.zeros_like(frame)          # an unreadable deleted record stays a deleted placeholder
+                frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                if k is None:
+                    deleted.append(tub.manifest.current_index)     # the _index this record is written with
+                    angle, throttle = index.angles[p], index.throttles[p]
+                else:
+                    if transform is not None:
+                        frame = transform(k, frame)
+                    angle, throttle = angles[k], throttles[k]
+                tub.write_record({"cam/image_array": frame, "user/angle": float(angle),
+                                  "user/throttle": float(throttle), "user/mode": "user"})
         if deleted:
             tub.delete_records(deleted)
     finally:

@@ -58,6 +58,7 @@ class TubIndex:
     broken_lines: int = 0        # catalog lines donkeycar could not parse
     drive_throttles: np.ndarray = None   # the throttle that drove the car: pilot/throttle under autopilot
     #                                      (user/mode "local"), else user/throttle (``drive_command``)
+    times: np.ndarray = None     # _timestamp_ms of each record (NaN when absent): the recording rate
 
     @property
     def live(self) -> np.ndarray:
@@ -149,7 +150,7 @@ def open_tub(path) -> TubIndex:
         manifest = tub.manifest
         deleted = set(int(i) for i in manifest.deleted_indexes)
         manifest.deleted_indexes = set()  # see every record; live mask is ours
-        indexes, positions, images, angles, throttles, driven = [], [], [], [], [], []
+        indexes, positions, images, angles, throttles, driven, times = [], [], [], [], [], [], []
         img_dir = path / "images"
         it = iter(tub)
         while True:
@@ -174,6 +175,7 @@ def open_tub(path) -> TubIndex:
             angles.append(_control(record.get("user/angle")))
             throttles.append(_control(record.get("user/throttle")))
             driven.append(drive_command(record, "throttle"))
+            times.append(_control(record.get("_timestamp_ms")))
         broken = int(it.current_index) - len(indexes)   # catalog lines read: a tub may start at _index 1000
     finally:
         with contextlib.suppress(Exception):
@@ -185,7 +187,7 @@ def open_tub(path) -> TubIndex:
                    positions=np.asarray(positions, dtype=np.int64), images=images,
                    angles=np.asarray(angles, dtype=np.float32), throttles=np.asarray(throttles, dtype=np.float32),
                    deleted=deleted, broken_lines=max(broken, 0),
-                   drive_throttles=np.asarray(driven, dtype=np.float32))
+                   drive_throttles=np.asarray(driven, dtype=np.float32), times=np.asarray(times, dtype=np.float64))
     if len(idx) and np.any(np.diff(idx.indexes) <= 0):
         raise LatrefError("%s: record _index values are not increasing; the catalogs are out of order" % path)
     return idx

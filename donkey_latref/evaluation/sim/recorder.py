@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.evaluation.record_clock import FRAME_MS, record_clock
 from donkey_latref.evaluation.sim import schedule
 from donkey_latref.evaluation.sim.driver import Crash, ExpertDriver
 from donkey_latref.evaluation.sim.simulator import Simulator
@@ -202,54 +203,56 @@ def record_session(out, frames, corruption="mixed", ratio=schedule.PAPER_RATIO, 
     by_start = {st.start: st for st in stretches}
     active, effect, effect_t, delay, crashes = None, None, 0, 0, []
     t0 = time.time()
-    try:
-        for i in range(frames):
-            st = by_start.get(i - delay)
-            if st is not None and active is None and not driver.crashing:
-                active, effect, effect_t = st, None, 0
-                if st.kind == "collision":
-                    # a crash's length is emergent: aim the next one at what the last ones missed
-                    owed = sum(s.length for s in crashes) - sum(labels.crash_frames)
-                    lo, hi = schedule.LENGTHS["collision"]
-                    driver.start_crash(target_frames=min(max(st.length + owed, lo), hi))
-                    crashes.append(st)
-                elif st.kind == "frozen":
-                    effect = _Frozen(sim.frame)
-                elif st.kind == "lag":
-                    driver.start_lag(int(np.random.default_rng([st.seed, 11]).integers(LAG_FRAMES[0],
-                                                                                       LAG_FRAMES[1] + 1)))
-                else:
-                    effect = random_lens(st.kind, st.seed)
-            elif st is not None:            # a crash ran long: push the later stretch back
-                delay += 1
-            frame = sim.frame
-            angle, throttle = driver.act(sim.car)
-            kind = "clean"
-            if active is not None and active.kind != "collision":
-                if effect is not None:
-                    frame = effect.apply(frame, effect_t)
-                effect_t += 1
-                kind = active.kind
-            crashing = driver.crashing and active is not None and active.kind == "collision"
-            tub.write_record({"cam/image_array": frame, "user/angle": angle, "user/throttle": throttle,
-                              "user/mode": "user"})
-            labels.add(i, kind, sim.cte, driver.crash.phase if crashing else None)
+    with record_clock() as clock:                   # the session's own 20 Hz clock stamps its records
+        try:
+            for i in range(frames):
+                st = by_start.get(i - delay)
+                if st is not None and active is None and not driver.crashing:
+                    active, effect, effect_t = st, None, 0
+                    if st.kind == "collision":
+                        # a crash's length is emergent: aim the next one at what the last ones missed
+                        owed = sum(s.length for s in crashes) - sum(labels.crash_frames)
+                        lo, hi = schedule.LENGTHS["collision"]
+                        driver.start_crash(target_frames=min(max(st.length + owed, lo), hi))
+                        crashes.append(st)
+                    elif st.kind == "frozen":
+                        effect = _Frozen(sim.frame)
+                    elif st.kind == "lag":
+                        driver.start_lag(int(np.random.default_rng([st.seed, 11]).integers(LAG_FRAMES[0],
+                                                                                           LAG_FRAMES[1] + 1)))
+                    else:
+                        effect = random_lens(st.kind, st.seed)
+                elif st is not None:            # a crash ran long: push the later stretch back
+                    delay += 1
+                frame = sim.frame
+                angle, throttle = driver.act(sim.car)
+                kind = "clean"
+                if active is not None and active.kind != "collision":
+                    if effect is not None:
+                        frame = effect.apply(frame, effect_t)
+                    effect_t += 1
+                    kind = active.kind
+                crashing = driver.crashing and active is not None and active.kind == "collision"
+                clock(t0 * 1e3 + i * FRAME_MS)
+                tub.write_record({"cam/image_array": frame, "user/angle": angle, "user/throttle": throttle,
+                                  "user/mode": "user"})
+                labels.add(i, kind, sim.cte, driver.crash.phase if crashing else None)
+                if cam is not None:
+                    cam.write(sim.pose, sim.car.spec)
+                sim.step(angle, throttle)
+                if active is not None:
+                    if active.kind == "collision":
+                        if not driver.crashing:
+                            active = None
+                    elif effect_t >= active.length:
+                        active, effect = None, None
+                        driver.stop_lag()
+                if progress is not None and (i + 1) % 500 == 0:
+                    progress(i + 1, frames)
+        finally:
+            tub.close()
             if cam is not None:
-                cam.write(sim.pose, sim.car.spec)
-            sim.step(angle, throttle)
-            if active is not None:
-                if active.kind == "collision":
-                    if not driver.crashing:
-                        active = None
-                elif effect_t >= active.length:
-                    active, effect = None, None
-                    driver.stop_lag()
-            if progress is not None and (i + 1) % 500 == 0:
-                progress(i + 1, frames)
-    finally:
-        tub.close()
-        if cam is not None:
-            cam.close()
+                cam.close()
     rows = labels.finish()
     _write_truth(os.path.join(out, FOLDER, TRUTH_CSV), rows)
     n_bad = sum(r[1] for r in rows)
