@@ -19,7 +19,8 @@ INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TYPES = ["image_array", "float", "float", "str"]
 
 
-def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None, keep_deleted=False):
+def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None, keep_deleted=False,
+                every=1, repeat=1):
     """Copy ``count`` records of ``src`` from position ``start`` into a new tub at ``dst``.
 
     ``transform(position_in_subset, rgb_frame) -> rgb_frame`` may corrupt frames;
@@ -29,6 +30,8 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     between the first and the last live one, deleted in the copy too and copied as they are (no
     transform, their own actions), so the copy has the source's gaps: two sides of an erased run
     are not consecutive frames. Positions in the subset still count the live records only.
+    ``every`` k: only every k-th of those records (a drive loop k times slower); ``repeat`` r: each
+    record written r times, r stamps within its frame time (a loop r times faster than its camera).
     Returns the number of records written. Records get new ``_index`` 0..n-1 and keep the source's
     ``_timestamp_ms`` (20 Hz on from the last known one where the source has none).
     """
@@ -37,6 +40,9 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     index = open_tub(src)
     positions = np.flatnonzero(index.live) if live_only else np.arange(len(index))
     positions = positions[start:None if count is None else start + count]
+    if every < 1 or repeat < 1 or (every > 1 and keep_deleted):
+        raise ValueError("every and repeat must be >= 1, and every > 1 cannot keep the deleted records between")
+    positions = positions[::every]
     angles, throttles = index.angles[positions], index.throttles[positions]
     if actions is not None:
         angles, throttles = actions(angles, throttles)
@@ -52,27 +58,32 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
             for p in rows:
                 # the source's record time (the decision reads the recording rate off it)
                 source = index.times[p] if index.times is not None else float("nan")
-                stamp = source if np.isfinite(source) else (stamp + FRAME_MS if stamp is not None else time.time() * 1e3)
-                clock(stamp)
+                if np.isfinite(source):
+                    stamp = source
+                else:
+                    stamp = stamp + FRAME_MS if stamp is not None else time.time() * 1e3
                 k = subset.get(int(p))
                 bgr = cv2.imread(index.images[p], cv2.IMREAD_COLOR)
                 if bgr is None and k is None and frame is not None:
                     bgr = np.zeros_like(frame)          # an unreadable deleted record stays a deleted placeholder
                 frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
                 if k is None:
-                    deleted.append(tub.manifest.current_index)     # the _index this record is written with
                     angle, throttle = index.angles[p], index.throttles[p]
                 else:
                     if transform is not None:
                         frame = transform(k, frame)
                     angle, throttle = angles[k], throttles[k]
-                tub.write_record({"cam/image_array": frame, "user/angle": float(angle),
-                                  "user/throttle": float(throttle), "user/mode": "user"})
+                for j in range(repeat):
+                    if k is None:
+                        deleted.append(tub.manifest.current_index)     # the _index this record is written with
+                    clock(stamp + j * FRAME_MS / repeat)
+                    tub.write_record({"cam/image_array": frame, "user/angle": float(angle),
+                                      "user/throttle": float(throttle), "user/mode": "user"})
         if deleted:
             tub.delete_records(deleted)
     finally:
         tub.close()
-    return len(rows)
+    return len(rows) * repeat
 
 
 def occlusion(frame, seed=0):

@@ -143,6 +143,8 @@ def write_result(result: TubResult, tub: TubFrames, detector: LatrefDetector, se
         "segments": len(segments(result.indexes)), "applied": False, "tub_id": tub_identity(tub.index.path),
         "model_dir": str(detector.model_dir_ or ""),
     }
+    if result.recording is not None:
+        summary["recording"] = result.recording      # the rate the decision kept its seconds at
     if result.rules is not None:
         summary["driving"] = {"throttle_profile": result.rules["profile"],
                               "driving_progress": _finite_or_none(result.rules["progress"])}

@@ -14,6 +14,7 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.offline import frame_rate
 from donkey_latref.offline.features import image_signals, motion_signals, static_baselines, usable_groups
 from donkey_latref.offline.thresholds import LENS_FLOOR, decide, robust_stats
 from donkey_latref.offline.tub_frames import TubFrames, check_windows, driven_throttles
@@ -39,6 +40,7 @@ class TubResult:
     decided_by: np.ndarray = None     # fused signal: which signal (e.g. "static", "pcc@20") decided each frame
     rules: dict = None                # fused signal: the physical rules' masks, throttle profile, driving progress
     actions: dict = None              # fused signal: the rules' inputs per live record (progress, repeat, jitter, throttle)
+    recording: dict = None            # the tub's recording rate and how the decision kept its seconds (frame_rate)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -58,17 +60,54 @@ class TubResult:
 def decide_tub(tub: TubFrames, detector) -> TubResult:
     """Score one tub: PCC per usable live frame, smoothing per segment, threshold, flags.
     ``detector``: a fitted LatrefDetector (or any scorer with ``thresholds`` and ``score_samples``;
-    the static signals also read its ``static_baseline_`` and ``spots_baseline_``)."""
+    the static signals also read its ``static_baseline_`` and ``spots_baseline_``). The fused decision
+    is kept in seconds at the tub's own recording rate (``frame_rate``)."""
     live = np.flatnonzero(tub.index.live)
     indexes = tub.index.indexes[live]
     usable_mask = tub.cache.valid[live]
     cfg = detector.decision_config
     check_windows([tub], cfg)
-    usable = live[usable_mask]
     segs = segments(indexes)
+    pcc = tub_pcc(tub, detector)
+    rate = tub_rate(tub) if cfg.signal == "fused" else float("nan")
+    cfg = frame_rate.at_rate(cfg, rate)
+    m = frame_rate.thinning(rate)
+    if m == 1:
+        d, actions, raw_images = _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc)
+    else:
+        pick, picked_segs = frame_rate.judged_records(segs, m)
+        d, actions, raw_images = _decide_records(tub, detector, cfg, live[pick], usable_mask[pick], picked_segs,
+                                                 pcc[pick])
+        d, actions, raw_images = (frame_rate.spread(x, pick) for x in (d, actions, raw_images))
+        d["anomaly"] = np.where((d["anomaly"] < 0) & usable_mask, 0, d["anomaly"])    # its judge unreadable
+    scaled = cfg is not detector.decision_config
+    if m > 1 or scaled:
+        logger.info("%s: recorded at %.0f Hz: %s", tub.index.path.name, rate,
+                    "judged on every %d records" % m if m > 1 else "the decision's durations scaled to it")
+    recording = {"hz": round(rate, 1) if np.isfinite(rate) else None, "judged_every": m,
+                 "durations_scaled": bool(scaled)}
+    anomaly = d["anomaly"]
+    anomaly[~usable_mask] = -1
+    smoothed = d["smoothed"]
+    return TubResult(tub.index.path, tub.sidecar, indexes, pcc, smoothed.pop("pcc"), anomaly, d["threshold"],
+                     signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None,
+                     decided_by=d["decided_by"], rules=d["rules"], actions=actions, recording=recording)
+
+
+def tub_rate(tub: TubFrames):
+    """The tub's records per second over its live records (NaN without record times)."""
+    live = tub.index.live
+    times = tub.index.times
+    return frame_rate.record_rate(None if times is None else times[live], segments(tub.index.indexes[live]))
+
+
+def _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc):
+    """``thresholds.decide`` over the live records at positions ``live`` (``segs``: their gap-free
+    slices, ``pcc``: theirs): (decision, the rules' inputs, the raw image signals)."""
+    usable = live[usable_mask]
     # an unreadable frame is absent: the usable frames of a gap-free stretch stay one stretch
     groups = usable_groups(segs, usable_mask)
-    raw = {"pcc": tub_pcc(tub, detector)}
+    raw = {"pcc": pcc}
     raw_images = {}
     if cfg.image_signals:
         use_static = uses_static_maps(cfg.image_signals)
@@ -92,13 +131,7 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
         actions["throttle"] = driven_throttles(tub.index)[live]
         for name, values in zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups)):
             actions[name][usable_mask] = values
-    d = decide(raw, segs, cfg, actions)
-    anomaly = d["anomaly"]
-    anomaly[~usable_mask] = -1
-    smoothed = d["smoothed"]
-    return TubResult(tub.index.path, tub.sidecar, indexes, raw["pcc"], smoothed.pop("pcc"), anomaly, d["threshold"],
-                     signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None,
-                     decided_by=d["decided_by"], rules=d["rules"], actions=actions)
+    return decide(raw, segs, cfg, actions), actions, raw_images
 
 
 def fit_static_baselines(tubs: List[TubFrames], static_window, spots_window=None):
@@ -106,8 +139,8 @@ def fit_static_baselines(tubs: List[TubFrames], static_window, spots_window=None
     driving order; the spots' is None when they share the static window (``features.static_baselines``)."""
     pairs = []
     for t in tubs:
-        usable = t.usable
-        pair = static_baselines(t.cache.frames, usable, segments(t.index.indexes[usable]), static_window, spots_window)
+        positions, groups = _baseline_frames(t)
+        pair = static_baselines(t.cache.frames, positions, groups, static_window, spots_window)
         if pair[0] is not None:
             pairs.append(pair)
     if not pairs:
@@ -118,6 +151,19 @@ def fit_static_baselines(tubs: List[TubFrames], static_window, spots_window=None
             return None
         return maps[0] if len(maps) == 1 else np.median(np.stack(maps), axis=0).astype(np.float32)
     return vote([p[0] for p in pairs]), vote([p[1] for p in pairs])
+
+
+def _baseline_frames(t: TubFrames):
+    """(positions, their gap-free slices) of the usable frames the static maps are fitted on: every
+    judged record of a tub recorded fast (``frame_rate.thinning``), as its decision reads them."""
+    usable = t.usable
+    m = frame_rate.thinning(tub_rate(t))
+    if m == 1:
+        return usable, segments(t.index.indexes[usable])
+    live = np.flatnonzero(t.index.live)
+    pick, picked_segs = frame_rate.judged_records(segments(t.index.indexes[live]), m)
+    keep = np.isin(live[pick], usable)
+    return live[pick][keep], usable_groups(picked_segs, keep)
 
 
 def tub_pcc(tub: TubFrames, detector, chunk=8192):

@@ -66,6 +66,11 @@ DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse
             "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
             "settle_frames": 50, "judged_share": 0.75}
 
+#: the rate every count here (and the decision's windows) is set at: donkeycar's default DRIVE_LOOP_HZ.
+#: Offline, a tub recorded from FAST_FROM Hz is judged on every m-th record and one below SLOW_BELOW Hz
+#: has the decision's durations scaled (``offline.frame_rate``); the car counts its loop's frames.
+NATIVE_HZ = 20.0
+FAST_FROM, SLOW_BELOW = 30.0, 15.0
 
 #: frames between the two views whose difference is the view's progress (0.25 s at 20 Hz)
 PROGRESS_LAG = 5

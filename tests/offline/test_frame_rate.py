@@ -1,0 +1,111 @@
+"""The decision keeps its seconds at a tub's own recording rate (offline/frame_rate.py)."""
+import json
+
+import numpy as np
+import pytest
+
+from donkey_latref.offline import frame_rate
+from donkey_latref.offline.thresholds import DecisionConfig
+from donkey_latref.offline.tubs import segments
+
+
+def _times(hz, n=200, jitter=0.0, seed=0):
+    gaps = 1000.0 / hz + np.random.RandomState(seed).uniform(-jitter, jitter, n - 1)
+    return np.concatenate([[1.7e12], 1.7e12 + np.cumsum(gaps)])
+
+
+@pytest.mark.parametrize("hz", [10, 20, 40, 60])
+def test_the_rate_is_read_off_the_record_times(hz):
+    times = _times(hz, jitter=0.3 * 1000.0 / hz)          # a loop that runs late and early
+    assert frame_rate.record_rate(times, segments(np.arange(200))) == pytest.approx(hz, rel=0.05)
+
+
+def test_no_rate_without_times_or_outside_a_drive_loops():
+    segs = segments(np.arange(200))
+    assert np.isnan(frame_rate.record_rate(None, segs))
+    assert np.isnan(frame_rate.record_rate(np.full(200, np.nan), segs))
+    assert np.isnan(frame_rate.record_rate(_times(1000), segs))     # written faster than real time
+    assert np.isnan(frame_rate.record_rate(_times(20)[:8], segments(np.arange(8))))   # too few gaps
+
+
+def test_the_gap_across_an_erased_run_is_no_record_gap():
+    idx = np.concatenate([np.arange(0, 100), np.arange(300, 400)])  # 200 records erased between
+    times = np.concatenate([_times(20, 100), _times(20, 100) + 10000.0])
+    assert frame_rate.record_rate(times, segments(idx)) == pytest.approx(20)
+
+
+def test_a_fast_tub_is_judged_on_every_mth_record_and_a_slow_one_has_its_durations_scaled():
+    assert [frame_rate.thinning(r) for r in (np.nan, 10, 20, 29, 30, 40, 60)] == [1, 1, 1, 1, 2, 2, 3]
+    cfg = DecisionConfig()
+    assert frame_rate.at_rate(cfg, 20) is cfg and frame_rate.at_rate(cfg, np.nan) is cfg
+    slow = frame_rate.at_rate(cfg, 10)
+    assert (slow.window, slow.short_window, slow.stuck_frames, slow.stop_frames, slow.settle_frames) == (50, 10, 10, 5, 25)
+    assert slow.frozen_frames == cfg.frozen_frames          # identical images are counted, not timed
+    assert frame_rate.at_rate(DecisionConfig(short_window=0), 10).short_window == 0     # off stays off
+    paper = DecisionConfig(signal="pcc", rule="margin")
+    assert frame_rate.at_rate(paper, 10) is paper             # the paper's recipe counts records
+
+
+def test_each_record_takes_the_decision_of_the_judged_record_before_it():
+    segs = [slice(0, 5), slice(5, 8)]
+    pick, picked = frame_rate.judged_records(segs, 2)
+    assert pick.tolist() == [True, False, True, False, True, True, False, True]
+    assert picked == [slice(0, 3), slice(3, 5)]              # each segment starts on a judged record
+    out = frame_rate.spread({"a": np.array([1, 2, 3, 4, 5]), "n": 7.0, "p": None}, pick)
+    assert out["a"].tolist() == [1, 1, 2, 2, 3, 4, 4, 5] and out["n"] == 7.0 and out["p"] is None
+
+
+@pytest.fixture(scope="module")
+def yuki_at_three_rates(tmp_path_factory):
+    """1,400 of yuki's records (two of its stops) as recorded at 20 Hz, by a 40 Hz loop over its
+    20 fps camera (each image twice) and by a 10 Hz loop (every other record), each cleaned."""
+    from shared_tubs import YUKI
+    if not YUKI.is_dir():
+        pytest.skip("../shared/tubs is absent: real-tub tests need it")
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.sidecar import read_scores
+    from shared_tubs import latref_main as latref
+    home = tmp_path_factory.mktemp("rates")
+    out = {}
+    for name, kwargs in (("20", {}), ("40", {"repeat": 2}), ("10", {"every": 2})):
+        copy_subset(YUKI, home / name, 0, 1400, **kwargs)
+        rc, _, err = latref("clean", home / name, "--quiet", "--epochs", "1")
+        assert rc == 0, err
+        summary = json.loads((home / name / "latref" / "summary.json").read_text())
+        out[name] = (np.asarray(read_scores(home / name / "latref")["anomaly"], dtype=int), err, summary["recording"])
+    return out
+
+
+def test_a_tub_recorded_faster_than_its_camera_is_judged_as_its_camera_saw_it(yuki_at_three_rates):
+    flags20, _, recording = yuki_at_three_rates["20"]
+    assert recording == {"hz": 20.0, "judged_every": 1, "durations_scaled": False}
+    flags40, err, recording = yuki_at_three_rates["40"]
+    assert recording == {"hz": 40.0, "judged_every": 2, "durations_scaled": False}
+    assert (flags20 == 1).sum() > 20                        # the stops are flagged
+    # taken as 20 Hz, the repeats read as a view that stops dead: 96 more frames flagged here
+    assert np.array_equal(flags40, np.repeat(flags20, 2))
+    assert "recorded at 40 Hz: judged on every 2 records" in err
+
+
+def test_a_tub_recorded_slower_is_judged_in_the_same_seconds(yuki_at_three_rates):
+    flags20 = yuki_at_three_rates["20"][0]
+    flags10, err, recording = yuki_at_three_rates["10"]
+    assert recording == {"hz": 10.0, "judged_every": 1, "durations_scaled": True}
+    assert (flags10 == flags20[::2]).mean() >= 0.99
+    assert "recorded at 10 Hz: the decision's durations scaled to it" in err
+
+
+@pytest.mark.parametrize("every,repeat,hz", [(2, 1, 10), (1, 2, 40)])
+def test_the_rate_benchmark_records_a_tub_as_another_loop_would(office_300, tmp_path, every, repeat, hz):
+    from shared_tubs import ROOT, load_script
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    from donkey_latref.offline.tub_decision import tub_rate
+    bench = load_script(ROOT / "benchmarks" / "frame_rate.py")
+    tub = pipeline.load_tubs([office_300], FrameContract(), tmp_path, progress=False)[0]
+    other, to_new = bench.derived(tub, every, repeat)
+    assert len(other.index) == 300 // every * repeat
+    assert tub_rate(other) == pytest.approx(hz, rel=0.1)
+    first = to_new(int(tub.index.indexes[2 * every]))
+    assert other.index.indexes[2 * repeat] == first
+    assert np.array_equal(other.cache.frames[2 * repeat], tub.cache.frames[2 * every])
