@@ -89,6 +89,21 @@ SHAKE_SHARE = 0.5
 IMPACT_RATIO = 3.0
 
 
+def loop_rate_warning(hz):
+    """The line a car whose drive loop runs at ``hz`` should log, or None at a rate the live rules
+    count in (``SLOW_BELOW`` to ``FAST_FROM``): their frames are 20 Hz frames."""
+    try:
+        hz = float(hz)
+    except (TypeError, ValueError):
+        return None
+    if SLOW_BELOW <= hz < FAST_FROM or not hz > 0:
+        return None
+    return ("latref: DRIVE_LOOP_HZ = %g: the live rules count frames at %g Hz (a 1-s stuck view is %d frames, here "
+            "%.1f s), so live tags come %s; `latref clean` reads the tub's own rate, and `donkey train` prefers its "
+            "scores" % (hz, NATIVE_HZ, DEFAULTS["stuck_frames"], DEFAULTS["stuck_frames"] / hz,
+                        "early and for short stops" if hz > NATIVE_HZ else "late and miss short events"))
+
+
 def gray_motion(prev_gray, gray):
     """Mean absolute difference of two uint8 gray frames, in gray levels (the frozen rule's test)."""
     import cv2

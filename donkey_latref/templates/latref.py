@@ -122,6 +122,10 @@ def latref_parts(cfg):
                                        min_frames=cfg.LATREF_MIN_FRAMES,
                                        providers=cfg.LATREF_PROVIDERS, threads=cfg.LATREF_THREADS,
                                        camera_size=camera_size)
+            from donkey_latref.onboard.driving import loop_rate_warning
+            rate_line = loop_rate_warning(getattr(cfg, "DRIVE_LOOP_HZ", None))
+            if rate_line:
+                logger.warning(rate_line)
         else:
             logger.info("latref: LATREF_MODEL_PATH is empty: detector off, latref fields recorded as None")
         if cfg.LATREF_PILOT_PATH:

@@ -72,3 +72,10 @@ def test_the_decision_key_and_its_old_name_reach_the_part(template, detector_onn
     detector, _, _ = template.latref_parts(cfg)
     assert detector.signal == decision
     assert ("LATREF_SIGNAL is now LATREF_DECISION" in caplog.text) == warned
+
+
+@pytest.mark.parametrize("hz,warned", [(20, False), (25, False), (40, True), (10, True)])
+def test_a_drive_loop_off_the_rules_rate_is_named_at_start_up(template, detector_onnx, caplog, hz, warned):
+    detector, _, _ = template.latref_parts(_cfg(LATREF_MODEL_PATH=str(detector_onnx), DRIVE_LOOP_HZ=hz))
+    assert detector is not None                                     # a warning, never a car that will not start
+    assert ("DRIVE_LOOP_HZ = %g: the live rules count frames at 20 Hz" % hz in caplog.text) == warned
