@@ -38,7 +38,7 @@ import numpy as np
 
 from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
-from donkey_latref.onboard.driving import LiveRules
+from donkey_latref.onboard.driving import LiveRules, judge_every
 from donkey_latref.onboard.image_signals import (DIRECTIONS, IMAGE_SIGNALS, LENS, LEVEL_SIGNALS, STATIC_WINDOW,
                                                  STATIC_SIGNALS, FrameSignals, decode_map, signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
@@ -293,6 +293,10 @@ def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", cal
     return smoothed, tags
 
 
+#: loop intervals the part measures its drive loop's rate over (``AnomalyDetector(loop_hz=None)``)
+LOOP_SAMPLES = 40
+
+
 class AnomalyDetector(object):
     """donkeycar part: flags frames the autoencoder cannot reconstruct (or that lost their sharpness).
 
@@ -315,6 +319,12 @@ class AnomalyDetector(object):
         max_lag: run_threaded mode: a result more than this many loop frames older than
             the newest frame is not served (None instead, one warning): a stalled
             inference must not stamp an old tag on every record.
+        loop_hz: the drive loop's rate; from 30 Hz the part judges every m-th frame, m =
+            round(loop_hz / 20), and repeats its result between, so the rules and medians count
+            frames 1/20 s apart as offline. "auto" = the rate the loop runs at, measured (the
+            median of the last ``LOOP_SAMPLES`` intervals between calls: a loop that cannot keep
+            ``DRIVE_LOOP_HZ`` is judged at the rate it keeps; what the template passes). None =
+            every frame is judged (frames replayed faster than they were recorded).
 
     run(image, throttle=None) -> (pcc, anomaly). ``throttle``: the throttle that drove the car
     (the template feeds the drive loop's ``throttle``). The model's physical rules
@@ -330,7 +340,7 @@ class AnomalyDetector(object):
     """
 
     def __init__(self, model_path, window=None, threshold=None, decision=None, min_frames=None, providers=None,
-                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10, signal=None):
+                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10, signal=None, loop_hz=None):
         if signal is not None:
             warnings.warn("AnomalyDetector(signal=) is now decision= (LATREF_DECISION); signal= goes in the next "
                           "release", DeprecationWarning, stacklevel=2)
@@ -375,6 +385,12 @@ class AnomalyDetector(object):
         except (TypeError, ValueError, KeyError) as exc:
             raise OnboardModelError("%s: unreadable physical rules in its calibration (%s); re-export it"
                                     % (model_path, exc))
+        self._measure_loop = loop_hz == "auto"
+        self.judge_every = judge_every(loop_hz)
+        self._loops = 0            # loop calls since the last reset: the judged ones are every judge_every-th
+        self._last = (None, None)  # the last judged frame's result, served between judged frames
+        self._intervals = collections.deque(maxlen=LOOP_SAMPLES)   # seconds between loop calls
+        self._last_call = None
         self.last_rule = ""        # the physical rule that held on the last frame ("" for none)
         self.model_id = self._runner.model_id
         self.providers = self._runner.providers
@@ -400,6 +416,9 @@ class AnomalyDetector(object):
                     ", beyond %s sigma" % ", ".join("%s %g" % (n, self._decision.z_of(n))
                                                     for n in self._decision.image_signals)
                     if self._decision.image_signals else "", self.min_frames)
+        if self.judge_every > 1:
+            logger.info("latref: a %g Hz drive loop (LATREF_LOOP_HZ): judging every %d frames (the rules count "
+                        "20 Hz frames)", float(loop_hz), self.judge_every)
 
     def _frame_signals(self, model_path, card):
         """The image-signal extractor, with the static-structure baselines the model was fitted with.
@@ -441,7 +460,32 @@ class AnomalyDetector(object):
     # -- the part --------------------------------------------------------
     def run(self, image, throttle=None):
         """image: uint8 HxWx3 RGB (``cam/image_array``), throttle: the drive loop's ``throttle``
-        (None: unknown) -> (latref/pcc, latref/anomaly)."""
+        (None: unknown) -> (latref/pcc, latref/anomaly). A fast loop (``loop_hz``) gets the last
+        judged frame's result between judged frames."""
+        if not self._judged_loop():
+            return self._last
+        self._last = self._run_one(image, throttle)
+        return self._last
+
+    def _judged_loop(self):
+        """Count this loop call, re-measure the loop's rate now and then (``loop_hz`` "auto"), and
+        say whether this frame is judged (every ``judge_every``-th since the last reset)."""
+        now = time.perf_counter()
+        if self._last_call is not None:
+            self._intervals.append(now - self._last_call)
+        self._last_call = now
+        self._loops += 1
+        if self._measure_loop and len(self._intervals) >= LOOP_SAMPLES // 4 and self._loops % 10 == 1:
+            middle = sorted(self._intervals)[len(self._intervals) // 2]
+            every = judge_every(1.0 / middle) if middle > 0 else 1
+            if every != self.judge_every:
+                logger.info("latref: the drive loop runs at %.0f Hz: judging every %d frame(s) (the rules "
+                            "count 20 Hz frames)", 1.0 / middle, every)
+                self.judge_every = every
+        return (self._loops - 1) % self.judge_every == 0
+
+    def _run_one(self, image, throttle=None):
+        """``run`` on this frame: never raises."""
         try:
             return self._score(image, throttle)
         except Exception as exc:  # never stop the car: unknown for this frame
@@ -456,7 +500,7 @@ class AnomalyDetector(object):
         when it is more than ``max_lag`` frames old (inference stalled or far slower than the loop)."""
         with self._lock:
             self._submitted += 1           # every loop counts: a camera giving None ages the result too
-            if image is not None:
+            if self._judged_loop() and image is not None:
                 self._pending = (self._submitted, image, throttle)
             result, lag = self._result, self._submitted - self._result_frame
         if lag > self.max_lag and self._result_frame:
@@ -481,7 +525,7 @@ class AnomalyDetector(object):
                     time.sleep(self._poll_s)
                     continue
                 number, image, throttle = pending
-                result = self.run(image, throttle)
+                result = self._run_one(image, throttle)
                 with self._lock:
                     if number > self._reset_frame:
                         self._result, self._result_frame = result, number
@@ -553,6 +597,7 @@ class AnomalyDetector(object):
             self._pending = None
             self._result, self._result_frame = (None, None), 0     # 0: no result yet, nothing to age
             self._reset_frame = self._submitted
+            self._loops, self._last = 0, (None, None)
             if self._worker:
                 self._reset_asked = True
             else:

@@ -89,19 +89,30 @@ SHAKE_SHARE = 0.5
 IMPACT_RATIO = 3.0
 
 
+def judge_every(hz):
+    """m: a drive loop at ``hz`` is judged on every m-th frame, m = round(hz / 20) from ``FAST_FROM``
+    Hz (1 below it, or when the rate is unknown), so the rules see frames 1/20 s apart."""
+    try:
+        hz = float(hz)
+    except (TypeError, ValueError):
+        return 1
+    if not (hz >= FAST_FROM and math.isfinite(hz)):
+        return 1
+    return max(1, int(hz / NATIVE_HZ + 0.5))
+
+
 def loop_rate_warning(hz):
-    """The line a car whose drive loop runs at ``hz`` should log, or None at a rate the live rules
-    count in (``SLOW_BELOW`` to ``FAST_FROM``): their frames are 20 Hz frames."""
+    """The line a car whose drive loop runs slower than ``SLOW_BELOW`` Hz should log, or None: the
+    live rules count 20 Hz frames (a faster loop is judged on every m-th frame: ``judge_every``)."""
     try:
         hz = float(hz)
     except (TypeError, ValueError):
         return None
-    if SLOW_BELOW <= hz < FAST_FROM or not hz > 0:
+    if not SLOW_BELOW > hz > 0:
         return None
     return ("latref: DRIVE_LOOP_HZ = %g: the live rules count frames at %g Hz (a 1-s stuck view is %d frames, here "
-            "%.1f s), so live tags come %s; `latref clean` reads the tub's own rate, and `donkey train` prefers its "
-            "scores" % (hz, NATIVE_HZ, DEFAULTS["stuck_frames"], DEFAULTS["stuck_frames"] / hz,
-                        "early and for short stops" if hz > NATIVE_HZ else "late and miss short events"))
+            "%.1f s), so live tags come late and miss short events; `latref clean` reads the tub's own rate, and "
+            "`donkey train` prefers its scores" % (hz, NATIVE_HZ, DEFAULTS["stuck_frames"], DEFAULTS["stuck_frames"] / hz))
 
 
 def gray_motion(prev_gray, gray):

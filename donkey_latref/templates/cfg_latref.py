@@ -120,6 +120,7 @@ LATREF_SIGNALS = None               # fused: e.g. "pcc,sharpness,static,spots" t
                                     # car's light differs from the training tubs'; None = all the model was calibrated with
 LATREF_THRESHOLD = None             # threshold on the median PCC; None = from the model (threshold or calibration)
 LATREF_MIN_FRAMES = None            # frames scored before the first tag; None = window // 2
+LATREF_LOOP_HZ = None               # the rate frames reach the detector; None = measured (from 30 Hz every m-th is judged)
 LATREF_PILOT_FIXED_THROTTLE = 0.0   # throttle of a steering-only pilot model
 LATREF_GUARD_MODE = "off"           # under autopilot, while the view is anomalous: cap|stop|off (needs the detector)
 LATREF_GUARD_FRAMES = 5             # consecutive anomalous frames that engage the guard

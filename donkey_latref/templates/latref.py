@@ -66,7 +66,8 @@ class RecordingCondition(object):
 NUMERIC_SETTINGS = (("LATREF_WINDOW", int, 0, True), ("LATREF_THRESHOLD", float, -1.0, True),
                     ("LATREF_MIN_FRAMES", int, 1, True), ("LATREF_THREADS", int, 0, False),
                     ("LATREF_PILOT_FIXED_THROTTLE", float, -1.0, False), ("LATREF_GUARD_FRAMES", int, 1, False),
-                    ("LATREF_GUARD_CLEAR_FRAMES", int, 1, False), ("LATREF_GUARD_MAX_THROTTLE", float, 0.0, False))
+                    ("LATREF_GUARD_CLEAR_FRAMES", int, 1, False), ("LATREF_GUARD_MAX_THROTTLE", float, 0.0, False),
+                    ("LATREF_LOOP_HZ", float, 1.0, True))
 
 
 def check_settings(cfg):
@@ -121,7 +122,8 @@ def latref_parts(cfg):
                                        signals=getattr(cfg, "LATREF_SIGNALS", None),  # a car made by latref <= 0.1
                                        min_frames=cfg.LATREF_MIN_FRAMES,
                                        providers=cfg.LATREF_PROVIDERS, threads=cfg.LATREF_THREADS,
-                                       camera_size=camera_size)
+                                       camera_size=camera_size,
+                                       loop_hz=getattr(cfg, "LATREF_LOOP_HZ", None) or "auto")  # None: measured
             from donkey_latref.onboard.driving import loop_rate_warning
             rate_line = loop_rate_warning(getattr(cfg, "DRIVE_LOOP_HZ", None))
             if rate_line:

@@ -429,3 +429,54 @@ def test_throttle_rules_are_reported_but_never_hold_the_guard(detector_onnx, rea
     assert all(tb or not ta for ta, tb in zip(tags_released, tags_driving))     # no tag added by the throttle
     frozen = [driving.run(real_frames[-1], driven) for _ in range(6)]
     assert driving.last_rule == "frozen" and frozen[-1][1] is True
+
+
+def test_a_fast_loop_is_judged_on_every_mth_frame_as_offline(detector_onnx, real_frames):
+    """A 40 Hz loop over a 20 fps camera hands each image over twice: judged on every other frame,
+    the part gives the 20 Hz loop's tags, each twice (taken frame by frame, the repeats are a view
+    that stopped dead)."""
+    from donkey_latref.onboard.detector import AnomalyDetector
+    at20 = AnomalyDetector(str(detector_onnx), loop_hz=20)
+    at40 = AnomalyDetector(str(detector_onnx), loop_hz=40)
+    frames = real_frames[:40]
+    expected = [at20.run(f, 0.5) for f in frames]
+    got = [at40.run(f, 0.5) for f in frames for _ in range(2)]
+    assert got == [e for e in expected for _ in range(2)]
+    assert at40.frames == at20.frames == len(frames)                 # half the inferences
+    at40.reset()
+    assert at40.run(frames[0], 0.5) == expected[0]                  # a reset starts on a judged frame
+
+
+def test_a_fast_loop_in_threaded_mode_hands_over_every_mth_frame(detector_onnx, real_frames):
+    import threading
+    import time
+    from donkey_latref.onboard.detector import AnomalyDetector
+    det = AnomalyDetector(str(detector_onnx), loop_hz=60, poll_s=0.001)
+    worker = threading.Thread(target=det.update, daemon=True)
+    worker.start()
+    try:
+        for k in range(30):
+            det.run_threaded(real_frames[k], 0.5)
+            deadline = time.time() + 10
+            while det._pending is not None and time.time() < deadline:     # the worker took it
+                time.sleep(0.001)
+    finally:
+        det.shutdown()
+        worker.join(10)
+    assert det.judge_every == 3 and det.frames == 10
+
+
+def test_a_loop_that_runs_fast_is_measured_and_thinned(detector_onnx, real_frames, monkeypatch):
+    """loop_hz "auto" (the template's): the part times its own calls; a loop at 40 Hz (whatever
+    DRIVE_LOOP_HZ says) is judged on every other frame once a few intervals are in, one at 20 Hz on
+    every frame; without loop_hz every frame is judged however fast they come (a replay)."""
+    from donkey_latref.onboard import detector as module
+    from donkey_latref.onboard.detector import AnomalyDetector
+    clock = [0.0]
+    monkeypatch.setattr(module.time, "perf_counter", lambda: clock[0])
+    for step, every, loop_hz in ((0.025, 2, "auto"), (0.05, 1, "auto"), (0.001, 1, None)):
+        det = AnomalyDetector(str(detector_onnx), loop_hz=loop_hz)
+        for k in range(40):
+            clock[0] += step
+            det.run(real_frames[k % len(real_frames)], 0.5)
+        assert det.judge_every == every, step

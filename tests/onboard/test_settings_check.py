@@ -74,8 +74,19 @@ def test_the_decision_key_and_its_old_name_reach_the_part(template, detector_onn
     assert ("LATREF_SIGNAL is now LATREF_DECISION" in caplog.text) == warned
 
 
-@pytest.mark.parametrize("hz,warned", [(20, False), (25, False), (40, True), (10, True)])
-def test_a_drive_loop_off_the_rules_rate_is_named_at_start_up(template, detector_onnx, caplog, hz, warned):
+@pytest.mark.parametrize("loop_hz,every", [(None, 1), (20, 1), (25, 1), (40, 2), (60, 3)])
+def test_the_loops_rate_reaches_the_part(template, detector_onnx, loop_hz, every):
+    detector, _, _ = template.latref_parts(_cfg(LATREF_MODEL_PATH=str(detector_onnx), LATREF_LOOP_HZ=loop_hz))
+    assert detector.judge_every == every          # a fast loop is judged at 20 Hz; None: measured as it runs
+
+
+@pytest.mark.parametrize("hz,warned", [(20, False), (25, False), (40, False), (10, True)])
+def test_a_slow_drive_loop_is_named_at_start_up(template, detector_onnx, caplog, hz, warned):
     detector, _, _ = template.latref_parts(_cfg(LATREF_MODEL_PATH=str(detector_onnx), DRIVE_LOOP_HZ=hz))
     assert detector is not None                                     # a warning, never a car that will not start
     assert ("DRIVE_LOOP_HZ = %g: the live rules count frames at 20 Hz" % hz in caplog.text) == warned
+
+
+def test_a_bad_loop_rate_names_its_key(template):
+    with pytest.raises(LatrefError, match="LATREF_LOOP_HZ = 0 in config.py must be at least 1"):
+        template.check_settings(_cfg(LATREF_LOOP_HZ=0))

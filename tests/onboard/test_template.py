@@ -135,8 +135,9 @@ def _create_car(path, **overrides):
     assert proc.returncode == 0, proc.stdout
     myconfig = (path / "myconfig.py").read_text()
     assert "# import os" in myconfig and "# LATREF_MODEL_PATH" in myconfig
+    # the loop runs faster than real time; each of its frames stands for a 20 Hz frame (a replayed tub)
     base = {"CAMERA_TYPE": "MOCK", "DRIVE_TRAIN_TYPE": "MOCK", "DRIVE_LOOP_HZ": 100, "MAX_LOOPS": 20,
-            "WEB_CONTROL_PORT": _free_port()}
+            "WEB_CONTROL_PORT": _free_port(), "LATREF_LOOP_HZ": 20}
     base.update(overrides)
     with open(str(path / "myconfig.py"), "a") as f:
         f.write("\n# test overrides\n")
