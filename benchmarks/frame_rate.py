@@ -34,25 +34,33 @@ VARIANTS = (("20 Hz", 1, 1), ("10 Hz", 2, 1), ("40 Hz x2", 1, 2))     # (name, e
 def derived(tub, every, repeat):
     """(TubFrames of ``tub``'s live records as a loop at another rate records them, old -> new _index).
 
-    Every ``every``-th live record of each gap-free stretch, each written ``repeat`` times; new
-    _index values keep the gaps of erased runs; frames are copied into memory."""
+    Every ``every``-th live record of each gap-free stretch, each written ``repeat`` times, 50 /
+    ``repeat`` ms apart; each stretch keeps a gap to the next (an erased run stays a cut); frames are
+    copied into memory. The map takes an old _index to the new one of the kept record at or before it."""
     from donkey_latref.offline.frame_cache import FrameCache
     from donkey_latref.offline.tub_frames import TubFrames
     from donkey_latref.offline.tubs import TubIndex, segments
     idx = tub.index
     live = np.flatnonzero(idx.live)
-    keep = []
+    keep, first_new, base = [], [], 0
     for seg in segments(idx.indexes[live]):
-        keep.extend(live[seg][::every])
-    keep = np.repeat(np.asarray(keep, dtype=np.int64), repeat)
-    step = np.tile(np.arange(repeat), len(keep) // repeat)
-    new = (idx.indexes[keep] // every) * repeat + step           # erased runs stay gaps
-    times = idx.times[keep] + step * (50.0 / repeat)
-    index = TubIndex(path=idx.path, indexes=new, positions=np.arange(len(keep)), images=[idx.images[p] for p in keep],
-                     angles=idx.angles[keep], throttles=idx.throttles[keep],
-                     drive_throttles=None if idx.drive_throttles is None else idx.drive_throttles[keep], times=times)
-    cache = FrameCache(np.asarray(tub.cache.frames[keep]), tub.cache.valid[keep], {}, tub.cache.source_size, True)
-    return TubFrames(index, cache), (lambda i: (i // every) * repeat)
+        sel = live[seg][::every]
+        keep.extend(sel.tolist())
+        first_new.extend((base + repeat * np.arange(len(sel))).tolist())
+        base += repeat * len(sel) + 1                            # one _index left out: a cut
+    keep, first_new = np.asarray(keep, dtype=np.int64), np.asarray(first_new, dtype=np.int64)
+    step = np.tile(np.arange(repeat), len(keep))
+    rows = np.repeat(keep, repeat)
+    index = TubIndex(path=idx.path, indexes=np.repeat(first_new, repeat) + step, positions=np.arange(len(rows)),
+                     images=[idx.images[p] for p in rows], angles=idx.angles[rows], throttles=idx.throttles[rows],
+                     drive_throttles=None if idx.drive_throttles is None else idx.drive_throttles[rows],
+                     times=idx.times[rows] + step * (50.0 / repeat))
+    cache = FrameCache(np.asarray(tub.cache.frames[rows]), tub.cache.valid[rows], {}, tub.cache.source_size, True)
+    old = idx.indexes[keep]
+
+    def to_new(i):
+        return int(first_new[max(0, int(np.searchsorted(old, i, side="right")) - 1)])
+    return TubFrames(index, cache), to_new
 
 
 def judge(tub, det, events, to_new, repeat, rate_read):

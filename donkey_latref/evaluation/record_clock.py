@@ -11,13 +11,14 @@ import threading
 import types
 
 FRAME_MS = 50.0     # donkeycar's default DRIVE_LOOP_HZ of 20
-_LOCK = threading.Lock()   # the stamp is donkeycar's module-level clock: one block at a time
+_LOCK = threading.RLock()   # the stamp is donkeycar's module-level clock: one block at a time
 
 
 @contextlib.contextmanager
 def record_clock():
     """Within the block, ``Tub.write_record`` stamps the time set by ``clock(ms)`` (the value
-    yielded), not the wall clock's; outside it nothing changes."""
+    yielded), not the wall clock's; outside it nothing changes. donkeycar's clock is module-wide:
+    a tub another thread writes meanwhile gets these times too (only latref's writers use this)."""
     with contextlib.redirect_stdout(io.StringIO()):     # donkeycar prints a banner on import
         from donkeycar.parts import tub_v2
     now = [0.0]

@@ -23,7 +23,7 @@ import logging
 
 import numpy as np
 
-from donkey_latref.onboard.driving import FAST_FROM, NATIVE_HZ, SLOW_BELOW
+from donkey_latref.onboard.driving import NATIVE_HZ, SLOW_BELOW, judge_every
 
 logger = logging.getLogger(__name__)
 
@@ -55,10 +55,9 @@ def record_rate(times, segments):
 
 
 def thinning(rate):
-    """m: judge every m-th record (1 below ``FAST_FROM`` Hz or when the rate is unknown)."""
-    if not np.isfinite(rate) or rate < FAST_FROM:
-        return 1
-    return max(1, int(rate / NATIVE_HZ + 0.5))
+    """m: judge every m-th record (1 below ``FAST_FROM`` Hz or when the rate is unknown); the car's
+    part thins its drive loop the same way (``onboard.driving.judge_every``)."""
+    return judge_every(rate)
 
 
 def at_rate(cfg, rate):
@@ -72,29 +71,52 @@ def at_rate(cfg, rate):
     for name in TIME_COUNTS:
         value = getattr(cfg, name)
         if value:
-            changes[name] = max(least.get(name, 2), int(round(value * k)))
+            changes[name] = max(least.get(name, 2), int(value * k + 0.5))
     return dataclasses.replace(cfg, **changes)
 
 
-def judged_records(segments, m):
-    """(mask over the records, the judged records' segments): every ``m``-th record of each segment,
-    from its first, so each record's judge (the judged record at or before it) is in its segment."""
-    n = segments[-1].stop if segments else 0
-    pick = np.zeros(n, dtype=bool)
-    out, k = [], 0
+def judged_records(segments, usable, m):
+    """(judged, their segments, owner) for a tub recorded ``m`` times faster than 20 Hz.
+
+    ``judged``: positions (over the records) of every ``m``-th usable record of each segment, from its
+    first; ``owner``: for each record, the index into ``judged`` of its judge - the judged record at
+    or before it in its segment, else its segment's first (-1: a segment with no usable record)."""
+    usable = np.asarray(usable, dtype=bool)
+    n = len(usable)
+    judged, out, owner = [], [], np.full(n, -1, dtype=np.int64)
     for s in segments:
-        sel = np.arange(s.start, s.stop, m)
-        pick[sel] = True
-        out.append(slice(k, k + len(sel)))
-        k += len(sel)
-    return pick, out
+        sel = s.start + np.flatnonzero(usable[s])[::m]
+        if len(sel):
+            k = len(judged)
+            at = np.searchsorted(sel, np.arange(s.start, s.stop), side="right") - 1
+            owner[s] = k + np.maximum(at, 0)
+            out.append(slice(k, k + len(sel)))
+            judged.extend(sel.tolist())
+    return np.asarray(judged, dtype=np.int64), out, owner
 
 
-def spread(values, pick):
-    """Values over the judged records (``pick``) given to every record: each takes its judge's.
-    Arrays are spread, dicts walked, anything else (a profile, a number) returned as it is."""
+def spread(values, owner):
+    """Values over the judged records given to every record: each takes its judge's (``owner``;
+    NaN, or None for objects, where it has none). Arrays are spread, dicts walked, anything else
+    (a profile, a number) returned as it is."""
     if isinstance(values, dict):
-        return {k: spread(v, pick) for k, v in values.items()}
-    if isinstance(values, np.ndarray) and values.ndim >= 1 and len(values) == int(pick.sum()):
-        return values[np.cumsum(pick) - 1]
-    return values
+        return {k: spread(v, owner) for k, v in values.items()}
+    n_judged = int(owner.max()) + 1 if len(owner) else 0
+    if not (isinstance(values, np.ndarray) and values.ndim >= 1 and len(values) == n_judged):
+        return values
+    out = values[np.maximum(owner, 0)]
+    if (owner < 0).any():
+        if out.dtype.kind in "fc":
+            out[owner < 0] = np.nan
+        elif out.dtype.kind == "O":
+            out[owner < 0] = None
+        else:
+            out[owner < 0] = 0
+    return out
+
+
+def tub_rate(index):
+    """A TubIndex's records per second over its live records (``record_rate``)."""
+    from donkey_latref.offline.tubs import segments
+    live = index.live
+    return record_rate(None if index.times is None else index.times[live], segments(index.indexes[live]))

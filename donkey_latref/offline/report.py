@@ -43,7 +43,8 @@ def _plot_curve(scores, summary, out_png, signals=None):
     else:
         fig, ax = plt.subplots(figsize=(12, 3.6), dpi=100)
     ax.plot(idx, pcc, lw=0.5, color="#9db4d0", label="PCC per frame")
-    ax.plot(idx, sm, lw=1.6, color="#1f4e8c", label="median-filtered PCC (window %d)" % summary["decision_config"]["window"])
+    window = ((summary.get("recording") or {}).get("durations") or summary["decision_config"])["window"]
+    ax.plot(idx, sm, lw=1.6, color="#1f4e8c", label="median-filtered PCC (window %d)" % window)
     ax.axhline(summary["threshold"], color="#d62728", ls="--", lw=1.2, label="threshold %.3f" % summary["threshold"])
     for a, b in summary["flagged_spans"]:
         ax.axvspan(a - 0.5, b + 0.5, color="#d62728", alpha=0.18, lw=0)

@@ -75,17 +75,18 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
     if m == 1:
         d, actions, raw_images = _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc)
     else:
-        pick, picked_segs = frame_rate.judged_records(segs, m)
-        d, actions, raw_images = _decide_records(tub, detector, cfg, live[pick], usable_mask[pick], picked_segs,
-                                                 pcc[pick])
-        d, actions, raw_images = (frame_rate.spread(x, pick) for x in (d, actions, raw_images))
-        d["anomaly"] = np.where((d["anomaly"] < 0) & usable_mask, 0, d["anomaly"])    # its judge unreadable
+        judged, judged_segs, owner = frame_rate.judged_records(segs, usable_mask, m)
+        d, actions, raw_images = _decide_records(tub, detector, cfg, live[judged], usable_mask[judged], judged_segs,
+                                                 pcc[judged])
+        d, actions, raw_images = (frame_rate.spread(x, owner) for x in (d, actions, raw_images))
     scaled = cfg is not detector.decision_config
     if m > 1 or scaled:
         logger.info("%s: recorded at %.0f Hz: %s", tub.index.path.name, rate,
                     "judged on every %d records" % m if m > 1 else "the decision's durations scaled to it")
     recording = {"hz": round(rate, 1) if np.isfinite(rate) else None, "judged_every": m,
                  "durations_scaled": bool(scaled)}
+    if scaled:                                   # the durations the decision counted, in this tub's records
+        recording["durations"] = {name: getattr(cfg, name) for name in frame_rate.TIME_COUNTS}
     anomaly = d["anomaly"]
     anomaly[~usable_mask] = -1
     smoothed = d["smoothed"]
@@ -96,9 +97,7 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
 
 def tub_rate(tub: TubFrames):
     """The tub's records per second over its live records (NaN without record times)."""
-    live = tub.index.live
-    times = tub.index.times
-    return frame_rate.record_rate(None if times is None else times[live], segments(tub.index.indexes[live]))
+    return frame_rate.tub_rate(tub.index)
 
 
 def _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc):
@@ -161,9 +160,8 @@ def _baseline_frames(t: TubFrames):
     if m == 1:
         return usable, segments(t.index.indexes[usable])
     live = np.flatnonzero(t.index.live)
-    pick, picked_segs = frame_rate.judged_records(segments(t.index.indexes[live]), m)
-    keep = np.isin(live[pick], usable)
-    return live[pick][keep], usable_groups(picked_segs, keep)
+    judged, judged_segs, _ = frame_rate.judged_records(segments(t.index.indexes[live]), np.isin(live, usable), m)
+    return live[judged], judged_segs
 
 
 def tub_pcc(tub: TubFrames, detector, chunk=8192):

@@ -93,11 +93,15 @@ def per_tub_positions(tubs: List[TubFrames], n, seed=0):
 def check_windows(tubs: List[TubFrames], cfg):
     """Refuse a tub with fewer scorable frames than the filter window - for every tub given, before
     any training or any write to a tub, not minutes later or after the tubs before it were changed."""
+    from donkey_latref.offline import frame_rate
     for t in tubs:
         n_scored = int((t.index.live & t.cache.valid).sum())
-        if n_scored < cfg.window:
-            raise LatrefError("%s has %d scorable frames, fewer than the filter window %d; pass a smaller --window"
-                              % (t.index.path, n_scored, cfg.window))
+        rate = frame_rate.tub_rate(t.index) if cfg.signal == "fused" else float("nan")
+        window, m = frame_rate.at_rate(cfg, rate).window, frame_rate.thinning(rate)
+        if -(-n_scored // m) < window:                        # a fast tub is judged on every m-th frame
+            raise LatrefError("%s has %d scorable frames%s, fewer than the filter window %d; pass a smaller --window"
+                              % (t.index.path, n_scored, " (%d judged at its %.0f Hz)" % (-(-n_scored // m), rate)
+                                 if m > 1 else "", window))
 
 
 def camera_size(tubs: List[TubFrames]):

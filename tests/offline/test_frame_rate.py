@@ -39,7 +39,8 @@ def test_a_fast_tub_is_judged_on_every_mth_record_and_a_slow_one_has_its_duratio
     cfg = DecisionConfig()
     assert frame_rate.at_rate(cfg, 20) is cfg and frame_rate.at_rate(cfg, np.nan) is cfg
     slow = frame_rate.at_rate(cfg, 10)
-    assert (slow.window, slow.short_window, slow.stuck_frames, slow.stop_frames, slow.settle_frames) == (50, 10, 10, 5, 25)
+    assert (slow.window, slow.short_window, slow.stuck_frames, slow.reverse_frames, slow.stop_frames,
+            slow.settle_frames) == (50, 10, 10, 3, 5, 25)
     assert slow.frozen_frames == cfg.frozen_frames          # identical images are counted, not timed
     assert frame_rate.at_rate(DecisionConfig(short_window=0), 10).short_window == 0     # off stays off
     paper = DecisionConfig(signal="pcc", rule="margin")
@@ -47,12 +48,18 @@ def test_a_fast_tub_is_judged_on_every_mth_record_and_a_slow_one_has_its_duratio
 
 
 def test_each_record_takes_the_decision_of_the_judged_record_before_it():
-    segs = [slice(0, 5), slice(5, 8)]
-    pick, picked = frame_rate.judged_records(segs, 2)
-    assert pick.tolist() == [True, False, True, False, True, True, False, True]
-    assert picked == [slice(0, 3), slice(3, 5)]              # each segment starts on a judged record
-    out = frame_rate.spread({"a": np.array([1, 2, 3, 4, 5]), "n": 7.0, "p": None}, pick)
-    assert out["a"].tolist() == [1, 1, 2, 2, 3, 4, 4, 5] and out["n"] == 7.0 and out["p"] is None
+    segs = [slice(0, 5), slice(5, 8), slice(8, 10)]
+    usable = np.array([1, 1, 1, 1, 1, 0, 1, 1, 0, 0], bool)
+    judged, judged_segs, owner = frame_rate.judged_records(segs, usable, 2)
+    assert judged.tolist() == [0, 2, 4, 6]                  # every 2nd usable record of each segment
+    assert judged_segs == [slice(0, 3), slice(3, 4)]        # a segment with no usable record has none
+    # an unreadable first record takes its segment's first judge; a segment without one, nothing
+    assert owner.tolist() == [0, 0, 1, 1, 2, 3, 3, 3, -1, -1]
+    out = frame_rate.spread({"a": np.array([1.0, 2.0, 3.0, 4.0]), "by": np.array(list("wxyz"), object),
+                             "n": 7.0, "p": None}, owner)
+    assert out["a"][:8].tolist() == [1, 1, 2, 2, 3, 4, 4, 4] and np.isnan(out["a"][8:]).all()
+    assert out["by"].tolist() == list("wwxxyzzz") + [None, None]
+    assert out["n"] == 7.0 and out["p"] is None
 
 
 @pytest.fixture(scope="module")
@@ -82,15 +89,18 @@ def test_a_tub_recorded_faster_than_its_camera_is_judged_as_its_camera_saw_it(yu
     flags40, err, recording = yuki_at_three_rates["40"]
     assert recording == {"hz": 40.0, "judged_every": 2, "durations_scaled": False}
     assert (flags20 == 1).sum() > 20                        # the stops are flagged
-    # taken as 20 Hz, the repeats read as a view that stops dead: 96 more frames flagged here
-    assert np.array_equal(flags40, np.repeat(flags20, 2))
+    # taken as 20 Hz, the repeats read as a view that stops dead: 96 more frames flagged here (0.966);
+    # judged on every other record it is the 20 Hz tub (two CAEs, so the PCC may differ by a frame)
+    assert (flags40 == np.repeat(flags20, 2)).mean() >= 0.995
     assert "recorded at 40 Hz: judged on every 2 records" in err
 
 
 def test_a_tub_recorded_slower_is_judged_in_the_same_seconds(yuki_at_three_rates):
     flags20 = yuki_at_three_rates["20"][0]
     flags10, err, recording = yuki_at_three_rates["10"]
-    assert recording == {"hz": 10.0, "judged_every": 1, "durations_scaled": True}
+    assert recording == {"hz": 10.0, "judged_every": 1, "durations_scaled": True, "durations": {
+        "window": 50, "short_window": 10, "extend_window": 20, "stuck_frames": 10, "reverse_frames": 3,
+        "stop_frames": 5, "settle_frames": 25}}
     assert (flags10 == flags20[::2]).mean() >= 0.99
     assert "recorded at 10 Hz: the decision's durations scaled to it" in err
 
@@ -101,11 +111,14 @@ def test_the_rate_benchmark_records_a_tub_as_another_loop_would(office_300, tmp_
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.tub_decision import tub_rate
+    from donkey_latref.offline.tubs import segments
     bench = load_script(ROOT / "benchmarks" / "frame_rate.py")
     tub = pipeline.load_tubs([office_300], FrameContract(), tmp_path, progress=False)[0]
+    tub.index.deleted = {100}                               # an erased record: the copy keeps the cut
     other, to_new = bench.derived(tub, every, repeat)
-    assert len(other.index) == 300 // every * repeat
+    assert len(other.index) == (100 // every + -(-199 // every)) * repeat
     assert tub_rate(other) == pytest.approx(hz, rel=0.1)
-    first = to_new(int(tub.index.indexes[2 * every]))
-    assert other.index.indexes[2 * repeat] == first
+    assert len(segments(other.index.indexes)) == 2
+    assert other.index.indexes[2 * repeat] == to_new(2 * every) == 2 * repeat
     assert np.array_equal(other.cache.frames[2 * repeat], tub.cache.frames[2 * every])
+    assert np.array_equal(other.cache.frames[2 * repeat + repeat - 1], tub.cache.frames[2 * every])
