@@ -97,13 +97,15 @@ def judged_records(segments, usable, m):
 
 def spread(values, owner):
     """Values over the judged records given to every record: each takes its judge's (``owner``;
-    NaN, or None for objects, where it has none). Arrays are spread, dicts walked, anything else
-    (a profile, a number) returned as it is."""
+    NaN, None for objects, else 0 / False where it has none). Arrays are spread, dicts walked,
+    anything else (a profile, a number) returned as it is."""
     if isinstance(values, dict):
         return {k: spread(v, owner) for k, v in values.items()}
-    n_judged = int(owner.max()) + 1 if len(owner) else 0
+    n_judged = max(int(owner.max()) + 1, 0) if len(owner) else 0
     if not (isinstance(values, np.ndarray) and values.ndim >= 1 and len(values) == n_judged):
         return values
+    if n_judged == 0:
+        values = np.zeros((1,) + values.shape[1:], dtype=values.dtype)     # nothing judged: all filled
     out = values[np.maximum(owner, 0)]
     if (owner < 0).any():
         if out.dtype.kind in "fc":

@@ -76,6 +76,7 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
         d, actions, raw_images = _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc)
     else:
         judged, judged_segs, owner = frame_rate.judged_records(segs, usable_mask, m)
+        owner[~usable_mask] = -1                  # an unreadable record takes no judge's values: NaN, as at 20 Hz
         d, actions, raw_images = _decide_records(tub, detector, cfg, live[judged], usable_mask[judged], judged_segs,
                                                  pcc[judged])
         d, actions, raw_images = (frame_rate.spread(x, owner) for x in (d, actions, raw_images))

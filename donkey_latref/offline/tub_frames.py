@@ -17,7 +17,7 @@ import numpy as np
 from donkey_latref.contract import same_aspect
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.frame_cache import FrameCache
-from donkey_latref.offline.tubs import TubIndex
+from donkey_latref.offline.tubs import TubIndex, segments
 
 logger = logging.getLogger(__name__)
 
@@ -98,10 +98,16 @@ def check_windows(tubs: List[TubFrames], cfg):
         n_scored = int((t.index.live & t.cache.valid).sum())
         rate = frame_rate.tub_rate(t.index) if cfg.signal == "fused" else float("nan")
         window, m = frame_rate.at_rate(cfg, rate).window, frame_rate.thinning(rate)
-        if -(-n_scored // m) < window:                        # a fast tub is judged on every m-th frame
-            raise LatrefError("%s has %d scorable frames%s, fewer than the filter window %d; pass a smaller --window"
-                              % (t.index.path, n_scored, " (%d judged at its %.0f Hz)" % (-(-n_scored // m), rate)
-                                 if m > 1 else "", window))
+        n_judged = n_scored
+        if m > 1:                                             # a fast tub is judged on every m-th frame
+            live = t.index.live
+            n_judged = len(frame_rate.judged_records(segments(t.index.indexes[live]), t.cache.valid[live], m)[0])
+        if n_judged < window:
+            raise LatrefError("%s has %d scorable frames%s, fewer than the filter window %d%s; pass a smaller --window"
+                              % (t.index.path, n_scored, " (%d judged at its %.0f Hz)" % (n_judged, rate)
+                                 if m > 1 else "", window,
+                                 " (%d at 20 Hz, scaled to its %.0f Hz)" % (cfg.window, rate) if window != cfg.window
+                                 else ""))
 
 
 def camera_size(tubs: List[TubFrames]):

@@ -293,8 +293,10 @@ def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", cal
     return smoothed, tags
 
 
-#: loop intervals the part measures its drive loop's rate over (``AnomalyDetector(loop_hz=None)``)
+#: loop intervals the part measures its drive loop's rate over (``AnomalyDetector(loop_hz="auto")``)
 LOOP_SAMPLES = 40
+#: a measured rate this close (relative) to where the thinning changes keeps the thinning it has
+LOOP_BAND = 0.1
 
 
 class AnomalyDetector(object):
@@ -477,10 +479,12 @@ class AnomalyDetector(object):
         self._loops += 1
         if self._measure_loop and len(self._intervals) >= LOOP_SAMPLES // 4 and self._loops % 10 == 1:
             middle = sorted(self._intervals)[len(self._intervals) // 2]
-            every = judge_every(1.0 / middle) if middle > 0 else 1
-            if every != self.judge_every:
+            rate = 1.0 / middle if middle > 0 else float("nan")
+            every = judge_every(rate)
+            # a rate within LOOP_BAND of where m changes keeps the m it has: a 30 Hz loop never flips
+            if every != self.judge_every and judge_every(rate * (1 - LOOP_BAND)) == judge_every(rate * (1 + LOOP_BAND)):
                 logger.info("latref: the drive loop runs at %.0f Hz: judging every %d frame(s) (the rules "
-                            "count 20 Hz frames)", 1.0 / middle, every)
+                            "count 20 Hz frames)", rate, every)
                 self.judge_every = every
         return (self._loops - 1) % self.judge_every == 0
 
@@ -503,7 +507,8 @@ class AnomalyDetector(object):
             if self._judged_loop() and image is not None:
                 self._pending = (self._submitted, image, throttle)
             result, lag = self._result, self._submitted - self._result_frame
-        if lag > self.max_lag and self._result_frame:
+        if lag > self.max_lag + self.judge_every - 1 and self._result_frame:     # a thinned loop's result
+            #                                                                  is judge_every - 1 loops older
             self._warn_once("lag", "latref: the detector's last result is %d frames old (inference stalled, "
                                    "no camera frames, or slower than the loop); outputs None until it catches up"
                             % lag)

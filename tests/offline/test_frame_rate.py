@@ -60,6 +60,27 @@ def test_each_record_takes_the_decision_of_the_judged_record_before_it():
     assert out["a"][:8].tolist() == [1, 1, 2, 2, 3, 4, 4, 4] and np.isnan(out["a"][8:]).all()
     assert out["by"].tolist() == list("wwxxyzzz") + [None, None]
     assert out["n"] == 7.0 and out["p"] is None
+    none = np.full(3, -1)                                       # no usable record at all: nothing judged
+    assert np.isnan(frame_rate.spread(np.zeros(0), none)).all() and len(frame_rate.spread(np.zeros(0), none)) == 3
+
+
+def test_the_window_check_counts_the_records_a_fast_tub_is_judged_on(tmp_path):
+    """Ten 3-record stretches of a 40 Hz tub are judged on 20 records (each stretch from its first),
+    not on 30 / 2 = 15."""
+    from donkey_latref.errors import LatrefError
+    from donkey_latref.offline.frame_cache import FrameCache
+    from donkey_latref.offline.tub_frames import TubFrames, check_windows
+    from donkey_latref.offline.tubs import TubIndex
+    idx = np.concatenate([np.arange(k * 10, k * 10 + 3) for k in range(10)])
+    times = 1.7e12 + 25.0 * idx
+    nan = np.full(30, np.nan)
+    index = TubIndex(path=tmp_path / "fast", indexes=idx, positions=np.arange(30), images=[""] * 30, angles=nan,
+                     throttles=nan, times=times)
+    tub = TubFrames(index, FrameCache(np.zeros((30, 64, 64, 3), np.uint8), np.ones(30, bool), {}, None, False))
+    check_windows([tub], DecisionConfig(window=20))
+    with pytest.raises(LatrefError, match=r"30 scorable frames \(20 judged at its 40 Hz\), fewer than the filter "
+                                          r"window 21"):
+        check_windows([tub], DecisionConfig(window=21))
 
 
 @pytest.fixture(scope="module")

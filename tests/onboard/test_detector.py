@@ -468,15 +468,32 @@ def test_a_fast_loop_in_threaded_mode_hands_over_every_mth_frame(detector_onnx, 
 
 def test_a_loop_that_runs_fast_is_measured_and_thinned(detector_onnx, real_frames, monkeypatch):
     """loop_hz "auto" (the template's): the part times its own calls; a loop at 40 Hz (whatever
-    DRIVE_LOOP_HZ says) is judged on every other frame once a few intervals are in, one at 20 Hz on
-    every frame; without loop_hz every frame is judged however fast they come (a replay)."""
+    DRIVE_LOOP_HZ says) is judged on every other frame once a few intervals are in, one at 20 Hz or
+    30 Hz (where the thinning would change: it keeps what it has) on every frame; without loop_hz
+    every frame is judged however fast they come (a replay)."""
+    import time
+    from types import SimpleNamespace
     from donkey_latref.onboard import detector as module
     from donkey_latref.onboard.detector import AnomalyDetector
     clock = [0.0]
-    monkeypatch.setattr(module.time, "perf_counter", lambda: clock[0])
-    for step, every, loop_hz in ((0.025, 2, "auto"), (0.05, 1, "auto"), (0.001, 1, None)):
+    monkeypatch.setattr(module, "time", SimpleNamespace(perf_counter=lambda: clock[0], sleep=time.sleep))
+    jitter = np.random.RandomState(0).uniform(-5e-4, 5e-4, 200)
+    for step, every, loop_hz in ((0.025, 2, "auto"), (0.05, 1, "auto"), (1 / 30.0, 1, "auto"), (0.001, 1, None)):
         det = AnomalyDetector(str(detector_onnx), loop_hz=loop_hz)
-        for k in range(40):
-            clock[0] += step
+        seen = set()
+        for k in range(200):
+            clock[0] += step + jitter[k] * (step < 0.04)
             det.run(real_frames[k % len(real_frames)], 0.5)
-        assert det.judge_every == every, step
+            seen.add(det.judge_every) if k >= 20 else None
+        assert seen == {every}, (step, seen)
+
+
+def test_a_thinned_threaded_loop_serves_its_result_as_long_as_an_every_frame_one(detector_onnx, real_frames):
+    """max_lag counts loop frames; on a loop judged every m-th frame a result is m - 1 loops older
+    before the next is even handed over, and is still served."""
+    from donkey_latref.onboard.detector import AnomalyDetector
+    det = AnomalyDetector(str(detector_onnx), loop_hz=60, max_lag=1)
+    det._result, det._result_frame = (0.9, False), 1                 # the worker's result of loop 1
+    det._submitted = 1
+    assert [det.run_threaded(real_frames[0], 0.5) for _ in range(3)] == [(0.9, False)] * 3
+    assert det.run_threaded(real_frames[0], 0.5) == (None, None)     # 4 loops old: past 1 + 3 - 1
