@@ -6,7 +6,8 @@ judged as if it were 20 Hz loses events at 10 Hz (a 1-s view becomes 2 s) and, a
 camera that still delivers 20 images a second, gains false events everywhere (0.5-s stops, repeated
 images read as a view that stopped dead). So:
 
-* a tub recorded at ``FAST_FROM`` Hz or more is judged on every m-th record of each gap-free stretch,
+* a tub recorded at ``FAST_FROM`` Hz or more is judged on every m-th usable record of each gap-free stretch
+  (``onboard.driving.judge_every``, the car's rule too),
   m = round(rate / 20): the rules and signals see the camera at the rate they were set for, and
   each other record takes the decision of the judged record before it;
 * a tub recorded below ``SLOW_BELOW`` Hz has the decision's time counts (``TIME_COUNTS``) scaled to
@@ -23,7 +24,7 @@ import logging
 
 import numpy as np
 
-from donkey_latref.onboard.driving import NATIVE_HZ, SLOW_BELOW, judge_every
+from donkey_latref.onboard.driving import NATIVE_HZ, SLOW_BELOW
 
 logger = logging.getLogger(__name__)
 
@@ -52,12 +53,6 @@ def record_rate(times, segments):
                     rate, NATIVE_HZ)
         return float("nan")
     return rate
-
-
-def thinning(rate):
-    """m: judge every m-th record (1 below ``FAST_FROM`` Hz or when the rate is unknown); the car's
-    part thins its drive loop the same way (``onboard.driving.judge_every``)."""
-    return judge_every(rate)
 
 
 def at_rate(cfg, rate):

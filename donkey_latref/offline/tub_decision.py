@@ -19,6 +19,7 @@ from donkey_latref.offline.features import image_signals, motion_signals, static
 from donkey_latref.offline.thresholds import LENS_FLOOR, decide, robust_stats
 from donkey_latref.offline.tub_frames import TubFrames, check_windows, driven_throttles
 from donkey_latref.offline.tubs import segments
+from donkey_latref.onboard.driving import judge_every
 from donkey_latref.onboard.image_signals import DIRECTIONS, LENS, STATIC_SIGNALS, signed_z, uses_static_maps
 
 logger = logging.getLogger(__name__)
@@ -69,9 +70,9 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
     check_windows([tub], cfg)
     segs = segments(indexes)
     pcc = tub_pcc(tub, detector)
-    rate = tub_rate(tub) if cfg.signal == "fused" else float("nan")
+    rate = frame_rate.tub_rate(tub.index) if cfg.signal == "fused" else float("nan")
     cfg = frame_rate.at_rate(cfg, rate)
-    m = frame_rate.thinning(rate)
+    m = judge_every(rate)
     if m == 1:
         d, actions, raw_images = _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc)
     else:
@@ -94,11 +95,6 @@ def decide_tub(tub: TubFrames, detector) -> TubResult:
     return TubResult(tub.index.path, tub.sidecar, indexes, pcc, smoothed.pop("pcc"), anomaly, d["threshold"],
                      signals=smoothed or None, decision=d["decision"], short=d["short"], raw=raw_images or None,
                      decided_by=d["decided_by"], rules=d["rules"], actions=actions, recording=recording)
-
-
-def tub_rate(tub: TubFrames):
-    """The tub's records per second over its live records (NaN without record times)."""
-    return frame_rate.tub_rate(tub.index)
 
 
 def _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc):
@@ -155,9 +151,9 @@ def fit_static_baselines(tubs: List[TubFrames], static_window, spots_window=None
 
 def _baseline_frames(t: TubFrames):
     """(positions, their gap-free slices) of the usable frames the static maps are fitted on: every
-    judged record of a tub recorded fast (``frame_rate.thinning``), as its decision reads them."""
+    judged record of a tub recorded fast (``onboard.driving.judge_every``), as its decision reads them."""
     usable = t.usable
-    m = frame_rate.thinning(tub_rate(t))
+    m = judge_every(frame_rate.tub_rate(t.index))
     if m == 1:
         return usable, segments(t.index.indexes[usable])
     live = np.flatnonzero(t.index.live)

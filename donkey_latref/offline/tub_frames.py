@@ -94,10 +94,11 @@ def check_windows(tubs: List[TubFrames], cfg):
     """Refuse a tub with fewer scorable frames than the filter window - for every tub given, before
     any training or any write to a tub, not minutes later or after the tubs before it were changed."""
     from donkey_latref.offline import frame_rate
+    from donkey_latref.onboard.driving import judge_every
     for t in tubs:
         n_scored = int((t.index.live & t.cache.valid).sum())
         rate = frame_rate.tub_rate(t.index) if cfg.signal == "fused" else float("nan")
-        window, m = frame_rate.at_rate(cfg, rate).window, frame_rate.thinning(rate)
+        window, m = frame_rate.at_rate(cfg, rate).window, judge_every(rate)
         n_judged = n_scored
         if m > 1:                                             # a fast tub is judged on every m-th frame
             live = t.index.live

@@ -7,6 +7,7 @@ import pytest
 from donkey_latref.offline import frame_rate
 from donkey_latref.offline.thresholds import DecisionConfig
 from donkey_latref.offline.tubs import segments
+from donkey_latref.onboard.driving import judge_every
 
 
 def _times(hz, n=200, jitter=0.0, seed=0):
@@ -35,7 +36,7 @@ def test_the_gap_across_an_erased_run_is_no_record_gap():
 
 
 def test_a_fast_tub_is_judged_on_every_mth_record_and_a_slow_one_has_its_durations_scaled():
-    assert [frame_rate.thinning(r) for r in (np.nan, 10, 20, 29, 30, 40, 60)] == [1, 1, 1, 1, 2, 2, 3]
+    assert [judge_every(r) for r in (np.nan, 10, 20, 29, 30, 40, 60)] == [1, 1, 1, 1, 2, 2, 3]
     cfg = DecisionConfig()
     assert frame_rate.at_rate(cfg, 20) is cfg and frame_rate.at_rate(cfg, np.nan) is cfg
     slow = frame_rate.at_rate(cfg, 10)
@@ -131,14 +132,13 @@ def test_the_rate_benchmark_records_a_tub_as_another_loop_would(office_300, tmp_
     from shared_tubs import ROOT, load_script
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
-    from donkey_latref.offline.tub_decision import tub_rate
     from donkey_latref.offline.tubs import segments
     bench = load_script(ROOT / "benchmarks" / "frame_rate.py")
     tub = pipeline.load_tubs([office_300], FrameContract(), tmp_path, progress=False)[0]
     tub.index.deleted = {100}                               # an erased record: the copy keeps the cut
     other, to_new = bench.derived(tub, every, repeat)
     assert len(other.index) == (100 // every + -(-199 // every)) * repeat
-    assert tub_rate(other) == pytest.approx(hz, rel=0.1)
+    assert frame_rate.tub_rate(other.index) == pytest.approx(hz, rel=0.1)
     assert len(segments(other.index.indexes)) == 2
     assert other.index.indexes[2 * repeat] == to_new(2 * every) == 2 * repeat
     assert np.array_equal(other.cache.frames[2 * repeat], tub.cache.frames[2 * every])
