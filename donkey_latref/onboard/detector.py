@@ -38,7 +38,7 @@ import numpy as np
 
 from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
-from donkey_latref.onboard.driving import LiveRules, judge_every
+from donkey_latref.onboard.driving import SLOW_BELOW, LiveRules, judge_every, loop_rate_warning
 from donkey_latref.onboard.image_signals import (DIRECTIONS, IMAGE_SIGNALS, LENS, LEVEL_SIGNALS, STATIC_WINDOW,
                                                  STATIC_SIGNALS, FrameSignals, decode_map, signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
@@ -486,6 +486,8 @@ class AnomalyDetector(object):
                 logger.info("latref: the drive loop runs at %.0f Hz: judging every %d frame(s) (the rules "
                             "count 20 Hz frames)", rate, every)
                 self.judge_every = every
+            if len(self._intervals) == LOOP_SAMPLES and rate < SLOW_BELOW * (1 - LOOP_BAND):
+                self._warn_once("slow loop", loop_rate_warning(rate, measured=True))    # a loop that fell behind
         return (self._loops - 1) % self.judge_every == 0
 
     def _run_one(self, image, throttle=None):

@@ -101,18 +101,20 @@ def judge_every(hz):
     return max(1, int(hz / NATIVE_HZ + 0.5))
 
 
-def loop_rate_warning(hz):
+def loop_rate_warning(hz, measured=False):
     """The line a car whose drive loop runs slower than ``SLOW_BELOW`` Hz should log, or None: the
-    live rules count 20 Hz frames (a faster loop is judged on every m-th frame: ``judge_every``)."""
+    live rules count 20 Hz frames (a faster loop is judged on every m-th frame: ``judge_every``).
+    ``measured``: ``hz`` is the rate the loop keeps, not its ``DRIVE_LOOP_HZ``."""
     try:
         hz = float(hz)
     except (TypeError, ValueError):
         return None
     if not SLOW_BELOW > hz > 0:
         return None
-    return ("latref: DRIVE_LOOP_HZ = %g: the live rules count frames at %g Hz (a 1-s stuck view is %d frames, here "
-            "%.1f s), so live tags come late and miss short events; `latref clean` reads the tub's own rate, and "
-            "`donkey train` prefers its scores" % (hz, NATIVE_HZ, DEFAULTS["stuck_frames"], DEFAULTS["stuck_frames"] / hz))
+    return ("latref: %s: the live rules count frames at %g Hz (a 1-s stuck view is %d frames, here %.1f s), so "
+            "live tags come late and miss short events; `latref clean` reads the tub's own rate, and `donkey train` "
+            "prefers its scores" % ("the drive loop runs at %.0f Hz" % hz if measured else "DRIVE_LOOP_HZ = %g" % hz,
+                                    NATIVE_HZ, DEFAULTS["stuck_frames"], DEFAULTS["stuck_frames"] / hz))
 
 
 def gray_motion(prev_gray, gray):

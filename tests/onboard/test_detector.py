@@ -488,6 +488,23 @@ def test_a_loop_that_runs_fast_is_measured_and_thinned(detector_onnx, real_frame
         assert seen == {every}, (step, seen)
 
 
+def test_a_loop_that_falls_behind_is_named_once(detector_onnx, real_frames, monkeypatch, caplog):
+    """A board that cannot keep 20 Hz: once the part has a full sample of its loop at 10 Hz, one
+    warning names the rate it keeps; the car drives on."""
+    import time
+    from types import SimpleNamespace
+    from donkey_latref.onboard import detector as module
+    from donkey_latref.onboard.detector import LOOP_SAMPLES, AnomalyDetector
+    clock = [0.0]
+    monkeypatch.setattr(module, "time", SimpleNamespace(perf_counter=lambda: clock[0], sleep=time.sleep))
+    det = AnomalyDetector(str(detector_onnx), loop_hz="auto")
+    for k in range(3 * LOOP_SAMPLES):
+        clock[0] += 0.1
+        assert det.run(real_frames[k % len(real_frames)], 0.5)[0] is not None
+    assert caplog.text.count("the drive loop runs at 10 Hz: the live rules count frames at 20 Hz") == 1
+    assert det.judge_every == 1
+
+
 def test_a_thinned_threaded_loop_serves_its_result_as_long_as_an_every_frame_one(detector_onnx, real_frames):
     """max_lag counts loop frames; on a loop judged every m-th frame a result is m - 1 loops older
     before the next is even handed over, and is still served."""
