@@ -67,8 +67,9 @@ DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse
             "settle_frames": 50, "judged_share": 0.75}
 
 #: the rate every count here (and the decision's windows) is set at: donkeycar's default DRIVE_LOOP_HZ.
-#: Offline, a tub recorded from FAST_FROM Hz is judged on every m-th record and one below SLOW_BELOW Hz
-#: has the decision's durations scaled (``offline.frame_rate``); the car counts its loop's frames.
+#: From FAST_FROM Hz a tub offline and a drive loop on the car are judged on every m-th frame
+#: (``judge_every``); below SLOW_BELOW Hz a tub has the decision's durations scaled
+#: (``offline.frame_rate``) and the car names its loop (``loop_rate_warning``).
 NATIVE_HZ = 20.0
 FAST_FROM, SLOW_BELOW = 30.0, 15.0
 
