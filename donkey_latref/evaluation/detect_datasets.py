@@ -44,6 +44,7 @@ import numpy as np
 from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.heldout_corruptions import HELDOUT_KINDS
+from donkey_latref.evaluation.heldout_lens_b import HELDOUT_B_KINDS
 from donkey_latref.fsutil import read_json_object
 from donkey_latref.runs import runs
 
@@ -62,8 +63,11 @@ LENS = ("plastic", "raindrop", "softdrop")
 #: lens kinds written apart from the detector and from ``corruptions`` (``heldout_corruptions``): the
 #: ``heldout`` profile injects them, stretches placed as the lens kinds'; never used to choose a constant
 HELDOUT = HELDOUT_KINDS
+#: a second family written apart (``heldout_lens_b``), of the lens kinds the targets name - film, sharp
+#: drops, soft drops - written after the default was frozen: the ``heldout_b`` profile injects them
+HELDOUT_B = HELDOUT_B_KINDS
 #: every kind injected into the real tubs, by any profile
-ALL_INJECTED = INJECTED + HELDOUT
+ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
 FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
@@ -103,6 +107,8 @@ PROFILES = {
     # the injected profile's sizes with the lens kinds written apart (``heldout_corruptions``): an
     # out-of-sample check of the lens signals on the four shared tubs
     "heldout": Profile("heldout", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT),
+    # the same sizes with the second family written apart (``heldout_lens_b``): film, drops, soft drops
+    "heldout_b": Profile("heldout_b", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_B),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -177,7 +183,7 @@ def _rng(*keys):
 def stretch_lengths(kind, n_corrupt, rng):
     """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames; frozen stretches
     of ``FROZEN_LENGTHS`` (1-10 s), one of them as short as the range allows."""
-    if kind in LENS or kind in HELDOUT:
+    if kind in LENS or kind in HELDOUT or kind in HELDOUT_B:
         k = max(1, n_corrupt // (WINDOW + 10))
         base = [n_corrupt // k] * k
         for i in range(n_corrupt - sum(base)):
@@ -334,6 +340,7 @@ def _corrupting_transform(kind, stretches, seed):
     """``copy_subset`` transform that corrupts the frames inside ``stretches``."""
     from donkey_latref.evaluation.corruptions import random_lens
     from donkey_latref.evaluation.heldout_corruptions import random_heldout
+    from donkey_latref.evaluation.heldout_lens_b import random_lens_b
     starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
     state = {"cur": None}
     looks = []
@@ -349,6 +356,8 @@ def _corrupting_transform(kind, stretches, seed):
                 state["cur"] = (a, b, FrozenCamera(b - a, noise, sseed), frame.copy())
             elif kind in HELDOUT:
                 state["cur"] = (a, b, random_heldout(kind, sseed), None)
+            elif kind in HELDOUT_B:
+                state["cur"] = (a, b, random_lens_b(kind, sseed), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

@@ -24,6 +24,8 @@ PAPER_TABLE2 = {  # recall, precision (paper, Table II)
 LABELS = {"wallhit": "Wall hit", "plastic": "Plastic film", "raindrop": "Raindrop", "softdrop": "Soft drops",
           "frozen": "Frozen camera", "frozen_noisy": "Frozen camera + noise"}
 LABELS.update((k, "%s (held out)" % k.capitalize()) for k in HELDOUT)   # the heldout profile's kinds
+LABELS.update({"film_b": "Film (held out, B)", "drops_b": "Sharp drops (held out, B)",
+               "softdrops_b": "Soft drops (held out, B)"})     # the heldout_b profile's
 
 
 def _stretches(agg, out: Path, variant):

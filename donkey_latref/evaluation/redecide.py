@@ -104,7 +104,8 @@ def load_grid(out, clean_tubs=True):
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
     data, tubs = {}, {}
-    for name in dd.dataset_names(draws=MAX_DRAWS) + dd.dataset_names(draws=MAX_DRAWS, kinds=dd.HELDOUT):
+    for name in dd.dataset_names(draws=MAX_DRAWS) + sum((dd.dataset_names(draws=MAX_DRAWS, kinds=k)
+                                                    for k in (dd.HELDOUT, dd.HELDOUT_B)), []):
         if (out / "data" / name / "dataset.json").is_file():
             d = dataset_signals(out, name, bd)
             if d is not None:
