@@ -325,13 +325,15 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
     assert again.info["bench_version"] == detect_datasets.BENCH_VERSION and again.truth.tolist() == ds.truth.tolist()
 
 
-def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only():
-    prof = detect_datasets.PROFILES["heldout"]
-    assert prof.kinds == detect_datasets.HELDOUT and not set(prof.kinds) & set(detect_datasets.INJECTED)
+@pytest.mark.parametrize("profile,family", [("heldout", "HELDOUT"), ("heldout_b", "HELDOUT_B")])
+def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only(profile, family):
+    prof = detect_datasets.PROFILES[profile]
+    assert prof.kinds == getattr(detect_datasets, family) and not set(prof.kinds) & set(detect_datasets.INJECTED)
+    assert not set(detect_datasets.HELDOUT) & set(detect_datasets.HELDOUT_B)
     names = detect_datasets.dataset_names(draws=2, kinds=prof.kinds)
     assert len(names) == 2 * len(detect_datasets.REAL_TUB_KEYS) * len(prof.kinds)
     assert {detect_datasets.split_name(n)[1] for n in names} == set(prof.kinds)
-    assert not any(n.startswith("sim-") or "natural" in n for n in names) and "yuki-finger-d1" in names
+    assert not any(n.startswith("sim-") or "natural" in n for n in names) and "yuki-%s-d1" % prof.kinds[-1] in names
     design = detect_datasets.dataset_names()                 # the design grid, as it was: no held-out kind in it
     assert len(design) == len(detect_datasets.REAL_TUB_KEYS) * len(detect_datasets.INJECTED) + \
         len(detect_datasets.NATURAL_KEYS) + len(detect_datasets.CORRUPTIONS)
@@ -350,23 +352,29 @@ def test_every_profile_is_a_choice_of_the_bench_command(capsys):
 
 
 @needs_shared
-def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, capsys, monkeypatch):
-    """A held-out kind is injected like a lens kind (one stretch, its look recorded) and tabulated under
-    its own label, on real office frames with the tiny profile's sizes."""
+@pytest.mark.parametrize("family,kind,look,label", [
+    ("HELDOUT", "smudge", "SmudgeCorruption(", "Smudge (held out) R"),
+    ("HELDOUT_B", "softdrops_b", "SoftDropsB(", "Soft drops (held out, B) R")])
+def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, capsys, monkeypatch,
+                                                                            family, kind, look, label):
+    """A held-out kind (of either family written apart) is injected like a lens kind (one stretch, its
+    look recorded) and tabulated under its own label, on real office frames with the tiny profile's
+    sizes."""
     import cv2
     tiny = detect_datasets.PROFILES["tiny"]
     prof = detect_datasets.Profile("tiny-heldout", tiny.n_clean, tiny.n_corrupt, 1, 1, tiny.start,
-                                   tiny.natural_count, kinds=detect_datasets.HELDOUT)
+                                   tiny.natural_count, kinds=getattr(detect_datasets, family))
     monkeypatch.setitem(detect_datasets.PROFILES, prof.name, prof)
     out = tmp_path / "bench"
-    bench_detect.run(profile=prof.name, out=out, methods=["latref"], datasets=["office-smudge"], seeds=1,
+    name = "office-" + kind
+    bench_detect.run(profile=prof.name, out=out, methods=["latref"], datasets=[name], seeds=1,
                      tubs_root=SHARED_TUBS, threads=1, figures=False)
-    meta = json.loads((out / "data" / "office-smudge" / "dataset.json").read_text())
+    meta = json.loads((out / "data" / name / "dataset.json").read_text())
     truth = np.asarray(meta["truth"], bool)
-    assert meta["kind"] == "smudge" and len(meta["stretches"]) == len(runs(truth)) == 1
-    assert meta["stretches"][0]["look"].startswith("SmudgeCorruption(")
+    assert meta["kind"] == kind and len(meta["stretches"]) == len(runs(truth)) == 1
+    assert meta["stretches"][0]["look"].startswith(look)
     src = SHARED_TUBS / detect_datasets.TUBS["office"] / "images"
-    copy = out / "data" / "office-smudge" / "tub" / "images"
+    copy = out / "data" / name / "tub" / "images"
 
     def change(k):          # the copy's frame k against its source frame (both decoded)
         a = cv2.imread(str(copy / ("%d_cam_image_array_.jpg" % k))).astype(np.float32)
@@ -376,9 +384,9 @@ def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tm
     outside = [change(k) for k in np.flatnonzero(~truth)[::40]]
     assert min(inside) > 3 * max(outside)
     table = (out / "table.md").read_text()
-    assert "Smudge (held out) R" in table and "paper's Table II" not in table     # none of its corruptions here
+    assert label in table and "paper's Table II" not in table     # none of its corruptions here
     # `latref bench redecide` re-decides a held-out run too
     capsys.readouterr()
     assert main(["bench", "redecide", "--out", str(out), "--set", "pcc_z=0"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
-    assert "office-smudge" in rows[0] and rows[2].startswith("| default |")
+    assert name in rows[0] and rows[2].startswith("| default |")
