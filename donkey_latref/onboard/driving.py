@@ -29,9 +29,7 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   next falls below ``stuck_share`` of the tub's while driving, for ``frozen_frames`` frames, entered
   straight from a view that was not still while the throttle never let up, is a frozen camera
   whose sensor noise hides the repeat (or a crash): ``stuck`` from the frame it repeats
-  (``stopped_dead``), reaching for an impact as any stuck run does (a crash's dead stop follows one),
-  but only across the impact's shake: a frame between that changed no more than driving does means
-  the jump was a bump on the way, not this stop's impact.
+  (``stopped_dead``), reaching for an impact as any stuck run does (a crash's dead stop follows one).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -236,17 +234,14 @@ def _back_dated(mask, frames, segments):
     return out
 
 
-def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked, dead=None):
+def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     """``mask`` with each run reaching back to the largest view jump (``jitter``) of the ``reach``
     frames before it and on to the frame before the largest of the ``reach`` frames after it, where
     that jump is more than ``IMPACT_RATIO`` x ``typical_jitter`` and no ``blocked`` frame lies between
     (another rule names those). A reach stops at the neighbouring run: a jump inside another stuck
     run is neither its impact nor its getaway. ``typical_jitter``: the tub's frame-to-frame change
-    while driven forward (over all frames in a tub without throttle). A run that begins with a view
-    stopping dead (``dead``) stops at its impact: the frames between are the impact's shake, each
-    changing more than driving does; a frame that changed no more than driving lies between a jump
-    and a dead stop that are not one crash (a frozen camera after a bump). Offline only: the car
-    cannot flag frames it has already passed."""
+    while driven forward (over all frames in a tub without throttle). Offline only: the car cannot
+    flag frames it has already passed."""
     out = np.asarray(mask, dtype=bool).copy()
     if not (np.isfinite(typical_jitter) and typical_jitter > 0):
         return out
@@ -259,8 +254,7 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked, dead=None
             lo = max(0, a - reach, spans[i - 1][1] if i else 0)
             if a > lo and j[lo:a].max() > IMPACT_RATIO:
                 k = lo + int(np.argmax(j[lo:a]))              # the impact itself is the crash's first frame
-                sudden = dead is not None and dead[seg.start + a]
-                if not bl[k:a].any() and not (sudden and (j[k + 1:a] <= 1.0).any()):
+                if not bl[k:a].any():
                     part[k:a] = True
             hi = min(len(part), b + reach, spans[i + 1][0] if i + 1 < len(spans) else len(part))
             if hi > b and j[b:hi].max() > IMPACT_RATIO:
@@ -405,7 +399,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
         dead = stopped_dead(jitter, progress, fwd, segments, p["stuck_share"] * step, p["stuck_share"] * typical,
                             p["frozen_frames"]) & ~others
         # the crash's impact and getaway, judged against how much driving changes the view per frame
-        stuck = to_impacts(stuck | dead, jitter, segments, p["stuck_frames"] // 2, step, others, dead=dead)
+        stuck = to_impacts(stuck | dead, jitter, segments, p["stuck_frames"] // 2, step, others)
     masks["stuck"] = stuck
     with np.errstate(invalid="ignore"):
         moving = fwd & (smooth >= p["moving_share"] * typical)

@@ -323,48 +323,6 @@ def test_a_view_that_stops_dead_while_driven_on_is_stuck_from_its_first_frame():
     assert "stuck" not in [old.push(f, t)[0] for f, t in zip(frames, thr)]
 
 
-def test_a_dead_stop_reaches_back_only_across_its_impact_s_shake():
-    """A view that stops dead stops at its impact: between them every frame changes more than driving
-    does (the shake). A bump followed by frames of ordinary driving, then a dead stop (a frozen camera),
-    is not one crash, and the run keeps its first frame; a run the still progress found reaches as
-    before."""
-    mask = np.zeros(100, bool)
-    mask[40:60] = True
-    dead = mask.copy()
-    none = np.zeros(100, bool)
-    jitter = np.full(100, 0.8)                       # driving changes the view by about its typical step
-    jitter[33] = 6.0                                 # a bump, then 6 frames of ordinary driving
-    seg = [slice(0, 100)]
-    assert runs(driving.to_impacts(mask, jitter, seg, 10, 1.0, none, dead=dead)) == [(40, 60)]
-    assert runs(driving.to_impacts(mask, jitter, seg, 10, 1.0, none)) == [(33, 60)]    # not a dead stop
-    jitter[34:40] = 2.5                              # an impact and its shake up to the stop: one crash
-    assert runs(driving.to_impacts(mask, jitter, seg, 10, 1.0, none, dead=dead)) == [(33, 60)]
-
-
-def test_a_frozen_camera_after_a_bump_is_flagged_from_its_freeze():
-    """A car driving 2 px a frame jolts once (one frame of another view), drives on a little slower,
-    and its camera freezes 6 frames later, sending one image with fresh sensor noise: the stuck run
-    begins at the frame the camera repeats, not at the jolt."""
-    import cv2
-    from donkey_latref.offline.features import motion_signals
-    rng = np.random.RandomState(3)
-    world = cv2.GaussianBlur(rng.randint(0, 255, (64, 1400)).astype(np.float32), (0, 0), 6.0) * 8 - 900
-    frames, x = [], 0.0
-    for t in range(240):
-        x += 0.0 if 100 <= t < 120 else (1.0 if 94 <= t < 100 else 2.0)
-        at = x + 600 if t == 93 else x
-        view = world[:, int(at):int(at) + 64] + rng.normal(0, 2, (64, 64))
-        frames.append(np.clip(view, 0, 255).astype(np.uint8))
-    rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
-    n = len(frames)
-    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
-    thr = np.full(n, 0.4)
-    step = driving.driving_progress(jitter, thr, ThrottleProfile.learn(thr), 0.1)
-    assert jitter[93] > driving.IMPACT_RATIO * step and (jitter[95:99] < step).all()    # the drive it claims
-    masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
-    assert runs(masks["stuck"]) == [(99, 120)]
-
-
 def test_a_short_stop_blanks_its_own_frames_not_the_window_around_it():
     """The static-structure signals are judged where the view moved on most of their window: a
     10-frame stop in a corner costs its own frames, not the 100 around it; a 2-s stand blanks the
