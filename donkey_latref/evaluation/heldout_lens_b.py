@@ -75,10 +75,19 @@ def _check_frame(frame, who):
                           % (who, MIN_SIDE, frame.shape[1], frame.shape[0]))
 
 
+def _shown(x):
+    """``x`` for a one-line error message: its repr, or its type (and shape) when that is long."""
+    text = repr(x)
+    if "\n" not in text and len(text) <= 60:
+        return text
+    shape = getattr(x, "shape", None)
+    return "a %s%s" % (type(x).__name__, "" if shape is None else " of shape %s" % (tuple(shape),))
+
+
 def _check_t(t, who):
     """t counts frames since the stretch began: a non-negative int (not a bool or float)."""
     if isinstance(t, bool) or not isinstance(t, (int, np.integer)):
-        raise LatrefError("%s: t must be an int frame count, got %r" % (who, t))
+        raise LatrefError("%s: t must be an int frame count, got %s" % (who, _shown(t)))
     if t < 0:
         raise LatrefError("%s: t must be >= 0, got %d" % (who, t))
     return int(t)
@@ -89,17 +98,17 @@ def _in_range(who, name, value, lo, hi):
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise LatrefError("%s: %s must be a number, got %r" % (who, name, value))
+        raise LatrefError("%s: %s must be a number, got %s" % (who, name, _shown(value)))
     if not (lo <= v <= hi):  # also refuses NaN
-        raise LatrefError("%s: %s=%r is outside [%g, %g]" % (who, name, value, lo, hi))
+        raise LatrefError("%s: %s=%s is outside [%g, %g]" % (who, name, _shown(value), lo, hi))
     return v
 
 
 def _int_in_range(who, name, value, lo, hi):
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise LatrefError("%s: %s must be an int, got %r" % (who, name, value))
+        raise LatrefError("%s: %s must be an int, got %s" % (who, name, _shown(value)))
     if not (lo <= value <= hi):
-        raise LatrefError("%s: %s=%r is outside [%d, %d]" % (who, name, value, lo, hi))
+        raise LatrefError("%s: %s=%s is outside [%d, %d]" % (who, name, _shown(value), lo, hi))
     return int(value)
 
 
@@ -199,9 +208,9 @@ class FilmB(object):
         try:
             tint = tuple(float(c) for c in tint)
         except (TypeError, ValueError):
-            raise LatrefError("FilmB: tint must be three numbers (R, G, B), got %r" % (tint,))
+            raise LatrefError("FilmB: tint must be three numbers (R, G, B), got %s" % (_shown(tint),))
         if len(tint) != 3:
-            raise LatrefError("FilmB: tint must be three numbers (R, G, B), got %r" % (tint,))
+            raise LatrefError("FilmB: tint must be three numbers (R, G, B), got %s" % (_shown(tint),))
         self.tint = tuple(_in_range(who, "tint", c, 0.7, 1.3) for c in tint)
         self.unevenness = _in_range(who, "unevenness", unevenness, 0.0, 1.0)
         self.creases = _int_in_range(who, "creases", creases, 0, 40)
@@ -702,9 +711,9 @@ _DRAWS = {"film_b": _draw_film, "drops_b": _draw_drops, "softdrops_b": _draw_sof
 def random_lens_b(kind, seed):
     """A corruption of `kind` with parameters drawn from the family's ranges; the same for a seed."""
     if not isinstance(kind, str) or kind not in HELDOUT_B_KINDS:
-        raise LatrefError("unknown held-out lens kind %r; valid kinds: %s"
-                          % (kind, ", ".join(HELDOUT_B_KINDS)))
+        raise LatrefError("unknown held-out lens kind %s; valid kinds: %s"
+                          % (_shown(kind), ", ".join(HELDOUT_B_KINDS)))
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise LatrefError("random_lens_b: seed must be an int >= 0, got %r" % (seed,))
+        raise LatrefError("random_lens_b: seed must be an int >= 0, got %s" % (_shown(seed),))
     rng = np.random.default_rng([int(seed), SALT, HELDOUT_B_KINDS.index(kind)])
     return _DRAWS[kind](rng)

@@ -236,3 +236,15 @@ def test_out_of_range_parameters_refused(kind, override):
         _rebuild(obj, **override)
     text = _one_line(exc)
     assert list(override)[0] in text
+
+
+def test_an_array_where_a_number_goes_is_refused_in_one_line():
+    """A numpy array passed for t, a seed or a parameter names its type and shape, not its values
+    over several lines."""
+    big = np.zeros((3, 3))
+    for call in (lambda: random_lens_b("film_b", 0).apply(np.zeros((120, 160, 3), np.uint8), big),
+                 lambda: random_lens_b("drops_b", big),
+                 lambda: random_lens_b(big, 0)):
+        with pytest.raises(LatrefError) as err:
+            call()
+        assert "\n" not in str(err.value) and "shape (3, 3)" in str(err.value)
