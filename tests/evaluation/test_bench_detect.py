@@ -340,6 +340,13 @@ def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only
     assert not {detect_datasets.split_name(n)[1] for n in design} & set(prof.kinds)
 
 
+def test_every_injected_kind_has_a_report_label():
+    """The report tabulates each kind under its label: a kind added to a family without one would
+    stop the table with a KeyError after a long run."""
+    assert set(detect_datasets.ALL_INJECTED) <= set(detect_report.LABELS)
+    assert len({detect_report.LABELS[k] for k in detect_datasets.ALL_INJECTED}) == len(detect_datasets.ALL_INJECTED)
+
+
 def test_every_profile_is_a_choice_of_the_bench_command(capsys):
     """The CLI lists its profiles without importing the bench (``latref --help`` stays instant): the
     list must be the bench's own."""
