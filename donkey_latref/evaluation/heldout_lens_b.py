@@ -112,6 +112,19 @@ def _int_in_range(who, name, value, lo, hi):
     return int(value)
 
 
+_LAYOUT = ("layout", 0, 2 ** 32 - 1)      # every kind's layout seed: which drops, which creases
+
+
+def _set_checked(obj, values, specs):
+    """Set each ``(name, lo, hi)`` of ``specs`` on ``obj`` from ``values`` (a constructor's locals()),
+    range-checked: an int parameter where both bounds are ints, a float otherwise. One table per kind
+    holds its ranges, so the checks are not written out parameter by parameter."""
+    who = type(obj).__name__
+    for name, lo, hi in specs:
+        check = _int_in_range if isinstance(lo, int) and isinstance(hi, int) else _in_range
+        setattr(obj, name, check(who, name, values[name], lo, hi))
+
+
 def _repr(obj, names):
     """ClassName(a=1, b=0.25, ...) listing every parameter, for benchmark metadata."""
     parts = ["%s=%r" % (n, getattr(obj, n)) for n in names]
@@ -173,10 +186,54 @@ def _slide_offset(is_slider, speed, slide, t):
     return min(speed * t, slide)
 
 
+def _seen_through(src, drop, patch, speed, slide, t, h, w):
+    """Where a drop lands at frame t and what of ``src`` it shows: (frame slices, patch slices, the
+    remapped patch), or None when the drop is off the frame. ``patch`` starts (half, off_x, off_y)."""
+    half, off_x, off_y = patch[:3]
+    cy = drop["y"] * h + _slide_offset(drop["slider"], speed, slide, t) * w
+    placed = _place(drop["x"] * w, cy, half, h, w)
+    if placed is None:
+        return None
+    cx, cy, fsl, psl = placed
+    seen = cv2.remap(src, cx + off_x[psl], cy + off_y[psl], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
+    return fsl, psl, seen
+
+
+class _OnLens(object):
+    """What the family's kinds share: parameters checked against one table per kind (``_SPECS``), a
+    repr listing them (``_PARAMS``), fields cached per frame size, and the checks of ``apply``."""
+
+    _SPECS = ()
+
+    def _set_params(self, values):
+        _set_checked(self, values, self._SPECS)
+        self._cache = {}
+
+    def __repr__(self):
+        return _repr(self, self._PARAMS)
+
+    def _sized(self, h, w, build):
+        """``build(h, w)`` once per frame size."""
+        if (h, w) not in self._cache:
+            self._cache[(h, w)] = build(h, w)
+        return self._cache[(h, w)]
+
+    def _patches(self, h, w):
+        """The drop kinds' per-drop patches (``_build_patches``) at this frame size."""
+        return self._sized(h, w, self._build_patches)
+
+    def _input(self, frame, t):
+        """(t, h, w, the frame as float32), after the one-line checks of frame and t."""
+        who = type(self).__name__
+        _check_frame(frame, who)
+        t = _check_t(t, who)
+        return t, frame.shape[0], frame.shape[1], frame.astype(np.float32)
+
+
 # ---------------------------------------------------------------- film_b
 
 
-class FilmB(object):
+class FilmB(_OnLens):
     """Plastic film or tape over the lens: blur, an uneven veil, light-catching creases, a tint.
 
     blur        Gaussian sigma, fraction of frame width (scatter in the film).
@@ -198,13 +255,15 @@ class FilmB(object):
     kind = "film_b"
     _PARAMS = ("blur", "haze", "veil", "tint", "unevenness", "creases", "crease_gain", "folds",
                "fold_depth", "coverage", "edge_angle", "sway", "period", "layout")
+    _SPECS = (("blur", 0.0, 0.05), ("haze", 0.0, 0.8), ("veil", 0.0, 255.0), ("unevenness", 0.0, 1.0),
+              ("creases", 0, 40), ("crease_gain", 0.0, 200.0), ("folds", 0, 20), ("fold_depth", 0.0, 0.9),
+              ("coverage", 0.3, 1.0), ("edge_angle", -math.pi, math.pi), ("sway", 0.0, 0.05),
+              ("period", 2.0, 10000.0), _LAYOUT)                   # tint: three numbers, checked apart
 
     def __init__(self, blur, haze, veil, tint, unevenness, creases, crease_gain, folds,
                  fold_depth, coverage, edge_angle, sway, period, layout):
         who = "FilmB"
-        self.blur = _in_range(who, "blur", blur, 0.0, 0.05)
-        self.haze = _in_range(who, "haze", haze, 0.0, 0.8)
-        self.veil = _in_range(who, "veil", veil, 0.0, 255.0)
+        self._set_params(locals())
         try:
             tint = tuple(float(c) for c in tint)
         except (TypeError, ValueError):
@@ -212,21 +271,7 @@ class FilmB(object):
         if len(tint) != 3:
             raise LatrefError("FilmB: tint must be three numbers (R, G, B), got %s" % (_shown(tint),))
         self.tint = tuple(_in_range(who, "tint", c, 0.7, 1.3) for c in tint)
-        self.unevenness = _in_range(who, "unevenness", unevenness, 0.0, 1.0)
-        self.creases = _int_in_range(who, "creases", creases, 0, 40)
-        self.crease_gain = _in_range(who, "crease_gain", crease_gain, 0.0, 200.0)
-        self.folds = _int_in_range(who, "folds", folds, 0, 20)
-        self.fold_depth = _in_range(who, "fold_depth", fold_depth, 0.0, 0.9)
-        self.coverage = _in_range(who, "coverage", coverage, 0.3, 1.0)
-        self.edge_angle = _in_range(who, "edge_angle", edge_angle, -math.pi, math.pi)
-        self.sway = _in_range(who, "sway", sway, 0.0, 0.05)
-        self.period = _in_range(who, "period", period, 2.0, 10000.0)
-        self.layout = _int_in_range(who, "layout", layout, 0, 2 ** 32 - 1)
         self._geometry = self._draw_geometry()
-        self._cache = {}
-
-    def __repr__(self):
-        return _repr(self, self._PARAMS)
 
     def _draw_geometry(self):
         """Crease curves, density and edge-waviness grids in frame fractions, fixed by `layout`."""
@@ -296,9 +341,9 @@ class FilmB(object):
 
     def _fields(self, h, w):
         """Per-size fields, stacked: crease light, fold shade, veil density, film cover."""
-        key = (h, w)
-        if key in self._cache:
-            return self._cache[key]
+        return self._sized(h, w, self._build_fields)
+
+    def _build_fields(self, h, w):
         g = self._geometry
         s = w / _REF_WIDTH
         thin = max(1, int(round(s)))
@@ -339,9 +384,7 @@ class FilmB(object):
             # a cut edge catches the light as a thin line
             rim = np.exp(-0.5 * ((proj - edge) / max(0.8, 0.6 * s)) ** 2)
             bright = np.maximum(bright, 0.8 * rim.astype(np.float32))
-        fields = np.dstack([bright, dark, density, cover]).astype(np.float32)
-        self._cache[key] = fields
-        return fields
+        return np.dstack([bright, dark, density, cover]).astype(np.float32)
 
     def _fields_at(self, h, w, t):
         """The fields shifted by the film's slow sway at frame t (unshifted at t = 0)."""
@@ -357,12 +400,9 @@ class FilmB(object):
 
     def apply(self, frame, t=0):
         """The frame as seen through the film at frame t: a new uint8 array of the same shape."""
-        _check_frame(frame, "FilmB")
-        t = _check_t(t, "FilmB")
-        h, w = frame.shape[:2]
+        t, h, w, img = self._input(frame, t)
         f = self._fields_at(h, w, t)
         bright, dark, density, cover = f[..., 0], f[..., 1], f[..., 2], f[..., 3]
-        img = frame.astype(np.float32)
         blurred = _blur(img, self.blur * w)
         # the veil is scattered room light: partly a fixed level, partly the nearby scene's own light
         glow = _blur(blurred.mean(axis=2), 0.08 * w)
@@ -380,7 +420,7 @@ class FilmB(object):
 # ---------------------------------------------------------------- drops_b
 
 
-class DropsB(object):
+class DropsB(_OnLens):
     """Sharp water drops on the lens, each a ball lens with a dark rim and a glint.
 
     count     number of drops.
@@ -400,31 +440,16 @@ class DropsB(object):
     """
 
     kind = "drops_b"
-    _PARAMS = ("count", "radius", "elliptic", "field", "rim", "rim_width", "glint", "light", "gain",
-               "sliders", "speed", "slide", "layout")
     R_MIN, R_MAX = 0.02, 0.10
+    _SPECS = (("count", 1, 60), ("radius", R_MIN, R_MAX), ("elliptic", 0.0, 1.0), ("field", 1.2, 8.0),
+              ("rim", 0.0, 1.0), ("rim_width", 0.02, 0.6), ("glint", 0.0, 1.0), ("light", -math.pi, math.pi),
+              ("gain", 0.5, 1.3), ("sliders", 0.0, 1.0), ("speed", 0.0, 0.02), ("slide", 0.0, 1.0), _LAYOUT)
+    _PARAMS = tuple(spec[0] for spec in _SPECS)
 
     def __init__(self, count, radius, elliptic, field, rim, rim_width, glint, light, gain,
                  sliders, speed, slide, layout):
-        who = "DropsB"
-        self.count = _int_in_range(who, "count", count, 1, 60)
-        self.radius = _in_range(who, "radius", radius, self.R_MIN, self.R_MAX)
-        self.elliptic = _in_range(who, "elliptic", elliptic, 0.0, 1.0)
-        self.field = _in_range(who, "field", field, 1.2, 8.0)
-        self.rim = _in_range(who, "rim", rim, 0.0, 1.0)
-        self.rim_width = _in_range(who, "rim_width", rim_width, 0.02, 0.6)
-        self.glint = _in_range(who, "glint", glint, 0.0, 1.0)
-        self.light = _in_range(who, "light", light, -math.pi, math.pi)
-        self.gain = _in_range(who, "gain", gain, 0.5, 1.3)
-        self.sliders = _in_range(who, "sliders", sliders, 0.0, 1.0)
-        self.speed = _in_range(who, "speed", speed, 0.0, 0.02)
-        self.slide = _in_range(who, "slide", slide, 0.0, 1.0)
-        self.layout = _int_in_range(who, "layout", layout, 0, 2 ** 32 - 1)
+        self._set_params(locals())
         self._drops = self._draw_drops()
-        self._cache = {}
-
-    def __repr__(self):
-        return _repr(self, self._PARAMS)
 
     def _draw_drops(self):
         rng = np.random.default_rng([self.layout, SALT, 202])
@@ -443,11 +468,8 @@ class DropsB(object):
             })
         return drops
 
-    def _patches(self, h, w):
-        """Per-size, per-drop patches: source offsets, cover, shading and glint weight."""
-        key = (h, w)
-        if key in self._cache:
-            return self._cache[key]
+    def _build_patches(self, h, w):
+        """Per-drop patches at one frame size: source offsets, cover, shading and glint weight."""
         patches = []
         for d in self._drops:
             b = d["r"] * w            # semi-major, vertical
@@ -474,26 +496,20 @@ class DropsB(object):
             patches.append((half, off_x.astype(np.float32), off_y.astype(np.float32),
                             alpha.astype(np.float32), shade.astype(np.float32),
                             mix.astype(np.float32)))
-        self._cache[key] = patches
         return patches
 
     def apply(self, frame, t=0):
         """The frame with the drops on the lens at frame t: a new uint8 array of the same shape."""
-        _check_frame(frame, "DropsB")
-        t = _check_t(t, "DropsB")
-        h, w = frame.shape[:2]
-        img = frame.astype(np.float32)
+        t, h, w, img = self._input(frame, t)
         # prefilter so the minified image inside a drop does not alias
         src = _blur(img, 0.35 * self.field)
         out = img.copy()
-        for d, (half, off_x, off_y, alpha, shade, mix) in zip(self._drops, self._patches(h, w)):
-            cy = (d["y"] * h) + _slide_offset(d["slider"], self.speed, self.slide, t) * w
-            placed = _place(d["x"] * w, cy, half, h, w)
-            if placed is None:
+        for d, patch in zip(self._drops, self._patches(h, w)):
+            through = _seen_through(src, d, patch, self.speed, self.slide, t, h, w)
+            if through is None:
                 continue
-            cx, cy, fsl, psl = placed
-            seen = cv2.remap(src, cx + off_x[psl], cy + off_y[psl], cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REFLECT101)
+            fsl, psl, seen = through
+            alpha, shade, mix = patch[3:]
             m = mix[psl][..., None]
             seen = (seen * shade[psl][..., None]) * (1.0 - m) + 255.0 * m
             al = alpha[psl][..., None]
@@ -504,7 +520,7 @@ class DropsB(object):
 # ---------------------------------------------------------------- softdrops_b
 
 
-class SoftDropsB(object):
+class SoftDropsB(_OnLens):
     """Out-of-focus drops on a small wide-angle lens: soft discs that smear and veil the scene.
 
     count     number of drops.
@@ -526,33 +542,17 @@ class SoftDropsB(object):
     """
 
     kind = "softdrops_b"
-    _PARAMS = ("count", "radius", "aspect", "blur", "haze", "veil", "brighten", "rim", "rim_cover",
-               "edge", "magnify", "sliders", "speed", "slide", "layout")
     R_MIN, R_MAX = 0.08, 0.25
+    _SPECS = (("count", 1, 20), ("radius", R_MIN, R_MAX), ("aspect", 0.4, 1.0), ("blur", 0.003, 0.08),
+              ("haze", 0.0, 0.6), ("veil", 0.0, 255.0), ("brighten", 0.8, 1.4), ("rim", -40.0, 40.0),
+              ("rim_cover", 0.0, 1.0), ("edge", 0.05, 0.8), ("magnify", 0.0, 0.5), ("sliders", 0.0, 1.0),
+              ("speed", 0.0, 0.01), ("slide", 0.0, 1.0), _LAYOUT)
+    _PARAMS = tuple(spec[0] for spec in _SPECS)
 
     def __init__(self, count, radius, aspect, blur, haze, veil, brighten, rim, rim_cover, edge,
                  magnify, sliders, speed, slide, layout):
-        who = "SoftDropsB"
-        self.count = _int_in_range(who, "count", count, 1, 20)
-        self.radius = _in_range(who, "radius", radius, self.R_MIN, self.R_MAX)
-        self.aspect = _in_range(who, "aspect", aspect, 0.4, 1.0)
-        self.blur = _in_range(who, "blur", blur, 0.003, 0.08)
-        self.haze = _in_range(who, "haze", haze, 0.0, 0.6)
-        self.veil = _in_range(who, "veil", veil, 0.0, 255.0)
-        self.brighten = _in_range(who, "brighten", brighten, 0.8, 1.4)
-        self.rim = _in_range(who, "rim", rim, -40.0, 40.0)
-        self.rim_cover = _in_range(who, "rim_cover", rim_cover, 0.0, 1.0)
-        self.edge = _in_range(who, "edge", edge, 0.05, 0.8)
-        self.magnify = _in_range(who, "magnify", magnify, 0.0, 0.5)
-        self.sliders = _in_range(who, "sliders", sliders, 0.0, 1.0)
-        self.speed = _in_range(who, "speed", speed, 0.0, 0.01)
-        self.slide = _in_range(who, "slide", slide, 0.0, 1.0)
-        self.layout = _int_in_range(who, "layout", layout, 0, 2 ** 32 - 1)
+        self._set_params(locals())
         self._drops = self._draw_drops()
-        self._cache = {}
-
-    def __repr__(self):
-        return _repr(self, self._PARAMS)
 
     def _draw_drops(self):
         rng = np.random.default_rng([self.layout, SALT, 303])
@@ -570,11 +570,8 @@ class SoftDropsB(object):
             })
         return drops
 
-    def _patches(self, h, w):
-        """Per-size, per-drop patches: source offsets, soft cover and the rim's added light."""
-        key = (h, w)
-        if key in self._cache:
-            return self._cache[key]
+    def _build_patches(self, h, w):
+        """Per-drop patches at one frame size: source offsets, soft cover and the rim's added light."""
         patches = []
         e = 0.5 * self.edge
         # the part of the circumference with a rim: where cos(phi - rim_dir) > cos(pi * rim_cover)
@@ -593,26 +590,20 @@ class SoftDropsB(object):
             rim = self.rim * ring * where
             patches.append((half, off_x.astype(np.float32), off_y.astype(np.float32),
                             alpha.astype(np.float32), rim.astype(np.float32)))
-        self._cache[key] = patches
         return patches
 
     def apply(self, frame, t=0):
         """The frame with soft drops on the lens at frame t: a new uint8 array of the same shape."""
-        _check_frame(frame, "SoftDropsB")
-        t = _check_t(t, "SoftDropsB")
-        h, w = frame.shape[:2]
-        img = frame.astype(np.float32)
+        t, h, w, img = self._input(frame, t)
         smeared = _blur(img, self.blur * w)
         out = img.copy()
         rims = np.zeros((h, w), np.float32)
-        for d, (half, off_x, off_y, alpha, rim) in zip(self._drops, self._patches(h, w)):
-            cy = d["y"] * h + _slide_offset(d["slider"], self.speed, self.slide, t) * w
-            placed = _place(d["x"] * w, cy, half, h, w)
-            if placed is None:
+        for d, patch in zip(self._drops, self._patches(h, w)):
+            through = _seen_through(smeared, d, patch, self.speed, self.slide, t, h, w)
+            if through is None:
                 continue
-            cx, cy, fsl, psl = placed
-            seen = cv2.remap(smeared, cx + off_x[psl], cy + off_y[psl], cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REFLECT101)
+            fsl, psl, seen = through
+            alpha, rim = patch[3:]
             seen = seen * self.brighten * (1.0 - d["haze"]) + self.veil * d["haze"]
             al = alpha[psl][..., None]
             out[fsl] = out[fsl] * (1.0 - al) + seen * al
