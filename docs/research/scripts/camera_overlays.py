@@ -3,7 +3,8 @@
     python docs/research/scripts/camera_overlays.py TUB OVERLAY [--out DIR] [--count 3000]
 
 TUB: office, tlz, cups or yuki; OVERLAY: none, hood (a dark hood with a bright edge at the bottom),
-fisheye (black corners), late_hood (the hood from record 1,500 on: a camera knocked half-way). Prints
+fisheye (black corners), late_hood (the hood from record 1,500 on: a camera knocked half-way), size224
+and size320 (the frames resized to 224x224 and 320x240, another camera's size). Prints
 the flagged count, which signal or rule decided them, and the flagged spans (`_index` of the copy,
 which is the source's live position). Research only (2026-12-24 log): many cars see their hood or a
 fisheye lens's corners, none of the shared tubs does.
@@ -43,7 +44,13 @@ def late_hood(k, f):
     return hood(k, f) if k >= 1500 else f
 
 
-OVERLAYS = {"none": None, "hood": hood, "fisheye": fisheye, "late_hood": late_hood}
+def camera_of(w, h):
+    """Another camera's frame size: the same view resized (224x224 changes the aspect too)."""
+    return lambda k, f: cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+OVERLAYS = {"none": None, "hood": hood, "fisheye": fisheye, "late_hood": late_hood,
+            "size224": camera_of(224, 224), "size320": camera_of(320, 240)}
 
 
 def main():
