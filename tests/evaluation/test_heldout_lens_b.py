@@ -238,13 +238,19 @@ def test_out_of_range_parameters_refused(kind, override):
     assert list(override)[0] in text
 
 
+def _params(corruption):
+    """A corruption's constructor keywords, read back from the object."""
+    return {name: getattr(corruption, name) for name in corruption._PARAMS}
+
+
 def test_an_array_where_a_number_goes_is_refused_in_one_line():
     """A numpy array passed for t, a seed or a parameter names its type and shape, not its values
     over several lines."""
     big = np.zeros((3, 3))
     for call in (lambda: random_lens_b("film_b", 0).apply(np.zeros((120, 160, 3), np.uint8), big),
                  lambda: random_lens_b("drops_b", big),
-                 lambda: random_lens_b(big, 0)):
+                 lambda: random_lens_b(big, 0),
+                 lambda: lb.FilmB(**dict(_params(random_lens_b("film_b", 0)), blur=big))):
         with pytest.raises(LatrefError) as err:
             call()
         assert "\n" not in str(err.value) and "shape (3, 3)" in str(err.value)

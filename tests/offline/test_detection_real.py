@@ -1,7 +1,7 @@
 """The detector on real tubs: office frames with a wall close-up, a plastic film or raindrops on the lens."""
 import numpy as np
 
-from shared_tubs import OFFICE, needs_shared
+from shared_tubs import OFFICE, load_script, needs_shared
 from donkey_latref.evaluation.tub_subset import copy_subset, occlusion
 from shared_tubs import latref_main as latref      # the command's main(), in this process
 
@@ -90,25 +90,6 @@ def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path):
     assert r == 1.0 and p == 1.0 and far == 0 and by["spans"] == ["frozen"]
 
 
-def _hood(frame):
-    """The car's own dark hood with a bright edge across the bottom of the view."""
-    import cv2
-    f = frame.copy()
-    h, w = f.shape[:2]
-    top = int(h * .82)
-    cv2.fillPoly(f, [np.array([[0, h], [w, h], [int(w * .85), top], [int(w * .15), top]], np.int32)], (40, 40, 45))
-    cv2.line(f, (int(w * .15), top), (int(w * .85), top), (200, 200, 200), 1)
-    return f
-
-
-def _fisheye_corners(frame):
-    """A wide lens's image circle: black corners."""
-    h, w = frame.shape[:2]
-    yy, xx = np.mgrid[:h, :w]
-    r = np.hypot((xx - w / 2) / (w / 2), (yy - h / 2) / (h / 2) * 0.75)
-    return (frame * np.clip((1.15 - r) / 0.12, 0, 1)[..., None]).astype(np.uint8)
-
-
 @needs_shared
 def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_still_are(tmp_path):
     """Structure the camera always sees (its car's hood, a fisheye lens's black corners) stays while the
@@ -116,14 +97,15 @@ def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_sti
     the tub's own per-pixel baseline, so it is no event, and drops over it are still found. The PCC is
     left out (its spread narrows under a dark border: a documented limit, docs/method.md)."""
     from donkey_latref.evaluation.corruptions import Raindrops
+    overlays = load_script("docs/research/scripts/camera_overlays.py")
     a, b = 400, 530
     drops = Raindrops(count=12, seed=1)
 
     def camera(k, f):
-        f = _hood(f)
-        return _fisheye_corners(drops.apply(f, k - a) if a <= k < b else f)
+        f = overlays.hood(k, f)
+        return overlays.fisheye(k, drops.apply(f, k - a) if a <= k < b else f)
     tub = tmp_path / "hood"
     copy_subset(OFFICE, tub, 6000, 1000, transform=camera)
     r, p, far = clean_and_count(tub, a, b, "--steps", "150", "--pcc-z", "1000")
     print("under a hood and fisheye corners: drops recall %.3f precision %.3f, %d far flags" % (r, p, far))
-    assert r >= 0.9 and far == 0
+    assert r >= 0.9 and p >= 0.75 and far == 0
