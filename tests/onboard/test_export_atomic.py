@@ -113,7 +113,7 @@ def test_ten_kills_during_export_leave_the_old_detector_or_the_new(model_dir, ol
             mine = ".detector.onnx.%d-" % proc.pid
             if any(n.startswith(mine) for n in os.listdir(str(tmp_path))) or sha(out) != sha(old):
                 break
-            time.sleep(0.002)
+            time.sleep(0)          # no pause: on a fast disk the write and its rename take under 2 ms
         time.sleep(0.004 * (k % 5))            # just as it starts writing, and a little later
         if k % 7 == 6:
             proc.send_signal(signal.SIGINT)    # Ctrl-C
