@@ -66,6 +66,8 @@ HELDOUT = HELDOUT_KINDS
 #: a second family written apart (``heldout_lens_b``), of the lens kinds the targets name - film, sharp
 #: drops, soft drops - written after the default was frozen: the ``heldout_b`` profile injects them
 HELDOUT_B = HELDOUT_B_KINDS
+#: the families written apart, each a profile's kinds; their kinds are injected as the lens kinds are
+WRITTEN_APART = (HELDOUT, HELDOUT_B)
 #: every kind injected into the real tubs, by any profile
 ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
@@ -183,7 +185,7 @@ def _rng(*keys):
 def stretch_lengths(kind, n_corrupt, rng):
     """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames; frozen stretches
     of ``FROZEN_LENGTHS`` (1-10 s), one of them as short as the range allows."""
-    if kind in LENS or kind in HELDOUT or kind in HELDOUT_B:
+    if kind in LENS or any(kind in family for family in WRITTEN_APART):
         k = max(1, n_corrupt // (WINDOW + 10))
         base = [n_corrupt // k] * k
         for i in range(n_corrupt - sum(base)):

@@ -104,8 +104,10 @@ def load_grid(out, clean_tubs=True):
     from donkey_latref.evaluation import bench_detect as bd
     from donkey_latref.evaluation import detect_datasets as dd
     data, tubs = {}, {}
-    for name in dd.dataset_names(draws=MAX_DRAWS) + sum((dd.dataset_names(draws=MAX_DRAWS, kinds=k)
-                                                    for k in (dd.HELDOUT, dd.HELDOUT_B)), []):
+    names = dd.dataset_names(draws=MAX_DRAWS)
+    for family in dd.WRITTEN_APART:
+        names += dd.dataset_names(draws=MAX_DRAWS, kinds=family)
+    for name in names:
         if (out / "data" / name / "dataset.json").is_file():
             d = dataset_signals(out, name, bd)
             if d is not None:
