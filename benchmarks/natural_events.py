@@ -37,11 +37,14 @@ MAX_FALSE_EVENTS, MAX_FALSE_FRAMES = 1.0, 100.0     # per 10,000 clean frames: t
 
 def signals_of(tub, out, steps, seed):
     """Raw per-record signals and rule inputs of one tub under the default detector (cached)."""
+    from donkey_latref.offline.thresholds import DecisionConfig
     cache = out / ("signals_%s.npz" % tub.name)
     if cache.is_file():
         z = dict(np.load(cache, allow_pickle=False))
-        if "jitter" in z:                 # a cache from before the shake test is refitted
-            return z, json.loads(str(z.pop("meta")))
+        meta = json.loads(str(z.pop("meta")))
+        # a cache from before the shake test, or of a PCC weighed otherwise than today's default, is refitted
+        if "jitter" in z and meta.get("pcc_pixels", "all") == DecisionConfig().pcc_pixels:
+            return z, meta
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.training import TrainConfig
@@ -52,7 +55,7 @@ def signals_of(tub, out, steps, seed):
     z = {"indexes": r.indexes, "pcc": r.pcc, "progress": r.actions["progress"], "repeat": r.actions["repeat"],
          "throttle": r.actions["throttle"], "jitter": r.actions["jitter"]}
     z.update({"raw_" + k: v for k, v in (r.raw or {}).items()})
-    meta = {"seconds": round(time.perf_counter() - t0, 1), "steps": steps,
+    meta = {"seconds": round(time.perf_counter() - t0, 1), "steps": steps, "pcc_pixels": det.decision_config.pcc_pixels,
             "pcc_median_clean": float(np.nanmedian(r.pcc[r.anomaly == 0]))}
     np.savez(cache, meta=json.dumps(meta), **z)
     return z, meta

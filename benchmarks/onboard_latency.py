@@ -181,7 +181,8 @@ def main(argv=None):
         # inference alone, for the Nano estimate
         x = det.contract.preprocess(frames[0])
         infer, infer_torch, infer32 = [], [], []
-        from donkey_latref.offline.model import batch_pcc
+        from donkey_latref.offline.export import ScoringGraph
+        graph = ScoringGraph.of(det).eval()       # the exported graph's own forward, its pixel weights too
         xt = torch.from_numpy(x)
         for _ in range(500):
             t0 = time.perf_counter()
@@ -189,7 +190,7 @@ def main(argv=None):
             infer.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             with torch.inference_mode():
-                batch_pcc(xt, det.model_(xt)[0])
+                graph(xt)
             infer_torch.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             part32._runner.run(x, ["pcc"])

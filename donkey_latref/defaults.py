@@ -15,6 +15,11 @@ MARGIN = 0.05
 Z = 4.0
 #: the z the PCC must cross in the fused decision (a rare clean scene also reconstructs badly)
 PCC_Z = 7.0
+#: how the PCC weighs pixels: "changing", each as much as it changes over the training frames (its
+#: standard deviation: pixels that never change, a hood or a fisheye's corners, weigh nothing); "all",
+#: every pixel the same (the paper's eq. 8, ``--paper``)
+PCC_PIXELS = "changing"
+PCC_PIXEL_CHOICES = ("changing", "all")
 #: the z the mean-colour signals (warmth, tint) must cross
 COLOUR_Z = 5.0
 #: the z the round static spots (drops on the lens) must cross

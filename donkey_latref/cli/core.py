@@ -8,11 +8,12 @@ from donkey_latref.cli.checks import (RenamedOption, check_output_dir, int_betwe
 
 
 PAPER_MODE = {"epochs": 100, "batch_size": 256, "lr": 5e-4, "rule": "margin", "margin": d.MARGIN,
-              "decision": "pcc"}
+              "decision": "pcc", "pcc_pixels": "all"}
 #: the decision options -> their DecisionConfig field (``--decision`` is the config's ``signal``)
 DECISION_OPTIONS = {"window": "window", "rule": "rule", "margin": "margin", "z": "z", "pcc_z": "pcc_z",
                      "colour_z": "colour_z", "spots_z": "spots_z", "lens_z": "lens_z", "decision": "signal",
-                     "signals": "signals", "short_window": "short_window", "extend_z": "extend_z"}
+                     "pcc_pixels": "pcc_pixels", "signals": "signals", "short_window": "short_window",
+                     "extend_z": "extend_z"}
 
 
 def _sci(x):
@@ -44,6 +45,10 @@ def _add_detector_args(p):
                    help="frames per update (default %d; %d with --paper)" % (d.BATCH_SIZE, PAPER_MODE["batch_size"]))
     g.add_argument("--lr", type=positive_float, default=None,
                    help="Adam learning rate (default %s; %s with --paper)" % (_sci(d.LR), _sci(PAPER_MODE["lr"])))
+    g.add_argument("--pcc-pixels", choices=list(d.PCC_PIXEL_CHOICES), default=None,
+                   help="how the PCC weighs pixels, learnt with the model: changing (default): each as much as "
+                        "it changes over the training frames, so a hood or a fisheye's black corners weigh "
+                        "nothing; all: every pixel the same (paper; the default with --paper)")
     g.add_argument("--threads", type=non_negative_int, default=0,
                    help="torch threads (0 = all cores; with --engine ray: each task's CPUs and threads, default 1)")
 

@@ -43,14 +43,13 @@ def _parity(det, path):
     import numpy as np
     import onnxruntime
     import torch
-    from donkey_latref.offline.model import batch_pcc
+    from donkey_latref.offline.export import ScoringGraph
     rng = np.random.RandomState(0)
     x = rng.rand(8, 3, det.cae.height, det.cae.width).astype(np.float32)
     sess = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     rec, pcc = sess.run(["reconstruction", "pcc"], {"image": x})
     with torch.no_grad():
-        t_rec = det.model_(torch.from_numpy(x))[0]
-        t_pcc = batch_pcc(torch.from_numpy(x), t_rec)
+        t_rec, t_pcc = ScoringGraph.of(det)(torch.from_numpy(x))
     return float(np.abs(rec - t_rec.numpy()).max()), float(np.abs(pcc - t_pcc.numpy()).max())
 
 

@@ -53,7 +53,8 @@ def make_detector(method, epochs, seed):
     from donkey_latref.offline.training import TrainConfig
     # The paper decides on the median-filtered PCC alone: pin every decision option the
     # default detector may have grown since (e.g. the fused PCC + sharpness signal).
-    pcc_only = {"signal": "pcc"} if "signal" in {f.name for f in dataclasses.fields(DecisionConfig)} else {}
+    fields = {f.name for f in dataclasses.fields(DecisionConfig)}
+    pcc_only = {k: v for k, v in (("signal", "pcc"), ("pcc_pixels", "all")) if k in fields}
     paper_thr = DecisionConfig(window=WINDOW, rule="margin", margin=0.05, **pcc_only)
     table1 = CAEConfig(width=64, height=64, latent_dim=256, channels=(16, 32, 64))
     if method in ("latref", "latref-central"):

@@ -34,21 +34,20 @@ def quick_detector(frames, epochs=2, detector=None):
 
 
 class _TorchRunner(object):
-    """Stands in for a part's ``OnnxRunner``: the same frame checks, torch eager for inference + PCC."""
+    """Stands in for a part's ``OnnxRunner``: the same frame checks, torch eager for inference + PCC
+    (``export.ScoringGraph``: the exported graph's own forward)."""
 
-    def __init__(self, runner, model):
-        self._runner, self._model = runner, model
+    def __init__(self, runner, graph):
+        self._runner, self._graph = runner, graph
 
     def check_frame(self, image):
         return self._runner.check_frame(image)
 
     def run(self, x, names):
         import torch
-        from donkey_latref.offline.model import batch_pcc
         with torch.inference_mode():
-            t = torch.from_numpy(x)
-            rec, _ = self._model(t)
-            return [np.asarray([float(batch_pcc(t, rec)[0])], np.float32)]
+            _, pcc = self._graph(torch.from_numpy(x))
+            return [np.asarray([float(pcc[0])], np.float32)]
 
 
 def torch_frame_fn(det, make_part):
@@ -57,7 +56,8 @@ def torch_frame_fn(det, make_part):
     swapped for ``det``'s torch model. Everything but the inference is the part's own code, so the
     two differ by the runtime alone. Returns its ``run``."""
     part = make_part()
-    part._runner = _TorchRunner(part._runner, det.model_.eval())
+    from donkey_latref.offline.export import ScoringGraph
+    part._runner = _TorchRunner(part._runner, ScoringGraph.of(det).eval())
     return part.run
 
 

@@ -14,7 +14,8 @@ A saved model is a folder: ``model.pt`` (weights) and ``config.json`` (every
 parameter, the frame contract, the offline threshold, a model id), so any
 model folder can be rebuilt and checked. Beside them, the static-structure
 baselines the image signals are judged against (``static_baseline.npy``, and
-``spots_baseline.npy`` for the spots' own shorter window).
+``spots_baseline.npy`` for the spots' own shorter window), and the weight of each pixel in the PCC
+(``pixel_weights.npy``, ``DecisionConfig.pcc_pixels``).
 """
 import contextlib
 import hashlib
@@ -34,7 +35,7 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, stage_file, writer_lock
 from donkey_latref.offline.model import CAE, CAEConfig
 from donkey_latref.offline.thresholds import DecisionConfig
-from donkey_latref.offline.training import TrainConfig, reconstruction_pcc, to_batch, train_cae
+from donkey_latref.offline.training import TrainConfig, pixel_weights, reconstruction_pcc, to_batch, train_cae
 from donkey_latref.offline.tub_decision import calibration, decide_tub, fit_static_baselines, tub_pcc
 from donkey_latref.offline.tub_frames import TubFrames, as_tubs, camera_size, check_windows, training_frames
 from donkey_latref.onboard.image_signals import STATIC_WINDOW, uses_static_maps
@@ -45,6 +46,8 @@ MODEL_FORMAT = "latref-cae"
 MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
 SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own static window's usual map (DecisionConfig.spots_window)
+PIXEL_WEIGHTS_FILE = "pixel_weights.npy"       # each pixel's weight in the PCC, 3 x H x W summing to 1
+MAP_FILES = (STATIC_BASELINE_FILE, SPOTS_BASELINE_FILE, PIXEL_WEIGHTS_FILE)   # what a fit may save beside its weights
 COMMIT_FILE = ".config.json.commit"            # a save's staged config.json once committed (``save``)
 LEGACY_FUSED_SIGNALS = ("pcc", "sharpness")
 
@@ -102,6 +105,9 @@ class LatrefDetector:
                                                          progress=progress, on_epoch=on_epoch)
         self.trained_on_ = [str(t.index.path) for t in tubs if t.sidecar is not None]   # tub folders, not arrays
         self.source_size_ = camera_size(tubs)     # 'WxH' of the training tubs' camera frames, or None
+        # each pixel's weight in the PCC: pixels that never change (a hood, a fisheye's corners) are
+        # reconstructed perfectly, and weighed in they pull every frame's PCC up and its spread down
+        self.pixel_weights_ = pixel_weights(frames) if cfg.pcc_pixels == "changing" else None
         self.model_dir_ = None                    # where ``save`` last wrote this fit
         # the static-structure maps the image signals are judged against (the spots' own is None when
         # they share the static window)
@@ -154,7 +160,7 @@ class LatrefDetector:
         if isinstance(X, TubFrames):
             return tub_pcc(X, self)
         self._check_frames(X)
-        return reconstruction_pcc(self.model_, X, batch)
+        return reconstruction_pcc(self.model_, X, batch, self.pixel_weights_)
 
     @torch.no_grad()
     def transform(self, frames_u8, batch=1024):
@@ -171,6 +177,10 @@ class LatrefDetector:
         for k, v in sorted(self.model_.state_dict().items()):
             h.update(k.encode())
             h.update(v.detach().numpy().tobytes())
+        weights = getattr(self, "pixel_weights_", None)
+        if weights is not None:          # the same CAE scores another PCC with its pixels weighed
+            h.update(b"pixel_weights")
+            h.update(np.asarray(weights, np.float32).tobytes())
         return h.hexdigest()[:12]
 
     def config_dict(self):
@@ -182,6 +192,15 @@ class LatrefDetector:
                 "trained_on": self.trained_on_, "source_size": self.source_size_,
                 "history": self.history_}
 
+    def _check_weighing(self):
+        """The PCC's weights are learnt by ``fit`` as ``pcc_pixels`` said then: a config changed after it
+        would be saved saying one PCC while the model scores another."""
+        if (self.decision_config.pcc_pixels == "changing") != (getattr(self, "pixel_weights_", None) is not None):
+            raise LatrefError("decision_config.pcc_pixels is %r but the model was fitted %s pixel weights; "
+                              "pcc_pixels is fixed at fit: refit the model"
+                              % (self.decision_config.pcc_pixels,
+                                 "without" if self.pixel_weights_ is None else "with"))
+
     def save(self, model_dir):
         """Write the model folder so that a kill, a full disk or a second latref at any moment never
         leaves a folder that does not load: every file is staged beside its final name
@@ -192,6 +211,7 @@ class LatrefDetector:
         finishes the renames). config.json records the weights' model id and each baseline's checksum,
         which ``load`` checks. One save at a time: the folder itself is locked (``fsutil.writer_lock``)."""
         self._check_fitted()
+        self._check_weighing()
         model_dir = Path(model_dir)
         try:
             model_dir.mkdir(parents=True, exist_ok=True)
@@ -211,8 +231,8 @@ class LatrefDetector:
                 stage("model.pt", weights.getvalue())
                 cfg = self.config_dict()
                 cfg["files"] = {}
-                for name, baseline in ((STATIC_BASELINE_FILE, self.static_baseline_),
-                                       (SPOTS_BASELINE_FILE, self.spots_baseline_)):
+                for name, baseline in zip(MAP_FILES, (self.static_baseline_, self.spots_baseline_,
+                                                      self.pixel_weights_)):
                     if baseline is not None:
                         data = io.BytesIO()
                         np.save(data, np.asarray(baseline, np.float32))
@@ -274,6 +294,8 @@ class LatrefDetector:
             thr.setdefault("judged_share", 1.0)
             # ... and before the lens signals' summed evidence
             thr.setdefault("lens_z", 0.0)
+            # ... and before the PCC weighed its pixels
+            thr.setdefault("pcc_pixels", "all")
             det = cls(cae=cae, train=TrainConfig(**cfg["train"]), decision_config=DecisionConfig(**thr))
             state_dict = _read_weights(weights)
             det.model_ = CAE(cae)
@@ -292,13 +314,22 @@ class LatrefDetector:
             raise LatrefError("%s does not match its config (threshold %r is not a number)"
                               % (model_dir, det.threshold_))
         det.calibration_ = cfg.get("calibration")
+        files = cfg.get("files")            # None: a model saved before checksums, every map present is its own
+        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae, files, committed is not None)
+        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae, files, committed is not None)
+        det.pixel_weights_ = None
+        if det.decision_config.pcc_pixels == "changing":
+            det.pixel_weights_ = _load_map(model_dir, PIXEL_WEIGHTS_FILE, cae, files, committed is not None,
+                                           shape=(3, cae.height, cae.width))
+            if det.pixel_weights_ is None:
+                raise LatrefError("%s/%s is missing; refit the model" % (model_dir, PIXEL_WEIGHTS_FILE))
+            if (det.pixel_weights_ < 0).any() or abs(float(det.pixel_weights_.sum()) - 1) > 1e-3:
+                raise LatrefError("%s/%s holds no pixel weights (negative, or not summing to 1); refit the model"
+                                  % (model_dir, PIXEL_WEIGHTS_FILE))
         if cfg.get("model_id") and cfg["model_id"] != det.model_id:
             raise LatrefError("%s: model.pt and config.json come from different fits (model %s, config %s: a save "
                               "cut off, or files copied by hand); refit the model" % (model_dir, det.model_id,
                                                                                      cfg["model_id"]))
-        files = cfg.get("files")            # None: a model saved before checksums, every map present is its own
-        det.static_baseline_ = _load_map(model_dir, STATIC_BASELINE_FILE, cae, files, committed is not None)
-        det.spots_baseline_ = _load_map(model_dir, SPOTS_BASELINE_FILE, cae, files, committed is not None)
         det.trained_on_ = cfg.get("trained_on", [])
         det.source_size_ = cfg.get("source_size")
         det.reference_index_ = None
@@ -371,7 +402,7 @@ def _finish_save(model_dir):
     with the folder locked, by ``save``."""
     model_dir = Path(model_dir)
     committed = _committed(model_dir)
-    names = ("model.pt", STATIC_BASELINE_FILE, SPOTS_BASELINE_FILE, "config.json")
+    names = ("model.pt",) + MAP_FILES + ("config.json",)
     try:
         if committed is not None:
             previous = _own_config(model_dir)
@@ -379,7 +410,7 @@ def _finish_save(model_dir):
             for name in ("model.pt",) + tuple(n for n in names if n in files):
                 if _partial(model_dir, name).is_file():
                     os.replace(str(_partial(model_dir, name)), str(model_dir / name))
-            for name in (STATIC_BASELINE_FILE, SPOTS_BASELINE_FILE):
+            for name in MAP_FILES:
                 if name not in files and (model_dir / name).exists() and previous is not None and (
                         previous.get("files") is None or name in previous["files"]):
                     (model_dir / name).unlink()   # the last fit's map this fit has not: no stale map (a file of
@@ -395,10 +426,10 @@ def _finish_save(model_dir):
         raise LatrefError("cannot write the model folder %s: %s" % (model_dir, exc.strerror or exc))
 
 
-def _load_map(model_dir, name, cae, files=None, committed=False):
-    """A static-structure baseline saved beside the model, or None; LatrefError if unreadable, mis-sized
-    or not the one its config.json recorded (``files``: {name: sha1}; a map it does not list is not
-    this model's)."""
+def _load_map(model_dir, name, cae, files=None, committed=False, shape=None):
+    """A map saved beside the model (a static-structure baseline; ``shape``, default H x W), or None;
+    LatrefError if unreadable, mis-sized or not the one its config.json recorded (``files``: {name:
+    sha1}; a map it does not list is not this model's)."""
     path = _saved_file(model_dir, name, committed)
     if files is not None and name not in files:
         return None
@@ -417,7 +448,10 @@ def _load_map(model_dir, name, cae, files=None, committed=False):
         baseline = np.load(io.BytesIO(data)).astype(np.float32)
     except (OSError, ValueError) as exc:
         raise LatrefError("%s/%s is unreadable (%s); refit the model" % (model_dir, name, exc))
-    if baseline.shape != (cae.height, cae.width):
-        raise LatrefError("%s/%s is %s, the model input %dx%d; refit the model"
-                          % (model_dir, name, baseline.shape, cae.height, cae.width))
+    shape = tuple(shape or (cae.height, cae.width))
+    if baseline.shape != shape:
+        raise LatrefError("%s/%s is %s, the model input's %s; refit the model"
+                          % (model_dir, name, baseline.shape, shape))
+    if not np.isfinite(baseline).all():
+        raise LatrefError("%s/%s holds values that are not finite; refit the model" % (model_dir, name))
     return baseline

@@ -1,11 +1,12 @@
 """Export what was trained, with its calibration: CAE + PCC -> one ONNX file for the car.
 
 The exported graph is the scoring forward used offline (``CAE`` then
-``batch_pcc``), so the car computes the same PCC the tub scores were made
-with. Its frame contract, offline threshold, filter window, calibration and
-model id travel as the model card in the ONNX ``metadata_props``
-(``donkey_latref.model_card``: every key, its writer and its reader); the car's
-runner reads it and refuses a model that does not fit the camera.
+``batch_pcc``, its pixels weighed as the model's ``pcc_pixels`` says), so the
+car computes the same PCC the tub scores were made with. Its frame contract,
+offline threshold, filter window, calibration and model id travel as the model
+card in the ONNX ``metadata_props`` (``donkey_latref.model_card``: every key,
+its writer and its reader); the car's runner reads it and refuses a model that
+does not fit the camera.
 
 The file targets the oldest runtime a car has: onnxruntime 1.10 on a Jetson
 Nano (JetPack 4.6, Python 3.6) reads ONNX opset <= 15 and IR <= 8; we write
@@ -48,15 +49,22 @@ INPUT_NAME = "image"
 
 
 class ScoringGraph(nn.Module):
-    """x (N,3,H,W) in [0,1] -> (reconstruction, pcc): what the car runs."""
+    """x (N,3,H,W) in [0,1] -> (reconstruction, pcc): what the car runs. ``weights``: each pixel's
+    weight in the PCC (``LatrefDetector.pixel_weights_``), a constant of the graph; None: every pixel
+    the same (the paper's). The torch stand-ins for the car (parity, latency) run this too."""
 
-    def __init__(self, cae):
+    def __init__(self, cae, weights=None):
         super().__init__()
         self.cae = cae
+        self.register_buffer("weights", None if weights is None else torch.as_tensor(np.asarray(weights, np.float32)))
+
+    @classmethod
+    def of(cls, detector):
+        return cls(detector.model_, detector.pixel_weights_)
 
     def forward(self, x):
         rec, _ = self.cae(x)
-        return rec, batch_pcc(x, rec)
+        return rec, batch_pcc(x, rec, self.weights)
 
 
 def export_module(module, contract: FrameContract, out, output_names, card, int8=False):
@@ -224,7 +232,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
                     raise LatrefError("the model's calibration reads the spots off a static window of their own but "
                                       "the model folder has no %s; refit it" % SPOTS_BASELINE_FILE)
                 card["spots_baseline"] = encode_map(spots_baseline)
-    graph = ScoringGraph(detector.model_).eval()
+    graph = ScoringGraph.of(detector).eval()
     return export_module(graph, contract, out, ["reconstruction", "pcc"], card, int8=int8)
 
 

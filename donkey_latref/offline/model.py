@@ -72,15 +72,25 @@ class CAE(nn.Module):
         return self.decode(h), h
 
 
-def batch_pcc(x, x_rec, eps=1e-8):
+def batch_pcc(x, x_rec, weights=None, eps=1e-8):
     """Per-sample Pearson correlation (paper eq. 8) in torch; same maths as onboard.pcc.
 
+    ``weights`` (C x H x W, summing to 1), when given, weigh each pixel: the weighted correlation.
+    The default weighs a pixel by how much it changes over the training frames
+    (``training.pixel_weights``), so pixels that never change (a hood, a fisheye lens's black corners)
+    weigh nothing (docs/method.md); None weighs every pixel the same (the paper's).
     num / sqrt(|a|^2 |b|^2 + eps^2): a constant frame (no variance) gets 0, and
     the exported graph has no branch (five ONNX nodes fewer than a where() on
     the denominator, ~20 us per frame on the car; docs/research/)."""
     a = torch.flatten(x, 1)
     b = torch.flatten(x_rec, 1)
-    a = a - a.mean(dim=1, keepdim=True)
-    b = b - b.mean(dim=1, keepdim=True)
+    if weights is None:
+        a = a - a.mean(dim=1, keepdim=True)
+        b = b - b.mean(dim=1, keepdim=True)
+    else:
+        w = torch.flatten(weights).reshape(1, -1)
+        root = torch.sqrt(w)               # sum(w a b) = sum((root a)(root b)): one product each
+        a = (a - (a * w).sum(dim=1, keepdim=True)) * root
+        b = (b - (b * w).sum(dim=1, keepdim=True)) * root
     num = (a * b).sum(dim=1)
     return num / torch.sqrt((a * a).sum(dim=1) * (b * b).sum(dim=1) + eps * eps)

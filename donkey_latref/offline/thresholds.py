@@ -59,6 +59,9 @@ class DecisionConfig:
     spots_window: int = SPOTS_WINDOW  # fused: frames in the static map the spots are read off (its own baseline)
     hold_edges: tuple = ("static",)   # fused, offline: these signals' median holds its nearest full window at a
                                       # segment's edges (docs/method.md: a cut window weighs a bump there double)
+    pcc_pixels: str = defaults.PCC_PIXELS     # "changing": the PCC weighs each pixel by how much it changes
+    #                                           over the training frames (still ones weigh nothing); "all": paper;
+    #                                           learnt by fit with the weights, fixed from then on
     pcc_z: float = defaults.PCC_Z             # fused: the z the PCC must cross (0 = z): rare clean scenes reconstruct badly
     short_window: int = defaults.SHORT_WINDOW     # fused: a second, 1-second median so 2-5 s crashes survive (0 = off)
     short_z: float = 4.5       # fused: the stricter z the short window must cross (5.0 before: docs/research/)
@@ -88,6 +91,9 @@ class DecisionConfig:
                 raise ValueError("%s must be a finite number %s 0, got %r" % (name, ">" if name == "z" else ">=", value))
         if self.signal not in ("pcc", "fused"):
             raise ValueError("signal must be 'pcc' or 'fused', got %r" % self.signal)
+        if self.pcc_pixels not in defaults.PCC_PIXEL_CHOICES:
+            raise ValueError("pcc_pixels must be one of %s, got %r" % (", ".join(defaults.PCC_PIXEL_CHOICES),
+                                                                       self.pcc_pixels))
         self.signals = tuple(self.signals)
         unknown = [n for n in self.signals if n not in DIRECTIONS]
         if unknown or "pcc" not in self.signals or len(self.signals) < 2:

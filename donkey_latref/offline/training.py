@@ -103,13 +103,36 @@ def nearest_reference(h, ref_latents):
 
 
 @torch.no_grad()
-def reconstruction_pcc(model, frames_u8, batch=1024):
-    """PCC of each uint8 frame and ``model``'s reconstruction of it (any CAE-shaped model)."""
+def reconstruction_pcc(model, frames_u8, batch=1024, weights=None):
+    """PCC of each uint8 frame and ``model``'s reconstruction of it (any CAE-shaped model); ``weights``
+    (C x H x W, summing to 1): each pixel's weight (``model.batch_pcc``), None for all the same."""
     scores = []
+    weights = None if weights is None else torch.as_tensor(np.asarray(weights, np.float32))
     for s in range(0, len(frames_u8), batch):
         x = to_batch(frames_u8, slice(s, s + batch))
-        scores.append(batch_pcc(x, model(x)[0]))
+        scores.append(batch_pcc(x, model(x)[0], weights))
     return torch.cat(scores).numpy().astype(np.float32) if scores else np.zeros(0, np.float32)
+
+
+def pixel_weights(frames_u8, chunk_bytes=1 << 26):
+    """Each pixel's (and channel's) weight in the PCC: its standard deviation over uint8 N x H x W x 3
+    frames, as C x H x W float32 summing to 1. A pixel that never changes (a fisheye's black corners,
+    the car's hood) weighs nothing: the CAE reconstructs it perfectly, and left in it would pull every
+    frame's PCC up and squeeze its spread. Frames where nothing changes at all weigh all pixels the
+    same. Summed in integer chunks of about ``chunk_bytes``, so a memory-mapped tub is never copied."""
+    n = len(frames_u8)
+    total = np.zeros(frames_u8.shape[1:], np.int64)
+    squares = np.zeros(frames_u8.shape[1:], np.int64)
+    step = max(1, chunk_bytes // max(int(np.prod(frames_u8.shape[1:])) * 8, 1))
+    for s in range(0, n, step):
+        part = np.asarray(frames_u8[s:s + step]).astype(np.int64)
+        total += part.sum(axis=0)
+        squares += (part * part).sum(axis=0)
+    mean = total / max(n, 1)
+    std = np.sqrt(np.maximum(squares / max(n, 1) - mean * mean, 0.0)).transpose(2, 0, 1)
+    if not std.sum() > 0:
+        std = np.ones_like(std)
+    return (std / std.sum()).astype(np.float32)
 
 
 @torch.no_grad()

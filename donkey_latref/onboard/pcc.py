@@ -8,8 +8,9 @@ import numpy as np
 EPS = 1e-8
 
 
-def pcc(x, x_rec):
-    """Per-sample PCC between two batches of equal shape (N, ...).
+def pcc(x, x_rec, weights=None):
+    """Per-sample PCC between two batches of equal shape (N, ...); ``weights`` (the shape of one
+    sample, summing to 1), when given, weigh each pixel (``offline.model.batch_pcc``).
 
     A constant image (zero variance) has no defined correlation: it gets 0,
     which the detector treats as "badly reconstructed" (a frozen grey frame
@@ -17,8 +18,13 @@ def pcc(x, x_rec):
     """
     a = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
     b = np.asarray(x_rec, dtype=np.float64).reshape(len(x_rec), -1)
-    a = a - a.mean(axis=1, keepdims=True)
-    b = b - b.mean(axis=1, keepdims=True)
+    if weights is None:
+        a = a - a.mean(axis=1, keepdims=True)
+        b = b - b.mean(axis=1, keepdims=True)
+    else:
+        w = np.asarray(weights, dtype=np.float64).reshape(1, -1)
+        a = (a - (a * w).sum(axis=1, keepdims=True)) * np.sqrt(w)
+        b = (b - (b * w).sum(axis=1, keepdims=True)) * np.sqrt(w)
     num = (a * b).sum(axis=1)
     out = num / np.sqrt((a * a).sum(axis=1) * (b * b).sum(axis=1) + EPS * EPS)
     return out.astype(np.float32)

@@ -94,8 +94,8 @@ def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path):
 def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_still_are(tmp_path):
     """Structure the camera always sees (its car's hood, a fisheye lens's black corners) stays while the
     scene moves, like dirt on the lens, but in every frame: the static-structure signals judge against
-    the tub's own per-pixel baseline, so it is no event, and drops over it are still found. The PCC is
-    left out (its spread narrows under a dark border: a documented limit, docs/method.md)."""
+    the tub's own per-pixel baseline, and the PCC gives pixels that never change no weight; so it is no
+    event, and drops over it are still found."""
     from donkey_latref.evaluation.corruptions import Raindrops
     overlays = load_script("docs/research/scripts/camera_overlays.py")
     a, b = 400, 530
@@ -106,6 +106,6 @@ def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_sti
         return overlays.fisheye(k, drops.apply(f, k - a) if a <= k < b else f)
     tub = tmp_path / "hood"
     copy_subset(OFFICE, tub, 6000, 1000, transform=camera)
-    r, p, far = clean_and_count(tub, a, b, "--steps", "150", "--pcc-z", "1000")
+    r, p, far = clean_and_count(tub, a, b, "--steps", "150")
     print("under a hood and fisheye corners: drops recall %.3f precision %.3f, %d far flags" % (r, p, far))
     assert r >= 0.9 and p >= 0.75 and far == 0

@@ -12,7 +12,7 @@ from donkey_latref.offline.tub_frames import TubFrames
 from donkey_latref.offline.training import TrainConfig
 
 LEARNED = {"model_", "history_", "reference_index_", "trained_on_", "source_size_", "model_dir_",
-           "static_baseline_", "spots_baseline_", "threshold_", "calibration_"}
+           "static_baseline_", "spots_baseline_", "pixel_weights_", "threshold_", "calibration_"}
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +50,7 @@ def test_fit_learns_its_whole_state_and_a_saved_model_predicts_the_same(sim_tubs
     assert {k for k in vars(det) if k.endswith("_")} == LEARNED
     assert det.trained_on_ == [str(train.resolve())] and det.source_size_ == "160x120"
     assert det.static_baseline_.shape == (64, 64) and np.isfinite(det.threshold_)
+    assert det.pixel_weights_.shape == (3, 64, 64) and abs(float(det.pixel_weights_.sum()) - 1) < 1e-5
     assert det.calibration_["driving"]["profile"]["sign"] == 1.0       # the driving profile, learned by fit
     assert {"pcc", "sharpness", "static", "spots", "short", "lens"} <= set(det.calibration_)
     lens = det.calibration_["lens"]                  # the summed lens evidence the car judges

@@ -327,6 +327,27 @@ def test_each_signal_z_is_a_command_line_option():
         _decision_config(args)
 
 
+def test_the_pcc_weighs_changing_pixels_by_default_a_fit_option_and_the_papers_mode_keeps_eq_8():
+    """--pcc-pixels is learnt with the model (its weights are saved with it): `latref score` has no such
+    option, so a model always scores as it was fitted."""
+    import argparse
+    from donkey_latref.cli.core import _add_decision_args, _add_detector_args, _decision_config
+    parser = argparse.ArgumentParser()
+    _add_detector_args(parser)
+    _add_decision_args(parser)
+    pick = lambda *argv: _decision_config(parser.parse_args(list(argv))).pcc_pixels   # noqa: E731
+    assert pick() == "changing" and pick("--pcc-pixels", "all") == "all"
+    assert pick("--paper") == "all" and pick("--paper", "--pcc-pixels", "changing") == "changing"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--pcc-pixels", "some"])
+    with pytest.raises(ValueError, match="pcc_pixels"):
+        DecisionConfig(pcc_pixels="some")
+    scoring = argparse.ArgumentParser()
+    _add_decision_args(scoring)
+    with pytest.raises(SystemExit):
+        scoring.parse_args(["--pcc-pixels", "all"])
+
+
 def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibration(caplog):
     """Spots need a full 20-frame static window: tubs cut into shorter segments give none, and a NaN
     calibration would make the car refuse the model."""

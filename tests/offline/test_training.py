@@ -1,4 +1,7 @@
 """The CAE and its latent-reference training: exact maths, reproducibility, persistence."""
+import dataclasses
+import hashlib
+import io
 import json
 
 import numpy as np
@@ -9,7 +12,8 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.model import CAE, CAEConfig, batch_pcc
 from donkey_latref.offline.thresholds import DecisionConfig
-from donkey_latref.offline.training import TrainConfig, epsilon, nearest_reference
+from donkey_latref.offline.training import TrainConfig, epsilon, nearest_reference, pixel_weights
+from donkey_latref.onboard.pcc import pcc as onboard_pcc
 
 #: these frames have no order worth filtering: the CAE and its folder are what is tested here
 PCC_ONLY = DecisionConfig(signal="pcc", window=10)
@@ -65,12 +69,52 @@ def test_lambda_zero_is_the_plain_autoencoder():
     assert det.history_[0]["refer"] == 0.0
 
 
-def test_score_samples_is_batch_pcc_of_the_reconstruction():
+def test_score_samples_is_the_pcc_of_the_reconstruction_with_each_pixel_weighed_by_its_change():
+    """The default weighs each pixel by its standard deviation over the training frames; "all" is the
+    paper's eq. 8."""
     frames = _frames(20)
     det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
     x = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255
-    want = batch_pcc(x, torch.from_numpy(det.reconstruct(frames)))
-    assert np.allclose(det.score_samples(frames), want.numpy(), atol=1e-6)
+    std = (x * 255).std(0, unbiased=False)
+    assert np.allclose(det.pixel_weights_, (std / std.sum()).numpy(), atol=1e-9)
+    rec = torch.from_numpy(det.reconstruct(frames))
+    w = std / std.sum()
+    xm = x.flatten(1) - (x.flatten(1) * w.flatten()).sum(1, keepdim=True)
+    rm = rec.flatten(1) - (rec.flatten(1) * w.flatten()).sum(1, keepdim=True)
+    want = (w.flatten() * xm * rm).sum(1) / torch.sqrt((w.flatten() * xm ** 2).sum(1) * (w.flatten() * rm ** 2).sum(1))
+    assert np.allclose(det.score_samples(frames), want.numpy(), atol=1e-5)
+    paper = LatrefDetector(train=det.train, decision_config=dataclasses.replace(PCC_ONLY, pcc_pixels="all"))
+    paper.fit(frames, progress=False)
+    assert paper.pixel_weights_ is None
+    rec = torch.from_numpy(paper.reconstruct(frames))
+    assert np.allclose(paper.score_samples(frames), batch_pcc(x, rec).numpy(), atol=1e-6)
+
+
+def test_pixels_that_never_change_weigh_nothing_and_a_blank_camera_still_scores_about_zero():
+    """A fisheye's black corners are reconstructed perfectly: weighed in, they pull the PCC of every
+    frame towards 1 (and squeeze its spread); weighed by their change, which is none, they count for
+    nothing. A dark or grey frame of sensor noise has nothing the reconstruction can follow: about 0."""
+    rng = np.random.RandomState(0)
+    x = rng.rand(50, 3, 16, 16)
+    rec = x + 0.3 * rng.randn(*x.shape)
+    corners = np.zeros((1, 1, 16, 16), bool)
+    corners[..., :6, :] = True
+    xb, recb = np.where(corners, 0.0, x), np.where(corners, 0.0, rec)
+    assert np.median(onboard_pcc(xb, recb)) > np.median(onboard_pcc(x, rec)) + 0.05   # "reconstructed" perfectly
+    frames = (xb.transpose(0, 2, 3, 1) * 255).round().astype(np.uint8)
+    w = pixel_weights(frames)
+    assert w.shape == (3, 16, 16) and abs(w.sum() - 1) < 1e-6 and (w[:, :6] == 0).all()
+    inner = onboard_pcc(x[..., 6:, :], rec[..., 6:, :], w[:, 6:] / w[:, 6:].sum())
+    assert np.abs(onboard_pcc(xb, recb, w) - inner).max() < 1e-6          # the corners add nothing
+    t = torch.from_numpy(xb).float()
+    assert np.allclose(batch_pcc(t, torch.from_numpy(recb).float(), torch.from_numpy(w)).numpy(),
+                       onboard_pcc(xb, recb, w), atol=1e-5)
+    # a blank camera: dark and grey noise against a smooth "reconstruction" of it
+    for level in (8 / 255, 0.5):
+        blank = level + rng.randn(20, 3, 16, 16) * 3 / 255
+        smooth = np.full_like(blank, level) + np.linspace(0, 0.02, 16)
+        assert np.abs(onboard_pcc(blank, smooth, w)).max() < 0.3
+    assert np.allclose(pixel_weights(np.zeros((5, 4, 4, 3), np.uint8)), 1 / 48)   # nothing changes: all equal
 
 
 def test_save_load_roundtrip_and_refusals(tmp_path):
@@ -82,6 +126,7 @@ def test_save_load_roundtrip_and_refusals(tmp_path):
     assert np.array_equal(back.score_samples(frames), det.score_samples(frames))
     cfg = json.loads((d / "config.json").read_text())
     assert cfg["train"]["lam"] == 1.0 and cfg["cae"]["latent_dim"] == 256 and cfg["contract"]["width"] == 64
+    assert np.array_equal(back.pixel_weights_, det.pixel_weights_) and "pixel_weights.npy" in cfg["files"]
 
     with pytest.raises(LatrefError, match="input size mismatch"):
         back.score_samples(_frames(4, size=32))
@@ -96,6 +141,47 @@ def test_save_load_roundtrip_and_refusals(tmp_path):
     with pytest.raises(LatrefError, match="not a latref model"):
         LatrefDetector.load(tmp_path)
 
+
+def test_a_model_saved_before_pixel_weights_keeps_the_papers_pcc_and_lost_weights_are_refused(tmp_path):
+    frames = _frames(20)
+    det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
+    d = det.save(tmp_path / "m")
+    cfg = json.loads((d / "config.json").read_text())
+    old = dict(cfg, decision_config={k: v for k, v in cfg["decision_config"].items() if k != "pcc_pixels"})
+    old["files"] = {k: v for k, v in cfg["files"].items() if k != "pixel_weights.npy"}
+    det.pixel_weights_ = None
+    old["model_id"] = det.model_id                   # an old model's id: its CAE's weights alone
+    (d / "config.json").write_text(json.dumps(old))
+    back = LatrefDetector.load(d)
+    assert back.decision_config.pcc_pixels == "all" and back.pixel_weights_ is None
+    x = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255
+    assert np.allclose(back.score_samples(frames), batch_pcc(x, torch.from_numpy(back.reconstruct(frames))).numpy(),
+                       atol=1e-6)
+    (d / "config.json").write_text(json.dumps(cfg))
+    (d / "pixel_weights.npy").unlink()
+    with pytest.raises(LatrefError, match="pixel_weights.npy is missing; refit"):
+        LatrefDetector.load(d)
+
+
+def test_the_weighing_is_fixed_at_fit_part_of_the_model_id_and_damaged_weights_are_refused(tmp_path):
+    frames = _frames(20)
+    det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
+    plain = LatrefDetector(train=det.train, decision_config=dataclasses.replace(PCC_ONLY, pcc_pixels="all"))
+    plain.fit(frames, progress=False)
+    assert plain.model_id != det.model_id            # the same CAE, another PCC: another model
+    det.decision_config = dataclasses.replace(det.decision_config, pcc_pixels="all")
+    with pytest.raises(LatrefError, match="pcc_pixels is fixed at fit"):
+        det.save(tmp_path / "changed")
+    det.decision_config = dataclasses.replace(det.decision_config, pcc_pixels="changing")
+    d = det.save(tmp_path / "m")
+    cfg = json.loads((d / "config.json").read_text())
+    bad = io.BytesIO()
+    np.save(bad, -det.pixel_weights_)
+    (d / "pixel_weights.npy").write_bytes(bad.getvalue())
+    cfg["files"]["pixel_weights.npy"] = hashlib.sha1(bad.getvalue()).hexdigest()
+    (d / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(LatrefError, match="holds no pixel weights"):
+        LatrefDetector.load(d)
 
 
 def test_a_damaged_or_mixed_model_folder_is_refused_with_one_line(tmp_path):

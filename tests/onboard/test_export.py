@@ -28,9 +28,11 @@ def test_onnx_matches_torch_on_real_frames(model_dir, detector_onnx, real_frames
     assert rec.shape == t_rec.shape == (64, 3, 64, 64)
     assert np.abs(rec - t_rec).max() < 1e-4
     assert np.abs(pcc - t_pcc).max() < 1e-5
-    # the onboard numpy reference agrees too
+    # the onboard numpy reference agrees too, its pixels weighed as the graph weighs them
     from donkey_latref.onboard.pcc import pcc as np_pcc
-    assert np.abs(np_pcc(batch, rec) - pcc).max() < 1e-5
+    assert det.decision_config.pcc_pixels == "changing" and det.pixel_weights_.shape == (3, 64, 64)
+    assert np.abs(np_pcc(batch, rec, det.pixel_weights_) - pcc).max() < 1e-5
+    assert np.abs(np_pcc(batch, rec) - pcc).max() > 1e-4        # the graph does not compute the plain PCC
 
 
 def test_opset_ir_and_metadata(model_dir, detector_onnx):
@@ -68,13 +70,38 @@ def test_batch_axis_is_dynamic(detector_onnx):
         assert rec.shape == (n, 3, 64, 64) and pcc.shape == (n,)
 
 
-def test_a_constant_frame_scores_zero_in_the_graph_as_in_torch(detector_onnx):
-    """A frozen black or grey camera has no correlation to give: 0 (never NaN, never "perfect")."""
+def test_a_constant_frame_scores_zero_in_the_graph_as_in_torch(model_dir, detector_onnx):
+    """A frozen black or grey camera has no correlation to give: 0 (never NaN, never "perfect"),
+    its pixels weighed (the default) as the paper's."""
+    from donkey_latref.offline.estimator import LatrefDetector
     from donkey_latref.offline.model import batch_pcc
+    from donkey_latref.onboard.pcc import pcc as np_pcc
+    w = LatrefDetector.load(model_dir).pixel_weights_
     frames = np.stack([np.zeros((3, 64, 64), np.float32), np.full((3, 64, 64), 0.5, np.float32)])
     rec, pcc = _session(detector_onnx).run(None, {"image": frames})
-    assert pcc.tolist() == [0.0, 0.0]
-    assert batch_pcc(torch.from_numpy(frames), torch.from_numpy(rec)).tolist() == [0.0, 0.0]
+    assert np.abs(pcc).max() < 1e-6 and np.isfinite(pcc).all()        # 0 up to the weighted mean's rounding
+    assert np.abs(np_pcc(frames, rec, w)).max() < 1e-6
+    t, trec = torch.from_numpy(frames), torch.from_numpy(rec)
+    assert batch_pcc(t, trec).tolist() == [0.0, 0.0]
+    assert batch_pcc(t, trec, torch.from_numpy(w)).abs().max() < 1e-6
+
+
+def test_a_blank_camera_scores_about_zero_and_a_model_without_pixel_weights_exports_the_papers_pcc(
+        model_dir, tmp_path):
+    """Sensor noise on black or grey has nothing the reconstruction follows (the centred PCC, tried
+    before, scored it as normal as a clean frame); a paper model's graph is eq. 8 itself."""
+    from donkey_latref.offline.estimator import LatrefDetector
+    from donkey_latref.offline.export import export_detector
+    from donkey_latref.offline.model import batch_pcc
+    det = LatrefDetector.load(model_dir)
+    rng = np.random.RandomState(0)
+    blank = np.concatenate([np.clip(level + rng.randn(10, 3, 64, 64) * 3 / 255, 0, 1)
+                            for level in (8 / 255, 0.5)]).astype(np.float32)
+    _, pcc = _session(export_detector(det, tmp_path / "weighted.onnx")).run(None, {"image": blank})
+    assert np.abs(pcc).max() < 0.2
+    det.pixel_weights_ = None                         # what a --paper fit or a model from before has
+    rec, pcc = _session(export_detector(det, tmp_path / "plain.onnx")).run(None, {"image": blank})
+    assert np.abs(pcc - batch_pcc(torch.from_numpy(blank), torch.from_numpy(rec)).numpy()).max() < 1e-5
 
 
 def test_cli_export(model_dir, tmp_path, capsys):

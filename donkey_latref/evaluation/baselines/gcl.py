@@ -114,7 +114,8 @@ class GCLDetector:
     def __init__(self, cae: CAEConfig = None, config: GCLConfig = None, decision_config: DecisionConfig = None):
         self.cae = cae or CAEConfig()
         self.config = config or GCLConfig()
-        self.decision_config = decision_config or DecisionConfig(rule="margin", margin=0.05, signal="pcc")
+        self.decision_config = decision_config or DecisionConfig(rule="margin", margin=0.05, signal="pcc",
+                                                                 pcc_pixels="all")
 
     @property
     def contract(self):
