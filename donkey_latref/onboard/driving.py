@@ -30,6 +30,8 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   straight from a view that was not still while the throttle never let up, is a frozen camera
   whose sensor noise hides the repeat (or a crash): ``stuck`` from the frame it repeats
   (``stopped_dead``), reaching for an impact as any stuck run does (a crash's dead stop follows one).
+  Nor does a car that sets off from rest reverse: offline, a still view driven forward for under a
+  second that the car is backed out of within half a second is stuck too (``pushes``).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -264,6 +266,21 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     return out
 
 
+def pushes(still_fwd, reversing, segments, reach, min_len):
+    """The runs of ``still_fwd`` (driven forward, the view still) of at least ``min_len`` frames that the
+    car is backed out of: a ``reversing`` run (its command's flickers through zero closed) starts within
+    ``reach`` frames after the run ends. A car setting off from rest moves within a second; one whose
+    driver reverses instead was blocked. Offline only: the reverse comes after."""
+    out = np.zeros(len(still_fwd), dtype=bool)
+    rev = np.asarray(reversing, dtype=bool)
+    for seg in segments:
+        part, r = np.asarray(still_fwd[seg], dtype=bool), rev[seg]
+        for a, b in runs(part):
+            if b - a >= min_len and r[b:b + reach].any():
+                out[seg.start + a:seg.start + b] = True
+    return out
+
+
 def stopped_dead(jitter, progress, forward, segments, calm, still, frames):
     """Where the view stops dead while the car is driven on: runs of at least ``frames`` frames whose
     ``jitter`` (change from the previous frame) is below ``calm`` while ``forward``, entered from a
@@ -386,11 +403,14 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
         else:
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
-    stuck = _long_runs(close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments), p["stuck_frames"],
-                       segments)
+    pushing = close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments)
     masks = {"frozen": frozen,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
+    stuck = _long_runs(pushing, p["stuck_frames"], segments)
+    # a push shorter than a set-off's second that the car is backed out of (offline: the reverse follows)
+    backing = _long_runs(close_gaps(rev, p["reverse_frames"], segments), p["reverse_frames"], segments)
+    stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, PROGRESS_LAG)
     # the frames before a stuck run's first still progress stood too, unless another rule names them
     others = frozen | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others

@@ -48,6 +48,25 @@ def test_default_flags_the_frozen_camera_on_cups_and_names_it(cups_frozen):
     assert summary["driving"]["throttle_profile"]["sign"] == -1.0     # cups drives on negative throttle
 
 
+@needs_shared
+def test_a_push_into_the_cups_backed_out_of_is_flagged_on_cups(tmp_path):
+    """Cups' first crash: the car pushes into the cup line for under a second with the view still
+    (labelled 37-54), then backs out (55-86). The push is stuck, though shorter than a set-off's second."""
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.events import read_events
+    from shared_tubs import ROOT
+    tub = tmp_path / "tub"
+    copy_subset(CUPS, tub, 0, 400)                   # live records 33-... as _index 0-399
+    push = next(e for e in read_events(ROOT / "tests" / "data" / "events" / "cl3m3nt_cups_home.csv") if e.first == 37)
+    first, last = push.first - 33, push.last - 33
+    rc, _, err = latref("clean", tub, "--quiet", "--epochs", "1")
+    assert rc == 0, err
+    flags = scores(tub)
+    assert all(flags[k] == 1 for k in range(first, last + 1)), [flags[k] for k in range(first, last + 1)]
+    summary = json.loads((tub / "latref" / "summary.json").read_text())
+    assert summary["flagged_by"]["spans"][0] == "stuck"
+
+
 @pytest.fixture(scope="module")
 def vinyl_700(tmp_path_factory):
     """700 tlz records as a fresh tub and a model fitted on them: (tub, model folder)."""

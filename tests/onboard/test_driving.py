@@ -256,6 +256,28 @@ def test_a_stuck_run_reaches_the_impact_that_began_it_and_the_jump_that_ended_it
     assert not masks["stuck"][b:].any() and masks["reversing"][b:b + 6].all()
 
 
+def test_a_push_shorter_than_a_second_that_the_car_backs_out_of_is_stuck():
+    """A car pushed into a heap for 0.6 s and then backed out was blocked, not setting off: the push is
+    stuck (back-dated as any stuck run), a reverse that flickers through zero still counts from its
+    first frame; a set-off from rest as long, or a stillness reversed only after a second, is not."""
+    progress, repeat, thr = drive()
+    progress[200:212] = repeat[200:212] = 0.6        # pushing into the cups: too short for the 1-s rule
+    thr[214:218] = -0.4                              # backing out: the joystick passes zero once
+    thr[218] = 0.0
+    thr[219:240] = -0.4
+    progress[300:312] = repeat[300:312] = 0.6        # a set-off from rest as long: it drives on
+    progress[400:412] = repeat[400:412] = 0.6        # still, then driven on, reversed 1 s later
+    thr[432:460] = -0.4
+    masks, _, _, _ = masks_of(progress, repeat, thr)
+    lag = driving.PROGRESS_LAG
+    assert runs(masks["stuck"]) == [(200 - lag, 212)]
+    assert runs(masks["reversing"]) == [(219, 240), (432, 460)]
+    out = driving.pushes(np.arange(30) < 8, np.arange(30) >= 14, [slice(0, 30)], 10, 5)
+    assert runs(out) == [(0, 8)]
+    assert not driving.pushes(np.arange(30) < 4, np.arange(30) >= 6, [slice(0, 30)], 10, 5).any()   # too short
+    assert not driving.pushes(np.arange(30) < 8, np.arange(30) >= 14, [slice(0, 10), slice(10, 30)], 10, 5).any()
+
+
 def test_a_reach_never_joins_two_stuck_runs_nor_crosses_another_rule():
     """A jump inside the next stuck run is not this run's getaway, nor a jump inside the previous
     run its impact; a reversing frame between a run and its impact keeps the run where it was."""
