@@ -284,6 +284,28 @@ def fused_decision(curves, cfg: DecisionConfig, z_for=None):
     return np.fmin.reduce(list(fused_terms(curves, cfg, z_for).values()))
 
 
+def bridge_unjudged(flags, decided_by, judged, segments, max_gap, names=LENS_SIGNALS + (LENS,)):
+    """``flags`` with each gap between two runs that a lens signal decided (``names``, or its 1-s scale,
+    "sharpness@20") filled where every frame of the gap went unjudged (``judged`` False: the view
+    slowed) and the gap is at most ``max_gap`` frames, per segment. A drop or a film does not leave
+    the lens while the car slows through a corner; the static signals are only blind there. Returns
+    the flags and ``decided_by`` with each filled frame named as the frame before the gap."""
+    out = np.asarray(flags, dtype=bool).copy()
+    named = np.asarray(decided_by, dtype=object).copy()
+    base = np.array([str(d).split("@")[0] for d in decided_by], dtype=object)
+    lensy = np.isin(base, list(names))
+    unjudged = ~np.asarray(judged, dtype=bool)
+    for seg in segments:
+        part = out[seg]
+        spans = runs(part.copy())
+        for (a0, b0), (a1, b1) in zip(spans, spans[1:]):
+            if (a1 - b0 <= max_gap and unjudged[seg][b0:a1].all()
+                    and lensy[seg][a0:b0].any() and lensy[seg][a1:b1].any()):
+                part[b0:a1] = True
+                named[seg.start + b0:seg.start + a1] = named[seg.start + b0 - 1]
+    return out, named
+
+
 def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrink=()):
     """Move each flagged run's edges to its stretch's edges: where ``near`` crosses half the run's level.
 
@@ -481,6 +503,8 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             if judged is not None:
                 _unjudged_static(near, judged)       # a run never grows into frames where the view stood
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)
+        if cfg.signal == "fused" and judged is not None:
+            flags, decided_by = bridge_unjudged(flags, decided_by, judged, segments, cfg.window)
     if rules is not None:
         named = driving.name_frames(rules["masks"], len(flags))
         ruled = named != ""

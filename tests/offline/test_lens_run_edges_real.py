@@ -2,27 +2,34 @@
 import numpy as np
 import pytest
 
-from shared_tubs import YUKI
+from shared_tubs import VINYL, YUKI
 
 needs_yuki = pytest.mark.skipif(not YUKI.is_dir(), reason="../shared/tubs/yuki_carpet_dark is absent")
+needs_vinyl = pytest.mark.skipif(not VINYL.is_dir(), reason="../shared/tubs/tlz_vinyl_blacktape is absent")
 
 
 def _yuki_with_film(start=2320, n=1320, a=521, b=641):
     """n live frames of the dark carpet tub from ``start`` at model size, plastic film over [a, b) (the
     injected profile's yuki-plastic-d1 stretch and look), and the rules' inputs."""
+    from donkey_latref.evaluation.corruptions import PlasticFilm
+    return _with_lens(YUKI, PlasticFilm(strength=0.393422, seed=6447000), start, n, a, b)
+
+
+def _with_lens(tub, effect, start, n, a, b):
+    """n live frames of ``tub`` from ``start`` at model size, ``effect`` on the lens over [a, b), and the
+    rules' inputs."""
     import cv2
     from donkey_latref.contract import FrameContract
-    from donkey_latref.evaluation.corruptions import PlasticFilm
     from donkey_latref.offline.features import motion_signals
     from donkey_latref.offline.tub_frames import driven_throttles
     from donkey_latref.offline.tubs import open_tub
-    index = open_tub(YUKI)
+    index = open_tub(tub)
     live = np.flatnonzero(index.live)[start:start + n]
-    film, contract = PlasticFilm(strength=0.393422, seed=6447000), FrameContract()
+    contract = FrameContract()
     frames = []
     for k, i in enumerate(live):
         f = cv2.cvtColor(cv2.imread(index.images[i]), cv2.COLOR_BGR2RGB)
-        frames.append(contract.resize(film.apply(f, k - a) if a <= k < b else f))
+        frames.append(contract.resize(effect.apply(f, k - a) if a <= k < b else f))
     frames = np.stack(frames)
     positions, segment = np.arange(n), [slice(0, n)]
     actions = dict(zip(("progress", "repeat", "jitter"), motion_signals(frames, positions, segment)))
@@ -63,3 +70,38 @@ def test_a_film_run_starts_and_ends_with_its_stretch_not_half_a_static_window_ou
     monkeypatch.setattr(thresholds, "SHRINKING_RUNS", ())
     (s0, e0), _ = film_run()                                     # the same decision, runs left as they cross
     assert s0 <= a - 5 and e0 >= b + 3, (s0, e0)                 # half a static window outside
+
+
+@needs_vinyl
+def test_drops_stay_flagged_while_the_car_slows_through_a_corner(monkeypatch):
+    """Sharp drops on tlz (the injected profile's tlz-raindrop-d1 stretch and look): 12 frames in the
+    middle of the stretch, the car slows in a corner and the static signals go unjudged. The drops do
+    not leave the lens there: the stretch is one flagged run; without the bridge it is two."""
+    from donkey_latref.evaluation.corruptions import Raindrops
+    from donkey_latref.offline import thresholds
+    from donkey_latref.offline.features import image_signals, static_baselines
+    from donkey_latref.offline.thresholds import DecisionConfig, decide
+    from donkey_latref.runs import runs
+    a, b = 476, 596
+    drops = Raindrops(count=15, radius_min=0.0314572, radius_max=0.122836, speed=0.574026, seed=836000)
+    frames, positions, segment, actions = _with_lens(VINYL, drops, 2320, 1320, a, b)
+    cfg = DecisionConfig()
+    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
+    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
+                        spots_baseline=spots_baseline)
+    raw = {name: raw[name] for name in cfg.image_signals}
+    raw["pcc"] = np.full(len(frames), 0.9)                       # the PCC held constant: the image signals decide
+
+    def drop_runs():
+        d = decide(raw, segment, cfg, actions)
+        judged = d["rules"]["judged"]
+        return [(s, e) for s, e in runs(d["anomaly"] == 1) if s < b and e > a], judged, d["decided_by"]
+
+    found, judged, named = drop_runs()
+    assert len(found) == 1 and found[0][0] <= a + 2 and found[0][1] >= b - 2, found
+    blind = [k for k in range(a, b) if not judged[k]]
+    assert len(blind) >= 8                                       # the corner the static signals cannot judge
+    assert set(str(named[k]) for k in blind) <= {"static", "spots", "sharpness", "lens"}
+    monkeypatch.setattr(thresholds, "bridge_unjudged", lambda flags, by, *args, **kw: (flags, by))
+    without, _, _ = drop_runs()
+    assert len(without) == 2, without                            # split at the corner

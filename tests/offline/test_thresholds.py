@@ -159,6 +159,32 @@ def test_fused_signal_names_are_checked():
     assert DecisionConfig(signals=["pcc", "static"]).to_dict()["signals"] == ["pcc", "static"]
 
 
+def test_a_lens_run_bridges_frames_it_could_not_judge_and_nothing_else():
+    """Two runs a lens signal decided, with only unjudged frames (the car slowed) between them, are one
+    run, its gap named as the frame before it. A judged frame in the gap, a side another signal or rule
+    decided, a gap longer than the limit or a cut in the recording keeps them apart."""
+    from donkey_latref.offline.thresholds import bridge_unjudged
+    from donkey_latref.runs import runs
+    n = 100
+    flags = np.zeros(n, bool)
+    flags[10:30] = flags[40:60] = True
+    by = np.full(n, "sharpness", dtype=object)
+    by[10:30], by[40:60] = "static", "spots@20"
+    judged = np.ones(n, bool)
+    judged[30:40] = False
+    seg = [slice(0, n)]
+    out, named = bridge_unjudged(flags, by, judged, seg, 20)
+    assert runs(out) == [(10, 60)] and set(named[30:40]) == {"static"}
+    assert runs(bridge_unjudged(flags, by, judged, seg, 9)[0]) == [(10, 30), (40, 60)]         # too long
+    j = judged.copy()
+    j[35] = True                                                                                # judged, clean
+    assert runs(bridge_unjudged(flags, by, j, seg, 20)[0]) == [(10, 30), (40, 60)]
+    other = by.copy()
+    other[40:60] = "stuck"
+    assert runs(bridge_unjudged(flags, other, judged, seg, 20)[0]) == [(10, 30), (40, 60)]
+    assert runs(bridge_unjudged(flags, by, judged, [slice(0, 35), slice(35, n)], 20)[0]) == [(10, 30), (40, 60)]
+
+
 def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs():
     from donkey_latref.offline.thresholds import decide, extend_runs
     rng = np.random.RandomState(1)
