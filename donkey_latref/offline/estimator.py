@@ -35,7 +35,8 @@ from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, stage_file, writer_lock
 from donkey_latref.offline.model import CAE, CAEConfig
 from donkey_latref.offline.thresholds import DecisionConfig
-from donkey_latref.offline.training import TrainConfig, pixel_weights, reconstruction_pcc, to_batch, train_cae
+from donkey_latref.offline.training import (TrainConfig, pixel_weights, reconstruction_pcc, to_batch, train_cae,
+                                             warn_few_pixels)
 from donkey_latref.offline.tub_decision import calibration, decide_tub, fit_static_baselines, tub_pcc
 from donkey_latref.offline.tub_frames import TubFrames, as_tubs, camera_size, check_windows, training_frames
 from donkey_latref.onboard.image_signals import STATIC_WINDOW, uses_static_maps
@@ -99,15 +100,17 @@ class LatrefDetector:
         self._check_frames(frames)
         if len(frames) < 2:
             raise LatrefError("need at least 2 usable frames to train the detector, got %d" % len(frames))
-        torch.manual_seed(self.train.seed)
-        self.model_ = CAE(self.cae)
-        self.history_, self.reference_index_ = train_cae(self.model_, frames, self.train,
-                                                         progress=progress, on_epoch=on_epoch)
-        self.trained_on_ = [str(t.index.path) for t in tubs if t.sidecar is not None]   # tub folders, not arrays
-        self.source_size_ = camera_size(tubs)     # 'WxH' of the training tubs' camera frames, or None
         # each pixel's weight in the PCC: pixels that never change (a hood, a fisheye's corners) are
         # reconstructed perfectly, and weighed in they pull every frame's PCC up and its spread down
         self.pixel_weights_ = pixel_weights(frames) if cfg.pcc_pixels == "changing" else None
+        if self.pixel_weights_ is not None:
+            warn_few_pixels(self.pixel_weights_)
+        torch.manual_seed(self.train.seed)
+        self.model_ = CAE(self.cae)
+        self.history_, self.reference_index_ = train_cae(self.model_, frames, self.train, progress=progress,
+                                                         on_epoch=on_epoch, weights=self.pixel_weights_)
+        self.trained_on_ = [str(t.index.path) for t in tubs if t.sidecar is not None]   # tub folders, not arrays
+        self.source_size_ = camera_size(tubs)     # 'WxH' of the training tubs' camera frames, or None
         self.model_dir_ = None                    # where ``save`` last wrote this fit
         # the static-structure maps the image signals are judged against (the spots' own is None when
         # they share the static window)

@@ -135,6 +135,28 @@ def pixel_weights(frames_u8, chunk_bytes=1 << 26):
     return (std / std.sum()).astype(np.float32)
 
 
+#: below this share of a frame's pixels (and channels) carrying the PCC's weight, the PCC judges a
+#: handful of pixels: a tub whose view barely changed (a car that stood for all of it)
+FEW_PIXELS = 0.05
+
+
+def weighed_share(weights):
+    """The share of the pixels (and channels) the PCC's weights effectively spread over: 1 / sum(w^2)
+    of weights summing to 1, over their count (1.0 when all weigh the same)."""
+    w = np.asarray(weights, np.float64).ravel()
+    return float(1.0 / np.square(w).sum() / w.size) if w.size and np.square(w).sum() > 0 else 1.0
+
+
+def warn_few_pixels(weights):
+    """Log a warning when the PCC's weight lies on under ``FEW_PIXELS`` of the pixels; return the share."""
+    share = weighed_share(weights)
+    if share < FEW_PIXELS:
+        logger.warning("latref: the view changed on only about %.1f%% of its pixels over the training frames "
+                       "(a car that stood still?): the PCC is judged on those alone; --pcc-pixels all weighs "
+                       "every pixel the same", 100 * share)
+    return share
+
+
 @torch.no_grad()
 def encode_all(model, frames_u8, idx, batch=1024):
     out = []
@@ -144,9 +166,10 @@ def encode_all(model, frames_u8, idx, batch=1024):
 
 
 @torch.no_grad()
-def central_references(model, frames_u8, m, rng, batch=1024):
-    """M references drawn among the most typical frames: both the reconstruction PCC and the
-    sharpness within one robust sigma of their medians.
+def central_references(model, frames_u8, m, rng, batch=1024, weights=None):
+    """M references drawn among the most typical frames: both the reconstruction PCC (weighed by
+    ``weights`` as the detector's, None for every pixel the same) and the sharpness within one robust
+    sigma of their medians.
 
     The paper draws references at random, so with 10% contamination about one in ten
     references is itself corrupted and corrupted frames find corrupted neighbours (their own
@@ -157,7 +180,7 @@ def central_references(model, frames_u8, m, rng, batch=1024):
     from donkey_latref.offline.features import sharpness
     from donkey_latref.offline.thresholds import robust_stats
     n = len(frames_u8)
-    pcc = reconstruction_pcc(model, frames_u8, batch)
+    pcc = reconstruction_pcc(model, frames_u8, batch, weights)
     sharp = sharpness(frames_u8)
 
     def central(v):
@@ -170,11 +193,12 @@ def central_references(model, frames_u8, m, rng, batch=1024):
     return np.sort(rng.choice(pool, size=min(m, len(pool)), replace=False))
 
 
-def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=None):
+def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=None, weights=None):
     """Fit ``model`` in place on uint8 NHWC frames; returns the per-epoch history.
 
     ``on_epoch(epoch, model, reference_idx)`` is called after every epoch
-    (the t-SNE figures of the benchmark use it).
+    (the t-SNE figures of the benchmark use it). ``weights``: the PCC's pixel weights, which the
+    ``central`` reference policy ranks frames by (None: every pixel the same, the paper's PCC).
     """
     n = len(frames_u8)
     if n < 2:
@@ -197,7 +221,7 @@ def train_cae(model: CAE, frames_u8, cfg: TrainConfig, progress=True, on_epoch=N
         t0 = time.perf_counter()
         model.eval()
         if epoch == redraw_at and cfg.lam > 0:
-            ref_idx = central_references(model, frames_u8, len(ref_idx), rng)
+            ref_idx = central_references(model, frames_u8, len(ref_idx), rng, weights=weights)
         ref_latents = encode_all(model, frames_u8, ref_idx) if cfg.lam > 0 else None
         model.train()
         perm = rng.permutation(n)

@@ -117,6 +117,40 @@ def test_pixels_that_never_change_weigh_nothing_and_a_blank_camera_still_scores_
     assert np.allclose(pixel_weights(np.zeros((5, 4, 4, 3), np.uint8)), 1 / 48)   # nothing changes: all equal
 
 
+def test_a_fit_where_only_a_few_pixels_change_warns_that_the_pcc_is_judged_on_them(caplog):
+    """A tub whose view barely changed (the car stood, only a blinking LED moves) puts the PCC's whole
+    weight on a few pixels: the fit says so, once, and a normal tub's fit says nothing."""
+    from donkey_latref.offline.training import FEW_PIXELS, weighed_share
+    still = np.full((40, 64, 64, 3), 90, np.uint8)
+    still[::2, 10:14, 10:14] = 250                            # an LED blinking in a corner
+    assert weighed_share(pixel_weights(still)) < FEW_PIXELS
+    assert weighed_share(np.full((3, 8, 8), 1 / 192)) == pytest.approx(1.0)
+    with caplog.at_level("WARNING", logger="donkey_latref.offline.training"):
+        _det(steps=2, batch_size=16, n_references=4).fit(still, progress=False)
+    warned = [r for r in caplog.records if "pixels" in r.getMessage()]
+    assert len(warned) == 1 and "--pcc-pixels all" in warned[0].getMessage()
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="donkey_latref.offline.training"):
+        _det(steps=2, batch_size=16, n_references=4).fit(_frames(40), progress=False)
+    assert not [r for r in caplog.records if "pixels" in r.getMessage()]
+
+
+def test_central_references_rank_frames_by_the_detectors_own_pcc(monkeypatch):
+    """The ``central`` policy draws references among frames typical by the PCC the detector scores
+    with: with pixel weights, the weighted one."""
+    from donkey_latref.offline import training
+    seen = []
+    real = training.reconstruction_pcc
+
+    def spy(model, frames_u8, batch=1024, weights=None):
+        seen.append(weights)
+        return real(model, frames_u8, batch, weights)
+    monkeypatch.setattr(training, "reconstruction_pcc", spy)
+    frames = _frames(40)
+    det = _det(epochs=3, batch_size=16, n_references=8, references="central").fit(frames, progress=False)
+    assert len(seen) == 1 and seen[0] is not None and np.array_equal(seen[0], det.pixel_weights_)
+
+
 def test_save_load_roundtrip_and_refusals(tmp_path):
     frames = _frames(20)
     det = _det(epochs=1, batch_size=16, n_references=4).fit(frames, progress=False)
