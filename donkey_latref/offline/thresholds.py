@@ -9,6 +9,7 @@ are judged on real frames, not on padding - except for the signals in
 the median of the nearest full window. Segments never mix: two tubs, or two
 sides of a gap in ``_index``, are smoothed apart.
 """
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -363,6 +364,83 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
     return out
 
 
+#: the signals whose runs' edges snap to the step in their own per-frame values (``snap_edges``): the
+#: level signals; the static-structure maps shrink to their half level instead (``SHRINKING_RUNS``)
+SNAPPING_RUNS = ("pcc", "sharpness", "brightness", "warmth", "tint")
+
+
+def snap_edges(flags, raw, decided_by, segments, reach, names=SNAPPING_RUNS, ruled=None):
+    """``flags`` with each run's edge moved in to the step of the per-frame values (``raw``) of the
+    signal that decided its edge frame, where that step lies within ``reach`` frames inside the edge.
+
+    A centred median of a noisy signal does not keep a step where it is: a frame k before a corrupted
+    stretch has the stretch in its window and its median is the k-th lowest clean value around it, so
+    next to a naturally blurry stretch the smoothed sharpness crosses its threshold up to half a
+    window early (film on a dark tub: 14 frames each side). The step itself is the split that best
+    explains the frames from ``reach`` outside the edge to ``2 * reach`` inside it as two levels (the
+    CUSUM statistic of a mean shift), in the signal's direction (the run's side more anomalous). A
+    frame between the edge and the step goes only while its own value is nearer the outside level
+    than the inside one, so a corruption that ramps in keeps the half of its ramp nearer the corrupted
+    level. A run that overlaps or
+    touches a frame a rule flags (``ruled``: a crash, whose wall comes and goes over a few frames)
+    keeps its edges. Only frames that signal decided are taken off; a run never grows here."""
+    out = np.asarray(flags, dtype=bool).copy()
+    base = np.array([str(d).split("@")[0] for d in decided_by], dtype=object)
+
+    def split(x, k, first, last, sign):
+        """How well a mean shift at k explains x[first:last] (the CUSUM statistic), in the run's direction."""
+        left, right = x[first:k], x[k:last]
+        left, right = left[np.isfinite(left)], right[np.isfinite(right)]
+        if 2 * len(left) < reach or 2 * len(right) < reach:
+            return -np.inf
+        weight = math.sqrt(len(left) * len(right)) / (len(left) + len(right))
+        return sign * (float(np.mean(left)) - float(np.mean(right))) * weight
+
+    for seg in segments:
+        lo, hi = seg.start, seg.stop
+        for a, b in runs(out[seg].copy()):
+            a, b = a + lo, b + lo
+            if ruled is not None and np.asarray(ruled[max(lo, a - 1):min(hi, b + 1)], dtype=bool).any():
+                continue
+            for edge in ("start", "end"):
+                k0 = a if edge == "start" else b - 1
+                name = base[k0]
+                if name not in names or name not in raw or b - a < 2:
+                    continue
+                x = np.asarray(raw[name], dtype=np.float64)
+                direction = DIRECTIONS.get(name, "low")
+                inside = x[a:b][np.isfinite(x[a:b])]
+                if direction == "both":
+                    outside = x[max(lo, a - reach):a] if edge == "start" else x[b:min(hi, b + reach)]
+                    outside = outside[np.isfinite(outside)]
+                    if not inside.size or not outside.size:
+                        continue
+                    low = np.median(inside) < np.median(outside)
+                else:
+                    low = direction == "low"
+                # the run's side is the right of a start, the left of an end
+                sign = (1.0 if low else -1.0) * (1.0 if edge == "start" else -1.0)
+                if edge == "start":       # the step lies in the run's first ``reach`` frames, or at its edge
+                    ks, first, last = range(a, min(a + reach, b - 1) + 1), max(lo, a - reach), min(b, a + 2 * reach)
+                else:
+                    ks, first, last = range(max(b - reach, a + 1), b + 1), max(a, b - 2 * reach), min(hi, b + reach)
+                scores = [split(x, k, first, last, sign) for k in ks]
+                if not np.isfinite(max(scores)):
+                    continue
+                k = list(ks)[int(np.argmax(scores))]
+                if edge == "start":
+                    levels = (np.nanmean(x[first:k]), np.nanmean(x[k:last]))       # (outside, inside)
+                    while a < k and base[a] == name and abs(x[a] - levels[0]) < abs(x[a] - levels[1]):
+                        out[a] = False
+                        a += 1
+                else:
+                    levels = (np.nanmean(x[k:last]), np.nanmean(x[first:k]))
+                    while b > k and base[b - 1] == name and abs(x[b - 1] - levels[0]) < abs(x[b - 1] - levels[1]):
+                        out[b - 1] = False
+                        b -= 1
+    return out
+
+
 def _half_level(term, half, floor_z):
     """Half a run's level on ``term`` (its median over the run), never within ``floor_z`` of normal."""
     inside = term[np.isfinite(term)]
@@ -503,6 +581,8 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             if judged is not None:
                 _unjudged_static(near, judged)       # a run never grows into frames where the view stood
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)
+            ruled = None if rules is None else np.logical_or.reduce([m for m in rules["masks"].values()] or [flags & False])
+            flags = snap_edges(flags, raw, decided_by, segments, cfg.extend_window // 2, ruled=ruled)
         if cfg.signal == "fused" and judged is not None:
             flags, decided_by = bridge_unjudged(flags, decided_by, judged, segments, cfg.window)
     if rules is not None:

@@ -15,9 +15,18 @@ def _yuki_with_film(start=2320, n=1320, a=521, b=641):
     return _with_lens(YUKI, PlasticFilm(strength=0.393422, seed=6447000), start, n, a, b)
 
 
-def _with_lens(tub, effect, start, n, a, b):
+def _as_recorded(rgb):
+    """The frame as a tub holds it: donkeycar's Tub writes each image as a JPEG through PIL."""
+    import io
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="JPEG")
+    return np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
+
+
+def _with_lens(tub, effect, start, n, a, b, recorded=False):
     """n live frames of ``tub`` from ``start`` at model size, ``effect`` on the lens over [a, b), and the
-    rules' inputs."""
+    rules' inputs. ``recorded``: each frame written and read back as a tub copy does (the benchmark's)."""
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline.features import motion_signals
@@ -29,7 +38,8 @@ def _with_lens(tub, effect, start, n, a, b):
     frames = []
     for k, i in enumerate(live):
         f = cv2.cvtColor(cv2.imread(index.images[i]), cv2.COLOR_BGR2RGB)
-        frames.append(contract.resize(effect.apply(f, k - a) if a <= k < b else f))
+        f = effect.apply(f, k - a) if a <= k < b else f
+        frames.append(contract.resize(_as_recorded(f) if recorded else f))
     frames = np.stack(frames)
     positions, segment = np.arange(n), [slice(0, n)]
     actions = dict(zip(("progress", "repeat", "jitter"), motion_signals(frames, positions, segment)))
@@ -105,3 +115,37 @@ def test_drops_stay_flagged_while_the_car_slows_through_a_corner(monkeypatch):
     monkeypatch.setattr(thresholds, "bridge_unjudged", lambda flags, by, *args, **kw: (flags, by))
     without, _, _ = drop_runs()
     assert len(without) == 2, without                            # split at the corner
+
+
+@needs_yuki
+def test_a_film_run_snaps_to_the_step_in_sharpness_not_to_a_smeared_median(monkeypatch):
+    """Family B's film on yuki's second draw (its look and stretch): next to a naturally blurry stretch
+    the 100-frame median of sharpness crosses its threshold 14 frames before the film and stays past it
+    14 frames after. The run's edges snap to the step in the per-frame sharpness: the stretch's own."""
+    import zlib
+    from donkey_latref.evaluation.heldout_lens_b import random_lens_b
+    from donkey_latref.offline import thresholds
+    from donkey_latref.offline.features import image_signals, static_baselines
+    from donkey_latref.offline.thresholds import DecisionConfig, decide
+    from donkey_latref.runs import runs
+    a, b = 409, 529
+    film = random_lens_b("film_b", zlib.crc32(b"yuki-film_b-d1") % 10000 * 1000)     # that dataset's draw
+    frames, positions, segment, actions = _with_lens(YUKI, film, 2320, 1320, a, b, recorded=True)
+    cfg = DecisionConfig()
+    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
+    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
+                        spots_baseline=spots_baseline)
+    raw = {name: raw[name] for name in cfg.image_signals}
+    raw["pcc"] = np.full(len(frames), 0.9)                       # the PCC held constant: the image signals decide
+
+    def film_run():
+        flagged = runs(decide(raw, segment, cfg, actions)["anomaly"] == 1)
+        found = [(s, e) for s, e in flagged if s < b and e > a]
+        assert len(found) == 1, flagged
+        return found[0]
+
+    s, e = film_run()
+    assert a - 2 <= s <= a + 3 and b - 2 <= e <= b + 5, (s, e)
+    monkeypatch.setattr(thresholds, "snap_edges", lambda flags, *args, **kw: flags)
+    s0, e0 = film_run()
+    assert s0 <= a - 10 and e0 >= b + 10, (s0, e0)               # the smeared median's edges

@@ -159,6 +159,38 @@ def test_fused_signal_names_are_checked():
     assert DecisionConfig(signals=["pcc", "static"]).to_dict()["signals"] == ["pcc", "static"]
 
 
+def test_a_run_edge_snaps_to_the_step_in_its_own_signal_and_keeps_ramps_crashes_and_others_frames():
+    """A sharpness run flagged 12 frames early (a smeared median next to a blurry stretch) moves in to
+    the step of the per-frame values; a corruption that ramps in keeps the half of its ramp nearer the
+    corrupted level; a run touching a rule's
+    frame, or edge frames another signal decided, keep their edges; nothing grows."""
+    from donkey_latref.offline.thresholds import snap_edges
+    from donkey_latref.runs import runs
+    rng = np.random.RandomState(0)
+    n = 300
+    x = 5.4 + 0.15 * rng.randn(n)
+    x[70:88] = 3.9                                   # a naturally blurry stretch just before
+    x[100:220] = 3.4 + 0.15 * rng.randn(120)         # the film
+    flags = np.zeros(n, bool)
+    flags[88:232] = True                             # what the smeared median flagged
+    by = np.full(n, "sharpness", dtype=object)
+    seg = [slice(0, n)]
+    assert runs(snap_edges(flags, {"sharpness": x}, by, seg, 20)) == [(100, 220)]
+    ramp = x.copy()
+    ramp[100:110] = np.linspace(5.2, 3.5, 10)        # a finger moving into view over half a second
+    (a, b), = runs(snap_edges(flags, {"sharpness": ramp}, by, seg, 20))
+    assert 100 < a <= 107 and b == 220 and (ramp[a:110] < 4.3).all()    # its half nearer the film stays
+    ruled = np.zeros(n, bool)
+    ruled[231] = True                                # a crash's stuck frame touching the run
+    assert runs(snap_edges(flags, {"sharpness": x}, by, seg, 20, ruled=ruled)) == [(88, 232)]
+    other = by.copy()
+    other[88:92] = "spots"                           # the run's first frames are another signal's
+    assert runs(snap_edges(flags, {"sharpness": x}, other, seg, 20))[0][0] == 88
+    small = np.zeros(n, bool)
+    small[150:160] = True                            # inside the film: no step to move to, nothing grows
+    assert runs(snap_edges(small, {"sharpness": x}, by, seg, 20)) == [(150, 160)]
+
+
 def test_a_lens_run_bridges_frames_it_could_not_judge_and_nothing_else():
     """Two runs a lens signal decided, with only unjudged frames (the car slowed) between them, are one
     run, its gap named as the frame before it. A judged frame in the gap, a side another signal or rule
