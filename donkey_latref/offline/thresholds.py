@@ -285,25 +285,40 @@ def fused_decision(curves, cfg: DecisionConfig, z_for=None):
     return np.fmin.reduce(list(fused_terms(curves, cfg, z_for).values()))
 
 
-def bridge_unjudged(flags, decided_by, judged, segments, max_gap, names=LENS_SIGNALS + (LENS,)):
-    """``flags`` with each gap between two runs that a lens signal decided (``names``, or its 1-s scale,
-    "sharpness@20") filled where every frame of the gap went unjudged (``judged`` False: the view
-    slowed) and the gap is at most ``max_gap`` frames, per segment. A drop or a film does not leave
-    the lens while the car slows through a corner; the static signals are only blind there. Returns
-    the flags and ``decided_by`` with each filled frame named as the frame before the gap."""
+def _base_names(decided_by):
+    """The signal behind each frame's decision: "pcc@20" (the 1-s scale) counts as "pcc"."""
+    return np.array([str(d).split("@")[0] for d in decided_by], dtype=object)
+
+
+def _majority(names):
+    values, counts = np.unique(names, return_counts=True)
+    return str(values[np.argmax(counts)])
+
+
+def bridge_unjudged(flags, decided_by, judged, segments, max_gap, ruled=None):
+    """``flags`` with the gap between two runs a lens signal decided filled where no frame of the gap was
+    judged (``judged`` False: the view slowed, so the static signals could not look) and the gap is at
+    most ``max_gap`` frames, per segment. A drop or a film does not leave the lens while the car slows
+    through a corner; the static signals are only blind there. Each side's majority signal must be one
+    of ``LENS_SIGNALS`` or the summed ``lens``, one side's a static one (sharpness judges every frame:
+    two sharpness runs with a clean gap between stay apart); a gap or side holding a frame a rule
+    flags (``ruled``) stays as it is. Returns the flags and ``decided_by``, the filled frames named
+    ``lens``."""
     out = np.asarray(flags, dtype=bool).copy()
     named = np.asarray(decided_by, dtype=object).copy()
-    base = np.array([str(d).split("@")[0] for d in decided_by], dtype=object)
-    lensy = np.isin(base, list(names))
+    base = _base_names(decided_by)
     unjudged = ~np.asarray(judged, dtype=bool)
+    ruled = np.zeros(len(out), bool) if ruled is None else np.asarray(ruled, dtype=bool)
+    lensy, static = set(LENS_SIGNALS + (LENS,)), set(STATIC_SIGNALS + (LENS,))
     for seg in segments:
-        part = out[seg]
-        spans = runs(part.copy())
+        lo = seg.start
+        spans = [(a + lo, b + lo) for a, b in runs(out[seg].copy())]
         for (a0, b0), (a1, b1) in zip(spans, spans[1:]):
-            if (a1 - b0 <= max_gap and unjudged[seg][b0:a1].all()
-                    and lensy[seg][a0:b0].any() and lensy[seg][a1:b1].any()):
-                part[b0:a1] = True
-                named[seg.start + b0:seg.start + a1] = named[seg.start + b0 - 1]
+            sides = (_majority(base[a0:b0]), _majority(base[a1:b1]))
+            if (a1 - b0 <= max_gap and unjudged[b0:a1].all() and not ruled[a0:b1].any()
+                    and set(sides) <= lensy and set(sides) & static):
+                out[b0:a1] = True
+                named[b0:a1] = LENS
     return out, named
 
 
@@ -331,7 +346,7 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
     terms = {k: np.asarray(v, dtype=np.float64) for k, v in terms.items()}
     for seg in segments:
         f, part = out[seg].copy(), out[seg]          # part: a view, so growing it grows ``out``
-        decided = None if decided_by is None else np.array([str(n).split("@")[0] for n in decided_by[seg]])
+        decided = None if decided_by is None else _base_names(decided_by[seg])
         here = {k: v[seg] for k, v in terms.items()}
         for a, b in runs(f):
             name = None
@@ -370,22 +385,22 @@ SNAPPING_RUNS = ("pcc", "sharpness", "brightness", "warmth", "tint")
 
 
 def snap_edges(flags, raw, decided_by, segments, reach, names=SNAPPING_RUNS, ruled=None):
-    """``flags`` with each run's edge moved in to the step of the per-frame values (``raw``) of the
+    """``flags`` with each run's edge moved in to the step in the per-frame values (``raw``) of the
     signal that decided its edge frame, where that step lies within ``reach`` frames inside the edge.
 
-    A centred median of a noisy signal does not keep a step where it is: a frame k before a corrupted
-    stretch has the stretch in its window and its median is the k-th lowest clean value around it, so
-    next to a naturally blurry stretch the smoothed sharpness crosses its threshold up to half a
-    window early (film on a dark tub: 14 frames each side). The step itself is the split that best
-    explains the frames from ``reach`` outside the edge to ``2 * reach`` inside it as two levels (the
-    CUSUM statistic of a mean shift), in the signal's direction (the run's side more anomalous). A
-    frame between the edge and the step goes only while its own value is nearer the outside level
-    than the inside one, so a corruption that ramps in keeps the half of its ramp nearer the corrupted
-    level. A run that overlaps or
-    touches a frame a rule flags (``ruled``: a crash, whose wall comes and goes over a few frames)
-    keeps its edges. Only frames that signal decided are taken off; a run never grows here."""
+    A centred median of a noisy signal does not keep a step where it is: next to a naturally blurry
+    stretch the smoothed sharpness crosses its threshold up to half a window early. The step is the
+    split that best explains the frames from ``reach`` outside the edge to ``2 * reach`` inside it as
+    two levels (a mean shift's CUSUM statistic), the run's side the more anomalous; a frame goes only
+    while its value is nearer the outside level, so a ramp keeps its half nearer the corrupted level.
+    An edge with fewer than ``reach // 2`` frames outside it in its segment, and a run that overlaps
+    or touches a frame a rule flags (``ruled``: a crash's wall comes and goes over a few frames), keep
+    their edges. Only frames that signal decided go; a run never grows here."""
     out = np.asarray(flags, dtype=bool).copy()
-    base = np.array([str(d).split("@")[0] for d in decided_by], dtype=object)
+    if reach < 1:
+        return out
+    base = _base_names(decided_by)
+    ruled = np.zeros(len(out), bool) if ruled is None else np.asarray(ruled, dtype=bool)
 
     def split(x, k, first, last, sign):
         """How well a mean shift at k explains x[first:last] (the CUSUM statistic), in the run's direction."""
@@ -400,30 +415,29 @@ def snap_edges(flags, raw, decided_by, segments, reach, names=SNAPPING_RUNS, rul
         lo, hi = seg.start, seg.stop
         for a, b in runs(out[seg].copy()):
             a, b = a + lo, b + lo
-            if ruled is not None and np.asarray(ruled[max(lo, a - 1):min(hi, b + 1)], dtype=bool).any():
+            if ruled[max(lo, a - 1):min(hi, b + 1)].any():
                 continue
             for edge in ("start", "end"):
-                k0 = a if edge == "start" else b - 1
-                name = base[k0]
+                name = base[a] if edge == "start" else base[b - 1]
                 if name not in names or name not in raw or b - a < 2:
                     continue
                 x = np.asarray(raw[name], dtype=np.float64)
-                direction = DIRECTIONS.get(name, "low")
-                inside = x[a:b][np.isfinite(x[a:b])]
-                if direction == "both":
-                    outside = x[max(lo, a - reach):a] if edge == "start" else x[b:min(hi, b + reach)]
-                    outside = outside[np.isfinite(outside)]
-                    if not inside.size or not outside.size:
-                        continue
-                    low = np.median(inside) < np.median(outside)
-                else:
-                    low = direction == "low"
-                # the run's side is the right of a start, the left of an end
-                sign = (1.0 if low else -1.0) * (1.0 if edge == "start" else -1.0)
                 if edge == "start":       # the step lies in the run's first ``reach`` frames, or at its edge
                     ks, first, last = range(a, min(a + reach, b - 1) + 1), max(lo, a - reach), min(b, a + 2 * reach)
+                    outside = x[first:a]
                 else:
                     ks, first, last = range(max(b - reach, a + 1), b + 1), max(a, b - 2 * reach), min(hi, b + reach)
+                    outside = x[b:last]
+                outside = outside[np.isfinite(outside)]
+                if 2 * len(outside) < reach:
+                    continue              # a segment's edge: no outside level to step from
+                if DIRECTIONS[name] == "both":
+                    inside = x[a:b][np.isfinite(x[a:b])]
+                    low = bool(inside.size) and np.median(inside) < np.median(outside)
+                else:
+                    low = DIRECTIONS[name] == "low"
+                # the run's side is the right of a start, the left of an end
+                sign = (1.0 if low else -1.0) * (1.0 if edge == "start" else -1.0)
                 scores = [split(x, k, first, last, sign) for k in ks]
                 if not np.isfinite(max(scores)):
                     continue
@@ -544,6 +558,10 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
                  "profile": profile.to_dict() if profile else None, "progress": typical, "jitter": step}
         judged = lens_judged(moving, segments, cfg)
         rules["judged"] = judged          # the car's calibration of the summed lens evidence counts these frames
+    named, ruled = None, None
+    if rules is not None:
+        named = driving.name_frames(rules["masks"], len(actions["progress"]))
+        ruled = named != ""                  # the frames a rule flags: they keep the rule's name
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
@@ -581,13 +599,10 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             if judged is not None:
                 _unjudged_static(near, judged)       # a run never grows into frames where the view stood
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)
-            ruled = None if rules is None else np.logical_or.reduce([m for m in rules["masks"].values()] or [flags & False])
             flags = snap_edges(flags, raw, decided_by, segments, cfg.extend_window // 2, ruled=ruled)
         if cfg.signal == "fused" and judged is not None:
-            flags, decided_by = bridge_unjudged(flags, decided_by, judged, segments, cfg.window)
+            flags, decided_by = bridge_unjudged(flags, decided_by, judged, segments, cfg.window, ruled=ruled)
     if rules is not None:
-        named = driving.name_frames(rules["masks"], len(flags))
-        ruled = named != ""
         flags = flags | ruled
         decided_by = np.where(ruled, named, decided_by)
     return {"smoothed": smoothed, "threshold": thr, "decision": decision, "short": short,

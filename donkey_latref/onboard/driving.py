@@ -30,8 +30,8 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   straight from a view that was not still while the throttle never let up, is a frozen camera
   whose sensor noise hides the repeat (or a crash): ``stuck`` from the frame it repeats
   (``stopped_dead``), reaching for an impact as any stuck run does (a crash's dead stop follows one).
-  Nor does a car that sets off from rest reverse: offline, a still view driven forward for under a
-  second that the car is backed out of within half a second is stuck too (``pushes``).
+  Nor does a car that sets off from rest reverse: offline, a still view driven forward for a quarter
+  of a second or more that the car is backed out of within half a second is stuck too (``pushes``).
 * ``reversing`` - the throttle points against the tub's own driving direction (backing out
   of a crash): no forward pilot should learn it.
 * ``not_driving`` - the throttle is about zero (below ``stop_share`` of the tub's driving
@@ -410,7 +410,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     stuck = _long_runs(pushing, p["stuck_frames"], segments)
     # a push shorter than a set-off's second that the car is backed out of (offline: the reverse follows)
     backing = _long_runs(close_gaps(rev, p["reverse_frames"], segments), p["reverse_frames"], segments)
-    stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, PROGRESS_LAG)
+    stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, p["stuck_frames"] // 4)
     # the frames before a stuck run's first still progress stood too, unless another rule names them
     others = frozen | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others

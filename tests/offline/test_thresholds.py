@@ -181,7 +181,7 @@ def test_a_run_edge_snaps_to_the_step_in_its_own_signal_and_keeps_ramps_crashes_
     (a, b), = runs(snap_edges(flags, {"sharpness": ramp}, by, seg, 20))
     assert 100 < a <= 107 and b == 220 and (ramp[a:110] < 4.3).all()    # its half nearer the film stays
     ruled = np.zeros(n, bool)
-    ruled[231] = True                                # a crash's stuck frame touching the run
+    ruled[232] = True                                # a crash's stuck frame touching the run
     assert runs(snap_edges(flags, {"sharpness": x}, by, seg, 20, ruled=ruled)) == [(88, 232)]
     other = by.copy()
     other[88:92] = "spots"                           # the run's first frames are another signal's
@@ -189,32 +189,47 @@ def test_a_run_edge_snaps_to_the_step_in_its_own_signal_and_keeps_ramps_crashes_
     small = np.zeros(n, bool)
     small[150:160] = True                            # inside the film: no step to move to, nothing grows
     assert runs(snap_edges(small, {"sharpness": x}, by, seg, 20)) == [(150, 160)]
+    film = x.copy()
+    film[:40] = 3.4 + np.linspace(0.0, 0.6, 40)      # a film from the segment's first frame, fading in
+    first = np.zeros(n, bool)
+    first[:60] = True
+    assert runs(snap_edges(first, {"sharpness": film}, by, [slice(0, n)], 20))[0][0] == 0    # nothing outside
+    assert runs(snap_edges(flags, {"sharpness": x}, by, seg, 0)) == [(88, 232)]              # no reach: as flagged
 
 
 def test_a_lens_run_bridges_frames_it_could_not_judge_and_nothing_else():
-    """Two runs a lens signal decided, with only unjudged frames (the car slowed) between them, are one
-    run, its gap named as the frame before it. A judged frame in the gap, a side another signal or rule
-    decided, a gap longer than the limit or a cut in the recording keeps them apart."""
+    """Two runs lens signals decided (one of them a static one), with only unjudged frames (the car
+    slowed) between them, are one run, its gap named ``lens``. A judged frame in the gap, a side the
+    PCC decided, two sharpness runs (sharpness judged the gap), a rule's frame, a gap longer than the
+    limit or a cut in the recording keeps them apart."""
     from donkey_latref.offline.thresholds import bridge_unjudged
     from donkey_latref.runs import runs
     n = 100
     flags = np.zeros(n, bool)
     flags[10:30] = flags[40:60] = True
     by = np.full(n, "sharpness", dtype=object)
-    by[10:30], by[40:60] = "static", "spots@20"
+    by[10:30], by[40:60] = "static", "sharpness@20"
     judged = np.ones(n, bool)
     judged[30:40] = False
     seg = [slice(0, n)]
+    apart = [(10, 30), (40, 60)]
     out, named = bridge_unjudged(flags, by, judged, seg, 20)
-    assert runs(out) == [(10, 60)] and set(named[30:40]) == {"static"}
-    assert runs(bridge_unjudged(flags, by, judged, seg, 9)[0]) == [(10, 30), (40, 60)]         # too long
+    assert runs(out) == [(10, 60)] and set(named[30:40]) == {"lens"} and named[29] == "static"
+    assert runs(bridge_unjudged(flags, by, judged, seg, 9)[0]) == apart                      # too long
     j = judged.copy()
-    j[35] = True                                                                                # judged, clean
-    assert runs(bridge_unjudged(flags, by, j, seg, 20)[0]) == [(10, 30), (40, 60)]
-    other = by.copy()
-    other[40:60] = "stuck"
-    assert runs(bridge_unjudged(flags, other, judged, seg, 20)[0]) == [(10, 30), (40, 60)]
-    assert runs(bridge_unjudged(flags, by, judged, [slice(0, 35), slice(35, n)], 20)[0]) == [(10, 30), (40, 60)]
+    j[35] = True                                                                            # judged, clean
+    assert runs(bridge_unjudged(flags, by, j, seg, 20)[0]) == apart
+    pcc = by.copy()
+    pcc[41:60] = "pcc"                                                                      # one lens frame in a PCC run
+    assert runs(bridge_unjudged(flags, pcc, judged, seg, 20)[0]) == apart
+    sharp = by.copy()
+    sharp[10:30] = "sharpness"
+    assert runs(bridge_unjudged(flags, sharp, judged, seg, 20)[0]) == apart
+    for k in (35, 50):                                                                      # a rule's frame
+        ruled = np.zeros(n, bool)
+        ruled[k] = True
+        assert runs(bridge_unjudged(flags, by, judged, seg, 20, ruled=ruled)[0]) == apart
+    assert runs(bridge_unjudged(flags, by, judged, [slice(0, 35), slice(35, n)], 20)[0]) == apart
 
 
 def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs():

@@ -262,18 +262,23 @@ def test_a_push_shorter_than_a_second_that_the_car_backs_out_of_is_stuck():
     first frame; a set-off from rest as long, or a stillness reversed only after a second, is not."""
     progress, repeat, thr = drive()
     progress[200:212] = repeat[200:212] = 0.6        # pushing into the cups: too short for the 1-s rule
-    thr[214:218] = -0.4                              # backing out: the joystick passes zero once
-    thr[218] = 0.0
-    thr[219:240] = -0.4
+    thr[214:218] = -0.4                              # backing out: 4 frames, the joystick passes zero,
+    thr[218:222] = 0.0
+    thr[222:240] = -0.4                              # ... and on, past the reach: the reverse counts from 214
     progress[300:312] = repeat[300:312] = 0.6        # a set-off from rest as long: it drives on
     progress[400:412] = repeat[400:412] = 0.6        # still, then driven on, reversed 1 s later
     thr[432:460] = -0.4
     masks, _, _, _ = masks_of(progress, repeat, thr)
     lag = driving.PROGRESS_LAG
     assert runs(masks["stuck"]) == [(200 - lag, 212)]
-    assert runs(masks["reversing"]) == [(219, 240), (432, 460)]
+    assert runs(masks["reversing"]) == [(222, 240), (432, 460)]
+    late = thr.copy()
+    late[212:222] = 0.4                              # the first reverse 10 frames after the push: too late
+    late[222:240] = -0.4
+    assert not masks_of(progress, repeat, late)[0]["stuck"][190:215].any()
     out = driving.pushes(np.arange(30) < 8, np.arange(30) >= 14, [slice(0, 30)], 10, 5)
     assert runs(out) == [(0, 8)]
+    assert not driving.pushes(np.arange(30) < 8, np.arange(30) >= 18, [slice(0, 30)], 10, 5).any()  # reach
     assert not driving.pushes(np.arange(30) < 4, np.arange(30) >= 6, [slice(0, 30)], 10, 5).any()   # too short
     assert not driving.pushes(np.arange(30) < 8, np.arange(30) >= 14, [slice(0, 10), slice(10, 30)], 10, 5).any()
 
