@@ -47,23 +47,30 @@ def _with_lens(tub, effect, start, n, a, b, recorded=False):
     return frames, positions, segment, actions
 
 
+def _signals(frames, positions, segment, cfg):
+    """The default's image signals of ``frames`` against their own static maps, the PCC held constant
+    (the image signals decide)."""
+    from donkey_latref.offline.features import image_signals, static_baselines
+    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
+    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
+                        spots_baseline=spots_baseline)
+    raw = {name: raw[name] for name in cfg.image_signals}
+    raw["pcc"] = np.full(len(frames), 0.9)
+    return raw
+
+
 @needs_yuki
 def test_a_film_run_starts_and_ends_with_its_stretch_not_half_a_static_window_outside(monkeypatch):
     """The static map is read over a centred 20-frame window: it ramps up over the 10 frames before the
     film, and on a dark tub the film's creases are so strong that the first frames of that ramp cross the
     threshold. The run then shrinks to where its signal is half its level: the stretch's own edges."""
     from donkey_latref.offline import thresholds
-    from donkey_latref.offline.features import image_signals, static_baselines
     from donkey_latref.offline.thresholds import DecisionConfig, decide
     from donkey_latref.runs import runs
     a, b = 521, 641
     frames, positions, segment, actions = _yuki_with_film(a=a, b=b)
     cfg = DecisionConfig()
-    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
-    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
-                        spots_baseline=spots_baseline)
-    raw = {name: raw[name] for name in cfg.image_signals}
-    raw["pcc"] = np.full(len(frames), 0.9)                       # the PCC held constant: the image signals decide
+    raw = _signals(frames, positions, segment, cfg)
 
     def film_run():
         d = decide(raw, segment, cfg, actions)
@@ -89,18 +96,13 @@ def test_drops_stay_flagged_while_the_car_slows_through_a_corner(monkeypatch):
     not leave the lens there: the stretch is one flagged run; without the bridge it is two."""
     from donkey_latref.evaluation.corruptions import Raindrops
     from donkey_latref.offline import thresholds
-    from donkey_latref.offline.features import image_signals, static_baselines
     from donkey_latref.offline.thresholds import DecisionConfig, decide
     from donkey_latref.runs import runs
     a, b = 476, 596
     drops = Raindrops(count=15, radius_min=0.0314572, radius_max=0.122836, speed=0.574026, seed=836000)
     frames, positions, segment, actions = _with_lens(VINYL, drops, 2320, 1320, a, b)
     cfg = DecisionConfig()
-    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
-    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
-                        spots_baseline=spots_baseline)
-    raw = {name: raw[name] for name in cfg.image_signals}
-    raw["pcc"] = np.full(len(frames), 0.9)                       # the PCC held constant: the image signals decide
+    raw = _signals(frames, positions, segment, cfg)
 
     def drop_runs():
         d = decide(raw, segment, cfg, actions)
@@ -125,18 +127,13 @@ def test_a_film_run_snaps_to_the_step_in_sharpness_not_to_a_smeared_median(monke
     import zlib
     from donkey_latref.evaluation.heldout_lens_b import random_lens_b
     from donkey_latref.offline import thresholds
-    from donkey_latref.offline.features import image_signals, static_baselines
     from donkey_latref.offline.thresholds import DecisionConfig, decide
     from donkey_latref.runs import runs
     a, b = 409, 529
     film = random_lens_b("film_b", zlib.crc32(b"yuki-film_b-d1") % 10000 * 1000)     # that dataset's draw
     frames, positions, segment, actions = _with_lens(YUKI, film, 2320, 1320, a, b, recorded=True)
     cfg = DecisionConfig()
-    baseline, spots_baseline = static_baselines(frames, positions, segment, cfg.static_window, cfg.spots_window)
-    raw = image_signals(frames, positions, segment, baseline, cfg.static_window, spots_window=cfg.spots_window,
-                        spots_baseline=spots_baseline)
-    raw = {name: raw[name] for name in cfg.image_signals}
-    raw["pcc"] = np.full(len(frames), 0.9)                       # the PCC held constant: the image signals decide
+    raw = _signals(frames, positions, segment, cfg)
 
     def film_run():
         flagged = runs(decide(raw, segment, cfg, actions)["anomaly"] == 1)
