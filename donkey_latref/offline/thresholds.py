@@ -393,9 +393,9 @@ def snap_edges(flags, raw, decided_by, segments, reach, names=SNAPPING_RUNS, rul
     split that best explains the frames from ``reach`` outside the edge to ``2 * reach`` inside it as
     two levels (a mean shift's CUSUM statistic), the run's side the more anomalous; a frame goes only
     while its value is nearer the outside level, so a ramp keeps its half nearer the corrupted level.
-    An edge with fewer than ``reach // 2`` frames outside it in its segment, and a run that overlaps
-    or touches a frame a rule flags (``ruled``: a crash's wall comes and goes over a few frames), keep
-    their edges. Only frames that signal decided go; a run never grows here."""
+    An edge with fewer scored frames outside it in its segment than half of ``reach``, and a run that
+    overlaps or touches a frame a rule flags (``ruled``: a crash's wall comes and goes over a few
+    frames), keep their edges. Only frames that signal decided go; a run never grows here."""
     out = np.asarray(flags, dtype=bool).copy()
     if reach < 1:
         return out

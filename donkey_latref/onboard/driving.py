@@ -410,7 +410,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     stuck = _long_runs(pushing, p["stuck_frames"], segments)
     # a push shorter than a set-off's second that the car is backed out of (offline: the reverse follows)
     backing = _long_runs(close_gaps(rev, p["reverse_frames"], segments), p["reverse_frames"], segments)
-    stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, p["stuck_frames"] // 4)
+    stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, max(2, p["stuck_frames"] // 4))
     # the frames before a stuck run's first still progress stood too, unless another rule names them
     others = frozen | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others
