@@ -291,6 +291,7 @@ def _base_names(decided_by):
 
 
 def _majority(names):
+    """The most frequent of ``names`` (ties: the first in sort order)."""
     values, counts = np.unique(names, return_counts=True)
     return str(values[np.argmax(counts)])
 
@@ -351,8 +352,7 @@ def extend_runs(flags, near, segments, floor_z, decided_by=None, half=0.5, shrin
         for a, b in runs(f):
             name = None
             if decided is not None and None not in terms:
-                names, counts = np.unique(decided[a:b], return_counts=True)
-                name = str(names[np.argmax(counts)])
+                name = _majority(decided[a:b])
             nr = here.get(name)
             if nr is None:
                 continue
