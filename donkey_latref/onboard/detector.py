@@ -146,19 +146,25 @@ def _lens_calibration(cal, names):
 
 
 class _Scale(object):
-    """Trailing medians of several signals, each judged as a robust z against its calibration."""
+    """Trailing medians of several signals, each judged as a robust z against its calibration.
+
+    A signal that may not be judged on a frame (static structure while the view stands) keeps the
+    verdict it last gave: a lens does not clear because the car slowed or stopped, and the guard,
+    which stops the car on that verdict, would otherwise release it and drive on blind until the view
+    had moved long enough to judge the lens again."""
 
     def __init__(self, window, signals, pcc_threshold=None, lens=None):
         self.signals = signals                        # {name: (median, sigma, direction, z)}
         self.medians = dict((name, TrailingMedian(window)) for name in signals)
         self.pcc_threshold = pcc_threshold            # a fixed threshold on the median PCC replaces its z
         self.lens = lens                              # (names, median, sigma, z) of the summed lens evidence
+        self._held = {}                               # {name or LENS: its verdict on the last frame it was judged}
 
     def push(self, values, unjudged=()):
         """Add one frame's values; True when any signal's trailing median is more than z sigmas off.
 
         Non-finite values (a signal the frame could not give) are skipped, as offline; the signals
-        in ``unjudged`` are pushed but cannot flag this frame."""
+        in ``unjudged`` are pushed and give the verdict they gave when last judged (none yet: clear)."""
         bad = False
         zs = {}
         for name, (med, sigma, direction, z) in self.signals.items():
@@ -168,22 +174,29 @@ class _Scale(object):
                 trailing.push(value)
             m = trailing.median()
             if name in unjudged:
+                bad = bad or self._held.get(name, False)
                 continue
             if name != "pcc" or self.pcc_threshold is None:
                 zs[name] = signed_z(m, med, sigma, direction)
-                bad = bad or (math.isfinite(m) and zs[name] < -z)
+                verdict = math.isfinite(m) and zs[name] < -z
             else:
-                bad = bad or m < self.pcc_threshold
-        if self.lens is not None and not bad:
+                verdict = m < self.pcc_threshold
+            self._held[name] = verdict
+            bad = bad or verdict
+        if self.lens is not None:
             names, med, sigma, z = self.lens
             parts = [zs.get(name, float("nan")) for name in names]
             if all(math.isfinite(v) for v in parts):      # every lens signal judged on this frame
-                bad = signed_z(sum(parts), med, sigma, "low") < -z
+                self._held[LENS] = signed_z(sum(parts), med, sigma, "low") < -z
+                bad = bad or self._held[LENS]
+            elif any(name in unjudged for name in names):
+                bad = bad or self._held.get(LENS, False)
         return bad
 
     def clear(self):
         for m in self.medians.values():
             m.clear()
+        self._held = {}
 
 
 class LiveDecision(object):

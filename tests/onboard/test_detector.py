@@ -374,14 +374,76 @@ def test_live_summed_lens_evidence_flags_what_no_lens_signal_does_alone():
     with_lens = LiveDecision(1, "fused", calibration=dict(cal, lens=lens))
     assert [without.push(clean), without.push(film)] == [False, False]        # each signal 2.6 sigmas off: under
     assert [with_lens.push(clean), with_lens.push(film)] == [False, True]     # summed: 7.8 / 1.2 = 6.5 > 6
-    assert with_lens.push(film, unjudged=("static", "spots")) is False        # the view stood: no sum
+    assert with_lens.push(film, unjudged=("static", "spots")) is True         # the view stood: the sum stands
     assert with_lens.push(dict(film, spots=0.1)) is False                     # two of three: 5.2 / 1.2 < 6
+    assert with_lens.push(film, unjudged=("static", "spots")) is False        # ... and that verdict stands
+    fresh = LiveDecision(1, "fused", calibration=dict(cal, lens=lens))
+    assert fresh.push(film, unjudged=("static", "spots")) is False            # never judged: nothing to hold
     other = LiveDecision(1, "fused", calibration=dict(cal, lens=lens), signals="pcc,sharpness,static")
     assert other.push(film) is False                     # a lens signal outside the decision: no sum
     for bad in ({"median": 0.0, "z": 6.0}, dict(lens, signals="sharpness,static"), dict(lens, sigma=float("inf")),
                 dict(lens, median=float("nan")), dict(lens, z=0.0), dict(lens, signals=["sharpness", "blur"])):
         with pytest.raises(ValueError, match="lens"):              # damaged: refused at start-up, named
             LiveDecision(1, "fused", calibration=dict(cal, lens=bad))
+
+
+def test_a_lens_verdict_stands_while_the_view_cannot_judge_it():
+    """Static structure is not judged while the view stands; the verdict it last gave stands meanwhile,
+    on both scales, until a judged frame changes it. Signals judged on every frame are not held."""
+    cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1},
+           "static": {"median": 0.4, "sigma": 0.1, "z": 3.5},
+           "short": {"window": 2, "z": 6.0, "pcc": {"median": 0.8, "sigma": 0.01},
+                     "static": {"median": 0.4, "sigma": 0.1}}}
+    d = LiveDecision(3, "fused", calibration=cal)
+    clean, lens = {"pcc": 0.8, "sharpness": 5.0, "static": 0.4}, {"pcc": 0.8, "sharpness": 5.0, "static": 1.2}
+    stood = ("static", "spots")
+    assert [d.push(lens) for _ in range(3)] == [True] * 3                     # 0.8 / 0.1 = 8 sigmas: both scales
+    assert d._short.push(clean, stood) is True and d._long.push(clean, stood) is True   # each scale holds its own
+    assert all(d.push(clean, stood) for _ in range(20))                       # the car stopped: the lens stays
+    assert d.push(clean) is False             # judged again: its median took the frames of the stop meanwhile
+    assert not any(d.push(lens, stood) for _ in range(5))                     # a lens first seen unjudged: none
+    blur = {"pcc": 0.8, "sharpness": 3.0, "static": 0.4}
+    d.clear()
+    assert [d.push(blur) for _ in range(2)] == [True, True]
+    assert [d.push(clean, stood) for _ in range(3)] == [True, False, False]   # sharpness is judged: not held
+    d.push(lens), d.push(lens), d.clear()
+    assert d.push(clean, stood) is False                                      # clear() forgets what it held
+
+
+def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, real_frames):
+    """The closed loop of the car: drops on the lens, the guard stops the autopilot, the view stands, so
+    the static structure that saw the drops cannot be judged. Its verdict stands and the car stays
+    stopped; were it dropped, the guard would release the car and it would drive on blind until the
+    view had moved long enough to see the drops again, and stop again."""
+    from donkey_latref.evaluation.corruptions import corrupt_frames
+    from donkey_latref.onboard.guard import AnomalyGuard
+    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
+    driven = profile["sign"] * profile["typical"]
+    rng = np.random.default_rng(0)
+
+    def drive(frames, loops=120):
+        """(guard engagements, engaged at the end, frames driven past) of the autopilot on ``frames``;
+        the detector reads the throttle the guard let through on the loop before, as in the template."""
+        det = AnomalyDetector(str(detector_onnx), window=10, min_frames=5)
+        guard = AnomalyGuard("stop", trigger_frames=5)
+        at, throttle, engaged = 0, driven, False
+        for _ in range(loops):
+            if at == len(frames) - 1:
+                break
+            if engaged:       # the car stands: the same view, with the sensor's noise
+                noise = rng.integers(-2, 3, frames[at].shape)
+                image = np.clip(frames[at] + noise, 0, 255).astype(np.uint8)
+            else:
+                at += 1
+                image = frames[at]
+            _, anomaly = det.run(image, throttle)
+            throttle, engaged = guard.run("local", driven, anomaly)
+        return guard.engagements, engaged, at
+
+    covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
+    engagements, engaged, at = drive(covered)
+    assert engagements == 1 and engaged and at < 30     # stopped within 1.5 s of the drops, and stays
+    assert drive(list(real_frames[:40]))[0] == 0     # the frames this 2-epoch model tags clear
 
 
 def test_live_short_scale_catches_a_two_second_crash():
