@@ -34,7 +34,7 @@ from donkey_latref.contract import ContractError, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, stage_file, writer_lock
 from donkey_latref.offline.model import CAE, CAEConfig
-from donkey_latref.offline.thresholds import DecisionConfig
+from donkey_latref.offline.thresholds import DecisionConfig, driving_frames
 from donkey_latref.offline.training import (TrainConfig, pixel_weights, reconstruction_pcc, to_batch, train_cae,
                                              warn_few_pixels)
 from donkey_latref.offline.tub_decision import calibration, decide_tub, fit_static_baselines, tub_pcc
@@ -124,8 +124,10 @@ class LatrefDetector:
         self.calibration_ = None
         results = [decide_tub(t, self) for t in tubs]
         self.threshold_ = float(np.median([r.threshold for r in results]))
-        # the car's calibration: what the training frames look like (latref's earlier deletions left out)
-        kept = [~np.isin(r.indexes, np.fromiter(t.rescored, dtype=np.int64)) for r, t in zip(results, tubs)]
+        # the car's calibration: what the training frames look like while driven (latref's earlier
+        # deletions and the frames a physical rule flags left out, as each tub's own decision does)
+        kept = [~np.isin(r.indexes, np.fromiter(t.rescored, dtype=np.int64)) & driving_frames(r, cfg.window)
+                for r, t in zip(results, tubs)]
         self.calibration_ = calibration(results, cfg, kept)
         return results
 

@@ -252,18 +252,19 @@ def robust_stats(values):
     return med, MAD_TO_SIGMA * float(np.median(np.abs(v - med)))
 
 
-def robust_z(smoothed, floor, direction="low"):
+def robust_z(smoothed, floor, direction="low", reference=None):
     """(x - median) / max(1.4826 * MAD, floor) over the tub: how many robust sigmas a frame is off
-    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative."""
+    its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative.
+    ``reference``: the frames the typical value and sigma are read off (default all)."""
     s = np.asarray(smoothed, dtype=np.float64)
-    med, sigma = robust_stats(s)
+    med, sigma = robust_stats(s if reference is None else s[reference])
     if not np.isfinite(med):
         med, sigma = 0.0, 0.0
     z = (s - med) / max(sigma, floor)
     return {"low": z, "high": -z, "both": -np.abs(z)}[direction]
 
 
-def fused_terms(curves, cfg: DecisionConfig, z_for=None):
+def fused_terms(curves, cfg: DecisionConfig, z_for=None, reference=None):
     """{signal: its oriented robust z over the tub, scaled so that -cfg.z is its threshold}.
 
     ``curves`` = {signal name: smoothed curve}, each judged at ``z_for(name)`` (default
@@ -276,7 +277,7 @@ def fused_terms(curves, cfg: DecisionConfig, z_for=None):
     out = {}
     for name, curve in curves.items():
         zn = (z_for or cfg.z_for)(name)   # the floor keeps the smallest change that can flag at this z
-        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name]) * (cfg.z / zn)
+        out[name] = robust_z(curve, cfg.floor(name) / zn, DIRECTIONS[name], reference) * (cfg.z / zn)
     return out
 
 
@@ -498,7 +499,7 @@ def threshold(smoothed, cfg: DecisionConfig):
     return med - max(cfg.margin_floor, cfg.z_for("pcc") * sigma)
 
 
-def lens_term(terms, cfg: DecisionConfig, judged=None):
+def lens_term(terms, cfg: DecisionConfig, judged=None, reference=None):
     """The lens signals' summed evidence as one more term, scaled so that -cfg.z is its threshold.
 
     A dirty lens moves its signals together: film lowers the sharpness *and* leaves static creases,
@@ -513,7 +514,7 @@ def lens_term(terms, cfg: DecisionConfig, judged=None):
     total = sum(terms[n] * (cfg.z_for(n) / cfg.z) for n in names)
     if judged is not None:
         total = np.where(judged, total, np.nan)
-    return robust_z(total, LENS_FLOOR, "low") * (cfg.z / cfg.lens_z)
+    return robust_z(total, LENS_FLOOR, "low", reference) * (cfg.z / cfg.lens_z)
 
 
 def lens_judged(moving, segments, cfg: DecisionConfig):
@@ -533,6 +534,25 @@ def _unjudged_static(terms, judged):
     for name in STATIC_SIGNALS + (LENS,):
         if name in terms:
             terms[name] = np.where(judged, terms[name], np.nan)
+
+
+def driving_reference(ruled, window):
+    """The frames a tub's typical signal values are read off: those no physical rule flags (a frozen
+    camera repeats one value for minutes, a stopped car its own view; either squeezes the spread the
+    rest is judged by). None (all frames) when under ``window`` frames are left."""
+    keep = ~np.asarray(ruled, dtype=bool)
+    return keep if keep.sum() >= window else None
+
+
+def driving_frames(result, window):
+    """``driving_reference`` of a decided tub (``TubResult``) as a mask: all frames without rules."""
+    n = len(result.indexes)
+    masks = (result.rules or {}).get("masks") or {}
+    ruled = np.zeros(n, dtype=bool)
+    for mask in masks.values():
+        ruled |= np.asarray(mask, dtype=bool)
+    keep = driving_reference(ruled, window)
+    return np.ones(n, dtype=bool) if keep is None else keep
 
 
 def decide(raw, segments, cfg: DecisionConfig, actions=None):
@@ -558,23 +578,27 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
                  "profile": profile.to_dict() if profile else None, "progress": typical, "jitter": step}
         judged = lens_judged(moving, segments, cfg)
         rules["judged"] = judged          # the car's calibration of the summed lens evidence counts these frames
-    named, ruled = None, None
+    named, ruled, reference = None, None, None
     if rules is not None:
         named = driving.name_frames(rules["masks"], len(actions["progress"]))
         ruled = named != ""                  # the frames a rule flags: they keep the rule's name
+        reference = driving_reference(ruled, cfg.window)
+        # a frozen camera's repeats are no new view: no signal smooths its neighbours with them
+        raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
+               for name, v in raw.items()}
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":
-        terms = fused_terms(smoothed, cfg)
-        lens = lens_term(terms, cfg, judged)
+        terms = fused_terms(smoothed, cfg, reference=reference)
+        lens = lens_term(terms, cfg, judged, reference)
         if cfg.short_window:
             # A centred median of 100 erases any stretch shorter than 50 frames (a 2-s crash):
             # a 1-s median judged against a stricter z catches those; scaled so one threshold applies.
             short = {name: smooth_segments(raw[name], segments, cfg.short_window) for name in cfg.short_signals}
             terms.update(("%s@%d" % (k, cfg.short_window), v)     # "pcc@20": the 20-frame scale
-                         for k, v in fused_terms(short, cfg, cfg.short_z_for).items())
+                         for k, v in fused_terms(short, cfg, cfg.short_z_for, reference).items())
         if judged is not None:
             _unjudged_static(terms, judged)
         names = list(terms)
@@ -592,8 +616,9 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         flags = decision < -cfg.z if cfg.signal == "fused" else smoothed["pcc"] < thr
         if cfg.signal == "fused" and cfg.extend_z:
             # each run's extent is read off shorter medians (less smear) of the signal that decided it
-            near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg)
-            near_lens = lens_term(near, cfg, judged)
+            near = fused_terms({name: smooth_segments(raw[name], segments, cfg.extend_window) for name in smoothed}, cfg,
+                               reference=reference)
+            near_lens = lens_term(near, cfg, judged, reference)
             if near_lens is not None:
                 near[LENS] = near_lens
             if judged is not None:

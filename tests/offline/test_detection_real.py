@@ -109,3 +109,31 @@ def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_sti
     r, p, far = clean_and_count(tub, a, b, "--steps", "150")
     print("under a hood and fisheye corners: drops recall %.3f precision %.3f, %d far flags" % (r, p, far))
     assert r >= 0.9 and p >= 0.75 and far == 0
+
+
+@needs_shared
+def test_a_long_frozen_camera_does_not_squeeze_the_spread_the_rest_is_judged_by(tmp_path):
+    """20 s of one repeated image in a yuki stretch: its signals repeat one value, which narrowed the
+    spread the tub's driving was judged by, and a blurry second of normal driving was flagged on eight
+    laps. Each tub's typical values are read off the frames no physical rule flags, and no signal
+    smooths its neighbours with a frozen camera's repeats: outside the freeze only the car's own
+    stops (throttle released) are flagged."""
+    from shared_tubs import YUKI
+    a, b = 800, 1200
+    held = {}
+
+    def freeze(k, frame):
+        if k == a:
+            held["frame"] = frame
+        return held["frame"] if a <= k < b else frame
+    tub = tmp_path / "frozen"
+    copy_subset(YUKI, tub, 1000, 2000, transform=freeze)
+    rc, out, err = latref("clean", tub, "--quiet", "--steps", "150")
+    assert rc == 0, err
+    import json
+    summary = json.loads((tub / "latref" / "summary.json").read_text())
+    rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
+    frozen = (rows["_index"] >= a) & (rows["_index"] < b)
+    assert (rows["anomaly"][frozen] == 1).all()
+    print(summary["flagged_by"])
+    assert set(summary["flagged_by"]["frames"]) == {"frozen", "not_driving"}

@@ -436,3 +436,27 @@ def test_a_signal_with_no_value_on_the_training_tubs_is_left_out_of_the_calibrat
     cal = calibration([Result], cfg)
     assert "sharpness" in cal and "spots" not in cal and "no spots value" in caplog.text
     assert LiveDecision(100, "fused", calibration=cal).image_signals == ("sharpness",)
+
+
+def test_typical_values_are_read_off_the_frames_no_rule_flags():
+    """A frozen camera's repeats sit at one value; counted, they squeeze the robust sigma that every
+    other frame is judged by."""
+    from donkey_latref.offline.thresholds import driving_frames, driving_reference, robust_z
+    rng = np.random.default_rng(0)
+    values = rng.normal(0.0, 1.0, 1000)
+    frozen = np.zeros(1000, bool)
+    frozen[300:700] = True
+    values[frozen] = 0.0
+    squeezed = robust_z(values, 1e-6)
+    fair = robust_z(values, 1e-6, reference=driving_reference(frozen, 100))
+    assert (squeezed[~frozen] < -3).sum() > 3 * max(1, (fair[~frozen] < -3).sum())
+    assert abs(np.std(fair[~frozen]) - 1.0) < 0.1
+    assert driving_reference(np.ones(1000, bool) & (np.arange(1000) > 50), 100) is None   # too few left: all
+
+    class Result:                       # a decided tub: its indexes and its rules' masks
+        indexes = np.arange(1000)
+        rules = {"masks": {"frozen": frozen, "stuck": np.arange(1000) == 5}}
+    kept = driving_frames(Result, 100)
+    assert kept.sum() == 599 and not kept[5] and not kept[300:700].any()
+    Result.rules = None
+    assert driving_frames(Result, 100).all()
