@@ -21,6 +21,17 @@ def clean_and_count(tub, a, b, *options):
     return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
 
 
+def frozen_between(a, b):
+    """A copy_subset transform: the camera keeps sending position ``a``'s image up to position b-1."""
+    held = {}
+
+    def freeze(k, frame):
+        if k == a:
+            held["frame"] = frame
+        return held["frame"] if a <= k < b else frame
+    return freeze
+
+
 def lens_subset(tub, lens, a, b):
     """1,000 office frames from record 6000 with ``lens`` over subset positions a..b-1."""
     copy_subset(OFFICE, tub, 6000, 1000, transform=lambda k, f: lens.apply(f, k - a) if a <= k < b else f)
@@ -75,14 +86,8 @@ def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path):
     """A camera that keeps sending its last frame reconstructs like any other frame; no running camera
     sends one image twice in a row for a quarter of a second."""
     a, b = 400, 550
-    held = {}
-
-    def freeze(k, frame):
-        if k == a:
-            held["frame"] = frame
-        return held["frame"] if a <= k < b else frame
     tub = tmp_path / "frozen"
-    copy_subset(OFFICE, tub, 6000, 1000, transform=freeze)
+    copy_subset(OFFICE, tub, 6000, 1000, transform=frozen_between(a, b))
     r, p, far = clean_and_count(tub, a, b, "--steps", "150")
     import json
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
@@ -120,14 +125,8 @@ def test_a_long_frozen_camera_does_not_squeeze_the_spread_the_rest_is_judged_by(
     stops (throttle released) are flagged."""
     from shared_tubs import YUKI
     a, b = 800, 1200
-    held = {}
-
-    def freeze(k, frame):
-        if k == a:
-            held["frame"] = frame
-        return held["frame"] if a <= k < b else frame
     tub = tmp_path / "frozen"
-    copy_subset(YUKI, tub, 1000, 2000, transform=freeze)
+    copy_subset(YUKI, tub, 1000, 2000, transform=frozen_between(a, b))
     rc, out, err = latref("clean", tub, "--quiet", "--steps", "150")
     assert rc == 0, err
     import json
