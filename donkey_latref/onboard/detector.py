@@ -259,7 +259,8 @@ class LiveDecision(object):
 
     def push(self, values, unjudged=()):
         """Add one scored frame's signals; returns the decision (bool) or None before ``min_frames``.
-        ``unjudged``: signals that may not flag this frame (static structure while the view stands)."""
+        ``unjudged``: signals that cannot be judged on this frame (static structure while the view
+        stands): they give the verdict they gave when last judged."""
         bad = self._long.push(values, unjudged)
         if self._short is not None:
             bad = self._short.push(values, unjudged) or bad
