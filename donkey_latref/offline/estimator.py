@@ -126,7 +126,7 @@ class LatrefDetector:
         self.threshold_ = float(np.median([r.threshold for r in results]))
         # the car's calibration: what the training frames look like while driven (latref's earlier
         # deletions and the frames a physical rule flags left out, as each tub's own decision does)
-        kept = [~np.isin(r.indexes, np.fromiter(t.rescored, dtype=np.int64)) & driving_frames(r, cfg.window)
+        kept = [~np.isin(r.indexes, np.fromiter(t.rescored, dtype=np.int64)) & driving_frames(r)
                 for r, t in zip(results, tubs)]
         self.calibration_ = calibration(results, cfg, kept)
         return results

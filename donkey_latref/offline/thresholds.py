@@ -489,9 +489,11 @@ def _trim_ramps(part, decided, terms, run, flagged, shrink, half, floor_z):
             b -= 1
 
 
-def threshold(smoothed, cfg: DecisionConfig):
-    """The label-free threshold for one tub's smoothed curve."""
-    med, sigma = robust_stats(smoothed)
+def threshold(smoothed, cfg: DecisionConfig, reference=None):
+    """The label-free threshold for one tub's smoothed curve (its typical values read off
+    ``reference``, default all frames)."""
+    s = np.asarray(smoothed, dtype=np.float64)
+    med, sigma = robust_stats(s if reference is None else s[reference])
     if not np.isfinite(med):
         return float("nan")
     if cfg.rule == "margin":
@@ -544,15 +546,11 @@ def driving_reference(ruled, window):
     return keep if keep.sum() >= window else None
 
 
-def driving_frames(result, window):
-    """``driving_reference`` of a decided tub (``TubResult``) as a mask: all frames without rules."""
-    n = len(result.indexes)
-    masks = (result.rules or {}).get("masks") or {}
-    ruled = np.zeros(n, dtype=bool)
-    for mask in masks.values():
-        ruled |= np.asarray(mask, dtype=bool)
-    keep = driving_reference(ruled, window)
-    return np.ones(n, dtype=bool) if keep is None else keep
+def driving_frames(result):
+    """The frames a decided tub (``TubResult``) read its typical values off, as ``decide`` chose them
+    (``rules["reference"]``, spread over every record of a thinned tub); all frames without rules."""
+    reference = (result.rules or {}).get("reference")
+    return np.ones(len(result.indexes), dtype=bool) if reference is None else np.asarray(reference, dtype=bool)
 
 
 def decide(raw, segments, cfg: DecisionConfig, actions=None):
@@ -583,12 +581,13 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         named = driving.name_frames(rules["masks"], len(actions["progress"]))
         ruled = named != ""                  # the frames a rule flags: they keep the rule's name
         reference = driving_reference(ruled, cfg.window)
+        rules["reference"] = np.ones(len(ruled), dtype=bool) if reference is None else reference
         # a frozen camera's repeats are no new view: no signal smooths its neighbours with them
         raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
                for name, v in raw.items()}
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
                 for name in ("pcc",) + cfg.image_signals}
-    thr = threshold(smoothed["pcc"], cfg)
+    thr = threshold(smoothed["pcc"], cfg, reference)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":
         terms = fused_terms(smoothed, cfg, reference=reference)

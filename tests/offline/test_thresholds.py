@@ -453,10 +453,33 @@ def test_typical_values_are_read_off_the_frames_no_rule_flags():
     assert abs(np.std(fair[~frozen]) - 1.0) < 0.1
     assert driving_reference(np.ones(1000, bool) & (np.arange(1000) > 50), 100) is None   # too few left: all
 
-    class Result:                       # a decided tub: its indexes and its rules' masks
+    class Result:                       # a decided tub: its indexes and what its decision read off
         indexes = np.arange(1000)
-        rules = {"masks": {"frozen": frozen, "stuck": np.arange(1000) == 5}}
-    kept = driving_frames(Result, 100)
+        rules = {"reference": driving_reference(frozen | (np.arange(1000) == 5), 100)}
+    kept = driving_frames(Result)
     assert kept.sum() == 599 and not kept[5] and not kept[300:700].any()
     Result.rules = None
-    assert driving_frames(Result, 100).all()
+    assert driving_frames(Result).all()
+
+
+def test_decide_reads_typical_values_and_the_threshold_off_the_driven_frames():
+    """A frozen camera over 400 of 1,000 frames, its PCC one low value: it neither enters the
+    neighbours' medians nor the tub's threshold; the decision keeps what it read them off."""
+    from donkey_latref.offline.thresholds import decide
+    rng = np.random.default_rng(1)
+    n = 1000
+    pcc = 0.9 + 0.01 * rng.standard_normal(n)
+    pcc[300:700] = 0.5
+    repeat = np.full(n, 5.0)
+    repeat[301:700] = 0.0               # each frame of the freeze repeats the one before
+    actions = {"progress": np.full(n, 1.0), "repeat": repeat, "throttle": np.full(n, 0.5)}
+    sharpness = 5.0 + 0.1 * rng.standard_normal(n)
+    sharpness[300:700] = 5.0
+    cfg = dataclasses.replace(DecisionConfig(), signals=("pcc", "sharpness"))
+    d = decide({"pcc": pcc, "sharpness": sharpness}, segments(np.arange(n)), cfg, actions)
+    ref = d["rules"]["reference"]
+    assert not ref[300:700].any() and ref[:295].all() and ref[705:].all()
+    assert abs(d["threshold"] - threshold(d["smoothed"]["pcc"][ref], cfg)) < 1e-12
+    assert 0.85 < d["threshold"] < 0.9                      # the freeze's 0.5 did not pull it down
+    assert np.isnan(d["smoothed"]["pcc"][350:650]).all()   # no median made of the freeze's repeats
+    assert (d["anomaly"][300:700] == 1).all() and (d["anomaly"][:290] == 0).all() and (d["anomaly"][710:] == 0).all()

@@ -438,11 +438,13 @@ def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, 
                 image = frames[at]
             _, anomaly = det.run(image, throttle)
             throttle, engaged = guard.run("local", driven, anomaly)
+        drive.held = det._decision._long._held
         return guard.engagements, engaged, at
 
     covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
     engagements, engaged, at = drive(covered)
     assert engagements == 1 and engaged and at < 30     # stopped within 1.5 s of the drops, and stays
+    assert drive.held.get("spots") and not drive.held.get("sharpness")    # the drops' own signal holds it
     assert drive(list(real_frames[:40]))[0] == 0     # the frames this 2-epoch model tags clear
 
 
