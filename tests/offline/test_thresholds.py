@@ -463,23 +463,28 @@ def test_typical_values_are_read_off_the_frames_no_rule_flags():
 
 
 def test_decide_reads_typical_values_and_the_threshold_off_the_driven_frames():
-    """A frozen camera over 400 of 1,000 frames, its PCC one low value: it neither enters the
-    neighbours' medians nor the tub's threshold; the decision keeps what it read them off."""
+    """A car stuck for 400 of 1,000 frames (driven on, the view still), its PCC low all that while:
+    the tub's threshold and typical values are read off the other frames, and the decision keeps the
+    frames it read them off. A frozen camera's repeats enter no median at all."""
     from donkey_latref.offline.thresholds import decide
     rng = np.random.default_rng(1)
     n = 1000
     pcc = 0.9 + 0.01 * rng.standard_normal(n)
-    pcc[300:700] = 0.5
-    repeat = np.full(n, 5.0)
-    repeat[301:700] = 0.0               # each frame of the freeze repeats the one before
-    actions = {"progress": np.full(n, 1.0), "repeat": repeat, "throttle": np.full(n, 0.5)}
+    pcc[300:700] = 0.6 + 0.01 * rng.standard_normal(400)
     sharpness = 5.0 + 0.1 * rng.standard_normal(n)
-    sharpness[300:700] = 5.0
+    progress = np.full(n, 1.0)
+    progress[300:700] = 0.01
+    actions = {"progress": progress, "repeat": np.full(n, 5.0), "throttle": np.full(n, 0.5)}
     cfg = dataclasses.replace(DecisionConfig(), signals=("pcc", "sharpness"))
     d = decide({"pcc": pcc, "sharpness": sharpness}, segments(np.arange(n)), cfg, actions)
     ref = d["rules"]["reference"]
-    assert not ref[300:700].any() and ref[:295].all() and ref[705:].all()
-    assert abs(d["threshold"] - threshold(d["smoothed"]["pcc"][ref], cfg)) < 1e-12
-    assert 0.85 < d["threshold"] < 0.9                      # the freeze's 0.5 did not pull it down
-    assert np.isnan(d["smoothed"]["pcc"][350:650]).all()   # no median made of the freeze's repeats
-    assert (d["anomaly"][300:700] == 1).all() and (d["anomaly"][:290] == 0).all() and (d["anomaly"][710:] == 0).all()
+    assert d["rules"]["masks"]["stuck"][300:700].all() and not ref[300:700].any() and ref.sum() >= 590
+    smoothed = d["smoothed"]["pcc"]
+    assert abs(d["threshold"] - threshold(smoothed[ref], cfg)) < 1e-12
+    assert d["threshold"] > threshold(smoothed, cfg) + 0.01           # the stop would have pulled it down
+    repeat = np.full(n, 5.0)
+    repeat[301:700] = 0.0               # now the camera froze instead: each frame repeats the one before
+    frozen = decide({"pcc": pcc, "sharpness": sharpness}, segments(np.arange(n)), cfg,
+                    dict(actions, progress=np.full(n, 1.0), repeat=repeat))
+    assert all(np.isnan(frozen["smoothed"][name][350:650]).all() for name in ("pcc", "sharpness"))
+    assert (frozen["anomaly"][300:700] == 1).all() and not frozen["anomaly"][:290].any()
