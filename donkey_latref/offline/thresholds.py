@@ -241,10 +241,13 @@ def smooth_segments(values, segments, window, hold=False):
     return out
 
 
-def robust_stats(values):
-    """(median, 1.4826 * MAD) of the finite values: a typical value and a sigma that a 10%
-    contamination barely moves. (nan, nan) when there is no finite value."""
+def robust_stats(values, reference=None):
+    """(median, 1.4826 * MAD) of the finite values (of the frames in ``reference``, default all): a
+    typical value and a sigma that a 10% contamination barely moves. (nan, nan) when there is no
+    finite value."""
     v = np.asarray(values, dtype=np.float64)
+    if reference is not None:
+        v = v[reference]
     v = v[np.isfinite(v)]
     if v.size == 0:
         return float("nan"), float("nan")
@@ -257,7 +260,7 @@ def robust_z(smoothed, floor, direction="low", reference=None):
     its typical value, oriented by ``direction`` ("low", "high", "both") so anomalous is negative.
     ``reference``: the frames the typical value and sigma are read off (default all)."""
     s = np.asarray(smoothed, dtype=np.float64)
-    med, sigma = robust_stats(s if reference is None else s[reference])
+    med, sigma = robust_stats(s, reference)
     if not np.isfinite(med):
         med, sigma = 0.0, 0.0
     z = (s - med) / max(sigma, floor)
@@ -492,8 +495,7 @@ def _trim_ramps(part, decided, terms, run, flagged, shrink, half, floor_z):
 def threshold(smoothed, cfg: DecisionConfig, reference=None):
     """The label-free threshold for one tub's smoothed curve (its typical values read off
     ``reference``, default all frames)."""
-    s = np.asarray(smoothed, dtype=np.float64)
-    med, sigma = robust_stats(s if reference is None else s[reference])
+    med, sigma = robust_stats(smoothed, reference)
     if not np.isfinite(med):
         return float("nan")
     if cfg.rule == "margin":
@@ -541,9 +543,9 @@ def _unjudged_static(terms, judged):
 def driving_reference(ruled, window):
     """The frames a tub's typical signal values are read off: those no physical rule flags (a frozen
     camera repeats one value for minutes, a stopped car its own view; either squeezes the spread the
-    rest is judged by). None (all frames) when under ``window`` frames are left."""
+    rest is judged by). All frames when under ``window`` frames are left."""
     keep = ~np.asarray(ruled, dtype=bool)
-    return keep if keep.sum() >= window else None
+    return keep if keep.sum() >= window else np.ones(len(keep), dtype=bool)
 
 
 def driving_frames(result):
@@ -580,8 +582,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     if rules is not None:
         named = driving.name_frames(rules["masks"], len(actions["progress"]))
         ruled = named != ""                  # the frames a rule flags: they keep the rule's name
-        reference = driving_reference(ruled, cfg.window)
-        rules["reference"] = np.ones(len(ruled), dtype=bool) if reference is None else reference
+        reference = rules["reference"] = driving_reference(ruled, cfg.window)
         # a frozen camera's repeats are no new view: no signal smooths its neighbours with them
         raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
                for name, v in raw.items()}

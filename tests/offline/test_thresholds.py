@@ -451,7 +451,7 @@ def test_typical_values_are_read_off_the_frames_no_rule_flags():
     fair = robust_z(values, 1e-6, reference=driving_reference(frozen, 100))
     assert (squeezed[~frozen] < -3).sum() > 3 * max(1, (fair[~frozen] < -3).sum())
     assert abs(np.std(fair[~frozen]) - 1.0) < 0.1
-    assert driving_reference(np.ones(1000, bool) & (np.arange(1000) > 50), 100) is None   # too few left: all
+    assert driving_reference(np.ones(1000, bool) & (np.arange(1000) > 50), 100).all()   # too few left: all
 
     class Result:                       # a decided tub: its indexes and what its decision read off
         indexes = np.arange(1000)
