@@ -601,7 +601,10 @@ class AnomalyDetector(object):
             gray = self._signals.last_gray if self._signals is not None else cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
             rule, judged = self._rules.push(gray, throttle)
         self.last_rule = rule
-        anomaly = self._decision.push(values, () if judged else STATIC_SIGNALS)
+        # a frozen camera's repeats are no new view: kept out of the trailing medians (as offline), so
+        # the car does not judge the views after a freeze against the frozen image for 50 frames
+        pushed = dict.fromkeys(values, float("nan")) if rule == "frozen" else values
+        anomaly = self._decision.push(pushed, () if judged else STATIC_SIGNALS)
         if rule == "frozen" and anomaly is not None:
             # only the rule that reads no throttle joins latref/anomaly: the guard acts on that key and
             # changes the throttle the other rules read (a zeroed throttle is "not driving" - a latch)

@@ -495,6 +495,25 @@ def test_throttle_rules_are_reported_but_never_hold_the_guard(detector_onnx, rea
     assert driving.last_rule == "frozen" and frozen[-1][1] is True
 
 
+def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detector_onnx, real_frames):
+    """A camera frozen on a blurred view (it stuck mid-crash) for 150 frames, then live again: the
+    repeats are tagged (the frozen rule) and kept out of the trailing medians, so the clean views after
+    it are judged against the driving before it. Counted in, the frozen image filled the 100-frame
+    median of sharpness and the first 59 clean frames after the freeze were tagged."""
+    import cv2
+    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
+    driven = profile["sign"] * profile["typical"]
+    det = AnomalyDetector(str(detector_onnx))
+    drive = list(real_frames) + list(real_frames)[::-1]
+    assert not any(det.run(f, driven)[1] for f in drive)
+    before = det._decision.median("sharpness")
+    stuck = cv2.GaussianBlur(real_frames[10], (0, 0), 4)
+    frozen = [det.run(stuck, driven)[1] for _ in range(150)]
+    assert det.last_rule == "frozen" and sum(bool(t) for t in frozen) >= 145
+    assert det._decision.median("sharpness") == pytest.approx(before, rel=0.01)    # the repeats stayed out
+    assert not any(det.run(f, driven)[1] for f in drive)
+
+
 def test_a_fast_loop_is_judged_on_every_mth_frame_as_offline(detector_onnx, real_frames):
     """A 40 Hz loop over a 20 fps camera hands each image over twice: judged on every other frame,
     the part gives the 20 Hz loop's tags, each twice (taken frame by frame, the repeats are a view
