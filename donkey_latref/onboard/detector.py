@@ -198,6 +198,10 @@ class _Scale(object):
             m.clear()
         self._held = {}
 
+    def forget_held(self):
+        """Drop the verdicts kept for signals that cannot be judged; the trailing medians stay."""
+        self._held = {}
+
 
 class LiveDecision(object):
     """The causal decision: trailing medians of the last ``window`` frames against the model's calibration.
@@ -282,6 +286,12 @@ class LiveDecision(object):
         self._long.clear()
         if self._short is not None:
             self._short.clear()
+
+    def forget_held(self):
+        """Forget the verdicts the lens signals keep while they cannot be judged (an owner stepped in)."""
+        self._long.forget_held()
+        if self._short is not None:
+            self._short.forget_held()
 
 
 def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", calibration=None):
@@ -425,6 +435,8 @@ class AnomalyDetector(object):
         self._result_frame = 0     # the loop frame number the result belongs to
         self._worker = False       # update() is running (run_threaded mode)
         self._reset_asked = False  # reset() while the worker runs: it clears the state itself
+        self._mode = None          # the last user/mode seen (None: not wired, or not yet)
+        self._forget_asked = False  # the autopilot was given back: the worker forgets the held verdicts
         self._reset_frame = 0      # results of frames handed over before the last reset() are dropped
         self._on = True
         logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
@@ -474,14 +486,26 @@ class AnomalyDetector(object):
             raise OnboardModelError("%s: %s" % (model_path, exc))
 
     # -- the part --------------------------------------------------------
-    def run(self, image, throttle=None):
+    def run(self, image, throttle=None, mode=None):
         """image: uint8 HxWx3 RGB (``cam/image_array``), throttle: the drive loop's ``throttle``
-        (None: unknown) -> (latref/pcc, latref/anomaly). A fast loop (``loop_hz``) gets the last
-        judged frame's result between judged frames."""
+        (None: unknown), mode: ``user/mode`` (None: not wired) -> (latref/pcc, latref/anomaly). A
+        fast loop (``loop_hz``) gets the last judged frame's result between judged frames."""
+        if self._handed_back(mode):
+            self._decision.forget_held()
         if not self._judged_loop():
             return self._last
         self._last = self._run_one(image, throttle)
         return self._last
+
+    def _handed_back(self, mode):
+        """Note ``user/mode``; True when the autopilot is given back after user mode. The owner has
+        stepped in (and may have cleaned the lens): the lens verdicts held while the view stood are
+        forgotten, so a guard that stopped the car on them lets it go, and the lens is judged afresh
+        once the view has moved. A held verdict otherwise keeps a stopped car stopped for good."""
+        back = self._mode == "user" and mode is not None and mode != "user"
+        if mode is not None:
+            self._mode = mode
+        return back
 
     def _judged_loop(self):
         """Count this loop call, re-measure the loop's rate now and then (``loop_hz`` "auto"), and
@@ -515,10 +539,12 @@ class AnomalyDetector(object):
                             % (type(exc).__name__, exc))
             return None, None
 
-    def run_threaded(self, image=None, throttle=None):
+    def run_threaded(self, image=None, throttle=None, mode=None):
         """Hand the newest frame to the worker; return the latest finished result, or (None, None)
         when it is more than ``max_lag`` frames old (inference stalled or far slower than the loop)."""
         with self._lock:
+            if self._handed_back(mode):
+                self._forget_asked = True
             self._submitted += 1           # every loop counts: a camera giving None ages the result too
             if self._judged_loop() and image is not None:
                 self._pending = (self._submitted, image, throttle)
@@ -542,6 +568,9 @@ class AnomalyDetector(object):
                     if self._reset_asked:      # only this thread touches the decision while it runs
                         self._reset_asked = False
                         self._clear_state()
+                    if self._forget_asked:
+                        self._forget_asked = False
+                        self._decision.forget_held()
                 if pending is None:
                     time.sleep(self._poll_s)
                     continue

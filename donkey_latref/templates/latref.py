@@ -226,8 +226,9 @@ def drive(cfg, use_joystick=False):
                 run_condition="run_pilot")
     if detector is not None:
         # "throttle" here is the last loop's drive command (DriveMode runs after the detector): what
-        # moved the car, user or pilot - the physical rules (stuck, reversing, not driving) read it
-        car.add(detector, inputs=["cam/image_array", "throttle"], outputs=["latref/pcc", "latref/anomaly"],
+        # moved the car, user or pilot - the physical rules (stuck, reversing, not driving) read it;
+        # "user/mode": the autopilot given back after user mode forgets the lens verdicts held meanwhile
+        car.add(detector, inputs=["cam/image_array", "throttle", "user/mode"], outputs=["latref/pcc", "latref/anomaly"],
                 threaded=bool(cfg.LATREF_THREADED))
     car.add(DriveMode(cfg.AI_THROTTLE_MULT),
             inputs=["user/mode", "user/angle", "user/throttle", "pilot/angle", "pilot/throttle"],

@@ -448,6 +448,74 @@ def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, 
     assert drive(list(real_frames[:40]))[0] == 0     # the frames this 2-epoch model tags clear
 
 
+def test_giving_the_autopilot_back_lets_a_car_stopped_for_its_lens_go(detector_onnx, real_frames):
+    """The guard stopped the car for drops, and the held lens verdict keeps it stopped. The owner takes
+    over (user mode), cleans the lens with the car standing, and gives the autopilot back: the held
+    verdict is forgotten and the guard lets the car go. A detector not told the mode (``user/mode``
+    not wired) keeps the car stopped."""
+    from donkey_latref.evaluation.corruptions import corrupt_frames
+    from donkey_latref.onboard.guard import AnomalyGuard
+    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
+    driven = profile["sign"] * profile["typical"]
+    covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
+    rng = np.random.default_rng(0)
+
+    def standing(frame):
+        return np.clip(frame + rng.integers(-2, 3, frame.shape), 0, 255).astype(np.uint8)
+
+    def drive(wired):
+        det = AnomalyDetector(str(detector_onnx), window=10, min_frames=5)
+        guard = AnomalyGuard("stop", trigger_frames=5)
+        at, throttle, engaged = 0, driven, False
+        while not engaged and at < len(covered) - 1:          # autopilot until the drops stop the car
+            at += 1
+            _, anomaly = det.run(covered[at], throttle, "local" if wired else None)
+            throttle, engaged = guard.run("local", driven, anomaly)
+        for _ in range(30):                                   # stopped, standing
+            _, anomaly = det.run(standing(covered[at]), throttle, "local" if wired else None)
+            throttle, engaged = guard.run("local", driven, anomaly)
+        stopped = engaged
+        for _ in range(20):                                   # the owner takes over and cleans the lens
+            _, anomaly = det.run(standing(real_frames[at]), 0.0, "user" if wired else None)
+            throttle, _ = guard.run("user", 0.0, anomaly)
+        released = []
+        for _ in range(15):                                   # ... and gives the autopilot back
+            _, anomaly = det.run(standing(real_frames[at]), throttle, "local" if wired else None)
+            throttle, engaged = guard.run("local", driven, anomaly)
+            released.append(not engaged)
+        return stopped, released
+
+    stopped, released = drive(wired=True)
+    assert stopped and all(released), released
+    stopped, released = drive(wired=False)
+    assert stopped and not released[-1]                      # the held verdict stops it again
+
+
+def test_giving_the_autopilot_back_forgets_the_held_verdict_in_threaded_mode(detector_onnx, real_frames):
+    """run_threaded: the worker, the only thread that touches the decision, forgets the held lens
+    verdicts once the autopilot is given back after user mode."""
+    from donkey_latref.evaluation.corruptions import corrupt_frames
+    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
+    driven = profile["sign"] * profile["typical"]
+    covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
+    det = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, poll_s=0.001)
+
+    def step(image, mode):
+        done = det.frames
+        det.run_threaded(image, driven, mode)
+        deadline = time.time() + 5
+        while det.frames == done and time.time() < deadline:
+            time.sleep(0.002)
+
+    with worker_of(det):
+        for frame in list(covered[:30]) + [covered[29]] * 20:  # the drops, then the car stands
+            step(frame, "local")
+        assert det._decision._long._held.get("spots")
+        for mode in ("user",) * 5 + ("local",) * 3:
+            step(real_frames[29], mode)
+        assert not det._decision._long._held.get("spots")
+
+
 def test_live_short_scale_catches_a_two_second_crash():
     from donkey_latref.onboard.detector import LiveDecision
     cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.03}, "sharpness": {"median": 5.0, "sigma": 0.1}}
