@@ -17,10 +17,12 @@ from donkey_latref.offline.tubs import open_tub
 
 INPUTS = ["cam/image_array", "user/angle", "user/throttle", "user/mode"]
 TYPES = ["image_array", "float", "float", "str"]
+#: the keys a drive under autopilot adds (donkeycar's pilot part; DriveMode drives on them in "local")
+PILOT_INPUTS, PILOT_TYPES = ["pilot/angle", "pilot/throttle"], ["float", "float"]
 
 
 def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None, keep_deleted=False,
-                every=1, repeat=1):
+                every=1, repeat=1, autopilot=False):
     """Copy ``count`` records of ``src`` from position ``start`` into a new tub at ``dst``.
 
     ``transform(position_in_subset, rgb_frame) -> rgb_frame`` may corrupt frames;
@@ -32,6 +34,8 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
     are not consecutive frames. Positions in the subset still count the live records only.
     ``every`` k: only every k-th of those records (a drive loop k times slower); ``repeat`` r: each
     record written r times, r stamps within its frame time (a loop r times faster than its camera).
+    ``autopilot``: the copy as a drive under autopilot records it: the actions in ``pilot/angle`` and
+    ``pilot/throttle``, ``user/mode`` "local", the user's joystick at rest (0).
     Returns the number of records written. Records get new ``_index`` 0..n-1 and keep the source's
     ``_timestamp_ms`` (20 Hz on from the last known one where the source has none).
     """
@@ -51,7 +55,8 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
         rows = np.arange(positions[0], positions[-1] + 1)       # the records between, deleted ones too
     subset = {int(p): k for k, p in enumerate(positions)}
     Path(dst).parent.mkdir(parents=True, exist_ok=True)
-    tub = Tub(str(dst), inputs=INPUTS, types=TYPES)
+    tub = Tub(str(dst), inputs=INPUTS + (PILOT_INPUTS if autopilot else []),
+              types=TYPES + (PILOT_TYPES if autopilot else []))
     deleted, frame, stamp = [], None, None
     try:
         with record_clock() as clock:
@@ -77,8 +82,12 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
                     if k is None:
                         deleted.append(tub.manifest.current_index)     # the _index this record is written with
                     clock(stamp + j * FRAME_MS / repeat)
-                    tub.write_record({"cam/image_array": frame, "user/angle": float(angle),
-                                      "user/throttle": float(throttle), "user/mode": "user"})
+                    record = {"cam/image_array": frame, "user/angle": float(angle),
+                              "user/throttle": float(throttle), "user/mode": "user"}
+                    if autopilot:
+                        record.update({"user/angle": 0.0, "user/throttle": 0.0, "user/mode": "local",
+                                       "pilot/angle": float(angle), "pilot/throttle": float(throttle)})
+                    tub.write_record(record)
         if deleted:
             tub.delete_records(deleted)
     finally:

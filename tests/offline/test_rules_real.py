@@ -67,6 +67,28 @@ def test_a_push_into_the_cups_backed_out_of_is_flagged_on_cups(tmp_path):
     assert summary["flagged_by"]["spans"][0] == "stuck"
 
 
+@needs_shared
+def test_a_tub_driven_by_the_autopilot_is_judged_by_the_pilot_command(tmp_path):
+    """The same 400 cups records as driven under autopilot: user/mode "local", the commands in
+    pilot/angle and pilot/throttle, the joystick at rest. The rules read the command that drove the
+    car: the push into the cup line is stuck as on the user's drive and the profile is cups' own
+    (negative throttle), where the user's zero throttle would read as a car never driven."""
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline.tubs import open_tub
+    tub = tmp_path / "tub"
+    copy_subset(CUPS, tub, 0, 400, autopilot=True)
+    index = open_tub(tub)
+    assert np.all(index.throttles == 0) and np.any(index.drive_throttles != 0)
+    rc, _, err = latref("clean", tub, "--quiet", "--epochs", "1")
+    assert rc == 0, err
+    flags = scores(tub)
+    assert all(flags[k] == 1 for k in range(37 - 33, 54 - 33 + 1))           # the push (labelled 37-54)
+    summary = json.loads((tub / "latref" / "summary.json").read_text())
+    assert summary["flagged_by"]["spans"][0] == "stuck"
+    assert summary["driving"]["throttle_profile"]["sign"] == -1.0
+    assert sum(flags.values()) < 0.5 * len(flags)                            # not a car never driven
+
+
 @pytest.fixture(scope="module")
 def vinyl_700(tmp_path_factory):
     """700 tlz records as a fresh tub and a model fitted on them: (tub, model folder)."""
