@@ -300,30 +300,31 @@ def _majority(names):
     return str(values[np.argmax(counts)])
 
 
-def bridge_unjudged(flags, decided_by, judged, segments, max_gap, ruled=None):
-    """``flags`` with the gap between two runs a lens signal decided filled where no frame of the gap was
-    judged (``judged`` False: the view slowed, so the static signals could not look) and the gap is at
-    most ``max_gap`` frames, per segment. A drop or a film does not leave the lens while the car slows
-    through a corner; the static signals are only blind there. Each side's majority signal must be one
-    of ``LENS_SIGNALS`` or the summed ``lens``, one side's a static one (sharpness judges every frame:
-    two sharpness runs with a clean gap between stay apart); a gap or side holding a frame a rule
-    flags (``ruled``) stays as it is. Returns the flags and ``decided_by``, the filled frames named
-    ``lens``."""
+def hold_unjudged(flags, decided_by, judged, segments, ruled=None):
+    """``flags`` with each run a static-structure signal (or the summed ``lens``) decided held on across
+    the unjudged frames after it, per segment: while the view stands the static signals cannot look,
+    and a drop or a film stays on the lens until something takes it off (the car's part keeps its last
+    judged lens verdict the same way). Only forward: when a corruption arrived during a stand before
+    its run is not known. A hold stops at a judged frame, a frame a rule flags (``ruled``: the rule
+    names it) and the segment's edge. Sharpness judges every frame, so its runs are not held. Returns
+    the flags and ``decided_by``, the held frames named ``lens``."""
     out = np.asarray(flags, dtype=bool).copy()
     named = np.asarray(decided_by, dtype=object).copy()
     base = _base_names(decided_by)
-    unjudged = ~np.asarray(judged, dtype=bool)
-    ruled = np.zeros(len(out), bool) if ruled is None else np.asarray(ruled, dtype=bool)
-    lensy, static = set(LENS_SIGNALS + (LENS,)), set(STATIC_SIGNALS + (LENS,))
+    free = ~np.asarray(judged, dtype=bool)
+    if ruled is not None:
+        free &= ~np.asarray(ruled, dtype=bool)
+    static = set(STATIC_SIGNALS + (LENS,))
     for seg in segments:
-        lo = seg.start
-        spans = [(a + lo, b + lo) for a, b in runs(out[seg].copy())]
-        for (a0, b0), (a1, b1) in zip(spans, spans[1:]):
-            sides = (_majority(base[a0:b0]), _majority(base[a1:b1]))
-            if (a1 - b0 <= max_gap and unjudged[b0:a1].all() and not ruled[a0:b1].any()
-                    and set(sides) <= lensy and set(sides) & static):
-                out[b0:a1] = True
-                named[b0:a1] = LENS
+        lo, hi = seg.start, seg.stop
+        for a, b in [(a + lo, b + lo) for a, b in runs(out[seg].copy())]:
+            if _majority(base[a:b]) not in static:
+                continue
+            last = b
+            while last < hi and free[last] and not out[last]:
+                last += 1
+            out[b:last] = True
+            named[b:last] = LENS
     return out, named
 
 
@@ -626,7 +627,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)
             flags = snap_edges(flags, raw, decided_by, segments, cfg.extend_window // 2, ruled=ruled)
         if cfg.signal == "fused" and judged is not None:
-            flags, decided_by = bridge_unjudged(flags, decided_by, judged, segments, cfg.window, ruled=ruled)
+            flags, decided_by = hold_unjudged(flags, decided_by, judged, segments, ruled=ruled)
     if rules is not None:
         flags = flags | ruled
         decided_by = np.where(ruled, named, decided_by)

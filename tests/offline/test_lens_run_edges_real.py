@@ -2,9 +2,10 @@
 import numpy as np
 import pytest
 
-from shared_tubs import VINYL, YUKI
+from shared_tubs import CUPS, VINYL, YUKI
 
 needs_yuki = pytest.mark.skipif(not YUKI.is_dir(), reason="../shared/tubs/yuki_carpet_dark is absent")
+needs_cups = pytest.mark.skipif(not CUPS.is_dir(), reason="../shared/tubs/cl3m3nt_cups_home is absent")
 needs_vinyl = pytest.mark.skipif(not VINYL.is_dir(), reason="../shared/tubs/tlz_vinyl_blacktape is absent")
 
 
@@ -93,7 +94,7 @@ def test_a_film_run_starts_and_ends_with_its_stretch_not_half_a_static_window_ou
 def test_drops_stay_flagged_while_the_car_slows_through_a_corner(monkeypatch):
     """Sharp drops on tlz (the injected profile's tlz-raindrop-d1 stretch and look): 12 frames in the
     middle of the stretch, the car slows in a corner and the static signals go unjudged. The drops do
-    not leave the lens there: the stretch is one flagged run; without the bridge it is two."""
+    not leave the lens there: the stretch is one flagged run; without the hold it is two."""
     from donkey_latref.evaluation.corruptions import Raindrops
     from donkey_latref.offline import thresholds
     from donkey_latref.offline.thresholds import DecisionConfig, decide
@@ -114,9 +115,46 @@ def test_drops_stay_flagged_while_the_car_slows_through_a_corner(monkeypatch):
     blind = [k for k in range(a, b) if not judged[k]]
     assert len(blind) >= 8                                       # the corner the static signals cannot judge
     assert set(str(named[k]) for k in blind) <= {"static", "spots", "sharpness", "lens"}
-    monkeypatch.setattr(thresholds, "bridge_unjudged", lambda flags, by, *args, **kw: (flags, by))
+    monkeypatch.setattr(thresholds, "hold_unjudged", lambda flags, by, *args, **kw: (flags, by))
     without, _, _ = drop_runs()
     assert len(without) == 2, without                            # split at the corner
+
+
+@needs_cups
+def test_drops_stay_flagged_while_the_car_stands_after_them(monkeypatch):
+    """Sharp drops on cups (the injected profile's cups-raindrop-d1 stretch and look): from 326 the car
+    stands against the cups, the static signals go unjudged, and the stretch's last 9 frames were left
+    clean. The drops are still on the lens: the run holds on across the stand up to the reverse that
+    ends it (a rule's frame), and no further; without the hold it ends where judging stopped."""
+    from donkey_latref.evaluation.corruptions import Raindrops
+    from donkey_latref.offline import thresholds
+    from donkey_latref.offline.thresholds import DecisionConfig, decide
+    from donkey_latref.runs import runs
+    a, b = 215, 335
+    drops = Raindrops(count=26, radius_min=0.0377994, radius_max=0.0810101, speed=1.18889, seed=5650000)
+    frames, positions, segment, actions = _with_lens(CUPS, drops, 2320, 1320, a, b)
+    cfg = DecisionConfig()
+    raw = _signals(frames, positions, segment, cfg)
+
+    def drop_run():
+        d = decide(raw, segment, cfg, actions)
+        found = [(s, e) for s, e in runs(d["anomaly"] == 1) if s < b and e > a]
+        assert len(found) == 1, found
+        return found[0], d
+
+    (s, e), d = drop_run()
+    judged, ruled = d["rules"]["judged"], d["rules"]["reference"] == 0
+    stand = [k for k in range(b - 20, b) if not judged[k]]
+    assert len(stand) >= 8                                       # the stand the static signals cannot judge
+    assert s <= a + 12 and e >= b, (s, e)
+    assert set(str(x) for x in d["decided_by"][stand]) == {"lens"}
+    held_to = next(k for k in range(b, len(judged)) if ruled[k] or judged[k])
+    assert ruled[held_to] and e >= held_to                       # up to the reverse, a rule's own run
+    after = [k for k in range(held_to, len(judged)) if not judged[k] and not ruled[k]]
+    assert after and not (d["anomaly"][after] == 1).any()        # unjudged again after the rule: not held
+    monkeypatch.setattr(thresholds, "hold_unjudged", lambda flags, by, *args, **kw: (flags, by))
+    (s0, e0), _ = drop_run()
+    assert e0 <= stand[0] + 1, (s0, e0)                          # ends where judging stopped
 
 
 @needs_yuki

@@ -197,39 +197,41 @@ def test_a_run_edge_snaps_to_the_step_in_its_own_signal_and_keeps_ramps_crashes_
     assert runs(snap_edges(flags, {"sharpness": x}, by, seg, 0)) == [(88, 232)]              # no reach: as flagged
 
 
-def test_a_lens_run_bridges_frames_it_could_not_judge_and_nothing_else():
-    """Two runs lens signals decided (one of them a static one), with only unjudged frames (the car
-    slowed) between them, are one run, its gap named ``lens``. A judged frame in the gap, a side the
-    PCC decided, two sharpness runs (sharpness judged the gap), a rule's frame, a gap longer than the
-    limit or a cut in the recording keeps them apart."""
-    from donkey_latref.offline.thresholds import bridge_unjudged
+def test_a_lens_run_holds_on_across_the_unjudged_frames_after_it_only():
+    """A run a static signal (or the summed ``lens``) decided goes on across the unjudged frames after it
+    (the car stood; the drops stay on the lens), named ``lens``, up to the first judged frame, a rule's
+    frame or the segment's edge. Never backwards, never a sharpness run (sharpness judged those
+    frames), never into judged frames."""
+    from donkey_latref.offline.thresholds import hold_unjudged
     from donkey_latref.runs import runs
     n = 100
     flags = np.zeros(n, bool)
-    flags[10:30] = flags[40:60] = True
+    flags[20:40] = True
     by = np.full(n, "sharpness", dtype=object)
-    by[10:30], by[40:60] = "static", "sharpness@20"
+    by[20:40] = "spots"
     judged = np.ones(n, bool)
-    judged[30:40] = False
+    judged[10:20] = judged[40:55] = False          # a stand before the run and one after it
     seg = [slice(0, n)]
-    apart = [(10, 30), (40, 60)]
-    out, named = bridge_unjudged(flags, by, judged, seg, 20)
-    assert runs(out) == [(10, 60)] and set(named[30:40]) == {"lens"} and named[29] == "static"
-    assert runs(bridge_unjudged(flags, by, judged, seg, 9)[0]) == apart                      # too long
-    j = judged.copy()
-    j[35] = True                                                                            # judged, clean
-    assert runs(bridge_unjudged(flags, by, j, seg, 20)[0]) == apart
-    pcc = by.copy()
-    pcc[41:60] = "pcc"                                                                      # one lens frame in a PCC run
-    assert runs(bridge_unjudged(flags, pcc, judged, seg, 20)[0]) == apart
+    out, named = hold_unjudged(flags, by, judged, seg)
+    assert runs(out) == [(20, 55)] and set(named[40:55]) == {"lens"} and named[39] == "spots"
+    assert not out[10:20].any()                                                     # not backwards
+    lens = by.copy()
+    lens[20:40] = "lens@20"
+    assert runs(hold_unjudged(flags, lens, judged, seg)[0]) == [(20, 55)]           # the summed evidence
     sharp = by.copy()
-    sharp[10:30] = "sharpness"
-    assert runs(bridge_unjudged(flags, sharp, judged, seg, 20)[0]) == apart
-    for k in (35, 50):                                                                      # a rule's frame
-        ruled = np.zeros(n, bool)
-        ruled[k] = True
-        assert runs(bridge_unjudged(flags, by, judged, seg, 20, ruled=ruled)[0]) == apart
-    assert runs(bridge_unjudged(flags, by, judged, [slice(0, 35), slice(35, n)], 20)[0]) == apart
+    sharp[20:40] = "sharpness@20"
+    assert runs(hold_unjudged(flags, sharp, judged, seg)[0]) == [(20, 40)]
+    ruled = np.zeros(n, bool)
+    ruled[47] = True
+    assert runs(hold_unjudged(flags, by, judged, seg, ruled=ruled)[0]) == [(20, 47)]  # stops at a rule
+    assert runs(hold_unjudged(flags, by, judged, [slice(0, 45), slice(45, n)])[0]) == [(20, 45)]
+    assert runs(hold_unjudged(flags, by, np.ones(n, bool), seg)[0]) == [(20, 40)]    # all judged: as flagged
+    two = flags.copy()
+    two[55:70] = True                                                               # a second run after the stand
+    assert runs(hold_unjudged(two, by, judged, seg)[0]) == [(20, 70)]               # one run across it
+    j = judged.copy()
+    j[50] = True                                                                    # judged, clean
+    assert runs(hold_unjudged(two, by, j, seg)[0]) == [(20, 50), (55, 70)]
 
 
 def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs():
