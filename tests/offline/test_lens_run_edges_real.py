@@ -60,6 +60,22 @@ def _signals(frames, positions, segment, cfg):
     return raw
 
 
+def _drops_on(tub, drops, a, b):
+    """The default's decision on 1,320 live frames of ``tub`` from 2320 (the injected profile's
+    datasets) with ``drops`` over [a, b): a function that decides again (after a monkeypatch) and
+    returns the flagged runs overlapping the stretch and the whole decision."""
+    from donkey_latref.offline.thresholds import DecisionConfig, decide
+    from donkey_latref.runs import runs
+    frames, positions, segment, actions = _with_lens(tub, drops, 2320, 1320, a, b)
+    cfg = DecisionConfig()
+    raw = _signals(frames, positions, segment, cfg)
+
+    def decided():
+        d = decide(raw, segment, cfg, actions)
+        return [(s, e) for s, e in runs(d["anomaly"] == 1) if s < b and e > a], d
+    return decided
+
+
 @needs_yuki
 def test_a_film_run_starts_and_ends_with_its_stretch_not_half_a_static_window_outside(monkeypatch):
     """The static map is read over a centred 20-frame window: it ramps up over the 10 frames before the
@@ -97,26 +113,17 @@ def test_drops_stay_flagged_while_the_car_slows_through_a_corner(monkeypatch):
     not leave the lens there: the stretch is one flagged run; without the hold it is two."""
     from donkey_latref.evaluation.corruptions import Raindrops
     from donkey_latref.offline import thresholds
-    from donkey_latref.offline.thresholds import DecisionConfig, decide
-    from donkey_latref.runs import runs
     a, b = 476, 596
     drops = Raindrops(count=15, radius_min=0.0314572, radius_max=0.122836, speed=0.574026, seed=836000)
-    frames, positions, segment, actions = _with_lens(VINYL, drops, 2320, 1320, a, b)
-    cfg = DecisionConfig()
-    raw = _signals(frames, positions, segment, cfg)
-
-    def drop_runs():
-        d = decide(raw, segment, cfg, actions)
-        judged = d["rules"]["judged"]
-        return [(s, e) for s, e in runs(d["anomaly"] == 1) if s < b and e > a], judged, d["decided_by"]
-
-    found, judged, named = drop_runs()
+    drop_runs = _drops_on(VINYL, drops, a, b)
+    found, d = drop_runs()
+    judged, named = d["rules"]["judged"], d["decided_by"]
     assert len(found) == 1 and found[0][0] <= a + 2 and found[0][1] >= b - 2, found
     blind = [k for k in range(a, b) if not judged[k]]
     assert len(blind) >= 8                                       # the corner the static signals cannot judge
     assert set(str(named[k]) for k in blind) <= {"static", "spots", "sharpness", "lens"}
     monkeypatch.setattr(thresholds, "hold_unjudged", lambda flags, by, *args, **kw: (flags, by))
-    without, _, _ = drop_runs()
+    without, _ = drop_runs()
     assert len(without) == 2, without                            # split at the corner
 
 
@@ -128,22 +135,19 @@ def test_drops_stay_flagged_while_the_car_stands_after_them(monkeypatch):
     ends it (a rule's frame), and no further; without the hold it ends where judging stopped."""
     from donkey_latref.evaluation.corruptions import Raindrops
     from donkey_latref.offline import thresholds
-    from donkey_latref.offline.thresholds import DecisionConfig, decide
-    from donkey_latref.runs import runs
     a, b = 215, 335
     drops = Raindrops(count=26, radius_min=0.0377994, radius_max=0.0810101, speed=1.18889, seed=5650000)
-    frames, positions, segment, actions = _with_lens(CUPS, drops, 2320, 1320, a, b)
-    cfg = DecisionConfig()
-    raw = _signals(frames, positions, segment, cfg)
+    drop_runs = _drops_on(CUPS, drops, a, b)
 
     def drop_run():
-        d = decide(raw, segment, cfg, actions)
-        found = [(s, e) for s, e in runs(d["anomaly"] == 1) if s < b and e > a]
+        found, d = drop_runs()
         assert len(found) == 1, found
         return found[0], d
 
     (s, e), d = drop_run()
-    judged, ruled = d["rules"]["judged"], d["rules"]["reference"] == 0
+    from donkey_latref.onboard import driving
+    judged = d["rules"]["judged"]
+    ruled = driving.name_frames(d["rules"]["masks"], len(judged)) != ""     # the frames a rule flags
     stand = [k for k in range(b - 20, b) if not judged[k]]
     assert len(stand) >= 8                                       # the stand the static signals cannot judge
     assert s <= a + 12 and e >= b, (s, e)
