@@ -17,8 +17,9 @@ live, the future is unknown, so the trailing median reacts about W/2 frames
 later than the offline filter, and clears W/2 frames later too.
 docs/car.md gives the measured agreement.
 
-Memory keys: inputs ``cam/image_array`` and ``throttle`` (the drive command of the last loop, may be
-None); outputs ``latref/pcc`` (this frame's
+Memory keys: inputs ``cam/image_array``, ``throttle`` (the drive command of the last loop, may be
+None) and ``user/mode`` (may be None: the autopilot given back after user mode forgets the lens
+verdicts held while the view stood); outputs ``latref/pcc`` (this frame's
 PCC, float) and ``latref/anomaly`` (bool). Either is None ("unknown") when
 there is no frame yet, the frame is unusable, inference failed or gave NaN,
 or fewer than ``min_frames`` frames have been scored. ``run`` never raises:
@@ -196,7 +197,7 @@ class _Scale(object):
     def clear(self):
         for m in self.medians.values():
             m.clear()
-        self._held = {}
+        self.forget_held()
 
     def forget_held(self):
         """Drop the verdicts kept for signals that cannot be judged; the trailing medians stay."""
@@ -226,6 +227,7 @@ class LiveDecision(object):
         self.signal = signal
         self.window = int(window)
         self.min_frames = int(min_frames)
+        self._pushed = 0           # frames pushed, a frozen camera's (its values left out) included
         self._short = None
         if signal == "fused":
             wanted = _parse_signals(signals)
@@ -268,7 +270,8 @@ class LiveDecision(object):
         bad = self._long.push(values, unjudged)
         if self._short is not None:
             bad = self._short.push(values, unjudged) or bad
-        if len(self) < self.min_frames:
+        self._pushed += 1
+        if self._pushed < self.min_frames:
             return None
         return bool(bad)
 
@@ -286,6 +289,7 @@ class LiveDecision(object):
         self._long.clear()
         if self._short is not None:
             self._short.clear()
+        self._pushed = 0
 
     def forget_held(self):
         """Forget the verdicts the lens signals keep while they cannot be judged (an owner stepped in)."""
@@ -492,6 +496,7 @@ class AnomalyDetector(object):
         fast loop (``loop_hz``) gets the last judged frame's result between judged frames."""
         if self._handed_back(mode):
             self._decision.forget_held()
+            self._last = (self._last[0], None)      # a tag from before is not served again
         if not self._judged_loop():
             return self._last
         self._last = self._run_one(image, throttle)
@@ -540,11 +545,14 @@ class AnomalyDetector(object):
             return None, None
 
     def run_threaded(self, image=None, throttle=None, mode=None):
-        """Hand the newest frame to the worker; return the latest finished result, or (None, None)
-        when it is more than ``max_lag`` frames old (inference stalled or far slower than the loop)."""
+        """Hand the newest frame (and ``user/mode``, as ``run``) to the worker; return the latest
+        finished result, or (None, None) when it is more than ``max_lag`` frames old (inference
+        stalled or far slower than the loop)."""
         with self._lock:
             if self._handed_back(mode):
                 self._forget_asked = True
+                # a tag from before (or from a frame the worker is scoring now) is not served again
+                self._result, self._reset_frame = (self._result[0], None), self._submitted
             self._submitted += 1           # every loop counts: a camera giving None ages the result too
             if self._judged_loop() and image is not None:
                 self._pending = (self._submitted, image, throttle)

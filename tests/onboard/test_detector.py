@@ -410,15 +410,31 @@ def test_a_lens_verdict_stands_while_the_view_cannot_judge_it():
     assert d.push(clean, stood) is False                                      # clear() forgets what it held
 
 
-def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, real_frames):
+def _driven(detector_onnx):
+    """A forward command of the model's tub (its own sign and typical size)."""
+    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
+    return profile["sign"] * profile["typical"]
+
+
+def _standing(frame, rng):
+    """The car stands: the same view, with the sensor's noise (not a frozen camera)."""
+    return np.clip(frame + rng.integers(-2, 3, frame.shape), 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def covered(real_frames):
+    """The real frames with drops on the lens."""
+    from donkey_latref.evaluation.corruptions import corrupt_frames
+    return list(corrupt_frames(list(real_frames), "raindrop", seed=3))
+
+
+def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, real_frames, covered):
     """The closed loop of the car: drops on the lens, the guard stops the autopilot, the view stands, so
     the static structure that saw the drops cannot be judged. Its verdict stands and the car stays
     stopped; were it dropped, the guard would release the car and it would drive on blind until the
     view had moved long enough to see the drops again, and stop again."""
-    from donkey_latref.evaluation.corruptions import corrupt_frames
     from donkey_latref.onboard.guard import AnomalyGuard
-    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
-    driven = profile["sign"] * profile["typical"]
+    driven = _driven(detector_onnx)
     rng = np.random.default_rng(0)
 
     def drive(frames, loops=120):
@@ -430,9 +446,8 @@ def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, 
         for _ in range(loops):
             if at == len(frames) - 1:
                 break
-            if engaged:       # the car stands: the same view, with the sensor's noise
-                noise = rng.integers(-2, 3, frames[at].shape)
-                image = np.clip(frames[at] + noise, 0, 255).astype(np.uint8)
+            if engaged:       # the car stands
+                image = _standing(frames[at], rng)
             else:
                 at += 1
                 image = frames[at]
@@ -441,27 +456,23 @@ def test_the_guard_keeps_a_car_stopped_while_its_lens_is_covered(detector_onnx, 
         drive.held = det._decision._long._held
         return guard.engagements, engaged, at
 
-    covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
     engagements, engaged, at = drive(covered)
     assert engagements == 1 and engaged and at < 30     # stopped within 1.5 s of the drops, and stays
     assert drive.held.get("spots") and not drive.held.get("sharpness")    # the drops' own signal holds it
     assert drive(list(real_frames[:40]))[0] == 0     # the frames this 2-epoch model tags clear
 
 
-def test_giving_the_autopilot_back_lets_a_car_stopped_for_its_lens_go(detector_onnx, real_frames):
+def test_giving_the_autopilot_back_lets_a_car_stopped_for_its_lens_go(detector_onnx, real_frames, covered):
     """The guard stopped the car for drops, and the held lens verdict keeps it stopped. The owner takes
     over (user mode), cleans the lens with the car standing, and gives the autopilot back: the held
     verdict is forgotten and the guard lets the car go. A detector not told the mode (``user/mode``
     not wired) keeps the car stopped."""
-    from donkey_latref.evaluation.corruptions import corrupt_frames
     from donkey_latref.onboard.guard import AnomalyGuard
-    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
-    driven = profile["sign"] * profile["typical"]
-    covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
+    driven = _driven(detector_onnx)
     rng = np.random.default_rng(0)
 
     def standing(frame):
-        return np.clip(frame + rng.integers(-2, 3, frame.shape), 0, 255).astype(np.uint8)
+        return _standing(frame, rng)
 
     def drive(wired):
         det = AnomalyDetector(str(detector_onnx), window=10, min_frames=5)
@@ -491,29 +502,45 @@ def test_giving_the_autopilot_back_lets_a_car_stopped_for_its_lens_go(detector_o
     assert stopped and not released[-1]                      # the held verdict stops it again
 
 
-def test_giving_the_autopilot_back_forgets_the_held_verdict_in_threaded_mode(detector_onnx, real_frames):
+def test_giving_the_autopilot_back_forgets_the_held_verdict_in_threaded_mode(detector_onnx, real_frames, covered):
     """run_threaded: the worker, the only thread that touches the decision, forgets the held lens
-    verdicts once the autopilot is given back after user mode."""
-    from donkey_latref.evaluation.corruptions import corrupt_frames
-    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
-    driven = profile["sign"] * profile["typical"]
-    covered = corrupt_frames(list(real_frames), "raindrop", seed=3)
+    verdicts once the autopilot is given back after user mode, and no tag from before is served."""
+    driven = _driven(detector_onnx)
+    rng = np.random.default_rng(0)
     det = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, poll_s=0.001)
 
     def step(image, mode):
+        """One loop with ``image``, waited for; then the tag run_threaded serves (a loop without a frame)."""
         done = det.frames
         det.run_threaded(image, driven, mode)
         deadline = time.time() + 5
         while det.frames == done and time.time() < deadline:
             time.sleep(0.002)
+        return det.run_threaded(None, driven, mode)[1]
 
     with worker_of(det):
-        for frame in list(covered[:30]) + [covered[29]] * 20:  # the drops, then the car stands
+        for frame in covered[:30]:                            # the drops
             step(frame, "local")
-        assert det._decision._long._held.get("spots")
-        for mode in ("user",) * 5 + ("local",) * 3:
-            step(real_frames[29], mode)
-        assert not det._decision._long._held.get("spots")
+        stood = [step(_standing(covered[29], rng), "local") for _ in range(20)]      # the car stands
+        assert stood[-1] is True                              # the held verdict
+        for _ in range(5):                                    # the owner takes over and cleans the lens
+            step(_standing(real_frames[29], rng), "user")
+        assert det.run_threaded(None, driven, "local")[1] is None      # given back: nothing from before
+        back = [step(_standing(real_frames[29], rng), "local") for _ in range(3)]
+        assert back == [False] * 3, back
+
+
+def test_only_a_hand_back_after_user_mode_forgets_the_held_verdicts(detector_onnx):
+    """``user/mode`` None (not wired, or not yet) is ignored; user -> local_angle or local is a hand-back;
+    one autopilot mode to another is not; a fast loop's repeated result after it is unknown."""
+    det = AnomalyDetector(str(detector_onnx))
+    assert [det._handed_back(m) for m in (None, "local", "user", None, "local_angle", "local", "user", "local")] \
+        == [False, False, False, False, True, False, False, True]
+    fast = AnomalyDetector(str(detector_onnx), loop_hz=40)
+    fast._last = (0.9, True)
+    fast._loops = 1                                           # the next loop is not judged: the last result
+    fast._mode = "user"
+    assert fast.run(np.zeros((120, 160, 3), np.uint8), 0.5, "local") == (0.9, None)
 
 
 def test_live_short_scale_catches_a_two_second_crash():
@@ -552,8 +579,7 @@ def test_live_signals_can_be_restricted_for_another_light(detector_onnx):
 def test_throttle_rules_are_reported_but_never_hold_the_guard(detector_onnx, real_frames):
     """A released (or guard-zeroed) throttle is 'not driving' in the log, never a latref/anomaly tag
     (the guard acts on that tag: it would hold itself on); a frozen camera is tagged."""
-    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
-    driven = profile["sign"] * profile["typical"]
+    driven = _driven(detector_onnx)
     released, driving = (AnomalyDetector(str(detector_onnx), window=10, min_frames=5) for _ in range(2))
     tags_released = [released.run(f, 0.0)[1] for f in real_frames]
     tags_driving = [driving.run(f, driven)[1] for f in real_frames]
@@ -569,8 +595,7 @@ def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detect
     it are judged against the driving before it. Counted in, the frozen image filled the 100-frame
     median of sharpness and the first 59 clean frames after the freeze were tagged."""
     import cv2
-    profile = AnomalyDetector(str(detector_onnx)).calibration["driving"]["profile"]
-    driven = profile["sign"] * profile["typical"]
+    driven = _driven(detector_onnx)
     det = AnomalyDetector(str(detector_onnx))
     drive = list(real_frames) + list(real_frames)[::-1]
     assert not any(det.run(f, driven)[1] for f in drive)
@@ -580,6 +605,9 @@ def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detect
     assert det.last_rule == "frozen" and sum(bool(t) for t in frozen) >= 145
     assert det._decision.median("sharpness") == pytest.approx(before, rel=0.01)    # the repeats stayed out
     assert not any(det.run(f, driven)[1] for f in drive)
+    fresh = AnomalyDetector(str(detector_onnx))               # frozen from its first frame
+    tags = [fresh.run(stuck, driven)[1] for _ in range(80)]
+    assert tags[:fresh.min_frames - 1] == [None] * (fresh.min_frames - 1) and all(tags[fresh.min_frames:])
 
 
 def test_a_fast_loop_is_judged_on_every_mth_frame_as_offline(detector_onnx, real_frames):
