@@ -300,14 +300,15 @@ def _majority(names):
     return str(values[np.argmax(counts)])
 
 
-def hold_unjudged(flags, decided_by, judged, segments, ruled=None):
+def hold_unjudged(flags, decided_by, judged, segments, max_frames, ruled=None):
     """``flags`` with each run a static-structure signal (or the summed ``lens``) decided held on across
     the unjudged frames after it, per segment: while the view stands the static signals cannot look,
     and a drop or a film stays on the lens until something takes it off (the car's part keeps its last
     judged lens verdict the same way). Only forward: when a corruption arrived during a stand before
     its run is not known. A hold stops at a judged frame, a frame a rule flags (``ruled``: the rule
-    names it) and the segment's edge. Sharpness judges every frame, so its runs are not held. Returns
-    the flags and ``decided_by``, the held frames named ``lens``."""
+    names it), the segment's edge, and after ``max_frames`` (a false run is not carried through a
+    long crawl). Sharpness judges every frame, so its runs are not held. Returns the flags and
+    ``decided_by``, the held frames named ``lens``."""
     out = np.asarray(flags, dtype=bool).copy()
     named = np.asarray(decided_by, dtype=object).copy()
     base = _base_names(decided_by)
@@ -320,8 +321,8 @@ def hold_unjudged(flags, decided_by, judged, segments, ruled=None):
         for a, b in [(a + lo, b + lo) for a, b in runs(out[seg].copy())]:
             if _majority(base[a:b]) not in static:
                 continue
-            last = b
-            while last < hi and free[last] and not out[last]:
+            last, stop = b, min(hi, b + max_frames)
+            while last < stop and free[last] and not out[last]:
                 last += 1
             out[b:last] = True
             named[b:last] = LENS
@@ -627,7 +628,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
             flags = extend_runs(flags, near, segments, cfg.extend_z, decided_by, shrink=SHRINKING_RUNS)
             flags = snap_edges(flags, raw, decided_by, segments, cfg.extend_window // 2, ruled=ruled)
         if cfg.signal == "fused" and judged is not None:
-            flags, decided_by = hold_unjudged(flags, decided_by, judged, segments, ruled=ruled)
+            flags, decided_by = hold_unjudged(flags, decided_by, judged, segments, cfg.window, ruled=ruled)
     if rules is not None:
         flags = flags | ruled
         decided_by = np.where(ruled, named, decided_by)

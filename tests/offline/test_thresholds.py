@@ -200,8 +200,8 @@ def test_a_run_edge_snaps_to_the_step_in_its_own_signal_and_keeps_ramps_crashes_
 def test_a_lens_run_holds_on_across_the_unjudged_frames_after_it_only():
     """A run a static signal (or the summed ``lens``) decided goes on across the unjudged frames after it
     (the car stood; the drops stay on the lens), named ``lens``, up to the first judged frame, a rule's
-    frame or the segment's edge. Never backwards, never a sharpness run (sharpness judged those
-    frames), never into judged frames."""
+    frame, the segment's edge or ``max_frames``. Never backwards, never a sharpness or PCC run
+    (sharpness judged those frames), never into judged frames."""
     from donkey_latref.offline.thresholds import hold_unjudged
     from donkey_latref.runs import runs
     n = 100
@@ -212,26 +212,30 @@ def test_a_lens_run_holds_on_across_the_unjudged_frames_after_it_only():
     judged = np.ones(n, bool)
     judged[10:20] = judged[40:55] = False          # a stand before the run and one after it
     seg = [slice(0, n)]
-    out, named = hold_unjudged(flags, by, judged, seg)
+    out, named = hold_unjudged(flags, by, judged, seg, 30)
     assert runs(out) == [(20, 55)] and set(named[40:55]) == {"lens"} and named[39] == "spots"
     assert not out[10:20].any()                                                     # not backwards
     lens = by.copy()
     lens[20:40] = "lens@20"
-    assert runs(hold_unjudged(flags, lens, judged, seg)[0]) == [(20, 55)]           # the summed evidence
+    assert runs(hold_unjudged(flags, lens, judged, seg, 30)[0]) == [(20, 55)]           # the summed evidence
     sharp = by.copy()
     sharp[20:40] = "sharpness@20"
-    assert runs(hold_unjudged(flags, sharp, judged, seg)[0]) == [(20, 40)]
+    assert runs(hold_unjudged(flags, sharp, judged, seg, 30)[0]) == [(20, 40)]
     ruled = np.zeros(n, bool)
     ruled[47] = True
-    assert runs(hold_unjudged(flags, by, judged, seg, ruled=ruled)[0]) == [(20, 47)]  # stops at a rule
-    assert runs(hold_unjudged(flags, by, judged, [slice(0, 45), slice(45, n)])[0]) == [(20, 45)]
-    assert runs(hold_unjudged(flags, by, np.ones(n, bool), seg)[0]) == [(20, 40)]    # all judged: as flagged
+    assert runs(hold_unjudged(flags, by, judged, seg, 30, ruled=ruled)[0]) == [(20, 47)]  # stops at a rule
+    assert runs(hold_unjudged(flags, by, judged, [slice(0, 45), slice(45, n)], 30)[0]) == [(20, 45)]
+    assert runs(hold_unjudged(flags, by, np.ones(n, bool), seg, 30)[0]) == [(20, 40)]    # all judged: as flagged
     two = flags.copy()
     two[55:70] = True                                                               # a second run after the stand
-    assert runs(hold_unjudged(two, by, judged, seg)[0]) == [(20, 70)]               # one run across it
+    assert runs(hold_unjudged(two, by, judged, seg, 30)[0]) == [(20, 70)]               # one run across it
     j = judged.copy()
     j[50] = True                                                                    # judged, clean
-    assert runs(hold_unjudged(two, by, j, seg)[0]) == [(20, 50), (55, 70)]
+    assert runs(hold_unjudged(two, by, j, seg, 30)[0]) == [(20, 50), (55, 70)]
+    assert runs(hold_unjudged(flags, by, judged, seg, 8)[0]) == [(20, 48)]          # at most max_frames
+    pcc = by.copy()
+    pcc[20:40] = "pcc@20"
+    assert runs(hold_unjudged(flags, pcc, judged, seg, 30)[0]) == [(20, 40)]        # a PCC run is not held
 
 
 def test_extend_grows_flagged_runs_to_the_stretch_edges_and_invents_no_new_runs():
