@@ -69,24 +69,30 @@ def test_a_push_into_the_cups_backed_out_of_is_flagged_on_cups(tmp_path):
 
 @needs_shared
 def test_a_tub_driven_by_the_autopilot_is_judged_by_the_pilot_command(tmp_path):
-    """The same 400 cups records as driven under autopilot: user/mode "local", the commands in
-    pilot/angle and pilot/throttle, the joystick at rest. The rules read the command that drove the
-    car: the push into the cup line is stuck as on the user's drive and the profile is cups' own
-    (negative throttle), where the user's zero throttle would read as a car never driven."""
+    """The same 400 cups records driven by the user and under autopilot (user/mode "local", the commands
+    in pilot/angle and pilot/throttle, the joystick at rest): the rules read the command that drove
+    the car, so both give the same flags, the push into the cup line stuck in both. Read as the
+    user's zero throttle, the autopilot's push would be missed."""
     from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.events import read_events
     from donkey_latref.offline.tubs import open_tub
-    tub = tmp_path / "tub"
-    copy_subset(CUPS, tub, 0, 400, autopilot=True)
-    index = open_tub(tub)
+    from shared_tubs import ROOT
+    push = next(e for e in read_events(ROOT / "tests" / "data" / "events" / "cl3m3nt_cups_home.csv") if e.first == 37)
+    source = open_tub(CUPS)
+    first_live = int(source.indexes[np.flatnonzero(source.live)[0]])     # the copies start at _index 0
+    flags = {}
+    for driver in ("user", "autopilot"):
+        tub = tmp_path / driver
+        copy_subset(CUPS, tub, 0, 400, autopilot=driver == "autopilot")
+        rc, _, err = latref("clean", tub, "--quiet", "--epochs", "1", "--seed", "0")
+        assert rc == 0, err
+        flags[driver] = scores(tub)
+        summary = json.loads((tub / "latref" / "summary.json").read_text())
+        assert summary["driving"]["throttle_profile"]["sign"] == -1.0
+    index = open_tub(tmp_path / "autopilot")
     assert np.all(index.throttles == 0) and np.any(index.drive_throttles != 0)
-    rc, _, err = latref("clean", tub, "--quiet", "--epochs", "1")
-    assert rc == 0, err
-    flags = scores(tub)
-    assert all(flags[k] == 1 for k in range(37 - 33, 54 - 33 + 1))           # the push (labelled 37-54)
-    summary = json.loads((tub / "latref" / "summary.json").read_text())
-    assert summary["flagged_by"]["spans"][0] == "stuck"
-    assert summary["driving"]["throttle_profile"]["sign"] == -1.0
-    assert sum(flags.values()) < 0.5 * len(flags)                            # not a car never driven
+    assert flags["autopilot"] == flags["user"]
+    assert all(flags["autopilot"][k] == 1 for k in range(push.first - first_live, push.last - first_live + 1))
 
 
 @pytest.fixture(scope="module")
