@@ -87,7 +87,8 @@ def test_the_window_check_counts_the_records_a_fast_tub_is_judged_on(tmp_path):
 @pytest.fixture(scope="module")
 def yuki_at_three_rates(tmp_path_factory):
     """1,400 of yuki's records (two of its stops) as recorded at 20 Hz, by a 40 Hz loop over its
-    20 fps camera (each image twice) and by a 10 Hz loop (every other record), each cleaned."""
+    20 fps camera (each image twice) and by a 10 Hz loop (every other record), each cleaned; "home":
+    the folder holding the three tubs."""
     from shared_tubs import YUKI
     if not YUKI.is_dir():
         pytest.skip("../shared/tubs is absent: real-tub tests need it")
@@ -102,6 +103,7 @@ def yuki_at_three_rates(tmp_path_factory):
         assert rc == 0, err
         summary = json.loads((home / name / "latref" / "summary.json").read_text())
         out[name] = (np.asarray(read_scores(home / name / "latref")["anomaly"], dtype=int), err, summary["recording"])
+    out["home"] = home
     return out
 
 
@@ -125,6 +127,23 @@ def test_a_tub_recorded_slower_is_judged_in_the_same_seconds(yuki_at_three_rates
         "stop_frames": 5, "settle_frames": 25}}
     assert (flags10 == flags20[::2]).mean() >= 0.99
     assert "recorded at 10 Hz: the decision's durations scaled to it" in err
+
+
+def test_the_cars_calibration_is_the_same_at_each_rate(yuki_at_three_rates):
+    """The calibration ``latref clean`` hands the car (each signal's typical value and spread over the
+    frames no rule flags) describes the same drive whatever loop recorded it: a 40 Hz tub's is read
+    off the records it is judged on, the 20 Hz tub's frames; a 10 Hz tub's sharpness (a frame's own)
+    is the same, while its static maps keep their 20 records, two seconds there, and read lower."""
+    cal = {name: json.loads((yuki_at_three_rates["home"] / name / "latref" / "model" / "config.json")
+                            .read_text())["calibration"] for name in ("20", "40", "10")}
+    signals = {"40": ("sharpness", "static", "spots"), "10": ("sharpness",)}
+    for name in ("40", "10"):
+        for signal in signals[name]:
+            ref, got = cal["20"][signal], cal[name][signal]
+            assert got["median"] == pytest.approx(ref["median"], rel=0.01), (name, signal)
+            assert got["sigma"] == pytest.approx(ref["sigma"], rel=0.05), (name, signal)
+        assert cal[name]["driving"]["profile"]["sign"] == cal["20"]["driving"]["profile"]["sign"]
+    assert cal["10"]["static"]["median"] < cal["20"]["static"]["median"]       # a longer map is smoother
 
 
 @pytest.mark.parametrize("every,repeat,hz", [(2, 1, 10), (1, 2, 40)])
