@@ -441,7 +441,7 @@ class AnomalyDetector(object):
         self._reset_asked = False  # reset() while the worker runs: it clears the state itself
         self._mode = None          # the last user/mode seen (None: not wired, or not yet)
         self._forget_asked = False  # the autopilot was given back: the worker forgets the held verdicts
-        self._reset_frame = 0      # results of frames handed over before the last reset() are dropped
+        self._reset_frame = 0      # results of frames handed over before the last reset() or hand-back are dropped
         self._on = True
         logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
                     self.signal, self.window, self.threshold,
