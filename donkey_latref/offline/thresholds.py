@@ -303,8 +303,8 @@ def _majority(names):
 def hold_unjudged(flags, decided_by, judged, segments, max_frames, ruled=None):
     """``flags`` with each run a static-structure signal (or the summed ``lens``) decided held on across
     the unjudged frames after it, per segment: while the view stands the static signals cannot look,
-    and a drop or a film stays on the lens until something takes it off (the car's part keeps its last
-    judged lens verdict the same way). Only forward: when a corruption arrived during a stand before
+    and a drop or a film stays on the lens until something takes it off (much as the car's part keeps
+    its last judged lens verdict). Only forward: when a corruption arrived during a stand before
     its run is not known. A hold stops at a judged frame, a frame a rule flags (``ruled``: the rule
     names it), the segment's edge, and after ``max_frames`` (a false run is not carried through a
     long crawl). Sharpness judges every frame, so its runs are not held. Returns the flags and

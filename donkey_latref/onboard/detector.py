@@ -22,7 +22,8 @@ None) and ``user/mode`` (may be None: the autopilot given back after user mode f
 verdicts held while the view stood); outputs ``latref/pcc`` (this frame's
 PCC, float) and ``latref/anomaly`` (bool). Either is None ("unknown") when
 there is no frame yet, the frame is unusable, inference failed or gave NaN,
-or fewer than ``min_frames`` frames have been scored. ``run`` never raises:
+or fewer than ``min_frames`` frames have been scored; the tag is also None
+after a hand-back until the next frame is judged. ``run`` never raises:
 donkeycar's Vehicle stops the car on any exception from a part.
 
 numpy + opencv + onnxruntime only; Python 3.6-safe.
@@ -227,7 +228,7 @@ class LiveDecision(object):
         self.signal = signal
         self.window = int(window)
         self.min_frames = int(min_frames)
-        self._pushed = 0           # frames pushed, a frozen camera's (its values left out) included
+        self.pushed = 0            # frames pushed, a frozen camera's (its values left out) included
         self._short = None
         if signal == "fused":
             wanted = _parse_signals(signals)
@@ -270,8 +271,8 @@ class LiveDecision(object):
         bad = self._long.push(values, unjudged)
         if self._short is not None:
             bad = self._short.push(values, unjudged) or bad
-        self._pushed += 1
-        if self._pushed < self.min_frames:
+        self.pushed += 1
+        if len(self) < self.min_frames:      # too few values in the medians (a frozen camera adds none)
             return None
         return bool(bad)
 
@@ -289,7 +290,7 @@ class LiveDecision(object):
         self._long.clear()
         if self._short is not None:
             self._short.clear()
-        self._pushed = 0
+        self.pushed = 0
 
     def forget_held(self):
         """Forget the verdicts the lens signals keep while they cannot be judged (an owner stepped in)."""
@@ -553,6 +554,7 @@ class AnomalyDetector(object):
                 self._forget_asked = True
                 # a tag from before (or from a frame the worker is scoring now) is not served again
                 self._result, self._reset_frame = (self._result[0], None), self._submitted
+                self._pending = None                       # nor scored: it is dropped anyway
             self._submitted += 1           # every loop counts: a camera giving None ages the result too
             if self._judged_loop() and image is not None:
                 self._pending = (self._submitted, image, throttle)
@@ -642,7 +644,7 @@ class AnomalyDetector(object):
         # the car does not judge the views after a freeze against the frozen image for 50 frames
         pushed = dict.fromkeys(values, float("nan")) if rule == "frozen" else values
         anomaly = self._decision.push(pushed, () if judged else STATIC_SIGNALS)
-        if rule == "frozen" and anomaly is not None:
+        if rule == "frozen" and self._decision.pushed >= self.min_frames:
             # only the rule that reads no throttle joins latref/anomaly: the guard acts on that key and
             # changes the throttle the other rules read (a zeroed throttle is "not driving" - a latch)
             anomaly = True

@@ -530,6 +530,46 @@ def test_giving_the_autopilot_back_forgets_the_held_verdict_in_threaded_mode(det
         assert back == [False] * 3, back
 
 
+def test_a_result_scored_before_a_hand_back_is_not_served_after_it(detector_onnx, covered):
+    """run_threaded: the worker is still scoring a user-mode frame (the held verdict: tagged) when the
+    autopilot is given back; that result is dropped, and the tag is unknown until a frame handed over
+    after the hand-back is scored."""
+    import threading
+    driven = _driven(detector_onnx)
+    rng = np.random.default_rng(0)
+    det = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, poll_s=0.001)
+    scoring, release = threading.Event(), threading.Event()
+    real = det._run_one
+
+    def slow(image, throttle=None):
+        if image is blocked:
+            scoring.set()
+            release.wait(5)
+        return real(image, throttle)
+
+    def scored(done):
+        deadline = time.time() + 5
+        while det.frames == done and time.time() < deadline:
+            time.sleep(0.002)
+
+    det._run_one = slow
+    blocked = _standing(covered[29], rng)
+    with worker_of(det):
+        for frame in list(covered[:30]) + [_standing(covered[29], rng) for _ in range(20)]:
+            done = det.frames
+            det.run_threaded(frame, driven, "local")
+            scored(done)
+        assert det.run_threaded(None, driven, "user")[1] is True          # held while the car stands
+        det.run_threaded(blocked, driven, "user")
+        assert scoring.wait(5)
+        assert det.run_threaded(None, driven, "local")[1] is None          # the hand-back, mid-scoring
+        done = det.frames
+        release.set()
+        scored(done)
+        time.sleep(0.02)
+        assert det.run_threaded(None, driven, "local")[1] is None          # its result was dropped
+
+
 def test_only_a_hand_back_after_user_mode_forgets_the_held_verdicts(detector_onnx):
     """``user/mode`` None (not wired, or not yet) is ignored; user -> local_angle or local is a hand-back;
     one autopilot mode to another is not; a fast loop's repeated result after it is unknown."""
@@ -607,7 +647,10 @@ def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detect
     assert not any(det.run(f, driven)[1] for f in drive)
     fresh = AnomalyDetector(str(detector_onnx))               # frozen from its first frame
     tags = [fresh.run(stuck, driven)[1] for _ in range(80)]
-    assert tags[:fresh.min_frames - 1] == [None] * (fresh.min_frames - 1) and all(tags[fresh.min_frames:])
+    assert tags[:fresh.min_frames - 1] == [None] * (fresh.min_frames - 1) and all(tags[fresh.min_frames - 1:])
+    after = [fresh.run(f, driven)[1] for f in drive]          # the camera comes back
+    thin = fresh.min_frames - 5                               # the medians hold the freeze's first 4 values
+    assert after[:thin] == [None] * thin and not any(after[thin:])      # unknown, not judged on a thin median
 
 
 def test_a_fast_loop_is_judged_on_every_mth_frame_as_offline(detector_onnx, real_frames):
