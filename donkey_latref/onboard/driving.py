@@ -240,8 +240,11 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     """``mask`` with each run reaching back to the largest view jump (``jitter``) of the ``reach``
     frames before it and on to the frame before the largest of the ``reach`` frames after it, where
     that jump is more than ``IMPACT_RATIO`` x ``typical_jitter`` and no ``blocked`` frame lies between
-    (another rule names those). A reach stops at the neighbouring run: a jump inside another stuck
-    run is neither its impact nor its getaway. ``typical_jitter``: the tub's frame-to-frame change
+    (another rule names those). An impact also out-jumps the ``reach`` frames before it: it ends the
+    approach, while a jumpy video's ordinary jump before a view that stood without one (a camera
+    frozen with sensor noise, a car that slowed to a stop) has a larger one in the drive before it.
+    A reach stops at the neighbouring run: a jump inside another stuck run is neither its impact,
+    its getaway nor part of an approach. ``typical_jitter``: the tub's frame-to-frame change
     while driven forward (over all frames in a tub without throttle). Offline only: the car cannot
     flag frames it has already passed."""
     out = np.asarray(mask, dtype=bool).copy()
@@ -253,10 +256,12 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
         part, j, bl = out[seg], jump[seg], np.asarray(blocked[seg], dtype=bool)
         spans = runs(np.asarray(mask[seg], dtype=bool))
         for i, (a, b) in enumerate(spans):
-            lo = max(0, a - reach, spans[i - 1][1] if i else 0)
+            after_last = spans[i - 1][1] if i else 0
+            lo = max(0, a - reach, after_last)
             if a > lo and j[lo:a].max() > IMPACT_RATIO:
                 k = lo + int(np.argmax(j[lo:a]))              # the impact itself is the crash's first frame
-                if not bl[k:a].any():
+                approach = j[max(0, k - reach, after_last):k]
+                if not bl[k:a].any() and not (approach >= j[k]).any():
                     part[k:a] = True
             hi = min(len(part), b + reach, spans[i + 1][0] if i + 1 < len(spans) else len(part))
             if hi > b and j[b:hi].max() > IMPACT_RATIO:

@@ -305,6 +305,26 @@ def test_a_reach_never_joins_two_stuck_runs_nor_crosses_another_rule():
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 15), slice(15, 100)], 10, 1.0, none))[0] == (20, 40)
 
 
+
+def test_an_impact_out_jumps_the_approach_before_it():
+    """A jump is a stuck run's impact only when no frame of the half second before it jumped as far: a
+    jumpy video's ordinary jump before a view that stood without an impact (a camera frozen with
+    sensor noise) is not reached back to, while a crash's impact after a calm approach still is."""
+    mask = np.zeros(100, bool)
+    mask[50:80] = True
+    none = np.zeros(100, bool)
+    jitter = np.ones(100)
+    jitter[42] = 5.0                                            # the largest jump of the reach before the run
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (42, 80)
+    jitter[35] = 9.0                                            # ... but the drive before it jumped further
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (50, 80)
+    jitter[35] = 5.0                                            # as far: an ordinary jump of this video
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (50, 80)
+    jitter[35] = 4.0                                            # less far: 42 ends the approach
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (42, 80)
+    jitter[35] = 9.0                                            # a cut in the recording: the drive before is not the approach
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 40), slice(40, 100)], 10, 1.0, none))[0] == (42, 80)
+
 def _dead_stop_drive(seed=5):
     """A car that drives (3 px a frame), its camera frozen at frame 99 for 20 frames but sending the
     one image with fresh sensor noise (frames 100-119), driving on; then it stops (throttle 0 from
