@@ -222,14 +222,20 @@ def centred_median(values, window):
             return np.nanmedian(windows, axis=1)
 
 
-def smooth_segments(values, segments, window, hold=False):
+def smooth_segments(values, segments, window, hold=False, full=False):
     """Apply centred_median to each segment (list of slices) separately.
 
     ``hold``: in a segment of at least ``window`` frames, the frames whose centred window the
     segment's edge cuts take the median of the nearest full window (else the cut window's
-    median, over as few as half the frames: a natural bump at a tub's end weighs double)."""
+    median, over as few as half the frames: a natural bump at a tub's end weighs double).
+    ``full``: a segment shorter than ``window`` gets no value (NaN). Its median is of fewer
+    frames, noisier than the full windows a tub's spread is read off and its z's were set for:
+    judged as one, a few frames of a rare view after an owner's deletion cross the z, and counted
+    in the spread they widen it for the rest of the tub."""
     out = np.full(len(values), np.nan)
     for seg in segments:
+        if full and seg.stop - seg.start < window:
+            continue
         part = centred_median(values[seg], window)
         n = len(part)
         if hold and window > 1 and n >= window:
@@ -588,7 +594,9 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         # a frozen camera's repeats are no new view: no signal smooths its neighbours with them
         raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
                for name, v in raw.items()}
-    smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
+    # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``)
+    smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges,
+                                      full=cfg.signal == "fused")
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg, reference)
     decision, decided_by, short = None, None, None

@@ -25,6 +25,37 @@ def test_held_edges_take_the_nearest_full_window():
         DecisionConfig(hold_edges=("nonsense",))
 
 
+
+
+def test_a_segment_shorter_than_the_window_is_judged_on_the_short_scale_alone(monkeypatch):
+    """Its 100-frame median is of fewer frames, noisier than the full windows the spread is read off:
+    judged as one, a few frames of a rare view cross the z; counted in the spread, they widen it and
+    hide a blur in the long drive. A tub the owner erased many runs from: one long segment, 80 of
+    15 frames, each a noisy median of its own; one of them further off."""
+    from donkey_latref.offline import thresholds
+    from donkey_latref.offline.thresholds import decide
+    v = np.arange(180, dtype=float)
+    full = smooth_segments(v, [slice(0, 60), slice(60, 180)], 100, full=True)
+    assert np.isnan(full[:60]).all()                                             # 60 frames: no full window
+    np.testing.assert_array_equal(full[60:], smooth_segments(v[60:], [slice(0, 120)], 100))  # 120: as before
+    rng = np.random.RandomState(5)
+    sharp = np.concatenate([5 + 0.05 * rng.randn(2000), np.repeat(5 + 0.03 * rng.randn(80), 15)])
+    segs = [slice(0, 2000)] + [slice(2000 + k * 15, 2015 + k * 15) for k in range(80)]
+    sharp[1000:1300] -= 0.04                                      # a blur in the long drive
+    sharp[2105:2120] = 5 - 0.07                                   # a short segment further off
+    raw = {"pcc": 0.8 + 0.01 * rng.randn(len(sharp)), "sharpness": sharp}
+    cfg = DecisionConfig(signals=("pcc", "sharpness"), extend_z=0, margin_floor=1e-4, sharpness_floor=1e-4)
+    out = decide(raw, segs, cfg)
+    flags = out["anomaly"].astype(bool)
+    assert flags[1000:1300].mean() > 0.5 and not flags[:1000].any() and not flags[1300:2000].any()
+    assert not flags[2000:].any()
+    assert np.isnan(out["smoothed"]["sharpness"][2000:]).all() and np.isfinite(out["short"]["sharpness"][2000:]).all()
+    assert np.isfinite(decide(raw, segs, DecisionConfig(signal="pcc"))["smoothed"]["pcc"][2000:]).all()  # the paper's
+    cut = thresholds.smooth_segments                              # judged as full windows, as before:
+    monkeypatch.setattr(thresholds, "smooth_segments", lambda v, s, w, hold=False, full=False: cut(v, s, w, hold))
+    before = decide(raw, segs, cfg)["anomaly"].astype(bool)
+    assert before[1000:1300].mean() < 0.2 and before[2105:2120].all()
+
 def test_median_filter_erases_short_dips_and_keeps_long_ones():
     v = np.ones(400)
     v[100:130] = 0.0   # 30-frame dip: shorter than half the window
