@@ -594,9 +594,10 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         # a frozen camera's repeats are no new view: no signal smooths its neighbours with them
         raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
                for name, v in raw.items()}
-    # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``)
-    smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges,
-                                      full=cfg.signal == "fused")
+    # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``),
+    # unless no segment holds a full window (a tub of a few seconds): nothing would set the spread
+    full = cfg.signal == "fused" and any(s.stop - s.start >= cfg.window for s in segments)
+    smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges, full=full)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg, reference)
     decision, decided_by, short = None, None, None

@@ -51,6 +51,9 @@ def test_a_segment_shorter_than_the_window_is_judged_on_the_short_scale_alone(mo
     assert not flags[2000:].any()
     assert np.isnan(out["smoothed"]["sharpness"][2000:]).all() and np.isfinite(out["short"]["sharpness"][2000:]).all()
     assert np.isfinite(decide(raw, segs, DecisionConfig(signal="pcc"))["smoothed"]["pcc"][2000:]).all()  # the paper's
+    few = {k: v[2000:] for k, v in raw.items()}                   # a tub of a few seconds: no full window to
+    short = [slice(s.start - 2000, s.stop - 2000) for s in segs[1:]]   # judge against, its cut medians as before
+    assert np.isfinite(decide(few, short, cfg)["smoothed"]["sharpness"]).all()
     cut = thresholds.smooth_segments                              # judged as full windows, as before:
     monkeypatch.setattr(thresholds, "smooth_segments", lambda v, s, w, hold=False, full=False: cut(v, s, w, hold))
     before = decide(raw, segs, cfg)["anomaly"].astype(bool)
