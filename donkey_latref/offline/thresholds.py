@@ -599,6 +599,10 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     full = cfg.signal == "fused" and any(s.stop - s.start >= cfg.window for s in segments)
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges, full=full)
                 for name in ("pcc",) + cfg.image_signals}
+    if full and not np.isfinite(smoothed["pcc"][slice(None) if reference is None else reference]).any():
+        # the full windows hold no value the spread could be read off (unreadable, a frozen camera, a rule's)
+        smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
+                    for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg, reference)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":

@@ -243,8 +243,8 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     (another rule names those). An impact also out-jumps the ``reach`` frames before it: it ends the
     approach, while a jumpy video's ordinary jump before a view that stood without one (a camera
     frozen with sensor noise, a car that slowed to a stop) has a larger one in the drive before it.
-    A reach stops at the neighbouring run: a jump inside another stuck run is neither its impact,
-    its getaway nor part of an approach. ``typical_jitter``: the tub's frame-to-frame change
+    A reach stops at the neighbouring run: a jump inside another stuck run is neither its impact nor
+    its getaway; an approach begins after the last run's getaway and after another rule's frames. ``typical_jitter``: the tub's frame-to-frame change
     while driven forward (over all frames in a tub without throttle). Offline only: the car cannot
     flag frames it has already passed."""
     out = np.asarray(mask, dtype=bool).copy()
@@ -255,19 +255,23 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     for seg in segments:
         part, j, bl = out[seg], jump[seg], np.asarray(blocked[seg], dtype=bool)
         spans = runs(np.asarray(mask[seg], dtype=bool))
+        way_out = 0                                           # the frame after the last run's getaway jump
         for i, (a, b) in enumerate(spans):
-            after_last = spans[i - 1][1] if i else 0
-            lo = max(0, a - reach, after_last)
+            lo = max(0, a - reach, spans[i - 1][1] if i else 0)
             if a > lo and j[lo:a].max() > IMPACT_RATIO:
                 k = lo + int(np.argmax(j[lo:a]))              # the impact itself is the crash's first frame
-                approach = j[max(0, k - reach, after_last):k]
-                if not bl[k:a].any() and not (approach >= j[k]).any():
+                start = max(0, k - reach, way_out)            # the approach: driving since the last way out
+                named = np.flatnonzero(bl[start:k])           # ... or since another rule's last frame
+                start += int(named[-1]) + 1 if named.size else 0
+                if not bl[k:a].any() and not (j[start:k] >= j[k]).any():
                     part[k:a] = True
+            way_out = b
             hi = min(len(part), b + reach, spans[i + 1][0] if i + 1 < len(spans) else len(part))
             if hi > b and j[b:hi].max() > IMPACT_RATIO:
                 k = b + int(np.argmax(j[b:hi]))               # the jump out: its frame is the first after
                 if not bl[b:k].any():
                     part[b:k] = True
+                    way_out = k + 1
     return out
 
 

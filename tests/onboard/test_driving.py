@@ -324,6 +324,20 @@ def test_an_impact_out_jumps_the_approach_before_it():
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (42, 80)
     jitter[35] = 9.0                                            # a cut in the recording: the drive before is not the approach
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 40), slice(40, 100)], 10, 1.0, none))[0] == (42, 80)
+    jitter[35], jitter[32], jitter[31] = 1.0, 5.0, 9.0          # the half second's edges: 32 is in it, 31 not
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (50, 80)
+    jitter[32] = 1.0
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, none))[0] == (42, 80)
+    blocked = none.copy()
+    blocked[38] = True                                          # another rule's frame: the approach begins after it
+    jitter[36] = 9.0
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, blocked))[0] == (42, 80)
+    # a car bouncing off twice: the first run's getaway is not the second's approach
+    twice = np.zeros(100, bool)
+    twice[20:40] = twice[55:80] = True
+    jitter = np.ones(100)
+    jitter[43], jitter[45] = 9.0, 5.0                           # the first's way out, then the second's impact
+    assert runs(driving.to_impacts(twice, jitter, [slice(0, 100)], 10, 1.0, none)) == [(20, 43), (45, 80)]
 
 def _dead_stop_drive(seed=5):
     """A car that drives (3 px a frame), its camera frozen at frame 99 for 20 frames but sending the
