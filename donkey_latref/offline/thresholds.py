@@ -595,14 +595,13 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
                for name, v in raw.items()}
     # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``),
-    # unless no segment holds a full window (a tub of a few seconds): nothing would set the spread
-    full = cfg.signal == "fused" and any(s.stop - s.start >= cfg.window for s in segments)
+    # unless no full window holds a value the spread could be read off (a tub of a few seconds; the
+    # long segments unreadable, a frozen camera or a rule's frames)
+    typical = np.ones(len(raw["pcc"]), bool) if reference is None else reference
+    full = cfg.signal == "fused" and any(s.stop - s.start >= cfg.window and np.isfinite(raw["pcc"][s][typical[s]]).any()
+                                         for s in segments)
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges, full=full)
                 for name in ("pcc",) + cfg.image_signals}
-    if full and not np.isfinite(smoothed["pcc"][slice(None) if reference is None else reference]).any():
-        # the full windows hold no value the spread could be read off (unreadable, a frozen camera, a rule's)
-        smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges)
-                    for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg, reference)
     decision, decided_by, short = None, None, None
     if cfg.signal == "fused":

@@ -244,9 +244,9 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
     approach, while a jumpy video's ordinary jump before a view that stood without one (a camera
     frozen with sensor noise, a car that slowed to a stop) has a larger one in the drive before it.
     A reach stops at the neighbouring run: a jump inside another stuck run is neither its impact nor
-    its getaway; an approach begins after the last run's getaway and after another rule's frames. ``typical_jitter``: the tub's frame-to-frame change
-    while driven forward (over all frames in a tub without throttle). Offline only: the car cannot
-    flag frames it has already passed."""
+    its getaway; an approach begins after the last run's getaway and after another rule's frames.
+    ``typical_jitter``: the tub's frame-to-frame change while driven forward (over all frames in a
+    tub without throttle). Offline only: the car cannot flag frames it has already passed."""
     out = np.asarray(mask, dtype=bool).copy()
     if not (np.isfinite(typical_jitter) and typical_jitter > 0):
         return out

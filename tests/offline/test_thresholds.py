@@ -25,8 +25,6 @@ def test_held_edges_take_the_nearest_full_window():
         DecisionConfig(hold_edges=("nonsense",))
 
 
-
-
 def test_a_segment_shorter_than_the_window_is_judged_on_the_short_scale_alone(monkeypatch):
     """Its 100-frame median is of fewer frames, noisier than the full windows the spread is read off:
     judged as one, a few frames of a rare view cross the z; counted in the spread, they widen it and
@@ -61,6 +59,7 @@ def test_a_segment_shorter_than_the_window_is_judged_on_the_short_scale_alone(mo
     monkeypatch.setattr(thresholds, "smooth_segments", lambda v, s, w, hold=False, full=False: cut(v, s, w, hold))
     before = decide(raw, segs, cfg)["anomaly"].astype(bool)
     assert before[1000:1300].mean() < 0.2 and before[2105:2120].all()
+
 
 def test_median_filter_erases_short_dips_and_keeps_long_ones():
     v = np.ones(400)

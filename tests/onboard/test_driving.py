@@ -305,7 +305,6 @@ def test_a_reach_never_joins_two_stuck_runs_nor_crosses_another_rule():
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 15), slice(15, 100)], 10, 1.0, none))[0] == (20, 40)
 
 
-
 def test_an_impact_out_jumps_the_approach_before_it():
     """A jump is a stuck run's impact only when no frame of the half second before it jumped as far: a
     jumpy video's ordinary jump before a view that stood without an impact (a camera frozen with
@@ -338,6 +337,7 @@ def test_an_impact_out_jumps_the_approach_before_it():
     jitter = np.ones(100)
     jitter[43], jitter[45] = 9.0, 5.0                           # the first's way out, then the second's impact
     assert runs(driving.to_impacts(twice, jitter, [slice(0, 100)], 10, 1.0, none)) == [(20, 43), (45, 80)]
+
 
 def _dead_stop_drive(seed=5):
     """A car that drives (3 px a frame), its camera frozen at frame 99 for 20 frames but sending the
