@@ -597,9 +597,9 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``),
     # unless no full window holds a value the spread could be read off (a tub of a few seconds; the
     # long segments unreadable, a frozen camera or a rule's frames)
-    typical = np.ones(len(raw["pcc"]), bool) if reference is None else reference
-    full = cfg.signal == "fused" and any(s.stop - s.start >= cfg.window and np.isfinite(raw["pcc"][s][typical[s]]).any()
-                                         for s in segments)
+    ref = np.ones(len(raw["pcc"]), bool) if reference is None else reference
+    full = cfg.signal == "fused" and sum(int(np.isfinite(raw["pcc"][s][ref[s]]).sum()) for s in segments
+                                         if s.stop - s.start >= cfg.window) >= cfg.window
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges, full=full)
                 for name in ("pcc",) + cfg.image_signals}
     thr = threshold(smoothed["pcc"], cfg, reference)

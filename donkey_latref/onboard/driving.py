@@ -261,8 +261,8 @@ def to_impacts(mask, jitter, segments, reach, typical_jitter, blocked):
             if a > lo and j[lo:a].max() > IMPACT_RATIO:
                 k = lo + int(np.argmax(j[lo:a]))              # the impact itself is the crash's first frame
                 start = max(0, k - reach, way_out)            # the approach: driving since the last way out
-                named = np.flatnonzero(bl[start:k])           # ... or since another rule's last frame
-                start += int(named[-1]) + 1 if named.size else 0
+                named = np.flatnonzero(bl[start:k])           # ... or since the jump out of another rule's
+                start += int(named[-1]) + 2 if named.size else 0   # last frame (a frozen camera's catch-up)
                 if not bl[k:a].any() and not (j[start:k] >= j[k]).any():
                     part[k:a] = True
             way_out = b

@@ -53,8 +53,12 @@ def test_a_segment_shorter_than_the_window_is_judged_on_the_short_scale_alone(mo
     short = [slice(s.start - 2000, s.stop - 2000) for s in segs[1:]]   # judge against, its cut medians as before
     assert np.isfinite(decide(few, short, cfg)["smoothed"]["sharpness"]).all()
     blank = {k: np.concatenate([np.full(120, np.nan), v]) for k, v in few.items()}   # the one full segment unreadable
-    out = decide(blank, [slice(0, 120)] + [slice(s.start + 120, s.stop + 120) for s in short], cfg)
+    cuts = [slice(0, 120)] + [slice(s.start + 120, s.stop + 120) for s in short]
+    out = decide(blank, cuts, cfg)
     assert np.isfinite(out["threshold"]) and np.isfinite(out["smoothed"]["sharpness"][120:]).all()
+    for k in blank:                                               # fewer values than a window in it: the same
+        blank[k][:99] = few[k][:99]
+    assert np.isfinite(decide(blank, cuts, cfg)["smoothed"]["sharpness"][120:]).all()
     cut = thresholds.smooth_segments                              # judged as full windows, as before:
     monkeypatch.setattr(thresholds, "smooth_segments", lambda v, s, w, hold=False, full=False: cut(v, s, w, hold))
     before = decide(raw, segs, cfg)["anomaly"].astype(bool)

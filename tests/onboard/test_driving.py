@@ -331,6 +331,8 @@ def test_an_impact_out_jumps_the_approach_before_it():
     blocked[38] = True                                          # another rule's frame: the approach begins after it
     jitter[36] = 9.0
     assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, blocked))[0] == (42, 80)
+    jitter[39] = 9.0                                            # ... and after the jump out of it (a freeze's catch-up)
+    assert runs(driving.to_impacts(mask, jitter, [slice(0, 100)], 10, 1.0, blocked))[0] == (42, 80)
     # a car bouncing off twice: the first run's getaway is not the second's approach
     twice = np.zeros(100, bool)
     twice[20:40] = twice[55:80] = True
