@@ -219,7 +219,8 @@ def _score_rows(folder):
 
 def read_scores(folder):
     """scores.csv as numpy arrays: ``_index`` and ``anomaly`` (int64, -1 = unscored), ``pcc``,
-    ``pcc_smoothed`` (float, NaN = unscored)."""
+    ``pcc_smoothed`` (float, NaN = unscored; ``pcc_smoothed`` also on a segment shorter than the
+    window, which the fused decision judges on the 1-s scale alone)."""
     import numpy as np
     rows = _score_rows(folder)
     cols = list(zip(*rows)) if rows else [(), (), (), ()]
