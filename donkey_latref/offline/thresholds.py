@@ -595,8 +595,8 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
                for name, v in raw.items()}
     # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``),
-    # unless no full window holds a value the spread could be read off (a tub of a few seconds; the
-    # long segments unreadable, a frozen camera or a rule's frames)
+    # unless the full segments hold fewer than a window of values the spread could be read off (a tub
+    # of a few seconds; the long segments unreadable, a frozen camera or a rule's frames)
     ref = np.ones(len(raw["pcc"]), bool) if reference is None else reference
     full = cfg.signal == "fused" and sum(int(np.isfinite(raw["pcc"][s][ref[s]]).sum()) for s in segments
                                          if s.stop - s.start >= cfg.window) >= cfg.window
