@@ -20,6 +20,12 @@ def sha(path):
     return hashlib.sha1(Path(path).read_bytes()).hexdigest()
 
 
+def _stamp(path):
+    """What a rename over ``path`` or a write to it changes, read in microseconds (a hash takes milliseconds)."""
+    st = os.stat(str(path))
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
 def loads_on_the_car(path):
     from donkey_latref.onboard.detector import AnomalyDetector
     AnomalyDetector(str(path), signal="pcc")
@@ -93,9 +99,10 @@ def _export_cmd(model_dir, out):
 
 @pytest.mark.slow
 def test_ten_kills_during_export_leave_the_old_detector_or_the_new(model_dir, old_and_new, tmp_path):
-    """kill -9 as soon as the export starts writing beside --out (and at moments after): --out is
-    always the owner's old detector or the new one, the car part loads it, and the next export
-    succeeds over it and sweeps what the killed ones left. Ten kills: each of the five moments twice,
+    """kill -9 as soon as the export starts writing beside --out (the quantizer's first file, or the
+    final one) and at moments after: --out is always the owner's old detector or the new one, the car
+    part loads it, and the next export succeeds over it and sweeps what the killed ones left. Ten
+    kills: each of the five moments twice,
     one of them a Ctrl-C (each kill is a fresh interpreter importing torch, about 3 s). The command
     writes its default, int8 weights: the quantizer's own temporary files are in the path too."""
     from donkey_latref.offline.export import export_model_dir
@@ -109,11 +116,14 @@ def test_ten_kills_during_export_leave_the_old_detector_or_the_new(model_dir, ol
                                 stderr=subprocess.DEVNULL,        # Ctrl-C acts as at a terminal (not ignored, as under `&`)
                                 preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         deadline = time.time() + 120
+        # every other kill at the quantizer's first file (its float copy), the rest at the final one: its
+        # write and rename take under 2 ms on a fast disk, so those kills often land after the rename
+        first = ".detector.onnx.%s%d-" % ("float.onnx." if k % 2 else "", proc.pid)
+        before = _stamp(out)
         while time.time() < deadline and proc.poll() is None:
-            mine = ".detector.onnx.%d-" % proc.pid
-            if any(n.startswith(mine) for n in os.listdir(str(tmp_path))) or sha(out) != sha(old):
+            if any(n.startswith(first) for n in os.listdir(str(tmp_path))) or _stamp(out) != before:
                 break
-            time.sleep(0)          # no pause: on a fast disk the write and its rename take under 2 ms
+            time.sleep(0)          # no pause, and no hashing in the loop (a hash takes milliseconds)
         time.sleep(0.004 * (k % 5))            # just as it starts writing, and a little later
         if k % 7 == 6:
             proc.send_signal(signal.SIGINT)    # Ctrl-C
