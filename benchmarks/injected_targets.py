@@ -15,6 +15,8 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/heldout      # the lens kinds written apart: out of sample
     latref bench detect --profile heldout_b --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_b
     python benchmarks/injected_targets.py runs/heldout_b    # the second family written apart (film, drops)
+    latref bench detect --profile heldout_c --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_c
+    python benchmarks/injected_targets.py runs/heldout_c    # the third (crashes, frozen and blank cameras)
 """
 import argparse
 import json

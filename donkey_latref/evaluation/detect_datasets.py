@@ -13,6 +13,9 @@ record and each stretch's look), so every method and seed reads the same frames:
   frames) where the image stops updating while the recorded actions go on
   (``FrozenCamera``): the same bytes repeated, or (``frozen_noisy``) the same image with fresh
   sensor noise of 1-3 gray levels on each frame, as another camera driver might deliver it;
+* the profiles ``heldout``, ``heldout_b`` and ``heldout_c`` inject the kinds of three families written
+  apart from the detector and from this module (lens kinds; lens kinds the targets name; crashes,
+  frozen and blank cameras), placed as the lens kinds', a wall hit's or a frozen camera's stretches;
 * injected datasets exist for all four shared tubs; on a tub with labelled natural events
   (cups, yuki, tlz) the stretches are placed away from them and those events are judged as
   kind ``natural`` (a flag there is neither a hit nor a false event);
@@ -44,6 +47,7 @@ import numpy as np
 from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.heldout_corruptions import HELDOUT_KINDS
+from donkey_latref.evaluation.heldout_events_c import HELDOUT_C_KINDS
 from donkey_latref.evaluation.heldout_lens_b import HELDOUT_B_KINDS
 from donkey_latref.fsutil import read_json_object
 from donkey_latref.runs import runs
@@ -66,10 +70,19 @@ HELDOUT = HELDOUT_KINDS
 #: a second family written apart (``heldout_lens_b``), of the lens kinds the targets name - film, sharp
 #: drops, soft drops - written after the default was frozen: the ``heldout_b`` profile injects them
 HELDOUT_B = HELDOUT_B_KINDS
-#: the families written apart, each a profile's kinds; their kinds are injected as the lens kinds are
-WRITTEN_APART = (HELDOUT, HELDOUT_B)
+#: a third family written apart (``heldout_events_c``), of the camera and driving failures the targets name
+#: - a crash the car keeps pushing into, a frozen camera, a blank one - written after the default was
+#: frozen: the ``heldout_c`` profile injects them, stretches placed as a wall hit's or a frozen camera's
+HELDOUT_C = HELDOUT_C_KINDS
+#: the lens families written apart: their kinds are injected as the lens kinds are
+WRITTEN_APART_LENS = (HELDOUT, HELDOUT_B)
+#: every family written apart, each a profile's kinds
+WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C,)
+#: the kinds placed as a wall hit's stretches (2-5 s) and as a frozen camera's (1-10 s, one of 1 s)
+CRASH_KINDS = ("wallhit", "crash_c")
+FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c")
 #: every kind injected into the real tubs, by any profile
-ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B
+ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
 FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
@@ -91,7 +104,7 @@ class Profile:
     kinds: tuple = ()        # the injected kinds of its grid, on the real tubs only; () = the design grid
 
     def epochs(self, kind):
-        return self.epochs_wall if kind == "wallhit" else self.epochs_lens
+        return self.epochs_wall if kind in CRASH_KINDS else self.epochs_lens
 
 
 PROFILES = {
@@ -111,6 +124,8 @@ PROFILES = {
     "heldout": Profile("heldout", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT),
     # the same sizes with the second family written apart (``heldout_lens_b``): film, drops, soft drops
     "heldout_b": Profile("heldout_b", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_B),
+    # the same sizes with the third family written apart (``heldout_events_c``): crashes, frozen and blank cameras
+    "heldout_c": Profile("heldout_c", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_C),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -185,13 +200,13 @@ def _rng(*keys):
 def stretch_lengths(kind, n_corrupt, rng):
     """Lens stretches > WINDOW frames (about 110 each); crashes of 40-100 frames; frozen stretches
     of ``FROZEN_LENGTHS`` (1-10 s), one of them as short as the range allows."""
-    if kind in LENS or any(kind in family for family in WRITTEN_APART):
+    if kind in LENS or any(kind in family for family in WRITTEN_APART_LENS):
         k = max(1, n_corrupt // (WINDOW + 10))
         base = [n_corrupt // k] * k
         for i in range(n_corrupt - sum(base)):
             base[i] += 1
         return base
-    frozen = kind in ("frozen", "frozen_noisy")
+    frozen = kind in FROZEN_KINDS
     k = max(1, int(round(n_corrupt / (70.0 if frozen else 65.0))))
     lengths = [n_corrupt // k] * k
     for i in range(n_corrupt - sum(lengths)):
@@ -342,6 +357,7 @@ def _corrupting_transform(kind, stretches, seed):
     """``copy_subset`` transform that corrupts the frames inside ``stretches``."""
     from donkey_latref.evaluation.corruptions import random_lens
     from donkey_latref.evaluation.heldout_corruptions import random_heldout
+    from donkey_latref.evaluation.heldout_events_c import random_event_c
     from donkey_latref.evaluation.heldout_lens_b import random_lens_b
     starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
     state = {"cur": None}
@@ -360,6 +376,8 @@ def _corrupting_transform(kind, stretches, seed):
                 state["cur"] = (a, b, random_heldout(kind, sseed), None)
             elif kind in HELDOUT_B:
                 state["cur"] = (a, b, random_lens_b(kind, sseed), None)
+            elif kind in HELDOUT_C:               # it keeps what it needs of the frames it is handed
+                state["cur"] = (a, b, random_event_c(kind, sseed, b - a), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

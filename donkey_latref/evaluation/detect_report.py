@@ -26,6 +26,8 @@ LABELS = {"wallhit": "Wall hit", "plastic": "Plastic film", "raindrop": "Raindro
 LABELS.update((k, "%s (held out)" % k.capitalize()) for k in HELDOUT)   # the heldout profile's kinds
 LABELS.update({"film_b": "Film (held out, B)", "drops_b": "Sharp drops (held out, B)",
                "softdrops_b": "Soft drops (held out, B)"})     # the heldout_b profile's
+LABELS.update({"crash_c": "Crash (held out, C)", "frozen_c": "Frozen camera (held out, C)",
+               "blank_c": "Blank camera (held out, C)"})      # the heldout_c profile's
 
 
 def _stretches(agg, out: Path, variant):

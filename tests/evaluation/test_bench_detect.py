@@ -325,11 +325,13 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
     assert again.info["bench_version"] == detect_datasets.BENCH_VERSION and again.truth.tolist() == ds.truth.tolist()
 
 
-@pytest.mark.parametrize("profile,family", [("heldout", "HELDOUT"), ("heldout_b", "HELDOUT_B")])
+@pytest.mark.parametrize("profile,family", [("heldout", "HELDOUT"), ("heldout_b", "HELDOUT_B"),
+                                            ("heldout_c", "HELDOUT_C")])
 def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only(profile, family):
     prof = detect_datasets.PROFILES[profile]
     assert prof.kinds == getattr(detect_datasets, family) and not set(prof.kinds) & set(detect_datasets.INJECTED)
-    assert not set(detect_datasets.HELDOUT) & set(detect_datasets.HELDOUT_B)
+    families = detect_datasets.WRITTEN_APART
+    assert len(families) == 3 and sum(len(f) for f in families) == len(set().union(*families))   # none in two
     names = detect_datasets.dataset_names(draws=2, kinds=prof.kinds)
     assert len(names) == 2 * len(detect_datasets.REAL_TUB_KEYS) * len(prof.kinds)
     assert {detect_datasets.split_name(n)[1] for n in names} == set(prof.kinds)
@@ -361,12 +363,12 @@ def test_every_profile_is_a_choice_of_the_bench_command(capsys):
 @needs_shared
 @pytest.mark.parametrize("family,kind,look,label", [
     ("HELDOUT", "smudge", "SmudgeCorruption(", "Smudge (held out) R"),
-    ("HELDOUT_B", "softdrops_b", "SoftDropsB(", "Soft drops (held out, B) R")])
+    ("HELDOUT_B", "softdrops_b", "SoftDropsB(", "Soft drops (held out, B) R"),
+    ("HELDOUT_C", "blank_c", "BlankC(", "Blank camera (held out, C) R")])
 def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, capsys, monkeypatch,
                                                                             family, kind, look, label):
-    """A held-out kind (of either family written apart) is injected like a lens kind (one stretch, its
-    look recorded) and tabulated under its own label, on real office frames with the tiny profile's
-    sizes."""
+    """A held-out kind (of any family written apart) is injected in one stretch, its look recorded, and
+    tabulated under its own label, on real office frames with the tiny profile's sizes."""
     import cv2
     tiny = detect_datasets.PROFILES["tiny"]
     prof = detect_datasets.Profile("tiny-heldout", tiny.n_clean, tiny.n_corrupt, 1, 1, tiny.start,
