@@ -78,8 +78,7 @@ HELDOUT_C = HELDOUT_C_KINDS
 WRITTEN_APART_LENS = (HELDOUT, HELDOUT_B)
 #: every family written apart, each a profile's kinds
 WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C,)
-#: the kinds placed as a wall hit's stretches (2-5 s) and as a frozen camera's (1-10 s, one of 1 s)
-CRASH_KINDS = ("wallhit", "crash_c")
+#: the kinds placed as a frozen camera's stretches (1-10 s, one of 1 s); the others not lens, as a wall hit's (2-5 s)
 FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c")
 #: every kind injected into the real tubs, by any profile
 ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C
@@ -104,7 +103,7 @@ class Profile:
     kinds: tuple = ()        # the injected kinds of its grid, on the real tubs only; () = the design grid
 
     def epochs(self, kind):
-        return self.epochs_wall if kind in CRASH_KINDS else self.epochs_lens
+        return self.epochs_wall if kind == "wallhit" else self.epochs_lens
 
 
 PROFILES = {

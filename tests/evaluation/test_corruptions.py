@@ -198,11 +198,16 @@ def test_frozen_camera_repeats_its_first_frame_and_the_noisy_one_adds_fresh_nois
     assert 1.5 < np.std(a - f) < 2.5 and abs(np.mean(a - f)) < 0.2
 
 
-def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed():
+@pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c"])
+def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed(kind):
+    """Family C's frozen and blank cameras are placed as the project's frozen camera is; its crashes as
+    a wall hit."""
     for seed in range(5):
-        lengths = detect_datasets.stretch_lengths("frozen", 220, np.random.default_rng(seed))
+        lengths = detect_datasets.stretch_lengths(kind, 220, np.random.default_rng(seed))
         assert sum(lengths) == 220 and len(lengths) >= 3
         assert all(20 <= n <= 200 for n in lengths) and min(lengths) == 20
+    crashes = detect_datasets.stretch_lengths("crash_c", 220, np.random.default_rng(0))
+    assert crashes == detect_datasets.stretch_lengths("wallhit", 220, np.random.default_rng(0))
 
 
 def test_stretches_stay_off_a_tubs_natural_events():
