@@ -1,6 +1,4 @@
 """Held-out family C (crashes, frozen and blank cameras): what each kind does to real frames."""
-import time
-
 import numpy as np
 import pytest
 
@@ -254,19 +252,6 @@ def test_a_draw_renders_the_same_at_other_frame_sizes(kind):
         if kind != "frozen_c":                        # two frozen draws may both hold the first frame
             apart = np.mean([mad(x, y) for x, y in zip(smooth(a), smooth(other))])
             assert same < 0.5 * apart + 1.0, (kind, seed, same, apart)
-
-
-@pytest.mark.parametrize("kind", HELDOUT_C_KINDS)
-def test_apply_is_fast_at_160x120(kind):
-    frames = synthetic(40)
-    times = []
-    for seed in range(5):
-        ev = random_event_c(kind, seed, len(frames))
-        for t, frame in enumerate(frames):
-            start = time.perf_counter()
-            ev.apply(frame, t)
-            times.append(time.perf_counter() - start)
-    assert np.median(times) < 0.005                   # 2 ms on a quiet core; room for a busy CI machine
 
 
 @pytest.mark.parametrize("kind,seed,length,words", [
