@@ -30,26 +30,25 @@ def usable_groups(segments, usable):
 
 def motion_signals(frames, positions, groups, chunk=4096):
     """(progress, repeat, jitter) over ``positions``: ``onboard.driving.view_progress`` to the position
-    ``PROGRESS_LAG`` earlier within its group (NaN before that), ``gray_motion`` to the previous
-    position whatever the gap (NaN for the first) and ``view_progress`` to the previous position
-    within its group (NaN for a group's first): the physical rules' inputs, computed as the car
-    computes them."""
+    ``PROGRESS_LAG`` earlier within its group (NaN before that), ``repeat_motion`` to the ``RING``
+    previous positions whatever the gap (NaN for the first) and ``view_progress`` to the previous
+    position within its group (NaN for a group's first): the physical rules' inputs, computed as the
+    car computes them."""
     import cv2
-    from donkey_latref.onboard.driving import PROGRESS_LAG, gray_motion, normalised_view, view_progress
+    from donkey_latref.onboard.driving import PROGRESS_LAG, RING, normalised_view, repeat_motion, view_progress
     n = len(positions)
     repeat, progress, jitter = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     start_of = np.zeros(n, dtype=np.int64)
     for g in groups:
         start_of[g] = g.start
-    prev, views = None, {}
+    grays, views = [], {}
     for s in range(0, n, chunk):
         block = np.asarray(frames[positions[s:s + chunk]])
         for k, frame in enumerate(block):
             i = s + k
             gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
-            if prev is not None:
-                repeat[i] = gray_motion(prev, gray)
-            prev = gray
+            repeat[i] = repeat_motion(grays, gray)
+            grays = (grays + [gray])[-RING:]
             views[i] = normalised_view(gray)
             views.pop(i - PROGRESS_LAG - 1, None)
             if i - 1 >= start_of[i]:

@@ -3,10 +3,11 @@
 Rarity is a poor judge of a frame: a bright wall the car faces once per lap is rare and
 normal. These rules judge a frame by what the tub itself says the car was doing:
 
-* ``frozen`` - the camera repeats one image: ``FROZEN_FRAMES`` or more consecutive frames
-  that differ by less than ``FROZEN_DIFF`` gray levels. A running camera never does that,
-  even on a car that stands still in a dim room (sensor noise alone moves it by more than
-  a gray level at model size).
+* ``frozen`` - the camera repeats its images: ``FROZEN_FRAMES`` or more consecutive frames
+  that each differ by less than ``FROZEN_DIFF`` gray levels from one of the ``RING`` frames
+  before them (a stalled driver hands back its last buffer, or its last few in turn). A running
+  camera never does that, even on a car that stands still in a dim room (sensor noise alone
+  moves it by more than a gray level at model size).
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
@@ -58,6 +59,9 @@ from donkey_latref.runs import runs
 
 #: gray levels (0-255, mean absolute difference at model size): below it two frames are one image
 FROZEN_DIFF = 0.25
+#: the frames a repeat is looked for among: a stalled capture driver may cycle through the buffers of
+#: its ring (OpenCV's V4L2 capture queues four by default), handing back A, B, A, B, ...
+RING = 4
 #: the smallest |throttle| that counts as a command (joystick dead band)
 DEAD_BAND = 0.02
 #: a tub whose throttle is a command on fewer of its frames than this has no throttle profile
@@ -124,6 +128,21 @@ def gray_motion(prev_gray, gray):
     """Mean absolute difference of two uint8 gray frames, in gray levels (the frozen rule's test)."""
     import cv2
     return cv2.mean(cv2.absdiff(np.asarray(prev_gray, np.uint8), np.asarray(gray, np.uint8)))[0]
+
+
+def repeat_motion(earlier, gray):
+    """The frozen test's change of ``gray``: its smallest ``gray_motion`` to ``earlier`` (the last
+    ``RING`` readable frames, oldest first; NaN when there are none). The search, newest first, stops
+    at the first frame it repeats (below ``FROZEN_DIFF``): a frozen camera's frame costs one
+    difference, a running camera's ``RING``."""
+    best = float("nan")
+    for prev in reversed(earlier):
+        d = gray_motion(prev, gray)
+        if not best <= d:
+            best = d
+        if best < FROZEN_DIFF:
+            break
+    return best
 
 
 def normalised_view(gray):
@@ -380,9 +399,9 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     while driven (where lens-attached structure can be told from the scene).
 
     ``progress``: ``view_progress`` to the record ``PROGRESS_LAG`` readable records earlier within
-    its segment (NaN before that, or for an unreadable frame); ``repeat``: ``gray_motion`` to the
-    previous readable record whatever the gap (a camera that froze across the owner's deletions is
-    still frozen);
+    its segment (NaN before that, or for an unreadable frame); ``repeat``: ``repeat_motion`` to the
+    ``RING`` previous readable records whatever the gap (a camera that froze across the owner's
+    deletions is still frozen);
     ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
     slices; ``jitter``: ``view_progress`` to the previous record within its segment (None: no shake
     test, the progress counts as it is). ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
@@ -398,7 +417,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     whole = [slice(0, n)]
     with np.errstate(invalid="ignore"):
         same = np.asarray(repeat, dtype=np.float64) < FROZEN_DIFF
-    # frame i repeats frame i-1: the run of repeats plus the frame they repeat
+    # frame i repeats an earlier frame: the run of repeats plus the frame before it (an image it repeats)
     frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
     frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
     moved = progress if jitter is None else travel(progress, jitter, segments, typical)
@@ -478,7 +497,7 @@ class LiveRules(object):
         self.clear()
 
     def clear(self):
-        self._prev = None
+        self._grays = []                       # the last RING frames, the frozen test's
         self._views = []
         self._jitter = []
         self._progress = []
@@ -497,8 +516,10 @@ class LiveRules(object):
         not known) -> (rule or "", static structure judged)."""
         p = self.params
         gray = np.asarray(gray, dtype=np.uint8)
-        same = self._prev is not None and gray_motion(self._prev, gray) < FROZEN_DIFF
-        self._prev = gray
+        same = repeat_motion(self._grays, gray) < FROZEN_DIFF     # False with no frame before it
+        self._grays.append(gray)
+        if len(self._grays) > RING:
+            self._grays.pop(0)
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
             self._views.pop(0)

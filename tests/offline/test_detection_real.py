@@ -1,5 +1,6 @@
 """The detector on real tubs: office frames with a wall close-up, a plastic film or raindrops on the lens."""
 import numpy as np
+import pytest
 
 from shared_tubs import OFFICE, load_script, needs_shared
 from donkey_latref.evaluation.tub_subset import copy_subset, occlusion
@@ -21,14 +22,16 @@ def clean_and_count(tub, a, b, *options):
     return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
 
 
-def frozen_between(a, b):
-    """A copy_subset transform: the camera keeps sending position ``a``'s image up to position b-1."""
-    held = {}
+def frozen_between(a, b, ring=1):
+    """A copy_subset transform: the camera keeps sending position ``a``'s image up to position b-1, or
+    (``ring`` > 1) the images of positions a .. a+ring-1 in turn, as a stalled driver cycling through
+    its buffers."""
+    held = []
 
     def freeze(k, frame):
-        if k == a:
-            held["frame"] = frame
-        return held["frame"] if a <= k < b else frame
+        if a <= k < a + ring:
+            held.append(frame)
+        return held[(k - a) % ring] if a <= k < b else frame
     return freeze
 
 
@@ -82,17 +85,20 @@ def test_static_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
 
 
 @needs_shared
-def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path):
-    """A camera that keeps sending its last frame reconstructs like any other frame; no running camera
-    sends one image twice in a row for a quarter of a second."""
+@pytest.mark.parametrize("ring", [1, 2])
+def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path, ring):
+    """A camera that keeps sending its last frame (or its last two in turn) reconstructs like any other
+    frame; no running camera sends an image it sent within the last four frames again, for a quarter
+    of a second."""
     a, b = 400, 550
     tub = tmp_path / "frozen"
-    copy_subset(OFFICE, tub, 6000, 1000, transform=frozen_between(a, b))
+    copy_subset(OFFICE, tub, 6000, 1000, transform=frozen_between(a, b, ring))
     r, p, far = clean_and_count(tub, a, b, "--steps", "150")
     import json
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
-    print("frozen camera: recall %.3f precision %.3f, by %s" % (r, p, by))
-    assert r == 1.0 and p == 1.0 and far == 0 and by["spans"] == ["frozen"]
+    print("frozen camera (a ring of %d): recall %.3f precision %.3f, by %s" % (ring, r, p, by))
+    # the ring's own frames are new images: its repeats begin with its second round
+    assert r >= 1.0 - (ring - 1) / (b - a) and p == 1.0 and far == 0 and by["spans"] == ["frozen"]
 
 
 @needs_shared

@@ -114,6 +114,39 @@ def test_live_rules_flag_a_frozen_camera_and_a_stuck_car_frame_by_frame():
     assert live.push(base[:, :64], 0.4) == ("", False)         # cleared: no frame of the stuck run is left
 
 
+@pytest.mark.parametrize("ring, frozen", [(2, True), (driving.RING, True), (driving.RING + 1, False)])
+def test_a_camera_cycling_through_its_buffers_is_frozen_offline_and_live(ring, frozen):
+    """A stalled driver handing back its last ``ring`` buffers in turn repeats an image every ``ring``
+    frames: frozen while the ring is no longer than ``RING``, offline (``motion_signals`` and
+    ``rule_masks``) and live (``LiveRules``) alike; a travelling view never is."""
+    from donkey_latref.offline.features import motion_signals
+    rng = np.random.RandomState(2)
+    base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
+    grays = [_travelling(t, base) for t in range(60)]
+    grays += [grays[59 - ring + 1 + (k % ring)] for k in range(60)]     # 60..119: the last `ring` frames in turn
+    grays += [_travelling(t, base) for t in range(120, 180)]
+    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
+    progress, repeat, jitter = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
+    live = driving.LiveRules({"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4},
+                              "progress": 0.2}, window=20)
+    rules = [live.push(g, 0.4)[0] for g in grays]
+    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), 0.4), jitter=jitter)
+    if frozen:
+        assert runs(masks["frozen"]) == [(59, 120)]          # from the frame before its first repeat
+        assert set(rules[64:120]) == {"frozen"} and "frozen" not in rules[:63]
+    else:
+        assert not masks["frozen"].any() and "frozen" not in rules
+    assert "frozen" not in rules[121:]
+
+
+def test_a_repeat_is_looked_for_among_the_last_frames_newest_first():
+    a, b, c = (np.full((8, 8), v, np.uint8) for v in (10, 20, 30))
+    assert np.isnan(driving.repeat_motion([], a))
+    assert driving.repeat_motion([a, b], c) == pytest.approx(10.0)        # the nearest of the two
+    assert driving.repeat_motion([a, b, c], a) == 0.0                     # an image two frames back
+    assert driving.repeat_motion([b.copy()], b) == 0.0
+
+
 def _travelling(t, base):
     return base[:, t % 30:t % 30 + 64]
 
