@@ -1,0 +1,125 @@
+"""A frozen camera's repeats looked for among the last ``RING`` frames, not the last one alone.
+
+    python docs/research/scripts/ring_repeats.py GRID [GRID ...] [--natural runs/natural]
+
+Per finished ``latref bench detect`` grid (method ``latref``, seed 0) and per full shared tub of
+``benchmarks/natural_events.py``'s cache: the frozen test's input recomputed from the frames both
+ways (``gray_motion`` to the previous frame; ``driving.repeat_motion`` to the last ``RING``), the rest
+of the rules' inputs from ``rules_redecide.py``'s cache, and the whole decision re-decided with each.
+Prints the frames that change per dataset and the pooled numbers per kind, as ``rules_redecide.py``.
+"""
+import argparse
+import glob
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import rules_redecide as rr  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def repeats(tub_dir, workdir=None):
+    """(last-frame repeat, ring repeat) per live record of a tub, NaN where unreadable; ``workdir``
+    holds the frame cache of a read-only tub."""
+    import cv2
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline import pipeline
+    from donkey_latref.onboard.driving import RING, gray_motion, repeat_motion
+    tub = pipeline.load_tubs([Path(tub_dir)], FrameContract(), workdir, progress=False)[0]
+    live = np.flatnonzero(tub.index.live)
+    ok = tub.cache.valid[live]
+    one, ring = np.full(len(live), np.nan), np.full(len(live), np.nan)
+    grays = []
+    for k in np.flatnonzero(ok):
+        gray = cv2.cvtColor(np.asarray(tub.cache.frames[live[k]]), cv2.COLOR_RGB2GRAY)
+        if grays:
+            one[k] = gray_motion(grays[-1], gray)
+        ring[k] = repeat_motion(grays, gray)
+        grays = (grays + [gray])[-RING:]
+    return tub.index.indexes[live], one, ring
+
+
+def score(items, which):
+    """Pooled recall, precision, stretches and false events of one kind (as ``rules_redecide.py``)."""
+    from donkey_latref.evaluation.detect_datasets import EVENT_MARGIN, NATURAL, Dataset, dataset_events
+    from donkey_latref.events import evaluate
+    tp = pos = fl = caught = n = fe = 0
+    for item in items:
+        name, meta, z, flags = item[0], item[1], item[2], item[which]
+        truth = np.asarray(meta["truth"], bool)
+        events = dataset_events(Dataset(name, meta["kind"], None, truth, meta))
+        r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=EVENT_MARGIN)
+        near = np.zeros(len(truth), bool)
+        for e in events:
+            if e.kind == NATURAL:
+                near[max(0, e.first - EVENT_MARGIN):e.last + EVENT_MARGIN + 1] = True
+        t, near = truth[z["indexes"]], near[z["indexes"]]
+        per = r["per_kind"].get(meta["kind"], {})
+        tp, pos, fl = tp + int((flags & t).sum()), pos + int(t.sum()), fl + int((flags & ~near).sum())
+        caught, n, fe = caught + per.get("n_caught", 0), n + per.get("n_events", 0), fe + r["false_events"]
+    return "recall %.3f precision %.3f stretches %d/%d false events %d" % (
+        tp / pos, tp / fl if fl else float("nan"), caught, n, fe)
+
+
+def main(argv=None):
+    from donkey_latref.evaluation.detect_datasets import ALL_INJECTED, split_name
+    from donkey_latref.offline.thresholds import DecisionConfig
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("grids", nargs="*")
+    ap.add_argument("--natural", help="benchmarks/natural_events.py's --out (its signals_<tub>.npz)")
+    args = ap.parse_args(argv)
+    cfg = DecisionConfig()
+    for out in args.grids:
+        pooled = {}
+        for f in sorted(glob.glob(str(Path(out) / "data" / "*" / "dataset.json"))):
+            meta = json.loads(Path(f).read_text())
+            name, kind = Path(f).parent.name, meta.get("kind")
+            if kind not in ALL_INJECTED or split_name(name)[0] == "sim":
+                continue
+            z = rr.dataset_inputs(out, name, cfg)
+            indexes, one, ring = repeats(Path(f).parent / "tub")
+            if not np.array_equal(indexes, z["indexes"]):
+                raise SystemExit("%s: other records than the cache's" % name)
+            before = rr.decide(dict(z, repeat=one), cfg)
+            after = rr.decide(dict(z, repeat=ring), cfg)
+            if not np.array_equal(before, z["cell_flags"]):
+                print("  %s: the last frame's repeat gives %d frames other than its cell"
+                      % (name, int((before != z["cell_flags"]).sum())))
+            if (before != after).any():
+                changed = np.flatnonzero(before != after)
+                truth = np.asarray(meta["truth"], bool)[z["indexes"]]
+                print("  %s: %d frames change: %d flagged more (%d corrupted), %d less (%d corrupted), _index %d-%d"
+                      % (name, len(changed), int((after & ~before).sum()), int((after & ~before & truth).sum()),
+                         int((before & ~after).sum()), int((before & ~after & truth).sum()),
+                         z["indexes"][changed[0]], z["indexes"][changed[-1]]))
+            pooled.setdefault(kind, []).append((name, meta, z, before, after))
+        for kind, items in pooled.items():
+            for label, which in (("before", 3), ("after", 4)):
+                print("  %-13s %-6s %s" % (kind, label, score(items, which)))
+    if args.natural:
+        from donkey_latref.evaluation.detect_datasets import default_tubs_root
+        from donkey_latref.events import evaluate, read_events
+        for tub in rr.TUBS:
+            path = Path(args.natural) / ("signals_%s.npz" % tub)
+            if not path.is_file():
+                continue
+            z = dict(np.load(path))
+            indexes, one, ring = repeats(default_tubs_root() / tub, Path(args.natural) / "work")
+            keep = np.isin(indexes, z["indexes"])
+            if not np.array_equal(indexes[keep], z["indexes"]):
+                raise SystemExit("%s: other records than the cache's" % tub)
+            events = [e for e in read_events(ROOT / "tests" / "data" / "events" / ("%s.csv" % tub))
+                      if e.source == "label"]
+            for label, rep in (("before", one[keep]), ("after", ring[keep])):
+                flags = rr.decide(dict(z, repeat=rep), cfg)
+                r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=10)
+                print("  %-20s %-6s events %d/%d false events %d false frames %d flagged %d" % (
+                    tub, label, r["n_caught"], r["n_events"], r["false_events"], r["false_frames"], int(flags.sum())))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
