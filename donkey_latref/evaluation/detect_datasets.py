@@ -352,6 +352,20 @@ class FrozenCamera(object):
         return "FrozenCamera(length=%d, noise=%.2f, seed=%d)" % (self.length, self.noise, self.seed)
 
 
+class _InBGR(object):
+    """Family C draws on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
+
+    def __init__(self, event):
+        self.event = event
+
+    def apply(self, frame, t):
+        bgr = self.event.apply(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR), t)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def __repr__(self):
+        return repr(self.event)
+
+
 def _corrupting_transform(kind, stretches, seed):
     """``copy_subset`` transform that corrupts the frames inside ``stretches``."""
     from donkey_latref.evaluation.corruptions import random_lens
@@ -376,7 +390,7 @@ def _corrupting_transform(kind, stretches, seed):
             elif kind in HELDOUT_B:
                 state["cur"] = (a, b, random_lens_b(kind, sseed), None)
             elif kind in HELDOUT_C:               # it keeps what it needs of the frames it is handed
-                state["cur"] = (a, b, random_event_c(kind, sseed, b - a), None)
+                state["cur"] = (a, b, _InBGR(random_event_c(kind, sseed, b - a)), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

@@ -290,3 +290,17 @@ def test_lagged_actions_on_a_real_tub_copy_steer_for_an_older_frame(office_300, 
 def _imread(path):
     import cv2
     return cv2.imread(str(path))
+
+
+def test_family_c_draws_in_bgr_on_the_benchs_rgb_frames():
+    """``copy_subset`` hands the transform RGB frames; family C draws on OpenCV's BGR ones. Through
+    the bench's transform a cardboard box (red-brown) must come out red-dominant in the copy, not
+    blue, on a plain grey view."""
+    from donkey_latref.evaluation.heldout_events_c import random_event_c
+    seed = next(s for s in range(2000) if random_event_c("crash_c", s * 1000, 60).surface == "cardboard")
+    transform, looks = detect_datasets._corrupting_transform("crash_c", [(0, 60)], seed)
+    grey = np.full((120, 160, 3), 128, np.uint8)
+    out = [transform(k, grey.copy()) for k in range(60)]
+    assert looks[0]["look"].startswith("CrashC(") and "cardboard" in looks[0]["look"]
+    red, blue = (float(np.mean([f[..., c].mean() for f in out[30:]])) for c in (0, 2))
+    assert red > blue + 20
