@@ -35,7 +35,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
     position within its group (NaN for a group's first): the physical rules' inputs, computed as the
     car computes them."""
     import cv2
-    from donkey_latref.onboard.driving import PROGRESS_LAG, RING, normalised_view, repeat_motion, view_progress
+    from donkey_latref.onboard.driving import PROGRESS_LAG, normalised_view, remember, repeat_motion, view_progress
     n = len(positions)
     repeat, progress, jitter = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     start_of = np.zeros(n, dtype=np.int64)
@@ -48,7 +48,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
             i = s + k
             gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
             repeat[i] = repeat_motion(grays, gray)
-            grays = (grays + [gray])[-RING:]
+            grays = remember(grays, gray)
             views[i] = normalised_view(gray)
             views.pop(i - PROGRESS_LAG - 1, None)
             if i - 1 >= start_of[i]:

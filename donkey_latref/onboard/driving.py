@@ -131,18 +131,31 @@ def gray_motion(prev_gray, gray):
 
 
 def repeat_motion(earlier, gray):
-    """The frozen test's change of ``gray``: its smallest ``gray_motion`` to ``earlier`` (the last
-    ``RING`` readable frames, oldest first; NaN when there are none). The search, newest first, stops
-    at the first frame it repeats (below ``FROZEN_DIFF``): a frozen camera's frame costs one
-    difference, a running camera's ``RING``."""
+    """The frozen test's change of ``gray``: its ``gray_motion`` to the newest of ``earlier`` (the last
+    ``RING`` readable frames, oldest first) that it repeats (below ``FROZEN_DIFF``), else the smallest
+    to any of them; NaN when there are none. Newest first and stopping there, a frozen camera's frame
+    costs one difference, a running camera's ``RING``."""
     best = float("nan")
     for prev in reversed(earlier):
         d = gray_motion(prev, gray)
-        if not best <= d:
+        if d < best or best != best:
             best = d
         if best < FROZEN_DIFF:
             break
     return best
+
+
+def remember(earlier, gray):
+    """``earlier`` with ``gray`` added: the last ``RING`` frames the next frame's repeat is looked for among."""
+    return (list(earlier) + [gray])[-RING:]
+
+
+def rule_constants():
+    """The module's constants the rules' inputs and runs are computed with: a benchmark cell or a cache
+    of those inputs is current only under the same values."""
+    return {"frozen_diff": FROZEN_DIFF, "ring": RING, "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR,
+            "progress_eps": PROGRESS_EPS, "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE,
+            "impact_ratio": IMPACT_RATIO}
 
 
 def normalised_view(gray):
@@ -517,9 +530,7 @@ class LiveRules(object):
         p = self.params
         gray = np.asarray(gray, dtype=np.uint8)
         same = repeat_motion(self._grays, gray) < FROZEN_DIFF     # False with no frame before it
-        self._grays.append(gray)
-        if len(self._grays) > RING:
-            self._grays.pop(0)
+        self._grays = remember(self._grays, gray)
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
             self._views.pop(0)

@@ -142,9 +142,36 @@ def test_a_camera_cycling_through_its_buffers_is_frozen_offline_and_live(ring, f
 def test_a_repeat_is_looked_for_among_the_last_frames_newest_first():
     a, b, c = (np.full((8, 8), v, np.uint8) for v in (10, 20, 30))
     assert np.isnan(driving.repeat_motion([], a))
-    assert driving.repeat_motion([a, b], c) == pytest.approx(10.0)        # the nearest of the two
-    assert driving.repeat_motion([a, b, c], a) == 0.0                     # an image two frames back
-    assert driving.repeat_motion([b.copy()], b) == 0.0
+    assert driving.repeat_motion([a, b], c) == pytest.approx(10.0)        # no repeat: the nearest of the two
+    assert driving.repeat_motion([a, b, c], a) == 0.0                     # the image of three frames back
+    near = a.copy()
+    near[0, :5] += 1                                                      # 5 of 64 pixels a level off: 0.08
+    assert driving.repeat_motion([a, b, near], a) == pytest.approx(5 / 64.0)   # the newest repeat ends it
+    ring = []
+    for frame in (a, b, c, a, b):
+        ring = driving.remember(ring, frame)
+    assert len(ring) == driving.RING and ring[-1] is b and ring[0] is b
+
+
+def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
+    """Offline the repeat is read against the last readable frames whatever the gap (a camera that froze
+    across the owner's deletions is still frozen), as the car reads it against the last frames it had:
+    frame for frame the same, a freeze of two buffers cut in two by a gap included."""
+    from donkey_latref.offline.features import motion_signals
+    rng = np.random.RandomState(3)
+    base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
+    grays = [_travelling(t, base) for t in range(40)] + [_travelling(38 + k % 2, base) for k in range(40)]
+    grays += [_travelling(t, base) for t in range(80, 120)]
+    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
+    groups = [slice(0, 60), slice(60, 120)]                               # a gap in _index after record 59
+    _, repeat, _ = motion_signals(frames, np.arange(len(frames)), groups)
+    live = driving.LiveRules({"rules": ["frozen"], "params": {}, "profile": None, "progress": 0.2}, window=20)
+    rules = [live.push(g, None)[0] for g in grays]
+    same = repeat < driving.FROZEN_DIFF
+    assert same[40:80].all() and not same[:40].any() and not same[80:].any()
+    masks, _, _, _ = driving.rule_masks(np.full(len(grays), 1.0), repeat, np.full(len(grays), np.nan), groups)
+    assert runs(masks["frozen"]) == [(39, 80)]
+    assert [r == "frozen" for r in rules] == [i >= 43 and i < 80 for i in range(len(grays))]
 
 
 def _travelling(t, base):

@@ -28,7 +28,7 @@ def repeats(tub_dir, workdir=None):
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
-    from donkey_latref.onboard.driving import RING, gray_motion, repeat_motion
+    from donkey_latref.onboard.driving import gray_motion, remember, repeat_motion
     tub = pipeline.load_tubs([Path(tub_dir)], FrameContract(), workdir, progress=False)[0]
     live = np.flatnonzero(tub.index.live)
     ok = tub.cache.valid[live]
@@ -39,7 +39,7 @@ def repeats(tub_dir, workdir=None):
         if grays:
             one[k] = gray_motion(grays[-1], gray)
         ring[k] = repeat_motion(grays, gray)
-        grays = (grays + [gray])[-RING:]
+        grays = remember(grays, gray)
     return tub.index.indexes[live], one, ring
 
 
