@@ -38,12 +38,15 @@ MAX_FALSE_EVENTS, MAX_FALSE_FRAMES = 1.0, 100.0     # per 10,000 clean frames: t
 def signals_of(tub, out, steps, seed):
     """Raw per-record signals and rule inputs of one tub under the default detector (cached)."""
     from donkey_latref.offline.thresholds import DecisionConfig
+    from donkey_latref.onboard.driving import rule_constants
     cache = out / ("signals_%s.npz" % tub.name)
     if cache.is_file():
         z = dict(np.load(cache, allow_pickle=False))
         meta = json.loads(str(z.pop("meta")))
-        # a cache from before the shake test, or of a PCC weighed otherwise than today's default, is refitted
-        if "jitter" in z and meta.get("pcc_pixels", "all") == DecisionConfig().pcc_pixels:
+        # a cache from before the shake test, of a PCC weighed otherwise than today's default, or of rule
+        # inputs computed under other constants (the frozen test's ring), is refitted
+        if ("jitter" in z and meta.get("pcc_pixels", "all") == DecisionConfig().pcc_pixels
+                and meta.get("rule_constants", {}).get("ring", 1) == rule_constants()["ring"]):
             return z, meta
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector
@@ -56,6 +59,7 @@ def signals_of(tub, out, steps, seed):
          "throttle": r.actions["throttle"], "jitter": r.actions["jitter"]}
     z.update({"raw_" + k: v for k, v in (r.raw or {}).items()})
     meta = {"seconds": round(time.perf_counter() - t0, 1), "steps": steps, "pcc_pixels": det.decision_config.pcc_pixels,
+            "rule_constants": rule_constants(),
             "pcc_median_clean": float(np.nanmedian(r.pcc[r.anomaly == 0]))}
     np.savez(cache, meta=json.dumps(meta), **z)
     return z, meta

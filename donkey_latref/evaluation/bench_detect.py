@@ -80,9 +80,11 @@ CURVE_RULE_KEYS = ("window", "rule", "margin", "z", "margin_floor", "signal")
 
 def _rule_config(thresholds, fused_too=False):
     """The threshold settings a cell's numbers depend on, so that growing the fused decision does not
-    invalidate the cells of methods that never use it."""
+    invalidate the cells of methods that never use it; the fused one's also hold the physical rules'
+    module constants (``driving.rule_constants``), which no field of the config names."""
+    from donkey_latref.onboard.driving import rule_constants
     d = thresholds.to_dict()
-    return d if fused_too else {k: d[k] for k in CURVE_RULE_KEYS}
+    return dict(d, rule_constants=rule_constants()) if fused_too else {k: d[k] for k in CURVE_RULE_KEYS}
 
 
 def method_config(method, epochs, seed):

@@ -28,10 +28,13 @@ TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home", "yuki_
 
 def dataset_inputs(out, name, cfg):
     """{indexes, pcc, raw_<signal>, progress, repeat, jitter, throttle, cell_flags} of one dataset."""
+    from donkey_latref.onboard.driving import RING
     home = Path(out) / "data" / name
     cache = home / "rules_inputs.npz"
     if cache.is_file():
-        return dict(np.load(cache))
+        z = dict(np.load(cache))
+        if int(z.get("ring", 1)) == RING:          # a cache of the frozen test's last-frame input is recomputed
+            return z
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import image_signals, motion_signals, usable_groups
@@ -46,7 +49,7 @@ def dataset_inputs(out, name, cfg):
     base, spots_base = fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
     values = image_signals(tub.cache.frames, usable, groups, base, cfg.static_window, centred=cfg.static_centred,
                            spots_window=cfg.spots_own_window, spots_baseline=spots_base)
-    z = {"indexes": indexes, "throttle": driven_throttles(tub.index)[live]}
+    z = {"indexes": indexes, "throttle": driven_throttles(tub.index)[live], "ring": RING}
     for key, v in list(("raw_" + n, values[n]) for n in cfg.image_signals) + list(
             zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups))):
         z[key] = np.full(len(live), np.nan)
