@@ -70,7 +70,7 @@ class DecisionConfig:
     extend_z: float = defaults.EXTEND_Z      # fused, offline: flagged runs grow to their stretch's edges, never within this z (0 = off)
     extend_window: int = defaults.EXTEND_WINDOW    # fused, offline: ... read off medians over this many frames (less smear than window)
     rules: tuple = driving.RULES   # fused: the physical rules (onboard/driving.py); () = off
-    frozen_frames: int = driving.DEFAULTS["frozen_frames"]   # rules: this many identical frames are a frozen camera
+    frozen_frames: int = driving.DEFAULTS["frozen_frames"]   # rules: this many frames, each but the first a repeat, are a frozen camera
     stuck_share: float = driving.DEFAULTS["stuck_share"]     # rules: a view moving less than this share of the
     #                                                          tub's driving progress has stopped
     stuck_frames: int = driving.DEFAULTS["stuck_frames"]     # rules: ... for this many frames while driven: stuck
