@@ -6,7 +6,8 @@ Per finished ``latref bench detect`` grid (method ``latref``, seed 0) and per fu
 ``benchmarks/natural_events.py``'s cache: the frozen test's input recomputed from the frames both
 ways (``gray_motion`` to the previous frame; ``driving.repeat_motion`` to the last ``RING``), the rest
 of the rules' inputs from ``rules_redecide.py``'s cache, and the whole decision re-decided with each.
-Prints the frames that change per dataset and the pooled numbers per kind, as ``rules_redecide.py``.
+Prints the frames that change per dataset (and any dataset whose cell neither way reproduces) and the
+pooled numbers per kind, as ``rules_redecide.py``.
 """
 import argparse
 import glob
@@ -61,8 +62,8 @@ def score(items, which):
         per = r["per_kind"].get(meta["kind"], {})
         tp, pos, fl = tp + int((flags & t).sum()), pos + int(t.sum()), fl + int((flags & ~near).sum())
         caught, n, fe = caught + per.get("n_caught", 0), n + per.get("n_events", 0), fe + r["false_events"]
-    return "recall %.3f precision %.3f stretches %d/%d false events %d" % (
-        tp / pos, tp / fl if fl else float("nan"), caught, n, fe)
+    return "recall %.3f (%d/%d) precision %.3f stretches %d/%d false events %d" % (
+        tp / pos, tp, pos, tp / fl if fl else float("nan"), caught, n, fe)
 
 
 def main(argv=None):
@@ -86,9 +87,9 @@ def main(argv=None):
                 raise SystemExit("%s: other records than the cache's" % name)
             before = rr.decide(dict(z, repeat=one), cfg)
             after = rr.decide(dict(z, repeat=ring), cfg)
-            if not np.array_equal(before, z["cell_flags"]):
-                print("  %s: the last frame's repeat gives %d frames other than its cell"
-                      % (name, int((before != z["cell_flags"]).sum())))
+            if not (np.array_equal(before, z["cell_flags"]) or np.array_equal(after, z["cell_flags"])):
+                print("  %s: neither way gives the cell's flags (%d and %d frames other)" % (
+                    name, int((before != z["cell_flags"]).sum()), int((after != z["cell_flags"]).sum())))
             if (before != after).any():
                 changed = np.flatnonzero(before != after)
                 truth = np.asarray(meta["truth"], bool)[z["indexes"]]
