@@ -44,28 +44,6 @@ def repeats(tub_dir, workdir=None):
     return tub.index.indexes[live], one, ring
 
 
-def score(items, which):
-    """Pooled recall, precision, stretches and false events of one kind (as ``rules_redecide.py``)."""
-    from donkey_latref.evaluation.detect_datasets import EVENT_MARGIN, NATURAL, Dataset, dataset_events
-    from donkey_latref.events import evaluate
-    tp = pos = fl = caught = n = fe = 0
-    for item in items:
-        name, meta, z, flags = item[0], item[1], item[2], item[which]
-        truth = np.asarray(meta["truth"], bool)
-        events = dataset_events(Dataset(name, meta["kind"], None, truth, meta))
-        r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=EVENT_MARGIN)
-        near = np.zeros(len(truth), bool)
-        for e in events:
-            if e.kind == NATURAL:
-                near[max(0, e.first - EVENT_MARGIN):e.last + EVENT_MARGIN + 1] = True
-        t, near = truth[z["indexes"]], near[z["indexes"]]
-        per = r["per_kind"].get(meta["kind"], {})
-        tp, pos, fl = tp + int((flags & t).sum()), pos + int(t.sum()), fl + int((flags & ~near).sum())
-        caught, n, fe = caught + per.get("n_caught", 0), n + per.get("n_events", 0), fe + r["false_events"]
-    return "recall %.3f (%d/%d) precision %.3f stretches %d/%d false events %d" % (
-        tp / pos, tp, pos, tp / fl if fl else float("nan"), caught, n, fe)
-
-
 def main(argv=None):
     from donkey_latref.evaluation.detect_datasets import ALL_INJECTED, split_name
     from donkey_latref.offline.thresholds import DecisionConfig
@@ -97,10 +75,12 @@ def main(argv=None):
                       % (name, len(changed), int((after & ~before).sum()), int((after & ~before & truth).sum()),
                          int((before & ~after).sum()), int((before & ~after & truth).sum()),
                          z["indexes"][changed[0]], z["indexes"][changed[-1]]))
-            pooled.setdefault(kind, []).append((name, meta, z, before, after))
-        for kind, items in pooled.items():
-            for label, which in (("before", 3), ("after", 4)):
-                print("  %-13s %-6s %s" % (kind, label, score(items, which)))
+            totals = pooled.setdefault(kind, [0, 0])
+            totals[0] = totals[0] + rr.counts(name, meta, Path(f).parent / "tub", z, before)
+            totals[1] = totals[1] + rr.counts(name, meta, Path(f).parent / "tub", z, after)
+        for kind, (before, after) in pooled.items():
+            print("  %-13s before %s" % (kind, rr.pooled_line(before)))
+            print("  %-13s after  %s" % (kind, rr.pooled_line(after)))
     if args.natural:
         from donkey_latref.evaluation.detect_datasets import default_tubs_root
         from donkey_latref.events import evaluate, read_events

@@ -74,10 +74,33 @@ def decide(z, cfg):
     return decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"] == 1
 
 
-def injected(out, cfg, check=False):
-    from donkey_latref.evaluation.detect_datasets import (ALL_INJECTED, EVENT_MARGIN, NATURAL, Dataset, dataset_events,
-                                                          split_name)
+def counts(name, meta, tub, z, flags):
+    """[frames flagged in a stretch, stretch frames, flagged frames off the natural events, stretches
+    caught, stretches, false events] of one dataset's flags (as ``benchmarks/injected_targets.py``);
+    ``tub``: its copy (where its events are cached)."""
+    from donkey_latref.evaluation.detect_datasets import EVENT_MARGIN, NATURAL, Dataset, dataset_events
     from donkey_latref.events import evaluate
+    truth = np.asarray(meta["truth"], bool)
+    events = dataset_events(Dataset(name, meta["kind"], tub, truth, meta))
+    r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=EVENT_MARGIN)
+    near = np.zeros(len(truth), bool)
+    for e in events:
+        if e.kind == NATURAL:
+            near[max(0, e.first - EVENT_MARGIN):e.last + EVENT_MARGIN + 1] = True
+    t, near = truth[z["indexes"]], near[z["indexes"]]
+    per = r["per_kind"].get(meta["kind"], {})
+    return np.array([int((flags & t).sum()), int(t.sum()), int((flags & ~near).sum()), per.get("n_caught", 0),
+                     per.get("n_events", 0), r["false_events"]], int)
+
+
+def pooled_line(total):
+    tp, pos, fl, caught, n, fe = total
+    return "recall %.3f (%d/%d) precision %.3f stretches %d/%d false events %d" % (
+        tp / pos, tp, pos, tp / fl if fl else float("nan"), caught, n, fe)
+
+
+def injected(out, cfg, check=False):
+    from donkey_latref.evaluation.detect_datasets import ALL_INJECTED, split_name
     pooled = {}
     for f in sorted(glob.glob(str(Path(out) / "data" / "*" / "dataset.json"))):
         meta = json.loads(Path(f).read_text())
@@ -89,23 +112,10 @@ def injected(out, cfg, check=False):
         if check and not np.array_equal(flags, z["cell_flags"]):
             other = int((flags != z["cell_flags"]).sum())
             print("  %s: the default gives %d frames other than its cell" % (name, other))
-        truth = np.asarray(meta["truth"], bool)
-        events = dataset_events(Dataset(name, kind, Path(f).parent / "tub", truth, meta))
-        r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=EVENT_MARGIN)
-        near = np.zeros(len(truth), bool)
-        for e in events:
-            if e.kind == NATURAL:
-                near[max(0, e.first - EVENT_MARGIN):e.last + EVENT_MARGIN + 1] = True
-        t, near = truth[z["indexes"]], near[z["indexes"]]
-        per = r["per_kind"].get(kind, {})
-        p = pooled.setdefault(kind, np.zeros(6, int))
-        p += [int((flags & t).sum()), int(t.sum()), int((flags & ~near).sum()), per.get("n_caught", 0),
-              per.get("n_events", 0), r["false_events"]]
+        pooled[kind] = pooled.get(kind, 0) + counts(name, meta, Path(f).parent / "tub", z, flags)
     for kind in ALL_INJECTED:
         if kind in pooled:
-            tp, pos, fl, caught, n, fe = pooled[kind]
-            print("  %-13s recall %.3f precision %.3f stretches %d/%d false events %d"
-                  % (kind, tp / pos, tp / fl if fl else float("nan"), caught, n, fe))
+            print("  %-13s %s" % (kind, pooled_line(pooled[kind])))
 
 
 def natural(root, cfg):
