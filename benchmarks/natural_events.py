@@ -46,7 +46,7 @@ def signals_of(tub, out, steps, seed):
         # a cache from before the shake test, of a PCC weighed otherwise than today's default, or of rule
         # inputs computed under other constants (the frozen test's ring), is refitted
         if ("jitter" in z and meta.get("pcc_pixels", "all") == DecisionConfig().pcc_pixels
-                and meta.get("rule_constants", {}).get("ring", 1) == rule_constants()["ring"]):
+                and meta.get("rule_constants") == rule_constants()):
             return z, meta
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.estimator import LatrefDetector

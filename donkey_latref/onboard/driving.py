@@ -3,11 +3,11 @@
 Rarity is a poor judge of a frame: a bright wall the car faces once per lap is rare and
 normal. These rules judge a frame by what the tub itself says the car was doing:
 
-* ``frozen`` - the camera repeats its images: ``FROZEN_FRAMES`` or more consecutive frames
-  that each differ by less than ``FROZEN_DIFF`` gray levels from one of the ``RING`` frames
-  before them (a stalled driver hands back its last buffer, or its last few in turn). A running
-  camera never does that, even on a car that stands still in a dim room (sensor noise alone
-  moves it by more than a gray level at model size).
+* ``frozen`` - the camera repeats its images: ``frozen_frames - 1`` or more consecutive frames
+  each differ by less than ``FROZEN_DIFF`` gray levels from one of the ``RING`` frames before it
+  (a stalled driver hands back its last buffer, or its last few in turn); they and the frame
+  before them are flagged. A running camera never does that, even on a car that stands still in
+  a dim room (sensor noise alone moves it by more than a gray level at model size).
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so

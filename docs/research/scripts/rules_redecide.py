@@ -28,12 +28,13 @@ TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home", "yuki_
 
 def dataset_inputs(out, name, cfg):
     """{indexes, pcc, raw_<signal>, progress, repeat, jitter, throttle, cell_flags} of one dataset."""
-    from donkey_latref.onboard.driving import RING
+    from donkey_latref.onboard.driving import rule_constants
     home = Path(out) / "data" / name
     cache = home / "rules_inputs.npz"
+    constants = json.dumps(rule_constants(), sort_keys=True)
     if cache.is_file():
         z = dict(np.load(cache))
-        if int(z.get("ring", 1)) == RING:          # a cache of the frozen test's last-frame input is recomputed
+        if str(z.pop("rule_constants", "")) == constants:   # inputs of other constants (the ring) are recomputed
             return z
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
@@ -49,7 +50,7 @@ def dataset_inputs(out, name, cfg):
     base, spots_base = fit_static_baselines([tub], cfg.static_window, cfg.spots_window)
     values = image_signals(tub.cache.frames, usable, groups, base, cfg.static_window, centred=cfg.static_centred,
                            spots_window=cfg.spots_own_window, spots_baseline=spots_base)
-    z = {"indexes": indexes, "throttle": driven_throttles(tub.index)[live], "ring": RING}
+    z = {"indexes": indexes, "throttle": driven_throttles(tub.index)[live]}
     for key, v in list(("raw_" + n, values[n]) for n in cfg.image_signals) + list(
             zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups))):
         z[key] = np.full(len(live), np.nan)
@@ -62,7 +63,7 @@ def dataset_inputs(out, name, cfg):
     z["pcc"] = np.array([np.nan if x is None else x for x in curve["score"]], float)
     z["cell_flags"] = np.zeros(len(indexes), bool)
     z["cell_flags"][curve["flagged"]] = True
-    np.savez(cache, **z)
+    np.savez(cache, rule_constants=constants, **z)
     return z
 
 
