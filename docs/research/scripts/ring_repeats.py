@@ -29,18 +29,21 @@ def repeats(tub_dir, workdir=None):
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
-    from donkey_latref.onboard.driving import gray_motion, remember, repeat_motion
+    from donkey_latref.offline.features import motion_signals
+    from donkey_latref.onboard.driving import gray_motion
     tub = pipeline.load_tubs([Path(tub_dir)], FrameContract(), workdir, progress=False)[0]
     live = np.flatnonzero(tub.index.live)
     ok = tub.cache.valid[live]
+    usable = live[ok]
     one, ring = np.full(len(live), np.nan), np.full(len(live), np.nan)
-    grays = []
+    # the ring's: the product's own (the repeat is read whatever the gap, so one group will do)
+    ring[ok] = motion_signals(tub.cache.frames, usable, [slice(0, len(usable))])[1]
+    prev = None
     for k in np.flatnonzero(ok):
         gray = cv2.cvtColor(np.asarray(tub.cache.frames[live[k]]), cv2.COLOR_RGB2GRAY)
-        if grays:
-            one[k] = gray_motion(grays[-1], gray)
-        ring[k] = repeat_motion(grays, gray)
-        grays = remember(grays, gray)
+        if prev is not None:
+            one[k] = gray_motion(prev, gray)
+        prev = gray
     return tub.index.indexes[live], one, ring
 
 
