@@ -5,9 +5,11 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
 
 * ``frozen`` - the camera repeats its images: ``frozen_frames - 1`` or more consecutive frames
   each differ by less than ``FROZEN_DIFF`` gray levels from one of the ``RING`` frames before it
-  (a stalled driver hands back its last buffer, or its last few in turn); they and the frame
+  (a stalled driver hands back its last buffer, or its last few in turn), or repeat most of it
+  (a stalled driver that updates a few rows of its buffer: a torn frame); they and the frame
   before them are flagged. A running camera never does that, even on a car that stands still in
-  a dim room (sensor noise alone moves it by more than a gray level at model size).
+  a dim room (sensor noise alone moves it by more than a gray level at model size), and it exposes
+  every row of every frame: no part of its frame repeats while another part changes.
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
@@ -62,6 +64,11 @@ FROZEN_DIFF = 0.25
 #: the frames a repeat is looked for among: a stalled capture driver may cycle through the buffers of
 #: its ring (OpenCV's V4L2 capture queues four by default), handing back A, B, A, B, ...
 RING = 4
+#: a frame's rows are judged in this many bands for a part that repeats (``repeat_motion``)
+BANDS = 8
+#: a band whose gray levels spread less than this (standard deviation) shows no image: a blown-out
+#: or black part of a live frame repeats exactly, so it never counts for or against a repeat
+FLAT_STD = 2.0
 #: the smallest |throttle| that counts as a command (joystick dead band)
 DEAD_BAND = 0.02
 #: a tub whose throttle is a command on fewer of its frames than this has no throttle profile
@@ -132,17 +139,53 @@ def gray_motion(prev_gray, gray):
 
 def repeat_motion(earlier, gray):
     """The frozen test's change of ``gray``: its ``gray_motion`` to the newest of ``earlier`` (the last
-    ``RING`` readable frames, oldest first) that it repeats (below ``FROZEN_DIFF``), else the smallest
-    to any of them; NaN when there are none. Newest first and stopping there, a frozen camera's frame
-    costs one difference, a running camera's ``RING``."""
+    ``RING`` readable frames, oldest first) that it repeats (below ``FROZEN_DIFF``); else, where at
+    least half (and two or more) of its ``BANDS`` bands of rows that show an image (``FLAT_STD``) each
+    repeat one of them, the median of those bands' changes (a torn frame: a stalled buffer with a few
+    live rows); else the smallest change to any of them; NaN when there are none. Newest first and
+    stopping there, a frozen camera's frame costs one difference, a running camera's ``RING``."""
+    import cv2
     best = float("nan")
+    diffs = []
+    gray = np.asarray(gray, np.uint8)
     for prev in reversed(earlier):
-        d = gray_motion(prev, gray)
+        diff = cv2.absdiff(np.asarray(prev, np.uint8), gray)
+        d = cv2.mean(diff)[0]
         if d < best or best != best:
             best = d
         if best < FROZEN_DIFF:
-            break
-    return best
+            return best
+        diffs.append(diff)
+    if len(diffs) == 0:
+        return best
+    change = _band_means(np.stack(diffs)).min(axis=0)
+    if (change < FROZEN_DIFF).sum() < 2:          # a running camera: no part repeats
+        return best
+    change = change[_band_spread(gray) >= FLAT_STD]
+    if len(change) < 2 or 2 * (change < FROZEN_DIFF).sum() < len(change):
+        return best
+    return float(np.sort(change)[(len(change) - 1) // 2])
+
+
+def _band_means(images):
+    """The mean of each of ``images`` (..., rows, columns) over each of its ``BANDS`` bands of rows (as
+    equal as whole rows allow): shape (..., BANDS)."""
+    images = np.asarray(images)
+    h, w = images.shape[-2:]
+    if h % BANDS == 0:                              # the model's 64 rows: 8 of 8, one numpy sum
+        total = np.float64 if images.dtype.kind == "f" else np.uint32
+        sums = images.reshape(images.shape[:-2] + (BANDS, -1)).sum(-1, dtype=total)
+        return sums / float(h // BANDS * w)
+    edges = [(k * h) // BANDS for k in range(BANDS + 1)]
+    rows = images.sum(-1, dtype=np.float64)
+    return np.add.reduceat(rows, edges[:-1], axis=-1) / (np.diff(edges) * float(w))
+
+
+def _band_spread(gray):
+    """The standard deviation of the gray levels in each of ``gray``'s ``BANDS`` bands of rows."""
+    g = np.asarray(gray, np.float32)
+    mean = _band_means(g)
+    return np.sqrt(np.maximum(_band_means(g * g) - mean * mean, 0.0))
 
 
 def remember(earlier, gray):
@@ -153,8 +196,8 @@ def remember(earlier, gray):
 def rule_constants():
     """The module's constants the rules' inputs and runs are computed with: a benchmark cell or a cache
     of those inputs is current only under the same values."""
-    return {"frozen_diff": FROZEN_DIFF, "ring": RING, "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR,
-            "progress_eps": PROGRESS_EPS, "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE,
+    return {"frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
+            "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS, "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE,
             "impact_ratio": IMPACT_RATIO}
 
 

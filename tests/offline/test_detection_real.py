@@ -22,16 +22,23 @@ def clean_and_count(tub, a, b, *options):
     return tp / truth.sum(), tp / max(pred.sum(), 1), int((pred & far).sum())
 
 
-def frozen_between(a, b, ring=1):
+def frozen_between(a, b, ring=1, torn=0):
     """A copy_subset transform: the camera keeps sending position ``a``'s image up to position b-1, or
     (``ring`` > 1) the images of positions a .. a+ring-1 in turn, as a stalled driver cycling through
-    its buffers."""
+    its buffers; ``torn`` > 0: with a band that many rows high of the live frame in it, at a place that
+    moves from frame to frame (a stalled driver updating part of its buffer)."""
     held = []
 
     def freeze(k, frame):
         if a <= k < a + ring:
             held.append(frame)
-        return held[(k - a) % ring] if a <= k < b else frame
+        if not a <= k < b:
+            return frame
+        out = held[(k - a) % ring].copy()
+        if torn:
+            top = (17 * k) % (frame.shape[0] - torn)
+            out[top:top + torn] = frame[top:top + torn]
+        return out
     return freeze
 
 
@@ -85,18 +92,18 @@ def test_static_structure_flags_raindrops_that_pcc_and_sharpness_miss(tmp_path):
 
 
 @needs_shared
-@pytest.mark.parametrize("ring", [1, 2])
-def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path, ring):
-    """A camera that keeps sending its last frame (or its last two in turn) reconstructs like any other
-    frame; no running camera sends an image it sent within the last four frames again, for a quarter
-    of a second."""
+@pytest.mark.parametrize("ring, torn", [(1, 0), (2, 0), (1, 12)])
+def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path, ring, torn):
+    """A camera that keeps sending its last frame (or its last two in turn, or its last with a band of
+    live rows torn into it) reconstructs like any other frame; no running camera sends an image it sent
+    within the last four frames again, or most of one, for a quarter of a second."""
     a, b = 400, 550
     tub = tmp_path / "frozen"
-    copy_subset(OFFICE, tub, 6000, 1000, transform=frozen_between(a, b, ring))
+    copy_subset(OFFICE, tub, 6000, 1000, transform=frozen_between(a, b, ring, torn))
     r, p, far = clean_and_count(tub, a, b, "--steps", "150")
     import json
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
-    print("frozen camera (a ring of %d): recall %.3f precision %.3f, by %s" % (ring, r, p, by))
+    print("frozen camera (a ring of %d, %d rows torn): recall %.3f precision %.3f, by %s" % (ring, torn, r, p, by))
     # the ring's own frames are new images: its repeats begin with its second round
     assert r >= 1.0 - (ring - 1) / (b - a) and p == 1.0 and far == 0 and by["spans"] == ["frozen"]
 

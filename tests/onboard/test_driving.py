@@ -153,6 +153,58 @@ def test_a_repeat_is_looked_for_among_the_last_frames_newest_first():
     assert len(ring) == driving.RING and ring[-1] is b and ring[0] is b
 
 
+def _torn(stale, live, t, rows=5):
+    """A stalled buffer ``stale`` whose rows ``rows`` high, at a place that moves with ``t``, are the live frame's."""
+    out = stale.copy()
+    top = (7 * t) % (stale.shape[0] - rows)
+    out[top:top + rows] = live[top:top + rows]
+    return out
+
+
+def test_a_torn_frame_repeats_most_of_a_stalled_buffer():
+    """A stalled driver that updates a few rows of its buffer (a torn frame) repeats most of an image:
+    the frozen test's change is that of its bands that repeat. A frame with half or more of its image
+    changing does not repeat, and parts that show no image (blown out, black) count neither way."""
+    rng = np.random.RandomState(4)
+    base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
+    stale, moved = _travelling(0, base), _travelling(5, base)
+    torn = _torn(stale, moved, 3)
+    assert driving.gray_motion(stale, torn) > driving.FROZEN_DIFF           # the whole frame does not repeat
+    assert driving.repeat_motion([stale], torn) < driving.FROZEN_DIFF      # most of it does
+    half = stale.copy()
+    half[32:] = moved[32:]                                                # 4 of 8 bands repeat: half is enough
+    assert driving.repeat_motion([stale], half) < driving.FROZEN_DIFF
+    half[24:] = moved[24:]                                                # 3 of 8: the frame changed
+    assert driving.repeat_motion([stale], half) > driving.FROZEN_DIFF
+    blown = moved.copy()
+    blown[:40] = 255                                                      # a blown-out window over 5 bands
+    before = stale.copy()
+    before[:40] = 255
+    assert driving.repeat_motion([before], blown) > driving.FROZEN_DIFF   # the image that shows moved
+    odd = rng.randint(0, 255, (60, 80)).astype(np.uint8)                  # another model size: 60 rows
+    tear = odd.copy()
+    tear[10:14] = 255 - tear[10:14]
+    assert driving.repeat_motion([odd], tear) < driving.FROZEN_DIFF
+
+
+def test_a_torn_freeze_is_frozen_offline_and_live():
+    """Offline (``motion_signals`` + ``rule_masks``) and live (``LiveRules``) alike, frame for frame."""
+    from donkey_latref.offline.features import motion_signals
+    rng = np.random.RandomState(5)
+    base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
+    grays = [_travelling(t, base) for t in range(60)]
+    grays += [_torn(grays[59], _travelling(t, base), t) for t in range(60, 120)]
+    grays += [_travelling(t, base) for t in range(120, 180)]
+    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
+    progress, repeat, jitter = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
+    live = driving.LiveRules({"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4},
+                              "progress": 0.2}, window=20)
+    rules = [live.push(g, 0.4)[0] for g in grays]
+    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), 0.4), jitter=jitter)
+    assert runs(masks["frozen"]) == [(59, 120)]
+    assert [r == "frozen" for r in rules[:121]] == [63 <= i < 120 for i in range(121)]
+
+
 def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
     """Offline the repeat is read against the last readable frames whatever the gap (a camera that froze
     across the owner's deletions is still frozen), as the car reads it against the last frames it had:
