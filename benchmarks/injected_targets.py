@@ -17,6 +17,8 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/heldout_b    # the second family written apart (film, drops)
     latref bench detect --profile heldout_c --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_c
     python benchmarks/injected_targets.py runs/heldout_c    # the third (crashes, frozen and blank cameras)
+    latref bench detect --profile heldout_d --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_d
+    python benchmarks/injected_targets.py runs/heldout_d    # the fourth (camera glitches)
 """
 import argparse
 import json

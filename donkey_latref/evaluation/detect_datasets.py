@@ -13,9 +13,10 @@ record and each stretch's look), so every method and seed reads the same frames:
   frames) where the image stops updating while the recorded actions go on
   (``FrozenCamera``): the same bytes repeated, or (``frozen_noisy``) the same image with fresh
   sensor noise of 1-3 gray levels on each frame, as another camera driver might deliver it;
-* the profiles ``heldout``, ``heldout_b`` and ``heldout_c`` inject the kinds of three families written
+* the profiles ``heldout``, ``heldout_b``, ``heldout_c`` and ``heldout_d`` inject the kinds of four families written
   apart from the detector and from this module (lens kinds; lens kinds the targets name; crashes,
-  frozen and blank cameras), placed as the lens kinds', a wall hit's or a frozen camera's stretches;
+  frozen and blank cameras; camera glitches whose frames keep changing), placed as the lens kinds', a
+  wall hit's or a frozen camera's stretches;
 * injected datasets exist for all four shared tubs; on a tub with labelled natural events
   (cups, yuki, tlz) the stretches are placed away from them and those events are judged as
   kind ``natural`` (a flag there is neither a hit nor a false event);
@@ -48,6 +49,7 @@ from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.heldout_corruptions import HELDOUT_KINDS
 from donkey_latref.evaluation.heldout_events_c import HELDOUT_C_KINDS
+from donkey_latref.evaluation.heldout_glitches_d import HELDOUT_D_KINDS
 from donkey_latref.evaluation.heldout_lens_b import HELDOUT_B_KINDS
 from donkey_latref.fsutil import read_json_object
 from donkey_latref.runs import runs
@@ -74,14 +76,18 @@ HELDOUT_B = HELDOUT_B_KINDS
 #: - a crash the car keeps pushing into, a frozen camera, a blank one - written after the default was
 #: frozen: the ``heldout_c`` profile injects them, stretches placed as a wall hit's or a frozen camera's
 HELDOUT_C = HELDOUT_C_KINDS
+#: a fourth family written apart (``heldout_glitches_d``), of camera glitches whose frames keep changing -
+#: partial frames, interference bands, a lost sync - written after the default was frozen: the
+#: ``heldout_d`` profile injects them, stretches placed as a frozen camera's
+HELDOUT_D = HELDOUT_D_KINDS
 #: the lens families written apart: their kinds are injected as the lens kinds are
 WRITTEN_APART_LENS = (HELDOUT, HELDOUT_B)
 #: every family written apart, each a profile's kinds
-WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C,)
+WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C, HELDOUT_D)
 #: the kinds placed as a frozen camera's stretches (1-10 s, one of 1 s); the others not lens, as a wall hit's (2-5 s)
-FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c")
+FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c") + HELDOUT_D
 #: every kind injected into the real tubs, by any profile
-ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C
+ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C + HELDOUT_D
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
 FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
@@ -125,6 +131,8 @@ PROFILES = {
     "heldout_b": Profile("heldout_b", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_B),
     # the same sizes with the third family written apart (``heldout_events_c``): crashes, frozen and blank cameras
     "heldout_c": Profile("heldout_c", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_C),
+    # ... and with the fourth (``heldout_glitches_d``): partial frames, interference bands, a lost sync
+    "heldout_d": Profile("heldout_d", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_D),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -353,7 +361,7 @@ class FrozenCamera(object):
 
 
 class _InBGR(object):
-    """Family C draws on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
+    """Families C and D draw on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
 
     def __init__(self, event):
         self.event = event
@@ -371,6 +379,7 @@ def _corrupting_transform(kind, stretches, seed):
     from donkey_latref.evaluation.corruptions import random_lens
     from donkey_latref.evaluation.heldout_corruptions import random_heldout
     from donkey_latref.evaluation.heldout_events_c import random_event_c
+    from donkey_latref.evaluation.heldout_glitches_d import random_glitch_d
     from donkey_latref.evaluation.heldout_lens_b import random_lens_b
     starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
     state = {"cur": None}
@@ -391,6 +400,8 @@ def _corrupting_transform(kind, stretches, seed):
                 state["cur"] = (a, b, random_lens_b(kind, sseed), None)
             elif kind in HELDOUT_C:               # it keeps what it needs of the frames it is handed
                 state["cur"] = (a, b, _InBGR(random_event_c(kind, sseed, b - a)), None)
+            elif kind in HELDOUT_D:               # as family C: it keeps the frames it was handed
+                state["cur"] = (a, b, _InBGR(random_glitch_d(kind, sseed, b - a)), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

@@ -28,6 +28,8 @@ LABELS.update({"film_b": "Film (held out, B)", "drops_b": "Sharp drops (held out
                "softdrops_b": "Soft drops (held out, B)"})     # the heldout_b profile's
 LABELS.update({"crash_c": "Crash (held out, C)", "frozen_c": "Frozen camera (held out, C)",
                "blank_c": "Blank camera (held out, C)"})      # the heldout_c profile's
+LABELS.update({"partial_d": "Partial frames (held out, D)", "bands_d": "Interference bands (held out, D)",
+               "shift_d": "Lost sync (held out, D)"})         # the heldout_d profile's
 
 
 def _stretches(agg, out: Path, variant):

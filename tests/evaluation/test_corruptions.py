@@ -198,10 +198,10 @@ def test_frozen_camera_repeats_its_first_frame_and_the_noisy_one_adds_fresh_nois
     assert 1.5 < np.std(a - f) < 2.5 and abs(np.mean(a - f)) < 0.2
 
 
-@pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c"])
+@pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c", "partial_d", "bands_d", "shift_d"])
 def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed(kind):
-    """Family C's frozen and blank cameras are placed as the project's frozen camera is; its crashes as
-    a wall hit."""
+    """Family C's frozen and blank cameras and family D's glitches are placed as the project's frozen
+    camera is; family C's crashes as a wall hit."""
     for seed in range(5):
         lengths = detect_datasets.stretch_lengths(kind, 220, np.random.default_rng(seed))
         assert sum(lengths) == 220 and len(lengths) >= 3
@@ -304,3 +304,26 @@ def test_family_c_draws_in_bgr_on_the_benchs_rgb_frames():
     assert looks[0]["look"].startswith("CrashC(") and "cardboard" in looks[0]["look"]
     red, blue = (float(np.mean([f[..., c].mean() for f in out[30:]])) for c in (0, 2))
     assert red > blue + 20
+
+
+@pytest.mark.parametrize("kind", ["partial_d", "bands_d", "shift_d"])
+def test_family_d_draws_in_bgr_on_the_benchs_rgb_frames(kind):
+    """Family D, like family C, draws on OpenCV's BGR frames: through the bench's transform each frame
+    of a stretch is the family's own frame of the BGR input, turned back to RGB (a channel swap or a
+    coloured band must not come out the other way round)."""
+    import cv2
+    from donkey_latref.evaluation.heldout_glitches_d import random_glitch_d
+    transform, looks = detect_datasets._corrupting_transform(kind, [(5, 45)], 3)
+    event = random_glitch_d(kind, 3000, 40)
+    rng = np.random.default_rng(0)
+    scene = rng.integers(0, 255, (120, 260, 3)).astype(np.uint8)
+    scene[..., 0] //= 2                                  # red and blue differ: a swap shows
+    for k in range(50):
+        frame = np.ascontiguousarray(scene[:, k:k + 160])
+        out = transform(k, frame.copy())
+        if 5 <= k < 45:
+            bgr = event.apply(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR), k - 5)
+            assert np.array_equal(out, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        else:
+            assert np.array_equal(out, frame)
+    assert looks[0]["look"] == repr(event)
