@@ -19,6 +19,8 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/heldout_c    # the third (crashes, frozen and blank cameras)
     latref bench detect --profile heldout_d --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_d
     python benchmarks/injected_targets.py runs/heldout_d    # the fourth (camera glitches)
+    latref bench detect --profile heldout_e --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_e
+    python benchmarks/injected_targets.py runs/heldout_e    # the fifth (capture-path faults)
 """
 import argparse
 import json

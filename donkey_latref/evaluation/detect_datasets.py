@@ -13,10 +13,10 @@ record and each stretch's look), so every method and seed reads the same frames:
   frames) where the image stops updating while the recorded actions go on
   (``FrozenCamera``): the same bytes repeated, or (``frozen_noisy``) the same image with fresh
   sensor noise of 1-3 gray levels on each frame, as another camera driver might deliver it;
-* the profiles ``heldout``, ``heldout_b``, ``heldout_c`` and ``heldout_d`` inject the kinds of four families written
+* the profiles ``heldout``, ``heldout_b`` ... ``heldout_e`` inject the kinds of five families written
   apart from the detector and from this module (lens kinds; lens kinds the targets name; crashes,
-  frozen and blank cameras; camera glitches whose frames keep changing), placed as the lens kinds', a
-  wall hit's or a frozen camera's stretches;
+  frozen and blank cameras; camera glitches whose frames keep changing, twice), placed as the lens
+  kinds', a wall hit's or a frozen camera's stretches;
 * injected datasets exist for all four shared tubs; on a tub with labelled natural events
   (cups, yuki, tlz) the stretches are placed away from them and those events are judged as
   kind ``natural`` (a flag there is neither a hit nor a false event);
@@ -49,6 +49,7 @@ from donkey_latref import defaults
 from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.heldout_corruptions import HELDOUT_KINDS
 from donkey_latref.evaluation.heldout_events_c import HELDOUT_C_KINDS
+from donkey_latref.evaluation.heldout_faults_e import HELDOUT_E_KINDS
 from donkey_latref.evaluation.heldout_glitches_d import HELDOUT_D_KINDS
 from donkey_latref.evaluation.heldout_lens_b import HELDOUT_B_KINDS
 from donkey_latref.fsutil import read_json_object
@@ -80,14 +81,18 @@ HELDOUT_C = HELDOUT_C_KINDS
 #: partial frames, interference bands, a lost sync - written after the default was frozen: the
 #: ``heldout_d`` profile injects them, stretches placed as a frozen camera's
 HELDOUT_D = HELDOUT_D_KINDS
+#: a fifth (``heldout_faults_e``), of faults of the capture path (a CSI link, a USB webcam's MJPEG or YUYV
+#: stream, the image processor), asked for after family D's results were read and written by a hand that
+#: saw neither them nor the detector: the ``heldout_e`` profile injects them, placed as a frozen camera's
+HELDOUT_E = HELDOUT_E_KINDS
 #: the lens families written apart: their kinds are injected as the lens kinds are
 WRITTEN_APART_LENS = (HELDOUT, HELDOUT_B)
 #: every family written apart, each a profile's kinds
-WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C, HELDOUT_D)
+WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C, HELDOUT_D, HELDOUT_E)
 #: the kinds placed as a frozen camera's stretches (1-10 s, one of 1 s); the others not lens, as a wall hit's (2-5 s)
-FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c") + HELDOUT_D
+FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c") + HELDOUT_D + HELDOUT_E
 #: every kind injected into the real tubs, by any profile
-ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C + HELDOUT_D
+ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C + HELDOUT_D + HELDOUT_E
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
 FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
@@ -133,6 +138,8 @@ PROFILES = {
     "heldout_c": Profile("heldout_c", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_C),
     # ... and with the fourth (``heldout_glitches_d``): partial frames, interference bands, a lost sync
     "heldout_d": Profile("heldout_d", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_D),
+    # ... and with the fifth (``heldout_faults_e``): a CSI link's, a USB webcam's and an image processor's faults
+    "heldout_e": Profile("heldout_e", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_E),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -361,7 +368,7 @@ class FrozenCamera(object):
 
 
 class _InBGR(object):
-    """Families C and D draw on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
+    """Families C, D and E draw on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
 
     def __init__(self, event):
         self.event = event
@@ -379,6 +386,7 @@ def _corrupting_transform(kind, stretches, seed):
     from donkey_latref.evaluation.corruptions import random_lens
     from donkey_latref.evaluation.heldout_corruptions import random_heldout
     from donkey_latref.evaluation.heldout_events_c import random_event_c
+    from donkey_latref.evaluation.heldout_faults_e import random_fault_e
     from donkey_latref.evaluation.heldout_glitches_d import random_glitch_d
     from donkey_latref.evaluation.heldout_lens_b import random_lens_b
     starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
@@ -402,6 +410,8 @@ def _corrupting_transform(kind, stretches, seed):
                 state["cur"] = (a, b, _InBGR(random_event_c(kind, sseed, b - a)), None)
             elif kind in HELDOUT_D:               # as family C: it keeps the frames it was handed
                 state["cur"] = (a, b, _InBGR(random_glitch_d(kind, sseed, b - a)), None)
+            elif kind in HELDOUT_E:
+                state["cur"] = (a, b, _InBGR(random_fault_e(kind, sseed, b - a)), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

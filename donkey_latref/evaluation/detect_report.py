@@ -30,6 +30,8 @@ LABELS.update({"crash_c": "Crash (held out, C)", "frozen_c": "Frozen camera (hel
                "blank_c": "Blank camera (held out, C)"})      # the heldout_c profile's
 LABELS.update({"partial_d": "Partial frames (held out, D)", "bands_d": "Interference bands (held out, D)",
                "shift_d": "Lost sync (held out, D)"})         # the heldout_d profile's
+LABELS.update({"csi_link_e": "CSI link fault (held out, E)", "uvc_mjpeg_e": "MJPEG stream fault (held out, E)",
+               "yuyv_bus_e": "YUYV stream fault (held out, E)", "isp_e": "Image processor fault (held out, E)"})
 
 
 def _stretches(agg, out: Path, variant):

@@ -198,10 +198,11 @@ def test_frozen_camera_repeats_its_first_frame_and_the_noisy_one_adds_fresh_nois
     assert 1.5 < np.std(a - f) < 2.5 and abs(np.mean(a - f)) < 0.2
 
 
-@pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c", "partial_d", "bands_d", "shift_d"])
+@pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c", "partial_d", "bands_d", "shift_d",
+                                  "csi_link_e", "isp_e"])
 def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed(kind):
-    """Family C's frozen and blank cameras and family D's glitches are placed as the project's frozen
-    camera is; family C's crashes as a wall hit."""
+    """Family C's frozen and blank cameras and families D's and E's camera faults are placed as the
+    project's frozen camera is; family C's crashes as a wall hit."""
     for seed in range(5):
         lengths = detect_datasets.stretch_lengths(kind, 220, np.random.default_rng(seed))
         assert sum(lengths) == 220 and len(lengths) >= 3
@@ -306,15 +307,16 @@ def test_family_c_draws_in_bgr_on_the_benchs_rgb_frames():
     assert red > blue + 20
 
 
-@pytest.mark.parametrize("kind", ["partial_d", "bands_d", "shift_d"])
-def test_family_d_draws_in_bgr_on_the_benchs_rgb_frames(kind):
-    """Family D, like family C, draws on OpenCV's BGR frames: through the bench's transform each frame
-    of a stretch is the family's own frame of the BGR input, turned back to RGB (a channel swap or a
-    coloured band must not come out the other way round)."""
+@pytest.mark.parametrize("kind", ["partial_d", "bands_d", "shift_d", "csi_link_e", "isp_e"])
+def test_families_d_and_e_draw_in_bgr_on_the_benchs_rgb_frames(kind):
+    """Families D and E, like family C, draw on OpenCV's BGR frames: through the bench's transform each
+    frame of a stretch is the family's own frame of the BGR input, turned back to RGB (a channel swap,
+    a wrong white balance or a coloured band must not come out the other way round)."""
     import cv2
+    from donkey_latref.evaluation.heldout_faults_e import random_fault_e
     from donkey_latref.evaluation.heldout_glitches_d import random_glitch_d
     transform, looks = detect_datasets._corrupting_transform(kind, [(5, 45)], 3)
-    event = random_glitch_d(kind, 3000, 40)
+    event = (random_glitch_d if kind.endswith("_d") else random_fault_e)(kind, 3000, 40)
     rng = np.random.default_rng(0)
     scene = rng.integers(0, 255, (120, 260, 3)).astype(np.uint8)
     scene[..., 0] //= 2                                  # red and blue differ: a swap shows
