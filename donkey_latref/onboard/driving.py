@@ -132,7 +132,8 @@ def loop_rate_warning(hz, measured=False):
 
 
 def gray_motion(prev_gray, gray):
-    """Mean absolute difference of two uint8 gray frames, in gray levels (the frozen rule's test)."""
+    """Mean absolute difference of two uint8 gray frames, in gray levels (the frozen rule's test of a
+    whole frame; ``repeat_motion`` keeps the difference image for its bands too)."""
     import cv2
     return cv2.mean(cv2.absdiff(np.asarray(prev_gray, np.uint8), np.asarray(gray, np.uint8)))[0]
 
@@ -197,8 +198,8 @@ def rule_constants():
     """The module's constants the rules' inputs and runs are computed with: a benchmark cell or a cache
     of those inputs is current only under the same values."""
     return {"frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
-            "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS, "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE,
-            "impact_ratio": IMPACT_RATIO}
+            "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
+            "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
 
 
 def normalised_view(gray):
