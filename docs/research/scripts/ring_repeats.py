@@ -1,13 +1,15 @@
-"""A frozen camera's repeats looked for among the last ``RING`` frames, not the last one alone.
+"""A frozen camera's repeats looked for among the last ``RING`` frames, and in part of a frame.
 
-    python docs/research/scripts/ring_repeats.py GRID [GRID ...] [--natural runs/natural]
+    python docs/research/scripts/ring_repeats.py GRID [GRID ...] [--natural runs/natural] [--without ring|bands]
 
 Per finished ``latref bench detect`` grid (method ``latref``, seed 0) and per full shared tub of
 ``benchmarks/natural_events.py``'s cache: the frozen test's input recomputed from the frames both
-ways (``gray_motion`` to the previous frame; ``driving.repeat_motion`` to the last ``RING``), the rest
-of the rules' inputs from ``rules_redecide.py``'s cache, and the whole decision re-decided with each.
-Prints the frames that change per dataset (and any dataset whose cell neither way reproduces) and the
-pooled numbers per kind, as ``rules_redecide.py``.
+ways, the rest of the rules' inputs from ``rules_redecide.py``'s cache, and the whole decision
+re-decided with each. ``--without ring`` (the default): ``gray_motion`` to the previous frame against
+``driving.repeat_motion``; ``--without bands``: the whole frame's ``gray_motion`` to the last ``RING``
+frames (the newest it repeats, else the smallest: the frozen test before a torn frame counted)
+against ``driving.repeat_motion``. Prints the frames that change per dataset (and any dataset whose
+cell neither way reproduces) and the pooled numbers per kind, as ``rules_redecide.py``.
 """
 import argparse
 import glob
@@ -23,14 +25,14 @@ import rules_redecide as rr  # noqa: E402
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def repeats(tub_dir, workdir=None):
-    """(last-frame repeat, ring repeat) per live record of a tub, NaN where unreadable; ``workdir``
-    holds the frame cache of a read-only tub."""
+def repeats(tub_dir, workdir=None, without="ring"):
+    """(the repeat without ``without``, the product's repeat) per live record of a tub, NaN where
+    unreadable; ``workdir`` holds the frame cache of a read-only tub."""
     import cv2
     from donkey_latref.contract import FrameContract
     from donkey_latref.offline import pipeline
     from donkey_latref.offline.features import motion_signals
-    from donkey_latref.onboard.driving import gray_motion
+    from donkey_latref.onboard.driving import FROZEN_DIFF, RING, gray_motion
     tub = pipeline.load_tubs([Path(tub_dir)], FrameContract(), workdir, progress=False)[0]
     live = np.flatnonzero(tub.index.live)
     ok = tub.cache.valid[live]
@@ -38,12 +40,16 @@ def repeats(tub_dir, workdir=None):
     one, ring = np.full(len(live), np.nan), np.full(len(live), np.nan)
     # the ring's: the product's own (the repeat is read whatever the gap, so one group will do)
     ring[ok] = motion_signals(tub.cache.frames, usable, [slice(0, len(usable))])[1]
-    prev = None
+    earlier = []
     for k in np.flatnonzero(ok):
         gray = cv2.cvtColor(np.asarray(tub.cache.frames[live[k]]), cv2.COLOR_RGB2GRAY)
-        if prev is not None:
-            one[k] = gray_motion(prev, gray)
-        prev = gray
+        if earlier and without == "ring":
+            one[k] = gray_motion(earlier[-1], gray)
+        elif earlier:                           # the whole frame against the ring, newest first
+            changes = [gray_motion(prev, gray) for prev in reversed(earlier)]
+            hit = [d for d in changes if d < FROZEN_DIFF]
+            one[k] = hit[0] if hit else min(changes)
+        earlier = (earlier + [gray])[-RING:]
     return tub.index.indexes[live], one, ring
 
 
@@ -53,6 +59,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("grids", nargs="*")
     ap.add_argument("--natural", help="benchmarks/natural_events.py's --out (its signals_<tub>.npz)")
+    ap.add_argument("--without", choices=("ring", "bands"), default="ring",
+                    help="the frozen test to compare the product's with: without the ring, or without the bands")
     args = ap.parse_args(argv)
     cfg = DecisionConfig()
     for out in args.grids:
@@ -63,7 +71,7 @@ def main(argv=None):
             if kind not in ALL_INJECTED or split_name(name)[0] == "sim":
                 continue
             z = rr.dataset_inputs(out, name, cfg)
-            indexes, one, ring = repeats(Path(f).parent / "tub")
+            indexes, one, ring = repeats(Path(f).parent / "tub", without=args.without)
             if not np.array_equal(indexes, z["indexes"]):
                 raise SystemExit("%s: other records than the cache's" % name)
             before = rr.decide(dict(z, repeat=one), cfg)
@@ -92,7 +100,7 @@ def main(argv=None):
             if not path.is_file():
                 continue
             z = dict(np.load(path))
-            indexes, one, ring = repeats(default_tubs_root() / tub, Path(args.natural) / "work")
+            indexes, one, ring = repeats(default_tubs_root() / tub, Path(args.natural) / "work", args.without)
             keep = np.isin(indexes, z["indexes"])
             if not np.array_equal(indexes[keep], z["indexes"]):
                 raise SystemExit("%s: other records than the cache's" % tub)
