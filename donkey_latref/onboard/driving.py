@@ -162,8 +162,9 @@ def repeat_motion(earlier, gray):
     change = _band_means(np.stack(diffs)).min(axis=0)
     if (change < FROZEN_DIFF).sum() < 2:          # a running camera: no part repeats
         return best
-    change = change[_band_spread(gray) >= FLAT_STD]
-    if len(change) < 2 or 2 * (change < FROZEN_DIFF).sum() < len(change):
+    change = change[_band_spread(gray) >= FLAT_STD]   # the bands that show an image, and only those
+    repeats = int((change < FROZEN_DIFF).sum())
+    if repeats < 2 or 2 * repeats < len(change):
         return best
     return float(np.sort(change)[(len(change) - 1) // 2])
 

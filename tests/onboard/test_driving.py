@@ -181,6 +181,12 @@ def test_a_torn_frame_repeats_most_of_a_stalled_buffer():
     before = stale.copy()
     before[:40] = 255
     assert driving.repeat_motion([before], blown) > driving.FROZEN_DIFF   # the image that shows moved
+    dark = moved.copy()
+    dark[:48] = 0                                                         # 6 black bands, 2 with an image ...
+    dark[56:] = stale[56:]                                                # ... one of them repeating
+    black = stale.copy()
+    black[:48] = 0
+    assert driving.repeat_motion([black], dark) > driving.FROZEN_DIFF     # one band of an image is no repeat
     odd = rng.randint(0, 255, (60, 80)).astype(np.uint8)                  # another model size: 60 rows
     tear = odd.copy()
     tear[10:14] = 255 - tear[10:14]
