@@ -4,7 +4,8 @@ One run, same frames, same model, one thread each, in alternating blocks of
 50 frames so both see the same load on a shared machine while each keeps its
 weights in cache as a car loop would. Each timing covers what the
 car does per frame: resize + normalise (the frame contract) + inference +
-PCC + image signals + physical rules + the trailing-median decision; the
+PCC + image signals + physical rules + the trailing-median decision (the rules are also
+timed alone, and the frozen test's repeat within them); the
 torch side is the very same part with its onnxruntime runner swapped for
 torch eager. The part runs the file `latref export` writes by default (int8 fully connected
 weights, ``defaults.EXPORT_WEIGHTS``). Wall-clock time, and beside it the CPU
@@ -107,6 +108,30 @@ def measure_rss(onnx_path, frame_paths):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def rule_times(part, det, frames):
+    """Median microseconds a frame of the part's physical rules (``LiveRules.push`` on the gray model-size
+    frame, as the part calls it), and of the frozen test's ``repeat_motion`` within them, over ``frames``
+    driven at a constant throttle (a running camera: the ring's four differences a frame)."""
+    import cv2
+    from donkey_latref.onboard import driving
+    calibration = (part.calibration or {}).get("driving")
+    rules = driving.LiveRules(calibration, part.window) if calibration else None
+    grays = [cv2.cvtColor(cv2.resize(f, (det.contract.width, det.contract.height), interpolation=cv2.INTER_AREA),
+                          cv2.COLOR_RGB2GRAY) for f in frames]
+    push, repeat, earlier = [], [], []
+    for g in grays:
+        t0 = time.perf_counter()
+        driving.repeat_motion(earlier, g)
+        repeat.append(time.perf_counter() - t0)
+        earlier = driving.remember(earlier, g)
+        if rules is not None:
+            t0 = time.perf_counter()
+            rules.push(g, 0.4)
+            push.append(time.perf_counter() - t0)
+    us = lambda xs: float(np.median(xs)) * 1e6 if xs else float("nan")   # noqa: E731
+    return us(push), us(repeat)
+
+
 def meets_targets(part_ms, torch_ms):
     """Whether a part's median meets both targets against torch's median."""
     return part_ms <= TARGET_MS and torch_ms >= TARGET_SPEEDUP * part_ms
@@ -195,6 +220,7 @@ def main(argv=None):
             t0 = time.perf_counter()
             part32._runner.run(x, ["pcc"])
             infer32.append(time.perf_counter() - t0)
+        rules_us, repeat_us = rule_times(part, det, frames)
         rss = measure_rss(onnx_path, paths)
     flops = count_flops(det.model_, det.contract)
     result = {
@@ -223,6 +249,7 @@ def main(argv=None):
                     "torch_ms_median": percentile(f32_torch_t, 50),
                     "speedup_median": percentile(f32_torch_t, 50) / percentile(f32_t, 50),
                     "infer_only_ms_median": percentile(infer32, 50)},
+        "rules_us_median": rules_us, "repeat_us_median": repeat_us,
         "rss_added_mb": rss["after_mb"] - rss["before_mb"], "rss_part_process_torch_loaded": rss["torch_loaded"],
         "model_mflops": flops / 1e6,
         "achieved_gflops_ort_1thread": flops / (percentile(infer, 50) / 1000.0) / 1e9,
@@ -257,6 +284,8 @@ def main(argv=None):
           "part RSS +%.1f MB; load avg %.2f; %s"
           % (result["speedup_median"], result["ort_infer_only_ms_median"], result["model_mflops"],
              result["achieved_gflops_ort_1thread"], result["rss_added_mb"], result["load_avg_1min"], result["cpu"]))
+    print("the physical rules alone: %.1f us a frame (of it the frozen test's repeat: %.1f us)" % (
+        result["rules_us_median"], result["repeat_us_median"]))
     print("passes meeting both targets (median <= %.1f ms, >= %.0fx torch): %s" % (
         TARGET_MS, TARGET_SPEEDUP, ", ".join("%s %d of %d" % (k, v, args.repeat)
                                             for k, v in result["passes_meeting_targets"].items())))

@@ -17,6 +17,8 @@ def test_the_latency_benchmark_compares_the_same_model_and_counts_its_passes(cap
     assert result["pcc_agree_1e-5"] == 1.0
     assert 0 < result["pcc_max_abs_diff"] < 1e-2
     assert result["rss_part_process_torch_loaded"] is False
+    # the rules are timed alone too (the part's default decision runs them), the repeat within them
+    assert 0 < result["repeat_us_median"] < result["rules_us_median"] < 1000 * result["ort_ms_median"]
     for one in result["passes"]:
         assert set(one) == {"default", "pcc", "float32"}
         for v in one.values():
