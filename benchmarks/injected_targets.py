@@ -15,11 +15,14 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/heldout      # the lens kinds written apart: out of sample
     latref bench detect --profile heldout_b --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_b
     python benchmarks/injected_targets.py runs/heldout_b    # the second family written apart (film, drops)
-    latref bench detect --profile heldout_c --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_c
+    latref bench detect --profile heldout_c --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout_c
     python benchmarks/injected_targets.py runs/heldout_c    # the third (crashes, frozen and blank cameras)
-    latref bench detect --profile heldout_d --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_d
+    latref bench detect --profile heldout_d --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout_d
     python benchmarks/injected_targets.py runs/heldout_d    # the fourth (camera glitches)
-    latref bench detect --profile heldout_e --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_e
+    latref bench detect --profile heldout_e --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout_e
     python benchmarks/injected_targets.py runs/heldout_e    # the fifth (capture-path faults)
 """
 import argparse

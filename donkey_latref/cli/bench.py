@@ -32,8 +32,9 @@ def register(subparsers):
     sub = p.add_subparsers(dest="bench_command", metavar="BENCH")
     p.set_defaults(handler=lambda args: p.print_help() or 2)
     d = sub.add_parser("detect", help="run/resume the detection grid and write the table and figures")
-    d.add_argument("--profile", default="quick", choices=["tiny", "quick", "long", "injected", "heldout", "heldout_b", "heldout_c",
-                                                          "heldout_d", "heldout_e", "paper"],
+    d.add_argument("--profile", default="quick",
+                   choices=["tiny", "quick", "long", "injected", "heldout", "heldout_b", "heldout_c", "heldout_d",
+                            "heldout_e", "paper"],
                    help="quick: CPU subsets, few epochs; long: quick's datasets, 30/10 epochs; "
                         "injected: quick cut to 1,320 frames (every kind on every tub on a CPU); "
                         "heldout: injected's sizes, the lens kinds written apart from the detector; "
