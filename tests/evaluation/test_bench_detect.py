@@ -366,7 +366,8 @@ def test_every_profile_is_a_choice_of_the_bench_command(capsys):
     ("HELDOUT", "smudge", "SmudgeCorruption(", "Smudge (held out) R"),
     ("HELDOUT_B", "softdrops_b", "SoftDropsB(", "Soft drops (held out, B) R"),
     ("HELDOUT_C", "blank_c", "BlankC(", "Blank camera (held out, C) R"),
-    ("HELDOUT_D", "bands_d", "HeldoutGlitchD(kind='bands_d'", "Interference bands (held out, D) R")])
+    ("HELDOUT_D", "bands_d", "HeldoutGlitchD(kind='bands_d'", "Interference bands (held out, D) R"),
+    ("HELDOUT_E", "isp_e", "HeldoutFaultE(kind='isp_e'", "Image processor fault (held out, E) R")])
 def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tmp_path, capsys, monkeypatch,
                                                                             family, kind, look, label):
     """A held-out kind (of any family written apart) is injected in one stretch, its look recorded, and

@@ -199,7 +199,7 @@ def test_frozen_camera_repeats_its_first_frame_and_the_noisy_one_adds_fresh_nois
 
 
 @pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c", "partial_d", "bands_d", "shift_d",
-                                  "csi_link_e", "isp_e"])
+                                  "csi_link_e", "uvc_mjpeg_e", "yuyv_bus_e", "isp_e"])
 def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed(kind):
     """Family C's frozen and blank cameras and families D's and E's camera faults are placed as the
     project's frozen camera is; family C's crashes as a wall hit."""
@@ -307,7 +307,8 @@ def test_family_c_draws_in_bgr_on_the_benchs_rgb_frames():
     assert red > blue + 20
 
 
-@pytest.mark.parametrize("kind", ["partial_d", "bands_d", "shift_d", "csi_link_e", "isp_e"])
+@pytest.mark.parametrize("kind", ["partial_d", "bands_d", "shift_d", "csi_link_e", "uvc_mjpeg_e", "yuyv_bus_e",
+                                  "isp_e"])
 def test_families_d_and_e_draw_in_bgr_on_the_benchs_rgb_frames(kind):
     """Families D and E, like family C, draw on OpenCV's BGR frames: through the bench's transform each
     frame of a stretch is the family's own frame of the BGR input, turned back to RGB (a channel swap,
