@@ -119,18 +119,12 @@ def test_a_camera_cycling_through_its_buffers_is_frozen_offline_and_live(ring, f
     """A stalled driver handing back its last ``ring`` buffers in turn repeats an image every ``ring``
     frames: frozen while the ring is no longer than ``RING``, offline (``motion_signals`` and
     ``rule_masks``) and live (``LiveRules``) alike; a travelling view never is."""
-    from donkey_latref.offline.features import motion_signals
     rng = np.random.RandomState(2)
     base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
     grays = [_travelling(t, base) for t in range(60)]
     grays += [grays[59 - ring + 1 + (k % ring)] for k in range(60)]     # 60..119: the last `ring` frames in turn
     grays += [_travelling(t, base) for t in range(120, 180)]
-    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
-    progress, repeat, jitter = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
-    live = driving.LiveRules({"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4},
-                              "progress": 0.2}, window=20)
-    rules = [live.push(g, 0.4)[0] for g in grays]
-    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), 0.4), jitter=jitter)
+    masks, rules = _offline_and_live(grays)
     if frozen:
         assert runs(masks["frozen"]) == [(59, 120)]          # from the frame before its first repeat
         assert set(rules[64:120]) == {"frozen"} and "frozen" not in rules[:63]
@@ -195,18 +189,12 @@ def test_a_torn_frame_repeats_most_of_a_stalled_buffer():
 
 def test_a_torn_freeze_is_frozen_offline_and_live():
     """Offline (``motion_signals`` + ``rule_masks``) and live (``LiveRules``) alike, frame for frame."""
-    from donkey_latref.offline.features import motion_signals
     rng = np.random.RandomState(5)
     base = rng.randint(0, 255, (64, 96)).astype(np.uint8)
     grays = [_travelling(t, base) for t in range(60)]
     grays += [_torn(grays[59], _travelling(t, base), t) for t in range(60, 120)]
     grays += [_travelling(t, base) for t in range(120, 180)]
-    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
-    progress, repeat, jitter = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
-    live = driving.LiveRules({"rules": list(driving.RULES), "params": {}, "profile": {"sign": 1.0, "typical": 0.4},
-                              "progress": 0.2}, window=20)
-    rules = [live.push(g, 0.4)[0] for g in grays]
-    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), 0.4), jitter=jitter)
+    masks, rules = _offline_and_live(grays)
     assert runs(masks["frozen"]) == [(59, 120)]
     assert [r == "frozen" for r in rules[:121]] == [63 <= i < 120 for i in range(121)]
 
@@ -230,6 +218,19 @@ def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
     masks, _, _, _ = driving.rule_masks(np.full(len(grays), 1.0), repeat, np.full(len(grays), np.nan), groups)
     assert runs(masks["frozen"]) == [(39, 80)]
     assert [r == "frozen" for r in rules] == [i >= 43 and i < 80 for i in range(len(grays))]
+
+
+def _offline_and_live(grays, throttle=0.4):
+    """The rules' masks offline (``motion_signals`` + ``rule_masks``) and each frame's live rule
+    (``LiveRules``) for the same gray frames, driven at ``throttle``."""
+    from donkey_latref.offline.features import motion_signals
+    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
+    progress, repeat, jitter = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
+    live = driving.LiveRules({"rules": list(driving.RULES), "params": {},
+                              "profile": {"sign": 1.0, "typical": throttle}, "progress": 0.2}, window=20)
+    rules = [live.push(g, throttle)[0] for g in grays]
+    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), throttle), jitter=jitter)
+    return masks, rules
 
 
 def _travelling(t, base):
