@@ -64,6 +64,9 @@ FROZEN_DIFF = 0.25
 #: the frames a repeat is looked for among: a stalled capture driver may cycle through the buffers of
 #: its ring (OpenCV's V4L2 capture queues four by default), handing back A, B, A, B, ...
 RING = 4
+#: bumped when the rules' inputs or runs are computed otherwise with the same constants (a cached input
+#: or a benchmark cell of an older version is computed again): 2 = torn frames counted, two image bands
+RULES_VERSION = 2
 #: a frame's rows are judged in this many bands for a part that repeats (``repeat_motion``)
 BANDS = 8
 #: a band whose gray levels spread less than this (standard deviation) shows no image: a blown-out
@@ -144,7 +147,8 @@ def repeat_motion(earlier, gray):
     least half (and two or more) of its ``BANDS`` bands of rows that show an image (``FLAT_STD``) each
     repeat one of them, the median of those bands' changes (a torn frame: a stalled buffer with a few
     live rows); else the smallest change to any of them; NaN when there are none. Newest first and
-    stopping there, a frozen camera's frame costs one difference, a running camera's ``RING``."""
+    stopping there, a frozen camera's frame costs one difference, a running camera's ``RING`` and their
+    band sums."""
     import cv2
     best = float("nan")
     diffs = []
@@ -197,8 +201,9 @@ def remember(earlier, gray):
 
 def rule_constants():
     """The module's constants the rules' inputs and runs are computed with: a benchmark cell or a cache
-    of those inputs is current only under the same values."""
-    return {"frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
+    of those inputs is current only under the same values (``RULES_VERSION`` counts the changes of how
+    they are computed that no constant shows)."""
+    return {"version": RULES_VERSION, "frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
             "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
             "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
 

@@ -402,3 +402,13 @@ def test_a_heldout_dataset_changes_its_stretch_alone_and_the_bench_reports_it(tm
     assert main(["bench", "redecide", "--out", str(out), "--set", "pcc_z=0"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
     assert name in rows[0] and rows[2].startswith("| default |")
+
+
+def test_a_default_cell_is_keyed_by_how_the_rules_compute_their_inputs(monkeypatch):
+    """A change to the rules' code that moves no constant (the torn-frame test's band count) bumps
+    ``driving.RULES_VERSION``: the default's cells are computed again, a PCC-only method's are not."""
+    from donkey_latref.onboard import driving
+    before = {m: bench_detect.method_config(m, 5, 0) for m in ("latref", "ablation")}
+    monkeypatch.setattr(driving, "RULES_VERSION", driving.RULES_VERSION + 1)
+    assert bench_detect.method_config("latref", 5, 0) != before["latref"]
+    assert bench_detect.method_config("ablation", 5, 0) == before["ablation"]
