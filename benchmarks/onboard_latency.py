@@ -109,15 +109,16 @@ def measure_rss(onnx_path, frame_paths):
 
 
 def rule_times(part, det, frames):
-    """Median microseconds a frame of the part's physical rules (``LiveRules.push`` on the gray model-size
-    frame, as the part calls it), and of the frozen test's ``repeat_motion`` within them, over ``frames``
-    driven at a constant throttle (a running camera: the ring's four differences a frame)."""
+    """Median microseconds a frame of the part's physical rules (``LiveRules.push`` on the gray frame at
+    model size, as the part calls it) and, timed apart, of the frozen test's ``repeat_motion``, over the
+    real ``frames`` (a running camera: no frame repeats, so each costs the ring's four differences and
+    their band sums) at a constant throttle. A tight loop with warm caches: inside the part, between
+    inferences, they may cost a little more."""
     import cv2
     from donkey_latref.onboard import driving
     calibration = (part.calibration or {}).get("driving")
     rules = driving.LiveRules(calibration, part.window) if calibration else None
-    grays = [cv2.cvtColor(cv2.resize(f, (det.contract.width, det.contract.height), interpolation=cv2.INTER_AREA),
-                          cv2.COLOR_RGB2GRAY) for f in frames]
+    grays = [cv2.cvtColor(det.contract.resize(f), cv2.COLOR_RGB2GRAY) for f in frames]
     push, repeat, earlier = [], [], []
     for g in grays:
         t0 = time.perf_counter()
