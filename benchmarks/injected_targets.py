@@ -11,9 +11,11 @@ events and false frames per 10,000 clean frames.
     python benchmarks/injected_targets.py runs/bench
     latref bench detect --profile injected --methods latref --seeds 1 --threads 1 --no-figures --out runs/injected
     python benchmarks/injected_targets.py runs/injected
-    latref bench detect --profile heldout --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout
+    latref bench detect --profile heldout --draws 2 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout
     python benchmarks/injected_targets.py runs/heldout      # the lens kinds written apart: out of sample
-    latref bench detect --profile heldout_b --draws 2 --methods latref --seeds 1 --threads 1 --no-figures --out runs/heldout_b
+    latref bench detect --profile heldout_b --draws 2 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout_b
     python benchmarks/injected_targets.py runs/heldout_b    # the second family written apart (film, drops)
     latref bench detect --profile heldout_c --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
         --out runs/heldout_c
