@@ -30,7 +30,12 @@ det = AnomalyDetector(sys.argv[1], window=4, min_frames=2, camera_size=(160, 120
 out = [det.run(None)] + [det.run(f) for f in frames]
 pilot = OnnxPilot(sys.argv[2], camera_size=(160, 120, 3))
 guard = AnomalyGuard(mode="stop", trigger_frames=1)
-print(json.dumps({"python": sys.version.split()[0], "numpy": np.__version__, "ort": onnxruntime.__version__,
+from donkey_latref.onboard import driving
+grays = [cv2.cvtColor(cv2.resize(f, (64, 64), interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY) for f in frames]
+torn = grays[0].copy()
+torn[40:46] = 255 - grays[0][40:46]          # a stalled buffer with a few rows of another image
+repeats = [driving.repeat_motion(grays[:k][-driving.RING:], grays[k]) for k in range(1, len(grays))]
+print(json.dumps({"torn": driving.repeat_motion([grays[0]], torn), "live": repeats,"python": sys.version.split()[0], "numpy": np.__version__, "ort": onnxruntime.__version__,
                   "out": out, "signals": det.last_signals, "steer": pilot.run(frames[0]), "guard": guard.run("local", 0.5, True),
                   "keep": latref_train_filter()({"_index": 0, "latref/anomaly": False}),
                   "torch": "torch" in sys.modules}))
@@ -83,6 +88,16 @@ def test_parts_on_python36_numpy119_onnxruntime110(weights, model_dir, detector_
         else:
             assert np.isnan(value) and np.isnan(r["signals"][name]), name
     assert all(-1 <= v <= 1 for v in r["steer"]) and r["guard"] == [0.0, True] and r["keep"] is True
+    # the frozen test on numpy 1.19: a torn frame repeats, a running camera's frames do not, as here
+    from donkey_latref.onboard import driving
+    import cv2
+    grays = [cv2.cvtColor(cv2.resize(f, (64, 64), interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY) for f in frames]
+    torn = grays[0].copy()
+    torn[40:46] = 255 - grays[0][40:46]
+    assert driving.gray_motion(grays[0], torn) > driving.FROZEN_DIFF > r["torn"]      # by its bands, not whole
+    assert r["live"] == pytest.approx([driving.repeat_motion(grays[:k][-driving.RING:], grays[k])
+                                       for k in range(1, len(grays))])
+    assert min(r["live"]) > driving.FROZEN_DIFF
 
 
 def test_the_latref_command_starts_on_python36(tmp_path):
