@@ -26,6 +26,9 @@ events and false frames per 10,000 clean frames.
     latref bench detect --profile heldout_e --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
         --out runs/heldout_e
     python benchmarks/injected_targets.py runs/heldout_e    # the fifth (capture-path faults)
+    latref bench detect --profile heldout_f --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout_f
+    python benchmarks/injected_targets.py runs/heldout_f    # the sixth (stream, shutter, pipeline, sensor)
 """
 import argparse
 import json

@@ -32,6 +32,10 @@ LABELS.update({"partial_d": "Partial frames (held out, D)", "bands_d": "Interfer
                "shift_d": "Lost sync (held out, D)"})         # the heldout_d profile's
 LABELS.update({"csi_link_e": "CSI link fault (held out, E)", "uvc_mjpeg_e": "MJPEG stream fault (held out, E)",
                "yuyv_bus_e": "YUYV stream fault (held out, E)", "isp_e": "Image processor fault (held out, E)"})
+LABELS.update({"wifi_h264_f": "WiFi H.264 stream fault (held out, F)",
+               "rolling_shutter_f": "Rolling shutter on a shaking mount (held out, F)",
+               "pipeline_format_f": "Capture pipeline misconfigured (held out, F)",
+               "sensor_electrical_f": "Sensor electronics fault (held out, F)"})
 
 
 def _stretches(agg, out: Path, variant):
