@@ -55,8 +55,7 @@ def signals_of(tub, out, steps, seed):
     det = LatrefDetector(train=TrainConfig(steps=steps, seed=seed))
     _, _, results = pipeline.fit([tub], det, workdir=out / "work", progress=False)
     r = results[0]
-    z = {"indexes": r.indexes, "pcc": r.pcc, "progress": r.actions["progress"], "repeat": r.actions["repeat"],
-         "throttle": r.actions["throttle"], "jitter": r.actions["jitter"]}
+    z = dict({"indexes": r.indexes, "pcc": r.pcc}, **r.actions)        # the throttle and RULE_INPUTS
     z.update({"raw_" + k: v for k, v in (r.raw or {}).items()})
     meta = {"seconds": round(time.perf_counter() - t0, 1), "steps": steps, "pcc_pixels": det.decision_config.pcc_pixels,
             "rule_constants": rule_constants(),
@@ -95,13 +94,13 @@ def all_signals(tub, out, steps, seed):
 
 
 def decide(z, extra, cfg, rules=True):
+    from donkey_latref.offline.features import RULE_INPUTS
     from donkey_latref.offline.thresholds import decide as decide_tub
     from donkey_latref.offline.tubs import segments
     raw = {"pcc": z["pcc"]}
     for name in cfg.image_signals:
         raw[name] = extra[name] if name in extra else z["raw_" + name]
-    actions = {"progress": z["progress"], "repeat": z["repeat"], "throttle": z["throttle"],
-               "jitter": z["jitter"]} if rules else None
+    actions = {k: z[k] for k in ("throttle",) + RULE_INPUTS if k in z} if rules else None
     return decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"]
 
 

@@ -28,16 +28,22 @@ def usable_groups(segments, usable):
     return out
 
 
+#: the physical rules' inputs per frame that ``motion_signals`` computes (the throttle is read off the tub)
+RULE_INPUTS = ("progress", "repeat", "jitter", "unwritten")
+
+
 def motion_signals(frames, positions, groups, chunk=4096):
-    """(progress, repeat, jitter) over ``positions``: ``onboard.driving.view_progress`` to the position
-    ``PROGRESS_LAG`` earlier within its group (NaN before that), ``repeat_motion`` to the ``RING``
-    previous positions whatever the gap (NaN for the first) and ``view_progress`` to the previous
-    position within its group (NaN for a group's first): the physical rules' inputs, computed as the
-    car computes them."""
+    """{progress, repeat, jitter, unwritten} over ``positions``: ``onboard.driving.view_progress`` to the
+    position ``PROGRESS_LAG`` earlier within its group (NaN before that), ``repeat_motion`` to the
+    ``RING`` previous positions whatever the gap (NaN for the first), ``view_progress`` to the previous
+    position within its group (NaN for a group's first) and ``unwritten_share``: the physical rules'
+    inputs, computed as the car computes them."""
     import cv2
-    from donkey_latref.onboard.driving import PROGRESS_LAG, normalised_view, remember, repeat_motion, view_progress
+    from donkey_latref.onboard.driving import (PROGRESS_LAG, normalised_view, remember, repeat_motion, unwritten_share,
+                                               view_progress)
     n = len(positions)
     repeat, progress, jitter = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    unwritten = np.full(n, np.nan)
     start_of = np.zeros(n, dtype=np.int64)
     for g in groups:
         start_of[g] = g.start
@@ -48,6 +54,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
             i = s + k
             gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
             repeat[i] = repeat_motion(grays, gray)
+            unwritten[i] = unwritten_share(gray)
             grays = remember(grays, gray)
             views[i] = normalised_view(gray)
             views.pop(i - PROGRESS_LAG - 1, None)
@@ -55,7 +62,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
                 jitter[i] = view_progress(views[i - 1], views[i])
             if i - PROGRESS_LAG >= start_of[i]:
                 progress[i] = view_progress(views[i - PROGRESS_LAG], views[i])
-    return progress, repeat, jitter
+    return dict(zip(RULE_INPUTS, (progress, repeat, jitter, unwritten)))
 
 
 def sharpness(frames_u8):

@@ -567,7 +567,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
     ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"progress",
-    "repeat", "throttle", and optionally "jitter"} per record (``onboard.driving.rule_masks``), for
+    "repeat", "throttle", and optionally "jitter" and "unwritten"} per record (``onboard.driving.rule_masks``), for
     the physical rules.
     Returns the smoothed curves {name: curve}, the threshold on the smoothed PCC, the fused
     decision value (robust z; flag below -cfg.z), the short-scale curves, the signal or rule that
@@ -578,7 +578,8 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     if cfg.active_rules and actions is not None:
         masks, moving, profile, typical = driving.rule_masks(actions["progress"], actions["repeat"],
                                                             actions["throttle"], segments, cfg.rule_params(),
-                                                            active=cfg.active_rules, jitter=actions.get("jitter"))
+                                                            active=cfg.active_rules, jitter=actions.get("jitter"),
+                                                            unwritten=actions.get("unwritten"))
         step = float("nan")
         if actions.get("jitter") is not None:    # driving's change per frame: the car's dead-stop test
             step = driving.driving_progress(actions["jitter"], actions["throttle"], profile, cfg.stop_share)
@@ -591,9 +592,12 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         named = driving.name_frames(rules["masks"], len(actions["progress"]))
         ruled = named != ""                  # the frames a rule flags: they keep the rule's name
         reference = rules["reference"] = driving_reference(ruled, cfg.window)
-        # a frozen camera's repeats are no new view: no signal smooths its neighbours with them
-        raw = {name: np.where(rules["masks"]["frozen"], np.nan, v) if "frozen" in rules["masks"] else v
-               for name, v in raw.items()}
+        # a frozen camera's repeats, a frame the camera left part unwritten: no view of the road, so no
+        # signal smooths its neighbours with them (``driving.CAMERA_RULES``)
+        unseen = np.zeros(len(ruled), dtype=bool)
+        for rule in driving.CAMERA_RULES:
+            unseen |= rules["masks"].get(rule, False)
+        raw = {name: np.where(unseen, np.nan, v) for name, v in raw.items()}
     # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``),
     # unless the full segments hold fewer than a window of values the spread could be read off (a tub
     # of a few seconds; the long segments unreadable, a frozen camera or a rule's frames)

@@ -123,9 +123,9 @@ def _decide_records(tub, detector, cfg, live, usable_mask, segs, pcc):
             raw[name][usable_mask] = values[name]
     actions = None
     if cfg.active_rules:
-        actions = {name: np.full(len(live), np.nan) for name in ("progress", "repeat", "jitter")}
-        actions["throttle"] = driven_throttles(tub.index)[live]
-        for name, values in zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups)):
+        actions = {"throttle": driven_throttles(tub.index)[live]}
+        for name, values in motion_signals(tub.cache.frames, usable, groups).items():
+            actions[name] = np.full(len(live), np.nan)
             actions[name][usable_mask] = values
     return decide(raw, segs, cfg, actions), actions, raw_images
 

@@ -40,7 +40,7 @@ import numpy as np
 
 from donkey_latref.defaults import WINDOW
 from donkey_latref.model_card import KIND_DETECTOR, META_SPOTS_BASELINE, META_STATIC_BASELINE
-from donkey_latref.onboard.driving import SLOW_BELOW, LiveRules, judge_every, loop_rate_warning
+from donkey_latref.onboard.driving import CAMERA_RULES, SLOW_BELOW, LiveRules, judge_every, loop_rate_warning
 from donkey_latref.onboard.image_signals import (DIRECTIONS, IMAGE_SIGNALS, LENS, LEVEL_SIGNALS, STATIC_WINDOW,
                                                  STATIC_SIGNALS, FrameSignals, decode_map, signed_z, uses_static_maps)
 from donkey_latref.onboard.runner import OnboardModelError, OnnxRunner
@@ -640,12 +640,13 @@ class AnomalyDetector(object):
             gray = self._signals.last_gray if self._signals is not None else cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
             rule, judged = self._rules.push(gray, throttle)
         self.last_rule = rule
-        # a frozen camera's repeats are no new view: kept out of the trailing medians (as offline), so
-        # the car does not judge the views after a freeze against the frozen image for 50 frames
-        pushed = dict.fromkeys(values, float("nan")) if rule == "frozen" else values
+        # a frozen camera's repeats, a frame part of which the camera never wrote: no view of the road, kept
+        # out of the trailing medians (as offline), so the car does not judge the views after them against them
+        camera = rule in CAMERA_RULES
+        pushed = dict.fromkeys(values, float("nan")) if camera else values
         anomaly = self._decision.push(pushed, () if judged else STATIC_SIGNALS)
-        if rule == "frozen" and self._decision.pushed >= self.min_frames:
-            # only the rule that reads no throttle joins latref/anomaly: the guard acts on that key and
+        if camera and self._decision.pushed >= self.min_frames:
+            # only the rules that read no throttle join latref/anomaly: the guard acts on that key and
             # changes the throttle the other rules read (a zeroed throttle is "not driving" - a latch)
             anomaly = True
         self.frames += 1

@@ -65,8 +65,9 @@ FROZEN_DIFF = 0.25
 #: its ring (OpenCV's V4L2 capture queues four by default), handing back A, B, A, B, ...
 RING = 4
 #: bumped when the rules' inputs or runs are computed otherwise with the same constants (a cached input
-#: or a benchmark cell of an older version is computed again): 2 = torn frames counted, two image bands
-RULES_VERSION = 2
+#: or a benchmark cell of an older version is computed again): 2 = torn frames counted, two image bands;
+#: 3 = the ``unwritten`` rule and its input
+RULES_VERSION = 3
 #: a frame's rows are judged in this many bands for a part that repeats (``repeat_motion``)
 BANDS = 8
 #: a band whose gray levels spread less than this (standard deviation) shows no image: a blown-out
@@ -76,8 +77,20 @@ FLAT_STD = 2.0
 DEAD_BAND = 0.02
 #: a tub whose throttle is a command on fewer of its frames than this has no throttle profile
 MIN_ACTIVE_SHARE = 0.1
+#: a row of the frame at model size whose gray levels spread (standard deviation) by less than this has
+#: no sensor's noise in it: a part of the buffer the camera never wrote (libjpeg's grey after a truncated
+#: scan, a YUYV buffer's zeros shown as green) ...
+UNWRITTEN_STD = 0.5
+#: ... unless its mean is within this of 0 or 255: a black floor or a blown-out window is flat on a live camera
+UNWRITTEN_CLIP = 6.0
+#: a frame is unwritten when one run of such rows is this share of its rows (4 of the model's 64)
+UNWRITTEN_SHARE = 1.0 / 16
 #: the rules, in the order they name a frame (the first that holds names it)
-RULES = ("frozen", "stuck", "reversing", "not_driving")
+RULES = ("frozen", "unwritten", "stuck", "reversing", "not_driving")
+#: the rules that read the camera alone: their frames show no view of the road (a frozen camera's
+#: repeat, a frame part of which was never written), so no signal's median takes them, offline or on the
+#: car, and on the car they tag ``latref/anomaly`` (the others read the throttle the guard changes)
+CAMERA_RULES = ("frozen", "unwritten")
 DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse_frames": 5,
             "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
             "settle_frames": 50, "judged_share": 0.75}
@@ -194,6 +207,26 @@ def _band_spread(gray):
     return np.sqrt(np.maximum(_band_means(g * g) - mean * mean, 0.0))
 
 
+def unwritten_share(gray):
+    """The longest run of ``gray``'s rows (uint8, model size) that no sensor delivers - flat to within
+    ``UNWRITTEN_STD`` and not clipped (``UNWRITTEN_CLIP``) - as a share of its rows; 0.0 when none is.
+    A live camera's noise spreads every row it exposes, whatever the scene."""
+    gray = np.asarray(gray, np.uint8)
+    # a row that spreads by less than UNWRITTEN_STD has no pixel UNWRITTEN_STD * sqrt(width) off its mean,
+    # so it spans at most twice that: a live frame's rows are ruled out by their range alone (a few us)
+    maybe = (gray.max(axis=1).astype(np.int16) - gray.min(axis=1)) <= 2.0 * UNWRITTEN_STD * np.sqrt(gray.shape[1])
+    if not maybe.any():
+        return 0.0
+    g = gray[maybe].astype(np.float32)
+    mean = g.mean(axis=1)
+    flat = np.zeros(len(gray), dtype=bool)
+    flat[maybe] = (g.std(axis=1) < UNWRITTEN_STD) & (mean > UNWRITTEN_CLIP) & (mean < 255.0 - UNWRITTEN_CLIP)
+    if not flat.any():
+        return 0.0
+    edges = np.diff(np.concatenate(([0], flat.astype(np.int8), [0])))
+    return float((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max()) / len(flat)
+
+
 def remember(earlier, gray):
     """``earlier`` with ``gray`` added: the last ``RING`` frames the next frame's repeat is looked for among."""
     return (list(earlier) + [gray])[-RING:]
@@ -204,6 +237,7 @@ def rule_constants():
     of those inputs is current only under the same values (``RULES_VERSION`` counts the changes of how
     they are computed that no constant shows)."""
     return {"version": RULES_VERSION, "frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
+            "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE],
             "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
             "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
 
@@ -457,7 +491,7 @@ def driving_progress(progress, throttles, profile, stop_share):
 
 
 def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None, active=RULES,
-               jitter=None):
+               jitter=None, unwritten=None):
     """{rule: boolean mask over the records} for one tub, and the mask of records whose view moves
     while driven (where lens-attached structure can be told from the scene).
 
@@ -467,7 +501,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     deletions is still frozen);
     ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
     slices; ``jitter``: ``view_progress`` to the previous record within its segment (None: no shake
-    test, the progress counts as it is). ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
+    test, the progress counts as it is); ``unwritten``: ``unwritten_share`` per record (None: not known, the
+    rule flags nothing). ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
     ``driving_progress``). ``active``: the rules whose runs end the view's moving (and settle).
     """
     p = dict(DEFAULTS, **(params or {}))
@@ -483,6 +518,12 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     # frame i repeats an earlier frame: the run of repeats plus the frame before it (an image it repeats)
     frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
     frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
+    with np.errstate(invalid="ignore"):
+        broken = (np.asarray(unwritten, dtype=np.float64) >= UNWRITTEN_SHARE if unwritten is not None
+                  else np.zeros(n, bool))
+    # offline, the whole frames a failing link delivers between broken ones make one run with them (the
+    # car tags the broken frames themselves: it cannot know the next one is coming)
+    broken = close_gaps(broken, RING, segments)
     moved = progress if jitter is None else travel(progress, jitter, segments, typical)
     smooth = running_median(moved, 5, segments)
     with np.errstate(invalid="ignore"):
@@ -495,7 +536,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
     pushing = close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments)
-    masks = {"frozen": frozen,
+    masks = {"frozen": frozen, "unwritten": broken,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     stuck = _long_runs(pushing, p["stuck_frames"], segments)
@@ -503,7 +544,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     backing = _long_runs(close_gaps(rev, p["reverse_frames"], segments), p["reverse_frames"], segments)
     stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, max(2, p["stuck_frames"] // 4))
     # the frames before a stuck run's first still progress stood too, unless another rule names them
-    others = frozen | masks["reversing"] | masks["not_driving"]
+    others = frozen | broken | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others
     if jitter is not None:
         step = driving_progress(jitter, thr, profile, p["stop_share"])     # driving's change per frame
@@ -580,6 +621,8 @@ class LiveRules(object):
         p = self.params
         gray = np.asarray(gray, dtype=np.uint8)
         same = repeat_motion(self._grays, gray) < FROZEN_DIFF     # False with no frame before it
+        c = self._count
+        c["unwritten"] = int("unwritten" in self.rules and unwritten_share(gray) >= UNWRITTEN_SHARE)
         self._grays = remember(self._grays, gray)
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
@@ -608,7 +651,6 @@ class LiveRules(object):
         rev = known and self.profile.reverse(t, p["stop_share"])
         stop = known and self.profile.stopped(t, p["stop_share"])
         still = math.isfinite(smooth) and math.isfinite(self.typical) and smooth < p["stuck_share"] * self.typical
-        c = self._count
         c["frozen"] = c["frozen"] + 1 if same else 0
         frozen = c["frozen"] >= p["frozen_frames"] - 1
         # the view stopped dead (``stopped_dead``): the offline test, trailing
@@ -631,8 +673,8 @@ class LiveRules(object):
             c["stuck"], self._gap = 0, 0
         c["reversing"] = c["reversing"] + 1 if rev else 0
         c["not_driving"] = c["not_driving"] + 1 if stop else 0
-        need = {"frozen": p["frozen_frames"] - 1, "stuck": p["stuck_frames"], "reversing": p["reverse_frames"],
-                "not_driving": p["stop_frames"]}
+        need = {"frozen": p["frozen_frames"] - 1, "unwritten": 1, "stuck": p["stuck_frames"],
+                "reversing": p["reverse_frames"], "not_driving": p["stop_frames"]}
         rule = ""
         for name in RULES:
             if name in self.rules and ((c[name] >= need[name] and not (name == "stuck" and self._gap))

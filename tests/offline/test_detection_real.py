@@ -108,6 +108,43 @@ def test_a_frozen_camera_is_caught_by_the_frozen_rule(tmp_path, ring, torn):
     assert r >= 1.0 - (ring - 1) / (b - a) and p == 1.0 and far == 0 and by["spans"] == ["frozen"]
 
 
+def truncated_between(a, b):
+    """A copy_subset transform: from position a to b-1 three frames in four are a USB webcam's MJPEG
+    frames that lost their last packets (the JPEG cut at 35-75 % of its bytes, closed, decoded by
+    libjpeg: a grey tail); the fourth comes whole."""
+    import cv2
+
+    def cut(k, frame):
+        if not a <= k < b or k % 4 == 3:
+            return frame
+        data = cv2.imencode(".jpg", frame[..., ::-1])[1].tobytes()
+        part = data[:int(len(data) * (0.35 + 0.02 * (k % 20)))] + b"\xff\xd9"
+        return cv2.imdecode(np.frombuffer(part, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy()
+    return cut
+
+
+@needs_shared
+def test_a_webcam_that_loses_the_end_of_its_frames_is_flagged_unwritten(tmp_path):
+    """The stretch is flagged `unwritten`, one run: its truncated frames and the whole ones between them
+    (a failing link), and nothing of the drive around it."""
+    a, b = 250, 370
+    tub = tmp_path / "truncated"
+    copy_subset(OFFICE, tub, 6000, 600, transform=truncated_between(a, b))
+    rc, out, err = latref("clean", tub, "--quiet", "--steps", "150")
+    assert rc == 0, err
+    rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
+    k = rows["_index"].astype(int)
+    broken = (k >= a) & (k < b) & (k % 4 != 3)
+    flagged = rows["anomaly"] == 1
+    import json
+    by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
+    print("truncated frames: %d of %d flagged, %d others, by %s" % ((flagged & broken).sum(), broken.sum(),
+                                                                  (flagged & ~broken).sum(), by))
+    assert flagged[broken].all() and not flagged[(k < a) | (k >= b)].any()
+    last = max(j for j in range(a, b) if j % 4 != 3)              # the run ends on a truncated frame
+    assert by["spans"] == ["unwritten"] and by["frames"] == {"unwritten": last - a + 1}
+
+
 @needs_shared
 def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_still_are(tmp_path):
     """Structure the camera always sees (its car's hood, a fisheye lens's black corners) stays while the

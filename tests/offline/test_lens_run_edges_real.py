@@ -43,7 +43,7 @@ def _with_lens(tub, effect, start, n, a, b, recorded=False):
         frames.append(contract.resize(_as_recorded(f) if recorded else f))
     frames = np.stack(frames)
     positions, segment = np.arange(n), [slice(0, n)]
-    actions = dict(zip(("progress", "repeat", "jitter"), motion_signals(frames, positions, segment)))
+    actions = motion_signals(frames, positions, segment)
     actions["throttle"] = driven_throttles(index)[live]
     return frames, positions, segment, actions
 

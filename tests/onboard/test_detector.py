@@ -653,6 +653,28 @@ def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detect
     assert after[:thin] == [None] * thin and not any(after[thin:])      # unknown, not judged on a thin median
 
 
+def test_a_frame_the_camera_left_part_unwritten_is_tagged_live(detector_onnx, real_frames):
+    """A USB webcam whose MJPEG frames lose their last packets: libjpeg fills the rest with grey, rows
+    no sensor delivers. The car tags each such frame (the rule reads the camera alone, like the frozen
+    test) and keeps it out of the trailing medians; the camera's whole frames are judged as before."""
+    import cv2
+    driven = _driven(detector_onnx)
+    det = AnomalyDetector(str(detector_onnx))
+    drive = list(real_frames) + list(real_frames)[::-1]
+    assert not any(det.run(f, driven)[1] for f in drive)
+    before = det._decision.median("sharpness")
+
+    def truncated(frame, keep):
+        data = cv2.imencode(".jpg", frame[..., ::-1])[1].tobytes()
+        cut = data[:int(len(data) * keep)] + b"\xff\xd9"          # the frame's end, as the driver marks it
+        return cv2.imdecode(np.frombuffer(cut, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy()
+    for k, f in enumerate(real_frames[:40]):
+        tag = det.run(truncated(f, 0.3 + 0.01 * k), driven)[1]
+        assert det.last_rule == "unwritten" and tag is True
+    assert det._decision.median("sharpness") == before            # their values stayed out
+    assert not any(det.run(f, driven)[1] for f in drive)
+
+
 def test_a_fast_loop_is_judged_on_every_mth_frame_as_offline(detector_onnx, real_frames):
     """A 40 Hz loop over a 20 fps camera hands each image over twice: judged on every other frame,
     the part gives the 20 Hz loop's tags, each twice (taken frame by frame, the repeats are a view

@@ -199,6 +199,52 @@ def test_a_torn_freeze_is_frozen_offline_and_live():
     assert [r == "frozen" for r in rules[:121]] == [63 <= i < 120 for i in range(121)]
 
 
+def _truncated(gray, quality=75, keep=0.5):
+    """``gray`` as a USB webcam's MJPEG frame whose last packets were lost: the JPEG cut at ``keep`` of
+    its bytes, closed by the end-of-image marker and decoded by libjpeg, which fills what it lost with
+    mid-grey."""
+    import cv2
+    data = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
+    return cv2.imdecode(np.frombuffer(data[:int(len(data) * keep)] + b"\xff\xd9", np.uint8), cv2.IMREAD_GRAYSCALE)
+
+
+def test_rows_no_sensor_delivers_mark_an_unwritten_frame():
+    """A live camera's noise spreads every row it exposes; a buffer the camera never filled does not
+    (libjpeg's grey after a truncated scan, a YUYV buffer's zeros shown as green). Clipped rows - a
+    black floor, a blown-out window - are flat on a live camera too and count neither way."""
+    rng = np.random.RandomState(6)
+    scene = np.clip(90 + 25 * rng.randn(64, 64), 0, 255).astype(np.uint8)
+    assert driving.unwritten_share(scene) == 0.0
+    smooth = np.clip(120 + 0.8 * rng.randn(64, 64), 0, 255).astype(np.uint8)   # a plain wall, the sensor's noise
+    assert driving.unwritten_share(smooth) == 0.0
+    cut = _truncated(scene, keep=0.5)
+    assert 0.3 < driving.unwritten_share(cut) < 0.7 and driving.unwritten_share(cut) >= driving.UNWRITTEN_SHARE
+    green = scene.copy()
+    green[60:] = 135                                # 4 rows of 64 of a YUYV buffer's zeros, as gray
+    assert driving.unwritten_share(green) == 4 / 64.0 >= driving.UNWRITTEN_SHARE
+    green[61:] = scene[61:]                         # 1 row: not a band
+    assert driving.unwritten_share(green) < driving.UNWRITTEN_SHARE
+    for level in (0, 3, 252, 255):                 # clipped: black or blown out
+        dark = scene.copy()
+        dark[20:50] = level
+        assert driving.unwritten_share(dark) == 0.0
+
+
+def test_unwritten_frames_are_named_offline_and_live_frame_for_frame():
+    """Offline (``motion_signals`` + ``rule_masks``) and live (``LiveRules``) alike, each truncated frame
+    is ``unwritten``; offline the whole frames a moment apart (under ``RING``) between them join their
+    run, the car (which cannot know the next one is coming) tags the broken frames alone."""
+    rng = np.random.RandomState(7)
+    base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
+    grays = [_travelling(t, base) for t in range(120)]
+    broken = [t for t in range(50, 90) if t % 4 != 3] + [100]
+    for t in broken:
+        grays[t] = _truncated(grays[t], keep=0.4 + 0.01 * (t % 20))
+    masks, rules = _offline_and_live(grays)
+    assert runs(masks["unwritten"]) == [(50, 90), (100, 101)]       # 90-99: the camera whole again
+    assert [i for i, r in enumerate(rules) if r == "unwritten"] == broken
+
+
 def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
     """Offline the repeat is read against the last readable frames whatever the gap (a camera that froze
     across the owner's deletions is still frozen), as the car reads it against the last frames it had:
@@ -210,7 +256,7 @@ def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
     grays += [_travelling(t, base) for t in range(80, 120)]
     frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
     groups = [slice(0, 60), slice(60, 120)]                               # a gap in _index after record 59
-    _, repeat, _ = motion_signals(frames, np.arange(len(frames)), groups)
+    repeat = motion_signals(frames, np.arange(len(frames)), groups)["repeat"]
     live = driving.LiveRules({"rules": ["frozen"], "params": {}, "profile": None, "progress": 0.2}, window=20)
     rules = [live.push(g, None)[0] for g in grays]
     same = repeat < driving.FROZEN_DIFF
@@ -225,11 +271,13 @@ def _offline_and_live(grays, throttle=0.4):
     (``LiveRules``) for the same gray frames, driven at ``throttle``."""
     from donkey_latref.offline.features import motion_signals
     frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
-    progress, repeat, jitter = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
+    got = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
+    progress, repeat, jitter = got["progress"], got["repeat"], got["jitter"]
     live = driving.LiveRules({"rules": list(driving.RULES), "params": {},
                               "profile": {"sign": 1.0, "typical": throttle}, "progress": 0.2}, window=20)
     rules = [live.push(g, throttle)[0] for g in grays]
-    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), throttle), jitter=jitter)
+    masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), throttle), jitter=jitter,
+                              unwritten=got["unwritten"])
     return masks, rules
 
 
@@ -295,7 +343,8 @@ def test_a_view_that_shakes_but_does_not_travel_is_stuck_offline_and_live():
     frames = _shaking_drive()
     rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
     n = len(frames)
-    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    got = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    progress, repeat, jitter = got["progress"], got["repeat"], got["jitter"]
     thr = np.full(n, 0.4)
     typical = driving.driving_progress(progress, thr, ThrottleProfile.learn(thr), 0.1)
     masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
@@ -360,7 +409,8 @@ def test_a_stuck_run_reaches_the_impact_that_began_it_and_the_jump_that_ended_it
     frames = _crash_drive()
     rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
     n = len(frames)
-    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    got = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    progress, repeat, jitter = got["progress"], got["repeat"], got["jitter"]
     thr = np.full(n, 0.4)
     masks, _, _, _ = masks_of(progress, repeat, thr, jitter=jitter)
     assert runs(masks["stuck"]) == [(150, 214)]
@@ -487,7 +537,8 @@ def test_a_view_that_stops_dead_while_driven_on_is_stuck_from_its_first_frame():
     frames, thr = _dead_stop_drive()
     rgb = np.stack([np.repeat(f[..., None], 3, axis=2) for f in frames])
     n = len(frames)
-    progress, repeat, jitter = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    got = motion_signals(rgb, np.arange(n), [slice(0, n)])
+    progress, repeat, jitter = got["progress"], got["repeat"], got["jitter"]
     masks, _, _, typical = masks_of(progress, repeat, thr, jitter=jitter)
     assert not masks["frozen"].any()
     assert runs(masks["stuck"]) == [(99, 120)]

@@ -35,7 +35,10 @@ grays = [cv2.cvtColor(cv2.resize(f, (64, 64), interpolation=cv2.INTER_AREA), cv2
 torn = grays[0].copy()
 torn[40:46] = 255 - grays[0][40:46]          # a stalled buffer with a few rows of another image
 repeats = [driving.repeat_motion(grays[:k][-driving.RING:], grays[k]) for k in range(1, len(grays))]
-print(json.dumps({"torn": driving.repeat_motion([grays[0]], torn), "live": repeats,"python": sys.version.split()[0], "numpy": np.__version__, "ort": onnxruntime.__version__,
+cut = grays[0].copy()
+cut[40:] = 128                               # a truncated scan's grey tail
+unwritten = [driving.unwritten_share(g) for g in grays + [cut]]
+print(json.dumps({"torn": driving.repeat_motion([grays[0]], torn), "live": repeats, "unwritten": unwritten,"python": sys.version.split()[0], "numpy": np.__version__, "ort": onnxruntime.__version__,
                   "out": out, "signals": det.last_signals, "steer": pilot.run(frames[0]), "guard": guard.run("local", 0.5, True),
                   "keep": latref_train_filter()({"_index": 0, "latref/anomaly": False}),
                   "torch": "torch" in sys.modules}))
@@ -98,6 +101,8 @@ def test_parts_on_python36_numpy119_onnxruntime110(weights, model_dir, detector_
     assert r["live"] == pytest.approx([driving.repeat_motion(grays[:k][-driving.RING:], grays[k])
                                        for k in range(1, len(grays))])
     assert min(r["live"]) > driving.FROZEN_DIFF
+    # the unwritten test on numpy 1.19: a running camera's frames have no row without noise, a grey tail does
+    assert r["unwritten"][:-1] == [0.0] * len(grays) and r["unwritten"][-1] == pytest.approx(24 / 64.0)
 
 
 def test_the_latref_command_starts_on_python36(tmp_path):

@@ -75,7 +75,8 @@ class Source(object):
         from donkey_latref.offline.features import motion_signals
         from donkey_latref.offline.tubs import segments
         from donkey_latref.onboard.driving import ThrottleProfile
-        progress, repeat, jitter = motion_signals(self.frames, np.arange(len(self.frames)), self.groups)
+        got = motion_signals(self.frames, np.arange(len(self.frames)), self.groups)
+        progress, repeat, jitter = got["progress"], got["repeat"], got["jitter"]
         return progress, repeat, jitter, segments(self.indexes), ThrottleProfile.learn(self.throttle)
 
 

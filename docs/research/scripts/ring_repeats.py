@@ -39,7 +39,7 @@ def repeats(tub_dir, workdir=None, without="ring"):
     usable = live[ok]
     one, ring = np.full(len(live), np.nan), np.full(len(live), np.nan)
     # the ring's: the product's own (the repeat is read whatever the gap, so one group will do)
-    ring[ok] = motion_signals(tub.cache.frames, usable, [slice(0, len(usable))])[1]
+    ring[ok] = motion_signals(tub.cache.frames, usable, [slice(0, len(usable))])["repeat"]
     earlier = []
     for k in np.flatnonzero(ok):
         gray = cv2.cvtColor(np.asarray(tub.cache.frames[live[k]]), cv2.COLOR_RGB2GRAY)

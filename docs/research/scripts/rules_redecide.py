@@ -22,12 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+from donkey_latref.offline.features import RULE_INPUTS
+
 ROOT = Path(__file__).resolve().parents[3]
 TUBS = ("ccloud_office_wood", "tlz_vinyl_blacktape", "cl3m3nt_cups_home", "yuki_carpet_dark")
 
 
 def dataset_inputs(out, name, cfg):
-    """{indexes, pcc, raw_<signal>, progress, repeat, jitter, throttle, cell_flags} of one dataset."""
+    """{indexes, pcc, raw_<signal>, the rules' inputs (``RULE_INPUTS``), throttle, cell_flags} of one dataset."""
     from donkey_latref.onboard.driving import rule_constants
     home = Path(out) / "data" / name
     cache = home / "rules_inputs.npz"
@@ -52,7 +54,7 @@ def dataset_inputs(out, name, cfg):
                            spots_window=cfg.spots_own_window, spots_baseline=spots_base)
     z = {"indexes": indexes, "throttle": driven_throttles(tub.index)[live]}
     for key, v in list(("raw_" + n, values[n]) for n in cfg.image_signals) + list(
-            zip(("progress", "repeat", "jitter"), motion_signals(tub.cache.frames, usable, groups))):
+            motion_signals(tub.cache.frames, usable, groups).items()):
         z[key] = np.full(len(live), np.nan)
         z[key][ok] = v
     cells = glob.glob(str(Path(out) / "cells" / name / "latref-*-s0.json"))
@@ -71,7 +73,7 @@ def decide(z, cfg):
     from donkey_latref.offline.thresholds import decide as decide_tub
     from donkey_latref.offline.tubs import segments
     raw = dict({"pcc": z["pcc"]}, **{n: z["raw_" + n] for n in cfg.image_signals})
-    actions = {k: z[k] for k in ("progress", "repeat", "throttle", "jitter")}
+    actions = {k: z[k] for k in ("throttle",) + RULE_INPUTS if k in z}
     return decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"] == 1
 
 
@@ -129,7 +131,7 @@ def natural(root, cfg):
             continue
         z = dict(np.load(path))
         raw = dict({"pcc": z["pcc"]}, **{n: z["raw_" + n] for n in cfg.image_signals})
-        actions = {k: z[k] for k in ("progress", "repeat", "throttle", "jitter")}
+        actions = {k: z[k] for k in ("throttle",) + RULE_INPUTS if k in z}
         flags = decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"]
         events = [e for e in read_events(ROOT / "tests" / "data" / "events" / ("%s.csv" % tub)) if e.source == "label"]
         r = evaluate(z["indexes"], flags.astype(np.int8), events, margin=10)

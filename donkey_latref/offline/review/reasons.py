@@ -15,6 +15,7 @@ WORDS = {
     "warmth": "the colours are off (warmer or colder than the drive)",
     "tint": "the colours are off (a tint over the picture)",
     "frozen": "frames repeat: the camera sends one image again and again",
+    "unwritten": "part of the frame was never written: rows without any sensor noise (a truncated or short frame)",
     "stuck": "the view does not move while the car is driven forward (a crash from its impact on, or the car held or lifted)",
     "reversing": "the car reverses (backing out of a crash?)",
     "not_driving": "the throttle is about zero: the car stands, is carried or sits on a desk",
