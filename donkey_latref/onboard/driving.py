@@ -91,6 +91,9 @@ RULES = ("frozen", "unwritten", "stuck", "reversing", "not_driving")
 #: repeat, a frame part of which was never written), so no signal's median takes them, offline or on the
 #: car, and on the car they tag ``latref/anomaly`` (the others read the throttle the guard changes)
 CAMERA_RULES = ("frozen", "unwritten")
+#: the rules after whose runs the static structure waits ``settle_frames`` (a car setting off again
+#: creeps): a broken frame does not stop the car
+SETTLES = ("frozen", "stuck", "reversing", "not_driving")
 DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse_frames": 5,
             "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
             "settle_frames": 50, "judged_share": 0.75}
@@ -557,6 +560,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
         moving = fwd & (smooth >= p["moving_share"] * typical)
     for rule in active:
         moving &= ~masks[rule]
+        if rule not in SETTLES:
+            continue
         # a car setting off again creeps for a while: its static map reads the slow world as still
         for seg in segments:
             for a, b in runs(masks[rule][seg]):
@@ -675,15 +680,14 @@ class LiveRules(object):
         c["not_driving"] = c["not_driving"] + 1 if stop else 0
         need = {"frozen": p["frozen_frames"] - 1, "unwritten": 1, "stuck": p["stuck_frames"],
                 "reversing": p["reverse_frames"], "not_driving": p["stop_frames"]}
-        rule = ""
-        for name in RULES:
-            if name in self.rules and ((c[name] >= need[name] and not (name == "stuck" and self._gap))
-                                       or (name == "stuck" and dead)):
-                rule = name
-                break
-        self._since_rule = 0 if rule else (None if self._since_rule is None else self._since_rule + 1)
+        holds = [name for name in RULES
+                 if name in self.rules and ((c[name] >= need[name] and not (name == "stuck" and self._gap))
+                                            or (name == "stuck" and dead))]
+        rule = holds[0] if holds else ""
+        settles = any(name in SETTLES for name in holds)
+        self._since_rule = 0 if settles else (None if self._since_rule is None else self._since_rule + 1)
         settled = self._since_rule is None or self._since_rule > p["settle_frames"]
-        moving = (fwd and settled and math.isfinite(smooth) and math.isfinite(self.typical)
+        moving = (not rule and fwd and settled and math.isfinite(smooth) and math.isfinite(self.typical)
                   and smooth >= p["moving_share"] * self.typical)
         self._moved.append(moving)             # ``steady``, trailing: a blip costs its share only
         self._moved_count += int(moving)

@@ -245,6 +245,28 @@ def test_unwritten_frames_are_named_offline_and_live_frame_for_frame():
     assert [i for i, r in enumerate(rules) if r == "unwritten"] == broken
 
 
+def test_a_broken_frame_does_not_make_the_static_structure_wait_as_a_stop_does():
+    """After a stop or a crash the static structure waits ``settle_frames`` (a car setting off creeps);
+    after a frame the camera left part unwritten the car drives on: its static structure is judged
+    again from the next frame, offline and live."""
+    from donkey_latref.offline.features import motion_signals
+    rng = np.random.RandomState(8)
+    base = np.clip(90 + 25 * rng.randn(64, 160), 0, 255).astype(np.uint8)
+    grays = [base[:, (3 * t) % 96:(3 * t) % 96 + 64].copy() for t in range(200)]
+    grays[120] = _truncated(grays[120], keep=0.4)
+    frames = np.stack([np.repeat(g[..., None], 3, axis=2) for g in grays])
+    got = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
+    masks, moving, _, _ = masks_of(got["progress"], got["repeat"], np.full(len(grays), 0.4), jitter=got["jitter"],
+                                   unwritten=got["unwritten"])
+    assert runs(masks["unwritten"]) == [(120, 121)] and not any(masks[r].any() for r in driving.SETTLES)
+    assert moving[100:120].all() and not moving[120] and moving[121:200].all()
+    live = driving.LiveRules({"rules": list(driving.RULES), "params": dict(driving.DEFAULTS),
+                              "profile": {"sign": 1.0, "typical": 0.4},
+                              "progress": float(np.nanmedian(got["progress"]))}, window=20)
+    judged = [live.push(g, 0.4) for g in grays]
+    assert judged[120] == ("unwritten", False) and all(j == ("", True) for j in judged[121:200])
+
+
 def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
     """Offline the repeat is read against the last readable frames whatever the gap (a camera that froze
     across the owner's deletions is still frozen), as the car reads it against the last frames it had:
