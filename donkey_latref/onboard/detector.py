@@ -228,7 +228,7 @@ class LiveDecision(object):
         self.signal = signal
         self.window = int(window)
         self.min_frames = int(min_frames)
-        self.pushed = 0            # frames pushed, a frozen camera's (its values left out) included
+        self.pushed = 0            # frames pushed, a camera rule's (its values left out) included
         self._short = None
         if signal == "fused":
             wanted = _parse_signals(signals)
@@ -272,7 +272,7 @@ class LiveDecision(object):
         if self._short is not None:
             bad = self._short.push(values, unjudged) or bad
         self.pushed += 1
-        if len(self) < self.min_frames:      # too few values in the medians (a frozen camera adds none)
+        if len(self) < self.min_frames:      # too few values in the medians (a camera rule's frames add none)
             return None
         return bool(bad)
 
@@ -359,7 +359,8 @@ class AnomalyDetector(object):
 
     run(image, throttle=None) -> (pcc, anomaly). ``throttle``: the throttle that drove the car
     (the template feeds the drive loop's ``throttle``). The model's physical rules
-    (``onboard.driving``) run live: a frozen camera sets ``latref/anomaly``; the throttle rules
+    (``onboard.driving``) run live: a frozen camera and a frame part of which the camera never wrote
+    (``driving.CAMERA_RULES``) set ``latref/anomaly``; the throttle rules
     (stuck, reversing, not driving) are only reported (``last_rule``) because the guard, which acts on
     ``latref/anomaly``, changes the very throttle they read - the offline scores judge them for
     ``donkey train``. The throttle also tells the static-structure signals when the car moves; without

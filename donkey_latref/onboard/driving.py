@@ -10,6 +10,12 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   before them are flagged. A running camera never does that, even on a car that stands still in
   a dim room (sensor noise alone moves it by more than a gray level at model size), and it exposes
   every row of every frame: no part of its frame repeats while another part changes.
+* ``unwritten`` - part of the frame was never written: ``UNWRITTEN_SHARE`` of its rows at model
+  size, one after the other, spread by less than ``UNWRITTEN_STD`` gray levels and are not clipped
+  (a USB webcam's truncated MJPEG frame filled grey by libjpeg, a short YUYV frame's zeros, a
+  decoder's grey macroblocks). A live sensor's noise spreads every row it exposes, whatever the
+  scene; a black floor or a blown-out window is flat on a live camera too and counts neither way.
+  Offline the whole frames between two such frames, fewer than ``UNWRITTEN_GAP`` apart, join the run.
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
@@ -42,11 +48,12 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
 
 The static-structure signals (drops, dirt on the lens) need a scene that moves: they are
 judged only where the view moves (``moving_share`` of the driving progress, over ``judged_share``
-of their window) and not within ``settle_frames`` after a rule's run (a car setting off creeps).
+of their window), on no frame a rule names, and not within ``settle_frames`` after the run of a
+rule that stops the car or its view (``SETTLES``: a car setting off creeps).
 
 Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one car drives
-at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen`` and a
-throttle-free ``stuck`` (the view not moving at all) and leaves the other two off.
+at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen``, ``unwritten`` and a
+throttle-free ``stuck`` (the view not moving at all) and leaves ``reversing`` and ``not_driving`` off.
 
 The car runs the same rules live (``LiveRules``, trailing) with the constants and the throttle
 profile of the training tubs. numpy + OpenCV; Python 3.6-safe (no sliding_window_view: numpy
@@ -85,6 +92,10 @@ UNWRITTEN_STD = 0.5
 UNWRITTEN_CLIP = 6.0
 #: a frame is unwritten when one run of such rows is this share of its rows (4 of the model's 64)
 UNWRITTEN_SHARE = 1.0 / 16
+#: offline, the whole frames between two unwritten ones fewer than this apart are part of their run: a
+#: failing link delivers some whole frames (the car, which cannot know the next broken one is coming,
+#: tags the broken frames alone and judges the whole ones)
+UNWRITTEN_GAP = 4
 #: the rules, in the order they name a frame (the first that holds names it)
 RULES = ("frozen", "unwritten", "stuck", "reversing", "not_driving")
 #: the rules that read the camera alone: their frames show no view of the road (a frozen camera's
@@ -215,8 +226,11 @@ def unwritten_share(gray):
     ``UNWRITTEN_STD`` and not clipped (``UNWRITTEN_CLIP``) - as a share of its rows; 0.0 when none is.
     A live camera's noise spreads every row it exposes, whatever the scene."""
     gray = np.asarray(gray, np.uint8)
+    if gray.ndim != 2:
+        raise ValueError("unwritten_share needs a gray HxW frame, got shape %s" % (gray.shape,))
     # a row that spreads by less than UNWRITTEN_STD has no pixel UNWRITTEN_STD * sqrt(width) off its mean,
-    # so it spans at most twice that: a live frame's rows are ruled out by their range alone (a few us)
+    # so it spans at most twice that: a live frame's rows are ruled out by their range alone (about 15 us
+    # a frame at 64 x 64, against 80 us for the spread of every row)
     maybe = (gray.max(axis=1).astype(np.int16) - gray.min(axis=1)) <= 2.0 * UNWRITTEN_STD * np.sqrt(gray.shape[1])
     if not maybe.any():
         return 0.0
@@ -240,7 +254,8 @@ def rule_constants():
     of those inputs is current only under the same values (``RULES_VERSION`` counts the changes of how
     they are computed that no constant shows)."""
     return {"version": RULES_VERSION, "frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
-            "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE],
+            "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE, UNWRITTEN_GAP],
+            "rules": list(RULES), "camera_rules": list(CAMERA_RULES), "settles": list(SETTLES),
             "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
             "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
 
@@ -506,7 +521,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     slices; ``jitter``: ``view_progress`` to the previous record within its segment (None: no shake
     test, the progress counts as it is); ``unwritten``: ``unwritten_share`` per record (None: not known, the
     rule flags nothing). ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
-    ``driving_progress``). ``active``: the rules whose runs end the view's moving (and settle).
+    ``driving_progress``). ``active``: the rules whose frames are not moving (and, of ``SETTLES``, settle).
     """
     p = dict(DEFAULTS, **(params or {}))
     n = len(progress)
@@ -524,9 +539,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     with np.errstate(invalid="ignore"):
         broken = (np.asarray(unwritten, dtype=np.float64) >= UNWRITTEN_SHARE if unwritten is not None
                   else np.zeros(n, bool))
-    # offline, the whole frames a failing link delivers between broken ones make one run with them (the
-    # car tags the broken frames themselves: it cannot know the next one is coming)
-    broken = close_gaps(broken, RING, segments)
+    broken = close_gaps(broken, UNWRITTEN_GAP, segments)      # the whole frames a failing link delivers
     moved = progress if jitter is None else travel(progress, jitter, segments, typical)
     smooth = running_median(moved, 5, segments)
     with np.errstate(invalid="ignore"):
@@ -585,8 +598,8 @@ class LiveRules(object):
     Trailing: a rule flags once its condition has held for its frames (the offline decision,
     which sees the whole run, also flags its first frames). ``push`` returns the rule that
     holds ("" for none) and whether the static-structure signals may be judged on this frame
-    (the view moved on this frame and on ``judged_share`` of the last smoothing window, and no
-    rule ran in the last ``settle_frames``).
+    (no rule names it, the view moved on this frame and on ``judged_share`` of the last smoothing
+    window, and no rule of ``SETTLES`` held in the last ``settle_frames``).
     """
 
     def __init__(self, calibration, window=WINDOW):

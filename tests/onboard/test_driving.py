@@ -224,10 +224,36 @@ def test_rows_no_sensor_delivers_mark_an_unwritten_frame():
     assert driving.unwritten_share(green) == 4 / 64.0 >= driving.UNWRITTEN_SHARE
     green[61:] = scene[61:]                         # 1 row: not a band
     assert driving.unwritten_share(green) < driving.UNWRITTEN_SHARE
-    for level in (0, 3, 252, 255):                 # clipped: black or blown out
+    for level in (0, 3, 6, 249, 252, 255):         # clipped: black or blown out
         dark = scene.copy()
         dark[20:50] = level
         assert driving.unwritten_share(dark) == 0.0
+    for level in (7, 248):                          # just inside the clip: flat
+        dark[20:50] = level
+        assert driving.unwritten_share(dark) == 30 / 64.0
+    faint = scene.copy()
+    faint[10:18] = 128
+    faint[10:18, 0], faint[10:18, 1] = 131, 126     # a spread of 0.45, a range of 5: still no sensor's noise
+    assert faint[10].std() < driving.UNWRITTEN_STD and driving.unwritten_share(faint) == 8 / 64.0
+    faint[10:18, 2] = 124                           # 0.67: a sensor's
+    assert driving.unwritten_share(faint) == 0.0
+    with pytest.raises(ValueError, match="gray HxW"):
+        driving.unwritten_share(np.zeros((64, 64, 3), np.uint8))
+
+
+def test_an_unknown_share_is_not_unwritten_and_an_old_model_does_not_run_the_rule():
+    """An unreadable frame (NaN) is not unwritten; a model fitted before the rule existed lists the
+    rules it knew, and the car runs those."""
+    progress, repeat, thr = drive(100)
+    share = np.full(100, np.nan)
+    share[40:45] = 0.5
+    masks, _, _, _ = masks_of(progress, repeat, thr, unwritten=share)
+    assert runs(masks["unwritten"]) == [(40, 45)]
+    cut = np.full((64, 64), 128, np.uint8)
+    cut[:40] = np.clip(90 + 25 * np.random.RandomState(0).randn(40, 64), 0, 255).astype(np.uint8)
+    old = driving.LiveRules({"rules": ["frozen", "stuck", "reversing", "not_driving"], "params": {}}, window=20)
+    new = driving.LiveRules({"rules": list(driving.RULES), "params": {}}, window=20)
+    assert old.push(cut, None)[0] == "" and new.push(cut, None)[0] == "unwritten"
 
 
 def test_unwritten_frames_are_named_offline_and_live_frame_for_frame():

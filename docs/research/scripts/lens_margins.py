@@ -29,7 +29,7 @@ def lens_terms(z, cfg):
     from donkey_latref.onboard import driving
     segs = segments(z["indexes"])
     _, moving, _, _ = driving.rule_masks(z["progress"], z["repeat"], z["throttle"], segs, cfg.rule_params(),
-                                         active=cfg.active_rules, jitter=z["jitter"])
+                                         active=cfg.active_rules, jitter=z["jitter"], unwritten=z.get("unwritten"))
     judged = lens_judged(moving, segs, cfg)
     names = cfg.lens_signals
     terms = fused_terms({n: smooth_segments(z["raw_" + n], segs, cfg.window, hold=n in cfg.hold_edges)

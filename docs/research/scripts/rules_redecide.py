@@ -130,6 +130,10 @@ def natural(root, cfg):
         if not path.is_file():
             continue
         z = dict(np.load(path))
+        from donkey_latref.onboard.driving import rule_constants
+        if json.loads(str(z.get("meta", "{}"))).get("rule_constants") != rule_constants():
+            print("  %-20s its cached rule inputs are of other rules: rerun benchmarks/natural_events.py" % tub)
+            continue
         raw = dict({"pcc": z["pcc"]}, **{n: z["raw_" + n] for n in cfg.image_signals})
         actions = {k: z[k] for k in ("throttle",) + RULE_INPUTS if k in z}
         flags = decide_tub(raw, segments(z["indexes"]), cfg, actions)["anomaly"]
