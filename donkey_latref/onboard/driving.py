@@ -15,7 +15,8 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   (a USB webcam's truncated MJPEG frame filled grey by libjpeg, a short YUYV frame's zeros, a
   decoder's grey macroblocks). A live sensor's noise spreads every row it exposes, whatever the
   scene; a black floor or a blown-out window is flat on a live camera too and counts neither way.
-  Offline the whole frames between two such frames, fewer than ``UNWRITTEN_GAP`` apart, join the run.
+  The rule holds for ``UNWRITTEN_HOLD`` frames after each such frame (a failing link delivers some
+  whole frames between broken ones), offline and on the car alike.
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
@@ -92,10 +93,9 @@ UNWRITTEN_STD = 0.5
 UNWRITTEN_CLIP = 6.0
 #: a frame is unwritten when one run of such rows is this share of its rows (4 of the model's 64)
 UNWRITTEN_SHARE = 1.0 / 16
-#: offline, the whole frames between two unwritten ones fewer than this apart are part of their run: a
-#: failing link delivers some whole frames (the car, which cannot know the next broken one is coming,
-#: tags the broken frames alone and judges the whole ones)
-UNWRITTEN_GAP = 4
+#: the rule holds for this many frames after an unwritten one: a failing link delivers some whole frames
+#: between broken ones, and the car's guard acts on tags in a row (one whole frame would reset it)
+UNWRITTEN_HOLD = 3
 #: the rules, in the order they name a frame (the first that holds names it)
 RULES = ("frozen", "unwritten", "stuck", "reversing", "not_driving")
 #: the rules that read the camera alone: their frames show no view of the road (a frozen camera's
@@ -254,7 +254,7 @@ def rule_constants():
     of those inputs is current only under the same values (``RULES_VERSION`` counts the changes of how
     they are computed that no constant shows)."""
     return {"version": RULES_VERSION, "frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
-            "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE, UNWRITTEN_GAP],
+            "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE, UNWRITTEN_HOLD],
             "rules": list(RULES), "camera_rules": list(CAMERA_RULES), "settles": list(SETTLES),
             "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
             "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
@@ -347,6 +347,16 @@ class ThrottleProfile(object):
     @classmethod
     def from_dict(cls, d):
         return None if not d else cls(d["sign"], d["typical"])
+
+
+def _held(mask, frames, segments):
+    """``mask`` held on for ``frames`` frames after each True, per segment (as a trailing count does)."""
+    out = np.asarray(mask, dtype=bool).copy()
+    for seg in segments:
+        part = np.asarray(mask[seg], dtype=bool)
+        for k in range(1, min(frames, len(part) - 1) + 1):
+            out[seg.start + k:seg.stop] |= part[:-k]
+    return out
 
 
 def _long_runs(mask, min_len, segments):
@@ -539,7 +549,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     with np.errstate(invalid="ignore"):
         broken = (np.asarray(unwritten, dtype=np.float64) >= UNWRITTEN_SHARE if unwritten is not None
                   else np.zeros(n, bool))
-    broken = close_gaps(broken, UNWRITTEN_GAP, segments)      # the whole frames a failing link delivers
+    broken = _held(broken, UNWRITTEN_HOLD, segments)          # the whole frames a failing link delivers
     moved = progress if jitter is None else travel(progress, jitter, segments, typical)
     smooth = running_median(moved, 5, segments)
     with np.errstate(invalid="ignore"):
@@ -632,6 +642,7 @@ class LiveRules(object):
         self._dead_entry = False               # ... entered from a moving view under a steady throttle
         self._forward_for = 0
         self._last_progress = float("nan")
+        self._since_broken = None              # frames since the last unwritten one (None: none yet)
 
     def push(self, gray, throttle=None):
         """One frame: its uint8 gray image at model size and the throttle that drove the car (None:
@@ -640,7 +651,11 @@ class LiveRules(object):
         gray = np.asarray(gray, dtype=np.uint8)
         same = repeat_motion(self._grays, gray) < FROZEN_DIFF     # False with no frame before it
         c = self._count
-        c["unwritten"] = int("unwritten" in self.rules and unwritten_share(gray) >= UNWRITTEN_SHARE)
+        if "unwritten" in self.rules and unwritten_share(gray) >= UNWRITTEN_SHARE:
+            self._since_broken = 0
+        elif self._since_broken is not None:
+            self._since_broken += 1
+        c["unwritten"] = int(self._since_broken is not None and self._since_broken <= UNWRITTEN_HOLD)
         self._grays = remember(self._grays, gray)
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:

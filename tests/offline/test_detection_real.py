@@ -125,8 +125,8 @@ def truncated_between(a, b):
 
 @needs_shared
 def test_a_webcam_that_loses_the_end_of_its_frames_is_flagged_unwritten(tmp_path):
-    """The stretch is flagged `unwritten`, one run: its truncated frames and the whole ones between them
-    (a failing link), and nothing of the drive around it."""
+    """The stretch is flagged `unwritten`, one run: its truncated frames, the whole ones between them (a
+    failing link) and the rule's hold of 3 frames after the last, and nothing of the drive around it."""
     a, b = 250, 370
     tub = tmp_path / "truncated"
     copy_subset(OFFICE, tub, 6000, 600, transform=truncated_between(a, b))
@@ -140,9 +140,9 @@ def test_a_webcam_that_loses_the_end_of_its_frames_is_flagged_unwritten(tmp_path
     by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
     print("truncated frames: %d of %d flagged, %d others, by %s" % ((flagged & broken).sum(), broken.sum(),
                                                                   (flagged & ~broken).sum(), by))
-    assert flagged[broken].all() and not flagged[(k < a) | (k >= b)].any()
-    last = max(j for j in range(a, b) if j % 4 != 3)              # the run ends on a truncated frame
-    assert by["spans"] == ["unwritten"] and by["frames"] == {"unwritten": last - a + 1}
+    last = max(j for j in range(a, b) if j % 4 != 3)              # the last truncated frame
+    assert flagged[broken].all() and not flagged[(k < a) | (k > last + 3)].any()
+    assert by["spans"] == ["unwritten"] and by["frames"] == {"unwritten": last + 3 - a + 1}
 
 
 @needs_shared

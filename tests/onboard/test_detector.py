@@ -655,8 +655,9 @@ def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detect
 
 def test_a_frame_the_camera_left_part_unwritten_is_tagged_live(detector_onnx, real_frames):
     """A USB webcam whose MJPEG frames lose their last packets: libjpeg fills the rest with grey, rows
-    no sensor delivers. The car tags each such frame (the rule reads the camera alone, like the frozen
-    test) and keeps it out of the trailing medians; the camera's whole frames are judged as before."""
+    no sensor delivers. The car tags each such frame and the 3 after it (the rule reads the camera alone,
+    like the frozen test) and keeps them out of the trailing medians; then the camera's whole frames
+    are judged as before. A link that fails every other frame keeps the guard's count of tags going."""
     import cv2
     driven = _driven(detector_onnx)
     det = AnomalyDetector(str(detector_onnx))
@@ -672,7 +673,13 @@ def test_a_frame_the_camera_left_part_unwritten_is_tagged_live(detector_onnx, re
         tag = det.run(truncated(f, 0.3 + 0.01 * k), driven)[1]
         assert det.last_rule == "unwritten" and tag is True
     assert det._decision.median("sharpness") == before            # their values stayed out
-    assert not any(det.run(f, driven)[1] for f in drive)
+    after = [det.run(f, driven)[1] for f in drive]
+    assert after[:3] == [True] * 3 and not any(after[3:])
+    from donkey_latref.onboard.guard import AnomalyGuard
+    guard = AnomalyGuard(mode="stop", trigger_frames=5)
+    out = [guard.run("local", 0.5, det.run(truncated(f, 0.4) if k % 2 else f, driven)[1])
+           for k, f in enumerate(drive[:20])]
+    assert out[-1] == (0.0, True)                                  # the guard stopped the car
 
 
 def test_a_fast_loop_is_judged_on_every_mth_frame_as_offline(detector_onnx, real_frames):

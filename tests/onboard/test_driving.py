@@ -248,7 +248,7 @@ def test_an_unknown_share_is_not_unwritten_and_an_old_model_does_not_run_the_rul
     share = np.full(100, np.nan)
     share[40:45] = 0.5
     masks, _, _, _ = masks_of(progress, repeat, thr, unwritten=share)
-    assert runs(masks["unwritten"]) == [(40, 45)]
+    assert runs(masks["unwritten"]) == [(40, 48)]                    # and held for 3 frames
     cut = np.full((64, 64), 128, np.uint8)
     cut[:40] = np.clip(90 + 25 * np.random.RandomState(0).randn(40, 64), 0, 255).astype(np.uint8)
     old = driving.LiveRules({"rules": ["frozen", "stuck", "reversing", "not_driving"], "params": {}}, window=20)
@@ -257,18 +257,20 @@ def test_an_unknown_share_is_not_unwritten_and_an_old_model_does_not_run_the_rul
 
 
 def test_unwritten_frames_are_named_offline_and_live_frame_for_frame():
-    """Offline (``motion_signals`` + ``rule_masks``) and live (``LiveRules``) alike, each truncated frame
-    is ``unwritten``; offline the whole frames a moment apart (under ``RING``) between them join their
-    run, the car (which cannot know the next one is coming) tags the broken frames alone."""
+    """Offline (``motion_signals`` + ``rule_masks``) and live (``LiveRules``) alike, frame for frame: each
+    truncated frame is ``unwritten``, and the rule holds for ``UNWRITTEN_HOLD`` (3) frames after it - a
+    failing link delivers some whole frames between broken ones, and the car's guard acts on tags in a
+    row. 3 whole frames between two broken ones are held over, 4 are not."""
+    assert driving.UNWRITTEN_HOLD == 3
     rng = np.random.RandomState(7)
     base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
-    grays = [_travelling(t, base) for t in range(120)]
-    broken = [t for t in range(50, 90) if t % 4 != 3] + [100]
+    grays = [_travelling(t, base) for t in range(160)]
+    broken = [t for t in range(50, 90) if t % 4 != 3] + [100, 104, 120, 125]
     for t in broken:
         grays[t] = _truncated(grays[t], keep=0.4 + 0.01 * (t % 20))
     masks, rules = _offline_and_live(grays)
-    assert runs(masks["unwritten"]) == [(50, 90), (100, 101)]       # 90-99: the camera whole again
-    assert [i for i, r in enumerate(rules) if r == "unwritten"] == broken
+    assert runs(masks["unwritten"]) == [(50, 93), (100, 108), (120, 124), (125, 129)]
+    assert [r == "unwritten" for r in rules] == masks["unwritten"].tolist()
 
 
 def test_a_broken_frame_does_not_make_the_static_structure_wait_as_a_stop_does():
@@ -284,13 +286,13 @@ def test_a_broken_frame_does_not_make_the_static_structure_wait_as_a_stop_does()
     got = motion_signals(frames, np.arange(len(frames)), [slice(0, len(frames))])
     masks, moving, _, _ = masks_of(got["progress"], got["repeat"], np.full(len(grays), 0.4), jitter=got["jitter"],
                                    unwritten=got["unwritten"])
-    assert runs(masks["unwritten"]) == [(120, 121)] and not any(masks[r].any() for r in driving.SETTLES)
-    assert moving[100:120].all() and not moving[120] and moving[121:200].all()
+    assert runs(masks["unwritten"]) == [(120, 124)] and not any(masks[r].any() for r in driving.SETTLES)
+    assert moving[100:120].all() and not moving[120:124].any() and moving[124:200].all()
     live = driving.LiveRules({"rules": list(driving.RULES), "params": dict(driving.DEFAULTS),
                               "profile": {"sign": 1.0, "typical": 0.4},
                               "progress": float(np.nanmedian(got["progress"]))}, window=20)
     judged = [live.push(g, 0.4) for g in grays]
-    assert judged[120] == ("unwritten", False) and all(j == ("", True) for j in judged[121:200])
+    assert judged[120:124] == [("unwritten", False)] * 4 and all(j == ("", True) for j in judged[124:200])
 
 
 def test_the_ring_is_the_same_offline_and_live_across_a_cut_in_the_recording():
