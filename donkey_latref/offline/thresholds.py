@@ -80,7 +80,7 @@ class DecisionConfig:
     stop_frames: int = driving.DEFAULTS["stop_frames"]       # rules: ... for this many frames: not driving
     moving_share: float = driving.DEFAULTS["moving_share"]   # static structure is judged only where the view
     #                                                          moves at least this share of the driving progress
-    settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... and not within this many frames after a rule's run
+    settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... nor this many frames after a stop's run (SETTLES)
     judged_share: float = driving.DEFAULTS["judged_share"]   # ... where the view moved on this share of the
     #                                                          smoothing window (a median's moving frames)
     lens_z: float = defaults.LENS_Z   # fused: the z the lens signals' summed evidence must cross (0 = off)
