@@ -11,8 +11,6 @@ dataset the frames the rule names and the typical values' sharpness spread both 
 read without its broken frames).
 """
 import argparse
-import glob
-import json
 import re
 import sys
 from pathlib import Path
@@ -44,9 +42,7 @@ def main(argv=None):
     cfg = DecisionConfig()
     for grid in args.grids:
         per = {}
-        for f in sorted(glob.glob(str(Path(grid) / "data" / "*" / "dataset.json"))):
-            meta = json.loads(Path(f).read_text())
-            name = meta.get("name")
+        for name, meta, _ in rr.injected_datasets(grid):
             if not meta.get("stretches") or "mode=" not in meta["stretches"][0]["look"]:
                 continue                                   # not a camera-fault family's dataset
             z = rr.dataset_inputs(grid, name, cfg)

@@ -12,8 +12,6 @@ against ``driving.repeat_motion``. Prints the frames that change per dataset (an
 cell neither way reproduces) and the pooled numbers per kind, as ``rules_redecide.py``.
 """
 import argparse
-import glob
-import json
 import sys
 from pathlib import Path
 
@@ -54,7 +52,6 @@ def repeats(tub_dir, workdir=None, without="ring"):
 
 
 def main(argv=None):
-    from donkey_latref.evaluation.detect_datasets import ALL_INJECTED, split_name
     from donkey_latref.offline.thresholds import DecisionConfig
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("grids", nargs="*")
@@ -65,13 +62,10 @@ def main(argv=None):
     cfg = DecisionConfig()
     for out in args.grids:
         pooled = {}
-        for f in sorted(glob.glob(str(Path(out) / "data" / "*" / "dataset.json"))):
-            meta = json.loads(Path(f).read_text())
-            name, kind = Path(f).parent.name, meta.get("kind")
-            if kind not in ALL_INJECTED or split_name(name)[0] == "sim":
-                continue
+        for name, meta, home in rr.injected_datasets(out):
+            kind = meta["kind"]
             z = rr.dataset_inputs(out, name, cfg)
-            indexes, one, ring = repeats(Path(f).parent / "tub", without=args.without)
+            indexes, one, ring = repeats(home / "tub", without=args.without)
             if not np.array_equal(indexes, z["indexes"]):
                 raise SystemExit("%s: other records than the cache's" % name)
             before = rr.decide(dict(z, repeat=one), cfg)
@@ -87,8 +81,8 @@ def main(argv=None):
                          int((before & ~after).sum()), int((before & ~after & truth).sum()),
                          z["indexes"][changed[0]], z["indexes"][changed[-1]]))
             totals = pooled.setdefault(kind, [0, 0])
-            totals[0] = totals[0] + rr.counts(name, meta, Path(f).parent / "tub", z, before)
-            totals[1] = totals[1] + rr.counts(name, meta, Path(f).parent / "tub", z, after)
+            totals[0] = totals[0] + rr.counts(name, meta, home / "tub", z, before)
+            totals[1] = totals[1] + rr.counts(name, meta, home / "tub", z, after)
         for kind, (before, after) in pooled.items():
             print("  %-13s before %s" % (kind, rr.pooled_line(before)))
             print("  %-13s after  %s" % (kind, rr.pooled_line(after)))

@@ -102,20 +102,27 @@ def pooled_line(total):
         tp / pos, tp, pos, tp / fl if fl else float("nan"), caught, n, fe)
 
 
-def injected(out, cfg, check=False):
+def injected_datasets(out):
+    """(name, dataset.json's content, its folder) of every injected real-tub dataset of a grid, in name order."""
     from donkey_latref.evaluation.detect_datasets import ALL_INJECTED, split_name
-    pooled = {}
     for f in sorted(glob.glob(str(Path(out) / "data" / "*" / "dataset.json"))):
         meta = json.loads(Path(f).read_text())
-        name, kind = meta.get("name"), meta.get("kind")
-        if kind not in ALL_INJECTED or split_name(name)[0] == "sim":
-            continue
+        name = Path(f).parent.name
+        if meta.get("kind") in ALL_INJECTED and split_name(name)[0] != "sim":
+            yield name, meta, Path(f).parent
+
+
+def injected(out, cfg, check=False):
+    from donkey_latref.evaluation.detect_datasets import ALL_INJECTED
+    pooled = {}
+    for name, meta, home in injected_datasets(out):
+        kind = meta["kind"]
         z = dataset_inputs(out, name, cfg)
         flags = decide(z, cfg)
         if check and not np.array_equal(flags, z["cell_flags"]):
             other = int((flags != z["cell_flags"]).sum())
             print("  %s: the default gives %d frames other than its cell" % (name, other))
-        pooled[kind] = pooled.get(kind, 0) + counts(name, meta, Path(f).parent / "tub", z, flags)
+        pooled[kind] = pooled.get(kind, 0) + counts(name, meta, home / "tub", z, flags)
     for kind in ALL_INJECTED:
         if kind in pooled:
             print("  %-13s %s" % (kind, pooled_line(pooled[kind])))
