@@ -29,6 +29,9 @@ events and false frames per 10,000 clean frames.
     latref bench detect --profile heldout_f --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
         --out runs/heldout_f
     python benchmarks/injected_targets.py runs/heldout_f    # the sixth (stream, shutter, pipeline, sensor)
+    latref bench detect --profile heldout_g --draws 4 --methods latref --seeds 1 --threads 1 --no-figures \
+        --out runs/heldout_g
+    python benchmarks/injected_targets.py runs/heldout_g    # the seventh (power, mount, heat and light, capture)
 """
 import argparse
 import json

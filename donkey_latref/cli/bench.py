@@ -34,7 +34,7 @@ def register(subparsers):
     d = sub.add_parser("detect", help="run/resume the detection grid and write the table and figures")
     d.add_argument("--profile", default="quick",
                    choices=["tiny", "quick", "long", "injected", "heldout", "heldout_b", "heldout_c", "heldout_d",
-                            "heldout_e", "heldout_f", "paper"],
+                            "heldout_e", "heldout_f", "heldout_g", "paper"],
                    help="quick: CPU subsets, few epochs; long: quick's datasets, 30/10 epochs; "
                         "injected: quick cut to 1,320 frames (every kind on every tub on a CPU); "
                         "heldout: injected's sizes, the lens kinds written apart from the detector; "
@@ -43,6 +43,7 @@ def register(subparsers):
                         "heldout_d: the same, a fourth (partial frames, interference bands, a lost sync); "
                         "heldout_e: the same, a fifth (faults of a CSI link, a USB webcam, the image processor); "
                         "heldout_f: the same, a sixth (a WiFi H.264 stream, a rolling shutter, the pipeline, the sensor); "
+                        "heldout_g: the same, a seventh (the car's power, its camera mount, heat and light, capture races); "
                         "paper: 16,000 + 1,600 frames, 100/10 epochs (GPU)")
     d.add_argument("--out", default=None, metavar="DIR", help="cells, datasets, table (default latref-bench/detect-PROFILE)")
     d.add_argument("--methods", nargs="+", default=None, metavar="M",

@@ -13,9 +13,9 @@ record and each stretch's look), so every method and seed reads the same frames:
   frames) where the image stops updating while the recorded actions go on
   (``FrozenCamera``): the same bytes repeated, or (``frozen_noisy``) the same image with fresh
   sensor noise of 1-3 gray levels on each frame, as another camera driver might deliver it;
-* the profiles ``heldout``, ``heldout_b`` ... ``heldout_f`` inject the kinds of six families written
+* the profiles ``heldout``, ``heldout_b`` ... ``heldout_g`` inject the kinds of seven families written
   apart from the detector and from this module (lens kinds; lens kinds the targets name; crashes,
-  frozen and blank cameras; camera glitches whose frames keep changing, three times), placed as the lens
+  frozen and blank cameras; camera glitches whose frames keep changing, four times), placed as the lens
   kinds', a wall hit's or a frozen camera's stretches;
 * injected datasets exist for all four shared tubs; on a tub with labelled natural events
   (cups, yuki, tlz) the stretches are placed away from them and those events are judged as
@@ -51,6 +51,7 @@ from donkey_latref.evaluation.heldout_corruptions import HELDOUT_KINDS
 from donkey_latref.evaluation.heldout_events_c import HELDOUT_C_KINDS
 from donkey_latref.evaluation.heldout_faults_e import HELDOUT_E_KINDS
 from donkey_latref.evaluation.heldout_faults_f import HELDOUT_F_KINDS
+from donkey_latref.evaluation.heldout_faults_g import HELDOUT_G_KINDS
 from donkey_latref.evaluation.heldout_glitches_d import HELDOUT_D_KINDS
 from donkey_latref.evaluation.heldout_lens_b import HELDOUT_B_KINDS
 from donkey_latref.fsutil import read_json_object
@@ -90,14 +91,18 @@ HELDOUT_E = HELDOUT_E_KINDS
 #: misconfigured capture pipeline and the sensor's electronics, written by a hand that saw neither the
 #: detector nor the other families: the ``heldout_f`` profile injects them, placed as a frozen camera's
 HELDOUT_F = HELDOUT_F_KINDS
+#: a seventh (``heldout_faults_g``), of the car's power supply, its camera mount, heat and light, and the
+#: capture software racing the drive loop, written by a hand that saw neither the detector nor the other
+#: families: the ``heldout_g`` profile injects them, placed as a frozen camera's
+HELDOUT_G = HELDOUT_G_KINDS
 #: the lens families written apart: their kinds are injected as the lens kinds are
 WRITTEN_APART_LENS = (HELDOUT, HELDOUT_B)
 #: every family written apart, each a profile's kinds
-WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C, HELDOUT_D, HELDOUT_E, HELDOUT_F)
+WRITTEN_APART = WRITTEN_APART_LENS + (HELDOUT_C, HELDOUT_D, HELDOUT_E, HELDOUT_F, HELDOUT_G)
 #: the kinds placed as a frozen camera's stretches (1-10 s, one of 1 s); the others not lens, as a wall hit's (2-5 s)
-FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c") + HELDOUT_D + HELDOUT_E + HELDOUT_F
+FROZEN_KINDS = ("frozen", "frozen_noisy", "frozen_c", "blank_c") + HELDOUT_D + HELDOUT_E + HELDOUT_F + HELDOUT_G
 #: every kind injected into the real tubs, by any profile
-ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C + HELDOUT_D + HELDOUT_E + HELDOUT_F
+ALL_INJECTED = INJECTED + HELDOUT + HELDOUT_B + HELDOUT_C + HELDOUT_D + HELDOUT_E + HELDOUT_F + HELDOUT_G
 #: a frozen camera stretch: 1-10 s at 20 Hz; sensor noise of the noisy variant, gray levels (sigma)
 FROZEN_LENGTHS = (20, 200)
 FROZEN_NOISE = (1.0, 3.0)
@@ -147,6 +152,8 @@ PROFILES = {
     "heldout_e": Profile("heldout_e", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_E),
     # ... and with the sixth (``heldout_faults_f``): a WiFi stream's, a rolling shutter's, a pipeline's, a sensor's
     "heldout_f": Profile("heldout_f", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_F),
+    # ... and with the seventh (``heldout_faults_g``): the car's power, its mount, heat and light, capture races
+    "heldout_g": Profile("heldout_g", 1200, 120, 5, 4, 1000, 2420, kinds=HELDOUT_G),
     # the paper's setup (16,000 + 1,600 frames, 100 / 10 epochs) for a GPU machine; tubs with fewer
     # frames use all they have at the same 10:1 ratio
     "paper": Profile("paper", 16000, 1600, 100, 10, 0, 0),
@@ -375,7 +382,7 @@ class FrozenCamera(object):
 
 
 class _InBGR(object):
-    """Families C to F draw on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
+    """Families C to G draw on OpenCV's BGR frames; ``copy_subset`` hands RGB ones: converted both ways here."""
 
     def __init__(self, event):
         self.event = event
@@ -395,6 +402,7 @@ def _corrupting_transform(kind, stretches, seed):
     from donkey_latref.evaluation.heldout_events_c import random_event_c
     from donkey_latref.evaluation.heldout_faults_e import random_fault_e
     from donkey_latref.evaluation.heldout_faults_f import random_fault_f
+    from donkey_latref.evaluation.heldout_faults_g import random_fault_g
     from donkey_latref.evaluation.heldout_glitches_d import random_glitch_d
     from donkey_latref.evaluation.heldout_lens_b import random_lens_b
     starts = {a: (i, a, b) for i, (a, b) in enumerate(stretches)}
@@ -422,6 +430,8 @@ def _corrupting_transform(kind, stretches, seed):
                 state["cur"] = (a, b, _InBGR(random_fault_e(kind, sseed, b - a)), None)
             elif kind in HELDOUT_F:
                 state["cur"] = (a, b, _InBGR(random_fault_f(kind, sseed, b - a)), None)
+            elif kind in HELDOUT_G:
+                state["cur"] = (a, b, _InBGR(random_fault_g(kind, sseed, b - a)), None)
             else:
                 state["cur"] = (a, b, random_lens(kind, sseed), None)
             looks.append({"start": a, "end": b, "look": repr(state["cur"][2]) if kind != "wallhit"

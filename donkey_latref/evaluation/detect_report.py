@@ -36,6 +36,8 @@ LABELS.update({"wifi_h264_f": "WiFi H.264 stream fault (held out, F)",
                "rolling_shutter_f": "Rolling shutter on a shaking mount (held out, F)",
                "pipeline_format_f": "Capture pipeline misconfigured (held out, F)",
                "sensor_electrical_f": "Sensor electronics fault (held out, F)"})
+LABELS.update({"power_sag_g": "Power sag (held out, G)", "mount_loose_g": "Loose camera mount (held out, G)",
+               "heat_light_g": "Heat and light (held out, G)", "capture_race_g": "Capture race (held out, G)"})
 
 
 def _stretches(agg, out: Path, variant):

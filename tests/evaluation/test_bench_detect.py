@@ -327,12 +327,13 @@ def test_an_injected_copy_keeps_the_owners_erased_runs_apart(tmp_path):
 
 @pytest.mark.parametrize("profile,family", [("heldout", "HELDOUT"), ("heldout_b", "HELDOUT_B"),
                                             ("heldout_c", "HELDOUT_C"), ("heldout_d", "HELDOUT_D"),
-                                            ("heldout_e", "HELDOUT_E"), ("heldout_f", "HELDOUT_F")])
+                                            ("heldout_e", "HELDOUT_E"), ("heldout_f", "HELDOUT_F"),
+                                            ("heldout_g", "HELDOUT_G")])
 def test_the_heldout_profile_draws_the_kinds_written_apart_on_the_real_tubs_only(profile, family):
     prof = detect_datasets.PROFILES[profile]
     assert prof.kinds == getattr(detect_datasets, family) and not set(prof.kinds) & set(detect_datasets.INJECTED)
     families = detect_datasets.WRITTEN_APART
-    assert len(families) == 6 and sum(len(f) for f in families) == len(set().union(*families))   # none in two
+    assert len(families) == 7 and sum(len(f) for f in families) == len(set().union(*families))   # none in two
     names = detect_datasets.dataset_names(draws=2, kinds=prof.kinds)
     assert len(names) == 2 * len(detect_datasets.REAL_TUB_KEYS) * len(prof.kinds)
     assert {detect_datasets.split_name(n)[1] for n in names} == set(prof.kinds)

@@ -200,9 +200,10 @@ def test_frozen_camera_repeats_its_first_frame_and_the_noisy_one_adds_fresh_nois
 
 @pytest.mark.parametrize("kind", ["frozen", "frozen_noisy", "frozen_c", "blank_c", "partial_d", "bands_d", "shift_d",
                                   "csi_link_e", "uvc_mjpeg_e", "yuyv_bus_e", "isp_e", "wifi_h264_f",
-                                  "rolling_shutter_f", "pipeline_format_f", "sensor_electrical_f"])
+                                  "rolling_shutter_f", "pipeline_format_f", "sensor_electrical_f", "power_sag_g",
+                                  "mount_loose_g", "heat_light_g", "capture_race_g"])
 def test_frozen_stretches_are_1_to_10_s_and_one_is_as_short_as_allowed(kind):
-    """Family C's frozen and blank cameras and families D's to F's camera faults are placed as the
+    """Family C's frozen and blank cameras and families D's to G's camera faults are placed as the
     project's frozen camera is; family C's crashes as a wall hit."""
     for seed in range(5):
         lengths = detect_datasets.stretch_lengths(kind, 220, np.random.default_rng(seed))
@@ -310,17 +311,19 @@ def test_family_c_draws_in_bgr_on_the_benchs_rgb_frames():
 
 @pytest.mark.parametrize("kind", ["partial_d", "bands_d", "shift_d", "csi_link_e", "uvc_mjpeg_e", "yuyv_bus_e",
                                   "isp_e", "wifi_h264_f", "rolling_shutter_f", "pipeline_format_f",
-                                  "sensor_electrical_f"])
-def test_families_d_to_f_draw_in_bgr_on_the_benchs_rgb_frames(kind):
-    """Families D to F, like family C, draw on OpenCV's BGR frames: through the bench's transform each
+                                  "sensor_electrical_f", "power_sag_g", "mount_loose_g", "heat_light_g",
+                                  "capture_race_g"])
+def test_families_d_to_g_draw_in_bgr_on_the_benchs_rgb_frames(kind):
+    """Families D to G, like family C, draw on OpenCV's BGR frames: through the bench's transform each
     frame of a stretch is the family's own frame of the BGR input, turned back to RGB (a channel swap,
     a wrong white balance or a coloured band must not come out the other way round)."""
     import cv2
     from donkey_latref.evaluation.heldout_faults_e import random_fault_e
     from donkey_latref.evaluation.heldout_faults_f import random_fault_f
+    from donkey_latref.evaluation.heldout_faults_g import random_fault_g
     from donkey_latref.evaluation.heldout_glitches_d import random_glitch_d
     transform, looks = detect_datasets._corrupting_transform(kind, [(5, 45)], 3)
-    draw = {"d": random_glitch_d, "e": random_fault_e, "f": random_fault_f}[kind[-1]]
+    draw = {"d": random_glitch_d, "e": random_fault_e, "f": random_fault_f, "g": random_fault_g}[kind[-1]]
     event = draw(kind, 3000, 40)
     rng = np.random.default_rng(0)
     scene = rng.integers(0, 255, (120, 260, 3)).astype(np.uint8)
