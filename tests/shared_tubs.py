@@ -91,6 +91,22 @@ def deleted_indexes(tub):
     return set(json.loads((Path(tub) / "manifest.json").read_text().splitlines()[4])["deleted_indexes"])
 
 
+def images_back(tub):
+    """The 0.1.0 fixture (tests/data/v0_1_0) keeps its first 12 images only, to stay small: put a copy of
+    the first in place of each missing one, so that donkey train's filter, which reads every kept
+    record's image, sees the tub whole."""
+    import json
+    import shutil
+    first = None
+    for path in sorted(Path(tub).glob("catalog_*.catalog")):
+        for line in path.read_text().splitlines():
+            if line.strip():
+                image = Path(tub) / "images" / json.loads(line)["cam/image_array"]
+                first = first or image
+                if not image.exists():
+                    shutil.copy(str(first), str(image))
+
+
 def trained_on(tub):
     """The _index values donkey train would train on: donkeycar's TubDataset with latref's filter."""
     with contextlib.redirect_stdout(io.StringIO()):

@@ -9,7 +9,7 @@ import pytest
 
 from donkey_latref import sidecar
 from donkey_latref.errors import LatrefError
-from shared_tubs import deleted_indexes, latref, trained_on
+from shared_tubs import deleted_indexes, images_back, latref, trained_on
 
 V010 = Path(__file__).resolve().parent / "data" / "v0_1_0"
 
@@ -51,6 +51,7 @@ def test_a_newer_summary_is_refused_in_one_line_and_the_filter_falls_back(old_tu
     rc, _, err = latref("report", old_tub)
     assert rc == 2 and _error_lines(err) == 1 and "upgrade donkey-latref" in err, err
     with caplog.at_level(logging.WARNING):
+        images_back(old_tub)
         kept = trained_on(old_tub)                 # soft-deleted records stay out; the rest has no live tag
     assert kept == set(range(120)) - deleted_indexes(old_tub)
     assert sum("newer donkey-latref" in r.getMessage() for r in caplog.records) == 1

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared_tubs import deleted_indexes, latref, trained_on
+from shared_tubs import deleted_indexes, images_back, latref, trained_on
 
 V010 = Path(__file__).resolve().parent / "data" / "v0_1_0"
 OWNER = {5}                              # the owner's soft-deletion, from before latref
@@ -52,6 +52,7 @@ def test_a_0_1_0_scores_csv_drives_the_train_filter(old_tub):
     from donkey_latref import sidecar
     assert latref("restore", old_tub)[0] == 0             # every record live again but the owner's
     everything = set(int(r["_index"]) for r in _scores(old_tub)) | OWNER
+    images_back(old_tub)
     assert trained_on(old_tub) == everything - OWNER - FLAGGED       # donkeycar's TubDataset + TRAIN_FILTER
     scores = sidecar.read_scores(old_tub / "latref")
     assert set(scores["_index"][scores["anomaly"] == 1].tolist()) == FLAGGED

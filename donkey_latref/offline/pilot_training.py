@@ -201,7 +201,7 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
         keep = index.live & cache.valid
         dropped_tags = 0
         if not keep_tagged:
-            filt = LatrefTrainFilter(workdir=workdir)
+            filt = LatrefTrainFilter(workdir=workdir, loadable=False)   # the cache and the controls are checked here
             live = _live_tags(index.path)
             for i in np.flatnonzero(keep):
                 rec = {"_index": int(index.indexes[i])}

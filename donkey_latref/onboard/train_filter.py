@@ -13,6 +13,12 @@ which it returns True. ``latref_train_filter()`` builds such a function:
   (True drops); a record without it (detector off, another template) is kept;
 * a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
   (the ledger's ``kept_by_owner``) is the owner's word: kept, whatever its tags;
+* a record donkey train's loader would fail on is never handed on, whatever the tags or the owner
+  say (``unloadable``): one without a finite number for ``user/angle`` or ``user/throttle``
+  (donkeycar's ``write_record`` leaves a None out: the drive's first loops), or whose image is
+  missing, empty, truncated or not an RGB image (an undeleted record, one appended after scoring,
+  a tub only the car tagged, an image changed since, scores written before latref checked the
+  image's mode). Each reason is logged once per tub;
 * a filter the user already had is applied as well (both must keep a record).
 
 Read-only tubs keep their scores under ``latref score --workdir``: the filter looks there
@@ -27,11 +33,15 @@ Set it in the car's config.py (``donkey ui`` rewrites myconfig.py as plain
     TRAIN_FILTER = latref_train_filter(user_filter=globals().get("TRAIN_FILTER"))
 
 scores.csv is read once per tub and re-read only when the file changes. The sidecar's files and
-where they are: ``donkey_latref.sidecar``. Python 3.6-safe: the standard library only.
+where they are: ``donkey_latref.sidecar``. Python 3.6-safe: the standard library, and Pillow (which
+donkey train loads images with) where it is installed.
 """
 import json
 import logging
+import math
+import numbers
 import os
+import stat
 
 from donkey_latref import sidecar
 from donkey_latref.errors import LatrefError
@@ -39,6 +49,9 @@ from donkey_latref.errors import LatrefError
 logger = logging.getLogger(__name__)
 
 ANOMALY_KEY = "latref/anomaly"
+IMAGE_KEY = "cam/image_array"
+#: what donkey train reads off every record besides its image (donkeycar's models take both)
+ACTION_KEYS = ("user/angle", "user/throttle")
 
 
 class LatrefTrainFilter(object):
@@ -50,15 +63,18 @@ class LatrefTrainFilter(object):
         offline: use ``scores.csv`` (offline tags win where present).
         workdir: where ``latref score --workdir`` put scores for read-only tubs, when the
             record's config sets no ``LATREF_WORKDIR``.
+        loadable: also leave out the records donkey train's loader would fail on (``unloadable``);
+            latref's own pilot training reads its frame cache and the controls itself.
     """
 
-    def __init__(self, user_filter=None, live=True, offline=True, workdir=None):
+    def __init__(self, user_filter=None, live=True, offline=True, workdir=None, loadable=True):
         if user_filter is not None and not callable(user_filter):
             raise TypeError("user_filter must be a function record -> bool, got %r" % (user_filter,))
         self.user_filter = user_filter
         self.live = bool(live)
         self.offline = bool(offline)
         self.workdir = workdir
+        self.loadable = bool(loadable)
         self._scores = {}      # tub -> (scores.csv path, its version, tags) or (None, None, None)
         self._passed_over = {}  # scores.csv path -> a version of it that is another tub's or damaged
         self._told = set()
@@ -81,6 +97,18 @@ class LatrefTrainFilter(object):
         base_path = getattr(record, "base_path", None)
         if not isinstance(underlying, dict):
             return True
+        keep = self._tags_keep(record, underlying, base_path)
+        if keep and base_path and self.loadable:
+            depth = getattr(getattr(record, "config", None), "IMAGE_DEPTH", 3)
+            why = unloadable(underlying, base_path, depth=depth)
+            if why:
+                self._tell_once((str(base_path), why), "latref: %s: records donkey train could not load are "
+                                "left out (%s; the first: _index %s)" % (base_path, why, underlying.get("_index")))
+                return False
+        return keep
+
+    def _tags_keep(self, record, underlying, base_path):
+        """What the tags say."""
         if self.offline and base_path:
             workdir = getattr(getattr(record, "config", None), "LATREF_WORKDIR", None) or self.workdir
             tags = self._offline_tags(base_path, workdir)
@@ -133,8 +161,8 @@ class LatrefTrainFilter(object):
                 continue
             for folder in folders:                                    # the owner put them back: trained on
                 for index in _kept_by_owner(folder, mine, base_path):  # (either ledger: --apply may have
-                    if tags.get(index) in (1, -1):                      # run with or without the workdir)
-                        tags[index] = 0
+                    if tags.get(index) in (1, -1):                      # run with or without the workdir;
+                        tags[index] = 0                                 # what no loader reads: ``unloadable``
             flagged = sum(1 for v in tags.values() if v == 1)
             logger.info("latref: %s: offline tags for %d records, %d anomalous", path, len(tags), flagged)
             self._scores[key] = (path, version, tags)
@@ -190,6 +218,58 @@ def _kept_by_owner(folder, tub_id, tub_path):
         return kept
     except (OSError, ValueError, TypeError, AttributeError, IndexError, LatrefError):
         return set()
+
+
+def unloadable(underlying, base_path, check_image=True, depth=3):
+    """Why donkey train's loader would fail on a record (None when it would not): no finite number for
+    one of ``ACTION_KEYS``, or (``check_image``) its image (``image_unloadable``)."""
+    for key in ACTION_KEYS:
+        value = underlying.get(key)
+        if isinstance(value, (bool, str)) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+            return "no number for %s" % key
+    if not check_image:
+        return None
+    name = underlying.get(IMAGE_KEY)
+    if not isinstance(name, str) or not name:
+        return "no image"
+    return image_unloadable(os.path.join(str(base_path), "images", name), depth)
+
+
+def image_unloadable(path, depth=3):
+    """Why donkey train's loader would fail on an image file (None when it would not): missing, empty,
+    a JPEG without its end-of-image marker or, for an RGB model (``depth`` 3), not an RGB image as
+    Pillow opens it (a CMYK JPEG, a palette, grey or alpha PNG: donkeycar hands the model its
+    channels as they are). A stat and a 64-byte read (the whole file only for a JPEG with a trailer);
+    Pillow reads the header only."""
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            return "a missing image file"                 # a folder; a FIFO would block the read
+        if st.st_size == 0:
+            return "an empty image file"
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(0, st.st_size - 64))
+            tail = f.read()
+            if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail:
+                f.seek(0)
+                tail = f.read()                           # bytes after the end-of-image marker: a trailer
+    except (OSError, ValueError):                         # ValueError: a NUL byte in the file name
+        return "a missing image file"
+    if (head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail) or (head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail):
+        return "a truncated %s" % ("JPEG" if head[:2] == b"\xff\xd8" else "PNG")
+    try:
+        from PIL import Image
+    except ImportError:
+        return None
+    try:
+        with Image.open(path) as img:
+            mode = img.mode
+    except Exception:                       # Pillow's own errors are of many kinds: it cannot open it
+        return "an image Pillow cannot open"
+    if depth != 1 and mode != "RGB":
+        return "a %s image, not RGB" % mode
+    return None
 
 
 def _truthy(value):

@@ -246,3 +246,82 @@ def test_a_damaged_scores_csv_is_passed_over_with_one_warning(tmp_path, caplog, 
     with caplog.at_level(logging.WARNING):
         assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in LIVE_TAGGED]
     assert sum("ignoring" in r.getMessage() and "damaged" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_record_donkey_train_could_not_load_is_never_handed_on(tmp_path, caplog):
+    """Through donkeycar's own TubDataset: records whose image is empty, truncated, missing or not RGB
+    (appended after scoring, a tub only the car tagged, scores written before latref read the
+    image's mode, the owner's own deletions undone), records without a number for the steering or
+    the throttle (donkeycar leaves a None out) are left out, each reason said once; so is a frame
+    the owner undeleted after latref's --apply that no loader reads, while one latref called
+    anomalous or unusable but that loads is the owner's word; the rest is as the tags say."""
+    from PIL import Image
+    from donkey_latref.offline import ledger
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.sidecar import sidecar_dir
+    tub = make_tub(tmp_path / "tub")
+    t = Tub(str(tub), inputs=["cam/image_array", "user/angle", "user/throttle", "user/mode", "latref/pcc",
+                              "latref/anomaly"], types=["image_array", "float", "float", "str", "float", "boolean"])
+    for k in range(3):                                 # the drive's first loops: no controller output yet
+        t.write_record({"cam/image_array": np.zeros((12, 16, 3), np.uint8), "user/angle": None if k else 0.1,
+                        "user/throttle": 0.2 if k == 2 else None, "user/mode": "user", "latref/pcc": 0.9,
+                        "latref/anomaly": False})
+    t.close()
+    images = {r["_index"]: str(tub / "images" / r["cam/image_array"]) for r in Tub(str(tub))}
+    open(images[30], "wb").close()                                        # empty
+    data = open(images[31], "rb").read()
+    open(images[31], "wb").write(data[:len(data) // 2])                   # truncated
+    Image.open(images[32]).convert("RGBA").save(images[32], format="PNG")  # alpha, under its .jpg name
+    os.remove(images[33])                                                 # missing
+    Image.open(images[5]).convert("CMYK").save(images[5], format="JPEG")   # only the car tagged it: no scores
+    with caplog.at_level(logging.WARNING):
+        got = kept(tub, latref_train_filter())
+    bad = {5, 30, 31, 32, 33, 40, 41, 42}
+    assert got == [i for i in range(N + 3) if i not in LIVE_TAGGED | bad]
+    said = [r.getMessage() for r in caplog.records if "could not load" in r.getMessage()]
+    assert len(said) == 7 and all(str(tub) in m for m in said)
+    for why in ("a CMYK image", "an empty image", "a truncated JPEG", "a RGBA image", "a missing image",
+                "no number for user/throttle", "no number for user/angle"):
+        assert sum(why in m for m in said) == 1, why
+    # scores.csv lists 0-29 (19, 20 unusable: -1, 21 anomalous, 5 clean as an older latref tagged a CMYK
+    # frame); --apply deletes 19-21, the owner undeletes them in donkey ui: 19 (another camera size,
+    # which donkeycar resizes) and 21 are the owner's word; 20, whose image is empty, no loader reads
+    open(images[20], "wb").close()
+    Image.fromarray(np.zeros((24, 32, 3), np.uint8)).save(images[19], format="JPEG")
+    write_scores(tub / "latref", [(i, "-1" if i in (19, 20) else ("1" if i == 21 else "0")) for i in range(30)])
+    ledger.apply_tags(open_tub(tub), sidecar_dir(tub), [19, 20, 21])
+    t = Tub(str(tub))
+    t.restore_records([19, 20, 21])
+    t.close()
+    got = kept(tub, latref_train_filter())
+    assert 19 in got and 21 in got and 20 not in got and 5 not in got
+    assert not set(got) & bad
+
+
+def test_unloadable_reads_what_donkey_trains_loader_would(tmp_path):
+    img = tmp_path / "images"
+    img.mkdir()
+    Image = pytest.importorskip("PIL.Image")
+    Image.fromarray(np.zeros((12, 16, 3), np.uint8)).save(str(img / "ok.jpg"))
+    Image.fromarray(np.zeros((12, 16), np.uint8)).save(str(img / "grey.jpg"))
+    rec = {"cam/image_array": "ok.jpg", "user/angle": 0, "user/throttle": 0.5}
+    assert tf.unloadable(rec, tmp_path) is None
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "grey.jpg"}), tmp_path) == "a L image, not RGB"
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "grey.jpg"}), tmp_path, depth=1) is None  # a grey model
+    for bad in (None, "fast", "0.5", float("nan"), float("inf"), True):
+        assert tf.unloadable(dict(rec, **{"user/angle": bad}), tmp_path) == "no number for user/angle"
+    assert tf.unloadable(dict(rec, **{"user/angle": np.float32(0.25), "user/throttle": np.int64(0)}), tmp_path) is None
+    data = (img / "ok.jpg").read_bytes()
+    (img / "trailer.jpg").write_bytes(data + b"\0" * 200)                 # bytes after the end: Pillow loads it
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "trailer.jpg"}), tmp_path) is None
+    Image.fromarray(np.zeros((12, 16, 3), np.uint8)).save(str(img / "ok.png"))
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "ok.png"}), tmp_path) is None
+    (img / "cut.png").write_bytes((img / "ok.png").read_bytes()[:-20])     # Pillow's load() would fail
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "cut.png"}), tmp_path) == "a truncated PNG"
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "a\0b.jpg"}), tmp_path) == "a missing image file"
+    os.mkfifo(str(img / "pipe.jpg"))
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "pipe.jpg"}), tmp_path) == "a missing image file"
+    assert tf.unloadable({"cam/image_array": "x.jpg", "user/angle": 0.0, "user/throttle": 0.0}, tmp_path,
+                         check_image=False) is None
+    (img / "junk.jpg").write_bytes(b"not an image at all")
+    assert tf.unloadable(dict(rec, **{"cam/image_array": "junk.jpg"}), tmp_path) == "an image Pillow cannot open"
