@@ -4,8 +4,9 @@ The cache is ``<sidecar>/cache/frames_WxH.u8`` (N x H x W x 3, record order, all
 records including soft-deleted ones, so restoring needs no re-decode) plus a
 JSON key. It is reused while the tub's catalogs and images are unchanged
 (sizes and mtimes of every file). Frames that cannot be used - missing,
-zero-byte or truncated JPEG, grayscale, a size other than the tub's - are
-logged, marked invalid and later reported as "unscored", never as clean.
+zero-byte or truncated JPEG, grayscale or another image that donkey train's loader (Pillow) does
+not open as RGB, a size other than the tub's - are logged, marked invalid and later reported as
+"unscored", never as clean.
 """
 import contextlib
 import errno
@@ -25,11 +26,13 @@ from donkey_latref.contract import FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write
 from donkey_latref.offline.tubs import TubIndex
+from donkey_latref.onboard.train_filter import image_unloadable
 from donkey_latref.sidecar import CACHE_DIR
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 2   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties)
+CACHE_VERSION = 3   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
+#                     image donkey train's loader reads as other than RGB is unusable
 
 
 @dataclass
@@ -83,9 +86,10 @@ def _read_jpeg(path):
         return None, "grayscale frame"
     if img.dtype != np.uint8:
         return None, "%s image (cameras give 8-bit frames)" % img.dtype
-    if img.shape[2] == 4:
-        img = img[:, :, :3]
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), None
+    why = image_unloadable(path)         # a CMYK JPEG, an alpha or palette PNG: OpenCV makes BGR of
+    if why:                               # it, donkey train's loader (Pillow) hands on other channels
+        return None, why
+    return cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB), None
 
 
 def _allocate(path, size):

@@ -78,16 +78,23 @@ def _break_frames(tub):
     cv2.imwrite(imgs[4], np.full((120, 160), 128, np.uint8))  # grayscale JPEG
     cv2.imwrite(imgs[5], np.zeros((60, 80, 3), np.uint8))     # another camera's size
     open(imgs[6], "wb").write(cv2.imencode(".png", np.full((120, 160, 3), 999, np.uint16))[1].tobytes())  # 16-bit
+    # images OpenCV makes BGR of while donkey train's loader (Pillow) hands the model other channels
+    from PIL import Image
+    rgb = cv2.cvtColor(cv2.imread(imgs[0]), cv2.COLOR_BGR2RGB)
+    Image.fromarray(rgb).convert("RGBA").save(imgs[7], format="PNG")     # alpha (a .jpg name, as a tool writes it)
+    Image.fromarray(rgb).convert("CMYK").save(imgs[8], format="JPEG")    # a print shop's CMYK JPEG
+    Image.fromarray(rgb).convert("P").save(imgs[9], format="PNG")        # a palette
 
 
 def test_bad_frames_are_skipped_and_reported_unscored(tub_copy, caplog):
     tub = open_tub(tub_copy)
     _break_frames(tub)
     cache = build_or_load(tub, FrameContract(), sidecar_dir(tub_copy), progress=False)
-    assert cache.valid.tolist()[:8] == [True, False, False, False, False, False, False, True]
-    reasons = [cache.problems[i] for i in range(1, 7)]
+    assert cache.valid.tolist()[:11] == [True] + [False] * 9 + [True]
+    reasons = [cache.problems[i] for i in range(1, 10)]
     assert "missing" in reasons[0] and "zero-byte" in reasons[1] and "truncated" in reasons[2]
     assert "grayscale" in reasons[3] and "80x60" in reasons[4] and "uint16" in reasons[5]
+    assert [r.split(" image")[0] for r in reasons[6:]] == ["a RGBA", "a CMYK", "a P"]
     assert "skipped" in caplog.text
 
 
