@@ -189,17 +189,35 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
 def apply_flags(index, sidecar, indexes, anomaly, model_id, summary):
     """--apply on one scored tub: soft-delete its flagged records (``ledger.apply_tags``) and say so in
     its ``summary`` (written again). Unusable records go too (reversibly, as latref's own): a stock
-    `donkey train` crashes on a missing, truncated or odd-sized image (summary "unscored" says which).
+    `donkey train` crashes on a missing, truncated or odd-sized image (summary "unscored" says which),
+    and on a record without a number for the steering or the throttle in a tub that records them
+    (donkeycar leaves a None out of the record: a drive's first loops).
     `score` runs it after writing each tub; a fleet's driver runs it on what its workers wrote."""
     indexes, anomaly = np.asarray(indexes), np.asarray(anomaly)
     unusable = indexes[anomaly == -1]
-    added, undone = ledger.apply_tags(index, sidecar, np.concatenate([indexes[anomaly == 1], unusable]), model_id)
+    no_controls = _without_controls(index, indexes[anomaly == 0])
+    if len(no_controls):
+        logger.info("%s: %d record(s) without a number for user/angle or user/throttle are soft-deleted too "
+                    "(donkey train's loaders fail on them)", index.path.name, len(no_controls))
+    added, undone = ledger.apply_tags(index, sidecar, np.concatenate([indexes[anomaly == 1], unusable, no_controls]),
+                                      model_id)
     summary["unusable_soft_deleted"] = int(len(unusable))
+    summary["no_controls_soft_deleted"] = int(len(no_controls))
     summary["applied"] = True
     summary["newly_deleted"] = added
     summary["undeleted"] = undone      # latref's earlier deletions this run calls clean
     write_summary(sidecar, summary)
     return summary
+
+
+def _without_controls(index, indexes):
+    """Those of ``indexes`` without a finite ``user/angle`` or ``user/throttle``, in a tub whose live
+    records hold both somewhere (a tub recorded without actions is not one donkey train reads)."""
+    live = index.live
+    if not (np.isfinite(index.angles[live]).any() and np.isfinite(index.throttles[live]).any()):
+        return np.zeros(0, dtype=np.int64)
+    missing = ~(np.isfinite(index.angles) & np.isfinite(index.throttles))
+    return np.asarray(indexes, dtype=np.int64)[np.isin(indexes, index.indexes[missing])]
 
 
 def clean(paths, detector: Optional[LatrefDetector] = None, workdir=None, apply=False, progress=True,

@@ -140,8 +140,9 @@ def test_a_missing_image_leaves_its_neighbours_decision_unchanged(vinyl_700, tmp
 
 @needs_shared
 def test_unreadable_records_never_reach_donkey_train(tub_copy, fitted_model):
-    """A zero-byte and a truncated image: the filter drops them, --apply soft-deletes them as latref's
-    own (so a stock donkey train stops crashing on them), restore puts them back."""
+    """A zero-byte and a truncated image, and a record without its throttle (donkeycar leaves a None
+    out): the filter drops them, --apply soft-deletes them as latref's own (so a stock donkey train
+    stops crashing on them), restore puts them back."""
     import contextlib
     import io
     from donkey_latref.offline.tubs import read_manifest_lines
@@ -152,6 +153,15 @@ def test_unreadable_records_never_reach_donkey_train(tub_copy, fitted_model):
     (tub_copy / "images" / "40_cam_image_array_.jpg").write_bytes(b"")
     image = tub_copy / "images" / "41_cam_image_array_.jpg"
     image.write_bytes(image.read_bytes()[:300])
+    catalog = tub_copy / "catalog_0.catalog"
+    lines = catalog.read_text().split("\n")
+    line = lines[42]
+    value = json.loads(line)["user/throttle"]
+    head, tail = line.split('"user/throttle": ')
+    rest = tail[len(json.dumps(value)):]
+    lines[42] = head + '"user/throttle": null' + " " * (len(json.dumps(value)) - 4) + rest   # the same length
+    catalog.write_text("\n".join(lines))
+    assert json.loads(lines[42])["user/throttle"] is None
 
     def records(train_filter=None):
         cfg = Config()
@@ -165,17 +175,18 @@ def test_unreadable_records_never_reach_donkey_train(tub_copy, fitted_model):
     rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
     assert rc == 0, err
     assert {40, 41} <= {k for k, v in scores(tub_copy).items() if v == -1}
-    assert {40, 41} & set(records(latref_train_filter())) == set()
-    assert {40, 41} <= set(records())                       # on disk nothing changed yet
+    assert {40, 41, 42} & set(records(latref_train_filter())) == set()
+    assert {40, 41, 42} <= set(records())                   # on disk nothing changed yet
     rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--quiet", "--apply")
     assert rc == 0, err
-    assert {40, 41} <= set(read_manifest_lines(tub_copy)[4]["deleted_indexes"])
-    assert {40, 41} & set(records()) == set()               # a stock donkey train no longer sees them
+    assert {40, 41, 42} <= set(read_manifest_lines(tub_copy)[4]["deleted_indexes"])
+    assert {40, 41, 42} & set(records()) == set()           # a stock donkey train no longer sees them
     summary = json.loads((tub_copy / "latref" / "summary.json").read_text())
-    assert summary["unusable_soft_deleted"] == 2
+    assert summary["unusable_soft_deleted"] == 2 and summary["no_controls_soft_deleted"] in (0, 1)
+    assert summary["no_controls_soft_deleted"] == int(scores(tub_copy)[42] == 0)   # unless it was flagged
     rc, _, err = latref("restore", tub_copy)
     assert rc == 0, err
-    assert {40, 41} & set(read_manifest_lines(tub_copy)[4]["deleted_indexes"]) == set()
+    assert {40, 41, 42} & set(read_manifest_lines(tub_copy)[4]["deleted_indexes"]) == set()
 
 
 @needs_shared
