@@ -59,6 +59,10 @@ SCHEMA_VERSION = 2
 VERSION_KEY = "sidecar_version"
 #: the key in the manifest's session line (its 4th JSON line) naming latref's last write of it
 WRITE_KEY = "latref_write"
+#: ... and the one holding a copy of its ledger as that write left it - {"deleted": [_index...],
+#: "kept_by_owner": [...], "at": the ledger's folder}: it travels with the manifest, so a sidecar
+#: folder deleted or left behind by a copy does not make latref's deletions the owner's
+LEDGER_COPY_KEY = "latref_ledger"
 
 
 # -- where ----------------------------------------------------------------------------

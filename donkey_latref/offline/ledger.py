@@ -2,7 +2,8 @@
 
 ``--apply`` works through the manifest's own ``deleted_indexes`` (what ``donkey train`` and
 ``donkey ui`` honour). Which indexes latref deleted is kept in the sidecar's ``ledger.json``, so
-``restore`` removes exactly those and never an index the owner deleted. Every change is
+``restore`` removes exactly those and never an index the owner deleted; the manifest carries a copy
+(``LEDGER_COPY_KEY``) for a sidecar folder that is lost (``_ledger_or_copy``). Every change is
 journalled (``_write_change``: the ledger with the change pending, the manifest, the ledger)
 and each manifest write stamps an id the journal names, so a kill at any moment - and owner
 edits in donkey ui after it, and copies of the tub - settle to exactly latref's deletions
@@ -19,8 +20,9 @@ from pathlib import Path
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import Busy, commit_file, is_writable, stage_file, sweep_temps, writer_lock
 from donkey_latref.offline.tubs import TubIndex, read_manifest_lines
-from donkey_latref.sidecar import (FOLDER, LEDGER_JSON, LEDGER_LOCK, SUMMARY_JSON, WRITE_KEY, manifest_is_latrefs,
-                                   read_ledger_file, read_summary, tub_identity, write_ledger, write_summary)
+from donkey_latref.sidecar import (FOLDER, LEDGER_COPY_KEY, LEDGER_JSON, LEDGER_LOCK, SUMMARY_JSON, WRITE_KEY,
+                                   manifest_is_latrefs, read_ledger_file, read_summary, tub_identity, write_ledger,
+                                   write_summary)
 
 logger = logging.getLogger(__name__)
 
@@ -205,8 +207,12 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
     write_after = uuid.uuid4().hex if stamp else None    # before and after would both read "no stamp"
     if stamp:
         lines[3][WRITE_KEY] = write_after
+        lines[3][LEDGER_COPY_KEY] = {"deleted": sorted(int(i) for i in ours_after),
+                                     "kept_by_owner": sorted(int(i) for i in ledger.get("kept_by_owner", [])),
+                                     "at": _ledger_at(sidecar, tub_path)}
     else:
         lines[3].pop(WRITE_KEY, None)
+        lines[3].pop(LEDGER_COPY_KEY, None)
     lines[4]["deleted_indexes"] = sorted(int(i) for i in deleted_after)
     kept = [ln for ln in manifest.read_text().split("\n") if ln.strip()][5:]   # lines another tool added: theirs
     sweep_temps(manifest)
@@ -229,6 +235,66 @@ def _write_change(sidecar, ledger, tub_path, deleted_before, deleted_after, ours
     ledger["deleted_by_latref"] = sorted(ours_after)
     ledger["write"] = write_after         # the manifest latref left: see ``_undone_by_owner``
     write_ledger(sidecar, ledger)
+
+
+def _ledger_at(sidecar, tub_path):
+    """Where a ledger is, as the manifest's copy names it: the tub's own folder by its name (so that
+    every copy of the tub names its own), a --workdir one by its real path."""
+    own = os.path.realpath(os.path.join(str(tub_path), FOLDER))
+    where = os.path.realpath(str(sidecar))
+    return FOLDER if where == own else where
+
+
+def _ledger_or_copy(sidecar: Path, tub_path: Path, what):
+    """The sidecar's ledger; where it has none but the manifest carries latref's write stamp, one
+    made from the copy of the ledger that write left there (``_from_copy``, logged): the sidecar
+    folder was deleted (to free the frame cache) or stayed behind when the tub was copied. None
+    where latref never wrote the manifest."""
+    if (Path(sidecar) / LEDGER_JSON).is_file():
+        return read_ledger(sidecar, tub_path)
+    ledger = _from_copy(sidecar, tub_path, what)
+    if ledger is not None:
+        logger.warning("%s: no ledger at %s; latref's %d soft-deletion(s) are read from the copy its manifest "
+                       "carries", Path(tub_path).name, sidecar, len(ledger["deleted_by_latref"]))
+    return ledger
+
+
+def _from_copy(sidecar: Path, tub_path: Path, what):
+    """The ledger the manifest's copy gives (None without latref's stamp), for a sidecar that has none;
+    quiet, so that the refusals can be checked before the lock makes a sidecar folder.
+
+    Refused in one line: a stamp without a copy (written by a latref before copies), a damaged copy,
+    and a copy whose ledger is alive in another folder (an ``--apply`` with another ``--workdir``:
+    two ledgers of one tub would each take the deletions for theirs, and one restore would undo an
+    owner's deletion made after the other's)."""
+    session = read_manifest_lines(Path(tub_path))[3]
+    stamp, copy = session.get(WRITE_KEY), session.get(LEDGER_COPY_KEY)
+    if not stamp:
+        return None
+    if copy is None:
+        raise LatrefError("%s: its manifest says latref soft-deleted records in it, but %s is gone and the manifest "
+                          "holds no copy of which; put ledger.json back from a backup (or pass the --workdir "
+                          "--apply used) before %s" % (tub_path, Path(sidecar) / LEDGER_JSON, what))
+    try:
+        deleted = set(int(i) for i in copy["deleted"])
+        kept = set(int(i) for i in copy.get("kept_by_owner", []))
+        at = str(copy.get("at") or "")
+    except (TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise LatrefError("%s: the copy of latref's ledger in its manifest (%s) is damaged (%s); put ledger.json "
+                          "back from a backup before %s" % (tub_path, LEDGER_COPY_KEY, exc, what))
+    if at and at != _ledger_at(sidecar, tub_path):
+        at = os.path.join(str(tub_path), at)                     # the tub's own folder; else absolute
+        try:
+            alive = (read_ledger_file(at) or {}).get("write") == stamp
+        except (OSError, ValueError, LatrefError):
+            alive = False
+        if alive:
+            raise LatrefError("latref's deletions in %s are in the ledger at %s: pass the --workdir --apply used "
+                              "(or none, where it used none) to %s" % (tub_path, at, what))
+    current = manifest_deleted(tub_path)
+    # of the copy's deletions, those no longer in the manifest the owner undid (the stamp: latref's file)
+    return {"deleted_by_latref": sorted(deleted & current), "kept_by_owner": sorted(kept | (deleted - current)),
+            "history": [], "write": stamp}
 
 
 def latref_deletions(sidecar: Path, tub_path: Path = None):
@@ -292,8 +358,10 @@ def apply_tags(tub: TubIndex, sidecar: Path, flagged_indexes, model_id=None):
     has undone in donkey ui since are the owner's word on those frames: remembered in the ledger
     (``kept_by_owner``) and never deleted again, by this run or a later one."""
     check_can_apply(tub, sidecar)
+    if not (Path(sidecar) / LEDGER_JSON).is_file():
+        _from_copy(sidecar, tub.path, "--apply")              # a refusal before the lock makes a folder
     with _ledger_lock(sidecar):
-        ledger = read_ledger(sidecar, tub.path)
+        ledger = _ledger_or_copy(sidecar, tub.path, "--apply") or read_ledger(sidecar, tub.path)
         current = manifest_deleted(tub.path)
         recorded = set(ledger["deleted_by_latref"])
         ours = recorded & current
@@ -332,11 +400,14 @@ def restore(tub_path: Path, sidecar: Path):
 
     No ledger in ``sidecar`` is an error: latref never applied there - or applied with another
     ``--workdir`` - and "restored 0" would hide the deletions still in place."""
-    if not (Path(sidecar) / LEDGER_JSON).is_file():
-        raise LatrefError("no latref ledger at %s: latref has soft-deleted nothing there (if --apply ran with "
+    nothing = LatrefError("no latref ledger at %s: latref has soft-deleted nothing there (if --apply ran with "
                           "--workdir, pass the same --workdir to restore)" % (Path(sidecar) / LEDGER_JSON))
+    if not (Path(sidecar) / LEDGER_JSON).is_file() and _from_copy(sidecar, tub_path, "restore") is None:
+        raise nothing                                            # before the lock makes a sidecar folder
     with _ledger_lock(sidecar):
-        ledger = read_ledger(sidecar, tub_path)
+        ledger = _ledger_or_copy(sidecar, tub_path, "restore")
+        if ledger is None:
+            raise nothing
         ours = set(ledger["deleted_by_latref"])
         if not ours:
             _mark_restored(sidecar)
@@ -348,7 +419,11 @@ def restore(tub_path: Path, sidecar: Path):
         ledger["kept_by_owner"] = sorted(_kept_by_owner(ledger) | _undone_by_owner(ledger, tub_path, ours - current))
         ledger["history"].append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "action": "restore",
                                   "restored": len(restored)})
-        _write_change(sidecar, ledger, tub_path, current, current - ours, set(), stamp=False)
+        if restored:
+            _write_change(sidecar, ledger, tub_path, current, current - ours, set(), stamp=False)
+        else:                                 # nothing of latref's left in the manifest: leave it as it is
+            ledger["deleted_by_latref"] = []
+            write_ledger(sidecar, ledger)
         _mark_restored(sidecar)
     return len(restored)
 

@@ -140,21 +140,25 @@ def test_a_second_apply_rescores_latrefs_own_deletions_so_restore_keeps_their_ta
     assert stat.S_IMODE(os.stat(str(tub_copy / "manifest.json")).st_mode) == 0o664
 
 
-def test_restore_refuses_where_latref_never_applied_and_a_damaged_ledger(tub_copy, fitted_model, tmp_path):
+def test_restore_refuses_a_damaged_ledger_and_one_without_the_workdir_used(tub_copy, fitted_model, tmp_path):
     work = tmp_path / "work"
     rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--window", "20", "--rule", "margin",
                         "--margin", "0.0", "--decision", "pcc", "--apply", "--quiet", "--workdir", work)
     assert rc == 0, err
     deleted = _manifest_deleted(tub_copy)
     assert deleted
-    rc, _, err = latref("restore", tub_copy)                     # without the --workdir used at --apply
-    assert_one_line_error(rc, err, "pass the same --workdir")
-    assert _manifest_deleted(tub_copy) == deleted
     ledger = next(work.glob("*/ledger.json"))
-    ledger.write_text(ledger.read_text()[:20])                   # truncated
+    text = ledger.read_text()
+    ledger.write_text(text[:20])                                 # truncated
     rc, _, err = latref("restore", tub_copy, "--workdir", work)
     assert_one_line_error(rc, err, "is damaged")
     assert _manifest_deleted(tub_copy) == deleted               # nothing changed
+    ledger.write_text(text)
+    rc, _, err = latref("restore", tub_copy)                     # without the --workdir used at --apply
+    assert_one_line_error(rc, err, "pass the --workdir --apply used")
+    assert _manifest_deleted(tub_copy) == deleted
+    rc, _, err = latref("restore", tub_copy, "--workdir", work)
+    assert rc == 0 and not set(_manifest_deleted(tub_copy)) & set(deleted), err
 
 
 def test_restore_goes_on_past_a_tub_it_cannot_restore_and_the_report_follows(tub_copy, fitted_model, tmp_path):

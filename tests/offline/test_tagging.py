@@ -111,6 +111,73 @@ def test_a_manifest_put_back_from_a_copy_is_not_the_owners_word(tub_copy, caplog
     assert _deleted(tub_copy) == {20, 21} and ledger.read_ledger(sc)["kept_by_owner"] == []
     assert any("not the one latref wrote" in r.getMessage() for r in caplog.records)
 
+
+def test_a_lost_sidecar_folder_does_not_make_latrefs_deletions_the_owners(tub_copy, caplog):
+    """The owner deletes TUB/latref/ (to free the frame cache) or copies the tub without it after an
+    --apply: the manifest's own copy of latref's deletions still tells them from the owner's - restore
+    undoes exactly latref's (less what the owner undeleted since), and a new --apply neither takes
+    them for the owner's nor deletes the owner's undeleted record again; restored, the manifest is
+    byte for byte the one before latref. A stamp without a copy (an older latref) is one clear error."""
+    import logging
+    import shutil
+    owner = {3, 50}
+    _donkey_ui_deletes(tub_copy, owner)
+    before = (tub_copy / "manifest.json").read_text()
+    sc = sidecar_dir(tub_copy)
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12])
+    _donkey_ui_deletes(tub_copy, owner | {10, 11})               # the owner undeleted 12 in donkey ui
+    shutil.rmtree(str(sc))
+    with caplog.at_level(logging.WARNING):
+        assert ledger.apply_tags(open_tub(tub_copy), sc, [10, 11, 12, 20]) == (1, 0)   # 20 new, 12 theirs
+    assert any("read from the copy its manifest carries" in r.getMessage() for r in caplog.records)
+    assert _deleted(tub_copy) == owner | {10, 11, 20}
+    shutil.rmtree(str(sc))
+    assert ledger.restore(tub_copy, sc) == 3
+    assert _deleted(tub_copy) == owner
+    ledger.apply_tags(open_tub(tub_copy), sc, [30])
+    ledger.restore(tub_copy, sc)
+    assert (tub_copy / "manifest.json").read_text() == before
+    ledger.apply_tags(open_tub(tub_copy), sc, [30])
+    shutil.rmtree(str(sc))
+    lines = (tub_copy / "manifest.json").read_text().splitlines()
+    session = json.loads(lines[3])
+    del session["latref_ledger"]                                 # as a latref before the copy wrote it
+    lines[3] = json.dumps(session)
+    (tub_copy / "manifest.json").write_text("\n".join(lines) + "\n")
+    for run in (lambda: ledger.restore(tub_copy, sc), lambda: ledger.apply_tags(open_tub(tub_copy), sc, [30])):
+        with pytest.raises(LatrefError, match="holds no copy of which; put ledger.json back"):
+            run()
+    assert _deleted(tub_copy) == owner | {30} and not sc.exists()      # refused before making a folder
+
+
+def test_the_copy_keeps_the_owners_earlier_undeletes(tub_copy):
+    """An undelete the owner made before latref's last write (kept_by_owner) is in the copy too: with
+    the sidecar folder gone, a new --apply still leaves that record live."""
+    import shutil
+    sc = sidecar_dir(tub_copy)
+    ledger.apply_tags(open_tub(tub_copy), sc, [10])
+    _donkey_ui_deletes(tub_copy, set())                          # the owner undeletes 10
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 20])
+    assert _deleted(tub_copy) == {20}
+    shutil.rmtree(str(sc))
+    ledger.apply_tags(open_tub(tub_copy), sc, [10, 20, 21])
+    assert _deleted(tub_copy) == {20, 21} and ledger.read_ledger(sc)["kept_by_owner"] == [10]
+
+
+def test_a_ledger_alive_in_another_folder_is_not_taken_over_from_the_copy(tub_copy, tmp_path):
+    """--apply with a --workdir, then restore (or --apply) without it: the copy names the ledger's
+    folder, which holds the live ledger - refused, as two ledgers of one tub would each take the
+    deletions for theirs and one restore could undo a deletion the owner made after the other's."""
+    work = tmp_path / "work"
+    ledger.apply_tags(open_tub(tub_copy), sidecar_dir(tub_copy, work), [10, 11, 12])
+    own = sidecar_dir(tub_copy)
+    for run in (lambda: ledger.restore(tub_copy, own), lambda: ledger.apply_tags(open_tub(tub_copy), own, [13])):
+        with pytest.raises(LatrefError, match="are in the ledger at .*work.*pass the --workdir"):
+            run()
+    assert _deleted(tub_copy) == {10, 11, 12} and not (own / "ledger.json").exists()
+    assert ledger.restore(tub_copy, sidecar_dir(tub_copy, work)) == 3
+
+
 def test_a_ledger_of_another_tub_at_the_same_path_is_refused(tub_copy, tmp_path):
     """`--workdir` sidecars are keyed by the path: a new tub recorded where an old one was must
     not have the old ledger undo the new owner's deletions."""
