@@ -6,7 +6,10 @@ has tagged ``trigger_frames`` consecutive frames anomalous, the guard caps the
 throttle to +-``max_throttle`` (mode "cap") or sets it to 0 (mode "stop"),
 until ``clear_frames`` consecutive frames are tagged normal again. An unknown
 tag (None: no frame, detector failure, warm-up) neither triggers nor clears:
-the guard keeps its state. In user mode the guard is off and resets.
+the guard keeps its state. In user mode the guard is off and resets. While
+engaged, a throttle that is not a finite number (NaN, a string from a
+misbehaving part) becomes 0: the guard never lets through what it cannot cap
+(None, no throttle at all, is passed on as it came).
 
 Memory keys: inputs ``user/mode``, ``throttle``, ``latref/anomaly``;
 outputs ``throttle``, ``latref/guard`` (True while engaged).
@@ -18,6 +21,17 @@ import logging
 logger = logging.getLogger(__name__)
 
 MODES = ("cap", "stop")
+
+
+def _finite(value):
+    """``value`` as a finite float, None when it is not one (bools are not throttles)."""
+    if isinstance(value, bool):
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if number == number and abs(number) != float("inf") else None
 
 
 class AnomalyGuard(object):
@@ -38,25 +52,32 @@ class AnomalyGuard(object):
             raise ValueError("guard mode must be one of %s, got %r" % (", ".join(MODES), mode))
         if int(trigger_frames) < 1:
             raise ValueError("guard trigger_frames must be >= 1, got %r" % (trigger_frames,))
+        if clear_frames is not None and int(clear_frames) < 1:
+            raise ValueError("guard clear_frames must be >= 1 (or None: trigger_frames), got %r" % (clear_frames,))
+        cap = _finite(max_throttle)
+        if cap is None or not 0.0 <= cap <= 1.0:
+            raise ValueError("guard max_throttle must be a number in 0..1, got %r" % (max_throttle,))
         self.mode = mode
         self.trigger_frames = int(trigger_frames)
-        self.clear_frames = int(clear_frames) if clear_frames else self.trigger_frames
-        self.max_throttle = abs(float(max_throttle))
+        self.clear_frames = int(clear_frames) if clear_frames is not None else self.trigger_frames
+        self.max_throttle = cap
         self.warn_unknown_frames = int(warn_unknown_frames)
         self.engaged = False
         self._bad = 0
         self._good = 0
         self._unknown = 0
         self._warned = False
+        self._said = set()
         self.engagements = 0
 
     def run(self, mode, throttle, anomaly):
         """(user/mode, throttle, latref/anomaly) -> (throttle, latref/guard)."""
         try:
             return self._run(mode, throttle, anomaly)
-        except Exception as exc:  # never stop the car; pass the throttle through
-            logger.warning("latref: guard error (%s); throttle passed through", exc)
-            return throttle, None
+        except Exception as exc:  # never kill the drive loop: engaged, stop; else pass the throttle through
+            self._say_once(type(exc).__name__, "guard error (%s); %s" % (
+                exc, "throttle 0" if self.engaged else "throttle passed through"))
+            return (0.0, True) if self.engaged else (throttle, None)
 
     def _run(self, mode, throttle, anomaly):
         if mode is None or mode == "user":
@@ -88,7 +109,19 @@ class AnomalyGuard(object):
             return throttle, self.engaged
         if self.mode == "stop":
             return 0.0, True
-        return max(-self.max_throttle, min(self.max_throttle, float(throttle))), True
+        value = _finite(throttle)
+        if value is None:                 # NaN, a string, a list: nothing to cap, so nothing goes through
+            self._say_once(type(throttle).__name__, "guard engaged with a throttle of %r, not a number: throttle 0"
+                           % (throttle,))
+            return 0.0, True
+        return max(-self.max_throttle, min(self.max_throttle, value)), True
+
+    def _say_once(self, kind, message):
+        """Warn once per kind (a value's type, an error's class): a part that sends a new string each
+        frame must not log every frame, nor grow the set."""
+        if kind not in self._said:
+            self._said.add(kind)
+            logger.warning("latref: %s", message)
 
     def _reset(self):
         self.engaged = False

@@ -58,12 +58,25 @@ def test_none_throttle_passes_through():
     assert g.run("local", None, True) == (None, True)
 
 
-def test_never_raises_on_odd_input():
-    g = AnomalyGuard(trigger_frames=1)
-    assert g.run("local", "fast", True)[0] == "fast"
+def test_an_engaged_guard_lets_through_no_throttle_it_cannot_read(caplog):
+    """A misbehaving part hands the guard NaN, a string or a list: engaged, in either mode, the car
+    stops (min(cap, NaN) would read as the full cap), said once; released, the throttle is not the
+    guard's business and passes through as it came."""
+    import logging
+    for mode in ("cap", "stop"):
+        g = AnomalyGuard(mode=mode, trigger_frames=1)
+        with caplog.at_level(logging.WARNING):
+            for k, odd in enumerate([float("nan"), "0.9x", [0.3], float("inf")] * 50):
+                odd = odd + str(k) if isinstance(odd, str) else odd        # a new string every frame
+                assert g.run("local", odd, True) == (0.0, True)
+        assert g.run("local", "fast", False) == ("fast", False)        # released
+    said = [r.getMessage() for r in caplog.records if "not a number" in r.getMessage()]
+    assert len(said) == 3 and len(g._said) <= 3                      # once per type of value, in cap mode
 
 
-@pytest.mark.parametrize("kwargs", [{"mode": "slow"}, {"trigger_frames": 0}])
+@pytest.mark.parametrize("kwargs", [{"mode": "slow"}, {"trigger_frames": 0}, {"clear_frames": -2},
+                                    {"clear_frames": 0}, {"max_throttle": float("nan")}, {"max_throttle": 5},
+                                    {"max_throttle": -0.1}, {"max_throttle": "fast"}])
 def test_bad_configuration(kwargs):
     with pytest.raises(ValueError):
         AnomalyGuard(**kwargs)
