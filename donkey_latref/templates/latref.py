@@ -68,11 +68,25 @@ NUMERIC_SETTINGS = (("LATREF_WINDOW", int, 0, True), ("LATREF_THRESHOLD", float,
                     ("LATREF_PILOT_FIXED_THROTTLE", float, -1.0, False), ("LATREF_GUARD_FRAMES", int, 1, False),
                     ("LATREF_GUARD_CLEAR_FRAMES", int, 1, False), ("LATREF_GUARD_MAX_THROTTLE", float, 0.0, False),
                     ("LATREF_LOOP_HZ", float, 1.0, True))
+#: the highest allowed, where there is one: a throttle is -1..1 (a typo of 3 for 0.3 is full throttle)
+HIGHEST = {"LATREF_PILOT_FIXED_THROTTLE": 1.0, "LATREF_GUARD_MAX_THROTTLE": 1.0}
+#: the other LATREF_* settings: (key, what it must be, its test); a wrong one would fail deep inside a
+#: part with a line that names no key ("expected str, bytes or os.PathLike object, not int")
+KIND_SETTINGS = (
+    ("LATREF_MODEL_PATH", "a path (or '' for off)", lambda v: v is None or isinstance(v, (str, os.PathLike))),
+    ("LATREF_PILOT_PATH", "a path (or '' for off)", lambda v: v is None or isinstance(v, (str, os.PathLike))),
+    ("LATREF_THREADED", "True or False", lambda v: v in (True, False)),      # 0 and 1 too
+    ("LATREF_DECISION", "'pcc', 'fused' or None", lambda v: v in (None, "pcc", "fused")),
+    ("LATREF_SIGNALS", "None or signal names ('pcc,sharpness' or a list of them)",
+     lambda v: v is None or isinstance(v, str) or (isinstance(v, (list, tuple, set, frozenset))
+                                                    and all(isinstance(x, str) for x in v))),
+)
 
 
 def check_settings(cfg):
-    """Each numeric LATREF_* setting is a number of its kind, or LatrefError naming the key: a line
-    such as "invalid literal for int()" would not say which of config.py's settings is wrong."""
+    """Each numeric LATREF_* setting is a number of its kind within its bounds, and each other one of
+    its kind (``KIND_SETTINGS``), or LatrefError naming the key: a line such as "invalid literal for
+    int()" would not say which of config.py's settings is wrong."""
     from donkey_latref.errors import LatrefError
     for key, kind, lowest, none_ok in NUMERIC_SETTINGS:
         if not hasattr(cfg, key):
@@ -90,7 +104,15 @@ def check_settings(cfg):
             raise LatrefError("%s = %r in config.py is not %s%s" % (key, value, what, " (or None)" if none_ok else ""))
         if number < lowest:
             raise LatrefError("%s = %r in config.py must be at least %s" % (key, value, lowest))
+        if key in HIGHEST and number > HIGHEST[key]:
+            raise LatrefError("%s = %r in config.py must be at most %s" % (key, value, HIGHEST[key]))
         setattr(cfg, key, kind(number))
+    for key, what, ok in KIND_SETTINGS:
+        if hasattr(cfg, key) and not ok(getattr(cfg, key)):
+            raise LatrefError("%s = %r in config.py is not %s" % (key, getattr(cfg, key), what))
+    for key in ("LATREF_MODEL_PATH", "LATREF_PILOT_PATH"):
+        if isinstance(getattr(cfg, key, None), os.PathLike):
+            setattr(cfg, key, os.fspath(getattr(cfg, key)))      # a pathlib.Path in config.py: as text
 
 
 def decision_setting(cfg):
@@ -245,11 +267,32 @@ def drive(cfg, use_joystick=False):
         inputs += ["pilot/angle", "pilot/throttle"]
         types += ["float", "float"]
     tub_path = TubHandler(path=cfg.DATA_PATH).create_tub_path() if cfg.AUTO_CREATE_NEW_TUB else cfg.DATA_PATH
+    check_tub_fields(tub_path, inputs, types)
     metadata = ["latref_model_id:%s" % detector.model_id] if detector is not None and detector.model_id else []
     tub_writer = TubWriter(base_path=tub_path, inputs=inputs, types=types, metadata=metadata)
     car.add(tub_writer, inputs=inputs, outputs=["tub/num_records"], run_condition="recording")
 
     car.start(rate_hz=cfg.DRIVE_LOOP_HZ, max_loop_count=cfg.MAX_LOOPS)
+
+
+def check_tub_fields(tub_path, inputs, types):
+    """Stop in one line where ``tub_path`` already holds a tub recorded with other fields (a stock
+    car's tub, or one recorded with RECORD_DURING_AI the other way): donkeycar would refuse to append
+    to it with an AssertionError and a traceback."""
+    import json
+    manifest = os.path.join(os.path.expanduser(str(tub_path)), "manifest.json")
+    if not os.path.isfile(manifest):
+        return
+    try:
+        with open(manifest) as f:
+            stored_inputs, stored_types = json.loads(f.readline()), json.loads(f.readline())
+    except (OSError, ValueError):
+        return                            # donkeycar's own reading decides what a damaged manifest means
+    if stored_inputs != list(inputs) or stored_types != list(types):
+        extra = [k for k in inputs if k not in stored_inputs]
+        sys.exit("latref: cannot start: %s holds a tub recorded with other fields (%s); set AUTO_CREATE_NEW_TUB = "
+                 "True or move that tub away" % (tub_path, "this car adds " + ", ".join(extra) if extra else
+                                                 "its fields: " + ", ".join(stored_inputs)))
 
 
 def setup_logging(cfg):

@@ -41,6 +41,12 @@ def _cfg(**overrides):
     ("LATREF_THREADS", None, "LATREF_THREADS = None in config.py is not a whole number"),
     ("LATREF_GUARD_FRAMES", True, "LATREF_GUARD_FRAMES = True"),
     ("LATREF_GUARD_MAX_THROTTLE", "0.1x", "LATREF_GUARD_MAX_THROTTLE = '0.1x'"),
+    ("LATREF_GUARD_MAX_THROTTLE", 5, "LATREF_GUARD_MAX_THROTTLE = 5 in config.py must be at most 1.0"),
+    ("LATREF_PILOT_FIXED_THROTTLE", 3, "LATREF_PILOT_FIXED_THROTTLE = 3 in config.py must be at most 1.0"),
+    ("LATREF_MODEL_PATH", 5, "LATREF_MODEL_PATH = 5 in config.py is not a path"),
+    ("LATREF_THREADED", "no", "LATREF_THREADED = 'no' in config.py is not True or False"),
+    ("LATREF_DECISION", "PCC", "LATREF_DECISION = 'PCC' in config.py is not 'pcc', 'fused' or None"),
+    ("LATREF_SIGNALS", 5, "LATREF_SIGNALS = 5 in config.py is not None or signal names"),
 ])
 def test_a_bad_numeric_setting_names_its_key(template, key, value, message):
     with pytest.raises(LatrefError) as caught:
@@ -52,9 +58,14 @@ def test_a_bad_numeric_setting_names_its_key(template, key, value, message):
 
 
 def test_good_settings_pass_and_numbers_in_text_are_taken(template):
-    cfg = _cfg(LATREF_WINDOW="50", LATREF_THRESHOLD="0.4", LATREF_GUARD_FRAMES=3.0)
+    from pathlib import Path
+    cfg = _cfg(LATREF_WINDOW="50", LATREF_THRESHOLD="0.4", LATREF_GUARD_FRAMES=3.0, LATREF_THREADED=1,
+               LATREF_MODEL_PATH=Path("~/models/detector.onnx"), LATREF_SIGNALS=("pcc", "sharpness"),
+               LATREF_PILOT_FIXED_THROTTLE=-0.3)
     template.check_settings(cfg)
     assert (cfg.LATREF_WINDOW, cfg.LATREF_THRESHOLD, cfg.LATREF_GUARD_FRAMES) == (50, 0.4, 3)
+    assert cfg.LATREF_MODEL_PATH == "~/models/detector.onnx"            # a pathlib.Path, taken as text
+    template.check_settings(_cfg(LATREF_SIGNALS={"pcc"}, LATREF_THREADED=False))
     assert template.latref_parts(_cfg()) == (None, None, None)      # detector off: nothing to build
 
 
@@ -90,3 +101,21 @@ def test_a_slow_drive_loop_is_named_at_start_up(template, detector_onnx, caplog,
 def test_a_bad_loop_rate_names_its_key(template):
     with pytest.raises(LatrefError, match="LATREF_LOOP_HZ = 0 in config.py must be at least 1"):
         template.check_settings(_cfg(LATREF_LOOP_HZ=0))
+
+
+def test_a_tub_recorded_with_other_fields_stops_the_car_in_one_line(template, tmp_path):
+    """AUTO_CREATE_NEW_TUB = False and data/ holds a stock car's tub (no latref fields) or one recorded
+    with RECORD_DURING_AI the other way: one line, not donkeycar's AssertionError and its traceback."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from donkeycar.parts.tub_v2 import Tub
+    inputs = ["cam/image_array", "user/angle", "user/throttle", "user/mode", "latref/pcc", "latref/anomaly",
+              "latref/guard"]
+    types = ["image_array", "float", "float", "str", "float", "boolean", "boolean"]
+    template.check_tub_fields(tmp_path / "none", inputs, types)               # no tub yet: donkeycar makes it
+    Tub(str(tmp_path / "same"), inputs=inputs, types=types).close()
+    template.check_tub_fields(tmp_path / "same", inputs, types)
+    Tub(str(tmp_path / "stock"), inputs=inputs[:4], types=types[:4]).close()
+    with pytest.raises(SystemExit) as stopped:
+        template.check_tub_fields(tmp_path / "stock", inputs, types)
+    assert str(stopped.value).startswith("latref: cannot start: ") and "AUTO_CREATE_NEW_TUB = True" in \
+        str(stopped.value) and "latref/pcc" in str(stopped.value)
