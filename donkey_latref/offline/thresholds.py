@@ -600,9 +600,10 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         raw = {name: np.where(unseen, np.nan, v) for name, v in raw.items()}
     # fused: a segment shorter than the window is judged on the 1-s scale alone (``smooth_segments``),
     # unless the full segments hold fewer than a window of values the spread could be read off (a tub
-    # of a few seconds; the long segments unreadable, a frozen camera or a rule's frames)
+    # of a few seconds; the long segments unreadable, a frozen camera or a rule's frames), or there is
+    # no 1-s scale (``short_window`` 0): then its cut median is all that judges it
     ref = np.ones(len(raw["pcc"]), bool) if reference is None else reference
-    full = cfg.signal == "fused" and sum(int(np.isfinite(raw["pcc"][s][ref[s]]).sum()) for s in segments
+    full = cfg.signal == "fused" and bool(cfg.short_window) and sum(int(np.isfinite(raw["pcc"][s][ref[s]]).sum()) for s in segments
                                          if s.stop - s.start >= cfg.window) >= cfg.window
     smoothed = {name: smooth_segments(raw[name], segments, cfg.window, hold=name in cfg.hold_edges, full=full)
                 for name in ("pcc",) + cfg.image_signals}

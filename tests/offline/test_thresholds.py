@@ -49,6 +49,9 @@ def test_a_segment_shorter_than_the_window_is_judged_on_the_short_scale_alone(mo
     assert not flags[2000:].any()
     assert np.isnan(out["smoothed"]["sharpness"][2000:]).all() and np.isfinite(out["short"]["sharpness"][2000:]).all()
     assert np.isfinite(decide(raw, segs, DecisionConfig(signal="pcc"))["smoothed"]["pcc"][2000:]).all()  # the paper's
+    alone = decide(raw, segs, DecisionConfig(signals=("pcc", "sharpness"), extend_z=0, margin_floor=1e-4,
+                                             sharpness_floor=1e-4, short_window=0))   # no 1-s scale: the cut
+    assert np.isfinite(alone["decision"][2000:]).all() and alone["anomaly"][2105:2120].all()   # medians judge them
     few = {k: v[2000:] for k, v in raw.items()}                   # a tub of a few seconds: no full window to
     short = [slice(s.start - 2000, s.stop - 2000) for s in segs[1:]]   # judge against, its cut medians as before
     assert np.isfinite(decide(few, short, cfg)["smoothed"]["sharpness"]).all()
