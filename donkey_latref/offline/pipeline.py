@@ -62,10 +62,12 @@ def check_source_size(tub_path, source_size, contract):
         return
     width, height = int(source_size[0]), int(source_size[1])
     if width and height and (width < contract.width or height < contract.height):
+        side = min(width, height) // 8 * 8
+        remedy = ("fit a model of at most that size (latref clean or fit --size %d; a fitted model keeps its "
+                  "size)" % side if side >= 8 else "no model is that small (8x8 at least)")
         raise LatrefError("%s: its camera frames are %dx%d, smaller than the model input %dx%d; frames are only "
-                          "ever shrunk (the car refuses such a model): choose a size of at most %dx%d (--size %d)"
-                          % (tub_path, width, height, contract.width, contract.height, width, height,
-                             min(width, height) // 8 * 8))
+                          "ever shrunk (the car refuses such a model): %s"
+                          % (tub_path, width, height, contract.width, contract.height, remedy))
 
 
 def warn_other_aspect(tubs: List[TubFrames], detector):

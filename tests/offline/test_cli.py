@@ -2,7 +2,10 @@
 runs in this process through its own main() (latref_main); a closed pipe needs a process of its own."""
 import json
 
+import pytest
 from shared_tubs import latref_main as latref
+
+from donkey_latref.errors import LatrefError
 
 
 
@@ -192,6 +195,11 @@ def test_bad_outputs_and_options_are_refused_before_training(tub_copy, fitted_mo
         assert rc == 2 and bad[0] in err and "Traceback" not in err, err
     rc, _, err = latref("fit", tub_copy, "--out", tmp_path / "m", "--size", "128", "--epochs", "1", "--quiet")
     assert_one_line_error(rc, err, "smaller than the model input 128x128")
+    assert "--size 120" in err                                   # 160x120: the largest size that fits
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline.pipeline import check_source_size
+    with pytest.raises(LatrefError, match="no model is that small"):     # a remedy that exists (--size >= 8)
+        check_source_size(tub_copy, (8, 6), FrameContract())
 
 
 def test_export_records_the_camera_size_the_model_was_fitted_on(fitted_model, tmp_path):
