@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from donkey_latref import __version__, model_card
-from donkey_latref.contract import CONTRACT_VERSION, FrameContract
+from donkey_latref.contract import CONTRACT_VERSION, FrameContract, same_aspect
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write, temp_beside
 from donkey_latref.offline.model import batch_pcc
@@ -214,6 +214,11 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
             raise LatrefError("source size %s is smaller than the model input %dx%d: frames are only ever shrunk "
                               "(the car would refuse this model)" % (source_size, detector.contract.width,
                                                                      detector.contract.height))
+        trained = model_card.parse_size(detector.source_size_ or "")
+        if trained is not None and not same_aspect(parsed, trained):
+            raise LatrefError("source size %s is another aspect ratio than the %dx%d frames the model was fitted on: "
+                              "the car would squeeze every frame of that camera; give a size of the same aspect, or "
+                              "fit on that camera's tubs" % (source_size, trained[0], trained[1]))
     size = source_size or detector.source_size_ or source_size_of(detector.trained_on_)
     card = {"kind": model_card.KIND_DETECTOR, "threshold": thr, "window": detector.decision_config.window,
             "model_id": detector.model_id, "decision": signal, "decision_config": detector.decision_config.to_dict(),

@@ -208,6 +208,11 @@ def test_export_records_the_camera_size_the_model_was_fitted_on(fitted_model, tm
     rc, out, err = latref("export", fitted_model, "--out", tmp_path / "d.onnx")
     assert rc == 0, err
     assert read_metadata(tmp_path / "d.onnx")["latref.source_size"] == "160x120"
+    rc, out, err = latref("export", fitted_model, "--out", tmp_path / "big.onnx", "--source-size", "320x240")
+    assert rc == 0 and read_metadata(tmp_path / "big.onnx")["latref.source_size"] == "320x240", err   # same aspect
+    rc, _, err = latref("export", fitted_model, "--out", tmp_path / "sq.onnx", "--source-size", "224x224")
+    assert_one_line_error(rc, err, "another aspect ratio than the 160x120 frames")    # the car's check, kept
+    assert not (tmp_path / "sq.onnx").exists()
 
 
 def test_apply_under_a_workdir_is_refused_before_training_while_the_tub_has_its_own_deletions(
