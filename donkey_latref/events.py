@@ -47,10 +47,11 @@ class Event(NamedTuple):
 
 def read_events(path):
     """The events of ``path`` in file order. A file that breaks the format -> LatrefError, one line
-    naming the file and the line."""
+    naming the file and the line. UTF-8, with or without the byte-order mark a spreadsheet's
+    "CSV UTF-8" puts first."""
     path = str(path)
     try:
-        with open(path, newline="") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             text = fh.read()
     except (OSError, UnicodeDecodeError) as exc:
         raise LatrefError("cannot read events file %s: %s" % (path, getattr(exc, "strerror", None) or exc))

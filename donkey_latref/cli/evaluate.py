@@ -2,6 +2,7 @@
 and check events files (the format: donkey_latref/events.py)."""
 import argparse
 import json
+import logging
 import math
 import os
 
@@ -44,6 +45,9 @@ def evaluate_tub(tub, events_file, workdir=None, margin=10, sources=None):
     if problems:
         raise LatrefError("%s: %s (%d problem(s); see `latref events check %s`)"
                           % (events_file, problems[0], len(problems), events_file))
+    from donkey_latref.offline.tubs import open_tub
+    for problem in check_events(events, open_tub(path).indexes):    # counted as frames it does not have
+        logging.getLogger(__name__).warning("%s: %s; it is judged on the records it covers", events_file, problem)
     scores = read_scores(sidecar_dir(path, workdir, create=False))
     flags = scores["anomaly"]
     result = evaluate(scores["_index"], (flags == 1).astype(np.int8), events, margin=margin, sources=sources)

@@ -95,3 +95,21 @@ def test_events_check_against_the_tub(scored, tmp_path):
     write_events(ev, EVENTS)
     rc, out, err = latref("events", "check", ev, "--tub", scored)
     assert rc == 0 and "3 events (clean 1, crash 1, feet 1)" in out and "0 problem(s)" in out
+
+
+def test_eval_reads_a_spreadsheets_csv_and_warns_of_events_beyond_the_tub(scored, tmp_path):
+    """"CSV UTF-8" from Excel or LibreOffice starts with a byte-order mark: read as any other; an
+    event reaching past the tub's records is judged on the records it covers, with a warning."""
+    ev = tmp_path / "events.csv"
+    write_events(ev, EVENTS)
+    plain = latref("eval", scored, "--events", ev, "--json")
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + ev.read_bytes())
+    rc, out, err = latref("eval", scored, "--events", bom, "--json")
+    assert rc == 0, err
+    assert json.loads(out) == dict(json.loads(plain[1]), events_file=str(bom))
+    beyond = tmp_path / "beyond.csv"
+    write_events(beyond, EVENTS + [Event(290, 99999, "crash", "label")])
+    rc, out, err = latref("eval", scored, "--events", beyond, "--json")
+    assert rc == 0 and "_index 99999 is not a record of the tub" in err and "judged on the records" in err, err
+    assert json.loads(out)["n_events"] == 3
