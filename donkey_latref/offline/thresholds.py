@@ -125,17 +125,9 @@ class DecisionConfig:
         self.rules = tuple(self.rules)
         if any(r not in driving.RULES for r in self.rules):
             raise ValueError("rules must be among %s, got %s" % (", ".join(driving.RULES), ",".join(self.rules)))
-        for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames", "settle_frames"):
-            least = 0 if name == "settle_frames" else 2
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < least:
-                raise ValueError("%s must be a whole number >= %d, got %r" % (name, least, getattr(self, name)))
-        for name in ("stuck_share", "stop_share", "moving_share"):
-            if not 0 < getattr(self, name) < 1:
-                raise ValueError("%s must be between 0 and 1, got %r" % (name, getattr(self, name)))
+        driving.check_params({name: getattr(self, name) for name in driving.DEFAULTS})
         if not np.isfinite(self.lens_z) or self.lens_z < 0:
             raise ValueError("lens_z must be >= 0 (0 = off), got %r" % self.lens_z)
-        if not 0.5 < self.judged_share <= 1:       # at or under half, standing frames could carry the median
-            raise ValueError("judged_share must be above 0.5 and at most 1, got %r" % self.judged_share)
 
     def to_dict(self):
         d = asdict(self)

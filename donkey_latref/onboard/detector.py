@@ -105,8 +105,9 @@ def _scale_signals(calibration, names, z):
             zn = float(cal.get("z", z))
         except (TypeError, KeyError, ValueError, AttributeError):
             raise ValueError("calibration of %r needs a median and a sigma" % name)
-        if not sigma > 0 or not zn > 0:
-            raise ValueError("calibration sigmas and z must be > 0")
+        if not (math.isfinite(med) and math.isfinite(sigma) and sigma > 0 and zn > 0):
+            raise ValueError("calibration of %r: median and sigma must be finite, sigma and z > 0, got %r"
+                             % (name, (med, sigma, zn)))
         out[name] = (med, sigma, DIRECTIONS[name], zn)
     return out
 
@@ -255,6 +256,8 @@ class LiveDecision(object):
             if threshold is None:
                 raise ValueError("the pcc signal needs a threshold")
             self.threshold = float(threshold)
+            if not math.isfinite(self.threshold):
+                raise ValueError("the pcc signal needs a finite threshold, got %r" % (threshold,))
             self.z = None
             self._long = _Scale(self.window, {"pcc": (0.0, 1.0, "low", 1.0)}, self.threshold)
         self.names = tuple(n for n in DIRECTIONS if n in self._long.signals)

@@ -109,6 +109,22 @@ DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse
             "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
             "settle_frames": 50, "judged_share": 0.75}
 
+
+def check_params(params):
+    """ValueError naming the first of ``params`` (DEFAULTS' keys; those absent are not checked) out of
+    its bounds. One home for the offline ``DecisionConfig`` and the car's ``LiveRules``: a model card
+    edited by hand to ``frozen_frames: 0`` would flag every frame, a NaN share none."""
+    for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames", "settle_frames"):
+        value = params.get(name, 2)
+        least = 0 if name == "settle_frames" else 2
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError("%s must be a whole number >= %d, got %r" % (name, least, value))
+    for name in ("stuck_share", "stop_share", "moving_share"):
+        if not 0 < params.get(name, 0.5) < 1:
+            raise ValueError("%s must be between 0 and 1, got %r" % (name, params[name]))
+    if not 0.5 < params.get("judged_share", 1.0) <= 1:   # at or under half, standing frames could carry the median
+        raise ValueError("judged_share must be above 0.5 and at most 1, got %r" % params["judged_share"])
+
 #: the rate every count here (and the decision's windows) is set at: donkeycar's default DRIVE_LOOP_HZ.
 #: From FAST_FROM Hz a tub offline and a drive loop on the car are judged on every m-th frame
 #: (``judge_every``); below SLOW_BELOW Hz a tub has the decision's durations scaled
@@ -620,8 +636,7 @@ class LiveRules(object):
             self.params["judged_share"] = 1.0   # a model fitted before the share: its whole window
         for key, value in self.params.items():     # a damaged value fails here, at start-up, not per frame
             self.params[key] = float(value) if key.endswith("share") else int(value)
-        if not 0.5 < self.params["judged_share"] <= 1:
-            raise ValueError("judged_share must be above 0.5 and at most 1, got %r" % self.params["judged_share"])
+        check_params(self.params)
         self.profile = ThrottleProfile.from_dict(cal.get("profile"))
         self.typical = float(cal.get("progress") or "nan")
         self.step = float(cal.get("jitter") or "nan")      # driving's change per frame (None: no dead stops)

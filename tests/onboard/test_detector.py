@@ -217,6 +217,35 @@ def test_fused_model_without_calibration(detector_onnx, tmp_path):
     assert AnomalyDetector(path, decision="pcc").signal == "pcc"
 
 
+@pytest.mark.parametrize("edit, says", [
+    (lambda cal: cal["pcc"].update(median=float("nan")), "median and sigma must be finite"),
+    (lambda cal: cal["sharpness"].update(sigma=float("inf")), "median and sigma must be finite"),
+    (lambda cal: cal["driving"]["params"].update(frozen_frames=0), "frozen_frames must be a whole number >= 2"),
+    (lambda cal: cal["driving"]["params"].update(stuck_share=float("nan")), "stuck_share must be between 0 and 1"),
+])
+def test_a_calibration_edited_into_nonsense_stops_the_car_at_start_up(detector_onnx, tmp_path, edit, says):
+    """A model card edited by hand (or damaged in transit) to a NaN median would never flag, a
+    frozen_frames of 0 would flag every frame: refused at start-up in one line, never driven on."""
+    import json
+    onnx = pytest.importorskip("onnx")
+    model = onnx.load(str(detector_onnx))
+    for p in model.metadata_props:
+        if p.key == "latref.calibration":
+            cal = json.loads(p.value)
+            edit(cal)
+            p.value = json.dumps(cal)
+    onnx.save(model, str(tmp_path / "edited.onnx"))
+    with pytest.raises(OnboardModelError, match=says):
+        AnomalyDetector(str(tmp_path / "edited.onnx"))
+    AnomalyDetector(str(detector_onnx))                    # the model as exported loads
+
+
+def test_a_nan_threshold_is_refused(detector_onnx):
+    from donkey_latref.onboard.detector import LiveDecision
+    with pytest.raises(ValueError, match="finite threshold"):
+        LiveDecision(20, signal="pcc", threshold=float("nan"))
+
+
 def test_the_old_signal_keyword_still_picks_the_decision(detector_onnx):
     """An installed car template of latref 0.1 passes signal=: it keeps working, with a DeprecationWarning."""
     with pytest.warns(DeprecationWarning, match="decision="):
