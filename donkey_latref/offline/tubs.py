@@ -20,6 +20,7 @@ from typing import List
 import numpy as np
 
 from donkey_latref.errors import LatrefError
+from donkey_latref.onboard.train_filter import control_value
 
 logger = logging.getLogger(__name__)
 
@@ -77,8 +78,15 @@ class TubIndex:
 
 
 def _control(value):
-    """A recorded steering or throttle as a float; NaN when absent, null or not a number (such
-    a record is left out of pilot training, never trained on as 0.0)."""
+    """A recorded steering or throttle as a float; NaN where donkey train's loader would take no
+    number (``train_filter.control_value``: absent, null, text, a bool): such a record is left out of
+    pilot training, never trained on as 0.0, and --apply soft-deletes it."""
+    out = control_value(value)
+    return float("nan") if out is None else out
+
+
+def _number(value):
+    """A recorded number (a timestamp) as a float, text included; NaN when absent or not one."""
     try:
         out = float(value)
     except (TypeError, ValueError):
@@ -175,7 +183,7 @@ def open_tub(path) -> TubIndex:
             angles.append(_control(record.get("user/angle")))
             throttles.append(_control(record.get("user/throttle")))
             driven.append(drive_command(record, "throttle"))
-            times.append(_control(record.get("_timestamp_ms")))
+            times.append(_number(record.get("_timestamp_ms")))
         broken = int(it.current_index) - len(indexes)   # catalog lines read: a tub may start at _index 1000
     finally:
         with contextlib.suppress(Exception):

@@ -224,8 +224,7 @@ def unloadable(underlying, base_path, check_image=True, depth=3):
     """Why donkey train's loader would fail on a record (None when it would not): no finite number for
     one of ``ACTION_KEYS``, or (``check_image``) its image (``image_unloadable``)."""
     for key in ACTION_KEYS:
-        value = underlying.get(key)
-        if isinstance(value, (bool, str)) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        if control_value(underlying.get(key)) is None:
             return "no number for %s" % key
     if not check_image:
         return None
@@ -233,6 +232,16 @@ def unloadable(underlying, base_path, check_image=True, depth=3):
     if not isinstance(name, str) or not name:
         return "no image"
     return image_unloadable(os.path.join(str(base_path), "images", name), depth)
+
+
+def control_value(value):
+    """A recorded steering or throttle as donkey train's loader takes it: a finite real number, as a
+    float; None for anything else (None, NaN, a bool, text such as "0.5"). One home: latref reads the
+    tub's actions (``offline.tubs``) by the same rule, so --apply and this filter agree."""
+    if isinstance(value, (bool, str)) or not isinstance(value, numbers.Real):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
 
 
 def image_unloadable(path, depth=3):

@@ -57,16 +57,25 @@ def test_a_truncated_cache_is_decoded_again_and_a_file_in_its_place_is_a_clear_e
 
 
 def test_steering_that_is_null_or_not_a_number_is_nan_not_zero(tub_copy):
+    """What donkey train's loader takes no number from (null, text - "0.5" too -, a bool) is NaN here,
+    as the train filter reads it: --apply soft-deletes exactly the records the filter leaves out."""
+    from donkey_latref.offline.pipeline import _without_controls
+    from donkey_latref.onboard.train_filter import unloadable
     cat = tub_copy / "catalog_0.catalog"
     lines = cat.read_text().split("\n")
-    for k, value in ((3, "null"), (4, '"left"')):
+    odd = {3: "null", 4: '"left"', 5: '"0.5"', 6: "true"}
+    for k, value in odd.items():
         rec = json.loads(lines[k])
         line = json.dumps(dict(rec, **{"user/angle": "__V__"})).replace('"__V__"', value)
         lines[k] = line
     cat.write_text("\n".join(lines))
     tub = open_tub(tub_copy)
-    assert len(tub) == 300 and np.isnan(tub.angles[3]) and np.isnan(tub.angles[4])
-    assert np.isfinite(np.delete(tub.angles, [3, 4])).all()
+    assert len(tub) == 300 and np.isnan(tub.angles[list(odd)]).all()
+    assert np.isfinite(np.delete(tub.angles, list(odd))).all()
+    records = [json.loads(line) for line in lines[:300]]
+    said = [k for k, rec in enumerate(records) if unloadable(rec, tub_copy, check_image=False)]
+    assert said == sorted(odd)
+    assert sorted(_without_controls(tub, tub.indexes).tolist()) == [int(tub.indexes[k]) for k in sorted(odd)]
 
 
 def _break_frames(tub):
