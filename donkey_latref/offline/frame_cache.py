@@ -32,7 +32,8 @@ from donkey_latref.sidecar import CACHE_DIR
 logger = logging.getLogger(__name__)
 
 CACHE_VERSION = 3   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
-#                     image donkey train's loader reads as other than RGB is unusable
+#                     image donkey train's loader reads as other than RGB is unusable, one with bytes
+#                     after its end-of-image marker usable (train_filter.image_unloadable decides both)
 
 
 @dataclass
@@ -73,12 +74,9 @@ def _read_jpeg(path):
         return None, "image file missing"
     if data.size == 0:
         return None, "zero-byte image"
-    is_jpeg = data.size > 3 and data[0] == 0xFF and data[1] == 0xD8
-    if is_jpeg:
-        tail = data[-64:] if data.size > 64 else data
-        eoi = np.flatnonzero((tail[:-1] == 0xFF) & (tail[1:] == 0xD9))
-        if eoi.size == 0:
-            return None, "truncated JPEG (no end-of-image marker)"
+    why = image_unloadable(path)        # donkey train's loader's verdict, one home (the train filter's)
+    if why and why.startswith("a truncated"):
+        return None, why                # before decoding: OpenCV would decode half a picture
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None:
         return None, "undecodable image"
@@ -86,9 +84,8 @@ def _read_jpeg(path):
         return None, "grayscale frame"
     if img.dtype != np.uint8:
         return None, "%s image (cameras give 8-bit frames)" % img.dtype
-    why = image_unloadable(path)         # a CMYK JPEG, an alpha or palette PNG: OpenCV makes BGR of
-    if why:                               # it, donkey train's loader (Pillow) hands on other channels
-        return None, why
+    if why:                  # a CMYK JPEG, an alpha or palette PNG: OpenCV makes BGR of it, donkey
+        return None, why     # train's loader (Pillow) hands on other channels
     return cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB), None
 
 

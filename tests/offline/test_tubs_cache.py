@@ -107,6 +107,19 @@ def test_bad_frames_are_skipped_and_reported_unscored(tub_copy, caplog):
     assert "skipped" in caplog.text
 
 
+def test_a_jpeg_with_bytes_after_its_end_is_a_frame_as_for_donkey_train(tub_copy):
+    """A camera tool that pads its JPEGs (a trailer after the end-of-image marker): Pillow loads them,
+    so latref scores them too - the frame cache and the train filter read an image by one rule."""
+    from donkey_latref.onboard.train_filter import image_unloadable
+    tub = open_tub(tub_copy)
+    img = tub.images[2]
+    with open(img, "ab") as f:
+        f.write(b"\0" * 300)
+    assert image_unloadable(img) is None
+    cache = build_or_load(tub, FrameContract(), sidecar_dir(tub_copy), progress=False)
+    assert cache.valid.all()
+
+
 def test_broken_catalog_line_is_skipped_not_fatal(tub_copy):
     cat = tub_copy / "catalog_0.catalog"
     lines = cat.read_text().split("\n")
