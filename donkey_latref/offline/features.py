@@ -29,21 +29,21 @@ def usable_groups(segments, usable):
 
 
 #: the physical rules' inputs per frame that ``motion_signals`` computes (the throttle is read off the tub)
-RULE_INPUTS = ("progress", "repeat", "jitter", "unwritten")
+RULE_INPUTS = ("progress", "repeat", "jitter", "unwritten", "light")
 
 
 def motion_signals(frames, positions, groups, chunk=4096):
-    """{progress, repeat, jitter, unwritten} over ``positions``: ``onboard.driving.view_progress`` to the
+    """{progress, repeat, jitter, unwritten, light} over ``positions``: ``onboard.driving.view_progress`` to the
     position ``PROGRESS_LAG`` earlier within its group (NaN before that), ``repeat_motion`` to the
     ``RING`` previous positions whatever the gap (NaN for the first), ``view_progress`` to the previous
-    position within its group (NaN for a group's first) and ``unwritten_share``: the physical rules'
-    inputs, computed as the car computes them."""
+    position within its group (NaN for a group's first), ``unwritten_share`` and ``light_level``: the
+    physical rules' inputs, computed as the car computes them."""
     import cv2
-    from donkey_latref.onboard.driving import (PROGRESS_LAG, normalised_view, remember, repeat_motion, unwritten_share,
-                                               view_progress)
+    from donkey_latref.onboard.driving import (PROGRESS_LAG, light_level, normalised_view, remember, repeat_motion,
+                                               unwritten_share, view_progress)
     n = len(positions)
     repeat, progress, jitter = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
-    unwritten = np.full(n, np.nan)
+    unwritten, light = np.full(n, np.nan), np.full(n, np.nan)
     start_of = np.zeros(n, dtype=np.int64)
     for g in groups:
         start_of[g] = g.start
@@ -55,6 +55,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
             gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
             repeat[i] = repeat_motion(grays, gray)
             unwritten[i] = unwritten_share(gray)
+            light[i] = light_level(gray)
             grays = remember(grays, gray)
             views[i] = normalised_view(gray)
             views.pop(i - PROGRESS_LAG - 1, None)
@@ -62,7 +63,7 @@ def motion_signals(frames, positions, groups, chunk=4096):
                 jitter[i] = view_progress(views[i - 1], views[i])
             if i - PROGRESS_LAG >= start_of[i]:
                 progress[i] = view_progress(views[i - PROGRESS_LAG], views[i])
-    return dict(zip(RULE_INPUTS, (progress, repeat, jitter, unwritten)))
+    return dict(zip(RULE_INPUTS, (progress, repeat, jitter, unwritten, light)))
 
 
 def sharpness(frames_u8):

@@ -559,7 +559,7 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
     """The whole decision for one tub, from raw per-frame signals (NaN = unscored).
 
     ``raw`` = {"pcc": array, and each of ``cfg.image_signals``}; ``actions`` = {"progress",
-    "repeat", "throttle", and optionally "jitter" and "unwritten"} per record (``onboard.driving.rule_masks``), for
+    "repeat", "throttle", and optionally "jitter", "unwritten" and "light"} per record (``onboard.driving.rule_masks``), for
     the physical rules.
     Returns the smoothed curves {name: curve}, the threshold on the smoothed PCC, the fused
     decision value (robust z; flag below -cfg.z), the short-scale curves, the signal or rule that
@@ -571,7 +571,8 @@ def decide(raw, segments, cfg: DecisionConfig, actions=None):
         masks, moving, profile, typical = driving.rule_masks(actions["progress"], actions["repeat"],
                                                             actions["throttle"], segments, cfg.rule_params(),
                                                             active=cfg.active_rules, jitter=actions.get("jitter"),
-                                                            unwritten=actions.get("unwritten"))
+                                                            unwritten=actions.get("unwritten"),
+                                                            light=actions.get("light"))
         step = float("nan")
         if actions.get("jitter") is not None:    # driving's change per frame: the car's dead-stop test
             step = driving.driving_progress(actions["jitter"], actions["throttle"], profile, cfg.stop_share)

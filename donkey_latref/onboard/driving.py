@@ -17,6 +17,12 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   scene; a black floor or a blown-out window is flat on a live camera too and counts neither way.
   The rule holds for ``UNWRITTEN_HOLD`` frames after each such frame (a failing link delivers some
   whole frames between broken ones), offline and on the car alike.
+* ``hunting`` - the frame's light hunts: its mean gray level (as ``light_level``, a log) turns back
+  by ``HUNT_STEP`` or more from its last extreme ``HUNT_TURNS`` times within ``HUNT_FRAMES`` (an
+  exposure or gain loop overshooting back and forth, an image processor restarting over and over).
+  A scene's light changes with the view, as the car turns to a bright wall or passes a dark chair:
+  once a second at most, by that much. The rule holds from the first of those turns (offline; on the
+  car from the last) to ``HUNT_HOLD`` frames after the last (``LightTurns``).
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
@@ -74,8 +80,8 @@ FROZEN_DIFF = 0.25
 RING = 4
 #: bumped when the rules' inputs or runs are computed otherwise with the same constants (a cached input
 #: or a benchmark cell of an older version is computed again): 2 = torn frames counted, two image bands;
-#: 3 = the ``unwritten`` rule and its input
-RULES_VERSION = 3
+#: 3 = the ``unwritten`` rule and its input; 4 = the ``hunting`` rule and its input
+RULES_VERSION = 4
 #: a frame's rows are judged in this many bands for a part that repeats (``repeat_motion``)
 BANDS = 8
 #: a band whose gray levels spread less than this (standard deviation) shows no image: a blown-out
@@ -96,12 +102,21 @@ UNWRITTEN_SHARE = 1.0 / 16
 #: the rule holds for this many frames after an unwritten one: a failing link delivers some whole frames
 #: between broken ones, and the car's guard acts on tags in a row (one whole frame would reset it)
 UNWRITTEN_HOLD = 3
+#: the frame's light (``light_level``, natural log) turning back by this much from its last extreme is a
+#: turn (x1.65 or /1.65): twice the most that any of the four shared tubs' frames turns by three times
+#: within a second (0.26 on cups, 0.25 on yuki: a lamp and a chair, a white wall; office 0.07, tlz 0.03)
+HUNT_STEP = 0.5
+#: ... this many turns within HUNT_FRAMES (1 s) are the rule: a scene's light turns once as it goes by
+HUNT_TURNS = 3
+HUNT_FRAMES = 20
+#: the rule holds this many frames after the last turn: a hunting loop settles slowly (0.5 s)
+HUNT_HOLD = 10
 #: the rules, in the order they name a frame (the first that holds names it)
-RULES = ("frozen", "unwritten", "stuck", "reversing", "not_driving")
-#: the rules that read the camera alone: their frames show no view of the road (a frozen camera's
-#: repeat, a frame part of which was never written), so no signal's median takes them, offline or on the
+RULES = ("frozen", "unwritten", "hunting", "stuck", "reversing", "not_driving")
+#: the rules that read the camera alone: their frames show no view of the road as it is (a frozen camera's
+#: repeat, a frame part of which was never written, a light that hunts), so no signal's median takes them, offline or on the
 #: car, and on the car they tag ``latref/anomaly`` (the others read the throttle the guard changes)
-CAMERA_RULES = ("frozen", "unwritten")
+CAMERA_RULES = ("frozen", "unwritten", "hunting")
 #: the rules after whose runs the static structure waits ``settle_frames`` (a car setting off again
 #: creeps): a broken frame does not stop the car
 SETTLES = ("frozen", "stuck", "reversing", "not_driving")
@@ -260,6 +275,70 @@ def unwritten_share(gray):
     return float((np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).max()) / len(flat)
 
 
+def light_level(gray):
+    """A uint8 gray frame's light: the natural log of its mean gray level + 4 (a black frame's noise
+    is no swing), so a change reads as a ratio whatever the room's brightness."""
+    import cv2
+    return math.log(cv2.mean(np.asarray(gray, dtype=np.uint8))[0] + 4.0)
+
+
+class LightTurns(object):
+    """The ``hunting`` rule, frame by frame; one home for the offline mask and the car (``LiveRules``).
+
+    A turn is the light moving back by ``HUNT_STEP`` from its last extreme (before the first turn,
+    from the lowest or highest level since ``clear``). ``push`` returns whether the rule holds on this
+    frame: ``HUNT_TURNS`` turns within ``HUNT_FRAMES`` frames, the last at most ``HUNT_HOLD`` frames
+    ago. ``began`` is then the frame number (counted from ``clear``) of the first of those turns."""
+
+    def __init__(self):
+        self.clear()
+
+    def clear(self):
+        self._n = 0
+        self._way = 0                       # +1 rising, -1 falling, 0 not yet known
+        self._low = self._high = self._extreme = None
+        self._turns = []                    # frame numbers of the last HUNT_TURNS turns
+        self._until = -1
+        self.began = None
+
+    def push(self, level):
+        i = self._n
+        self._n += 1
+        turned = False
+        if self._way == 0:
+            if self._low is None:
+                self._low = self._high = level
+            self._low, self._high = min(self._low, level), max(self._high, level)
+            if level - self._low >= HUNT_STEP:
+                self._way, self._extreme = 1, level
+            elif self._high - level >= HUNT_STEP:
+                self._way, self._extreme = -1, level
+        elif self._way * (level - self._extreme) > 0:
+            self._extreme = level           # still going the same way
+        elif abs(level - self._extreme) >= HUNT_STEP:
+            self._way, self._extreme, turned = -self._way, level, True
+        if turned:
+            self._turns = (self._turns + [i])[-HUNT_TURNS:]
+            if len(self._turns) == HUNT_TURNS and i - self._turns[0] < HUNT_FRAMES:
+                self._until, self.began = i + HUNT_HOLD, self._turns[0]
+        return i <= self._until
+
+
+def hunting_mask(light, segments):
+    """The ``hunting`` rule over one tub's records: ``light_level`` per record (NaN: unreadable, passed
+    over as the car never sees it), run through ``LightTurns`` per gap-free segment; offline the rule
+    also holds back to the first of the turns that make it."""
+    light = np.asarray(light, dtype=np.float64)
+    out = np.zeros(len(light), dtype=bool)
+    for seg in segments:
+        turns = LightTurns()
+        rows = np.arange(seg.start, seg.stop)[np.isfinite(light[seg])]
+        for k, row in enumerate(rows):
+            if turns.push(float(light[row])):
+                out[rows[turns.began:k + 1]] = True
+    return out
+
+
 def remember(earlier, gray):
     """``earlier`` with ``gray`` added: the last ``RING`` frames the next frame's repeat is looked for among."""
     return (list(earlier) + [gray])[-RING:]
@@ -271,6 +350,7 @@ def rule_constants():
     they are computed that no constant shows)."""
     return {"version": RULES_VERSION, "frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
             "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE, UNWRITTEN_HOLD],
+            "hunting": [HUNT_STEP, HUNT_TURNS, HUNT_FRAMES, HUNT_HOLD],
             "rules": list(RULES), "camera_rules": list(CAMERA_RULES), "settles": list(SETTLES),
             "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
             "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
@@ -535,7 +615,7 @@ def driving_progress(progress, throttles, profile, stop_share):
 
 
 def rule_masks(progress, repeat, throttles, segments, params=None, profile=None, typical=None, active=RULES,
-               jitter=None, unwritten=None):
+               jitter=None, unwritten=None, light=None):
     """{rule: boolean mask over the records} for one tub, and the mask of records whose view moves
     while driven (where lens-attached structure can be told from the scene).
 
@@ -546,7 +626,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     ``throttles``: the command that drove the car (NaN when not recorded); ``segments``: gap-free
     slices; ``jitter``: ``view_progress`` to the previous record within its segment (None: no shake
     test, the progress counts as it is); ``unwritten``: ``unwritten_share`` per record (None: not known, the
-    rule flags nothing). ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
+    rule flags nothing); ``light``: ``light_level`` per record (None: not known, ``hunting`` flags nothing).
+    ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
     ``driving_progress``). ``active``: the rules whose frames are not moving (and, of ``SETTLES``, settle).
     """
     p = dict(DEFAULTS, **(params or {}))
@@ -578,7 +659,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
     pushing = close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments)
-    masks = {"frozen": frozen, "unwritten": broken,
+    hunting = hunting_mask(light, segments) if light is not None else np.zeros(n, bool)
+    masks = {"frozen": frozen, "unwritten": broken, "hunting": hunting,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
     stuck = _long_runs(pushing, p["stuck_frames"], segments)
@@ -586,7 +668,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     backing = _long_runs(close_gaps(rev, p["reverse_frames"], segments), p["reverse_frames"], segments)
     stuck |= pushes(pushing, backing, segments, p["stuck_frames"] // 2, max(2, p["stuck_frames"] // 4))
     # the frames before a stuck run's first still progress stood too, unless another rule names them
-    others = frozen | broken | masks["reversing"] | masks["not_driving"]
+    others = frozen | broken | hunting | masks["reversing"] | masks["not_driving"]
     stuck |= _back_dated(stuck, PROGRESS_LAG, segments) & ~others
     if jitter is not None:
         step = driving_progress(jitter, thr, profile, p["stop_share"])     # driving's change per frame
@@ -658,6 +740,7 @@ class LiveRules(object):
         self._forward_for = 0
         self._last_progress = float("nan")
         self._since_broken = None              # frames since the last unwritten one (None: none yet)
+        self._turns = LightTurns()
 
     def push(self, gray, throttle=None):
         """One frame: its uint8 gray image at model size and the throttle that drove the car (None:
@@ -671,6 +754,7 @@ class LiveRules(object):
         elif self._since_broken is not None:
             self._since_broken += 1
         c["unwritten"] = int(self._since_broken is not None and self._since_broken <= UNWRITTEN_HOLD)
+        c["hunting"] = int("hunting" in self.rules and self._turns.push(light_level(gray)))
         self._grays = remember(self._grays, gray)
         self._views.append(normalised_view(gray))
         if len(self._views) > PROGRESS_LAG + 1:
@@ -721,7 +805,7 @@ class LiveRules(object):
             c["stuck"], self._gap = 0, 0
         c["reversing"] = c["reversing"] + 1 if rev else 0
         c["not_driving"] = c["not_driving"] + 1 if stop else 0
-        need = {"frozen": p["frozen_frames"] - 1, "unwritten": 1, "stuck": p["stuck_frames"],
+        need = {"frozen": p["frozen_frames"] - 1, "unwritten": 1, "hunting": 1, "stuck": p["stuck_frames"],
                 "reversing": p["reverse_frames"], "not_driving": p["stop_frames"]}
         holds = [name for name in RULES
                  if name in self.rules and ((c[name] >= need[name] and not (name == "stuck" and self._gap))

@@ -146,6 +146,33 @@ def test_a_webcam_that_loses_the_end_of_its_frames_is_flagged_unwritten(tmp_path
 
 
 @needs_shared
+def test_an_exposure_that_hunts_is_flagged_hunting(tmp_path):
+    """Office's light halved and given back every 3 frames from position 250 to 330 (an auto-exposure
+    loop overshooting back and forth): flagged `hunting` from its first turn back to the rule's hold of
+    10 frames after its last, one run, and nothing of the drive around it."""
+    a, b = 250, 330
+
+    def hunt(k, frame):
+        if a <= k < b and (k - a) // 3 % 2 == 0:
+            return (frame // 2).astype(np.uint8)
+        return frame
+    tub = tmp_path / "hunting"
+    copy_subset(OFFICE, tub, 6000, 600, transform=hunt)
+    rc, out, err = latref("clean", tub, "--quiet", "--steps", "150")
+    assert rc == 0, err
+    import json
+    rows = np.genfromtxt(tub / "latref" / "scores.csv", delimiter=",", names=True)
+    k = rows["_index"].astype(int)
+    flagged = rows["anomaly"] == 1
+    by = json.loads((tub / "latref" / "summary.json").read_text())["flagged_by"]
+    print("hunting exposure: %d of %d frames flagged, %d outside, by %s" % (
+        (flagged & (k >= a) & (k < b)).sum(), b - a, (flagged & ((k < a) | (k >= b))).sum(), by))
+    last = max(j for j in range(a, b) if (j - a) // 3 % 2 == 0) + 1       # the last turn: light given back
+    assert flagged[(k >= a + 3) & (k <= last + 10)].all() and not flagged[(k < a) | (k > last + 10)].any()
+    assert by["spans"] == ["hunting"]
+
+
+@needs_shared
 def test_a_hood_and_fisheye_corners_in_every_frame_are_not_flagged_but_drops_still_are(tmp_path):
     """Structure the camera always sees (its car's hood, a fisheye lens's black corners) stays while the
     scene moves, like dirt on the lens, but in every frame: the static-structure signals judge against

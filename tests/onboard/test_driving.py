@@ -273,6 +273,53 @@ def test_unwritten_frames_are_named_offline_and_live_frame_for_frame():
     assert [r == "unwritten" for r in rules] == masks["unwritten"].tolist()
 
 
+def _lit(grays, gains):
+    """``grays`` with frame t's light scaled by ``gains[t]`` (an exposure or gain the camera set)."""
+    return [np.clip(g.astype(np.float32) * k, 0, 255).astype(np.uint8) for g, k in zip(grays, gains)]
+
+
+def test_a_light_that_hunts_is_named_offline_from_its_first_turn_and_live_from_its_third():
+    """An exposure loop hunting: the frame's light drops to 0.55 (ln 0.56 at this level) and back every 4 frames from frame 60
+    to 100. Its first turn back (64) is the first ``hunting`` frame offline; the car names it from the
+    third turn (72, the rule's evidence); both hold ``HUNT_HOLD`` (10) frames after the last turn (96).
+    The stuck rule does not take the frames (the view travels on)."""
+    assert (driving.HUNT_STEP, driving.HUNT_TURNS, driving.HUNT_FRAMES, driving.HUNT_HOLD) == (0.5, 3, 20, 10)
+    rng = np.random.RandomState(9)
+    base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
+    gains = [0.55 if 60 <= t < 100 and (t - 60) // 4 % 2 == 0 else 1.0 for t in range(160)]
+    masks, rules = _offline_and_live(_lit([_travelling(t, base) for t in range(160)], gains))
+    assert runs(masks["hunting"]) == [(64, 107)]
+    assert [t for t, r in enumerate(rules) if r == "hunting"] == list(range(72, 107))
+    assert not masks["stuck"].any() and not masks["frozen"].any()
+
+
+@pytest.mark.parametrize("gains", [
+    [1.0 - 0.06 * min(t - 60, 80 - t) if 60 <= t < 80 else 1.0 for t in range(160)],   # a dark chair passing
+    [0.55 if 60 <= t < 108 and (t - 60) // 12 % 2 == 0 else 1.0 for t in range(160)],  # turns 12 frames apart
+    [0.72 if 60 <= t < 100 and (t - 60) // 4 % 2 == 0 else 1.0 for t in range(160)],  # x0.72: under HUNT_STEP
+])
+def test_light_that_turns_once_a_second_or_by_less_is_not_hunting(gains):
+    """What a scene's light does: a dark chair the car passes (down 0.6 and back up within a second,
+    two turns), a light that turns four times but 12 frames apart, and a flicker of x0.72 (ln 0.31 at this
+    level, under ``HUNT_STEP``) every 4 frames: none is hunting, offline or live."""
+    rng = np.random.RandomState(10)
+    base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
+    masks, rules = _offline_and_live(_lit([_travelling(t, base) for t in range(160)], gains))
+    assert not masks["hunting"].any() and "hunting" not in rules
+
+
+def test_a_model_fitted_before_the_hunting_rule_does_not_run_it():
+    rng = np.random.RandomState(11)
+    base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
+    gains = [0.5 if t % 4 < 2 else 1.0 for t in range(40)]
+    grays = _lit([_travelling(t, base) for t in range(40)], gains)
+    old = driving.LiveRules({"rules": ["frozen", "unwritten", "stuck", "reversing", "not_driving"], "params": {}},
+                            window=20)
+    new = driving.LiveRules({"rules": list(driving.RULES), "params": {}}, window=20)
+    assert "hunting" not in [old.push(g, None)[0] for g in grays]
+    assert "hunting" in [new.push(g, None)[0] for g in grays]
+
+
 def test_a_broken_frame_does_not_make_the_static_structure_wait_as_a_stop_does():
     """After a stop or a crash the static structure waits ``settle_frames`` (a car setting off creeps);
     after a frame the camera left part unwritten the car drives on: its static structure is judged
@@ -327,7 +374,7 @@ def _offline_and_live(grays, throttle=0.4):
                               "profile": {"sign": 1.0, "typical": throttle}, "progress": 0.2}, window=20)
     rules = [live.push(g, throttle)[0] for g in grays]
     masks, _, _, _ = masks_of(progress, repeat, np.full(len(grays), throttle), jitter=jitter,
-                              unwritten=got["unwritten"])
+                              unwritten=got["unwritten"], light=got["light"])
     return masks, rules
 
 
