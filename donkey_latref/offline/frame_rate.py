@@ -30,7 +30,7 @@ logger = logging.getLogger(__name__)
 
 #: DecisionConfig fields that are durations counted in records
 TIME_COUNTS = ("window", "short_window", "extend_window", "stuck_frames", "reverse_frames", "stop_frames",
-               "settle_frames")
+               "settle_frames", "hunt_frames", "hunt_hold")
 MIN_GAPS = 10         # record-to-record gaps needed to tell a rate
 MIN_HZ, MAX_HZ = 4.0, 120.0    # a drive loop's rate; record times outside it are not one
 
@@ -61,7 +61,7 @@ def at_rate(cfg, rate):
     if cfg.signal != "fused" or not np.isfinite(rate) or rate >= SLOW_BELOW:
         return cfg
     k = rate / NATIVE_HZ
-    least = {"settle_frames": 0, "window": 3, "short_window": 3, "extend_window": 3}
+    least = {"settle_frames": 0, "hunt_hold": 0, "window": 3, "short_window": 3, "extend_window": 3, "hunt_frames": 3}
     changes = {}
     for name in TIME_COUNTS:
         value = getattr(cfg, name)

@@ -83,6 +83,8 @@ class DecisionConfig:
     settle_frames: int = driving.DEFAULTS["settle_frames"]   # ... nor this many frames after a stop's run (SETTLES)
     judged_share: float = driving.DEFAULTS["judged_share"]   # ... where the view moved on this share of the
     #                                                          smoothing window (a median's moving frames)
+    hunt_frames: int = driving.DEFAULTS["hunt_frames"]       # rules: the light's HUNT_TURNS turns within this many
+    hunt_hold: int = driving.DEFAULTS["hunt_hold"]           # frames are hunting, held this many after the last
     lens_z: float = defaults.LENS_Z   # fused: the z the lens signals' summed evidence must cross (0 = off)
 
     def __post_init__(self):

@@ -18,11 +18,11 @@ normal. These rules judge a frame by what the tub itself says the car was doing:
   The rule holds for ``UNWRITTEN_HOLD`` frames after each such frame (a failing link delivers some
   whole frames between broken ones), offline and on the car alike.
 * ``hunting`` - the frame's light hunts: its mean gray level (as ``light_level``, a log) turns back
-  by ``HUNT_STEP`` or more from its last extreme ``HUNT_TURNS`` times within ``HUNT_FRAMES`` (an
+  by ``HUNT_STEP`` or more from its last extreme ``HUNT_TURNS`` times within ``hunt_frames`` (an
   exposure or gain loop overshooting back and forth, an image processor restarting over and over).
   A scene's light changes with the view, as the car turns to a bright wall or passes a dark chair:
   once a second at most, by that much. The rule holds from the first of those turns (offline; on the
-  car from the last) to ``HUNT_HOLD`` frames after the last (``LightTurns``).
+  car from the last) to ``hunt_hold`` frames after the last (``LightTurns``).
 * ``stuck`` - the car is driven forward but its view does not move: a crash, a car held
   against a wall or lifted with the wheels spinning. The view's progress (``view_progress``:
   how much the blurred, contrast-normalised view changed over ``PROGRESS_LAG`` frames, so
@@ -59,7 +59,7 @@ of their window), on no frame a rule names, and not within ``settle_frames`` aft
 rule that stops the car or its view (``SETTLES``: a car setting off creeps).
 
 Each tub teaches its own sign and scale of throttle (``ThrottleProfile``): one car drives
-at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen``, ``unwritten`` and a
+at -0.8, another at +0.35. A tub recorded without a throttle keeps ``frozen``, ``unwritten``, ``hunting`` and a
 throttle-free ``stuck`` (the view not moving at all) and leaves ``reversing`` and ``not_driving`` off.
 
 The car runs the same rules live (``LiveRules``, trailing) with the constants and the throttle
@@ -106,11 +106,9 @@ UNWRITTEN_HOLD = 3
 #: turn (x1.65 or /1.65): twice the most that any of the four shared tubs' frames turns by three times
 #: within a second (0.26 on cups, 0.25 on yuki: a lamp and a chair, a white wall; office 0.07, tlz 0.03)
 HUNT_STEP = 0.5
-#: ... this many turns within HUNT_FRAMES (1 s) are the rule: a scene's light turns once as it goes by
+#: ... this many turns within ``hunt_frames`` (DEFAULTS: 1 s) are the rule: a scene's light turns once as
+#: it goes by; it holds ``hunt_hold`` frames after the last turn (0.5 s: a hunting loop settles slowly)
 HUNT_TURNS = 3
-HUNT_FRAMES = 20
-#: the rule holds this many frames after the last turn: a hunting loop settles slowly (0.5 s)
-HUNT_HOLD = 10
 #: the rules, in the order they name a frame (the first that holds names it)
 RULES = ("frozen", "unwritten", "hunting", "stuck", "reversing", "not_driving")
 #: the rules that read the camera alone: their frames show no view of the road as it is (a frozen camera's
@@ -122,16 +120,17 @@ CAMERA_RULES = ("frozen", "unwritten", "hunting")
 SETTLES = ("frozen", "stuck", "reversing", "not_driving")
 DEFAULTS = {"frozen_frames": 5, "stuck_share": 0.2, "stuck_frames": 20, "reverse_frames": 5,
             "stop_share": 0.1, "stop_frames": 10, "moving_share": 0.25,
-            "settle_frames": 50, "judged_share": 0.75}
+            "settle_frames": 50, "judged_share": 0.75, "hunt_frames": 20, "hunt_hold": 10}
 
 
 def check_params(params):
     """ValueError naming the first of ``params`` (DEFAULTS' keys; those absent are not checked) out of
     its bounds. One home for the offline ``DecisionConfig`` and the car's ``LiveRules``: a model card
     edited by hand to ``frozen_frames: 0`` would flag every frame, a NaN share none."""
-    for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames", "settle_frames"):
-        value = params.get(name, 2)
-        least = 0 if name == "settle_frames" else 2
+    for name in ("frozen_frames", "stuck_frames", "reverse_frames", "stop_frames", "settle_frames", "hunt_frames",
+                 "hunt_hold"):
+        value = params.get(name, 3)
+        least = {"settle_frames": 0, "hunt_hold": 0, "hunt_frames": HUNT_TURNS}.get(name, 2)
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise ValueError("%s must be a whole number >= %d, got %r" % (name, least, value))
     for name in ("stuck_share", "stop_share", "moving_share"):
@@ -287,10 +286,13 @@ class LightTurns(object):
 
     A turn is the light moving back by ``HUNT_STEP`` from its last extreme (before the first turn,
     from the lowest or highest level since ``clear``). ``push`` returns whether the rule holds on this
-    frame: ``HUNT_TURNS`` turns within ``HUNT_FRAMES`` frames, the last at most ``HUNT_HOLD`` frames
-    ago. ``began`` is then the frame number (counted from ``clear``) of the first of those turns."""
+    frame: ``HUNT_TURNS`` turns within ``frames`` frames, the last at most ``hold`` frames ago
+    (``hunt_frames``, ``hunt_hold``). ``began`` is then the frame number (counted from ``clear``) of the
+    first of those turns."""
 
-    def __init__(self):
+    def __init__(self, frames=None, hold=None):
+        self.frames = int(DEFAULTS["hunt_frames"] if frames is None else frames)
+        self.hold = int(DEFAULTS["hunt_hold"] if hold is None else hold)
         self.clear()
 
     def clear(self):
@@ -319,19 +321,19 @@ class LightTurns(object):
             self._way, self._extreme, turned = -self._way, level, True
         if turned:
             self._turns = (self._turns + [i])[-HUNT_TURNS:]
-            if len(self._turns) == HUNT_TURNS and i - self._turns[0] < HUNT_FRAMES:
-                self._until, self.began = i + HUNT_HOLD, self._turns[0]
+            if len(self._turns) == HUNT_TURNS and i - self._turns[0] < self.frames:
+                self._until, self.began = i + self.hold, self._turns[0]
         return i <= self._until
 
 
-def hunting_mask(light, segments):
+def hunting_mask(light, segments, frames=None, hold=None):
     """The ``hunting`` rule over one tub's records: ``light_level`` per record (NaN: unreadable, passed
     over as the car never sees it), run through ``LightTurns`` per gap-free segment; offline the rule
     also holds back to the first of the turns that make it."""
     light = np.asarray(light, dtype=np.float64)
     out = np.zeros(len(light), dtype=bool)
     for seg in segments:
-        turns = LightTurns()
+        turns = LightTurns(frames, hold)
         rows = np.arange(seg.start, seg.stop)[np.isfinite(light[seg])]
         for k, row in enumerate(rows):
             if turns.push(float(light[row])):
@@ -350,7 +352,7 @@ def rule_constants():
     they are computed that no constant shows)."""
     return {"version": RULES_VERSION, "frozen_diff": FROZEN_DIFF, "ring": RING, "bands": BANDS, "flat_std": FLAT_STD,
             "unwritten": [UNWRITTEN_STD, UNWRITTEN_CLIP, UNWRITTEN_SHARE, UNWRITTEN_HOLD],
-            "hunting": [HUNT_STEP, HUNT_TURNS, HUNT_FRAMES, HUNT_HOLD],
+            "hunting": [HUNT_STEP, HUNT_TURNS],
             "rules": list(RULES), "camera_rules": list(CAMERA_RULES), "settles": list(SETTLES),
             "progress_lag": PROGRESS_LAG, "progress_blur": PROGRESS_BLUR, "progress_eps": PROGRESS_EPS,
             "shake_ratio": SHAKE_RATIO, "shake_share": SHAKE_SHARE, "impact_ratio": IMPACT_RATIO}
@@ -659,7 +661,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
     pushing = close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments)
-    hunting = hunting_mask(light, segments) if light is not None else np.zeros(n, bool)
+    hunting = (hunting_mask(light, segments, p["hunt_frames"], p["hunt_hold"]) if light is not None
+               else np.zeros(n, bool))
     masks = {"frozen": frozen, "unwritten": broken, "hunting": hunting,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),
              "not_driving": _long_runs(stop, p["stop_frames"], segments)}
@@ -740,7 +743,7 @@ class LiveRules(object):
         self._forward_for = 0
         self._last_progress = float("nan")
         self._since_broken = None              # frames since the last unwritten one (None: none yet)
-        self._turns = LightTurns()
+        self._turns = LightTurns(self.params["hunt_frames"], self.params["hunt_hold"])
 
     def push(self, gray, throttle=None):
         """One frame: its uint8 gray image at model size and the throttle that drove the car (None:

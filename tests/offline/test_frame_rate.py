@@ -42,6 +42,7 @@ def test_a_fast_tub_is_judged_on_every_mth_record_and_a_slow_one_has_its_duratio
     slow = frame_rate.at_rate(cfg, 10)
     assert (slow.window, slow.short_window, slow.stuck_frames, slow.reverse_frames, slow.stop_frames,
             slow.settle_frames) == (50, 10, 10, 3, 5, 25)
+    assert (slow.hunt_frames, slow.hunt_hold) == (10, 5)     # a light's turns within a second, at 10 Hz
     assert slow.frozen_frames == cfg.frozen_frames          # identical images are counted, not timed
     assert frame_rate.at_rate(DecisionConfig(short_window=0), 10).short_window == 0     # off stays off
     paper = DecisionConfig(signal="pcc", rule="margin")
@@ -124,7 +125,7 @@ def test_a_tub_recorded_slower_is_judged_in_the_same_seconds(yuki_at_three_rates
     flags10, err, recording = yuki_at_three_rates["10"]
     assert recording == {"hz": 10.0, "judged_every": 1, "durations_scaled": True, "durations": {
         "window": 50, "short_window": 10, "extend_window": 20, "stuck_frames": 10, "reverse_frames": 3,
-        "stop_frames": 5, "settle_frames": 25}}
+        "stop_frames": 5, "settle_frames": 25, "hunt_frames": 10, "hunt_hold": 5}}
     assert (flags10 == flags20[::2]).mean() >= 0.99
     assert "recorded at 10 Hz: the decision's durations scaled to it" in err
 

@@ -281,9 +281,10 @@ def _lit(grays, gains):
 def test_a_light_that_hunts_is_named_offline_from_its_first_turn_and_live_from_its_third():
     """An exposure loop hunting: the frame's light drops to 0.55 (ln 0.56 at this level) and back every 4 frames from frame 60
     to 100. Its first turn back (64) is the first ``hunting`` frame offline; the car names it from the
-    third turn (72, the rule's evidence); both hold ``HUNT_HOLD`` (10) frames after the last turn (96).
+    third turn (72, the rule's evidence); both hold ``hunt_hold`` (10) frames after the last turn (96).
     The stuck rule does not take the frames (the view travels on)."""
-    assert (driving.HUNT_STEP, driving.HUNT_TURNS, driving.HUNT_FRAMES, driving.HUNT_HOLD) == (0.5, 3, 20, 10)
+    assert (driving.HUNT_STEP, driving.HUNT_TURNS) == (0.5, 3)
+    assert (driving.DEFAULTS["hunt_frames"], driving.DEFAULTS["hunt_hold"]) == (20, 10)
     rng = np.random.RandomState(9)
     base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
     gains = [0.55 if 60 <= t < 100 and (t - 60) // 4 % 2 == 0 else 1.0 for t in range(160)]
@@ -296,11 +297,12 @@ def test_a_light_that_hunts_is_named_offline_from_its_first_turn_and_live_from_i
 @pytest.mark.parametrize("gains", [
     [1.0 - 0.06 * min(t - 60, 80 - t) if 60 <= t < 80 else 1.0 for t in range(160)],   # a dark chair passing
     [0.55 if 60 <= t < 108 and (t - 60) // 12 % 2 == 0 else 1.0 for t in range(160)],  # turns 12 frames apart
+    [0.55 if 60 <= t < 68 and (t - 60) // 4 % 2 == 0 else 1.0 for t in range(160)],   # two turns within a second
     [0.72 if 60 <= t < 100 and (t - 60) // 4 % 2 == 0 else 1.0 for t in range(160)],  # x0.72: under HUNT_STEP
 ])
 def test_light_that_turns_once_a_second_or_by_less_is_not_hunting(gains):
-    """What a scene's light does: a dark chair the car passes (down 0.6 and back up within a second,
-    two turns), a light that turns four times but 12 frames apart, and a flicker of x0.72 (ln 0.31 at this
+    """What a scene's light does: a dark chair the car passes (down by x0.4 and back up within a second:
+    one turn, the way back up), a light that turns four times but 12 frames apart, and a flicker of x0.72 (ln 0.31 at this
     level, under ``HUNT_STEP``) every 4 frames: none is hunting, offline or live."""
     rng = np.random.RandomState(10)
     base = np.clip(90 + 25 * rng.randn(64, 96), 0, 255).astype(np.uint8)
