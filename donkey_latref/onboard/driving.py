@@ -630,7 +630,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     test, the progress counts as it is); ``unwritten``: ``unwritten_share`` per record (None: not known, the
     rule flags nothing); ``light``: ``light_level`` per record (None: not known, ``hunting`` flags nothing).
     ``profile`` / ``typical`` default to the tub's own (``ThrottleProfile.learn``,
-    ``driving_progress``). ``active``: the rules whose frames are not moving (and, of ``SETTLES``, settle).
+    ``driving_progress``). ``active``: the rules that run (a model's own list: ``unwritten`` and ``hunting``, when absent, name
+    no frame and so shape no other rule's run) and whose frames are not moving (and, of ``SETTLES``, settle).
     """
     p = dict(DEFAULTS, **(params or {}))
     n = len(progress)
@@ -646,8 +647,8 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
     frozen = _long_runs(same, p["frozen_frames"] - 1, whole)
     frozen[:-1] |= frozen[1:] & ~frozen[:-1] & same[1:]
     with np.errstate(invalid="ignore"):
-        broken = (np.asarray(unwritten, dtype=np.float64) >= UNWRITTEN_SHARE if unwritten is not None
-                  else np.zeros(n, bool))
+        broken = (np.asarray(unwritten, dtype=np.float64) >= UNWRITTEN_SHARE
+                  if unwritten is not None and "unwritten" in active else np.zeros(n, bool))
     broken = _held(broken, UNWRITTEN_HOLD, segments)          # the whole frames a failing link delivers
     moved = progress if jitter is None else travel(progress, jitter, segments, typical)
     smooth = running_median(moved, 5, segments)
@@ -661,7 +662,7 @@ def rule_masks(progress, repeat, throttles, segments, params=None, profile=None,
             fwd = np.ones(n, bool)
             rev = stop = np.zeros(n, bool)
     pushing = close_gaps(still & fwd & ~frozen, p["stuck_frames"] // 2, segments)
-    hunting = (hunting_mask(light, segments, p["hunt_frames"], p["hunt_hold"]) if light is not None
+    hunting = (hunting_mask(light, segments, p["hunt_frames"], p["hunt_hold"]) if light is not None and "hunting" in active
                else np.zeros(n, bool))
     masks = {"frozen": frozen, "unwritten": broken, "hunting": hunting,
              "reversing": _long_runs(rev, p["reverse_frames"], segments),

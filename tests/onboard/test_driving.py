@@ -320,6 +320,15 @@ def test_a_model_fitted_before_the_hunting_rule_does_not_run_it():
     new = driving.LiveRules({"rules": list(driving.RULES), "params": {}}, window=20)
     assert "hunting" not in [old.push(g, None)[0] for g in grays]
     assert "hunting" in [new.push(g, None)[0] for g in grays]
+    # offline, scoring with that model: the rule it lacks names no frame, so it shapes no other rule's run
+    # (a stuck run reaching over the frames the rule would have named, as that model's own decision had it)
+    progress, repeat, thr = drive(40)
+    light = np.log(np.array([90.0 * k + 4 for k in gains]))
+    share = np.full(40, 0.2)
+    active = ("frozen", "stuck", "reversing", "not_driving")
+    masks, _, _, _ = masks_of(progress, repeat, thr, light=light, unwritten=share, active=active)
+    assert not masks["hunting"].any() and not masks["unwritten"].any()
+    assert masks_of(progress, repeat, thr, light=light)[0]["hunting"].any()
 
 
 def test_a_broken_frame_does_not_make_the_static_structure_wait_as_a_stop_does():
