@@ -105,8 +105,8 @@ def _scale_signals(calibration, names, z):
             zn = float(cal.get("z", z))
         except (TypeError, KeyError, ValueError, AttributeError):
             raise ValueError("calibration of %r needs a median and a sigma" % name)
-        if not (math.isfinite(med) and math.isfinite(sigma) and sigma > 0 and zn > 0):
-            raise ValueError("calibration of %r: median and sigma must be finite, sigma and z > 0, got %r"
+        if not (math.isfinite(med) and math.isfinite(sigma) and math.isfinite(zn) and sigma > 0 and zn > 0):
+            raise ValueError("calibration of %r: median, sigma and z must be finite, sigma and z > 0, got %r"
                              % (name, (med, sigma, zn)))
         out[name] = (med, sigma, DIRECTIONS[name], zn)
     return out
@@ -362,8 +362,8 @@ class AnomalyDetector(object):
 
     run(image, throttle=None) -> (pcc, anomaly). ``throttle``: the throttle that drove the car
     (the template feeds the drive loop's ``throttle``). The model's physical rules
-    (``onboard.driving``) run live: a frozen camera and a frame part of which the camera never wrote
-    (``driving.CAMERA_RULES``) set ``latref/anomaly``; the throttle rules
+    (``onboard.driving``) run live: a frozen camera, a frame part of which the camera never wrote and a
+    light that hunts (``driving.CAMERA_RULES``) set ``latref/anomaly``; the throttle rules
     (stuck, reversing, not driving) are only reported (``last_rule``) because the guard, which acts on
     ``latref/anomaly``, changes the very throttle they read - the offline scores judge them for
     ``donkey train``. The throttle also tells the static-structure signals when the car moves; without
@@ -644,8 +644,8 @@ class AnomalyDetector(object):
             gray = self._signals.last_gray if self._signals is not None else cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
             rule, judged = self._rules.push(gray, throttle)
         self.last_rule = rule
-        # a frozen camera's repeats, a frame part of which the camera never wrote: no view of the road, kept
-        # out of the trailing medians (as offline), so the car does not judge the views after them against them
+        # a frozen camera's repeats, a frame part of which the camera never wrote, a light that hunts: no view
+        # of the road as it is, kept out of the trailing medians (as offline), so the car does not judge the views after them against them
         camera = rule in CAMERA_RULES
         pushed = dict.fromkeys(values, float("nan")) if camera else values
         anomaly = self._decision.push(pushed, () if judged else STATIC_SIGNALS)

@@ -218,8 +218,9 @@ def test_fused_model_without_calibration(detector_onnx, tmp_path):
 
 
 @pytest.mark.parametrize("edit, says", [
-    (lambda cal: cal["pcc"].update(median=float("nan")), "median and sigma must be finite"),
-    (lambda cal: cal["sharpness"].update(sigma=float("inf")), "median and sigma must be finite"),
+    (lambda cal: cal["pcc"].update(median=float("nan")), "median, sigma and z must be finite"),
+    (lambda cal: cal["sharpness"].update(sigma=float("inf")), "median, sigma and z must be finite"),
+    (lambda cal: cal["static"].update(z=float("inf")), "median, sigma and z must be finite"),
     (lambda cal: cal["driving"]["params"].update(frozen_frames=0), "frozen_frames must be a whole number >= 2"),
     (lambda cal: cal["driving"]["params"].update(stuck_share=float("nan")), "stuck_share must be between 0 and 1"),
 ])
