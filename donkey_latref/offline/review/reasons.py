@@ -16,7 +16,7 @@ WORDS = {
     "tint": "the colours are off (a tint over the picture)",
     "frozen": "frames repeat: the camera sends one image again and again",
     "unwritten": "part of the frame was never written: rows without any sensor noise (a truncated or short frame)",
-    "hunting": "the picture's brightness swings up and down, by two thirds or more, three times within a second (exposure or gain hunting)",
+    "hunting": "the picture's brightness swings up and down, by a factor of 1.65 or more, three times within a second (exposure or gain hunting)",
     "stuck": "the view does not move while the car is driven forward (a crash from its impact on, or the car held or lifted)",
     "reversing": "the car reverses (backing out of a crash?)",
     "not_driving": "the throttle is about zero: the car stands, is carried or sits on a desk",
