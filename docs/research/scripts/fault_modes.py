@@ -5,7 +5,7 @@
 Per finished ``latref bench detect`` grid of families C to F (method ``latref``, seed 0): each
 dataset re-decided from ``rules_redecide.py``'s cache (``rules_inputs.npz``, computed again when the
 rules' constants changed) with every rule input, and again without ``unwritten`` (the default before
-that rule); each stretch's mode read off its look (``mode=...``); a stretch is caught when half its
+that rule, but with the later ``hunting`` rule on both ways); each stretch's mode read off its look (``mode=...``); a stretch is caught when half its
 frames are flagged. Prints, per grid and mode, the stretches caught without -> with the rule, and per
 dataset the frames the rule names and the typical values' sharpness spread both ways (a copy's spread
 read without its broken frames).
