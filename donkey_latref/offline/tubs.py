@@ -89,7 +89,7 @@ def _number(value):
     """A recorded number (a timestamp) as a float, text included; NaN when absent or not one."""
     try:
         out = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return float("nan")
     return out if np.isfinite(out) else float("nan")
 

@@ -240,7 +240,10 @@ def control_value(value):
     tub's actions (``offline.tubs``) by the same rule, so --apply and this filter agree."""
     if isinstance(value, (bool, str)) or not isinstance(value, numbers.Real):
         return None
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:               # an integer of hundreds of digits in a hand-edited catalog
+        return None
     return value if math.isfinite(value) else None
 
 

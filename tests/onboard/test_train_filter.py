@@ -308,7 +308,7 @@ def test_unloadable_reads_what_donkey_trains_loader_would(tmp_path):
     assert tf.unloadable(rec, tmp_path) is None
     assert tf.unloadable(dict(rec, **{"cam/image_array": "grey.jpg"}), tmp_path) == "a L image, not RGB"
     assert tf.unloadable(dict(rec, **{"cam/image_array": "grey.jpg"}), tmp_path, depth=1) is None  # a grey model
-    for bad in (None, "fast", "0.5", float("nan"), float("inf"), True):
+    for bad in (None, "fast", "0.5", float("nan"), float("inf"), True, 10 ** 400):
         assert tf.unloadable(dict(rec, **{"user/angle": bad}), tmp_path) == "no number for user/angle"
     assert tf.unloadable(dict(rec, **{"user/angle": np.float32(0.25), "user/throttle": np.int64(0)}), tmp_path) is None
     data = (img / "ok.jpg").read_bytes()
