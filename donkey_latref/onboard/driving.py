@@ -104,7 +104,7 @@ UNWRITTEN_SHARE = 1.0 / 16
 UNWRITTEN_HOLD = 3
 #: the frame's light (``light_level``, natural log) turning back by this much from its last extreme is a
 #: turn (x1.65 or /1.65): twice the most that any of the four shared tubs' frames turns by three times
-#: within a second (0.26 on cups, 0.25 on yuki: a lamp and a chair, a white wall; office 0.07, tlz 0.03)
+#: within a second (0.26 on cups, 0.25 on yuki: a lamp and a chair, a white wall; office 0.07, tlz 0.04)
 HUNT_STEP = 0.5
 #: ... this many turns within ``hunt_frames`` (DEFAULTS: 1 s) are the rule: a scene's light turns once as
 #: it goes by; it holds ``hunt_hold`` frames after the last turn (0.5 s: a hunting loop settles slowly)
