@@ -284,8 +284,8 @@ def light_level(gray):
 class LightTurns(object):
     """The ``hunting`` rule, frame by frame; one home for the offline mask and the car (``LiveRules``).
 
-    A turn is the light moving back by ``HUNT_STEP`` from its last extreme (before the first turn,
-    from the lowest or highest level since ``clear``). ``push`` returns whether the rule holds on this
+    The light's first move by ``HUNT_STEP`` from the lowest or highest level since ``clear`` sets the
+    way (it is no turn); a turn is each move back by ``HUNT_STEP`` from the last extreme after it. ``push`` returns whether the rule holds on this
     frame: ``HUNT_TURNS`` turns within ``frames`` frames, the last at most ``hold`` frames ago
     (``hunt_frames``, ``hunt_hold``). ``began`` is then the frame number (counted from ``clear``) of the
     first of those turns."""
