@@ -247,6 +247,34 @@ def control_value(value):
     return value if math.isfinite(value) else None
 
 
+def _jpeg_ends(data):
+    """Whether a JPEG's bytes hold its end-of-image marker where a decoder meets it: after the
+    entropy-coded data of its first scan. The header segments before it are stepped over by their
+    lengths, so an FF D9 inside a comment or an EXIF thumbnail (a JPEG of its own) does not count;
+    inside the coded data an FF is always followed by 00 or a restart marker, never by D9. Headers
+    it cannot walk (stray bytes between segments, which decoders skip) fall back to any FF D9."""
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            break                              # stray bytes where a marker belongs
+        marker = data[i + 1]
+        if marker == 0xFF:                     # fill bytes before a marker
+            i += 1
+            continue
+        if marker == 0xD9:
+            return False                       # the end before any scan: no image data to decode
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:
+            i += 2                             # markers without a length
+            continue
+        length = (data[i + 2] << 8) | data[i + 3]
+        if marker == 0xDA:                     # start of scan: the coded data follows its header
+            return data.find(b"\xff\xd9", i + 2 + length) >= 0
+        i += 2 + length
+    else:
+        return False                           # cut off inside the headers
+    return b"\xff\xd9" in data
+
+
 def image_unloadable(path, depth=3):
     """Why donkey train's loader would fail on an image file (None when it would not): missing, empty,
     a JPEG without its end-of-image marker or, for an RGB model (``depth`` 3), not an RGB image as
@@ -263,12 +291,13 @@ def image_unloadable(path, depth=3):
             head = f.read(8)
             f.seek(max(0, st.st_size - 64))
             tail = f.read()
-            if head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail:
+            ended = head[:2] != b"\xff\xd8" or b"\xff\xd9" in tail
+            if not ended:
                 f.seek(0)
-                tail = f.read()                           # bytes after the end-of-image marker: a trailer
+                ended = _jpeg_ends(f.read())              # bytes after the end-of-image marker: a trailer
     except (OSError, ValueError):                         # ValueError: a NUL byte in the file name
         return "a missing image file"
-    if (head[:2] == b"\xff\xd8" and b"\xff\xd9" not in tail) or (head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail):
+    if not ended or (head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail):
         return "a truncated %s" % ("JPEG" if head[:2] == b"\xff\xd8" else "PNG")
     try:
         from PIL import Image

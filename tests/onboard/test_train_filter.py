@@ -325,3 +325,24 @@ def test_unloadable_reads_what_donkey_trains_loader_would(tmp_path):
                          check_image=False) is None
     (img / "junk.jpg").write_bytes(b"not an image at all")
     assert tf.unloadable(dict(rec, **{"cam/image_array": "junk.jpg"}), tmp_path) == "an image Pillow cannot open"
+
+
+def test_a_cut_jpeg_whose_header_holds_an_end_marker_is_still_cut(tub_copy, tmp_path):
+    """A camera tool's comment or an EXIF thumbnail (a JPEG of its own) can hold the bytes FF D9 before
+    the picture's data: a real frame carrying one and cut short on the card is still truncated for
+    the filter and for donkeycar's own loader, through TubDataset; the whole frame with bytes padded
+    after its end is trained on."""
+    from donkeycar.utils import load_image_sized
+    tub = make_tub(tmp_path / "small", live_tags=False)
+    images = {r["_index"]: str(tub / "images" / r["cam/image_array"]) for r in Tub(str(tub))}
+    frame = sorted((tub_copy / "images").iterdir())[0].read_bytes()            # a real camera frame
+    comment = b"\xff\xfe\x00\x08ab\xff\xd9cd"                                   # COM segment: "ab FF D9 cd"
+    marked = frame[:2] + comment + frame[2:]
+    open(images[7], "wb").write(marked[:len(marked) - 300])                     # cut short
+    open(images[8], "wb").write(marked + b"\0" * 300)                           # whole, padded after its end
+    assert tf.image_unloadable(images[7]) == "a truncated JPEG"
+    assert tf.image_unloadable(images[8]) is None
+    with pytest.raises(Exception):
+        load_image_sized(images[7], 160, 120, 3)
+    assert load_image_sized(images[8], 160, 120, 3).shape == (120, 160, 3)
+    assert kept(tub, latref_train_filter()) == [i for i in range(N) if i != 7]
