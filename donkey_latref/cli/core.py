@@ -166,7 +166,31 @@ def _print_results(results):
             if s.get("undeleted"):
                 line += ", %d of latref's earlier deletions restored (no longer flagged)" % s["undeleted"]
         print(line)
+        short = _short_tub_note(s)
+        if short:
+            print(short)
         print("  scores: %s" % (r.sidecar / SCORES_CSV))
+
+
+#: a fused decision reads each signal's typical value and spread off the tub's own frames: under this
+#: many of its median windows (2,000 records at 20 Hz) the shared tubs cut short got more than one
+#: false event per 10,000 clean frames (benchmarks/tub_length.py, docs/results.md "Short tubs")
+SHORT_TUB_WINDOWS = 20
+
+
+def _short_tub_note(summary):
+    """One line for a tub too short for its spreads to be read reliably, or None."""
+    cfg = summary.get("decision_config") or {}
+    if cfg.get("signal") != "fused":
+        return None                      # the PCC's own threshold rule reads no spread
+    recording = summary.get("recording") or {}
+    # the window in this tub's records: scaled below 15 Hz, over every m-th record from 30 Hz
+    window = int((recording.get("durations") or cfg).get("window") or 0) * int(recording.get("judged_every") or 1)
+    if window < 1 or summary["scored"] >= SHORT_TUB_WINDOWS * window:
+        return None
+    return ("  note: %d scored frames, %d windows of %d: a tub this short reads its typical values off few "
+            "windows and gets more false runs (docs/results.md, \"Short tubs\"); review what it flagged"
+            % (summary["scored"], summary["scored"] // window, window))
 
 
 def _model_folder_ours(path):

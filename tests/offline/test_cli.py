@@ -437,3 +437,29 @@ def test_an_onnx_output_replaces_only_a_latref_model_of_its_own_kind(fitted_mode
     rc, _, err = latref("export", fitted_model, "--out", other)
     assert_one_line_error(rc, err, "exists and is not a latref detector model")
     assert other.read_bytes() == b"another program's model"
+
+
+def test_a_short_tub_is_said_to_be_short(tub_copy, fitted_model):
+    """300 real frames judged by the fused decision: a tub this short reads its spreads off three
+    windows, and the output says so; the PCC's own threshold rule reads no spread and says nothing."""
+    rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+    assert rc == 0, err
+    assert "note: 300 scored frames, 3 windows of 100" in out and "Short tubs" in out
+    rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--decision", "pcc", "--rule", "margin",
+                          "--margin", "0.05", "--quiet")
+    assert rc == 0, err
+    assert "flagged" in out and "note:" not in out
+
+
+def test_the_short_tub_note_counts_windows_at_the_tubs_own_rate(tub_copy, fitted_model):
+    """The windows are counted in the tub's records: at 40 Hz (every 2nd record judged) 3,000 records
+    hold 15 windows, at 10 Hz (durations halved) 1,500 hold 30."""
+    from donkey_latref.cli.core import _short_tub_note
+    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+    assert rc == 0, err
+    summary = json.loads((tub_copy / "latref" / "summary.json").read_text())
+    fast = dict(summary, scored=3000, recording={"hz": 40.0, "judged_every": 2, "durations_scaled": False})
+    slow = dict(summary, scored=1500, recording={"hz": 10.0, "judged_every": 1, "durations_scaled": True,
+                                                 "durations": dict(summary["decision_config"], window=50)})
+    assert "15 windows of 200" in _short_tub_note(fast)
+    assert _short_tub_note(slow) is None and _short_tub_note(dict(summary, scored=2000)) is None
