@@ -178,19 +178,37 @@ def _print_results(results):
 SHORT_TUB_WINDOWS = 20
 
 
+def _windows(scored, recording, config):
+    """(how many of the decision's median windows ``scored`` frames fill, the window in the tub's own
+    records: scaled below 15 Hz, over every m-th record from 30 Hz)."""
+    recording = recording or {}
+    window = int((recording.get("durations") or config).get("window") or 0) * int(recording.get("judged_every") or 1)
+    return (scored // window if window > 0 else 0), window
+
+
 def _short_tub_note(summary):
     """One line for a tub too short for its spreads to be read reliably, or None."""
     cfg = summary.get("decision_config") or {}
     if cfg.get("signal") != "fused":
         return None                      # the PCC's own threshold rule reads no spread
-    recording = summary.get("recording") or {}
-    # the window in this tub's records: scaled below 15 Hz, over every m-th record from 30 Hz
-    window = int((recording.get("durations") or cfg).get("window") or 0) * int(recording.get("judged_every") or 1)
-    if window < 1 or summary["scored"] >= SHORT_TUB_WINDOWS * window:
+    n, window = _windows(summary["scored"], summary.get("recording"), cfg)
+    if window < 1 or n >= SHORT_TUB_WINDOWS:
         return None
     return ("  note: %d scored frames, %d windows of %d: a tub this short reads its typical values off few "
             "windows and gets more false runs (docs/results.md, \"Short tubs\"); review what it flagged"
-            % (summary["scored"], summary["scored"] // window, window))
+            % (summary["scored"], n, window))
+
+
+def _short_calibration_note(results, config):
+    """One line when the car's calibration (pooled over the training tubs) fills few windows, or None."""
+    if config.signal != "fused":
+        return None
+    cfg = config.to_dict()
+    n = sum(_windows(int((r.anomaly >= 0).sum()), r.recording, cfg)[0] for r in results)
+    if n >= SHORT_TUB_WINDOWS:
+        return None
+    return ("note: the model's calibration, what the car judges its frames by, was read off %d windows of "
+            "the training tubs: train on more driving of the track for steadier live tags" % n)
 
 
 def _model_folder_ours(path):
@@ -211,9 +229,12 @@ def cmd_fit(args):
     args.out = check_output_dir(args.out, ours=_model_folder_ours, purpose="a latref model")   # before training
     use_threads(args.threads)           # from the first frame decoded: the features use BLAS too
     with one_writer(args.tubs, model_dirs=[args.out]):
-        det, _, _ = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
+        det, _, results = pipeline.fit(args.tubs, _detector(args), args.workdir, progress=not args.quiet)
         det.save(args.out)
     print("model %s saved to %s (offline threshold %.4f)" % (det.model_id, args.out, det.threshold_))
+    short = _short_calibration_note(results, det.decision_config)
+    if short:
+        print(short)
     return 0
 
 
@@ -248,6 +269,9 @@ def cmd_clean(args):
         det, results = pipeline.clean(args.tubs, _detector(args), args.workdir, apply=args.apply,
                                       progress=not args.quiet, model_out=args.model_out)
         _print_results(results)
+        short = _short_calibration_note(results, det.decision_config) if args.model_out else None
+        if short:
+            print(short)
         if args.report:
             from donkey_latref.offline.report import write_report
             for r in results:

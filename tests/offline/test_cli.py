@@ -463,3 +463,14 @@ def test_the_short_tub_note_counts_windows_at_the_tubs_own_rate(tub_copy, fitted
                                                  "durations": dict(summary["decision_config"], window=50)})
     assert "15 windows of 200" in _short_tub_note(fast)
     assert _short_tub_note(slow) is None and _short_tub_note(dict(summary, scored=2000)) is None
+
+
+def test_a_model_calibrated_on_a_short_tub_says_so(tub_copy, tmp_path):
+    """The car judges its frames by the training tubs' typical values: fitted on 300 real frames
+    (three windows), `latref fit` and `latref clean --model-out` say the live tags will be noisier."""
+    rc, out, err = latref("fit", tub_copy, "--out", tmp_path / "m", "--epochs", "1", "--quiet")
+    assert rc == 0, err
+    assert "read off 3 windows of the training tubs" in out
+    rc, out, err = latref("clean", tub_copy, "--model-out", tmp_path / "m2", "--epochs", "1", "--quiet")
+    assert rc == 0, err
+    assert "read off 3 windows of the training tubs" in out and "note: 300 scored frames" in out
