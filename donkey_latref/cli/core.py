@@ -208,7 +208,8 @@ def _short_calibration_note(results, config):
     if n >= SHORT_TUB_WINDOWS:
         return None
     return ("note: the model's calibration, what the car judges its frames by, was read off %d windows of "
-            "the training tubs: train on more driving of the track for steadier live tags" % n)
+            "the training tubs, as uncertain as a short tub's (docs/results.md, \"Short tubs\"): train on more "
+            "driving of the track" % n)
 
 
 def _model_folder_ours(path):
