@@ -261,6 +261,8 @@ def _jpeg_ends(data):
         if marker == 0xFF:                     # fill bytes before a marker
             i += 1
             continue
+        if marker < 0xC0 and marker != 0x01:
+            break                              # FF 00 or a reserved code between segments: decoders skip it
         if marker == 0xD9:
             return False                       # the end before any scan: no image data to decode
         if marker == 0x01 or 0xD0 <= marker <= 0xD7:
@@ -276,10 +278,10 @@ def _jpeg_ends(data):
 
 
 def image_unloadable(path, depth=3):
-    """Why donkey train's loader would fail on an image file (None when it would not): missing, empty,
-    a JPEG without its end-of-image marker or, for an RGB model (``depth`` 3), not an RGB image as
-    Pillow opens it (a CMYK JPEG, a palette, grey or alpha PNG: donkeycar hands the model its
-    channels as they are). A stat and a 64-byte read (the whole file only for a JPEG with a trailer);
+    """Why donkey train's loader would or may fail on an image file (None when it would not): missing,
+    empty, a JPEG without its end-of-image marker (Pillow refuses most such files, loads a few) or,
+    for an RGB model (``depth`` 3), not an RGB image as Pillow opens it (a CMYK JPEG, a palette, grey
+    or alpha PNG: donkeycar hands the model its channels as they are). A stat and a 64-byte read (the whole file only for a JPEG with a trailer);
     Pillow reads the header only."""
     try:
         st = os.stat(path)

@@ -331,7 +331,7 @@ def test_a_cut_jpeg_whose_header_holds_an_end_marker_is_still_cut(tub_copy, tmp_
     """A camera tool's comment or an EXIF thumbnail (a JPEG of its own) can hold the bytes FF D9 before
     the picture's data: a real frame carrying one and cut short on the card is still truncated for
     the filter and for donkeycar's own loader, through TubDataset; the whole frame with bytes padded
-    after its end is trained on."""
+    after its end is trained on, and so is one with a stray FF 00 before its headers (decoders skip it)."""
     from donkeycar.utils import load_image_sized
     tub = make_tub(tmp_path / "small", live_tags=False)
     images = {r["_index"]: str(tub / "images" / r["cam/image_array"]) for r in Tub(str(tub))}
@@ -340,9 +340,11 @@ def test_a_cut_jpeg_whose_header_holds_an_end_marker_is_still_cut(tub_copy, tmp_
     marked = frame[:2] + comment + frame[2:]
     open(images[7], "wb").write(marked[:len(marked) - 300])                     # cut short
     open(images[8], "wb").write(marked + b"\0" * 300)                           # whole, padded after its end
+    open(images[9], "wb").write(frame[:2] + b"\xff\x00" + frame[2:] + b"\0" * 100)   # a byte pair decoders skip
     assert tf.image_unloadable(images[7]) == "a truncated JPEG"
-    assert tf.image_unloadable(images[8]) is None
+    assert tf.image_unloadable(images[8]) is None and tf.image_unloadable(images[9]) is None
     with pytest.raises(Exception):
         load_image_sized(images[7], 160, 120, 3)
     assert load_image_sized(images[8], 160, 120, 3).shape == (120, 160, 3)
+    assert load_image_sized(images[9], 160, 120, 3).shape == (120, 160, 3)
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i != 7]
