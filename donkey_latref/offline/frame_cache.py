@@ -31,9 +31,10 @@ from donkey_latref.sidecar import CACHE_DIR
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 4   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
+CACHE_VERSION = 5   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
 #                     image donkey train's loader reads as other than RGB is unusable; 4: one with bytes
-#                     after its end-of-image marker usable (train_filter.image_unloadable decides both)
+#                     after its end-of-image marker usable (train_filter.image_unloadable decides both);
+#                     5: a cut JPEG whose headers hold FF D9 truncated (an older OpenCV decodes half of it)
 
 
 @dataclass
