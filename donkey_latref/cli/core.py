@@ -189,14 +189,14 @@ def _windows(scored, recording, config):
 def _short_tub_note(summary):
     """One line for a tub too short for its spreads to be read reliably, or None."""
     cfg = summary.get("decision_config") or {}
-    if cfg.get("signal") != "fused":
-        return None                      # the PCC's own threshold rule reads no spread
+    if cfg.get("signal") != "fused" or not summary.get("flagged"):
+        return None                      # measured for the fused decision; nothing flagged, nothing to review
     n, window = _windows(summary["scored"], summary.get("recording"), cfg)
     if window < 1 or n >= SHORT_TUB_WINDOWS:
         return None
-    return ("  note: %d scored frames, %d windows of %d: a tub this short reads its typical values off few "
-            "windows and gets more false runs (docs/results.md, \"Short tubs\"); review what it flagged"
-            % (summary["scored"], n, window))
+    return ("  note: a short tub (%d scored frames, %d windows of %d records): latref judges each frame against "
+            "what is usual in the same tub, and tubs this short got more false events (latref's "
+            "docs/results.md, \"Short tubs\"); review what it flagged" % (summary["scored"], n, window))
 
 
 def _short_calibration_note(results, config):
@@ -208,8 +208,8 @@ def _short_calibration_note(results, config):
     if n >= SHORT_TUB_WINDOWS:
         return None
     return ("note: the model's calibration, what the car judges its frames by, was read off %d windows of "
-            "the training tubs, as uncertain as a short tub's (docs/results.md, \"Short tubs\"): train on more "
-            "driving of the track" % n)
+            "the training tubs, as uncertain as a short tub's (latref's docs/results.md, \"Short tubs\"): "
+            "train on more driving of the track" % n)
 
 
 def _model_folder_ours(path):

@@ -439,30 +439,49 @@ def test_an_onnx_output_replaces_only_a_latref_model_of_its_own_kind(fitted_mode
     assert other.read_bytes() == b"another program's model"
 
 
-def test_a_short_tub_is_said_to_be_short(tub_copy, fitted_model):
-    """300 real frames judged by the fused decision: a tub this short reads its spreads off three
-    windows, and the output says so; the PCC's own threshold rule reads no spread and says nothing."""
-    rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+def _frozen_copy(src, dst):
+    """A copy of ``src`` whose camera froze over positions 100-159 (the frozen rule flags it)."""
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    held = []
+
+    def freeze(k, frame):
+        if k == 100:
+            held.append(frame)
+        return held[0] if 100 <= k < 160 else frame
+    copy_subset(src, dst, transform=freeze)
+    return dst
+
+
+def test_a_short_tub_is_said_to_be_short(tub_copy, fitted_model, tmp_path):
+    """300 real frames judged by the fused decision, a frozen camera in them: a tub this short reads
+    its spreads off three windows, and the output says so; with nothing flagged, or with the PCC-only
+    decision (the note is measured for the fused one), it says nothing."""
+    frozen = _frozen_copy(tub_copy, tmp_path / "frozen")
+    rc, out, err = latref("score", frozen, "--model", fitted_model, "--quiet")
     assert rc == 0, err
-    assert "note: 300 scored frames, 3 windows of 100" in out and "Short tubs" in out
-    rc, out, err = latref("score", tub_copy, "--model", fitted_model, "--decision", "pcc", "--rule", "margin",
+    summary = json.loads((frozen / "latref" / "summary.json").read_text())
+    assert summary["flagged"] > 0
+    assert "note: a short tub (300 scored frames, 3 windows of 100 records)" in out and "Short tubs" in out
+    rc, out, err = latref("score", frozen, "--model", fitted_model, "--decision", "pcc", "--rule", "margin",
                           "--margin", "0.05", "--quiet")
     assert rc == 0, err
     assert "flagged" in out and "note:" not in out
 
 
-def test_the_short_tub_note_counts_windows_at_the_tubs_own_rate(tub_copy, fitted_model):
+def test_the_short_tub_note_counts_windows_at_the_tubs_own_rate(tub_copy, fitted_model, tmp_path):
     """The windows are counted in the tub's records: at 40 Hz (every 2nd record judged) 3,000 records
     hold 15 windows, at 10 Hz (durations halved) 1,500 hold 30."""
     from donkey_latref.cli.core import _short_tub_note
-    rc, _, err = latref("score", tub_copy, "--model", fitted_model, "--quiet")
+    frozen = _frozen_copy(tub_copy, tmp_path / "frozen")
+    rc, _, err = latref("score", frozen, "--model", fitted_model, "--quiet")
     assert rc == 0, err
-    summary = json.loads((tub_copy / "latref" / "summary.json").read_text())
+    summary = json.loads((frozen / "latref" / "summary.json").read_text())
     fast = dict(summary, scored=3000, recording={"hz": 40.0, "judged_every": 2, "durations_scaled": False})
     slow = dict(summary, scored=1500, recording={"hz": 10.0, "judged_every": 1, "durations_scaled": True,
                                                  "durations": dict(summary["decision_config"], window=50)})
-    assert "15 windows of 200" in _short_tub_note(fast)
+    assert "15 windows of 200 records" in _short_tub_note(fast)
     assert _short_tub_note(slow) is None and _short_tub_note(dict(summary, scored=2000)) is None
+    assert _short_tub_note(dict(summary, flagged=0)) is None                  # nothing to review
 
 
 def test_a_model_calibrated_on_a_short_tub_says_so(tub_copy, tmp_path):
@@ -473,4 +492,4 @@ def test_a_model_calibrated_on_a_short_tub_says_so(tub_copy, tmp_path):
     assert "read off 3 windows of the training tubs" in out
     rc, out, err = latref("clean", tub_copy, "--model-out", tmp_path / "m2", "--epochs", "1", "--quiet")
     assert rc == 0, err
-    assert "read off 3 windows of the training tubs" in out and "note: 300 scored frames" in out
+    assert "read off 3 windows of the training tubs" in out
