@@ -7,8 +7,10 @@ committed labels (``tests/data/events/<tub>.csv``, source ``label``): false even
 per 10,000 clean frames, and the labelled events caught. No constant is chosen here.
 
 The per-record signals are ``benchmarks/natural_events.py``'s (its ``--out`` cache, fitted there if
-missing): the autoencoder and the static-structure baseline are the full tub's, where a short tub
-would be fitted and baselined on its own records.
+missing): the autoencoder, the static-structure baseline and the per-record signals (whose rolling
+windows run across a piece's edges) are the full tub's, where a short tub would be fitted, baselined
+and read on its own records. A tub's last partial piece is left out, so the rows of longer pieces
+cover fewer of its frames; an event split between two pieces counts in both.
 
     python benchmarks/tub_length.py --out runs/natural                       # 500 1000 1500 2000 3000
     python benchmarks/tub_length.py --out runs/natural --lengths 1000 2000

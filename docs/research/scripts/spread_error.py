@@ -5,12 +5,18 @@
 
 A tub's robust spread (1.4826 x MAD) of a 100-frame median curve is read off about n / 100
 independent values, and the MAD's relative standard error is about 1.16 / sqrt(n) for a normal
-variable. The variant judges every fused term against sigma x (1 + K / sqrt(n / window)) (n: the
-curve's finite reference values; window: the scale's, 100 or 20); K = 0 is the default. Per K it
-prints the pooled injected numbers of each grid (``rules_redecide.injected``) and, with
-``--natural``, ``benchmarks/tub_length.py``'s short-tub table of the four shared tubs.
+variable. The variant judges every signal's fused term against sigma x (1 + K / sqrt(n / window))
+(n: the curve's finite reference values; window: the scale's, 100 or 20; the 40-frame medians that
+grow a run count as the long scale's, for ``fused_terms`` is not told which curve it judges); the
+summed lens evidence is re-scaled by its own spread and is not widened; K = 0 is the default. Per K
+it prints the pooled injected numbers of each grid (``rules_redecide.injected``) and, with
+``--natural``, ``benchmarks/tub_length.py``'s short-tub table of the four shared tubs, read from its
+``signals_<tub>.npz`` as they are (run ``benchmarks/natural_events.py`` first to refresh them).
 ``--constant-pcc``: a grid folder with datasets but no cells gets rules_redecide's caches with the
-PCC held at 0.9 (its term then never flags; at the default's z it all but never decides).
+PCC held at 0.9 (its term then never flags; at the default's z it all but never decides): it writes
+a stand-in cell (``cells/<dataset>/latref-constantpcc-s0.json``) that rules_redecide then reads as
+the dataset's cell, so use it only on folders without cells of their own (it skips a dataset that
+has one).
 """
 import argparse
 import json
