@@ -76,4 +76,6 @@ def test_a_0_1_0_detector_onnx_scores_as_it_did_in_the_car_part(old_tub):
         if index in offline:
             assert pcc == pytest.approx(offline[index], abs=2e-6)
     assert part.frames == 12 and part.failures == 0
-    assert np.isfinite(part.threshold)
+    assert part.threshold is None                     # the car judges the image signals, the PCC only when asked
+    asked = AnomalyDetector(str(V010 / "detector.onnx"), camera_size=(40, 30, 3), signals="pcc,sharpness")
+    assert np.isfinite(asked.threshold)

@@ -6,11 +6,14 @@ median of the last W scored frames (this one included), with the calibration
 stored in the model - the same decision as offline (``signal``):
 
 * ``"pcc"``: median PCC < the offline threshold;
-* ``"fused"`` (latref's offline default): the median PCC, or the median of
-  any image signal the model was calibrated with (sharpness, brightness,
-  static structure on the lens and its round spots, warmth and tint; ``image_signals``), is more than z robust
+* ``"fused"`` (latref's offline default): the median of any image signal the
+  model was calibrated with (sharpness, brightness, static structure on the lens
+  and its round spots, warmth and tint; ``image_signals``) is more than z robust
   sigmas off its median over the training tubs, in the direction that
-  corruption moves it; plus a 1-second scale for short crashes.
+  corruption moves it; plus a 1-second scale for short crashes. The PCC is
+  judged too only when asked for (``signals`` naming it, or a ``threshold``):
+  its calibration is read off the very frames the CAE was fitted on, which it
+  reconstructs better than a new drive's (docs/car.md has the numbers).
 
 Offline, latref smooths with a *centred* window (W/2 frames before and after);
 live, the future is unknown, so the trailing median reacts about W/2 frames
@@ -112,16 +115,17 @@ def _scale_signals(calibration, names, z):
     return out
 
 
-def _parse_signals(signals):
-    """None -> every known signal; "pcc,static" or a list -> those, checked, always with the PCC."""
+def _parse_signals(signals, pcc=False):
+    """None -> every known image signal, and the PCC when ``pcc`` (a threshold asked for it);
+    "pcc,static" or a list -> those, checked (the PCC when named or ``pcc``)."""
     if signals is None:
-        return tuple(DIRECTIONS)
+        return tuple(n for n in DIRECTIONS if n != "pcc" or pcc)
     names = [n.strip() for n in signals.split(",")] if isinstance(signals, str) else [str(n) for n in signals]
     names = [n for n in names if n]
     unknown = [n for n in names if n not in DIRECTIONS]
     if unknown:
         raise ValueError("unknown signal(s) %s; choose from %s" % (", ".join(unknown), ", ".join(DIRECTIONS)))
-    return tuple(n for n in DIRECTIONS if n in names or n == "pcc")
+    return tuple(n for n in DIRECTIONS if n in names or (n == "pcc" and pcc))
 
 
 def _lens_calibration(cal, names):
@@ -212,8 +216,9 @@ class LiveDecision(object):
     Args:
         window: W, frames in the trailing median.
         signal: "pcc" or "fused" (see the module docstring).
-        threshold: "pcc": the threshold on the median PCC (required). "fused": None
-            uses the calibration for the PCC side too; a number replaces that side.
+        threshold: "pcc": the threshold on the median PCC (required). "fused": a number
+            judges the median PCC against it too (None: the PCC is judged, against its
+            calibration, only when ``signals`` names it).
         calibration: "fused": {"z": z, "pcc": {"median", "sigma"}, and any of
             the image signals ("sharpness", "static", "spots", ...) the same way; optionally "short":
             {"window", "z", and the same per signal} and "lens": {"signals", "median", "sigma", "z"}
@@ -232,18 +237,23 @@ class LiveDecision(object):
         self.pushed = 0            # frames pushed, a camera rule's (its values left out) included
         self._short = None
         if signal == "fused":
-            wanted = _parse_signals(signals)
+            wanted = _parse_signals(signals, pcc=threshold is not None)
             try:
                 self.z = float(calibration["z"])
-                names = _scale_signals(calibration, wanted, self.z)
+                every = _scale_signals(calibration, DIRECTIONS, self.z)   # a damaged card fails, judged or not
+                names = dict((n, v) for n, v in every.items() if n in wanted)
             except (TypeError, KeyError, ValueError) as exc:
                 raise ValueError("the fused signal needs a calibration with z and per-signal medians and sigmas (%s)"
                                  % exc)
-            if "pcc" not in names or len(names) < 2:
-                raise ValueError("the fused signal needs a calibration with z, pcc and at least one image signal of "
+            if "pcc" in wanted and "pcc" not in names:
+                raise ValueError("the fused signal was asked to judge the PCC, but the calibration has none")
+            if not set(names) - {"pcc"}:
+                raise ValueError("the fused signal needs a calibration with z and at least one image signal of "
                                  "%s (it has %s)" % (", ".join(wanted), ", ".join(sorted(set(calibration) & set(DIRECTIONS)))))
-            pcc_med, pcc_sigma, _, pcc_z = names["pcc"]
-            self.threshold = float(threshold) if threshold is not None else pcc_med - pcc_z * pcc_sigma
+            self.threshold = None                     # the PCC not judged
+            if "pcc" in names:
+                pcc_med, pcc_sigma, _, pcc_z = names["pcc"]
+                self.threshold = float(threshold) if threshold is not None else pcc_med - pcc_z * pcc_sigma
             self._long = _Scale(self.window, names, None if threshold is None else self.threshold,
                                 _lens_calibration(calibration.get(LENS), names))
             short = calibration.get("short")
@@ -280,14 +290,16 @@ class LiveDecision(object):
         return bool(bad)
 
     def median(self, name="pcc"):
-        return self._long.medians[name].median()
+        return self._long.medians[name].median() if name in self._long.medians else float("nan")
 
     def z_of(self, name):
         """The z signal ``name`` must cross on the long scale (its own, from the calibration)."""
         return self._long.signals[name][3]
 
     def __len__(self):
-        return len(self._long.medians["pcc"])
+        """Values in the long scale's medians: the PCC's or, without it, the sharpness's (or the first
+        judged signal's): every readable frame gives both."""
+        return len(self._long.medians[self.names[0]])
 
     def clear(self):
         self._long.clear()
@@ -338,11 +350,14 @@ class AnomalyDetector(object):
         model_path: detector .onnx from ``latref export``.
         window: trailing median window W in frames; None = the model's offline window.
         threshold: threshold on the median PCC; None = from the model (its offline
-            threshold, or for the fused signal its calibration).
+            threshold; for the fused signal its calibration, when ``signals`` names the PCC).
+            For the fused signal a number also puts the PCC in the decision.
         decision: "pcc" or "fused"; None = the model's offline decision.
         signal: the old name of ``decision`` (latref 0.1), kept for one release with a DeprecationWarning.
         signals: fused: the signals to judge ("pcc,sharpness,static" or a list);
-            None = every signal the model was calibrated with.
+            None = every image signal the model was calibrated with, not the PCC (its
+            calibration is read off the frames the CAE was fitted on: a new drive
+            reconstructs worse, docs/car.md).
         min_frames: frames scored before the part decides (until then latref/anomaly
             is None); None = W // 2, the fewest frames the offline centred filter
             ever sees.
@@ -448,8 +463,9 @@ class AnomalyDetector(object):
         self._forget_asked = False  # the autopilot was given back: the worker forgets the held verdicts
         self._reset_frame = 0      # results of frames handed over before the last reset() or hand-back are dropped
         self._on = True
-        logger.info("latref: AnomalyDetector %s signal, window %d, PCC threshold %.4f%s, decides after %d frames",
-                    self.signal, self.window, self.threshold,
+        logger.info("latref: AnomalyDetector %s signal, window %d, %s%s, decides after %d frames",
+                    self.signal, self.window, "PCC threshold %.4f" % self.threshold if self.threshold is not None
+                    else "the PCC reported, not judged",
                     ", beyond %s sigma" % ", ".join("%s %g" % (n, self._decision.z_of(n))
                                                     for n in self._decision.image_signals)
                     if self._decision.image_signals else "", self.min_frames)

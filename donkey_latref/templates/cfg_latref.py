@@ -115,10 +115,11 @@ LATREF_PROVIDERS = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUEx
 LATREF_THREADS = 1                  # onnxruntime intra-op threads per model
 LATREF_THREADED = False             # True: detector runs in its own thread (slow boards); tags may lag a frame
 LATREF_WINDOW = 0                   # trailing median window in frames; 0 = the model's own (`latref fit --window`)
-LATREF_DECISION = None              # "pcc" | "fused" (PCC or image signals); None = the model's offline decision
-LATREF_SIGNALS = None               # fused: e.g. "pcc,sharpness,static,spots" to leave out brightness and colour when the
-                                    # car's light differs from the training tubs'; None = all the model was calibrated with
-LATREF_THRESHOLD = None             # threshold on the median PCC; None = from the model (threshold or calibration)
+LATREF_DECISION = None              # "pcc" | "fused" (image signals; the PCC when named); None = the model's own
+LATREF_SIGNALS = None               # fused: e.g. "sharpness,static,spots" to leave out brightness and colour when the
+                                    # car's light differs from the training tubs'; None = every image signal the model was
+                                    # calibrated with; name "pcc" to judge the PCC too (it tags new drives: docs/car.md)
+LATREF_THRESHOLD = None             # threshold on the median PCC; None = from the model (a number judges the PCC too)
 LATREF_MIN_FRAMES = None            # frames scored before the first tag; None = window // 2
 LATREF_LOOP_HZ = None               # the rate frames reach the detector; None = measured (from 30 Hz every m-th is judged)
 LATREF_PILOT_FIXED_THROTTLE = 0.0   # throttle of a steering-only pilot model

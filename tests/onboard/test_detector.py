@@ -66,8 +66,11 @@ def test_defaults_come_from_the_model(detector_onnx, model_dir):
     assert d.signal == "fused" and d.calibration == cal               # latref's offline default decision
     assert cal["pcc"]["z"] == 7.0 and cal["z"] == 4.0                   # the PCC has its own, stricter z
     assert cal["short"]["pcc"]["z"] == 7.875 and cal["short"]["z"] == 4.5   # on both scales
-    assert d._decision._short.signals["pcc"][3] == 7.875 and d._decision._short.signals["sharpness"][3] == 4.5
-    assert d.threshold == pytest.approx(cal["pcc"]["median"] - cal["pcc"]["z"] * cal["pcc"]["sigma"])
+    assert d.threshold is None and "pcc" not in d._decision.names       # the car reports the PCC, judges it not
+    assert "pcc" not in d._decision._short.signals and d._decision._short.signals["sharpness"][3] == 4.5
+    w = AnomalyDetector(str(detector_onnx), signals="pcc,sharpness,static,spots")   # asked for: both scales
+    assert w._decision._short.signals["pcc"][3] == 7.875
+    assert w.threshold == pytest.approx(cal["pcc"]["median"] - cal["pcc"]["z"] * cal["pcc"]["sigma"])
     p = AnomalyDetector(str(detector_onnx), decision="pcc")             # the PCC threshold alone
     assert p.threshold == pytest.approx(float(read_metadata(detector_onnx)["latref.threshold"]))
 
@@ -92,9 +95,14 @@ def test_fused_signal_flags_a_blurred_view(detector, real_frames):
 def test_live_decision_rules():
     cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1}}
     d = LiveDecision(3, signal="fused", calibration=cal)
-    assert d.threshold == pytest.approx(0.76)
+    assert d.threshold is None and d.names == ("sharpness",)          # the PCC reported, not judged
     push = lambda d, p, s: d.push({"pcc": p, "sharpness": s})  # noqa: E731
     assert [push(d, 0.8, 5.0), push(d, 0.8, 4.5), push(d, 0.8, 4.5)] == [False, False, True]   # sharpness side
+    d = LiveDecision(1, signal="fused", calibration=cal)
+    assert push(d, 0.5, 5.0) is False                                  # a PCC far below its calibration
+    d = LiveDecision(3, signal="fused", calibration=cal, signals="pcc,sharpness")
+    assert d.threshold == pytest.approx(0.76)
+    assert push(d, 0.75, 5.0) is True                                  # named: judged against its calibration
     d = LiveDecision(1, signal="fused", calibration=cal, threshold=0.9)
     assert push(d, 0.85, 5.0) is True                                                        # explicit PCC threshold
     both = dict(cal, brightness={"median": 120.0, "sigma": 2.0}, static={"median": 0.6, "sigma": 0.02, "window": 20})
@@ -108,7 +116,8 @@ def test_live_decision_rules():
     d = LiveDecision(1, signal="fused", calibration=dict(both, static={"median": 0.6, "sigma": 0.02, "z": 3.5}))
     assert d.push(dict(frame, static=0.6 + 3.7 * 0.02)) is True      # its own z (3.5), not the scale's 4
     assert d.push(dict(frame, static=0.6 + 3.3 * 0.02)) is False
-    d = LiveDecision(1, signal="fused", calibration=dict(both, pcc={"median": 0.8, "sigma": 0.01, "z": 5.0}))
+    d = LiveDecision(1, signal="fused", calibration=dict(both, pcc={"median": 0.8, "sigma": 0.01, "z": 5.0}),
+                     signals="pcc,sharpness,brightness,static")
     assert d.threshold == pytest.approx(0.75)
     assert d.push(dict(frame, pcc=0.8 - 4.5 * 0.01)) is False and d.push(dict(frame, pcc=0.8 - 5.5 * 0.01)) is True
     with pytest.raises(ValueError, match="calibration"):
@@ -619,7 +628,7 @@ def test_live_short_scale_catches_a_two_second_crash():
     short = dict(cal, short={"window": 20, "z": 5.0, "pcc": {"median": 0.8, "sigma": 0.05},
                              "sharpness": {"median": 5.0, "sigma": 0.2}})
     pcc = [0.8] * 200 + [0.3] * 40 + [0.8] * 200
-    long_only, both = LiveDecision(100, "fused", calibration=cal), LiveDecision(100, "fused", calibration=short)
+    long_only, both = (LiveDecision(100, "fused", calibration=c, signals="pcc,sharpness") for c in (cal, short))
     tags_long = [long_only.push({"pcc": p, "sharpness": 5.0}) for p in pcc]
     tags_both = [both.push({"pcc": p, "sharpness": 5.0}) for p in pcc]
     assert not any(tags_long)                     # a 100-frame median never sees a 40-frame crash
@@ -631,9 +640,9 @@ def test_live_signals_can_be_restricted_for_another_light(detector_onnx):
     full = AnomalyDetector(str(detector_onnx), window=10, min_frames=5)
     assert full._decision.image_signals == ("sharpness", "static", "spots")     # the default's signals
     # each signal's own z travels in the calibration (docs/method.md)
-    assert [full._decision.z_of(n) for n in ("pcc", "sharpness", "static", "spots")] == [7, 4, 3.5, 4]
+    assert [full._decision.z_of(n) for n in ("sharpness", "static", "spots")] == [4, 3.5, 4]
     part = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, signals="pcc,sharpness,static")
-    assert part._decision.image_signals == ("sharpness", "static")
+    assert part._decision.image_signals == ("sharpness", "static") and part._decision.z_of("pcc") == 7
     assert isinstance(part.run(np.zeros((120, 160, 3), np.uint8) + 90)[0], float)
     with pytest.raises(OnboardModelError, match="unknown signal"):
         AnomalyDetector(str(detector_onnx), signals="pcc,colour")
