@@ -1,0 +1,109 @@
+"""The car's live tags on a new drive of the same track: a model fitted on a tub's first records, the
+car's part run over the same tub's later clean driving, with the PCC judged and without.
+
+    python docs/research/scripts/live_new_drive.py --out runs/live                # office, tlz, yuki
+    python docs/research/scripts/live_new_drive.py --out runs/live --tub ../shared/tubs/tlz_vinyl_blacktape \
+        --fit 2000 --drive 3000:7000
+
+Each model is `latref clean COPY --model-out` at defaults on a copy of the tub's first N live
+records, exported by `latref export` (int8, what the car runs). The car's `AnomalyDetector` then
+sees the tub's later live frames in order, with their recorded throttle, at its default signals (the
+image signals; the PCC reported, not judged) and with `pcc` named. A tagged run that touches no
+labelled event (``tests/data/events/<tub>.csv``, its rows other than clean, 10 frames either side)
+is a false one; office holds no event. Nothing is written into the tub.
+"""
+import argparse
+import contextlib
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from donkey_latref.evaluation.detect_datasets import default_tubs_root
+
+ROOT = Path(__file__).resolve().parents[3]
+
+RUNS = (("ccloud_office_wood", 1000, (7000, 14000)), ("ccloud_office_wood", 2000, (7000, 14000)),
+        ("ccloud_office_wood", 6000, (7000, 14000)), ("tlz_vinyl_blacktape", 2000, (3000, 7000)),
+        ("yuki_carpet_dark", 2000, (2500, 5854)))
+
+
+def model_for(tub, n, out):
+    """The exported detector of `latref clean --model-out` on a copy of ``tub``'s first ``n`` live records."""
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    name = "%s-first%d" % (tub.name, n)
+    onnx = out / (name + ".onnx")
+    if not onnx.is_file():
+        copy = out / name
+        if not copy.exists():
+            copy_subset(tub, copy, start=0, count=n)
+        model = out / (name + "-model")
+        for cmd in (["clean", str(copy), "--model-out", str(model), "--workdir", str(out / (name + "-work")),
+                     "--quiet"], ["export", str(model), "--out", str(onnx)]):
+            subprocess.run([sys.executable, "-m", "donkey_latref"] + cmd, check=True, stdout=subprocess.DEVNULL)
+    return onnx
+
+
+def drive(tub, onnx, first, last, **settings):
+    """(frames tagged, frames, tagged runs, runs touching no labelled event) of the car's part over live
+    records ``first``..``last``-1; an event is a label file's row of a kind other than clean, widened by
+    10 frames (``latref eval``'s margin)."""
+    import cv2
+    from donkey_latref.events import read_events
+    from donkey_latref.offline.tub_frames import driven_throttles
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.onboard.detector import AnomalyDetector
+    index = open_tub(tub)
+    live = np.flatnonzero(index.live)[first:last]
+    throttle = driven_throttles(index)
+    labels = ROOT / "tests" / "data" / "events" / ("%s.csv" % tub.name)
+    events = [e for e in read_events(labels) if e.kind != "clean"] if labels.is_file() else []
+    part = None
+    tags = []
+    for p in live:
+        frame = cv2.cvtColor(cv2.imread(index.images[p]), cv2.COLOR_BGR2RGB)
+        if part is None:
+            part = AnomalyDetector(str(onnx), camera_size=(frame.shape[1], frame.shape[0], 3), **settings)
+        tags.append(bool(part.run(frame, float(throttle[p]))[1]))
+    t = np.asarray(tags)
+    starts = np.flatnonzero(np.diff(np.concatenate([[0], t.astype(int)])) == 1)
+    ends = np.flatnonzero(np.diff(np.concatenate([t.astype(int), [0]])) == -1)
+    indexes = index.indexes[live]
+    false = sum(1 for a, b in zip(starts, ends)
+                if not any(e.first - 10 <= indexes[b] and indexes[a] <= e.last + 10 for e in events))
+    return int(t.sum()), len(t), len(starts), false
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True, help="folder for the copies and models")
+    ap.add_argument("--tub", help="one tub instead of the default runs")
+    ap.add_argument("--fit", type=int, default=2000, help="with --tub: live records fitted on")
+    ap.add_argument("--drive", default="3000:7000", metavar="FIRST:LAST", help="with --tub: live records driven")
+    args = ap.parse_args(argv)
+    with contextlib.redirect_stdout(io.StringIO()):
+        import donkeycar  # noqa: F401  (banner)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = RUNS
+    if args.tub:
+        first, last = (int(v) for v in args.drive.split(":"))
+        runs = ((Path(args.tub).name, args.fit, (first, last)),)
+    root = Path(args.tub).parent if args.tub else default_tubs_root()
+    print("| fitted on | driven | tagged, the PCC judged | tagged, the default (PCC not judged) |")
+    print("|---|---|---|---|")
+    for name, n, (first, last) in runs:
+        tub = root / name
+        onnx = model_for(tub, n, out)
+        cells = []
+        for settings in ({"signals": "pcc,sharpness,static,spots"}, {}):
+            tagged, frames, runs_, false = drive(tub, onnx, first, last, **settings)
+            cells.append("%d of %d (%.1f%%), %d runs, %d touching no event" % (
+                tagged, frames, 100.0 * tagged / frames, runs_, false))
+        print("| %s, records 0-%d | %d-%d | %s | %s |" % (name, n - 1, first, last - 1, cells[0], cells[1]), flush=True)
+
+
+if __name__ == "__main__":
+    main()
