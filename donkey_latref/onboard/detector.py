@@ -259,7 +259,8 @@ class LiveDecision(object):
             short = calibration.get("short")
             if short:
                 try:
-                    self._short = _Scale(int(short["window"]), _scale_signals(short, wanted, float(short["z"])))
+                    every = _scale_signals(short, DIRECTIONS, float(short["z"]))   # checked, judged or not
+                    self._short = _Scale(int(short["window"]), dict((n, v) for n, v in every.items() if n in wanted))
                 except (TypeError, KeyError, ValueError) as exc:
                     raise ValueError("the short scale of the calibration needs window, z and signals (%s)" % exc)
         else:
@@ -297,8 +298,9 @@ class LiveDecision(object):
         return self._long.signals[name][3]
 
     def __len__(self):
-        """Values in the long scale's medians: the PCC's or, without it, the sharpness's (or the first
-        judged signal's): every readable frame gives both."""
+        """Values in the long scale's medians of its first judged signal (the PCC's, else the
+        sharpness's): every readable frame gives those two; static structure and spots give none
+        until they have a baseline, so a decision on those alone waits for it."""
         return len(self._long.medians[self.names[0]])
 
     def clear(self):
@@ -314,24 +316,28 @@ class LiveDecision(object):
             self._short.forget_held()
 
 
-def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", calibration=None):
+def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", calibration=None, judged=None):
     """Live tags for a whole sequence, as AnomalyDetector gives them frame by frame.
 
     ``signals``: {"pcc": array, and the image signals the decision uses}. Frames with a
-    NaN PCC are skipped (unknown) exactly as the part skips unusable frames.
-    Returns (trailing median PCC, tags) with tags 1 / 0, and -1 for unknown.
+    NaN PCC are skipped (unknown) exactly as the part skips unusable frames. ``judged``: the
+    part's ``LATREF_SIGNALS`` ("pcc,sharpness", None: its default).
+    Returns (trailing median PCC, tags) with tags 1 / 0, and -1 for unknown; the median PCC is
+    given whether or not the decision judges it, as the part reports it either way.
     """
     decision = LiveDecision(window, signal=signal, threshold=threshold, calibration=calibration,
-                            min_frames=min_frames)
+                            min_frames=min_frames, signals=judged)
     arrays = dict((k, np.asarray(v, dtype=np.float64)) for k, v in signals.items())
     pcc = arrays["pcc"]
+    trailing = TrailingMedian(window)
     smoothed = np.full(len(pcc), np.nan)
     tags = np.full(len(pcc), -1, dtype=np.int64)
     for i in range(len(pcc)):
         if not np.isfinite(pcc[i]):
             continue
         tag = decision.push(dict((k, float(v[i])) for k, v in arrays.items()))
-        smoothed[i] = decision.median()
+        trailing.push(float(pcc[i]))
+        smoothed[i] = trailing.median()
         if tag is not None:
             tags[i] = int(tag)
     return smoothed, tags

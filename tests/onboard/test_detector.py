@@ -250,6 +250,39 @@ def test_a_calibration_edited_into_nonsense_stops_the_car_at_start_up(detector_o
     AnomalyDetector(str(detector_onnx))                    # the model as exported loads
 
 
+@pytest.mark.parametrize("scale", ["long", "short"])
+def test_a_damaged_pcc_entry_is_refused_even_while_the_pcc_is_not_judged(scale):
+    """The default judges no PCC, yet a card whose PCC entry was damaged is damaged: refused at start-up
+    on either scale, so naming the PCC later never meets it for the first time on the track."""
+    cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1},
+           "short": {"window": 20, "z": 5.0, "pcc": {"median": 0.8, "sigma": 0.02},
+                     "sharpness": {"median": 5.0, "sigma": 0.2}}}
+    assert LiveDecision(10, "fused", calibration=cal).names == ("sharpness",)     # as written: loads
+    (cal if scale == "long" else cal["short"])["pcc"]["sigma"] = -1.0
+    with pytest.raises(ValueError, match="sigma and z > 0"):
+        LiveDecision(10, "fused", calibration=cal)
+
+
+def test_a_threshold_judges_the_pcc_even_where_the_signals_leave_it_out():
+    """LATREF_THRESHOLD is an owner asking for the PCC by number: it is judged beside the named signals."""
+    cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1}}
+    d = LiveDecision(1, "fused", calibration=cal, threshold=0.7, signals="sharpness")
+    assert d.names == ("pcc", "sharpness") and d.threshold == 0.7
+    assert d.push({"pcc": 0.65, "sharpness": 5.0}) is True and d.push({"pcc": 0.75, "sharpness": 5.0}) is False
+
+
+def test_causal_tags_give_the_median_pcc_while_the_default_does_not_judge_it():
+    """The part reports its trailing median PCC either way; the replay of its tags gives the same curve."""
+    cal = {"z": 4.0, "pcc": {"median": 0.8, "sigma": 0.01}, "sharpness": {"median": 5.0, "sigma": 0.1}}
+    pcc = np.array([0.8] * 10 + [0.2] * 10)
+    signals = {"pcc": pcc, "sharpness": np.full(20, 5.0)}
+    med, tags = causal_tags(signals, 5, None, 1, signal="fused", calibration=cal)
+    assert np.isfinite(med).all() and med[-1] == pytest.approx(0.2)
+    assert not tags.any()                                              # the PCC reported, not judged
+    _, judged = causal_tags(signals, 5, None, 1, signal="fused", calibration=cal, judged="pcc,sharpness")
+    assert judged[-1] == 1                                             # LATREF_SIGNALS naming it
+
+
 def test_a_nan_threshold_is_refused(detector_onnx):
     from donkey_latref.onboard.detector import LiveDecision
     with pytest.raises(ValueError, match="finite threshold"):
