@@ -10,9 +10,13 @@ records, exported by `latref export` (int8, what the car runs). The car's `Anoma
 sees the tub's later live frames in order, with their recorded throttle, at its default signals (the
 image signals; the PCC reported, not judged) and with `pcc` named. A tagged run that touches no
 labelled event (``tests/data/events/<tub>.csv``, its rows other than clean, 10 frames either side)
-is a false one; office holds no event. Nothing is written into the tub.
+is a false one; office holds no event. Beside each cell: the signals whose verdict stood on the tagged
+frames (either scale; "rules" where none did: a physical rule tagged), and the median PCC of the
+driven frames against the calibration's (the fitted frames'), as a robust z. Nothing is written into
+the tub. Needs main at eea0479 or later: before it the default judged the PCC too.
 """
 import argparse
+import collections
 import contextlib
 import io
 import subprocess
@@ -46,10 +50,17 @@ def model_for(tub, n, out):
     return onnx
 
 
+def verdicts(part):
+    """The signals (and the summed lens evidence) whose verdict stands on the part's last frame, on
+    either scale of its decision."""
+    scales = [part._decision._long] + ([part._decision._short] if part._decision._short is not None else [])
+    return set(name for scale in scales for name, bad in scale._held.items() if bad)
+
+
 def drive(tub, onnx, first, last, **settings):
-    """(frames tagged, frames, tagged runs, runs touching no labelled event) of the car's part over live
-    records ``first``..``last``-1; an event is a label file's row of a kind other than clean, widened by
-    10 frames (``latref eval``'s margin)."""
+    """(frames tagged, frames, tagged runs, runs touching no labelled event, {signal: tagged frames it
+    stood on}, median PCC) of the car's part over live records ``first``..``last``-1; an event is a
+    label file's row of a kind other than clean, widened by 10 frames (``latref eval``'s margin)."""
     import cv2
     from donkey_latref.events import read_events
     from donkey_latref.offline.tub_frames import driven_throttles
@@ -61,19 +72,24 @@ def drive(tub, onnx, first, last, **settings):
     labels = ROOT / "tests" / "data" / "events" / ("%s.csv" % tub.name)
     events = [e for e in read_events(labels) if e.kind != "clean"] if labels.is_file() else []
     part = None
-    tags = []
+    tags, pccs, behind = [], [], collections.Counter()
     for p in live:
         frame = cv2.cvtColor(cv2.imread(index.images[p]), cv2.COLOR_BGR2RGB)
         if part is None:
             part = AnomalyDetector(str(onnx), camera_size=(frame.shape[1], frame.shape[0], 3), **settings)
-        tags.append(bool(part.run(frame, float(throttle[p]))[1]))
+        pcc, tag = part.run(frame, float(throttle[p]))
+        tags.append(bool(tag))
+        if pcc is not None:
+            pccs.append(pcc)
+        if tag:
+            behind.update(verdicts(part) or {"rules"})
     t = np.asarray(tags)
     starts = np.flatnonzero(np.diff(np.concatenate([[0], t.astype(int)])) == 1)
     ends = np.flatnonzero(np.diff(np.concatenate([t.astype(int), [0]])) == -1)
     indexes = index.indexes[live]
     false = sum(1 for a, b in zip(starts, ends)
                 if not any(e.first - 10 <= indexes[b] and indexes[a] <= e.last + 10 for e in events))
-    return int(t.sum()), len(t), len(starts), false
+    return int(t.sum()), len(t), len(starts), false, behind, float(np.median(pccs)) if pccs else float("nan")
 
 
 def main(argv=None):
@@ -92,17 +108,25 @@ def main(argv=None):
         first, last = (int(v) for v in args.drive.split(":"))
         runs = ((Path(args.tub).name, args.fit, (first, last)),)
     root = Path(args.tub).parent if args.tub else default_tubs_root()
-    print("| fitted on | driven | tagged, the PCC judged | tagged, the default (PCC not judged) |")
-    print("|---|---|---|---|")
+    print("| fitted on | driven | tagged, the PCC judged | tagged, the default (PCC not judged) | median PCC, "
+          "fitted / driven (z) |")
+    print("|---|---|---|---|---|")
     for name, n, (first, last) in runs:
         tub = root / name
         onnx = model_for(tub, n, out)
+        from donkey_latref.onboard.detector import AnomalyDetector
+        default = AnomalyDetector(str(onnx))
+        judged = ",".join(("pcc",) + default._decision.image_signals)     # the default's signals, and the PCC
+        cal = default.calibration["pcc"]
         cells = []
-        for settings in ({"signals": "pcc,sharpness,static,spots"}, {}):
-            tagged, frames, runs_, false = drive(tub, onnx, first, last, **settings)
-            cells.append("%d of %d (%.1f%%), %d runs, %d touching no event" % (
-                tagged, frames, 100.0 * tagged / frames, runs_, false))
-        print("| %s, records 0-%d | %d-%d | %s | %s |" % (name, n - 1, first, last - 1, cells[0], cells[1]), flush=True)
+        for settings in ({"signals": judged}, {}):
+            tagged, frames, runs_, false, behind, pcc = drive(tub, onnx, first, last, **settings)
+            cells.append("%d of %d (%.1f%%), %d runs, %d touching no event; on: %s" % (
+                tagged, frames, 100.0 * tagged / frames, runs_, false,
+                ", ".join("%s %d" % kv for kv in sorted(behind.items())) or "-"))
+        z = (pcc - cal["median"]) / cal["sigma"]
+        print("| %s, records 0-%d | %d-%d | %s | %s | %.3f / %.3f (%.1f) |" % (
+            name, n - 1, first, last - 1, cells[0], cells[1], cal["median"], pcc, z), flush=True)
 
 
 if __name__ == "__main__":

@@ -58,7 +58,7 @@ def main(argv=None):
             for window in (det.decision_config.window, 20):
                 def tags(subset=None):
                     part = AnomalyDetector(onnx, window=window, min_frames=window // 2,
-                                           signals=None if subset is None else ",".join(subset))
+                                           signals=",".join(signals if subset is None else subset))
                     return sum(bool(part.run(f)[1]) for f in frames)
                 without = ["%s %d" % (s, tags([t for t in signals if t != s])) for s in signals if s != "pcc"]
                 print("| records %d-%d | %d | %d of %d | %s |" % (live[a], live[a + n - 1], window, tags(), len(frames),
