@@ -167,7 +167,9 @@ class PilotData:
 
 
 def _live_tags(tub_path):
-    """{_index: record's latref/anomaly} for every record that has one (deleted ones too)."""
+    """{_index: the record's live tags, {latref/anomaly, latref/rule} as far as it has them} for every
+    record with one (deleted ones too): what the train filter reads off a record."""
+    from donkey_latref.onboard.train_filter import ANOMALY_KEY, RULE_KEY
     with contextlib.redirect_stdout(io.StringIO()):
         from donkeycar.parts.tub_v2 import Tub
     tub = Tub(str(tub_path), read_only=True)
@@ -175,8 +177,9 @@ def _live_tags(tub_path):
     try:
         tub.manifest.deleted_indexes = set()
         for record in tub:
-            if record.get("latref/anomaly") is not None and record.get("_index") is not None:
-                tags[int(record["_index"])] = record["latref/anomaly"]
+            live = dict((k, record[k]) for k in (ANOMALY_KEY, RULE_KEY) if record.get(k) is not None)
+            if live and record.get("_index") is not None:
+                tags[int(record["_index"])] = live
     finally:
         with contextlib.suppress(Exception):
             tub.close()
@@ -204,9 +207,7 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
             filt = LatrefTrainFilter(workdir=workdir, loadable=False)   # the cache and the controls are checked here
             live = _live_tags(index.path)
             for i in np.flatnonzero(keep):
-                rec = {"_index": int(index.indexes[i])}
-                if int(index.indexes[i]) in live:
-                    rec["latref/anomaly"] = live[int(index.indexes[i])]
+                rec = dict(live.get(int(index.indexes[i]), {}), _index=int(index.indexes[i]))
                 if not filt(_Record(str(index.path), rec)):
                     keep[i] = False
                     dropped_tags += 1

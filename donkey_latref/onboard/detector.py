@@ -343,6 +343,9 @@ def causal_tags(signals, window, threshold=None, min_frames=1, signal="pcc", cal
     return smoothed, tags
 
 
+#: (latref/pcc, latref/anomaly, latref/rule) of a frame without a result: unknown, all three
+NO_RESULT = (None, None, None)
+
 #: loop intervals the part measures its drive loop's rate over (``AnomalyDetector(loop_hz="auto")``)
 LOOP_SAMPLES = 40
 #: a measured rate this close (relative) to where the thinning changes keeps the thinning it has
@@ -380,13 +383,17 @@ class AnomalyDetector(object):
             median of the last ``LOOP_SAMPLES`` intervals between calls: a loop that cannot keep
             ``DRIVE_LOOP_HZ`` is judged at the rate it keeps; what the template passes). None =
             every frame is judged (frames replayed faster than they were recorded).
+        report_rule: a third output, ``latref/rule``: the physical rule that held on the frame
+            ("" for none, None when unknown), what the template records so that ``donkey train``
+            leaves out the frames of a throttle rule too (off: the two outputs a car made with an
+            earlier template wires).
 
-    run(image, throttle=None) -> (pcc, anomaly). ``throttle``: the throttle that drove the car
+    run(image, throttle=None) -> (pcc, anomaly[, rule]). ``throttle``: the throttle that drove the car
     (the template feeds the drive loop's ``throttle``). The model's physical rules
     (``onboard.driving``) run live: a frozen camera, a frame part of which the camera never wrote and a
     light that hunts (``driving.CAMERA_RULES``) set ``latref/anomaly``; the throttle rules
-    (stuck, reversing, not driving) are only reported (``last_rule``) because the guard, which acts on
-    ``latref/anomaly``, changes the very throttle they read - the offline scores judge them for
+    (stuck, reversing, not driving) are only reported (``last_rule``, ``latref/rule``) because the guard,
+    which acts on ``latref/anomaly``, changes the very throttle they read - the train filter and the offline scores judge them for
     ``donkey train``. The throttle also tells the static-structure signals when the car moves; without
     it a frame is judged as in a tub without throttle. In ``run_threaded`` mode the inference runs
     in ``update()``'s thread and the loop gets the latest finished result, so a
@@ -396,7 +403,8 @@ class AnomalyDetector(object):
     """
 
     def __init__(self, model_path, window=None, threshold=None, decision=None, min_frames=None, providers=None,
-                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10, signal=None, loop_hz=None):
+                 threads=1, camera_size=None, poll_s=0.002, signals=None, max_lag=10, signal=None, loop_hz=None,
+                 report_rule=False):
         if signal is not None:
             warnings.warn("AnomalyDetector(signal=) is now decision= (LATREF_DECISION); signal= goes in the next "
                           "release", DeprecationWarning, stacklevel=2)
@@ -444,7 +452,8 @@ class AnomalyDetector(object):
         self._measure_loop = loop_hz == "auto"
         self.judge_every = judge_every(loop_hz)
         self._loops = 0            # loop calls since the last reset: the judged ones are every judge_every-th
-        self._last = (None, None)  # the last judged frame's result, served between judged frames
+        self.report_rule = bool(report_rule)   # run gives latref/rule as a third output
+        self._last = NO_RESULT     # the last judged frame's result, served between judged frames
         self._intervals = collections.deque(maxlen=LOOP_SAMPLES)   # seconds between loop calls
         self._last_call = None
         self.last_rule = ""        # the physical rule that held on the last frame ("" for none)
@@ -461,7 +470,7 @@ class AnomalyDetector(object):
         self.max_lag = max(1, int(max_lag))   # a result is always at least one loop frame old
         self._pending = None       # (loop frame number, image) the worker has not scored yet
         self._submitted = 0        # frames handed over by run_threaded
-        self._result = (None, None)
+        self._result = NO_RESULT
         self._result_frame = 0     # the loop frame number the result belongs to
         self._worker = False       # update() is running (run_threaded mode)
         self._reset_asked = False  # reset() while the worker runs: it clears the state itself
@@ -519,15 +528,19 @@ class AnomalyDetector(object):
     # -- the part --------------------------------------------------------
     def run(self, image, throttle=None, mode=None):
         """image: uint8 HxWx3 RGB (``cam/image_array``), throttle: the drive loop's ``throttle``
-        (None: unknown), mode: ``user/mode`` (None: not wired) -> (latref/pcc, latref/anomaly). A
-        fast loop (``loop_hz``) gets the last judged frame's result between judged frames."""
+        (None: unknown), mode: ``user/mode`` (None: not wired) -> (latref/pcc, latref/anomaly[,
+        latref/rule]). A fast loop (``loop_hz``) gets the last judged frame's result between judged frames."""
         if self._handed_back(mode):
             self._decision.forget_held()
-            self._last = (self._last[0], None)      # a tag from before is not served again
+            self._last = (self._last[0], None, None)      # a tag from before is not served again
         if not self._judged_loop():
-            return self._last
+            return self._outputs(self._last)
         self._last = self._run_one(image, throttle)
-        return self._last
+        return self._outputs(self._last)
+
+    def _outputs(self, result):
+        """(pcc, anomaly, rule) -> the part's outputs: the rule only with ``report_rule``."""
+        return result if self.report_rule else result[:2]
 
     def _handed_back(self, mode):
         """Note ``user/mode``; True when the autopilot is given back after user mode. The owner has
@@ -569,7 +582,7 @@ class AnomalyDetector(object):
             self._warn_once("%s: %s" % (type(exc).__name__, exc),
                             "latref: detector got no result for a frame (%s: %s); outputs None for such frames"
                             % (type(exc).__name__, exc))
-            return None, None
+            return NO_RESULT
 
     def run_threaded(self, image=None, throttle=None, mode=None):
         """Hand the newest frame (and ``user/mode``, as ``run``) to the worker; return the latest
@@ -579,7 +592,7 @@ class AnomalyDetector(object):
             if self._handed_back(mode):
                 self._forget_asked = True
                 # a tag from before (or from a frame the worker is scoring now) is not served again
-                self._result, self._reset_frame = (self._result[0], None), self._submitted
+                self._result, self._reset_frame = (self._result[0], None, None), self._submitted
                 self._pending = None                       # nor scored: it is dropped anyway
             self._submitted += 1           # every loop counts: a camera giving None ages the result too
             if self._judged_loop() and image is not None:
@@ -590,8 +603,8 @@ class AnomalyDetector(object):
             self._warn_once("lag", "latref: the detector's last result is %d frames old (inference stalled, "
                                    "no camera frames, or slower than the loop); outputs None until it catches up"
                             % lag)
-            return None, None
-        return result
+            return self._outputs(NO_RESULT)
+        return self._outputs(result)
 
     def update(self):
         """Worker loop for run_threaded mode (started by the Vehicle)."""
@@ -654,7 +667,7 @@ class AnomalyDetector(object):
         values, small = self._measure(image)
         if values is None:
             self.failures += 1
-            return None, None
+            return NO_RESULT
         rule, judged = "", True
         if self._rules is not None:
             import cv2
@@ -678,16 +691,16 @@ class AnomalyDetector(object):
         self.frames += 1
         self.last_signals = values
         self.last_ms = (time.perf_counter() - t0) * 1000.0
-        return values["pcc"], anomaly
+        return values["pcc"], anomaly, rule
 
     def reset(self):
         """Forget past frames (e.g. when a new tub starts). In run_threaded mode the worker clears
         its state before the next frame, and no result or frame from before is served again."""
         with self._lock:
             self._pending = None
-            self._result, self._result_frame = (None, None), 0     # 0: no result yet, nothing to age
+            self._result, self._result_frame = NO_RESULT, 0     # 0: no result yet, nothing to age
             self._reset_frame = self._submitted
-            self._loops, self._last = 0, (None, None)
+            self._loops, self._last = 0, NO_RESULT
             if self._worker:
                 self._reset_asked = True
             else:

@@ -9,8 +9,10 @@ which it returns True. ``latref_train_filter()`` builds such a function:
   ``_index``: 1 drops it, 0 keeps it, -1 or an empty cell (latref could not
   use its frame: missing, empty, truncated or of another camera size, which
   crashes donkey train's loader) drops it - offline wins over the live tag;
-* otherwise the **live** tag the car recorded in ``latref/anomaly`` decides
-  (True drops); a record without it (detector off, another template) is kept;
+* otherwise the **live** tags the car recorded decide: ``latref/anomaly`` True drops, and so does
+  a physical rule named in ``latref/rule`` (stuck, reversing, not driving: rules the car reports
+  but does not tag, since its guard acts on the tag; a frozen camera is in both); a record with
+  neither (detector off, another template) is kept;
 * a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
   (the ledger's ``kept_by_owner``) is the owner's word: kept, whatever its tags;
 * a record donkey train's loader would fail on is never handed on, whatever the tags or the owner
@@ -49,6 +51,7 @@ from donkey_latref.errors import LatrefError
 logger = logging.getLogger(__name__)
 
 ANOMALY_KEY = "latref/anomaly"
+RULE_KEY = "latref/rule"
 IMAGE_KEY = "cam/image_array"
 #: what donkey train reads off every record besides its image (donkeycar's models take both)
 ACTION_KEYS = ("user/angle", "user/throttle")
@@ -59,7 +62,7 @@ class LatrefTrainFilter(object):
 
     Args:
         user_filter: another ``record -> bool`` filter to apply as well.
-        live: use the live ``latref/anomaly`` tag recorded by the car.
+        live: use the live ``latref/anomaly`` tag and ``latref/rule`` recorded by the car.
         offline: use ``scores.csv`` (offline tags win where present).
         workdir: where ``latref score --workdir`` put scores for read-only tubs, when the
             record's config sets no ``LATREF_WORKDIR``.
@@ -119,7 +122,9 @@ class LatrefTrainFilter(object):
                     # another camera size), which would crash donkey train's loader - never handed on
                     return tags[int(index)] == 0
         if self.live:
-            tag = underlying.get(ANOMALY_KEY)
+            tag, rule = underlying.get(ANOMALY_KEY), underlying.get(RULE_KEY)
+            if isinstance(rule, str) and rule.strip():
+                return False                  # a physical rule held: the car was stuck, reversing or not driving
             if tag is not None:
                 return not _truthy(tag)
             self._tell_once(base_path, "latref: %s has records with no latref tag and no offline score (the "

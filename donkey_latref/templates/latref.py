@@ -5,7 +5,7 @@ Drive a donkey car that tags corrupted camera frames live (donkey-latref).
 
 Camera -> controller -> [OnnxPilot] -> AnomalyDetector -> DriveMode ->
 [AnomalyGuard] -> drive train -> TubWriter (records latref/pcc, latref/anomaly,
-latref/guard). Every latref setting is a LATREF_* key of config.py.
+latref/rule, latref/guard). Every latref setting is a LATREF_* key of config.py.
 
 Usage:
     manage.py drive [--js] [--myconfig=<filename>]
@@ -145,7 +145,8 @@ def latref_parts(cfg):
                                        min_frames=cfg.LATREF_MIN_FRAMES,
                                        providers=cfg.LATREF_PROVIDERS, threads=cfg.LATREF_THREADS,
                                        camera_size=camera_size,
-                                       loop_hz=getattr(cfg, "LATREF_LOOP_HZ", None) or "auto")  # None: measured
+                                       loop_hz=getattr(cfg, "LATREF_LOOP_HZ", None) or "auto",  # None: measured
+                                       report_rule=True)
             from donkey_latref.onboard.driving import loop_rate_warning
             rate_line = loop_rate_warning(getattr(cfg, "DRIVE_LOOP_HZ", None))
             if rate_line:
@@ -250,8 +251,10 @@ def drive(cfg, use_joystick=False):
         # "throttle" here is the last loop's drive command (DriveMode runs after the detector): what
         # moved the car, user or pilot - the physical rules (stuck, reversing, not driving) read it;
         # "user/mode": the autopilot given back after user mode forgets the lens verdicts held meanwhile
-        car.add(detector, inputs=["cam/image_array", "throttle", "user/mode"], outputs=["latref/pcc", "latref/anomaly"],
-                threaded=bool(cfg.LATREF_THREADED))
+        # "latref/rule": the physical rule that held (stuck, not driving, ...), recorded for donkey train's
+        # filter: the guard reads only latref/anomaly, the throttle rules would hold it on the throttle it zeroed
+        car.add(detector, inputs=["cam/image_array", "throttle", "user/mode"],
+                outputs=["latref/pcc", "latref/anomaly", "latref/rule"], threaded=bool(cfg.LATREF_THREADED))
     car.add(DriveMode(cfg.AI_THROTTLE_MULT),
             inputs=["user/mode", "user/angle", "user/throttle", "pilot/angle", "pilot/throttle"],
             outputs=["angle", "throttle"])
@@ -261,8 +264,8 @@ def drive(cfg, use_joystick=False):
 
     car.add(RecordingCondition(cfg.RECORD_DURING_AI), inputs=["user/mode", "recording"], outputs=["recording"])
     inputs = ["cam/image_array", "user/angle", "user/throttle", "user/mode",
-              "latref/pcc", "latref/anomaly", "latref/guard"]
-    types = ["image_array", "float", "float", "str", "float", "boolean", "boolean"]
+              "latref/pcc", "latref/anomaly", "latref/rule", "latref/guard"]
+    types = ["image_array", "float", "float", "str", "float", "boolean", "str", "boolean"]
     if cfg.RECORD_DURING_AI:
         inputs += ["pilot/angle", "pilot/throttle"]
         types += ["float", "float"]

@@ -189,6 +189,18 @@ def test_train_pilot_counts_records_without_finite_controls(tub_copy):
     assert t["used"] + t["deleted"] + t["tagged_dropped"] + t["unusable"] + t["no_controls"] == t["records"] == 300
 
 
+def test_train_pilot_leaves_out_what_the_car_tagged_or_ruled_live(tub_copy):
+    """latref train-pilot reads the car's live keys as donkey train's filter does: latref/anomaly
+    True and a rule in latref/rule both keep a record out; "" and False keep it."""
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline.pilot_training import load_pilot_data
+    _edit_record(tub_copy, 3, **{"latref/anomaly": True})
+    _edit_record(tub_copy, 4, **{"latref/rule": "stuck", "latref/anomaly": False})
+    _edit_record(tub_copy, 5, **{"latref/rule": "", "latref/anomaly": False})
+    data = load_pilot_data([tub_copy], FrameContract(width=32, height=32), progress=False)
+    assert data.per_tub[0]["tagged_dropped"] == 2 and data.per_tub[0]["used"] == 298
+
+
 # -- links and manifests: keep what is not ours ----------------------------------------------------
 def test_a_linked_sidecar_is_never_written_through(tub_copy, fitted_model, tmp_path):
     rc, _, err = latref("score", tub_copy, "--model", fitted_model, *SCORE)

@@ -701,6 +701,21 @@ def test_throttle_rules_are_reported_but_never_hold_the_guard(detector_onnx, rea
     assert driving.last_rule == "frozen" and frozen[-1][1] is True
 
 
+def test_the_rule_is_a_third_output_for_the_tub_and_none_without_a_result(detector_onnx, real_frames):
+    """report_rule (what the template asks for): latref/rule names the rule that held, "" for none, None
+    where the frame gave no result; without it the part keeps its two outputs (an older car's wiring)."""
+    driven = _driven(detector_onnx)
+    part = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, report_rule=True)
+    released = [part.run(f, 0.0) for f in real_frames]
+    assert all(len(out) == 3 for out in released)
+    assert released[-1][2] == "not_driving" and released[-1][1] is False     # reported, never tagged
+    assert part.run(real_frames[0], driven)[2] == ""                        # driven again: no rule
+    assert part.run(None, driven) == (None, None, None)                      # no camera frame: unknown
+    threaded = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, report_rule=True)
+    assert threaded.run_threaded(real_frames[0], 0.0) == (None, None, None)  # no result yet
+    assert len(AnomalyDetector(str(detector_onnx), window=10, min_frames=5).run(real_frames[0], 0.0)) == 2
+
+
 def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detector_onnx, real_frames):
     """A camera frozen on a blurred view (it stuck mid-crash) for 150 frames, then live again: the
     repeats are tagged (the frozen rule) and kept out of the trailing medians, so the clean views after

@@ -202,8 +202,12 @@ def test_end_to_end_drive_tags_live_and_train_filter_drops_them(car_template, tm
     ds = TubDataset(cfg, [str(car / "data")])
     kept = [r.underlying["_index"] for r in ds.get_records()]
     ds.close()
-    assert kept == [r["_index"] for r in records if r.get("latref/anomaly") is not True]
-    assert len(kept) == 200 - len(tagged)
+    # latref/rule: the physical rule that held, "" for none, on every frame the part scored
+    rules = [r.get("latref/rule") for r in records]
+    assert all(isinstance(rule, str) for rule in rules), sorted(set(map(repr, rules)))
+    ruled = [r["_index"] for r in records if r.get("latref/rule")]
+    assert kept == [r["_index"] for r in records if r.get("latref/anomaly") is not True and not r.get("latref/rule")]
+    assert len(kept) == 200 - len(set(tagged) | set(ruled))
 
 
 def test_detector_off_records_none_fields(car_template, tmp_path, pilot_onnx):

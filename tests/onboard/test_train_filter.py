@@ -66,6 +66,25 @@ def test_live_tags_drop_anomalous_records(tmp_path):
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in LIVE_TAGGED]
 
 
+def test_a_physical_rule_the_car_recorded_keeps_its_frames_out(tmp_path):
+    """latref/rule, as the template records it: a stuck view or a car not driving is only reported live
+    (the guard acts on latref/anomaly), yet donkey train leaves its frames out; offline scores still win."""
+    inputs = ["cam/image_array", "user/angle", "user/throttle", "user/mode", "latref/pcc", "latref/anomaly",
+              "latref/rule", "latref/guard"]
+    types = ["image_array", "float", "float", "str", "float", "boolean", "str", "boolean"]
+    tub = Tub(str(tmp_path / "tub"), inputs=inputs, types=types)
+    rules = {5: "stuck", 6: "stuck", 7: "not_driving", 8: "frozen"}
+    for i in range(20):
+        tub.write_record({"cam/image_array": np.zeros((12, 16, 3), np.uint8), "user/angle": 0.0,
+                          "user/throttle": 0.3, "user/mode": "local", "latref/pcc": 0.9,
+                          "latref/anomaly": i in (8, 12), "latref/rule": rules.get(i, ""), "latref/guard": False})
+    tub.close()
+    assert kept(tmp_path / "tub", latref_train_filter()) == [i for i in range(20) if i not in (5, 6, 7, 8, 12)]
+    write_scores(tmp_path / "tub" / "latref", [(i, "0") for i in range(7)])      # offline: 5 and 6 are clean
+    assert kept(tmp_path / "tub", latref_train_filter()) == [i for i in range(20) if i not in (7, 8, 12)]
+    assert kept(tmp_path / "tub", latref_train_filter(live=False)) == list(range(20))
+
+
 def test_offline_scores_win_and_unreadable_records_are_dropped(tmp_path):
     tub = make_tub(tmp_path / "tub")
     # offline: 10-11 normal (live said anomalous), 20-21 anomalous, 12 and 25 unreadable (an empty
