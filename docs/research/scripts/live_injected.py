@@ -9,9 +9,11 @@ int8), and drives the car's ``AnomalyDetector`` over 2,420 later live records of
 with their recorded throttle, into which one kind of corruption is written the way `latref bench
 detect` writes it (the same stretch lengths, placement off labelled events, and generators). Each
 kind is driven twice: at the part's default signals (the PCC reported, not judged) and with the PCC
-named. A stretch is caught when at least half of its frames are tagged; the live tag lags the
+named; and a third time as the train filter reads the default's records: tagged, or with a
+physical rule in ``latref/rule`` (stuck, reversing, not driving, which the car reports but does not
+tag). A stretch is caught when at least half of its frames are tagged; the live tag lags the
 stretch by up to half the window, so short stretches are caught less often live than offline
-whatever is judged. A tagged run touching no stretch (10 frames either side) nor a labelled event is
+whatever is judged. Columns: default / PCC judged / left out of training. A tagged run touching no stretch (10 frames either side) nor a labelled event is
 a false one; its frames are the clean frames tagged. Nothing is written into the tubs.
 """
 import argparse
@@ -38,10 +40,13 @@ def spans(flags):
 
 
 def drive(frames, throttle, onnx, **settings):
-    """The part's tags (bool per frame) over ``frames`` (RGB) with their ``throttle``."""
+    """(the part's tags, the frames donkey train leaves out: tagged or a rule recorded), bool per frame,
+    over ``frames`` (RGB) with their ``throttle``."""
     from donkey_latref.onboard.detector import AnomalyDetector
-    part = AnomalyDetector(str(onnx), camera_size=(frames[0].shape[1], frames[0].shape[0], 3), **settings)
-    return np.array([bool(part.run(f, float(t))[1]) for f, t in zip(frames, throttle)])
+    part = AnomalyDetector(str(onnx), camera_size=(frames[0].shape[1], frames[0].shape[0], 3), report_rule=True,
+                           **settings)
+    out = [part.run(f, float(t)) for f, t in zip(frames, throttle)]
+    return np.array([bool(a) for _, a, _ in out]), np.array([bool(a) or bool(r) for _, a, r in out])
 
 
 def main(argv=None):
@@ -57,10 +62,10 @@ def main(argv=None):
     from donkey_latref.offline.tub_frames import driven_throttles
     from donkey_latref.offline.tubs import open_tub
     from donkey_latref.onboard.detector import AnomalyDetector
-    print("| tub | kind | stretches | caught, default (PCC not judged) | caught, PCC judged | frames tagged in "
-          "stretches, default / judged | false runs, default / judged | clean frames tagged, default / judged |")
-    print("|---|---|---|---|---|---|---|---|")
-    totals = np.zeros(8, int)
+    print("| tub | kind | stretches | caught: default (PCC not judged) / PCC judged / default's records left "
+          "out of training | frames tagged in stretches | false runs | clean frames tagged |")
+    print("|---|---|---|---|---|---|---|")
+    totals = np.zeros(12, int)
     for key in args.tubs.split(","):
         name, first = TUBS[key]
         tub = default_tubs_root() / name
@@ -80,17 +85,18 @@ def main(argv=None):
             for a, b in stretches:
                 truth[a:b] = True
             near = np.convolve(truth | events, np.ones(2 * MARGIN + 1), "same") > 0
+            default, left_out = drive(frames, throttle, onnx)
             cells = []
-            for settings in ({}, {"signals": judged}):
-                tags = drive(frames, throttle, onnx, **settings)
+            for tags in (default, drive(frames, throttle, onnx, signals=judged)[0], left_out):
                 caught = sum(tags[a:b].mean() >= 0.5 for a, b in stretches)
                 false = sum(1 for a, b in spans(tags) if not near[a:b].any())
                 cells.append((caught, int(tags[truth].sum()), false, int(tags[~near].sum())))
-            (c0, f0, e0, n0), (c1, f1, e1, n1) = cells
-            totals += [c0, c1, f0, f1, e0, e1, n0, n1]
-            print("| %s | %s | %d (%d frames) | %d | %d | %d / %d | %d / %d | %d / %d of %d |" % (
-                key, kind, len(stretches), truth.sum(), c0, c1, f0, f1, e0, e1, n0, n1, (~near).sum()), flush=True)
-    print("| all | | | %d | %d | %d / %d | %d / %d | %d / %d |" % tuple(totals))
+            cells = np.array(cells).T                 # rows: caught, in stretches, false runs, clean tagged
+            totals += cells.ravel()
+            print("| %s | %s | %d (%d frames) | %s | %s of %d |" % (
+                key, kind, len(stretches), truth.sum(), " | ".join(" / ".join(str(v) for v in row) for row in cells[:3]),
+                " / ".join(str(v) for v in cells[3]), (~near).sum()), flush=True)
+    print("| all | | | %s |" % " | ".join(" / ".join(str(v) for v in totals[i:i + 3]) for i in range(0, 12, 3)))
     return 0
 
 

@@ -13,7 +13,8 @@ labelled event (``tests/data/events/<tub>.csv``, its rows other than clean, 10 f
 is a false one; office holds no event. Beside each cell: the signals whose verdict stood on the tagged
 frames (either scale; "rules" where none did: a physical rule tagged), and the median PCC of the
 driven frames against the calibration's (the fitted frames'), as a robust z. Nothing is written into
-the tub. Needs main at eea0479 or later: before it the default judged the PCC too.
+the tub. Last: the frames the default did not tag but recorded a physical rule for (``latref/rule``:
+stuck, reversing, not driving), which donkey train leaves out too, away from labelled events. Needs main at eea0479 or later: before it the default judged the PCC too.
 """
 import argparse
 import collections
@@ -59,8 +60,9 @@ def verdicts(part):
 
 def drive(tub, onnx, first, last, **settings):
     """(frames tagged, frames, tagged runs, runs touching no labelled event, {signal: tagged frames it
-    stood on}, median PCC) of the car's part over live records ``first``..``last``-1; an event is a
-    label file's row of a kind other than clean, widened by 10 frames (``latref eval``'s margin)."""
+    stood on}, median PCC, untagged frames with a rule recorded outside labelled events) of the car's
+    part over live records ``first``..``last``-1; an event is a label file's row of a kind other
+    than clean, widened by 10 frames (``latref eval``'s margin)."""
     import cv2
     from donkey_latref.events import read_events
     from donkey_latref.offline.tub_frames import driven_throttles
@@ -72,13 +74,15 @@ def drive(tub, onnx, first, last, **settings):
     labels = ROOT / "tests" / "data" / "events" / ("%s.csv" % tub.name)
     events = [e for e in read_events(labels) if e.kind != "clean"] if labels.is_file() else []
     part = None
-    tags, pccs, behind = [], [], collections.Counter()
+    tags, pccs, behind, ruled = [], [], collections.Counter(), []
     for p in live:
         frame = cv2.cvtColor(cv2.imread(index.images[p]), cv2.COLOR_BGR2RGB)
         if part is None:
-            part = AnomalyDetector(str(onnx), camera_size=(frame.shape[1], frame.shape[0], 3), **settings)
-        pcc, tag = part.run(frame, float(throttle[p]))
+            part = AnomalyDetector(str(onnx), camera_size=(frame.shape[1], frame.shape[0], 3), report_rule=True,
+                                   **settings)
+        pcc, tag, rule = part.run(frame, float(throttle[p]))
         tags.append(bool(tag))
+        ruled.append(bool(rule) and not tag)
         if pcc is not None:
             pccs.append(pcc)
         if tag:
@@ -89,7 +93,9 @@ def drive(tub, onnx, first, last, **settings):
     indexes = index.indexes[live]
     false = sum(1 for a, b in zip(starts, ends)
                 if not any(e.first - 10 <= indexes[b] and indexes[a] <= e.last + 10 for e in events))
-    return int(t.sum()), len(t), len(starts), false, behind, float(np.median(pccs)) if pccs else float("nan")
+    in_event = np.array([any(e.first - 10 <= i <= e.last + 10 for e in events) for i in indexes], bool)
+    return (int(t.sum()), len(t), len(starts), false, behind, float(np.median(pccs)) if pccs else float("nan"),
+            int((np.asarray(ruled) & ~in_event).sum()))
 
 
 def main(argv=None):
@@ -109,8 +115,8 @@ def main(argv=None):
         runs = ((Path(args.tub).name, args.fit, (first, last)),)
     root = Path(args.tub).parent if args.tub else default_tubs_root()
     print("| fitted on | driven | tagged, the PCC judged | tagged, the default (PCC not judged) | median PCC, "
-          "fitted / driven (z) |")
-    print("|---|---|---|---|---|")
+          "fitted / driven (z) | the default's untagged frames with a rule, off labelled events |")
+    print("|---|---|---|---|---|---|")
     for name, n, (first, last) in runs:
         tub = root / name
         onnx = model_for(tub, n, out)
@@ -120,13 +126,13 @@ def main(argv=None):
         cal = default.calibration["pcc"]
         cells = []
         for settings in ({"signals": judged}, {}):
-            tagged, frames, runs_, false, behind, pcc = drive(tub, onnx, first, last, **settings)
+            tagged, frames, runs_, false, behind, pcc, ruled = drive(tub, onnx, first, last, **settings)
             cells.append("%d of %d (%.1f%%), %d runs, %d touching no event; on: %s" % (
                 tagged, frames, 100.0 * tagged / frames, runs_, false,
                 ", ".join("%s %d" % kv for kv in sorted(behind.items())) or "-"))
         z = (pcc - cal["median"]) / cal["sigma"]
-        print("| %s, records 0-%d | %d-%d | %s | %s | %.3f / %.3f (%.1f) |" % (
-            name, n - 1, first, last - 1, cells[0], cells[1], cal["median"], pcc, z), flush=True)
+        print("| %s, records 0-%d | %d-%d | %s | %s | %.3f / %.3f (%.1f) | %d |" % (
+            name, n - 1, first, last - 1, cells[0], cells[1], cal["median"], pcc, z, ruled), flush=True)
 
 
 if __name__ == "__main__":
