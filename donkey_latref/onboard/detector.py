@@ -384,7 +384,7 @@ class AnomalyDetector(object):
             ``DRIVE_LOOP_HZ`` is judged at the rate it keeps; what the template passes). None =
             every frame is judged (frames replayed faster than they were recorded).
         report_rule: a third output, ``latref/rule``: the physical rule that held on the frame
-            ("" for none, None when unknown), what the template records so that ``donkey train``
+            ("" for none, and for a model without rules; None when unknown), what the template records so that ``donkey train``
             leaves out the frames of a throttle rule too (off: the two outputs a car made with an
             earlier template wires).
 
@@ -586,8 +586,8 @@ class AnomalyDetector(object):
 
     def run_threaded(self, image=None, throttle=None, mode=None):
         """Hand the newest frame (and ``user/mode``, as ``run``) to the worker; return the latest
-        finished result, or (None, None) when it is more than ``max_lag`` frames old (inference
-        stalled or far slower than the loop)."""
+        finished result, or unknown (None for every output) when it is more than ``max_lag`` frames
+        old (inference stalled or far slower than the loop)."""
         with self._lock:
             if self._handed_back(mode):
                 self._forget_asked = True
@@ -667,6 +667,7 @@ class AnomalyDetector(object):
         values, small = self._measure(image)
         if values is None:
             self.failures += 1
+            self.last_rule = ""
             return NO_RESULT
         rule, judged = "", True
         if self._rules is not None:
@@ -701,6 +702,7 @@ class AnomalyDetector(object):
             self._result, self._result_frame = NO_RESULT, 0     # 0: no result yet, nothing to age
             self._reset_frame = self._submitted
             self._loops, self._last = 0, NO_RESULT
+            self.last_rule = ""
             if self._worker:
                 self._reset_asked = True
             else:

@@ -11,7 +11,7 @@ which it returns True. ``latref_train_filter()`` builds such a function:
   crashes donkey train's loader) drops it - offline wins over the live tag;
 * otherwise the **live** tags the car recorded decide: ``latref/anomaly`` True drops, and so does
   a physical rule named in ``latref/rule`` (stuck, reversing, not driving: rules the car reports
-  but does not tag, since its guard acts on the tag; a frozen camera is in both); a record with
+  but does not tag, since its guard acts on the tag); a record with
   neither (detector off, another template) is kept;
 * a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
   (the ledger's ``kept_by_owner``) is the owner's word: kept, whatever its tags;

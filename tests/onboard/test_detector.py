@@ -648,11 +648,11 @@ def test_only_a_hand_back_after_user_mode_forgets_the_held_verdicts(detector_onn
     det = AnomalyDetector(str(detector_onnx))
     assert [det._handed_back(m) for m in (None, "local", "user", None, "local_angle", "local", "user", "local")] \
         == [False, False, False, False, True, False, False, True]
-    fast = AnomalyDetector(str(detector_onnx), loop_hz=40)
-    fast._last = (0.9, True)
+    fast = AnomalyDetector(str(detector_onnx), loop_hz=40, report_rule=True)
+    fast._last = (0.9, True, "stuck")
     fast._loops = 1                                           # the next loop is not judged: the last result
     fast._mode = "user"
-    assert fast.run(np.zeros((120, 160, 3), np.uint8), 0.5, "local") == (0.9, None)
+    assert fast.run(np.zeros((120, 160, 3), np.uint8), 0.5, "local") == (0.9, None, None)
 
 
 def test_live_short_scale_catches_a_two_second_crash():
@@ -713,6 +713,18 @@ def test_the_rule_is_a_third_output_for_the_tub_and_none_without_a_result(detect
     assert part.run(None, driven) == (None, None, None)                      # no camera frame: unknown
     threaded = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, report_rule=True)
     assert threaded.run_threaded(real_frames[0], 0.0) == (None, None, None)  # no result yet
+    with worker_of(threaded):                                                 # the worker's rule is served
+        for f in real_frames:
+            out = threaded.run_threaded(f, 0.0)
+            time.sleep(0.01)
+        deadline = time.time() + 5
+        while out[2] != "not_driving" and time.time() < deadline:
+            out = threaded.run_threaded(real_frames[-1], 0.0)
+            time.sleep(0.01)
+    assert len(out) == 3 and out[2] == "not_driving"
+    fast = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, report_rule=True, loop_hz=40)
+    served = [fast.run(f, 0.0) for f in real_frames]                          # every 2nd frame judged
+    assert served[-1][2] == "not_driving" and served[-2][2] == "not_driving"  # and served between
     assert len(AnomalyDetector(str(detector_onnx), window=10, min_frames=5).run(real_frames[0], 0.0)) == 2
 
 

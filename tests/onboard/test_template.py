@@ -210,6 +210,32 @@ def test_end_to_end_drive_tags_live_and_train_filter_drops_them(car_template, tm
     assert len(kept) == 200 - len(set(tagged) | set(ruled))
 
 
+def test_a_car_standing_still_is_recorded_as_not_driving_and_kept_out_of_training(car_template, tmp_path,
+                                                                                   detector_onnx, pilot_onnx,
+                                                                                   replay_tub):
+    """The autopilot on, its throttle scaled to 0 (AI_THROTTLE_MULT), recording during AI: the car
+    stands. The part records latref/rule "not_driving" (a throttle rule: never latref/anomaly, which
+    the guard acts on), and donkey train's filter, from the car's own config.py, leaves those records out."""
+    car = _create_car(tmp_path / "still", CAMERA_TYPE="IMAGE_LIST", PATH_MASK=str(replay_tub / "images" / "*.jpg"),
+                      MAX_LOOPS=80, DRIVE_LOOP_HZ=200, LATREF_MODEL_PATH=str(detector_onnx), LATREF_WINDOW=20,
+                      LATREF_MIN_FRAMES=10, LATREF_SIGNALS="sharpness,static", LATREF_PILOT_PATH=str(pilot_onnx),
+                      WEB_INIT_MODE="local", AI_THROTTLE_MULT=0.0, RECORD_DURING_AI=True)
+    proc = _drive(car)
+    assert proc.returncode == 0 and "Traceback" not in proc.stdout, proc.stdout[-4000:]
+    records = _records(car / "data")
+    rules = [r.get("latref/rule") for r in records]
+    still = [r["_index"] for r in records if r.get("latref/rule") == "not_driving"]
+    assert len(still) >= 40 and set(rules) <= {"", "not_driving"}, rules
+    assert not any(r.get("latref/anomaly") for r in records if r["_index"] in still)
+    with contextlib.redirect_stdout(io.StringIO()):
+        import donkeycar as dk
+        from donkeycar.pipeline.types import TubDataset
+    ds = TubDataset(dk.load_config(str(car / "config.py")), [str(car / "data")])
+    kept = [r.underlying["_index"] for r in ds.get_records()]
+    ds.close()
+    assert kept == [r["_index"] for r in records if r["_index"] not in still]
+
+
 def test_detector_off_records_none_fields(car_template, tmp_path, pilot_onnx):
     car = _create_car(tmp_path / "car", LATREF_PILOT_PATH=str(pilot_onnx), WEB_INIT_MODE="local",
                       RECORD_DURING_AI=True)
