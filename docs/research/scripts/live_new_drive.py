@@ -59,10 +59,12 @@ def verdicts(part):
 
 
 def drive(tub, onnx, first, last, **settings):
-    """(frames tagged, frames, tagged runs, runs touching no labelled event, {signal: tagged frames it
-    stood on}, median PCC, untagged frames with a rule recorded outside labelled events) of the car's
-    part over live records ``first``..``last``-1; an event is a label file's row of a kind other
-    than clean, widened by 10 frames (``latref eval``'s margin)."""
+    """What the car's part did over live records ``first``..``last``-1, a dict: frames tagged, frames,
+    tagged runs, false runs (touching no labelled event), {signal: tagged frames it stood on}, median
+    PCC, untagged frames with a rule recorded off labelled events, and the labelled events driven with
+    those caught (half of their driven frames tagged; or tagged or ruled: left out of training). An
+    event is a label file's row of a kind other than clean (the owner's erased runs are not live),
+    widened by 10 frames (``latref eval``'s margin) where runs are matched to it."""
     import cv2
     from donkey_latref.events import read_events
     from donkey_latref.offline.tub_frames import driven_throttles
@@ -94,8 +96,13 @@ def drive(tub, onnx, first, last, **settings):
     false = sum(1 for a, b in zip(starts, ends)
                 if not any(e.first - 10 <= indexes[b] and indexes[a] <= e.last + 10 for e in events))
     in_event = np.array([any(e.first - 10 <= i <= e.last + 10 for e in events) for i in indexes], bool)
-    return (int(t.sum()), len(t), len(starts), false, behind, float(np.median(pccs)) if pccs else float("nan"),
-            int((np.asarray(ruled) & ~in_event).sum()))
+    left_out = t | np.asarray(ruled)
+    spans = [(indexes >= e.first) & (indexes <= e.last) for e in events]
+    spans = [m for m in spans if m.any()]
+    return {"tagged": int(t.sum()), "frames": len(t), "runs": len(starts), "false": false, "behind": behind,
+            "pcc": float(np.median(pccs)) if pccs else float("nan"), "ruled": int((np.asarray(ruled) & ~in_event).sum()),
+            "events": len(spans), "caught": sum(t[m].mean() >= 0.5 for m in spans),
+            "caught_left_out": sum(left_out[m].mean() >= 0.5 for m in spans)}
 
 
 def main(argv=None):
@@ -115,8 +122,9 @@ def main(argv=None):
         runs = ((Path(args.tub).name, args.fit, (first, last)),)
     root = Path(args.tub).parent if args.tub else default_tubs_root()
     print("| fitted on | driven | tagged, the PCC judged | tagged, the default (PCC not judged) | median PCC, "
-          "fitted / driven (z) | the default's untagged frames with a rule, off labelled events |")
-    print("|---|---|---|---|---|---|")
+          "fitted / driven (z) | the default's untagged frames with a rule, off labelled events | labelled events "
+          "caught: PCC judged / default / the default's records left out of training |")
+    print("|---|---|---|---|---|---|---|")
     for name, n, (first, last) in runs:
         tub = root / name
         onnx = model_for(tub, n, out)
@@ -124,15 +132,17 @@ def main(argv=None):
         default = AnomalyDetector(str(onnx))
         judged = ",".join(("pcc",) + default._decision.image_signals)     # the default's signals, and the PCC
         cal = default.calibration["pcc"]
-        cells = []
+        cells, got = [], []
         for settings in ({"signals": judged}, {}):
-            tagged, frames, runs_, false, behind, pcc, ruled = drive(tub, onnx, first, last, **settings)
+            r = drive(tub, onnx, first, last, **settings)
             cells.append("%d of %d (%.1f%%), %d runs, %d touching no event; on: %s" % (
-                tagged, frames, 100.0 * tagged / frames, runs_, false,
-                ", ".join("%s %d" % kv for kv in sorted(behind.items())) or "-"))
-        z = (pcc - cal["median"]) / cal["sigma"]
-        print("| %s, records 0-%d | %d-%d | %s | %s | %.3f / %.3f (%.1f) | %d |" % (
-            name, n - 1, first, last - 1, cells[0], cells[1], cal["median"], pcc, z, ruled), flush=True)
+                r["tagged"], r["frames"], 100.0 * r["tagged"] / r["frames"], r["runs"], r["false"],
+                ", ".join("%s %d" % kv for kv in sorted(r["behind"].items())) or "-"))
+            got.append(r["caught"])
+        z = (r["pcc"] - cal["median"]) / cal["sigma"]
+        print("| %s, records 0-%d | %d-%d | %s | %s | %.3f / %.3f (%.1f) | %d | %d / %d / %d of %d |" % (
+            name, n - 1, first, last - 1, cells[0], cells[1], cal["median"], r["pcc"], z, r["ruled"], got[0], got[1],
+            r["caught_left_out"], r["events"]), flush=True)
 
 
 if __name__ == "__main__":
