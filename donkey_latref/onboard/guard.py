@@ -11,7 +11,13 @@ engaged, a throttle that is not a finite number (NaN, a string from a
 misbehaving part) becomes 0: the guard never lets through what it cannot cap
 (None, no throttle at all, is passed on as it came).
 
-Memory keys: inputs ``user/mode``, ``throttle``, ``latref/anomaly``;
+A car stuck against a wall under autopilot shows its view standing while it is driven: the
+detector records ``latref/rule`` "stuck" but does not tag it (the guard changes the throttle that
+rule reads). With ``hold_stuck``, ``trigger_frames`` consecutive stuck frames engage the guard
+and hold it until the driver takes over (user mode): released, the car would push again, and the
+rule, which needs a driven throttle, cannot say it is free.
+
+Memory keys: inputs ``user/mode``, ``throttle``, ``latref/anomaly`` and, optionally, ``latref/rule``;
 outputs ``throttle``, ``latref/guard`` (True while engaged).
 
 Python 3.6-safe; no numpy needed.
@@ -21,6 +27,8 @@ import logging
 logger = logging.getLogger(__name__)
 
 MODES = ("cap", "stop")
+#: the physical rules (``latref/rule``) that hold the guard until the driver takes over
+HOLDING_RULES = ("stuck",)
 
 
 def _finite(value):
@@ -44,10 +52,12 @@ class AnomalyGuard(object):
         max_throttle: the cap in mode "cap".
         warn_unknown_frames: warn once when the autopilot has run this many
             frames without a single tag (a guard without a working detector).
+        hold_stuck: ``trigger_frames`` consecutive frames of a rule in ``HOLDING_RULES`` engage the
+            guard until user mode (the rule arrives as a fourth input; without it nothing changes).
     """
 
     def __init__(self, mode="cap", trigger_frames=5, clear_frames=None, max_throttle=0.1,
-                 warn_unknown_frames=100):
+                 warn_unknown_frames=100, hold_stuck=True):
         if mode not in MODES:
             raise ValueError("guard mode must be one of %s, got %r" % (", ".join(MODES), mode))
         if int(trigger_frames) < 1:
@@ -62,6 +72,9 @@ class AnomalyGuard(object):
         self.clear_frames = int(clear_frames) if clear_frames is not None else self.trigger_frames
         self.max_throttle = cap
         self.warn_unknown_frames = int(warn_unknown_frames)
+        self.hold_stuck = bool(hold_stuck)
+        self.held = False          # engaged by a holding rule: only user mode releases it
+        self._stuck = 0
         self.engaged = False
         self._bad = 0
         self._good = 0
@@ -70,19 +83,34 @@ class AnomalyGuard(object):
         self._said = set()
         self.engagements = 0
 
-    def run(self, mode, throttle, anomaly):
-        """(user/mode, throttle, latref/anomaly) -> (throttle, latref/guard)."""
+    def run(self, mode, throttle, anomaly, rule=None):
+        """(user/mode, throttle, latref/anomaly[, latref/rule]) -> (throttle, latref/guard)."""
         try:
-            return self._run(mode, throttle, anomaly)
+            return self._run(mode, throttle, anomaly, rule)
         except Exception as exc:  # never kill the drive loop: engaged, stop; else pass the throttle through
             self._say_once(type(exc).__name__, "guard error (%s); %s" % (
                 exc, "throttle 0" if self.engaged else "throttle passed through"))
             return (0.0, True) if self.engaged else (throttle, None)
 
-    def _run(self, mode, throttle, anomaly):
+    def _hold(self, rule):
+        """Count the frames of a holding rule in a row; engage and hold at ``trigger_frames``. None
+        (no result) neither counts nor breaks the run."""
+        if rule is None or not self.hold_stuck:
+            return
+        self._stuck = self._stuck + 1 if rule in HOLDING_RULES else 0
+        if not self.held and self._stuck >= self.trigger_frames:
+            self.held = True
+            if not self.engaged:
+                self.engaged = True
+                self.engagements += 1
+            logger.warning("latref: the car has been %s for %d frames under autopilot: guard engaged (%s) until "
+                           "the driver takes over", rule, self._stuck, self.mode)
+
+    def _run(self, mode, throttle, anomaly, rule=None):
         if mode is None or mode == "user":
             self._reset()
             return throttle, False
+        self._hold(rule)
         if anomaly is None:
             self._unknown += 1
             if self._unknown >= self.warn_unknown_frames and not self._warned:
@@ -102,7 +130,7 @@ class AnomalyGuard(object):
             self._unknown = 0
             self._good += 1
             self._bad = 0
-            if self.engaged and self._good >= self.clear_frames:
+            if self.engaged and self._good >= self.clear_frames and not self.held:
                 self.engaged = False
                 logger.info("latref: camera view clear for %d frames: guard released", self._good)
         if not self.engaged or throttle is None:
@@ -124,8 +152,8 @@ class AnomalyGuard(object):
             logger.warning("latref: %s", message)
 
     def _reset(self):
-        self.engaged = False
-        self._bad = self._good = self._unknown = 0
+        self.engaged = self.held = False
+        self._bad = self._good = self._unknown = self._stuck = 0
 
     def shutdown(self):
         if self.engagements:

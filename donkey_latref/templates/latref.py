@@ -76,6 +76,7 @@ KIND_SETTINGS = (
     ("LATREF_MODEL_PATH", "a path (or '' for off)", lambda v: v is None or isinstance(v, (str, os.PathLike))),
     ("LATREF_PILOT_PATH", "a path (or '' for off)", lambda v: v is None or isinstance(v, (str, os.PathLike))),
     ("LATREF_THREADED", "True or False", lambda v: v in (True, False)),      # 0 and 1 too
+    ("LATREF_GUARD_STUCK", "True or False", lambda v: v in (True, False)),
     ("LATREF_DECISION", "'pcc', 'fused' or None", lambda v: v in (None, "pcc", "fused")),
     ("LATREF_SIGNALS", "None or signal names ('pcc,sharpness' or a list of them)",
      lambda v: v is None or isinstance(v, str) or (isinstance(v, (list, tuple, set, frozenset))
@@ -166,7 +167,8 @@ def latref_parts(cfg):
             from donkey_latref.onboard.guard import AnomalyGuard
             guard = AnomalyGuard(mode=cfg.LATREF_GUARD_MODE, trigger_frames=cfg.LATREF_GUARD_FRAMES,
                                  clear_frames=cfg.LATREF_GUARD_CLEAR_FRAMES,
-                                 max_throttle=cfg.LATREF_GUARD_MAX_THROTTLE)
+                                 max_throttle=cfg.LATREF_GUARD_MAX_THROTTLE,
+                                 hold_stuck=getattr(cfg, "LATREF_GUARD_STUCK", True))   # a car made by latref <= 0.1
     except (LatrefError, ValueError, TypeError) as exc:   # bad model or bad LATREF_* value: one line, no car
         sys.exit("latref: cannot start: %s" % exc)
     return detector, pilot, guard
@@ -259,7 +261,9 @@ def drive(cfg, use_joystick=False):
             inputs=["user/mode", "user/angle", "user/throttle", "pilot/angle", "pilot/throttle"],
             outputs=["angle", "throttle"])
     if guard is not None:
-        car.add(guard, inputs=["user/mode", "throttle", "latref/anomaly"], outputs=["throttle", "latref/guard"])
+        # "latref/rule": a car stuck under autopilot holds the guard until the driver takes over
+        car.add(guard, inputs=["user/mode", "throttle", "latref/anomaly", "latref/rule"],
+                outputs=["throttle", "latref/guard"])
     add_drivetrain(car, cfg)
 
     car.add(RecordingCondition(cfg.RECORD_DURING_AI), inputs=["user/mode", "recording"], outputs=["recording"])

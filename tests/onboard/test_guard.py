@@ -80,3 +80,33 @@ def test_an_engaged_guard_lets_through_no_throttle_it_cannot_read(caplog):
 def test_bad_configuration(kwargs):
     with pytest.raises(ValueError):
         AnomalyGuard(**kwargs)
+
+
+def test_a_stuck_car_holds_the_guard_until_the_driver_takes_over(caplog):
+    """latref/rule "stuck" is never a tag (the guard changes the throttle the rule reads): K stuck frames
+    in a row engage the guard, which no clear tag releases - the stopped car reads "not_driving", and
+    released it would push on - until user mode."""
+    g = AnomalyGuard(mode="stop", trigger_frames=3, clear_frames=2)
+    rules = ["", "stuck", "stuck", None, "stuck", "not_driving", "not_driving", "", ""]
+    with caplog.at_level(logging.WARNING):
+        out = [g.run("local", 0.5, False, r) for r in rules]
+    assert [e for _, e in out] == [False, False, False, False, True, True, True, True, True]
+    assert [t for t, _ in out][4:] == [0.0] * 5 and g.engagements == 1
+    assert "stuck for 3 frames under autopilot" in caplog.text and "until the driver takes over" in caplog.text
+    assert g.run("user", 0.7, False, "") == (0.7, False)                   # the driver takes over: released
+    assert g.run("local", 0.5, False, "") == (0.5, False)
+
+
+def test_stuck_frames_must_come_in_a_row_and_the_hold_can_be_turned_off():
+    g = AnomalyGuard(mode="cap", trigger_frames=3, max_throttle=0.1)
+    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["stuck", "stuck", ""] * 4])
+    off = AnomalyGuard(mode="cap", trigger_frames=1, hold_stuck=False)
+    assert off.run("local", 0.5, False, "stuck") == (0.5, False)
+    old = AnomalyGuard(mode="cap", trigger_frames=1)                          # wired without the rule
+    assert old.run("local", 0.5, False) == (0.5, False)
+    tagged = AnomalyGuard(mode="cap", trigger_frames=2, clear_frames=3, max_throttle=0.1)
+    drive(tagged, [True, True])                                                # engaged by the tags
+    assert tagged.run("local", 0.5, False, "stuck") == (0.1, True)
+    assert tagged.run("local", 0.5, False, "stuck") == (0.1, True) and tagged.held   # then held by the rule
+    assert [tagged.run("local", 0.5, False, "") for _ in range(5)] == [(0.1, True)] * 5   # no clear tag frees it
+    assert tagged.engagements == 1

@@ -14,6 +14,7 @@ import sys
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from donkey_latref.cli import onboard as cli_onboard
@@ -234,6 +235,39 @@ def test_a_car_standing_still_is_recorded_as_not_driving_and_kept_out_of_trainin
     kept = [r.underlying["_index"] for r in ds.get_records()]
     ds.close()
     assert kept == [r["_index"] for r in records if r["_index"] not in still]
+
+
+def test_a_car_stuck_under_autopilot_is_stopped_until_the_driver_takes_over(car_template, tmp_path, detector_onnx,
+                                                                            pilot_onnx, replay_tub):
+    """The camera keeps showing one view with its sensor's noise while the pilot drives: the car is
+    stuck. Never tagged (latref/anomaly), it is recorded as latref/rule "stuck", the guard engages on
+    it after LATREF_GUARD_FRAMES and holds to the end of the drive, through a real Vehicle."""
+    import cv2
+    still = tmp_path / "still"
+    still.mkdir()
+    frames = sorted((replay_tub / "images").glob("*.jpg"))
+    first = cv2.imread(str(frames[0]))
+    rng = np.random.default_rng(0)
+    for k in range(140):                                       # 40 frames of driving, then the view stands
+        img = cv2.imread(str(frames[k])) if k < 40 else first
+        noisy = np.clip(img.astype(np.float32) + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        cv2.imwrite(str(still / ("%d_cam_image_array_.jpg" % k)), noisy)
+    car = _create_car(tmp_path / "car", CAMERA_TYPE="IMAGE_LIST", PATH_MASK=str(still / "*.jpg"), MAX_LOOPS=139,
+                      DRIVE_LOOP_HZ=200, LATREF_MODEL_PATH=str(detector_onnx), LATREF_PILOT_PATH=str(pilot_onnx),
+                      LATREF_PILOT_FIXED_THROTTLE=0.3, LATREF_WINDOW=20, LATREF_MIN_FRAMES=10,
+                      LATREF_SIGNALS="sharpness", LATREF_GUARD_MODE="stop", LATREF_GUARD_FRAMES=5,
+                      WEB_INIT_MODE="local", RECORD_DURING_AI=True)
+    proc = _drive(car)
+    assert proc.returncode == 0 and "Traceback" not in proc.stdout, proc.stdout[-4000:]
+    records = _records(car / "data")
+    rules = [r.get("latref/rule") for r in records]
+    guard = [bool(r.get("latref/guard")) for r in records]
+    stuck = [i for i, rule in enumerate(rules) if rule == "stuck"]
+    assert stuck, sorted(set(map(repr, rules)))
+    held = stuck[0] + 4                                        # the fifth stuck frame in a row engages it
+    assert rules[stuck[0]:held + 1] == ["stuck"] * 5 and not any(guard[:held]) and all(guard[held:]), (rules, guard)
+    assert not any(r.get("latref/anomaly") for r in records[held:])     # held by the rule, not by a tag
+    assert "until the driver takes over" in proc.stdout
 
 
 def test_detector_off_records_none_fields(car_template, tmp_path, pilot_onnx):
