@@ -11,8 +11,10 @@ which it returns True. ``latref_train_filter()`` builds such a function:
   crashes donkey train's loader) drops it - offline wins over the live tag;
 * otherwise the **live** tags the car recorded decide: ``latref/anomaly`` True drops, and so does
   a physical rule named in ``latref/rule`` (stuck, reversing, not driving: rules the car reports
-  but does not tag, since its guard acts on the tag); a record with
-  neither (detector off, another template) is kept;
+  but does not tag, since its guard acts on the tag), and so do the records just before a run of
+  one, as far back as the rule needed to name its first frame (``live_reach``: a second of a stuck
+  view, half a second of a stand; the car could not know until then, offline tags them too); a
+  record with neither (detector off, another template) is kept;
 * a record latref soft-deleted with ``--apply`` that the owner has undeleted in donkey ui since
   (the ledger's ``kept_by_owner``) is the owner's word: kept, whatever its tags;
 * a record donkey train's loader would fail on is never handed on, whatever the tags or the owner
@@ -79,6 +81,7 @@ class LatrefTrainFilter(object):
         self.workdir = workdir
         self.loadable = bool(loadable)
         self._scores = {}      # tub -> (scores.csv path, its version, tags) or (None, None, None)
+        self._reached = {}     # tub -> (its manifest's version, the _index values a live rule's run reaches back to)
         self._passed_over = {}  # scores.csv path -> a version of it that is another tub's or damaged
         self._told = set()
         self.kept = 0
@@ -125,6 +128,9 @@ class LatrefTrainFilter(object):
             tag, rule = underlying.get(ANOMALY_KEY), underlying.get(RULE_KEY)
             if isinstance(rule, str) and rule.strip():
                 return False                  # a physical rule held: the car was stuck, reversing or not driving
+            index = underlying.get("_index")
+            if rule is not None and base_path and index is not None and int(index) in self._live_reached(base_path):
+                return False                  # the first frames of a rule's run, before the car could name it
             if tag is not None:
                 return not _truthy(tag)
             self._tell_once(base_path, "latref: %s has records with no latref tag and no offline score (the "
@@ -175,6 +181,23 @@ class LatrefTrainFilter(object):
         self._scores[key] = (None, None, None)
         return None
 
+    def _live_reached(self, base_path):
+        """The ``_index`` values of the tub's records that the runs of its live ``latref/rule`` reach back
+        to (``live_reach``), read once per tub and again when its manifest changes; only asked of a tub
+        whose records carry the key."""
+        version = _stat_key(os.path.join(str(base_path), "manifest.json"))
+        cached = self._reached.get(str(base_path))
+        if cached is not None and cached[0] == version:
+            return cached[1]
+        try:
+            reached = live_reached(_live_rules(base_path))
+        except Exception as exc:          # a damaged catalog: the per-record keys still decide
+            self._tell_once(("reach", str(base_path)), "latref: %s: cannot read its live rules (%s); the "
+                            "records before a rule's run are kept" % (base_path, exc))
+            reached = frozenset()
+        self._reached[str(base_path)] = (version, reached)
+        return reached
+
     def _pass_over(self, path, version, message):
         self._passed_over[path] = version
         self._tell_once(path, message)
@@ -188,7 +211,48 @@ class LatrefTrainFilter(object):
         state = dict(self.__dict__)
         state["_scores"] = {}
         state["_passed_over"] = {}
+        state["_reached"] = {}
         return state
+
+
+def live_reach(rule):
+    """Records before the first one ``rule`` names live that its run covers: the frames the car's rule
+    counts before it may name one (``driving.DEFAULTS``, 20 Hz frames). A frozen camera's first
+    repeats, the second of a stuck view, the half second of a stand: offline tags them too. A loop
+    the car judges on every m-th record (30 Hz and up) is reached back 1/m as far: too short, never
+    too long."""
+    from donkey_latref.onboard.driving import DEFAULTS
+    return {"frozen": DEFAULTS["frozen_frames"] - 1, "hunting": DEFAULTS["hunt_frames"],
+            "stuck": DEFAULTS["stuck_frames"], "reversing": DEFAULTS["reverse_frames"],
+            "not_driving": DEFAULTS["stop_frames"]}.get(rule, 0)
+
+
+def live_reached(records):
+    """The ``_index`` values a run of a live rule reaches back to: ``records``, (``_index``,
+    ``latref/rule``) in recording order, deleted ones included (the car saw them)."""
+    reached, before = set(), ""
+    for index, rule in records:
+        if index is None:
+            continue
+        rule = rule.strip() if isinstance(rule, str) else ""
+        if rule and not before:
+            reached.update(range(int(index) - live_reach(rule), int(index)))
+        before = rule
+    return frozenset(reached)
+
+
+def _live_rules(base_path):
+    """(``_index``, ``latref/rule``) of every record of the tub, deleted ones too."""
+    import contextlib
+    import io
+    with contextlib.redirect_stdout(io.StringIO()):
+        from donkeycar.parts.tub_v2 import Tub
+    tub = Tub(str(base_path), read_only=True)
+    try:
+        tub.manifest.deleted_indexes = set()
+        return [(r.get("_index"), r.get(RULE_KEY)) for r in tub]
+    finally:
+        tub.close()
 
 
 def _stat_key(path):

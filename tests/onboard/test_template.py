@@ -151,6 +151,23 @@ def _drive(car, env=None):
     return _run([sys.executable, "manage.py", "drive"], car, env=env)
 
 
+#: how far back a live rule's run reaches (donkey train leaves those records out too): its own length
+REACH = {"frozen": 4, "unwritten": 0, "hunting": 20, "stuck": 20, "reversing": 5, "not_driving": 10}
+
+
+def _left_out_by_rules(records):
+    """The _index values of records with a rule, and of those a rule's run reaches back to."""
+    out, before = set(), ""
+    for r in records:
+        rule = r.get("latref/rule") or ""
+        if rule:
+            out.add(r["_index"])
+            if not before:
+                out |= set(range(r["_index"] - REACH[rule], r["_index"]))
+        before = rule
+    return out
+
+
 def _records(tub_path):
     with contextlib.redirect_stdout(io.StringIO()):
         from donkeycar.parts.tub_v2 import Tub
@@ -206,9 +223,9 @@ def test_end_to_end_drive_tags_live_and_train_filter_drops_them(car_template, tm
     # latref/rule: the physical rule that held, "" for none, on every frame the part scored
     rules = [r.get("latref/rule") for r in records]
     assert all(isinstance(rule, str) for rule in rules), sorted(set(map(repr, rules)))
-    ruled = [r["_index"] for r in records if r.get("latref/rule")]
-    assert kept == [r["_index"] for r in records if r.get("latref/anomaly") is not True and not r.get("latref/rule")]
-    assert len(kept) == 200 - len(set(tagged) | set(ruled))
+    ruled = _left_out_by_rules(records)
+    assert kept == [r["_index"] for r in records if r.get("latref/anomaly") is not True and r["_index"] not in ruled]
+    assert len(kept) == 200 - len(set(tagged) | ruled)
 
 
 def test_a_car_standing_still_is_recorded_as_not_driving_and_kept_out_of_training(car_template, tmp_path,
@@ -234,7 +251,8 @@ def test_a_car_standing_still_is_recorded_as_not_driving_and_kept_out_of_trainin
     ds = TubDataset(dk.load_config(str(car / "config.py")), [str(car / "data")])
     kept = [r.underlying["_index"] for r in ds.get_records()]
     ds.close()
-    assert kept == [r["_index"] for r in records if r["_index"] not in still]
+    assert kept == [r["_index"] for r in records if r["_index"] not in _left_out_by_rules(records)]
+    assert not set(kept) & set(range(min(still) - 10, min(still)))   # the stand reaches back its half second
 
 
 def test_a_car_stuck_under_autopilot_is_stopped_until_the_driver_takes_over(car_template, tmp_path, detector_onnx,

@@ -66,23 +66,41 @@ def test_live_tags_drop_anomalous_records(tmp_path):
     assert kept(tub, latref_train_filter()) == [i for i in range(N) if i not in LIVE_TAGGED]
 
 
-def test_a_physical_rule_the_car_recorded_keeps_its_frames_out(tmp_path):
-    """latref/rule, as the template records it: a stuck view or a car not driving is only reported live
-    (the guard acts on latref/anomaly), yet donkey train leaves its frames out; offline scores still win."""
+def _ruled_tub(path, rules, tagged=()):
+    """A tub as the template records it: latref/rule per record ("" for none)."""
     inputs = ["cam/image_array", "user/angle", "user/throttle", "user/mode", "latref/pcc", "latref/anomaly",
               "latref/rule", "latref/guard"]
     types = ["image_array", "float", "float", "str", "float", "boolean", "str", "boolean"]
-    tub = Tub(str(tmp_path / "tub"), inputs=inputs, types=types)
-    rules = {5: "stuck", 6: "stuck", 7: "not_driving", 8: "frozen"}
-    for i in range(20):
+    tub = Tub(str(path), inputs=inputs, types=types)
+    for i, rule in enumerate(rules):
         tub.write_record({"cam/image_array": np.zeros((12, 16, 3), np.uint8), "user/angle": 0.0,
                           "user/throttle": 0.3, "user/mode": "local", "latref/pcc": 0.9,
-                          "latref/anomaly": i in (8, 12), "latref/rule": rules.get(i, ""), "latref/guard": False})
+                          "latref/anomaly": i in tagged, "latref/rule": rule, "latref/guard": False})
     tub.close()
-    assert kept(tmp_path / "tub", latref_train_filter()) == [i for i in range(20) if i not in (5, 6, 7, 8, 12)]
-    write_scores(tmp_path / "tub" / "latref", [(i, "0") for i in range(7)])      # offline: 5 and 6 are clean
-    assert kept(tmp_path / "tub", latref_train_filter()) == [i for i in range(20) if i not in (7, 8, 12)]
-    assert kept(tmp_path / "tub", latref_train_filter(live=False)) == list(range(20))
+    return path
+
+
+def test_a_physical_rule_the_car_recorded_keeps_its_frames_out(tmp_path):
+    """latref/rule, as the template records it: a stuck view or a car not driving is only reported live
+    (the guard acts on latref/anomaly), yet donkey train leaves its frames out, and those before the
+    run as far back as the rule needed to name its first (a second of a stuck view: 20 records at 20
+    Hz, half a second of a stand); offline scores still win."""
+    rules = [""] * 40 + ["stuck"] * 5 + [""] * 12 + ["not_driving"] * 3
+    tub = _ruled_tub(tmp_path / "tub", rules, tagged=(10,))
+    dropped = {10} | set(range(20, 45)) | set(range(47, 60))
+    assert kept(tub, latref_train_filter()) == [i for i in range(60) if i not in dropped]
+    write_scores(tub / "latref", [(i, "0") for i in range(45)])            # offline: 0-44 are clean
+    assert kept(tub, latref_train_filter()) == [i for i in range(60) if i < 45 or i in (45, 46)]
+    assert kept(tub, latref_train_filter(live=False)) == list(range(60))
+
+
+def test_a_rule_reaches_back_from_where_its_run_starts_and_no_further():
+    """Each run of a rule reaches back its own length (a frozen camera 4 repeats, a stand 10 frames),
+    from its first record; a frame without a result (None) ends a run."""
+    assert (tf.live_reach("stuck"), tf.live_reach("not_driving"), tf.live_reach("frozen"), tf.live_reach("")) == \
+        (20, 10, 4, 0)
+    records = [(i, "") for i in range(30)] + [(30, "frozen"), (31, "frozen"), (32, None), (33, "not_driving")]
+    assert tf.live_reached(records) == frozenset(range(26, 30)) | frozenset(range(23, 33))
 
 
 def test_offline_scores_win_and_unreadable_records_are_dropped(tmp_path):
