@@ -13,9 +13,12 @@ misbehaving part) becomes 0: the guard never lets through what it cannot cap
 
 A car stuck against a wall under autopilot shows its view standing while it is driven: the
 detector records ``latref/rule`` "stuck" but does not tag it (the guard changes the throttle that
-rule reads). With ``hold_stuck``, ``trigger_frames`` consecutive stuck frames engage the guard
-and hold it until the driver takes over (user mode): released, the car would push again, and the
-rule, which needs a driven throttle, cannot say it is free.
+rule reads). With ``hold_stuck``, in mode ``local`` (the pilot has the throttle), once the car has
+driven with its view moving (``trigger_frames`` frames without a rule since the autopilot was
+given), ``trigger_frames`` consecutive stuck frames hold the guard: throttle 0 in either mode
+until the driver takes the throttle (user or ``local_angle`` mode). Released, the car would push again, and the rule, which
+needs a driven throttle, cannot say it is free. A car held at the start line, one on a bench
+stand, or one slow to set off is stuck before it has moved: never held.
 
 Memory keys: inputs ``user/mode``, ``throttle``, ``latref/anomaly`` and, optionally, ``latref/rule``;
 outputs ``throttle``, ``latref/guard`` (True while engaged).
@@ -52,8 +55,9 @@ class AnomalyGuard(object):
         max_throttle: the cap in mode "cap".
         warn_unknown_frames: warn once when the autopilot has run this many
             frames without a single tag (a guard without a working detector).
-        hold_stuck: ``trigger_frames`` consecutive frames of a rule in ``HOLDING_RULES`` engage the
-            guard until user mode (the rule arrives as a fourth input; without it nothing changes).
+        hold_stuck: in mode ``local``, once the car has driven, ``trigger_frames`` consecutive frames
+            of a rule in ``HOLDING_RULES`` hold it at throttle 0 until the driver has the throttle (user
+            or ``local_angle`` mode; the rule arrives as a fourth input; without it nothing changes).
     """
 
     def __init__(self, mode="cap", trigger_frames=5, clear_frames=None, max_throttle=0.1,
@@ -75,6 +79,7 @@ class AnomalyGuard(object):
         self.hold_stuck = bool(hold_stuck)
         self.held = False          # engaged by a holding rule: only user mode releases it
         self._stuck = 0
+        self._moved = 0            # frames without a rule under autopilot since the last reset
         self.engaged = False
         self._bad = 0
         self._good = 0
@@ -92,25 +97,34 @@ class AnomalyGuard(object):
                 exc, "throttle 0" if self.engaged else "throttle passed through"))
             return (0.0, True) if self.engaged else (throttle, None)
 
-    def _hold(self, rule):
-        """Count the frames of a holding rule in a row; engage and hold at ``trigger_frames``. None
-        (no result) neither counts nor breaks the run."""
-        if rule is None or not self.hold_stuck:
+    def _hold(self, mode, rule):
+        """Count the frames of a holding rule in a row; hold at ``trigger_frames``, once the car has
+        driven. None (no result) neither counts nor breaks the run."""
+        if rule is None or not self.hold_stuck or mode != "local" or self.held:
             return
+        if not rule:
+            self._moved += 1
         self._stuck = self._stuck + 1 if rule in HOLDING_RULES else 0
-        if not self.held and self._stuck >= self.trigger_frames:
+        if self._stuck >= self.trigger_frames and self._moved >= self.trigger_frames:
             self.held = True
             if not self.engaged:
-                self.engaged = True
                 self.engagements += 1
-            logger.warning("latref: the car has been %s for %d frames under autopilot: guard engaged (%s) until "
-                           "the driver takes over", rule, self._stuck, self.mode)
+            self.engaged = True
+            logger.warning("latref: the car has been %s for %d frames under autopilot: guard holding the car "
+                           "(throttle 0) until the driver takes over", rule, self._stuck)
 
     def _run(self, mode, throttle, anomaly, rule=None):
+        if self.held:
+            if mode in (None, "local"):                               # only the driver frees a held car
+                return (0.0 if throttle is not None else None), True
+            logger.info("latref: the driver has the throttle (%s): guard released the car it held", mode)
+            self._reset()
         if mode is None or mode == "user":
             self._reset()
             return throttle, False
-        self._hold(rule)
+        self._hold(mode, rule)
+        if self.held:
+            return (0.0 if throttle is not None else None), True
         if anomaly is None:
             self._unknown += 1
             if self._unknown >= self.warn_unknown_frames and not self._warned:
@@ -130,7 +144,7 @@ class AnomalyGuard(object):
             self._unknown = 0
             self._good += 1
             self._bad = 0
-            if self.engaged and self._good >= self.clear_frames and not self.held:
+            if self.engaged and self._good >= self.clear_frames:
                 self.engaged = False
                 logger.info("latref: camera view clear for %d frames: guard released", self._good)
         if not self.engaged or throttle is None:
@@ -153,7 +167,7 @@ class AnomalyGuard(object):
 
     def _reset(self):
         self.engaged = self.held = False
-        self._bad = self._good = self._unknown = self._stuck = 0
+        self._bad = self._good = self._unknown = self._stuck = self._moved = 0
 
     def shutdown(self):
         if self.engagements:

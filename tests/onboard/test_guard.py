@@ -83,30 +83,45 @@ def test_bad_configuration(kwargs):
 
 
 def test_a_stuck_car_holds_the_guard_until_the_driver_takes_over(caplog):
-    """latref/rule "stuck" is never a tag (the guard changes the throttle the rule reads): K stuck frames
-    in a row engage the guard, which no clear tag releases - the stopped car reads "not_driving", and
-    released it would push on - until user mode."""
-    g = AnomalyGuard(mode="stop", trigger_frames=3, clear_frames=2)
-    rules = ["", "stuck", "stuck", None, "stuck", "not_driving", "not_driving", "", ""]
-    with caplog.at_level(logging.WARNING):
-        out = [g.run("local", 0.5, False, r) for r in rules]
-    assert [e for _, e in out] == [False, False, False, False, True, True, True, True, True]
-    assert [t for t, _ in out][4:] == [0.0] * 5 and g.engagements == 1
-    assert "stuck for 3 frames under autopilot" in caplog.text and "until the driver takes over" in caplog.text
-    assert g.run("user", 0.7, False, "") == (0.7, False)                   # the driver takes over: released
-    assert g.run("local", 0.5, False, "") == (0.5, False)
+    """latref/rule "stuck" is never a tag (the guard changes the throttle the rule reads): once the car
+    has driven, K stuck frames in a row hold it at throttle 0 - no clear tag, no "not_driving", no lost
+    mode releases it, and released it would push on - until the driver has the throttle."""
+    for mode in ("stop", "cap"):
+        g = AnomalyGuard(mode=mode, trigger_frames=3, clear_frames=2, max_throttle=0.1)
+        rules = ["", "", "", "stuck", "stuck", None, "stuck", "not_driving", "not_driving", "", ""]
+        with caplog.at_level(logging.WARNING):
+            out = [g.run("local", 0.5, False, r) for r in rules]
+        assert [e for _, e in out] == [False] * 6 + [True] * 5
+        assert [t for t, _ in out][6:] == [0.0] * 5 and g.engagements == 1       # 0 in cap mode too
+        assert "stuck for 3 frames under autopilot" in caplog.text and "until the driver takes over" in caplog.text
+        assert g.run(None, 0.5, False, "") == (0.0, True)                     # a lost mode frees nothing
+        assert g.run("user", 0.7, False, "") == (0.7, False)                  # the driver takes over: released
+        assert g.run("local", 0.5, False, "") == (0.5, False)
+    g = AnomalyGuard(mode="stop", trigger_frames=2)
+    drive_rules = [g.run("local", 0.5, False, r) for r in ["", "", "stuck", "stuck"]]
+    assert drive_rules[-1] == (0.0, True) and g.run("local_angle", 0.4, False, "stuck") == (0.4, False)
+
+
+def test_a_car_stuck_before_it_has_moved_is_never_held():
+    """Held at the start line, on a bench stand, or slow to set off: stuck from the first frame."""
+    g = AnomalyGuard(mode="stop", trigger_frames=3)
+    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["stuck"] * 30])
+    g.run("user", 0.0, False, "")
+    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["", "", "stuck", "stuck", "stuck"]])
+    angle = AnomalyGuard(mode="stop", trigger_frames=1)                       # the driver's throttle: no hold
+    assert [angle.run("local_angle", 0.5, False, r) for r in ["", "stuck", "stuck"]][-1] == (0.5, False)
 
 
 def test_stuck_frames_must_come_in_a_row_and_the_hold_can_be_turned_off():
     g = AnomalyGuard(mode="cap", trigger_frames=3, max_throttle=0.1)
-    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["stuck", "stuck", ""] * 4])
+    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["", "", ""] + ["stuck", "stuck", ""] * 4])
     off = AnomalyGuard(mode="cap", trigger_frames=1, hold_stuck=False)
-    assert off.run("local", 0.5, False, "stuck") == (0.5, False)
+    assert off.run("local", 0.5, False, "") == (0.5, False) and off.run("local", 0.5, False, "stuck") == (0.5, False)
     old = AnomalyGuard(mode="cap", trigger_frames=1)                          # wired without the rule
     assert old.run("local", 0.5, False) == (0.5, False)
     tagged = AnomalyGuard(mode="cap", trigger_frames=2, clear_frames=3, max_throttle=0.1)
-    drive(tagged, [True, True])                                                # engaged by the tags
+    [tagged.run("local", 0.5, t, "") for t in (False, False, True, True)]    # driven, then engaged by the tags
     assert tagged.run("local", 0.5, False, "stuck") == (0.1, True)
-    assert tagged.run("local", 0.5, False, "stuck") == (0.1, True) and tagged.held   # then held by the rule
-    assert [tagged.run("local", 0.5, False, "") for _ in range(5)] == [(0.1, True)] * 5   # no clear tag frees it
+    assert tagged.run("local", 0.5, False, "stuck") == (0.0, True) and tagged.held   # then held by the rule
+    assert [tagged.run("local", 0.5, False, "") for _ in range(5)] == [(0.0, True)] * 5   # no clear tag frees it
     assert tagged.engagements == 1
