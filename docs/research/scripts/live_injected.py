@@ -9,12 +9,13 @@ int8), and drives the car's ``AnomalyDetector`` over 2,420 later live records of
 with their recorded throttle, into which one kind of corruption is written the way `latref bench
 detect` writes it (the same stretch lengths, placement off labelled events, and generators). Each
 kind is driven twice: at the part's default signals (the PCC reported, not judged) and with the PCC
-named; and a third time as the train filter reads the default's records: tagged, or with a
+named; the default's drive is also read as the train filter reads its records: tagged, with a
 physical rule in ``latref/rule`` (stuck, reversing, not driving, which the car reports but does not
-tag). A stretch is caught when at least half of its frames are tagged; the live tag lags the
-stretch by up to half the window, so short stretches are caught less often live than offline
-whatever is judged. Columns: default / PCC judged / left out of training. A tagged run touching no stretch (10 frames either side) nor a labelled event is
-a false one; its frames are the clean frames tagged. Nothing is written into the tubs.
+tag), or reached back to by a rule's run (``train_filter.live_reached``). Columns: default / PCC
+judged / left out of training. A stretch is caught when at least half of its frames are tagged;
+the live tag lags the stretch by up to half the window, so short stretches are caught less often
+live than offline whatever is judged. A tagged run touching no stretch (10 frames either side) nor
+a labelled event is a false one; its frames are the clean frames tagged. Nothing is written into the tubs.
 """
 import argparse
 import contextlib
@@ -40,13 +41,16 @@ def spans(flags):
 
 
 def drive(frames, throttle, onnx, **settings):
-    """(the part's tags, the frames donkey train leaves out: tagged or a rule recorded), bool per frame,
-    over ``frames`` (RGB) with their ``throttle``."""
+    """(the part's tags, the frames donkey train leaves out: tagged, a rule recorded, or reached back
+    to by a rule's run), bool per frame, over ``frames`` (RGB) with their ``throttle``."""
     from donkey_latref.onboard.detector import AnomalyDetector
+    from donkey_latref.onboard.train_filter import live_reached
     part = AnomalyDetector(str(onnx), camera_size=(frames[0].shape[1], frames[0].shape[0], 3), report_rule=True,
                            **settings)
     out = [part.run(f, float(t)) for f, t in zip(frames, throttle)]
-    return np.array([bool(a) for _, a, _ in out]), np.array([bool(a) or bool(r) for _, a, r in out])
+    reached = live_reached((k, r) for k, (_, _, r) in enumerate(out))
+    tags = np.array([bool(a) for _, a, _ in out])
+    return tags, tags | np.array([bool(r) or k in reached for k, (_, _, r) in enumerate(out)])
 
 
 def main(argv=None):

@@ -13,8 +13,9 @@ labelled event (``tests/data/events/<tub>.csv``, its rows other than clean, 10 f
 is a false one; office holds no event. Beside each cell: the signals whose verdict stood on the tagged
 frames (either scale; "rules" where none did: a physical rule tagged), and the median PCC of the
 driven frames against the calibration's (the fitted frames'), as a robust z. Nothing is written into
-the tub. Last: the frames the default did not tag but recorded a physical rule for (``latref/rule``:
-stuck, reversing, not driving), which donkey train leaves out too, away from labelled events. Needs main at eea0479 or later: before it the default judged the PCC too.
+the tub. Last: the frames the default did not tag but donkey train leaves out for a physical rule
+the car recorded (``latref/rule``: stuck, reversing, not driving, and the records a rule's run
+reaches back to), away from labelled events. Needs main at eea0479 or later: before it the default judged the PCC too.
 """
 import argparse
 import collections
@@ -70,6 +71,7 @@ def drive(tub, onnx, first, last, **settings):
     from donkey_latref.offline.tub_frames import driven_throttles
     from donkey_latref.offline.tubs import open_tub
     from donkey_latref.onboard.detector import AnomalyDetector
+    from donkey_latref.onboard.train_filter import live_reached
     index = open_tub(tub)
     live = np.flatnonzero(index.live)[first:last]
     throttle = driven_throttles(index)
@@ -84,7 +86,7 @@ def drive(tub, onnx, first, last, **settings):
                                    **settings)
         pcc, tag, rule = part.run(frame, float(throttle[p]))
         tags.append(bool(tag))
-        ruled.append(bool(rule) and not tag)
+        ruled.append(rule)
         if pcc is not None:
             pccs.append(pcc)
         if tag:
@@ -96,11 +98,15 @@ def drive(tub, onnx, first, last, **settings):
     false = sum(1 for a, b in zip(starts, ends)
                 if not any(e.first - 10 <= indexes[b] and indexes[a] <= e.last + 10 for e in events))
     in_event = np.array([any(e.first - 10 <= i <= e.last + 10 for e in events) for i in indexes], bool)
-    left_out = t | np.asarray(ruled)
+    # what donkey train's filter leaves out of a tub only the car tagged: the tags, the rules' runs and
+    # the records those reach back to (train_filter.live_reached)
+    reached = live_reached(zip(indexes, ruled))
+    rule_out = np.array([bool(r) or int(i) in reached for i, r in zip(indexes, ruled)])
+    left_out = t | rule_out
     spans = [(indexes >= e.first) & (indexes <= e.last) for e in events]
     spans = [m for m in spans if m.any()]
     return {"tagged": int(t.sum()), "frames": len(t), "runs": len(starts), "false": false, "behind": behind,
-            "pcc": float(np.median(pccs)) if pccs else float("nan"), "ruled": int((np.asarray(ruled) & ~in_event).sum()),
+            "pcc": float(np.median(pccs)) if pccs else float("nan"), "ruled": int((rule_out & ~t & ~in_event).sum()),
             "events": len(spans), "caught": sum(t[m].mean() >= 0.5 for m in spans),
             "caught_left_out": sum(left_out[m].mean() >= 0.5 for m in spans)}
 
