@@ -14,8 +14,8 @@ misbehaving part) becomes 0: the guard never lets through what it cannot cap
 A car stuck against a wall under autopilot shows its view standing while it is driven: the
 detector records ``latref/rule`` "stuck" but does not tag it (the guard changes the throttle that
 rule reads). With ``hold_stuck``, in mode ``local`` (the pilot has the throttle), once the car has
-driven with its view moving (``trigger_frames`` frames without a rule since the autopilot was
-given), ``trigger_frames`` consecutive stuck frames hold the guard: throttle 0 in either mode
+driven (``ARM_FRAMES`` frames in a row without any rule), ``trigger_frames`` consecutive stuck
+frames hold the guard: throttle 0 in either mode
 until the driver takes the throttle (user or ``local_angle`` mode). Released, the car would push again, and the rule, which
 needs a driven throttle, cannot say it is free. A car held at the start line, one on a bench
 stand, or one slow to set off is stuck before it has moved: never held.
@@ -32,6 +32,10 @@ logger = logging.getLogger(__name__)
 MODES = ("cap", "stop")
 #: the physical rules (``latref/rule``) that hold the guard until the driver takes over
 HOLDING_RULES = ("stuck",)
+#: frames in a row without any rule, under the autopilot, before a hold may arm: two seconds at 20 Hz.
+#: The detector reports no rule while it counts towards one (a still view's first second), so a car
+#: on a bench stand or held at the start line shows about 25 rule-free frames before "stuck".
+ARM_FRAMES = 40
 
 
 def _finite(value):
@@ -55,9 +59,10 @@ class AnomalyGuard(object):
         max_throttle: the cap in mode "cap".
         warn_unknown_frames: warn once when the autopilot has run this many
             frames without a single tag (a guard without a working detector).
-        hold_stuck: in mode ``local``, once the car has driven, ``trigger_frames`` consecutive frames
-            of a rule in ``HOLDING_RULES`` hold it at throttle 0 until the driver has the throttle (user
-            or ``local_angle`` mode; the rule arrives as a fourth input; without it nothing changes).
+        hold_stuck: in mode ``local``, once the car has driven (``ARM_FRAMES``), ``trigger_frames``
+            consecutive frames of a rule in ``HOLDING_RULES`` hold it at throttle 0 until the driver
+            has the throttle (user or ``local_angle`` mode; the rule arrives as a fourth input;
+            without it nothing changes).
     """
 
     def __init__(self, mode="cap", trigger_frames=5, clear_frames=None, max_throttle=0.1,
@@ -79,7 +84,8 @@ class AnomalyGuard(object):
         self.hold_stuck = bool(hold_stuck)
         self.held = False          # engaged by a holding rule: only user mode releases it
         self._stuck = 0
-        self._moved = 0            # frames without a rule under autopilot since the last reset
+        self._moved = 0            # frames in a row without a rule in mode local
+        self._armed = False        # the car has driven (ARM_FRAMES of them) since the autopilot was given
         self.engaged = False
         self._bad = 0
         self._good = 0
@@ -99,13 +105,17 @@ class AnomalyGuard(object):
 
     def _hold(self, mode, rule):
         """Count the frames of a holding rule in a row; hold at ``trigger_frames``, once the car has
-        driven. None (no result) neither counts nor breaks the run."""
-        if rule is None or not self.hold_stuck or mode != "local" or self.held:
+        driven. None (no result) neither counts nor breaks the run; a mode other than local starts over."""
+        if mode != "local":
+            self._stuck = self._moved = 0
+            self._armed = False
             return
-        if not rule:
-            self._moved += 1
+        if rule is None or not self.hold_stuck or self.held:
+            return
+        self._moved = self._moved + 1 if not rule else 0
+        self._armed = self._armed or self._moved >= ARM_FRAMES
         self._stuck = self._stuck + 1 if rule in HOLDING_RULES else 0
-        if self._stuck >= self.trigger_frames and self._moved >= self.trigger_frames:
+        if self._stuck >= self.trigger_frames and self._armed:
             self.held = True
             if not self.engaged:
                 self.engagements += 1
@@ -168,6 +178,7 @@ class AnomalyGuard(object):
     def _reset(self):
         self.engaged = self.held = False
         self._bad = self._good = self._unknown = self._stuck = self._moved = 0
+        self._armed = False
 
     def shutdown(self):
         if self.engagements:

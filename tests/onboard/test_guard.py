@@ -3,7 +3,7 @@ import logging
 
 import pytest
 
-from donkey_latref.onboard.guard import AnomalyGuard
+from donkey_latref.onboard.guard import ARM_FRAMES, AnomalyGuard
 
 
 def drive(guard, tags, mode="local", throttle=0.5):
@@ -82,45 +82,61 @@ def test_bad_configuration(kwargs):
         AnomalyGuard(**kwargs)
 
 
+DROVE = [""] * ARM_FRAMES          # two seconds of driving without any rule: a hold may arm
+
+
 def test_a_stuck_car_holds_the_guard_until_the_driver_takes_over(caplog):
     """latref/rule "stuck" is never a tag (the guard changes the throttle the rule reads): once the car
     has driven, K stuck frames in a row hold it at throttle 0 - no clear tag, no "not_driving", no lost
     mode releases it, and released it would push on - until the driver has the throttle."""
     for mode in ("stop", "cap"):
         g = AnomalyGuard(mode=mode, trigger_frames=3, clear_frames=2, max_throttle=0.1)
-        rules = ["", "", "", "stuck", "stuck", None, "stuck", "not_driving", "not_driving", "", ""]
+        rules = DROVE + ["stuck", "stuck", None, "stuck", "not_driving", "not_driving", "", ""]
         with caplog.at_level(logging.WARNING):
-            out = [g.run("local", 0.5, False, r) for r in rules]
-        assert [e for _, e in out] == [False] * 6 + [True] * 5
-        assert [t for t, _ in out][6:] == [0.0] * 5 and g.engagements == 1       # 0 in cap mode too
+            out = [g.run("local", 0.5, False, r) for r in rules][ARM_FRAMES:]
+        assert [e for _, e in out] == [False] * 3 + [True] * 5
+        assert [t for t, _ in out][3:] == [0.0] * 5 and g.engagements == 1       # 0 in cap mode too
         assert "stuck for 3 frames under autopilot" in caplog.text and "until the driver takes over" in caplog.text
         assert g.run(None, 0.5, False, "") == (0.0, True)                     # a lost mode frees nothing
         assert g.run("user", 0.7, False, "") == (0.7, False)                  # the driver takes over: released
         assert g.run("local", 0.5, False, "") == (0.5, False)
     g = AnomalyGuard(mode="stop", trigger_frames=2)
-    drive_rules = [g.run("local", 0.5, False, r) for r in ["", "", "stuck", "stuck"]]
-    assert drive_rules[-1] == (0.0, True) and g.run("local_angle", 0.4, False, "stuck") == (0.4, False)
+    drove = [g.run("local", 0.5, False, r) for r in DROVE + ["stuck", "stuck"]]
+    assert drove[-1] == (0.0, True) and g.run("local_angle", 0.4, False, "stuck") == (0.4, False)
 
 
-def test_a_car_stuck_before_it_has_moved_is_never_held():
-    """Held at the start line, on a bench stand, or slow to set off: stuck from the first frame."""
+def test_a_car_stuck_before_it_has_moved_is_never_held(detector_onnx, real_frames):
+    """On a bench stand or held at the start line the view never moves: the detector reports no rule
+    for its first second of counting, then "stuck" - the guard never holds such a car. A local_angle
+    stretch starts the count over."""
+    import numpy as np
+    from donkey_latref.onboard.detector import AnomalyDetector
+    part = AnomalyDetector(str(detector_onnx), window=10, min_frames=5, report_rule=True)
+    rng = np.random.default_rng(0)
+    view = real_frames[0].astype(np.float32)
+    rules = [part.run(np.clip(view + rng.normal(0, 2.0, view.shape), 0, 255).astype(np.uint8), 0.3)[2]
+             for _ in range(120)]
+    assert "stuck" in rules and rules.index("stuck") > 10            # the detector counts before it names it
+    g = AnomalyGuard(mode="stop", trigger_frames=5)
+    assert not any(e for _, e in [g.run("local", 0.3, False, r) for r in rules])
     g = AnomalyGuard(mode="stop", trigger_frames=3)
-    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["stuck"] * 30])
-    g.run("user", 0.0, False, "")
-    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["", "", "stuck", "stuck", "stuck"]])
-    angle = AnomalyGuard(mode="stop", trigger_frames=1)                       # the driver's throttle: no hold
-    assert [angle.run("local_angle", 0.5, False, r) for r in ["", "stuck", "stuck"]][-1] == (0.5, False)
+    [g.run("local", 0.5, False, r) for r in DROVE[:-1]]
+    g.run("local_angle", 0.5, False, "")                               # the driver's throttle: starts over
+    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["", "stuck", "stuck", "stuck"]])
+    angle = AnomalyGuard(mode="stop", trigger_frames=1)
+    assert [angle.run("local_angle", 0.5, False, r) for r in DROVE + ["stuck", "stuck"]][-1] == (0.5, False)
 
 
 def test_stuck_frames_must_come_in_a_row_and_the_hold_can_be_turned_off():
     g = AnomalyGuard(mode="cap", trigger_frames=3, max_throttle=0.1)
-    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in ["", "", ""] + ["stuck", "stuck", ""] * 4])
+    assert not any(e for _, e in [g.run("local", 0.5, False, r) for r in DROVE + ["stuck", "stuck", ""] * 4])
     off = AnomalyGuard(mode="cap", trigger_frames=1, hold_stuck=False)
-    assert off.run("local", 0.5, False, "") == (0.5, False) and off.run("local", 0.5, False, "stuck") == (0.5, False)
+    assert [off.run("local", 0.5, False, r) for r in DROVE + ["stuck"]][-1] == (0.5, False)
     old = AnomalyGuard(mode="cap", trigger_frames=1)                          # wired without the rule
     assert old.run("local", 0.5, False) == (0.5, False)
     tagged = AnomalyGuard(mode="cap", trigger_frames=2, clear_frames=3, max_throttle=0.1)
-    [tagged.run("local", 0.5, t, "") for t in (False, False, True, True)]    # driven, then engaged by the tags
+    [tagged.run("local", 0.5, False, "") for _ in DROVE]
+    [tagged.run("local", 0.5, True, "") for _ in range(2)]                    # engaged by the tags
     assert tagged.run("local", 0.5, False, "stuck") == (0.1, True)
     assert tagged.run("local", 0.5, False, "stuck") == (0.0, True) and tagged.held   # then held by the rule
     assert [tagged.run("local", 0.5, False, "") for _ in range(5)] == [(0.0, True)] * 5   # no clear tag frees it
