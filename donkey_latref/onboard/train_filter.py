@@ -37,8 +37,10 @@ Set it in the car's config.py (``donkey ui`` rewrites myconfig.py as plain
     TRAIN_FILTER = latref_train_filter(user_filter=globals().get("TRAIN_FILTER"))
 
 scores.csv is read once per tub and re-read only when the file changes. The sidecar's files and
-where they are: ``donkey_latref.sidecar``. Python 3.6-safe: the standard library, and Pillow (which
-donkey train loads images with) where it is installed.
+where they are: ``donkey_latref.sidecar``. Python 3.6-safe: the standard library, Pillow (which
+donkey train loads images with) where it is installed, and, for a tub with live rules, donkeycar's
+own Tub and the rules' lengths (``onboard.driving``, numpy). A tub still being written is read
+again whenever its manifest changes.
 """
 import json
 import logging
@@ -229,10 +231,11 @@ def live_reach(rule):
 
 def live_reached(records):
     """The ``_index`` values a run of a live rule reaches back to: ``records``, (``_index``,
-    ``latref/rule``) in recording order, deleted ones included (the car saw them)."""
+    ``latref/rule``) in recording order, deleted ones included (the car saw them). A record without
+    the key (no result) neither starts nor ends a run, as it does not break the car's count."""
     reached, before = set(), ""
     for index, rule in records:
-        if index is None:
+        if index is None or rule is None:
             continue
         rule = rule.strip() if isinstance(rule, str) else ""
         if rule and not before:
@@ -247,12 +250,18 @@ def _live_rules(base_path):
     import io
     with contextlib.redirect_stdout(io.StringIO()):
         from donkeycar.parts.tub_v2 import Tub
-    tub = Tub(str(base_path), read_only=True)
+    quiet = logging.getLogger("donkeycar")
+    level = quiet.level
+    quiet.setLevel(logging.WARNING)        # its "Found datastore", "Closing tub" lines, once per tub read
     try:
-        tub.manifest.deleted_indexes = set()
-        return [(r.get("_index"), r.get(RULE_KEY)) for r in tub]
+        tub = Tub(str(base_path), read_only=True)
+        try:
+            tub.manifest.deleted_indexes = set()
+            return [(r.get("_index"), r.get(RULE_KEY)) for r in tub]
+        finally:
+            tub.close()
     finally:
-        tub.close()
+        quiet.setLevel(level)
 
 
 def _stat_key(path):

@@ -159,7 +159,9 @@ def _left_out_by_rules(records):
     """The _index values of records with a rule, and of those a rule's run reaches back to."""
     out, before = set(), ""
     for r in records:
-        rule = r.get("latref/rule") or ""
+        if "latref/rule" not in r:              # no result: neither starts nor ends a run
+            continue
+        rule = r["latref/rule"]
         if rule:
             out.add(r["_index"])
             if not before:

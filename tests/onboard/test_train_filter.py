@@ -96,11 +96,13 @@ def test_a_physical_rule_the_car_recorded_keeps_its_frames_out(tmp_path):
 
 def test_a_rule_reaches_back_from_where_its_run_starts_and_no_further():
     """Each run of a rule reaches back its own length (a frozen camera 4 repeats, a stand 10 frames),
-    from its first record; a frame without a result (None) ends a run."""
+    from its first record; a record without a result (None) neither starts nor ends a run."""
     assert (tf.live_reach("stuck"), tf.live_reach("not_driving"), tf.live_reach("frozen"), tf.live_reach("")) == \
         (20, 10, 4, 0)
     records = [(i, "") for i in range(30)] + [(30, "frozen"), (31, "frozen"), (32, None), (33, "not_driving")]
-    assert tf.live_reached(records) == frozenset(range(26, 30)) | frozenset(range(23, 33))
+    assert tf.live_reached(records) == frozenset(range(26, 30))              # 33 goes on 31's run
+    records += [(34, ""), (35, None), (36, "stuck")]
+    assert tf.live_reached(records) == frozenset(range(26, 30)) | frozenset(range(16, 36))
 
 
 def test_offline_scores_win_and_unreadable_records_are_dropped(tmp_path):

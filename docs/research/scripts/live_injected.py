@@ -50,7 +50,7 @@ def drive(frames, throttle, onnx, **settings):
     out = [part.run(f, float(t)) for f, t in zip(frames, throttle)]
     reached = live_reached((k, r) for k, (_, _, r) in enumerate(out))
     tags = np.array([bool(a) for _, a, _ in out])
-    return tags, tags | np.array([bool(r) or k in reached for k, (_, _, r) in enumerate(out)])
+    return tags, tags | np.array([r is not None and (bool(r) or k in reached) for k, (_, _, r) in enumerate(out)])
 
 
 def main(argv=None):

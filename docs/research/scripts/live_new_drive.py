@@ -101,7 +101,7 @@ def drive(tub, onnx, first, last, **settings):
     # what donkey train's filter leaves out of a tub only the car tagged: the tags, the rules' runs and
     # the records those reach back to (train_filter.live_reached)
     reached = live_reached(zip(indexes, ruled))
-    rule_out = np.array([bool(r) or int(i) in reached for i, r in zip(indexes, ruled)])
+    rule_out = np.array([r is not None and (bool(r) or int(i) in reached) for i, r in zip(indexes, ruled)])
     left_out = t | rule_out
     spans = [(indexes >= e.first) & (indexes <= e.last) for e in events]
     spans = [m for m in spans if m.any()]
