@@ -127,8 +127,8 @@ LATREF_GUARD_MODE = "off"           # under autopilot, while the view is anomalo
 LATREF_GUARD_FRAMES = 5             # consecutive anomalous frames that engage the guard
 LATREF_GUARD_CLEAR_FRAMES = 10      # consecutive normal frames that release it
 LATREF_GUARD_MAX_THROTTLE = 0.1     # |throttle| limit while engaged (mode cap)
-LATREF_GUARD_STUCK = True           # a car stuck under autopilot (view standing while driven) engages the
-                                    # guard until you take over in user mode
+LATREF_GUARD_STUCK = True           # with the guard on, in local mode, after 2 s of driving: a car stuck (view
+                                    # standing while driven) is held at throttle 0 until you take the throttle
 LATREF_WORKDIR = None               # where `latref score --workdir` keeps scores of read-only tubs
 
 # donkey train: drop records latref tagged (offline scores.csv first, else the live tag), and keep

@@ -254,7 +254,7 @@ def drive(cfg, use_joystick=False):
         # moved the car, user or pilot - the physical rules (stuck, reversing, not driving) read it;
         # "user/mode": the autopilot given back after user mode forgets the lens verdicts held meanwhile
         # "latref/rule": the physical rule that held (stuck, not driving, ...), recorded for donkey train's
-        # filter: the guard reads only latref/anomaly, the throttle rules would hold it on the throttle it zeroed
+        # filter; the guard holds a stuck car on it, and acts on latref/anomaly otherwise
         car.add(detector, inputs=["cam/image_array", "throttle", "user/mode"],
                 outputs=["latref/pcc", "latref/anomaly", "latref/rule"], threaded=bool(cfg.LATREF_THREADED))
     car.add(DriveMode(cfg.AI_THROTTLE_MULT),
