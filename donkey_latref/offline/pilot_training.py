@@ -11,9 +11,7 @@ Data: the live records of each tub (soft-deleted excluded, by ``_index``),
 minus those latref tagged anomalous (the same rule as the ``donkey train``
 filter hook), decoded once through the frame cache at the contract's size.
 """
-import contextlib
 import hashlib
-import io
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -167,23 +165,10 @@ class PilotData:
 
 
 def _live_tags(tub_path):
-    """{_index: the record's live tags, {latref/anomaly, latref/rule} as far as it has them} for every
-    record with one (deleted ones too): what the train filter reads off a record."""
-    from donkey_latref.onboard.train_filter import ANOMALY_KEY, RULE_KEY
-    with contextlib.redirect_stdout(io.StringIO()):
-        from donkeycar.parts.tub_v2 import Tub
-    tub = Tub(str(tub_path), read_only=True)
-    tags = {}
-    try:
-        tub.manifest.deleted_indexes = set()
-        for record in tub:
-            live = dict((k, record[k]) for k in (ANOMALY_KEY, RULE_KEY) if record.get(k) is not None)
-            if live and record.get("_index") is not None:
-                tags[int(record["_index"])] = live
-    finally:
-        with contextlib.suppress(Exception):
-            tub.close()
-    return tags
+    """{_index: the record's live keys (``train_filter.live_records``)} for every record of the tub,
+    deleted ones too: what the train filter reads off a record."""
+    from donkey_latref.onboard.train_filter import live_records
+    return dict((int(r["_index"]), r) for r in live_records(tub_path) if "_index" in r)
 
 
 def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=False, progress=True) -> PilotData:

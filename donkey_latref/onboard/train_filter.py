@@ -192,7 +192,7 @@ class LatrefTrainFilter(object):
         if cached is not None and cached[0] == version:
             return cached[1]
         try:
-            reached = live_reached(_live_rules(base_path))
+            reached = live_reached((r.get("_index"), r.get(RULE_KEY)) for r in live_records(base_path))
         except Exception as exc:          # a damaged catalog: the per-record keys still decide
             self._tell_once(("reach", str(base_path)), "latref: %s: cannot read its live rules (%s); the "
                             "records before a rule's run are kept" % (base_path, exc))
@@ -244,8 +244,9 @@ def live_reached(records):
     return frozenset(reached)
 
 
-def _live_rules(base_path):
-    """(``_index``, ``latref/rule``) of every record of the tub, deleted ones too."""
+def live_records(base_path):
+    """Every record of the tub in recording order, deleted ones too (the car saw them), as
+    {``_index``, and the live keys it has: ``latref/anomaly``, ``latref/rule``}."""
     import contextlib
     import io
     with contextlib.redirect_stdout(io.StringIO()):
@@ -257,7 +258,7 @@ def _live_rules(base_path):
         tub = Tub(str(base_path), read_only=True)
         try:
             tub.manifest.deleted_indexes = set()
-            return [(r.get("_index"), r.get(RULE_KEY)) for r in tub]
+            return [dict((k, r[k]) for k in ("_index", ANOMALY_KEY, RULE_KEY) if r.get(k) is not None) for r in tub]
         finally:
             tub.close()
     finally:
