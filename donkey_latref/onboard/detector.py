@@ -384,17 +384,17 @@ class AnomalyDetector(object):
             ``DRIVE_LOOP_HZ`` is judged at the rate it keeps; what the template passes). None =
             every frame is judged (frames replayed faster than they were recorded).
         report_rule: a third output, ``latref/rule``: the physical rule that held on the frame
-            ("" for none, and for a model without rules; None when unknown), what the template records so that ``donkey train``
-            leaves out the frames of a throttle rule too (off: the two outputs a car made with an
-            earlier template wires).
+            ("" for none, and for a model without rules; None when unknown). The template records
+            it so that ``donkey train`` leaves out a throttle rule's frames too, and its guard
+            holds a stuck car on it (off: the two outputs a car made with an earlier template wires).
 
     run(image, throttle=None) -> (pcc, anomaly[, rule]). ``throttle``: the throttle that drove the car
     (the template feeds the drive loop's ``throttle``). The model's physical rules
     (``onboard.driving``) run live: a frozen camera, a frame part of which the camera never wrote and a
     light that hunts (``driving.CAMERA_RULES``) set ``latref/anomaly``; the throttle rules
-    (stuck, reversing, not driving) are only reported (``last_rule``, ``latref/rule``) because the guard,
-    which acts on ``latref/anomaly``, changes the very throttle they read - the train filter and the offline scores judge them for
-    ``donkey train``. The throttle also tells the static-structure signals when the car moves; without
+    (stuck, reversing, not driving) are only reported (``last_rule``, ``latref/rule``) because the
+    guard, which acts on ``latref/anomaly``, changes the very throttle they read - the train filter
+    and the offline scores judge them for ``donkey train``. The throttle also tells the static-structure signals when the car moves; without
     it a frame is judged as in a tub without throttle. In ``run_threaded`` mode the inference runs
     in ``update()``'s thread and the loop gets the latest finished result, so a
     slow board never stalls the drive loop (the result may then be a frame

@@ -15,9 +15,9 @@ A car stuck against a wall under autopilot shows its view standing while it is d
 detector records ``latref/rule`` "stuck" but does not tag it (the guard changes the throttle that
 rule reads). With ``hold_stuck``, in mode ``local`` (the pilot has the throttle), once the car has
 driven (``ARM_FRAMES`` frames in a row without any rule), ``trigger_frames`` consecutive stuck
-frames hold the guard: throttle 0 in either mode
-until the driver takes the throttle (user or ``local_angle`` mode). Released, the car would push again, and the rule, which
-needs a driven throttle, cannot say it is free. A car held at the start line, one on a bench
+frames hold the guard: throttle 0 in either mode until the driver takes the throttle (user or
+``local_angle`` mode). Released, the car would push again, and the rule, which needs a driven
+throttle, cannot say it is free. A car held at the start line, one on a bench
 stand, or one slow to set off is stuck before it has moved: never held.
 
 Memory keys: inputs ``user/mode``, ``throttle``, ``latref/anomaly`` and, optionally, ``latref/rule``;
@@ -110,7 +110,7 @@ class AnomalyGuard(object):
             self._stuck = self._moved = 0
             self._armed = False
             return
-        if rule is None or not self.hold_stuck or self.held:
+        if rule is None or not self.hold_stuck:
             return
         self._moved = self._moved + 1 if not rule else 0
         self._armed = self._armed or self._moved >= ARM_FRAMES
@@ -123,10 +123,15 @@ class AnomalyGuard(object):
             logger.warning("latref: the car has been %s for %d frames under autopilot: guard holding the car "
                            "(throttle 0) until the driver takes over", rule, self._stuck)
 
+    @staticmethod
+    def _holding(throttle):
+        """A held car's outputs: throttle 0 in either mode (None, no throttle at all, stays None)."""
+        return (0.0 if throttle is not None else None), True
+
     def _run(self, mode, throttle, anomaly, rule=None):
         if self.held:
             if mode in (None, "local"):                               # only the driver frees a held car
-                return (0.0 if throttle is not None else None), True
+                return self._holding(throttle)
             logger.info("latref: the driver has the throttle (%s): guard released the car it held", mode)
             self._reset()
         if mode is None or mode == "user":
@@ -134,7 +139,7 @@ class AnomalyGuard(object):
             return throttle, False
         self._hold(mode, rule)
         if self.held:
-            return (0.0 if throttle is not None else None), True
+            return self._holding(throttle)
         if anomaly is None:
             self._unknown += 1
             if self._unknown >= self.warn_unknown_frames and not self._warned:
