@@ -367,9 +367,11 @@ class AnomalyDetector(object):
             None = every image signal the model was calibrated with, not the PCC (its
             calibration is read off the frames the CAE was fitted on: a new drive
             reconstructs worse, docs/car.md).
-        min_frames: frames scored before the part decides (until then latref/anomaly
-            is None); None = W // 2, the fewest frames the offline centred filter
-            ever sees.
+        min_frames: frames scored before the image signals decide (until then latref/anomaly
+            is None); None = W, a full window: the calibration's spread is that of
+            full-window medians, and a median of a drive's first W/2 frames, a few seconds
+            of one stretch of the track, strays further (it tagged 5 of 46 fresh starts on a
+            clean tub; docs/car.md). The camera rules tag from frame min(min_frames, W // 2).
         providers, threads: onnxruntime execution providers and intra-op threads.
         camera_size: (IMAGE_W, IMAGE_H, IMAGE_DEPTH) so a mismatching model is
             refused at start-up.
@@ -431,11 +433,13 @@ class AnomalyDetector(object):
         self.window = int(window) if window else int(card.window or WINDOW)
         if self.window < 1:
             raise OnboardModelError("window must be >= 1, got %d" % self.window)
-        self.min_frames = int(min_frames) if min_frames is not None else max(1, self.window // 2)
+        self.min_frames = int(min_frames) if min_frames is not None else self.window
         if self.min_frames > self.window:      # the trailing window never holds more: it would never decide
             logger.warning("latref: min_frames %d is more than the %d-frame window (LATREF_MIN_FRAMES > "
                            "LATREF_WINDOW); deciding after %d frames", self.min_frames, self.window, self.window)
             self.min_frames = self.window
+        #: frames handed over before a camera rule (a frozen camera, ...) tags: it needs no median
+        self.camera_frames = max(1, min(self.min_frames, self.window // 2))
         try:
             self._decision = LiveDecision(self.window, signal=self.signal, threshold=threshold,
                                           calibration=self.calibration, min_frames=self.min_frames, signals=signals)
@@ -685,7 +689,7 @@ class AnomalyDetector(object):
         camera = rule in CAMERA_RULES
         pushed = dict.fromkeys(values, float("nan")) if camera else values
         anomaly = self._decision.push(pushed, () if judged else STATIC_SIGNALS)
-        if camera and self._decision.pushed >= self.min_frames:
+        if camera and self._decision.pushed >= self.camera_frames:
             # only the rules that read no throttle join latref/anomaly: the guard acts on that key and
             # changes the throttle the other rules read (a zeroed throttle is "not driving" - a latch)
             anomaly = True

@@ -120,7 +120,7 @@ LATREF_SIGNALS = None               # fused: e.g. "sharpness,static,spots" to le
                                     # car's light differs from the training tubs'; None = every image signal the model was
                                     # calibrated with; name "pcc" to judge the PCC too (it tags new drives: docs/car.md)
 LATREF_THRESHOLD = None             # threshold on the median PCC; None = from the model (a number judges the PCC too)
-LATREF_MIN_FRAMES = None            # frames scored before the first tag; None = window // 2
+LATREF_MIN_FRAMES = None            # frames scored before the first tag; None = the window (camera rules: window // 2)
 LATREF_LOOP_HZ = None               # the rate frames reach the detector; None = measured (from 30 Hz every m-th is judged)
 LATREF_PILOT_FIXED_THROTTLE = 0.0   # throttle of a steering-only pilot model
 LATREF_GUARD_MODE = "off"           # under autopilot, while the view is anomalous: cap|stop|off (needs the detector)

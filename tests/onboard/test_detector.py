@@ -61,7 +61,7 @@ def test_outputs_on_real_frames(detector, real_frames):
 def test_defaults_come_from_the_model(detector_onnx, model_dir):
     import json
     d = AnomalyDetector(str(detector_onnx))
-    assert d.window == 100 and d.min_frames == 50
+    assert d.window == 100 and d.min_frames == 100 and d.camera_frames == 50   # a full window; the camera at W/2
     cal = json.loads((model_dir / "config.json").read_text())["calibration"]
     assert d.signal == "fused" and d.calibration == cal               # latref's offline default decision
     assert cal["pcc"]["z"] == 7.0 and cal["z"] == 4.0                   # the PCC has its own, stricter z
@@ -167,6 +167,21 @@ def test_pilot_refuses_frames_of_another_aspect(pilot_onnx, real_frames):
     pilot = OnnxPilot(str(pilot_onnx), camera_size=(160, 120, 3))
     assert isinstance(pilot.run(real_frames[0])[0], float)
     assert pilot.run(np.ascontiguousarray(real_frames[0].transpose(1, 0, 2))) == (None, None)
+
+
+def test_a_fresh_part_judges_its_image_signals_on_a_full_window(detector_onnx, real_frames):
+    """Switched on mid-track, the part gives no tag until its trailing medians hold a full window: a
+    median of a drive's first 50 frames is of a few seconds of one stretch, wider than the calibration's
+    full-window spread (it tagged fresh starts of a clean real tub, docs/car.md). Set lower, it decides
+    earlier."""
+    driven = _driven(detector_onnx)
+    drive = list(real_frames) + list(real_frames)[::-1]
+    det = AnomalyDetector(str(detector_onnx))
+    tags = [det.run(f, driven)[1] for f in drive]
+    assert tags[:99] == [None] * 99 and all(t is not None for t in tags[99:])
+    early = AnomalyDetector(str(detector_onnx), min_frames=50)
+    tags = [early.run(f, driven)[1] for f in drive]
+    assert tags[:49] == [None] * 49 and all(t is not None for t in tags[49:])
 
 
 def test_min_frames_above_the_window_still_decides(detector_onnx, real_frames, caplog):
@@ -746,7 +761,8 @@ def test_the_views_after_a_frozen_camera_are_not_judged_against_its_image(detect
     assert not any(det.run(f, driven)[1] for f in drive)
     fresh = AnomalyDetector(str(detector_onnx))               # frozen from its first frame
     tags = [fresh.run(stuck, driven)[1] for _ in range(80)]
-    assert tags[:fresh.min_frames - 1] == [None] * (fresh.min_frames - 1) and all(tags[fresh.min_frames - 1:])
+    cam = fresh.camera_frames                                 # the camera rules need no median: from W/2
+    assert cam < fresh.min_frames and tags[:cam - 1] == [None] * (cam - 1) and all(tags[cam - 1:])
     after = [fresh.run(f, driven)[1] for f in drive]          # the camera comes back
     thin = fresh.min_frames - 5                               # the medians hold the freeze's first 4 values
     assert after[:thin] == [None] * thin and not any(after[thin:])      # unknown, not judged on a thin median
