@@ -1,0 +1,182 @@
+"""The car's stuck hold in a closed loop: the template's parts on a donkeycar Vehicle, in the simulator.
+
+The guard's stuck hold acts on the throttle the ``stuck`` rule reads, so only a loop in which the
+guard's throttle moves the car shows what it does: whether it holds a car pinned on a wall, how soon,
+and whether it ever holds a car that drives. Here the template's own ``latref_parts`` (detector with
+``latref/rule``, guard) and ``DriveMode`` run on a real ``Vehicle`` between a simulated camera and a
+simulated drive train, in the template's order and on its memory keys, under the autopilot (mode
+``local``).
+
+    res = drive_loop("detector.onnx", seed=3, frames=600, wall_at=200)   # a pilot that drives into a wall
+    res.summary()    # first contact, first held frame, frames pushing against the wall, holds
+
+The pilot cheats (it reads the simulated car): the expert for ``wall_at`` frames, then it turns into
+the barrier and keeps pushing with the gas on, sawing at the wheel, as a pilot does that never learnt
+a wall. ``wall_at=None`` drives the expert all the way: any hold is a false one.
+"""
+import importlib.util
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from donkey_latref.errors import LatrefError
+
+TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+
+
+def template_module():
+    """The car template ``latref.py`` as a module (what ``donkey createcar --template latref`` copies)."""
+    spec = importlib.util.spec_from_file_location("latref_template_manage", str(TEMPLATES / "latref.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def template_config(**overrides):
+    """The template's ``cfg_latref.py`` as donkeycar loads it, with ``overrides`` (LATREF_* keys)."""
+    from donkeycar.config import Config
+    cfg = Config()
+    cfg.from_pyfile(str(TEMPLATES / "cfg_latref.py"))
+    for key, value in overrides.items():
+        setattr(cfg, key, value)
+    return cfg
+
+
+class Autopilot(object):
+    """``user/mode`` "local" with no user controls: the pilot drives, as on a car given the autopilot."""
+
+    def run(self):
+        return "local", 0.0, 0.0
+
+
+class SimCamera(object):
+    """``cam/image_array``: the simulator's current frame."""
+
+    def __init__(self, sim):
+        self.sim = sim
+
+    def run(self):
+        return self.sim.frame
+
+
+class WallPilot(object):
+    """The expert, then (from frame ``wall_at``) into the barrier and pushing on with the gas on."""
+
+    def __init__(self, sim, seed=0, wall_at=None):
+        from donkey_latref.evaluation.sim.driver import ExpertDriver
+        self.sim, self.wall_at = sim, wall_at
+        self.driver = ExpertDriver(seed=seed)
+        self.rng = np.random.default_rng([int(seed), 4242])
+        self.side = float(self.rng.choice([-1.0, 1.0]))
+        self.frames = 0
+        self.touched = False
+        self._saw = 0.0
+
+    def run(self, image):
+        self.frames += 1
+        car = self.sim.car
+        if self.wall_at is None or self.frames <= self.wall_at:
+            return self.driver.act(car)
+        self.touched = self.touched or car.contact
+        if not self.touched:                             # turn at the barrier (as the recorder's crash veers)
+            a = self.driver.pursue(car, offset=self.side * (self.sim.track.barrier_offset + 0.3), lookahead=0.6)
+            return float(np.clip(a - 0.3 * self.side * 0.7, -1, 1)), 0.42
+        if self.frames % 6 == 1:                         # at the wall: gas on, sawing at the wheel
+            self._saw = float(self.rng.uniform(-1, 1))
+        return self._saw, float(self.rng.uniform(0.25, 0.55))
+
+
+class SimDrivetrain(object):
+    """The drive train: steps the simulator with the loop's (angle, throttle) and keeps the log."""
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.log = []
+
+    def run(self, angle, throttle, rule, guard, anomaly):
+        angle = 0.0 if angle is None else float(angle)
+        throttle = 0.0 if throttle is None else float(throttle)
+        self.sim.step(angle, throttle)
+        self.log.append((throttle, bool(self.sim.car.contact), float(self.sim.car.v), rule or "", bool(guard),
+                         anomaly))
+
+
+@dataclass
+class LoopResult:
+    """One closed-loop drive, a row per loop: what reached the motor and what the car did."""
+    wall_at: object
+    throttle: np.ndarray = field(repr=False)     # the throttle the drive train got
+    contact: np.ndarray = field(repr=False)      # the car touches a barrier
+    speed: np.ndarray = field(repr=False)        # m/s
+    rule: list = field(repr=False)               # latref/rule per loop ("" none)
+    guard: np.ndarray = field(repr=False)        # latref/guard per loop
+    anomaly: list = field(repr=False)            # latref/anomaly per loop (None: no tag yet)
+    held: bool = False                           # the guard ended holding the car on the stuck rule
+
+    def summary(self, deadband=0.06):
+        """First contact, first guarded loop, and the loops pushing against the wall (contact, forward
+        throttle beyond the motor's dead band) after the first contact; -1 where none."""
+        n = len(self.throttle)
+        touch = np.flatnonzero(self.contact)
+        first_contact = int(touch[0]) if len(touch) else -1
+        guarded = np.flatnonzero(self.guard)
+        pushing = self.contact & (self.throttle > deadband)
+        after = pushing[first_contact:] if first_contact >= 0 else pushing[:0]
+        stuck = np.flatnonzero([r == "stuck" for r in self.rule])
+        return {"loops": n, "wall_at": self.wall_at, "first_contact": first_contact,
+                "first_stuck": int(stuck[0]) if len(stuck) else -1,
+                "first_guarded": int(guarded[0]) if len(guarded) else -1, "held": self.held,
+                "guarded_loops": int(self.guard.sum()),
+                "pushing_loops": int(after.sum()),
+                "pushing_s": float(after.sum()) / 20.0}
+
+
+def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guard="stop", start=None,
+               world=None, settings=None):
+    """Drive ``frames`` loops of the template car (detector + DriveMode + guard) in the simulator.
+
+    Args:
+        model_path: the detector .onnx from ``latref export`` (fitted on a tub of this track).
+        layout, seed: the simulated world, and the pilot's noise.
+        frames: loops to run (20 per simulated second).
+        wall_at: the loop from which the pilot drives into the barrier (None: the expert throughout).
+        guard: ``LATREF_GUARD_MODE`` ("stop", "cap" or "off": no guard, the pilot pushes on).
+        start: arc length (m) the car starts at (default: a seventh of the track per seed).
+        world: an already built simulator World.
+        settings: other config keys ({"LATREF_MIN_FRAMES": 100, ...}), as a car's myconfig.py sets them.
+    Returns:
+        A :class:`LoopResult`.
+    """
+    import donkeycar as dk
+    from donkey_latref.evaluation.sim.simulator import Simulator
+    manage = template_module()
+    cfg = template_config(LATREF_MODEL_PATH=str(model_path), LATREF_GUARD_MODE=guard, LATREF_LOOP_HZ=20,
+                          LATREF_PROVIDERS=["CPUExecutionProvider"], **(settings or {}))
+    detector, _, guard_part = manage.latref_parts(cfg)
+    sim = Simulator(layout=layout, seed=seed, world=world)
+    sim.reset(s=sim.track.length * (seed % 7) / 7.0 if start is None else float(start))
+    drivetrain = SimDrivetrain(sim)
+    car = dk.vehicle.Vehicle()
+    car.add(Autopilot(), outputs=["user/mode", "user/angle", "user/throttle"])
+    car.add(SimCamera(sim), outputs=["cam/image_array"])
+    car.add(WallPilot(sim, seed=seed, wall_at=wall_at), inputs=["cam/image_array"],
+            outputs=["pilot/angle", "pilot/throttle"])
+    car.add(detector, inputs=["cam/image_array", "throttle", "user/mode"],
+            outputs=["latref/pcc", "latref/anomaly", "latref/rule"])
+    car.add(manage.DriveMode(cfg.AI_THROTTLE_MULT),
+            inputs=["user/mode", "user/angle", "user/throttle", "pilot/angle", "pilot/throttle"],
+            outputs=["angle", "throttle"])
+    if guard_part is not None:
+        car.add(guard_part, inputs=["user/mode", "throttle", "latref/anomaly", "latref/rule"],
+                outputs=["throttle", "latref/guard"])
+    car.add(drivetrain, inputs=["angle", "throttle", "latref/rule", "latref/guard", "latref/anomaly"])
+    car.start(rate_hz=10000, max_loop_count=int(frames))
+    if len(drivetrain.log) != int(frames):    # Vehicle.start prints a part's error and stops the loop
+        raise LatrefError("the closed loop stopped after %d of %d loops (a part failed; see the traceback "
+                          "above)" % (len(drivetrain.log), frames))
+    throttle, contact, speed, rule, guarded, anomaly = zip(*drivetrain.log)
+    return LoopResult(wall_at=wall_at, throttle=np.asarray(throttle), contact=np.asarray(contact),
+                      speed=np.asarray(speed), rule=list(rule), guard=np.asarray(guarded), anomaly=list(anomaly),
+                      held=bool(guard_part is not None and guard_part.held))
+
