@@ -58,7 +58,9 @@ class AnomalyGuard(object):
         clear_frames: consecutive normal frames that release it (default K).
         max_throttle: the cap in mode "cap".
         warn_unknown_frames: warn once when the autopilot has run this many
-            frames without a single tag (a guard without a working detector).
+            frames without a single tag (a guard without a working detector): 15 s at 20 Hz, three
+            of the detector's windows, so a healthy one's first tag (a full window, twice that many
+            loops on a thinned 40 Hz loop) and a camera's warm-up never warn.
         hold_stuck: in mode ``local``, once the car has driven (``ARM_FRAMES``), ``trigger_frames``
             consecutive frames of a rule in ``HOLDING_RULES`` hold it at throttle 0 until the driver
             has the throttle (user or ``local_angle`` mode; the rule arrives as a fourth input;
@@ -66,7 +68,7 @@ class AnomalyGuard(object):
     """
 
     def __init__(self, mode="cap", trigger_frames=5, clear_frames=None, max_throttle=0.1,
-                 warn_unknown_frames=100, hold_stuck=True):
+                 warn_unknown_frames=300, hold_stuck=True):
         if mode not in MODES:
             raise ValueError("guard mode must be one of %s, got %r" % (", ".join(MODES), mode))
         if int(trigger_frames) < 1:

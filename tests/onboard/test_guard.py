@@ -53,6 +53,23 @@ def test_unknown_tags_hold_the_state_and_warn_once(caplog):
     assert g.run("local", 0.5, False) == (0.5, False)
 
 
+def test_a_healthy_detector_on_a_fast_loop_never_sets_off_the_no_tag_warning(detector_onnx, real_frames, caplog):
+    """The default detector's first tag comes after a full window (100 judged frames); a 40 Hz loop
+    judges every other frame, so that is loop 200, and a camera's warm-up adds a few frames more."""
+    from donkey_latref.onboard.detector import AnomalyDetector
+    det = AnomalyDetector(str(detector_onnx), loop_hz=40)
+    guard = AnomalyGuard(mode="stop")
+    frames = [None] * 5 + (list(real_frames) + list(real_frames)[::-1]) * 2
+    with caplog.at_level(logging.WARNING):
+        tags = []
+        for frame in frames:
+            _, tag = det.run(frame, 0.3) if frame is not None else (None, None)
+            guard.run("local", 0.3, tag)
+            tags.append(tag)
+    assert tags[:200] == [None] * 200 and tags[-1] is not None       # the first tag came, late
+    assert not any("no detector tag" in r.message for r in caplog.records)
+
+
 def test_none_throttle_passes_through():
     g = AnomalyGuard(trigger_frames=1)
     assert g.run("local", None, True) == (None, True)
