@@ -12,7 +12,8 @@ simulated drive train, in the template's order and on its memory keys, under the
 
 The pilot cheats (it reads the simulated car): the expert for ``wall_at`` frames, then it turns into
 the barrier and keeps pushing with the gas on, sawing at the wheel, as a pilot does that never learnt
-a wall. ``wall_at=None`` drives the expert all the way: any hold is a false one.
+a wall. ``wall_at=None`` drives the expert all the way: any hold is a false one, unless ``lens`` is
+put on the camera (film, drops) from loop ``lens_at``: the guard should stop the car soon after.
 """
 import importlib.util
 from dataclasses import dataclass, field
@@ -88,15 +89,19 @@ class WallPilot(object):
 
 
 class SimDrivetrain(object):
-    """The drive train: steps the simulator with the loop's (angle, throttle) and keeps the log."""
+    """The drive train: steps the simulator with the loop's (angle, throttle) and keeps the log; puts
+    ``lens`` (a corruption with ``apply(frame, t)``) on the camera from loop ``lens_at`` on."""
 
-    def __init__(self, sim):
+    def __init__(self, sim, lens=None, lens_at=None):
         self.sim = sim
+        self.lens, self.lens_at = lens, lens_at
         self.log = []
 
     def run(self, angle, throttle, rule, guard, anomaly):
         angle = 0.0 if angle is None else float(angle)
         throttle = 0.0 if throttle is None else float(throttle)
+        if self.lens is not None and len(self.log) + 1 == self.lens_at:
+            self.sim.set_lens(self.lens)              # the next frame is the first one through it
         self.sim.step(angle, throttle)
         self.log.append((throttle, bool(self.sim.car.contact), float(self.sim.car.v), rule or "", bool(guard),
                          anomaly))
@@ -112,28 +117,37 @@ class LoopResult:
     rule: list = field(repr=False)               # latref/rule per loop ("" none)
     guard: np.ndarray = field(repr=False)        # latref/guard per loop
     anomaly: list = field(repr=False)            # latref/anomaly per loop (None: no tag yet)
+    lens_at: object = None                       # the first loop whose frame came through the lens corruption
     held: bool = False                           # the guard ended holding the car on the stuck rule
+    deadband: float = 0.06                       # the simulated motor's: a throttle below it does not push
 
-    def summary(self, deadband=0.06):
-        """First contact, first guarded loop, and the loops pushing against the wall (contact, forward
-        throttle beyond the motor's dead band) after the first contact; -1 where none."""
+    def summary(self):
+        """First contact, first guarded loop (overall, and from the first contact on), whether the guard
+        engaged before any contact, and the loops pushing against the wall (contact, forward throttle
+        beyond the motor's dead band) after the first contact; -1 where none."""
         n = len(self.throttle)
         touch = np.flatnonzero(self.contact)
         first_contact = int(touch[0]) if len(touch) else -1
         guarded = np.flatnonzero(self.guard)
-        pushing = self.contact & (self.throttle > deadband)
+        pushing = self.contact & (self.throttle > self.deadband)
         after = pushing[first_contact:] if first_contact >= 0 else pushing[:0]
         stuck = np.flatnonzero([r == "stuck" for r in self.rule])
-        return {"loops": n, "wall_at": self.wall_at, "first_contact": first_contact,
+        on_wall = guarded[guarded >= first_contact] if first_contact >= 0 else guarded[:0]
+        lensed = guarded[guarded >= self.lens_at] if self.lens_at is not None else guarded[:0]
+        return {"loops": n, "wall_at": self.wall_at, "first_contact": first_contact, "lens_at": self.lens_at,
+                "first_guarded_on_lens": int(lensed[0]) if len(lensed) else -1,
                 "first_stuck": int(stuck[0]) if len(stuck) else -1,
                 "first_guarded": int(guarded[0]) if len(guarded) else -1, "held": self.held,
+                # a guard engaged before the car touched anything stopped a car that drove well
+                "guarded_before_contact": bool(len(guarded) and (first_contact < 0 or guarded[0] < first_contact)),
+                "first_guarded_on_wall": int(on_wall[0]) if len(on_wall) else -1,
                 "guarded_loops": int(self.guard.sum()),
                 "pushing_loops": int(after.sum()),
                 "pushing_s": float(after.sum()) / 20.0}
 
 
 def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guard="stop", start=None,
-               world=None, settings=None):
+               world=None, settings=None, lens=None, lens_at=None):
     """Drive ``frames`` loops of the template car (detector + DriveMode + guard) in the simulator.
 
     Args:
@@ -144,39 +158,41 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
         guard: ``LATREF_GUARD_MODE`` ("stop", "cap" or "off": no guard, the pilot pushes on).
         start: arc length (m) the car starts at (default: a seventh of the track per seed).
         world: an already built simulator World.
-        settings: other config keys ({"LATREF_MIN_FRAMES": 100, ...}), as a car's myconfig.py sets them.
+        settings: other config keys ({"LATREF_MIN_FRAMES": 50, ...}), as a car's myconfig.py sets them.
+        lens, lens_at: a lens corruption (``corruptions.random_lens("plastic", seed)``, ...) on the
+            camera from loop ``lens_at`` on.
     Returns:
         A :class:`LoopResult`.
     """
     import donkeycar as dk
     from donkey_latref.evaluation.sim.simulator import Simulator
+    if int(frames) < 1:
+        raise LatrefError("frames must be >= 1, got %r" % (frames,))
     manage = template_module()
-    cfg = template_config(LATREF_MODEL_PATH=str(model_path), LATREF_GUARD_MODE=guard, LATREF_LOOP_HZ=20,
-                          LATREF_PROVIDERS=["CPUExecutionProvider"], **(settings or {}))
+    keys = {"LATREF_GUARD_MODE": guard, "LATREF_LOOP_HZ": 20, "LATREF_PROVIDERS": ["CPUExecutionProvider"]}
+    keys.update(settings or {})
+    keys["LATREF_MODEL_PATH"], keys["LATREF_PILOT_PATH"] = str(model_path), ""   # the pilot is the script's
+    cfg = template_config(**keys)
     detector, _, guard_part = manage.latref_parts(cfg)
     sim = Simulator(layout=layout, seed=seed, world=world)
     sim.reset(s=sim.track.length * (seed % 7) / 7.0 if start is None else float(start))
-    drivetrain = SimDrivetrain(sim)
+    if (lens is None) != (lens_at is None):
+        raise LatrefError("lens and lens_at go together")
+    drivetrain = SimDrivetrain(sim, lens, None if lens_at is None else int(lens_at))
     car = dk.vehicle.Vehicle()
     car.add(Autopilot(), outputs=["user/mode", "user/angle", "user/throttle"])
     car.add(SimCamera(sim), outputs=["cam/image_array"])
-    car.add(WallPilot(sim, seed=seed, wall_at=wall_at), inputs=["cam/image_array"],
-            outputs=["pilot/angle", "pilot/throttle"])
-    car.add(detector, inputs=["cam/image_array", "throttle", "user/mode"],
-            outputs=["latref/pcc", "latref/anomaly", "latref/rule"])
-    car.add(manage.DriveMode(cfg.AI_THROTTLE_MULT),
-            inputs=["user/mode", "user/angle", "user/throttle", "pilot/angle", "pilot/throttle"],
-            outputs=["angle", "throttle"])
-    if guard_part is not None:
-        car.add(guard_part, inputs=["user/mode", "throttle", "latref/anomaly", "latref/rule"],
-                outputs=["throttle", "latref/guard"])
+    manage.add_decision(car, cfg, detector, WallPilot(sim, seed=seed, wall_at=wall_at), guard_part)
     car.add(drivetrain, inputs=["angle", "throttle", "latref/rule", "latref/guard", "latref/anomaly"])
     car.start(rate_hz=10000, max_loop_count=int(frames))
     if len(drivetrain.log) != int(frames):    # Vehicle.start prints a part's error and stops the loop
         raise LatrefError("the closed loop stopped after %d of %d loops (a part failed; see the traceback "
                           "above)" % (len(drivetrain.log), frames))
+    if detector.failures:                     # the part never raises: it gives no result instead
+        raise LatrefError("the detector gave no result on %d of %d loops" % (detector.failures, frames))
     throttle, contact, speed, rule, guarded, anomaly = zip(*drivetrain.log)
     return LoopResult(wall_at=wall_at, throttle=np.asarray(throttle), contact=np.asarray(contact),
                       speed=np.asarray(speed), rule=list(rule), guard=np.asarray(guarded), anomaly=list(anomaly),
-                      held=bool(guard_part is not None and guard_part.held))
+                      lens_at=drivetrain.lens_at, held=bool(guard_part is not None and guard_part.held),
+                      deadband=sim.car.spec.deadband)
 

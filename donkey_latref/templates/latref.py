@@ -239,12 +239,9 @@ def add_drivetrain(car, cfg):
     car.add(throttle, inputs=["throttle"])
 
 
-def drive(cfg, use_joystick=False):
-    logger.info("PID: %d", os.getpid())
-    detector, pilot, guard = latref_parts(cfg)   # first: a bad model stops here, before any thread starts
-    car = dk.vehicle.Vehicle()
-    add_camera(car, cfg)
-    add_controller(car, cfg, use_joystick)
+def add_decision(car, cfg, detector, pilot, guard):
+    """Between the controller and the drive train: pilot, detector, DriveMode and guard, in this order
+    (the simulator's closed loop, donkey_latref.evaluation.guard_loop, drives these same parts)."""
     car.add(PilotCondition(), inputs=["user/mode"], outputs=["run_pilot"])
     if pilot is not None:
         car.add(pilot, inputs=["cam/image_array"], outputs=["pilot/angle", "pilot/throttle"],
@@ -264,6 +261,15 @@ def drive(cfg, use_joystick=False):
         # "latref/rule": a car stuck under autopilot holds the guard until the driver takes over
         car.add(guard, inputs=["user/mode", "throttle", "latref/anomaly", "latref/rule"],
                 outputs=["throttle", "latref/guard"])
+
+
+def drive(cfg, use_joystick=False):
+    logger.info("PID: %d", os.getpid())
+    detector, pilot, guard = latref_parts(cfg)   # first: a bad model stops here, before any thread starts
+    car = dk.vehicle.Vehicle()
+    add_camera(car, cfg)
+    add_controller(car, cfg, use_joystick)
+    add_decision(car, cfg, detector, pilot, guard)
     add_drivetrain(car, cfg)
 
     car.add(RecordingCondition(cfg.RECORD_DURING_AI), inputs=["user/mode", "recording"], outputs=["recording"])

@@ -36,22 +36,44 @@ def _into_the_wall(onnx, world, guard):
     logging.getLogger("donkeycar").setLevel(logging.WARNING)
     start = int(world.track.length * (SEED % 7) / 7.0)          # where the recorded session started
     return drive_loop(onnx, layout=LAYOUT, seed=SEED, frames=450, wall_at=150, guard=guard, start=start,
-                      world=world).summary()
+                      world=world)
 
 
-def test_without_a_guard_the_pilot_pushes_against_the_wall(sim_detector, world):
-    off = _into_the_wall(sim_detector, world, "off")
-    assert 150 < off["first_contact"] < 200
-    assert off["first_guarded"] == -1 and off["pushing_s"] > 10.0      # of the 14 s left after contact
+@pytest.fixture(scope="module")
+def unguarded(sim_detector, world):
+    return _into_the_wall(sim_detector, world, "off").summary()
 
 
-def test_the_guard_stops_a_car_pinned_on_a_wall_and_holds_it(sim_detector, world):
-    """cap: the capped throttle still pushes, the view stands while driven, and the stuck rule holds the
-    car at throttle 0 (it stays held: only the driver frees it); stop: the wall's tags stop it sooner."""
-    off = _into_the_wall(sim_detector, world, "off")
+def test_without_a_guard_the_pilot_pushes_against_the_wall(unguarded):
+    assert 150 < unguarded["first_contact"] < 200
+    assert unguarded["first_guarded"] == -1 and unguarded["pushing_s"] > 10.0     # of the 14 s after contact
+
+
+def test_the_guard_stops_a_car_pinned_on_a_wall_and_holds_it(sim_detector, world, unguarded):
+    """cap: the wall's tags cap the throttle, the capped throttle still pushes, the view stands while
+    driven, and the stuck rule holds the car at throttle 0 (held: only the driver frees it). stop: the
+    wall's tags stop it."""
     cap = _into_the_wall(sim_detector, world, "cap")
-    assert cap["first_contact"] == off["first_contact"]              # the same drive up to the wall
-    assert cap["first_guarded"] > cap["first_contact"] and cap["held"]
-    assert cap["pushing_s"] < off["pushing_s"] / 2
+    s = cap.summary()
+    assert s["first_contact"] == unguarded["first_contact"]          # the same drive up to the wall
+    assert not s["guarded_before_contact"] and s["first_guarded"] > s["first_contact"]
+    assert cap.held and "stuck" in cap.rule[s["first_guarded"]:]
+    assert s["pushing_s"] < unguarded["pushing_s"] / 2
     stop = _into_the_wall(sim_detector, world, "stop")
-    assert stop["first_guarded"] > stop["first_contact"] and stop["pushing_s"] < off["pushing_s"] / 3
+    t = stop.summary()
+    assert not t["guarded_before_contact"] and stop.anomaly[t["first_guarded"]] is True   # a tag engaged it
+    assert t["pushing_s"] < unguarded["pushing_s"] / 3
+
+
+def test_the_guard_stops_a_car_whose_lens_is_covered_in_plastic(sim_detector, world):
+    """A film put on the lens mid-drive: the drive loop's own frames through it stop the car soon after
+    (the 1-s scale of the image signals); before it, the car drives untouched."""
+    from donkey_latref.evaluation.corruptions import random_lens
+    logging.getLogger("donkeycar").setLevel(logging.WARNING)
+    start = int(world.track.length * (SEED % 7) / 7.0)
+    res = drive_loop(sim_detector, layout=LAYOUT, seed=SEED, frames=300, guard="stop", start=start, world=world,
+                     lens=random_lens("plastic", 0), lens_at=150)
+    s = res.summary()
+    assert s["first_guarded"] == s["first_guarded_on_lens"] and 150 <= s["first_guarded"] < 190
+    assert (res.throttle[s["first_guarded"]:] == 0).all() and res.speed[-1] < 0.05     # it stays stopped
+    assert (res.throttle[:150] > 0.06).mean() > 0.9                                    # and drove before
