@@ -25,8 +25,9 @@ None) and ``user/mode`` (may be None: the autopilot given back after user mode f
 verdicts held while the view stood); outputs ``latref/pcc`` (this frame's
 PCC, float) and ``latref/anomaly`` (bool). Either is None ("unknown") when
 there is no frame yet, the frame is unusable, inference failed or gave NaN,
-or fewer than ``min_frames`` frames have been scored; the tag is also None
-after a hand-back until the next frame is judged. ``run`` never raises:
+or fewer than ``min_frames`` frames (a full window) have been scored - a camera rule
+tags from ``camera_frames`` on; the tag is also None after a hand-back until the next frame
+is judged. ``run`` never raises:
 donkeycar's Vehicle stops the car on any exception from a part.
 
 numpy + opencv + onnxruntime only; Python 3.6-safe.
@@ -482,12 +483,13 @@ class AnomalyDetector(object):
         self._forget_asked = False  # the autopilot was given back: the worker forgets the held verdicts
         self._reset_frame = 0      # results of frames handed over before the last reset() or hand-back are dropped
         self._on = True
-        logger.info("latref: AnomalyDetector %s signal, window %d, %s%s, decides after %d frames",
+        logger.info("latref: AnomalyDetector %s signal, window %d, %s%s, decides after %d frames (camera "
+                    "rules after %d)",
                     self.signal, self.window, "PCC threshold %.4f" % self.threshold if self.threshold is not None
                     else "the PCC reported, not judged",
                     ", beyond %s sigma" % ", ".join("%s %g" % (n, self._decision.z_of(n))
                                                     for n in self._decision.image_signals)
-                    if self._decision.image_signals else "", self.min_frames)
+                    if self._decision.image_signals else "", self.min_frames, self.camera_frames)
         if self.judge_every > 1:
             logger.info("latref: a %g Hz drive loop (LATREF_LOOP_HZ): judging every %d frames (the rules count "
                         "20 Hz frames)", float(loop_hz), self.judge_every)

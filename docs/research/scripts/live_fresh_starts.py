@@ -6,7 +6,7 @@ a tub's later clean driving, as a car is switched on wherever it stands.
 The models are live_new_drive.py's (a tub's first 2,000 live records, `latref clean --model-out`,
 exported int8). From every ``--every``-th live record after them the car's `AnomalyDetector` starts
 fresh (a new part, as at power-on) and sees ``--frames`` records in order with their throttle. Per
-``min_frames`` (LATREF_MIN_FRAMES; the default is half the 100-frame window): starts with a tag in
+``min_frames`` (LATREF_MIN_FRAMES; half the 100-frame window was the default, a full one is): starts with a tag in
 their first 100 frames, in frames 100 to 200, and the signals behind them. yuki's labelled stops are
 left out of the counts (a start whose 200 frames touch one is skipped).
 """
