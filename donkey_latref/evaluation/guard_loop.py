@@ -44,11 +44,27 @@ def template_config(**overrides):
     return cfg
 
 
-class Autopilot(object):
-    """``user/mode`` "local" with no user controls: the pilot drives, as on a car given the autopilot."""
+class Controller(object):
+    """The web controller: ``user/mode`` from ``modes`` ([(from_loop, mode), ...], "local" before the
+    first), and the user's controls: the expert's hands on the car in user mode, nothing otherwise."""
+
+    def __init__(self, sim, modes=None, seed=0):
+        from donkey_latref.evaluation.sim.driver import ExpertDriver
+        self.sim = sim
+        self.modes = sorted(modes or [])
+        self.driver = ExpertDriver(seed=seed + 1)
+        self.loops = 0
 
     def run(self):
-        return "local", 0.0, 0.0
+        self.loops += 1
+        mode = "local"
+        for first, m in self.modes:
+            if self.loops >= first:
+                mode = m
+        if mode == "user":
+            angle, throttle = self.driver.act(self.sim.car)
+            return mode, angle, throttle
+        return mode, 0.0, 0.0
 
 
 class SimCamera(object):
@@ -92,9 +108,9 @@ class SimDrivetrain(object):
     """The drive train: steps the simulator with the loop's (angle, throttle) and keeps the log; puts
     ``lens`` (a corruption with ``apply(frame, t)``) on the camera from loop ``lens_at`` on."""
 
-    def __init__(self, sim, lens=None, lens_at=None):
+    def __init__(self, sim, lens=None, lens_at=None, lens_off_at=None):
         self.sim = sim
-        self.lens, self.lens_at = lens, lens_at
+        self.lens, self.lens_at, self.lens_off_at = lens, lens_at, lens_off_at
         self.log = []
 
     def run(self, angle, throttle, rule, guard, anomaly):
@@ -102,6 +118,8 @@ class SimDrivetrain(object):
         throttle = 0.0 if throttle is None else float(throttle)
         if self.lens is not None and len(self.log) + 1 == self.lens_at:
             self.sim.set_lens(self.lens)              # the next frame is the first one through it
+        if self.lens_off_at is not None and len(self.log) + 1 == self.lens_off_at:
+            self.sim.set_lens(None)                   # wiped clean
         self.sim.step(angle, throttle)
         self.log.append((throttle, bool(self.sim.car.contact), float(self.sim.car.v), rule or "", bool(guard),
                          anomaly))
@@ -147,7 +165,7 @@ class LoopResult:
 
 
 def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guard="stop", start=None,
-               world=None, settings=None, lens=None, lens_at=None):
+               world=None, settings=None, lens=None, lens_at=None, lens_off_at=None, modes=None):
     """Drive ``frames`` loops of the template car (detector + DriveMode + guard) in the simulator.
 
     Args:
@@ -160,7 +178,9 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
         world: an already built simulator World.
         settings: other config keys ({"LATREF_MIN_FRAMES": 50, ...}), as a car's myconfig.py sets them.
         lens, lens_at: a lens corruption (``corruptions.random_lens("plastic", seed)``, ...) on the
-            camera from loop ``lens_at`` on.
+            camera from loop ``lens_at`` on (wiped off at loop ``lens_off_at``, where given).
+        modes: [(from_loop, user/mode), ...]: the driver taking over ("user": the expert drives by
+            hand) and giving the autopilot back ("local"); "local" throughout by default.
     Returns:
         A :class:`LoopResult`.
     """
@@ -178,9 +198,9 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
     sim.reset(s=sim.track.length * (seed % 7) / 7.0 if start is None else float(start))
     if (lens is None) != (lens_at is None):
         raise LatrefError("lens and lens_at go together")
-    drivetrain = SimDrivetrain(sim, lens, None if lens_at is None else int(lens_at))
+    drivetrain = SimDrivetrain(sim, lens, None if lens_at is None else int(lens_at), lens_off_at)
     car = dk.vehicle.Vehicle()
-    car.add(Autopilot(), outputs=["user/mode", "user/angle", "user/throttle"])
+    car.add(Controller(sim, modes, seed), outputs=["user/mode", "user/angle", "user/throttle"])
     car.add(SimCamera(sim), outputs=["cam/image_array"])
     manage.add_decision(car, cfg, detector, WallPilot(sim, seed=seed, wall_at=wall_at), guard_part)
     car.add(drivetrain, inputs=["angle", "throttle", "latref/rule", "latref/guard", "latref/anomaly"])

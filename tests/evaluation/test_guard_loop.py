@@ -77,3 +77,22 @@ def test_the_guard_stops_a_car_whose_lens_is_covered_in_plastic(sim_detector, wo
     assert s["first_guarded"] == s["first_guarded_on_lens"] and 150 <= s["first_guarded"] < 190
     assert (res.throttle[s["first_guarded"]:] == 0).all() and res.speed[-1] < 0.05     # it stays stopped
     assert (res.throttle[:150] > 0.06).mean() > 0.9                                    # and drove before
+
+
+def test_taking_over_wiping_the_lens_and_giving_back_lets_the_car_drive_on(sim_detector, world):
+    """The film stops the car; the driver takes over (user mode: the guard lets go), drives 10 s by
+    hand and gives the autopilot back. Wiped meanwhile, the car drives on; still dirty, it stops again."""
+    import numpy as np
+    from donkey_latref.evaluation.corruptions import random_lens
+    logging.getLogger("donkeycar").setLevel(logging.WARNING)
+    start = int(world.track.length * (SEED % 7) / 7.0)
+    runs = {}
+    for wiped in (True, False):
+        runs[wiped] = drive_loop(sim_detector, layout=LAYOUT, seed=SEED, frames=700, guard="stop", start=start,
+                                 world=world, lens=random_lens("plastic", 0), lens_at=150,
+                                 lens_off_at=250 if wiped else None, modes=[(250, "user"), (450, "local")])
+    for res in runs.values():
+        assert res.guard[150:250].any() and not res.guard[250:450].any()     # stopped; the driver has it
+        assert (res.speed[300:450] > 0.2).all()                               # and drives by hand
+    assert not runs[True].guard[450:].any() and (runs[True].speed[500:] > 0.2).all()
+    assert runs[False].guard[450:].any() and np.median(runs[False].speed[500:]) < 0.05
