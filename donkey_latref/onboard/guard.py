@@ -59,8 +59,10 @@ class AnomalyGuard(object):
         max_throttle: the cap in mode "cap".
         warn_unknown_frames: warn once when the autopilot has run this many
             frames without a single tag (a guard without a working detector): 15 s at 20 Hz, three
-            of the detector's windows, so a healthy one's first tag (a full window, twice that many
-            loops on a thinned 40 Hz loop) and a camera's warm-up never warn.
+            of the detector's windows, so a healthy one's first tag (a full window; twice that many
+            loops on a 40 Hz loop judged every other frame) and a camera's warm-up do not warn. The
+            template passes three times the loops to the detector's first tag where that is more
+            (a faster loop, a longer window).
         hold_stuck: in mode ``local``, once the car has driven (``ARM_FRAMES``), ``trigger_frames``
             consecutive frames of a rule in ``HOLDING_RULES`` hold it at throttle 0 until the driver
             has the throttle (user or ``local_angle`` mode; the rule arrives as a fourth input;

@@ -165,10 +165,14 @@ def latref_parts(cfg):
                                   "detector; set LATREF_MODEL_PATH or LATREF_GUARD_MODE = 'off'"
                                   % cfg.LATREF_GUARD_MODE)
             from donkey_latref.onboard.guard import AnomalyGuard
+            from donkey_latref.onboard.driving import judge_every
+            # the detector's first tag comes after min_frames judged frames, every m-th loop of a fast one
+            first_tag = detector.min_frames * judge_every(getattr(cfg, "DRIVE_LOOP_HZ", None))
             guard = AnomalyGuard(mode=cfg.LATREF_GUARD_MODE, trigger_frames=cfg.LATREF_GUARD_FRAMES,
                                  clear_frames=cfg.LATREF_GUARD_CLEAR_FRAMES,
                                  max_throttle=cfg.LATREF_GUARD_MAX_THROTTLE,
-                                 hold_stuck=getattr(cfg, "LATREF_GUARD_STUCK", True))   # a car made by latref <= 0.1
+                                 hold_stuck=getattr(cfg, "LATREF_GUARD_STUCK", True),   # a car made by latref <= 0.1
+                                 warn_unknown_frames=max(300, 3 * first_tag))
     except (LatrefError, ValueError, TypeError) as exc:   # bad model or bad LATREF_* value: one line, no car
         sys.exit("latref: cannot start: %s" % exc)
     return detector, pilot, guard
