@@ -1,6 +1,6 @@
 """The guard in a closed loop: the template car in the simulator, driven into a wall and round clean laps.
 
-    python benchmarks/guard_closed_loop.py --out runs/guard              # about 10 minutes on 2 cores
+    python benchmarks/guard_closed_loop.py --out runs/guard   # 3 minutes on 2 cores, and 3 to fit each world
     python benchmarks/guard_closed_loop.py --out runs/guard --set LATREF_MIN_FRAMES=50
 
 Per simulated world (``--seeds``: each its own track, room and floor) the expert records a clean
@@ -81,7 +81,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=800, help="CAE training updates")
     ap.add_argument("--drives", type=int, default=8, help="start points per world, for each kind of drive")
     ap.add_argument("--set", dest="settings", action="append", metavar="KEY=VALUE",
-                    help="a config key for the car (LATREF_MIN_FRAMES=100); repeatable")
+                    help="a config key for the car (LATREF_MIN_FRAMES=50); repeatable")
     args = ap.parse_args(argv)
     import logging
     logging.basicConfig(level=logging.ERROR)

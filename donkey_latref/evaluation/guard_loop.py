@@ -15,7 +15,6 @@ the barrier and keeps pushing with the gas on, sawing at the wheel, as a pilot d
 a wall. ``wall_at=None`` drives the expert all the way: any hold is a false one, unless ``lens`` is
 put on the camera (film, drops) from loop ``lens_at``: the guard should stop the car soon after.
 """
-import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,10 +27,8 @@ TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
 
 def template_module():
     """The car template ``latref.py`` as a module (what ``donkey createcar --template latref`` copies)."""
-    spec = importlib.util.spec_from_file_location("latref_template_manage", str(TEMPLATES / "latref.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    import importlib
+    return importlib.import_module("donkey_latref.templates.latref")
 
 
 def template_config(**overrides):
@@ -56,10 +53,10 @@ class Controller(object):
         self.loops = 0
 
     def run(self):
-        self.loops += 1
+        loop, self.loops = self.loops, self.loops + 1          # 0-based, as the drive train's log
         mode = "local"
         for first, m in self.modes:
-            if self.loops >= first:
+            if loop >= first:
                 mode = m
         if mode == "user":
             angle, throttle = self.driver.act(self.sim.car)
@@ -172,7 +169,8 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
         model_path: the detector .onnx from ``latref export`` (fitted on a tub of this track).
         layout, seed: the simulated world, and the pilot's noise.
         frames: loops to run (20 per simulated second).
-        wall_at: the loop from which the pilot drives into the barrier (None: the expert throughout).
+        wall_at: the autopilot loop (the pilot runs in no other) from which the pilot drives into the
+            barrier (None: the expert throughout).
         guard: ``LATREF_GUARD_MODE`` ("stop", "cap" or "off": no guard, the pilot pushes on).
         start: arc length (m) the car starts at (default: a seventh of the track per seed).
         world: an already built simulator World.
@@ -196,8 +194,8 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
     detector, _, guard_part = manage.latref_parts(cfg)
     sim = Simulator(layout=layout, seed=seed, world=world)
     sim.reset(s=sim.track.length * (seed % 7) / 7.0 if start is None else float(start))
-    if (lens is None) != (lens_at is None):
-        raise LatrefError("lens and lens_at go together")
+    if (lens is None) != (lens_at is None) or (lens_at is not None and int(lens_at) < 1):
+        raise LatrefError("lens and lens_at (a loop >= 1) go together")
     drivetrain = SimDrivetrain(sim, lens, None if lens_at is None else int(lens_at), lens_off_at)
     car = dk.vehicle.Vehicle()
     car.add(Controller(sim, modes, seed), outputs=["user/mode", "user/angle", "user/throttle"])
