@@ -1,6 +1,6 @@
 """The guard in a closed loop: the template car in the simulator, driven into a wall and round clean laps.
 
-    python benchmarks/guard_closed_loop.py --out runs/guard   # 3 minutes on 2 cores, and 3 to fit each world
+    python benchmarks/guard_closed_loop.py --out runs/guard   # 6 minutes on 2 cores, and 3 to fit each world
     python benchmarks/guard_closed_loop.py --out runs/guard --set LATREF_MIN_FRAMES=50
 
 Per simulated world (``--seeds``: each its own track, room and floor) the expert records a clean
@@ -76,7 +76,7 @@ def parse_settings(items):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="folder for the sessions and detectors")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 6], help="simulated worlds")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 6, 9, 12], help="simulated worlds (their layouts: oval, hairpin, S-bends, bean)")
     ap.add_argument("--frames", type=int, default=4000, help="records of each clean session fitted on")
     ap.add_argument("--steps", type=int, default=800, help="CAE training updates")
     ap.add_argument("--drives", type=int, default=8, help="start points per world, for each kind of drive")
