@@ -1,8 +1,8 @@
-"""The car's stuck hold in a closed loop: the template's parts on a donkeycar Vehicle, in the simulator.
+"""The car's guard in a closed loop: the template's parts on a donkeycar Vehicle, in the simulator.
 
-The guard's stuck hold acts on the throttle the ``stuck`` rule reads, so only a loop in which the
-guard's throttle moves the car shows what it does: whether it holds a car pinned on a wall, how soon,
-and whether it ever holds a car that drives. Here the template's own ``latref_parts`` (detector with
+The guard acts on the throttle the detector's rules read (its stuck hold most of all), so only a loop
+in which the guard's throttle moves the car shows what it does: whether it stops a car pinned on a
+wall or driving with a covered lens, how soon, and whether it ever stops a car that drives well. Here the template's own ``latref_parts`` (detector with
 ``latref/rule``, guard) and ``DriveMode`` run on a real ``Vehicle`` between a simulated camera and a
 simulated drive train, in the template's order and on its memory keys, under the autopilot (mode
 ``local``).
@@ -186,6 +186,8 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
     from donkey_latref.evaluation.sim.simulator import Simulator
     if int(frames) < 1:
         raise LatrefError("frames must be >= 1, got %r" % (frames,))
+    if (lens is None) != (lens_at is None) or (lens_at is not None and int(lens_at) < 1):
+        raise LatrefError("lens and lens_at (a loop >= 1) go together")
     manage = template_module()
     keys = {"LATREF_GUARD_MODE": guard, "LATREF_LOOP_HZ": 20, "LATREF_PROVIDERS": ["CPUExecutionProvider"]}
     keys.update(settings or {})
@@ -194,8 +196,6 @@ def drive_loop(model_path, layout="bean", seed=0, frames=600, wall_at=None, guar
     detector, _, guard_part = manage.latref_parts(cfg)
     sim = Simulator(layout=layout, seed=seed, world=world)
     sim.reset(s=sim.track.length * (seed % 7) / 7.0 if start is None else float(start))
-    if (lens is None) != (lens_at is None) or (lens_at is not None and int(lens_at) < 1):
-        raise LatrefError("lens and lens_at (a loop >= 1) go together")
     drivetrain = SimDrivetrain(sim, lens, None if lens_at is None else int(lens_at), lens_off_at)
     car = dk.vehicle.Vehicle()
     car.add(Controller(sim, modes, seed), outputs=["user/mode", "user/angle", "user/throttle"])
