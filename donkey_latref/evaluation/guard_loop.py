@@ -88,17 +88,16 @@ class WallPilot(object):
         self._saw = 0.0
 
     def run(self, image):
+        from donkey_latref.evaluation.sim.driver import push_on, veer_into_barrier
         self.frames += 1
         car = self.sim.car
         if self.wall_at is None or self.frames <= self.wall_at:
             return self.driver.act(car)
         self.touched = self.touched or car.contact
-        if not self.touched:                             # turn at the barrier (as the recorder's crash veers)
-            a = self.driver.pursue(car, offset=self.side * (self.sim.track.barrier_offset + 0.3), lookahead=0.6)
-            return float(np.clip(a - 0.3 * self.side * 0.7, -1, 1)), 0.42
-        if self.frames % 6 == 1:                         # at the wall: gas on, sawing at the wheel
-            self._saw = float(self.rng.uniform(-1, 1))
-        return self._saw, float(self.rng.uniform(0.25, 0.55))
+        if not self.touched:                             # turn at the barrier, as the recorder's crash veers
+            return veer_into_barrier(self.driver, car, self.side, 0.7)
+        self._saw, angle, throttle = push_on(self.rng, self.frames, self._saw)   # and push, as it does
+        return angle, throttle
 
 
 class SimDrivetrain(object):

@@ -124,6 +124,22 @@ class ExpertDriver(object):
         return self.crash is not None
 
 
+def veer_into_barrier(driver, car, side, veer_angle):
+    """A crash's veer: (angle, throttle) pursuing a line beyond the barrier on ``side`` (-1 right,
+    +1 left), leaning ``veer_angle`` into it."""
+    steer_to_wall = -side * veer_angle                                # angle < 0 turns left
+    a = driver.pursue(car, offset=side * (car.track.barrier_offset + 0.3), lookahead=0.6)
+    return float(np.clip(a + 0.3 * steer_to_wall, -1, 1)), 0.42
+
+
+def push_on(rng, frame, saw):
+    """At the barrier with the gas on, sawing at the wheel (a new wheel on every 6th ``frame``):
+    (saw, angle, throttle)."""
+    if frame % 6 == 1:
+        saw = float(rng.uniform(-1, 1))
+    return saw, float(np.clip(saw, -1, 1)), float(rng.uniform(0.25, 0.55))
+
+
 class Crash(object):
     """One crash episode: veer -> hit and push -> reverse -> recover.
 
@@ -175,16 +191,14 @@ class Crash(object):
             elif self._in_phase > 60:                               # never reached it: give up
                 self._next("recover")
             else:
-                a = driver.pursue(car, offset=self.side * (track.barrier_offset + 0.3), lookahead=0.6)
-                return float(np.clip(a + 0.3 * steer_to_wall, -1, 1)), 0.42
+                return veer_into_barrier(driver, car, self.side, self.veer_angle)
         if self.phase == "push":
             # leave time to back out, but push for at least 0.4 s
             if self.bad_frames >= self.target - self.reverse_frames and self._in_phase >= 8:
                 self._next("reverse")
             else:                                                  # stuck: gas on, sawing at the wheel
-                if self._in_phase % 6 == 1:
-                    self._saw = float(self.rng.uniform(-1, 1))
-                return float(np.clip(self._saw, -1, 1)), float(self.rng.uniform(0.25, 0.55))
+                self._saw, angle, throttle = push_on(self.rng, self._in_phase, self._saw)
+                return angle, throttle
         if self.phase == "reverse":
             heading_err = (car.yaw - th + math.pi) % (2 * math.pi) - math.pi
             if self._in_phase > self.reverse_frames or self.out_frames >= self.MAX_OUT - 6 or (
