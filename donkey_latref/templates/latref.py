@@ -166,8 +166,10 @@ def latref_parts(cfg):
                                   % cfg.LATREF_GUARD_MODE)
             from donkey_latref.onboard.guard import AnomalyGuard
             from donkey_latref.onboard.driving import judge_every
-            # the detector's first tag comes after min_frames judged frames, every m-th loop of a fast one
-            first_tag = detector.min_frames * judge_every(getattr(cfg, "DRIVE_LOOP_HZ", None))
+            # the detector's first tag comes after min_frames judged frames, every m-th loop of a fast one:
+            # the rate LATREF_LOOP_HZ fixes, else the one the car is asked to keep (the part measures it)
+            rate = getattr(cfg, "LATREF_LOOP_HZ", None) or getattr(cfg, "DRIVE_LOOP_HZ", None)
+            first_tag = detector.min_frames * judge_every(rate)
             guard = AnomalyGuard(mode=cfg.LATREF_GUARD_MODE, trigger_frames=cfg.LATREF_GUARD_FRAMES,
                                  clear_frames=cfg.LATREF_GUARD_CLEAR_FRAMES,
                                  max_throttle=cfg.LATREF_GUARD_MAX_THROTTLE,

@@ -350,13 +350,17 @@ def test_a_car_without_onnxruntime_says_how_to_install_it(car_template, tmp_path
     assert "pip install 'donkey-latref[car]'" in proc.stdout
 
 
-@pytest.mark.parametrize("hz, window, warn_after", [(20, 0, 300), (80, 0, 1200), (20, 150, 450)])
-def test_the_template_guard_waits_for_the_detectors_first_tag_before_it_warns(detector_onnx, hz, window,
+@pytest.mark.parametrize("hz, loop_hz, window, warn_after", [(20, None, 0, 300), (80, None, 0, 1200),
+                                                           (20, None, 150, 450), (20, 80, 0, 1200),
+                                                           (80, 20, 0, 300)])
+def test_the_template_guard_waits_for_the_detectors_first_tag_before_it_warns(detector_onnx, hz, loop_hz, window,
                                                                                warn_after):
-    """The first tag comes after a full window of judged frames, every m-th loop of a fast loop: the
-    guard's "no tag" warning waits three times that, at least 15 s at 20 Hz."""
+    """The first tag comes after a full window of judged frames, every m-th loop of a fast loop (the rate
+    LATREF_LOOP_HZ fixes, else DRIVE_LOOP_HZ): the guard's "no tag" warning waits three times that, at
+    least 15 s at 20 Hz."""
     from donkey_latref.evaluation.guard_loop import template_config, template_module
     cfg = template_config(LATREF_MODEL_PATH=str(detector_onnx), LATREF_GUARD_MODE="stop", DRIVE_LOOP_HZ=hz,
-                          LATREF_WINDOW=window, LATREF_PROVIDERS=["CPUExecutionProvider"])
-    _, _, guard = template_module().latref_parts(cfg)
+                          LATREF_LOOP_HZ=loop_hz, LATREF_WINDOW=window, LATREF_PROVIDERS=["CPUExecutionProvider"])
+    detector, _, guard = template_module().latref_parts(cfg)
     assert guard.warn_unknown_frames == warn_after
+    assert guard.warn_unknown_frames >= 3 * detector.min_frames * detector.judge_every
