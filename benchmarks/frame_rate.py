@@ -55,7 +55,8 @@ def derived(tub, every, repeat):
                      images=[idx.images[p] for p in rows], angles=idx.angles[rows], throttles=idx.throttles[rows],
                      drive_throttles=None if idx.drive_throttles is None else idx.drive_throttles[rows],
                      times=idx.times[rows] + step * (50.0 / repeat))
-    cache = FrameCache(np.asarray(tub.cache.frames[rows]), tub.cache.valid[rows], {}, tub.cache.source_size, True)
+    cache = FrameCache(np.asarray(tub.cache.frames[rows]), tub.cache.valid[rows], {}, tub.cache.source_size, True,
+                       tub.cache.source_depth)
     old = idx.indexes[keep]
 
     def to_new(i):

@@ -1,7 +1,9 @@
 """The one frame pre-processing contract shared by training, export and the car.
 
 A camera frame is uint8 HxWx3 RGB (what donkeycar's cameras put in
-``cam/image_array``). The model sees float32 NCHW in [0, 1] at
+``cam/image_array``), or a grayscale camera's uint8 HxW (``IMAGE_DEPTH = 1``),
+which every model sees as R = G = B (``as_rgb``, offline and on the car; a
+model's card says which camera it was fitted on). The model sees float32 NCHW in [0, 1] at
 ``height x width``, resized with ``cv2.INTER_AREA``. Every model file carries
 its contract; a part refuses a model whose contract it does not know, so a
 camera and a model can never silently disagree.
@@ -22,8 +24,33 @@ INTERPOLATION = "INTER_AREA"
 LAYOUT = "NCHW"
 
 
+#: the camera depths a model is fitted on: RGB (3), or a grayscale camera's one channel (1)
+CAMERA_DEPTHS = (1, 3)
+
+
 class ContractError(LatrefError, ValueError):
     """A frame or model does not match the pre-processing contract."""
+
+
+def frame_depth(frame):
+    """The channels of a camera frame: 1 for HxW or HxWx1, else its third axis (None: not an image)."""
+    shape = getattr(frame, "shape", ())
+    if len(shape) == 2:
+        return 1
+    return shape[2] if len(shape) == 3 else None
+
+
+def as_rgb(frame):
+    """A grayscale camera's HxW (or HxWx1) frame as uint8 HxWx3 with R = G = B; an RGB frame as it is.
+    One channel copied three times loses nothing and guesses nothing: what a model fitted on a
+    grayscale camera's tubs sees, offline and on the car. donkeycar 4's ``rgb2gray`` hands on float
+    grey levels in [0, 255]: they become the bytes its Tub records of them (``np.uint8``)."""
+    if frame_depth(frame) != 1:
+        return frame
+    gray = frame.reshape(frame.shape[:2])
+    if gray.dtype != np.uint8 and gray.dtype.kind == "f":
+        gray = np.clip(np.nan_to_num(gray), 0, 255).astype(np.uint8)
+    return np.repeat(gray[:, :, None], 3, axis=2)
 
 
 def checked_version(value):
@@ -62,7 +89,8 @@ class FrameContract(object):
 
     Args:
         width, height: model input size in pixels.
-        channels: 3 (RGB). Grayscale cameras are refused, not guessed.
+        channels: 3 (RGB): the model's input. A grayscale camera's frames reach it as R = G = B
+            (``as_rgb``); the model card, not the contract, says which camera it was fitted on.
         version: contract version the model was trained with.
     """
 
@@ -128,8 +156,7 @@ class FrameContract(object):
         if not isinstance(frame, np.ndarray):
             raise ContractError("frame is %s, not a numpy array" % type(frame).__name__)
         if frame.ndim != 3 or frame.shape[2] != 3:
-            raise ContractError("frame has shape %s; latref needs HxWx3 RGB (grayscale cameras are not supported)"
-                                % (frame.shape,))
+            raise ContractError("frame has shape %s; latref needs HxWx3 RGB" % (frame.shape,))
         if frame.dtype != np.uint8:
             raise ContractError("frame dtype is %s, expected uint8" % frame.dtype)
 

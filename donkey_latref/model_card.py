@@ -9,7 +9,9 @@ Keys of every model: ``latref.card_version`` (``CARD_VERSION``), ``latref.kind``
 "pilot"), ``latref.contract`` (the frame contract as JSON) and ``latref.contract_version``,
 ``latref.outputs`` (output names, in order), ``latref.package_version``, ``latref.model_id``,
 ``latref.source_size`` ("WxH" of the training camera; optional), ``latref.weights`` ("int8" when
-`latref export` quantized the fully connected layers, its default; absent: float32).
+`latref export` quantized the fully connected layers, its default; absent: float32),
+``latref.camera_depth`` ("1": fitted on a grayscale camera's tubs, which the car's frames must come
+from too; absent: an RGB camera's).
 
 A detector's: ``latref.threshold`` (the offline threshold on the smoothed PCC), ``latref.window``
 (the offline median window, frames), ``latref.signal`` (the offline decision: "pcc" or "fused"),
@@ -19,7 +21,9 @@ static-structure maps), ``latref.thresholds`` (JSON of the whole decision config
 A pilot's: ``latref.pilot_config``, ``latref.pilot_model``, ``latref.history`` (JSON).
 
 Versions: a card of 0.1.0 has no ``latref.card_version`` and reads as version 1; a newer version is
-refused in one line. The frame contract keeps a version of its own (``contract.CONTRACT_VERSION``).
+refused in one line. A card is written at the oldest version that says all it holds: 2 only for a
+grayscale camera's model (so a package that knows no such camera refuses it, rather than feeding it
+RGB frames), 1 for every other, which every release reads. The frame contract keeps a version of its own (``contract.CONTRACT_VERSION``).
 
 Python 3.6-safe, the standard library and the frame contract only.
 """
@@ -29,8 +33,10 @@ from donkey_latref import __version__
 from donkey_latref.contract import ContractError, FrameContract, checked_version
 from donkey_latref.errors import LatrefError
 
-#: the version of the card this module writes, and the newest it reads
-CARD_VERSION = 1
+#: the newest card version this module reads (and writes, for a grayscale camera's model)
+CARD_VERSION = 2
+#: the version of a card without a grayscale camera: every release reads it
+RGB_CARD_VERSION = 1
 
 META_CARD_VERSION = "latref.card_version"
 META_KIND = "latref.kind"
@@ -41,6 +47,7 @@ META_PACKAGE_VERSION = "latref.package_version"
 META_MODEL_ID = "latref.model_id"
 META_SOURCE_SIZE = "latref.source_size"
 META_WEIGHTS = "latref.weights"
+META_CAMERA_DEPTH = "latref.camera_depth"
 META_THRESHOLD = "latref.threshold"
 META_WINDOW = "latref.window"
 META_DECISION = "latref.signal"            # the key 0.1.0 wrote: "signal" then meant the decision
@@ -73,13 +80,16 @@ def parse_size(text):
 # -- the writer -----------------------------------------------------------------------
 def to_metadata(kind, contract, outputs, model_id, source_size=None, weights=None, threshold=None, window=None,
                 decision=None, calibration=None, static_baseline=None, spots_baseline=None, decision_config=None,
-                pilot_config=None, pilot_model=None, history=None):
+                pilot_config=None, pilot_model=None, history=None, camera_depth=3):
     """The card of a model as {key: text}: what `latref export` and `latref train-pilot` write into
-    the file's metadata. Arguments left None are left out."""
-    out = {META_CARD_VERSION: str(CARD_VERSION), META_KIND: kind, META_CONTRACT: contract.to_json(),
-           META_CONTRACT_VERSION: str(contract.version), META_OUTPUTS: ",".join(outputs),
-           META_PACKAGE_VERSION: __version__, META_MODEL_ID: model_id}
-    given = ((META_SOURCE_SIZE, source_size), (META_WEIGHTS, weights),
+    the file's metadata. Arguments left None are left out; ``camera_depth`` 1 (a grayscale camera's
+    tubs) is written, at card version 2, and 3 is not."""
+    camera_depth = _depth(camera_depth)
+    grey = camera_depth == 1
+    out = {META_CARD_VERSION: str(CARD_VERSION if grey else RGB_CARD_VERSION), META_KIND: kind,
+           META_CONTRACT: contract.to_json(), META_CONTRACT_VERSION: str(contract.version),
+           META_OUTPUTS: ",".join(outputs), META_PACKAGE_VERSION: __version__, META_MODEL_ID: model_id}
+    given = ((META_SOURCE_SIZE, source_size), (META_WEIGHTS, weights), (META_CAMERA_DEPTH, "1" if grey else None),
              (META_THRESHOLD, None if threshold is None else "%.9g" % float(threshold)),
              (META_WINDOW, None if window is None else str(int(window))), (META_DECISION, decision),
              (META_CALIBRATION, _json(calibration)), (META_STATIC_BASELINE, static_baseline),
@@ -88,6 +98,14 @@ def to_metadata(kind, contract, outputs, model_id, source_size=None, weights=Non
              (META_HISTORY, _json(history)))
     out.update((key, str(value)) for key, value in given if value is not None)
     return out
+
+
+def _depth(value):
+    """A camera depth as 1 or 3; ModelCardError for anything else."""
+    if value in (1, 3, "1", "3") and not isinstance(value, bool):
+        return int(value)
+    raise ModelCardError("%s = %r is not 1 (a grayscale camera) or 3 (RGB); re-export the model"
+                         % (META_CAMERA_DEPTH, value))
 
 
 def _json(value):
@@ -112,6 +130,7 @@ class ModelCard(object):
         self.model_id = get(META_MODEL_ID, "")
         self.source_size = parse_size(get(META_SOURCE_SIZE, ""))
         self.weights = get(META_WEIGHTS) or "float32"
+        self.camera_depth = _depth(get(META_CAMERA_DEPTH) or 3)   # 1: a grayscale camera's tubs
         self.threshold = _number(self.metadata, META_THRESHOLD)
         window = _number(self.metadata, META_WINDOW)
         self.window = None if window is None else int(window)

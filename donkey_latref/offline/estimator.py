@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from donkey_latref import __version__
-from donkey_latref.contract import ContractError, FrameContract
+from donkey_latref.contract import CAMERA_DEPTHS, ContractError, FrameContract
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import commit_file, fsync_folder, read_json_object, stage_file, writer_lock
 from donkey_latref.offline.model import CAE, CAEConfig
@@ -38,13 +38,18 @@ from donkey_latref.offline.thresholds import DecisionConfig, driving_frames
 from donkey_latref.offline.training import (TrainConfig, pixel_weights, reconstruction_pcc, to_batch, train_cae,
                                              warn_few_pixels)
 from donkey_latref.offline.tub_decision import calibration, decide_tub, fit_static_baselines, tub_pcc
-from donkey_latref.offline.tub_frames import TubFrames, as_tubs, camera_size, check_windows, training_frames
+from donkey_latref.offline.tub_frames import TubFrames, as_tubs, camera_depth, camera_size, check_windows, \
+    training_frames
 from donkey_latref.onboard.image_signals import STATIC_WINDOW, uses_static_maps
 
 logger = logging.getLogger(__name__)
 
 MODEL_FORMAT = "latref-cae"
-MODEL_FORMAT_VERSION = 1
+#: the newest model folder this package reads; a folder is saved at the oldest that says all it holds:
+#: 2 only for a grayscale camera's model (an older package, which knows no grey camera, refuses it
+#: rather than score or export it as an RGB camera's), 1 for every other
+MODEL_FORMAT_VERSION = 2
+RGB_MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"
 SPOTS_BASELINE_FILE = "spots_baseline.npy"   # the spots' own static window's usual map (DecisionConfig.spots_window)
 PIXEL_WEIGHTS_FILE = "pixel_weights.npy"       # each pixel's weight in the PCC, 3 x H x W summing to 1
@@ -98,6 +103,7 @@ class LatrefDetector:
         frames = training_frames(tubs, self.train.per_tub_sample, self.train.seed)
         logger.info("fitting on %d frames from %d tub(s)", len(frames), len(tubs))
         self._check_frames(frames)
+        depth = camera_depth(tubs)                # refuses tubs of both kinds of camera, before training
         if len(frames) < 2:
             raise LatrefError("need at least 2 usable frames to train the detector, got %d" % len(frames))
         # each pixel's weight in the PCC: pixels that never change (a hood, a fisheye's corners) are
@@ -111,6 +117,7 @@ class LatrefDetector:
                                                          on_epoch=on_epoch, weights=self.pixel_weights_)
         self.trained_on_ = [str(t.index.path) for t in tubs if t.sidecar is not None]   # tub folders, not arrays
         self.source_size_ = camera_size(tubs)     # 'WxH' of the training tubs' camera frames, or None
+        self.source_depth_ = depth                # 3: RGB cameras' tubs; 1: a grayscale camera's
         self.model_dir_ = None                    # where ``save`` last wrote this fit
         # the static-structure maps the image signals are judged against (the spots' own is None when
         # they share the static window)
@@ -189,12 +196,14 @@ class LatrefDetector:
         return h.hexdigest()[:12]
 
     def config_dict(self):
-        return {"format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION,
+        grey = getattr(self, "source_depth_", 3) == 1
+        return {"format": MODEL_FORMAT, "format_version": MODEL_FORMAT_VERSION if grey else RGB_MODEL_FORMAT_VERSION,
                 "package_version": __version__, "model_id": self.model_id,
                 "contract": self.contract.to_dict(), "cae": self.cae.to_dict(),
                 "train": self.train.to_dict(), "decision_config": self.decision_config.to_dict(),
                 "threshold": self.threshold_, "calibration": self.calibration_,
                 "trained_on": self.trained_on_, "source_size": self.source_size_,
+                "source_depth": getattr(self, "source_depth_", 3),
                 "history": self.history_}
 
     def _check_weighing(self):
@@ -278,8 +287,9 @@ class LatrefDetector:
             raise LatrefError("%s is not a latref CAE model (config.json is not a JSON object)" % model_dir)
         if cfg.get("format") != MODEL_FORMAT:
             raise LatrefError("%s is not a latref CAE model (format %r)" % (model_dir, cfg.get("format")))
-        if cfg.get("format_version") != MODEL_FORMAT_VERSION:
-            raise LatrefError("%s was saved as model format v%s; this donkey-latref %s reads v%d - refit it"
+        if cfg.get("format_version") not in (RGB_MODEL_FORMAT_VERSION, MODEL_FORMAT_VERSION) or \
+                isinstance(cfg.get("format_version"), bool):
+            raise LatrefError("%s was saved as model format v%s; this donkey-latref %s reads v1 and v%d - refit it"
                               % (model_dir, cfg.get("format_version"), __version__, MODEL_FORMAT_VERSION))
         try:
             contract = FrameContract.from_dict(cfg["contract"])
@@ -337,6 +347,11 @@ class LatrefDetector:
                                                                                      cfg["model_id"]))
         det.trained_on_ = cfg.get("trained_on", [])
         det.source_size_ = cfg.get("source_size")
+        det.source_depth_ = cfg.get("source_depth", 3)          # saved before grey cameras: RGB tubs
+        if det.source_depth_ not in CAMERA_DEPTHS or isinstance(det.source_depth_, bool) or \
+                (det.source_depth_ == 1) != (cfg["format_version"] == MODEL_FORMAT_VERSION):
+            raise LatrefError("%s/config.json: source_depth %r is not 1 (grey, model format v2) or 3 (RGB, v1); "
+                              "refit the model" % (model_dir, det.source_depth_))
         det.reference_index_ = None
         det.model_dir_ = model_dir.resolve()
         return det

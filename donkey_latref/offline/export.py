@@ -222,7 +222,7 @@ def export_detector(detector, out, threshold=None, source_size=None, int8=False)
     size = source_size or detector.source_size_ or source_size_of(detector.trained_on_)
     card = {"kind": model_card.KIND_DETECTOR, "threshold": thr, "window": detector.decision_config.window,
             "model_id": detector.model_id, "decision": signal, "decision_config": detector.decision_config.to_dict(),
-            "source_size": size or None}
+            "source_size": size or None, "camera_depth": getattr(detector, "source_depth_", 3)}
     if signal == "fused":
         card["calibration"] = detector.calibration_
         if uses_static_maps(detector.calibration_):

@@ -4,9 +4,10 @@ The cache is ``<sidecar>/cache/frames_WxH.u8`` (N x H x W x 3, record order, all
 records including soft-deleted ones, so restoring needs no re-decode) plus a
 JSON key. It is reused while the tub's catalogs and images are unchanged
 (sizes and mtimes of every file). Frames that cannot be used - missing,
-zero-byte or truncated JPEG, grayscale or another image that donkey train's loader (Pillow) does
-not open as RGB, a size other than the tub's - are logged, marked invalid and later reported as
-"unscored", never as clean.
+zero-byte or truncated JPEG, an image Pillow opens as neither RGB nor grey, a size or a colour
+depth other than the tub's - are logged, marked invalid and later reported as "unscored", never as
+clean. A grayscale camera's tub (donkeycar's ``IMAGE_DEPTH = 1``) is cached as R = G = B
+(``contract.as_rgb``), as the car's part sees its frames.
 """
 import contextlib
 import errno
@@ -22,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from donkey_latref.contract import FrameContract
+from donkey_latref.contract import FrameContract, as_rgb, frame_depth
 from donkey_latref.errors import LatrefError
 from donkey_latref.fsutil import atomic_write
 from donkey_latref.offline.tubs import TubIndex
@@ -31,10 +32,11 @@ from donkey_latref.sidecar import CACHE_DIR
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 5   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
+CACHE_VERSION = 6   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
 #                     image donkey train's loader reads as other than RGB is unusable; 4: one with bytes
 #                     after its end-of-image marker usable (train_filter.image_unloadable decides both);
 #                     5: a cut JPEG whose headers hold FF D9 truncated (an older OpenCV decodes half of it)
+#                     6: a grayscale camera's frames cached as R = G = B (they were all unusable)
 
 
 @dataclass
@@ -45,6 +47,7 @@ class FrameCache:
     problems: dict          # record position -> reason
     source_size: tuple      # (width, height) of the tub's camera frames
     reused: bool
+    source_depth: int = 3   # 3: an RGB camera's tub; 1: a grayscale camera's (cached as R = G = B)
 
 
 def fingerprint(tub: TubIndex, contract: FrameContract) -> str:
@@ -64,7 +67,7 @@ def fingerprint(tub: TubIndex, contract: FrameContract) -> str:
 
 
 def _read_jpeg(path):
-    """(RGB uint8 array, None) or (None, reason)."""
+    """(uint8 RGB HxWx3 or grey HxW array, None) or (None, reason)."""
     if not path:
         return None, "record has no image"
     try:
@@ -75,19 +78,21 @@ def _read_jpeg(path):
         return None, "image file missing"
     if data.size == 0:
         return None, "zero-byte image"
-    why = image_unloadable(path)        # donkey train's loader's verdict, one home (the train filter's)
+    why = image_unloadable(path, depth=None)   # donkey train's loader's verdict, one home (the train filter's)
     if why and why.startswith("a truncated"):
         return None, why                # before decoding: OpenCV would decode half a picture
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None:
         return None, "undecodable image"
-    if img.ndim == 2 or img.shape[2] == 1:
-        return None, "grayscale frame"
     if img.dtype != np.uint8:
         return None, "%s image (cameras give 8-bit frames)" % img.dtype
     if why:                  # a CMYK JPEG, an alpha or palette PNG: OpenCV makes BGR of it, donkey
         return None, why     # train's loader (Pillow) hands on other channels
-    return cv2.cvtColor(img[:, :, :3], cv2.COLOR_BGR2RGB), None
+    if frame_depth(img) == 1:
+        return img.reshape(img.shape[:2]), None          # a grayscale camera's frame (IMAGE_DEPTH = 1)
+    if img.shape[2] != 3:
+        return None, "a %d-channel image" % img.shape[2]
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB), None
 
 
 def _allocate(path, size):
@@ -137,16 +142,17 @@ def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progres
             valid = np.zeros(n, dtype=bool)
             valid[np.asarray(key["valid"], dtype=np.int64)] = True
             problems = {int(k): v for k, v in key["problems"].items()}
-            return FrameCache(frames, valid, problems, tuple(key["source_size"]), reused=True)
+            return FrameCache(frames, valid, problems, tuple(key["source_size"]), reused=True,
+                              source_depth=int(key.get("source_depth", 3)))
     if key_path.exists():
         key_path.unlink()               # the frames are rewritten in place: no key may vouch for them meanwhile
-    frames = _decode_all(tub, contract, data_path, shape, progress)
-    valid, problems, source_size = frames
+    valid, problems, source_size, depth = _decode_all(tub, contract, data_path, shape, progress)
     key = {"fingerprint": fp, "n": n, "valid": np.flatnonzero(valid).tolist(),
-           "problems": {str(k): v for k, v in problems.items()}, "source_size": list(source_size)}
+           "problems": {str(k): v for k, v in problems.items()}, "source_size": list(source_size),
+           "source_depth": depth}
     atomic_write(key_path, json.dumps(key))  # the key is written last: a half-built cache is never reused
     mm = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
-    return FrameCache(mm, valid, problems, source_size, reused=False)
+    return FrameCache(mm, valid, problems, source_size, reused=False, source_depth=depth)
 
 
 def _decode_all(tub, contract, data_path, shape, progress):
@@ -154,10 +160,10 @@ def _decode_all(tub, contract, data_path, shape, progress):
     valid = np.zeros(n, dtype=bool)
     problems = {}
     if n == 0:
-        return valid, problems, (0, 0)
+        return valid, problems, (0, 0), 3
     _allocate(data_path, int(np.prod(shape)))
     out = np.memmap(data_path, dtype=np.uint8, mode="r+", shape=shape)
-    sizes = Counter()
+    sizes, depths = Counter(), Counter()
     raw_shapes = [None] * n
     iterator = range(n)
     if progress:
@@ -168,20 +174,26 @@ def _decode_all(tub, contract, data_path, shape, progress):
         if img is None:
             problems[i] = reason
             continue
-        raw_shapes[i] = img.shape[:2]
-        sizes[img.shape[:2]] += 1
-        out[i] = contract.resize(img)   # the car's resize, so offline and live frames are the same bytes
+        raw_shapes[i] = img.shape[:2] + (frame_depth(img),)
+        sizes[raw_shapes[i][:2]] += 1
+        depths[raw_shapes[i][2]] += 1
+        out[i] = contract.resize(as_rgb(img))   # the car's resize, so offline and live frames are the same bytes
         valid[i] = True
-    # The tub's camera size is the most common one; other sizes are a different camera.
+    # The tub's camera size and colour are the most common ones; others are a different camera.
     (h, w), _ = sizes.most_common(1)[0] if sizes else ((0, 0), 0)
+    depth = max((3, 1), key=lambda d: depths[d])       # a tie (or no frame) reads as RGB
     for i in np.flatnonzero(valid):
-        if raw_shapes[i] != (h, w):
+        if raw_shapes[i][:2] != (h, w):
             valid[i] = False
             problems[int(i)] = "frame is %dx%d, the tub's camera is %dx%d" % (raw_shapes[i][1], raw_shapes[i][0], w, h)
+        elif raw_shapes[i][2] != depth:
+            valid[i] = False
+            problems[int(i)] = ("a grey frame, the tub's camera is RGB" if depth == 3
+                                else "an RGB frame, the tub's camera is grayscale")
     out.flush()
     del out
     for i, reason in sorted(problems.items())[:20]:
         logger.warning("%s: record _index %d skipped: %s", tub.path.name, tub.indexes[i], reason)
     if len(problems) > 20:
         logger.warning("%s: ... and %d more skipped frames", tub.path.name, len(problems) - 20)
-    return valid, problems, (w, h)
+    return valid, problems, (w, h), depth

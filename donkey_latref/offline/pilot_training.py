@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from donkey_latref.contract import FrameContract
+from donkey_latref.offline.tub_frames import one_kind_of_camera
 from donkey_latref.errors import LatrefError
 from donkey_latref.offline.training import seeded
 
@@ -203,13 +204,15 @@ def load_pilot_data(paths, contract: FrameContract, workdir=None, keep_tagged=Fa
         per_tub.append({"tub": str(index.path), "records": len(index), "used": int(len(pos)),
                         "deleted": int((~index.live).sum()), "tagged_dropped": dropped_tags,
                         "unusable": int((index.live & ~cache.valid).sum()), "no_controls": no_controls,
-                        "source_size": "%dx%d" % tuple(cache.source_size[:2]) if cache.source_size else None})
+                        "source_size": "%dx%d" % tuple(cache.source_size[:2]) if cache.source_size else None,
+                        "source_depth": cache.source_depth})
         if len(pos):
             frames.append(np.asarray(cache.frames[pos]))
             angles.append(index.angles[pos])
             throttles.append(index.throttles[pos])
     if not frames:
         raise LatrefError("no usable live records in %s" % ", ".join(str(p) for p in paths))
+    one_kind_of_camera([(Path(t["tub"]).name, t["source_depth"]) for t in per_tub if t["used"]])
     return PilotData(np.concatenate(frames), np.concatenate(angles).astype(np.float32),
                      np.concatenate(throttles).astype(np.float32), per_tub)
 
@@ -308,13 +311,14 @@ def model_id(model: nn.Module):
     return h.hexdigest()[:12]
 
 
-def export_pilot(model: nn.Module, cfg: PilotConfig, out, history=None, source_size=None):
+def export_pilot(model: nn.Module, cfg: PilotConfig, out, history=None, source_size=None, camera_depth=3):
     """A trained pilot -> .onnx with outputs angle[, throttle] and the latref frame contract."""
     from donkey_latref.model_card import KIND_PILOT
     from donkey_latref.offline.export import export_module
     contract = FrameContract(width=cfg.width, height=cfg.height)
     card = {"kind": KIND_PILOT, "model_id": model_id(model), "pilot_config": cfg.to_dict(),
-            "pilot_model": type(model).__name__, "history": history or [], "source_size": source_size or None}
+            "pilot_model": type(model).__name__, "history": history or [], "source_size": source_size or None,
+            "camera_depth": camera_depth}
     return export_module(NamedOutputs(model, len(cfg.outputs)).eval(), contract, out, cfg.outputs, card)
 
 
@@ -326,5 +330,6 @@ def train_pilot_tubs(paths, out, cfg: PilotConfig, workdir=None, keep_tagged=Fal
     model, history = train_pilot(data, cfg, progress=progress)
     sizes = [t["source_size"] for t in data.per_tub if t.get("source_size") and t["used"]]
     size = max(set(sizes), key=sizes.count) if sizes else None          # what the car checks its camera against
-    path = export_pilot(model, cfg, out, history, source_size=size)
+    depth = one_kind_of_camera([(Path(t["tub"]).name, t["source_depth"]) for t in data.per_tub if t["used"]])
+    path = export_pilot(model, cfg, out, history, source_size=size, camera_depth=depth)
     return Path(path), {"records": int(len(data.frames)), "tubs": data.per_tub, "history": history}

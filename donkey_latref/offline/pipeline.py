@@ -70,8 +70,17 @@ def check_source_size(tub_path, source_size, contract):
                           % (tub_path, width, height, contract.width, contract.height, remedy))
 
 
-def warn_other_aspect(tubs: List[TubFrames], detector):
-    """A tub scored by a model fitted on another camera's aspect ratio: every frame is squeezed."""
+def check_other_camera(tubs: List[TubFrames], detector):
+    """Refuse a tub of the other kind of camera than the model's (grey or RGB: a grey tub's R = G = B
+    frames are nothing an RGB model has seen); warn of one of another aspect ratio (every frame is
+    squeezed)."""
+    trained_depth = getattr(detector, "source_depth_", 3)
+    for t in tubs:
+        depth = getattr(t.cache, "source_depth", 3)
+        if depth != trained_depth:
+            raise LatrefError("%s is a%s camera's tub but the model was fitted on a%s camera's tubs; fit one model "
+                              "per camera" % (t.index.path, " grayscale" if depth == 1 else "n RGB",
+                                              " grayscale" if trained_depth == 1 else "n RGB"))
     trained = detector.source_size_
     for t in tubs:
         if trained and t.cache.source_size and all(t.cache.source_size) and \
@@ -163,7 +172,7 @@ def score(paths, detector: LatrefDetector, workdir=None, apply=False, progress=T
     """
     if tubs is None:
         tubs = load_tubs(paths, detector.contract, workdir, progress)
-        warn_other_aspect(tubs, detector)
+        check_other_camera(tubs, detector)
     check_windows(tubs, detector.decision_config)
     if apply:
         for t in tubs:  # refuse before writing anything

@@ -82,6 +82,8 @@ def _gallery(tub_path, scores, detector, out_png, workdir=None):
     from donkey_latref.offline.frame_cache import build_or_load
     index = open_tub(tub_path)
     cache = build_or_load(index, detector.contract, sidecar_dir(index.path, workdir), progress=False)
+    if cache.source_depth != getattr(detector, "source_depth_", 3):
+        return None, "No reconstruction gallery: the model was fitted on another kind of camera (grey or RGB)."
     pos_of = {int(i): p for p, i in enumerate(index.indexes)}
     order = np.argsort(np.where(np.isfinite(scores["pcc"]), scores["pcc"], np.inf))
     picks = [int(scores["_index"][k]) for k in order if np.isfinite(scores["pcc"][k])

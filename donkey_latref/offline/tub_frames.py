@@ -129,6 +129,27 @@ def camera_size(tubs: List[TubFrames]):
     return size
 
 
+def camera_depth(tubs: List[TubFrames]):
+    """3 for RGB cameras' tubs, 1 for a grayscale camera's (``IMAGE_DEPTH = 1``): what the car checks
+    its camera against. One model sees one kind of camera: tubs of both are refused in one line."""
+    return one_kind_of_camera([(t.index.path.name, getattr(t.cache, "source_depth", 3)) for t in tubs])
+
+
+def one_kind_of_camera(named_depths):
+    """The one camera depth of [(tub name, depth)] (3 for none); LatrefError naming the tubs of each
+    kind where both are there (a model, detector or pilot, is fitted on one kind of camera)."""
+    depths = {}
+    for name, depth in named_depths:
+        depths.setdefault(int(depth), []).append(name)
+    if len(depths) > 1:
+        def names(group):
+            return ", ".join(group[:3]) + (" and %d more" % (len(group) - 3) if len(group) > 3 else "")
+        raise LatrefError("%s %s a grayscale camera's and %s an RGB camera's: one model sees one kind of camera, "
+                          "fit one per camera" % (names(depths[1]), "is" if len(depths[1]) == 1 else "are",
+                                                  names(depths[3])))
+    return next(iter(depths), 3)
+
+
 def parse_wxh(text):
     width, _, height = str(text).partition("x")
     return int(width), int(height)

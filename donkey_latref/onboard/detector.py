@@ -533,8 +533,8 @@ class AnomalyDetector(object):
 
     # -- the part --------------------------------------------------------
     def run(self, image, throttle=None, mode=None):
-        """image: uint8 HxWx3 RGB (``cam/image_array``), throttle: the drive loop's ``throttle``
-        (None: unknown), mode: ``user/mode`` (None: not wired) -> (latref/pcc, latref/anomaly[,
+        """image: uint8 HxWx3 RGB or a grayscale camera's HxW (``cam/image_array``), throttle: the drive
+        loop's ``throttle`` (None: unknown), mode: ``user/mode`` (None: not wired) -> (latref/pcc, latref/anomaly[,
         latref/rule]). A fast loop (``loop_hz``) gets the last judged frame's result between judged frames."""
         if self._handed_back(mode):
             self._decision.forget_held()
@@ -658,7 +658,7 @@ class AnomalyDetector(object):
         if image is None:
             self._warn_once("none", "latref: no camera frame yet (camera warming up); outputs None")
             return None, None
-        self._runner.check_frame(image)
+        image = self._runner.check_frame(image)          # a grayscale camera's frame as R = G = B
         small, x = self.contract.prepare(image)
         pcc = float(self._runner.run(x, ["pcc"])[0][0])
         if not np.isfinite(pcc):

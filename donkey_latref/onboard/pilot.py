@@ -46,12 +46,13 @@ class OnnxPilot(object):
         self._warned = set()
 
     def run(self, image):
-        """image: uint8 HxWx3 RGB -> (pilot/angle, pilot/throttle), None when unusable."""
+        """image: uint8 HxWx3 RGB (HxW for a grayscale camera's pilot) -> (pilot/angle, pilot/throttle),
+        None when unusable."""
         try:
             if image is None:
                 self._warn_once("none", "latref: pilot has no camera frame yet; outputs None")
                 return None, None
-            self._runner.check_frame(image)
+            image = self._runner.check_frame(image)      # a grayscale camera's frame as R = G = B
             out = self._runner.run(self.contract.preprocess(image))
             angle = float(np.ravel(out[self._angle_pos])[0])
             if self._throttle_pos is None:

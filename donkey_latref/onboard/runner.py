@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from donkey_latref import model_card
-from donkey_latref.contract import ContractError, same_aspect
+from donkey_latref.contract import ContractError, as_rgb, frame_depth, same_aspect
 from donkey_latref.errors import LatrefError
 
 logger = logging.getLogger(__name__)
@@ -165,6 +165,7 @@ class OnnxRunner(object):
         self.output_names = [o.name for o in self.session.get_outputs()]
         self.model_id = self.card.model_id
         self.source_size = self.card.source_size
+        self.camera_depth = self.card.camera_depth      # 1: fitted on a grayscale camera's tubs
         self._frame_shapes = {}    # (height, width) -> None (usable) or why not: checked once per shape
         if camera_size is not None:
             self.check_camera(*camera_size)
@@ -255,13 +256,24 @@ class OnnxRunner(object):
                                     % (self.model_path, shape, 3, c.height, c.width))
         self.input_shape = (1, 3, c.height, c.width)
 
-    def check_camera(self, width, height, depth=3):
-        """Refuse a camera whose frames this model cannot take (at start-up; each frame: check_frame)."""
+    def check_camera(self, width, height, depth=3, in_loop=False):
+        """Refuse a camera whose frames this model cannot take (at start-up; each frame: check_frame,
+        ``in_loop``: the camera passed start-up, so IMAGE_DEPTH is right and the camera ignores it)."""
         depth = int(depth)
-        if depth != self.contract.channels:
-            raise OnboardModelError("the camera gives %d-channel frames (IMAGE_DEPTH = %d) but %s takes %d-channel RGB; "
-                                    "set IMAGE_DEPTH = 3 (grayscale cameras are not supported)"
-                                    % (depth, depth, os.path.basename(self.model_path), self.contract.channels))
+        if depth != self.camera_depth:
+            name = os.path.basename(self.model_path)
+            kind = "a grayscale" if self.camera_depth == 1 else "an RGB"
+            if depth not in (1, 3):
+                why = "latref takes RGB (IMAGE_DEPTH = 3) or grey (1) frames"
+            elif in_loop:
+                why = ("%s was fitted on %s camera's tubs and IMAGE_DEPTH = %d says so, but the camera hands on "
+                       "other frames (a camera type that ignores IMAGE_DEPTH, or a stray frame)"
+                       % (name, kind, self.camera_depth))
+            else:
+                why = "%s was fitted on %s camera's tubs: set IMAGE_DEPTH = %d, or fit on this camera's" % (
+                    name, kind, self.camera_depth)
+            raise OnboardModelError("the camera gives %s frames; %s" % (
+                {1: "grey (1-channel)", 3: "RGB (3-channel)"}.get(depth, "%d-channel" % depth), why))
         width, height = int(width), int(height)
         if width < self.contract.width or height < self.contract.height:
             raise OnboardModelError("the camera gives %dx%d frames, smaller than the model input %dx%d of %s; "
@@ -278,23 +290,32 @@ class OnnxRunner(object):
                                os.path.basename(self.model_path), sw, sh, width, height)
 
     def check_frame(self, frame):
-        """Per frame: raise ContractError when this model cannot take ``frame``'s size - smaller than
-        the model input, or another aspect ratio than the training camera's (resizing would distort
-        it). The same test as ``check_camera``, made once per distinct frame size: a camera that
-        gives other frames than IMAGE_W x IMAGE_H said (a USB webcam's own size) is caught too."""
-        self.contract.check_frame(frame)
-        shape = frame.shape[:2]
-        why = self._frame_shapes.get(shape, False)
+        """Per frame: the frame as the model takes it (a grayscale camera's as R = G = B, for a model
+        fitted on one), or ContractError when this model cannot take it - another kind of camera,
+        smaller than the model input, or another aspect ratio than the training camera's (resizing
+        would distort it). The same test as ``check_camera``, made once per distinct frame shape: a
+        camera that gives other frames than IMAGE_W x IMAGE_H x IMAGE_DEPTH said (a USB webcam's own
+        size) is caught too."""
+        if frame is None or not isinstance(frame, np.ndarray):
+            self.contract.check_frame(frame)                  # its one-line reason
+        key = frame.shape
+        why = self._frame_shapes.get(key, False)
         if why is False:
+            depth = frame_depth(frame)
             try:
-                self.check_camera(shape[1], shape[0], frame.shape[2])
+                if depth is None:
+                    raise OnboardModelError("frame has shape %s; latref needs HxWx3 (RGB) or HxW (grey)" % (key,))
+                self.check_camera(key[1], key[0], depth, in_loop=True)
                 why = None
             except OnboardModelError as exc:
                 why = str(exc)
             if len(self._frame_shapes) < 16:       # a camera has one or two sizes; never grow without bound
-                self._frame_shapes[shape] = why
+                self._frame_shapes[key] = why
         if why is not None:
             raise ContractError(why)
+        frame = as_rgb(frame) if self.camera_depth == 1 else frame
+        self.contract.check_frame(frame)
+        return frame
 
     # -- inference -------------------------------------------------------
     def run(self, x, outputs=None):

@@ -360,8 +360,9 @@ def image_unloadable(path, depth=3):
     """Why donkey train's loader would or may fail on an image file (None when it would not): missing,
     empty, a JPEG without its end-of-image marker (Pillow refuses most such files, loads a few) or,
     for an RGB model (``depth`` 3), not an RGB image as Pillow opens it (a CMYK JPEG, a palette, grey
-    or alpha PNG: donkeycar hands the model its channels as they are). A stat and a 64-byte read (the whole file only for a JPEG with a trailer);
-    Pillow reads the header only."""
+    or alpha PNG: donkeycar hands the model its channels as they are); ``depth`` 1 (donkeycar makes
+    any image grey) takes every mode, and None (latref's own reading, either camera) RGB or grey ("L").
+    A stat and a 64-byte read (the whole file only for a JPEG with a trailer); Pillow reads the header only."""
     try:
         st = os.stat(path)
         if not stat.S_ISREG(st.st_mode):
@@ -389,7 +390,9 @@ def image_unloadable(path, depth=3):
             mode = img.mode
     except Exception:                       # Pillow's own errors are of many kinds: it cannot open it
         return "an image Pillow cannot open"
-    if depth != 1 and mode != "RGB":
+    if depth is None and mode not in ("RGB", "L"):
+        return "a %s image, neither RGB nor grey" % mode
+    if depth is not None and depth != 1 and mode != "RGB":
         return "a %s image, not RGB" % mode
     return None
 

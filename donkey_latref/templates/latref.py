@@ -135,9 +135,6 @@ def latref_parts(cfg):
     detector = pilot = guard = None
     try:
         check_settings(cfg)
-        if cfg.IMAGE_DEPTH != 3 and (cfg.LATREF_MODEL_PATH or cfg.LATREF_PILOT_PATH):
-            raise LatrefError("IMAGE_DEPTH = %s: latref models take RGB frames (IMAGE_DEPTH = 3); grayscale cameras "
-                              "are not supported" % cfg.IMAGE_DEPTH)
         if cfg.LATREF_MODEL_PATH:
             from donkey_latref.onboard.detector import AnomalyDetector
             detector = AnomalyDetector(os.path.expanduser(cfg.LATREF_MODEL_PATH), window=cfg.LATREF_WINDOW or None,

@@ -11,7 +11,7 @@ from donkey_latref.offline.estimator import LatrefDetector
 from donkey_latref.offline.tub_frames import TubFrames
 from donkey_latref.offline.training import TrainConfig
 
-LEARNED = {"model_", "history_", "reference_index_", "trained_on_", "source_size_", "model_dir_",
+LEARNED = {"model_", "history_", "reference_index_", "trained_on_", "source_size_", "source_depth_", "model_dir_",
            "static_baseline_", "spots_baseline_", "pixel_weights_", "threshold_", "calibration_"}
 
 
@@ -48,7 +48,7 @@ def test_fit_learns_its_whole_state_and_a_saved_model_predicts_the_same(sim_tubs
     tubs = pipeline.load_tubs([train], _quick().contract, tmp_path / "work", progress=False)
     det = _quick().fit(tubs, progress=False)
     assert {k for k in vars(det) if k.endswith("_")} == LEARNED
-    assert det.trained_on_ == [str(train.resolve())] and det.source_size_ == "160x120"
+    assert det.trained_on_ == [str(train.resolve())] and det.source_size_ == "160x120" and det.source_depth_ == 3
     assert det.static_baseline_.shape == (64, 64) and np.isfinite(det.threshold_)
     assert det.pixel_weights_.shape == (3, 64, 64) and abs(float(det.pixel_weights_.sum()) - 1) < 1e-5
     assert det.calibration_["driving"]["profile"]["sign"] == 1.0       # the driving profile, learned by fit
@@ -66,8 +66,8 @@ def test_fit_learns_its_whole_state_and_a_saved_model_predicts_the_same(sim_tubs
 
     back = LatrefDetector.load(det.save(tmp_path / "model"))
     assert back.model_dir_ == (tmp_path / "model").resolve() == det.model_dir_
-    assert (back.threshold_, back.calibration_, back.source_size_) == (det.threshold_, det.calibration_,
-                                                                       det.source_size_)
+    assert (back.threshold_, back.calibration_, back.source_size_, back.source_depth_) == (
+        det.threshold_, det.calibration_, det.source_size_, 3)
     np.testing.assert_array_equal(back.predict(tub), flags)
     np.testing.assert_array_equal(back.decision_function(tub), margin)
     # a model saved before the lens signals' sum and the judged share keeps the decision it was saved with
@@ -79,6 +79,16 @@ def test_fit_learns_its_whole_state_and_a_saved_model_predicts_the_same(sim_tubs
     config.write_text(json.dumps(saved))
     old = LatrefDetector.load(tmp_path / "model").decision_config
     assert (old.lens_z, old.judged_share) == (0.0, 1.0)
+    # a model saved before grey cameras were fitted on is an RGB camera's; a damaged depth is refused
+    del saved["source_depth"]
+    config.write_text(json.dumps(saved))
+    assert LatrefDetector.load(tmp_path / "model").source_depth_ == 3
+    assert saved["format_version"] == 1                 # an RGB camera's folder: what every release reads
+    for bad in (dict(saved, source_depth=2), dict(saved, source_depth=1), dict(saved, format_version=2)):
+        config.write_text(json.dumps(bad))              # a depth no camera has, or grey in an RGB folder and back
+        with pytest.raises(LatrefError, match="source_depth .* is not 1 \\(grey, model format v2\\) or 3"):
+            LatrefDetector.load(tmp_path / "model")
+    config.write_text(json.dumps(saved))
     # what `latref score` writes to scores.csv is predict's 0/1
     result = pipeline.score([other], back, tmp_path / "work", progress=False)[0]
     written = sidecar.read_scores(result.sidecar)

@@ -84,7 +84,7 @@ def _break_frames(tub):
     open(imgs[2], "wb").close()                               # zero-byte
     data = open(imgs[3], "rb").read()
     open(imgs[3], "wb").write(data[: len(data) // 2])         # truncated
-    cv2.imwrite(imgs[4], np.full((120, 160), 128, np.uint8))  # grayscale JPEG
+    cv2.imwrite(imgs[4], np.full((120, 160), 128, np.uint8))  # a grey JPEG in an RGB camera's tub
     cv2.imwrite(imgs[5], np.zeros((60, 80, 3), np.uint8))     # another camera's size
     open(imgs[6], "wb").write(cv2.imencode(".png", np.full((120, 160, 3), 999, np.uint16))[1].tobytes())  # 16-bit
     # images OpenCV makes BGR of while donkey train's loader (Pillow) hands the model other channels
@@ -102,7 +102,7 @@ def test_bad_frames_are_skipped_and_reported_unscored(tub_copy, caplog):
     assert cache.valid.tolist()[:11] == [True] + [False] * 9 + [True]
     reasons = [cache.problems[i] for i in range(1, 10)]
     assert "missing" in reasons[0] and "zero-byte" in reasons[1] and "truncated" in reasons[2]
-    assert "grayscale" in reasons[3] and "80x60" in reasons[4] and "uint16" in reasons[5]
+    assert reasons[3] == "a grey frame, the tub's camera is RGB" and "80x60" in reasons[4] and "uint16" in reasons[5]
     assert [r.split(" image")[0] for r in reasons[6:]] == ["a RGBA", "a CMYK", "a P"]
     assert "skipped" in caplog.text
 
@@ -209,7 +209,9 @@ def test_a_short_tub_is_refused_before_training_and_other_cameras_are_warned_of(
 def test_a_tub_with_no_usable_frame_says_why(tub_copy, tmp_path):
     from donkey_latref.evaluation.tub_subset import copy_subset
     from donkey_latref.offline import pipeline
-    gray = tmp_path / "gray"
-    copy_subset(tub_copy, gray, start=0, count=20, transform=lambda k, f: f[..., 0].copy())
-    with pytest.raises(LatrefError, match=r"none of its live frames could be decoded \(grayscale frame\)"):
-        pipeline.load_tubs([gray], FrameContract(), None, progress=False)
+    empty = tmp_path / "empty"
+    copy_subset(tub_copy, empty, start=0, count=20)
+    for image in (empty / "images").iterdir():
+        open(str(image), "wb").close()                        # a full disk's zero-byte images
+    with pytest.raises(LatrefError, match=r"none of its live frames could be decoded \(zero-byte image\)"):
+        pipeline.load_tubs([empty], FrameContract(), None, progress=False)

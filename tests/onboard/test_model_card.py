@@ -33,12 +33,13 @@ def test_what_the_writer_writes_the_reader_reads():
                                   source_size="160x120", threshold=0.61234567891, window=40, decision="fused",
                                   calibration=cal, static_baseline="b64", decision_config={"window": 40})
     assert all(isinstance(v, str) for v in meta.values())
-    assert meta[model_card.META_CARD_VERSION] == str(model_card.CARD_VERSION)
+    assert meta[model_card.META_CARD_VERSION] == "1"           # an RGB camera's card: what every release reads
     assert model_card.META_SPOTS_BASELINE not in meta and model_card.META_WEIGHTS not in meta
+    assert model_card.META_CAMERA_DEPTH not in meta
     card = model_card.read(meta)
     assert (card.version, card.kind, card.contract, card.outputs) == (1, "detector", contract, ["reconstruction", "pcc"])
-    assert (card.model_id, card.source_size, card.weights, card.window, card.decision) == (
-        "abc123", (160, 120), "float32", 40, "fused")
+    assert (card.model_id, card.source_size, card.weights, card.window, card.decision, card.camera_depth) == (
+        "abc123", (160, 120), "float32", 40, "fused", 3)
     assert card.threshold == pytest.approx(0.61234567891, abs=1e-9) and card.calibration == cal
     assert card.static_baseline == "b64" and card.spots_baseline is None and card.decision_config == {"window": 40}
 
@@ -54,7 +55,8 @@ def test_a_0_1_0_card_reads_as_version_1():
 
 
 @pytest.mark.parametrize("key, value, message", [
-    (model_card.META_CARD_VERSION, "2", "newer donkey-latref (model card v2; this one reads up to v1); upgrade"),
+    (model_card.META_CARD_VERSION, "3", "newer donkey-latref (model card v3; this one reads up to v2); upgrade"),
+    (model_card.META_CAMERA_DEPTH, "4", "latref.camera_depth = '4' is not 1 (a grayscale camera) or 3"),
     (model_card.META_CARD_VERSION, "two", "latref.card_version = 'two' is not a version"),
     (model_card.META_WINDOW, "wide", "latref.window = 'wide' is not a number"),
     (model_card.META_CALIBRATION, "{", "unreadable latref.calibration metadata"),
@@ -73,3 +75,18 @@ def test_a_card_without_latref_keys_is_no_latref_model(tmp_path):
         OnnxRunner(path, kind="detector")
     with pytest.raises(OnboardModelError, match="carries no frame contract"):
         OnnxRunner(path)
+
+
+def test_a_grey_cameras_card_is_version_2_and_says_so():
+    """Version 2 only where it holds what version 1 cannot say: a package that knows no grey camera
+    refuses the model rather than feed it RGB frames."""
+    meta = model_card.to_metadata(model_card.KIND_DETECTOR, FrameContract(), ["reconstruction", "pcc"], "g1",
+                                  camera_depth=1)
+    assert meta[model_card.META_CARD_VERSION] == "2" and meta[model_card.META_CAMERA_DEPTH] == "1"
+    card = model_card.read(meta)
+    assert (card.version, card.camera_depth) == (2, 1)
+    for bad in ("2", "rgb", "0"):
+        with pytest.raises(model_card.ModelCardError, match="latref.camera_depth = .* is not 1"):
+            model_card.read(dict(meta, **{model_card.META_CAMERA_DEPTH: bad}))
+    with pytest.raises(model_card.ModelCardError, match="not 1"):
+        model_card.to_metadata(model_card.KIND_PILOT, FrameContract(), ["angle"], "p", camera_depth=True)

@@ -120,9 +120,12 @@ def test_graph_input_does_not_match_its_contract(detector_onnx, tmp_path):
         OnnxRunner(path)
 
 
-def test_grayscale_camera_is_refused_at_start(detector_onnx):
-    with pytest.raises(OnboardModelError, match="1-channel frames.*IMAGE_DEPTH = 3"):
+def test_a_grey_camera_is_refused_at_start_by_a_model_of_rgb_tubs(detector_onnx):
+    with pytest.raises(OnboardModelError, match=r"grey \(1-channel\) frames; detector.onnx was fitted on an RGB "
+                                                r"camera's tubs: set IMAGE_DEPTH = 3"):
         OnnxRunner(detector_onnx, camera_size=(160, 120, 1))
+    with pytest.raises(OnboardModelError, match="4-channel frames; latref takes RGB"):
+        OnnxRunner(detector_onnx, camera_size=(160, 120, 4))
 
 
 def test_camera_of_another_aspect_is_refused(detector_onnx):

@@ -317,7 +317,7 @@ def test_logging_level_and_format_apply_to_every_logger(car_template, tmp_path):
     ({"LATREF_GUARD_MODE": "stop"}, "the guard needs the detector"),
     ({"LATREF_MODEL_PATH": "/nonexistent/detector.onnx"}, "does not exist"),
     ({"LATREF_MODEL_PATH": "NOT_ONNX"}, "not an ONNX model"),
-    ({"LATREF_MODEL_PATH": "DETECTOR", "IMAGE_DEPTH": 1}, "grayscale cameras are not supported"),
+    ({"LATREF_MODEL_PATH": "DETECTOR", "IMAGE_DEPTH": 1}, "was fitted on an RGB camera's tubs: set IMAGE_DEPTH = 3"),
     ({"LATREF_MODEL_PATH": "DETECTOR", "IMAGE_W": 96, "IMAGE_H": 96}, "trained on 160x120 camera frames"),
     ({"LATREF_MODEL_PATH": "PILOT"}, "not a detector model"),
     ({"LATREF_MODEL_PATH": "DETECTOR", "LATREF_GUARD_MODE": "slow"}, "guard mode must be one of cap, stop"),
