@@ -139,6 +139,16 @@ def read_manifest_lines(path: Path):
     return parsed
 
 
+def check_records_the_camera(path, inputs, types):
+    """Refuse a tub whose manifest lists no ``IMAGE_KEY``, in one line naming the images it does record
+    (a stereo car's ``cam/image_array_a`` and ``_b``): latref judges the camera donkey train reads."""
+    if IMAGE_KEY in inputs:
+        return
+    images = [k for k, t in zip(inputs, types) if isinstance(t, str) and "image" in t]
+    raise LatrefError("%s records no %s, the camera latref and donkey train read%s" % (
+        path, IMAGE_KEY, " (its images: %s)" % ", ".join(map(str, images[:4])) if images else " (nor any image)"))
+
+
 def _whole(value):
     return isinstance(value, int) and not isinstance(value, bool)
 
@@ -149,6 +159,7 @@ def open_tub(path) -> TubIndex:
     lines = read_manifest_lines(path)  # fail with one line before donkeycar asserts
     if int(lines[4].get("current_index", 0)) == 0:
         raise LatrefError("%s is empty (no records)" % path)
+    check_records_the_camera(path, lines[0], lines[1])
     Tub = _import_tub_class()
     try:
         tub = Tub(str(path), read_only=True)

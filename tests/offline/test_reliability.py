@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from shared_tubs import ROOT
+from shared_tubs import ROOT, import_donkeycar_tub
 from shared_tubs import latref as latref_process   # a process of its own: another writer, a kill, a raw path
 from shared_tubs import latref_main as latref      # the command's main(), in this process
 
@@ -140,6 +140,27 @@ def test_fit_on_a_one_frame_tub_is_one_line(office_300, tmp_path):
     rc, _, err = latref("fit", one, "--out", tmp_path / "m", "--window", "1", "--epochs", "1", "--quiet")
     assert_one_line_error(rc, err, "need at least 2 usable frames")
     assert not (tmp_path / "m" / "model.pt").exists()
+
+
+def test_a_stereo_cars_tub_without_cam_image_array_is_one_line_naming_its_images(office_300, tmp_path):
+    """A stereo car records cam/image_array_a and _b; donkey train and latref read cam/image_array."""
+    import cv2
+    from donkey_latref.offline.tubs import open_tub
+    Tub = import_donkeycar_tub()
+    src = open_tub(office_300)
+    frame = cv2.cvtColor(cv2.imread(src.images[0]), cv2.COLOR_BGR2RGB)
+    stereo = tmp_path / "stereo"
+    tub = Tub(str(stereo), inputs=["cam/image_array_a", "cam/image_array_b", "user/angle", "user/throttle"],
+              types=["image_array", "image_array", "float", "float"])
+    for _ in range(120):
+        tub.write_record({"cam/image_array_a": frame, "cam/image_array_b": frame[:, ::-1].copy(),
+                          "user/angle": 0.0, "user/throttle": 0.3})
+    tub.close()
+    before = tree_hashes(stereo)
+    rc, _, err = latref("clean", stereo, "--steps", "1", "--quiet")
+    assert_one_line_error(rc, err, "records no cam/image_array, the camera latref and donkey train read (its images: "
+                                   "cam/image_array_a, cam/image_array_b)")
+    assert tree_hashes(stereo) == before
 
 
 def test_a_workdir_inside_a_tub_is_refused(tub_copy, fitted_model):
