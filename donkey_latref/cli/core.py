@@ -299,6 +299,21 @@ def cmd_restore(args):
     return 2 if failed else 0
 
 
+def cmd_convert_v1(args):
+    from donkey_latref.offline.tub_v1 import convert
+    s = convert(args.tub, args.out)
+    notes = ["%d excluded by the owner, soft-deleted" % s["excluded"]] if s["excluded"] else []
+    if s["erased_gaps"]:
+        notes.append("%d erased run(s) kept as cuts" % s["erased_gaps"])
+    if s["unreadable_records"]:
+        notes.append("%d unreadable record file(s) skipped" % s["unreadable_records"])
+    if s["missing_files"]:
+        notes.append("%d image file(s) missing" % s["missing_files"])
+    print("%s: %d records copied into the tub v2 %s%s" % (args.tub, s["records"], s["tub"],
+                                                          " (%s)" % "; ".join(notes) if notes else ""))
+    return 0
+
+
 def cmd_report(args):
     from donkey_latref.offline.ledger import one_writer
     from donkey_latref.offline.report import write_report
@@ -345,6 +360,12 @@ def register(subparsers):
     p.add_argument("tubs", nargs="+", metavar="TUB")
     p.add_argument("--workdir", default=None)
     p.set_defaults(handler=cmd_restore)
+
+    p = subparsers.add_parser("convert-v1", help="copy a tub v1 (donkeycar 3: record_N.json) into a new tub v2, "
+                                                 "keeping its images, record times and the owner's exclusions")
+    p.add_argument("tub", metavar="TUB_V1")
+    p.add_argument("--out", required=True, metavar="NEW_TUB", help="a folder that does not exist yet")
+    p.set_defaults(handler=cmd_convert_v1)
 
     p = subparsers.add_parser("report", help="PNG + HTML report of a scored tub")
     p.add_argument("tubs", nargs="+", metavar="TUB")

@@ -99,6 +99,10 @@ def check_is_tub(path) -> Path:
     if not path.exists():
         raise LatrefError("%s does not exist" % path)
     if not path.is_dir() or not (path / "manifest.json").is_file():
+        from donkey_latref.offline.tub_v1 import is_v1_tub
+        if is_v1_tub(path):
+            raise LatrefError("%s is a tub v1 (donkeycar 3: record_N.json files); copy it into a tub v2 first: "
+                              "latref convert-v1 %s --out NEW_TUB (the source is only read)" % (path, path))
         raise LatrefError("%s is not a tub (no manifest.json); pass a tub v2 folder" % path)
     return path.resolve()
 
