@@ -60,6 +60,7 @@ class TubIndex:
     drive_throttles: np.ndarray = None   # the throttle that drove the car: pilot/throttle under autopilot
     #                                      (user/mode "local"), else user/throttle (``drive_command``)
     times: np.ndarray = None     # _timestamp_ms of each record (NaN when absent): the recording rate
+    camera_missing: str = None   # why the tub records no IMAGE_KEY (``check_records_the_camera``), else None
 
     @property
     def live(self) -> np.ndarray:
@@ -143,14 +144,15 @@ def read_manifest_lines(path: Path):
     return parsed
 
 
-def check_records_the_camera(path, inputs, types):
-    """Refuse a tub whose manifest lists no ``IMAGE_KEY``, in one line naming the images it does record
-    (a stereo car's ``cam/image_array_a`` and ``_b``): latref judges the camera donkey train reads."""
+def camera_missing(path, inputs, types):
+    """None when a tub's manifest lists ``IMAGE_KEY``, else the one line that says what it records
+    instead (a stereo car's ``cam/image_array_a`` and ``_b``): latref judges the camera donkey train
+    reads. Its frames are refused where they are needed (the frame cache); its index reads as any."""
     if IMAGE_KEY in inputs:
-        return
-    images = [k for k, t in zip(inputs, types) if isinstance(t, str) and "image" in t]
-    raise LatrefError("%s records no %s, the camera latref and donkey train read%s" % (
-        path, IMAGE_KEY, " (its images: %s)" % ", ".join(map(str, images[:4])) if images else " (nor any image)"))
+        return None
+    images = [k for k, t in zip(inputs, types) if isinstance(t, str) and ("image" in t or t.endswith("_array"))]
+    return "%s records no %s, the camera latref and donkey train read%s" % (
+        path, IMAGE_KEY, " (its images: %s)" % ", ".join(map(str, images[:4])) if images else " (nor any image)")
 
 
 def _whole(value):
@@ -163,7 +165,6 @@ def open_tub(path) -> TubIndex:
     lines = read_manifest_lines(path)  # fail with one line before donkeycar asserts
     if int(lines[4].get("current_index", 0)) == 0:
         raise LatrefError("%s is empty (no records)" % path)
-    check_records_the_camera(path, lines[0], lines[1])
     Tub = _import_tub_class()
     try:
         tub = Tub(str(path), read_only=True)
@@ -210,7 +211,8 @@ def open_tub(path) -> TubIndex:
                    positions=np.asarray(positions, dtype=np.int64), images=images,
                    angles=np.asarray(angles, dtype=np.float32), throttles=np.asarray(throttles, dtype=np.float32),
                    deleted=deleted, broken_lines=max(broken, 0),
-                   drive_throttles=np.asarray(driven, dtype=np.float32), times=np.asarray(times, dtype=np.float64))
+                   drive_throttles=np.asarray(driven, dtype=np.float32), times=np.asarray(times, dtype=np.float64),
+                   camera_missing=camera_missing(path, lines[0], lines[1]))
     if len(idx) and np.any(np.diff(idx.indexes) <= 0):
         raise LatrefError("%s: record _index values are not increasing; the catalogs are out of order" % path)
     return idx
