@@ -303,8 +303,8 @@ def cmd_convert_v1(args):
     from donkey_latref.offline.tub_v1 import convert
     s = convert(args.tub, args.out)
     notes = ["%d excluded by the owner, soft-deleted" % s["excluded"]] if s["excluded"] else []
-    if s["erased_gaps"]:
-        notes.append("%d erased run(s) kept as cuts" % s["erased_gaps"])
+    if s["cuts"]:
+        notes.append("%d cut(s) where records are missing or their times jump" % s["cuts"])
     if s["unreadable_records"]:
         notes.append("%d unreadable record file(s) skipped" % s["unreadable_records"])
     if s["missing_files"]:

@@ -8,17 +8,22 @@ that ran at 60 records a second reads as a 60 Hz drive. This copy keeps:
 * every image's bytes (copied, not decoded);
 * each record's time (``meta.json``'s ``start`` plus the record's ``milliseconds``);
 * the owner's exclusions (``exclude.json``, donkeycar 3's ``tubclean``) as soft-deleted records;
-* the gaps ``erase last N`` left in the numbering: one soft-deleted placeholder record per gap, so
-  the records on either side are not consecutive frames (latref never judges across it).
+* a cut wherever the records on either side are not consecutive frames: a gap in the numbering (a
+  record removed, the tub reopened), record times that go back (``erase last N`` numbers the
+  records it records next from where the erased ones began) or jump by more than ``MAX_GAP_MS``
+  (the erased seconds, a pause). A cut is one soft-deleted placeholder record, so latref never
+  judges across it.
 
 The source is only read. The new tub is written beside its final name and renamed into place
 when whole: a copy cut off leaves no half tub.
 """
 import json
 import logging
+import math
 import os
 import re
 import shutil
+import tempfile
 from pathlib import Path
 
 from donkey_latref.errors import LatrefError
@@ -29,6 +34,8 @@ RECORD_NAME = re.compile(r"^record_(\d+)\.json$")
 #: types a v1 tub stores as a file beside its records, copied byte for byte
 FILE_TYPES = ("image_array", "image", "gray16_array")
 V2_TYPES = ("float", "str", "int", "boolean", "nparray", "list", "vector", "image_array", "gray16_array")
+#: record times further apart than this are no consecutive frames of a drive loop (4 Hz at the slowest)
+MAX_GAP_MS = 1000.0
 
 
 def is_v1_tub(path):
@@ -77,8 +84,10 @@ def _excluded(path):
 def convert(src, out):
     """Copy the v1 tub ``src`` into a new tub v2 at ``out`` (which must not exist); returns a summary."""
     src, out = Path(src).expanduser(), Path(out).expanduser()
-    if not src.is_dir():
+    if not src.exists():
         raise LatrefError("%s does not exist" % src)
+    if not src.is_dir():
+        raise LatrefError("%s is not a folder (a tub v1 is one)" % src)
     if (src / "manifest.json").exists():
         raise LatrefError("%s is a tub v2 already: latref reads it as it is" % src)
     if not is_v1_tub(src):
@@ -86,22 +95,27 @@ def convert(src, out):
     if out.exists() or out.is_symlink():
         raise LatrefError("%s exists; give a new folder for the converted tub (the source is never written)" % out)
     if not out.parent.is_dir():
-        raise LatrefError("%s does not exist" % out.parent)
+        raise LatrefError("%s is not a folder to write the new tub into" % out.parent)
+    if src.resolve() == out.parent.resolve() or src.resolve() in out.parent.resolve().parents:
+        raise LatrefError("%s is inside the tub it copies; give a folder outside %s (the source is never written)"
+                          % (out, src))
     inputs, types, start = read_meta(src)
+    if start is None:
+        logger.warning("%s/meta.json has no start time: the copy's records get no time, and latref takes the "
+                       "tub as recorded at 20 Hz", src)
     unknown = sorted(set(t for t in types if t not in V2_TYPES + ("image",)))
     if unknown:
         raise LatrefError("%s/meta.json has types a tub v2 cannot hold: %s" % (src, ", ".join(unknown)))
     numbers = _numbers(src)
     excluded = _excluded(src)
-    partial = out.parent / (".%s.converting" % out.name)
-    if partial.exists():
-        shutil.rmtree(str(partial))
+    partial = Path(tempfile.mkdtemp(prefix=".%s.converting-" % out.name, dir=str(out.parent)))   # this run's own
     try:
-        summary = _write(src, partial, inputs, types, start, numbers, excluded)
-        os.rename(str(partial), str(out))
-    except BaseException:
+        summary = _write(src, partial / "tub", inputs, types, start, numbers, excluded)
+        if out.exists() or out.is_symlink():
+            raise LatrefError("%s appeared while the tub was copied; the copy is dropped" % out)
+        os.rename(str(partial / "tub"), str(out))
+    finally:
         shutil.rmtree(str(partial), ignore_errors=True)
-        raise
     summary["tub"] = str(out)
     return summary
 
@@ -116,15 +130,12 @@ def _write(src, dst, inputs, types, start, numbers, excluded):
               metadata=["converted_by:latref convert-v1",
                         "converted_from:%s" % src.name.replace(":", "_")])   # donkeycar splits key:value once
     kinds = dict(zip(inputs, types))
-    deleted, unreadable, no_file, gaps, previous = [], 0, 0, 0, None
+    deleted, copied, unreadable, no_file, cuts, dropped = [], 0, 0, 0, 0, {}
+    previous = previous_ms = None
     try:
         manifest = tub.manifest
         session = manifest.session_id[1]
         for number in numbers:
-            if previous is not None and number != previous + 1:
-                deleted.append(_write_placeholder(manifest, session))    # an erased run: a cut
-                gaps += 1
-            previous = number
             try:
                 record = json.loads((src / ("record_%d.json" % number)).read_text())
                 if not isinstance(record, dict):
@@ -134,33 +145,53 @@ def _write(src, dst, inputs, types, start, numbers, excluded):
                                src.name, number, exc)
                 deleted.append(_write_placeholder(manifest, session))
                 unreadable += 1
+                previous = number
                 continue
+            ms = _finite(record.get("milliseconds"))
+            if previous is not None and (number != previous + 1 or (
+                    ms is not None and previous_ms is not None and not 0 <= ms - previous_ms <= MAX_GAP_MS)):
+                deleted.append(_write_placeholder(manifest, session))    # not the frame after the last: a cut
+                cuts += 1
+            previous, previous_ms = number, ms
             index = manifest.current_index
             contents = {}
             for key, value in record.items():
                 kind = kinds.get(key)
-                if kind is None or value is None:
+                if kind is None:
+                    if key != "milliseconds":
+                        dropped[key] = dropped.get(key, 0) + 1
                     continue
+                if value is None or (isinstance(value, float) and not math.isfinite(value)):
+                    continue        # as donkeycar leaves a None out of a record (JSON has no NaN)
                 if kind in FILE_TYPES:
-                    name, copied = _copy_file(src, tub, index, key, value)
-                    no_file += not copied
+                    name, found = _copy_file(src, tub, index, key, value)
+                    no_file += not found
                     contents[key] = name
                 else:
                     contents[key] = value
-            ms = record.get("milliseconds")
-            if start is not None and isinstance(ms, (int, float)) and not isinstance(ms, bool):
+            if start is not None and ms is not None:
                 contents["_timestamp_ms"] = int(round(start * 1000.0 + ms))
             contents["_index"] = index
             contents["_session_id"] = session
             manifest.write_record(contents)
+            copied += 1
             if number in excluded:
                 deleted.append(index)
         if deleted:
             tub.delete_records(deleted)
     finally:
         tub.close()
-    return {"records": len(numbers), "excluded": len(excluded & set(numbers)), "erased_gaps": gaps,
+    for key, n in sorted(dropped.items()):
+        logger.warning("%s: %s is in %d record(s) but not among meta.json's inputs: left out, as donkeycar's Tub "
+                       "leaves it out", src.name, key, n)
+    return {"records": copied, "excluded": len(excluded & set(numbers)), "cuts": cuts,
             "unreadable_records": unreadable, "missing_files": no_file}
+
+
+def _finite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return float(value) if math.isfinite(value) else None
 
 
 def _write_placeholder(manifest, session):
@@ -171,16 +202,20 @@ def _write_placeholder(manifest, session):
 
 
 def _copy_file(src, tub, index, key, value):
-    """(the v2 file name, whether a file was copied): the v1 file's bytes under donkeycar's v2 name."""
+    """(the v2 file name, whether the v1 file was there): its bytes under donkeycar's v2 name. An
+    absolute path (the ``image`` type's) of another machine is looked for in the tub by its name."""
     source = Path(str(value))
-    if not source.is_absolute():
+    if source.is_absolute() and not source.is_file():
+        source = src / source.name
+    elif not source.is_absolute():
         source = src / source
-    ext = source.suffix or ".jpg"
-    name = tub._image_file_name(index, key, extension=ext)
+    name = tub._image_file_name(index, key, extension=source.suffix or ".jpg")
     try:
-        shutil.copyfile(str(source), os.path.join(tub.images_base_path, name))
-        return name, True
+        reader = open(str(source), "rb")
     except (OSError, ValueError):
         # the record keeps its actions and names a file that is not there: latref reports it unscored,
         # its filter keeps it out of donkey train, `--apply` soft-deletes it
         return name, False
+    with reader, open(os.path.join(tub.images_base_path, name), "wb") as writer:
+        shutil.copyfileobj(reader, writer)          # a full disk here stops the copy: no half tub
+    return name, True

@@ -47,9 +47,9 @@ def test_a_v1_tub_is_copied_whole_and_read_by_latref_and_donkeycar(v1_tub, tmp_p
                                    "latref convert-v1")
     rc, out, err = latref("convert-v1", v1_tub, "--out", tmp_path / "v2")
     assert rc == 0, err
-    assert "%d records copied into the tub v2" % (N - 1) in out
-    assert "1 excluded by the owner, soft-deleted; 1 erased run(s) kept as cuts; 1 unreadable record file(s) " \
-           "skipped; 1 image file(s) missing" in out
+    assert "%d records copied into the tub v2" % (N - 2) in out              # less the removed and the cut one
+    assert "1 excluded by the owner, soft-deleted; 1 cut(s) where records are missing or their times jump; " \
+           "1 unreadable record file(s) skipped; 1 image file(s) missing" in out
     assert tree_hashes(v1_tub) == before                                  # the source is only read
     meta = json.loads((v1_tub / "meta.json").read_text())
     index = open_tub(tmp_path / "v2")
@@ -57,7 +57,9 @@ def test_a_v1_tub_is_copied_whole_and_read_by_latref_and_donkeycar(v1_tub, tmp_p
     assert int(live.sum()) == N - 1 - 2                                   # less the excluded and the broken
     with contextlib.redirect_stdout(io.StringIO()):
         from donkeycar.parts.tub_v2 import Tub
-    records = [r for r in Tub(str(tmp_path / "v2"), read_only=True)]      # donkeycar's reader: the live ones
+    reader = Tub(str(tmp_path / "v2"), read_only=True)
+    records = [r for r in reader]                                         # donkeycar's reader: the live ones
+    reader.close()
     assert len(records) == int(live.sum())
     v1_numbers = [n for n in range(1, N + 1) if n not in (REMOVED, EXCLUDED, BROKEN)]
     for record, number in zip(records, v1_numbers):
@@ -74,26 +76,60 @@ def test_a_v1_tub_is_copied_whole_and_read_by_latref_and_donkeycar(v1_tub, tmp_p
     assert "1 unscored" in out                                           # the record whose image is gone
 
 
+def test_an_erase_of_the_last_records_and_a_nan_are_no_consecutive_frames_nor_a_crash(office_300, tmp_path):
+    """donkeycar 3's erase numbers what it records next from where the erased records began (and
+    leaves the last of them): the record times show where the drive was cut."""
+    import time
+    import cv2
+    from donkey_latref.offline.tubs import open_tub, segments
+    with contextlib.redirect_stdout(io.StringIO()):
+        from donkeycar.parts.datastore import Tub as TubV1
+    frame = cv2.cvtColor(cv2.imread(open_tub(office_300).images[0]), cv2.COLOR_BGR2RGB)
+    path = tmp_path / "erased"
+    with contextlib.redirect_stdout(io.StringIO()):
+        tub = TubV1(str(path), inputs=["cam/image_array", "user/angle", "user/throttle"],
+                    types=["image_array", "float", "float"])
+    for k in range(40):
+        tub.put_record({"cam/image_array": frame, "user/angle": float("nan") if k == 3 else 0.0,
+                        "user/throttle": 0.3})
+    tub.erase_last_n_records(10)
+    time.sleep(1.1)                                   # the seconds the owner erased
+    for _ in range(5):
+        tub.put_record({"cam/image_array": frame, "user/angle": 0.0, "user/throttle": 0.3})
+    rc, out, err = latref("convert-v1", path, "--out", tmp_path / "v2")
+    assert rc == 0 and "Traceback" not in err, err
+    index = open_tub(tmp_path / "v2")
+    # 1-29, then 30-34 re-recorded after the erase, then 40 left by it: three stretches
+    assert [s.stop - s.start for s in segments(index.indexes[index.live])] == [29, 5, 1]
+    assert np.isnan(index.angles[index.live][3]) and np.isfinite(index.throttles[index.live][3])
+
+
 def test_convert_v1_never_writes_over_a_folder_and_leaves_no_half_tub(v1_tub, tmp_path, monkeypatch):
+    import shutil
     taken = tmp_path / "taken"
     taken.mkdir()
     rc, _, err = latref("convert-v1", v1_tub, "--out", taken)
     assert_one_line_error(rc, err, "exists; give a new folder")
     rc, _, err = latref("convert-v1", tmp_path / "nowhere", "--out", tmp_path / "x")
     assert_one_line_error(rc, err, "does not exist")
-    from donkey_latref.offline import tub_v1
-    real = tub_v1._copy_file
+    before = tree_hashes(v1_tub)
+    rc, _, err = latref("convert-v1", v1_tub, "--out", v1_tub / "v2")
+    assert_one_line_error(rc, err, "is inside the tub it copies")
+    assert tree_hashes(v1_tub) == before
+    real = shutil.copyfileobj
     calls = []
 
-    def full_disk(*args):
+    def full_disk(*args, **kw):
         calls.append(1)
         if len(calls) == 40:
             raise OSError(28, "No space left on device")
-        return real(*args)
-    monkeypatch.setattr(tub_v1, "_copy_file", full_disk)
+        return real(*args, **kw)
+    monkeypatch.setattr(shutil, "copyfileobj", full_disk)
     rc, _, err = latref("convert-v1", v1_tub, "--out", tmp_path / "cut")
-    assert rc == 2 and "No space left on device" in err
+    monkeypatch.undo()
+    assert rc == 2 and "No space left on device" in err and len(calls) == 40
     assert not (tmp_path / "cut").exists() and not list(tmp_path.glob(".cut*"))
+    assert tree_hashes(v1_tub) == before
     (v1_tub / "meta.json").write_text(json.dumps({"inputs": ["cam/image_array"], "types": []}))
     rc, _, err = latref("convert-v1", v1_tub, "--out", tmp_path / "y")
     assert_one_line_error(rc, err, "meta.json is damaged")
