@@ -21,6 +21,19 @@ TYPES = ["image_array", "float", "float", "str"]
 PILOT_INPUTS, PILOT_TYPES = ["pilot/angle", "pilot/throttle"], ["float", "float"]
 
 
+def _read_frame(path, keep_grey):
+    """A record's frame as RGB, or None when unreadable; a grey camera's one-channel JPEG stays HxW where
+    ``keep_grey`` (a copy of a grey camera's tub is a grey camera's tub; a transform takes RGB)."""
+    raw = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if raw is not None and raw.dtype == np.uint8:
+        if raw.ndim == 3 and raw.shape[2] == 3:
+            return cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)         # a camera's JPEG: decoded once
+        if raw.ndim == 2:
+            return raw if keep_grey else cv2.cvtColor(raw, cv2.COLOR_GRAY2RGB)
+    bgr = cv2.imread(path, cv2.IMREAD_COLOR)                     # an alpha, 16-bit or odd image, as before
+    return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
 def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None, keep_deleted=False,
                 every=1, repeat=1, autopilot=False):
     """Copy ``count`` records of ``src`` from position ``start`` into a new tub at ``dst``.
@@ -68,10 +81,10 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
                 else:
                     stamp = stamp + FRAME_MS if stamp is not None else time.time() * 1e3
                 k = subset.get(int(p))
-                bgr = cv2.imread(index.images[p], cv2.IMREAD_COLOR)
-                if bgr is None and k is None and frame is not None:
-                    bgr = np.zeros_like(frame)          # an unreadable deleted record stays a deleted placeholder
-                frame = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                read = _read_frame(index.images[p], keep_grey=transform is None or k is None)
+                if read is None and k is None and frame is not None:
+                    read = np.zeros_like(frame)         # an unreadable deleted record stays a deleted placeholder
+                frame = read
                 if k is None:
                     angle, throttle = index.angles[p], index.throttles[p]
                 else:

@@ -80,6 +80,18 @@ def test_a_grey_cameras_tub_is_cached_as_r_equal_g_equal_b(grey_tub):
     assert again.reused and again.source_depth == 1
 
 
+def test_a_copy_of_a_grey_cameras_tub_is_a_grey_cameras_tub(grey_tub, tmp_path):
+    """The benchmarks' copies (``copy_subset``): grey stays grey unless a transform, which takes RGB, is given."""
+    import cv2
+    from donkey_latref.evaluation.tub_subset import copy_subset
+    from donkey_latref.offline.tubs import open_tub
+    copy_subset(grey_tub, tmp_path / "copy", start=0, count=20)
+    assert cv2.imread(open_tub(tmp_path / "copy").images[0], cv2.IMREAD_UNCHANGED).shape == (120, 160)
+    seen = []
+    copy_subset(grey_tub, tmp_path / "seen", start=0, count=5, transform=lambda k, f: seen.append(f.shape) or f)
+    assert seen == [(120, 160, 3)] * 5
+
+
 def test_the_model_and_its_card_say_grey_and_the_car_takes_grey_frames_as_offline(grey_model, grey_tub, real_frames):
     """The same PCC live as offline, frame by frame, from the camera's HxW frames."""
     import cv2
