@@ -5,7 +5,7 @@ records including soft-deleted ones, so restoring needs no re-decode) plus a
 JSON key. It is reused while the tub's catalogs and images are unchanged
 (sizes and mtimes of every file). Frames that cannot be used - missing,
 zero-byte or truncated JPEG, an image Pillow opens as neither RGB nor grey, a size or a colour
-depth other than the tub's - are logged, marked invalid and later reported as "unscored", never as
+depth other than the tub's (the most common among the records the owner kept) - are logged, marked invalid and later reported as "unscored", never as
 clean. A grayscale camera's tub (donkeycar's ``IMAGE_DEPTH = 1``) is cached as R = G = B
 (``contract.as_rgb``), as the car's part sees its frames.
 """
@@ -165,7 +165,8 @@ def _decode_all(tub, contract, data_path, shape, progress):
         return valid, problems, (0, 0), 3
     _allocate(data_path, int(np.prod(shape)))
     out = np.memmap(data_path, dtype=np.uint8, mode="r+", shape=shape)
-    sizes, depths = Counter(), Counter()
+    sizes, depths = Counter(), Counter()              # over the live records (below: all, if none decodes)
+    counted = tub.live
     raw_shapes = [None] * n
     iterator = range(n)
     if progress:
@@ -177,11 +178,17 @@ def _decode_all(tub, contract, data_path, shape, progress):
             problems[i] = reason
             continue
         raw_shapes[i] = img.shape[:2] + (frame_depth(img),)
-        sizes[raw_shapes[i][:2]] += 1
-        depths[raw_shapes[i][2]] += 1
+        if counted[i]:
+            sizes[raw_shapes[i][:2]] += 1
+            depths[raw_shapes[i][2]] += 1
         out[i] = contract.resize(as_rgb(img))   # the car's resize, so offline and live frames are the same bytes
         valid[i] = True
-    # The tub's camera size and colour are the most common ones; others are a different camera.
+    # The tub's camera size and colour are the most common ones among what the owner kept (the live
+    # records); others are a different camera.
+    if not sizes:                                     # no live record decodes: the deleted ones say
+        for i in np.flatnonzero(valid):
+            sizes[raw_shapes[i][:2]] += 1
+            depths[raw_shapes[i][2]] += 1
     (h, w), _ = sizes.most_common(1)[0] if sizes else ((0, 0), 0)
     depth = max((3, 1), key=lambda d: depths[d])       # a tie (or no frame) reads as RGB
     for i in np.flatnonzero(valid):

@@ -179,6 +179,29 @@ def test_a_stray_frame_of_the_other_kind_is_unscored_and_a_grey_jpeg_is_no_unrea
     assert image_unloadable(index.images[6], depth="3") == "a P image, not RGB"
 
 
+def test_the_tubs_camera_is_the_one_of_the_records_the_owner_kept(grey_tub, tmp_path):
+    """Two thirds of the records, in colour, deleted by the owner: the tub is still the grey camera's."""
+    import shutil
+    import cv2
+    from donkey_latref.contract import FrameContract
+    from donkey_latref.offline.frame_cache import build_or_load
+    from donkey_latref.offline.tubs import open_tub
+    from donkey_latref.sidecar import sidecar_dir
+    with contextlib.redirect_stdout(io.StringIO()):
+        from donkeycar.parts.tub_v2 import Tub
+    tub = tmp_path / "grey"
+    shutil.copytree(str(grey_tub), str(tub), ignore=shutil.ignore_patterns("latref"))
+    index = open_tub(tub)
+    for image in index.images[:200]:
+        cv2.imwrite(image, cv2.cvtColor(cv2.imread(image, cv2.IMREAD_UNCHANGED), cv2.COLOR_GRAY2BGR))
+    writer = Tub(str(tub))
+    writer.delete_records(list(range(200)))
+    writer.close()
+    cache = build_or_load(open_tub(tub), FrameContract(), sidecar_dir(tub), progress=False)
+    assert cache.source_depth == 1 and cache.valid[200:].all() and not cache.valid[:200].any()
+    assert cache.problems[0] == "an RGB frame, the tub's camera is grayscale"
+
+
 def test_a_grey_car_tags_live_and_donkey_train_leaves_the_tags_out(car_template, grey_model, grey_tub, grey_replay,
                                                                    tmp_path):
     """The template car at IMAGE_DEPTH = 1 over a grey replay (donkeycar's ImageListCamera hands on the
