@@ -22,8 +22,8 @@ A pilot's: ``latref.pilot_config``, ``latref.pilot_model``, ``latref.history`` (
 
 Versions: a card of 0.1.0 has no ``latref.card_version`` and reads as version 1; a newer version is
 refused in one line. A card is written at the oldest version that says all it holds: 2 only for a
-grayscale camera's model (so a package that knows no such camera refuses it, rather than feeding it
-RGB frames), 1 for every other, which every release reads. The frame contract keeps a version of its own (``contract.CONTRACT_VERSION``).
+grayscale camera's model (so a package that reads card versions and knows no such camera refuses
+it, rather than feeding it RGB frames; 0.1.0 reads none), 1 for every other, which every release reads. The frame contract keeps a version of its own (``contract.CONTRACT_VERSION``).
 
 Python 3.6-safe, the standard library and the frame contract only.
 """

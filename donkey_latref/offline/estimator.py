@@ -47,7 +47,7 @@ logger = logging.getLogger(__name__)
 MODEL_FORMAT = "latref-cae"
 #: the newest model folder this package reads; a folder is saved at the oldest that says all it holds:
 #: 2 only for a grayscale camera's model (an older package, which knows no grey camera, refuses it
-#: rather than score or export it as an RGB camera's), 1 for every other
+#: rather than score or export it as an RGB camera's: 0.1.0 checks this version), 1 for every other
 MODEL_FORMAT_VERSION = 2
 RGB_MODEL_FORMAT_VERSION = 1
 STATIC_BASELINE_FILE = "static_baseline.npy"

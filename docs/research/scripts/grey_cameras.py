@@ -41,8 +41,8 @@ def copy(src_root: Path, out: Path):
 
 
 def grey(frame):
-    """donkeycar's rgb2gray weights, as the Tub records them (uint8)."""
-    return np.dot(frame[..., :3], [0.299, 0.587, 0.114]).astype(np.uint8)
+    """donkeycar's rgb2gray weights, rounded (as Pillow's mode L is): a frame already grey keeps its levels."""
+    return np.clip(np.rint(np.dot(frame[..., :3], [0.299, 0.587, 0.114])), 0, 255).astype(np.uint8)
 
 
 def injected(tubs: Path, out: Path):
