@@ -32,11 +32,12 @@ from donkey_latref.sidecar import CACHE_DIR
 
 logger = logging.getLogger(__name__)
 
-CACHE_VERSION = 6   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
+CACHE_VERSION = 7   # 2: frames resized by contract.AreaResize (cv2's bytes, up to rounding ties); 3: an
 #                     image donkey train's loader reads as other than RGB is unusable; 4: one with bytes
 #                     after its end-of-image marker usable (train_filter.image_unloadable decides both);
 #                     5: a cut JPEG whose headers hold FF D9 truncated (an older OpenCV decodes half of it)
 #                     6: a grayscale camera's frames cached as R = G = B (they were all unusable)
+#                     7: each frame's raw shape kept, the tub's camera judged on the live records at each load
 
 
 @dataclass
@@ -141,33 +142,72 @@ def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progres
         whole = data_path.stat().st_size == int(np.prod(shape))     # a truncated cache is decoded again
         if key.get("fingerprint") == fp and key.get("n") == n and whole:
             frames = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
-            valid = np.zeros(n, dtype=bool)
-            valid[np.asarray(key["valid"], dtype=np.int64)] = True
+            decoded = np.zeros(n, dtype=bool)
+            decoded[np.asarray(key["valid"], dtype=np.int64)] = True
             problems = {int(k): v for k, v in key["problems"].items()}
-            return FrameCache(frames, valid, problems, tuple(key["source_size"]), reused=True,
-                              source_depth=int(key.get("source_depth", 3)))
+            shapes = [None] * n
+            for text, positions in key["shapes"].items():
+                for i in positions:
+                    shapes[i] = tuple(int(v) for v in text.split("x"))
+            valid, problems, size, depth = _one_camera(tub, decoded, problems, shapes, log=False)
+            return FrameCache(frames, valid, problems, size, reused=True, source_depth=depth)
     if key_path.exists():
         key_path.unlink()               # the frames are rewritten in place: no key may vouch for them meanwhile
-    valid, problems, source_size, depth = _decode_all(tub, contract, data_path, shape, progress)
-    key = {"fingerprint": fp, "n": n, "valid": np.flatnonzero(valid).tolist(),
-           "problems": {str(k): v for k, v in problems.items()}, "source_size": list(source_size),
-           "source_depth": depth}
+    decoded, problems, shapes = _decode_all(tub, contract, data_path, shape, progress)
+    by_shape = {}
+    for i, sh in enumerate(shapes):
+        if sh is not None:
+            by_shape.setdefault("x".join(map(str, sh)), []).append(i)
+    key = {"fingerprint": fp, "n": n, "valid": np.flatnonzero(decoded).tolist(),
+           "problems": {str(k): v for k, v in problems.items()}, "shapes": by_shape}
     atomic_write(key_path, json.dumps(key))  # the key is written last: a half-built cache is never reused
     mm = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
-    return FrameCache(mm, valid, problems, source_size, reused=False, source_depth=depth)
+    valid, problems, size, depth = _one_camera(tub, decoded, problems, shapes, log=True)
+    return FrameCache(mm, valid, problems, size, reused=False, source_depth=depth)
+
+
+def _one_camera(tub, decoded, problems, shapes, log):
+    """(valid, problems, (width, height), depth): the tub's camera is the most common size and kind (grey
+    or RGB) among the decoded frames of the records the owner keeps (``tub.live``, judged on every call,
+    so a deletion or a restore after the decode counts; all records where no live one decodes); a frame of
+    another is a different camera's, unusable. The cache keeps each frame's raw shape, not this verdict."""
+    problems = dict(problems)
+    valid = decoded.copy()
+    sizes, depths = Counter(), Counter()
+    for counted in (decoded & tub.live, decoded):
+        for i in np.flatnonzero(counted):
+            sizes[shapes[i][:2]] += 1
+            depths[shapes[i][2]] += 1
+        if sizes:
+            break
+    (h, w), _ = sizes.most_common(1)[0] if sizes else ((0, 0), 0)
+    depth = max((3, 1), key=lambda d: depths[d])       # a tie (or no frame) reads as RGB
+    for i in np.flatnonzero(decoded):
+        if shapes[i][:2] != (h, w):
+            valid[i] = False
+            problems[int(i)] = "frame is %dx%d, the tub's camera is %dx%d" % (shapes[i][1], shapes[i][0], w, h)
+        elif shapes[i][2] != depth:
+            valid[i] = False
+            problems[int(i)] = ("a grey frame, the tub's camera is RGB" if depth == 3
+                                else "an RGB frame, the tub's camera is grayscale")
+    if log:
+        for i, reason in sorted(problems.items())[:20]:
+            logger.warning("%s: record _index %d skipped: %s", tub.path.name, tub.indexes[i], reason)
+        if len(problems) > 20:
+            logger.warning("%s: ... and %d more skipped frames", tub.path.name, len(problems) - 20)
+    return valid, problems, (w, h), depth
 
 
 def _decode_all(tub, contract, data_path, shape, progress):
+    """(decoded, problems, raw shapes): each record's frame at model size into the cache, its raw
+    (height, width, depth) where it decodes, the reason where it does not."""
     n = shape[0]
-    valid = np.zeros(n, dtype=bool)
-    problems = {}
+    decoded = np.zeros(n, dtype=bool)
+    problems, shapes = {}, [None] * n
     if n == 0:
-        return valid, problems, (0, 0), 3
+        return decoded, problems, shapes
     _allocate(data_path, int(np.prod(shape)))
     out = np.memmap(data_path, dtype=np.uint8, mode="r+", shape=shape)
-    sizes, depths = Counter(), Counter()              # over the live records (below: all, if none decodes)
-    counted = tub.live
-    raw_shapes = [None] * n
     iterator = range(n)
     if progress:
         from tqdm import tqdm
@@ -177,32 +217,9 @@ def _decode_all(tub, contract, data_path, shape, progress):
         if img is None:
             problems[i] = reason
             continue
-        raw_shapes[i] = img.shape[:2] + (frame_depth(img),)
-        if counted[i]:
-            sizes[raw_shapes[i][:2]] += 1
-            depths[raw_shapes[i][2]] += 1
+        shapes[i] = img.shape[:2] + (frame_depth(img),)
         out[i] = contract.resize(as_rgb(img))   # the car's resize, so offline and live frames are the same bytes
-        valid[i] = True
-    # The tub's camera size and colour are the most common ones among what the owner kept (the live
-    # records); others are a different camera.
-    if not sizes:                                     # no live record decodes: the deleted ones say
-        for i in np.flatnonzero(valid):
-            sizes[raw_shapes[i][:2]] += 1
-            depths[raw_shapes[i][2]] += 1
-    (h, w), _ = sizes.most_common(1)[0] if sizes else ((0, 0), 0)
-    depth = max((3, 1), key=lambda d: depths[d])       # a tie (or no frame) reads as RGB
-    for i in np.flatnonzero(valid):
-        if raw_shapes[i][:2] != (h, w):
-            valid[i] = False
-            problems[int(i)] = "frame is %dx%d, the tub's camera is %dx%d" % (raw_shapes[i][1], raw_shapes[i][0], w, h)
-        elif raw_shapes[i][2] != depth:
-            valid[i] = False
-            problems[int(i)] = ("a grey frame, the tub's camera is RGB" if depth == 3
-                                else "an RGB frame, the tub's camera is grayscale")
+        decoded[i] = True
     out.flush()
     del out
-    for i, reason in sorted(problems.items())[:20]:
-        logger.warning("%s: record _index %d skipped: %s", tub.path.name, tub.indexes[i], reason)
-    if len(problems) > 20:
-        logger.warning("%s: ... and %d more skipped frames", tub.path.name, len(problems) - 20)
-    return valid, problems, (w, h), depth
+    return decoded, problems, shapes

@@ -194,10 +194,13 @@ def test_the_tubs_camera_is_the_one_of_the_records_the_owner_kept(grey_tub, tmp_
     index = open_tub(tub)
     for image in index.images[:200]:
         cv2.imwrite(image, cv2.cvtColor(cv2.imread(image, cv2.IMREAD_UNCHANGED), cv2.COLOR_GRAY2BGR))
+    before = build_or_load(open_tub(tub), FrameContract(), sidecar_dir(tub), progress=False)
+    assert before.source_depth == 3 and before.valid[:200].all() and not before.valid[200:].any()
     writer = Tub(str(tub))
-    writer.delete_records(list(range(200)))
+    writer.delete_records(list(range(200)))               # the owner deletes them after a first clean
     writer.close()
     cache = build_or_load(open_tub(tub), FrameContract(), sidecar_dir(tub), progress=False)
+    assert cache.reused                                   # judged again on the live records, not re-decoded
     assert cache.source_depth == 1 and cache.valid[200:].all() and not cache.valid[:200].any()
     assert cache.problems[0] == "an RGB frame, the tub's camera is grayscale"
 
