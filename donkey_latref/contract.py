@@ -50,7 +50,7 @@ def as_rgb(frame):
     gray = frame.reshape(frame.shape[:2])
     if gray.dtype != np.uint8 and gray.dtype.kind == "f":
         gray = np.clip(np.nan_to_num(gray), 0, 255).astype(np.uint8)
-    if gray.dtype != np.uint8:
+    if gray.dtype != np.uint8 or gray.size == 0:
         return np.repeat(gray[:, :, None], 3, axis=2)           # refused as it is by check_frame
     import cv2  # lazy, as the resize's: 3 us a 160x120 frame where numpy's repeat takes 50
     return cv2.cvtColor(np.ascontiguousarray(gray), cv2.COLOR_GRAY2RGB)

@@ -12,6 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from donkey_latref.errors import LatrefError
 from donkey_latref.evaluation.record_clock import FRAME_MS, record_clock
 from donkey_latref.offline.tubs import open_tub
 
@@ -24,14 +25,12 @@ PILOT_INPUTS, PILOT_TYPES = ["pilot/angle", "pilot/throttle"], ["float", "float"
 def _read_frame(path, keep_grey):
     """A record's frame as RGB, or None when unreadable; a grey camera's one-channel JPEG stays HxW where
     ``keep_grey`` (a copy of a grey camera's tub is a grey camera's tub; a transform takes RGB)."""
-    raw = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-    if raw is not None and raw.dtype == np.uint8:
-        if raw.ndim == 3 and raw.shape[2] == 3:
-            return cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)         # a camera's JPEG: decoded once
-        if raw.ndim == 2:
-            return raw if keep_grey else cv2.cvtColor(raw, cv2.COLOR_GRAY2RGB)
-    bgr = cv2.imread(path, cv2.IMREAD_COLOR)                     # an alpha, 16-bit or odd image, as before
-    return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    img = cv2.imread(path, cv2.IMREAD_ANYCOLOR)      # 8-bit, its EXIF orientation applied, grey left grey
+    if img is None:
+        return None
+    if img.ndim == 2:
+        return img if keep_grey else cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, actions=None, keep_deleted=False,
@@ -84,6 +83,9 @@ def copy_subset(src, dst, start=0, count=None, transform=None, live_only=True, a
                 read = _read_frame(index.images[p], keep_grey=transform is None or k is None)
                 if read is None and k is None and frame is not None:
                     read = np.zeros_like(frame)         # an unreadable deleted record stays a deleted placeholder
+                if read is None:
+                    raise LatrefError("%s: record _index %d has no readable image to copy"
+                                      % (src, int(index.indexes[p])))
                 frame = read
                 if k is None:
                     angle, throttle = index.angles[p], index.throttles[p]
