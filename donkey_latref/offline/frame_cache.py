@@ -3,11 +3,12 @@
 The cache is ``<sidecar>/cache/frames_WxH.u8`` (N x H x W x 3, record order, all
 records including soft-deleted ones, so restoring needs no re-decode) plus a
 JSON key. It is reused while the tub's catalogs and images are unchanged
-(sizes and mtimes of every file). Frames that cannot be used - missing,
-zero-byte or truncated JPEG, an image Pillow opens as neither RGB nor grey, a size or a colour
-depth other than the tub's (the most common among the records the owner kept) - are logged, marked invalid and later reported as "unscored", never as
-clean. A grayscale camera's tub (donkeycar's ``IMAGE_DEPTH = 1``) is cached as R = G = B
-(``contract.as_rgb``), as the car's part sees its frames.
+(sizes and mtimes of every file). Frames that cannot be used - missing, zero-byte or truncated
+JPEG, an image Pillow opens as neither RGB nor grey, a size or a colour depth other than the tub's
+(the most common among the records the owner keeps, judged at every load) - are logged when
+decoded, marked invalid and reported as "unscored", never as clean. A grayscale camera's tub
+(donkeycar's ``IMAGE_DEPTH = 1``) is cached as R = G = B (``contract.as_rgb``), as the car's part
+sees its frames.
 """
 import contextlib
 import errno
@@ -140,16 +141,10 @@ def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progres
         except ValueError:
             key = {}
         whole = data_path.stat().st_size == int(np.prod(shape))     # a truncated cache is decoded again
-        if key.get("fingerprint") == fp and key.get("n") == n and whole:
+        read = _read_key(key, n) if key.get("fingerprint") == fp and key.get("n") == n and whole else None
+        if read is not None:                                          # else (a damaged key): decoded again
             frames = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
-            decoded = np.zeros(n, dtype=bool)
-            decoded[np.asarray(key["valid"], dtype=np.int64)] = True
-            problems = {int(k): v for k, v in key["problems"].items()}
-            shapes = [None] * n
-            for text, positions in key["shapes"].items():
-                for i in positions:
-                    shapes[i] = tuple(int(v) for v in text.split("x"))
-            valid, problems, size, depth = _one_camera(tub, decoded, problems, shapes, log=False)
+            valid, problems, size, depth = _one_camera(tub, *read, log=False)
             return FrameCache(frames, valid, problems, size, reused=True, source_depth=depth)
     if key_path.exists():
         key_path.unlink()               # the frames are rewritten in place: no key may vouch for them meanwhile
@@ -158,12 +153,27 @@ def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progres
     for i, sh in enumerate(shapes):
         if sh is not None:
             by_shape.setdefault("x".join(map(str, sh)), []).append(i)
-    key = {"fingerprint": fp, "n": n, "valid": np.flatnonzero(decoded).tolist(),
-           "problems": {str(k): v for k, v in problems.items()}, "shapes": by_shape}
+    key = {"fingerprint": fp, "n": n, "problems": {str(k): v for k, v in problems.items()}, "shapes": by_shape}
     atomic_write(key_path, json.dumps(key))  # the key is written last: a half-built cache is never reused
     mm = np.memmap(data_path, dtype=np.uint8, mode="r", shape=shape) if n else np.zeros(shape, np.uint8)
     valid, problems, size, depth = _one_camera(tub, decoded, problems, shapes, log=True)
     return FrameCache(mm, valid, problems, size, reused=False, source_depth=depth)
+
+
+def _read_key(key, n):
+    """(decoded, problems, raw shapes) of a cache key, None where it is damaged: the decoded frames are
+    those with a shape."""
+    try:
+        decoded = np.zeros(n, dtype=bool)
+        shapes = [None] * n
+        for text, positions in key["shapes"].items():
+            h, w, d = (int(v) for v in text.split("x"))
+            for i in positions:
+                shapes[int(i)] = (h, w, d)
+                decoded[int(i)] = True
+        return decoded, {int(k): str(v) for k, v in key["problems"].items()}, shapes
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError):
+        return None
 
 
 def _one_camera(tub, decoded, problems, shapes, log):

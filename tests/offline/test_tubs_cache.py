@@ -49,6 +49,12 @@ def test_a_truncated_cache_is_decoded_again_and_a_file_in_its_place_is_a_clear_e
         f.truncate(1000)                                      # a disk that filled up mid-write
     again = build_or_load(open_tub(tub_copy), contract, sc, progress=False)
     assert not again.reused and data.stat().st_size == 300 * 64 * 64 * 3 and again.valid.all()
+    key_path = sc / "cache" / "frames_64x64.json"
+    key = json.loads(key_path.read_text())
+    for damaged in ({"160x120": [0]}, {"120x160x3": ["a"]}, None):      # a hand edit, a half-understood key
+        key_path.write_text(json.dumps(dict(key, shapes=damaged)))
+        again = build_or_load(open_tub(tub_copy), contract, sc, progress=False)
+        assert not again.reused and again.valid.all() and again.source_size == (160, 120)
     other = tmp_path / "side"
     other.mkdir()
     (other / "cache").write_text("someone's notes")
