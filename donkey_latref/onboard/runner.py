@@ -166,7 +166,7 @@ class OnnxRunner(object):
         self.model_id = self.card.model_id
         self.source_size = self.card.source_size
         self.camera_depth = self.card.camera_depth      # 1: fitted on a grayscale camera's tubs
-        self._frame_shapes = {}    # (height, width) -> None (usable) or why not: checked once per shape
+        self._frame_shapes = {}    # a frame's shape -> None (usable) or why not: checked once per shape
         if camera_size is not None:
             self.check_camera(*camera_size)
         self.warmup_ms = None
@@ -258,7 +258,8 @@ class OnnxRunner(object):
 
     def check_camera(self, width, height, depth=3, in_loop=False):
         """Refuse a camera whose frames this model cannot take (at start-up; each frame: check_frame,
-        ``in_loop``: the camera passed start-up, so IMAGE_DEPTH is right and the camera ignores it)."""
+        ``in_loop``: a frame of the drive loop, whose IMAGE_DEPTH passed start-up, so a frame of the
+        other kind is the camera's own doing)."""
         depth = int(depth)
         if depth != self.camera_depth:
             name = os.path.basename(self.model_path)
