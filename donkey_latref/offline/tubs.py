@@ -104,6 +104,13 @@ def check_is_tub(path) -> Path:
         if is_v1_tub(path):
             raise LatrefError("%s is a tub v1 (donkeycar 3: record_N.json files); copy it into a tub v2 first: "
                               "latref convert-v1 %s --out NEW_TUB (the source is only read)" % (path, path))
+        try:                                       # donkeycar's data/ folder, given for the tubs it holds
+            held = sorted(p.name for p in path.iterdir() if (p / "manifest.json").is_file()) if path.is_dir() else []
+        except OSError:
+            held = []
+        if held:
+            raise LatrefError("%s is a folder of %d tub(s) (%s%s), not a tub; pass them: %s/*" % (
+                path, len(held), ", ".join(held[:3]), ", ..." if len(held) > 3 else "", path))
         raise LatrefError("%s is not a tub (no manifest.json); pass a tub v2 folder" % path)
     return path.resolve()
 

@@ -163,6 +163,19 @@ def test_a_stereo_cars_tub_without_cam_image_array_is_one_line_naming_its_images
     assert tree_hashes(stereo) == before
 
 
+def test_a_folder_of_tubs_is_one_line_that_says_to_pass_them(tub_copy, tmp_path):
+    """donkeycar's data/ folder holds the tubs; given for them, it says how to pass them."""
+    import shutil
+    data = tmp_path / "data"
+    data.mkdir()
+    shutil.copytree(str(tub_copy), str(data / "tub_1"))
+    (data / "notes").mkdir()
+    rc, _, err = latref("clean", data, "--steps", "1", "--quiet")
+    assert_one_line_error(rc, err, "data is a folder of 1 tub(s) (tub_1), not a tub; pass them: %s/*" % data)
+    rc, _, err = latref("clean", data / "notes", "--steps", "1", "--quiet")
+    assert_one_line_error(rc, err, "is not a tub (no manifest.json)")
+
+
 def test_a_workdir_inside_a_tub_is_refused(tub_copy, fitted_model):
     before = tree_hashes(tub_copy)
     for inside in (tub_copy, tub_copy / "images" / "work"):
