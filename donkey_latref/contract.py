@@ -43,7 +43,7 @@ def frame_depth(frame):
 def as_rgb(frame):
     """A grayscale camera's HxW (or HxWx1) frame as uint8 HxWx3 with R = G = B; an RGB frame as it is.
     One channel copied three times loses nothing and guesses nothing: what a model fitted on a
-    grayscale camera's tubs sees, offline and on the car. donkeycar 4's ``rgb2gray`` hands on float
+    grayscale camera's tubs sees, offline and on the car. An older donkeycar's ``rgb2gray`` hands on float
     grey levels in [0, 255]: they become the bytes its Tub records of them (``np.uint8``)."""
     if frame_depth(frame) != 1:
         return frame

@@ -120,7 +120,7 @@ def _allocate(path, size):
 
 def build_or_load(tub: TubIndex, contract: FrameContract, sidecar: Path, progress=True) -> FrameCache:
     """Return the tub's frame cache, decoding only when the tub has changed."""
-    if getattr(tub, "camera_missing", None):
+    if tub.camera_missing:
         raise LatrefError(tub.camera_missing)
     cache_dir = sidecar / CACHE_DIR
     if cache_dir.exists() and not cache_dir.is_dir():

@@ -76,7 +76,7 @@ def check_other_camera(tubs: List[TubFrames], detector):
     squeezed)."""
     trained_depth = getattr(detector, "source_depth_", 3)
     for t in tubs:
-        depth = getattr(t.cache, "source_depth", 3)
+        depth = t.cache.source_depth
         if depth != trained_depth:
             raise LatrefError("%s is a%s camera's tub but the model was fitted on a%s camera's tubs; fit one model "
                               "per camera" % (t.index.path, " grayscale" if depth == 1 else "n RGB",

@@ -132,7 +132,7 @@ def camera_size(tubs: List[TubFrames]):
 def camera_depth(tubs: List[TubFrames]):
     """3 for RGB cameras' tubs, 1 for a grayscale camera's (``IMAGE_DEPTH = 1``): what the car checks
     its camera against. One model sees one kind of camera: tubs of both are refused in one line."""
-    return one_kind_of_camera([(t.index.path.name, getattr(t.cache, "source_depth", 3)) for t in tubs])
+    return one_kind_of_camera([(t.index.path.name, t.cache.source_depth) for t in tubs])
 
 
 def one_kind_of_camera(named_depths):

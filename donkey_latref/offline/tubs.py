@@ -60,7 +60,7 @@ class TubIndex:
     drive_throttles: np.ndarray = None   # the throttle that drove the car: pilot/throttle under autopilot
     #                                      (user/mode "local"), else user/throttle (``drive_command``)
     times: np.ndarray = None     # _timestamp_ms of each record (NaN when absent): the recording rate
-    camera_missing: str = None   # why the tub records no IMAGE_KEY (``check_records_the_camera``), else None
+    camera_missing: str = None   # why the tub records no IMAGE_KEY (``camera_missing``), else None
 
     @property
     def live(self) -> np.ndarray:
